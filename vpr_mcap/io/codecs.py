@@ -1,0 +1,188 @@
+"""Foxglove messages <-> numpy: the one place that knows how arrays are packed into messages.
+
+Every stage builds and reads messages through these functions, so an image, a point cloud or a pose
+means the same thing in the converter, the annotator and the viewer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from vpr_mcap.geometry.se3 import quaternion_from_rotation, rotation_from_quaternion
+from vpr_mcap.messages import (
+    CameraCalibration,
+    CompressedImage,
+    FrameTransform,
+    LocationFix,
+    PackedElementField,
+    PointCloud,
+    Pose,
+    PoseInFrame,
+)
+
+JPEG_QUALITY = 90
+PNG_COMPRESSION = 1  # zlib level: fast; the files are lossless either way, and chunks are zstd'd on top
+
+_NUMPY_OF_FIELD_TYPE = {
+    PackedElementField.UINT8: "u1",
+    PackedElementField.INT8: "i1",
+    PackedElementField.UINT16: "<u2",
+    PackedElementField.INT16: "<i2",
+    PackedElementField.UINT32: "<u4",
+    PackedElementField.INT32: "<i4",
+    PackedElementField.FLOAT32: "<f4",
+    PackedElementField.FLOAT64: "<f8",
+}
+
+
+# ------------------------------------------------------------------------------------------ images
+
+
+def encode_image(
+    rgb: np.ndarray, timestamp_ns: int, frame_id: str, lossless: bool, jpeg_quality: int = JPEG_QUALITY
+) -> CompressedImage:
+    """Compress an HxWx3 uint8 RGB image: ``png`` when ``lossless``, else ``jpeg``."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"expected HxWx3 uint8 RGB, got {rgb.shape} {rgb.dtype}")
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    if lossless:
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+    else:
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        raise ValueError("OpenCV could not encode the image")
+    msg = CompressedImage(frame_id=frame_id, data=buf.tobytes(), format="png" if lossless else "jpeg")
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    return msg
+
+
+def decode_image(msg: CompressedImage) -> np.ndarray:
+    """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads)."""
+    bgr = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"cannot decode {msg.format!r} image of {len(msg.data)} bytes")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+# ------------------------------------------------------------------------------------ point clouds
+
+
+def pointcloud_from_array(
+    points: np.ndarray, field_names: Sequence[str], timestamp_ns: int, frame_id: str
+) -> PointCloud:
+    """Pack (N, k) values as a ``PointCloud`` of k float32 fields, in ``frame_id`` (identity pose)."""
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != len(field_names):
+        raise ValueError(f"points shape {points.shape} does not match fields {list(field_names)}")
+    msg = PointCloud(frame_id=frame_id, point_stride=4 * len(field_names))
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    msg.pose.orientation.w = 1.0
+    for i, name in enumerate(field_names):
+        msg.fields.add(name=name, offset=4 * i, type=PackedElementField.FLOAT32)
+    msg.data = np.ascontiguousarray(points, dtype="<f4").tobytes()
+    return msg
+
+
+def array_from_pointcloud(msg: PointCloud) -> tuple[np.ndarray, list[str]]:
+    """(N, k) float32 values and the field names of a ``PointCloud`` (any numeric field types)."""
+    names = [f.name for f in msg.fields]
+    dtype = np.dtype(
+        {
+            "names": names,
+            "formats": [_NUMPY_OF_FIELD_TYPE[f.type] for f in msg.fields],
+            "offsets": [f.offset for f in msg.fields],
+            "itemsize": msg.point_stride,
+        }
+    )
+    if msg.point_stride == 0 or len(msg.data) % msg.point_stride:
+        raise ValueError(f"point cloud data of {len(msg.data)} bytes is not a multiple of stride {msg.point_stride}")
+    records = np.frombuffer(msg.data, dtype=dtype)
+    out = np.empty((len(records), len(names)), dtype=np.float32)
+    for i, name in enumerate(names):
+        out[:, i] = records[name]
+    return out, names
+
+
+# ------------------------------------------------------------------------------------------- poses
+
+
+def pose_to_msg(T: np.ndarray) -> Pose:
+    """``Pose`` (position + quaternion) of a 4x4 rigid transform."""
+    msg = Pose()
+    msg.position.x, msg.position.y, msg.position.z = (float(v) for v in T[:3, 3])
+    q = quaternion_from_rotation(T[:3, :3])
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = (float(v) for v in q)
+    return msg
+
+
+def pose_from_msg(msg: Pose) -> np.ndarray:
+    """4x4 transform of a ``Pose``."""
+    T = np.eye(4)
+    o = msg.orientation
+    T[:3, :3] = rotation_from_quaternion([o.x, o.y, o.z, o.w])
+    T[:3, 3] = (msg.position.x, msg.position.y, msg.position.z)
+    return T
+
+
+def pose_in_frame(T: np.ndarray, timestamp_ns: int, frame_id: str) -> PoseInFrame:
+    """``PoseInFrame``: the pose ``T`` expressed in ``frame_id``."""
+    msg = PoseInFrame(frame_id=frame_id, pose=pose_to_msg(T))
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    return msg
+
+
+def frame_transform(T_parent_child: np.ndarray, timestamp_ns: int, parent: str, child: str) -> FrameTransform:
+    """``FrameTransform`` placing ``child`` in ``parent`` (maps child points into parent)."""
+    pose = pose_to_msg(T_parent_child)
+    msg = FrameTransform(parent_frame_id=parent, child_frame_id=child)
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    msg.translation.x, msg.translation.y, msg.translation.z = pose.position.x, pose.position.y, pose.position.z
+    msg.rotation.CopyFrom(pose.orientation)
+    return msg
+
+
+def transform_from_msg(msg: FrameTransform) -> np.ndarray:
+    """4x4 ``T_parent_child`` of a ``FrameTransform``."""
+    T = np.eye(4)
+    r = msg.rotation
+    T[:3, :3] = rotation_from_quaternion([r.x, r.y, r.z, r.w])
+    T[:3, 3] = (msg.translation.x, msg.translation.y, msg.translation.z)
+    return T
+
+
+def location_fix(
+    latitude: float, longitude: float, altitude: float, timestamp_ns: int, frame_id: str, good: bool
+) -> LocationFix:
+    """``LocationFix``; covariance type UNKNOWN marks a degraded fix (``good`` false)."""
+    msg = LocationFix(frame_id=frame_id, latitude=latitude, longitude=longitude, altitude=altitude)
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    msg.position_covariance.extend([0.0] * 9)
+    msg.position_covariance_type = LocationFix.APPROXIMATED if good else LocationFix.UNKNOWN
+    return msg
+
+
+# ------------------------------------------------------------------------------------- calibration
+
+
+def calibration_msg(K: np.ndarray, width: int, height: int, timestamp_ns: int, frame_id: str) -> CameraCalibration:
+    """Pinhole ``CameraCalibration`` of an image as stored (no distortion: D all zero)."""
+    K = np.asarray(K, dtype=float)
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    msg = CameraCalibration(frame_id=frame_id, width=int(width), height=int(height), distortion_model="plumb_bob")
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    msg.D.extend([0.0] * 5)
+    msg.K.extend(K.ravel().tolist())
+    msg.R.extend(np.eye(3).ravel().tolist())
+    msg.P.extend(P.ravel().tolist())
+    return msg
+
+
+def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int, int]:
+    """``(K 3x3, width, height)`` of a ``CameraCalibration``."""
+    if len(msg.K) != 9:
+        raise ValueError(f"CameraCalibration.K has {len(msg.K)} values, expected 9")
+    return np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)

@@ -1,0 +1,131 @@
+"""Write vpr-mcap files: protobuf messages with embedded descriptors, zstd chunks, full summary.
+
+The file appears at its target path only when the ``with`` block ends without an error (see
+:mod:`vpr_mcap.io.atomic`), so an interrupted conversion never leaves a half-written MCAP behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType
+from mcap.writer import Writer as _Mcap
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from vpr_mcap.io.atomic import atomic_path
+
+if TYPE_CHECKING:
+    from vpr_mcap.io.reader import RawMessage
+
+PROFILE = ""  # Foxglove's protobuf convention has no registered MCAP profile
+LIBRARY = "vpr-mcap"
+DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
+
+
+class McapWriter:
+    """Context manager writing one MCAP file atomically (chunk + data CRCs, statistics, indexes).
+
+    ``write`` takes protobuf messages (schema registered on first use, one per type); ``write_raw``
+    copies a message read from another file byte for byte, schema and channel metadata included.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        profile: str = PROFILE,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        compression: str = "zstd",
+    ) -> None:
+        self.path = Path(path)
+        self._profile = profile
+        self._chunk_size = chunk_size
+        self._compression = CompressionType[compression.upper()]
+        self._stack: contextlib.ExitStack | None = None
+        self._mcap: _Mcap | None = None
+        self._schema_ids: dict[tuple[str, str, bytes], int] = {}  # (name, encoding, data) -> id
+        self._descriptors: dict[str, bytes] = {}  # protobuf full name -> FileDescriptorSet bytes
+        self._channels: dict[str, tuple[int, int]] = {}  # topic -> (channel id, schema id)
+        self.message_count = 0
+
+    def __enter__(self) -> McapWriter:
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path))
+        stream = self._stack.enter_context(open(tmp, "wb"))
+        self._mcap = _Mcap(
+            stream,
+            chunk_size=self._chunk_size,
+            compression=self._compression,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        self._mcap.start(profile=self._profile, library=LIBRARY)
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        assert self._stack is not None
+        if exc_type is None:
+            self._writer.finish()
+        self._mcap = None
+        # closes the stream, then renames it into place (no error) or deletes it (error)
+        return self._stack.__exit__(exc_type, exc, tb)
+
+    @property
+    def _writer(self) -> _Mcap:
+        if self._mcap is None:
+            raise RuntimeError("McapWriter is used outside its `with` block")
+        return self._mcap
+
+    def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Write a protobuf ``message`` on ``topic`` at ``log_time_ns`` (publish time defaults to it)."""
+        type_name = type(message).DESCRIPTOR.full_name
+        data = self._descriptors.get(type_name)
+        if data is None:
+            data = self._descriptors[type_name] = build_file_descriptor_set(type(message)).SerializeToString()
+        schema_id = self._schema(type_name, SchemaEncoding.Protobuf, data)
+        channel_id = self._channel(topic, schema_id, MessageEncoding.Protobuf, {}, type_name)
+        self._add(channel_id, log_time_ns, publish_time_ns, message.SerializeToString(), 0)
+
+    def write_raw(self, raw: RawMessage) -> None:
+        """Copy a message read by :func:`vpr_mcap.io.reader.iter_raw_messages` unchanged."""
+        schema_id = 0
+        if raw.schema is not None:
+            schema_id = self._schema(raw.schema.name, raw.schema.encoding, raw.schema.data)
+        name = raw.schema.name if raw.schema is not None else ""
+        channel_id = self._channel(raw.topic, schema_id, raw.message_encoding, raw.channel_metadata, name)
+        self._add(channel_id, raw.log_time_ns, raw.publish_time_ns, raw.data, raw.sequence)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a Metadata record (string keys and values only, as MCAP requires)."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def _schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Id of this schema, registered once however many topics or copies use it."""
+        key = (name, encoding, data)
+        schema_id = self._schema_ids.get(key)
+        if schema_id is None:
+            schema_id = self._schema_ids[key] = self._writer.register_schema(name, encoding, data)
+        return schema_id
+
+    def _channel(self, topic: str, schema_id: int, encoding: str, metadata: dict[str, str], type_name: str) -> int:
+        known = self._channels.get(topic)
+        if known is not None:
+            if known[1] != schema_id:
+                raise ValueError(f"topic {topic!r} already carries another schema, cannot write a {type_name}")
+            return known[0]
+        channel_id = self._writer.register_channel(topic, encoding, schema_id, dict(metadata))
+        self._channels[topic] = (channel_id, schema_id)
+        return channel_id
+
+    def _add(self, channel_id: int, log_time: int, publish_time: int | None, data: bytes, sequence: int) -> None:
+        log_time = int(log_time)
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time,
+            data=data,
+            publish_time=log_time if publish_time is None else int(publish_time),
+            sequence=sequence,
+        )
+        self.message_count += 1
