@@ -1,0 +1,133 @@
+"""Score every method on every pair list: F1, AP, R@100P, PR curves; tables in percent, one decimal.
+
+A method with a trained model (``train``) is scored by the SVM decision value; any other method by its
+``n_matches`` (the paper's baselines). Unlabelled rows (label -1) are left out; a pair list with no
+labelled rows is skipped and named in ``skipped``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.io.atomic import atomic_output
+from vpr_mcap.learn import metrics
+from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.learn.train import LinearModel, select_rows
+
+__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
+
+METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
+
+
+@dataclass
+class MethodResult:
+    """One method on one pair list."""
+
+    method: str
+    pair_list: str
+    scored_by: str  # "svm" or "n_matches"
+    scores: metrics.Scores
+    curve: metrics.PRCurve
+
+    def as_dict(self) -> dict:
+        return {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
+                **self.scores.as_dict()}
+
+
+@dataclass
+class Evaluation:
+    """Results per pair list, methods in table order."""
+
+    results: dict[str, list[MethodResult]] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"pair_lists": {name: [r.as_dict() for r in rows] for name, rows in self.results.items()},
+                "skipped_pair_lists": self.skipped}
+
+
+def _ordered_unique(values: list) -> list:
+    return list(dict.fromkeys(v for v in values if v is not None))
+
+
+def evaluate(table: pa.Table, models: Mapping[str, LinearModel] | None = None,
+             methods: list[str] | None = None, pair_lists: list[str] | None = None,
+             source: str | Path = "<table>") -> Evaluation:
+    """Evaluate ``methods`` (default: all, in file order) on ``pair_lists`` (default: all)."""
+    models = dict(models or {})
+    methods = methods or _ordered_unique(table.column("method").to_pylist())
+    pair_lists = pair_lists or _ordered_unique(table.column("pair_list").to_pylist())
+    unknown = [m for m in models if m not in methods]
+    if unknown:
+        raise InputError(source, f"model(s) for method(s) {unknown} but the table holds {methods}")
+    out = Evaluation()
+    for pair_list in pair_lists:
+        rows_of_list = []
+        for method in methods:
+            rows = select_rows(table, method, [pair_list], labelled=True)
+            if rows.num_rows == 0:
+                continue
+            labels = column_as_float(rows, "label").astype(int)
+            if not (labels == 1).any():
+                raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {method!r}")
+            model = models.get(method)
+            values = model.score_table(rows, source) if model else column_as_float(rows, "n_matches")
+            rows_of_list.append(MethodResult(
+                method=method, pair_list=pair_list, scored_by="svm" if model else "n_matches",
+                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values),
+            ))
+        if rows_of_list:
+            out.results[pair_list] = rows_of_list
+        else:
+            out.skipped.append(pair_list)
+    return out
+
+
+def markdown_tables(evaluation: Evaluation) -> str:
+    """One Markdown table per pair list: rows F1/AP/R@100P, one column per method, percent with one decimal."""
+    parts = []
+    for pair_list, rows in evaluation.results.items():
+        n_pos, n_neg = rows[0].scores.n_positive, rows[0].scores.n_negative
+        header = "| " + pair_list + " | " + " | ".join(r.method for r in rows) + " |"
+        rule = "|---|" + "---:|" * len(rows)
+        lines = [f"**{pair_list}** ({n_pos} positive, {n_neg} negative pairs)", "", header, rule]
+        lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in as_percent_rows(rows)]
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts) + "\n"
+
+
+def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Verification results") -> list[Path]:
+    """Write ``results.json``, ``results.md`` and one ``pr_<pair list>.png`` per pair list into ``out_dir``."""
+    from vpr_mcap.learn.plots import pr_figure_path, save_pr_figure
+
+    out_dir = Path(out_dir)
+    written = []
+    with atomic_output(out_dir / "results.json", "w") as (_tmp, handle):
+        json.dump(evaluation.as_dict(), handle, indent=2)
+        handle.write("\n")
+    written.append(out_dir / "results.json")
+    figures = []
+    for pair_list, rows in evaluation.results.items():
+        path = pr_figure_path(out_dir, pair_list)
+        save_pr_figure(rows, path, title=f"PR curves, {pair_list}")
+        figures.append(path)
+    with atomic_output(out_dir / "results.md", "w") as (_tmp, handle):
+        handle.write(f"# {title}\n\nPercent, one decimal. Scored by: "
+                     + ", ".join(sorted({f"{r.method} = {r.scored_by}" for rows in evaluation.results.values()
+                                         for r in rows})) + ".\n\n")
+        handle.write(markdown_tables(evaluation))
+        for path in figures:
+            handle.write(f"\n![{path.stem}]({path.name})\n")
+    written.append(out_dir / "results.md")
+    return written + figures
+
+
+def as_percent_rows(rows: list[MethodResult]) -> list[tuple[str, list[str]]]:
+    """(metric name, per-method values as '12.3') for a rich or text table."""
+    return [(name, [f"{100 * getattr(r.scores, key):.1f}" for r in rows]) for key, name in METRIC_NAMES.items()]

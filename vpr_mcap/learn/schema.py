@@ -1,0 +1,87 @@
+"""The Parquet schema of pair features: one row per pair per method variant (``docs/learn.md``).
+
+``export`` (annotated MCAP) and the EE5346 importer (published features) both write this schema, so
+``train`` and ``evaluate`` never need to know where a row came from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.io.atomic import atomic_path
+
+__all__ = ["SCHEMA", "LABEL_UNKNOWN", "FEATURE_COLUMNS", "build_table", "write_table", "read_table", "column_as_float"]
+
+LABEL_UNKNOWN = -1
+
+# Columns that may be used as SVM features (numeric, per row).
+FEATURE_COLUMNS = (
+    "n_matches", "sum_euler_deg", "norm_t_m", "n_matches_raw", "n_matches_dynamic", "n_matches_ransac",
+    "n_keypoints_query", "n_keypoints_reference",
+)
+
+SCHEMA = pa.schema([
+    pa.field("pair_list", pa.string(), nullable=False),
+    pa.field("pair_index", pa.int32(), nullable=False),
+    pa.field("query_drive", pa.string()),
+    pa.field("reference_drive", pa.string()),
+    pa.field("query_timestamp", pa.int64(), nullable=False),
+    pa.field("reference_timestamp", pa.int64(), nullable=False),
+    pa.field("label", pa.int8(), nullable=False),
+    pa.field("method", pa.string(), nullable=False),
+    pa.field("matcher", pa.string()),
+    pa.field("n_matches", pa.int32(), nullable=False),
+    pa.field("sum_euler_deg", pa.float64()),
+    pa.field("norm_t_m", pa.float64()),
+    pa.field("icp_ok", pa.bool_()),
+    pa.field("n_matches_raw", pa.int32()),
+    pa.field("n_matches_dynamic", pa.int32()),
+    pa.field("n_matches_ransac", pa.int32()),
+    pa.field("n_keypoints_query", pa.int32()),
+    pa.field("n_keypoints_reference", pa.int32()),
+    pa.field("distance_m", pa.float64()),
+    pa.field("score", pa.float64()),
+    pa.field("source", pa.string()),
+], metadata={b"vpr_mcap.schema": b"pair_features/1"})
+
+
+def build_table(rows: Iterable[Mapping[str, object]]) -> pa.Table:
+    """Build a table in :data:`SCHEMA` from dict rows; missing keys become nulls (NaN is kept as NaN)."""
+    rows = list(rows)
+    columns = {f.name: [row.get(f.name) for row in rows] for f in SCHEMA}
+    return pa.Table.from_pydict(columns, schema=SCHEMA)
+
+
+def write_table(table: pa.Table, target: str | Path) -> Path:
+    """Write ``table`` atomically to ``target`` (Parquet, zstd)."""
+    target = Path(target)
+    with atomic_path(target, suffix=".parquet") as tmp:
+        pq.write_table(table.cast(SCHEMA), tmp, compression="zstd")
+    return target
+
+
+def read_table(path: str | Path) -> pa.Table:
+    """Read a pair-features Parquet file, checking that it has this schema's required columns."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputError(path, f"not a readable Parquet file ({exc})") from None
+    missing = [f.name for f in SCHEMA if not f.nullable and f.name not in table.column_names]
+    if missing:
+        raise InputError(path, f"not a pair-features table: missing column(s) {missing}")
+    return table
+
+
+def column_as_float(table: pa.Table, name: str) -> np.ndarray:
+    """Column ``name`` as float64 numpy, nulls as NaN."""
+    column = table.column(name).cast(pa.float64())
+    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=float)
