@@ -8,6 +8,7 @@ stderr and exit status 2.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -34,6 +35,70 @@ def _root() -> None:
 # ---------------------------------------------------------------- synth / convert / info (issue 2)
 
 
+@app.command("convert")
+def convert_cmd(
+    source: Path = typer.Argument(..., help="dataset folder, e.g. a RobotCar traversal"),
+    output: Path = typer.Option(..., "-o", "--output", help="MCAP file to write"),
+    sensors: str | None = typer.Option(None, help="comma-separated sensors (default: all present), e.g. stereo_centre,lms_front,ins"),
+    start: float | None = typer.Option(None, help="window start, seconds after the first record"),
+    end: float | None = typer.Option(None, help="window end (exclusive), seconds after the first record"),
+    undistort: bool = typer.Option(False, "--undistort", help="undistort images with the models' LUT"),
+    crop_bottom: int = typer.Option(0, "--crop-bottom", help="image rows to remove at the bottom (bonnet; GV-Bench: 160)"),
+    lossless: bool = typer.Option(False, "--lossless", help="store png instead of jpeg images"),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="skip bad records, list them at the end"),
+    converter: str | None = typer.Option(None, help="converter plugin name (default: the first that recognises SOURCE)"),
+    workers: int = typer.Option(2, help="threads encoding records ahead of the writer"),
+) -> None:
+    """Pack a dataset folder into one MCAP file (written atomically)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from vpr_mcap.io.plugins import ConvertConfig, convert
+
+    config = ConvertConfig(
+        sensors=tuple(s.strip() for s in sensors.split(",") if s.strip()) if sensors else None,
+        start_s=start, end_s=end, undistort=undistort, crop_bottom=crop_bottom,
+        lossless=lossless, skip_bad=skip_bad, workers=workers,
+    )
+    columns = (TextColumn("convert"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("convert", total=None)
+        report = convert(source, output, config, converter, lambda done, total: bar.update(task, completed=done, total=total))
+    written = sum(report.messages.values())
+    span = (report.end_ns - report.start_ns) / 1e9 if report.start_ns is not None else 0.0
+    console.print(f"wrote {output}: {written} messages on {len(report.messages)} topics, {span:.1f} s", highlight=False)
+    if report.skipped:
+        console.print(f"skipped {len(report.skipped)} bad record(s):", highlight=False)
+        for line in report.skipped:
+            console.print(f"  {line}", highlight=False, soft_wrap=True)
+
+
+@app.command("info")
+def info_cmd(
+    path: Path = typer.Argument(..., help="MCAP file"),
+    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON"),
+) -> None:
+    """Topics, schemas, message counts, rates, time range and metadata of an MCAP file."""
+    import json
+
+    from rich.table import Table
+
+    from vpr_mcap.io.info import describe
+
+    info = describe(path)
+    if as_json:
+        typer.echo(json.dumps(info.to_dict(), indent=2))
+        return
+    out = Console(width=max(Console().width, 120))
+    out.print(f"{info.path}: {info.size_bytes / 1e6:.1f} MB, {info.messages} messages in {info.chunks} chunks, "
+              f"{info.duration_s:.2f} s [{info.start_ns} .. {info.end_ns}] ns, library {info.library!r}", highlight=False)
+    table = Table("topic", "schema", "messages", "rate (Hz)")
+    for ch in info.channels:
+        table.add_row(ch.topic, ch.schema, str(ch.messages), f"{ch.rate_hz:.2f}")
+    out.print(table)
+    for name, data in info.metadata.items():
+        out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False, soft_wrap=True)
+
+
 # ---------------------------------------------------------------- geometry (issue 3)
 
 
@@ -41,6 +106,142 @@ def _root() -> None:
 
 
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
+
+
+def _split_names(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+def _print_tables(evaluation, out: Console) -> None:
+    """One rich table per pair list: rows F1/AP/R@100P in percent, one column per method."""
+    from rich.table import Table
+
+    from vpr_mcap.learn.evaluate import as_percent_rows
+
+    for pair_list, rows in evaluation.results.items():
+        svm = [r.method for r in rows if r.scored_by == "svm"]
+        table = Table(title=f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent",
+                      caption=f"SVM-scored: {', '.join(svm)}; others by n_matches" if svm else "scored by n_matches")
+        table.add_column("")
+        for r in rows:
+            table.add_column(r.method, justify="right", overflow="fold")
+        for name, values in as_percent_rows(rows):
+            table.add_row(name, *values)
+        out.print(table)
+
+
+@app.command("export")
+def export_cmd(
+    inputs: list[Path] = typer.Argument(..., help="annotated files (*.vpr.mcap)"),
+    output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
+    pair_list: str | None = typer.Option(None, help="pair-list name for every row (default: file name)"),
+) -> None:
+    """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
+    from rich.progress import Progress
+
+    from vpr_mcap.learn.export import ExportConfig, export
+
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("exporting", total=len(inputs))
+        table = export(inputs, output, ExportConfig(pair_list=pair_list), lambda _p, _n: bar.advance(task))
+    console.print(f"wrote {table.num_rows} rows to {output}")
+
+
+@app.command("train")
+def train_cmd(
+    features_file: Path = typer.Argument(..., help="pair-features Parquet file"),
+    output: Path = typer.Option(..., "-o", "--output", help="model.json, or a folder for one model per method"),
+    features: str = typer.Option("n_matches,sum_euler_deg,norm_t_m", help="comma-separated feature columns"),
+    method: str | None = typer.Option(None, help="method to train (default: the only one / all, for a folder)"),
+    pair_list: str | None = typer.Option(None, help="comma-separated pair lists to train on (default: all)"),
+    c: float = typer.Option(1.0, "--C", help="SVM regularisation C"),
+) -> None:
+    """Train the linear SVM (StandardScaler + SVC(kernel='linear')) and save it as JSON."""
+    from vpr_mcap.learn.schema import read_table
+    from vpr_mcap.learn.train import SVMConfig, train, trainable_methods
+
+    table = read_table(features_file)
+    names, lists = _split_names(features), _split_names(pair_list)
+    to_dir = output.is_dir() or output.suffix.lower() != ".json"
+    methods = [method] if method or not to_dir else trainable_methods(table, names)
+    if not methods:
+        raise InputError(features_file, f"no method has every feature {names} without NaN")
+    for m in methods:
+        model = train(table, names, m, lists, SVMConfig(C=c), features_file)
+        target = output / f"{model.method}.json" if to_dir else output
+        model.save(target)
+        s = model.summary
+        console.print(f"{model.method}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
+                      f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f} -> {target}")
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    features_file: Path = typer.Argument(..., help="pair-features Parquet file"),
+    model: list[Path] = typer.Option([], "--model", help="model JSON file or folder of them (repeatable)"),
+    output: Path = typer.Option(..., "-o", "--output", help="report folder (results.md/json, PR PNGs)"),
+    pair_list: str | None = typer.Option(None, help="comma-separated pair lists (default: all labelled)"),
+    as_json: bool = typer.Option(False, "--json", help="print machine-readable results on stdout"),
+) -> None:
+    """F1, AP and R@100P per method and pair list; SVM-scored where a model is given, else by n_matches."""
+    import json
+
+    from vpr_mcap.learn.evaluate import evaluate, write_report
+    from vpr_mcap.learn.schema import read_table
+    from vpr_mcap.learn.train import load_model
+
+    table = read_table(features_file)
+    files = [f for p in model for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    models = {}
+    for f in files:
+        loaded = load_model(f)
+        if loaded.method in models:
+            raise InputError(f, f"a second model for method {loaded.method!r}")
+        models[loaded.method] = loaded
+    evaluation = evaluate(table, models, pair_lists=_split_names(pair_list), source=features_file)
+    if not evaluation.results:
+        raise InputError(features_file, "no labelled pairs to evaluate")
+    written = write_report(evaluation, output)
+    if as_json:
+        typer.echo(json.dumps(evaluation.as_dict(), indent=2))
+    else:
+        _print_tables(evaluation, Console())
+    console.print(f"report: {', '.join(str(p) for p in written)}")
+
+
+@app.command("import-ee5346")
+def import_ee5346_cmd(
+    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
+) -> None:
+    """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
+    from converters.ee5346 import import_ee5346
+    from vpr_mcap.learn.schema import write_table
+
+    table = import_ee5346(data_dir, lambda name, n: console.print(f"{name}: {n} rows"))
+    write_table(table, output)
+    console.print(f"wrote {table.num_rows} rows to {output}")
+
+
+@app.command("reproduce-ee5346")
+def reproduce_ee5346_cmd(
+    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
+    c: float = typer.Option(1.0, "--C", help="SVM regularisation C"),
+) -> None:
+    """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
+    from converters.ee5346 import import_ee5346
+    from vpr_mcap.learn.evaluate import write_report
+    from vpr_mcap.learn.protocol import run_protocol
+    from vpr_mcap.learn.train import SVMConfig
+
+    table = import_ee5346(data_dir)
+    result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
+    for (split, method), model in result.models.items():
+        model.save(output / "models" / f"{split}_{method}.json")
+    written = write_report(result.evaluation, output, title="EE5346: the paper's protocol on its published features")
+    _print_tables(result.evaluation, Console())
+    console.print(f"report: {', '.join(str(p) for p in written)}")
 
 
 # ---------------------------------------------------------------- entry point

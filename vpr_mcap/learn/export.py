@@ -21,11 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.schema import LABEL_UNKNOWN, build_table, write_table
 
 __all__ = ["PAIR_FEATURES_TOPIC", "STAGE_METHOD_SUFFIX", "ExportConfig", "iter_pair_features", "pair_rows",
@@ -54,18 +52,8 @@ def default_pair_list(path: Path) -> str:
 
 def iter_pair_features(path: str | Path) -> Iterator[object]:
     """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    try:
-        with path.open("rb") as stream:
-            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-            for _schema, _channel, _message, decoded in reader.iter_decoded_messages(
-                topics=[PAIR_FEATURES_TOPIC], log_time_order=True
-            ):
-                yield decoded
-    except (McapError, ValueError, EOFError) as exc:
-        raise InputError(path, f"not a readable MCAP file ({exc})") from None
+    for _topic, _log_time, decoded in iter_messages(path, topics=[PAIR_FEATURES_TOPIC]):
+        yield decoded
 
 
 def pair_rows(msg: object, pair_list: str, pair_index: int, source: str) -> list[dict]:

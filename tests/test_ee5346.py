@@ -1,0 +1,94 @@
+"""EE5346 importer: the numpy-only unpickler, row counts and values against the published arrays."""
+
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from converters.ee5346 import import_ee5346, load_npy_restricted
+from vpr_mcap.cli import main
+from vpr_mcap.errors import InputError
+from vpr_mcap.learn.schema import column_as_float, read_table
+from vpr_mcap.learn.train import select_rows
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ee5346"
+if not DATA.is_dir():
+    DATA = Path("/work/shared/data/ee5346")
+pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="EE5346 data not present")
+
+
+def _write_object_npy(path: Path, payload: bytes) -> None:
+    """A .npy file whose header says 'object array', followed by ``payload`` as the pickle."""
+    with path.open("wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": "|O", "fortran_order": False, "shape": ()})
+        f.write(payload)
+
+
+class _RunsCode:
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def test_published_file_loads_and_equals_numpy(tmp_path):
+    path = DATA / "published_features" / "dbNight_easy.npy"
+    ours = load_npy_restricted(path)
+    trusted = np.load(path, allow_pickle=True).item()  # the shared copy is known to be safe
+    assert sorted(ours) == sorted(trusted)
+    for key in trusted:
+        assert ours[key].dtype == trusted[key].dtype and np.array_equal(ours[key], trusted[key])
+
+
+def test_pickle_that_runs_code_is_refused(tmp_path):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.npy"
+    _write_object_npy(evil, pickle.dumps(_RunsCode(marker), protocol=2))
+    with pytest.raises(InputError, match=r"refused to load posix\.system|refused to load os\.system"):
+        load_npy_restricted(evil)
+    # also hidden inside an otherwise legitimate dict of arrays
+    nested = tmp_path / "nested.npy"
+    _write_object_npy(nested, pickle.dumps(np.array({"pp": np.arange(3), "x": _RunsCode(marker)}), protocol=2))
+    with pytest.raises(InputError, match="only numpy arrays are allowed"):
+        load_npy_restricted(nested)
+    # and through the importer's CLI, in the real folder layout
+    (tmp_path / "pairs").mkdir()
+    (tmp_path / "published_features").mkdir()
+    (tmp_path / "pairs" / "robotcar_qAutumn_dbNight_easy_final.txt").write_text(
+        "Autumn_mini_query/1418133846479457.jpg, Night_mini_ref/1418756841156480.jpg, 1\n")
+    evil.rename(tmp_path / "published_features" / "dbNight_easy.npy")
+    assert main(["import-ee5346", str(tmp_path), "-o", str(tmp_path / "x.parquet")]) == 2
+    assert not (tmp_path / "x.parquet").exists()
+    assert not marker.exists()
+
+
+def test_importer_rows_and_values(tmp_path):
+    out = tmp_path / "published.parquet"
+    assert main(["import-ee5346", str(DATA), "-o", str(out)]) == 0
+    table = read_table(out)
+    raw = np.load(DATA / "published_features" / "dbSunCloud_diff.npy", allow_pickle=True).item()
+    for name in ("Night-easy", "Night-diff", "SunCloud-easy", "SunCloud-diff"):
+        for method in ("sift", "orb", "pp", "pp+icp", "pp+icp+yolo", "pp+icp+yolo+ransac"):
+            rows = select_rows(table, method, [name])
+            assert rows.num_rows == 400 and int(column_as_float(rows, "label").sum()) == 200
+    val = select_rows(table, "pp", ["Night-val"])
+    assert val.num_rows == 1600 and set(val.column("label").to_pylist()) == {-1}
+    rows = select_rows(table, "pp+icp+yolo+ransac", ["SunCloud-diff"])
+    assert np.array_equal(column_as_float(rows, "n_matches"), raw["pp+icp+yolo+geo"][0])
+    assert np.array_equal(column_as_float(rows, "sum_euler_deg"), raw["pp+icp+yolo+geo"][1])
+    assert np.array_equal(column_as_float(rows, "norm_t_m"), raw["pp+icp+yolo+geo"][2])
+    assert np.array_equal(column_as_float(rows, "n_matches_raw"), raw["pp"])
+    assert np.array_equal(column_as_float(select_rows(table, "orb", ["SunCloud-diff"]), "n_matches"), raw["orb"])
+    first = rows.slice(0, 1).to_pylist()[0]
+    line = (DATA / "pairs" / "robotcar_qAutumn_dbSunCloud_diff_final.txt").read_text().splitlines()[0]
+    q_us = int(line.split(",")[0].split("/")[1].split(".")[0])
+    assert first["query_timestamp"] == q_us * 1000
+    assert (first["query_drive"], first["reference_drive"]) == ("2014-12-09-13-21-02", "2014-11-18-13-20-12")
+
+
+def test_missing_folder_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="no 'pairs/' folder"):
+        import_ee5346(tmp_path)

@@ -1,0 +1,56 @@
+"""Metrics against answers computed by hand (shared/docs/metrics.md), ties included."""
+
+import numpy as np
+import pytest
+
+from vpr_mcap.learn import metrics
+
+
+def test_ties_enter_together():
+    # thresholds: >=0.9 P=1 R=1/3; >=0.8 (one pos, one neg tied) P=2/3 R=2/3; >=0.3 P=3/4 R=1; >=0.1 P=3/5 R=1
+    s = metrics.score([1, 1, 0, 1, 0], [0.9, 0.8, 0.8, 0.3, 0.1])
+    assert s.ap == pytest.approx(1 / 3 * 1 + 1 / 3 * 2 / 3 + 1 / 3 * 3 / 4)  # 29/36, step-wise
+    assert s.f1 == pytest.approx(6 / 7)  # at >=0.3: 2*0.75*1/1.75
+    # breaking the 0.8 tie positive-first would give 2/3; ties must not be broken
+    assert s.r_at_100p == pytest.approx(1 / 3)
+    assert (s.n_positive, s.n_negative) == (3, 2)
+
+
+def test_no_threshold_with_precision_one():
+    # >=0.9 P=0 R=0; >=0.5 P=1/2 R=1/2; >=0.2 P=2/3 R=1
+    s = metrics.score([0, 1, 1], [0.9, 0.5, 0.2])
+    assert s.r_at_100p == 0.0  # scikit-learn's appended (P=1, R=0) end point is not a threshold
+    assert s.ap == pytest.approx(0.5 * 0.5 + 0.5 * 2 / 3)
+    assert s.f1 == pytest.approx(0.8)
+
+
+def test_tie_at_the_top_gives_no_perfect_precision():
+    s = metrics.score([1, 0, 1], [1.0, 1.0, 0.0])
+    assert s.r_at_100p == 0.0
+    assert s.ap == pytest.approx(0.5 * 0.5 + 0.5 * 2 / 3)
+
+
+def test_perfect_separation_and_monotone_rescaling():
+    labels = np.array([1, 1, 0, 1, 0, 0])
+    counts = np.array([50, 40, 10, 35, 9, 2])
+    s = metrics.score(labels, counts)
+    assert (s.f1, s.ap, s.r_at_100p) == (1.0, 1.0, 1.0)
+    mixed = np.array([50, 8, 10, 35, 9, 2])  # one positive below two negatives
+    a, b = metrics.score(labels, mixed), metrics.score(labels, mixed / mixed.max())
+    assert a == b
+    assert a.r_at_100p == pytest.approx(2 / 3)
+
+
+def test_pr_curve_thresholds_are_the_distinct_scores():
+    curve = metrics.pr_curve([1, 1, 0, 1, 0], [0.9, 0.8, 0.8, 0.3, 0.1])
+    order = np.argsort(curve.thresholds)
+    assert curve.thresholds[order].tolist() == [0.1, 0.3, 0.8, 0.9]
+    assert curve.precision[order] == pytest.approx([3 / 5, 3 / 4, 2 / 3, 1.0])
+    assert curve.recall[order] == pytest.approx([1.0, 1.0, 2 / 3, 1 / 3])
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="no positive"):
+        metrics.score([0, 0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="NaN"):
+        metrics.score([0, 1], [1.0, float("nan")])
