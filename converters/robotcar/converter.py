@@ -1,0 +1,327 @@
+"""Oxford RobotCar traversal folder -> one MCAP drive file, streaming.
+
+Each sensor is an iterator over its records in time order; a heap merges them, so memory holds one
+pending record per sensor plus a small window of records being encoded on worker threads.
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+import itertools
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import vpr_mcap
+from converters.robotcar import files
+from converters.robotcar.sensors import (
+    ALL_SENSORS,
+    CAMERAS,
+    INS,
+    INS_FILE,
+    INS_FIX_TOPIC,
+    INS_POSE_TOPIC,
+    SCANS,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+    VEHICLE,
+    WORLD,
+    CameraSpec,
+    ScanSpec,
+    frame_of_extrinsics,
+)
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.se3 import invert
+from vpr_mcap.io import codecs
+from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
+from vpr_mcap.io.writer import McapWriter
+
+METADATA_NAME = "vpr_mcap.source"
+Output = list[tuple[str, Any, int]]  # (topic, message, log_time_ns) to write, in order
+
+
+@dataclass
+class BadInput:
+    """Stop at the first bad record, or (``skip``) remember it and go on."""
+
+    skip: bool
+    skipped: list[str] = field(default_factory=list)
+
+    def __call__(self, error: InputError) -> None:
+        if not self.skip:
+            raise error
+        self.skipped.append(str(error))
+
+    def good(self, items: Iterable[Any]) -> Iterator[Any]:
+        """The items of a reader that yields errors in line, errors handled here."""
+        for item in items:
+            if isinstance(item, InputError):
+                self(item)
+            else:
+                yield item
+
+
+@dataclass
+class CameraState:
+    """Per-camera things learnt at the first image: the undistortion maps and the stored size."""
+
+    spec: CameraSpec
+    model: files.CameraModel
+    maps: tuple[np.ndarray, np.ndarray] | None = None
+    size: tuple[int, int] | None = None  # stored (width, height), after crop
+
+
+class RobotCarConverter:
+    """Converter plugin for Oxford RobotCar traversal folders (``vpr_mcap.converters`` entry point)."""
+
+    name = "robotcar"
+
+    def can_open(self, path: Path) -> bool:
+        """A folder with a RobotCar timestamps file or ``gps/ins.csv``."""
+        path = Path(path)
+        return path.is_dir() and (
+            any((path / s.timestamps).is_file() for s in (*CAMERAS.values(), *SCANS.values()))
+            or (path / INS_FILE).is_file()
+        )
+
+    def convert(
+        self, src: Path, writer: McapWriter, config: ConvertConfig, progress: Progress | None = None
+    ) -> ConvertReport:
+        """Stream every selected sensor of ``src`` into ``writer`` in log-time order."""
+        return _Conversion(Path(src), writer, config, progress).run()
+
+
+class _Conversion:
+    """One run of the converter: selected sensors, their merged stream, and what was written."""
+
+    def __init__(self, src: Path, writer: McapWriter, config: ConvertConfig, progress: Progress | None) -> None:
+        if config.crop_bottom < 0:
+            raise InputError(src, f"--crop-bottom must be >= 0, got {config.crop_bottom}")
+        self.src, self.writer, self.config, self.progress = src, writer, config, progress
+        self.bad = BadInput(config.skip_bad)
+        self.report = ConvertReport(skipped=self.bad.skipped)
+        self.extrinsics = self._read_all_extrinsics()
+        self.sensors = self._select_sensors()
+        self.cameras = {name: self._camera(CAMERAS[name]) for name in self.sensors if name in CAMERAS}
+        self.T_ins_vehicle = invert(self.extrinsics[INS]) if INS in self.sensors else None
+
+    # ------------------------------------------------------------------ set-up
+
+    def _read_all_extrinsics(self) -> dict[str, np.ndarray]:
+        folder = self.src / "extrinsics"
+        if not folder.is_dir():
+            return {}
+        return {frame_of_extrinsics(p.stem): files.read_extrinsics(p) for p in sorted(folder.glob("*.txt"))}
+
+    def _select_sensors(self) -> list[str]:
+        requested = self.config.sensors
+        if requested is not None:
+            unknown = [s for s in requested if s not in ALL_SENSORS]
+            if unknown:
+                raise InputError(self.src, f"unknown sensor {unknown[0]!r} (known: {', '.join(ALL_SENSORS)})")
+            wanted = list(dict.fromkeys(requested))
+        else:
+            wanted = [s for s in ALL_SENSORS if self._present(s)]
+        chosen = []
+        for name in wanted:
+            try:
+                self._check_sensor(name)
+                chosen.append(name)
+            except InputError as error:
+                self.bad(error)
+        if not chosen:
+            raise InputError(self.src, "no sensor to convert (no RobotCar timestamps files or gps/ins.csv)")
+        return chosen
+
+    def _present(self, name: str) -> bool:
+        if name == INS:
+            return (self.src / INS_FILE).exists()
+        spec = CAMERAS.get(name) or SCANS[name]
+        return (self.src / spec.timestamps).exists() or (self.src / spec.folder).exists()
+
+    def _check_sensor(self, name: str) -> None:
+        """Raise unless the sensor's files and calibration needed to convert it are there."""
+        if name == INS:
+            if not (self.src / INS_FILE).is_file():
+                raise InputError(self.src / INS_FILE, "missing INS file")
+        else:
+            spec = CAMERAS.get(name) or SCANS[name]
+            if not (self.src / spec.timestamps).is_file():
+                raise InputError(self.src / spec.timestamps, f"missing timestamps file for {name}")
+            if not (self.src / spec.folder).is_dir():
+                raise InputError(self.src / spec.folder, f"missing sensor folder for {name}")
+        if name not in self.extrinsics:
+            extrinsics = CAMERAS[name].extrinsics if name in CAMERAS else name
+            raise InputError(self.src / "extrinsics" / f"{extrinsics}.txt", f"missing extrinsics for {name}")
+
+    def _camera(self, spec: CameraSpec) -> CameraState:
+        model = files.read_camera_model(self.src / "models", spec.model)
+        if self.config.undistort and model.lut_path is None:
+            raise InputError(self.src / "models" / f"{spec.model}_distortion_lut.bin", "missing: --undistort needs it")
+        return CameraState(spec, model)
+
+    # ------------------------------------------------------------------ streams
+
+    def _stamps(self, timestamps: str) -> Iterator[files.Stamp]:
+        return self.bad.good(files.read_timestamps(self.src / timestamps))
+
+    def _streams(self) -> list[Iterator[tuple[int, int, Callable[[], Output]]]]:
+        """One ``(timestamp_us, sensor order, job)`` iterator per sensor; a job makes its messages."""
+        return [self._stream(order, name) for order, name in enumerate(self.sensors)]
+
+    def _stream(self, order: int, name: str) -> Iterator[tuple[int, int, Callable[[], Output]]]:
+        if name in CAMERAS:
+            cam = self.cameras[name]
+            for stamp in self._stamps(cam.spec.timestamps):
+                yield stamp.timestamp_us, order, functools.partial(self._image, cam, stamp)
+        elif name in SCANS:
+            spec = SCANS[name]
+            for stamp in self._stamps(spec.timestamps):
+                yield stamp.timestamp_us, order, functools.partial(self._scan, spec, stamp)
+        else:
+            for row in self.bad.good(files.read_ins(self.src / INS_FILE)):
+                yield row.timestamp_us, order, functools.partial(self._ins, row)
+
+    def _window(self, merged: Iterator[tuple[int, int, Callable[[], Output]]]) -> Iterator[tuple[int, int, Callable]]:
+        """Drop records outside ``[start_s, end_s)`` seconds after the first record."""
+        first = next(merged, None)
+        if first is None:
+            return
+        t0 = first[0]
+        lo = t0 + round(self.config.start_s * 1e6) if self.config.start_s is not None else None
+        hi = t0 + round(self.config.end_s * 1e6) if self.config.end_s is not None else None
+        for item in itertools.chain([first], merged):
+            if lo is not None and item[0] < lo:
+                continue
+            if hi is not None and item[0] >= hi:
+                return
+            yield item
+
+    def _total(self) -> int:
+        """Records to convert (timestamp and INS lines), for the progress bar."""
+        total = 0
+        for name in self.sensors:
+            if name == INS:
+                total += max(files.count_lines(self.src / INS_FILE) - 1, 0)
+            else:
+                total += files.count_lines(self.src / (CAMERAS.get(name) or SCANS[name]).timestamps)
+        return total
+
+    # ------------------------------------------------------------------ record -> messages
+
+    def _image(self, cam: CameraState, stamp: files.Stamp) -> Output:
+        spec, t_ns = cam.spec, stamp.timestamp_us * 1000
+        path = self.src / spec.folder / f"{stamp.timestamp_us}.png"
+        try:
+            rgb = files.read_bayer_png(path, spec.pattern)
+        except InputError as error:
+            if stamp.chunk is not None and "missing" in error.message:
+                error.message += f" (download chunk {stamp.chunk})"
+            raise
+        height, width = rgb.shape[:2]
+        if self.config.undistort:
+            if cam.maps is None:  # first image; the size is fixed from here on
+                cam.maps = files.read_undistort_maps(cam.model.lut_path, width, height)
+            rgb = files.undistort(rgb, cam.maps)
+        if self.config.crop_bottom:
+            if self.config.crop_bottom >= height:
+                raise InputError(path, f"--crop-bottom {self.config.crop_bottom} removes the whole {height}-row image")
+            rgb = rgb[: height - self.config.crop_bottom]
+        size = (rgb.shape[1], rgb.shape[0])
+        if cam.size is not None and cam.size != size:
+            raise InputError(path, f"image is {width}x{height}, earlier images of {spec.name} were different")
+        cam.size = size
+        image = codecs.encode_image(rgb, t_ns, spec.image_frame, self.config.lossless)
+        info = codecs.calibration_msg(cam.model.K, size[0], size[1], t_ns, spec.image_frame)
+        return [(spec.topic, image, t_ns), (spec.info_topic, info, t_ns)]
+
+    def _scan(self, spec: ScanSpec, stamp: files.Stamp) -> Output:
+        t_ns = stamp.timestamp_us * 1000
+        points = spec.points(self.src / spec.folder / f"{stamp.timestamp_us}.bin")
+        return [(spec.topic, codecs.pointcloud_from_array(points, spec.fields, t_ns, spec.name), t_ns)]
+
+    def _ins(self, row: files.InsRow) -> Output:
+        t_ns = row.timestamp_us * 1000
+        T_world_vehicle = row.T_world_ins @ self.T_ins_vehicle
+        return [
+            (INS_FIX_TOPIC, codecs.location_fix(row.latitude, row.longitude, row.altitude, t_ns, INS, row.good), t_ns),
+            (INS_POSE_TOPIC, codecs.pose_in_frame(T_world_vehicle, t_ns, WORLD), t_ns),
+            (TF_TOPIC, codecs.frame_transform(T_world_vehicle, t_ns, WORLD, VEHICLE), t_ns),
+        ]
+
+    def _static_transforms(self, t_ns: int) -> Output:
+        out = [
+            (TF_STATIC_TOPIC, codecs.frame_transform(T, t_ns, VEHICLE, frame), t_ns)
+            for frame, T in self.extrinsics.items()
+        ]
+        for cam in self.cameras.values():
+            tf = codecs.frame_transform(cam.model.G_camera_image, t_ns, cam.spec.name, cam.spec.image_frame)
+            out.append((TF_STATIC_TOPIC, tf, t_ns))
+        return out
+
+    # ------------------------------------------------------------------ run
+
+    def _write(self, output: Output) -> None:
+        for topic, message, t_ns in output:
+            self.writer.write(topic, message, t_ns)
+            self.report.count(topic, t_ns)
+
+    def _result(self, future: Future) -> None:
+        try:
+            self._write(future.result())
+        except InputError as error:
+            self.bad(error)
+
+    def run(self) -> ConvertReport:
+        """Merge, encode on worker threads (order kept), write; then the metadata record."""
+        total, done = self._total(), 0
+        merged = self._window(heapq.merge(*self._streams(), key=lambda item: (item[0], item[1])))
+        workers = max(1, self.config.workers)
+        pending: deque[Future] = deque()
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            try:
+                for t_us, _order, job in merged:
+                    if self.report.start_ns is None and not pending:
+                        self._write(self._static_transforms(t_us * 1000))
+                    pending.append(pool.submit(job))
+                    if len(pending) > 2 * workers:
+                        self._result(pending.popleft())
+                        done += 1
+                        self._progress(done, total)
+                while pending:
+                    self._result(pending.popleft())
+                    done += 1
+                    self._progress(done, total)
+            finally:
+                for future in pending:
+                    future.cancel()
+        self.writer.add_metadata(METADATA_NAME, self._metadata())
+        self._progress(total, total)
+        return self.report
+
+    def _progress(self, done: int, total: int) -> None:
+        if self.progress is not None:
+            self.progress(min(done, total), total)
+
+    def _metadata(self) -> dict[str, str]:
+        camera = next(iter(self.cameras.values()), None)
+        width, height = camera.size if camera is not None and camera.size else (0, 0)
+        return {
+            "traversal": self.src.resolve().name,
+            "converter": RobotCarConverter.name,
+            "converter_version": vpr_mcap.__version__,
+            "camera": camera.spec.name if camera is not None else "",
+            "image_width": str(width),
+            "image_height": str(height),
+            "bonnet_rows_cropped": str(self.config.crop_bottom),
+            "undistorted": str(self.config.undistort).lower(),
+            "lossless": str(self.config.lossless).lower(),
+            "sensors": ",".join(self.sensors),
+            "skipped": str(len(self.bad.skipped)),
+        }

@@ -1,0 +1,224 @@
+"""Readers for the files of one Oxford RobotCar traversal; each raises ``InputError(path, what, line)``.
+
+Formats: ``docs/robotcar-format.md`` of the project spec. Timestamps are UNIX microseconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.se3 import pose_from_xyzrpy
+
+INS_HEADER = (
+    "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,"
+    "velocity_north,velocity_east,velocity_down,roll,pitch,yaw"
+)
+INS_GOOD = "INS_SOLUTION_GOOD"
+
+# OpenCV names a Bayer code by the second row's 2nd and 3rd pixels, so GBRG data needs "GR"
+# (checked on a synthetic mosaic in tests/test_robotcar_files.py).
+BAYER_TO_RGB = {"gbrg": cv2.COLOR_BayerGR2RGB, "rggb": cv2.COLOR_BayerBG2RGB}
+
+
+@dataclass(frozen=True)
+class Stamp:
+    """One line of a ``.timestamps`` file."""
+
+    timestamp_us: int
+    chunk: int | None
+    line: int
+
+
+def read_timestamps(path: Path) -> Iterator[Stamp | InputError]:
+    """Stamps of a ``.timestamps`` file in order; a bad or out-of-order line is yielded as an error.
+
+    Yielding (not raising) lets the caller decide to stop or skip; an accepted stamp is always later
+    than the previous accepted one.
+    """
+    if not path.is_file():
+        raise InputError(path, "missing timestamps file")
+    last: int | None = None
+    with open(path) as handle:
+        for number, text in enumerate(handle, start=1):
+            parts = text.split()
+            if not parts:
+                continue
+            try:
+                ts = int(parts[0])
+                chunk = int(parts[1]) if len(parts) > 1 else None
+            except ValueError:
+                yield InputError(path, f"expected '<timestamp> <chunk>', got {text.strip()!r}", number)
+                continue
+            if last is not None and ts <= last:
+                yield InputError(path, f"timestamp {ts} out of order (not after {last})", number)
+                continue
+            last = ts
+            yield Stamp(ts, chunk, number)
+
+
+def read_bayer_png(path: Path, pattern: str) -> np.ndarray:
+    """HxWx3 uint8 RGB of a single-channel Bayer PNG (``pattern`` ``gbrg`` or ``rggb``)."""
+    if not path.is_file():
+        raise InputError(path, "missing image file")
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise InputError(path, "cannot decode PNG")
+    if raw.ndim != 2 or raw.dtype != np.uint8:
+        raise InputError(path, f"expected a single-channel 8-bit Bayer image, got shape {raw.shape} {raw.dtype}")
+    return cv2.cvtColor(raw, BAYER_TO_RGB[pattern])
+
+
+def read_float_records(path: Path, dtype: str, fields: int, layout: str = "rows") -> np.ndarray:
+    """(N, fields) float64 of a binary scan: ``rows`` = N records of ``fields`` values, ``planes`` = (fields, N)."""
+    if not path.is_file():
+        raise InputError(path, "missing scan file")
+    data = path.read_bytes()
+    record = np.dtype(dtype).itemsize * fields
+    if len(data) % record:
+        raise InputError(path, f"size {len(data)} bytes is not a multiple of the {record}-byte record")
+    values = np.frombuffer(data, dtype=dtype)
+    shaped = values.reshape(-1, fields) if layout == "rows" else values.reshape(fields, -1).T
+    return shaped.astype(np.float64)
+
+
+def read_lms(path: Path) -> np.ndarray:
+    """(N, 3) ``x, y, reflectance`` of an LMS-151 scan (float64 triplets)."""
+    return read_float_records(path, "<f8", 3)
+
+
+def read_ldmrs(path: Path) -> np.ndarray:
+    """(N, 3) ``x, y, z`` of an LD-MRS scan (float64 triplets)."""
+    return read_float_records(path, "<f8", 3)
+
+
+def read_velodyne_bin(path: Path) -> np.ndarray:
+    """(N, 4) ``x, y, z, intensity`` of a Velodyne ``.bin`` (float32, shape (4, N) row-major)."""
+    return read_float_records(path, "<f4", 4, layout="planes")
+
+
+@dataclass(frozen=True)
+class InsRow:
+    """One ``gps/ins.csv`` row: the fix and the INS pose ``T_world_ins`` (UTM north-east-down)."""
+
+    timestamp_us: int
+    status: str
+    latitude: float
+    longitude: float
+    altitude: float
+    T_world_ins: np.ndarray
+    line: int
+
+    @property
+    def good(self) -> bool:
+        return self.status == INS_GOOD
+
+
+def _parse_ins_row(path: Path, text: str, number: int) -> InsRow:
+    cols = text.strip().split(",")
+    if len(cols) != 15:
+        raise InputError(path, f"expected 15 columns, got {len(cols)}", number)
+    try:
+        ts = int(cols[0])
+        lat, lon, alt, north, east, down = (float(v) for v in cols[2:8])
+        roll, pitch, yaw = (float(v) for v in cols[12:15])
+    except ValueError as exc:
+        raise InputError(path, f"bad number ({exc})", number) from None
+    values = np.array([lat, lon, alt, north, east, down, roll, pitch, yaw])
+    if not np.isfinite(values).all():
+        raise InputError(path, "non-finite value", number)
+    return InsRow(ts, cols[1], lat, lon, alt, pose_from_xyzrpy(north, east, down, roll, pitch, yaw), number)
+
+
+def read_ins(path: Path) -> Iterator[InsRow | InputError]:
+    """Rows of ``gps/ins.csv`` in order, streaming; a malformed or out-of-order row is yielded as an error."""
+    if not path.is_file():
+        raise InputError(path, "missing INS file")
+    last: int | None = None
+    with open(path) as handle:
+        header = handle.readline().strip()
+        if header != INS_HEADER:
+            raise InputError(path, f"unexpected header {header[:60]!r}; expected {INS_HEADER[:40]}...", 1)
+        for number, text in enumerate(handle, start=2):
+            if not text.strip():
+                continue
+            try:
+                row = _parse_ins_row(path, text, number)
+            except InputError as exc:
+                yield exc
+                continue
+            if last is not None and row.timestamp_us <= last:
+                yield InputError(path, f"timestamp {row.timestamp_us} out of order (not after {last})", number)
+                continue
+            last = row.timestamp_us
+            yield row
+
+
+def count_lines(path: Path) -> int:
+    """Number of newline-terminated lines (for progress totals), read in blocks."""
+    with open(path, "rb") as handle:
+        return sum(block.count(b"\n") for block in iter(lambda: handle.read(1 << 20), b""))
+
+
+def _read_numbers(path: Path, count: int) -> list[list[float]]:
+    """Whitespace-separated numbers, one list per non-empty line; ``count`` lines expected."""
+    if not path.is_file():
+        raise InputError(path, "missing file")
+    rows = []
+    for number, text in enumerate(path.read_text().splitlines(), start=1):
+        if text.strip():
+            try:
+                rows.append([float(v) for v in text.replace(",", " ").split()])
+            except ValueError:
+                raise InputError(path, f"expected numbers, got {text.strip()!r}", number) from None
+    if len(rows) < count:
+        raise InputError(path, f"expected {count} lines of numbers, got {len(rows)}")
+    return rows
+
+
+def read_extrinsics(path: Path) -> np.ndarray:
+    """4x4 sensor pose in the vehicle frame from an ``x y z roll pitch yaw`` line."""
+    row = _read_numbers(path, 1)[0]
+    if len(row) != 6:
+        raise InputError(path, f"expected 'x y z roll pitch yaw', got {len(row)} numbers", 1)
+    return pose_from_xyzrpy(*row)
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole intrinsics, ``G_camera_image``, and the optional undistortion LUT of a camera."""
+
+    K: np.ndarray
+    G_camera_image: np.ndarray
+    lut_path: Path | None
+
+
+def read_camera_model(models_dir: Path, name: str) -> CameraModel:
+    """``models/<name>.txt`` (``fx fy cx cy`` then the 4x4 ``G_camera_image``) and its LUT, if any."""
+    path = models_dir / f"{name}.txt"
+    rows = _read_numbers(path, 5)
+    if len(rows[0]) != 4 or any(len(r) != 4 for r in rows[1:5]):
+        raise InputError(path, "expected 'fx fy cx cy' and a 4x4 G_camera_image")
+    fx, fy, cx, cy = rows[0]
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    lut = models_dir / f"{name}_distortion_lut.bin"
+    return CameraModel(K, np.array(rows[1:5]), lut if lut.is_file() else None)
+
+
+def read_undistort_maps(path: Path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.remap`` maps of a distortion LUT (float64 (2, H*W): where to sample the distorted image)."""
+    data = path.read_bytes()
+    if len(data) != 2 * width * height * 8:
+        raise InputError(path, f"size {len(data)} bytes does not match a {width}x{height} LUT ({2 * width * height * 8})")
+    lut = np.frombuffer(data, dtype="<f8").reshape(2, height, width)
+    return lut[0].astype(np.float32), lut[1].astype(np.float32)
+
+
+def undistort(rgb: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Resample with the LUT maps, bilinear; pixels sampled outside the image become black."""
+    return cv2.remap(rgb, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -1,0 +1,98 @@
+"""The RobotCar sensors the converter knows: where their files are and which channel they go to.
+
+Topics and frames follow ``docs/channels.md``; adding a sensor is one entry here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from converters.robotcar import files
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A Bayer camera: images in ``folder``, listed in ``timestamps``, calibrated by ``models/<model>``."""
+
+    name: str  # also the frame id of the camera body
+    folder: str
+    timestamps: str
+    pattern: str  # Bayer layout of the raw PNG
+    model: str
+    topic: str
+    info_topic: str
+    extrinsics: str  # extrinsics/<extrinsics>.txt
+
+    @property
+    def image_frame(self) -> str:
+        """Optical frame (z forward) the image and its calibration are published in."""
+        return f"{self.name}_image"
+
+
+@dataclass(frozen=True)
+class ScanSpec:
+    """A LiDAR: one ``.bin`` per scan in ``folder``, listed in ``timestamps``."""
+
+    name: str  # also the frame id
+    folder: str
+    timestamps: str
+    read: Callable[[Path], np.ndarray]  # (N, k) float64 in the scanner frame
+    fields: tuple[str, ...]  # point cloud fields written (2-D scans get z = 0)
+    topic: str
+    extrinsics: str
+
+    def points(self, path: Path) -> np.ndarray:
+        """(N, len(fields)) values of one scan file, z = 0 inserted for 2-D scanners."""
+        values = self.read(path)
+        if self.fields == ("x", "y", "z", "reflectance") and values.shape[1] == 3:
+            values = np.column_stack([values[:, :2], np.zeros(len(values)), values[:, 2]])
+        return values
+
+
+CAMERAS: dict[str, CameraSpec] = {
+    spec.name: spec
+    for spec in (
+        CameraSpec("stereo_centre", "stereo/centre", "stereo.timestamps", "gbrg", "stereo_narrow_left",
+                   "/stereo/centre/image", "/stereo/centre/camera_info", "stereo"),
+        CameraSpec("mono_left", "mono_left", "mono_left.timestamps", "rggb", "mono_left",
+                   "/mono_left/image", "/mono_left/camera_info", "mono_left"),
+        CameraSpec("mono_right", "mono_right", "mono_right.timestamps", "rggb", "mono_right",
+                   "/mono_right/image", "/mono_right/camera_info", "mono_right"),
+        CameraSpec("mono_rear", "mono_rear", "mono_rear.timestamps", "rggb", "mono_rear",
+                   "/mono_rear/image", "/mono_rear/camera_info", "mono_rear"),
+    )
+}
+
+_LMS_FIELDS = ("x", "y", "z", "reflectance")
+SCANS: dict[str, ScanSpec] = {
+    spec.name: spec
+    for spec in (
+        ScanSpec("lms_front", "lms_front", "lms_front.timestamps", files.read_lms, _LMS_FIELDS, "/lms_front/points", "lms_front"),
+        ScanSpec("lms_rear", "lms_rear", "lms_rear.timestamps", files.read_lms, _LMS_FIELDS, "/lms_rear/points", "lms_rear"),
+        ScanSpec("ldmrs", "ldmrs", "ldmrs.timestamps", files.read_ldmrs, ("x", "y", "z"), "/ldmrs/points", "ldmrs"),
+        ScanSpec("velodyne_left", "velodyne_left", "velodyne_left.timestamps", files.read_velodyne_bin,
+                 ("x", "y", "z", "intensity"), "/velodyne_left/points", "velodyne_left"),
+        ScanSpec("velodyne_right", "velodyne_right", "velodyne_right.timestamps", files.read_velodyne_bin,
+                 ("x", "y", "z", "intensity"), "/velodyne_right/points", "velodyne_right"),
+    )
+}
+
+INS = "ins"
+INS_FILE = "gps/ins.csv"
+INS_FIX_TOPIC = "/ins/fix"
+INS_POSE_TOPIC = "/ins/pose"
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
+WORLD = "world"
+VEHICLE = "vehicle"
+
+ALL_SENSORS: tuple[str, ...] = (*CAMERAS, *SCANS, INS)
+
+
+def frame_of_extrinsics(stem: str) -> str:
+    """Frame id of ``extrinsics/<stem>.txt`` (``stereo`` is the centre camera's body)."""
+    return "stereo_centre" if stem == "stereo" else stem

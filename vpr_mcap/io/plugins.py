@@ -1,0 +1,106 @@
+"""Dataset converters as plugins: a ``Converter`` protocol, its options, and entry-point discovery.
+
+A third-party package adds a dataset by exposing a class in the ``vpr_mcap.converters`` entry-point
+group; ``vpr-mcap convert`` then finds it with no change to the core.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.io.writer import McapWriter
+
+ENTRY_POINT_GROUP = "vpr_mcap.converters"
+
+# progress(done, total): called after each source record; total is known before the first call
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class ConvertConfig:
+    """Options of ``vpr-mcap convert``; a converter ignores those its format has no use for."""
+
+    sensors: tuple[str, ...] | None = None  # None: every sensor the source has
+    start_s: float | None = None  # window start, seconds after the source's first timestamp
+    end_s: float | None = None  # window end (exclusive), same clock
+    undistort: bool = False  # resample images with the camera's distortion LUT
+    crop_bottom: int = 0  # image rows removed at the bottom (RobotCar: the bonnet)
+    lossless: bool = False  # png instead of jpeg images
+    skip_bad: bool = False  # skip and report bad records instead of stopping at the first
+    workers: int = 2  # threads decoding/encoding records ahead of the writer (1: none ahead)
+
+
+@dataclass
+class ConvertReport:
+    """What a conversion wrote and what it skipped (``path[:line]: reason`` per skipped record)."""
+
+    messages: dict[str, int] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+    start_ns: int | None = None
+    end_ns: int | None = None
+
+    def count(self, topic: str, log_time_ns: int) -> None:
+        """Record one written message."""
+        self.messages[topic] = self.messages.get(topic, 0) + 1
+        self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
+        self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+
+
+@runtime_checkable
+class Converter(Protocol):
+    """A source format: recognises its folders and streams them into an :class:`McapWriter`."""
+
+    name: str
+
+    def can_open(self, path: Path) -> bool:
+        """True when ``path`` looks like this converter's source format."""
+        ...
+
+    def convert(
+        self, src: Path, writer: McapWriter, config: ConvertConfig, progress: Progress | None = None
+    ) -> ConvertReport:
+        """Write ``src`` into ``writer``; raise :class:`InputError` on bad input unless skipping."""
+        ...
+
+
+def available_converters() -> dict[str, Converter]:
+    """Every installed converter plugin by name (instantiated)."""
+    found: dict[str, Converter] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        converter = ep.load()()
+        found[getattr(converter, "name", ep.name)] = converter
+    return found
+
+
+def find_converter(src: str | Path, name: str | None = None) -> Converter:
+    """The converter called ``name``, or the first one that can open ``src``."""
+    converters = available_converters()
+    if name is not None:
+        if name not in converters:
+            raise InputError(src, f"no converter named {name!r} (installed: {', '.join(sorted(converters))})")
+        return converters[name]
+    for converter in converters.values():
+        if converter.can_open(Path(src)):
+            return converter
+    raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(converters))})")
+
+
+def convert(
+    src: str | Path,
+    out: str | Path,
+    config: ConvertConfig | None = None,
+    converter: str | None = None,
+    progress: Progress | None = None,
+) -> ConvertReport:
+    """Convert ``src`` into the MCAP file ``out`` (written atomically: nothing there on failure)."""
+    src = Path(src)
+    if not src.exists():
+        raise InputError(src, "no such file or folder")
+    plugin = find_converter(src, converter)
+    with McapWriter(out) as writer:
+        return plugin.convert(src, writer, config or ConvertConfig(), progress)
