@@ -1,0 +1,85 @@
+"""Export: real annotated MCAP files with vpr.PairFeatures messages -> Parquet -> back, value for value."""
+
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+from mcap_protobuf.writer import Writer
+
+from vpr_mcap.cli import main
+from vpr_mcap.learn.export import PAIR_FEATURES_TOPIC
+from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG, PairFeatures, StageFeatures, Pose
+
+
+def _pair(i: int) -> PairFeatures:
+    msg = PairFeatures(
+        query_drive="2014-12-09-13-21-02", reference_drive="2014-12-16-18-44-24",
+        query_timestamp=1_418_133_900_097_164_000 + i, reference_timestamp=1_418_756_902_148_236_000 + i,
+        method="sift", n_keypoints_query=500 + i, n_keypoints_reference=600 + i,
+        n_matches_raw=100 + i, n_matches_dynamic=80 + i, n_matches_ransac=40 + i, n_matches=30 + i,
+        sum_euler_deg=1.5 * i, norm_t_m=0.25 * i, icp_ok=True, label=i % 2, score=math.nan,
+        distance_m=math.nan if i == 0 else 2.0 * i,
+    )
+    for stage, n in (("matches", 100 + i), ("dynamic", 80 + i), ("ransac", 40 + i)):
+        ok = not (i == 2 and stage == "ransac")
+        msg.stages.append(StageFeatures(
+            stage=stage, n_matches=n, n_with_depth=n // 2, icp_ok=ok, icp_status="ok" if ok else "too few",
+            sum_euler_deg=(10.0 * i + len(stage)) if ok else SUM_EULER_SENTINEL_DEG,
+            norm_t_m=(0.5 * i + 0.01 * len(stage)) if ok else NORM_T_SENTINEL_M,
+        ))
+    return msg
+
+
+def _write_annotated(path, pairs):
+    with path.open("wb") as stream:
+        writer = Writer(stream)
+        writer.write_message("/ins/pose", Pose(), log_time=1, publish_time=1)  # another channel, ignored
+        for i, msg in enumerate(pairs):
+            writer.write_message(PAIR_FEATURES_TOPIC, msg, log_time=msg.query_timestamp, publish_time=10 + i)
+        writer.finish()
+
+
+def test_export_round_trip(tmp_path):
+    night = tmp_path / "night.vpr.mcap"
+    _write_annotated(night, [_pair(i) for i in range(3)])
+    other = tmp_path / "other.vpr.mcap"
+    _write_annotated(other, [_pair(7)])
+    out = tmp_path / "features.parquet"
+    assert main(["export", str(night), str(other), "-o", str(out)]) == 0
+    rows = pq.read_table(out).to_pylist()
+    assert len(rows) == 4 * 4  # 4 pairs x {sift, sift+icp, sift+icp+yolo, sift+icp+yolo+ransac}
+    by = {(r["pair_list"], r["pair_index"], r["method"]): r for r in rows}
+    assert {r["pair_list"] for r in rows} == {"night", "other"}
+    i = 2
+    base = by[("night", i, "sift")]
+    assert base["n_matches"] == 100 + i and base["sum_euler_deg"] is None and base["icp_ok"] is None
+    assert base["query_timestamp"] == 1_418_133_900_097_164_000 + i and base["label"] == 0
+    assert (base["n_matches_raw"], base["n_matches_dynamic"], base["n_matches_ransac"]) == (102, 82, 42)
+    assert base["distance_m"] == 4.0 and by[("night", 0, "sift")]["distance_m"] is None
+    yolo = by[("night", i, "sift+icp+yolo")]
+    assert (yolo["n_matches"], yolo["sum_euler_deg"], yolo["norm_t_m"], yolo["icp_ok"]) == (82, 27.0, 1.07, True)
+    ransac = by[("night", i, "sift+icp+yolo+ransac")]
+    assert ransac["icp_ok"] is False and ransac["sum_euler_deg"] == SUM_EULER_SENTINEL_DEG
+    assert ransac["norm_t_m"] == NORM_T_SENTINEL_M and ransac["n_matches_ransac"] == 42
+    assert by[("other", 0, "sift+icp")]["n_matches"] == 107 and by[("other", 0, "sift")]["label"] == 1
+    assert all(r["matcher"] == "sift" for r in rows)
+    # the exported table trains: three features, both classes present
+    assert main(["train", str(out), "-o", str(tmp_path / "m.json"), "--method", "sift+icp"]) == 0
+    assert np.isfinite(json_coef(tmp_path / "m.json")).all()
+
+
+def json_coef(path):
+    import json
+
+    return np.array(json.loads(path.read_text())["coef"])
+
+
+def test_export_refuses_file_without_pair_features(tmp_path, capsys):
+    empty = tmp_path / "drive.mcap"
+    _write_annotated(empty, [])
+    out = tmp_path / "f.parquet"
+    assert main(["export", str(empty), "-o", str(out)]) == 2
+    assert "no /vpr/pair_features messages" in capsys.readouterr().err and not out.exists()
+    junk = tmp_path / "junk.vpr.mcap"
+    junk.write_bytes(b"not an mcap file")
+    assert main(["export", str(junk), "-o", str(out)]) == 2 and not out.exists()

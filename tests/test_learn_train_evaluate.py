@@ -1,0 +1,116 @@
+"""Train and evaluate on real Parquet (the published EE5346 features), through the library and the CLI."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pytest
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import SVC
+
+from converters.ee5346 import import_ee5346
+from vpr_mcap.cli import main
+from vpr_mcap.learn import metrics
+from vpr_mcap.learn.schema import column_as_float, read_table, write_table
+from vpr_mcap.learn.train import feature_matrix, load_model, select_rows, train
+
+DATA = Path("/work/shared/data/ee5346")
+if not DATA.is_dir():
+    DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ee5346"
+pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="EE5346 data not present")
+FEATURES = ["n_matches", "sum_euler_deg", "norm_t_m"]
+
+
+@pytest.fixture(scope="module")
+def parquet(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("learn") / "published.parquet"
+    write_table(import_ee5346(DATA), path)
+    return path
+
+
+def test_trained_svm_reloads_with_identical_decision_values(parquet, tmp_path):
+    table = read_table(parquet)
+    model = train(table, FEATURES, "pp+icp+yolo+ransac", ["Night-easy"], source=parquet)
+    assert (model.summary["n_positive"], model.summary["n_negative"]) == (200, 200)
+    test = select_rows(table, "pp+icp+yolo+ransac", ["Night-diff"])
+    before = model.score_table(test)
+    model.save(tmp_path / "m.json")
+    after = load_model(tmp_path / "m.json").score_table(test)
+    assert np.array_equal(before, after)  # bit-identical, not merely close
+    # and equal (to rounding) to the scikit-learn pipeline it was extracted from
+    train_rows = select_rows(table, "pp+icp+yolo+ransac", ["Night-easy"])
+    pipe = make_pipeline(StandardScaler(), SVC(kernel="linear")).fit(
+        feature_matrix(train_rows, FEATURES), column_as_float(train_rows, "label").astype(int))
+    assert np.allclose(pipe.decision_function(feature_matrix(test, FEATURES)), after, atol=1e-9)
+    assert model.summary["train_ap"] > 0.95  # geometry + counts separate Night-easy well
+
+
+def test_train_and_evaluate_cli(parquet, tmp_path, capsys):
+    models = tmp_path / "models"
+    assert main(["train", str(parquet), "-o", str(models), "--pair-list", "SunCloud-easy"]) == 0
+    assert sorted(p.name for p in models.glob("*.json")) == [
+        "pp+icp+yolo+ransac.json", "pp+icp+yolo.json", "pp+icp.json"]
+    capsys.readouterr()
+    report = tmp_path / "report"
+    code = main(["evaluate", str(parquet), "--model", str(models), "-o", str(report),
+                 "--pair-list", "SunCloud-easy,SunCloud-diff", "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = {r["method"]: r for r in out["pair_lists"]["SunCloud-diff"]}
+    assert rows["pp"]["scored_by"] == "n_matches" and rows["pp+icp"]["scored_by"] == "svm"
+    # the count baseline equals the metric computed directly on the published counts
+    raw = np.load(DATA / "published_features" / "dbSunCloud_diff.npy", allow_pickle=True).item()
+    labels = [int(l.split(",")[2]) for l in (DATA / "pairs" / "robotcar_qAutumn_dbSunCloud_diff_final.txt")
+              .read_text().splitlines()]
+    direct = metrics.score(labels, raw["sift"])
+    assert rows["sift"]["ap"] == pytest.approx(direct.ap) and rows["sift"]["r_at_100p"] == direct.r_at_100p
+    assert {p.name for p in report.iterdir()} == {
+        "results.json", "results.md", "pr_SunCloud-easy.png", "pr_SunCloud-diff.png"}
+    assert (report / "pr_SunCloud-diff.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (report / "results.md").read_text()
+    assert f"| AP | {100 * direct.ap:.1f} |" in md
+
+
+def _write_variant(table: pa.Table, path: Path) -> Path:
+    write_table(table, path)
+    return path
+
+
+def test_train_refuses_one_class(parquet, tmp_path, capsys):
+    table = read_table(parquet)
+    positives = table.filter(pc.equal(table.column("label"), 1))
+    bad = _write_variant(positives, tmp_path / "positives.parquet")
+    out = tmp_path / "model.json"
+    assert main(["train", str(bad), "-o", str(out), "--method", "pp+icp"]) == 2
+    err = capsys.readouterr().err
+    assert "positives.parquet" in err and "'label' has one class" in err
+    assert not out.exists()
+
+
+def test_train_refuses_nan(parquet, tmp_path, capsys):
+    table = select_rows(read_table(parquet), "pp+icp", ["Night-easy"])
+    euler = table.column("sum_euler_deg").to_numpy().copy()
+    euler[5] = np.nan
+    bad = _write_variant(table.set_column(table.schema.get_field_index("sum_euler_deg"), "sum_euler_deg",
+                                          pa.array(euler)), tmp_path / "nan.parquet")
+    out = tmp_path / "model.json"
+    assert main(["train", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nan.parquet" in err and "'sum_euler_deg'" in err and "NaN" in err
+    assert not out.exists()
+
+
+def test_train_needs_a_method_when_several(parquet, tmp_path, capsys):
+    assert main(["train", str(parquet), "-o", str(tmp_path / "m.json")]) == 2
+    assert "--method" in capsys.readouterr().err
+
+
+def test_untrusted_model_file_is_refused(tmp_path, capsys):
+    bad = tmp_path / "model.json"
+    bad.write_bytes(b"\x80\x04cos\nsystem\n.")  # a pickle, not our JSON format
+    with pytest.raises(Exception) as err:
+        load_model(bad)
+    assert "not a vpr-mcap model" in str(err.value)
