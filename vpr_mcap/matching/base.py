@@ -1,0 +1,176 @@
+"""The matching interface: features of one image, matches between two, and the matcher registry.
+
+A matcher extracts features from one image once (cached per frame) and matches two feature sets
+(per pair); a new matcher is one module registered in ``MATCHERS``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass
+class Features:
+    """Keypoints (N,2) pixel xy, descriptors (N,D), scores (N,) of one image of size (W, H)."""
+
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+    scores: np.ndarray
+    image_size: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        self.keypoints = np.asarray(self.keypoints, dtype=np.float32).reshape(-1, 2)
+        self.scores = np.asarray(self.scores, dtype=np.float32).reshape(-1)
+        self.descriptors = np.asarray(self.descriptors)
+        if self.descriptors.dtype != np.uint8:
+            self.descriptors = self.descriptors.astype(np.float32)
+        self.descriptors = self.descriptors.reshape(len(self.keypoints), -1)
+        self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
+        if len(self.scores) != len(self.keypoints):
+            raise ValueError(f"{len(self.keypoints)} keypoints but {len(self.scores)} scores")
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """Flat arrays for an ``.npz`` (the per-frame cache stores these)."""
+        return {
+            f"{prefix}keypoints": self.keypoints,
+            f"{prefix}descriptors": self.descriptors,
+            f"{prefix}scores": self.scores,
+            f"{prefix}image_size": np.asarray(self.image_size, dtype=np.int64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Any, prefix: str = "") -> Features:
+        """Inverse of :meth:`to_arrays`."""
+        return cls(
+            keypoints=arrays[f"{prefix}keypoints"],
+            descriptors=arrays[f"{prefix}descriptors"],
+            scores=arrays[f"{prefix}scores"],
+            image_size=tuple(int(v) for v in arrays[f"{prefix}image_size"]),
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Write to ``path`` (``.npz``), atomically."""
+        from vpr_mcap.io.atomic import atomic_output
+
+        with atomic_output(path) as (_, handle):
+            np.savez(handle, **self.to_arrays())
+
+    @classmethod
+    def load(cls, path: str | Path) -> Features:
+        """Read a file written by :meth:`save`."""
+        with np.load(path) as arrays:
+            return cls.from_arrays(arrays)
+
+
+@dataclass
+class Matches:
+    """Index pairs (M,2) into features a and b, with a confidence per match (M,)."""
+
+    indices: np.ndarray
+    scores: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.indices = np.asarray(self.indices, dtype=np.int64).reshape(-1, 2)
+        self.scores = np.asarray(self.scores, dtype=np.float32).reshape(-1)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
+@runtime_checkable
+class Matcher(Protocol):
+    """Extract features from one RGB image; match two feature sets."""
+
+    name: str
+
+    def config_key(self) -> str:
+        """A string that changes whenever the extracted features would change."""
+        ...
+
+    def extract(self, image_rgb: np.ndarray) -> Features: ...
+
+    def match(self, a: Features, b: Features) -> Matches: ...
+
+
+def options_key(name: str, version: str, options: dict[str, Any]) -> str:
+    """``name-version-hash(options)``: a short, stable cache key for a matcher configuration."""
+    blob = json.dumps(options, sort_keys=True, default=str).encode()
+    return f"{name}-{version}-{hashlib.sha1(blob).hexdigest()[:10]}"
+
+
+def to_gray_float(image_rgb: np.ndarray) -> np.ndarray:
+    """(H,W,3) uint8 RGB or (H,W) gray -> (H,W) float32 in [0, 1]."""
+    image = check_image(image_rgb)
+    if image.ndim == 3:
+        image = image.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    return image.astype(np.float32) / 255.0
+
+
+def to_gray_uint8(image_rgb: np.ndarray) -> np.ndarray:
+    """(H,W,3) uint8 RGB or (H,W) gray -> (H,W) uint8 gray (OpenCV's weights)."""
+    import cv2
+
+    image = check_image(image_rgb)
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+
+
+def check_image(image: np.ndarray) -> np.ndarray:
+    """Accept (H,W) or (H,W,3) uint8 images only; anything else is a caller bug."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ValueError(f"expected an (H,W,3) RGB or (H,W) uint8 image, got {image.dtype} {image.shape}")
+    return np.ascontiguousarray(image)
+
+
+# name -> "module:Class"; imported lazily so optional extras are only needed when used.
+MATCHERS: dict[str, str] = {
+    "sift": "vpr_mcap.matching.sift:SiftMatcher",
+    "orb": "vpr_mcap.matching.orb:OrbMatcher",
+    "superpoint-superglue": "vpr_mcap.matching.superpoint_superglue:SuperPointSuperGlue",
+    "aliked-lightglue": "vpr_mcap.matching.lightglue:AlikedLightGlue",
+    "disk-lightglue": "vpr_mcap.matching.lightglue:DiskLightGlue",
+}
+
+
+def available_matchers() -> list[str]:
+    """Names accepted by :func:`get_matcher`."""
+    return list(MATCHERS)
+
+
+def matcher_class(name: str) -> type:
+    """The class registered under ``name`` (imports its module)."""
+    if name not in MATCHERS:
+        raise ValueError(f"unknown matcher {name!r}; choose one of {', '.join(MATCHERS)}")
+    module, cls = MATCHERS[name].split(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def get_matcher(name: str, **options: Any) -> Matcher:
+    """Build the matcher ``name`` (``"auto"`` = :func:`default_matcher_name`) with its options."""
+    if name == "auto":
+        name = default_matcher_name(options.get("weights_dir"))
+        if name != "superpoint-superglue":
+            options.pop("weights_dir", None)
+    return matcher_class(name)(**options)
+
+
+def default_matcher_name(weights_dir: str | Path | None = None) -> str:
+    """superpoint-superglue if its weights are on disk, else aliked-lightglue if installed, else sift."""
+    from vpr_mcap.matching.lightglue import lightglue_available
+    from vpr_mcap.matching.superpoint_superglue import weights_present
+
+    if weights_present(weights_dir):
+        return "superpoint-superglue"
+    if lightglue_available():
+        return "aliked-lightglue"
+    return "sift"

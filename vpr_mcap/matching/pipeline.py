@@ -1,0 +1,162 @@
+"""The matching stage: per-frame work (crop, extract, detect; cached) and per-pair work (match, filter).
+
+Per frame: bonnet crop -> optional resize -> features + dynamic-object boxes, cached per
+(drive, timestamp, configuration). Per pair: match -> drop matches on dynamic objects -> RANSAC on
+the essential matrix. Every match keeps its fate, so each stage's survivors can be shown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vpr_mcap.matching.base import Features, Matcher, get_matcher
+from vpr_mcap.matching.cache import FrameCache
+from vpr_mcap.matching.dynamic import Detections, Detector, get_detector, matches_outside_boxes
+from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
+from vpr_mcap.matching.ransac import essential_inliers
+
+FATE_DYNAMIC, FATE_RANSAC, FATE_KEPT = "dynamic", "ransac", "kept"
+
+
+@dataclass
+class MatchingConfig:
+    matcher: str = "auto"  # "auto" = default_matcher_name(): superpoint-superglue > aliked-lightglue > sift
+    matcher_options: dict[str, Any] = field(default_factory=dict)
+    bonnet_rows: int | None = None  # None: 160 rows per 960 (RobotCar centre camera), scaled to the height
+    max_side: int | None = None  # resize after cropping so the longer side is at most this (None: full size)
+    detector: str = "auto"  # "auto" = yolo when ultralytics and local weights exist, else "none"
+    detector_options: dict[str, Any] = field(default_factory=dict)
+    ransac_threshold_px: float = 1.0
+    ransac_confidence: float = 0.999
+
+
+@dataclass
+class FrameResult:
+    """One prepared frame: K and size of the image the matcher saw, its features and detections.
+
+    Keypoints are in that image's pixels; ``to_original`` maps them back to the input frame.
+    """
+
+    drive_id: str
+    timestamp_ns: int
+    K: np.ndarray
+    image_size: tuple[int, int]
+    bonnet_rows: int
+    scale: tuple[float, float]
+    features: Features
+    detections: Detections
+
+    def to_original(self, points: np.ndarray) -> np.ndarray:
+        """Pixel xy in the prepared image -> pixel xy in the frame given to ``process_frame``."""
+        s = np.asarray(self.scale, dtype=np.float64)
+        return (np.asarray(points, dtype=np.float64) + 0.5) / s - 0.5
+
+
+@dataclass
+class PairMatchResult:
+    """All matches of a pair with the mask of each filter and each match's fate.
+
+    ``keep_ransac`` is False for matches removed before RANSAC; survivors = ``keep_ransac``.
+    """
+
+    matches: np.ndarray  # (M,2) indices into frame a / frame b features
+    scores: np.ndarray  # (M,)
+    keep_dynamic: np.ndarray  # (M,) bool: both ends outside dynamic-object boxes
+    keep_ransac: np.ndarray  # (M,) bool: survived dynamic filter and is an essential-matrix inlier
+    fates: np.ndarray  # (M,) str: "dynamic", "ransac" (removed there) or "kept"
+    pts_a: np.ndarray  # (M,2) pixel xy in frame a's prepared image
+    pts_b: np.ndarray  # (M,2)
+
+    @property
+    def kept(self) -> np.ndarray:
+        """(K,2) matches that survived every filter."""
+        return self.matches[self.keep_ransac]
+
+    def counts(self) -> dict[str, int]:
+        """Matches after each stage: raw, after the dynamic filter, after RANSAC."""
+        return {
+            "matches": len(self.matches),
+            "after_dynamic": int(self.keep_dynamic.sum()),
+            "after_ransac": int(self.keep_ransac.sum()),
+        }
+
+
+def match_frames(frame_a: FrameResult, frame_b: FrameResult, matcher: Matcher, config: MatchingConfig) -> PairMatchResult:
+    """Match two prepared frames, then filter by dynamic objects and by RANSAC."""
+    fa, fb = frame_a.features, frame_b.features
+    m = matcher.match(fa, fb)
+    pts_a, pts_b = fa.keypoints[m.indices[:, 0]], fb.keypoints[m.indices[:, 1]]
+    keep_dynamic = matches_outside_boxes(
+        fa.keypoints, fb.keypoints, m.indices, frame_a.detections.boxes, frame_b.detections.boxes
+    )
+    keep_ransac = np.zeros(len(m), dtype=bool)
+    keep_ransac[keep_dynamic] = essential_inliers(
+        pts_a[keep_dynamic],
+        pts_b[keep_dynamic],
+        frame_a.K,
+        frame_b.K,
+        config.ransac_threshold_px,
+        config.ransac_confidence,
+    )
+    fates = np.full(len(m), FATE_KEPT, dtype="<U7")
+    fates[keep_dynamic & ~keep_ransac] = FATE_RANSAC
+    fates[~keep_dynamic] = FATE_DYNAMIC
+    return PairMatchResult(m.indices, m.scores, keep_dynamic, keep_ransac, fates, pts_a, pts_b)
+
+
+class FrameMatchingStage:
+    """Holds one matcher and detector; prepares frames once (cache) and matches pairs of them."""
+
+    def __init__(
+        self,
+        config: MatchingConfig | None = None,
+        cache: FrameCache | None = None,
+        matcher: Matcher | None = None,
+        detector: Detector | None = None,
+    ) -> None:
+        self.config = config or MatchingConfig()
+        self.cache = cache if cache is not None else FrameCache()
+        self.matcher = matcher or get_matcher(self.config.matcher, **self.config.matcher_options)
+        self.detector = detector or get_detector(self.config.detector, **self.config.detector_options)
+        self.extractions = 0  # frames whose features were computed (not read from the cache)
+
+    def frame_key(self, bonnet_rows: int) -> str:
+        """Everything that changes a frame's cached result."""
+        return "+".join(
+            [self.matcher.config_key(), self.detector.config_key(), f"crop{bonnet_rows}", f"max{self.config.max_side}"]
+        )
+
+    def process_frame(
+        self, drive_id: str, timestamp_ns: int, image: np.ndarray, K: np.ndarray, bonnet_rows: int | None = None
+    ) -> FrameResult:
+        """Crop, resize, extract and detect (or read the cache) for one RGB frame with intrinsics K.
+
+        ``bonnet_rows`` overrides the configuration; pass 0 for frames that are already cropped.
+        """
+        rows = bonnet_rows if bonnet_rows is not None else self.config.bonnet_rows
+        if rows is None:
+            rows = default_bonnet_rows(image.shape[0])
+        prepared, K2, scale = prepare(image, K, rows, self.config.max_side)
+
+        def compute() -> dict[str, np.ndarray]:
+            self.extractions += 1
+            return {**self.matcher.extract(prepared).to_arrays(), **self.detector.detect(prepared).to_arrays()}
+
+        arrays = self.cache.get_or_compute(drive_id, timestamp_ns, self.frame_key(rows), compute)
+        return FrameResult(
+            drive_id=drive_id,
+            timestamp_ns=int(timestamp_ns),
+            K=K2,
+            image_size=(prepared.shape[1], prepared.shape[0]),
+            bonnet_rows=rows,
+            scale=scale,
+            features=Features.from_arrays(arrays),
+            detections=Detections.from_arrays(arrays),
+        )
+
+    def match_frames(self, frame_a: FrameResult, frame_b: FrameResult) -> PairMatchResult:
+        """:func:`match_frames` with this stage's matcher and configuration."""
+        return match_frames(frame_a, frame_b, self.matcher, self.config)

@@ -1,0 +1,113 @@
+"""SuperPoint (DeTone et al., CVPR-W 2018): keypoint detector and descriptor, written for this project.
+
+Shared VGG-style encoder (8 conv layers, 3 max-pools: 1/8 resolution), a 65-channel detector head
+(64 cells of an 8x8 block + "no keypoint" dustbin, softmax, depth-to-space) and a 256-d descriptor
+head (bilinearly sampled at the keypoints, L2-normalised). Parameter names follow the authors'
+``superpoint_v1.pth`` so that it loads with ``strict=True``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass
+class SuperPointConfig:
+    nms_radius: int = 4
+    keypoint_threshold: float = 0.005
+    max_keypoints: int = 4096  # the paper: four times the outdoor default of 1024
+    remove_borders: int = 4
+
+
+def nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
+    """Keep (B,H,W) scores that are the maximum of their (2r+1)^2 window, zero the rest.
+
+    Two rounds let points that were only suppressed by a suppressed neighbour come back.
+    """
+
+    def window_max(x: torch.Tensor) -> torch.Tensor:
+        return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
+
+    keep = scores == window_max(scores)
+    for _ in range(2):
+        covered = window_max(keep.float()) > 0
+        rest = torch.where(covered, torch.zeros_like(scores), scores)
+        keep = keep | ((rest == window_max(rest)) & ~covered)
+    return torch.where(keep, scores, torch.zeros_like(scores))
+
+
+def sample_descriptors(keypoints: torch.Tensor, dense: torch.Tensor, cell: int = 8) -> torch.Tensor:
+    """Bilinearly sample (1,D,h,w) descriptors at (N,2) pixel xy; returns (N,D), unit norm.
+
+    Cell centre i of the coarse grid sits at pixel ``cell * i + (cell - 1) / 2``.
+    """
+    _, _, h, w = dense.shape
+    grid = (keypoints - (cell - 1) / 2) / cell  # coarse-grid coordinates
+    size = keypoints.new_tensor([max(w - 1, 1), max(h - 1, 1)])
+    grid = (grid / size * 2 - 1).view(1, 1, -1, 2)
+    desc = F.grid_sample(dense, grid, mode="bilinear", align_corners=True)
+    return F.normalize(desc.view(dense.shape[1], -1).t(), p=2, dim=1)
+
+
+class SuperPoint(nn.Module):
+    """Image (1,1,H,W) gray in [0,1] -> keypoints (N,2) xy, scores (N,), descriptors (N,256)."""
+
+    def __init__(self, config: SuperPointConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or SuperPointConfig()
+        widths = [(1, 64), (64, 64), (64, 64), (64, 64), (64, 128), (128, 128), (128, 128), (128, 128)]
+        names = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]
+        for name, (cin, cout) in zip(names, widths):
+            setattr(self, name, nn.Conv2d(cin, cout, 3, padding=1))
+        self._encoder_names = names
+        self.convPa = nn.Conv2d(128, 256, 3, padding=1)
+        self.convPb = nn.Conv2d(256, 65, 1)
+        self.convDa = nn.Conv2d(128, 256, 3, padding=1)
+        self.convDb = nn.Conv2d(256, 256, 1)
+
+    def encode(self, image: torch.Tensor) -> torch.Tensor:
+        """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8)."""
+        x = image
+        for i, name in enumerate(self._encoder_names):
+            x = F.relu(getattr(self, name)(x))
+            if i in (1, 3, 5):
+                x = F.max_pool2d(x, 2, 2)
+        return x
+
+    def heatmap(self, x: torch.Tensor) -> torch.Tensor:
+        """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W)."""
+        prob = F.softmax(self.convPb(F.relu(self.convPa(x))), dim=1)[:, :64]
+        return F.pixel_shuffle(prob, 8)[:, 0]
+
+    def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
+        """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels."""
+        return F.normalize(self.convDb(F.relu(self.convDa(x))), p=2, dim=1)
+
+    def select(self, heat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """NMS, threshold, border removal and top-k on a (H,W) heatmap -> (N,2) xy, (N,) scores."""
+        c = self.config
+        heat = nms(heat[None], c.nms_radius)[0]
+        b = c.remove_borders
+        if b > 0:
+            heat[:b] = 0
+            heat[-b:] = 0
+            heat[:, :b] = 0
+            heat[:, -b:] = 0
+        ys, xs = torch.nonzero(heat > c.keypoint_threshold, as_tuple=True)
+        scores = heat[ys, xs]
+        if c.max_keypoints > 0 and len(scores) > c.max_keypoints:
+            scores, top = torch.topk(scores, c.max_keypoints)
+            ys, xs = ys[top], xs[top]
+        return torch.stack([xs, ys], 1).float(), scores
+
+    @torch.no_grad()
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One image (1,1,H,W) -> dict(keypoints, scores, descriptors); H and W should be multiples of 8."""
+        x = self.encode(image)
+        keypoints, scores = self.select(self.heatmap(x)[0])
+        descriptors = sample_descriptors(keypoints, self.dense_descriptors(x))
+        return {"keypoints": keypoints, "scores": scores, "descriptors": descriptors}
