@@ -119,8 +119,8 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Veri
         figures.append(path)
     with atomic_output(out_dir / "results.md", "w") as (_tmp, handle):
         handle.write(f"# {title}\n\nPercent, one decimal. Scored by: "
-                     + ", ".join(sorted({f"{r.method} = {r.scored_by}" for rows in evaluation.results.values()
-                                         for r in rows})) + ".\n\n")
+                     + ", ".join(_ordered_unique([f"{r.method} = {r.scored_by}" for rows in evaluation.results.values()
+                                                  for r in rows])) + ".\n\n")
         handle.write(markdown_tables(evaluation))
         for path in figures:
             handle.write(f"\n![{path.stem}]({path.name})\n")
