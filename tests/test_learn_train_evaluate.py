@@ -114,3 +114,15 @@ def test_untrusted_model_file_is_refused(tmp_path, capsys):
     with pytest.raises(Exception) as err:
         load_model(bad)
     assert "not a vpr-mcap model" in str(err.value)
+
+
+def test_reproduce_matches_the_papers_count_baseline(tmp_path):
+    out = tmp_path / "results"
+    assert main(["reproduce-ee5346", str(DATA), "-o", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())["pair_lists"]
+    assert list(results) == ["Night-easy", "Night-diff", "SunCloud-easy", "SunCloud-diff"]
+    night = {r["method"]: r for r in results["Night-easy"]}
+    assert round(100 * night["pp"]["r_at_100p"], 1) == 56.0  # the number the paper reports
+    assert night["pp+icp+yolo+ransac"]["r_at_100p"] > night["pp"]["r_at_100p"]  # geometry helps here
+    assert len(list((out / "models").glob("*.json"))) == 6
+    assert load_model(out / "models" / "Night_pp+icp.json").summary["pair_lists"] == ["Night-easy"]
