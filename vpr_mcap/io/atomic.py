@@ -9,6 +9,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
+def _umask_mode() -> int:
+    """The mode a plain ``open()`` would give a new file (mkstemp makes 0600 files)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_output(target: str | Path, mode: str = "wb") -> Iterator[tuple[Path, object]]:
     """Yield ``(temp_path, open_file)`` for a temporary file next to ``target``.
@@ -25,6 +32,7 @@ def atomic_output(target: str | Path, mode: str = "wb") -> Iterator[tuple[Path, 
             yield tmp, handle
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -44,6 +52,7 @@ def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)
