@@ -1,0 +1,261 @@
+"""Geometry stage against ground truth: interpolation, ICP, projection, box-search depth, INS smoothing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from converters.synthetic import SynthConfig, Trajectory
+from converters.synthetic.ins import ins_solution
+from vpr_mcap.geometry.depth import BOX_TOO_WIDE, DEPTH_SPREAD, FOUND, NO_DEPTH, DepthConfig, lookup_points
+from vpr_mcap.geometry.icp import STATUS_DEGENERATE, STATUS_TOO_FEW, align_matched, pose_features, sum_euler_deg
+from vpr_mcap.geometry.interpolate import interpolate_poses
+from vpr_mcap.geometry.projection import zbuffer_project
+from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rotation_from_rpy, so3_exp, so3_log, transform_points
+from vpr_mcap.geometry.smoothing import SmootherConfig, smooth_fixed_lag, smooth_rts
+from vpr_mcap.geometry.submap import RollingSubmap, path_length
+from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
+
+G = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 119.5], [0.0, 0.0, 1.0]])
+SIZE = (320, 240)
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    w = rng.normal(size=3)
+    return so3_exp(w / np.linalg.norm(w) * rng.uniform(0.1, 3.0))
+
+
+# ---------------------------------------------------------------------------- interpolation, frames
+
+
+def test_interpolation_90_degree_turn_and_frame_convention():
+    # vehicle drives north (x) then has turned east (y, yaw +90 deg) 10 m north-east, in NED
+    poses = np.stack([pose_from_xyzrpy(0, 0, 0, 0, 0, 0), pose_from_xyzrpy(10, 10, 0, 0, 0, np.pi / 2)])
+    times = np.array([1_000, 3_000], dtype=np.int64)
+    mid = interpolate_poses(times, poses, 2_000)[0]
+    np.testing.assert_allclose(mid[:3, 3], [5, 5, 0], atol=1e-12)
+    np.testing.assert_allclose(mid[:3, :3], rotation_from_rpy(0, 0, np.pi / 4), atol=1e-12)
+    quarter = interpolate_poses(times, poses, 1_500)[0]
+    np.testing.assert_allclose(quarter[:3, :3], rotation_from_rpy(0, 0, np.pi / 8), atol=1e-12)
+    # T_world_vehicle maps vehicle points to world: 1 m ahead of the turned vehicle is 1 m east of it
+    np.testing.assert_allclose(transform_points(poses[1], [[1.0, 0.0, 0.0]])[0], [10, 11, 0], atol=1e-12)
+    np.testing.assert_allclose(transform_points(invert(poses[1]), [[10.0, 11.0, 0.0]])[0], [1, 0, 0], atol=1e-12)
+
+
+def test_interpolation_is_exact_on_samples_and_refuses_outside():
+    rng = np.random.default_rng(3)
+    poses = np.stack([pose_from_xyzrpy(*rng.normal(size=3) * 10, *rng.normal(size=3)) for _ in range(5)])
+    times = np.array([0, 10, 25, 26, 40], dtype=np.int64)
+    out = interpolate_poses(times, poses, times)
+    assert np.array_equal(out, poses)  # bit-exact, not just close
+    with pytest.raises(ValueError, match="outside the pose samples"):
+        interpolate_poses(times, poses, [41])
+    with pytest.raises(ValueError, match="outside the pose samples"):
+        interpolate_poses(times, poses, [-1])
+    # midway between samples: rotation on the geodesic, half the relative angle from each end
+    mid = interpolate_poses(times, poses, [5])[0]
+    a = np.linalg.norm(so3_log(poses[0][:3, :3].T @ mid[:3, :3]))
+    b = np.linalg.norm(so3_log(mid[:3, :3].T @ poses[1][:3, :3]))
+    assert a == pytest.approx(b, abs=1e-9)
+
+
+def test_so3_log_exp_round_trip():
+    w = np.random.default_rng(0).normal(size=(100, 3))
+    w *= (np.random.default_rng(1).uniform(0, 3.1, 100) / np.linalg.norm(w, axis=1))[:, None]
+    np.testing.assert_allclose(so3_log(so3_exp(w)), w, atol=1e-9)
+
+
+# ------------------------------------------------------------------------------------------- ICP
+
+
+def test_icp_exact_correspondences_recover_random_transform():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        R, t = random_rotation(rng), rng.normal(size=3) * 20
+        src = rng.normal(size=(rng.integers(3, 300), 3)) * 10
+        result = align_matched(src, src @ R.T + t)
+        assert result.ok and result.status == "ok"
+        np.testing.assert_allclose(result.R, R, atol=1e-9)
+        np.testing.assert_allclose(result.t, t, atol=1e-9)
+
+
+def test_icp_coplanar_points_get_a_rotation_not_a_reflection():
+    rng = np.random.default_rng(8)
+    src = np.column_stack([rng.uniform(-10, 10, 50), rng.uniform(-10, 10, 50), np.zeros(50)])  # a road
+    R, t = random_rotation(rng), np.array([1.0, -2.0, 0.5])
+    result = align_matched(src, src @ R.T + t)
+    assert np.linalg.det(result.R) == pytest.approx(1.0)
+    np.testing.assert_allclose(result.R, R, atol=1e-9)
+    mirrored = src * [1, 1, -1] + [0, 0, 1]  # a reflected copy of non-planar points has no rotation fit
+    cloud = rng.normal(size=(30, 3))
+    reflected = align_matched(cloud, cloud * [-1, 1, 1])
+    assert np.linalg.det(reflected.R) == pytest.approx(1.0) and reflected.rmse_m > 0.1
+    assert align_matched(src, mirrored).ok
+
+
+def test_icp_noise_error_within_expected_bound():
+    rng = np.random.default_rng(9)
+    n, spread, sigma = 400, 5.0, 0.02
+    rot_err, trans_err = [], []
+    for _ in range(20):
+        R, t = random_rotation(rng), rng.normal(size=3) * 5
+        src = rng.normal(size=(n, 3)) * spread
+        dst = src @ R.T + t + rng.normal(size=(n, 3)) * sigma
+        res = align_matched(src, dst)
+        rot_err.append(np.linalg.norm(so3_log(res.R.T @ R)))
+        trans_err.append(np.linalg.norm(res.t - t))
+        assert res.rmse_m == pytest.approx(sigma * np.sqrt(3), rel=0.15)
+    # first-order theory: rotation error per axis ~ sigma / (spread * sqrt(2 n)); translation ~ sigma / sqrt(n)
+    expect_rot = np.sqrt(3) * sigma / (spread * np.sqrt(2 * n))
+    expect_t = np.sqrt(3) * sigma / np.sqrt(n)
+    assert np.sqrt(np.mean(np.square(rot_err))) < 2 * expect_rot
+    assert np.sqrt(np.mean(np.square(trans_err))) < 2 * expect_t
+    assert max(rot_err) < 4 * expect_rot and max(trans_err) < 4 * expect_t
+
+
+def test_icp_degenerate_inputs_flag_and_sentinels():
+    few = align_matched(np.zeros((2, 3)), np.ones((2, 3)))
+    assert not few.ok and few.status == STATUS_TOO_FEW and few.n_pairs == 2
+    line = np.outer(np.arange(10.0), [1.0, 2.0, 3.0])
+    collinear = align_matched(line, line + 1)
+    assert not collinear.ok and collinear.status == STATUS_DEGENERATE
+    coincident = align_matched(np.ones((5, 3)), np.ones((5, 3)))
+    assert coincident.status == STATUS_DEGENERATE
+    nan_rows = np.vstack([np.eye(3), np.full((3, 3), np.nan)])
+    assert align_matched(nan_rows, nan_rows).n_pairs == 3
+    assert pose_features(few) == (SUM_EULER_SENTINEL_DEG, NORM_T_SENTINEL_M)
+    assert pose_features(collinear) == (SUM_EULER_SENTINEL_DEG, NORM_T_SENTINEL_M)
+
+
+def test_pose_features_values():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(20, 3))
+    R = rotation_from_rpy(0.1, -0.2, 0.3)
+    res = align_matched(src, src @ R.T + [3.0, 4.0, 0.0])
+    sum_euler, norm_t = pose_features(res)
+    assert sum_euler == pytest.approx(np.degrees(0.6), abs=1e-9)
+    assert norm_t == pytest.approx(5.0, abs=1e-9)
+    assert sum_euler_deg(np.eye(3)) == 0.0
+
+
+# ------------------------------------------------------------------------------ projection, depth
+
+
+def plane_points(depth: float, u_range: tuple[float, float], step_px: float = 0.5) -> np.ndarray:
+    """Camera-frame points of a fronto-parallel plane at ``depth``, dense in pixel columns ``u_range``."""
+    # samples a quarter pixel off the pixel centres, so no sample sits on a rounding boundary
+    u, v = np.meshgrid(np.arange(*u_range, step_px) + 0.25, np.arange(0, SIZE[1], step_px) + 0.25)
+    q = np.stack([(u.ravel() - K[0, 2]) / K[0, 0] * depth, (v.ravel() - K[1, 2]) / K[1, 1] * depth, np.full(u.size, depth)], 1)
+    return transform_points(G, q)
+
+
+def test_zbuffer_keeps_nearest_point_per_pixel():
+    far, near = plane_points(10.0, (0, 320), 1.0), plane_points(4.0, (100, 140), 1.0)
+    both = np.vstack([far, near, far[:10] + [0.0, 0.0, 0.0]])  # duplicates too
+    img = zbuffer_project(both, K, G, SIZE)
+    depth = img.depth
+    assert depth.shape == (240, 320)
+    np.testing.assert_allclose(depth[:, 100:140], 4.0)
+    np.testing.assert_allclose(depth[:, :100], 10.0)
+    behind = zbuffer_project(-far, K, G, SIZE)  # points behind the camera project nowhere
+    assert not behind.valid.any()
+
+
+def test_depth_found_on_a_plane_returns_the_plane_point():
+    cloud = plane_points(5.0, (0, 320))
+    kp = np.array([[50.0, 60.0], [200.3, 100.7], [160.0, 120.0]])
+    pts, reason = lookup_points(cloud, K, G, SIZE, kp)
+    assert (reason == FOUND).all()
+    # camera frame: x = depth; the mean of a symmetric 3x3 box is the ray through the centre pixel
+    np.testing.assert_allclose(pts[:, 0], 5.0, atol=1e-9)
+    centre = np.rint(kp)
+    quarter_px = 5.0 / 200 * 0.25  # each pixel's winner lies within a quarter pixel of its centre
+    np.testing.assert_allclose(pts[:, 1], (centre[:, 0] - K[0, 2]) / K[0, 0] * 5.0, atol=quarter_px + 1e-12)
+    np.testing.assert_allclose(pts[:, 2], (centre[:, 1] - K[1, 2]) / K[1, 1] * 5.0, atol=quarter_px + 1e-12)
+
+
+def test_depth_reason_codes_in_constructed_cases():
+    near_left = plane_points(5.0, (0, 160))  # a wall at 5 m left of column 160
+    far_right = plane_points(6.0, (160, 320))  # another at 6 m right of it: a depth edge
+    sparse = transform_points(G, np.array([[(300 - K[0, 2]) / K[0, 0] * 40, (20 - K[1, 2]) / K[1, 1] * 40, 40.0]]))
+    cloud = np.vstack([near_left[near_left[:, 2] > -0.5], far_right[far_right[:, 2] > -0.5], sparse])
+    # wall points cover image rows v >= 119.5 - 0.5 * 200 / 5 = 99.5 only (z > -0.5 m in the camera frame)
+    kp = np.array(
+        [
+            [80.0, 200.0],  # on the near wall
+            [159.6, 200.0],  # on the edge between 5 m and 6 m: std 0.5 m > 0.15
+            [80.0, 10.0],  # above the walls, nothing within 25 px
+            [300.0, 30.0],  # one point at 40 m, 10 px away: box 21 px spans 40 * 21 / 200 = 4.2 m
+        ]
+    )
+    pts, reason = lookup_points(cloud, K, G, SIZE, kp)
+    assert reason.tolist() == [FOUND, DEPTH_SPREAD, NO_DEPTH, BOX_TOO_WIDE]
+    assert np.isfinite(pts[0]).all() and np.isnan(pts[1:]).all()
+    # keypoints off the image, and an empty submap, have no depth
+    _, off = lookup_points(cloud, K, G, SIZE, np.array([[-30.0, 10.0], [400.0, 10.0]]))
+    assert (off == NO_DEPTH).all()
+    _, empty = lookup_points(np.zeros((0, 3)), K, G, SIZE, kp)
+    assert (empty == NO_DEPTH).all()
+    # thresholds are parameters: a looser spread accepts the edge, the 40 m point needs x_max 4.2 m
+    _, loose = lookup_points(cloud, K, G, SIZE, kp, DepthConfig(max_depth_std_m=1.0, x_max_m=5, y_max_m=5))
+    assert loose.tolist() == [FOUND, FOUND, NO_DEPTH, FOUND]
+
+
+def test_depth_box_grows_to_the_first_box_with_a_point():
+    # single points at 2 m, 7 px right of the keypoint: the 15 px box is the first to hold it
+    q = np.array([[(107 - K[0, 2]) / K[0, 0] * 2.0, (50 - K[1, 2]) / K[1, 1] * 2.0, 2.0]])
+    far_q = np.array([[(100 - K[0, 2]) / K[0, 0] * 2.5, (70 - K[1, 2]) / K[1, 1] * 2.5, 2.5]])  # 20 px away
+    cloud = transform_points(G, np.vstack([q, far_q]))
+    pts, reason = lookup_points(cloud, K, G, SIZE, np.array([[100.0, 50.0]]))
+    assert reason[0] == FOUND  # 2 m * 15 / 200 = 0.15 m <= 0.2
+    np.testing.assert_allclose(pts[0], transform_points(G, q)[0], atol=1e-12)  # only the nearer one counted
+    _, wide = lookup_points(cloud, K, G, SIZE, np.array([[100.0, 50.0]]), DepthConfig(x_max_m=0.14))
+    assert wide[0] == BOX_TOO_WIDE
+    _, small = lookup_points(cloud, K, G, SIZE, np.array([[100.0, 50.0]]), DepthConfig(max_side_px=13))
+    assert small[0] == NO_DEPTH
+    with pytest.raises(ValueError, match="odd"):
+        DepthConfig(max_side_px=50)
+
+
+# ------------------------------------------------------------------------------- submap, smoothing
+
+
+def test_rolling_submap_window_and_forgetting():
+    sub = RollingSubmap(radius_m=20.0)
+    for i in range(100):  # a scan every metre, one point each at x = i
+        sub.add(i, float(i), np.array([[i, 0.0, 0.0]]))
+    window = sub.window(50.0)
+    assert sorted(window[:, 0].tolist()) == list(range(30, 71))
+    assert sub.is_complete(50.0) and not sub.is_complete(79.0)
+    sub.forget_before(50.0)
+    assert len(sub) == 70 and sub.window(50.0).shape == (41, 3)
+    np.testing.assert_allclose(path_length(np.array([[0, 0, 0], [3, 4, 0], [3, 4, 12]])), [0, 5, 17])
+
+
+def noisy_ins_track(seconds: float = 20.0):
+    cfg = SynthConfig(seed=4)
+    traj = Trajectory(cfg, 0)
+    t_us = np.arange(0, int(seconds * 1e6), 20_000, dtype=np.int64)
+    xyzrpy, _, truth = ins_solution(traj, t_us, seed=4)
+    noisy = np.array([pose_from_xyzrpy(*row) for row in xyzrpy])
+    return t_us * 1000, noisy, truth
+
+
+def rmse(poses: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((poses[:, :3, 3] - truth[:, :3, 3]) ** 2, axis=1))))
+
+
+def test_smoothing_moves_noisy_ins_towards_the_truth():
+    t_ns, noisy, truth = noisy_ins_track()
+    rts = smooth_rts(t_ns, noisy)
+    lag = smooth_fixed_lag(t_ns, noisy, SmootherConfig(lag=25))
+    raw_err, rts_err, lag_err = rmse(noisy, truth), rmse(rts, truth), rmse(lag, truth)
+    assert rts_err < raw_err and lag_err < raw_err
+    assert lag_err == pytest.approx(rts_err, rel=0.05)  # half a second of look-ahead is nearly offline
+    assert len(lag) == len(noisy)
+    # attitude: smoothed yaw error no larger than the raw one
+    yaw = lambda P: np.arctan2(P[:, 1, 0], P[:, 0, 0])  # noqa: E731
+    raw_yaw = np.sqrt(np.mean(np.angle(np.exp(1j * (yaw(noisy) - yaw(truth)))) ** 2))
+    rts_yaw = np.sqrt(np.mean(np.angle(np.exp(1j * (yaw(rts) - yaw(truth)))) ** 2))
+    assert rts_yaw < raw_yaw
