@@ -108,6 +108,19 @@ def options_key(name: str, version: str, options: dict[str, Any]) -> str:
     return f"{name}-{version}-{hashlib.sha1(blob).hexdigest()[:10]}"
 
 
+def file_fingerprint(path: str | Path) -> str:
+    """Name, size and a hash of the first MiB of a file (or the string itself if it is no file).
+
+    Cache keys include it so that swapping a weights file invalidates cached features.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return str(path)
+    with path.open("rb") as handle:
+        head = hashlib.sha1(handle.read(1 << 20)).hexdigest()[:10]
+    return f"{path.name}:{path.stat().st_size}:{head}"
+
+
 def to_gray_float(image_rgb: np.ndarray) -> np.ndarray:
     """(H,W,3) uint8 RGB or (H,W) gray -> (H,W) float32 in [0, 1]."""
     image = check_image(image_rgb)

@@ -5,7 +5,6 @@ A match is removed when either of its two points lies inside a detection box of 
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -14,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from vpr_mcap.errors import OfflineError
-from vpr_mcap.matching.base import check_image, options_key
+from vpr_mcap.matching.base import check_image, file_fingerprint, options_key
 
 # COCO class ids (YOLOv8's training classes) of the names users are likely to ask for.
 COCO_IDS = {"person": 0, "bicycle": 1, "car": 2, "motorcycle": 3, "bus": 5, "train": 6, "truck": 7}
@@ -117,7 +116,7 @@ class YoloDetector:
                     f"download {weights} from https://github.com/ultralytics/assets/releases and pass its path"
                 ) from None
             raise
-        self._weights_id = weights_fingerprint(weights)
+        self._weights_id = file_fingerprint(weights)
 
     def config_key(self) -> str:
         return options_key(self.name, "1", {**asdict(self.config), "weights": self._weights_id})
@@ -143,16 +142,6 @@ class YoloDetector:
         xyxy[:, [0, 2]] = xyxy[:, [0, 2]].clip(0, w)
         xyxy[:, [1, 3]] = xyxy[:, [1, 3]].clip(0, h)
         return Detections(xyxy, boxes.cls.cpu().numpy(), boxes.conf.cpu().numpy())
-
-
-def weights_fingerprint(weights: str) -> str:
-    """Name plus size and a hash of the first MiB of the file, so swapped weights invalidate caches."""
-    path = Path(weights)
-    if not path.is_file():
-        return weights
-    with path.open("rb") as handle:
-        head = hashlib.sha1(handle.read(1 << 20)).hexdigest()[:10]
-    return f"{path.name}:{path.stat().st_size}:{head}"
 
 
 def find_local_yolo_weights(weights: str = DEFAULT_YOLO_WEIGHTS) -> Path | None:

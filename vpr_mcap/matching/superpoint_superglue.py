@@ -17,7 +17,7 @@ import torch
 
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.io.atomic import atomic_output
-from vpr_mcap.matching.base import Features, Matches, options_key, to_gray_float
+from vpr_mcap.matching.base import Features, Matches, file_fingerprint, options_key, to_gray_float
 from vpr_mcap.matching.superglue import SuperGlue, SuperGlueConfig
 from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig
 
@@ -101,6 +101,7 @@ class SuperPointSuperGlue:
             sg_path = fetch_weights(WEIGHT_FILES[1], weights_dir, download)
             load_checkpoint(self.superpoint, sp_path)
             load_checkpoint(self.superglue, sg_path)
+            self.weights = f"{file_fingerprint(sp_path)}+{file_fingerprint(sg_path)}"
         else:  # random initialisation: for tests and timing only, never for results
             self.superpoint.eval()
             self.superglue.eval()

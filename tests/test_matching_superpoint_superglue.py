@@ -1,0 +1,210 @@
+"""Own SuperPoint + SuperGlue: strict loading of the official layout, invariants, Sinkhorn, assignment."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vpr_mcap.errors import OfflineError
+from vpr_mcap.matching.superglue import SuperGlue, log_optimal_transport, mutual_assignment
+from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig, nms, sample_descriptors
+from vpr_mcap.matching.superpoint_superglue import (
+    WEIGHT_FILES,
+    SuperPointSuperGlue,
+    load_checkpoint,
+    weights_present,
+)
+
+MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "superpoint_superglue_state_dicts.json"
+FRAMES = Path(__file__).resolve().parents[2] / "shared" / "data" / "robotcar_frames"
+
+torch.set_num_threads(1)
+
+
+def manifest() -> dict:
+    if not MANIFEST.is_file():
+        pytest.skip(f"manifest {MANIFEST} not present")
+    return json.loads(MANIFEST.read_text())
+
+
+def random_state_dict(shapes: dict[str, list[int]], seed: int) -> dict[str, torch.Tensor]:
+    """Tensors with exactly the manifest's names and shapes (BatchNorm variances kept positive)."""
+    g = torch.Generator().manual_seed(seed)
+    state = {}
+    for name, shape in shapes.items():
+        if name.endswith("num_batches_tracked"):
+            state[name] = torch.tensor(7, dtype=torch.long)
+        elif name.endswith("running_var"):
+            state[name] = torch.rand(shape, generator=g) + 0.5
+        else:
+            state[name] = torch.randn(shape, generator=g) * 0.1
+    return state
+
+
+def textured_image(h: int = 96, w: int = 128, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (h // 8, w // 8, 3), dtype=np.uint8)
+    return np.kron(small, np.ones((8, 8, 1), dtype=np.uint8))
+
+
+@pytest.mark.parametrize("file, cls", [("superpoint_v1.pth", SuperPoint), ("superglue_outdoor.pth", SuperGlue)])
+def test_official_layout_loads_strictly(tmp_path, file, cls):
+    shapes = manifest()[file]
+    model = cls()
+    ours = {k: list(v.shape) for k, v in model.state_dict().items()}
+    assert ours == shapes  # same names, same shapes, nothing extra
+    state = random_state_dict(shapes, seed=1)
+    torch.save(state, tmp_path / file)
+    load_checkpoint(model, tmp_path / file)
+    for name, tensor in model.state_dict().items():
+        assert torch.equal(tensor, state[name]), name
+
+
+def test_matcher_runs_from_weight_files(tmp_path):
+    for i, name in enumerate(WEIGHT_FILES):
+        torch.save(random_state_dict(manifest()[name], seed=i), tmp_path / name)
+    assert weights_present(tmp_path)
+    m = SuperPointSuperGlue(weights_dir=tmp_path, download=False, max_keypoints=200)
+    fa = m.extract(textured_image(seed=0))
+    fb = m.extract(textured_image(seed=1))
+    assert 0 < len(fa) <= 200 and fa.descriptors.shape == (len(fa), 256)
+    matches = m.match(fa, fb)
+    assert matches.indices.shape[1] == 2 and len(matches.scores) == len(matches)
+    assert m.config_key() != SuperPointSuperGlue(random_weights=True, max_keypoints=200).config_key()
+    torch.save(random_state_dict(manifest()[WEIGHT_FILES[0]], seed=9), tmp_path / WEIGHT_FILES[0])
+    assert m.config_key() != SuperPointSuperGlue(weights_dir=tmp_path, max_keypoints=200).config_key()
+
+
+def test_missing_weights_offline_error_names_directory(tmp_path):
+    with pytest.raises(OfflineError) as info:
+        SuperPointSuperGlue(weights_dir=tmp_path / "w", download=False)
+    text = str(info.value)
+    assert "\n" not in text and str(tmp_path / "w") in text and "superpoint_v1.pth" in text
+
+
+def test_environment_variable_names_weights_directory(tmp_path, monkeypatch):
+    for i, name in enumerate(WEIGHT_FILES):
+        torch.save(random_state_dict(manifest()[name], seed=i), tmp_path / name)
+    monkeypatch.setenv("VPR_MCAP_WEIGHTS", str(tmp_path))
+    assert weights_present()
+    monkeypatch.setenv("VPR_MCAP_WEIGHTS", str(tmp_path / "empty"))
+    assert not weights_present()
+
+
+def test_superpoint_invariants():
+    torch.manual_seed(0)
+    cfg = SuperPointConfig(max_keypoints=300)
+    sp = SuperPoint(cfg).eval()
+    img = torch.from_numpy(textured_image().mean(axis=2).astype(np.float32) / 255)[None, None]
+    out = sp(img)
+    k, s, d = out["keypoints"], out["scores"], out["descriptors"]
+    assert 0 < len(k) <= 300 and d.shape == (len(k), 256) and s.shape == (len(k),)
+    b = cfg.remove_borders
+    assert (k[:, 0] >= b).all() and (k[:, 0] < 128 - b).all() and (k[:, 1] >= b).all() and (k[:, 1] < 96 - b).all()
+    assert torch.allclose(d.norm(dim=1), torch.ones(len(k)), atol=1e-5)
+    assert (s > cfg.keypoint_threshold).all()
+    # after NMS no two keypoints share a (2r+1)^2 window (scores are continuous, so no ties)
+    cheb = (k[:, None] - k[None]).abs().max(dim=2).values + torch.eye(len(k)) * 1e9
+    assert cheb.min() > cfg.nms_radius
+
+
+def test_detector_head_depth_to_space_order():
+    """Channel i*8+j of the 65 must be the pixel (row i, column j) of its 8x8 cell."""
+    sp = SuperPoint(SuperPointConfig(nms_radius=1, remove_borders=0, max_keypoints=-1, keypoint_threshold=0.5)).eval()
+    i, j = 3, 6
+    with torch.no_grad():
+        sp.convPb.weight.zero_()
+        sp.convPb.bias.fill_(-10.0)
+        sp.convPb.bias[i * 8 + j] = 10.0
+    out = sp(torch.rand(1, 1, 32, 48))
+    k = out["keypoints"].long()
+    assert len(k) == 4 * 6  # one per cell
+    assert set((k[:, 0] % 8).tolist()) == {j} and set((k[:, 1] % 8).tolist()) == {i}
+
+
+def test_nms_keeps_strict_local_maxima():
+    scores = torch.zeros(1, 20, 20)
+    scores[0, 5, 5], scores[0, 5, 8], scores[0, 15, 15] = 0.9, 0.8, 0.7
+    kept = nms(scores, radius=4)[0]
+    assert kept[5, 5] == 0.9 and kept[5, 8] == 0 and kept[15, 15] == 0.7
+    assert int((kept > 0).sum()) == 2
+
+
+def test_descriptor_sampling_hits_cell_centres():
+    """Cell u's centre is pixel 8u+3.5: sampling there returns exactly that cell's descriptor."""
+    h, w = 4, 6
+    dense = torch.zeros(1, 2, h, w)
+    dense[0, 0] = torch.arange(w, dtype=torch.float32)[None].expand(h, w)
+    dense[0, 1] = 10.0
+    xs = torch.tensor([3.5, 11.5, 7.5, 43.5])
+    kpts = torch.stack([xs, torch.full_like(xs, 11.5)], 1)
+    d = sample_descriptors(kpts, dense)
+    ratio = d[:, 0] / d[:, 1]
+    assert torch.allclose(ratio, torch.tensor([0.0, 1.0, 0.5, 5.0]) / 10, atol=1e-6)
+
+
+def test_sinkhorn_marginals_in_log_space():
+    torch.manual_seed(0)
+    m, n = 7, 5
+    log_z = log_optimal_transport(torch.randn(1, m, n) * 3, torch.tensor(0.5), iters=100)[0]
+    p = log_z.exp()
+    assert p.shape == (m + 1, n + 1)
+    assert torch.allclose(p[:m].sum(1), torch.ones(m), atol=1e-4)  # real rows: mass 1
+    assert torch.allclose(p[:, :n].sum(0), torch.ones(n), atol=1e-4)  # real columns: mass 1
+    assert torch.isclose(p[m].sum(), torch.tensor(float(n)), atol=1e-3)  # dustbin row: mass N
+    assert torch.isclose(p[:, n].sum(), torch.tensor(float(m)), atol=1e-3)  # dustbin column: mass M
+
+
+def test_mutual_assignment_known_answer():
+    p = torch.full((4, 4), 1e-3)  # 3 x 3 real block + dustbins
+    p[0, 1] = 0.9  # mutual, above threshold -> match (0, 1)
+    p[1, 0] = 0.5
+    p[2, 0] = 0.6  # column 0 prefers row 2 -> (1, 0) is not mutual; (2, 0) is
+    p[:, 2] = 0.01  # column 2 is nobody's best
+    p[2, 0] = 0.6
+    indices, probs = mutual_assignment(p.log(), threshold=0.2)
+    assert indices.tolist() == [[0, 1], [2, 0]]
+    assert torch.allclose(probs, torch.tensor([0.9, 0.6]))
+    indices, _ = mutual_assignment(p.log(), threshold=0.7)
+    assert indices.tolist() == [[0, 1]]
+
+
+def test_superglue_outputs_are_mutual_and_thresholded():
+    torch.manual_seed(0)
+    sg = SuperGlue().eval()
+    with torch.no_grad():  # GNN updates and positional code off, final projection = 20 * identity:
+        for layer in sg.gnn.layers:  # scores become 25 * cosine, so identical sets match i <-> i
+            layer.mlp[-1].weight.zero_()
+        sg.kenc.encoder[-1].weight.zero_()
+        sg.final_proj.weight.copy_(20 * torch.eye(256)[:, :, None])
+        sg.final_proj.bias.zero_()
+    n = 40
+    kpts = torch.rand(n, 2) * torch.tensor([128.0, 96.0])
+    desc = torch.nn.functional.normalize(torch.randn(n, 256), dim=1)
+    data = {"keypoints": kpts, "scores": torch.rand(n), "descriptors": desc, "image_size": (128, 96)}
+    out = sg(data, dict(data))
+    log_z, idx, probs = out["log_assignment"], out["matches"], out["scores"]
+    assert log_z.shape == (n + 1, n + 1) and torch.isfinite(log_z).all()
+    assert idx.tolist() == [[i, i] for i in range(n)]
+    assert len(set(idx[:, 0].tolist())) == len(idx) and len(set(idx[:, 1].tolist())) == len(idx)
+    assert (probs > 0.2).all()
+    inner = log_z[:-1, :-1]
+    assert (inner.argmax(1)[idx[:, 0]] == idx[:, 1]).all() and (inner.argmax(0)[idx[:, 1]] == idx[:, 0]).all()
+
+
+@pytest.mark.skipif(not weights_present(), reason="official SuperPoint/SuperGlue weights not present")
+def test_official_checkpoints_match_real_frames():
+    import cv2
+
+    from vpr_mcap.matching.preprocess import resize
+
+    m = SuperPointSuperGlue(download=False)
+    K = np.array([[983.044, 0, 643.646], [0, 983.044, 493.378], [0, 0, 1]])
+    imgs = [resize(cv2.imread(str(FRAMES / f))[:, :, ::-1].copy(), K, 640)[0] for f in ("day0.jpg", "day1.jpg")]
+    fa, fb = m.extract(imgs[0]), m.extract(imgs[1])
+    assert len(fa) > 500
+    assert len(m.match(fa, fb)) > 20
