@@ -35,6 +35,48 @@ def _root() -> None:
 # ---------------------------------------------------------------- synth / convert / info (issue 2)
 
 
+def _image_size(value: str) -> tuple[int, int]:
+    """Parse ``WxH`` (e.g. 320x240)."""
+    try:
+        w, h = (int(p) for p in value.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"expected WxH, e.g. 320x240, not {value!r}") from None
+    return w, h
+
+
+@app.command("synth")
+def synth_cmd(
+    out_dir: Path = typer.Argument(..., help="folder to write the traversal folder into"),
+    frames: int = typer.Option(20, help="camera frames"),
+    condition: str = typer.Option("day", help="day or night"),
+    lateral_offset: float = typer.Option(0.0, "--lateral-offset", help="metres right of the usual driving line"),
+    seed: int = typer.Option(0, help="traversal seed: INS noise, parked cars, start time, speed"),
+    world_seed: int = typer.Option(0, "--world-seed", help="street seed (same for traversals of one place)"),
+    image_size: str = typer.Option("320x240", "--image-size", help="WxH; the published 1280x960 intrinsics are scaled"),
+    camera_hz: float = typer.Option(4.0, "--camera-hz", help="camera frame rate"),
+    speed: float = typer.Option(8.0, help="mean speed, m/s"),
+    start_m: float = typer.Option(0.0, "--start-m", help="along-street position of the first frame, metres"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing traversal folder"),
+) -> None:
+    """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from converters.synthetic import SynthConfig, write_traversal
+
+    try:
+        cfg = SynthConfig(
+            frames=frames, condition=condition, lateral_offset=lateral_offset, seed=seed, world_seed=world_seed,
+            image_size=_image_size(image_size), camera_hz=camera_hz, speed=speed, start_m=start_m,
+        )
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    columns = (TextColumn("synth"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("synth", total=frames)
+        folder = write_traversal(out_dir, cfg, lambda done, total: bar.update(task, completed=done, total=total), overwrite)
+    console.print(f"wrote {folder} ({frames} frames, {condition})", highlight=False)
+
+
 @app.command("convert")
 def convert_cmd(
     source: Path = typer.Argument(..., help="dataset folder, e.g. a RobotCar traversal"),

@@ -60,7 +60,7 @@ def scan(
     dirs_world = np.einsum("sij,bj->sbi", poses[:, :3, :3], directions).reshape(-1, 3)
     origins = np.repeat(poses[:, :3, 3], b, axis=0)
     hits = world.cast(origins, dirs_world, max_range)
-    rng_vals = hits.t.copy()
+    rng_vals = np.where(np.isfinite(hits.t), hits.t, 0.0)
     if rng is not None and range_noise > 0:
         rng_vals = rng_vals + rng.normal(0.0, range_noise, len(rng_vals))
     refl = world.reflectance(hits) if with_reflectance else None

@@ -276,48 +276,69 @@ class SyntheticWorld:
         return camera.render(self, T_world_camera, K, image_size, condition, noise_seed, bonnet, exposure)
 
 
+def _slab(o: np.ndarray, inv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Entry and exit distances of rays through boxes (broadcast over leading axes)."""
+    t1 = (lo - o) * inv
+    t2 = (hi - o) * inv
+    return np.minimum(t1, t2).max(axis=-1), np.maximum(t1, t2).min(axis=-1)
+
+
+def _cast_group(o: np.ndarray, d: np.ndarray, inv: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_range: float):
+    """Nearest hit among boxes sorted by x with disjoint x extents (one side's buildings, cars, poles).
+
+    A ray's x is monotonic in t, so the first box it hits in x order is the nearest: each ray only
+    tests the few boxes overlapping the x interval it spends inside the group's bounding slab.
+    """
+    n = len(o)
+    t_best = np.full(n, np.inf)
+    box_best = np.full(n, -1)
+    t0, t1 = _slab(o, inv, lo.min(axis=0), hi.max(axis=0))
+    t0, t1 = np.maximum(t0, 0.0), np.minimum(t1, max_range)
+    live = np.flatnonzero(t0 <= t1)
+    if len(live) == 0:
+        return t_best, box_best
+    xa = o[live, 0] + d[live, 0] * t0[live]
+    xb = o[live, 0] + d[live, 0] * t1[live]
+    first = np.searchsorted(hi[:, 0], np.minimum(xa, xb), side="left")
+    stop = np.searchsorted(lo[:, 0], np.maximum(xa, xb), side="right")
+    forward = d[live, 0] >= 0
+    count = stop - first
+    k = 0
+    while len(live):
+        keep = count > k
+        live, first, stop, forward, count = live[keep], first[keep], stop[keep], forward[keep], count[keep]
+        if len(live) == 0:
+            break
+        j = np.where(forward, first + k, stop - 1 - k)
+        t_in, t_out = _slab(o[live], inv[live], lo[j], hi[j])
+        hit = (t_in <= t_out) & (t_in > 1e-6) & (t_in <= max_range)
+        t_best[live[hit]] = t_in[hit]
+        box_best[live[hit]] = j[hit]
+        keep = ~hit
+        live, first, stop, forward, count = live[keep], first[keep], stop[keep], forward[keep], count[keep]
+        k += 1
+    return t_best, box_best
+
+
 def _cast_boxes(o: np.ndarray, d: np.ndarray, boxes: Boxes, max_range: float) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest box entry (slab method) for each ray, in chunks, testing only boxes near each chunk."""
+    """Nearest box hit of each ray: boxes are split into groups (kind x side) that are disjoint in x."""
     n = len(o)
     t_best = np.full(n, np.inf)
     box_best = np.full(n, -1)
     with np.errstate(divide="ignore"):
         inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
-    # sort by origin x so chunks are spatially compact and culling works
-    order = np.argsort(o[:, 0], kind="stable")
-    chunk = max(256, int(4e6 // max(len(boxes.lo), 1)))
-    for s in range(0, n, chunk):
-        idx = order[s : s + chunk]
-        oc, ic, dc = o[idx], inv[idx], d[idx]
-        reach = oc + dc * max_range
-        lo_x = min(oc[:, 0].min(), reach[:, 0].min())
-        hi_x = max(oc[:, 0].max(), reach[:, 0].max())
-        lo_y = min(oc[:, 1].min(), reach[:, 1].min())
-        hi_y = max(oc[:, 1].max(), reach[:, 1].max())
-        near = np.flatnonzero(
-            (boxes.hi[:, 0] >= lo_x) & (boxes.lo[:, 0] <= hi_x) & (boxes.hi[:, 1] >= lo_y) & (boxes.lo[:, 1] <= hi_y)
-        )
-        if len(near) == 0:
-            continue
-        lo = boxes.lo[near].astype(np.float32)
-        hi = boxes.hi[near].astype(np.float32)
-        oc32, ic32 = oc.astype(np.float32)[:, None, :], ic.astype(np.float32)[:, None, :]
-        t1 = (lo[None] - oc32) * ic32
-        t2 = (hi[None] - oc32) * ic32
-        t_near = np.minimum(t1, t2).max(axis=2)
-        t_far = np.maximum(t1, t2).min(axis=2)
-        ok = (t_near <= t_far) & (t_near > 1e-4)
-        t_near = np.where(ok, t_near, np.inf)
-        j = t_near.argmin(axis=1)
-        tj = t_near[np.arange(len(idx)), j].astype(np.float64)
-        found = np.isfinite(tj)
-        t_best[idx[found]] = tj[found]
-        box_best[idx[found]] = near[j[found]]
-    # refine the distance in float64 on the chosen box (float32 slabs lose ~1e-5 m at 100 m)
-    hit = box_best >= 0
-    if hit.any():
-        b = box_best[hit]
-        t1 = (boxes.lo[b] - o[hit]) * inv[hit]
-        t2 = (boxes.hi[b] - o[hit]) * inv[hit]
-        t_best[hit] = np.minimum(t1, t2).max(axis=1)
+    side = np.sign(boxes.lo[:, 1] + boxes.hi[:, 1])
+    for kind in np.unique(boxes.kind):
+        for s in (-1.0, 1.0):
+            idx = np.flatnonzero((boxes.kind == kind) & (side == s))
+            if len(idx) == 0:
+                continue
+            idx = idx[np.argsort(boxes.lo[idx, 0], kind="stable")]
+            lo, hi = boxes.lo[idx], boxes.hi[idx]
+            if np.any(lo[1:, 0] < hi[:-1, 0]):
+                raise AssertionError("boxes of one group overlap in x; the street generator broke its layout")
+            t, j = _cast_group(o, d, inv, lo, hi, max_range)
+            better = t < t_best
+            t_best[better] = t[better]
+            box_best[better] = idx[j[better]]
     return t_best, box_best

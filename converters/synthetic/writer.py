@@ -195,7 +195,7 @@ def write_traversal(
     leaves nothing at the target path. ``progress(done, total)`` is called after every image.
     """
     times = timeline(cfg)
-    target = Path(out_dir) / folder_name(int(times.ins[0]))
+    target = Path(out_dir) / folder_name(start_time_us(cfg))
     if target.exists() and not overwrite:
         raise InputError(target, "already exists (remove it, pass overwrite, or pick another --seed)")
     target.parent.mkdir(parents=True, exist_ok=True)
