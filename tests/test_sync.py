@@ -1,0 +1,178 @@
+"""Streaming reader, submap processor and the full geometry chain on synthetic drives with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from converters.synthetic import SynthConfig, SyntheticWorld, read_poses, write_traversal
+from converters.synthetic.camera import pixel_rays, project
+from vpr_mcap.cli import main
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.depth import FOUND, lookup_points
+from vpr_mcap.geometry.icp import align_matched
+from vpr_mcap.geometry.se3 import invert, so3_log
+from vpr_mcap.io.codecs import array_from_pointcloud
+from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.io.reader import iter_messages, list_metadata
+from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, iter_camera_frames
+from vpr_mcap.processors.runner import run_processors
+from vpr_mcap.processors.submap import SUBMAP_TOPIC, SubmapProcessor
+
+LATERAL_M = 1.5  # the second traversal drives this far right of the first
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
+    """Two traversals of one synthetic street (3 frames each): ``name -> (folder, drive.mcap)``."""
+    root = tmp_path_factory.mktemp("drives")
+    out = {}
+    for name, seed, offset in (("ref", 1, 0.0), ("query", 2, LATERAL_M)):
+        folder = write_traversal(root / name, SynthConfig(frames=3, seed=seed, lateral_offset=offset))
+        mcap = root / f"{name}.mcap"
+        convert(folder, mcap, ConvertConfig(lossless=True, workers=1))
+        out[name] = (folder, mcap)
+    return out
+
+
+def truth(folder: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+    t_us, poses = read_poses(folder / "ground_truth" / f"{name}_poses.csv")
+    return t_us * 1000, poses
+
+
+def test_frames_carry_pose_calibration_and_submap(drives):
+    folder, mcap = drives["ref"]
+    frames = list(iter_camera_frames(mcap))
+    t_ns, cams = truth(folder, "camera")
+    assert [f.timestamp_ns for f in frames] == t_ns.tolist()
+    for f, T_true in zip(frames, cams):
+        assert f.image.shape == (240, 320, 3) and f.image_size == (320, 240)
+        assert f.K[0, 0] == pytest.approx(964.828979 / 4) and f.camera_frame_id == "stereo_centre"
+        np.testing.assert_allclose(f.G_camera_image[:3, :3], [[0, 0, 1], [1, 0, 0], [0, 1, 0]], atol=1e-12)
+        # INS noise is a few cm and a few hundredths of a degree
+        assert np.linalg.norm(f.T_world_camera[:3, 3] - T_true[:3, 3]) < 0.25
+        assert np.degrees(np.linalg.norm(so3_log(f.T_world_camera[:3, :3].T @ T_true[:3, :3]))) < 0.5
+        assert f.submap_camera.dtype == np.float32 and len(f.submap_camera) > 10_000
+
+
+def test_submap_window_is_radius_along_the_path(drives):
+    folder, mcap = drives["ref"]
+    radius = 5.0
+    frames = list(iter_camera_frames(mcap, SyncConfig(submap_radius_m=radius)))
+    _, cams = truth(folder, "camera")
+    _, lms = truth(folder, "lms_front")
+    for f, T_true in zip(frames, cams):
+        world = f.submap_camera @ f.T_world_camera[:3, :3].T + f.T_world_camera[:3, 3]
+        # the street runs north (world x); the LMS plane is 1.76 m ahead of the vehicle, tilted 6 deg from
+        # vertical, so facade points up to 15 m high spread +-1.6 m along the street
+        ahead = world[:, 0] - T_true[0, 3]
+        assert ahead.min() > -radius + 1.76 - 2.0 and ahead.max() < radius + 1.76 + 2.0
+        assert ahead.max() - ahead.min() > 2 * radius - 1.0
+        # every scan taken while the vehicle was within the window is in it (541 beams, a few misses)
+        near = np.abs(lms[:, 0, 3] - T_true[0, 3]) < radius - 0.3
+        assert len(world) >= 400 * near.sum()
+
+
+def test_reader_memory_is_bounded_by_the_window(drives):
+    _, mcap = drives["ref"]
+    total = sum(len(array_from_pointcloud(m)[0]) for _, _, m in iter_messages(mcap, ["/lms_front/points"]))
+    peaks = {}
+    for radius in (3.0, 10.0):
+        sync = FrameSynchroniser(SyncConfig(submap_radius_m=radius), mcap)
+        frames = [f for topic, t, m in iter_messages(mcap, sync.cfg.topics) for f in sync.push(topic, t, m)]
+        frames += sync.finish()
+        assert len(frames) == 3
+        peaks[radius] = sync.peak_points
+    assert peaks[3.0] < 0.5 * peaks[10.0] < 0.5 * total  # held scans scale with the window, not the drive
+
+
+def test_smoothing_modes_agree_with_the_truth(drives):
+    folder, mcap = drives["ref"]
+    _, cams = truth(folder, "camera")
+    errors = {}
+    for mode in ("none", "rts", "fixed_lag"):
+        frames = list(iter_camera_frames(mcap, SyncConfig(smoothing=mode)))
+        assert len(frames) == 3
+        errors[mode] = np.mean([np.linalg.norm(f.T_world_camera[:3, 3] - T[:3, 3]) for f, T in zip(frames, cams)])
+    assert errors["rts"] < 0.25 and errors["fixed_lag"] < 0.25
+    with pytest.raises(ValueError, match="smoothing"):
+        SyncConfig(smoothing="kalman")
+
+
+def test_full_chain_relative_pose_between_traversals(drives):
+    """Projected submap + box search at the true pixels of world points + matched ICP vs the true pose."""
+    ref_folder, ref_mcap = drives["ref"]
+    query_folder, query_mcap = drives["query"]
+    refs, queries = list(iter_camera_frames(ref_mcap)), list(iter_camera_frames(query_mcap))
+    _, ref_true = truth(ref_folder, "camera")
+    _, query_true = truth(query_folder, "camera")
+    ref_world, query_world = SyntheticWorld(world_seed=0, seed=1), SyntheticWorld(world_seed=0, seed=2)
+    rot_errors, t_errors = [], []
+    for q, Tq in zip(queries, query_true):
+        j = int(np.argmin(np.linalg.norm(ref_true[:, :3, 3] - Tq[:3, 3], axis=1)))
+        r, Tr = refs[j], ref_true[j]
+        w, h = r.image_size
+        origins, dirs = pixel_rays(Tr, r.K, (w, h))
+        depth, X, _ = ref_world.raycast(origins[::17], dirs[::17])
+        X = X[np.isfinite(depth)]
+        uv_r, _ = project(Tr, r.K, X)
+        uv_q, z_q = project(Tq, q.K, X)
+        seen, _, _ = query_world.raycast(np.broadcast_to(Tq[:3, 3], X.shape), X - Tq[:3, 3])
+        bonnet = h * (1 - 160 / 960)
+        visible = (
+            (z_q > 0.5) & (uv_q[:, 0] >= 0) & (uv_q[:, 0] < w - 0.5) & (uv_q[:, 1] >= 0) & (uv_q[:, 1] < bonnet)
+            & (uv_r[:, 1] < bonnet) & (np.abs(seen - np.linalg.norm(X - Tq[:3, 3], axis=1)) < 0.05)
+        )
+        p_q, why_q = lookup_points(q.submap_camera, q.K, q.G_camera_image, (w, h), uv_q[visible])
+        p_r, why_r = lookup_points(r.submap_camera, r.K, r.G_camera_image, (w, h), uv_r[visible])
+        both = (why_q == FOUND) & (why_r == FOUND)
+        assert both.sum() > 100
+        result = align_matched(p_q[both], p_r[both])
+        assert result.ok
+        T_true = invert(Tr @ r.T_vehicle_camera) @ Tq @ q.T_vehicle_camera  # p_ref = T p_query
+        rot_errors.append(np.degrees(np.linalg.norm(so3_log(result.R.T @ T_true[:3, :3]))))
+        t_errors.append(np.linalg.norm(result.t - T_true[:3, 3]))
+        assert np.linalg.norm(T_true[:3, 3]) > LATERAL_M - 0.1  # the two cameras really are apart
+    # measured on this data (320x240, INS noise of the synthetic NovAtel model): rotation 0.3-1.4 deg,
+    # translation 0.08-0.35 m; docs/geometry.md states the tolerance
+    assert max(rot_errors) < 2.5 and max(t_errors) < 0.5
+    assert np.mean(rot_errors) < 1.5 and np.mean(t_errors) < 0.3
+
+
+def test_submap_processor_writes_pointclouds_next_to_the_input(drives, tmp_path):
+    _, mcap = drives["ref"]
+    out = tmp_path / "with_submap.mcap"
+    report = run_processors(mcap, out, [SubmapProcessor(SyncConfig(submap_radius_m=10.0), every=2)])
+    frames = list(iter_camera_frames(mcap, SyncConfig(submap_radius_m=10.0)))
+    clouds = [(t, m) for _, t, m in iter_messages(out, [SUBMAP_TOPIC])]
+    assert report.emitted == {SUBMAP_TOPIC: 2}
+    assert [t for t, _ in clouds] == [frames[0].timestamp_ns, frames[2].timestamp_ns]
+    points, names = array_from_pointcloud(clouds[1][1])
+    assert names == ["x", "y", "z"] and clouds[1][1].frame_id == "stereo_centre"
+    np.testing.assert_array_equal(points, frames[2].submap_camera)
+    n_in = sum(1 for _ in iter_messages(mcap))
+    assert sum(1 for _ in iter_messages(out)) == n_in + 2
+    assert "vpr_mcap.source" in list_metadata(out) and list_metadata(out)["vpr_mcap.submap"]["every"] == "2"
+
+
+def test_cli_submap_and_bad_input(drives, tmp_path):
+    _, mcap = drives["ref"]
+    out = tmp_path / "cli.mcap"
+    assert main(["submap", str(mcap), "-o", str(out), "--every", "3", "--smoothing", "fixed_lag"]) == 0
+    assert sum(1 for _ in iter_messages(out, [SUBMAP_TOPIC])) == 1
+    assert main(["submap", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.mcap")]) == 2
+    assert not (tmp_path / "x.mcap").exists()
+    assert main(["submap", str(mcap), "-o", str(tmp_path / "y.mcap"), "--smoothing", "rts"]) != 0
+    # a drive without static transforms cannot place its scans: InputError naming the file
+    no_tf = tmp_path / "no_tf.mcap"
+    from vpr_mcap.io.reader import copy_messages
+    from vpr_mcap.io.writer import McapWriter
+
+    with McapWriter(no_tf) as writer:
+        copy_messages(mcap, writer, topics=["/ins/pose", "/lms_front/points", "/stereo/centre/image", "/stereo/centre/camera_info"])
+    with pytest.raises(InputError, match="no_tf.mcap.*lms_front"):
+        list(iter_camera_frames(no_tf))
+    assert main(["submap", str(no_tf), "-o", str(tmp_path / "z.mcap")]) == 2
+    assert not (tmp_path / "z.mcap").exists()

@@ -1,0 +1,318 @@
+"""Synchronised streaming: every camera frame with its INS pose, calibration, extrinsics and LiDAR submap.
+
+One pass over a drive in log-time order. INS poses (optionally smoothed) are interpolated at each LiDAR
+scan's and each image's time; scans go into a :class:`~vpr_mcap.geometry.submap.RollingSubmap`; a frame
+is released once a scan more than ``submap_radius_m`` ahead of it along the path has arrived (its window
+is complete), so the reader holds only one window of scans and frames, not the drive.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.interpolate import interpolate_poses
+from vpr_mcap.geometry.se3 import invert
+from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
+from vpr_mcap.geometry.submap import RollingSubmap, place_scan
+from vpr_mcap.io.codecs import (
+    array_from_pointcloud,
+    decode_image,
+    intrinsics_from_calibration,
+    pose_from_msg,
+    transform_from_msg,
+)
+from vpr_mcap.io.reader import iter_messages
+
+SMOOTHING_MODES = ("none", "rts", "fixed_lag")
+
+
+@dataclass
+class SyncConfig:
+    """What to read and how to build each frame's submap."""
+
+    submap_radius_m: float = 20.0  # scans within this distance along the path, ahead and behind
+    smoothing: str = "none"  # "none" | "rts" (offline: a pre-pass over /ins/pose) | "fixed_lag" (streaming)
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
+    image_topic: str = "/stereo/centre/image"
+    calibration_topic: str = "/stereo/centre/camera_info"
+    lidar_topic: str = "/lms_front/points"
+    pose_topic: str = "/ins/pose"
+    tf_static_topic: str = "/tf_static"
+    vehicle_frame: str = "vehicle"
+    arc_step_m: float = 0.5  # path length is summed over chords of at least this length (ignores jitter)
+
+    def __post_init__(self) -> None:
+        if self.smoothing not in SMOOTHING_MODES:
+            raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {self.smoothing!r}")
+
+    @property
+    def topics(self) -> list[str]:
+        return [self.tf_static_topic, self.pose_topic, self.lidar_topic, self.calibration_topic, self.image_topic]
+
+
+@dataclass
+class CameraFrame:
+    """One image with everything the geometry stage needs; ``image`` is decoded on first use."""
+
+    timestamp_ns: int
+    compressed: Any  # the foxglove.CompressedImage as read
+    K: np.ndarray  # 3x3 intrinsics of the image as stored
+    image_size: tuple[int, int]  # (width, height)
+    G_camera_image: np.ndarray  # image frame (z forward) -> camera frame (x forward)
+    T_world_vehicle: np.ndarray  # interpolated (and optionally smoothed) INS pose at the image time
+    T_vehicle_camera: np.ndarray
+    submap_camera: np.ndarray  # (N, 3) float32 LMS-front points of the +-radius window, camera frame
+    arc_m: float  # distance along the path from the first INS sample
+    camera_frame_id: str = "stereo_centre"  # frame of ``submap_camera`` (parent of the image's frame)
+
+    @functools.cached_property
+    def image(self) -> np.ndarray:
+        """HxWx3 uint8 RGB pixels."""
+        return decode_image(self.compressed)
+
+    @property
+    def T_world_camera(self) -> np.ndarray:
+        return self.T_world_vehicle @ self.T_vehicle_camera
+
+
+@dataclass
+class _PendingFrame:
+    time_ns: int
+    compressed: Any
+    calibration: tuple[np.ndarray, int, int] | None
+    T_world_vehicle: np.ndarray | None = None
+    arc_m: float = float("nan")
+
+
+class FrameSynchroniser:
+    """Push-based core of :func:`iter_camera_frames` (processors drive it message by message).
+
+    ``push(topic, log_time_ns, msg)`` returns the frames completed by this message; ``finish()``
+    releases the rest with whatever part of their window exists. ``rts_track`` (times, poses) replaces
+    each ``/ins/pose`` sample by its smoothed value (offline smoothing).
+    """
+
+    def __init__(self, cfg: SyncConfig, source: str | Path = "<stream>", rts_track: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        self.cfg = cfg
+        self.source = source
+        self.submap = RollingSubmap(cfg.submap_radius_m)
+        self._static: dict[str, tuple[str, np.ndarray]] = {}  # child -> (parent, T_parent_child)
+        self._smoother = FixedLagSmoother(cfg.smoother) if cfg.smoothing == "fixed_lag" else None
+        self._rts = dict(zip((int(t) for t in rts_track[0]), rts_track[1])) if rts_track is not None else None
+        self._ins_t: deque[int] = deque()
+        self._ins_T: deque[np.ndarray] = deque()
+        self._ins_arc: deque[float] = deque()
+        self._anchor: tuple[np.ndarray, float] | None = None  # odometer anchor: (position, path length)
+        self._scans: deque[tuple[int, np.ndarray, str]] = deque()  # waiting for the INS to pass them
+        self._frames: deque[_PendingFrame] = deque()
+        self._calibration: tuple[np.ndarray, int, int] | None = None
+        self._calibration_t: int | None = None
+        self.dropped_frames = 0  # outside the INS time range
+        self.dropped_scans = 0
+        self.peak_points = 0  # largest submap held, for memory accounting
+
+    # ------------------------------------------------------------------ input
+
+    def push(self, topic: str, log_time_ns: int, msg: Any) -> list[CameraFrame]:
+        """Consume one message; returns the frames whose window it completed."""
+        cfg = self.cfg
+        if topic == cfg.tf_static_topic:
+            T = transform_from_msg(msg)
+            self._static[msg.child_frame_id] = (msg.parent_frame_id, T)
+            return []
+        if topic == cfg.calibration_topic:
+            calib = intrinsics_from_calibration(msg)
+            self._calibration, self._calibration_t = calib, log_time_ns
+            for frame in self._frames:
+                if frame.time_ns == log_time_ns:
+                    frame.calibration = calib
+            return []
+        if topic == cfg.image_topic:
+            self._frames.append(_PendingFrame(log_time_ns, msg, self._calibration))
+            return self._advance()
+        if topic == cfg.lidar_topic:
+            self._scans.append((log_time_ns, _scan_points(msg, self.source), msg.frame_id))
+            return self._advance()
+        if topic == cfg.pose_topic:
+            T = pose_from_msg(msg.pose)
+            if self._rts is not None:
+                T = self._rts.get(int(log_time_ns), T)
+            released = [(log_time_ns, T)] if self._smoother is None else self._smoother.push(log_time_ns, T)
+            for t, pose in released:
+                self._add_ins(t, pose)
+            return self._advance() if released else []
+        return []
+
+    def finish(self) -> list[CameraFrame]:
+        """End of stream: flush the smoother, place what can be placed, release every held frame."""
+        if self._smoother is not None:
+            for t, pose in self._smoother.flush():
+                self._add_ins(t, pose)
+        out = self._advance()
+        while self._frames and self._frames[0].T_world_vehicle is not None:
+            out.append(self._build(self._frames.popleft()))
+        self.dropped_frames += len(self._frames)
+        self.dropped_scans += len(self._scans)
+        self._frames.clear()
+        self._scans.clear()
+        return out
+
+    # ------------------------------------------------------------------ internals
+
+    def _add_ins(self, t: int, T: np.ndarray) -> None:
+        if self._ins_t and t <= self._ins_t[-1]:
+            raise InputError(self.source, f"{self.cfg.pose_topic}: time {t} ns does not increase")
+        # odometer with a dead band: distance counts from an anchor moved every arc_step_m, so INS jitter
+        # (centimetres per sample) does not inflate the path length; kept non-decreasing
+        if self._anchor is None:
+            self._anchor, arc = (T[:3, 3].copy(), 0.0), 0.0
+        else:
+            step = float(np.linalg.norm(T[:3, 3] - self._anchor[0]))
+            arc = max(self._ins_arc[-1], self._anchor[1] + step)
+            if step >= self.cfg.arc_step_m:
+                self._anchor = (T[:3, 3].copy(), arc)
+        self._ins_t.append(int(t))
+        self._ins_T.append(T)
+        self._ins_arc.append(arc)
+
+    def _pose_at(self, t: int) -> tuple[np.ndarray, float] | None:
+        """Interpolated pose and path position at ``t``; None while the INS has not reached ``t``."""
+        if not self._ins_t or t > self._ins_t[-1] or t < self._ins_t[0]:
+            return None
+        times = np.fromiter(self._ins_t, dtype=np.int64, count=len(self._ins_t))
+        i = int(np.clip(np.searchsorted(times, t), 1, max(len(times) - 1, 1)))
+        lo = max(i - 1, 0)
+        pose = interpolate_poses(times[lo : i + 1], np.array([self._ins_T[k] for k in range(lo, i + 1)]), t)[0]
+        arcs = [self._ins_arc[k] for k in range(lo, i + 1)]
+        return pose, float(np.interp(t, times[lo : i + 1], arcs))
+
+    def _before_ins(self, t: int) -> bool:
+        return bool(self._ins_t) and t < self._ins_t[0]
+
+    def _advance(self) -> list[CameraFrame]:
+        """Place scans and pose frames the INS has passed, release complete frames, forget old data."""
+        while self._scans:
+            t, points, frame_id = self._scans[0]
+            if self._before_ins(t):  # no pose before the first INS sample: cannot be placed
+                self._scans.popleft()
+                self.dropped_scans += 1
+                continue
+            if (placed := self._pose_at(t)) is None:
+                break
+            self._scans.popleft()
+            pose, arc = placed
+            self.submap.add(t, arc, place_scan(points, pose, self._extrinsic(frame_id)))
+        self.peak_points = max(self.peak_points, self.submap.n_points)
+        for frame in self._frames:
+            if frame.T_world_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
+                frame.T_world_vehicle, frame.arc_m = posed
+        out = []
+        while self._frames:
+            head = self._frames[0]
+            if self._before_ins(head.time_ns) and head.T_world_vehicle is None:
+                self._frames.popleft()
+                self.dropped_frames += 1
+            elif head.T_world_vehicle is not None and self.submap.is_complete(head.arc_m):
+                out.append(self._build(self._frames.popleft()))
+            else:
+                break
+        self._forget()
+        return out
+
+    def _forget(self) -> None:
+        """Keep the scans a held or future frame may use, and the INS samples still to interpolate."""
+        arcs = [f.arc_m for f in self._frames if f.T_world_vehicle is not None]
+        if self._ins_arc:
+            arcs.append(self._ins_arc[-1])  # frames not posed yet lie at or beyond the newest INS sample
+        if arcs:
+            self.submap.forget_before(min(arcs))
+        waiting = [s[0] for s in self._scans] + [f.time_ns for f in self._frames if f.T_world_vehicle is None]
+        oldest = min(waiting) if waiting else (self._ins_t[-1] if self._ins_t else 0)
+        while len(self._ins_t) > 2 and self._ins_t[1] <= oldest:
+            self._ins_t.popleft()
+            self._ins_T.popleft()
+            self._ins_arc.popleft()
+
+    def _extrinsic(self, frame_id: str) -> np.ndarray:
+        """``T_vehicle_frame`` from the static transforms (chains through intermediate frames)."""
+        T = np.eye(4)
+        name = frame_id
+        for _ in range(32):
+            if name == self.cfg.vehicle_frame:
+                return T
+            if name not in self._static:
+                known = ", ".join(sorted(self._static)) or "none"
+                raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform places frame {name!r} (known: {known})")
+            parent, T_parent = self._static[name]
+            T = T_parent @ T
+            name = parent
+        raise InputError(self.source, f"{self.cfg.tf_static_topic}: frame chain of {frame_id!r} does not reach {self.cfg.vehicle_frame!r}")
+
+    def _build(self, frame: _PendingFrame) -> CameraFrame:
+        if frame.calibration is None:
+            raise InputError(self.source, f"image at {frame.time_ns} ns has no {self.cfg.calibration_topic} before it")
+        K, width, height = frame.calibration
+        image_frame = frame.compressed.frame_id
+        if image_frame not in self._static:
+            raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform for image frame {image_frame!r}")
+        camera_frame, G_camera_image = self._static[image_frame]
+        T_vehicle_camera = self._extrinsic(camera_frame)
+        assert frame.T_world_vehicle is not None
+        T_world_camera = frame.T_world_vehicle @ T_vehicle_camera
+        return CameraFrame(
+            timestamp_ns=frame.time_ns,
+            compressed=frame.compressed,
+            K=K,
+            image_size=(width, height),
+            G_camera_image=G_camera_image,
+            T_world_vehicle=frame.T_world_vehicle,
+            T_vehicle_camera=T_vehicle_camera,
+            submap_camera=self.submap.in_frame(frame.arc_m, T_world_camera),
+            arc_m=frame.arc_m,
+            camera_frame_id=camera_frame,
+        )
+
+
+def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
+    """(N, 3) x, y, z of a PointCloud in its frame (the message's own pose applied)."""
+    values, names = array_from_pointcloud(msg)
+    try:
+        xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(float)
+    except ValueError:
+        raise InputError(source, f"point cloud in frame {msg.frame_id!r} lacks x/y/z fields (has {names})") from None
+    if msg.HasField("pose"):
+        T = pose_from_msg(msg.pose)
+        xyz = xyz @ T[:3, :3].T + T[:3, 3]
+    return xyz
+
+
+def read_pose_track(mcap_path: str | Path, topic: str = "/ins/pose") -> tuple[np.ndarray, np.ndarray]:
+    """All ``(times_ns (N,), T_world_vehicle (N, 4, 4))`` of a pose topic (a cheap pass: poses only)."""
+    times, poses = [], []
+    for _topic, t, msg in iter_messages(mcap_path, [topic]):
+        times.append(t)
+        poses.append(pose_from_msg(msg.pose))
+    if not times:
+        raise InputError(mcap_path, f"no {topic} messages")
+    return np.array(times, dtype=np.int64), np.array(poses)
+
+
+def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> Iterator[CameraFrame]:
+    """Yield every camera frame of a drive in log-time order with pose, calibration and submap."""
+    cfg = cfg or SyncConfig()
+    rts_track = None
+    if cfg.smoothing == "rts":
+        times, poses = read_pose_track(mcap_path, cfg.pose_topic)
+        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
+    sync = FrameSynchroniser(cfg, mcap_path, rts_track)
+    for topic, t, msg in iter_messages(mcap_path, cfg.topics):
+        yield from sync.push(topic, t, msg)
+    yield from sync.finish()
