@@ -144,6 +144,37 @@ def info_cmd(
 # ---------------------------------------------------------------- geometry (issue 3)
 
 
+@app.command("submap")
+def submap_cmd(
+    drive: Path = typer.Argument(..., help="drive MCAP written by `vpr-mcap convert`"),
+    output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
+    every: int = typer.Option(1, "--every", help="publish the submap of every N-th camera frame"),
+    radius: float = typer.Option(20.0, "--radius", help="LMS-front scans within this distance along the path, m"),
+    smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
+) -> None:
+    """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from vpr_mcap.io.reader import open_reader
+    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.processors.runner import run_processors
+    from vpr_mcap.processors.submap import SubmapProcessor
+
+    try:
+        processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    with open_reader(drive) as reader:
+        stats = reader.get_summary().statistics if reader.get_summary() else None
+    start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+    columns = (TextColumn("submap"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("submap", total=max(end - start, 1))
+        report = run_processors(drive, output, [processor], progress=lambda t: bar.update(task, completed=t - start))
+    n = report.emitted.get(processor.topic, 0)
+    console.print(f"wrote {output}: {n} submaps on {processor.topic}, {report.read} input messages copied", highlight=False)
+
+
 # ---------------------------------------------------------------- matching (issue 4)
 
 
