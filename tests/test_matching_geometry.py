@@ -118,3 +118,14 @@ def test_essential_ransac_needs_five_points():
     assert essential_inliers(np.zeros((0, 2)), np.zeros((0, 2)), K, K).shape == (0,)
     with pytest.raises(ValueError):
         essential_inliers(pa, pb[:3], K, K_b)
+
+
+def test_zero_motion_is_handled():
+    """Two crops of one frame have identical normalised points: OpenCV's solver is degenerate there."""
+    pa, _, _, _ = two_view_scene(50, 0)
+    K_b = K.copy()
+    K_b[0, 2] -= 30
+    pb = pa - [30, 0]
+    pb[:5] += np.random.default_rng(3).uniform(-60, 60, (5, 2))  # five wrong matches
+    mask = essential_inliers(pa, pb, K, K_b)
+    assert mask[5:].all() and not mask[:5].any()

@@ -26,7 +26,8 @@ def essential_inliers(
 
     The two images may have different intrinsics (e.g. different crops): points are normalised
     first and the pixel threshold is divided by the mean focal length. Fewer than 5 matches
-    cannot fix an essential matrix, so none is an inlier.
+    cannot fix an essential matrix, so none is an inlier. Exactly zero motion (identical
+    normalised points) is degenerate for OpenCV; then matches that agree with it are inliers.
     """
     n = len(pts_a)
     if n != len(pts_b):
@@ -39,8 +40,10 @@ def essential_inliers(
         E, mask = cv2.findEssentialMat(
             na, nb, np.eye(3), method=cv2.RANSAC, prob=confidence, threshold=threshold_px / focal
         )
-    except cv2.error:  # degenerate samples (e.g. repeated points) make the 5-point solver fail
-        return np.zeros(n, dtype=bool)
+    except cv2.error:
+        # The 5-point solver fails when every sample is exactly degenerate; the usual cause is zero
+        # motion (the same view, e.g. two crops of one frame), so keep the matches consistent with it.
+        return np.linalg.norm(na - nb, axis=1) * focal <= threshold_px
     if E is None or mask is None:
         return np.zeros(n, dtype=bool)
     return mask.reshape(-1).astype(bool)
