@@ -110,6 +110,19 @@ def test_round_trip_lossless(drive, tmp_path):
     assert (meta["image_width"], meta["image_height"], meta["lossless"], meta["bonnet_rows_cropped"]) == ("32", "24", "true", "0")
 
 
+def test_round_trip_on_synthetic_traversal(tmp_path):
+    from converters.synthetic import OPENCV_DEMOSAIC, SynthConfig, write_traversal
+
+    assert getattr(cv2, OPENCV_DEMOSAIC) == GBRG  # the world's renderer and the converter agree on GBRG
+    src = write_traversal(tmp_path / "synth", SynthConfig(frames=4, image_size=(160, 120), margin_m=2.0))
+    out = tmp_path / "synth.mcap"
+    assert main(["convert", str(src), "-o", str(out), "--lossless"]) == 0
+    counts = check_round_trip(src, out)
+    assert counts["/stereo/centre/image"] == 4 and counts["/lms_front/points"] > 4
+    meta = read_metadata(out, "vpr_mcap.source")
+    assert (meta["image_width"], meta["image_height"]) == ("160", "120")
+
+
 def test_round_trip_jpeg_single_worker(drive, tmp_path):
     out = tmp_path / "drive.mcap"
     convert(drive, out, ConvertConfig(workers=1))

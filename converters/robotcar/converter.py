@@ -6,6 +6,7 @@ pending record per sensor plus a small window of records being encoded on worker
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import heapq
 import itertools
@@ -43,6 +44,7 @@ from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
 from vpr_mcap.io.writer import McapWriter
 
 METADATA_NAME = "vpr_mcap.source"
+MAX_PENDING = 64  # records converted but not yet written (bounds memory while an image is encoded)
 Output = list[tuple[str, Any, int]]  # (topic, message, log_time_ns) to write, in order
 
 
@@ -75,6 +77,10 @@ class CameraState:
     model: files.CameraModel
     maps: tuple[np.ndarray, np.ndarray] | None = None
     size: tuple[int, int] | None = None  # stored (width, height), after crop
+
+
+def _ready(item: Future | Output | InputError) -> bool:
+    return not isinstance(item, Future) or item.done()
 
 
 class RobotCarConverter:
@@ -219,25 +225,25 @@ class _Conversion:
         spec, t_ns = cam.spec, stamp.timestamp_us * 1000
         path = self.src / spec.folder / f"{stamp.timestamp_us}.png"
         try:
-            rgb = files.read_bayer_png(path, spec.pattern)
+            bgr = files.read_bayer_png(path, spec.pattern, bgr=True)  # encoders take BGR: one copy less
         except InputError as error:
             if stamp.chunk is not None and "missing" in error.message:
                 error.message += f" (download chunk {stamp.chunk})"
             raise
-        height, width = rgb.shape[:2]
+        height, width = bgr.shape[:2]
         if self.config.undistort:
             if cam.maps is None:  # first image; the size is fixed from here on
                 cam.maps = files.read_undistort_maps(cam.model.lut_path, width, height)
-            rgb = files.undistort(rgb, cam.maps)
+            bgr = files.undistort(bgr, cam.maps)
         if self.config.crop_bottom:
             if self.config.crop_bottom >= height:
                 raise InputError(path, f"--crop-bottom {self.config.crop_bottom} removes the whole {height}-row image")
-            rgb = rgb[: height - self.config.crop_bottom]
-        size = (rgb.shape[1], rgb.shape[0])
+            bgr = bgr[: height - self.config.crop_bottom]
+        size = (bgr.shape[1], bgr.shape[0])
         if cam.size is not None and cam.size != size:
             raise InputError(path, f"image is {width}x{height}, earlier images of {spec.name} were different")
         cam.size = size
-        image = codecs.encode_image(rgb, t_ns, spec.image_frame, self.config.lossless)
+        image = codecs.encode_image(bgr, t_ns, spec.image_frame, self.config.lossless, bgr=True)
         info = codecs.calibration_msg(cam.model.K, size[0], size[1], t_ns, spec.image_frame)
         return [(spec.topic, image, t_ns), (spec.info_topic, info, t_ns)]
 
@@ -272,25 +278,43 @@ class _Conversion:
             self.writer.write(topic, message, t_ns)
             self.report.count(topic, t_ns)
 
-    def _result(self, future: Future) -> None:
+    def _result(self, pending: Future | Output | InputError) -> None:
         try:
-            self._write(future.result())
+            output = pending.result() if isinstance(pending, Future) else pending
+            if isinstance(output, InputError):
+                raise output
+            self._write(output)
         except InputError as error:
             self.bad(error)
 
+    @staticmethod
+    def _inline(job: Callable[[], Output]) -> Output | InputError:
+        """Run a cheap job now; its error is kept in line so it is reported in time order."""
+        try:
+            return job()
+        except InputError as error:
+            return error
+
     def run(self) -> ConvertReport:
-        """Merge, encode on worker threads (order kept), write; then the metadata record."""
+        """Merge; decode images on worker threads, everything else inline, in order; write; metadata."""
         total, done = self._total(), 0
         merged = self._window(heapq.merge(*self._streams(), key=lambda item: (item[0], item[1])))
         workers = max(1, self.config.workers)
-        pending: deque[Future] = deque()
-        with ThreadPoolExecutor(max_workers=workers) as pool:
+        pending: deque[Future | Output | InputError] = deque()
+        in_flight = 0  # image jobs queued on the pool
+        with ThreadPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:
             try:
                 for t_us, _order, job in merged:
                     if self.report.start_ns is None and not pending:
                         self._write(self._static_transforms(t_us * 1000))
-                    pending.append(pool.submit(job))
-                    if len(pending) > 2 * workers:
+                    heavy = pool is not None and job.func == self._image
+                    pending.append(pool.submit(job) if heavy else self._inline(job))
+                    in_flight += heavy
+                    # write what is ready; block on the oldest job only when too much is queued
+                    while pending and (
+                        _ready(pending[0]) or in_flight > 2 * workers or len(pending) > MAX_PENDING
+                    ):
+                        in_flight -= isinstance(pending[0], Future)
                         self._result(pending.popleft())
                         done += 1
                         self._progress(done, total)
@@ -299,8 +323,9 @@ class _Conversion:
                     done += 1
                     self._progress(done, total)
             finally:
-                for future in pending:
-                    future.cancel()
+                for item in pending:
+                    if isinstance(item, Future):
+                        item.cancel()
         self.writer.add_metadata(METADATA_NAME, self._metadata())
         self._progress(total, total)
         return self.report

@@ -24,6 +24,7 @@ INS_GOOD = "INS_SOLUTION_GOOD"
 # OpenCV names a Bayer code by the second row's 2nd and 3rd pixels, so GBRG data needs "GR"
 # (checked on a synthetic mosaic in tests/test_robotcar_files.py).
 BAYER_TO_RGB = {"gbrg": cv2.COLOR_BayerGR2RGB, "rggb": cv2.COLOR_BayerBG2RGB}
+BAYER_TO_BGR = {"gbrg": cv2.COLOR_BayerGR2BGR, "rggb": cv2.COLOR_BayerBG2BGR}
 
 
 @dataclass(frozen=True)
@@ -62,8 +63,8 @@ def read_timestamps(path: Path) -> Iterator[Stamp | InputError]:
             yield Stamp(ts, chunk, number)
 
 
-def read_bayer_png(path: Path, pattern: str) -> np.ndarray:
-    """HxWx3 uint8 RGB of a single-channel Bayer PNG (``pattern`` ``gbrg`` or ``rggb``)."""
+def read_bayer_png(path: Path, pattern: str, bgr: bool = False) -> np.ndarray:
+    """HxWx3 uint8 RGB (or OpenCV BGR) of a single-channel Bayer PNG (``pattern`` ``gbrg`` or ``rggb``)."""
     if not path.is_file():
         raise InputError(path, "missing image file")
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -71,7 +72,7 @@ def read_bayer_png(path: Path, pattern: str) -> np.ndarray:
         raise InputError(path, "cannot decode PNG")
     if raw.ndim != 2 or raw.dtype != np.uint8:
         raise InputError(path, f"expected a single-channel 8-bit Bayer image, got shape {raw.shape} {raw.dtype}")
-    return cv2.cvtColor(raw, BAYER_TO_RGB[pattern])
+    return cv2.cvtColor(raw, (BAYER_TO_BGR if bgr else BAYER_TO_RGB)[pattern])
 
 
 def read_float_records(path: Path, dtype: str, fields: int, layout: str = "rows") -> np.ndarray:
@@ -219,6 +220,6 @@ def read_undistort_maps(path: Path, width: int, height: int) -> tuple[np.ndarray
     return lut[0].astype(np.float32), lut[1].astype(np.float32)
 
 
-def undistort(rgb: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+def undistort(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """Resample with the LUT maps, bilinear; pixels sampled outside the image become black."""
-    return cv2.remap(rgb, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

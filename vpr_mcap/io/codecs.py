@@ -42,16 +42,24 @@ _NUMPY_OF_FIELD_TYPE = {
 
 
 def encode_image(
-    rgb: np.ndarray, timestamp_ns: int, frame_id: str, lossless: bool, jpeg_quality: int = JPEG_QUALITY
+    rgb: np.ndarray,
+    timestamp_ns: int,
+    frame_id: str,
+    lossless: bool,
+    jpeg_quality: int = JPEG_QUALITY,
+    bgr: bool = False,
 ) -> CompressedImage:
-    """Compress an HxWx3 uint8 RGB image: ``png`` when ``lossless``, else ``jpeg``."""
+    """Compress an HxWx3 uint8 RGB image: ``png`` when ``lossless``, else ``jpeg``.
+
+    ``bgr``: the pixels are already in OpenCV's BGR order (saves a copy on the converter's hot path).
+    """
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"expected HxWx3 uint8 RGB, got {rgb.shape} {rgb.dtype}")
-    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    bgr_pixels = rgb if bgr else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     if lossless:
-        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+        ok, buf = cv2.imencode(".png", bgr_pixels, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
     else:
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+        ok, buf = cv2.imencode(".jpg", bgr_pixels, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
     if not ok:
         raise ValueError("OpenCV could not encode the image")
     msg = CompressedImage(frame_id=frame_id, data=buf.tobytes(), format="png" if lossless else "jpeg")
