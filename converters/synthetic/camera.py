@@ -16,6 +16,7 @@ FULL_INTRINSICS = (964.828979, 964.828979, 643.788025, 484.407990)
 G_CAMERA_IMAGE = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 BONNET_ROWS_FULL = 160  # the bottom 160 of 960 rows show the car bonnet
 SUN = np.array([-0.35, 0.55, -0.76]) / np.linalg.norm([-0.35, 0.55, -0.76])  # towards the sun: south-east, 50 deg up
+NIGHT_AMBIENT = 0.06  # sky glow and light from the city; street lamps and headlights add to it
 OPENCV_DEMOSAIC = "COLOR_BayerGR2RGB"  # OpenCV's code that demosaics RobotCar's GBRG mosaic to RGB
 
 
@@ -72,12 +73,12 @@ def _day(albedo, normal, t) -> np.ndarray:
 
 
 def _night(albedo, glow, normal, points, lamps, headlamp, forward) -> np.ndarray:
-    light = np.full(len(points), 0.012)
+    light = np.full(len(points), NIGHT_AMBIENT)
     for lamp in lamps:
         to = lamp - points
         dist = np.linalg.norm(to, axis=1)
         cos = np.clip(np.einsum("ij,ij->i", normal, to) / np.maximum(dist, 1e-6), 0.0, None)
-        light += 1.6 * cos / (1.0 + (dist / 3.5) ** 2)
+        light += 0.3 * cos / (1.0 + (dist / 10.0) ** 2)
     to = headlamp - points
     dist = np.linalg.norm(to, axis=1)
     cos = np.clip(np.einsum("ij,ij->i", normal, to) / np.maximum(dist, 1e-6), 0.0, None)
@@ -161,7 +162,7 @@ def render(
         _bonnet(image, condition)
     if noise_seed is not None:
         rng = np.random.default_rng(noise_seed)
-        read, shot = (0.004, 0.02) if condition == "night" else (0.0015, 0.004)
+        read, shot = (0.003, 0.012) if condition == "night" else (0.0015, 0.004)
         image = image + rng.normal(size=image.shape) * np.sqrt(read**2 + shot**2 * np.clip(image, 0, None))
     srgb = np.clip(image, 0.0, 1.0) ** (1 / 2.2)
     return np.round(srgb * 255.0).astype(np.uint8)

@@ -113,7 +113,7 @@ def _facade_albedo(u, v, height, ident, footprint) -> tuple[np.ndarray, np.ndarr
     shop = _rect(bu, v, 0.3, bay - 0.3, 0.5, ground_h - 1.0)
     clutter = value_noise(u, v, 0.35, hash_u64(ident, 5))
     out[shop] = _GLASS + (0.25 * clutter[shop])[:, None] * _pick(_VIVID, r(6)[shop])
-    glow[shop] = np.where((r(7) > 0.5)[shop, None], np.array([0.9, 0.85, 0.7]) * (0.25 + 0.2 * clutter[shop])[:, None], 0)
+    glow[shop] = np.where((r(7) > 0.75)[shop, None], np.array([0.9, 0.85, 0.7]) * (0.25 + 0.2 * clutter[shop])[:, None], 0)
     sign = _rect(u, v, -1e9, 1e9, ground_h - 0.85, ground_h - 0.15)
     sign_col = _pick(_VIVID, r(8))
     out[sign] = sign_col[sign]
@@ -146,7 +146,7 @@ def _facade_albedo(u, v, height, ident, footprint) -> tuple[np.ndarray, np.ndarr
     curtain = glass & (fu < win_w * (0.2 + 0.6 * hash_uniform(ident, 18, col, row))) & (h_win > 0.45)
     out[glass] = _GLASS * (0.6 + 1.2 * h_win[glass])[:, None] + 0.08 * value_noise(u[glass], v[glass], 0.4, ident[glass])[:, None]
     out[curtain] = _pick(_WALLS, hash_uniform(ident, 19, col, row)[curtain]) * 0.9
-    lit = glass & (hash_uniform(ident, 20, col, row) > 0.7)
+    lit = glass & (hash_uniform(ident, 20, col, row) > 0.88)
     glow[lit] = np.array([1.0, 0.78, 0.45]) * 0.35
     cornice = (v >= height - 0.6) & (v < height - 0.3)
     out[cornice] = base[cornice] * 0.55
