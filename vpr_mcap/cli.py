@@ -89,7 +89,7 @@ def convert_cmd(
     lossless: bool = typer.Option(False, "--lossless", help="store png instead of jpeg images"),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip bad records, list them at the end"),
     converter: str | None = typer.Option(None, help="converter plugin name (default: the first that recognises SOURCE)"),
-    workers: int = typer.Option(2, help="threads encoding records ahead of the writer"),
+    workers: int = typer.Option(0, help="threads decoding images ahead of the writer (0: half the CPUs, 1: none)"),
 ) -> None:
     """Pack a dataset folder into one MCAP file (written atomically)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -183,6 +183,61 @@ def submap_cmd(
 
 def _split_names(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+class _StepBars:
+    """A rich Progress with one bar per named step; called as ``progress(step, done, total)``."""
+
+    def __init__(self, bar) -> None:
+        self.bar, self.tasks = bar, {}
+
+    def __call__(self, step: str, done: int, total: int | None) -> None:
+        if step not in self.tasks:
+            self.tasks[step] = self.bar.add_task(step, total=total)
+        self.bar.update(self.tasks[step], completed=done, total=total)
+
+
+def _step_progress():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    columns = (TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TimeRemainingColumn())
+    return Progress(*columns, console=console)
+
+
+@app.command("annotate")
+def annotate_cmd(
+    drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
+    output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
+    reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
+    pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
+    model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
+    matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
+    positive_radius: float = typer.Option(5.0, "--positive-radius", help="label 1 at most this INS distance (m)"),
+    negative_radius: float = typer.Option(20.0, "--negative-radius", help="label 0 at least this INS distance (m)"),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
+    max_pairs: int | None = typer.Option(None, "--max-pairs", help="keep a seeded random subset of this many pairs"),
+    max_side: int | None = typer.Option(None, "--max-side", help="resize frames so the longer side is at most this"),
+    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+) -> None:
+    """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
+    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+    from vpr_mcap.matching import MatchingConfig
+
+    try:
+        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
+                                        max_pairs=max_pairs, seed=seed)
+    except ValueError as exc:
+        raise InputError("--positive-radius/--negative-radius", str(exc)) from None
+    config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
+                            cache_dir=cache_dir)
+    with _step_progress() as bar:
+        report = annotate(drive, output, reference, pairs, model, config, _StepBars(bar))
+    s = report.seconds
+    console.print(f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
+                  f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
+                  f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
+                  f"({report.pairs_per_s:.1f} pairs/s)", highlight=False)
 
 
 def _print_tables(evaluation, out: Console) -> None:

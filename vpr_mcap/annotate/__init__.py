@@ -1,0 +1,38 @@
+"""``vpr-mcap annotate``: drives + pairs -> annotated MCAP with matches, boxes, submaps and pair features.
+
+>>> from vpr_mcap.annotate import annotate, AnnotateConfig
+>>> report = annotate("day.mcap", "day.vpr.mcap", reference_path="night.mcap")
+
+See ``docs/annotate.md``.
+"""
+
+from vpr_mcap.annotate.candidates import LabelledPair, PairSelectionConfig, automatic_pairs, read_track
+from vpr_mcap.annotate.run import (
+    METADATA_NAME,
+    TOPIC_DETECTIONS,
+    TOPIC_MATCHES,
+    TOPIC_PAIR_FEATURES,
+    TOPIC_PAIR_IMAGE,
+    TOPIC_SUBMAP,
+    AnnotateConfig,
+    AnnotateReport,
+    annotate,
+    default_cache_dir,
+)
+
+__all__ = [
+    "METADATA_NAME",
+    "TOPIC_DETECTIONS",
+    "TOPIC_MATCHES",
+    "TOPIC_PAIR_FEATURES",
+    "TOPIC_PAIR_IMAGE",
+    "TOPIC_SUBMAP",
+    "AnnotateConfig",
+    "AnnotateReport",
+    "LabelledPair",
+    "PairSelectionConfig",
+    "annotate",
+    "automatic_pairs",
+    "default_cache_dir",
+    "read_track",
+]

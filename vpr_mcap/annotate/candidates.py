@@ -1,0 +1,147 @@
+"""Which frames to compare: pairs from a file, or automatic candidates from the INS poses, labelled by distance.
+
+A drive's *track* is its image timestamps with the INS pose interpolated at each (one cheap pass over the
+image and pose topics). Automatic pairs are drawn per query frame: the nearest reference frame within the
+positive radius (a positive), the nearest frames just beyond the negative radius (hard negatives: the
+same street, a few metres too far) and random frames beyond it (easy negatives). Pairs between the radii
+are never drawn, so every automatic pair has a label. Everything is seeded, so a rerun draws the same.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.interpolate import interpolate_poses
+from vpr_mcap.io.reader import iter_raw_messages
+from vpr_mcap.io.sync import read_pose_track
+from vpr_mcap.pairs import Pair
+
+
+@dataclass
+class PairSelectionConfig:
+    """Radii (metres, INS distance between the vehicle positions) and how many pairs per query frame."""
+
+    positive_radius_m: float = 5.0  # label 1 when the INS positions are at most this far apart
+    negative_radius_m: float = 20.0  # label 0 when at least this far; pairs in between are dropped
+    positives: int = 1  # nearest reference frames within the positive radius, per query frame
+    hard_negatives: int = 1  # nearest reference frames beyond the negative radius
+    random_negatives: int = 1  # random reference frames beyond the negative radius
+    min_gap_s: float = 30.0  # within one drive: reference frames at least this long before/after the query
+    query_stride: int = 1  # use every n-th image of the query drive as a query frame
+    max_pairs: int | None = None  # keep a seeded random subset of at most this many pairs
+    seed: int = 0
+    timestamp_tolerance_ns: int = 1_000_000  # a pair-file timestamp maps to the nearest image within this
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.positive_radius_m <= self.negative_radius_m:
+            raise ValueError(f"need 0 <= positive radius ({self.positive_radius_m}) <= negative radius "
+                             f"({self.negative_radius_m})")
+
+
+@dataclass
+class Track:
+    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each."""
+
+    path: Path
+    times_ns: np.ndarray
+    positions: np.ndarray
+
+    def index_of(self, t_ns: int) -> int:
+        return int(np.searchsorted(self.times_ns, t_ns))
+
+
+@dataclass(frozen=True)
+class LabelledPair:
+    """A pair resolved to image timestamps of the two drives, with its INS distance and label (-1 unknown)."""
+
+    query_timestamp: int
+    reference_timestamp: int
+    label: int
+    distance_m: float
+
+
+def read_track(path: str | Path, image_topic: str = "/stereo/centre/image", pose_topic: str = "/ins/pose") -> Track:
+    """Image times of ``path`` and INS positions interpolated there (images outside the INS span are left out)."""
+    path = Path(path)
+    times = np.array([raw.log_time_ns for raw in iter_raw_messages(path, [image_topic])], dtype=np.int64)
+    if len(times) == 0:
+        raise InputError(path, f"no {image_topic} messages")
+    ins_t, ins_T = read_pose_track(path, pose_topic)
+    times = np.unique(times[(times >= ins_t[0]) & (times <= ins_t[-1])])
+    if len(times) == 0:
+        raise InputError(path, f"no {image_topic} message lies within the {pose_topic} time span")
+    poses = interpolate_poses(ins_t, ins_T, times)
+    return Track(path, times, poses[:, :3, 3].copy())
+
+
+def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:
+    """1 within the positive radius, 0 beyond the negative radius, -1 in between (or unknown)."""
+    if not np.isfinite(distance_m):
+        return -1
+    if distance_m <= cfg.positive_radius_m:
+        return 1
+    if distance_m >= cfg.negative_radius_m:
+        return 0
+    return -1
+
+
+def automatic_pairs(query: Track, reference: Track, cfg: PairSelectionConfig, same_drive: bool) -> list[LabelledPair]:
+    """Positives, hard and random negatives for every ``query_stride``-th query frame (seeded)."""
+    rng = np.random.default_rng(cfg.seed)
+    pairs: list[LabelledPair] = []
+    for qi in range(0, len(query.times_ns), max(cfg.query_stride, 1)):
+        dist = np.linalg.norm(reference.positions - query.positions[qi], axis=1)
+        allowed = np.ones(len(dist), dtype=bool)
+        if same_drive:  # revisits only: not the frames just before or after the query
+            allowed = np.abs(reference.times_ns - query.times_ns[qi]) >= cfg.min_gap_s * 1e9
+        near = np.flatnonzero(allowed & (dist <= cfg.positive_radius_m))
+        far = np.flatnonzero(allowed & (dist >= cfg.negative_radius_m))
+        chosen = list(near[np.argsort(dist[near], kind="stable")][: cfg.positives])
+        hard = far[np.argsort(dist[far], kind="stable")][: cfg.hard_negatives]
+        chosen += list(hard)
+        rest = np.setdiff1d(far, hard)
+        if len(rest) and cfg.random_negatives:
+            chosen += list(rng.choice(rest, size=min(cfg.random_negatives, len(rest)), replace=False))
+        for ri in chosen:
+            d = float(dist[ri])
+            pairs.append(LabelledPair(int(query.times_ns[qi]), int(reference.times_ns[ri]), label_for(d, cfg), d))
+    return limit_pairs(pairs, cfg)
+
+
+def limit_pairs(pairs: list[LabelledPair], cfg: PairSelectionConfig) -> list[LabelledPair]:
+    """At most ``max_pairs`` pairs: a seeded random subset, in the original order."""
+    if cfg.max_pairs is None or len(pairs) <= cfg.max_pairs:
+        return pairs
+    keep = np.sort(np.random.default_rng([cfg.seed, 1]).choice(len(pairs), size=cfg.max_pairs, replace=False))
+    return [pairs[i] for i in keep]
+
+
+def resolve_timestamp(track: Track, t_ns: int, tolerance_ns: int, pairs_file: Path, line: int, role: str) -> int:
+    """The image timestamp of ``track`` equal to ``t_ns`` or nearest within the tolerance; else an InputError."""
+    times = track.times_ns
+    i = int(np.clip(np.searchsorted(times, t_ns), 1, max(len(times) - 1, 1)))
+    nearest = min((int(times[k]) for k in {i - 1, i} if 0 <= k < len(times)), key=lambda t: abs(t - t_ns))
+    if abs(nearest - t_ns) > tolerance_ns:
+        raise InputError(pairs_file, f"{role} timestamp {t_ns} ns is no image of {track.path.name} "
+                                     f"(nearest {nearest} ns, {abs(nearest - t_ns) / 1e6:.3f} ms away; "
+                                     f"tolerance {tolerance_ns / 1e6:g} ms)", line=line)
+    return nearest
+
+
+def pairs_from_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: PairSelectionConfig,
+                    pairs_file: Path) -> list[LabelledPair]:
+    """Map a pair list onto image timestamps; its label wins, else the INS distance gives one."""
+    out = []
+    for p in pairs:
+        tq = resolve_timestamp(query, p.query_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line, "query")
+        tr = resolve_timestamp(reference, p.reference_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line, "reference")
+        d = float(np.linalg.norm(query.positions[query.index_of(tq)] - reference.positions[reference.index_of(tr)]))
+        out.append(LabelledPair(tq, tr, p.label if p.label is not None else label_for(d, cfg), d))
+    if not out:
+        raise InputError(pairs_file, "pair list is empty")
+    return limit_pairs(out, cfg)

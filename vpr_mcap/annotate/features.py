@@ -1,0 +1,72 @@
+"""The pair pass's geometry: 3-D points of the matches that survive each stage, matched ICP, pose features.
+
+ICP runs three times per pair, on the matches after each filter (stage ``matches``, ``dynamic``,
+``ransac``), so every ablation of the paper can be read from one file. The pair's headline numbers are
+those of the last stage. Unknown values are written explicitly (label -1, score/distance NaN): proto3
+reads an unset number as 0, which would look like a real answer.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vpr_mcap.annotate.frames import PreparedFrame
+from vpr_mcap.geometry.icp import align_matched, pose_features
+from vpr_mcap.learn.export import pair_rows
+from vpr_mcap.learn.train import LinearModel
+from vpr_mcap.matching import PairMatchResult
+from vpr_mcap.messages import PairFeatures, StageFeatures
+
+STAGES = ("matches", "dynamic", "ransac")  # names read by vpr_mcap.learn.export
+
+
+def stage_masks(match: PairMatchResult) -> dict[str, np.ndarray]:
+    """(M,) bool per stage: which matches survive it."""
+    return {"matches": np.ones(len(match.matches), dtype=bool), "dynamic": match.keep_dynamic,
+            "ransac": match.keep_ransac}
+
+
+def matched_points(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """3-D points (M, 3) of each match in its own camera frame, and (M,) whether both ends have one."""
+    pq = query.points[match.matches[:, 0]].reshape(-1, 3)
+    pr = reference.points[match.matches[:, 1]].reshape(-1, 3)
+    return pq, pr, np.isfinite(pq).all(axis=1) & np.isfinite(pr).all(axis=1)
+
+
+def stage_features(name: str, keep: np.ndarray, pq: np.ndarray, pr: np.ndarray, depth: np.ndarray) -> StageFeatures:
+    """ICP on the matches of one stage that have depth at both ends: ``p_ref = R p_query + t``."""
+    use = keep & depth
+    icp = align_matched(pq[use], pr[use])
+    sum_euler, norm_t = pose_features(icp)
+    return StageFeatures(stage=name, n_matches=int(keep.sum()), n_with_depth=int(use.sum()), icp_ok=icp.ok,
+                         icp_status=icp.status, rotation=icp.R.ravel().tolist(), translation=icp.t.tolist(),
+                         sum_euler_deg=sum_euler, norm_t_m=norm_t)
+
+
+def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult, method: str,
+                  label: int, distance_m: float) -> PairFeatures:
+    """One ``vpr.PairFeatures`` message: counts after every stage, per-stage ICP, the final stage's pose."""
+    pq, pr, depth = matched_points(query, reference, match)
+    stages = [stage_features(name, keep, pq, pr, depth) for name, keep in stage_masks(match).items()]
+    final = stages[-1]
+    return PairFeatures(
+        query_drive=query.drive.name, reference_drive=reference.drive.name,
+        query_timestamp=query.timestamp_ns, reference_timestamp=reference.timestamp_ns, method=method,
+        n_keypoints_query=len(query.result.features), n_keypoints_reference=len(reference.result.features),
+        n_matches_raw=len(match.matches), n_matches_dynamic=int(match.keep_dynamic.sum()),
+        n_matches_ransac=int(match.keep_ransac.sum()), n_matches=final.n_with_depth,
+        rotation=list(final.rotation), translation=list(final.translation), sum_euler_deg=final.sum_euler_deg,
+        norm_t_m=final.norm_t_m, icp_ok=final.icp_ok, label=int(label), score=math.nan,
+        distance_m=float(distance_m) if np.isfinite(distance_m) else math.nan, stages=stages,
+    )
+
+
+def svm_score(msg: PairFeatures, model: LinearModel) -> float:
+    """The model's decision value on the variant of this pair it was trained for (the export's row)."""
+    rows = [r for r in pair_rows(msg, "", 0, "") if r["method"] == model.method]
+    if not rows:
+        raise ValueError(f"model is for method {model.method!r}, this run makes {msg.method!r} and its +icp variants")
+    x = np.array([[float(rows[0][name]) for name in model.features]])
+    return float(model.decision_function(x)[0])

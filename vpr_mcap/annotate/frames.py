@@ -1,0 +1,122 @@
+"""The frame pass: one streaming read per drive, per-frame work once per needed frame, cached.
+
+For every frame a pair needs: bonnet crop, features and dynamic-object boxes (the matching stage,
+cached per frame), and a 3-D point in the camera frame for every keypoint from the frame's LiDAR submap
+(cached beside the features under its own key). Frames nobody asked for are passed over undecoded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Collection, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.depth import DepthConfig, lookup_points
+from vpr_mcap.io.reader import list_metadata
+from vpr_mcap.io.sync import CameraFrame, SyncConfig, iter_camera_frames
+from vpr_mcap.matching import FrameMatchingStage, FrameResult
+from vpr_mcap.matching.preprocess import bonnet_rows_for
+
+SOURCE_METADATA = "vpr_mcap.source"
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class Drive:
+    """One input drive: its file, a cache id (traversal name + hash of how it was converted), its source info."""
+
+    path: Path
+    drive_id: str
+    name: str
+    source: dict[str, str]
+
+    @property
+    def bonnet_rows_cropped(self) -> int:
+        return int(self.source.get("bonnet_rows_cropped", "0") or 0)
+
+
+def open_drive(path: str | Path) -> Drive:
+    """Read a drive's ``vpr_mcap.source`` metadata (absent: the file name stands in for the traversal)."""
+    path = Path(path)
+    source = list_metadata(path).get(SOURCE_METADATA, {})
+    name = source.get("traversal") or path.name.removesuffix(".mcap")
+    digest = hashlib.sha1(json.dumps(source or {"file": str(path.resolve())}, sort_keys=True).encode()).hexdigest()[:8]
+    return Drive(path, f"{name}-{digest}", name, source)
+
+
+@dataclass
+class PreparedFrame:
+    """A frame's matching result plus a 3-D point (camera frame, NaN if none) and depth reason per keypoint."""
+
+    drive: Drive
+    result: FrameResult
+    points: np.ndarray  # (N, 3) float64, camera frame of ``camera_frame_id``
+    reasons: np.ndarray  # (N,) int8 DepthReason
+    compressed: Any  # the stored foxglove.CompressedImage (for the side-by-side pair image)
+    image_size: tuple[int, int]  # (W, H) of the stored image
+    camera_frame_id: str
+
+    @property
+    def timestamp_ns(self) -> int:
+        return self.result.timestamp_ns
+
+
+class FramePass:
+    """Prepares the needed frames of drives; counts the per-frame work actually done (cache misses)."""
+
+    def __init__(self, stage: FrameMatchingStage, sync: SyncConfig | None = None, depth: DepthConfig | None = None) -> None:
+        self.stage = stage
+        self.sync = sync or SyncConfig()
+        self.depth = depth or DepthConfig()
+        self.depth_lookups = 0  # frames whose 3-D points were computed (not read from the cache)
+
+    def depth_key(self, bonnet_rows: int) -> str:
+        """Cache key of the 3-D points: the features' key plus everything that changes the lookup."""
+        blob = json.dumps({"depth": asdict(self.depth), "radius": self.sync.submap_radius_m,
+                           "smoothing": self.sync.smoothing, "smoother": asdict(self.sync.smoother),
+                           "lidar": self.sync.lidar_topic}, sort_keys=True, default=str)
+        return f"{self.stage.frame_key(bonnet_rows)}+depth-{hashlib.sha1(blob.encode()).hexdigest()[:10]}"
+
+    def bonnet_rows(self, drive: Drive, height: int) -> int:
+        """Configured rows, else the default unless the converter already cropped the bonnet."""
+        configured = self.stage.config.bonnet_rows
+        if configured is not None:
+            return 0 if drive.bonnet_rows_cropped else configured
+        return bonnet_rows_for(height, drive.bonnet_rows_cropped)
+
+    def prepare(self, drive: Drive, frame: CameraFrame) -> PreparedFrame:
+        """Per-frame work for one frame (each part read from the cache when present)."""
+        rows = self.bonnet_rows(drive, frame.image_size[1])
+        result = self.stage.process_frame(drive.drive_id, frame.timestamp_ns, frame.image, frame.K, rows)
+
+        def lookup() -> dict[str, np.ndarray]:
+            self.depth_lookups += 1
+            pts, why = lookup_points(frame.submap_camera, result.K, frame.G_camera_image, result.image_size,
+                                     result.features.keypoints, self.depth)
+            return {"points": pts.astype(np.float64), "reasons": why.astype(np.int8)}
+
+        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns, self.depth_key(rows), lookup)
+        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.compressed,
+                             frame.image_size, frame.camera_frame_id)
+
+    def run(self, drive: Drive, needed: Collection[int], progress: Progress | None = None) -> Iterator[tuple[PreparedFrame, CameraFrame]]:
+        """Stream ``drive`` once and yield each needed frame prepared (with its raw CameraFrame)."""
+        needed = set(int(t) for t in needed)
+        done = 0
+        for frame in iter_camera_frames(drive.path, self.sync):
+            if frame.timestamp_ns not in needed:
+                continue
+            yield self.prepare(drive, frame), frame
+            done += 1
+            if progress:
+                progress(done, len(needed))
+            if done == len(needed):
+                return
+        raise InputError(drive.path, f"{len(needed) - done} needed image(s) have no complete INS/LiDAR data "
+                                     "(outside the INS span?)")
