@@ -102,7 +102,7 @@ def main() -> None:
     parser.add_argument("--rendered", type=int, default=8, help="distinct frames rendered (then repeated)")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
     parser.add_argument("--image-size", default="640x480", help="WxH of the synthetic camera")
-    parser.add_argument("--workers", type=int, default=2, help="convert worker threads")
+    parser.add_argument("--workers", type=int, default=2, help="convert worker threads (also timed with 1)")
     args = parser.parse_args()
     size = tuple(int(v) for v in args.image_size.lower().split("x"))
 
@@ -116,13 +116,14 @@ def main() -> None:
         png_mb = folder_bytes(short / "stereo" / "centre") / 1e6
         all_mb = folder_bytes(short) / 1e6
         rows = []
-        best = {"decode-only": [], "convert jpeg": [], "convert png (--lossless)": [],
-                "convert jpeg, 1 worker": []}
+        jpeg, png, jpeg1 = (f"convert jpeg, {args.workers} workers", f"convert png (--lossless), {args.workers} workers",
+                            "convert jpeg, 1 worker (inline)")
+        best: dict[str, list[float]] = {"decode-only": [], jpeg: [], png: [], jpeg1: []}
         for _ in range(args.repeat):  # interleaved, so machine load hits every variant alike
             best["decode-only"].append(decode_only(short))
-            best["convert jpeg"].append(convert_time(short, root / "a.mcap", False, args.workers))
-            best["convert png (--lossless)"].append(convert_time(short, root / "b.mcap", True, args.workers))
-            best["convert jpeg, 1 worker"].append(convert_time(short, root / "c.mcap", False, 1))
+            best[jpeg].append(convert_time(short, root / "a.mcap", False, args.workers))
+            best[png].append(convert_time(short, root / "b.mcap", True, args.workers))
+            best[jpeg1].append(convert_time(short, root / "c.mcap", False, 1))
         floor = min(best["decode-only"])
         for name, times in best.items():
             t = min(times)
@@ -145,7 +146,8 @@ def main() -> None:
     print(f"| short | {frames} | {rss_short:.0f} |")
     print(f"| long (10x) | {10 * frames} | {rss_long:.0f} |")
     print(f"\nlong/short peak RSS: {rss_long / rss_short:.2f}x (goal <= 1.3x); "
-          f"convert jpeg / decode-only: {rows[1][4]:.0%} (goal >= 60%)")
+          f"convert jpeg / decode-only: {rows[1][4]:.0%} ({args.workers} workers), {rows[3][4]:.0%} (1 worker) "
+          "(goal >= 60%)")
 
 
 if __name__ == "__main__":

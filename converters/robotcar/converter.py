@@ -299,7 +299,7 @@ class _Conversion:
         """Merge; decode images on worker threads, everything else inline, in order; write; metadata."""
         total, done = self._total(), 0
         merged = self._window(heapq.merge(*self._streams(), key=lambda item: (item[0], item[1])))
-        workers = max(1, self.config.workers)
+        workers = self.config.worker_count()
         pending: deque[Future | Output | InputError] = deque()
         in_flight = 0  # image jobs queued on the pool
         with ThreadPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:

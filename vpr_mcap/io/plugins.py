@@ -6,6 +6,7 @@ group; ``vpr-mcap convert`` then finds it with no change to the core.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
@@ -32,7 +33,11 @@ class ConvertConfig:
     crop_bottom: int = 0  # image rows removed at the bottom (RobotCar: the bonnet)
     lossless: bool = False  # png instead of jpeg images
     skip_bad: bool = False  # skip and report bad records instead of stopping at the first
-    workers: int = 2  # threads decoding/encoding records ahead of the writer (1: none ahead)
+    workers: int = 0  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
+
+    def worker_count(self) -> int:
+        """``workers``, or for 0 half the CPUs (the writer thread needs one), 1 to 4."""
+        return self.workers if self.workers > 0 else max(1, min(4, (os.cpu_count() or 2) // 2))
 
 
 @dataclass
