@@ -126,13 +126,17 @@ def pose_to_msg(T: np.ndarray) -> Pose:
     return msg
 
 
+def _matrix(t, q) -> np.ndarray:
+    """4x4 transform of a Foxglove ``Vector3``/``Point`` translation and ``Quaternion``."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_quaternion([q.x, q.y, q.z, q.w])
+    T[:3, 3] = (t.x, t.y, t.z)
+    return T
+
+
 def pose_from_msg(msg: Pose) -> np.ndarray:
     """4x4 transform of a ``Pose``."""
-    T = np.eye(4)
-    o = msg.orientation
-    T[:3, :3] = rotation_from_quaternion([o.x, o.y, o.z, o.w])
-    T[:3, 3] = (msg.position.x, msg.position.y, msg.position.z)
-    return T
+    return _matrix(msg.position, msg.orientation)
 
 
 def pose_in_frame(T: np.ndarray, timestamp_ns: int, frame_id: str) -> PoseInFrame:
@@ -154,11 +158,7 @@ def frame_transform(T_parent_child: np.ndarray, timestamp_ns: int, parent: str, 
 
 def transform_from_msg(msg: FrameTransform) -> np.ndarray:
     """4x4 ``T_parent_child`` of a ``FrameTransform``."""
-    T = np.eye(4)
-    r = msg.rotation
-    T[:3, :3] = rotation_from_quaternion([r.x, r.y, r.z, r.w])
-    T[:3, 3] = (msg.translation.x, msg.translation.y, msg.translation.z)
-    return T
+    return _matrix(msg.translation, msg.rotation)
 
 
 def location_fix(
