@@ -280,7 +280,11 @@ def _slab(o: np.ndarray, inv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tup
     """Entry and exit distances of rays through boxes (broadcast over leading axes)."""
     t1 = (lo - o) * inv
     t2 = (hi - o) * inv
-    return np.minimum(t1, t2).max(axis=-1), np.maximum(t1, t2).min(axis=-1)
+    near, far = np.minimum(t1, t2), np.maximum(t1, t2)
+    # explicit column maxima: numpy's reductions over a length-3 axis are several times slower
+    t_in = np.maximum(np.maximum(near[..., 0], near[..., 1]), near[..., 2])
+    t_out = np.minimum(np.minimum(far[..., 0], far[..., 1]), far[..., 2])
+    return t_in, t_out
 
 
 def _cast_group(o: np.ndarray, d: np.ndarray, inv: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_range: float):
