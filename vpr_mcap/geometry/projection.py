@@ -52,12 +52,11 @@ def zbuffer_project(
     land on one pixel the nearest (smallest image-frame z) wins. ``image_size`` is (width, height)."""
     width, height = int(image_size[0]), int(image_size[1])
     q = camera_to_image_frame(np.asarray(points_camera, dtype=float), G_camera_image)
-    z = q[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u, v = np.rint(project_to_pixels(q, K)).T
-    keep = np.flatnonzero((z > min_depth_m) & (u >= 0) & (u < width) & (v >= 0) & (v < height))
+    q = q[q[:, 2] > min_depth_m]  # in front of the camera: usually well under half of a +-20 m window
+    u, v = np.rint(project_to_pixels(q, K)).T
+    keep = np.flatnonzero((u >= 0) & (u < width) & (v >= 0) & (v < height))
     pixel = v[keep].astype(np.int64) * width + u[keep].astype(np.int64)
-    z = z[keep]
+    z = q[keep, 2]
     nearest = np.full(width * height, np.inf)
     np.minimum.at(nearest, pixel, z)
     winner = np.flatnonzero(z == nearest[pixel])  # ties are equally near: any one of them will do

@@ -19,7 +19,6 @@ import numpy as np
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
-from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
 from vpr_mcap.geometry.submap import RollingSubmap, place_scan
 from vpr_mcap.io.codecs import (
