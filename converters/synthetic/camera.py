@@ -6,6 +6,8 @@ Pixel (u, v) is centred on integer coordinates (OpenCV convention): its ray is
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from converters.synthetic.frames import STREET_ORIGIN
@@ -40,12 +42,22 @@ def bonnet_rows(height: int) -> int:
 
 def pixel_rays(T_world_camera: np.ndarray, K: np.ndarray, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """World-frame origins (N, 3) and unit directions (N, 3) of every pixel, row-major."""
+    K = np.asarray(K, dtype=float)
+    d = _camera_rays(tuple(K[:2].ravel()), tuple(image_size)) @ T_world_camera[:3, :3].T
+    return np.broadcast_to(T_world_camera[:3, 3], d.shape).copy(), d
+
+
+@functools.lru_cache(maxsize=4)
+def _camera_rays(k: tuple[float, ...], image_size: tuple[int, int]) -> np.ndarray:
+    """Unit pixel rays in the camera frame (cached: every frame of a traversal shares them)."""
+    fx, _, cx, _, fy, cy = k
     w, h = image_size
     u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    q = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(w * h)], axis=1)
-    d = q @ (T_world_camera[:3, :3] @ G_CAMERA_IMAGE[:3, :3]).T
+    q = np.stack([(u.ravel() - cx) / fx, (v.ravel() - cy) / fy, np.ones(w * h)], axis=1)
+    d = q @ G_CAMERA_IMAGE[:3, :3].T
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return np.broadcast_to(T_world_camera[:3, 3], d.shape).copy(), d
+    d.setflags(write=False)
+    return d
 
 
 def project(T_world_camera: np.ndarray, K: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -24,17 +24,27 @@ def _mix(x: np.ndarray) -> np.ndarray:
 
 def hash_u64(*keys: np.ndarray | int) -> np.ndarray:
     """Hash integer keys (broadcast together) to uint64; order matters."""
+    return hash_more(np.array([_GOLDEN], dtype=np.uint64), *keys)
+
+
+def hash_more(h: np.ndarray, *keys: np.ndarray | int) -> np.ndarray:
+    """Continue a hash ``h`` (from :func:`hash_u64`) with more keys: ``hash_more(hash_u64(a), b) == hash_u64(a, b)``."""
     with np.errstate(over="ignore"):
-        arrays = [np.atleast_1d(np.asarray(k)).astype(np.int64).astype(np.uint64) for k in keys]
-        h = np.full(np.broadcast_shapes(*(a.shape for a in arrays)), _GOLDEN, dtype=np.uint64)
-        for a in arrays:
+        for k in keys:
+            a = np.asarray(k)
+            a = a if a.dtype == np.uint64 else a.astype(np.int64).astype(np.uint64)
             h = _mix(h ^ (a + _GOLDEN))
     return h
 
 
 def hash_uniform(*keys: np.ndarray | int) -> np.ndarray:
     """Hash integer keys to floats uniform in [0, 1)."""
-    return (hash_u64(*keys) >> np.uint64(11)).astype(np.float64) * (1.0 / 2.0**53)
+    return to_uniform(hash_u64(*keys))
+
+
+def to_uniform(h: np.ndarray) -> np.ndarray:
+    """uint64 hashes to floats uniform in [0, 1)."""
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 2.0**53)
 
 
 def value_noise(u: np.ndarray, v: np.ndarray, scale: float, key: np.ndarray | int) -> np.ndarray:
@@ -44,10 +54,10 @@ def value_noise(u: np.ndarray, v: np.ndarray, scale: float, key: np.ndarray | in
     fu, fv = su - iu, sv - iv
     fu, fv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
     iu, iv = iu.astype(np.int64), iv.astype(np.int64)
-    c00 = hash_uniform(key, iu, iv)
-    c10 = hash_uniform(key, iu + 1, iv)
-    c01 = hash_uniform(key, iu, iv + 1)
-    c11 = hash_uniform(key, iu + 1, iv + 1)
+    base = hash_u64(key)
+    col0, col1 = hash_more(base, iu), hash_more(base, iu + 1)
+    c00, c10 = to_uniform(hash_more(col0, iv)), to_uniform(hash_more(col1, iv))
+    c01, c11 = to_uniform(hash_more(col0, iv + 1)), to_uniform(hash_more(col1, iv + 1))
     return (c00 * (1 - fu) + c10 * fu) * (1 - fv) + (c01 * (1 - fu) + c11 * fu) * fv
 
 

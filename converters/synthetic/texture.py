@@ -99,8 +99,10 @@ def _ground_albedo(x, y, surface, footprint, layout, world_seed) -> np.ndarray:
 def _facade_albedo(u, v, height, ident, footprint) -> tuple[np.ndarray, np.ndarray]:
     """Albedo and night emission of facade points (u along the wall, v up from the ground)."""
 
+    buildings, which = np.unique(ident, return_inverse=True)  # per-building parameters, hashed once
+
     def r(k: int) -> np.ndarray:
-        return hash_uniform(ident, k)
+        return hash_uniform(buildings, k)[which]
 
     base = _pick(_WALLS, r(0)) * (0.85 + 0.3 * r(1))[:, None]
     wall = base * (1.0 + 0.6 * fbm(u, v, (2.5, 0.6, 0.15), ident, footprint))[:, None]

@@ -296,13 +296,17 @@ def _cast_group(o: np.ndarray, d: np.ndarray, inv: np.ndarray, lo: np.ndarray, h
     n = len(o)
     t_best = np.full(n, np.inf)
     box_best = np.full(n, -1)
-    t0, t1 = _slab(o, inv, lo.min(axis=0), hi.max(axis=0))
+    g_lo, g_hi = lo.min(axis=0), hi.max(axis=0)
+    # rays on the far side of the group's y band that point away from it cannot reach it
+    cand = np.flatnonzero(~(((o[:, 1] < g_lo[1]) & (d[:, 1] <= 0)) | ((o[:, 1] > g_hi[1]) & (d[:, 1] >= 0))))
+    t0, t1 = _slab(o[cand], inv[cand], g_lo, g_hi)
     t0, t1 = np.maximum(t0, 0.0), np.minimum(t1, max_range)
-    live = np.flatnonzero(t0 <= t1)
+    live = cand[t0 <= t1]
+    t0, t1 = t0[t0 <= t1], t1[t0 <= t1]
     if len(live) == 0:
         return t_best, box_best
-    xa = o[live, 0] + d[live, 0] * t0[live]
-    xb = o[live, 0] + d[live, 0] * t1[live]
+    xa = o[live, 0] + d[live, 0] * t0
+    xb = o[live, 0] + d[live, 0] * t1
     first = np.searchsorted(hi[:, 0], np.minimum(xa, xb), side="left")
     stop = np.searchsorted(lo[:, 0], np.maximum(xa, xb), side="right")
     forward = d[live, 0] >= 0
