@@ -202,7 +202,7 @@ def _step_progress():
 
     columns = (TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TimeRemainingColumn())
-    return Progress(*columns, console=console)
+    return Progress(*columns, console=console, transient=True)
 
 
 @app.command("annotate")
@@ -256,6 +256,34 @@ def _print_tables(evaluation, out: Console) -> None:
         for name, values in as_percent_rows(rows):
             table.add_row(name, *values)
         out.print(table)
+
+
+@app.command("demo")
+def demo_cmd(
+    out: Path = typer.Option(Path("vpr-mcap-demo"), "--out", help="folder for drives, annotated MCAP, models, report"),
+    frames: int = typer.Option(50, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
+    image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
+    matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
+) -> None:
+    """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
+    import time
+
+    from vpr_mcap.demo import DemoConfig, run_demo
+
+    try:
+        w, h = (int(v) for v in image_size.lower().split("x"))
+    except ValueError:
+        raise InputError("--image-size", f"{image_size!r} is not WxH, e.g. 320x240") from None
+    start = time.perf_counter()
+    with _step_progress() as bar:
+        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), _StepBars(bar))
+    _print_tables(result.evaluation, Console())
+    a = result.annotate_report
+    console.print(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
+                  f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all", highlight=False)
+    console.print(f"annotated MCAP: {result.annotated}  (open in Foxglove with docs/foxglove-layout.json)", highlight=False)
+    console.print(f"PR figure:      {result.pr_figure}", highlight=False)
+    console.print(f"report:         {result.out_dir / 'report' / 'results.md'}", highlight=False)
 
 
 @app.command("export")

@@ -1,0 +1,202 @@
+"""annotate end to end on tiny synthetic drives: real MCAP, real SIFT, ground truth from the synthetic world."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from converters.synthetic import SynthConfig, read_poses, write_traversal
+from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+from vpr_mcap.annotate.candidates import Track, automatic_pairs
+from vpr_mcap.cli import main
+from vpr_mcap.io.codecs import decode_image
+from vpr_mcap.io.plugins import convert
+from vpr_mcap.io.reader import iter_messages, iter_raw_messages, read_metadata
+from vpr_mcap.learn import metrics
+from vpr_mcap.learn.export import iter_pair_features
+from vpr_mcap.matching import MatchingConfig
+from vpr_mcap.matching.preprocess import default_bonnet_rows
+from vpr_mcap.matching.sift import SiftMatcher
+
+torch.set_num_threads(1)
+POS, NEG = 3.0, 10.0
+
+
+def _config(cache: Path, **pairs) -> AnnotateConfig:
+    return AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+                          pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG, **pairs),
+                          cache_dir=cache)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """Two day traversals of one street (different seeds, 0.5 m apart laterally), annotated once."""
+    root = tmp_path_factory.mktemp("annotate")
+    drives, truth = {}, {}
+    for name, seed, offset in (("a", 1, 0.0), ("b", 3, 0.5)):
+        folder = write_traversal(root / "src", SynthConfig(frames=14, seed=seed, lateral_offset=offset))
+        drives[name] = root / f"{name}.mcap"
+        convert(folder, drives[name])
+        t_us, poses = read_poses(folder / "ground_truth" / "camera_poses.csv")
+        truth[name] = dict(zip((t_us * 1000).tolist(), poses[:, :3, 3]))
+    out = root / "a.vpr.mcap"
+    report = annotate(drives["a"], out, drives["b"], config=_config(root / "cache"))
+    return {"root": root, "drives": drives, "truth": truth, "out": out, "report": report}
+
+
+def test_verifier_separates_true_from_false_pairs(run):
+    msgs = list(iter_pair_features(run["out"]))
+    labels = np.array([m.label for m in msgs])
+    assert set(labels) == {0, 1}
+    ap = metrics.score(labels, np.array([m.n_matches for m in msgs], dtype=float)).ap
+    assert ap > labels.mean() + 0.3, (ap, labels.mean())
+
+
+def test_every_input_message_is_copied_unchanged(run):
+    key = lambda r: (r.topic, r.log_time_ns, r.publish_time_ns, r.data)  # noqa: E731
+    src = Counter(key(r) for r in iter_raw_messages(run["drives"]["a"]))
+    out = Counter(key(r) for r in iter_raw_messages(run["out"]) if not r.topic.startswith("/vpr/"))
+    assert out == src
+    assert read_metadata(run["out"], "vpr_mcap.source") == read_metadata(run["drives"]["a"], "vpr_mcap.source")
+    assert read_metadata(run["out"], "vpr_mcap.annotate")["matcher"] == "sift"
+
+
+def test_pair_features_labels_and_distances_match_ground_truth(run):
+    msgs = list(iter_pair_features(run["out"]))
+    report = run["report"]
+    assert len(msgs) == report.n_pairs > 10
+    truth_a, truth_b = run["truth"]["a"], run["truth"]["b"]
+    for m in msgs:
+        true_d = float(np.linalg.norm(truth_a[m.query_timestamp] - truth_b[m.reference_timestamp]))
+        assert abs(m.distance_m - true_d) < 0.5  # INS noise only
+        assert m.label == (1 if m.distance_m <= POS else 0)
+        assert (true_d < POS + 0.5) if m.label == 1 else (true_d > NEG - 0.5)
+        assert np.isnan(m.score)  # no model given: written as NaN, not 0
+        assert [s.stage for s in m.stages] == ["matches", "dynamic", "ransac"]
+        assert m.n_matches_raw >= m.n_matches_dynamic >= m.n_matches_ransac >= m.n_matches
+        assert m.query_drive and m.reference_drive and m.query_drive != m.reference_drive
+    n_pos = sum(m.label == 1 for m in msgs)
+    assert 0 < n_pos < len(msgs)  # positives and negatives both drawn
+
+
+def test_per_frame_work_once_per_distinct_frame(run):
+    msgs = list(iter_pair_features(run["out"]))
+    distinct = len({("q", m.query_timestamp) for m in msgs} | {("r", m.reference_timestamp) for m in msgs})
+    report = run["report"]
+    assert report.n_frames == distinct < 2 * len(msgs)
+    assert report.extractions == report.depth_lookups == distinct
+    assert report.cache_hits == 0
+
+
+def test_rerun_hits_the_cache_and_gives_the_same_features(run):
+    again = run["root"] / "again.vpr.mcap"
+    report = annotate(run["drives"]["a"], again, run["drives"]["b"], config=_config(run["root"] / "cache"))
+    assert report.extractions == report.depth_lookups == 0
+    assert report.cache_hits == 2 * report.n_frames
+    first = [m.SerializeToString() for m in iter_pair_features(run["out"])]
+    assert [m.SerializeToString() for m in iter_pair_features(again)] == first
+
+
+def test_match_points_are_keypoints_of_the_stored_image(run):
+    images = {t: decode_image(m) for _, t, m in iter_messages(run["out"], ["/stereo/centre/image"])}
+    height = next(iter(images.values())).shape[0]
+    bonnet = default_bonnet_rows(height)
+    sift = SiftMatcher()
+    checked = 0
+    for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
+        xy = np.array([(p.x, p.y) for pa in ann.points for p in pa.points])
+        if len(xy) == 0:
+            continue
+        keypoints = sift.extract(images[t][: height - bonnet]).keypoints  # the matcher saw the cropped image
+        assert xy[:, 1].max() < height - bonnet  # nothing on the bonnet
+        nearest = np.min(np.linalg.norm(xy[:, None] - keypoints[None], axis=2), axis=1)
+        assert nearest.max() < 1e-3
+        checked += 1
+    assert checked >= 3
+
+
+def test_other_channels_are_written(run):
+    counts = Counter(topic for topic, _, _ in iter_messages(run["out"], ["/vpr/matches", "/vpr/pair_image",
+                                                                         "/vpr/detections", "/vpr/submap"]))
+    n = run["report"].n_pairs
+    assert counts["/vpr/matches"] == counts["/vpr/pair_image"] == n
+    queries = len({m.query_timestamp for m in iter_pair_features(run["out"])})
+    assert counts["/vpr/detections"] == counts["/vpr/submap"] == queries
+    _, _, img = next(iter_messages(run["out"], ["/vpr/pair_image"]))
+    assert decode_image(img).shape[1] == 2 * 320
+
+
+def test_pair_files_csv_and_ee5346(run, tmp_path):
+    msgs = list(iter_pair_features(run["out"]))[:3]
+    csv = tmp_path / "pairs.csv"
+    csv.write_text("query_timestamp,reference_timestamp,label\n"
+                   + "".join(f"{m.query_timestamp},{m.reference_timestamp},1\n" for m in msgs))
+    ee = tmp_path / "pairs.txt"  # microseconds in image names
+    ee.write_text("".join(f"q/{m.query_timestamp // 1000}.jpg, r/{m.reference_timestamp // 1000}.jpg\n" for m in msgs))
+    for path, label in ((csv, [1, 1, 1]), (ee, [m.label for m in msgs])):
+        out = tmp_path / f"{path.stem}.vpr.mcap"
+        report = annotate(run["drives"]["a"], out, run["drives"]["b"], pairs_file=path, config=_config(run["root"] / "cache"))
+        got = list(iter_pair_features(out))
+        assert [(g.query_timestamp, g.reference_timestamp) for g in got] == [(m.query_timestamp, m.reference_timestamp) for m in msgs]
+        assert [g.label for g in got] == label  # the file's label wins; else the INS distance labels
+        assert report.extractions == 0
+
+
+@pytest.mark.parametrize("case", ["bad_timestamp", "missing_input"])
+def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
+    out = tmp_path / "out.vpr.mcap"
+    args = [str(run["drives"]["a"]), "--reference", str(run["drives"]["b"]), "-o", str(out), "--matcher", "sift",
+            "--cache-dir", str(run["root"] / "cache")]
+    if case == "bad_timestamp":
+        t = next(iter(run["truth"]["a"]))
+        pairs = tmp_path / "p.csv"
+        pairs.write_text(f"query_timestamp,reference_timestamp\n{t},{t}\n")  # t is no image of drive b
+        args += ["--pairs", str(pairs)]
+    else:
+        args[0] = str(tmp_path / "nope.mcap")
+    capsys.readouterr()
+    assert main(["annotate", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error:" in err[0]
+    assert ("p.csv:2" in err[0] and "reference timestamp" in err[0]) if case == "bad_timestamp" else "nope.mcap" in err[0]
+    assert list(tmp_path.glob("out.vpr.mcap*")) == [] and list(tmp_path.glob(".out.vpr.mcap*")) == []
+
+
+def test_interrupted_run_leaves_no_file(run, tmp_path):
+    out = tmp_path / "cut.vpr.mcap"
+
+    def stop(step, done, total):
+        if step == "pairs matched" and done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        annotate(run["drives"]["a"], out, run["drives"]["b"], config=_config(run["root"] / "cache"), progress=stop)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_automatic_pairs_positives_hard_and_random_negatives():
+    x = np.arange(0.0, 100.0, 2.0)  # a straight street, one frame per 2 m, reference 1 m to the side
+    q = Track(Path("q"), np.arange(len(x), dtype=np.int64) * 10**9, np.c_[x, 0 * x, 0 * x])
+    r = Track(Path("r"), 10**12 + np.arange(len(x), dtype=np.int64) * 10**9, np.c_[x, 0 * x + 1, 0 * x])
+    cfg = PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=20.0, seed=4)
+    pairs = automatic_pairs(q, r, cfg, same_drive=False)
+    assert pairs == automatic_pairs(q, r, cfg, same_drive=False)  # seeded
+    by_query = {}
+    for p in pairs:
+        by_query.setdefault(p.query_timestamp, []).append(p)
+    assert len(by_query) == len(x)
+    for group in by_query.values():
+        labels = [p.label for p in group]
+        assert labels == [1, 0, 0]
+        assert group[0].distance_m == pytest.approx(1.0)  # the frame beside it
+        assert 20.0 <= group[1].distance_m < 22.1  # hard: the nearest beyond the negative radius
+        assert group[2].distance_m >= group[1].distance_m  # random, not the hard one
+        assert group[2].reference_timestamp != group[1].reference_timestamp
+    # within one drive: revisits only (no temporal neighbours); a straight street has none within 3 m
+    same = automatic_pairs(q, q, PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=20.0, min_gap_s=5), True)
+    assert all(p.label == 0 and abs(p.query_timestamp - p.reference_timestamp) >= 5e9 for p in same)
+    assert len(automatic_pairs(q, r, PairSelectionConfig(max_pairs=7), False)) == 7

@@ -1,0 +1,111 @@
+"""``vpr-mcap demo``: the whole pipeline on a synthetic street, offline, in a few minutes.
+
+Synthesise a day and a night traversal of one street (different seeds, the night one driven 1 m to the
+right), convert both, annotate day (query) against night (reference) with automatic pairs and the default
+matcher, export, train the linear SVMs on the pairs of the first part of the street and evaluate every
+method on the pairs of the rest (held out).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from converters.synthetic import SynthConfig, write_traversal
+from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
+from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.learn.evaluate import Evaluation, write_report
+from vpr_mcap.learn.export import export_table
+from vpr_mcap.learn.plots import pr_figure_path
+from vpr_mcap.learn.protocol import Split, run_protocol
+from vpr_mcap.learn.schema import write_table
+from vpr_mcap.matching import MatchingConfig
+
+Progress = Callable[[str, int, int | None], None]
+TRAIN_LIST, TEST_LIST = "street-start", "street-end"
+
+
+@dataclass
+class DemoConfig:
+    """Size of the demo world and the annotate settings it uses."""
+
+    frames: int = 50  # camera frames per traversal (2 m apart)
+    image_size: tuple[int, int] = (320, 240)
+    matcher: str = "auto"
+    day_seed: int = 1
+    night_seed: int = 2
+    night_lateral_offset_m: float = 1.0
+    train_fraction: float = 0.5  # pairs whose query lies in this first part of the street train the SVMs
+    pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
+
+
+@dataclass
+class DemoResult:
+    """Paths of what the demo wrote, its evaluation on the held-out pairs, and wall time per step."""
+
+    out_dir: Path
+    annotated: Path
+    features: Path
+    report_files: list[Path]
+    pr_figure: Path
+    evaluation: Evaluation
+    annotate_report: AnnotateReport
+    seconds: dict[str, float]
+
+
+def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
+    """Name each row's pair list by where its query frame lies: the first ``fraction`` of the queries or the rest."""
+    t = table.column("query_timestamp").to_numpy()
+    unique = np.unique(t)
+    cut = unique[min(int(len(unique) * fraction), len(unique) - 1)]
+    names = pa.array(np.where(t < cut, TRAIN_LIST, TEST_LIST))
+    return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", names)
+
+
+def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Progress | None = None) -> DemoResult:
+    """Run the demo into ``out_dir`` (recreated traversals; the frame cache under it is reused)."""
+    cfg = config or DemoConfig()
+    tick = progress or (lambda *_: None)
+    out = Path(out_dir)
+    seconds: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    drives = {}
+    for name, seed, condition, offset in (("day", cfg.day_seed, "day", 0.0),
+                                          ("night", cfg.night_seed, "night", cfg.night_lateral_offset_m)):
+        synth = SynthConfig(frames=cfg.frames, condition=condition, seed=seed, lateral_offset=offset,
+                            image_size=cfg.image_size)
+        tick(f"synth {name}", 0, cfg.frames)
+        folder = write_traversal(out / "traversals", synth, lambda d, n, s=f"synth {name}": tick(s, d, n), overwrite=True)
+        drives[name] = out / f"{name}.mcap"
+        tick(f"convert {name}", 0, None)
+        convert(folder, drives[name], ConvertConfig(), None, lambda d, n, s=f"convert {name}": tick(s, d, n))
+    seconds["synth+convert"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    annotated = out / "day-night.vpr.mcap"
+    acfg = AnnotateConfig(matching=MatchingConfig(matcher=cfg.matcher), pairs=cfg.pairs, cache_dir=out / "cache")
+    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
+    seconds["annotate"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tick("export, train, evaluate", 0, 1)
+    table = split_pair_lists(export_table([annotated]), cfg.train_fraction)
+    features = write_table(table, out / "features.parquet")
+    geometric = [report.method + s for s in ("+icp", "+icp+yolo", "+icp+yolo+ransac")]
+    result = run_protocol(table, [Split("demo", TRAIN_LIST, (TEST_LIST,))], geometric, source=features)
+    models_dir = out / "models"
+    shutil.rmtree(models_dir, ignore_errors=True)
+    for (_split, method), model in result.models.items():
+        model.save(models_dir / f"{method}.json")
+    files = write_report(result.evaluation, out / "report", title="vpr-mcap demo: day vs night, held-out pairs")
+    tick("export, train, evaluate", 1, 1)
+    seconds["learn"] = time.perf_counter() - t0
+    return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
+                      report, seconds)
