@@ -229,7 +229,7 @@ def test_rolling_submap_window_and_forgetting():
     assert sorted(window[:, 0].tolist()) == list(range(30, 71))
     assert sub.is_complete(50.0) and not sub.is_complete(79.0)
     sub.forget_before(50.0)
-    assert len(sub) == 70 and sub.window(50.0).shape == (41, 3)
+    assert len(sub) == 70 and sub.n_points == 70 and sub.window(50.0).shape == (41, 3)
     np.testing.assert_allclose(path_length(np.array([[0, 0, 0], [3, 4, 0], [3, 4, 12]])), [0, 5, 17])
 
 

@@ -38,6 +38,7 @@ class RollingSubmap:
             raise ValueError(f"submap radius must be positive, got {radius_m}")
         self.radius_m = float(radius_m)
         self._scans: deque[_Scan] = deque()
+        self._n_points = 0
 
     def __len__(self) -> int:
         return len(self._scans)
@@ -45,7 +46,7 @@ class RollingSubmap:
     @property
     def n_points(self) -> int:
         """Points held (all scans), for memory accounting."""
-        return sum(len(s.points_world) for s in self._scans)
+        return self._n_points
 
     @property
     def last_arc_m(self) -> float:
@@ -54,7 +55,9 @@ class RollingSubmap:
 
     def add(self, time_ns: int, arc_m: float, points_world: np.ndarray) -> None:
         """Append a placed scan; scans must come in time order (so their path position never decreases)."""
-        self._scans.append(_Scan(int(time_ns), float(arc_m), np.asarray(points_world, dtype=np.float32)))
+        scan = _Scan(int(time_ns), float(arc_m), np.asarray(points_world, dtype=np.float32))
+        self._scans.append(scan)
+        self._n_points += len(scan.points_world)
 
     def is_complete(self, arc_m: float) -> bool:
         """True once a scan beyond ``arc_m + radius`` arrived: no later scan can fall in the window."""
@@ -72,4 +75,4 @@ class RollingSubmap:
     def forget_before(self, arc_m: float) -> None:
         """Drop scans that no frame at path position >= ``arc_m`` can use (bounded memory)."""
         while self._scans and self._scans[0].arc_m < arc_m - self.radius_m:
-            self._scans.popleft()
+            self._n_points -= len(self._scans.popleft().points_world)
