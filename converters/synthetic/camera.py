@@ -19,6 +19,7 @@ G_CAMERA_IMAGE = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0
 BONNET_ROWS_FULL = 160  # the bottom 160 of 960 rows show the car bonnet
 SUN = np.array([-0.35, 0.55, -0.76]) / np.linalg.norm([-0.35, 0.55, -0.76])  # towards the sun: south-east, 50 deg up
 NIGHT_AMBIENT = 0.06  # sky glow and light from the city; street lamps and headlights add to it
+RENDER_CHUNK = 1 << 17  # pixels shaded at once: bounds memory at 1280x960
 OPENCV_DEMOSAIC = "COLOR_BayerGR2RGB"  # OpenCV's code that demosaics RobotCar's GBRG mosaic to RGB
 
 
@@ -106,7 +107,6 @@ def _glows(image, T_world_camera, K, depth, sources, colour, size_m) -> None:
         return
     uv, z = project(T_world_camera, K, sources)
     dist = np.linalg.norm(sources - T_world_camera[:3, 3], axis=1)
-    yy, xx = np.mgrid[0:h, 0:w]
     for (u, v), zi, di in zip(uv, z, dist):
         if zi <= 0.5 or not (-20 <= u < w + 20 and -20 <= v < h + 20):
             continue
@@ -114,8 +114,11 @@ def _glows(image, T_world_camera, K, depth, sources, colour, size_m) -> None:
         if depth[vi, ui] < di - 1.0:  # occluded
             continue
         sigma = max(1.2, K[0, 0] * size_m / di)
+        reach = int(np.ceil(16 * sigma))  # the halo's exp(-r2/16) is below 1e-3 beyond
+        r0, r1, c0, c1 = max(0, vi - reach), min(h, vi + reach + 1), max(0, ui - reach), min(w, ui + reach + 1)
+        yy, xx = np.mgrid[r0:r1, c0:c1]
         r2 = ((xx - u) ** 2 + (yy - v) ** 2) / (2 * sigma**2)
-        image += (np.exp(-r2) * 1.5 + 0.15 * np.exp(-r2 / 16))[..., None] * colour
+        image[r0:r1, c0:c1] += (np.exp(-r2) * 1.5 + 0.15 * np.exp(-r2 / 16))[..., None] * colour
 
 
 def _bonnet(image: np.ndarray, condition: str) -> None:
@@ -129,6 +132,26 @@ def _bonnet(image: np.ndarray, condition: str) -> None:
     shade = 0.10 + 0.08 * (1 - v) + 0.10 * np.exp(-((v - 0.25) ** 2) / 0.01 - (u**2) / 0.3)
     colour = np.array([0.30, 0.32, 0.38]) * (0.15 if condition == "night" else 1.0)
     image[h - rows :] = shade[..., None] * colour / 0.3
+
+
+def _shade(world, T_world_camera, K, origins, dirs, condition) -> tuple[np.ndarray, np.ndarray]:
+    """Linear radiance (N, 3) and hit distance (N,) of a block of pixel rays."""
+    hits = world.cast(origins, dirs)
+    hit = np.isfinite(hits.t)
+    # metres per pixel at the hit, grazing angles widen it (anti-aliasing of the texture)
+    cos = np.abs(np.einsum("ij,ij->i", hits.normal, dirs))
+    footprint = np.where(hit, hits.t / K[0, 0] / np.maximum(cos, 0.2), 1.0)
+    albedo, glow = world.albedo_and_glow(hits, footprint)
+    radiance = _sky(dirs, condition)
+    if condition == "day":
+        radiance[hit] = _day(albedo[hit], hits.normal[hit], hits.t[hit])
+        return radiance, hits.t
+    cam_local = T_world_camera[:3, 3] - STREET_ORIGIN
+    lamps = world.lamp_positions(cam_local[0] - 60.0, cam_local[0] + 120.0)
+    headlamp = cam_local + T_world_camera[:3, :3] @ np.array([2.2, 0.0, 0.9])
+    forward = T_world_camera[:3, 0]
+    radiance[hit] = _night(albedo[hit], glow[hit], hits.normal[hit], hits.point[hit], lamps, headlamp, forward)
+    return radiance, hits.t
 
 
 def render(
@@ -150,26 +173,17 @@ def render(
         raise ValueError(f"condition must be 'day' or 'night', not {condition!r}")
     w, h = image_size
     origins, dirs = pixel_rays(T_world_camera, K, image_size)
-    hits = world.cast(origins, dirs)
-    hit = np.isfinite(hits.t)
-    # metres per pixel at the hit, grazing angles widen it (anti-aliasing of the texture)
-    cos = np.abs(np.einsum("ij,ij->i", hits.normal, dirs))
-    footprint = np.where(hit, hits.t / K[0, 0] / np.maximum(cos, 0.2), np.inf)
-    albedo, glow = world.albedo_and_glow(hits, np.where(hit, footprint, 1.0))
-    radiance = _sky(dirs, condition)
-    cam_local = T_world_camera[:3, 3] - STREET_ORIGIN
-    if condition == "day":
-        radiance[hit] = _day(albedo[hit], hits.normal[hit], hits.t[hit])
-    else:
-        lamps = world.lamp_positions(cam_local[0] - 60.0, cam_local[0] + 120.0)
-        forward = T_world_camera[:3, 0]
-        headlamp = cam_local + T_world_camera[:3, :3] @ np.array([2.2, 0.0, 0.9])
-        radiance[hit] = _night(albedo[hit], glow[hit], hits.normal[hit], hits.point[hit], lamps, headlamp, forward)
+    scene = (h - bonnet_rows(h)) * w if bonnet else h * w  # the bonnet hides the rest
+    radiance = np.zeros((h * w, 3))
+    depth = np.full(h * w, np.inf)
+    for s in range(0, scene, RENDER_CHUNK):
+        e = min(s + RENDER_CHUNK, scene)
+        radiance[s:e], depth[s:e] = _shade(world, T_world_camera, K, origins[s:e], dirs[s:e], condition)
     image = radiance.reshape(h, w, 3) * exposure
     if condition == "night":
-        depth = hits.t.reshape(h, w)
-        lamps = world.lamp_positions(cam_local[0] - 60.0, cam_local[0] + 150.0) + STREET_ORIGIN
-        _glows(image, T_world_camera, K, depth, lamps, np.array([1.0, 0.75, 0.4]), 0.12)
+        x = T_world_camera[0, 3] - STREET_ORIGIN[0]
+        lamps = world.lamp_positions(x - 60.0, x + 150.0) + STREET_ORIGIN
+        _glows(image, T_world_camera, K, depth.reshape(h, w), lamps, np.array([1.0, 0.75, 0.4]), 0.12)
     if bonnet:
         _bonnet(image, condition)
     if noise_seed is not None:
