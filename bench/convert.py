@@ -1,6 +1,6 @@
 """Benchmark `vpr-mcap convert` against the floor of only reading and decoding the source PNGs.
 
-    python bench/convert.py [--frames 40] [--repeat 3] [--image-size 320x240]
+    python bench/convert.py [--frames 32] [--repeat 3] [--image-size 1280x960] [--workers 2]
 
 Renders a few frames of the synthetic street at RobotCar's rates (camera 16 Hz, LMS and INS 50 Hz),
 repeats them in time (hard links under new timestamps) into a short drive of N frames and a long
@@ -26,11 +26,14 @@ import numpy as np
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.io.plugins import ConvertConfig, convert
 
+# VmHWM is the peak RSS of this process's own address space; ru_maxrss would also count the
+# parent's RSS at fork time (Linux carries it over exec), which is this benchmark's, not convert's.
 _RSS_CHILD = """
-import json, resource, sys
+import json, sys
 from vpr_mcap.io.plugins import ConvertConfig, convert
 convert(sys.argv[1], sys.argv[2], ConvertConfig(lossless=sys.argv[3] == "1", workers=int(sys.argv[4])))
-print(json.dumps({"maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(json.dumps({"maxrss_kb": int(hwm.split()[1])}))
 """
 
 
@@ -98,10 +101,10 @@ def peak_rss_mb(src: Path, out: Path, lossless: bool, workers: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=48, help="frames of the short drive (long = 10x)")
-    parser.add_argument("--rendered", type=int, default=8, help="distinct frames rendered (then repeated)")
+    parser.add_argument("--frames", type=int, default=32, help="frames of the short drive (long = 10x)")
+    parser.add_argument("--rendered", type=int, default=4, help="distinct frames rendered (then repeated)")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
-    parser.add_argument("--image-size", default="640x480", help="WxH of the synthetic camera")
+    parser.add_argument("--image-size", default="1280x960", help="WxH of the synthetic camera (RobotCar: 1280x960)")
     parser.add_argument("--workers", type=int, default=2, help="convert worker threads (also timed with 1)")
     args = parser.parse_args()
     size = tuple(int(v) for v in args.image_size.lower().split("x"))

@@ -249,6 +249,23 @@ def test_bad_input_stops_with_one_line_and_no_output(breaker, drive, tmp_path, c
     assert not target.exists() and not any(target.parent.glob("*")), "nothing may be left beside the target"
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--sensors", "lms_front,sonar"], "unknown sensor 'sonar' (known: stereo_centre, "),
+        (["--start", "100", "--end", "200"], "no records to convert (is the --start/--end window empty?)"),
+        (["--undistort"], "stereo_narrow_left_distortion_lut.bin: missing: --undistort needs it"),
+        (["--crop-bottom", "24"], ".png: --crop-bottom 24 removes the whole 24-row image"),
+    ],
+    ids=["unknown-sensor", "empty-window", "undistort-without-lut", "crop-everything"],
+)
+def test_bad_options_stop_with_one_line(args, message, drive, tmp_path, capsys):
+    target = tmp_path / "drive.mcap"
+    assert main(["convert", str(drive), "-o", str(target), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not target.exists() and list(tmp_path.iterdir()) == [drive]
+
+
 def test_skip_bad_skips_counts_and_lists(drive, tmp_path, capsys):
     png, _ = _break_png(drive)
     binf, _ = _break_bin(drive)

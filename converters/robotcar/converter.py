@@ -254,11 +254,11 @@ class _Conversion:
 
     def _ins(self, row: files.InsRow) -> Output:
         t_ns = row.timestamp_us * 1000
-        T_world_vehicle = row.T_world_ins @ self.T_ins_vehicle
+        pose = codecs.pose_in_frame(row.T_world_ins @ self.T_ins_vehicle, t_ns, WORLD)  # T_world_vehicle
         return [
             (INS_FIX_TOPIC, codecs.location_fix(row.latitude, row.longitude, row.altitude, t_ns, INS, row.good), t_ns),
-            (INS_POSE_TOPIC, codecs.pose_in_frame(T_world_vehicle, t_ns, WORLD), t_ns),
-            (TF_TOPIC, codecs.frame_transform(T_world_vehicle, t_ns, WORLD, VEHICLE), t_ns),
+            (INS_POSE_TOPIC, pose, t_ns),
+            (TF_TOPIC, codecs.frame_transform_from_pose(pose.pose, t_ns, WORLD, VEHICLE), t_ns),
         ]
 
     def _static_transforms(self, t_ns: int) -> Output:
@@ -326,6 +326,8 @@ class _Conversion:
                 for item in pending:
                     if isinstance(item, Future):
                         item.cancel()
+        if self.report.start_ns is None:
+            raise InputError(self.src, "no records to convert (is the --start/--end window empty?)")
         self.writer.add_metadata(METADATA_NAME, self._metadata())
         self._progress(total, total)
         return self.report

@@ -148,7 +148,11 @@ def pose_in_frame(T: np.ndarray, timestamp_ns: int, frame_id: str) -> PoseInFram
 
 def frame_transform(T_parent_child: np.ndarray, timestamp_ns: int, parent: str, child: str) -> FrameTransform:
     """``FrameTransform`` placing ``child`` in ``parent`` (maps child points into parent)."""
-    pose = pose_to_msg(T_parent_child)
+    return frame_transform_from_pose(pose_to_msg(T_parent_child), timestamp_ns, parent, child)
+
+
+def frame_transform_from_pose(pose: Pose, timestamp_ns: int, parent: str, child: str) -> FrameTransform:
+    """``FrameTransform`` of a ``Pose`` of ``child`` in ``parent`` (no second quaternion computation)."""
     msg = FrameTransform(parent_frame_id=parent, child_frame_id=child)
     msg.timestamp.FromNanoseconds(int(timestamp_ns))
     msg.translation.x, msg.translation.y, msg.translation.z = pose.position.x, pose.position.y, pose.position.z

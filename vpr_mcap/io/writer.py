@@ -47,6 +47,7 @@ class McapWriter:
         self._mcap: _Mcap | None = None
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}  # (name, encoding, data) -> id
         self._descriptors: dict[str, bytes] = {}  # protobuf full name -> FileDescriptorSet bytes
+        self._known: dict[tuple[str, type], int] = {}  # (topic, protobuf class) -> channel id: the hot path
         self._channels: dict[str, tuple[int, int]] = {}  # topic -> (channel id, schema id)
         self.message_count = 0
 
@@ -80,13 +81,19 @@ class McapWriter:
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Write a protobuf ``message`` on ``topic`` at ``log_time_ns`` (publish time defaults to it)."""
+        channel_id = self._known.get((topic, type(message)))
+        if channel_id is None:
+            channel_id = self._known[(topic, type(message))] = self._protobuf_channel(topic, message)
+        self._add(channel_id, log_time_ns, publish_time_ns, message.SerializeToString(), 0)
+
+    def _protobuf_channel(self, topic: str, message: Any) -> int:
+        """Channel of ``topic``, registering it and the message's schema (descriptors embedded) first."""
         type_name = type(message).DESCRIPTOR.full_name
         data = self._descriptors.get(type_name)
         if data is None:
             data = self._descriptors[type_name] = build_file_descriptor_set(type(message)).SerializeToString()
         schema_id = self._schema(type_name, SchemaEncoding.Protobuf, data)
-        channel_id = self._channel(topic, schema_id, MessageEncoding.Protobuf, {}, type_name)
-        self._add(channel_id, log_time_ns, publish_time_ns, message.SerializeToString(), 0)
+        return self._channel(topic, schema_id, MessageEncoding.Protobuf, {}, type_name)
 
     def write_raw(self, raw: RawMessage) -> None:
         """Copy a message read by :func:`vpr_mcap.io.reader.iter_raw_messages` unchanged."""
