@@ -200,3 +200,18 @@ def test_automatic_pairs_positives_hard_and_random_negatives():
     same = automatic_pairs(q, q, PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=20.0, min_gap_s=5), True)
     assert all(p.label == 0 and abs(p.query_timestamp - p.reference_timestamp) >= 5e9 for p in same)
     assert len(automatic_pairs(q, r, PairSelectionConfig(max_pairs=7), False)) == 7
+
+
+def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
+    from vpr_mcap.learn.export import export_table
+    from vpr_mcap.learn.train import select_rows, train
+
+    table = export_table([run["out"]])
+    model = train(table, ("n_matches", "sum_euler_deg", "norm_t_m"), "sift+icp")
+    model.save(tmp_path / "m.json")
+    out = tmp_path / "scored.vpr.mcap"
+    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "m.json", config=_config(run["root"] / "cache"))
+    scores = np.array([m.score for m in iter_pair_features(out)])
+    expected = model.score_table(select_rows(table, "sift+icp"))
+    np.testing.assert_allclose(scores, expected, rtol=1e-12)
+    assert read_metadata(out, "vpr_mcap.annotate")["model"].endswith("m.json")

@@ -261,7 +261,7 @@ def _print_tables(evaluation, out: Console) -> None:
 @app.command("demo")
 def demo_cmd(
     out: Path = typer.Option(Path("vpr-mcap-demo"), "--out", help="folder for drives, annotated MCAP, models, report"),
-    frames: int = typer.Option(50, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
+    frames: int = typer.Option(40, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
 ) -> None:
@@ -280,7 +280,9 @@ def demo_cmd(
     _print_tables(result.evaluation, Console())
     a = result.annotate_report
     console.print(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
-                  f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all", highlight=False)
+                  f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
+                  + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
+                  + f"; annotate {a.pairs_per_s:.2f} pairs/s)", highlight=False)
     console.print(f"annotated MCAP: {result.annotated}  (open in Foxglove with docs/foxglove-layout.json)", highlight=False)
     console.print(f"PR figure:      {result.pr_figure}", highlight=False)
     console.print(f"report:         {result.out_dir / 'report' / 'results.md'}", highlight=False)

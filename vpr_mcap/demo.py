@@ -35,14 +35,15 @@ TRAIN_LIST, TEST_LIST = "street-start", "street-end"
 class DemoConfig:
     """Size of the demo world and the annotate settings it uses."""
 
-    frames: int = 50  # camera frames per traversal (2 m apart)
+    frames: int = 40  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 1.0
     train_fraction: float = 0.5  # pairs whose query lies in this first part of the street train the SVMs
-    pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
+    # hard negatives 10-12 m away on the same street: harder than the annotate default of 20 m
+    pairs: PairSelectionConfig = field(default_factory=lambda: PairSelectionConfig(negative_radius_m=10.0))
 
 
 @dataclass

@@ -1,0 +1,33 @@
+"""The demo, smaller: day vs night with the offline default matcher; the verifier must beat chance clearly."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from vpr_mcap.annotate import PairSelectionConfig
+from vpr_mcap.demo import TEST_LIST, TRAIN_LIST, DemoConfig, run_demo
+from vpr_mcap.learn.schema import read_table
+
+torch.set_num_threads(1)
+
+
+def test_small_demo_separates_true_from_false_pairs(tmp_path):
+    cfg = DemoConfig(frames=12, pairs=PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=10.0))
+    result = run_demo(tmp_path, cfg)
+    assert result.annotated.is_file() and result.pr_figure.is_file()
+    assert (tmp_path / "report" / "results.md").is_file()
+    table = read_table(result.features)
+    assert set(table.column("pair_list").to_pylist()) == {TRAIN_LIST, TEST_LIST}
+    rows = result.evaluation.results[TEST_LIST]
+    method = result.annotate_report.method
+    by_method = {r.method: r for r in rows}
+    assert {method, method + "+icp", method + "+icp+yolo+ransac"} <= set(by_method)
+    assert by_method[method + "+icp"].scored_by == "svm" and by_method[method].scored_by == "n_matches"
+    r = by_method[method + "+icp"].scores
+    chance = r.n_positive / (r.n_positive + r.n_negative)
+    assert r.n_positive > 0 and r.n_negative > 0
+    assert r.ap > chance + 0.3, (r.ap, chance)
+    assert sorted(p.name for p in (tmp_path / "models").glob("*.json")) == sorted(
+        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", method + "+icp+yolo+ransac"))
+    assert np.isfinite(r.f1)
