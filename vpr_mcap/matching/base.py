@@ -31,7 +31,8 @@ class Features:
         self.descriptors = np.asarray(self.descriptors)
         if self.descriptors.dtype != np.uint8:
             self.descriptors = self.descriptors.astype(np.float32)
-        self.descriptors = self.descriptors.reshape(len(self.keypoints), -1)
+        if self.descriptors.ndim != 2 or len(self.descriptors) != len(self.keypoints):
+            raise ValueError(f"{len(self.keypoints)} keypoints but descriptors of shape {self.descriptors.shape}")
         self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
         if len(self.scores) != len(self.keypoints):
             raise ValueError(f"{len(self.keypoints)} keypoints but {len(self.scores)} scores")
