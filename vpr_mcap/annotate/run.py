@@ -139,7 +139,10 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     if stage is None:
         cache_dir = cfg.cache_dir if cfg.cache_dir is not None else default_cache_dir()
-        stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
+        try:
+            stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
+        except ValueError as exc:  # unknown matcher or detector name, bad options
+            raise InputError("--matcher", str(exc)) from None
     method = stage.matcher.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
