@@ -261,7 +261,7 @@ def _print_tables(evaluation, out: Console) -> None:
 @app.command("demo")
 def demo_cmd(
     out: Path = typer.Option(Path("vpr-mcap-demo"), "--out", help="folder for drives, annotated MCAP, models, report"),
-    frames: int = typer.Option(40, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
+    frames: int = typer.Option(50, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
 ) -> None:

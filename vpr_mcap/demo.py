@@ -1,6 +1,6 @@
 """``vpr-mcap demo``: the whole pipeline on a synthetic street, offline, in a few minutes.
 
-Synthesise a day and a night traversal of one street (different seeds, the night one driven 1 m to the
+Synthesise a day and a night traversal of one street (different seeds, the night one driven 2 m to the
 right), convert both, annotate day (query) against night (reference) with automatic pairs and the default
 matcher, export, train the linear SVMs on the pairs of the first part of the street and evaluate every
 method on the pairs of the rest (held out).
@@ -35,15 +35,18 @@ TRAIN_LIST, TEST_LIST = "street-start", "street-end"
 class DemoConfig:
     """Size of the demo world and the annotate settings it uses."""
 
-    frames: int = 40  # camera frames per traversal (2 m apart)
+    frames: int = 50  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
     day_seed: int = 1
     night_seed: int = 2
-    night_lateral_offset_m: float = 1.0
+    night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
     train_fraction: float = 0.5  # pairs whose query lies in this first part of the street train the SVMs
-    # hard negatives 10-12 m away on the same street: harder than the annotate default of 20 m
-    pairs: PairSelectionConfig = field(default_factory=lambda: PairSelectionConfig(negative_radius_m=10.0))
+    # Positives up to 4 m apart, hard negatives from 8 m on the same street: close enough that the views
+    # overlap and match counts alone confuse them, which is what the geometric features are for. (With
+    # negatives >= 10 m every method scores 100 % on this street and the table says nothing.)
+    pairs: PairSelectionConfig = field(default_factory=lambda: PairSelectionConfig(
+        positive_radius_m=4.0, negative_radius_m=8.0, positives=3, hard_negatives=2))
 
 
 @dataclass
