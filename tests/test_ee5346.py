@@ -7,15 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from shared_data import EE5346
 from converters.ee5346 import import_ee5346, load_npy_restricted
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ee5346"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/ee5346")
+DATA = EE5346
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="EE5346 data not present")
 
 

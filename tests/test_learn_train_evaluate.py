@@ -11,15 +11,14 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
+from shared_data import EE5346
 from converters.ee5346 import import_ee5346
 from vpr_mcap.cli import main
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.schema import column_as_float, read_table, write_table
 from vpr_mcap.learn.train import feature_matrix, load_model, select_rows, train
 
-DATA = Path("/work/shared/data/ee5346")
-if not DATA.is_dir():
-    DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ee5346"
+DATA = EE5346
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="EE5346 data not present")
 FEATURES = ["n_matches", "sum_euler_deg", "norm_t_m"]
 

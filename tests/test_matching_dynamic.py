@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from shared_data import ROBOTCAR_FRAMES
 from vpr_mcap.matching.dynamic import (
     COCO_IDS,
     Detections,
@@ -17,7 +17,7 @@ from vpr_mcap.matching.dynamic import (
     points_in_boxes,
 )
 
-FRAMES = Path(__file__).resolve().parents[2] / "shared" / "data" / "robotcar_frames"
+FRAMES = ROBOTCAR_FRAMES
 
 
 def test_points_in_boxes_borders_included():

@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 import torch
 
+from shared_data import ROBOTCAR_FRAMES
 from vpr_mcap.matching import essential_inliers, get_matcher
 from vpr_mcap.matching.preprocess import crop, resize
 
-FRAMES = Path(__file__).resolve().parents[2] / "shared" / "data" / "robotcar_frames"
+FRAMES = ROBOTCAR_FRAMES
 K_FULL = np.array([[983.044, 0, 643.646], [0, 983.044, 493.378], [0, 0, 1]])  # centre camera, 1280 wide
 OFFLINE = ["sift", "orb", "aliked-lightglue"]
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from shared_data import ROBOTCAR_FRAMES
 from vpr_mcap.matching import (
     Detections,
     Features,
@@ -22,7 +22,7 @@ from vpr_mcap.matching import (
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.sift import SiftMatcher
 
-FRAMES = Path(__file__).resolve().parents[2] / "shared" / "data" / "robotcar_frames"
+FRAMES = ROBOTCAR_FRAMES
 K = np.array([[983.044, 0, 643.646], [0, 983.044, 493.378], [0, 0, 1]])
 
 

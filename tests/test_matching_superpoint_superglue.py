@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from shared_data import CHECKPOINT_MANIFEST, ROBOTCAR_FRAMES
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.matching.superglue import SuperGlue, log_optimal_transport, mutual_assignment
 from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig, nms, sample_descriptors
@@ -19,8 +19,8 @@ from vpr_mcap.matching.superpoint_superglue import (
     weights_present,
 )
 
-MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "superpoint_superglue_state_dicts.json"
-FRAMES = Path(__file__).resolve().parents[2] / "shared" / "data" / "robotcar_frames"
+MANIFEST = CHECKPOINT_MANIFEST
+FRAMES = ROBOTCAR_FRAMES
 
 torch.set_num_threads(1)
 

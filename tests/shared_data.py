@@ -1,0 +1,21 @@
+"""Where the project's shared, read-only real data lives (``shared/`` beside the checkout).
+
+CI lays a copy of ``shared/`` next to the clone; a developer can point elsewhere with ``VPR_MCAP_SHARED``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def shared_dir() -> Path:
+    """``$VPR_MCAP_SHARED``, else ``<repo>/../shared``."""
+    env = os.environ.get("VPR_MCAP_SHARED")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared"
+
+
+SHARED = shared_dir()
+EE5346 = SHARED / "data" / "ee5346"
+ROBOTCAR_FRAMES = SHARED / "data" / "robotcar_frames"
+CHECKPOINT_MANIFEST = SHARED / "reference" / "superpoint_superglue_state_dicts.json"
