@@ -89,7 +89,7 @@ def convert_cmd(
     lossless: bool = typer.Option(False, "--lossless", help="store png instead of jpeg images"),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip bad records, list them at the end"),
     converter: str | None = typer.Option(None, help="converter plugin name (default: the first that recognises SOURCE)"),
-    workers: int = typer.Option(0, help="threads decoding images ahead of the writer (0: half the CPUs, 1: none)"),
+    workers: int = typer.Option(0, help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
 ) -> None:
     """Pack a dataset folder into one MCAP file (written atomically)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn

@@ -36,8 +36,9 @@ class ConvertConfig:
     workers: int = 0  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
 
     def worker_count(self) -> int:
-        """``workers``, or for 0 half the CPUs (the writer thread needs one), 1 to 4."""
-        return self.workers if self.workers > 0 else max(1, min(4, (os.cpu_count() or 2) // 2))
+        """``workers``, or for 0 one per CPU, 2 to 4: OpenCV's decode/encode releases the GIL, and on an idle
+        2-core machine 2 workers convert at 87 % of decode-only speed against 46 % inline (bench/convert.py)."""
+        return self.workers if self.workers > 0 else max(2, min(4, os.cpu_count() or 2))
 
 
 @dataclass
