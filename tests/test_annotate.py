@@ -215,3 +215,37 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     expected = model.score_table(select_rows(table, "sift+icp"))
     np.testing.assert_allclose(scores, expected, rtol=1e-12)
     assert read_metadata(out, "vpr_mcap.annotate")["model"].endswith("m.json")
+
+
+def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_path):
+    import dataclasses
+    import gc
+
+    from vpr_mcap.annotate.frames import PreparedFrame
+    from vpr_mcap.matching import FrameCache, FrameMatchingStage
+
+    live: list[int] = []
+
+    def progress(step, done, total):
+        if step == "pairs matched" and done:
+            live.append(sum(type(o) is PreparedFrame for o in gc.get_objects()))
+
+    small = tmp_path / "lru2.vpr.mcap"
+    cfg = dataclasses.replace(_config(run["root"] / "cache"), frame_lru_size=2)
+    report = annotate(run["drives"]["a"], small, run["drives"]["b"], config=cfg, progress=progress)
+    assert report.n_frames > 2 and len(live) == report.n_pairs
+    assert max(live) <= 2  # evicted frames are freed, not held elsewhere
+    assert report.frame_loads > report.n_frames  # some frames loaded back from disk more than once
+    assert run["report"].frame_loads == run["report"].n_frames  # LRU 64 > frames: each loaded once
+    # the in-memory cache holds every frame as before (nothing to load back)
+    held = tmp_path / "held.vpr.mcap"
+    stage = FrameMatchingStage(cfg.matching, FrameCache(None))
+    assert annotate(run["drives"]["a"], held, run["drives"]["b"], config=cfg, stage=stage).frame_loads == 0
+
+    def vpr(path):
+        return [(r.topic, r.log_time_ns, r.data) for r in iter_raw_messages(path) if r.topic.startswith("/vpr/")]
+
+    first = vpr(run["out"])
+    assert any(t == "/vpr/pair_image" for t, _, _ in first)
+    assert vpr(small) == first  # features, matches and pair images identical to the large-LRU run
+    assert vpr(held) == first

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import OrderedDict
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -18,9 +19,9 @@ import numpy as np
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
-from vpr_mcap.io.reader import list_metadata
+from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.io.sync import CameraFrame, SyncConfig, iter_camera_frames
-from vpr_mcap.matching import FrameMatchingStage, FrameResult
+from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.preprocess import bonnet_rows_for
 
 SOURCE_METADATA = "vpr_mcap.source"
@@ -120,3 +121,88 @@ class FramePass:
                 return
         raise InputError(drive.path, f"{len(needed) - done} needed image(s) have no complete INS/LiDAR data "
                                      "(outside the INS span?)")
+
+
+@dataclass
+class FrameRef:
+    """What re-loads a prepared frame from the disk cache: its keys and the light fields of its result."""
+
+    drive: Drive
+    timestamp_ns: int
+    frame_key: str
+    depth_key: str
+    K: np.ndarray  # of the prepared (cropped, resized) image
+    prepared_size: tuple[int, int]
+    bonnet_rows: int
+    scale: tuple[float, float]
+    image_size: tuple[int, int]
+    camera_frame_id: str
+
+
+class FrameStore:
+    """Prepared frames between the two passes, bounded in memory when the cache is on disk.
+
+    With an on-disk cache only a :class:`FrameRef` per frame is held and frames are loaded back
+    through an LRU of ``lru_size`` frames (their JPEG re-read from the drive when ``with_image``);
+    with the in-memory cache (``FrameCache(None)``) every frame is held as it is.
+    """
+
+    def __init__(self, frames: FramePass, lru_size: int = 64, with_image: bool = True) -> None:
+        self.frames = frames
+        self.lru_size = max(1, int(lru_size))
+        self.with_image = with_image
+        self.hold = frames.stage.cache.root is None
+        self._held: dict[tuple[str, int], PreparedFrame] = {}
+        self._refs: dict[tuple[str, int], FrameRef] = {}
+        self._lru: OrderedDict[tuple[str, int], PreparedFrame] = OrderedDict()
+        self.loads = 0  # frames loaded back from the disk cache
+
+    def __len__(self) -> int:
+        return len(self._held) + len(self._refs)
+
+    def add(self, frame: PreparedFrame) -> None:
+        """Keep ``frame`` (in-memory cache) or only what re-loads it (disk cache)."""
+        key = (frame.drive.drive_id, frame.timestamp_ns)
+        if self.hold:
+            self._held[key] = frame
+            return
+        r = frame.result
+        self._refs[key] = FrameRef(frame.drive, frame.timestamp_ns, self.frames.stage.frame_key(r.bonnet_rows),
+                                   self.frames.depth_key(r.bonnet_rows), r.K, r.image_size, r.bonnet_rows,
+                                   r.scale, frame.image_size, frame.camera_frame_id)
+
+    def get(self, drive_id: str, timestamp_ns: int) -> PreparedFrame:
+        """The prepared frame, from memory or the LRU, else loaded back from the disk cache."""
+        key = (drive_id, int(timestamp_ns))
+        if self.hold:
+            return self._held[key]
+        if key in self._lru:
+            self._lru.move_to_end(key)
+            return self._lru[key]
+        frame = self._load(self._refs[key])
+        self._lru[key] = frame
+        while len(self._lru) > self.lru_size:
+            self._lru.popitem(last=False)
+        return frame
+
+    def _load(self, ref: FrameRef) -> PreparedFrame:
+        cache = self.frames.stage.cache
+        arrays = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key)
+        depth = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.depth_key)
+        if arrays is None or depth is None:
+            raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key if arrays is None
+                                        else ref.depth_key), "cache entry vanished or broke during the run")
+        self.loads += 1
+        result = FrameResult(ref.drive.drive_id, ref.timestamp_ns, ref.K, ref.prepared_size, ref.bonnet_rows,
+                             ref.scale, Features.from_arrays(arrays), Detections.from_arrays(arrays))
+        compressed = self._read_image(ref) if self.with_image else None
+        return PreparedFrame(ref.drive, result, depth["points"], depth["reasons"], compressed, ref.image_size,
+                             ref.camera_frame_id)
+
+    def _read_image(self, ref: FrameRef) -> Any:
+        """The stored CompressedImage of the frame, read back from its drive by log time."""
+        topic = self.frames.sync.image_topic
+        for _topic, _t, msg in iter_messages(ref.drive.path, [topic], start_ns=ref.timestamp_ns,
+                                             end_ns=ref.timestamp_ns + 1):
+            return msg
+        raise InputError(ref.drive.path, f"no {topic} message at {ref.timestamp_ns} ns (file changed during the run?)")

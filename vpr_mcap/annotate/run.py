@@ -26,7 +26,7 @@ from vpr_mcap.annotate.candidates import (
     read_track,
 )
 from vpr_mcap.annotate.features import pair_features, svm_score
-from vpr_mcap.annotate.frames import FramePass, PreparedFrame, open_drive
+from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.reader import copy_messages
@@ -64,6 +64,7 @@ class AnnotateConfig:
     cache_dir: Path | None = None  # None: default_cache_dir(); the in-memory cache is FrameCache(None)
     submap_max_points: int = 20000  # /vpr/submap thinned to this many points per annotated frame (0: none)
     pair_images: bool = True  # write /vpr/pair_image
+    frame_lru_size: int = 64  # frames held at once in the pair pass (disk cache; the in-memory cache holds all)
 
 
 @dataclass
@@ -81,6 +82,7 @@ class AnnotateReport:
     cache_misses: int
     seconds: dict[str, float] = field(default_factory=dict)
     method: str = ""
+    frame_loads: int = 0  # frames loaded back from the disk cache in the pair pass (LRU misses)
 
     @property
     def pairs_per_s(self) -> float:
@@ -110,6 +112,28 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
             "matcher": method, "matching": flat(cfg.matching), "pair_selection": flat(cfg.pairs),
             "sync": flat(cfg.sync), "depth": flat(cfg.depth), "cache_dir": str(cfg.cache_dir or "")}
+
+
+def _frame_pass(frames: FramePass, pairs: list[LabelledPair], query_drive: Drive, reference_drive: Drive,
+                same_drive: bool, cfg: AnnotateConfig, writer: McapWriter, tick: Progress) -> FrameStore:
+    """Prepare every needed frame once (writing the query frames' detections and submaps) into a store."""
+    store = FrameStore(frames, cfg.frame_lru_size, with_image=cfg.pair_images)
+    query_times = {p.query_timestamp for p in pairs}
+    needs = [(query_drive, query_times | ({p.reference_timestamp for p in pairs} if same_drive else set()))]
+    if not same_drive:
+        needs.append((reference_drive, {p.reference_timestamp for p in pairs}))
+    for drive, times in needs:
+        step = f"frames {drive.name}"
+        tick(step, 0, len(times))
+        for frame, raw in frames.run(drive, times, lambda d, n, s=step: tick(s, d, n)):
+            store.add(frame)
+            if drive is query_drive and frame.timestamp_ns in query_times:
+                writer.write(TOPIC_DETECTIONS, draw.detections_annotation(frame), frame.timestamp_ns)
+                if cfg.submap_max_points:
+                    cloud = draw.submap_cloud(raw.submap_camera, frame.timestamp_ns, raw.camera_frame_id,
+                                              cfg.submap_max_points)
+                    writer.write(TOPIC_SUBMAP, cloud, frame.timestamp_ns)
+    return store
 
 
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
@@ -151,29 +175,18 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     with McapWriter(output) as writer:
         t0 = time.perf_counter()
-        prepared: dict[tuple[str, int], PreparedFrame] = {}
-        query_times = {p.query_timestamp for p in pairs}
-        needs = [(query_drive, query_times | ({p.reference_timestamp for p in pairs} if same_drive else set()))]
-        if not same_drive:
-            needs.append((reference_drive, {p.reference_timestamp for p in pairs}))
-        for drive, times in needs:
-            step = f"frames {drive.name}"
-            tick(step, 0, len(times))
-            for frame, raw in frames.run(drive, times, lambda d, n, s=step: tick(s, d, n)):
-                prepared[drive.drive_id, frame.timestamp_ns] = frame
-                if drive is query_drive and frame.timestamp_ns in query_times:
-                    writer.write(TOPIC_DETECTIONS, draw.detections_annotation(frame), frame.timestamp_ns)
-                    if cfg.submap_max_points:
-                        cloud = draw.submap_cloud(raw.submap_camera, frame.timestamp_ns, raw.camera_frame_id,
-                                                  cfg.submap_max_points)
-                        writer.write(TOPIC_SUBMAP, cloud, frame.timestamp_ns)
+        store = _frame_pass(frames, pairs, query_drive, reference_drive, same_drive, cfg, writer, tick)
         seconds["frames"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
         tick("pairs matched", 0, len(pairs))
-        for i, pair in enumerate(pairs, start=1):
-            q = prepared[query_drive.drive_id, pair.query_timestamp]
-            r = prepared[reference_drive.drive_id, pair.reference_timestamp]
+        # grouped by query frame (stable, so equal-time messages keep the pair-list order) for LRU hits
+        order = sorted(range(len(pairs)), key=lambda i: pairs[i].query_timestamp)
+        features: list = [None] * len(pairs)
+        for done, i in enumerate(order, start=1):
+            pair = pairs[i]
+            q = store.get(query_drive.drive_id, pair.query_timestamp)
+            r = store.get(reference_drive.drive_id, pair.reference_timestamp)
             match = stage.match_frames(q.result, r.result)
             msg = pair_features(q, r, match, method, pair.label, pair.distance_m)
             if model is not None:
@@ -188,8 +201,11 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                 caption = (f"{pair.distance_m:.1f} m  label {pair.label}  kept {msg.n_matches}/{len(match.matches)}"
                            + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}"))
                 writer.write(TOPIC_PAIR_IMAGE, draw.pair_image(q, r, match, fates, caption), q.timestamp_ns)
-            writer.write(TOPIC_PAIR_FEATURES, msg, q.timestamp_ns)
-            tick("pairs matched", i, len(pairs))
+            features[i] = msg
+            del q, r
+            tick("pairs matched", done, len(pairs))
+        for pair, msg in zip(pairs, features):  # small messages, written in pair-list order (export rows)
+            writer.write(TOPIC_PAIR_FEATURES, msg, pair.query_timestamp)
         seconds["pairs"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -204,6 +220,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     labels = [p.label for p in pairs]
     return AnnotateReport(
         output=output, n_pairs=len(pairs), n_positive=labels.count(1), n_negative=labels.count(0),
-        n_frames=len(prepared), extractions=stage.extractions, depth_lookups=frames.depth_lookups,
+        n_frames=len(store), extractions=stage.extractions, depth_lookups=frames.depth_lookups,
         cache_hits=stage.cache.stats.hits, cache_misses=stage.cache.stats.misses, seconds=seconds, method=method,
+        frame_loads=store.loads,
     )
