@@ -7,7 +7,9 @@ stderr and exit status 2.
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import typer
@@ -30,6 +32,17 @@ EXIT_BAD_INPUT = 2
 @app.callback()
 def _root() -> None:
     """Visual place recognition verification on robot drive logs stored as MCAP."""
+
+
+@contextlib.contextmanager
+def _progress_bar(label: str, total: int | None = None) -> Iterator[Callable[[int, int | None], None]]:
+    """A transient rich bar on stderr; yields ``update(done, total)`` for the library's progress callback."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task(label, total=total)
+        yield lambda done, total=None: bar.update(task, completed=done, total=total)
 
 
 # ---------------------------------------------------------------- synth / convert / info (issue 2)
@@ -59,8 +72,6 @@ def synth_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing traversal folder"),
 ) -> None:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from converters.synthetic import SynthConfig, write_traversal
 
     try:
@@ -70,10 +81,8 @@ def synth_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    columns = (TextColumn("synth"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=True) as bar:
-        task = bar.add_task("synth", total=frames)
-        folder = write_traversal(out_dir, cfg, lambda done, total: bar.update(task, completed=done, total=total), overwrite)
+    with _progress_bar("synth", frames) as update:
+        folder = write_traversal(out_dir, cfg, update, overwrite)
     console.print(f"wrote {folder} ({frames} frames, {condition})", highlight=False)
 
 
@@ -92,8 +101,6 @@ def convert_cmd(
     workers: int = typer.Option(0, help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
 ) -> None:
     """Pack a dataset folder into one MCAP file (written atomically)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from vpr_mcap.io.plugins import ConvertConfig, convert
 
     config = ConvertConfig(
@@ -101,10 +108,8 @@ def convert_cmd(
         start_s=start, end_s=end, undistort=undistort, crop_bottom=crop_bottom,
         lossless=lossless, skip_bad=skip_bad, workers=workers,
     )
-    columns = (TextColumn("convert"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=True) as bar:
-        task = bar.add_task("convert", total=None)
-        report = convert(source, output, config, converter, lambda done, total: bar.update(task, completed=done, total=total))
+    with _progress_bar("convert") as update:
+        report = convert(source, output, config, converter, update)
     written = sum(report.messages.values())
     span = (report.end_ns - report.start_ns) / 1e9 if report.start_ns is not None else 0.0
     console.print(f"wrote {output}: {written} messages on {len(report.messages)} topics, {span:.1f} s", highlight=False)
@@ -270,10 +275,7 @@ def demo_cmd(
 
     from vpr_mcap.demo import DemoConfig, run_demo
 
-    try:
-        w, h = (int(v) for v in image_size.lower().split("x"))
-    except ValueError:
-        raise InputError("--image-size", f"{image_size!r} is not WxH, e.g. 320x240") from None
+    w, h = _image_size(image_size)
     start = time.perf_counter()
     with _step_progress() as bar:
         result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), _StepBars(bar))
