@@ -245,6 +245,15 @@ def annotate_cmd(
                   f"({report.pairs_per_s:.1f} pairs/s)", highlight=False)
 
 
+def _column_names(methods: list[str]) -> tuple[str, list[str]]:
+    """Short column names for a terminal: ``(matcher, ["count", "+icp", ...])`` when every method is one
+    matcher's variant (``M``, ``M+icp``, ...), else ``("", methods)``."""
+    base = min(methods, key=len)
+    if len(methods) > 1 and all(m == base or m.startswith(base + "+") for m in methods):
+        return base, ["count" if m == base else m[len(base):] for m in methods]
+    return "", methods
+
+
 def _print_tables(evaluation, out: Console) -> None:
     """One rich table per pair list: rows F1/AP/R@100P in percent, one column per method."""
     from rich.table import Table
@@ -252,12 +261,16 @@ def _print_tables(evaluation, out: Console) -> None:
     from vpr_mcap.learn.evaluate import as_percent_rows
 
     for pair_list, rows in evaluation.results.items():
-        svm = [r.method for r in rows if r.scored_by == "svm"]
-        table = Table(title=f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent",
-                      caption=f"SVM-scored: {', '.join(svm)}; others by n_matches" if svm else "scored by n_matches")
+        matcher, names = _column_names([r.method for r in rows])
+        svm = [name for name, r in zip(names, rows) if r.scored_by == "svm"]
+        counts = [name for name, r in zip(names, rows) if r.scored_by != "svm"]
+        title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
+        caption = "; ".join(part for part in (f"{', '.join(svm)}: SVM decision value" if svm else "",
+                                               f"{', '.join(counts)}: match count" if counts else "") if part)
+        table = Table(title=title + (f", {matcher}" if matcher else ""), caption=caption)
         table.add_column("")
-        for r in rows:
-            table.add_column(r.method, justify="right", overflow="fold")
+        for name in names:
+            table.add_column(name, justify="right", overflow="fold")
         for name, values in as_percent_rows(rows):
             table.add_row(name, *values)
         out.print(table)
