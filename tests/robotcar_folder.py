@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from converters.robotcar.files import INS_HEADER
+from converters.synthetic import mosaic_gbrg
 
 T0_US = 1418132462000000  # 2014-12-09 13:41:02 UTC
 CAMERA_HZ, LMS_HZ, INS_HZ = 16, 50, 50
@@ -18,16 +19,6 @@ EXTRINSICS = {
     "lms_front": "1.7589 0.2268 1.0411 -0.0437 -1.4572 0.0356",
     "ldmrs": "1.5349 0.0090 1.3777 0.0205 0.0767 -0.0299",
 }
-
-
-def mosaic_gbrg(rgb: np.ndarray) -> np.ndarray:
-    """Single-channel GBRG Bayer image of an RGB image (row 0: G B, row 1: R G)."""
-    bayer = np.empty(rgb.shape[:2], np.uint8)
-    bayer[0::2, 0::2] = rgb[0::2, 0::2, 1]
-    bayer[0::2, 1::2] = rgb[0::2, 1::2, 2]
-    bayer[1::2, 0::2] = rgb[1::2, 0::2, 0]
-    bayer[1::2, 1::2] = rgb[1::2, 1::2, 1]
-    return bayer
 
 
 def stamps(hz: float, seconds: float, offset_us: int = 0) -> list[int]:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from robotcar_folder import mosaic_gbrg
 
 from converters.robotcar import files
+from converters.synthetic import mosaic_gbrg
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import pose_from_xyzrpy
 
