@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.reader import open_reader
+from vpr_mcap.io.reader import metadata_records, open_reader
 
 
 @dataclass
@@ -73,7 +73,7 @@ def describe(path: str | Path) -> FileInfo:
         summary = reader.get_summary()
         if summary is None or summary.statistics is None:
             raise InputError(path, "no summary/statistics section (file not finished, or written without one)")
-        metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+        metadata = metadata_records(reader)
     stats = summary.statistics
     ranges = _channel_time_ranges(path, summary.chunk_indexes)
     channels = []

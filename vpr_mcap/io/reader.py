@@ -117,10 +117,15 @@ def copy_messages(
     return count
 
 
+def metadata_records(reader: McapReader) -> dict[str, dict[str, str]]:
+    """All Metadata records of an open reader by name (a later record of the same name wins)."""
+    return {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+
+
 def list_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """All Metadata records of a file by name (a later record of the same name wins)."""
     with open_reader(path) as reader:
-        return {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+        return metadata_records(reader)
 
 
 def read_metadata(path: str | Path, name: str) -> dict[str, str]:
