@@ -65,6 +65,18 @@ def test_ins_rows_parse_pose_and_flag_bad_lines(tmp_path):
         list(files.read_ins(path))
 
 
+def test_ins_rows_out_of_order_are_errors_on_their_line(tmp_path):
+    path = tmp_path / "ins.csv"
+    rest = "INS_SOLUTION_GOOD,51.7,-1.2,110.0,5735000.5,620000.25,-110.0,30U,1,2,3,0.01,-0.02,1.5"
+    path.write_text(f"{files.INS_HEADER}\n1000,{rest}\n\n1000,{rest}\n900,{rest}\n1001,{rest}\n")
+    got = list(files.read_ins(path))
+    assert [(g.timestamp_us, g.line) for g in got if isinstance(g, files.InsRow)] == [(1000, 2), (1001, 6)]
+    assert [str(g) for g in got if isinstance(g, InputError)] == [
+        f"{path}:4: timestamp 1000 out of order (not after 1000)",
+        f"{path}:5: timestamp 900 out of order (not after 1000)",
+    ]
+
+
 def test_camera_model_and_lut(tmp_path):
     (tmp_path / "cam.txt").write_text("400 401 160 120\n0 0 1 0\n1 0 0 0\n0 1 0 0\n0 0 0 1\n")
     model = files.read_camera_model(tmp_path, "cam")

@@ -5,9 +5,10 @@ Formats: ``docs/robotcar-format.md`` of the project spec. Timestamps are UNIX mi
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -26,6 +27,8 @@ INS_GOOD = "INS_SOLUTION_GOOD"
 BAYER_TO_RGB = {"gbrg": cv2.COLOR_BayerGR2RGB, "rggb": cv2.COLOR_BayerBG2RGB}
 BAYER_TO_BGR = {"gbrg": cv2.COLOR_BayerGR2BGR, "rggb": cv2.COLOR_BayerBG2BGR}
 
+Record = TypeVar("Record")  # a parsed line with ``timestamp_us``: a Stamp or an InsRow
+
 
 @dataclass(frozen=True)
 class Stamp:
@@ -36,6 +39,35 @@ class Stamp:
     line: int
 
 
+def _parsed_in_order(
+    path: Path, lines: Iterable[tuple[int, str]], parse: Callable[[Path, str, int], Record]
+) -> Iterator[Record | InputError]:
+    """``parse(path, text, line)`` of each non-empty numbered line; a line it rejects, or whose
+    ``timestamp_us`` is not after the last accepted one, is yielded as an error instead."""
+    last: int | None = None
+    for number, text in lines:
+        if not text.strip():
+            continue
+        try:
+            record = parse(path, text, number)
+        except InputError as exc:
+            yield exc
+            continue
+        if last is not None and record.timestamp_us <= last:
+            yield InputError(path, f"timestamp {record.timestamp_us} out of order (not after {last})", number)
+            continue
+        last = record.timestamp_us
+        yield record
+
+
+def _parse_stamp(path: Path, text: str, number: int) -> Stamp:
+    parts = text.split()
+    try:
+        return Stamp(int(parts[0]), int(parts[1]) if len(parts) > 1 else None, number)
+    except ValueError:
+        raise InputError(path, f"expected '<timestamp> <chunk>', got {text.strip()!r}", number) from None
+
+
 def read_timestamps(path: Path) -> Iterator[Stamp | InputError]:
     """Stamps of a ``.timestamps`` file in order; a bad or out-of-order line is yielded as an error.
 
@@ -44,23 +76,8 @@ def read_timestamps(path: Path) -> Iterator[Stamp | InputError]:
     """
     if not path.is_file():
         raise InputError(path, "missing timestamps file")
-    last: int | None = None
     with open(path) as handle:
-        for number, text in enumerate(handle, start=1):
-            parts = text.split()
-            if not parts:
-                continue
-            try:
-                ts = int(parts[0])
-                chunk = int(parts[1]) if len(parts) > 1 else None
-            except ValueError:
-                yield InputError(path, f"expected '<timestamp> <chunk>', got {text.strip()!r}", number)
-                continue
-            if last is not None and ts <= last:
-                yield InputError(path, f"timestamp {ts} out of order (not after {last})", number)
-                continue
-            last = ts
-            yield Stamp(ts, chunk, number)
+        yield from _parsed_in_order(path, enumerate(handle, start=1), _parse_stamp)
 
 
 def read_bayer_png(path: Path, pattern: str, bgr: bool = False) -> np.ndarray:
@@ -140,24 +157,11 @@ def read_ins(path: Path) -> Iterator[InsRow | InputError]:
     """Rows of ``gps/ins.csv`` in order, streaming; a malformed or out-of-order row is yielded as an error."""
     if not path.is_file():
         raise InputError(path, "missing INS file")
-    last: int | None = None
     with open(path) as handle:
         header = handle.readline().strip()
         if header != INS_HEADER:
             raise InputError(path, f"unexpected header {header[:60]!r}; expected {INS_HEADER[:40]}...", 1)
-        for number, text in enumerate(handle, start=2):
-            if not text.strip():
-                continue
-            try:
-                row = _parse_ins_row(path, text, number)
-            except InputError as exc:
-                yield exc
-                continue
-            if last is not None and row.timestamp_us <= last:
-                yield InputError(path, f"timestamp {row.timestamp_us} out of order (not after {last})", number)
-                continue
-            last = row.timestamp_us
-            yield row
+        yield from _parsed_in_order(path, enumerate(handle, start=2), _parse_ins_row)
 
 
 def count_lines(path: Path) -> int:
