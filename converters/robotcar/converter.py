@@ -36,6 +36,7 @@ from converters.robotcar.sensors import (
     CameraSpec,
     ScanSpec,
     frame_of_extrinsics,
+    spec_of,
 )
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import invert
@@ -148,7 +149,7 @@ class _Conversion:
     def _present(self, name: str) -> bool:
         if name == INS:
             return (self.src / INS_FILE).exists()
-        spec = CAMERAS.get(name) or SCANS[name]
+        spec = spec_of(name)
         return (self.src / spec.timestamps).exists() or (self.src / spec.folder).exists()
 
     def _check_sensor(self, name: str) -> None:
@@ -157,7 +158,7 @@ class _Conversion:
             if not (self.src / INS_FILE).is_file():
                 raise InputError(self.src / INS_FILE, "missing INS file")
         else:
-            spec = CAMERAS.get(name) or SCANS[name]
+            spec = spec_of(name)
             if not (self.src / spec.timestamps).is_file():
                 raise InputError(self.src / spec.timestamps, f"missing timestamps file for {name}")
             if not (self.src / spec.folder).is_dir():
@@ -216,7 +217,7 @@ class _Conversion:
             if name == INS:
                 total += max(files.count_lines(self.src / INS_FILE) - 1, 0)
             else:
-                total += files.count_lines(self.src / (CAMERAS.get(name) or SCANS[name]).timestamps)
+                total += files.count_lines(self.src / spec_of(name).timestamps)
         return total
 
     # ------------------------------------------------------------------ record -> messages

@@ -93,6 +93,11 @@ VEHICLE = "vehicle"
 ALL_SENSORS: tuple[str, ...] = (*CAMERAS, *SCANS, INS)
 
 
+def spec_of(name: str) -> CameraSpec | ScanSpec:
+    """The camera or LiDAR called ``name`` (the INS has no spec: one file, ``INS_FILE``)."""
+    return CAMERAS.get(name) or SCANS[name]
+
+
 def frame_of_extrinsics(stem: str) -> str:
     """Frame id of ``extrinsics/<stem>.txt`` (``stereo`` is the centre camera's body)."""
     return "stereo_centre" if stem == "stereo" else stem
