@@ -213,6 +213,12 @@ def _break_png(src: Path) -> tuple[Path, str]:
     return path, "cannot decode PNG"
 
 
+def _break_missing_png(src: Path) -> tuple[Path, str]:
+    path = src / "stereo" / "centre" / f"{source_stamps(src, 'stereo')[2]}.png"
+    path.unlink()
+    return path, "missing image file (download chunk 1)"  # the chunk column of stereo.timestamps
+
+
 def _break_bin(src: Path) -> tuple[Path, str]:
     path = src / "lms_front" / f"{source_stamps(src, 'lms_front')[5]}.bin"
     path.write_bytes(path.read_bytes()[:-5])
@@ -237,8 +243,10 @@ def _break_order(src: Path) -> tuple[str, str]:
 
 @pytest.mark.parametrize(
     "breaker",
-    [_break_missing_timestamps, _break_missing_folder, _break_png, _break_bin, _break_ins_row, _break_order],
-    ids=["missing-timestamps", "missing-folder", "bad-png", "bad-bin-size", "bad-ins-row", "out-of-order"],
+    [_break_missing_timestamps, _break_missing_folder, _break_png, _break_missing_png, _break_bin, _break_ins_row,
+     _break_order],
+    ids=["missing-timestamps", "missing-folder", "bad-png", "missing-png", "bad-bin-size", "bad-ins-row",
+         "out-of-order"],
 )
 def test_bad_input_stops_with_one_line_and_no_output(breaker, drive, tmp_path, capsys):
     where, what = breaker(drive)
