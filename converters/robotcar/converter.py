@@ -228,7 +228,7 @@ class _Conversion:
         try:
             bgr = files.read_bayer_png(path, spec.pattern, bgr=True)  # encoders take BGR: one copy less
         except InputError as error:
-            if stamp.chunk is not None and "missing" in error.message:
+            if stamp.chunk is not None and not path.is_file():
                 error.message += f" (download chunk {stamp.chunk})"
             raise
         height, width = bgr.shape[:2]
