@@ -60,8 +60,9 @@ def _channel_time_ranges(path: Path, chunk_indexes) -> dict[int, tuple[int, int]
                 times = np.frombuffer(f.read(size), dtype="<u8").reshape(-1, 2)[:, 0]
                 if cid != channel_id or not len(times):
                     continue
-                lo, hi = ranges.get(cid, (int(times.min()), int(times.max())))
-                ranges[cid] = (min(lo, int(times.min())), max(hi, int(times.max())))
+                t_lo, t_hi = int(times.min()), int(times.max())
+                lo, hi = ranges.get(cid, (t_lo, t_hi))
+                ranges[cid] = (min(lo, t_lo), max(hi, t_hi))
     return ranges
 
 
