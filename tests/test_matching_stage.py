@@ -19,6 +19,7 @@ from vpr_mcap.matching import (
     default_matcher_name,
     get_matcher,
 )
+from vpr_mcap.matching.base import to_gray_float, to_gray_uint8, to_rgb_uint8
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.sift import SiftMatcher
 
@@ -47,6 +48,18 @@ def test_features_npz_round_trip(tmp_path):
         Features(np.zeros((3, 2)), np.zeros((3, 4)), np.zeros(2), (1, 1))
     with pytest.raises(ValueError):
         Features(np.zeros((3, 2)), np.zeros((2, 4)), np.zeros(3), (1, 1))
+
+
+def test_image_conversions_accept_gray_and_rgb_uint8_only():
+    rgb = np.random.default_rng(0).integers(0, 256, (4, 5, 3), dtype=np.uint8)
+    gray = rgb[:, :, 1]
+    assert np.array_equal(to_rgb_uint8(rgb), rgb)
+    as_rgb = to_rgb_uint8(gray)
+    assert as_rgb.shape == (4, 5, 3) and all(np.array_equal(as_rgb[:, :, c], gray) for c in range(3))
+    assert np.allclose(to_gray_float(gray), gray / 255.0) and np.array_equal(to_gray_uint8(gray), gray)
+    for bad in (rgb.astype(np.float32), rgb[:, :, :2], rgb[None]):
+        with pytest.raises(ValueError):
+            to_rgb_uint8(bad)
 
 
 @pytest.mark.parametrize("name", ["sift", "orb", "aliked-lightglue"])

@@ -138,6 +138,12 @@ def to_gray_uint8(image_rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
 
 
+def to_rgb_uint8(image_rgb: np.ndarray) -> np.ndarray:
+    """(H,W,3) uint8 RGB or (H,W) gray -> (H,W,3) uint8 RGB (gray copied into each channel)."""
+    image = check_image(image_rgb)
+    return np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image
+
+
 def check_image(image: np.ndarray) -> np.ndarray:
     """Accept (H,W) or (H,W,3) uint8 images only; anything else is a caller bug."""
     image = np.asarray(image)

@@ -13,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from vpr_mcap.errors import OfflineError
-from vpr_mcap.matching.base import check_image, file_fingerprint, options_key
+from vpr_mcap.matching.base import file_fingerprint, options_key, to_rgb_uint8
 
 # COCO class ids (YOLOv8's training classes) of the names users are likely to ask for.
 COCO_IDS = {"person": 0, "bicycle": 1, "car": 2, "motorcycle": 3, "bus": 5, "train": 6, "truck": 7}
@@ -122,9 +122,7 @@ class YoloDetector:
         return options_key(self.name, "1", {**asdict(self.config), "weights": self._weights_id})
 
     def detect(self, image_rgb: np.ndarray) -> Detections:
-        image = check_image(image_rgb)
-        if image.ndim == 2:
-            image = np.repeat(image[:, :, None], 3, axis=2)
+        image = to_rgb_uint8(image_rgb)
         c = self.config
         result = self.model.predict(
             np.ascontiguousarray(image[:, :, ::-1]),  # ultralytics takes numpy images as BGR

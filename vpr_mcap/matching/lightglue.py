@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from vpr_mcap.matching.base import Features, Matches, check_image, options_key
+from vpr_mcap.matching.base import Features, Matches, options_key, to_rgb_uint8
 
 
 def lightglue_available() -> bool:
@@ -70,9 +70,7 @@ class _PackagedLightGlue:
 
     @torch.no_grad()
     def extract(self, image_rgb: np.ndarray) -> Features:
-        image = check_image(image_rgb)
-        if image.ndim == 2:
-            image = np.repeat(image[:, :, None], 3, axis=2)
+        image = to_rgb_uint8(image_rgb)
         tensor = torch.from_numpy(image).permute(2, 0, 1).float().div(255.0).to(self.device)
         out = self.extractor.extract(tensor, resize=None)
         h, w = image.shape[:2]
