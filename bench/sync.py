@@ -7,7 +7,7 @@
    and the submap sharpness each gives: RMS error of every LMS-front point placed by the track versus
    placed by the true pose, in the world and in the camera frame of each image (+-20 m windows), which
    is what the depth lookup sees.
-2. Memory: peak RSS (current RSS sampled at every frame, fresh subprocess, images decoded) of the
+2. Memory: peak RSS (current RSS sampled at every frame, fresh subprocess, images decoded, submaps built) of the
    synchronised reader over a short drive and a 10x longer one, with the submap points held at most.
 Prints markdown tables.
 """
@@ -45,7 +45,7 @@ start, n = time.perf_counter(), 0
 def use(frames):
     global n, peak
     for f in frames:
-        f.image  # decode, as a stage would
+        f.image, f.submap_camera  # decode and build the submap, as a stage would (both are lazy)
         n += 1
         peak = max(peak, proc.memory_info().rss)
 for topic, t, msg in iter_messages(sys.argv[1], sync.cfg.topics):

@@ -13,7 +13,7 @@ from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import FOUND, lookup_points
 from vpr_mcap.geometry.icp import align_matched
-from vpr_mcap.geometry.se3 import invert, so3_log
+from vpr_mcap.geometry.se3 import invert, so3_log, transform_points
 from vpr_mcap.io.codecs import array_from_pointcloud
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages, list_metadata
@@ -86,6 +86,28 @@ def test_reader_memory_is_bounded_by_the_window(drives):
         assert len(frames) == 3
         peaks[radius] = sync.peak_points
     assert peaks[3.0] < 0.5 * peaks[10.0] < 0.5 * total  # held scans scale with the window, not the drive
+
+
+def test_submap_is_the_window_at_release_even_when_read_later(drives):
+    """``submap_camera`` is built on first use from the scans of the frame's window when it was released,
+    not from what the synchroniser holds by then (it forgets scans as soon as no held frame needs them)."""
+    _, mcap = drives["ref"]
+    at_release = []
+
+    class Recording(FrameSynchroniser):
+        def _build(self, frame):
+            built = super()._build(frame)
+            at_release.append(transform_points(invert(built.T_world_camera), self.submap.window(frame.arc_m)))
+            return built
+
+    sync = Recording(SyncConfig(submap_radius_m=3.0), mcap)
+    frames = [f for topic, t, m in iter_messages(mcap, sync.cfg.topics) for f in sync.push(topic, t, m)]
+    frames += sync.finish()
+    assert len(frames) == 3 and "submap_camera" not in vars(frames[0])  # not built until asked for
+    assert len(sync.submap.window(frames[0].arc_m)) < len(at_release[0])  # its early scans are gone now
+    for f, expected in zip(frames, at_release):
+        assert f.submap_camera.dtype == np.float32 and len(f.submap_camera) > 1000
+        np.testing.assert_array_equal(f.submap_camera, expected.astype(np.float32))
 
 
 def test_smoothing_modes_agree_with_the_truth(drives):

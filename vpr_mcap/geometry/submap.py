@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,15 @@ def path_length(positions: np.ndarray) -> np.ndarray:
     """(N,) cumulative distance along a track of (N, 3) positions, starting at 0."""
     steps = np.linalg.norm(np.diff(np.asarray(positions, dtype=float), axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def window_in_frame(scans_world: Sequence[np.ndarray], T_world_frame: np.ndarray) -> np.ndarray:
+    """Scans' world points as one (N, 3) float32 array in another frame (e.g. the camera)."""
+    return transform_points(invert(T_world_frame), _stack(scans_world)).astype(np.float32)
+
+
+def _stack(parts: Sequence[np.ndarray]) -> np.ndarray:
+    return np.concatenate(parts) if len(parts) else np.zeros((0, 3), dtype=np.float32)
 
 
 @dataclass
@@ -63,14 +73,14 @@ class RollingSubmap:
         """True once a scan beyond ``arc_m + radius`` arrived: no later scan can fall in the window."""
         return self.last_arc_m > arc_m + self.radius_m
 
+    def window_scans(self, arc_m: float) -> list[np.ndarray]:
+        """World points of each scan within ``radius_m`` of path position ``arc_m`` (the held arrays, not
+        copies: cheap to keep for a frame whose submap may never be asked for)."""
+        return [s.points_world for s in self._scans if abs(s.arc_m - arc_m) <= self.radius_m]
+
     def window(self, arc_m: float) -> np.ndarray:
         """(N, 3) float32 world points of the scans within ``radius_m`` of path position ``arc_m``."""
-        parts = [s.points_world for s in self._scans if abs(s.arc_m - arc_m) <= self.radius_m]
-        return np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.float32)
-
-    def in_frame(self, arc_m: float, T_world_frame: np.ndarray) -> np.ndarray:
-        """The window around ``arc_m`` expressed in another frame (e.g. the camera), float32."""
-        return transform_points(invert(T_world_frame), self.window(arc_m)).astype(np.float32)
+        return _stack(self.window_scans(arc_m))
 
     def forget_before(self, arc_m: float) -> None:
         """Drop scans that no frame at path position >= ``arc_m`` can use (bounded memory)."""

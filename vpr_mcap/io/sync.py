@@ -20,7 +20,7 @@ import numpy as np
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
-from vpr_mcap.geometry.submap import RollingSubmap, place_scan
+from vpr_mcap.geometry.submap import RollingSubmap, place_scan, window_in_frame
 from vpr_mcap.io.codecs import (
     array_from_pointcloud,
     decode_image,
@@ -59,7 +59,8 @@ class SyncConfig:
 
 @dataclass
 class CameraFrame:
-    """One image with everything the geometry stage needs; ``image`` is decoded on first use."""
+    """One image with everything the geometry stage needs; ``image`` and ``submap_camera`` are computed
+    on first use (callers often skip frames, e.g. annotate needs only the paired ones)."""
 
     timestamp_ns: int
     compressed: Any  # the foxglove.CompressedImage as read
@@ -68,7 +69,7 @@ class CameraFrame:
     G_camera_image: np.ndarray  # image frame (z forward) -> camera frame (x forward)
     T_world_vehicle: np.ndarray  # interpolated (and optionally smoothed) INS pose at the image time
     T_vehicle_camera: np.ndarray
-    submap_camera: np.ndarray  # (N, 3) float32 LMS-front points of the +-radius window, camera frame
+    window_world: list[np.ndarray] = field(repr=False)  # world points of the window's scans, fixed at release
     arc_m: float  # distance along the path from the first INS sample
     camera_frame_id: str = "stereo_centre"  # frame of ``submap_camera`` (parent of the image's frame)
 
@@ -76,6 +77,11 @@ class CameraFrame:
     def image(self) -> np.ndarray:
         """HxWx3 uint8 RGB pixels."""
         return decode_image(self.compressed)
+
+    @functools.cached_property
+    def submap_camera(self) -> np.ndarray:
+        """(N, 3) float32 LMS-front points of the +-radius window, in the camera frame."""
+        return window_in_frame(self.window_world, self.T_world_camera)
 
     @property
     def T_world_camera(self) -> np.ndarray:
@@ -265,7 +271,6 @@ class FrameSynchroniser:
         camera_frame, G_camera_image = self._static[image_frame]
         T_vehicle_camera = self._extrinsic(camera_frame)
         assert frame.T_world_vehicle is not None
-        T_world_camera = frame.T_world_vehicle @ T_vehicle_camera
         return CameraFrame(
             timestamp_ns=frame.time_ns,
             compressed=frame.compressed,
@@ -274,7 +279,7 @@ class FrameSynchroniser:
             G_camera_image=G_camera_image,
             T_world_vehicle=frame.T_world_vehicle,
             T_vehicle_camera=T_vehicle_camera,
-            submap_camera=self.submap.in_frame(frame.arc_m, T_world_camera),
+            window_world=self.submap.window_scans(frame.arc_m),  # scans are forgotten later: fix the window now
             arc_m=frame.arc_m,
             camera_frame_id=camera_frame,
         )
