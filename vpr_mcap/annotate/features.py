@@ -19,11 +19,9 @@ from vpr_mcap.learn.train import LinearModel
 from vpr_mcap.matching import PairMatchResult
 from vpr_mcap.messages import PairFeatures, StageFeatures
 
-STAGES = ("matches", "dynamic", "ransac")  # names read by vpr_mcap.learn.export
-
 
 def stage_masks(match: PairMatchResult) -> dict[str, np.ndarray]:
-    """(M,) bool per stage: which matches survive it."""
+    """(M,) bool per stage: which matches survive it (stage names as ``learn.export.STAGE_METHOD_SUFFIX``)."""
     return {"matches": np.ones(len(match.matches), dtype=bool), "dynamic": match.keep_dynamic,
             "ransac": match.keep_ransac}
 
