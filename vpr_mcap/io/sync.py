@@ -19,6 +19,7 @@ import numpy as np
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
+from vpr_mcap.geometry.se3 import transform_points
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
 from vpr_mcap.geometry.submap import RollingSubmap, place_scan, window_in_frame
 from vpr_mcap.io.codecs import (
@@ -292,10 +293,7 @@ def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
         xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(float)
     except ValueError:
         raise InputError(source, f"point cloud in frame {msg.frame_id!r} lacks x/y/z fields (has {names})") from None
-    if msg.HasField("pose"):
-        T = pose_from_msg(msg.pose)
-        xyz = xyz @ T[:3, :3].T + T[:3, 3]
-    return xyz
+    return transform_points(pose_from_msg(msg.pose), xyz) if msg.HasField("pose") else xyz
 
 
 def read_pose_track(mcap_path: str | Path, topic: str = "/ins/pose") -> tuple[np.ndarray, np.ndarray]:
