@@ -21,7 +21,7 @@ from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.learn.evaluate import Evaluation, write_report
-from vpr_mcap.learn.export import export_table
+from vpr_mcap.learn.export import STAGE_METHOD_SUFFIX, export_table
 from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, run_protocol
 from vpr_mcap.learn.schema import write_table
@@ -102,7 +102,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     tick("export, train, evaluate", 0, 1)
     table = split_pair_lists(export_table([annotated]), cfg.train_fraction)
     features = write_table(table, out / "features.parquet")
-    geometric = [report.method + s for s in ("+icp", "+icp+yolo", "+icp+yolo+ransac")]
+    geometric = [report.method + suffix for suffix in STAGE_METHOD_SUFFIX.values()]
     result = run_protocol(table, [Split("demo", TRAIN_LIST, (TEST_LIST,))], geometric, source=features)
     models_dir = out / "models"
     shutil.rmtree(models_dir, ignore_errors=True)
