@@ -119,6 +119,17 @@ def test_match_points_are_keypoints_of_the_stored_image(run):
     assert checked >= 3
 
 
+def test_drawn_fates_agree_with_the_pair_features(run):
+    """The legend's kept / no_depth counts are the matches ICP used / lacked depth for (per query frame)."""
+    drawn, written = Counter(), Counter()
+    for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
+        legend = dict(part.rsplit(" ", 1) for part in ann.texts[0].text.split("  "))
+        drawn[t, int(legend["kept"]), int(legend["no_depth"])] += 1
+    for m in iter_pair_features(run["out"]):
+        written[m.query_timestamp, m.n_matches, m.n_matches_ransac - m.n_matches] += 1
+    assert drawn == written and sum(k[1] for k in written) > 0
+
+
 def test_other_channels_are_written(run):
     counts = Counter(topic for topic, _, _ in iter_messages(run["out"], ["/vpr/matches", "/vpr/pair_image",
                                                                          "/vpr/detections", "/vpr/submap"]))

@@ -25,7 +25,7 @@ from vpr_mcap.annotate.candidates import (
     pairs_from_list,
     read_track,
 )
-from vpr_mcap.annotate.features import pair_features, svm_score
+from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
@@ -194,8 +194,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                     msg.score = svm_score(msg, model)
                 except (KeyError, ValueError) as exc:
                     raise InputError(model_path, f"cannot score with this model: {exc}") from None
-            has_depth = (q.reasons[match.matches[:, 0]] == 0) & (r.reasons[match.matches[:, 1]] == 0)
-            fates = draw.match_fates(match, has_depth)
+            fates = draw.match_fates(match, matched_points(q, r, match)[2])  # the depth test ICP used
             writer.write(TOPIC_MATCHES, draw.matches_annotation(q, match, fates), q.timestamp_ns)
             if cfg.pair_images:
                 caption = (f"{pair.distance_m:.1f} m  label {pair.label}  kept {msg.n_matches}/{len(match.matches)}"
