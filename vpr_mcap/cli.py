@@ -170,7 +170,8 @@ def submap_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     with open_reader(drive) as reader:
-        stats = reader.get_summary().statistics if reader.get_summary() else None
+        summary = reader.get_summary()
+        stats = summary.statistics if summary else None
     start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
     columns = (TextColumn("submap"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True) as bar:
