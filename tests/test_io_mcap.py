@@ -62,7 +62,7 @@ def _write_sample(path, rgb):
 def test_written_file_has_summary_crcs_and_reads_in_log_time_order(tmp_path, rgb):
     path = tmp_path / "a.mcap"
     T = _write_sample(path, rgb)
-    got = list(iter_messages(path, validate_crcs=True))
+    got = list(iter_messages(path))
     assert [(t, lt) for t, lt, _ in got] == [("/tf", 10), ("/pf", 20), ("/img", 30)]
     assert np.allclose(codecs.transform_from_msg(got[0][2]), T)
     assert got[1][2].n_matches == 17  # vpr.* decoded from the embedded descriptor
@@ -84,7 +84,7 @@ def test_copy_messages_keeps_bytes_and_adds_new_messages(tmp_path, rgb):
         assert copy_messages(src, w) == 3
         w.write("/img2", codecs.encode_image(rgb, 40, "cam", True), 40)
     a = {(m.topic, m.log_time_ns): m.data for m in iter_raw_messages(src)}
-    b = {(m.topic, m.log_time_ns): m.data for m in iter_raw_messages(dst, validate_crcs=True)}
+    b = {(m.topic, m.log_time_ns): m.data for m in iter_raw_messages(dst)}
     assert all(b[k] == v for k, v in a.items()) and len(b) == 4
     assert list_metadata(dst) == list_metadata(src)
     with open(dst, "rb") as f:
@@ -105,7 +105,7 @@ def test_interrupted_write_leaves_nothing(tmp_path, rgb):
 def test_non_mcap_file_is_input_error(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
-    with pytest.raises(InputError, match="not a readable MCAP file"):
+    with pytest.raises(InputError, match="not an MCAP file"):
         list(iter_messages(bad))
     with pytest.raises(InputError, match="no such MCAP file"):
         list(iter_messages(tmp_path / "missing.mcap"))

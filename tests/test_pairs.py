@@ -45,3 +45,10 @@ def test_bad_lines_name_file_and_line(tmp_path, text, line, words):
     with pytest.raises(InputError) as err:
         read_pairs(f)
     assert err.value.line == line and words in err.value.message and str(f) in str(err.value)
+
+
+def test_csv_with_a_utf8_byte_order_mark(tmp_path):
+    f = tmp_path / "excel.csv"
+    f.write_bytes("\ufeffquery_timestamp,reference_timestamp,label\n10,20,1\n".encode("utf-8"))
+    (p,) = read_pairs(f)
+    assert (p.query_timestamp, p.reference_timestamp, p.label) == (10, 20, 1)

@@ -160,7 +160,7 @@ def submap_cmd(
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from vpr_mcap.io.reader import open_reader
+    from vpr_mcap.io.reader import open_reader, require_topics
     from vpr_mcap.io.sync import SyncConfig
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
@@ -169,6 +169,7 @@ def submap_cmd(
         processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
+    require_topics(drive, processor.topics, "the submap")
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None

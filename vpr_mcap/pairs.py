@@ -125,9 +125,11 @@ def read_pairs_ee5346(path: str | Path, text: str | None = None) -> list[Pair]:
 
 def _read_text(path: Path) -> str:
     try:
-        return path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheet exports) is dropped
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
+    except (IsADirectoryError, PermissionError) as exc:
+        raise InputError(path, f"cannot read it ({exc.strerror})") from None
     except UnicodeDecodeError as exc:
         raise InputError(path, f"not a UTF-8 text file ({exc.reason})") from None
 

@@ -19,9 +19,11 @@ import numpy as np
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
+from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.io.sync import CameraFrame, SyncConfig, iter_camera_frames
 from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameResult
+from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for
 
 SOURCE_METADATA = "vpr_mcap.source"
@@ -30,7 +32,7 @@ Progress = Callable[[int, int], None]
 
 @dataclass
 class Drive:
-    """One input drive: its file, a cache id (traversal name + hash of how it was converted), its source info."""
+    """One input drive: its file, a cache id (traversal name + hash of its content), its source info."""
 
     path: Path
     drive_id: str
@@ -43,12 +45,27 @@ class Drive:
 
 
 def open_drive(path: str | Path) -> Drive:
-    """Read a drive's ``vpr_mcap.source`` metadata (absent: the file name stands in for the traversal)."""
+    """Read a drive's ``vpr_mcap.source`` metadata (absent: the file name stands in for the traversal).
+
+    The cache id is the traversal name (for people reading the cache folder) plus the file's content id
+    (:func:`~vpr_mcap.io.integrity.check_file`: its summary and data CRC), so two drives that share a
+    traversal name never share cache entries, and a copy or move of one drive keeps its entries.
+    """
     path = Path(path)
     source = list_metadata(path).get(SOURCE_METADATA, {})
     name = source.get("traversal") or path.name.removesuffix(".mcap")
-    digest = hashlib.sha1(json.dumps(source or {"file": str(path.resolve())}, sort_keys=True).encode()).hexdigest()[:8]
-    return Drive(path, f"{name}-{digest}", name, source)
+    return Drive(path, f"{name}-{check_file(path).content_id[:16]}", name, source)
+
+
+def depth_check(n_keypoints: int) -> Callable[[dict[str, np.ndarray]], None]:
+    """The schema of a depth cache entry: a 3-D point and a reason per keypoint."""
+
+    def check(arrays: dict[str, np.ndarray]) -> None:
+        points, reasons = arrays["points"], arrays["reasons"]
+        if points.shape != (n_keypoints, 3) or reasons.shape != (n_keypoints,):
+            raise ValueError(f"points {points.shape} and reasons {reasons.shape} for {n_keypoints} keypoints")
+
+    return check
 
 
 @dataclass
@@ -102,7 +119,8 @@ class FramePass:
                                      result.features.keypoints, self.depth)
             return {"points": pts.astype(np.float64), "reasons": why.astype(np.int8)}
 
-        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns, self.depth_key(rows), lookup)
+        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns, self.depth_key(rows), lookup,
+                                                 depth_check(len(result.features)))
         return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.compressed,
                              frame.image_size, frame.camera_frame_id)
 
@@ -187,8 +205,9 @@ class FrameStore:
 
     def _load(self, ref: FrameRef) -> PreparedFrame:
         cache = self.frames.stage.cache
-        arrays = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key)
-        depth = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.depth_key)
+        arrays = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key, check_frame_arrays)
+        depth = arrays and cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.depth_key,
+                                     depth_check(len(Features.from_arrays(arrays))))
         if arrays is None or depth is None:
             raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key if arrays is None
                                         else ref.depth_key), "cache entry vanished or broke during the run")

@@ -1,4 +1,4 @@
-"""What is in an MCAP file, from its summary and message indexes (no chunk is decompressed)."""
+"""What is in an MCAP file, from its summary and message indexes (the file's CRCs checked, no chunk decompressed)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.integrity import chunk_label
 from vpr_mcap.io.reader import metadata_records, open_reader
+
+OP_MESSAGE_INDEX = 0x07
 
 
 @dataclass
@@ -49,20 +52,48 @@ class FileInfo:
         return {**asdict(self), "duration_s": self.duration_s}
 
 
-def _channel_time_ranges(path: Path, chunk_indexes) -> dict[int, tuple[int, int]]:
-    """First and last log time per channel from the MessageIndex records after each chunk (not decompressed)."""
+def _channel_time_ranges(path: Path, summary) -> dict[int, tuple[int, int]]:
+    """First and last log time per channel from the MessageIndex records after each chunk (not decompressed).
+
+    Each record is checked against what the (CRC-checked) summary says: its opcode, length, channel, the
+    chunk's time range and uncompressed size, and in the end the message count per channel; a record that
+    disagrees is named in an :class:`InputError` instead of being read as wrong times.
+    """
     ranges: dict[int, tuple[int, int]] = {}
+    counts: dict[int, int] = {}
+    first = summary.statistics.message_start_time
     with open(path, "rb") as f:
-        for chunk in chunk_indexes:
+        for i, chunk in enumerate(summary.chunk_indexes):
+            where = chunk_label(i, len(summary.chunk_indexes), chunk.chunk_start_offset, chunk.message_start_time,
+                                chunk.message_end_time, first)
             for channel_id, offset in chunk.message_index_offsets.items():
-                f.seek(offset + 9)  # opcode (1) + record length (8)
-                cid, size = struct.unpack("<HI", f.read(6))
-                times = np.frombuffer(f.read(size), dtype="<u8").reshape(-1, 2)[:, 0]
-                if cid != channel_id or not len(times):
+                f.seek(offset)
+                head = f.read(1 + 8 + 2 + 4)
+                if len(head) < 15:
+                    raise InputError(path, f"message index at byte {offset} of {where} lies past the end of the file")
+                opcode, length, cid, size = struct.unpack("<BQHI", head)
+                if opcode != OP_MESSAGE_INDEX or cid != channel_id or size % 16 or length != 2 + 4 + size:
+                    raise InputError(path, f"message index at byte {offset} of {where} is damaged")
+                entries = np.frombuffer(f.read(size), dtype="<u8")
+                if len(entries) * 8 != size:
+                    raise InputError(path, f"message index at byte {offset} of {where} lies past the end of the file")
+                times, offsets = entries.reshape(-1, 2).T
+                if len(times) and (times.min() < chunk.message_start_time or times.max() > chunk.message_end_time
+                                   or offsets.max() >= chunk.uncompressed_size):
+                    raise InputError(path, f"message index at byte {offset} of {where} is damaged: entries outside "
+                                           "the chunk")
+                counts[cid] = counts.get(cid, 0) + len(times)
+                if not len(times):
                     continue
                 t_lo, t_hi = int(times.min()), int(times.max())
                 lo, hi = ranges.get(cid, (t_lo, t_hi))
                 ranges[cid] = (min(lo, t_lo), max(hi, t_hi))
+    expected = summary.statistics.channel_message_counts
+    every_chunk_indexed = all(chunk.message_index_offsets for chunk in summary.chunk_indexes)
+    wrong = [getattr(summary.channels.get(c), "topic", f"channel {c}") for c in set(counts) | set(expected)
+             if every_chunk_indexed and counts.get(c, 0) != expected.get(c, 0)]
+    if wrong:
+        raise InputError(path, f"message indexes disagree with the statistics on the message count of {', '.join(wrong)}")
     return ranges
 
 
@@ -76,7 +107,7 @@ def describe(path: str | Path) -> FileInfo:
             raise InputError(path, "no summary/statistics section (file not finished, or written without one)")
         metadata = metadata_records(reader)
     stats = summary.statistics
-    ranges = _channel_time_ranges(path, summary.chunk_indexes)
+    ranges = _channel_time_ranges(path, summary)
     channels = []
     for channel_id, channel in sorted(summary.channels.items(), key=lambda kv: kv[1].topic):
         count = stats.channel_message_counts.get(channel_id, 0)

@@ -1,11 +1,15 @@
 """Read vpr-mcap files: decoded messages in log-time order, raw copies, metadata. All streaming.
 
+Every open checks the file first (:mod:`vpr_mcap.io.integrity`: layout, data-section and summary CRCs,
+once per file version) and every chunk's CRC as it is read, so a damaged file is refused with one
+:class:`~vpr_mcap.errors.InputError` naming where, never read as wrong data.
 Time windows are half-open, ``start_ns <= log_time < end_ns``, in nanoseconds.
 """
 
 from __future__ import annotations
 
 import contextlib
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,9 +18,11 @@ from typing import TYPE_CHECKING, Any
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, make_reader
 from mcap.records import Schema
+from google.protobuf.message import DecodeError
 from mcap_protobuf.decoder import DecoderFactory
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.integrity import check_file, chunk_label, describe_damage, verifying
 
 if TYPE_CHECKING:
     from vpr_mcap.io.writer import McapWriter
@@ -37,17 +43,68 @@ class RawMessage:
     decoded: Any = None  # the decoded protobuf when asked for (``decode=True``), else None
 
 
+# what a damaged file can make the mcap, zstd, lz4 and protobuf decoders raise
+_DAMAGE = (McapError, ValueError, KeyError, IndexError, EOFError, struct.error, OverflowError, MemoryError, DecodeError)
+try:  # zstandard and lz4 are optional for the mcap library
+    from zstandard import ZstdError
+
+    _DAMAGE += (ZstdError,)
+except ImportError:  # pragma: no cover
+    pass
+
+
+class _SeekTracker:
+    """A file wrapper that remembers where it was last sent: the chunk being read when decoding fails."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+        self.last_seek = 0
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        pos = self._stream.seek(offset, whence)
+        self.last_seek = pos
+        return pos
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 @contextlib.contextmanager
-def open_reader(path: str | Path, validate_crcs: bool = False) -> Iterator[McapReader]:
-    """An mcap reader with the protobuf decoder; a missing or non-MCAP file is an ``InputError``."""
+def open_reader(path: str | Path) -> Iterator[McapReader]:
+    """An mcap reader with the protobuf decoder, on a file that passed :func:`~vpr_mcap.io.integrity.check_file`.
+
+    Anything a damaged file makes the decoders raise in the block becomes one :class:`InputError` naming
+    the chunk being read (its byte offset and log-time range). Chunk CRCs are checked unless
+    :func:`~vpr_mcap.io.integrity.verification` turned them off.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such MCAP file")
-    with open(path, "rb") as stream:
+    check_file(path)
+    with open(path, "rb") as raw:
+        stream = _SeekTracker(raw)
+        reader = None
         try:
-            yield make_reader(stream, validate_crcs=validate_crcs, decoder_factories=[DecoderFactory()])
-        except (McapError, EOFError) as exc:
-            raise InputError(path, f"not a readable MCAP file ({type(exc).__name__}: {exc})") from exc
+            reader = make_reader(stream, validate_crcs=verifying(), decoder_factories=[DecoderFactory()])
+            yield reader
+        except _DAMAGE as exc:
+            raise InputError(path, _where_damaged(reader, stream.last_seek, exc)) from exc
+
+
+def _where_damaged(reader: McapReader | None, last_seek: int, exc: BaseException) -> str:
+    """``chunk 3 of 12 at byte N (log time ..) is damaged: CRC mismatch``, or the reason alone."""
+    reason = describe_damage(exc)
+    try:
+        summary = reader.get_summary() if reader is not None else None
+    except _DAMAGE:
+        summary = None
+    if summary is not None:
+        first = summary.statistics.message_start_time if summary.statistics else None
+        indexes = summary.chunk_indexes
+        for i, ci in enumerate(indexes):
+            if ci.chunk_start_offset <= last_seek < ci.chunk_start_offset + ci.chunk_length:
+                where = chunk_label(i, len(indexes), ci.chunk_start_offset, ci.message_start_time,
+                                    ci.message_end_time, first)
+                return f"{where} is damaged: {reason}"
+    return f"damaged near byte {last_seek}: {reason}"
 
 
 def iter_messages(
@@ -55,11 +112,10 @@ def iter_messages(
     topics: Iterable[str] | None = None,
     start_ns: int | None = None,
     end_ns: int | None = None,
-    validate_crcs: bool = False,
 ) -> Iterator[tuple[str, int, Any]]:
     """Yield ``(topic, log_time_ns, decoded protobuf)`` in log-time order, chunk by chunk."""
     topics = list(topics) if topics is not None else None
-    with open_reader(path, validate_crcs) as reader:
+    with open_reader(path) as reader:
         for _schema, channel, message, decoded in reader.iter_decoded_messages(
             topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True
         ):
@@ -72,7 +128,6 @@ def iter_raw_messages(
     start_ns: int | None = None,
     end_ns: int | None = None,
     decode: bool = False,
-    validate_crcs: bool = False,
 ) -> Iterator[RawMessage]:
     """Yield every message as a :class:`RawMessage` in log-time order (decoded too if ``decode``).
 
@@ -80,7 +135,7 @@ def iter_raw_messages(
     writes its own messages in between.
     """
     topics = list(topics) if topics is not None else None
-    with open_reader(path, validate_crcs) as reader:
+    with open_reader(path) as reader:
         if decode:
             stream = reader.iter_decoded_messages(topics, starting_at=start_ns, ending_before=end_ns)
         else:
@@ -142,3 +197,24 @@ def copy_metadata(src: str | Path, writer: McapWriter, skip: Iterable[str] = ())
     for name, data in list_metadata(src).items():
         if name not in skip:
             writer.add_metadata(name, data)
+
+
+def topic_message_counts(path: str | Path) -> dict[str, int]:
+    """Messages per topic from the summary statistics (no message is read); {} when the file has none."""
+    with open_reader(path) as reader:
+        summary = reader.get_summary()
+    if summary is None or summary.statistics is None:
+        return {}
+    counts = summary.statistics.channel_message_counts
+    out: dict[str, int] = {}
+    for channel_id, channel in summary.channels.items():
+        out[channel.topic] = out.get(channel.topic, 0) + counts.get(channel_id, 0)
+    return out
+
+
+def require_topics(path: str | Path, topics: Iterable[str], purpose: str) -> None:
+    """An :class:`InputError` naming the topics of ``topics`` that ``path`` has no message on."""
+    topics, counts = list(topics), topic_message_counts(path)
+    missing = [t for t in topics if not counts.get(t)]
+    if missing:
+        raise InputError(path, f"no {', '.join(missing)} messages ({purpose} needs {', '.join(topics)})")

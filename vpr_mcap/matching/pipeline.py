@@ -107,6 +107,14 @@ def match_frames(frame_a: FrameResult, frame_b: FrameResult, matcher: Matcher, c
     return PairMatchResult(m.indices, m.scores, keep_dynamic, keep_ransac, fates, pts_a, pts_b)
 
 
+def check_frame_arrays(arrays: dict[str, np.ndarray]) -> None:
+    """The schema of a frame's cache entry: features and detections that rebuild, with consistent lengths."""
+    Features.from_arrays(arrays)
+    det = Detections.from_arrays(arrays)
+    if not len(det.boxes) == len(det.class_ids) == len(det.scores):
+        raise ValueError(f"{len(det.boxes)} boxes, {len(det.class_ids)} class ids, {len(det.scores)} scores")
+
+
 class FrameMatchingStage:
     """Holds one matcher and detector; prepares frames once (cache) and matches pairs of them."""
 
@@ -145,7 +153,7 @@ class FrameMatchingStage:
             self.extractions += 1
             return {**self.matcher.extract(prepared).to_arrays(), **self.detector.detect(prepared).to_arrays()}
 
-        arrays = self.cache.get_or_compute(drive_id, timestamp_ns, self.frame_key(rows), compute)
+        arrays = self.cache.get_or_compute(drive_id, timestamp_ns, self.frame_key(rows), compute, check_frame_arrays)
         return FrameResult(
             drive_id=drive_id,
             timestamp_ns=int(timestamp_ns),
