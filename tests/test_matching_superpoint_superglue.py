@@ -11,7 +11,7 @@ import torch
 from shared_data import CHECKPOINT_MANIFEST, ROBOTCAR_FRAMES
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.matching.superglue import SuperGlue, log_optimal_transport, mutual_assignment
-from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig, nms, sample_descriptors
+from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig, nms
 from vpr_mcap.matching.superpoint_superglue import (
     WEIGHT_FILES,
     SuperPointSuperGlue,
@@ -132,19 +132,6 @@ def test_nms_keeps_strict_local_maxima():
     kept = nms(scores, radius=4)[0]
     assert kept[5, 5] == 0.9 and kept[5, 8] == 0 and kept[15, 15] == 0.7
     assert int((kept > 0).sum()) == 2
-
-
-def test_descriptor_sampling_hits_cell_centres():
-    """Cell u's centre is pixel 8u+3.5: sampling there returns exactly that cell's descriptor."""
-    h, w = 4, 6
-    dense = torch.zeros(1, 2, h, w)
-    dense[0, 0] = torch.arange(w, dtype=torch.float32)[None].expand(h, w)
-    dense[0, 1] = 10.0
-    xs = torch.tensor([3.5, 11.5, 7.5, 43.5])
-    kpts = torch.stack([xs, torch.full_like(xs, 11.5)], 1)
-    d = sample_descriptors(kpts, dense)
-    ratio = d[:, 0] / d[:, 1]
-    assert torch.allclose(ratio, torch.tensor([0.0, 1.0, 0.5, 5.0]) / 10, atol=1e-6)
 
 
 def test_sinkhorn_marginals_in_log_space():

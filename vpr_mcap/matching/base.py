@@ -123,11 +123,12 @@ def file_fingerprint(path: str | Path) -> str:
 
 
 def to_gray_float(image_rgb: np.ndarray) -> np.ndarray:
-    """(H,W,3) uint8 RGB or (H,W) gray -> (H,W) float32 in [0, 1]."""
-    image = check_image(image_rgb)
-    if image.ndim == 3:
-        image = image.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-    return image.astype(np.float32) / 255.0
+    """(H,W,3) uint8 RGB or (H,W) gray -> (H,W) float32 in [0, 1]: OpenCV's uint8 gray / 255.
+
+    Rounded to uint8 first because that is the tensor the authors' SuperPoint code is given
+    (an OpenCV grayscale image divided by 255).
+    """
+    return to_gray_uint8(image_rgb).astype(np.float32) / 255.0
 
 
 def to_gray_uint8(image_rgb: np.ndarray) -> np.ndarray:

@@ -43,14 +43,41 @@ def nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
 def sample_descriptors(keypoints: torch.Tensor, dense: torch.Tensor, cell: int = 8) -> torch.Tensor:
     """Bilinearly sample (1,D,h,w) descriptors at (N,2) pixel xy; returns (N,D), unit norm.
 
-    Cell centre i of the coarse grid sits at pixel ``cell * i + (cell - 1) / 2``.
+    The authors' mapping, which the released weights were trained with: pixel ``cell/2 - 0.5``
+    lands on the first cell centre and pixel ``w*cell - 1`` (the last column) on the last one,
+    linearly between (``align_corners=True``). It is not ``8 i + 3.5`` at cell i: the grid is
+    stretched by ``8 (w - 1) / (8 w - 4.5)``, which moves a sample by up to 0.44 of a cell at the far edge.
     """
     _, _, h, w = dense.shape
-    grid = (keypoints - (cell - 1) / 2) / cell  # coarse-grid coordinates
-    size = keypoints.new_tensor([max(w - 1, 1), max(h - 1, 1)])
-    grid = (grid / size * 2 - 1).view(1, 1, -1, 2)
+    first = cell / 2 - 0.5
+    span = keypoints.new_tensor([w * cell - 1 - first, h * cell - 1 - first])
+    grid = ((keypoints - first) / span * 2 - 1).view(1, 1, -1, 2)
     desc = F.grid_sample(dense, grid, mode="bilinear", align_corners=True)
     return F.normalize(desc.view(dense.shape[1], -1).t(), p=2, dim=1)
+
+
+def inside_border(rows: torch.Tensor, cols: torch.Tensor, border: int, height: int, width: int) -> torch.Tensor:
+    """Mask of pixels at least ``border`` pixels from every edge of a (height, width) map."""
+    return (rows >= border) & (rows < height - border) & (cols >= border) & (cols < width - border)
+
+
+def select_keypoints(heat: torch.Tensor, config: SuperPointConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """NMS, threshold, border removal, top-k on a (H,W) heatmap -> (N,2) xy float, (N,) scores.
+
+    The authors' order of steps, which fixes which keypoints survive and in what order: the
+    thresholded maxima in row-major order, those near the border dropped, then (if more than
+    ``max_keypoints``) ``torch.topk`` of that list, so ties at the cut fall as ``torch.topk`` breaks
+    them and the kept keypoints come in descending score; without a cut they stay row-major.
+    """
+    heat = nms(heat[None], config.nms_radius)[0]
+    rows, cols = torch.nonzero(heat > config.keypoint_threshold, as_tuple=True)
+    keep = inside_border(rows, cols, config.remove_borders, *heat.shape)
+    rows, cols = rows[keep], cols[keep]
+    scores = heat[rows, cols]
+    if 0 < config.max_keypoints < len(scores):
+        scores, top = torch.topk(scores, config.max_keypoints, dim=0)
+        rows, cols = rows[top], cols[top]
+    return torch.stack([cols, rows], 1).float(), scores
 
 
 class SuperPoint(nn.Module):
@@ -87,27 +114,10 @@ class SuperPoint(nn.Module):
         """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels."""
         return F.normalize(self.convDb(F.relu(self.convDa(x))), p=2, dim=1)
 
-    def select(self, heat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """NMS, threshold, border removal and top-k on a (H,W) heatmap -> (N,2) xy, (N,) scores."""
-        c = self.config
-        heat = nms(heat[None], c.nms_radius)[0]
-        b = c.remove_borders
-        if b > 0:
-            heat[:b] = 0
-            heat[-b:] = 0
-            heat[:, :b] = 0
-            heat[:, -b:] = 0
-        ys, xs = torch.nonzero(heat > c.keypoint_threshold, as_tuple=True)
-        scores = heat[ys, xs]
-        if c.max_keypoints > 0 and len(scores) > c.max_keypoints:
-            scores, top = torch.topk(scores, c.max_keypoints)
-            ys, xs = ys[top], xs[top]
-        return torch.stack([xs, ys], 1).float(), scores
-
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """One image (1,1,H,W) -> dict(keypoints, scores, descriptors); H and W should be multiples of 8."""
         x = self.encode(image)
-        keypoints, scores = self.select(self.heatmap(x)[0])
+        keypoints, scores = select_keypoints(self.heatmap(x)[0], self.config)
         descriptors = sample_descriptors(keypoints, self.dense_descriptors(x))
         return {"keypoints": keypoints, "scores": scores, "descriptors": descriptors}

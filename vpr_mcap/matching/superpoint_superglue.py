@@ -76,7 +76,7 @@ class SuperPointSuperGlue:
     """SuperPoint extraction (per frame) and SuperGlue matching (per pair), CPU or CUDA."""
 
     name = "superpoint-superglue"
-    version = "1"
+    version = "2"  # 2: the authors' descriptor sampling and uint8 gray input (features changed)
 
     def __init__(
         self,
