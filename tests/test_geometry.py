@@ -66,6 +66,29 @@ def test_so3_log_exp_round_trip():
     np.testing.assert_allclose(so3_log(so3_exp(w)), w, atol=1e-9)
 
 
+def _rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation about a unit axis, written out here (independent of se3 and scipy)."""
+    x, y, z = axis
+    c, s, C = np.cos(angle), np.sin(angle), 1.0 - np.cos(angle)
+    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
+
+
+@pytest.mark.parametrize("angle", [np.pi, np.pi - 1e-6, np.pi - 1e-9, np.pi - 1e-3, 1e-3, 1e-8, 0.0])
+def test_so3_log_at_pi_near_pi_and_near_zero(angle):
+    # the trace formula returned 0 at pi (a 180 deg error) and was 0.008 deg off at pi - 1e-6
+    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    w = so3_log(_rodrigues(axis, angle))
+    assert np.linalg.norm(w) == pytest.approx(angle, abs=1e-12)
+    if angle > 0:
+        sign = 1.0 if angle < np.pi else np.sign(w @ axis)  # at exactly pi, -axis is the same rotation
+        np.testing.assert_allclose(w / np.linalg.norm(w), sign * axis, atol=1e-9)
+    np.testing.assert_allclose(so3_exp(w), _rodrigues(axis, angle), atol=1e-14)
+    # batched: a stack keeps its leading shape
+    assert so3_log(np.stack([_rodrigues(axis, angle)] * 4).reshape(2, 2, 3, 3)).shape == (2, 2, 3)
+
+
 # ------------------------------------------------------------------------------------------- ICP
 
 

@@ -6,6 +6,7 @@ All poses are 4x4 float64 homogeneous matrices ``T_a_b`` that map points from fr
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -99,16 +100,16 @@ def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors (axis * angle, radians) of (..., 3, 3) rotations; angles in [0, pi)."""
+    """Rotation vectors (axis * angle, radians) of (..., 3, 3) rotations; angles in [0, pi].
+
+    Through scipy's quaternion conversion, which stays exact where the trace formula does not: at and
+    near pi (where sin(angle) -> 0 loses the axis) and near 0.
+    """
     R = np.asarray(R, dtype=float)
-    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos)
-    skew = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    sin = np.sin(angle)
-    small = sin < 1e-9
-    # angle / (2 sin angle) -> 1/2 as angle -> 0 (second-order Taylor term keeps it smooth)
-    scale = np.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * np.where(small, 1.0, sin)))
-    return skew * scale[..., None]
+    flat = R.reshape(-1, 3, 3)
+    if len(flat) == 0:
+        return np.zeros(R.shape[:-2] + (3,))
+    return Rotation.from_matrix(flat).as_rotvec().reshape(R.shape[:-2] + (3,))
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
