@@ -157,7 +157,7 @@ def test_pair_files_csv_and_ee5346(run, tmp_path):
         assert report.extractions == 0
 
 
-@pytest.mark.parametrize("case", ["bad_timestamp", "missing_input"])
+@pytest.mark.parametrize("case", ["bad_timestamp", "missing_input", "bad_ransac"])
 def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
     out = tmp_path / "out.vpr.mcap"
     args = [str(run["drives"]["a"]), "--reference", str(run["drives"]["b"]), "-o", str(out), "--matcher", "sift",
@@ -167,13 +167,16 @@ def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
         pairs = tmp_path / "p.csv"
         pairs.write_text(f"query_timestamp,reference_timestamp\n{t},{t}\n")  # t is no image of drive b
         args += ["--pairs", str(pairs)]
+    elif case == "bad_ransac":
+        args += ["--ransac", "lmeds"]
     else:
         args[0] = str(tmp_path / "nope.mcap")
     capsys.readouterr()
     assert main(["annotate", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error:" in err[0]
-    assert ("p.csv:2" in err[0] and "reference timestamp" in err[0]) if case == "bad_timestamp" else "nope.mcap" in err[0]
+    expected = {"bad_timestamp": ["p.csv:2", "reference timestamp"], "bad_ransac": ["--ransac", "magsac", "paper"]}
+    assert all(word in err[0] for word in expected.get(case, ["nope.mcap"]))
     assert list(tmp_path.glob("out.vpr.mcap*")) == [] and list(tmp_path.glob(".out.vpr.mcap*")) == []
 
 

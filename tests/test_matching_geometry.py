@@ -13,7 +13,7 @@ from vpr_mcap.matching.preprocess import (
     prepare,
     resize,
 )
-from vpr_mcap.matching.ransac import essential_inliers
+from vpr_mcap.matching.ransac import RANSAC_METHODS, essential_inliers
 
 K = np.array([[983.044, 0, 643.646], [0, 983.044, 493.378], [0, 0, 1]])
 
@@ -97,35 +97,63 @@ def two_view_scene(n_in: int, n_out: int, seed: int = 0):
     return np.r_[pa, out_a], np.r_[pb, out_b], K_b, truth
 
 
-def test_essential_ransac_keeps_true_matches_and_rejects_outliers():
+@pytest.mark.parametrize("method", RANSAC_METHODS)
+def test_essential_ransac_keeps_true_matches_and_rejects_outliers(method):
     pa, pb, K_b, truth = two_view_scene(200, 100)
-    mask = essential_inliers(pa, pb, K, K_b, threshold_px=1.0, confidence=0.999)
+    mask = essential_inliers(pa, pb, K, K_b, threshold_px=1.0, confidence=0.999, method=method)
     assert mask[truth].mean() > 0.97
     assert mask[~truth].mean() < 0.1
 
 
-def test_essential_ransac_with_wrong_intrinsics_loses_inliers():
+@pytest.mark.parametrize("method", RANSAC_METHODS)
+def test_essential_ransac_with_wrong_intrinsics_loses_inliers(method):
     """Using image a's K for image b (ignoring its resize) breaks the geometry: far fewer inliers."""
     pa, pb, K_b, truth = two_view_scene(200, 0, seed=1)
-    right = essential_inliers(pa, pb, K, K_b).sum()
-    wrong = essential_inliers(pa, pb, K, K).sum()
+    right = essential_inliers(pa, pb, K, K_b, method=method).sum()
+    wrong = essential_inliers(pa, pb, K, K, method=method).sum()
     assert right == 200 and wrong < 0.9 * right
 
 
-def test_essential_ransac_needs_five_points():
+@pytest.mark.parametrize("method", RANSAC_METHODS)
+def test_essential_ransac_needs_five_points(method):
     pa, pb, K_b, _ = two_view_scene(4, 0)
-    assert essential_inliers(pa, pb, K, K_b).tolist() == [False] * 4
-    assert essential_inliers(np.zeros((0, 2)), np.zeros((0, 2)), K, K).shape == (0,)
+    assert essential_inliers(pa, pb, K, K_b, method=method).tolist() == [False] * 4
+    assert essential_inliers(np.zeros((0, 2)), np.zeros((0, 2)), K, K, method=method).shape == (0,)
     with pytest.raises(ValueError):
-        essential_inliers(pa, pb[:3], K, K_b)
+        essential_inliers(pa, pb[:3], K, K_b, method=method)
 
 
-def test_zero_motion_is_handled():
-    """Two crops of one frame have identical normalised points: OpenCV's solver is degenerate there."""
+@pytest.mark.parametrize("method", RANSAC_METHODS)
+def test_zero_motion_is_handled(method):
+    """Two crops of one frame have identical normalised points: the essential matrix is degenerate there
+    (OpenCV's RANSAC cannot fit it, MAGSAC fits one with an arbitrary translation)."""
     pa, _, _, _ = two_view_scene(50, 0)
     K_b = K.copy()
     K_b[0, 2] -= 30
     pb = pa - [30, 0]
     pb[:5] += np.random.default_rng(3).uniform(-60, 60, (5, 2))  # five wrong matches
-    mask = essential_inliers(pa, pb, K, K_b)
+    mask = essential_inliers(pa, pb, K, K_b, method=method)
     assert mask[5:].all() and not mask[:5].any()
+
+
+def test_paper_method_is_the_papers_opencv_call():
+    """``paper`` = cv2.findEssentialMat on pixels with one K, cv2.RANSAC, prob 0.999, 1 px (the defaults)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-8, 8, 200), rng.uniform(-3, 2, 200), rng.uniform(5, 40, 200)])
+    R = cv2.Rodrigues(np.array([0.0, 0.1, 0.0]))[0]
+    noise = rng.normal(0, 0.5, (2, 200, 2))
+    pa = np.r_[project(K, X) + noise[0], rng.uniform(0, 1000, (150, 2))]
+    pb = np.r_[project(K, X @ R.T + [0.5, 0, -1.0]) + noise[1], rng.uniform(0, 1000, (150, 2))]
+    cv2.setRNGSeed(5)
+    ours = essential_inliers(pa, pb, K, K, method="paper")
+    cv2.setRNGSeed(5)
+    _, theirs = cv2.findEssentialMat(pa, pb, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
+    assert 150 < ours.sum() <= 200 and np.array_equal(ours, theirs.ravel().astype(bool))
+
+
+def test_unknown_ransac_method_is_refused():
+    pa, pb, K_b, _ = two_view_scene(20, 0)
+    with pytest.raises(ValueError, match="paper"):
+        essential_inliers(pa, pb, K, K_b, method="lmeds")

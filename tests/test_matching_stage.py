@@ -21,6 +21,7 @@ from vpr_mcap.matching import (
 )
 from vpr_mcap.matching.base import to_gray_float, to_gray_uint8, to_rgb_uint8
 from vpr_mcap.matching.preprocess import resize
+from vpr_mcap.matching.ransac import RANSAC_METHODS, essential_inliers
 from vpr_mcap.matching.sift import SiftMatcher
 
 FRAMES = ROBOTCAR_FRAMES
@@ -209,6 +210,24 @@ def test_match_fates_record_every_stage():
     shift = r.pts_a[r.keep_ransac] - r.pts_b[r.keep_ransac]
     assert np.median(np.abs(shift[:, 0] - 20)) < 0.5 and np.median(np.abs(shift[:, 1])) < 0.5
     assert r.counts()["after_ransac"] == len(r.kept)
+
+
+@pytest.mark.parametrize("method", RANSAC_METHODS)
+def test_stage_filters_with_the_configured_ransac(method):
+    import cv2
+
+    frames = distinct_frames(2)
+    stage = FrameMatchingStage(MatchingConfig(matcher="sift", bonnet_rows=0, ransac_method=method),
+                               matcher=SiftMatcher(), detector=NoDetector())
+    a, b = (stage.process_frame("d", i, *frames[i]) for i in range(2))
+    cv2.setRNGSeed(3)
+    r = stage.match_frames(a, b)
+    cv2.setRNGSeed(3)
+    assert np.array_equal(r.keep_ransac, essential_inliers(r.pts_a, r.pts_b, a.K, b.K, method=method))
+    assert r.keep_ransac.sum() > 20
+    stage.config.ransac_method = "lmeds"  # the name really reaches the estimator
+    with pytest.raises(ValueError, match="lmeds"):
+        stage.match_frames(a, b)
 
 
 def test_default_bonnet_crop_and_resize_adjust_K():

@@ -225,6 +225,7 @@ def annotate_cmd(
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
     max_pairs: int | None = typer.Option(None, "--max-pairs", help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", help="resize frames so the longer side is at most this"),
+    ransac: str | None = typer.Option(None, "--ransac", help="essential-matrix estimator: magsac (default) or paper (cv2.RANSAC)"),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
 ) -> None:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
@@ -236,8 +237,8 @@ def annotate_cmd(
                                         max_pairs=max_pairs, seed=seed)
     except ValueError as exc:
         raise InputError("--positive-radius/--negative-radius", str(exc)) from None
-    config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
-                            cache_dir=cache_dir)
+    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_ransac_option(ransac))
+    config = AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
     with _step_progress() as bar:
         report = annotate(drive, output, reference, pairs, model, config, _StepBars(bar))
     s = report.seconds
@@ -245,6 +246,15 @@ def annotate_cmd(
                   f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
                   f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
                   f"({report.pairs_per_s:.1f} pairs/s)", highlight=False)
+
+
+def _ransac_option(name: str | None) -> dict[str, str]:
+    """``{"ransac_method": name}`` for a config, ``{}`` to keep its default; an unknown name stops early."""
+    from vpr_mcap.matching.ransac import RANSAC_METHODS
+
+    if name is not None and name not in RANSAC_METHODS:
+        raise InputError("--ransac", f"unknown estimator {name!r}; choose one of {', '.join(RANSAC_METHODS)}")
+    return {} if name is None else {"ransac_method": name}
 
 
 def _column_names(methods: list[str]) -> tuple[str, list[str]]:
@@ -284,6 +294,7 @@ def demo_cmd(
     frames: int = typer.Option(50, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
+    ransac: str | None = typer.Option(None, "--ransac", help="essential-matrix estimator: magsac (default) or paper (cv2.RANSAC)"),
 ) -> None:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     import time
@@ -291,9 +302,10 @@ def demo_cmd(
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_ransac_option(ransac))
     start = time.perf_counter()
     with _step_progress() as bar:
-        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), _StepBars(bar))
+        result = run_demo(out, demo, _StepBars(bar))
     _print_tables(result.evaluation, Console())
     a = result.annotate_report
     console.print(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "

@@ -16,7 +16,7 @@ from vpr_mcap.matching.base import Features, Matcher, get_matcher
 from vpr_mcap.matching.cache import FrameCache
 from vpr_mcap.matching.dynamic import Detections, Detector, get_detector, matches_outside_boxes
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
-from vpr_mcap.matching.ransac import essential_inliers
+from vpr_mcap.matching.ransac import DEFAULT_RANSAC, essential_inliers
 
 FATE_DYNAMIC, FATE_RANSAC, FATE_KEPT = "dynamic", "ransac", "kept"
 
@@ -29,6 +29,7 @@ class MatchingConfig:
     max_side: int | None = None  # resize after cropping so the longer side is at most this (None: full size)
     detector: str = "auto"  # "auto" = yolo when ultralytics and local weights exist, else "none"
     detector_options: dict[str, Any] = field(default_factory=dict)
+    ransac_method: str = DEFAULT_RANSAC  # "magsac" (default) or "paper" (cv2.RANSAC); see docs/matching.md
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.999
 
@@ -100,6 +101,7 @@ def match_frames(frame_a: FrameResult, frame_b: FrameResult, matcher: Matcher, c
         frame_b.K,
         config.ransac_threshold_px,
         config.ransac_confidence,
+        config.ransac_method,
     )
     fates = np.full(len(m), FATE_KEPT, dtype="<U7")
     fates[keep_dynamic & ~keep_ransac] = FATE_RANSAC

@@ -1,9 +1,33 @@
-"""Geometric verification: RANSAC on the essential matrix (OpenCV) with each image's intrinsics."""
+"""Geometric verification: robust essential-matrix fit (OpenCV) with each image's intrinsics.
+
+Two estimators, both OpenCV's ``findEssentialMat``: ``paper`` (``cv2.RANSAC``, the settings the
+paper used) and ``magsac`` (``cv2.USAC_MAGSAC``, MAGSAC++). ``bench/ransac.py`` measures both on
+correspondences with known inliers; ``docs/matching.md`` says why the default is what it is.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
+
+
+@dataclass(frozen=True)
+class RansacMethod:
+    """An OpenCV robust-estimation flag and its iteration cap."""
+
+    flag: int
+    max_iters: int
+
+
+RANSAC_METHODS: dict[str, RansacMethod] = {
+    # findEssentialMat's own defaults (1000 iterations), as the paper ran it
+    "paper": RansacMethod(cv2.RANSAC, 1000),
+    # MAGSAC++ stops by its confidence long before 10000 iterations unless outliers dominate
+    "magsac": RansacMethod(cv2.USAC_MAGSAC, 10000),
+}
+DEFAULT_RANSAC = "magsac"
 
 
 def normalise_points(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -14,6 +38,13 @@ def normalise_points(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
     return rays[:, :2] / rays[:, 2:3]
 
 
+def ransac_method(name: str) -> RansacMethod:
+    """The estimator registered as ``name``; an unknown name is a ValueError listing the choices."""
+    if name not in RANSAC_METHODS:
+        raise ValueError(f"unknown RANSAC method {name!r}; choose one of {', '.join(RANSAC_METHODS)}")
+    return RANSAC_METHODS[name]
+
+
 def essential_inliers(
     pts_a: np.ndarray,
     pts_b: np.ndarray,
@@ -21,14 +52,19 @@ def essential_inliers(
     K_b: np.ndarray,
     threshold_px: float = 1.0,
     confidence: float = 0.999,
+    method: str = DEFAULT_RANSAC,
 ) -> np.ndarray:
-    """Boolean inlier mask (N,) of the essential matrix that RANSAC fits to the matches.
+    """Boolean inlier mask (N,) of the essential matrix that ``method`` fits to the matches.
 
     The two images may have different intrinsics (e.g. different crops): points are normalised
-    first and the pixel threshold is divided by the mean focal length. Fewer than 5 matches
-    cannot fix an essential matrix, so none is an inlier. Exactly zero motion (identical
-    normalised points) is degenerate for OpenCV; then matches that agree with it are inliers.
+    first and the pixel threshold is divided by the mean focal length (what ``findEssentialMat``
+    does itself with one K). Fewer than 5 matches cannot fix an essential matrix, so none is an
+    inlier. Zero motion (two crops of one frame) is degenerate for the essential matrix, which
+    OpenCV either cannot fit or fits with any translation; so the identity is a candidate too,
+    and the mask is the larger of its support (matches within the threshold of not moving) and
+    the fitted matrix's.
     """
+    estimator = ransac_method(method)
     n = len(pts_a)
     if n != len(pts_b):
         raise ValueError(f"{n} points in image a but {len(pts_b)} in image b")
@@ -36,14 +72,15 @@ def essential_inliers(
         return np.zeros(n, dtype=bool)
     na, nb = normalise_points(pts_a, K_a), normalise_points(pts_b, K_b)
     focal = np.mean([K_a[0][0], K_a[1][1], K_b[0][0], K_b[1][1]])
+    still = np.linalg.norm(na - nb, axis=1) * focal <= threshold_px
+    if still.sum() < 5:
+        still[:] = False
     try:
         E, mask = cv2.findEssentialMat(
-            na, nb, np.eye(3), method=cv2.RANSAC, prob=confidence, threshold=threshold_px / focal
+            na, nb, np.eye(3), method=estimator.flag, prob=confidence, threshold=threshold_px / focal,
+            maxIters=estimator.max_iters,
         )
-    except cv2.error:
-        # The 5-point solver fails when every sample is exactly degenerate; the usual cause is zero
-        # motion (the same view, e.g. two crops of one frame), so keep the matches consistent with it.
-        return np.linalg.norm(na - nb, axis=1) * focal <= threshold_px
-    if E is None or mask is None:
-        return np.zeros(n, dtype=bool)
-    return mask.reshape(-1).astype(bool)
+    except cv2.error:  # every sample degenerate: nothing but the identity explains the matches
+        return still
+    fitted = np.zeros(n, dtype=bool) if E is None or mask is None else mask.reshape(-1).astype(bool)
+    return still if still.sum() > fitted.sum() else fitted
