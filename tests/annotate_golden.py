@@ -1,0 +1,154 @@
+"""A fixed annotate scenario and what its outputs contain, to compare a refactored annotate with the output
+of the code it replaced (``tests/data/annotate_golden.json``, written from main at be6b7a3, before annotate
+became a streaming pass of processors).
+
+The scenario: two synthetic day traversals of one street (seeds 1 and 3, 0.5 m apart), SIFT, no detector;
+annotated drive against drive, the drive against itself (revisits), and once more scored by an SVM trained on
+the first run's export; plus a small demo (SIFT) whose held-out table is kept. Only what the refactor must
+not change is recorded: every pair's features, the Parquet rows, the detections and submap of every query
+frame, every pair's match points by fate, a coarse picture of every pair image, and the demo table.
+
+Regenerate (only for a deliberate change of the results, saying why in the commit)::
+
+    VPR_MCAP_WRITE_GOLDEN=1 .venv/bin/python -m pytest -q tests/test_annotate_golden.py
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from google.protobuf.json_format import MessageToDict
+
+from converters.synthetic import SynthConfig, write_traversal
+from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+from vpr_mcap.io.codecs import decode_image
+from vpr_mcap.io.plugins import convert
+from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.learn.export import export_table
+from vpr_mcap.matching import MatchingConfig
+
+GOLDEN = Path(__file__).parent / "data" / "annotate_golden.json"
+POS, NEG = 3.0, 10.0
+BLOCKS = (4, 8)  # rows x columns of the coarse picture of a pair image (mean RGB per block)
+
+
+def config(cache: Path, **pairs) -> AnnotateConfig:
+    """SIFT, no detector, the test radii."""
+    return AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+                          pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG, **pairs),
+                          cache_dir=cache)
+
+
+def drives(root: Path) -> dict[str, Path]:
+    """The two converted traversals."""
+    out = {}
+    for name, seed, offset in (("a", 1, 0.0), ("b", 3, 0.5)):
+        folder = write_traversal(root / "src", SynthConfig(frames=14, seed=seed, lateral_offset=offset))
+        out[name] = root / f"{name}.mcap"
+        convert(folder, out[name])
+    return out
+
+
+def sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def fields(values: dict) -> dict:
+    """Scalars as they are, lists and messages as a digest of their JSON: short, and a diff names the field."""
+    return {k: v if isinstance(v, (int, str, float, bool)) else sha(json.dumps(v, sort_keys=True).encode())
+            for k, v in values.items()}
+
+
+def _finite(value):
+    """JSON-safe floats: NaN as the string 'nan' (json.dump would write a bare NaN)."""
+    if isinstance(value, float) and math.isnan(value):
+        return "nan"
+    return value
+
+
+def coarse_picture(image_rgb: np.ndarray) -> str:
+    """Mean of each channel over a BLOCKS grid, one decimal: survives JPEG re-encoding, not a wrong picture."""
+    h, w = image_rgb.shape[:2]
+    rows, cols = BLOCKS
+    out = []
+    for i in range(rows):
+        for j in range(cols):
+            block = image_rgb[i * h // rows:(i + 1) * h // rows, j * w // cols:(j + 1) * w // cols]
+            out.extend(f"{v:.1f}" for v in block.reshape(-1, 3).mean(axis=0))
+    return " ".join(out)
+
+
+def legend_counts(text: str) -> dict[str, int]:
+    """``kept 3  no_depth 1  ransac 2  dynamic 0`` -> counts by fate."""
+    return {fate: int(n) for fate, n in (part.rsplit(" ", 1) for part in text.split("  "))}
+
+
+def per_pair(path: Path) -> list[dict]:
+    """For every pair (export order): its features, its match points by fate, a coarse pair image.
+
+    One ``/vpr/matches`` and one ``/vpr/pair_image`` message per pair, in pair order (the layout before the
+    streaming pass).
+    """
+    feats = [m for _, _, m in iter_messages(path, ["/vpr/pair_features"])]
+    matches = [m for _, _, m in iter_messages(path, ["/vpr/matches"])]
+    images = [m for _, _, m in iter_messages(path, ["/vpr/pair_image"])]
+    assert len(feats) == len(matches) == len(images)
+    out = []
+    for f, ann, img in zip(feats, matches, images):
+        out.append({
+            "features": fields(MessageToDict(f, preserving_proto_field_name=True)),
+            "match_points": [sha(p.SerializeToString()) for p in ann.points],
+            "legend": legend_counts(ann.texts[0].text),
+            "pair_image": coarse_picture(decode_image(img)),
+        })
+    return out
+
+
+def per_query_frame(path: Path) -> dict[str, dict[str, str]]:
+    """Detections and submap message of every query frame, by log time."""
+    out: dict[str, dict[str, str]] = {}
+    for topic, t, msg in iter_messages(path, ["/vpr/detections", "/vpr/submap"]):
+        out.setdefault(str(t), {})[topic] = sha(msg.SerializeToString())
+    return out
+
+
+def parquet_columns(path: Path) -> dict[str, str]:
+    """A digest of every column of the export (rows in order), without the file path."""
+    table = export_table([path])
+    return {name: sha(json.dumps([_finite(v) for v in table.column(name).to_pylist()]).encode())
+            for name in table.column_names if name != "source"} | {"rows": str(table.num_rows)}
+
+
+def annotated(path: Path) -> dict:
+    return {"pairs": per_pair(path), "frames": per_query_frame(path), "parquet": parquet_columns(path)}
+
+
+def demo_table(root: Path) -> list[dict]:
+    """The small demo's held-out table (SIFT: fast and the same on every machine with this OpenCV)."""
+    from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
+
+    result = run_demo(root, DemoConfig(frames=12, matcher="sift",
+                                       pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG)))
+    return [{"method": r.method, **{k: _finite(float(v)) for k, v in r.scores.as_dict().items()}}
+            for r in result.evaluation.results[TEST_LIST]]
+
+
+def scenario(root: Path) -> dict:
+    """Run the whole scenario under ``root`` and return what is compared."""
+    from vpr_mcap.learn.train import train
+
+    d = drives(root)
+    cross = root / "a.vpr.mcap"
+    annotate(d["a"], cross, d["b"], config=config(root / "cache"))
+    same = root / "a-self.vpr.mcap"
+    annotate(d["a"], same, None, config=config(root / "cache", min_gap_s=1.0))
+    model = train(export_table([cross]), ("n_matches", "sum_euler_deg", "norm_t_m"), "sift+icp")
+    model.save(root / "model.json")
+    scored = root / "a-scored.vpr.mcap"
+    annotate(d["a"], scored, d["b"], model_path=root / "model.json", config=config(root / "cache"))
+    return {"cross": annotated(cross), "same_drive": annotated(same),
+            "scored": [p["features"]["score"] for p in per_pair(scored)], "demo": demo_table(root / "demo")}
