@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import torch
 
-from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig, NoDetector, get_matcher
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig, NoDetector, get_method
 from vpr_mcap.matching.preprocess import resize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +37,7 @@ def load(name: str) -> np.ndarray:
 
 
 def build(name: str):
-    return get_matcher(name, random_weights=True) if name == "superpoint-superglue" else get_matcher(name)
+    return get_method(name, {"random_weights": True} if name == "superpoint-superglue" else None)
 
 
 def time_matcher(name: str, images: list[np.ndarray], repeat: int) -> tuple[float, float, int, int]:
@@ -67,7 +67,7 @@ def cache_saving(name: str, frames: int, pairs_per_frame: int) -> dict[str, floa
     for i, j in pairs:
         m.match(m.extract(views[i]), m.extract(views[j]))
     naive = time.perf_counter() - t0
-    stage = FrameMatchingStage(MatchingConfig(bonnet_rows=0), FrameCache(None), matcher=m, detector=NoDetector())
+    stage = FrameMatchingStage(MatchingConfig(bonnet_rows=0), FrameCache(None), method=m, detector=NoDetector())
     t0 = time.perf_counter()
     for i, j in pairs:
         a = stage.process_frame("bench", i, views[i], K)

@@ -20,7 +20,7 @@ from vpr_mcap.learn import metrics
 from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching import MatchingConfig
 from vpr_mcap.matching.preprocess import default_bonnet_rows
-from vpr_mcap.matching.sift import SiftMatcher
+from vpr_mcap.matching.extractors.sift import SiftExtractor
 
 torch.set_num_threads(1)
 POS, NEG = 3.0, 10.0
@@ -105,7 +105,7 @@ def test_match_points_are_keypoints_of_the_stored_image(run):
     images = {t: decode_image(m) for _, t, m in iter_messages(run["out"], ["/stereo/centre/image"])}
     height = next(iter(images.values())).shape[0]
     bonnet = default_bonnet_rows(height)
-    sift = SiftMatcher()
+    sift = SiftExtractor()
     checked = 0
     for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
         xy = np.array([(p.x, p.y) for pa in ann.points for p in pa.points])

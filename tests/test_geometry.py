@@ -14,7 +14,7 @@ from vpr_mcap.geometry.projection import zbuffer_project
 from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rotation_from_rpy, so3_exp, so3_log, transform_points
 from vpr_mcap.geometry.smoothing import SmootherConfig, smooth_fixed_lag, smooth_rts
 from vpr_mcap.geometry.submap import RollingSubmap, path_length
-from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
+from vpr_mcap.contract import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
 
 G = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 119.5], [0.0, 0.0, 1.0]])

@@ -7,8 +7,9 @@ import pyarrow.parquet as pq
 from mcap_protobuf.writer import Writer
 
 from vpr_mcap.cli import main
-from vpr_mcap.learn.export import PAIR_FEATURES_TOPIC
-from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG, PairFeatures, StageFeatures, Pose
+from vpr_mcap.contract import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
+from vpr_mcap.contract import TOPIC_PAIR_FEATURES as PAIR_FEATURES_TOPIC
+from vpr_mcap.messages import PairFeatures, Pose, StageFeatures
 
 
 def _pair(i: int) -> PairFeatures:

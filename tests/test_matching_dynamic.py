@@ -7,15 +7,9 @@ import numpy as np
 import pytest
 
 from shared_data import ROBOTCAR_FRAMES
-from vpr_mcap.matching.dynamic import (
-    COCO_IDS,
-    Detections,
-    NoDetector,
-    YoloDetector,
-    get_detector,
-    matches_outside_boxes,
-    points_in_boxes,
-)
+from vpr_mcap.matching.detectors.base import Detections, NoDetector
+from vpr_mcap.matching.detectors.yolo import COCO_IDS, YoloDetector
+from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes, points_in_boxes
 
 FRAMES = ROBOTCAR_FRAMES
 

@@ -10,14 +10,16 @@ import torch
 
 from shared_data import CHECKPOINT_MANIFEST, ROBOTCAR_FRAMES
 from vpr_mcap.errors import OfflineError
-from vpr_mcap.matching.superglue import SuperGlue, log_optimal_transport, mutual_assignment
-from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig, nms, sample_descriptors
-from vpr_mcap.matching.superpoint_superglue import (
-    WEIGHT_FILES,
-    SuperPointSuperGlue,
-    load_checkpoint,
-    weights_present,
-)
+from vpr_mcap.matching.extractors.superpoint import SuperPoint, SuperPointConfig, nms, sample_descriptors
+from vpr_mcap.matching.matchers.superglue import SuperGlue, log_optimal_transport, mutual_assignment
+from vpr_mcap.matching.methods import OFFICIAL_WEIGHT_FILES as WEIGHT_FILES
+from vpr_mcap.matching.methods import get_method
+from vpr_mcap.matching.methods import official_weights_present as weights_present
+from vpr_mcap.matching.weights import load_checkpoint
+
+
+def SuperPointSuperGlue(**options):  # noqa: N802 - the paper's method, as a test builds it
+    return get_method("superpoint-superglue", options)
 
 MANIFEST = CHECKPOINT_MANIFEST
 FRAMES = ROBOTCAR_FRAMES

@@ -19,7 +19,8 @@ from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, iter_camera_frames
 from vpr_mcap.processors.runner import run_processors
-from vpr_mcap.processors.submap import SUBMAP_TOPIC, SubmapProcessor
+from vpr_mcap.contract import TOPIC_SUBMAP as SUBMAP_TOPIC
+from vpr_mcap.processors.submap import SubmapProcessor
 
 LATERAL_M = 1.5  # the second traversal drives this far right of the first
 

@@ -146,6 +146,39 @@ def info_cmd(
         out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False, soft_wrap=True)
 
 
+@app.command("plugins")
+def plugins_cmd(
+    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON"),
+) -> None:
+    """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
+    import json
+
+    from rich.table import Table
+
+    from vpr_mcap import registry
+    from vpr_mcap.matching.methods import METHODS
+
+    rows = []
+    for kind in registry.KINDS:
+        for name, plugin in sorted(registry.plugins(kind).items()):
+            try:
+                options = ", ".join(registry.options_of(plugin.load()))
+            except ImportError as exc:  # an optional extra that is not installed
+                options = f"(not importable: {exc})"
+            rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
+                         "options": options})
+    methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
+    if as_json:
+        typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
+        return
+    out = Console(width=max(Console().width, 120))
+    table = Table("kind", "name", "distribution", "options")
+    for r in rows:
+        table.add_row(r["kind"], r["name"], r["distribution"], r["options"])
+    out.print(table)
+    out.print("methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()), highlight=False)
+
+
 # ---------------------------------------------------------------- geometry (issue 3)
 
 

@@ -18,10 +18,11 @@ import numpy as np
 import pyarrow as pa
 
 from converters.synthetic import SynthConfig, write_traversal
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.learn.evaluate import Evaluation, write_report
-from vpr_mcap.learn.export import STAGE_METHOD_SUFFIX, export_table
+from vpr_mcap.learn.export import export_table
 from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, run_protocol
 from vpr_mcap.learn.schema import write_table

@@ -97,9 +97,3 @@ _POOL = descriptor_pool.DescriptorPool()
 _POOL.Add(_build_vpr_file())
 StageFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.StageFeatures"))
 PairFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.PairFeatures"))
-
-# Sentinel features for a pair where matched ICP cannot run (fewer than 3 pairs with depth, or
-# collinear points). Chosen to look like "not the same place" to a linear SVM: the largest possible
-# Sum(Euler) and the 100*sqrt(3) translation the paper's published features use for the same case.
-SUM_EULER_SENTINEL_DEG = 540.0
-NORM_T_SENTINEL_M = 173.20508075688772

@@ -38,13 +38,13 @@ from converters.robotcar.sensors import (
     frame_of_extrinsics,
     spec_of,
 )
+from vpr_mcap.contract import METADATA_SOURCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.io import codecs
 from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
 from vpr_mcap.io.writer import McapWriter
 
-METADATA_NAME = "vpr_mcap.source"
 MAX_PENDING = 64  # records converted but not yet written (bounds memory while an image is encoded)
 Output = list[tuple[str, Any, int]]  # (topic, message, log_time_ns) to write, in order
 
@@ -332,7 +332,7 @@ class _Conversion:
                         item.cancel()
         if self.report.start_ns is None:
             raise InputError(self.src, "no records to convert (is the --start/--end window empty?)")
-        self.writer.add_metadata(METADATA_NAME, self._metadata())
+        self.writer.add_metadata(METADATA_SOURCE, self._metadata())
         self._progress(total, total)
         return self.report
 

@@ -12,6 +12,15 @@ from pathlib import Path
 import numpy as np
 
 from converters.robotcar import files
+from vpr_mcap.contract import (
+    TOPIC_CAMERA_INFO,
+    TOPIC_IMAGE,
+    TOPIC_INS_FIX,
+    TOPIC_INS_POSE,
+    TOPIC_LMS_FRONT,
+    TOPIC_TF,
+    TOPIC_TF_STATIC,
+)
 
 
 @dataclass(frozen=True)
@@ -57,7 +66,7 @@ CAMERAS: dict[str, CameraSpec] = {
     spec.name: spec
     for spec in (
         CameraSpec("stereo_centre", "stereo/centre", "stereo.timestamps", "gbrg", "stereo_narrow_left",
-                   "/stereo/centre/image", "/stereo/centre/camera_info", "stereo"),
+                   TOPIC_IMAGE, TOPIC_CAMERA_INFO, "stereo"),
         CameraSpec("mono_left", "mono_left", "mono_left.timestamps", "rggb", "mono_left",
                    "/mono_left/image", "/mono_left/camera_info", "mono_left"),
         CameraSpec("mono_right", "mono_right", "mono_right.timestamps", "rggb", "mono_right",
@@ -71,7 +80,7 @@ _LMS_FIELDS = ("x", "y", "z", "reflectance")
 SCANS: dict[str, ScanSpec] = {
     spec.name: spec
     for spec in (
-        ScanSpec("lms_front", "lms_front", "lms_front.timestamps", files.read_lms, _LMS_FIELDS, "/lms_front/points", "lms_front"),
+        ScanSpec("lms_front", "lms_front", "lms_front.timestamps", files.read_lms, _LMS_FIELDS, TOPIC_LMS_FRONT, "lms_front"),
         ScanSpec("lms_rear", "lms_rear", "lms_rear.timestamps", files.read_lms, _LMS_FIELDS, "/lms_rear/points", "lms_rear"),
         ScanSpec("ldmrs", "ldmrs", "ldmrs.timestamps", files.read_ldmrs, ("x", "y", "z"), "/ldmrs/points", "ldmrs"),
         ScanSpec("velodyne_left", "velodyne_left", "velodyne_left.timestamps", files.read_velodyne_bin,
@@ -83,10 +92,10 @@ SCANS: dict[str, ScanSpec] = {
 
 INS = "ins"
 INS_FILE = "gps/ins.csv"
-INS_FIX_TOPIC = "/ins/fix"
-INS_POSE_TOPIC = "/ins/pose"
-TF_TOPIC = "/tf"
-TF_STATIC_TOPIC = "/tf_static"
+INS_FIX_TOPIC = TOPIC_INS_FIX
+INS_POSE_TOPIC = TOPIC_INS_POSE
+TF_TOPIC = TOPIC_TF
+TF_STATIC_TOPIC = TOPIC_TF_STATIC
 WORLD = "world"
 VEHICLE = "vehicle"
 

@@ -3,17 +3,11 @@
 >>> from vpr_mcap.annotate import annotate, AnnotateConfig
 >>> report = annotate("day.mcap", "day.vpr.mcap", reference_path="night.mcap")
 
-See ``docs/annotate.md``.
+See ``docs/annotate.md``; the topic and metadata names are in :mod:`vpr_mcap.contract`.
 """
 
 from vpr_mcap.annotate.candidates import LabelledPair, PairSelectionConfig, automatic_pairs, read_track
 from vpr_mcap.annotate.run import (
-    METADATA_NAME,
-    TOPIC_DETECTIONS,
-    TOPIC_MATCHES,
-    TOPIC_PAIR_FEATURES,
-    TOPIC_PAIR_IMAGE,
-    TOPIC_SUBMAP,
     AnnotateConfig,
     AnnotateReport,
     annotate,
@@ -21,12 +15,6 @@ from vpr_mcap.annotate.run import (
 )
 
 __all__ = [
-    "METADATA_NAME",
-    "TOPIC_DETECTIONS",
-    "TOPIC_MATCHES",
-    "TOPIC_PAIR_FEATURES",
-    "TOPIC_PAIR_IMAGE",
-    "TOPIC_SUBMAP",
     "AnnotateConfig",
     "AnnotateReport",
     "LabelledPair",

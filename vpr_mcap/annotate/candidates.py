@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vpr_mcap.contract import TOPIC_IMAGE, TOPIC_INS_POSE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.io.reader import iter_raw_messages
@@ -65,7 +66,7 @@ class LabelledPair:
     distance_m: float
 
 
-def read_track(path: str | Path, image_topic: str = "/stereo/centre/image", pose_topic: str = "/ins/pose") -> Track:
+def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str = TOPIC_INS_POSE) -> Track:
     """Image times of ``path`` and INS positions interpolated there (images outside the INS span are left out)."""
     path = Path(path)
     times = np.array([raw.log_time_ns for raw in iter_raw_messages(path, [image_topic])], dtype=np.int64)

@@ -10,18 +10,18 @@ import cv2
 import numpy as np
 
 from vpr_mcap.annotate.frames import PreparedFrame
+from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC
 from vpr_mcap.io.codecs import decode_image, encode_image, pointcloud_from_array
 from vpr_mcap.matching import PairMatchResult
-from vpr_mcap.matching.dynamic import COCO_IDS
+from vpr_mcap.matching.detectors.yolo import COCO_IDS
 from vpr_mcap.messages import Color, ImageAnnotations, Point2, PointCloud, PointsAnnotation, TextAnnotation
 
-FATE_NO_DEPTH = "no_depth"  # survived every filter but one end has no 3-D point: not used by ICP
 # fate -> RGBA (0..1): kept green, no depth yellow, dropped by RANSAC red, dropped as dynamic magenta
 FATE_COLORS = {
-    "kept": (0.1, 0.9, 0.2, 1.0),
-    FATE_NO_DEPTH: (1.0, 0.85, 0.0, 1.0),
-    "ransac": (0.95, 0.15, 0.1, 1.0),
-    "dynamic": (0.9, 0.1, 0.9, 1.0),
+    FATE_KEPT: (0.1, 0.9, 0.2, 1.0),
+    FATE_NO_DEPTH: (1.0, 0.85, 0.0, 1.0),  # survived every filter but one end has no 3-D point: not used by ICP
+    FATE_RANSAC: (0.95, 0.15, 0.1, 1.0),
+    FATE_DYNAMIC: (0.9, 0.1, 0.9, 1.0),
 }
 BOX_COLOR = (0.1, 0.6, 1.0, 1.0)
 PAIR_IMAGE_FRAME = "vpr_pair_image"
@@ -31,7 +31,7 @@ _COCO_NAMES = {v: k for k, v in COCO_IDS.items()}
 def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:
     """Fate per match: ``dynamic``, ``ransac``, ``kept`` (used by ICP) or ``no_depth``."""
     fates = match.fates.astype("<U8").copy()
-    fates[(fates == "kept") & ~has_depth] = FATE_NO_DEPTH
+    fates[(fates == FATE_KEPT) & ~has_depth] = FATE_NO_DEPTH
     return fates
 
 

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from vpr_mcap.annotate.frames import PreparedFrame
+from vpr_mcap.contract import STAGE_DYNAMIC, STAGE_MATCHES, STAGE_RANSAC
 from vpr_mcap.geometry.icp import align_matched, pose_features
 from vpr_mcap.learn.export import pair_rows
 from vpr_mcap.learn.train import LinearModel
@@ -21,9 +22,9 @@ from vpr_mcap.messages import PairFeatures, StageFeatures
 
 
 def stage_masks(match: PairMatchResult) -> dict[str, np.ndarray]:
-    """(M,) bool per stage: which matches survive it (stage names as ``learn.export.STAGE_METHOD_SUFFIX``)."""
-    return {"matches": np.ones(len(match.matches), dtype=bool), "dynamic": match.keep_dynamic,
-            "ransac": match.keep_ransac}
+    """(M,) bool per stage (:data:`vpr_mcap.contract.STAGES`, in order): which matches survive it."""
+    return {STAGE_MATCHES: np.ones(len(match.matches), dtype=bool), STAGE_DYNAMIC: match.keep_dynamic,
+            STAGE_RANSAC: match.keep_ransac}
 
 
 def matched_points(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from vpr_mcap.contract import METADATA_SOURCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
 from vpr_mcap.io.reader import iter_messages, list_metadata
@@ -24,7 +25,6 @@ from vpr_mcap.io.sync import CameraFrame, SyncConfig, iter_camera_frames
 from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.preprocess import bonnet_rows_for
 
-SOURCE_METADATA = "vpr_mcap.source"
 Progress = Callable[[int, int], None]
 
 
@@ -45,7 +45,7 @@ class Drive:
 def open_drive(path: str | Path) -> Drive:
     """Read a drive's ``vpr_mcap.source`` metadata (absent: the file name stands in for the traversal)."""
     path = Path(path)
-    source = list_metadata(path).get(SOURCE_METADATA, {})
+    source = list_metadata(path).get(METADATA_SOURCE, {})
     name = source.get("traversal") or path.name.removesuffix(".mcap")
     digest = hashlib.sha1(json.dumps(source or {"file": str(path.resolve())}, sort_keys=True).encode()).hexdigest()[:8]
     return Drive(path, f"{name}-{digest}", name, source)

@@ -27,6 +27,14 @@ from vpr_mcap.annotate.candidates import (
 )
 from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
+from vpr_mcap.contract import (
+    METADATA_ANNOTATE,
+    TOPIC_DETECTIONS,
+    TOPIC_MATCHES,
+    TOPIC_PAIR_FEATURES,
+    TOPIC_PAIR_IMAGE,
+    TOPIC_SUBMAP,
+)
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.reader import copy_messages
@@ -36,12 +44,6 @@ from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.pairs import read_pairs
 
-TOPIC_MATCHES = "/vpr/matches"
-TOPIC_DETECTIONS = "/vpr/detections"
-TOPIC_PAIR_IMAGE = "/vpr/pair_image"
-TOPIC_PAIR_FEATURES = "/vpr/pair_features"
-TOPIC_SUBMAP = "/vpr/submap"
-METADATA_NAME = "vpr_mcap.annotate"
 
 # progress(step, done, total): step is "pairs", "frames <drive>", "pairs matched" or "copy"
 Progress = Callable[[str, int, int | None], None]
@@ -167,7 +169,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
             raise InputError("--matcher", str(exc)) from None
-    method = stage.matcher.name
+    method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
@@ -210,7 +212,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         t0 = time.perf_counter()
         tick("copy", 0, None)
         copy_messages(query_path, writer)
-        writer.add_metadata(METADATA_NAME, _config_record(cfg, query_path, reference_path,
+        writer.add_metadata(METADATA_ANNOTATE, _config_record(cfg, query_path, reference_path,
                                                           Path(pairs_file) if pairs_file else None,
                                                           Path(model_path) if model_path else None, method, len(pairs)))
         seconds["copy"] = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """Dataset converters as plugins: a ``Converter`` protocol, its options, and entry-point discovery.
 
 A third-party package adds a dataset by exposing a class in the ``vpr_mcap.converters`` entry-point
-group; ``vpr-mcap convert`` then finds it with no change to the core.
+group (:mod:`vpr_mcap.registry`); ``vpr-mcap convert`` then finds it with no change to the core.
 """
 
 from __future__ import annotations
@@ -9,14 +9,12 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
+from vpr_mcap import registry
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.writer import McapWriter
-
-ENTRY_POINT_GROUP = "vpr_mcap.converters"
 
 # progress(done, total): called after each source record; total is known before the first call
 Progress = Callable[[int, int], None]
@@ -77,9 +75,9 @@ class Converter(Protocol):
 def available_converters() -> dict[str, Converter]:
     """Every installed converter plugin by name (instantiated)."""
     found: dict[str, Converter] = {}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        converter = ep.load()()
-        found[getattr(converter, "name", ep.name)] = converter
+    for name, plugin in registry.plugins("converter").items():
+        converter = plugin.load()()
+        found[getattr(converter, "name", name)] = converter
     return found
 
 

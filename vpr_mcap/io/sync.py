@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from vpr_mcap.contract import TOPIC_CAMERA_INFO, TOPIC_IMAGE, TOPIC_INS_POSE, TOPIC_LMS_FRONT, TOPIC_TF_STATIC
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.se3 import transform_points
@@ -41,11 +42,11 @@ class SyncConfig:
     submap_radius_m: float = 20.0  # scans within this distance along the path, ahead and behind
     smoothing: str = "none"  # "none" | "rts" (offline: a pre-pass over /ins/pose) | "fixed_lag" (streaming)
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
-    image_topic: str = "/stereo/centre/image"
-    calibration_topic: str = "/stereo/centre/camera_info"
-    lidar_topic: str = "/lms_front/points"
-    pose_topic: str = "/ins/pose"
-    tf_static_topic: str = "/tf_static"
+    image_topic: str = TOPIC_IMAGE
+    calibration_topic: str = TOPIC_CAMERA_INFO
+    lidar_topic: str = TOPIC_LMS_FRONT
+    pose_topic: str = TOPIC_INS_POSE
+    tf_static_topic: str = TOPIC_TF_STATIC
     vehicle_frame: str = "vehicle"
     arc_step_m: float = 0.5  # path length is summed over chords of at least this length (ignores jitter)
 
@@ -296,7 +297,7 @@ def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
     return transform_points(pose_from_msg(msg.pose), xyz) if msg.HasField("pose") else xyz
 
 
-def read_pose_track(mcap_path: str | Path, topic: str = "/ins/pose") -> tuple[np.ndarray, np.ndarray]:
+def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE) -> tuple[np.ndarray, np.ndarray]:
     """All ``(times_ns (N,), T_world_vehicle (N, 4, 4))`` of a pose topic (a cheap pass: poses only)."""
     times, poses = [], []
     for _topic, t, msg in iter_messages(mcap_path, [topic]):

@@ -22,16 +22,14 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_FEATURES
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.schema import LABEL_UNKNOWN, build_table, write_table
 
-__all__ = ["PAIR_FEATURES_TOPIC", "STAGE_METHOD_SUFFIX", "ExportConfig", "iter_pair_features", "pair_rows",
+__all__ = ["ExportConfig", "iter_pair_features", "pair_rows",
            "export_table", "export"]
 
-PAIR_FEATURES_TOPIC = "/vpr/pair_features"
-# Stage name in vpr.StageFeatures -> suffix of the method variant it defines.
-STAGE_METHOD_SUFFIX = {"matches": "+icp", "dynamic": "+icp+yolo", "ransac": "+icp+yolo+ransac"}
 
 
 @dataclass
@@ -52,7 +50,7 @@ def default_pair_list(path: Path) -> str:
 
 def iter_pair_features(path: str | Path) -> Iterator[object]:
     """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order."""
-    for _topic, _log_time, decoded in iter_messages(path, topics=[PAIR_FEATURES_TOPIC]):
+    for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES]):
         yield decoded
 
 
@@ -103,7 +101,7 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
         for n, msg in enumerate(iter_pair_features(path), start=1):
             rows.extend(pair_rows(msg, pair_list, n - 1, str(path)))
         if n == 0:
-            raise InputError(path, f"no {PAIR_FEATURES_TOPIC} messages (was it made by 'vpr-mcap annotate'?)")
+            raise InputError(path, f"no {TOPIC_PAIR_FEATURES} messages (was it made by 'vpr-mcap annotate'?)")
         if progress:
             progress(path, n)
     return build_table(rows)

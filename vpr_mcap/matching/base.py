@@ -1,13 +1,13 @@
-"""The matching interface: features of one image, matches between two, and the matcher registry.
+"""The matching interface: features of one image (an :class:`Extractor`, per frame), matches between two
+(a :class:`Matcher`, per pair), and the image conversions extractors share.
 
-A matcher extracts features from one image once (cached per frame) and matches two feature sets
-(per pair); a new matcher is one module registered in ``MATCHERS``.
+Extractors live in ``matching/extractors/``, matchers in ``matching/matchers/``, each registered as a plugin
+(:mod:`vpr_mcap.registry`); a method (:mod:`vpr_mcap.matching.methods`) is one of each.
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,8 +89,8 @@ class Matches:
 
 
 @runtime_checkable
-class Matcher(Protocol):
-    """Extract features from one RGB image; match two feature sets."""
+class Extractor(Protocol):
+    """Keypoints and descriptors of one RGB image (per frame: cached under :meth:`config_key`)."""
 
     name: str
 
@@ -100,26 +100,25 @@ class Matcher(Protocol):
 
     def extract(self, image_rgb: np.ndarray) -> Features: ...
 
+
+@runtime_checkable
+class Matcher(Protocol):
+    """Matches between two feature sets (per pair)."""
+
+    name: str
+
     def match(self, a: Features, b: Features) -> Matches: ...
 
 
 def options_key(name: str, version: str, options: dict[str, Any]) -> str:
-    """``name-version-hash(options)``: a short, stable cache key for a matcher configuration."""
+    """``name-version-hash(options)``: a short, stable cache key for a configuration."""
     blob = json.dumps(options, sort_keys=True, default=str).encode()
     return f"{name}-{version}-{hashlib.sha1(blob).hexdigest()[:10]}"
 
 
-def file_fingerprint(path: str | Path) -> str:
-    """Name, size and a hash of the first MiB of a file (or the string itself if it is no file).
-
-    Cache keys include it so that swapping a weights file invalidates cached features.
-    """
-    path = Path(path)
-    if not path.is_file():
-        return str(path)
-    with path.open("rb") as handle:
-        head = hashlib.sha1(handle.read(1 << 20)).hexdigest()[:10]
-    return f"{path.name}:{path.stat().st_size}:{head}"
+def no_matches() -> Matches:
+    """The empty match set (a feature set without keypoints matches nothing)."""
+    return Matches(np.zeros((0, 2)), np.zeros(0))
 
 
 def to_gray_float(image_rgb: np.ndarray) -> np.ndarray:
@@ -150,47 +149,3 @@ def check_image(image: np.ndarray) -> np.ndarray:
     if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
         raise ValueError(f"expected an (H,W,3) RGB or (H,W) uint8 image, got {image.dtype} {image.shape}")
     return np.ascontiguousarray(image)
-
-
-# name -> "module:Class"; imported lazily so optional extras are only needed when used.
-MATCHERS: dict[str, str] = {
-    "sift": "vpr_mcap.matching.sift:SiftMatcher",
-    "orb": "vpr_mcap.matching.orb:OrbMatcher",
-    "superpoint-superglue": "vpr_mcap.matching.superpoint_superglue:SuperPointSuperGlue",
-    "aliked-lightglue": "vpr_mcap.matching.lightglue:AlikedLightGlue",
-    "disk-lightglue": "vpr_mcap.matching.lightglue:DiskLightGlue",
-}
-
-
-def available_matchers() -> list[str]:
-    """Names accepted by :func:`get_matcher`."""
-    return list(MATCHERS)
-
-
-def matcher_class(name: str) -> type:
-    """The class registered under ``name`` (imports its module)."""
-    if name not in MATCHERS:
-        raise ValueError(f"unknown matcher {name!r}; choose one of {', '.join(MATCHERS)}")
-    module, cls = MATCHERS[name].split(":")
-    return getattr(importlib.import_module(module), cls)
-
-
-def get_matcher(name: str, **options: Any) -> Matcher:
-    """Build the matcher ``name`` (``"auto"`` = :func:`default_matcher_name`) with its options."""
-    if name == "auto":
-        name = default_matcher_name(options.get("weights_dir"))
-        if name != "superpoint-superglue":
-            options.pop("weights_dir", None)
-    return matcher_class(name)(**options)
-
-
-def default_matcher_name(weights_dir: str | Path | None = None) -> str:
-    """superpoint-superglue if its weights are on disk, else aliked-lightglue if installed, else sift."""
-    from vpr_mcap.matching.lightglue import lightglue_available
-    from vpr_mcap.matching.superpoint_superglue import weights_present
-
-    if weights_present(weights_dir):
-        return "superpoint-superglue"
-    if lightglue_available():
-        return "aliked-lightglue"
-    return "sift"

@@ -12,19 +12,27 @@ from typing import Any
 
 import numpy as np
 
-from vpr_mcap.matching.base import Features, Matcher, get_matcher
+from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_RANSAC
+from vpr_mcap.matching.base import Features
 from vpr_mcap.matching.cache import FrameCache
-from vpr_mcap.matching.dynamic import Detections, Detector, get_detector, matches_outside_boxes
+from vpr_mcap.matching.detectors.base import Detections, Detector
+from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes
+from vpr_mcap.matching.methods import Method, get_method
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
 from vpr_mcap.matching.ransac import essential_inliers
 
-FATE_DYNAMIC, FATE_RANSAC, FATE_KEPT = "dynamic", "ransac", "kept"
 
 
 @dataclass
 class MatchingConfig:
-    matcher: str = "auto"  # "auto" = default_matcher_name(): superpoint-superglue > aliked-lightglue > sift
-    matcher_options: dict[str, Any] = field(default_factory=dict)
+    """The method (extractor + matcher), the detector, the frame preparation and the RANSAC filter."""
+
+    # a named method (matching/methods.py; "auto": superpoint-superglue > aliked-lightglue > sift), or with
+    # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>")
+    matcher: str = "auto"
+    matcher_options: dict[str, Any] = field(default_factory=dict)  # a named method's: routed to both by name
+    extractor: str | None = None  # an extractor plugin, to combine with the matcher plugin ``matcher``
+    extractor_options: dict[str, Any] = field(default_factory=dict)
     bonnet_rows: int | None = None  # None: 160 rows per 960 (RobotCar centre camera), scaled to the height
     max_side: int | None = None  # resize after cropping so the longer side is at most this (None: full size)
     detector: str = "auto"  # "auto" = yolo when ultralytics and local weights exist, else "none"
@@ -84,10 +92,10 @@ class PairMatchResult:
         }
 
 
-def match_frames(frame_a: FrameResult, frame_b: FrameResult, matcher: Matcher, config: MatchingConfig) -> PairMatchResult:
+def match_frames(frame_a: FrameResult, frame_b: FrameResult, method: Method, config: MatchingConfig) -> PairMatchResult:
     """Match two prepared frames, then filter by dynamic objects and by RANSAC."""
     fa, fb = frame_a.features, frame_b.features
-    m = matcher.match(fa, fb)
+    m = method.match(fa, fb)
     pts_a, pts_b = fa.keypoints[m.indices[:, 0]], fb.keypoints[m.indices[:, 1]]
     keep_dynamic = matches_outside_boxes(
         fa.keypoints, fb.keypoints, m.indices, frame_a.detections.boxes, frame_b.detections.boxes
@@ -108,25 +116,25 @@ def match_frames(frame_a: FrameResult, frame_b: FrameResult, matcher: Matcher, c
 
 
 class FrameMatchingStage:
-    """Holds one matcher and detector; prepares frames once (cache) and matches pairs of them."""
+    """Holds one method and detector; prepares frames once (cache) and matches pairs of them."""
 
     def __init__(
         self,
         config: MatchingConfig | None = None,
         cache: FrameCache | None = None,
-        matcher: Matcher | None = None,
+        method: Method | None = None,
         detector: Detector | None = None,
     ) -> None:
-        self.config = config or MatchingConfig()
+        self.config = c = config or MatchingConfig()
         self.cache = cache if cache is not None else FrameCache()
-        self.matcher = matcher or get_matcher(self.config.matcher, **self.config.matcher_options)
-        self.detector = detector or get_detector(self.config.detector, **self.config.detector_options)
+        self.method = method or get_method(c.matcher, c.matcher_options, c.extractor, c.extractor_options)
+        self.detector = detector or get_detector(c.detector, **c.detector_options)
         self.extractions = 0  # frames whose features were computed (not read from the cache)
 
     def frame_key(self, bonnet_rows: int) -> str:
         """Everything that changes a frame's cached result."""
         return "+".join(
-            [self.matcher.config_key(), self.detector.config_key(), f"crop{bonnet_rows}", f"max{self.config.max_side}"]
+            [self.method.config_key(), self.detector.config_key(), f"crop{bonnet_rows}", f"max{self.config.max_side}"]
         )
 
     def process_frame(
@@ -143,7 +151,7 @@ class FrameMatchingStage:
 
         def compute() -> dict[str, np.ndarray]:
             self.extractions += 1
-            return {**self.matcher.extract(prepared).to_arrays(), **self.detector.detect(prepared).to_arrays()}
+            return {**self.method.extract(prepared).to_arrays(), **self.detector.detect(prepared).to_arrays()}
 
         arrays = self.cache.get_or_compute(drive_id, timestamp_ns, self.frame_key(rows), compute)
         return FrameResult(
@@ -158,5 +166,5 @@ class FrameMatchingStage:
         )
 
     def match_frames(self, frame_a: FrameResult, frame_b: FrameResult) -> PairMatchResult:
-        """:func:`match_frames` with this stage's matcher and configuration."""
-        return match_frames(frame_a, frame_b, self.matcher, self.config)
+        """:func:`match_frames` with this stage's method and configuration."""
+        return match_frames(frame_a, frame_b, self.method, self.config)

@@ -2,7 +2,7 @@
 
 A processor names the topics it reads; the runner (:mod:`vpr_mcap.processors.runner`) decodes only those,
 copies the input through, and writes whatever processors emit. Third-party processors register a class
-in the ``vpr_mcap.processors`` entry-point group.
+in the ``vpr_mcap.processors`` entry-point group (:mod:`vpr_mcap.registry`).
 """
 
 from __future__ import annotations
@@ -10,11 +10,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from typing import Any
-
-ENTRY_POINT_GROUP = "vpr_mcap.processors"
-
 
 @dataclass
 class Emitted:
@@ -43,8 +39,3 @@ class Processor(ABC):
     def metadata(self) -> dict[str, str]:
         """Configuration to record in the output's ``vpr_mcap.<name>`` metadata (empty: none)."""
         return {}
-
-
-def available_processors() -> dict[str, type[Processor]]:
-    """Processor classes registered under the ``vpr_mcap.processors`` entry points, by name."""
-    return {ep.name: ep.load() for ep in entry_points(group=ENTRY_POINT_GROUP)}

@@ -6,11 +6,11 @@ from collections.abc import Iterable
 from dataclasses import asdict
 from typing import Any
 
+from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.io.codecs import pointcloud_from_array
 from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig
 from vpr_mcap.processors.base import Emitted, Processor
 
-SUBMAP_TOPIC = "/vpr/submap"
 
 
 class SubmapProcessor(Processor):
@@ -21,7 +21,7 @@ class SubmapProcessor(Processor):
 
     name = "submap"
 
-    def __init__(self, cfg: SyncConfig | None = None, every: int = 1, topic: str = SUBMAP_TOPIC) -> None:
+    def __init__(self, cfg: SyncConfig | None = None, every: int = 1, topic: str = TOPIC_SUBMAP) -> None:
         self.cfg = cfg or SyncConfig()
         if self.cfg.smoothing == "rts":
             raise ValueError("SubmapProcessor streams: use smoothing 'none' or 'fixed_lag'")

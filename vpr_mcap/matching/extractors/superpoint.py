@@ -3,16 +3,21 @@
 Shared VGG-style encoder (8 conv layers, 3 max-pools: 1/8 resolution), a 65-channel detector head
 (64 cells of an 8x8 block + "no keypoint" dustbin, softmax, depth-to-space) and a 256-d descriptor
 head (bilinearly sampled at the keypoints, L2-normalised). Parameter names follow the authors'
-``superpoint_v1.pth`` so that it loads with ``strict=True``.
+``superpoint_v1.pth`` so that it loads with ``strict=True``. The network, then the extractor plugin around it
+(``superpoint``: weights lookup, gray input, :class:`Features` out).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from vpr_mcap.matching.base import Features, options_key, to_gray_float
+from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
 @dataclass
@@ -111,3 +116,40 @@ class SuperPoint(nn.Module):
         keypoints, scores = self.select(self.heatmap(x)[0])
         descriptors = sample_descriptors(keypoints, self.dense_descriptors(x))
         return {"keypoints": keypoints, "scores": scores, "descriptors": descriptors}
+
+
+# ------------------------------------------------------------------------------------- the extractor plugin
+
+WEIGHTS_FILE = "superpoint_v1.pth"
+WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/master/models/weights/{}"
+
+
+@dataclass
+class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions):
+    """The network's options plus where its official weights come from and where it runs."""
+
+
+class SuperPointExtractor:
+    """SuperPoint keypoints and descriptors with the authors' ``superpoint_v1.pth`` (loaded strictly)."""
+
+    name = "superpoint"
+    version = "1"
+    Config = SuperPointExtractorConfig
+
+    def __init__(self, **options: object) -> None:
+        self.config = c = SuperPointExtractorConfig(**options)  # type: ignore[arg-type]
+        network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
+        self.network_config = SuperPointConfig(**network)
+        self.device = torch.device(c.device)
+        self.net = SuperPoint(self.network_config)
+        self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
+
+    def config_key(self) -> str:
+        return options_key(self.name, self.version, {**asdict(self.network_config), "weights": self.weights})
+
+    def extract(self, image_rgb: np.ndarray) -> Features:
+        gray = to_gray_float(image_rgb)
+        out = self.net(torch.from_numpy(gray)[None, None].to(self.device))
+        return Features(out["keypoints"].cpu().numpy(), out["descriptors"].cpu().numpy(),
+                        out["scores"].cpu().numpy(), (gray.shape[1], gray.shape[0]))
+

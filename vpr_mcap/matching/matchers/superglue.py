@@ -4,6 +4,7 @@ Keypoint encoder (MLP on normalised x, y, score) added to the descriptors, an at
 alternating self/cross layers (outdoor: 9 pairs, 4 heads, 256 dims), a final projection, a score
 matrix with a learnable dustbin, log-domain Sinkhorn and a mutual, thresholded assignment.
 Parameter names follow the authors' ``superglue_outdoor.pth`` so that it loads with ``strict=True``.
+The network, then the matcher plugin around it (``superglue``: weights lookup, :class:`Features` in).
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import nn
+
+from vpr_mcap.matching.base import Features, Matches, no_matches
+from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
 @dataclass
@@ -177,3 +181,42 @@ class SuperGlue(nn.Module):
         log_z = log_optimal_transport(scores, self.bin_score, self.config.sinkhorn_iterations)[0]
         indices, probs = mutual_assignment(log_z, self.config.match_threshold)
         return {"log_assignment": log_z, "matches": indices, "scores": probs}
+
+
+# ---------------------------------------------------------------------------------------- the matcher plugin
+
+WEIGHTS_FILE = "superglue_outdoor.pth"
+WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/master/models/weights/{}"
+
+
+@dataclass
+class SuperGlueMatcherConfig(SuperGlueConfig, WeightsOptions):
+    """The network's options plus where its official (outdoor) weights come from and where it runs."""
+
+
+class SuperGlueMatcher:
+    """SuperGlue (outdoor weights) on two SuperPoint feature sets."""
+
+    name = "superglue"
+    Config = SuperGlueMatcherConfig
+
+    def __init__(self, **options: object) -> None:
+        self.config = c = SuperGlueMatcherConfig(**options)  # type: ignore[arg-type]
+        self.network_config = SuperGlueConfig(**{f: getattr(c, f) for f in SuperGlueConfig.__dataclass_fields__})
+        self.device = torch.device(c.device)
+        self.net = SuperGlue(self.network_config)
+        self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
+
+    def match(self, a: Features, b: Features) -> Matches:
+        if len(a) == 0 or len(b) == 0:
+            return no_matches()
+        out = self.net(self._tensors(a), self._tensors(b))
+        return Matches(out["matches"].cpu().numpy(), out["scores"].cpu().numpy())
+
+    def _tensors(self, f: Features) -> dict:
+        return {
+            "keypoints": torch.from_numpy(f.keypoints).to(self.device),
+            "scores": torch.from_numpy(f.scores).to(self.device),
+            "descriptors": torch.from_numpy(f.descriptors).to(self.device),
+            "image_size": f.image_size,
+        }

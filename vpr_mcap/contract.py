@@ -1,0 +1,67 @@
+"""The file contract: the names a drive MCAP, an annotated MCAP and a pair-features table are read by.
+
+Converters write the drive topics, annotate writes the ``/vpr/*`` topics and metadata, export reads the pair
+features, a viewer layout names topics: every one of them takes the name from here, so a name is defined once.
+Plain strings and numbers only (no protobuf), so that any layer can import it.
+"""
+
+from __future__ import annotations
+
+# ---------------------------------------------------------------------------------- drive topics (convert)
+TOPIC_IMAGE = "/stereo/centre/image"  # foxglove.CompressedImage of the centre camera
+TOPIC_CAMERA_INFO = "/stereo/centre/camera_info"  # foxglove.CameraCalibration of the image as stored
+TOPIC_LMS_FRONT = "/lms_front/points"  # foxglove.PointCloud, the scanner the submap is built from
+TOPIC_INS_POSE = "/ins/pose"  # foxglove.PoseInFrame of the vehicle in ``world``
+TOPIC_INS_FIX = "/ins/fix"  # foxglove.LocationFix (what a map panel shows)
+TOPIC_TF = "/tf"  # foxglove.FrameTransform world -> vehicle
+TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``vehicle``
+
+# ------------------------------------------------------------------------------- annotate topics (annotate)
+VPR_PREFIX = "/vpr/"
+TOPIC_MATCHES = "/vpr/matches"  # match points by fate over the query image
+TOPIC_DETECTIONS = "/vpr/detections"  # dynamic-object boxes over the query image
+TOPIC_PAIR_IMAGE = "/vpr/pair_image"  # query | reference pictures with match lines
+TOPIC_PAIR_FEATURES = "/vpr/pair_features"  # one vpr.PairFeatures per pair: what export reads
+TOPIC_SUBMAP = "/vpr/submap"  # the LiDAR submap of a frame, in its camera frame
+
+# schema (protobuf full name) of every topic the project writes
+SCHEMAS = {
+    TOPIC_IMAGE: "foxglove.CompressedImage",
+    TOPIC_CAMERA_INFO: "foxglove.CameraCalibration",
+    TOPIC_LMS_FRONT: "foxglove.PointCloud",
+    TOPIC_INS_POSE: "foxglove.PoseInFrame",
+    TOPIC_INS_FIX: "foxglove.LocationFix",
+    TOPIC_TF: "foxglove.FrameTransform",
+    TOPIC_TF_STATIC: "foxglove.FrameTransform",
+    TOPIC_MATCHES: "foxglove.ImageAnnotations",
+    TOPIC_DETECTIONS: "foxglove.ImageAnnotations",
+    TOPIC_PAIR_IMAGE: "foxglove.CompressedImage",
+    TOPIC_PAIR_FEATURES: "vpr.PairFeatures",
+    TOPIC_SUBMAP: "foxglove.PointCloud",
+}
+
+# ------------------------------------------------------------------------------------------------ metadata
+METADATA_SOURCE = "vpr_mcap.source"  # written by a converter: traversal, how it was converted
+METADATA_ANNOTATE = "vpr_mcap.annotate"  # written by annotate: inputs and the configuration it ran with
+METADATA_PREFIX = "vpr_mcap."  # a processor's own record is METADATA_PREFIX + its name
+
+
+def processor_metadata(name: str) -> str:
+    """Name of the Metadata record a processor called ``name`` writes its configuration to."""
+    return METADATA_PREFIX + name
+
+
+# --------------------------------------------------------------------------------- stages of the pair pass
+STAGE_MATCHES, STAGE_DYNAMIC, STAGE_RANSAC = "matches", "dynamic", "ransac"
+STAGES = (STAGE_MATCHES, STAGE_DYNAMIC, STAGE_RANSAC)  # the order filters run in; vpr.StageFeatures.stage
+# stage -> suffix of the method variant it defines in the pair-features table (``M``, ``M+icp``, ...)
+STAGE_METHOD_SUFFIX = {STAGE_MATCHES: "+icp", STAGE_DYNAMIC: "+icp+yolo", STAGE_RANSAC: "+icp+yolo+ransac"}
+
+# fate of one match: removed by a filter, or kept (with or without a 3-D point at both ends)
+FATE_DYNAMIC, FATE_RANSAC, FATE_KEPT, FATE_NO_DEPTH = "dynamic", "ransac", "kept", "no_depth"
+
+# Sentinel features of a pair where matched ICP cannot run (fewer than 3 pairs with depth, or collinear
+# points). Chosen to look like "not the same place" to a linear SVM: the largest possible Sum(Euler) and the
+# 100*sqrt(3) translation the paper's published features use for the same case.
+SUM_EULER_SENTINEL_DEG = 540.0
+NORM_T_SENTINEL_M = 173.20508075688772

@@ -1,0 +1,1 @@
+"""Dynamic-object detectors, registered in the ``vpr_mcap.detectors`` entry points."""

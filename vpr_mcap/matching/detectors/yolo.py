@@ -1,0 +1,91 @@
+"""YOLOv8 vehicle boxes through ultralytics (optional extra ``vpr-mcap[yolo]``: ultralytics is AGPL-3.0)."""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vpr_mcap.errors import OfflineError
+from vpr_mcap.matching.base import options_key, to_rgb_uint8
+from vpr_mcap.matching.detectors.base import Detections
+from vpr_mcap.matching.weights import file_fingerprint
+
+# COCO class ids (YOLOv8's training classes) of the names users are likely to ask for.
+COCO_IDS = {"person": 0, "bicycle": 1, "car": 2, "motorcycle": 3, "bus": 5, "train": 6, "truck": 7}
+DEFAULT_YOLO_WEIGHTS = "yolov8n.pt"
+
+
+@dataclass
+class YoloConfig:
+    weights: str = DEFAULT_YOLO_WEIGHTS  # a path, a model name ultralytics downloads, or a .yaml
+    classes: list[str] = field(default_factory=lambda: ["car", "bus", "truck"])  # empty = all classes
+    confidence: float = 0.25
+    iou: float = 0.7
+    image_size: int = 640
+    max_detections: int = 300
+    device: str = "cpu"
+
+
+def class_ids(names: list[str]) -> list[int]:
+    """COCO names -> ids; an unknown name is an error that lists the known ones."""
+    unknown = [n for n in names if n not in COCO_IDS]
+    if unknown:
+        raise ValueError(f"unknown detector classes {unknown}; known: {', '.join(COCO_IDS)}")
+    return [COCO_IDS[n] for n in names]
+
+
+def ultralytics_available() -> bool:
+    return importlib.util.find_spec("ultralytics") is not None
+
+
+class YoloDetector:
+    """YOLOv8 through ultralytics, keeping the configured COCO classes (car, bus, truck by default)."""
+
+    name = "yolo"
+    Config = YoloConfig
+
+    def __init__(self, **options: Any) -> None:
+        self.config = YoloConfig(**options)
+        self._ids = class_ids(self.config.classes) if self.config.classes else None
+        try:
+            from ultralytics import YOLO
+        except ImportError:
+            raise ImportError("the YOLO detector needs the optional extra: pip install 'vpr-mcap[yolo]'") from None
+        weights = self.config.weights
+        try:
+            self.model = YOLO(weights)
+        except Exception as exc:  # ultralytics raises assorted errors when a download fails
+            if Path(weights).suffix in (".pt", ".yaml") and not Path(weights).exists():
+                raise OfflineError(
+                    f"YOLO weights {weights} not found and not downloadable ({exc.__class__.__name__}): "
+                    f"download {weights} from https://github.com/ultralytics/assets/releases and pass its path"
+                ) from None
+            raise
+        self._weights_id = file_fingerprint(weights)
+
+    def config_key(self) -> str:
+        return options_key(self.name, "1", {**asdict(self.config), "weights": self._weights_id})
+
+    def detect(self, image_rgb: np.ndarray) -> Detections:
+        image = to_rgb_uint8(image_rgb)
+        c = self.config
+        result = self.model.predict(
+            np.ascontiguousarray(image[:, :, ::-1]),  # ultralytics takes numpy images as BGR
+            conf=c.confidence,
+            iou=c.iou,
+            imgsz=c.image_size,
+            max_det=c.max_detections,
+            classes=self._ids,
+            device=c.device,
+            verbose=False,
+        )[0]
+        boxes = result.boxes
+        xyxy = boxes.xyxy.cpu().numpy()
+        h, w = image.shape[:2]
+        xyxy[:, [0, 2]] = xyxy[:, [0, 2]].clip(0, w)
+        xyxy[:, [1, 3]] = xyxy[:, [1, 3]].clip(0, h)
+        return Detections(xyxy, boxes.cls.cpu().numpy(), boxes.conf.cpu().numpy())

@@ -1,0 +1,69 @@
+"""Nearest-neighbour matching of descriptors (brute force): Lowe's ratio test, or mutual nearest neighbours.
+
+The distance follows the descriptors: Hamming for binary (uint8) ones, L2 for float ones. A match's score is
+``1 / (1 + distance)``. These are the paper's SIFT (ratio 0.75) and ORB (cross-check) matchers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vpr_mcap.matching.base import Features, Matches, no_matches
+
+
+def _norm(f: Features) -> int:
+    return cv2.NORM_HAMMING if f.descriptors.dtype == "uint8" else cv2.NORM_L2
+
+
+def cv_matches(good: list[tuple[int, int, float]]) -> Matches:
+    """(query, train, distance) triples -> :class:`Matches`; score = 1 / (1 + distance)."""
+    if not good:
+        return no_matches()
+    arr = np.array(good, dtype=np.float64)
+    return Matches(arr[:, :2].astype(np.int64), 1.0 / (1.0 + arr[:, 2]))
+
+
+@dataclass
+class RatioConfig:
+    ratio: float = 0.75  # keep a match if nearest / second-nearest distance < ratio (Lowe)
+
+
+class RatioMatcher:
+    """k=2 nearest neighbours of every descriptor of ``a`` in ``b``; kept when the ratio test passes."""
+
+    name = "nn-ratio"
+    Config = RatioConfig
+
+    def __init__(self, **options: object) -> None:
+        self.config = RatioConfig(**options)  # type: ignore[arg-type]
+
+    def match(self, a: Features, b: Features) -> Matches:
+        if len(a) < 2 or len(b) < 2:
+            return no_matches()
+        pairs = cv2.BFMatcher(_norm(a)).knnMatch(a.descriptors, b.descriptors, k=2)
+        ratio = self.config.ratio
+        return cv_matches([(m.queryIdx, m.trainIdx, m.distance) for m, n in pairs if m.distance < ratio * n.distance])
+
+
+@dataclass
+class MutualConfig:
+    pass  # no options: mutual nearest neighbours only
+
+
+class MutualMatcher:
+    """Mutual nearest neighbours (OpenCV's cross-check)."""
+
+    name = "nn-mutual"
+    Config = MutualConfig
+
+    def __init__(self, **options: object) -> None:
+        self.config = MutualConfig(**options)  # type: ignore[arg-type]
+
+    def match(self, a: Features, b: Features) -> Matches:
+        if len(a) == 0 or len(b) == 0:
+            return no_matches()
+        found = cv2.BFMatcher(_norm(a), crossCheck=True).match(a.descriptors, b.descriptors)
+        return cv_matches([(m.queryIdx, m.trainIdx, m.distance) for m in found])

@@ -1,0 +1,100 @@
+"""Where model weights live, the one lookup every extractor, matcher and detector uses.
+
+A weights file is found in the plugin's ``weights_dir`` option, else ``$VPR_MCAP_WEIGHTS``, else
+``~/.cache/vpr-mcap/weights``. A file that is absent is downloaded there on first use when the plugin names
+a URL and downloading is allowed; otherwise a one-line :class:`OfflineError` says where to put it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from vpr_mcap.errors import OfflineError
+from vpr_mcap.io.atomic import atomic_output
+
+WEIGHTS_ENV = "VPR_MCAP_WEIGHTS"
+
+
+@dataclass
+class WeightsOptions:
+    """Options of a network with a downloadable official checkpoint (its plugin's Config inherits them)."""
+
+    weights_dir: str | None = None  # None: $VPR_MCAP_WEIGHTS, else ~/.cache/vpr-mcap/weights
+    download: bool = True  # fetch the checkpoint from its URL when absent
+    device: str = "cpu"
+    random_weights: bool = False  # random initialisation: for tests and timing only, never for results
+
+
+def weights_directory(weights_dir: str | Path | None = None) -> Path:
+    """The option, else ``$VPR_MCAP_WEIGHTS``, else ``~/.cache/vpr-mcap/weights``."""
+    if weights_dir is not None:
+        return Path(weights_dir).expanduser()
+    if os.environ.get(WEIGHTS_ENV):
+        return Path(os.environ[WEIGHTS_ENV]).expanduser()
+    return Path.home() / ".cache" / "vpr-mcap" / "weights"
+
+
+def find_weights(name: str, weights_dir: str | Path | None = None) -> Path | None:
+    """``name`` as a path, else in the weights directory; None when neither exists (never downloads)."""
+    for candidate in (Path(name), weights_directory(weights_dir) / name):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def fetch_weights(name: str, url: str | None, weights_dir: str | Path | None = None, download: bool = True,
+                  hint: str = "") -> Path:
+    """Path of weights file ``name`` in the weights directory, downloading it from ``url`` if missing."""
+    root = weights_directory(weights_dir)
+    path = root / name
+    if path.is_file():
+        return path
+    where = f"put {hint or name} in {root} (or set {WEIGHTS_ENV})" + (f"; source: {url}" if url else "")
+    if not download or url is None:
+        raise OfflineError(f"weights {name} not found: {where}")
+    try:
+        with urllib.request.urlopen(url, timeout=30) as response, atomic_output(path) as (_, handle):
+            handle.write(response.read())
+    except OSError as exc:
+        raise OfflineError(f"cannot download {name} ({exc.__class__.__name__}): {where}") from None
+    return path
+
+
+def file_fingerprint(path: str | Path) -> str:
+    """Name, size and a hash of the first MiB of a file (or the string itself if it is no file).
+
+    Cache keys include it so that swapping a weights file invalidates cached features.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return str(path)
+    with path.open("rb") as handle:
+        head = hashlib.sha1(handle.read(1 << 20)).hexdigest()[:10]
+    return f"{path.name}:{path.stat().st_size}:{head}"
+
+
+def load_official(net: torch.nn.Module, name: str, url: str, options: WeightsOptions) -> str:
+    """Load checkpoint ``name`` (fetched from ``url`` if allowed) into ``net``, on ``options.device``, in
+    eval mode; returns its fingerprint for cache keys (``"random"`` with ``random_weights``)."""
+    fingerprint = "random"
+    if options.random_weights:
+        net.eval()
+    else:
+        path = fetch_weights(name, url, options.weights_dir, options.download)
+        load_checkpoint(net, path)
+        fingerprint = file_fingerprint(path)
+    net.to(torch.device(options.device))
+    return fingerprint
+
+
+def load_checkpoint(module: torch.nn.Module, path: Path) -> torch.nn.Module:
+    """Load a state dict with ``strict=True`` and switch to eval mode."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    module.load_state_dict(state, strict=True)
+    return module.eval()

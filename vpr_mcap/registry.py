@@ -1,0 +1,98 @@
+"""One plugin registry: converters, processors, feature extractors, matchers and detectors.
+
+Each kind is an entry-point group (``vpr_mcap.<kind>s``). The project registers its own plugins in its
+``pyproject.toml`` like any third party would, so adding one, in this tree or in another distribution, is a
+class plus one entry point::
+
+    [project.entry-points."vpr_mcap.extractors"]
+    my-extractor = "my_package.features:MyExtractor"
+
+A plugin class takes its options as keyword arguments; when it names a ``Config`` dataclass, those fields
+are its options (``vpr-mcap plugins`` lists them, and a wrong name is a one-line error naming it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+from typing import Any
+
+KINDS = ("converter", "processor", "extractor", "matcher", "detector")
+
+
+def group(kind: str) -> str:
+    """The entry-point group of a plugin kind: ``vpr_mcap.<kind>s``."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown plugin kind {kind!r}; kinds: {', '.join(KINDS)}")
+    return f"vpr_mcap.{kind}s"
+
+
+@dataclass(frozen=True)
+class Plugin:
+    """One installed plugin: its kind, name, ``module:attribute`` and the distribution that installed it."""
+
+    kind: str
+    name: str
+    target: str
+    distribution: str
+
+    def load(self) -> Any:
+        """Import the plugin's class (or factory)."""
+        return EntryPoint(self.name, self.target, group(self.kind)).load()
+
+
+def plugins(kind: str) -> dict[str, Plugin]:
+    """Every installed plugin of ``kind`` by name (read from the installed metadata on each call)."""
+    found = {}
+    for ep in entry_points(group=group(kind)):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        found.setdefault(ep.name, Plugin(kind, ep.name, ep.value, dist))
+    if not found:  # the project registers its own: none at all means its install metadata is stale
+        raise RuntimeError(f"no {group(kind)} plugins are installed: vpr-mcap's installed metadata predates them; "
+                           "reinstall it (pip install -e .)")
+    return found
+
+
+def names(kind: str) -> list[str]:
+    """Names of the installed plugins of ``kind``, sorted."""
+    return sorted(plugins(kind))
+
+
+def load(kind: str, name: str) -> Any:
+    """The class (or factory) of plugin ``name``; a ``ValueError`` naming the installed ones if unknown."""
+    found = plugins(kind)
+    if name not in found:
+        raise ValueError(f"unknown {kind} {name!r}; installed: {', '.join(sorted(found))}")
+    return found[name].load()
+
+
+def options_of(cls: Any) -> dict[str, Any]:
+    """The options a plugin class takes (its ``Config`` dataclass's fields with defaults); empty if none."""
+    config = getattr(cls, "Config", None)
+    if config is None or not dataclasses.is_dataclass(config):
+        return {}
+    return {f.name: _default(f) for f in dataclasses.fields(config)}
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return f.default_factory()  # type: ignore[misc]
+    return None
+
+
+def build(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
+    """An instance of plugin ``name`` made with ``options``; an unknown option is a ``ValueError`` naming it."""
+    cls = load(kind, name)
+    options = dict(options or {})
+    known = options_of(cls)
+    unknown = sorted(set(options) - set(known)) if known else []
+    if unknown:
+        raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} for {kind} {name!r} "
+                         f"(options: {', '.join(known)})")
+    try:
+        return cls(**options)
+    except TypeError as exc:  # a plugin without a Config: its constructor is the only check
+        raise ValueError(f"{kind} {name!r}: {exc}") from None
