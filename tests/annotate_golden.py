@@ -1,6 +1,7 @@
 """A fixed annotate scenario and what its outputs contain, to compare a refactored annotate with the output
-of the code it replaced (``tests/data/annotate_golden.json``, written from main at be6b7a3, before annotate
-became a streaming pass of processors).
+of the code it replaced (``tests/data/annotate_golden.json``, written from main at e723230, before annotate
+became a streaming pass of processors; its pair features equal those of be6b7a3, the submaps moved in the
+last float32 digit with a more exact so3_log).
 
 The scenario: two synthetic day traversals of one street (seeds 1 and 3, 0.5 m apart), SIFT, no detector;
 annotated drive against drive, the drive against itself (revisits), and once more scored by an SVM trained on
@@ -8,9 +9,13 @@ the first run's export; plus a small demo (SIFT) whose held-out table is kept. O
 not change is recorded: every pair's features, the Parquet rows, the detections and submap of every query
 frame, every pair's match points by fate, a coarse picture of every pair image, and the demo table.
 
-Regenerate (only for a deliberate change of the results, saying why in the commit)::
+Regenerate only for a deliberate change of the results (say why in the commit), from the code whose output
+is the reference::
 
     VPR_MCAP_WRITE_GOLDEN=1 .venv/bin/python -m pytest -q tests/test_annotate_golden.py
+
+(for another tree, e.g. ``git archive main | tar -x -C /tmp/main``: copy this file and the test there and run
+the same from that folder with ``PYTHONPATH=/tmp/main``).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from google.protobuf.json_format import MessageToDict
 
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-from vpr_mcap.io.codecs import decode_image
+from vpr_mcap.io.codecs import array_from_pointcloud, decode_image
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.export import export_table
@@ -108,11 +113,19 @@ def per_pair(path: Path) -> list[dict]:
     return out
 
 
+def submap_summary(cloud) -> str:
+    """Point count, frame and mean x, y, z (mm) of a submap: a wrong window or frame changes it, the last
+    float32 digit of a point (e.g. a more exact pose interpolation) does not."""
+    points, _ = array_from_pointcloud(cloud)
+    mean = points[:, :3].astype(np.float64).mean(axis=0) if len(points) else np.zeros(3)
+    return f"{len(points)} {cloud.frame_id} " + " ".join(f"{v:.3f}" for v in mean)
+
+
 def per_query_frame(path: Path) -> dict[str, dict[str, str]]:
     """Detections and submap message of every query frame, by log time."""
     out: dict[str, dict[str, str]] = {}
     for topic, t, msg in iter_messages(path, ["/vpr/detections", "/vpr/submap"]):
-        out.setdefault(str(t), {})[topic] = sha(msg.SerializeToString())
+        out.setdefault(str(t), {})[topic] = submap_summary(msg) if topic == "/vpr/submap" else sha(msg.SerializeToString())
     return out
 
 

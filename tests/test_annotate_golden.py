@@ -48,7 +48,13 @@ def test_pairs_equal_the_previous_output(now, before, run):
 
 @pytest.mark.parametrize("run", ["cross", "same_drive"])
 def test_query_frames_and_parquet_rows_equal_the_previous_output(now, before, run):
-    assert now[run]["frames"] == before[run]["frames"]  # detections and submap per query frame
+    got, want = now[run]["frames"], before[run]["frames"]  # detections and submap per query frame
+    assert sorted(got) == sorted(want) and len(want) > 5
+    for t, w in want.items():
+        g = got[t]
+        assert g["/vpr/detections"] == w["/vpr/detections"], t
+        (gn, gf, *gm), (wn, wf, *wm) = g["/vpr/submap"].split(), w["/vpr/submap"].split()
+        assert (gn, gf) == (wn, wf) and max(abs(float(a) - float(b)) for a, b in zip(gm, wm)) <= 0.002, t
     got, want = now[run]["parquet"], before[run]["parquet"]
     assert int(want["rows"]) > 20
     assert {k: got.get(k) for k in want} == want  # a column added since is not compared
