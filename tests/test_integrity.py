@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from vpr_mcap.annotate.frames import SOURCE_METADATA, open_drive
+from vpr_mcap.annotate.frames import open_drive
 from vpr_mcap.cli import main
+from vpr_mcap.contract import METADATA_SOURCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io import codecs
 from vpr_mcap.io.info import describe
@@ -26,7 +27,7 @@ def write_clouds(path, seed: int = 0, traversal: str = "t1", chunk_size: int = 2
     """Point clouds (random, so zstd leaves them almost uncompressed) over several small chunks."""
     rng = np.random.default_rng(seed)
     with McapWriter(path, chunk_size=chunk_size) as w:
-        w.add_metadata(SOURCE_METADATA, {"traversal": traversal})
+        w.add_metadata(METADATA_SOURCE, {"traversal": traversal})
         for i in range(N_CLOUDS):
             pts = rng.normal(size=(100, 3)) * 10
             w.write("/lms_front/points", codecs.pointcloud_from_array(pts, ["x", "y", "z"], i, "lms"), 10**9 + i * 10**8)

@@ -8,7 +8,7 @@ from mcap_protobuf.writer import Writer
 
 from vpr_mcap.cli import main
 from vpr_mcap.contract import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
-from vpr_mcap.contract import TOPIC_PAIR_FEATURES as PAIR_FEATURES_TOPIC
+from vpr_mcap.contract import TOPIC_PAIR_FEATURES
 from vpr_mcap.messages import PairFeatures, Pose, StageFeatures
 
 
@@ -36,7 +36,7 @@ def _write_annotated(path, pairs):
         writer = Writer(stream)
         writer.write_message("/ins/pose", Pose(), log_time=1, publish_time=1)  # another channel, ignored
         for i, msg in enumerate(pairs):
-            writer.write_message(PAIR_FEATURES_TOPIC, msg, log_time=msg.query_timestamp, publish_time=10 + i)
+            writer.write_message(TOPIC_PAIR_FEATURES, msg, log_time=msg.query_timestamp, publish_time=10 + i)
         writer.finish()
 
 

@@ -19,7 +19,7 @@ from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, iter_camera_frames
 from vpr_mcap.processors.runner import run_processors
-from vpr_mcap.contract import TOPIC_SUBMAP as SUBMAP_TOPIC
+from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.processors.submap import SubmapProcessor
 
 LATERAL_M = 1.5  # the second traversal drives this far right of the first
@@ -169,8 +169,8 @@ def test_submap_processor_writes_pointclouds_next_to_the_input(drives, tmp_path)
     out = tmp_path / "with_submap.mcap"
     report = run_processors(mcap, out, [SubmapProcessor(SyncConfig(submap_radius_m=10.0), every=2)])
     frames = list(iter_camera_frames(mcap, SyncConfig(submap_radius_m=10.0)))
-    clouds = [(t, m) for _, t, m in iter_messages(out, [SUBMAP_TOPIC])]
-    assert report.emitted == {SUBMAP_TOPIC: 2}
+    clouds = [(t, m) for _, t, m in iter_messages(out, [TOPIC_SUBMAP])]
+    assert report.emitted == {TOPIC_SUBMAP: 2}
     assert [t for t, _ in clouds] == [frames[0].timestamp_ns, frames[2].timestamp_ns]
     points, names = array_from_pointcloud(clouds[1][1])
     assert names == ["x", "y", "z"] and clouds[1][1].frame_id == "stereo_centre"
@@ -184,7 +184,7 @@ def test_cli_submap_and_bad_input(drives, tmp_path):
     _, mcap = drives["ref"]
     out = tmp_path / "cli.mcap"
     assert main(["submap", str(mcap), "-o", str(out), "--every", "3", "--smoothing", "fixed_lag"]) == 0
-    assert sum(1 for _ in iter_messages(out, [SUBMAP_TOPIC])) == 1
+    assert sum(1 for _ in iter_messages(out, [TOPIC_SUBMAP])) == 1
     assert main(["submap", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.mcap")]) == 2
     assert not (tmp_path / "x.mcap").exists()
     assert main(["submap", str(mcap), "-o", str(tmp_path / "y.mcap"), "--smoothing", "rts"]) != 0
