@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from vpr_mcap.contract import METADATA_SOURCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
 from vpr_mcap.io.integrity import check_file
@@ -26,7 +27,6 @@ from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameRes
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for
 
-SOURCE_METADATA = "vpr_mcap.source"
 Progress = Callable[[int, int], None]
 
 
@@ -52,7 +52,7 @@ def open_drive(path: str | Path) -> Drive:
     traversal name never share cache entries, and a copy or move of one drive keeps its entries.
     """
     path = Path(path)
-    source = list_metadata(path).get(SOURCE_METADATA, {})
+    source = list_metadata(path).get(METADATA_SOURCE, {})
     name = source.get("traversal") or path.name.removesuffix(".mcap")
     return Drive(path, f"{name}-{check_file(path).content_id[:16]}", name, source)
 

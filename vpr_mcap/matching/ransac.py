@@ -61,8 +61,8 @@ def essential_inliers(
     does itself with one K). Fewer than 5 matches cannot fix an essential matrix, so none is an
     inlier. Zero motion (two crops of one frame) is degenerate for the essential matrix, which
     OpenCV either cannot fit or fits with any translation; so the identity is a candidate too,
-    and the mask is the larger of its support (matches within the threshold of not moving) and
-    the fitted matrix's.
+    and the mask is the larger of its support (matches within the threshold of not moving, if at
+    least 5) and the fitted matrix's; if OpenCV cannot fit at all, the identity's support.
     """
     estimator = ransac_method(method)
     n = len(pts_a)
@@ -73,8 +73,6 @@ def essential_inliers(
     na, nb = normalise_points(pts_a, K_a), normalise_points(pts_b, K_b)
     focal = np.mean([K_a[0][0], K_a[1][1], K_b[0][0], K_b[1][1]])
     still = np.linalg.norm(na - nb, axis=1) * focal <= threshold_px
-    if still.sum() < 5:
-        still[:] = False
     try:
         E, mask = cv2.findEssentialMat(
             na, nb, np.eye(3), method=estimator.flag, prob=confidence, threshold=threshold_px / focal,
@@ -83,4 +81,4 @@ def essential_inliers(
     except cv2.error:  # every sample degenerate: nothing but the identity explains the matches
         return still
     fitted = np.zeros(n, dtype=bool) if E is None or mask is None else mask.reshape(-1).astype(bool)
-    return still if still.sum() > fitted.sum() else fitted
+    return still if still.sum() >= 5 and still.sum() > fitted.sum() else fitted
