@@ -49,13 +49,13 @@ def test_trained_svm_reloads_with_identical_decision_values(parquet, tmp_path):
 
 def test_train_and_evaluate_cli(parquet, tmp_path, capsys):
     models = tmp_path / "models"
-    assert main(["train", str(parquet), "-o", str(models), "--pair-list", "SunCloud-easy"]) == 0
+    assert main(["train", str(parquet), "-o", str(models), "--pair-lists", "SunCloud-easy"]) == 0
     assert sorted(p.name for p in models.glob("*.json")) == [
         "pp+icp+yolo+ransac.json", "pp+icp+yolo.json", "pp+icp.json"]
     capsys.readouterr()
     report = tmp_path / "report"
     code = main(["evaluate", str(parquet), "--model", str(models), "-o", str(report),
-                 "--pair-list", "SunCloud-easy,SunCloud-diff", "--json"])
+                 "--pair-lists", "SunCloud-easy,SunCloud-diff", "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     rows = {r["method"]: r for r in out["pair_lists"]["SunCloud-diff"]}

@@ -375,10 +375,10 @@ def test_same_places_match_and_distant_places_do_not(traversals, query):
 
 # ---------------------------------------------------------------- CLI
 def test_cli_synth(tmp_path):
-    args = ["synth", str(tmp_path), "--frames", "2", "--image-size", "64x48", "--seed", "3", "--condition", "night"]
+    args = ["synth", "-o", str(tmp_path), "--frames", "2", "--image-size", "64x48", "--seed", "3", "--condition", "night"]
     assert main(args) == 0
     (folder,) = tmp_path.iterdir()
     assert len(list((folder / "stereo" / "centre").glob("*.png"))) == 2
     assert main(args) == 2  # the folder exists: one line, non-zero
-    assert main(["synth", str(tmp_path), "--image-size", "64by48"]) != 0
-    assert main(["synth", str(tmp_path), "--condition", "dusk"]) != 0
+    assert main(["synth", "-o", str(tmp_path), "--image-size", "64by48"]) != 0
+    assert main(["synth", "-o", str(tmp_path), "--condition", "dusk"]) != 0

@@ -1,20 +1,31 @@
 """The ``vpr-mcap`` command. Thin: parse arguments, call the library, show progress.
 
-Each command lives in the section of its layer below; library code never prints. Errors the user can
-fix (:class:`~vpr_mcap.errors.InputError`, :class:`~vpr_mcap.errors.OfflineError`) become one line on
-stderr and exit status 2.
+Each command lives in the section of its layer below; library code never prints. The conventions all
+commands share (exit status, -q/-v/--json/--overwrite, progress off a terminal, signals) are in
+:mod:`vpr_mcap.cli_support` and ``docs/cli.md``. Errors the user can fix
+(:class:`~vpr_mcap.errors.InputError`, :class:`~vpr_mcap.errors.OfflineError`, bad options) become one
+line on stderr and exit status 2.
 """
 
 from __future__ import annotations
 
-import contextlib
+import errno
 import sys
-from collections.abc import Callable, Iterator
+import time
 from pathlib import Path
 
 import typer
-from rich.console import Console
+from rich.text import Text
 
+from vpr_mcap.cli_support import (
+    EXIT_BAD_INPUT,
+    EXIT_INTERRUPTED,
+    Interrupted,
+    Ui,
+    _console,
+    command,
+    signals_interrupt,
+)
 from vpr_mcap.errors import InputError, OfflineError
 
 app = typer.Typer(
@@ -22,30 +33,81 @@ app = typer.Typer(
     help="Visual place recognition verification on robot drive logs stored as MCAP.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,
+    rich_markup_mode=None,  # plain help: flags shown as flags, nothing boxed or wrapped in a pipe
+    context_settings={"max_content_width": 120},
 )
-console = Console(stderr=True)
 
-EXIT_BAD_INPUT = 2
+# environment failures (not bugs, not bad input files) that still deserve one line and exit status 2
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+
+
+def _version(value: bool) -> None:
+    if value:
+        from vpr_mcap import __version__
+
+        typer.echo(f"vpr-mcap {__version__}")
+        raise typer.Exit()
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_version, help="print the version and exit"),
+) -> None:
     """Visual place recognition verification on robot drive logs stored as MCAP."""
 
 
-@contextlib.contextmanager
-def _progress_bar(label: str, total: int | None = None) -> Iterator[Callable[[int, int | None], None]]:
-    """A transient rich bar on stderr; yields ``update(done, total)`` for the library's progress callback."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=True) as bar:
-        task = bar.add_task(label, total=total)
-        yield lambda done, total=None: bar.update(task, completed=done, total=total)
+# ---------------------------------------------------------------- option checks (before any work)
 
 
-# ---------------------------------------------------------------- synth / convert / info (issue 2)
+def _at_least(minimum: float, name: str):
+    def check(value):
+        if value is not None and value < minimum:
+            raise typer.BadParameter(f"must be at least {minimum}, not {value}", param_hint=name)
+        return value
+
+    return check
+
+
+def _positive(name: str):
+    def check(value):
+        if value is not None and not value > 0:
+            raise typer.BadParameter(f"must be > 0, not {value}", param_hint=name)
+        return value
+
+    return check
+
+
+def _matcher_names() -> list[str]:
+    from vpr_mcap.matching import available_matchers
+
+    return ["auto", *available_matchers()]
+
+
+def _check_matcher(value: str) -> str:
+    names = _matcher_names()
+    if value not in names:
+        raise typer.BadParameter(f"unknown matcher {value!r}; choose one of {', '.join(names)}", param_hint="--matcher")
+    return value
+
+
+def _matcher_option() -> typer.models.OptionInfo:
+    return typer.Option("auto", "--matcher", callback=_check_matcher,
+                        autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
+                        help=f"one of {', '.join(_matcher_names())} (auto: the best one available offline)")
+
+
+def _split_names(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+def _names_option(default: str | None, help: str):
+    def check(value):
+        if value is not None and not _split_names(value):
+            raise typer.BadParameter("give at least one name (comma-separated)")
+        return value
+
+    return typer.Option(default, callback=check, help=help)
 
 
 def _image_size(value: str) -> tuple[int, int]:
@@ -53,14 +115,20 @@ def _image_size(value: str) -> tuple[int, int]:
     try:
         w, h = (int(p) for p in value.lower().split("x"))
     except ValueError:
-        raise typer.BadParameter(f"expected WxH, e.g. 320x240, not {value!r}") from None
+        raise typer.BadParameter(f"expected WxH, e.g. 320x240, not {value!r}", param_hint="--image-size") from None
+    if w < 1 or h < 1:
+        raise typer.BadParameter(f"width and height must be positive, not {value!r}", param_hint="--image-size")
     return w, h
 
 
-@app.command("synth")
+# ---------------------------------------------------------------- synth / convert / info (issue 2)
+
+
+@command(app, "synth")
 def synth_cmd(
-    out_dir: Path = typer.Argument(..., help="folder to write the traversal folder into"),
-    frames: int = typer.Option(20, help="camera frames"),
+    ui: Ui,
+    out_dir: Path = typer.Option(..., "-o", "--output", help="folder to write the traversal folder into (named by its start time)"),
+    frames: int = typer.Option(20, callback=_at_least(1, "--frames"), help="camera frames"),
     condition: str = typer.Option("day", help="day or night"),
     lateral_offset: float = typer.Option(0.0, "--lateral-offset", help="metres right of the usual driving line"),
     seed: int = typer.Option(0, help="traversal seed: INS noise, parked cars, start time, speed"),
@@ -69,10 +137,10 @@ def synth_cmd(
     camera_hz: float = typer.Option(4.0, "--camera-hz", help="camera frame rate"),
     speed: float = typer.Option(8.0, help="mean speed, m/s"),
     start_m: float = typer.Option(0.0, "--start-m", help="along-street position of the first frame, metres"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing traversal folder"),
-) -> None:
+) -> dict:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
     from converters.synthetic import SynthConfig, write_traversal
+    from converters.synthetic.writer import folder_name, start_time_us
 
     try:
         cfg = SynthConfig(
@@ -81,50 +149,65 @@ def synth_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    with _progress_bar("synth", frames) as update:
-        folder = write_traversal(out_dir, cfg, update, overwrite)
-    console.print(f"wrote {folder} ({frames} frames, {condition})", highlight=False)
+    ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True)
+    t0 = time.perf_counter()
+    with ui.bar("synth") as update:
+        folder = write_traversal(out_dir, cfg, update, ui.overwrite)
+    ui.say(f"wrote {folder} ({frames} frames, {condition})")
+    return {"written": [str(folder)], "frames": frames, "condition": condition, "seconds": time.perf_counter() - t0}
 
 
-@app.command("convert")
+@command(app, "convert")
 def convert_cmd(
+    ui: Ui,
     source: Path = typer.Argument(..., help="dataset folder, e.g. a RobotCar traversal"),
     output: Path = typer.Option(..., "-o", "--output", help="MCAP file to write"),
     sensors: str | None = typer.Option(None, help="comma-separated sensors (default: all present), e.g. stereo_centre,lms_front,ins"),
     start: float | None = typer.Option(None, help="window start, seconds after the first record"),
     end: float | None = typer.Option(None, help="window end (exclusive), seconds after the first record"),
     undistort: bool = typer.Option(False, "--undistort", help="undistort images with the models' LUT"),
-    crop_bottom: int = typer.Option(0, "--crop-bottom", help="image rows to remove at the bottom (bonnet; GV-Bench: 160)"),
+    crop_bottom: int = typer.Option(0, "--crop-bottom", callback=_at_least(0, "--crop-bottom"),
+                                    help="image rows to remove at the bottom (bonnet; GV-Bench: 160)"),
     lossless: bool = typer.Option(False, "--lossless", help="store png instead of jpeg images"),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip bad records, list them at the end"),
     converter: str | None = typer.Option(None, help="converter plugin name (default: the first that recognises SOURCE)"),
-    workers: int = typer.Option(0, help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
-) -> None:
+    workers: int = typer.Option(0, callback=_at_least(0, "--workers"),
+                                help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
+) -> dict:
     """Pack a dataset folder into one MCAP file (written atomically)."""
     from vpr_mcap.io.plugins import ConvertConfig, convert
 
+    ui.output(output)
     config = ConvertConfig(
         sensors=tuple(s.strip() for s in sensors.split(",") if s.strip()) if sensors else None,
         start_s=start, end_s=end, undistort=undistort, crop_bottom=crop_bottom,
         lossless=lossless, skip_bad=skip_bad, workers=workers,
     )
-    with _progress_bar("convert") as update:
+    t0 = time.perf_counter()
+    with ui.bar("convert") as update:
         report = convert(source, output, config, converter, update)
+    seconds = time.perf_counter() - t0
     written = sum(report.messages.values())
     span = (report.end_ns - report.start_ns) / 1e9 if report.start_ns is not None else 0.0
-    console.print(f"wrote {output}: {written} messages on {len(report.messages)} topics, {span:.1f} s", highlight=False)
+    ui.say(f"wrote {output}: {written} messages on {len(report.messages)} topics, {span:.1f} s")
+    for topic, n in sorted(report.messages.items()):
+        ui.detail(f"  {topic}: {n}")
     if report.skipped:
-        console.print(f"skipped {len(report.skipped)} bad record(s):", highlight=False)
+        ui.say(f"skipped {len(report.skipped)} bad record(s):")
         for line in report.skipped:
-            console.print(f"  {line}", highlight=False, soft_wrap=True)
+            ui.say(f"  {line}")
+    return {"written": [str(output)], "bytes": output.stat().st_size, "messages": report.messages,
+            "start_ns": report.start_ns, "end_ns": report.end_ns, "duration_s": span, "skipped": report.skipped,
+            "seconds": seconds}
 
 
-@app.command("info")
+@command(app, "info", writes=False, reads_mcap=True)
 def info_cmd(
+    ui: Ui,
     path: Path = typer.Argument(..., help="MCAP file"),
-    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON"),
+    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
 ) -> None:
-    """Topics, schemas, message counts, rates, time range and metadata of an MCAP file."""
+    """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
     import json
 
     from rich.table import Table
@@ -135,31 +218,31 @@ def info_cmd(
     if as_json:
         typer.echo(json.dumps(info.to_dict(), indent=2))
         return
-    out = Console(width=max(Console().width, 120))
-    out.print(f"{info.path}: {info.size_bytes / 1e6:.1f} MB, {info.messages} messages in {info.chunks} chunks, "
-              f"{info.duration_s:.2f} s [{info.start_ns} .. {info.end_ns}] ns, library {info.library!r}", highlight=False)
+    ui.out.print(f"{info.path}: {info.size_bytes / 1e6:.1f} MB, {info.messages} messages in {info.chunks} chunks, "
+                 f"{info.duration_s:.2f} s [{info.start_ns} .. {info.end_ns}] ns, library {info.library!r}",
+                 highlight=False, soft_wrap=True)
     table = Table("topic", "schema", "messages", "rate (Hz)")
     for ch in info.channels:
         table.add_row(ch.topic, ch.schema, str(ch.messages), f"{ch.rate_hz:.2f}")
-    out.print(table)
+    ui.out.print(table)
     for name, data in info.metadata.items():
-        out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False, soft_wrap=True)
+        ui.out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False,
+                     soft_wrap=True, markup=False)
 
 
 # ---------------------------------------------------------------- geometry (issue 3)
 
 
-@app.command("submap")
+@command(app, "submap", reads_mcap=True)
 def submap_cmd(
+    ui: Ui,
     drive: Path = typer.Argument(..., help="drive MCAP written by `vpr-mcap convert`"),
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
-    every: int = typer.Option(1, "--every", help="publish the submap of every N-th camera frame"),
-    radius: float = typer.Option(20.0, "--radius", help="LMS-front scans within this distance along the path, m"),
+    every: int = typer.Option(1, "--every", callback=_at_least(1, "--every"), help="publish the submap of every N-th camera frame"),
+    radius: float = typer.Option(20.0, "--radius", callback=_positive("--radius"), help="LMS-front scans within this distance along the path, m"),
     smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
-) -> None:
+) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     from vpr_mcap.io.reader import open_reader, require_topics
     from vpr_mcap.io.sync import SyncConfig
     from vpr_mcap.processors.runner import run_processors
@@ -169,64 +252,45 @@ def submap_cmd(
         processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
+    ui.output(output)
     require_topics(drive, processor.topics, "the submap")
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
     start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
-    columns = (TextColumn("submap"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as bar:
-        task = bar.add_task("submap", total=max(end - start, 1))
-        report = run_processors(drive, output, [processor], progress=lambda t: bar.update(task, completed=t - start))
-    n = report.emitted.get(processor.topic, 0)
-    console.print(f"wrote {output}: {n} submaps on {processor.topic}, {report.read} input messages copied", highlight=False)
-
-
-# ---------------------------------------------------------------- matching (issue 4)
+    t0 = time.perf_counter()
+    with ui.bar("submap") as update:  # progress in seconds of log time
+        report = run_processors(drive, output, [processor],
+                                progress=lambda t: update(int((t - start) / 1e9), int((end - start) / 1e9)))
+    n, seconds = report.emitted.get(processor.topic, 0), time.perf_counter() - t0
+    ui.say(f"wrote {output}: {n} submaps on {processor.topic}, {report.read} input messages copied")
+    ui.detail(f"  radius {radius} m, smoothing {smoothing}, every {every} frame(s); {seconds:.2f} s")
+    return {"written": [str(output)], "submaps": n, "input_messages": report.read, "seconds": seconds}
 
 
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
 
 
-def _split_names(value: str | None) -> list[str] | None:
-    return [v.strip() for v in value.split(",") if v.strip()] if value else None
-
-
-class _StepBars:
-    """A rich Progress with one bar per named step; called as ``progress(step, done, total)``."""
-
-    def __init__(self, bar) -> None:
-        self.bar, self.tasks = bar, {}
-
-    def __call__(self, step: str, done: int, total: int | None) -> None:
-        if step not in self.tasks:
-            self.tasks[step] = self.bar.add_task(step, total=total)
-        self.bar.update(self.tasks[step], completed=done, total=total)
-
-
-def _step_progress():
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    columns = (TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TimeRemainingColumn())
-    return Progress(*columns, console=console, transient=True)
-
-
-@app.command("annotate")
+@command(app, "annotate", reads_mcap=True)
 def annotate_cmd(
+    ui: Ui,
     drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
     output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
     model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
-    positive_radius: float = typer.Option(5.0, "--positive-radius", help="label 1 at most this INS distance (m)"),
-    negative_radius: float = typer.Option(20.0, "--negative-radius", help="label 0 at least this INS distance (m)"),
+    matcher: str = _matcher_option(),
+    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+                                          help="label 1 at most this INS distance (m)"),
+    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+                                          help="label 0 at least this INS distance (m)"),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
-    max_pairs: int | None = typer.Option(None, "--max-pairs", help="keep a seeded random subset of this many pairs"),
-    max_side: int | None = typer.Option(None, "--max-side", help="resize frames so the longer side is at most this"),
+    max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
+                                         help="keep a seeded random subset of this many pairs"),
+    max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
+                                        help="resize frames so the longer side is at most this"),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
-) -> None:
+) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
     from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
     from vpr_mcap.matching import MatchingConfig
@@ -235,16 +299,24 @@ def annotate_cmd(
         selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
                                         max_pairs=max_pairs, seed=seed)
     except ValueError as exc:
-        raise InputError("--positive-radius/--negative-radius", str(exc)) from None
+        raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
+    ui.output(output)
     config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
                             cache_dir=cache_dir)
-    with _step_progress() as bar:
-        report = annotate(drive, output, reference, pairs, model, config, _StepBars(bar))
+    with ui.progress("annotate") as progress:
+        report = annotate(drive, output, reference, pairs, model, config, progress)
     s = report.seconds
-    console.print(f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
-                  f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
-                  f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
-                  f"({report.pairs_per_s:.1f} pairs/s)", highlight=False)
+    ui.say(f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
+           f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
+           f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
+           f"({report.pairs_per_s:.1f} pairs/s)")
+    ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
+              f"lookups; {report.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in s.items()))
+    return {"written": [str(output)], "n_pairs": report.n_pairs, "n_positive": report.n_positive,
+            "n_negative": report.n_negative, "method": report.method, "n_frames": report.n_frames,
+            "extractions": report.extractions, "depth_lookups": report.depth_lookups,
+            "cache_hits": report.cache_hits, "cache_misses": report.cache_misses, "frame_loads": report.frame_loads,
+            "seconds": s, "pairs_per_s": report.pairs_per_s}
 
 
 def _column_names(methods: list[str]) -> tuple[str, list[str]]:
@@ -256,8 +328,8 @@ def _column_names(methods: list[str]) -> tuple[str, list[str]]:
     return "", methods
 
 
-def _print_tables(evaluation, out: Console) -> None:
-    """One rich table per pair list: rows F1/AP/R@100P in percent, one column per method."""
+def _show_tables(evaluation, ui: Ui) -> None:
+    """One rich table per pair list on stdout: rows F1/AP/R@100P in percent, one column per method."""
     from rich.table import Table
 
     from vpr_mcap.learn.evaluate import as_percent_rows
@@ -275,96 +347,105 @@ def _print_tables(evaluation, out: Console) -> None:
             table.add_column(name, justify="right", overflow="fold")
         for name, values in as_percent_rows(rows):
             table.add_row(name, *values)
-        out.print(table)
+        ui.show(table)
 
 
-@app.command("demo")
+@command(app, "demo")
 def demo_cmd(
-    out: Path = typer.Option(Path("vpr-mcap-demo"), "--out", help="folder for drives, annotated MCAP, models, report"),
-    frames: int = typer.Option(50, "--frames", help="camera frames per synthetic traversal (2 m apart)"),
+    ui: Ui,
+    out: Path = typer.Option(Path("vpr-mcap-demo"), "-o", "--output", help="folder for drives, annotated MCAP, models, report"),
+    frames: int = typer.Option(50, "--frames", callback=_at_least(8, "--frames"), help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
-    matcher: str = typer.Option("auto", "--matcher", help="matcher name (auto: the best one available offline)"),
-) -> None:
+    matcher: str = _matcher_option(),
+) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
-    import time
-
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
+    ui.output(out, folder=True)
     start = time.perf_counter()
-    with _step_progress() as bar:
-        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), _StepBars(bar))
-    _print_tables(result.evaluation, Console())
+    with ui.progress("demo") as progress:
+        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
+    _show_tables(result.evaluation, ui)
     a = result.annotate_report
-    console.print(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
-                  f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
-                  + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
-                  + f"; annotate {a.pairs_per_s:.2f} pairs/s)", highlight=False)
-    console.print(f"annotated MCAP: {result.annotated}  (open in Foxglove with docs/foxglove-layout.json)", highlight=False)
-    console.print(f"PR figure:      {result.pr_figure}", highlight=False)
-    console.print(f"report:         {result.out_dir / 'report' / 'results.md'}", highlight=False)
+    ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
+           f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
+           + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
+           + f"; annotate {a.pairs_per_s:.2f} pairs/s)")
+    ui.say(f"annotated MCAP: {result.annotated}  (open in Foxglove with docs/foxglove-layout.json)")
+    ui.say(f"PR figure:      {result.pr_figure}")
+    ui.say(f"report:         {result.out_dir / 'report' / 'results.md'}")
+    return {"written": [str(result.annotated), str(result.features), *map(str, result.report_files)],
+            "output": str(result.out_dir), "n_pairs": a.n_pairs, "method": a.method, "seconds": result.seconds,
+            "pairs_per_s": a.pairs_per_s, **result.evaluation.as_dict()}
 
 
-@app.command("export")
+@command(app, "export", reads_mcap=True)
 def export_cmd(
+    ui: Ui,
     inputs: list[Path] = typer.Argument(..., help="annotated files (*.vpr.mcap)"),
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
-    pair_list: str | None = typer.Option(None, help="pair-list name for every row (default: file name)"),
-) -> None:
+    list_name: str | None = typer.Option(None, "--list-name", help="pair-list name written on every row (default: each file's name)"),
+) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
-    from rich.progress import Progress
-
     from vpr_mcap.learn.export import ExportConfig, export
 
-    with Progress(console=console, transient=True) as bar:
-        task = bar.add_task("exporting", total=len(inputs))
-        table = export(inputs, output, ExportConfig(pair_list=pair_list), lambda _p, _n: bar.advance(task))
-    console.print(f"wrote {table.num_rows} rows to {output}")
+    ui.output(output)
+    with ui.bar("export") as update:
+        done = iter(range(1, len(inputs) + 1))
+        table = export(inputs, output, ExportConfig(pair_list=list_name), lambda _p, _n: update(next(done), len(inputs)))
+    ui.say(f"wrote {table.num_rows} rows to {output}")
+    return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
 
 
-@app.command("train")
+@command(app, "train")
 def train_cmd(
+    ui: Ui,
     features_file: Path = typer.Argument(..., help="pair-features Parquet file"),
     output: Path = typer.Option(..., "-o", "--output", help="model.json, or a folder for one model per method"),
-    features: str = typer.Option("n_matches,sum_euler_deg,norm_t_m", help="comma-separated feature columns"),
+    features: str = _names_option("n_matches,sum_euler_deg,norm_t_m", "comma-separated feature columns"),
     method: str | None = typer.Option(None, help="method to train (default: the only one / all, for a folder)"),
-    pair_list: str | None = typer.Option(None, help="comma-separated pair lists to train on (default: all)"),
-    c: float = typer.Option(1.0, "--C", help="SVM regularisation C"),
-) -> None:
+    pair_lists: str | None = _names_option(None, "comma-separated pair lists to train on (default: all)"),
+    c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
+) -> dict:
     """Train the linear SVM (StandardScaler + SVC(kernel='linear')) and save it as JSON."""
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import SVMConfig, train, trainable_methods
 
-    table = read_table(features_file)
-    names, lists = _split_names(features), _split_names(pair_list)
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
+    ui.output(output, folder=to_dir)
+    table = read_table(features_file)
+    names, lists = _split_names(features), _split_names(pair_lists)
     methods = [method] if method or not to_dir else trainable_methods(table, names)
     if not methods:
         raise InputError(features_file, f"no method has every feature {names} without NaN")
+    written, models = [], []
     for m in methods:
         model = train(table, names, m, lists, SVMConfig(C=c), features_file)
         target = output / f"{model.method}.json" if to_dir else output
         model.save(target)
         s = model.summary
-        console.print(f"{model.method}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
-                      f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f} -> {target}")
+        ui.say(f"{model.method}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
+               f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f} -> {target}")
+        written.append(str(target))
+        models.append({"method": model.method, "path": str(target), **s})
+    return {"written": written, "models": models}
 
 
-@app.command("evaluate")
+@command(app, "evaluate")
 def evaluate_cmd(
+    ui: Ui,
     features_file: Path = typer.Argument(..., help="pair-features Parquet file"),
     model: list[Path] = typer.Option([], "--model", help="model JSON file or folder of them (repeatable)"),
     output: Path = typer.Option(..., "-o", "--output", help="report folder (results.md/json, PR PNGs)"),
-    pair_list: str | None = typer.Option(None, help="comma-separated pair lists (default: all labelled)"),
-    as_json: bool = typer.Option(False, "--json", help="print machine-readable results on stdout"),
-) -> None:
+    pair_lists: str | None = _names_option(None, "comma-separated pair lists (default: all labelled)"),
+) -> dict:
     """F1, AP and R@100P per method and pair list; SVM-scored where a model is given, else by n_matches."""
-    import json
-
     from vpr_mcap.learn.evaluate import evaluate, write_report
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import load_model
 
+    ui.output(output, folder=True)
     table = read_table(features_file)
     files = [f for p in model for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
     models = {}
@@ -373,72 +454,102 @@ def evaluate_cmd(
         if loaded.method in models:
             raise InputError(f, f"a second model for method {loaded.method!r}")
         models[loaded.method] = loaded
-    evaluation = evaluate(table, models, pair_lists=_split_names(pair_list), source=features_file)
+    evaluation = evaluate(table, models, pair_lists=_split_names(pair_lists), source=features_file)
     if not evaluation.results:
         raise InputError(features_file, "no labelled pairs to evaluate")
     written = write_report(evaluation, output)
-    if as_json:
-        typer.echo(json.dumps(evaluation.as_dict(), indent=2))
-    else:
-        _print_tables(evaluation, Console())
-    console.print(f"report: {', '.join(str(p) for p in written)}")
+    _show_tables(evaluation, ui)
+    ui.say(f"report: {', '.join(str(p) for p in written)}")
+    return {"written": [str(p) for p in written], **evaluation.as_dict()}
 
 
-@app.command("import-ee5346")
+@command(app, "import-ee5346")
 def import_ee5346_cmd(
+    ui: Ui,
     data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
-) -> None:
+) -> dict:
     """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
     from converters.ee5346 import import_ee5346
     from vpr_mcap.learn.schema import write_table
 
-    table = import_ee5346(data_dir, lambda name, n: console.print(f"{name}: {n} rows"))
+    ui.output(output)
+    lists: dict[str, int] = {}
+
+    def listed(name: str, n: int) -> None:
+        lists[name] = n
+        ui.detail(f"{name}: {n} rows")
+
+    table = import_ee5346(data_dir, listed)
     write_table(table, output)
-    console.print(f"wrote {table.num_rows} rows to {output}")
+    ui.say(f"wrote {table.num_rows} rows to {output}")
+    return {"written": [str(output)], "rows": table.num_rows, "pair_lists": lists}
 
 
-@app.command("reproduce-ee5346")
+@command(app, "reproduce-ee5346")
 def reproduce_ee5346_cmd(
+    ui: Ui,
     data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
     output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
-    c: float = typer.Option(1.0, "--C", help="SVM regularisation C"),
-) -> None:
+    c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
+) -> dict:
     """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
     from converters.ee5346 import import_ee5346
     from vpr_mcap.learn.evaluate import write_report
     from vpr_mcap.learn.protocol import run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
+    ui.output(output, folder=True)
     table = import_ee5346(data_dir)
     result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
-    for (split, method), model in result.models.items():
-        model.save(output / "models" / f"{split}_{method}.json")
-    written = write_report(result.evaluation, output, title="EE5346: the paper's protocol on its published features")
-    _print_tables(result.evaluation, Console())
-    console.print(f"report: {', '.join(str(p) for p in written)}")
+    written = [model.save(output / "models" / f"{split}_{method}.json") for (split, method), model in result.models.items()]
+    written += write_report(result.evaluation, output, title="EE5346: the paper's protocol on its published features")
+    _show_tables(result.evaluation, ui)
+    ui.say(f"report: {', '.join(str(p) for p in written)}")
+    return {"written": [str(p) for p in written], **result.evaluation.as_dict()}
 
 
 # ---------------------------------------------------------------- entry point
 
 
+def _error(text: str) -> None:
+    """The one stderr line of a failed command."""
+    _console(stderr=True).print(Text.assemble(("error:", "bold red"), " ", text), soft_wrap=True, highlight=False)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI on ``argv`` (default: ``sys.argv[1:]``) and return the exit status."""
-    try:
-        app(args=argv, prog_name="vpr-mcap", standalone_mode=False)
-    except typer.Exit as exc:
-        return exc.exit_code
-    except typer.TyperException as exc:  # usage errors: bad option, missing argument
-        show = getattr(exc, "show", None)
-        show() if show else console.print(exc.format_message())
-        return exc.exit_code
-    except (typer.Abort, KeyboardInterrupt):
-        console.print("aborted")
-        return 130
-    except (InputError, OfflineError) as exc:
-        console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        return EXIT_BAD_INPUT
-    return 0
+    """Run the CLI on ``argv`` (default: ``sys.argv[1:]``) and return the exit status (docs/cli.md)."""
+    with signals_interrupt():
+        try:
+            status = app(args=argv, prog_name="vpr-mcap", standalone_mode=False)
+        except Interrupted as exc:
+            _error(f"interrupted by {exc.name}; the output being written was removed")
+            return exc.exit_code
+        except KeyboardInterrupt:  # raised by something other than our handler
+            _error("interrupted; the output being written was removed")
+            return EXIT_INTERRUPTED
+        except typer.Exit as exc:
+            return exc.exit_code
+        except typer.TyperException as exc:  # usage errors: bad option, missing argument
+            if type(exc).__name__ == "NoArgsIsHelpError":  # bare `vpr-mcap` or a group without a command
+                _console(stderr=True).print(exc.format_message(), highlight=False, markup=False)
+                return exc.exit_code
+            ctx = getattr(exc, "ctx", None)
+            hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            _error(exc.format_message().replace("\n", " ") + hint)
+            return exc.exit_code
+        except typer.Abort:
+            _error("aborted")
+            return EXIT_INTERRUPTED
+        except (InputError, OfflineError) as exc:
+            _error(str(exc))
+            return EXIT_BAD_INPUT
+        except OSError as exc:
+            if exc.errno not in _ENVIRONMENT_ERRNOS:
+                raise  # a bug: let the traceback show (exit status 1)
+            _error(f"{exc.filename or ''}: {exc.strerror}".lstrip(": "))
+            return EXIT_BAD_INPUT
+    return status if isinstance(status, int) else 0
 
 
 def run() -> None:

@@ -38,8 +38,10 @@ class McapWriter:
         profile: str = PROFILE,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
+        crcs: bool = True,
     ) -> None:
         self.path = Path(path)
+        self._crcs = crcs  # chunk, data-section and summary CRCs (what readers verify; off only to measure them)
         self._profile = profile
         self._chunk_size = chunk_size
         self._compression = CompressionType[compression.upper()]
@@ -59,8 +61,8 @@ class McapWriter:
             stream,
             chunk_size=self._chunk_size,
             compression=self._compression,
-            enable_crcs=True,
-            enable_data_crcs=True,
+            enable_crcs=self._crcs,
+            enable_data_crcs=self._crcs,
         )
         self._mcap.start(profile=self._profile, library=LIBRARY)
         return self

@@ -1,0 +1,121 @@
+"""Benchmark what the CRCs cost: writing them in convert, checking them when reading, in info and annotate.
+
+    python bench/integrity.py [--frames 64] [--rendered 8] [--image-size 640x480] [--repeat 3]
+
+Renders a few frames of the synthetic street and repeats them in time into one drive (as bench/convert.py),
+then in one run, each pair of variants interleaved so machine load hits both alike, best of --repeat:
+
+* convert with CRCs written (chunk, data section, summary: what ships) and without;
+* reading every message (``iter_raw_messages``) with the checks on (file CRC pass + chunk CRCs) and off;
+* ``info`` with the checks on (one sequential read of the file) and off (summary and message indexes);
+* ``annotate`` of the drive against itself with a pair list, warm frame cache (reading and copying
+  dominate: the worst case for the checks) and cold (in-memory cache: extraction dominates).
+
+Prints one markdown table; "cost" is the extra wall time the checks add.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from convert import folder_bytes, tile_traversal  # noqa: E402  (bench/convert.py)
+
+from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
+from vpr_mcap.annotate import AnnotateConfig, annotate  # noqa: E402
+from vpr_mcap.annotate.candidates import read_track  # noqa: E402
+from vpr_mcap.io import integrity  # noqa: E402
+from vpr_mcap.io.info import describe  # noqa: E402
+from vpr_mcap.io.plugins import ConvertConfig, find_converter  # noqa: E402
+from vpr_mcap.io.reader import iter_raw_messages  # noqa: E402
+from vpr_mcap.io.writer import McapWriter  # noqa: E402
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
+
+
+def timed(fn) -> float:
+    integrity._checked.clear()  # every run checks the file afresh, as a new process would
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def convert_with(src: Path, out: Path, crcs: bool) -> None:
+    """``vpr-mcap convert``'s work (the plugin into a writer) with CRCs written or not."""
+    with McapWriter(out, crcs=crcs) as writer:
+        find_converter(src).convert(src, writer, ConvertConfig(workers=2))
+
+
+def read_all(path: Path) -> int:
+    return sum(len(raw.data) for raw in iter_raw_messages(path))
+
+
+def pair_list(drive: Path, out: Path, step: int = 4) -> Path:
+    """Frame i against frame i + step of the same drive (images with INS poses), each image a query once."""
+    times = read_track(drive).times_ns.tolist()
+    out.write_text("query_timestamp,reference_timestamp\n"
+                   + "".join(f"{a},{b}\n" for a, b in zip(times, times[step:])))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=64, help="camera frames of the drive")
+    parser.add_argument("--rendered", type=int, default=8, help="distinct frames rendered (then repeated)")
+    parser.add_argument("--image-size", default="640x480", help="WxH of the synthetic camera")
+    parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
+    args = parser.parse_args()
+    size = tuple(int(v) for v in args.image_size.lower().split("x"))
+
+    with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
+        root = Path(tmp)
+        base = write_traversal(root / "base", SynthConfig(frames=args.rendered, image_size=size, camera_hz=16.0,
+                                                          margin_m=0.0))
+        src = tile_traversal(base, root / "drive", args.frames)
+        drive, plain = root / "drive.mcap", root / "plain.mcap"
+        convert_with(src, drive, True)
+        convert_with(src, plain, False)
+        pairs = pair_list(drive, root / "pairs.csv")
+        n_pairs = len(pairs.read_text().splitlines()) - 1
+        mb = drive.stat().st_size / 1e6
+        sift = MatchingConfig(matcher="sift", detector="none")
+        warm = AnnotateConfig(matching=sift, cache_dir=root / "cache")
+        annotate(drive, root / "warmup.vpr.mcap", pairs_file=pairs, config=warm)
+
+        def annotate_cold():
+            stage = FrameMatchingStage(sift, FrameCache(None))
+            annotate(drive, root / "cold.vpr.mcap", pairs_file=pairs, config=warm, stage=stage)
+
+        work = {
+            f"convert ({args.frames} frames, {folder_bytes(src) / 1e6:.0f} MB of source files)":
+                (lambda: convert_with(src, root / "c1.mcap", True), lambda: convert_with(src, root / "c0.mcap", False)),
+            f"read every message ({mb:.0f} MB drive)": (lambda: read_all(drive), lambda: read_all(drive)),
+            "info": (lambda: describe(drive), lambda: describe(drive)),
+            f"annotate {n_pairs} pairs, warm cache": (
+                lambda: annotate(drive, root / "w1.vpr.mcap", pairs_file=pairs, config=warm),
+                lambda: annotate(drive, root / "w0.vpr.mcap", pairs_file=pairs, config=warm)),
+            f"annotate {n_pairs} pairs, cold (SIFT extraction)": (annotate_cold, annotate_cold),
+        }
+        best: dict[str, list[list[float]]] = {name: [[], []] for name in work}
+        for _ in range(args.repeat):
+            for name, (checked, unchecked) in work.items():
+                best[name][0].append(timed(checked))  # convert's "checked" = CRCs written
+                with integrity.verification(False):
+                    best[name][1].append(timed(unchecked))
+
+    print(f"drive: {args.frames} frames {size[0]}x{size[1]} with LMS, LD-MRS, INS; {mb:.1f} MB MCAP; "
+          f"best of {args.repeat}, interleaved; wall seconds")
+    print()
+    print("| work | CRCs on (s) | CRCs off (s) | cost of the CRCs | on, MB/s of drive |")
+    print("|---|---|---|---|---|")
+    for name, (on, off) in best.items():
+        t_on, t_off = min(on), min(off)
+        print(f"| {name} | {t_on:.3f} | {t_off:.3f} | {100 * (t_on / t_off - 1):+.1f} % | {mb / t_on:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
