@@ -19,7 +19,7 @@ from tests.tiny_drives import tiny_drives
 from vpr_mcap.cli import app, main
 from vpr_mcap.io.reader import copy_messages, iter_messages
 from vpr_mcap.io.writer import McapWriter
-from vpr_mcap.matching import available_matchers
+from vpr_mcap.matching import available_methods
 
 CLI = str(Path(sys.executable).with_name("vpr-mcap"))
 
@@ -53,7 +53,8 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
 
 
 FOLDER_OUTPUTS = {"synth", "evaluate", "reproduce-ee5346", "demo"}
-ALL_COMMANDS = {"synth", "convert", "info", "submap", "annotate", "demo", "export", "train", "evaluate",
+READ_ONLY = {"info", "plugins"}  # commands that write nothing (a new writing command must take -o, --overwrite)
+ALL_COMMANDS = {"synth", "convert", "info", "plugins", "submap", "annotate", "demo", "export", "train", "evaluate",
                 "import-ee5346", "reproduce-ee5346"}
 
 
@@ -80,7 +81,7 @@ def test_every_command_has_quiet_and_verbose_and_every_writer_json_output_and_ov
     for name, cmd in commands.items():
         opts = {o for p in cmd.params for o in p.opts}
         assert {"-q", "--quiet", "-v", "--verbose", "--json"} <= opts, name
-        if name != "info":
+        if name not in READ_ONLY:
             assert {"-o", "--output", "--overwrite"} <= opts, name
         assert "--out" not in opts and "--pair-list" not in opts, name
 
@@ -94,7 +95,7 @@ def test_help_shows_flags_as_flags_and_lists_the_matchers(capsys):
     assert "  --lossless " in capsys.readouterr().out
     main(["annotate", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert all(m in text for m in available_matchers())
+    assert all(m in text for m in available_methods())
 
 
 def test_version(capsys):

@@ -79,9 +79,9 @@ def _positive(name: str):
 
 
 def _matcher_names() -> list[str]:
-    from vpr_mcap.matching import available_matchers
+    from vpr_mcap.matching import available_methods
 
-    return ["auto", *available_matchers()]
+    return ["auto", *available_methods()]
 
 
 def _check_matcher(value: str) -> str:
@@ -228,6 +228,40 @@ def info_cmd(
     for name, data in info.metadata.items():
         ui.out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False,
                      soft_wrap=True, markup=False)
+
+
+@command(app, "plugins", writes=False)
+def plugins_cmd(
+    ui: Ui,
+    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
+) -> None:
+    """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
+    import json
+
+    from rich.table import Table
+
+    from vpr_mcap import registry
+    from vpr_mcap.matching.methods import METHODS
+
+    rows = []
+    for kind in registry.KINDS:
+        for name, plugin in sorted(registry.plugins(kind).items()):
+            try:
+                options = ", ".join(registry.options_of(plugin.load()))
+            except ImportError as exc:  # an optional extra that is not installed
+                options = f"(not importable: {exc})"
+            rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
+                         "options": options})
+    methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
+    if as_json:
+        typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
+        return
+    table = Table("kind", "name", "distribution", "options")
+    for r in rows:
+        table.add_row(r["kind"], r["name"], r["distribution"], r["options"])
+    ui.out.print(table)
+    ui.out.print("methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()), highlight=False,
+                 soft_wrap=True)
 
 
 # ---------------------------------------------------------------- geometry (issue 3)
