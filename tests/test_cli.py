@@ -316,3 +316,10 @@ def test_bad_input_is_status_2_and_success_0(drives, tmp_path, capsys):
     assert main(["info", str(drives.a), "--no-such-option"]) == 2
     one_error_line(capsys, "--no-such-option")
     assert sum(1 for _ in iter_messages(drives.a)) > 0  # (the drive itself is untouched)
+
+
+def test_the_command_line_starts_without_importing_torch():
+    """`vpr-mcap --help`, `info`, `convert` must not wait seconds for torch (the matchers import it lazily)."""
+    code = "import sys, vpr_mcap.cli; print(sorted(m for m in ('torch', 'cv2') if m in sys.modules))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import typer
 from rich.text import Text
+from typer.core import TyperCommand
 
 from vpr_mcap.cli_support import (
     EXIT_BAD_INPUT,
@@ -91,10 +92,23 @@ def _check_matcher(value: str) -> str:
     return value
 
 
+MATCHER_HELP = "one of {names} (auto: the best one available offline)"
+
+
 def _matcher_option() -> typer.models.OptionInfo:
     return typer.Option("auto", "--matcher", callback=_check_matcher,
                         autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
-                        help=f"one of {', '.join(_matcher_names())} (auto: the best one available offline)")
+                        help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
+
+
+class _ListsMatchers(TyperCommand):
+    """A command whose --help names the --matcher choices, looked up only then (the matchers import torch)."""
+
+    def format_help(self, ctx, formatter) -> None:
+        for param in self.params:
+            if param.name == "matcher":
+                param.help = MATCHER_HELP.format(names=", ".join(_matcher_names()))
+        super().format_help(ctx, formatter)
 
 
 def _split_names(value: str | None) -> list[str] | None:
@@ -305,7 +319,7 @@ def submap_cmd(
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
 
 
-@command(app, "annotate", reads_mcap=True)
+@command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
 def annotate_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
@@ -384,7 +398,7 @@ def _show_tables(evaluation, ui: Ui) -> None:
         ui.show(table)
 
 
-@command(app, "demo")
+@command(app, "demo", cls=_ListsMatchers)
 def demo_cmd(
     ui: Ui,
     out: Path = typer.Option(Path("vpr-mcap-demo"), "-o", "--output", help="folder for drives, annotated MCAP, models, report"),

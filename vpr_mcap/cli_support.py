@@ -206,7 +206,8 @@ def _param(name: str, default: Any, *decls: str, help: str) -> inspect.Parameter
                              default=typer.Option(default, *decls, help=help))
 
 
-def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: bool = False) -> Callable:
+def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: bool = False,
+            cls: type | None = None) -> Callable:
     """Register ``fn(ui, ...)`` as command ``name`` with the common options (module docstring).
 
     ``fn`` returns the JSON-ready dict of what it wrote and measured (``--json`` prints it with the
@@ -238,6 +239,6 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
 
         run.__signature__ = inspect.Signature(own + common)
         run.__annotations__ = {k: v for k, v in fn.__annotations__.items() if k != "ui"}
-        return app.command(name)(run)
+        return app.command(name, cls=cls)(run)
 
     return register

@@ -14,6 +14,7 @@ import contextlib
 import logging
 import os
 import re
+import glob
 import socket
 import tempfile
 from collections.abc import Iterator
@@ -119,7 +120,6 @@ def _fsync_file(path: Path) -> None:
 
 
 def _temporary(target: Path, suffix: str) -> tuple[int, Path]:
-    check_output(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     folder = target.parent.resolve()
     if folder not in _swept:  # once per folder and process: a cache folder holds thousands of entries
@@ -127,6 +127,12 @@ def _temporary(target: Path, suffix: str) -> tuple[int, Path]:
         remove_stale_partials(folder)
     fd, name = tempfile.mkstemp(prefix=_partial_prefix(target), suffix=f".partial{suffix}", dir=target.parent)
     return fd, Path(name)
+
+
+def _remove_own_partials(target: Path) -> None:
+    """Remove this process's partials of ``target``: what an interrupt inside the set-up could leave."""
+    for p in target.parent.glob(f"{glob.escape(_partial_prefix(target))}*.partial*"):
+        p.unlink(missing_ok=True)
 
 
 def _commit(tmp: Path, target: Path) -> None:
@@ -143,15 +149,16 @@ def atomic_output(target: str | Path, mode: str = "wb") -> Iterator[tuple[Path, 
     any exception (including KeyboardInterrupt) it is deleted, so no half-written file is left at ``target``.
     """
     target = Path(target)
-    fd, tmp = _temporary(target, "")
+    check_output(target)
     try:
+        fd, tmp = _temporary(target, "")
         with os.fdopen(fd, mode) as handle:
             yield tmp, handle
             handle.flush()
             os.fsync(handle.fileno())
         _commit(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException:  # an error or an interrupt, even one inside the set-up: remove this run's partial
+        _remove_own_partials(target)
         raise
 
 
@@ -163,12 +170,13 @@ def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     failure it is removed.
     """
     target = Path(target)
-    fd, tmp = _temporary(target, suffix)
-    os.close(fd)
+    check_output(target)
     try:
+        fd, tmp = _temporary(target, suffix)
+        os.close(fd)
         yield tmp
         _fsync_file(tmp)
         _commit(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException:  # an error or an interrupt, even one inside the set-up: remove this run's partial
+        _remove_own_partials(target)
         raise

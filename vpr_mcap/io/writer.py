@@ -7,6 +7,7 @@ The file appears at its target path only when the ``with`` block ends without an
 from __future__ import annotations
 
 import contextlib
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -55,16 +56,20 @@ class McapWriter:
 
     def __enter__(self) -> McapWriter:
         self._stack = contextlib.ExitStack()
-        tmp = self._stack.enter_context(atomic_path(self.path))
-        stream = self._stack.enter_context(open(tmp, "wb"))
-        self._mcap = _Mcap(
-            stream,
-            chunk_size=self._chunk_size,
-            compression=self._compression,
-            enable_crcs=self._crcs,
-            enable_data_crcs=self._crcs,
-        )
-        self._mcap.start(profile=self._profile, library=LIBRARY)
+        try:
+            tmp = self._stack.enter_context(atomic_path(self.path))
+            stream = self._stack.enter_context(open(tmp, "wb"))
+            self._mcap = _Mcap(
+                stream,
+                chunk_size=self._chunk_size,
+                compression=self._compression,
+                enable_crcs=self._crcs,
+                enable_data_crcs=self._crcs,
+            )
+            self._mcap.start(profile=self._profile, library=LIBRARY)
+        except BaseException:  # an interrupt before `with` holds us: nobody would call __exit__
+            self._stack.__exit__(*sys.exc_info())
+            raise
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
