@@ -72,26 +72,37 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
                 assert fields == ["x", "y", "z"]
             assert np.array_equal(pts, src_pts.astype(np.float32))
 
+    static = {m.child_frame_id: (m.parent_frame_id, codecs.transform_from_msg(m), t) for t, m in by_topic["/tf_static"]}
     lines = (src / "gps" / "ins.csv").read_text().splitlines()[1:]
     T_vehicle_ins = pose_from_xyzrpy(*map(float, (src / "extrinsics" / "ins.txt").read_text().split()))
     assert counts["/ins/fix"] == counts["/ins/pose"] == counts["/tf"] == len(lines)
+    # the local map frame: world axes, origin at the first fix rounded to the metre, placed by /tf_static
+    parent, T_world_map, t_map = static.pop("map")
+    first = None
     for line, (t, fix), (_, pose), (_, tf) in zip(lines, by_topic["/ins/fix"], by_topic["/ins/pose"], by_topic["/tf"]):
         c = line.split(",")
         assert t == int(c[0]) * 1000
         assert (fix.latitude, fix.longitude, fix.altitude) == (float(c[2]), float(c[3]), float(c[4]))
         good = c[1] == "INS_SOLUTION_GOOD"
         assert (fix.position_covariance_type == LocationFix.UNKNOWN) == (not good)
-        T = pose_from_xyzrpy(*map(float, c[5:8] + c[12:15])) @ invert(T_vehicle_ins)
-        assert pose.frame_id == "world"
-        assert np.allclose(codecs.pose_from_msg(pose.pose), T, rtol=0, atol=1e-6)
-        assert (tf.parent_frame_id, tf.child_frame_id) == ("world", "vehicle")
-        assert np.allclose(codecs.transform_from_msg(tf), T, rtol=0, atol=1e-6)
+        assert fix.HasField("color") and fix.color.a == 1.0
+        line_pose = pose_from_xyzrpy(*map(float, c[5:8] + c[12:15])) @ invert(T_vehicle_ins)  # T_world_vehicle
+        first = line_pose if first is None else first
+        assert pose.frame_id == "map"
+        assert np.allclose(T_world_map @ codecs.pose_from_msg(pose.pose), line_pose, rtol=0, atol=1e-6)
+        assert (tf.parent_frame_id, tf.child_frame_id) == ("map", "vehicle")
+        assert np.allclose(T_world_map @ codecs.transform_from_msg(tf), line_pose, rtol=0, atol=1e-6)
+    assert parent == "world" and t_map == by_topic["/ins/pose"][0][0]
+    np.testing.assert_array_equal(T_world_map[:3, :3], np.eye(3))
+    np.testing.assert_array_equal(T_world_map[:3, 3], np.round(first[:3, 3]))
+    assert np.abs(codecs.pose_from_msg(by_topic["/ins/pose"][0][1].pose)[:3, 3]).max() <= 0.5
 
-    static = {m.child_frame_id: (m.parent_frame_id, codecs.transform_from_msg(m), t) for t, m in by_topic["/tf_static"]}
     assert static["lms_front"][0] == "vehicle"
     assert np.allclose(static["lms_front"][1], pose_from_xyzrpy(*map(float, (src / "extrinsics" / "lms_front.txt").read_text().split())))
     assert static["stereo_centre_image"][0] == "stereo_centre"
     assert all(t == times[0] for _, _, t in static.values())
+    for topic in ("/lms_front/points", "/ldmrs/points"):  # identity pose, both parts present (Rerun reads null)
+        assert all(c.pose.HasField("position") and c.pose.orientation.w == 1.0 for _, c in by_topic[topic])
     return counts
 
 
@@ -104,7 +115,7 @@ def test_round_trip_lossless(drive, tmp_path):
     out = tmp_path / "out" / "drive.mcap"
     assert main(["convert", str(drive), "-o", str(out), "--lossless"]) == 0
     counts = check_round_trip(drive, out)
-    assert counts["/tf_static"] == len(EXTRINSICS) + 1  # + the camera's optical frame
+    assert counts["/tf_static"] == len(EXTRINSICS) + 2  # + the camera's optical frame and world -> map
     meta = read_metadata(out, "vpr_mcap.source")
     assert meta["traversal"] == "2014-12-09-13-21-02" and meta["converter"] == "robotcar"
     assert (meta["image_width"], meta["image_height"], meta["lossless"], meta["bonnet_rows_cropped"]) == ("32", "24", "true", "0")

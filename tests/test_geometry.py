@@ -13,7 +13,7 @@ from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.projection import zbuffer_project
 from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rotation_from_rpy, so3_exp, so3_log, transform_points
 from vpr_mcap.geometry.smoothing import SmootherConfig, smooth_fixed_lag, smooth_rts
-from vpr_mcap.geometry.submap import RollingSubmap, path_length
+from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, path_length, place_scan, window_in_frame
 from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
 
 G = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
@@ -246,14 +246,36 @@ def test_depth_box_grows_to_the_first_box_with_a_point():
 
 def test_rolling_submap_window_and_forgetting():
     sub = RollingSubmap(radius_m=20.0)
-    for i in range(100):  # a scan every metre, one point each at x = i
-        sub.add(i, float(i), np.array([[i, 0.0, 0.0]]))
+    for i in range(100):  # a scan every metre, one point each at x = i (its scanner's position)
+        sub.add(float(i), PlacedScan(i, np.array([i, 0.0, 0.0]), np.zeros((1, 3), dtype=np.float32)))
     window = sub.window(50.0)
     assert sorted(window[:, 0].tolist()) == list(range(30, 71))
     assert sub.is_complete(50.0) and not sub.is_complete(79.0)
     sub.forget_before(50.0)
     assert len(sub) == 70 and sub.n_points == 70 and sub.window(50.0).shape == (41, 3)
     np.testing.assert_allclose(path_length(np.array([[0, 0, 0], [3, 4, 0], [3, 4, 12]])), [0, 5, 17])
+
+
+def test_placed_scans_keep_utm_points_exact_in_the_camera_frame():
+    """A scan at UTM northings (float32 steps 0.5 m there) lands in a camera frame 15 m away to 1e-5 m of
+    the same chain in float64; float32 world points, as stored before, were off by up to 0.25 m."""
+    rng = np.random.default_rng(5)
+    T_world_vehicle = pose_from_xyzrpy(5735012.345678, 620003.21, -61.5, 0.01, -0.02, 0.3)
+    T_vehicle_lms = pose_from_xyzrpy(1.7589, 0.2268, 1.0411, -0.0437, -1.4572, 0.0356)
+    points = rng.uniform(-30, 30, (2000, 3))
+    scan = place_scan(7, points, T_world_vehicle, T_vehicle_lms)
+    assert scan.offsets.dtype == np.float32 and scan.time_ns == 7 and len(scan) == 2000
+    T_world_camera = pose_from_xyzrpy(5735027.1, 620001.9, -61.49, 0.0, 0.01, 0.31)
+    reference = points @ (invert(T_world_camera) @ T_world_vehicle @ T_vehicle_lms)[:3, :3].T
+    reference += (invert(T_world_camera) @ T_world_vehicle @ T_vehicle_lms)[:3, 3]
+    got = window_in_frame([scan, scan], T_world_camera)
+    assert got.dtype == np.float32 and got.shape == (4000, 3)
+    assert np.abs(got[:2000] - reference).max() < 1e-5 and np.array_equal(got[:2000], got[2000:])
+    world = (T_world_vehicle @ T_vehicle_lms)[:3, :3] @ points.T
+    np.testing.assert_allclose(scan.points(), world.T + (T_world_vehicle @ T_vehicle_lms)[:3, 3], rtol=0, atol=1e-5)
+    old = transform_points(invert(T_world_camera), transform_points(T_world_vehicle @ T_vehicle_lms, points).astype(np.float32))
+    assert np.abs(old - reference).max() > 0.1  # what float32 world storage did
+    assert window_in_frame([], T_world_camera).shape == (0, 3)
 
 
 def noisy_ins_track(seconds: float = 20.0):

@@ -28,6 +28,7 @@ from converters.robotcar.sensors import (
     INS_FILE,
     INS_FIX_TOPIC,
     INS_POSE_TOPIC,
+    MAP,
     SCANS,
     TF_STATIC_TOPIC,
     TF_TOPIC,
@@ -117,6 +118,7 @@ class _Conversion:
         self.sensors = self._select_sensors()
         self.cameras = {name: self._camera(CAMERAS[name]) for name in self.sensors if name in CAMERAS}
         self.T_ins_vehicle = invert(self.extrinsics[INS]) if INS in self.sensors else None
+        self.map_origin: np.ndarray | None = None  # UTM (north, east, down) of ``map``, set at the first INS row
 
     # ------------------------------------------------------------------ set-up
 
@@ -257,12 +259,22 @@ class _Conversion:
         return [(spec.topic, codecs.pointcloud_from_array(points, spec.fields, t_ns, spec.name), t_ns)]
 
     def _ins(self, row: files.InsRow) -> Output:
+        """Fix, vehicle pose and ``map -> vehicle`` of one row; the first row also fixes ``world -> map``."""
         t_ns = row.timestamp_us * 1000
-        pose = codecs.pose_in_frame(row.T_world_ins @ self.T_ins_vehicle, t_ns, WORLD)  # T_world_vehicle
-        return [
+        T_world_vehicle = row.T_world_ins @ self.T_ins_vehicle
+        out: Output = []
+        if self.map_origin is None:  # a local frame at the first fix: viewers hold poses in float32
+            self.map_origin = np.round(T_world_vehicle[:3, 3])
+            T_world_map = np.eye(4)
+            T_world_map[:3, 3] = self.map_origin
+            out.append((TF_STATIC_TOPIC, codecs.frame_transform(T_world_map, t_ns, WORLD, MAP), t_ns))
+        T_map_vehicle = T_world_vehicle.copy()
+        T_map_vehicle[:3, 3] -= self.map_origin  # float64 throughout: exact to nanometres
+        pose = codecs.pose_in_frame(T_map_vehicle, t_ns, MAP)
+        return out + [
             (INS_FIX_TOPIC, codecs.location_fix(row.latitude, row.longitude, row.altitude, t_ns, INS, row.good), t_ns),
             (INS_POSE_TOPIC, pose, t_ns),
-            (TF_TOPIC, codecs.frame_transform_from_pose(pose.pose, t_ns, WORLD, VEHICLE), t_ns),
+            (TF_TOPIC, codecs.frame_transform_from_pose(pose.pose, t_ns, MAP, VEHICLE), t_ns),
         ]
 
     def _static_transforms(self, t_ns: int) -> Output:
@@ -355,4 +367,5 @@ class _Conversion:
             "lossless": str(self.config.lossless).lower(),
             "sensors": ",".join(self.sensors),
             "skipped": str(len(self.bad.skipped)),
+            "map_origin_ned": ",".join(f"{v:.0f}" for v in self.map_origin) if self.map_origin is not None else "",
         }

@@ -87,7 +87,8 @@ INS_FIX_TOPIC = "/ins/fix"
 INS_POSE_TOPIC = "/ins/pose"
 TF_TOPIC = "/tf"
 TF_STATIC_TOPIC = "/tf_static"
-WORLD = "world"
+WORLD = "world"  # UTM north-east-down
+MAP = "map"  # the drive's local metric frame: world axes, origin at the first INS fix (rounded to 1 m)
 VEHICLE = "vehicle"
 
 ALL_SENSORS: tuple[str, ...] = (*CAMERAS, *SCANS, INS)

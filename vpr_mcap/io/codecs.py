@@ -24,6 +24,8 @@ from vpr_mcap.messages import (
 )
 
 JPEG_QUALITY = 90
+FIX_GOOD_RGBA = (0.2, 0.8, 0.2, 1.0)  # LocationFix colours by fix quality
+FIX_DEGRADED_RGBA = (1.0, 0.55, 0.0, 1.0)
 PNG_COMPRESSION = 1  # zlib level: fast; the files are lossless either way, and chunks are zstd'd on top
 
 _NUMPY_OF_FIELD_TYPE = {
@@ -81,12 +83,14 @@ def decode_image(msg: CompressedImage) -> np.ndarray:
 def pointcloud_from_array(
     points: np.ndarray, field_names: Sequence[str], timestamp_ns: int, frame_id: str
 ) -> PointCloud:
-    """Pack (N, k) values as a ``PointCloud`` of k float32 fields, in ``frame_id`` (identity pose)."""
+    """Pack (N, k) values as a ``PointCloud`` of k float32 fields, in ``frame_id`` (identity pose, both parts
+    written: a viewer reading an absent position as null, as Rerun's MCAP importer does, then has zeros)."""
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != len(field_names):
         raise ValueError(f"points shape {points.shape} does not match fields {list(field_names)}")
     msg = PointCloud(frame_id=frame_id, point_stride=4 * len(field_names))
     msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    msg.pose.position.SetInParent()
     msg.pose.orientation.w = 1.0
     for i, name in enumerate(field_names):
         msg.fields.add(name=name, offset=4 * i, type=PackedElementField.FLOAT32)
@@ -168,11 +172,13 @@ def transform_from_msg(msg: FrameTransform) -> np.ndarray:
 def location_fix(
     latitude: float, longitude: float, altitude: float, timestamp_ns: int, frame_id: str, good: bool
 ) -> LocationFix:
-    """``LocationFix``; covariance type UNKNOWN marks a degraded fix (``good`` false)."""
+    """``LocationFix``; covariance type UNKNOWN and an orange (not green) colour mark a degraded fix (``good``
+    false). The colour is always written: viewers that map it to a non-nullable colour need it."""
     msg = LocationFix(frame_id=frame_id, latitude=latitude, longitude=longitude, altitude=altitude)
     msg.timestamp.FromNanoseconds(int(timestamp_ns))
     msg.position_covariance.extend([0.0] * 9)
     msg.position_covariance_type = LocationFix.APPROXIMATED if good else LocationFix.UNKNOWN
+    msg.color.r, msg.color.g, msg.color.b, msg.color.a = FIX_GOOD_RGBA if good else FIX_DEGRADED_RGBA
     return msg
 
 

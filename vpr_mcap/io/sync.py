@@ -1,7 +1,8 @@
 """Synchronised streaming: every camera frame with its INS pose, calibration, extrinsics and LiDAR submap.
 
 One pass over a drive in log-time order. INS poses (optionally smoothed) are interpolated at each LiDAR
-scan's and each image's time; scans go into a :class:`~vpr_mcap.geometry.submap.RollingSubmap`; a frame
+scan's and each image's time, in the frame ``/ins/pose`` is in (the drive's local ``map``, or ``world``
+in files converted before it existed); scans go into a :class:`~vpr_mcap.geometry.submap.RollingSubmap`; a frame
 is released once a scan more than ``submap_radius_m`` ahead of it along the path has arrived (its window
 is complete), so the reader holds only one window of scans and frames, not the drive.
 """
@@ -21,7 +22,7 @@ from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.se3 import transform_points
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
-from vpr_mcap.geometry.submap import RollingSubmap, place_scan, window_in_frame
+from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, place_scan, window_in_frame
 from vpr_mcap.io.codecs import (
     array_from_pointcloud,
     decode_image,
@@ -32,6 +33,8 @@ from vpr_mcap.io.codecs import (
 from vpr_mcap.io.reader import iter_messages
 
 SMOOTHING_MODES = ("none", "rts", "fixed_lag")
+WORLD_FRAME = "world"
+TF_STATIC_TOPIC = "/tf_static"
 
 
 @dataclass
@@ -45,7 +48,7 @@ class SyncConfig:
     calibration_topic: str = "/stereo/centre/camera_info"
     lidar_topic: str = "/lms_front/points"
     pose_topic: str = "/ins/pose"
-    tf_static_topic: str = "/tf_static"
+    tf_static_topic: str = TF_STATIC_TOPIC
     vehicle_frame: str = "vehicle"
     arc_step_m: float = 0.5  # path length is summed over chords of at least this length (ignores jitter)
 
@@ -68,11 +71,12 @@ class CameraFrame:
     K: np.ndarray  # 3x3 intrinsics of the image as stored
     image_size: tuple[int, int]  # (width, height)
     G_camera_image: np.ndarray  # image frame (z forward) -> camera frame (x forward)
-    T_world_vehicle: np.ndarray  # interpolated (and optionally smoothed) INS pose at the image time
+    T_map_vehicle: np.ndarray  # interpolated (and optionally smoothed) INS pose at the image time, pose frame
     T_vehicle_camera: np.ndarray
-    window_world: list[np.ndarray] = field(repr=False)  # world points of the window's scans, fixed at release
+    window: list[PlacedScan] = field(repr=False)  # the window's scans (pose frame), fixed at release
     arc_m: float  # distance along the path from the first INS sample
     camera_frame_id: str = "stereo_centre"  # frame of ``submap_camera`` (parent of the image's frame)
+    T_world_map: np.ndarray = field(default_factory=lambda: np.eye(4))  # pose frame in world (UTM offset)
 
     @functools.cached_property
     def image(self) -> np.ndarray:
@@ -82,7 +86,16 @@ class CameraFrame:
     @functools.cached_property
     def submap_camera(self) -> np.ndarray:
         """(N, 3) float32 LMS-front points of the +-radius window, in the camera frame."""
-        return window_in_frame(self.window_world, self.T_world_camera)
+        return window_in_frame(self.window, self.T_map_camera)
+
+    @property
+    def T_map_camera(self) -> np.ndarray:
+        return self.T_map_vehicle @ self.T_vehicle_camera
+
+    @property
+    def T_world_vehicle(self) -> np.ndarray:
+        """The vehicle pose in ``world`` (UTM; float64, exact to nanometres)."""
+        return self.T_world_map @ self.T_map_vehicle
 
     @property
     def T_world_camera(self) -> np.ndarray:
@@ -94,8 +107,35 @@ class _PendingFrame:
     time_ns: int
     compressed: Any
     calibration: tuple[np.ndarray, int, int] | None
-    T_world_vehicle: np.ndarray | None = None
+    T_map_vehicle: np.ndarray | None = None
     arc_m: float = float("nan")
+
+
+class StaticTransforms:
+    """The ``/tf_static`` tree: ``child -> (parent, T_parent_child)``, chained on demand."""
+
+    def __init__(self) -> None:
+        self.parents: dict[str, tuple[str, np.ndarray]] = {}
+
+    def add(self, msg: Any) -> None:
+        self.parents[msg.child_frame_id] = (msg.parent_frame_id, transform_from_msg(msg))
+
+    def chain(self, frame: str, root: str) -> np.ndarray | None:
+        """``T_root_frame`` through intermediate frames; None when ``frame`` does not reach ``root``."""
+        T = np.eye(4)
+        for _ in range(32):
+            if frame == root:
+                return T
+            if frame not in self.parents:
+                return None
+            parent, T_parent = self.parents[frame]
+            frame, T = parent, T_parent @ T
+        return None
+
+    def world_of(self, frame: str) -> np.ndarray:
+        """``T_world_frame``: identity for ``world`` itself and for a frame no static transform places."""
+        found = self.chain(frame, WORLD_FRAME)
+        return np.eye(4) if found is None else found
 
 
 class FrameSynchroniser:
@@ -110,7 +150,8 @@ class FrameSynchroniser:
         self.cfg = cfg
         self.source = source
         self.submap = RollingSubmap(cfg.submap_radius_m)
-        self._static: dict[str, tuple[str, np.ndarray]] = {}  # child -> (parent, T_parent_child)
+        self.static = StaticTransforms()
+        self.pose_frame: str | None = None  # frame_id of /ins/pose (``map`` for drives converted now)
         self._smoother = FixedLagSmoother(cfg.smoother) if cfg.smoothing == "fixed_lag" else None
         self._rts = dict(zip((int(t) for t in rts_track[0]), rts_track[1])) if rts_track is not None else None
         self._ins_t: deque[int] = deque()
@@ -131,8 +172,7 @@ class FrameSynchroniser:
         """Consume one message; returns the frames whose window it completed."""
         cfg = self.cfg
         if topic == cfg.tf_static_topic:
-            T = transform_from_msg(msg)
-            self._static[msg.child_frame_id] = (msg.parent_frame_id, T)
+            self.static.add(msg)
             return []
         if topic == cfg.calibration_topic:
             calib = intrinsics_from_calibration(msg)
@@ -148,6 +188,10 @@ class FrameSynchroniser:
             self._scans.append((log_time_ns, _scan_points(msg, self.source), msg.frame_id))
             return self._advance()
         if topic == cfg.pose_topic:
+            if self.pose_frame is None:
+                self.pose_frame = msg.frame_id
+            elif msg.frame_id != self.pose_frame:
+                raise InputError(self.source, f"{cfg.pose_topic}: frame {msg.frame_id!r} after {self.pose_frame!r}")
             T = pose_from_msg(msg.pose)
             if self._rts is not None:
                 T = self._rts.get(int(log_time_ns), T)
@@ -163,7 +207,7 @@ class FrameSynchroniser:
             for t, pose in self._smoother.flush():
                 self._add_ins(t, pose)
         out = self._advance()
-        while self._frames and self._frames[0].T_world_vehicle is not None:
+        while self._frames and self._frames[0].T_map_vehicle is not None:
             out.append(self._build(self._frames.popleft()))
         self.dropped_frames += len(self._frames)
         self.dropped_scans += len(self._scans)
@@ -215,18 +259,18 @@ class FrameSynchroniser:
                 break
             self._scans.popleft()
             pose, arc = placed
-            self.submap.add(t, arc, place_scan(points, pose, self._extrinsic(frame_id)))
+            self.submap.add(arc, place_scan(t, points, pose, self._extrinsic(frame_id)))
         self.peak_points = max(self.peak_points, self.submap.n_points)
         for frame in self._frames:
-            if frame.T_world_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
-                frame.T_world_vehicle, frame.arc_m = posed
+            if frame.T_map_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
+                frame.T_map_vehicle, frame.arc_m = posed
         out = []
         while self._frames:
             head = self._frames[0]
-            if self._before_ins(head.time_ns) and head.T_world_vehicle is None:
+            if self._before_ins(head.time_ns) and head.T_map_vehicle is None:
                 self._frames.popleft()
                 self.dropped_frames += 1
-            elif head.T_world_vehicle is not None and self.submap.is_complete(head.arc_m):
+            elif head.T_map_vehicle is not None and self.submap.is_complete(head.arc_m):
                 out.append(self._build(self._frames.popleft()))
             else:
                 break
@@ -235,12 +279,12 @@ class FrameSynchroniser:
 
     def _forget(self) -> None:
         """Keep the scans a held or future frame may use, and the INS samples still to interpolate."""
-        arcs = [f.arc_m for f in self._frames if f.T_world_vehicle is not None]
+        arcs = [f.arc_m for f in self._frames if f.T_map_vehicle is not None]
         if self._ins_arc:
             arcs.append(self._ins_arc[-1])  # frames not posed yet lie at or beyond the newest INS sample
         if arcs:
             self.submap.forget_before(min(arcs))
-        waiting = [s[0] for s in self._scans] + [f.time_ns for f in self._frames if f.T_world_vehicle is None]
+        waiting = [s[0] for s in self._scans] + [f.time_ns for f in self._frames if f.T_map_vehicle is None]
         oldest = min(waiting) if waiting else (self._ins_t[-1] if self._ins_t else 0)
         while len(self._ins_t) > 2 and self._ins_t[1] <= oldest:
             self._ins_t.popleft()
@@ -249,40 +293,35 @@ class FrameSynchroniser:
 
     def _extrinsic(self, frame_id: str) -> np.ndarray:
         """``T_vehicle_frame`` from the static transforms (chains through intermediate frames)."""
-        T = np.eye(4)
-        name = frame_id
-        for _ in range(32):
-            if name == self.cfg.vehicle_frame:
-                return T
-            if name not in self._static:
-                known = ", ".join(sorted(self._static)) or "none"
-                raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform places frame {name!r} (known: {known})")
-            parent, T_parent = self._static[name]
-            T = T_parent @ T
-            name = parent
-        raise InputError(self.source, f"{self.cfg.tf_static_topic}: frame chain of {frame_id!r} does not reach {self.cfg.vehicle_frame!r}")
+        T = self.static.chain(frame_id, self.cfg.vehicle_frame)
+        if T is None:
+            known = ", ".join(sorted(self.static.parents)) or "none"
+            raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform places frame {frame_id!r} "
+                                          f"in {self.cfg.vehicle_frame!r} (known: {known})")
+        return T
 
     def _build(self, frame: _PendingFrame) -> CameraFrame:
         if frame.calibration is None:
             raise InputError(self.source, f"image at {frame.time_ns} ns has no {self.cfg.calibration_topic} before it")
         K, width, height = frame.calibration
         image_frame = frame.compressed.frame_id
-        if image_frame not in self._static:
+        if image_frame not in self.static.parents:
             raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform for image frame {image_frame!r}")
-        camera_frame, G_camera_image = self._static[image_frame]
+        camera_frame, G_camera_image = self.static.parents[image_frame]
         T_vehicle_camera = self._extrinsic(camera_frame)
-        assert frame.T_world_vehicle is not None
+        assert frame.T_map_vehicle is not None and self.pose_frame is not None
         return CameraFrame(
             timestamp_ns=frame.time_ns,
             compressed=frame.compressed,
             K=K,
             image_size=(width, height),
             G_camera_image=G_camera_image,
-            T_world_vehicle=frame.T_world_vehicle,
+            T_map_vehicle=frame.T_map_vehicle,
             T_vehicle_camera=T_vehicle_camera,
-            window_world=self.submap.window_scans(frame.arc_m),  # scans are forgotten later: fix the window now
+            window=self.submap.window_scans(frame.arc_m),  # scans are forgotten later: fix the window now
             arc_m=frame.arc_m,
             camera_frame_id=camera_frame,
+            T_world_map=self.static.world_of(self.pose_frame),
         )
 
 
@@ -296,15 +335,24 @@ def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
     return transform_points(pose_from_msg(msg.pose), xyz) if msg.HasField("pose") else xyz
 
 
-def read_pose_track(mcap_path: str | Path, topic: str = "/ins/pose") -> tuple[np.ndarray, np.ndarray]:
-    """All ``(times_ns (N,), T_world_vehicle (N, 4, 4))`` of a pose topic (a cheap pass: poses only)."""
-    times, poses = [], []
-    for _topic, t, msg in iter_messages(mcap_path, [topic]):
+def read_pose_track(mcap_path: str | Path, topic: str = "/ins/pose", in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """All ``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (a cheap pass: poses and static transforms):
+    ``T_world_vehicle`` by default, so tracks of different drives compare; as stored with ``in_world=False``."""
+    times, poses, frames = [], [], set()
+    static = StaticTransforms()
+    for _topic, t, msg in iter_messages(mcap_path, [topic, TF_STATIC_TOPIC]):
+        if _topic == TF_STATIC_TOPIC:
+            static.add(msg)
+            continue
         times.append(t)
         poses.append(pose_from_msg(msg.pose))
+        frames.add(msg.frame_id)
     if not times:
         raise InputError(mcap_path, f"no {topic} messages")
-    return np.array(times, dtype=np.int64), np.array(poses)
+    if len(frames) > 1:
+        raise InputError(mcap_path, f"{topic} changes frame ({', '.join(sorted(frames))})")
+    track = np.array(poses)
+    return np.array(times, dtype=np.int64), static.world_of(frames.pop()) @ track if in_world else track
 
 
 def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> Iterator[CameraFrame]:
@@ -312,7 +360,7 @@ def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> 
     cfg = cfg or SyncConfig()
     rts_track = None
     if cfg.smoothing == "rts":
-        times, poses = read_pose_track(mcap_path, cfg.pose_topic)
+        times, poses = read_pose_track(mcap_path, cfg.pose_topic, in_world=False)
         rts_track = (times, smooth_rts(times, poses, cfg.smoother))
     sync = FrameSynchroniser(cfg, mcap_path, rts_track)
     for topic, t, msg in iter_messages(mcap_path, cfg.topics):
