@@ -21,8 +21,8 @@ from scipy.ndimage import maximum_filter
 from scipy.special import logsumexp
 
 from shared_data import CHECKPOINT_MANIFEST
-from vpr_mcap.matching.superglue import SuperGlue
-from vpr_mcap.matching.superpoint import SuperPoint, SuperPointConfig, sample_descriptors, select_keypoints
+from vpr_mcap.matching.matchers.superglue import SuperGlue
+from vpr_mcap.matching.extractors.superpoint import SuperPoint, SuperPointConfig, sample_descriptors, select_keypoints
 
 torch.set_num_threads(1)
 ENCODER = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]
@@ -345,14 +345,14 @@ def test_matcher_feeds_superpoint_the_opencv_gray_image():
     """The authors' code is given an OpenCV uint8 grayscale image / 255; so is ours, from RGB."""
     import cv2
 
-    from vpr_mcap.matching.superpoint_superglue import SuperPointSuperGlue
+    from vpr_mcap.matching.extractors.superpoint import SuperPointExtractor
 
     rng = np.random.default_rng(8)
     rgb = cv2.GaussianBlur(rng.integers(0, 256, (64, 96, 3), dtype=np.uint8), (5, 5), 1.5)
-    matcher = SuperPointSuperGlue(random_weights=True, max_keypoints=-1)
+    matcher = SuperPointExtractor(random_weights=True, max_keypoints=-1)
     features = matcher.extract(rgb)
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    direct = matcher.superpoint(torch.from_numpy(gray)[None, None])
+    direct = matcher.net(torch.from_numpy(gray)[None, None])
     assert len(features) > 10
     assert np.array_equal(features.keypoints, direct["keypoints"].numpy())
     assert np.array_equal(features.descriptors, direct["descriptors"].numpy())

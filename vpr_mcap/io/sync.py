@@ -18,6 +18,14 @@ from typing import Any
 
 import numpy as np
 
+from vpr_mcap.contract import (
+    FRAME_WORLD,
+    TOPIC_CAMERA_INFO,
+    TOPIC_IMAGE,
+    TOPIC_INS_POSE,
+    TOPIC_LMS_FRONT,
+    TOPIC_TF_STATIC,
+)
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.se3 import transform_points
@@ -33,8 +41,6 @@ from vpr_mcap.io.codecs import (
 from vpr_mcap.io.reader import iter_messages
 
 SMOOTHING_MODES = ("none", "rts", "fixed_lag")
-WORLD_FRAME = "world"
-TF_STATIC_TOPIC = "/tf_static"
 
 
 @dataclass
@@ -44,11 +50,11 @@ class SyncConfig:
     submap_radius_m: float = 20.0  # scans within this distance along the path, ahead and behind
     smoothing: str = "none"  # "none" | "rts" (offline: a pre-pass over /ins/pose) | "fixed_lag" (streaming)
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
-    image_topic: str = "/stereo/centre/image"
-    calibration_topic: str = "/stereo/centre/camera_info"
-    lidar_topic: str = "/lms_front/points"
-    pose_topic: str = "/ins/pose"
-    tf_static_topic: str = TF_STATIC_TOPIC
+    image_topic: str = TOPIC_IMAGE
+    calibration_topic: str = TOPIC_CAMERA_INFO
+    lidar_topic: str = TOPIC_LMS_FRONT
+    pose_topic: str = TOPIC_INS_POSE
+    tf_static_topic: str = TOPIC_TF_STATIC
     vehicle_frame: str = "vehicle"
     arc_step_m: float = 0.5  # path length is summed over chords of at least this length (ignores jitter)
 
@@ -134,7 +140,7 @@ class StaticTransforms:
 
     def world_of(self, frame: str) -> np.ndarray:
         """``T_world_frame``: identity for ``world`` itself and for a frame no static transform places."""
-        found = self.chain(frame, WORLD_FRAME)
+        found = self.chain(frame, FRAME_WORLD)
         return np.eye(4) if found is None else found
 
 
@@ -335,13 +341,13 @@ def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
     return transform_points(pose_from_msg(msg.pose), xyz) if msg.HasField("pose") else xyz
 
 
-def read_pose_track(mcap_path: str | Path, topic: str = "/ins/pose", in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """All ``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (a cheap pass: poses and static transforms):
     ``T_world_vehicle`` by default, so tracks of different drives compare; as stored with ``in_world=False``."""
     times, poses, frames = [], [], set()
     static = StaticTransforms()
-    for _topic, t, msg in iter_messages(mcap_path, [topic, TF_STATIC_TOPIC]):
-        if _topic == TF_STATIC_TOPIC:
+    for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC]):
+        if _topic == TOPIC_TF_STATIC:
             static.add(msg)
             continue
         times.append(t)
