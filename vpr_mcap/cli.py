@@ -397,18 +397,35 @@ def import_ee5346_cmd(
     console.print(f"wrote {table.num_rows} rows to {output}")
 
 
+@app.command("download-ee5346")
+def download_ee5346_cmd(
+    output: Path | None = typer.Option(None, "-o", "--output", help="folder (default: ~/.cache/vpr-mcap/ee5346)"),
+    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/ "
+                                                            "(default: the two public GitHub repositories)"),
+) -> None:
+    """Download the EE5346 pair lists and the paper's published features, each checked by its SHA-256."""
+    from converters.ee5346_sources import FILES, ensure_ee5346
+
+    folder, downloaded = ensure_ee5346(output, mirror)
+    console.print(f"{folder}: {len(FILES)} files verified, {downloaded} downloaded", highlight=False)
+
+
 @app.command("reproduce-ee5346")
 def reproduce_ee5346_cmd(
-    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    data_dir: Path | None = typer.Argument(None, help="the EE5346 folder (pairs/ and published_features/); "
+                                                      "default: downloaded into ~/.cache/vpr-mcap/ee5346"),
     output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
     c: float = typer.Option(1.0, "--C", help="SVM regularisation C"),
 ) -> None:
     """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
     from converters.ee5346 import import_ee5346
+    from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn.evaluate import write_report
     from vpr_mcap.learn.protocol import run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
+    if data_dir is None:
+        data_dir, _ = ensure_ee5346()
     table = import_ee5346(data_dir)
     result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
     for (split, method), model in result.models.items():

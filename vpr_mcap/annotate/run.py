@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
+from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.reader import copy_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.writer import McapWriter
@@ -49,8 +49,7 @@ Progress = Callable[[str, int, int | None], None]
 
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/vpr-mcap/frames`` (default ``~/.cache/vpr-mcap/frames``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "vpr-mcap" / "frames"
+    return user_cache_dir("frames")
 
 
 @dataclass
