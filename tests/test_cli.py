@@ -54,8 +54,9 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
 
 FOLDER_OUTPUTS = {"synth", "evaluate", "reproduce-ee5346", "demo"}
 READ_ONLY = {"info", "plugins"}  # commands that write nothing (a new writing command must take -o, --overwrite)
+IDEMPOTENT = {"download-ee5346"}  # keeps what is already right (checksummed files): -o but no --overwrite
 ALL_COMMANDS = {"synth", "convert", "info", "plugins", "submap", "annotate", "demo", "export", "train", "evaluate",
-                "import-ee5346", "reproduce-ee5346"}
+                "import-ee5346", "reproduce-ee5346", "download-ee5346"}
 
 
 def one_error_line(capsys, *words: str) -> str:
@@ -82,7 +83,7 @@ def test_every_command_has_quiet_and_verbose_and_every_writer_json_output_and_ov
         opts = {o for p in cmd.params for o in p.opts}
         assert {"-q", "--quiet", "-v", "--verbose", "--json"} <= opts, name
         if name not in READ_ONLY:
-            assert {"-o", "--output", "--overwrite"} <= opts, name
+            assert {"-o", "--output"} <= opts and ("--overwrite" in opts) == (name not in IDEMPOTENT), name
         assert "--out" not in opts and "--pair-list" not in opts, name
 
 

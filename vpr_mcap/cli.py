@@ -28,6 +28,7 @@ from vpr_mcap.cli_support import (
     signals_interrupt,
 )
 from vpr_mcap.errors import InputError, OfflineError
+from vpr_mcap.io.atomic import check_output
 
 app = typer.Typer(
     name="vpr-mcap",
@@ -534,20 +535,43 @@ def import_ee5346_cmd(
     return {"written": [str(output)], "rows": table.num_rows, "pair_lists": lists}
 
 
+@command(app, "download-ee5346", overwrite=False)
+def download_ee5346_cmd(
+    ui: Ui,
+    output: Path | None = typer.Option(None, "-o", "--output", help="folder (default: ~/.cache/vpr-mcap/ee5346)"),
+    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/ "
+                                                            "(default: the two public GitHub repositories)"),
+) -> dict:
+    """Download the EE5346 pair lists and the paper's published features, each checked by its SHA-256.
+
+    Idempotent, so no --overwrite: files whose SHA-256 matches are kept, the others fetched again."""
+    from converters.ee5346_sources import FILES, ensure_ee5346
+
+    if output is not None:
+        check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
+    folder, downloaded = ensure_ee5346(output, mirror)
+    ui.say(f"{folder}: {len(FILES)} files verified, {downloaded} downloaded")
+    return {"written": [str(folder / relative) for relative in FILES], "downloaded": downloaded}
+
+
 @command(app, "reproduce-ee5346")
 def reproduce_ee5346_cmd(
     ui: Ui,
-    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    data_dir: Path | None = typer.Argument(None, help="the EE5346 folder (pairs/ and published_features/); "
+                                                      "default: downloaded into ~/.cache/vpr-mcap/ee5346"),
     output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
     c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
 ) -> dict:
     """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
     from converters.ee5346 import import_ee5346
+    from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn.evaluate import write_report
     from vpr_mcap.learn.protocol import run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
     ui.output(output, folder=True)
+    if data_dir is None:
+        data_dir, _ = ensure_ee5346()
     table = import_ee5346(data_dir)
     result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
     written = [model.save(output / "models" / f"{split}_{method}.json") for (split, method), model in result.models.items()]

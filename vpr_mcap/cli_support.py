@@ -207,21 +207,24 @@ def _param(name: str, default: Any, *decls: str, help: str) -> inspect.Parameter
 
 
 def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: bool = False,
-            cls: type | None = None) -> Callable:
+            overwrite: bool | None = None, cls: type | None = None) -> Callable:
     """Register ``fn(ui, ...)`` as command ``name`` with the common options (module docstring).
 
     ``fn`` returns the JSON-ready dict of what it wrote and measured (``--json`` prints it with the
-    command's name and ``written`` list first), or None.
+    command's name and ``written`` list first), or None. ``overwrite`` (default: ``writes``) adds
+    ``--overwrite``; an idempotent command (one that keeps what is already right) goes without it.
     """
+    overwrite = writes if overwrite is None else overwrite
 
     def register(fn: Callable[..., dict | None]) -> Callable:
         own = [p for p in inspect.signature(fn).parameters.values() if p.name != "ui"]
         common = [_param("quiet", False, "-q", "--quiet", help="print only warnings and errors"),
                   _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings")]
         if writes:
-            common += [_param("as_json", False, "--json", help="print one JSON object on stdout: what was written "
-                                                                "and measured"),
-                       _param("overwrite", False, "--overwrite", help="replace an existing output")]
+            common.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was "
+                                                                  "written and measured"))
+        if overwrite:
+            common.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
         if reads_mcap:
             common.append(_param("no_verify", False, "--no-verify", help="skip the CRC checks of input MCAP files"))
 
