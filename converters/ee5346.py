@@ -2,8 +2,14 @@
 
 Writes the pair-features Parquet schema of :mod:`vpr_mcap.learn.schema`, one row per pair per method:
 ``sift``, ``orb``, ``pp`` (match counts) and ``pp+icp``, ``pp+icp+yolo``, ``pp+icp+yolo+ransac`` (the
-published ``pp+icp+yolo+geo``), whose three rows are [n_matches, Sum(Euler), Norm(t)]. Values are
-copied unchanged, sentinels included (``icp_ok`` is false where one is present).
+published ``pp+icp+yolo+geo``), whose three rows are [n_matches, Sum(Euler), Norm(t)].
+
+Where ICP did not run the published arrays hold sentinels (173.2, -3, 540; see ``docs/results.md``).
+They are mapped as ``export`` maps our own failures: the sentinel becomes null in ``sum_euler_deg`` /
+``norm_t_m``, ``icp_ok`` is false and ``icp_status`` is ``failed`` (the published data does not say
+why). Rows 2 and 3 are also kept exactly as published in ``published_sum_euler`` /
+``published_norm_t``, which the paper-protocol reproduction trains on, so its numbers do not depend on
+this mapping.
 
 The published ``.npy`` files are pickles. :func:`load_npy_restricted` reads them with an unpickler
 that admits only the few numpy callables an array needs and refuses anything else, so a crafted file
@@ -23,7 +29,7 @@ import numpy as np
 import pyarrow as pa
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.learn.schema import LABEL_UNKNOWN, build_table
+from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table
 from vpr_mcap.pairs import Pair, read_pairs_ee5346
 
 __all__ = ["DRIVES", "METHODS", "load_npy_restricted", "pair_list_files", "import_pair_list", "import_ee5346"]
@@ -144,8 +150,8 @@ def _check_features(path: Path, features: object, n_pairs: int) -> dict[str, np.
     return features
 
 
-def _is_sentinel(sum_euler: float, norm_t: float) -> bool:
-    return any(math.isclose(v, s) for v in (sum_euler, norm_t) for s in _PUBLISHED_SENTINELS)
+def _is_sentinel(value: float) -> bool:
+    return any(math.isclose(value, s) for s in _PUBLISHED_SENTINELS)
 
 
 def import_pair_list(name: str, pair_file: Path, feature_file: Path) -> list[dict]:
@@ -174,9 +180,13 @@ def _row(name: str, i: int, pair: Pair, pair_file: Path, feature_file: Path, key
         count = int(f[key][i])
         return {**row, "n_matches": count, "n_matches_raw": count}
     n, sum_euler, norm_t = (float(v) for v in f[key][:, i])
+    ok = not (_is_sentinel(sum_euler) or _is_sentinel(norm_t))
     return {
-        **row, "n_matches": int(n), "sum_euler_deg": sum_euler, "norm_t_m": norm_t,
-        "icp_ok": not _is_sentinel(sum_euler, norm_t),
+        **row, "n_matches": int(n),
+        "sum_euler_deg": None if _is_sentinel(sum_euler) else sum_euler,
+        "norm_t_m": None if _is_sentinel(norm_t) else norm_t,
+        "icp_ok": ok, "icp_status": ICP_OK if ok else ICP_FAILED,
+        "published_sum_euler": sum_euler, "published_norm_t": norm_t,
         "n_matches_raw": int(f["pp"][i]), "n_matches_dynamic": int(f["pp+icp+yolo"][0, i]),
         "n_matches_ransac": int(f["pp+icp+yolo+geo"][0, i]),
     }

@@ -157,6 +157,41 @@ def test_pair_files_csv_and_ee5346(run, tmp_path):
         assert report.extractions == 0
 
 
+def test_pair_index_is_the_line_of_a_list_not_in_time_order(run, tmp_path):
+    """Positives first, then negatives latest query first: export's pair_index must name the list's line."""
+    msgs = list(iter_pair_features(run["out"]))
+    ordered = [m for m in msgs if m.label == 1] + sorted((m for m in msgs if m.label == 0),
+                                                         key=lambda m: -m.query_timestamp)
+    assert [m.query_timestamp for m in ordered] != sorted(m.query_timestamp for m in ordered)
+    csv = tmp_path / "positives_first.csv"
+    csv.write_text("query_timestamp,reference_timestamp,label\n"
+                   + "".join(f"{m.query_timestamp},{m.reference_timestamp},{m.label}\n" for m in ordered))
+    out = tmp_path / "listed.vpr.mcap"
+    annotate(run["drives"]["a"], out, run["drives"]["b"], pairs_file=csv, config=_config(run["root"] / "cache"))
+    from vpr_mcap.learn.export import export_table
+
+    rows = [r for r in export_table([out]).to_pylist() if r["method"] == "sift"]
+    assert [r["pair_index"] for r in rows] == list(range(len(ordered)))
+    for r in rows:
+        line = ordered[r["pair_index"]]
+        assert (r["query_timestamp"], r["reference_timestamp"], r["label"]) == (
+            line.query_timestamp, line.reference_timestamp, line.label)
+
+
+def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
+    from vpr_mcap import __version__
+    from vpr_mcap.io.identity import content_hash
+
+    record = read_metadata(run["out"], "vpr_mcap.provenance")
+    a, b = run["drives"]["a"], run["drives"]["b"]
+    assert record["tool_version"] == __version__ and record["created_utc"].endswith("+00:00")
+    assert (record["query.name"], record["reference.name"]) == (a.name, b.name)
+    assert int(record["query.size_bytes"]) == a.stat().st_size and int(record["reference.size_bytes"]) == b.stat().st_size
+    assert record["query.content_hash"] == content_hash(a) != record["reference.content_hash"] == content_hash(b)
+    assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
+    assert read_metadata(run["out"], "vpr_mcap.annotate")["matching"]  # the configuration beside it
+
+
 @pytest.mark.parametrize("case", ["bad_timestamp", "missing_input"])
 def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
     out = tmp_path / "out.vpr.mcap"
@@ -215,6 +250,7 @@ def test_automatic_pairs_positives_hard_and_random_negatives():
 
 def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     from vpr_mcap.learn.export import export_table
+    from vpr_mcap.learn.schema import column_as_float
     from vpr_mcap.learn.train import select_rows, train
 
     table = export_table([run["out"]])
@@ -226,6 +262,12 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     expected = model.score_table(select_rows(table, "sift+icp"))
     np.testing.assert_allclose(scores, expected, rtol=1e-12)
     assert read_metadata(out, "vpr_mcap.annotate")["model"].endswith("m.json")
+    assert {m.scored_method for m in iter_pair_features(out)} == {"sift+icp"}
+    exported = select_rows(export_table([out]), "sift+icp")  # the score survives export, on its variant
+    np.testing.assert_allclose(column_as_float(exported, "score"), expected, rtol=1e-12)
+    assert select_rows(export_table([out]), "sift").column("score").null_count == exported.num_rows
+    provenance = read_metadata(out, "vpr_mcap.provenance")
+    assert provenance["model.name"] == "m.json" and provenance["model.content_hash"].startswith("sha256:")
 
 
 def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_path):

@@ -76,9 +76,21 @@ def test_importer_rows_and_values(tmp_path):
     val = select_rows(table, "pp", ["Night-val"])
     assert val.num_rows == 1600 and set(val.column("label").to_pylist()) == {-1}
     rows = select_rows(table, "pp+icp+yolo+ransac", ["SunCloud-diff"])
-    assert np.array_equal(column_as_float(rows, "n_matches"), raw["pp+icp+yolo+geo"][0])
-    assert np.array_equal(column_as_float(rows, "sum_euler_deg"), raw["pp+icp+yolo+geo"][1])
-    assert np.array_equal(column_as_float(rows, "norm_t_m"), raw["pp+icp+yolo+geo"][2])
+    published = raw["pp+icp+yolo+geo"]
+    assert np.array_equal(column_as_float(rows, "n_matches"), published[0])
+    # rows 2 and 3 exactly as published, sentinels included, for the paper protocol ...
+    assert np.array_equal(column_as_float(rows, "published_sum_euler"), published[1])
+    assert np.array_equal(column_as_float(rows, "published_norm_t"), published[2])
+    # ... and in the meaningful columns a sentinel is null, with icp_status saying ICP failed
+    sentinel = np.isin(np.round(published, 4), np.round([100 * np.sqrt(3), -3.0, 540.0], 4))
+    for row, name in ((1, "sum_euler_deg"), (2, "norm_t_m")):
+        values = column_as_float(rows, name)
+        assert np.array_equal(np.isnan(values), sentinel[row])
+        assert np.array_equal(values[~sentinel[row]], published[row][~sentinel[row]])
+    failed = sentinel[1] | sentinel[2]
+    assert (sentinel[1].sum(), sentinel[2].sum(), failed.sum()) == (89, 11, 100)  # counted in docs/results.md
+    assert rows.column("icp_status").to_pylist() == ["failed" if f else "ok" for f in failed]
+    assert rows.column("icp_ok").to_pylist() == list(~failed)
     assert np.array_equal(column_as_float(rows, "n_matches_raw"), raw["pp"])
     assert np.array_equal(column_as_float(select_rows(table, "orb", ["SunCloud-diff"]), "n_matches"), raw["orb"])
     first = rows.slice(0, 1).to_pylist()[0]

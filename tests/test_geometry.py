@@ -14,7 +14,6 @@ from vpr_mcap.geometry.projection import zbuffer_project
 from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rotation_from_rpy, so3_exp, so3_log, transform_points
 from vpr_mcap.geometry.smoothing import SmootherConfig, smooth_fixed_lag, smooth_rts
 from vpr_mcap.geometry.submap import RollingSubmap, path_length
-from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
 
 G = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 119.5], [0.0, 0.0, 1.0]])
@@ -114,7 +113,7 @@ def test_icp_noise_error_within_expected_bound():
     assert max(rot_err) < 4 * expect_rot and max(trans_err) < 4 * expect_t
 
 
-def test_icp_degenerate_inputs_flag_and_sentinels():
+def test_icp_degenerate_inputs_flag_and_nan_features():
     few = align_matched(np.zeros((2, 3)), np.ones((2, 3)))
     assert not few.ok and few.status == STATUS_TOO_FEW and few.n_pairs == 2
     line = np.outer(np.arange(10.0), [1.0, 2.0, 3.0])
@@ -124,8 +123,7 @@ def test_icp_degenerate_inputs_flag_and_sentinels():
     assert coincident.status == STATUS_DEGENERATE
     nan_rows = np.vstack([np.eye(3), np.full((3, 3), np.nan)])
     assert align_matched(nan_rows, nan_rows).n_pairs == 3
-    assert pose_features(few) == (SUM_EULER_SENTINEL_DEG, NORM_T_SENTINEL_M)
-    assert pose_features(collinear) == (SUM_EULER_SENTINEL_DEG, NORM_T_SENTINEL_M)
+    assert np.isnan(pose_features(few)).all() and np.isnan(pose_features(collinear)).all()  # no magic numbers
 
 
 def test_pose_features_values():

@@ -8,24 +8,28 @@ from mcap_protobuf.writer import Writer
 
 from vpr_mcap.cli import main
 from vpr_mcap.learn.export import PAIR_FEATURES_TOPIC
-from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG, PairFeatures, StageFeatures, Pose
+from vpr_mcap.messages import PairFeatures, Pose, StageFeatures
+
+OLD_SENTINELS = (540.0, 173.20508075688772)  # what files annotated before NaN replaced the sentinels hold
 
 
-def _pair(i: int) -> PairFeatures:
+def _pair(i: int, pair_index: int | None = None) -> PairFeatures:
     msg = PairFeatures(
         query_drive="2014-12-09-13-21-02", reference_drive="2014-12-16-18-44-24",
         query_timestamp=1_418_133_900_097_164_000 + i, reference_timestamp=1_418_756_902_148_236_000 + i,
         method="sift", n_keypoints_query=500 + i, n_keypoints_reference=600 + i,
         n_matches_raw=100 + i, n_matches_dynamic=80 + i, n_matches_ransac=40 + i, n_matches=30 + i,
         sum_euler_deg=1.5 * i, norm_t_m=0.25 * i, icp_ok=True, label=i % 2, score=math.nan,
-        distance_m=math.nan if i == 0 else 2.0 * i,
+        distance_m=math.nan if i == 0 else 2.0 * i, pair_index=i if pair_index is None else pair_index,
     )
     for stage, n in (("matches", 100 + i), ("dynamic", 80 + i), ("ransac", 40 + i)):
-        ok = not (i == 2 and stage == "ransac")
+        ok = not (i == 2 and stage == "ransac") and not (i == 1 and stage == "dynamic")
+        failed = (math.nan, math.nan) if i == 1 else OLD_SENTINELS  # today's NaN, and an older file's sentinels
         msg.stages.append(StageFeatures(
-            stage=stage, n_matches=n, n_with_depth=n // 2, icp_ok=ok, icp_status="ok" if ok else "too few",
-            sum_euler_deg=(10.0 * i + len(stage)) if ok else SUM_EULER_SENTINEL_DEG,
-            norm_t_m=(0.5 * i + 0.01 * len(stage)) if ok else NORM_T_SENTINEL_M,
+            stage=stage, n_matches=n, n_with_depth=n // 2, icp_ok=ok,
+            icp_status="ok" if ok else ("degenerate" if i == 1 else "too_few_pairs"),
+            sum_euler_deg=(10.0 * i + len(stage)) if ok else failed[0],
+            norm_t_m=(0.5 * i + 0.01 * len(stage)) if ok else failed[1],
         ))
     return msg
 
@@ -43,7 +47,7 @@ def test_export_round_trip(tmp_path):
     night = tmp_path / "night.vpr.mcap"
     _write_annotated(night, [_pair(i) for i in range(3)])
     other = tmp_path / "other.vpr.mcap"
-    _write_annotated(other, [_pair(7)])
+    _write_annotated(other, [_pair(7, pair_index=0)])
     out = tmp_path / "features.parquet"
     assert main(["export", str(night), str(other), "-o", str(out)]) == 0
     rows = pq.read_table(out).to_pylist()
@@ -57,10 +61,17 @@ def test_export_round_trip(tmp_path):
     assert (base["n_matches_raw"], base["n_matches_dynamic"], base["n_matches_ransac"]) == (102, 82, 42)
     assert base["distance_m"] == 4.0 and by[("night", 0, "sift")]["distance_m"] is None
     yolo = by[("night", i, "sift+icp+yolo")]
-    assert (yolo["n_matches"], yolo["sum_euler_deg"], yolo["norm_t_m"], yolo["icp_ok"]) == (82, 27.0, 1.07, True)
+    assert (yolo["n_matches"], yolo["sum_euler_deg"], yolo["norm_t_m"], yolo["icp_ok"], yolo["icp_status"]) == (
+        82, 27.0, 1.07, True, "ok")
+    # ICP failures: null pose features and the reason, whether the file holds NaN or the old sentinels
     ransac = by[("night", i, "sift+icp+yolo+ransac")]
-    assert ransac["icp_ok"] is False and ransac["sum_euler_deg"] == SUM_EULER_SENTINEL_DEG
-    assert ransac["norm_t_m"] == NORM_T_SENTINEL_M and ransac["n_matches_ransac"] == 42
+    assert (ransac["icp_ok"], ransac["icp_status"], ransac["sum_euler_deg"], ransac["norm_t_m"]) == (
+        False, "too_few_pairs", None, None)
+    assert ransac["n_matches_ransac"] == 42 and ransac["n_matches"] == 42
+    degenerate = by[("night", 1, "sift+icp+yolo")]
+    assert (degenerate["icp_status"], degenerate["sum_euler_deg"], degenerate["norm_t_m"]) == ("degenerate", None, None)
+    assert base["icp_status"] is None  # count-only variant: ICP does not apply
+    assert all(r["score"] is None for r in rows)  # nothing was scored
     assert by[("other", 0, "sift+icp")]["n_matches"] == 107 and by[("other", 0, "sift")]["label"] == 1
     assert all(r["matcher"] == "sift" for r in rows)
     # the exported table trains: three features, both classes present
@@ -83,3 +94,35 @@ def test_export_refuses_file_without_pair_features(tmp_path, capsys):
     junk = tmp_path / "junk.vpr.mcap"
     junk.write_bytes(b"not an mcap file")
     assert main(["export", str(junk), "-o", str(out)]) == 2 and not out.exists()
+
+
+def test_pair_index_follows_the_pair_list_not_log_time(tmp_path):
+    # a list with its positives first: pair 0 has the latest query, so log-time order reverses the list
+    pairs = [_pair(i, pair_index=3 - i) for i in range(4)]
+    path = tmp_path / "list.vpr.mcap"
+    _write_annotated(path, pairs)
+    out = tmp_path / "f.parquet"
+    assert main(["export", str(path), "-o", str(out)]) == 0
+    rows = [r for r in pq.read_table(out).to_pylist() if r["method"] == "sift"]
+    assert [r["pair_index"] for r in rows] == [0, 1, 2, 3]  # rows in pair-list order
+    for r in rows:  # and each index names the pair that sits there in the list
+        assert r["query_timestamp"] == pairs[3 - r["pair_index"]].query_timestamp
+
+
+def test_export_writes_the_annotate_score_on_the_scored_variant(tmp_path):
+    msg = _pair(3)
+    msg.score, msg.scored_method = -0.75, "sift+icp+yolo"
+    path = tmp_path / "scored.vpr.mcap"
+    _write_annotated(path, [msg])
+    out = tmp_path / "f.parquet"
+    assert main(["export", str(path), "-o", str(out)]) == 0
+    scores = {r["method"]: r["score"] for r in pq.read_table(out).to_pylist()}
+    assert scores == {"sift": None, "sift+icp": None, "sift+icp+yolo": -0.75, "sift+icp+yolo+ransac": None}
+
+
+def test_export_refuses_a_file_whose_pairs_have_no_distinct_index(tmp_path, capsys):
+    old = tmp_path / "old.vpr.mcap"
+    _write_annotated(old, [_pair(i, pair_index=0) for i in range(3)])  # as before pair_index existed: all 0
+    out = tmp_path / "f.parquet"
+    assert main(["export", str(old), "-o", str(out)]) == 2
+    assert "old.vpr.mcap: pair_index 0 appears more than once" in capsys.readouterr().err and not out.exists()

@@ -42,9 +42,25 @@ def test_trained_svm_reloads_with_identical_decision_values(parquet, tmp_path):
     # and equal (to rounding) to the scikit-learn pipeline it was extracted from
     train_rows = select_rows(table, "pp+icp+yolo+ransac", ["Night-easy"])
     pipe = make_pipeline(StandardScaler(), SVC(kernel="linear")).fit(
-        feature_matrix(train_rows, FEATURES), column_as_float(train_rows, "label").astype(int))
-    assert np.allclose(pipe.decision_function(feature_matrix(test, FEATURES)), after, atol=1e-9)
+        feature_matrix(train_rows, FEATURES, fill=model.fill), column_as_float(train_rows, "label").astype(int))
+    assert np.allclose(pipe.decision_function(feature_matrix(test, FEATURES, fill=model.fill)), after, atol=1e-9)
     assert model.summary["train_ap"] > 0.95  # geometry + counts separate Night-easy well
+
+
+def test_failed_icp_is_imputed_as_the_worst_successful_value(parquet):
+    table = read_table(parquet)
+    model = train(table, FEATURES + ["icp_failed"], "pp+icp", ["Night-easy"], source=parquet)
+    rows = select_rows(table, "pp+icp", ["Night-easy"])
+    ok = np.array(rows.column("icp_status").to_pylist()) == "ok"
+    for name in ("sum_euler_deg", "norm_t_m"):
+        values = column_as_float(rows, name)
+        assert model.fill[name] == np.nanmax(values[ok])  # the worst value where ICP worked
+        assert np.isnan(values[~ok]).any()
+    x = feature_matrix(rows, model.features, fill=model.fill)
+    assert np.isfinite(x).all()
+    assert np.array_equal(x[:, 3], (~ok).astype(float))  # the indicator says which rows were imputed
+    failed_rows = (~ok) & np.isnan(column_as_float(rows, "sum_euler_deg"))
+    assert (x[failed_rows, 1] == model.fill["sum_euler_deg"]).all()
 
 
 def test_train_and_evaluate_cli(parquet, tmp_path, capsys):
@@ -125,3 +141,12 @@ def test_reproduce_matches_the_papers_count_baseline(tmp_path):
     assert night["pp+icp+yolo+ransac"]["r_at_100p"] > night["pp"]["r_at_100p"]  # geometry helps here
     assert len(list((out / "models").glob("*.json"))) == 6
     assert load_model(out / "models" / "Night_pp+icp.json").summary["pair_lists"] == ["Night-easy"]
+
+
+def test_paper_protocol_numbers_equal_the_committed_results(tmp_path):
+    """The paper-protocol reproduction must not move: every number equals docs/results/results.json."""
+    committed = json.loads((Path(__file__).parents[1] / "docs" / "results" / "results.json").read_text())
+    out = tmp_path / "results"
+    assert main(["reproduce-ee5346", str(DATA), "-o", str(out)]) == 0
+    fresh = json.loads((out / "results.json").read_text())
+    assert fresh["pair_lists"] == committed["pair_lists"]  # floats compared exactly

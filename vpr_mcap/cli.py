@@ -406,11 +406,11 @@ def reproduce_ee5346_cmd(
     """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
     from converters.ee5346 import import_ee5346
     from vpr_mcap.learn.evaluate import write_report
-    from vpr_mcap.learn.protocol import run_protocol
+    from vpr_mcap.learn.protocol import EE5346_PAPER_FEATURES, run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
     table = import_ee5346(data_dir)
-    result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
+    result = run_protocol(table, features=EE5346_PAPER_FEATURES, config=SVMConfig(C=c), source=data_dir)
     for (split, method), model in result.models.items():
         model.save(output / "models" / f"{split}_{method}.json")
     written = write_report(result.evaluation, output, title="EE5346: the paper's protocol on its published features")

@@ -54,8 +54,8 @@ _STAGE_FIELDS = [
     ("icp_status", _F.TYPE_STRING, _F.LABEL_OPTIONAL),
     ("rotation", _F.TYPE_DOUBLE, _F.LABEL_REPEATED),  # row-major 3x3, reference <- query camera
     ("translation", _F.TYPE_DOUBLE, _F.LABEL_REPEATED),  # metres
-    ("sum_euler_deg", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),
-    ("norm_t_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),
+    ("sum_euler_deg", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # NaN when ICP did not run (icp_status)
+    ("norm_t_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # NaN when ICP did not run
 ]
 
 _PAIR_FIELDS = [
@@ -79,6 +79,9 @@ _PAIR_FIELDS = [
     ("score", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # SVM decision value; NaN when no model
     ("distance_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # ground-truth/INS distance; NaN if unknown
     ("stages", _F.TYPE_MESSAGE, _F.LABEL_REPEATED),  # per-stage ICP features (ablations)
+    ("icp_status", _F.TYPE_STRING, _F.LABEL_OPTIONAL),  # final stage: ok, too_few_pairs, degenerate
+    ("pair_index", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # position of the pair in the run's pair list (0-based)
+    ("scored_method", _F.TYPE_STRING, _F.LABEL_OPTIONAL),  # method variant ``score`` is for; "" when unscored
 ]
 
 
@@ -97,9 +100,3 @@ _POOL = descriptor_pool.DescriptorPool()
 _POOL.Add(_build_vpr_file())
 StageFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.StageFeatures"))
 PairFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.PairFeatures"))
-
-# Sentinel features for a pair where matched ICP cannot run (fewer than 3 pairs with depth, or
-# collinear points). Chosen to look like "not the same place" to a linear SVM: the largest possible
-# Sum(Euler) and the 100*sqrt(3) translation the paper's published features use for the same case.
-SUM_EULER_SENTINEL_DEG = 540.0
-NORM_T_SENTINEL_M = 173.20508075688772

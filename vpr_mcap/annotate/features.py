@@ -2,8 +2,9 @@
 
 ICP runs three times per pair, on the matches after each filter (stage ``matches``, ``dynamic``,
 ``ransac``), so every ablation of the paper can be read from one file. The pair's headline numbers are
-those of the last stage. Unknown values are written explicitly (label -1, score/distance NaN): proto3
-reads an unset number as 0, which would look like a real answer.
+those of the last stage. Unknown values are written explicitly (label -1, score/distance NaN, the pose
+features NaN where ICP could not run, with ``icp_status`` saying why): proto3 reads an unset number as
+0, which would look like a real answer.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.geometry.icp import align_matched, pose_features
 from vpr_mcap.learn.export import pair_rows
+from vpr_mcap.learn.schema import build_table
 from vpr_mcap.learn.train import LinearModel
 from vpr_mcap.matching import PairMatchResult
 from vpr_mcap.messages import PairFeatures, StageFeatures
@@ -44,7 +46,7 @@ def stage_features(name: str, keep: np.ndarray, pq: np.ndarray, pr: np.ndarray, 
 
 
 def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult, method: str,
-                  label: int, distance_m: float) -> PairFeatures:
+                  label: int, distance_m: float, pair_index: int = 0) -> PairFeatures:
     """One ``vpr.PairFeatures`` message: counts after every stage, per-stage ICP, the final stage's pose."""
     pq, pr, depth = matched_points(query, reference, match)
     stages = [stage_features(name, keep, pq, pr, depth) for name, keep in stage_masks(match).items()]
@@ -56,15 +58,14 @@ def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMat
         n_matches_raw=len(match.matches), n_matches_dynamic=int(match.keep_dynamic.sum()),
         n_matches_ransac=int(match.keep_ransac.sum()), n_matches=final.n_with_depth,
         rotation=list(final.rotation), translation=list(final.translation), sum_euler_deg=final.sum_euler_deg,
-        norm_t_m=final.norm_t_m, icp_ok=final.icp_ok, label=int(label), score=math.nan,
-        distance_m=float(distance_m) if np.isfinite(distance_m) else math.nan, stages=stages,
+        norm_t_m=final.norm_t_m, icp_ok=final.icp_ok, icp_status=final.icp_status, label=int(label), score=math.nan,
+        distance_m=float(distance_m) if np.isfinite(distance_m) else math.nan, stages=stages, pair_index=pair_index,
     )
 
 
 def svm_score(msg: PairFeatures, model: LinearModel) -> float:
     """The model's decision value on the variant of this pair it was trained for (the export's row)."""
-    rows = [r for r in pair_rows(msg, "", 0, "") if r["method"] == model.method]
+    rows = [r for r in pair_rows(msg) if r["method"] == model.method]
     if not rows:
         raise ValueError(f"model is for method {model.method!r}, this run makes {msg.method!r} and its +icp variants")
-    x = np.array([[float(rows[0][name]) for name in model.features]])
-    return float(model.decision_function(x)[0])
+    return float(model.score_table(build_table(rows[:1]), source=f"pair {msg.pair_index}")[0])

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from vpr_mcap import __version__
 from vpr_mcap.annotate import draw
 from vpr_mcap.annotate.candidates import (
     LabelledPair,
@@ -29,6 +30,7 @@ from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
+from vpr_mcap.io.identity import provenance_record
 from vpr_mcap.io.reader import copy_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.writer import McapWriter
@@ -42,6 +44,7 @@ TOPIC_PAIR_IMAGE = "/vpr/pair_image"
 TOPIC_PAIR_FEATURES = "/vpr/pair_features"
 TOPIC_SUBMAP = "/vpr/submap"
 METADATA_NAME = "vpr_mcap.annotate"
+PROVENANCE_METADATA = "vpr_mcap.provenance"  # tool version, creation time, name/size/content hash per input
 
 # progress(step, done, total): step is "pairs", "frames <drive>", "pairs matched" or "copy"
 Progress = Callable[[str, int, int | None], None]
@@ -188,11 +191,11 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             q = store.get(query_drive.drive_id, pair.query_timestamp)
             r = store.get(reference_drive.drive_id, pair.reference_timestamp)
             match = stage.match_frames(q.result, r.result)
-            msg = pair_features(q, r, match, method, pair.label, pair.distance_m)
+            msg = pair_features(q, r, match, method, pair.label, pair.distance_m, pair_index=i)
             if model is not None:
                 try:
-                    msg.score = svm_score(msg, model)
-                except (KeyError, ValueError) as exc:
+                    msg.score, msg.scored_method = svm_score(msg, model), model.method
+                except (KeyError, ValueError, InputError) as exc:
                     raise InputError(model_path, f"cannot score with this model: {exc}") from None
             fates = draw.match_fates(match, matched_points(q, r, match)[2])  # the depth test ICP used
             writer.write(TOPIC_MATCHES, draw.matches_annotation(q, match, fates), q.timestamp_ns)
@@ -213,6 +216,10 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         writer.add_metadata(METADATA_NAME, _config_record(cfg, query_path, reference_path,
                                                           Path(pairs_file) if pairs_file else None,
                                                           Path(model_path) if model_path else None, method, len(pairs)))
+        writer.add_metadata(PROVENANCE_METADATA, provenance_record({
+            "query": (query_path, True), "reference": (reference_path, True),
+            "pairs_file": (Path(pairs_file) if pairs_file else None, False),
+            "model": (Path(model_path) if model_path else None, False)}, __version__))
         seconds["copy"] = time.perf_counter() - t0
         tick("copy", 1, 1)
 

@@ -7,12 +7,12 @@ det(R) = +1. Convention (docs/channels.md): ``dst = R @ src + t``, i.e. ``p_ref 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from vpr_mcap.geometry.se3 import rpy_from_rotation
-from vpr_mcap.messages import NORM_T_SENTINEL_M, SUM_EULER_SENTINEL_DEG
 
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_pairs"  # fewer than 3 finite pairs
@@ -70,7 +70,7 @@ def sum_euler_deg(R: np.ndarray) -> float:
 
 
 def pose_features(result: IcpResult) -> tuple[float, float]:
-    """``(Sum(Euler) deg, Norm(t) m)`` of an ICP result; the sentinels of :mod:`vpr_mcap.messages` when not ok."""
+    """``(Sum(Euler) deg, Norm(t) m)`` of an ICP result; NaN when not ok (``status`` says why), never a magic number."""
     if not result.ok:
-        return SUM_EULER_SENTINEL_DEG, NORM_T_SENTINEL_M
+        return math.nan, math.nan
     return sum_euler_deg(result.R), float(np.linalg.norm(result.t))

@@ -2,7 +2,7 @@
 
 A ``vpr.PairFeatures`` message of matcher ``M`` becomes up to four rows, named as in the paper:
 
-| method | n_matches | geometry (sum_euler_deg, norm_t_m, icp_ok) |
+| method | n_matches | geometry (sum_euler_deg, norm_t_m, icp_ok, icp_status) |
 |---|---|---|
 | ``M`` | ``n_matches_raw`` (matcher output) | none (null) |
 | ``M+icp`` | stage ``matches`` | ICP on all matches |
@@ -11,6 +11,10 @@ A ``vpr.PairFeatures`` message of matcher ``M`` becomes up to four rows, named a
 
 A geometric variant is written only when its stage is present in the message. The per-stage counts
 (``n_matches_raw``, ``n_matches_dynamic``, ``n_matches_ransac``) are copied to every row of the pair.
+Where ICP did not run the pose features are null and ``icp_status`` says why (files annotated before
+NaN replaced the sentinels carry 540 / 173.2 there: they are nulled by status, not by value).
+``pair_index`` is the message's own (the pair's position in the run's pair list), and ``score`` goes on
+the row of the variant the model scored (``scored_method``).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import pyarrow as pa
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.reader import iter_messages
-from vpr_mcap.learn.schema import LABEL_UNKNOWN, build_table, write_table
+from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table, write_table
 
 __all__ = ["PAIR_FEATURES_TOPIC", "STAGE_METHOD_SUFFIX", "ExportConfig", "iter_pair_features", "pair_rows",
            "export_table", "export"]
@@ -56,12 +60,16 @@ def iter_pair_features(path: str | Path) -> Iterator[object]:
         yield decoded
 
 
-def pair_rows(msg: object, pair_list: str, pair_index: int, source: str) -> list[dict]:
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def pair_rows(msg: object, pair_list: str = "", source: str = "") -> list[dict]:
     """The Parquet rows (one per method variant) of one PairFeatures message."""
     label = msg.label if msg.label in (0, 1) else LABEL_UNKNOWN
     common = {
         "pair_list": pair_list,
-        "pair_index": pair_index,
+        "pair_index": msg.pair_index,
         "query_drive": msg.query_drive or None,
         "reference_drive": msg.reference_drive or None,
         "query_timestamp": msg.query_timestamp,
@@ -73,7 +81,7 @@ def pair_rows(msg: object, pair_list: str, pair_index: int, source: str) -> list
         "n_matches_ransac": msg.n_matches_ransac,
         "n_keypoints_query": msg.n_keypoints_query,
         "n_keypoints_reference": msg.n_keypoints_reference,
-        "distance_m": None if math.isnan(msg.distance_m) else msg.distance_m,
+        "distance_m": _finite_or_none(msg.distance_m),
         "source": source,
     }
     rows = [{**common, "method": msg.method, "n_matches": msg.n_matches_raw}]
@@ -81,14 +89,20 @@ def pair_rows(msg: object, pair_list: str, pair_index: int, source: str) -> list
         suffix = STAGE_METHOD_SUFFIX.get(stage.stage)
         if suffix is None:
             continue
+        ok = bool(stage.icp_ok)
         rows.append({
             **common,
             "method": msg.method + suffix,
             "n_matches": stage.n_matches,
-            "sum_euler_deg": stage.sum_euler_deg,
-            "norm_t_m": stage.norm_t_m,
-            "icp_ok": stage.icp_ok,
+            "sum_euler_deg": _finite_or_none(stage.sum_euler_deg) if ok else None,
+            "norm_t_m": _finite_or_none(stage.norm_t_m) if ok else None,
+            "icp_ok": ok,
+            "icp_status": ICP_OK if ok else (stage.icp_status or ICP_FAILED),
         })
+    if msg.scored_method:
+        for row in rows:
+            if row["method"] == msg.scored_method:
+                row["score"] = _finite_or_none(msg.score)
     return rows
 
 
@@ -99,13 +113,18 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
     rows: list[dict] = []
     for path in map(Path, paths):
         pair_list = config.pair_list or default_pair_list(path)
-        n = 0
-        for n, msg in enumerate(iter_pair_features(path), start=1):
-            rows.extend(pair_rows(msg, pair_list, n - 1, str(path)))
-        if n == 0:
+        messages = sorted(iter_pair_features(path), key=lambda m: m.pair_index)  # pair-list order
+        if not messages:
             raise InputError(path, f"no {PAIR_FEATURES_TOPIC} messages (was it made by 'vpr-mcap annotate'?)")
+        indices = [m.pair_index for m in messages]
+        if len(set(indices)) != len(indices):
+            repeated = next(i for i, j in zip(indices, indices[1:]) if i == j)
+            raise InputError(path, f"pair_index {repeated} appears more than once (annotated by a vpr-mcap older "
+                                   "than pair_index? annotate it again)")
+        for msg in messages:
+            rows.extend(pair_rows(msg, pair_list, str(path)))
         if progress:
-            progress(path, n)
+            progress(path, len(messages))
     return build_table(rows)
 
 

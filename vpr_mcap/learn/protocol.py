@@ -15,9 +15,11 @@ import pyarrow as pa
 from vpr_mcap.learn.evaluate import Evaluation, evaluate
 from vpr_mcap.learn.train import DEFAULT_FEATURES, LinearModel, SVMConfig, train
 
-__all__ = ["Split", "ProtocolResult", "run_protocol", "EE5346_SPLITS", "EE5346_SVM_METHODS"]
+__all__ = ["Split", "ProtocolResult", "run_protocol", "EE5346_SPLITS", "EE5346_SVM_METHODS", "EE5346_PAPER_FEATURES"]
 
 EE5346_SVM_METHODS = ("pp+icp", "pp+icp+yolo", "pp+icp+yolo+ransac")
+# The paper's SVM input: the three published rows exactly as published (sentinels included).
+EE5346_PAPER_FEATURES = ("n_matches", "published_sum_euler", "published_norm_t")
 
 
 @dataclass(frozen=True)

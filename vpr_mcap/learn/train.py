@@ -5,7 +5,11 @@ solves the standard hinge-loss SVM with an unregularised intercept, the textbook
 exact (no convergence warnings) at the few hundred pairs of a pair list. ``StandardScaler`` in the same
 Pipeline puts counts, degrees and metres on one scale.
 
-A model is saved as JSON (scaler mean/scale, weights, intercept, feature list, training summary),
+ICP failures are null in the table (``icp_status`` says why). The SVM sees a failed ICP's pose feature
+as the worst value of that feature among the training rows where ICP succeeded (``fill``, stored with
+the model), and may add the failure itself as a 0/1 feature ``icp_failed``; see ``docs/learn.md``.
+
+A model is saved as JSON (scaler mean/scale, weights, intercept, feature list, fill, training summary),
 never as a pickle, so loading a model from a stranger cannot run code. :class:`LinearModel` computes
 the decision value from those numbers, and the same code runs before saving and after loading, so a
 reloaded model gives bit-identical scores.
@@ -30,13 +34,14 @@ from sklearn.svm import SVC
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import FEATURE_COLUMNS, column_as_float
+from vpr_mcap.learn.schema import FEATURE_COLUMNS, ICP_COLUMNS, ICP_OK, column_as_float
 
-__all__ = ["DEFAULT_FEATURES", "SVMConfig", "LinearModel", "select_rows", "feature_matrix", "trainable_methods",
-           "train", "load_model", "MODEL_FORMAT"]
+__all__ = ["DEFAULT_FEATURES", "ICP_FAILED_FEATURE", "SVMConfig", "LinearModel", "select_rows", "feature_matrix",
+           "failure_fill", "trainable_methods", "train", "load_model", "MODEL_FORMAT"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
-MODEL_FORMAT = "vpr-mcap.linear-svm/1"
+ICP_FAILED_FEATURE = "icp_failed"  # 1.0 where icp_status is not "ok", 0.0 where it is (derived, not a column)
+MODEL_FORMAT = "vpr-mcap.linear-svm/2"
 
 
 @dataclass
@@ -57,6 +62,7 @@ class LinearModel:
     scale: list[float]
     coef: list[float]
     intercept: float
+    fill: dict[str, float] = field(default_factory=dict)  # ICP column -> value standing in for a failed ICP
     summary: dict = field(default_factory=dict)
 
     def decision_function(self, x: np.ndarray) -> np.ndarray:
@@ -66,7 +72,7 @@ class LinearModel:
 
     def score_table(self, table: pa.Table, source: str | Path = "<table>") -> np.ndarray:
         """Decision values of every row of ``table`` (which must hold this model's features)."""
-        return self.decision_function(feature_matrix(table, self.features, source))
+        return self.decision_function(feature_matrix(table, self.features, source, self.fill))
 
     def save(self, target: str | Path) -> Path:
         """Write the model as JSON, atomically."""
@@ -93,6 +99,7 @@ def load_model(path: str | Path) -> LinearModel:
             method=str(payload["method"]), features=[str(f) for f in payload["features"]],
             mean=[float(v) for v in payload["mean"]], scale=[float(v) for v in payload["scale"]],
             coef=[float(v) for v in payload["coef"]], intercept=float(payload["intercept"]),
+            fill={str(k): float(v) for k, v in payload.get("fill", {}).items()},
             summary=dict(payload.get("summary", {})),
         )
     except (KeyError, TypeError, ValueError) as exc:
@@ -116,13 +123,45 @@ def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence
     return table.filter(mask)
 
 
-def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path = "<table>") -> np.ndarray:
-    """(N, len(features)) float matrix; refuses unknown columns and NaN/null values, naming the column."""
-    columns = []
+def _icp_failed(table: pa.Table) -> np.ndarray:
+    """(N,) bool: rows whose ICP did not run (icp_status present and not "ok")."""
+    if "icp_status" not in table.column_names:
+        return np.zeros(table.num_rows, dtype=bool)
+    status = table.column("icp_status")
+    failed = pc.fill_null(pc.and_(pc.is_valid(status), pc.not_equal(status, ICP_OK)), False)
+    return failed.to_numpy(zero_copy_only=False).astype(bool)
+
+
+def failure_fill(table: pa.Table, features: Sequence[str], source: str | Path = "<table>") -> dict[str, float]:
+    """Per ICP column in ``features``: its largest (worst) value among the rows whose ICP succeeded."""
+    ok = ~_icp_failed(table)
+    fill = {}
     for name in features:
-        if name not in table.column_names:
-            raise InputError(source, f"no column {name!r} (feature columns: {', '.join(FEATURE_COLUMNS)})")
-        values = column_as_float(table, name)
+        if name in ICP_COLUMNS and name in table.column_names:
+            values = column_as_float(table, name)[ok]
+            values = values[np.isfinite(values)]
+            if values.size == 0:
+                raise InputError(source, f"column {name!r}: ICP succeeded on no training row, nothing to learn from")
+            fill[name] = float(values.max())
+    return fill
+
+
+def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path = "<table>",
+                   fill: dict[str, float] | None = None) -> np.ndarray:
+    """(N, len(features)) float matrix; a failed ICP's null takes ``fill``; other NaN/null is refused, naming the column."""
+    columns = []
+    failed = _icp_failed(table)
+    for name in features:
+        if name == ICP_FAILED_FEATURE:
+            status_known = "icp_status" in table.column_names and pc.all(pc.is_valid(table.column("icp_status"))).as_py()
+            values = failed.astype(float) if status_known else np.full(table.num_rows, np.nan)
+        elif name not in table.column_names:
+            raise InputError(source, f"no column {name!r} (feature columns: {', '.join(FEATURE_COLUMNS)}, "
+                                     f"{ICP_FAILED_FEATURE})")
+        else:
+            values = column_as_float(table, name)
+            if fill and name in fill:
+                values = np.where(failed & np.isnan(values), fill[name], values)
         bad = ~np.isfinite(values)
         if bad.any():
             methods = sorted(set(pc.filter(table.column("method"), pa.array(bad)).to_pylist()))
@@ -137,8 +176,11 @@ def trainable_methods(table: pa.Table, features: Sequence[str]) -> list[str]:
     out = []
     for method in sorted(set(table.column("method").to_pylist())):
         rows = select_rows(table, method)
-        if all(name in rows.column_names and np.isfinite(column_as_float(rows, name)).all() for name in features):
-            out.append(method)
+        try:
+            feature_matrix(rows, features, fill=dict.fromkeys(ICP_COLUMNS, 0.0))
+        except InputError:
+            continue
+        out.append(method)
     return out
 
 
@@ -156,7 +198,8 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     if rows.num_rows == 0:
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""
         raise InputError(source, f"no labelled rows of method {method!r}{where}")
-    x = feature_matrix(rows, features, source)
+    fill = failure_fill(rows, features, source)
+    x = feature_matrix(rows, features, source, fill)
     y = column_as_float(rows, "label").astype(int)
     n_pos, n_neg = int((y == 1).sum()), int((y == 0).sum())
     if n_pos == 0 or n_neg == 0:
@@ -168,7 +211,7 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     model = LinearModel(
         method=method, features=list(features),
         mean=scaler.mean_.tolist(), scale=scaler.scale_.tolist(),
-        coef=svm.coef_[0].tolist(), intercept=float(svm.intercept_[0]),
+        coef=svm.coef_[0].tolist(), intercept=float(svm.intercept_[0]), fill=fill,
     )
     train_scores = metrics.score(y, model.decision_function(x))
     model.summary = {
