@@ -126,3 +126,32 @@ def test_export_refuses_a_file_whose_pairs_have_no_distinct_index(tmp_path, caps
     out = tmp_path / "f.parquet"
     assert main(["export", str(old), "-o", str(out)]) == 2
     assert "old.vpr.mcap: pair_index 0 appears more than once" in capsys.readouterr().err and not out.exists()
+
+
+def test_export_refuses_duplicate_inputs_and_duplicate_keys(tmp_path, capsys):
+    a = tmp_path / "night.vpr.mcap"
+    _write_annotated(a, [_pair(i) for i in range(3)])
+    out = tmp_path / "f.parquet"
+    # one file twice, by the same path and through another spelling of it
+    for again in (str(a), str(tmp_path / "." / "night.vpr.mcap")):
+        assert main(["export", str(a), again, "-o", str(out)]) == 2
+        assert "given twice (same file as" in capsys.readouterr().err and not out.exists()
+    # a byte-identical copy elsewhere
+    (tmp_path / "copy").mkdir()
+    copy = tmp_path / "copy" / "other.vpr.mcap"
+    copy.write_bytes(a.read_bytes())
+    assert main(["export", str(a), str(copy), "-o", str(out)]) == 2
+    assert "given twice (same content as" in capsys.readouterr().err and not out.exists()
+    # two different files with one name: same pair list, same pair indices
+    (tmp_path / "b").mkdir()
+    b = tmp_path / "b" / "night.vpr.mcap"
+    _write_annotated(b, [_pair(i + 4, pair_index=i) for i in range(2)])
+    assert main(["export", str(a), str(b), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "pair 0 of pair list 'night' (sift) is also in" in err and str(a) in err and not out.exists()
+    # ... or one --pair-list for several files; distinct names are fine
+    assert main(["export", str(a), str(b), "--pair-list", "L", "-o", str(out)]) == 2
+    assert "of pair list 'L'" in capsys.readouterr().err and not out.exists()
+    renamed = tmp_path / "b" / "day.vpr.mcap"
+    b.rename(renamed)
+    assert main(["export", str(a), str(renamed), "-o", str(out)]) == 0 and out.exists()

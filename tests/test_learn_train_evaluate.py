@@ -14,6 +14,7 @@ from sklearn.svm import SVC
 from shared_data import EE5346
 from converters.ee5346 import import_ee5346
 from vpr_mcap.cli import main
+from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.schema import column_as_float, read_table, write_table
 from vpr_mcap.learn.train import feature_matrix, load_model, select_rows, train
@@ -150,3 +151,90 @@ def test_paper_protocol_numbers_equal_the_committed_results(tmp_path):
     assert main(["reproduce-ee5346", str(DATA), "-o", str(out)]) == 0
     fresh = json.loads((out / "results.json").read_text())
     assert fresh["pair_lists"] == committed["pair_lists"]  # floats compared exactly
+
+
+def _model_payload(parquet, tmp_path) -> dict:
+    model = train(read_table(parquet), FEATURES, "pp+icp", ["Night-easy"])
+    return json.loads(model.save(tmp_path / "good.json").read_text())
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("scale_zero", "'scale' must be positive"),
+    ("nan_mean", "non-finite number NaN"),
+    ("inf_intercept", "non-finite number Infinity"),
+    ("huge_intercept", "'intercept' must be a finite number"),
+    ("short_coef", "'coef' must be a list of 3 numbers"),
+    ("string_coef", r"'coef\[1\]' must be a finite number"),
+    ("label_feature", "'label' cannot be a feature"),
+    ("deep", "nested too deeply"),
+    ("bad_fill", "'fill' must map ICP columns"),
+])
+def test_model_json_is_validated_at_load(parquet, tmp_path, capsys, case, expect):
+    payload = _model_payload(parquet, tmp_path)
+    text = None
+    if case == "scale_zero":
+        payload["scale"][1] = 0.0
+    elif case == "short_coef":
+        payload["coef"] = payload["coef"][:2]
+    elif case == "string_coef":
+        payload["coef"][1] = "1.0"
+    elif case == "label_feature":
+        payload["features"][2] = "label"
+    elif case == "bad_fill":
+        payload["fill"] = {"n_matches": 3}
+    text = json.dumps(payload)
+    if case == "nan_mean":
+        text = text.replace(str(payload["mean"][0]), "NaN", 1)
+    elif case in ("inf_intercept", "huge_intercept"):
+        text = text.replace(repr(payload["intercept"]), "Infinity" if case == "inf_intercept" else "1e999", 1)
+    elif case == "deep":
+        text = "[" * 200_000 + "]" * 200_000
+    bad = tmp_path / "bad.json"
+    bad.write_text(text)
+    with pytest.raises(InputError, match=expect):
+        load_model(bad)
+    capsys.readouterr()
+    report = tmp_path / "report"
+    assert main(["evaluate", str(parquet), "--model", str(bad), "-o", str(report)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.json" in err[0] and not report.exists()
+    # annotate loads the model before any work: refused the same way, nothing written
+    drive = tmp_path / "drive.mcap"
+    drive.write_bytes(b"")
+    out = tmp_path / "out.vpr.mcap"
+    assert main(["annotate", str(drive), "-o", str(out), "--model", str(bad)]) == 2
+    assert "bad.json" in capsys.readouterr().err and not out.exists()
+
+
+def test_train_to_a_folder_refuses_nan_naming_method_and_column(parquet, tmp_path, capsys):
+    table = read_table(parquet)
+    norm_t = column_as_float(table, "norm_t_m")
+    target = np.flatnonzero((np.array(table.column("method").to_pylist()) == "pp+icp+yolo") & np.isfinite(norm_t))[7]
+    norm_t[target] = np.nan  # a NaN on a row whose ICP succeeded: not a failure, a hole
+    values = pa.array(norm_t, mask=np.isnan(norm_t) & (np.arange(len(norm_t)) != target))  # NaN stays NaN
+    bad = _write_variant(table.set_column(table.schema.get_field_index("norm_t_m"), "norm_t_m", values),
+                         tmp_path / "hole.parquet")
+    models = tmp_path / "models"
+    assert main(["train", str(bad), "-o", str(models), "--pair-list", "Night-easy,Night-diff"]) == 2
+    err = capsys.readouterr().err
+    assert "hole.parquet" in err and "'norm_t_m'" in err and "pp+icp+yolo)" in err
+    assert not models.exists() or list(models.iterdir()) == []  # no model of the other methods either
+    # the clean table: the three geometric variants, and the count-only ones skipped out loud
+    assert main(["train", str(parquet), "-o", str(models)]) == 0
+    err = capsys.readouterr().err
+    assert "skipped pp: no sum_euler_deg, norm_t_m" in err and "skipped sift" in err
+    assert len(list(models.glob("*.json"))) == 3
+
+
+@pytest.mark.parametrize("feature, why", [
+    ("label", "it is the answer"), ("distance_m", "ground-truth distance"), ("pair_index", "identifier"),
+    ("query_timestamp", "identifier"), ("reference_drive", "identifier"), ("method", "identifier"),
+])
+def test_train_refuses_the_label_and_identifiers_as_features(parquet, tmp_path, capsys, feature, why):
+    out = tmp_path / "m.json"
+    assert main(["train", str(parquet), "-o", str(out), "--method", "pp+icp", "--features", f"n_matches,{feature}"]) == 2
+    err = capsys.readouterr().err
+    assert f"'{feature}' cannot be a feature" in err and why in err and not out.exists()
+    models = tmp_path / "models"
+    assert main(["train", str(parquet), "-o", str(models), "--features", f"n_matches,{feature}"]) == 2
+    assert not models.exists()

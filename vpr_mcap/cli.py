@@ -337,11 +337,14 @@ def train_cmd(
     table = read_table(features_file)
     names, lists = _split_names(features), _split_names(pair_list)
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
-    methods = [method] if method or not to_dir else trainable_methods(table, names)
+    methods, skipped = ([method], {}) if method or not to_dir else trainable_methods(table, names)
     if not methods:
-        raise InputError(features_file, f"no method has every feature {names} without NaN")
-    for m in methods:
-        model = train(table, names, m, lists, SVMConfig(C=c), features_file)
+        raise InputError(features_file, f"no method has every feature {names} (each is null on every row of "
+                                        f"{', '.join(skipped)})")
+    for m, missing in skipped.items():
+        console.print(f"skipped {m}: no {', '.join(missing)} (null on every row)", highlight=False)
+    models = [train(table, names, m, lists, SVMConfig(C=c), features_file) for m in methods]  # all, then write
+    for model in models:
         target = output / f"{model.method}.json" if to_dir else output
         model.save(target)
         s = model.summary

@@ -27,6 +27,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.identity import content_hash
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table, write_table
 
@@ -111,7 +112,13 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
     """Read every input's pair features into one table; ``progress(path, n_pairs)`` after each file."""
     config = config or ExportConfig()
     rows: list[dict] = []
+    seen: dict[tuple[str, str], Path] = {}  # ("file", resolved path) / ("content", hash) -> the input that had it
+    keys: dict[tuple[str, int, str], Path] = {}  # (pair_list, pair_index, method) -> the input it came from
     for path in map(Path, paths):
+        for key in (("file", str(path.resolve())), ("content", content_hash(path))):
+            if key in seen:
+                raise InputError(path, f"given twice (same {key[0]} as {seen[key]}); export each annotated file once")
+            seen[key] = path
         pair_list = config.pair_list or default_pair_list(path)
         messages = sorted(iter_pair_features(path), key=lambda m: m.pair_index)  # pair-list order
         if not messages:
@@ -122,7 +129,13 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
             raise InputError(path, f"pair_index {repeated} appears more than once (annotated by a vpr-mcap older "
                                    "than pair_index? annotate it again)")
         for msg in messages:
-            rows.extend(pair_rows(msg, pair_list, str(path)))
+            for row in pair_rows(msg, pair_list, str(path)):
+                key = (row["pair_list"], row["pair_index"], row["method"])
+                if key in keys:
+                    raise InputError(path, f"pair {key[1]} of pair list {key[0]!r} ({key[2]}) is also in {keys[key]}: "
+                                           "give each input its own pair list (--pair-list, default the file name)")
+                keys[key] = path
+                rows.append(row)
         if progress:
             progress(path, len(messages))
     return build_table(rows)

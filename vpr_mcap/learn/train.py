@@ -41,7 +41,7 @@ __all__ = ["DEFAULT_FEATURES", "ICP_FAILED_FEATURE", "SVMConfig", "LinearModel",
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 ICP_FAILED_FEATURE = "icp_failed"  # 1.0 where icp_status is not "ok", 0.0 where it is (derived, not a column)
-MODEL_FORMAT = "vpr-mcap.linear-svm/2"
+MODEL_FORMAT = "vpr-mcap.linear-svm/1"  # "fill" is optional: older files have none
 
 
 @dataclass
@@ -83,31 +83,91 @@ class LinearModel:
         return Path(target)
 
 
-def load_model(path: str | Path) -> LinearModel:
-    """Load a model saved by :meth:`LinearModel.save` (plain JSON; nothing is executed)."""
+def read_json(path: str | Path, what: str) -> object:
+    """Parse a JSON file; NaN/Infinity literals, bad encoding and deep nesting are one-line InputErrors."""
     path = Path(path)
+
+    def refuse_constant(name: str) -> None:
+        raise ValueError(f"non-finite number {name}")
+
     try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse_constant)
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not a vpr-mcap model (invalid JSON: {exc})") from None
+    except IsADirectoryError:
+        raise InputError(path, f"is a folder, not a {what} file") from None
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        raise InputError(path, f"not a {what} (invalid JSON: {exc})") from None
+    except RecursionError:
+        raise InputError(path, f"not a {what} (JSON nested too deeply)") from None
+
+
+def finite_numbers(payload: dict, key: str, n: int | None, path: Path) -> list[float]:
+    """``payload[key]`` as a list of ``n`` finite floats (any length when n is None), else an InputError."""
+    values = payload.get(key)
+    if not isinstance(values, list) or (n is not None and len(values) != n):
+        raise InputError(path, f"model field {key!r} must be a list of {n if n is not None else 'some'} numbers")
+    return [finite_number(v, f"{key}[{i}]", path) for i, v in enumerate(values)]
+
+
+def finite_number(value: object, name: str, path: Path) -> float:
+    """One finite JSON number (not a bool, string or null), else an InputError naming the field."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise InputError(path, f"model field {name!r} must be a finite number, not {value!r}")
+    return float(value)
+
+
+def load_model(path: str | Path) -> LinearModel:
+    """Load and validate a model saved by :meth:`LinearModel.save` (plain JSON; nothing is executed).
+
+    Every number must be finite, the vectors as long as the feature list, every scale positive and
+    every feature one ``train`` accepts, so a crafted or damaged file is refused here and not turned
+    into NaN or infinite scores later.
+    """
+    path = Path(path)
+    payload = read_json(path, "vpr-mcap model")
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
         raise InputError(path, f"not a vpr-mcap model (expected format {MODEL_FORMAT!r})")
-    try:
-        model = LinearModel(
-            method=str(payload["method"]), features=[str(f) for f in payload["features"]],
-            mean=[float(v) for v in payload["mean"]], scale=[float(v) for v in payload["scale"]],
-            coef=[float(v) for v in payload["coef"]], intercept=float(payload["intercept"]),
-            fill={str(k): float(v) for k, v in payload.get("fill", {}).items()},
-            summary=dict(payload.get("summary", {})),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(path, f"model file is incomplete or malformed ({exc!r})") from None
-    n = len(model.features)
-    if not (len(model.mean) == len(model.scale) == len(model.coef) == n) or n == 0:
-        raise InputError(path, "model's feature list and parameter vectors differ in length")
-    return model
+    method, features = payload.get("method"), payload.get("features")
+    if not isinstance(method, str) or not method:
+        raise InputError(path, "model field 'method' must be a non-empty string")
+    if not isinstance(features, list) or not features or not all(isinstance(f, str) for f in features):
+        raise InputError(path, "model field 'features' must be a non-empty list of column names")
+    for name in features:
+        check_feature_name(name, path)
+    n = len(features)
+    scale = finite_numbers(payload, "scale", n, path)
+    if any(v <= 0 for v in scale):
+        raise InputError(path, f"model field 'scale' must be positive, found {min(scale)!r}")
+    fill = payload.get("fill", {})
+    if not isinstance(fill, dict) or any(k not in ICP_COLUMNS for k in fill):
+        raise InputError(path, f"model field 'fill' must map ICP columns ({', '.join(ICP_COLUMNS)}) to numbers")
+    summary = payload.get("summary", {})
+    if not isinstance(summary, dict):
+        raise InputError(path, "model field 'summary' must be an object")
+    return LinearModel(method=method, features=list(features), mean=finite_numbers(payload, "mean", n, path),
+                       scale=scale, coef=finite_numbers(payload, "coef", n, path),
+                       intercept=finite_number(payload.get("intercept"), "intercept", path),
+                       fill={k: finite_number(v, f"fill.{k}", path) for k, v in fill.items()}, summary=summary)
+
+
+# Columns that are not measurements of a pair: the answer, what defines it, and who/where the pair is.
+NOT_FEATURES = {
+    "label": "it is the answer the model is trained to give",
+    "distance_m": "it is the ground-truth distance that defines the label",
+    "score": "it is a verifier's output",
+    "icp_ok": f"use {ICP_FAILED_FEATURE!r}, the 0/1 form of icp_status",
+}
+
+
+def check_feature_name(name: str, source: str | Path) -> None:
+    """Refuse anything but a numeric measurement as a feature: the label, ground truth and identifiers."""
+    if name in FEATURE_COLUMNS or name == ICP_FAILED_FEATURE:
+        return
+    if name in NOT_FEATURES:
+        raise InputError(source, f"{name!r} cannot be a feature: {NOT_FEATURES[name]}")
+    raise InputError(source, f"{name!r} cannot be a feature (an identifier or unknown column); feature columns: "
+                             f"{', '.join(FEATURE_COLUMNS)}, {ICP_FAILED_FEATURE}")
 
 
 def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence[str] | None = None,
@@ -152,12 +212,12 @@ def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path 
     columns = []
     failed = _icp_failed(table)
     for name in features:
+        check_feature_name(name, source)
         if name == ICP_FAILED_FEATURE:
             status_known = "icp_status" in table.column_names and pc.all(pc.is_valid(table.column("icp_status"))).as_py()
             values = failed.astype(float) if status_known else np.full(table.num_rows, np.nan)
         elif name not in table.column_names:
-            raise InputError(source, f"no column {name!r} (feature columns: {', '.join(FEATURE_COLUMNS)}, "
-                                     f"{ICP_FAILED_FEATURE})")
+            raise InputError(source, f"no column {name!r} in the table")
         else:
             values = column_as_float(table, name)
             if fill and name in fill:
@@ -171,17 +231,28 @@ def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path 
     return np.column_stack(columns) if columns else np.zeros((table.num_rows, 0))
 
 
-def trainable_methods(table: pa.Table, features: Sequence[str]) -> list[str]:
-    """Methods whose rows all have every feature (e.g. the ``+icp`` variants for the default features)."""
-    out = []
+def _feature_applies(rows: pa.Table, name: str) -> bool:
+    """A feature applies to a method unless its column is null on every row (ICP columns of a count-only variant)."""
+    column = "icp_status" if name == ICP_FAILED_FEATURE else name
+    return column in rows.column_names and rows.column(column).null_count < rows.num_rows
+
+
+def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
+    """(methods every feature applies to, {method: features that do not apply} for the others).
+
+    Whether a method's values are usable is ``train``'s to check: a NaN there is refused, not skipped.
+    """
+    for name in features:
+        check_feature_name(name, "--features")
+    usable, skipped = [], {}
     for method in sorted(set(table.column("method").to_pylist())):
         rows = select_rows(table, method)
-        try:
-            feature_matrix(rows, features, fill=dict.fromkeys(ICP_COLUMNS, 0.0))
-        except InputError:
-            continue
-        out.append(method)
-    return out
+        missing = [name for name in features if not _feature_applies(rows, name)]
+        if missing:
+            skipped[method] = missing
+        else:
+            usable.append(method)
+    return usable, skipped
 
 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
