@@ -146,6 +146,39 @@ def info_cmd(
         out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False, soft_wrap=True)
 
 
+@app.command("plugins")
+def plugins_cmd(
+    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON"),
+) -> None:
+    """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
+    import json
+
+    from rich.table import Table
+
+    from vpr_mcap import registry
+    from vpr_mcap.matching.methods import METHODS
+
+    rows = []
+    for kind in registry.KINDS:
+        for name, plugin in sorted(registry.plugins(kind).items()):
+            try:
+                options = ", ".join(registry.options_of(plugin.load()))
+            except ImportError as exc:  # an optional extra that is not installed
+                options = f"(not importable: {exc})"
+            rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
+                         "options": options})
+    methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
+    if as_json:
+        typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
+        return
+    out = Console(width=max(Console().width, 120))
+    table = Table("kind", "name", "distribution", "options")
+    for r in rows:
+        table.add_row(r["kind"], r["name"], r["distribution"], r["options"])
+    out.print(table)
+    out.print("methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()), highlight=False)
+
+
 # ---------------------------------------------------------------- geometry (issue 3)
 
 
@@ -160,7 +193,7 @@ def submap_cmd(
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from vpr_mcap.io.reader import open_reader
+    from vpr_mcap.io.reader import open_reader, require_topics
     from vpr_mcap.io.sync import SyncConfig
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
@@ -169,6 +202,7 @@ def submap_cmd(
         processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
+    require_topics(drive, processor.topics, "the submap")
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
@@ -400,18 +434,35 @@ def import_ee5346_cmd(
     console.print(f"wrote {table.num_rows} rows to {output}")
 
 
+@app.command("download-ee5346")
+def download_ee5346_cmd(
+    output: Path | None = typer.Option(None, "-o", "--output", help="folder (default: ~/.cache/vpr-mcap/ee5346)"),
+    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/ "
+                                                            "(default: the two public GitHub repositories)"),
+) -> None:
+    """Download the EE5346 pair lists and the paper's published features, each checked by its SHA-256."""
+    from converters.ee5346_sources import FILES, ensure_ee5346
+
+    folder, downloaded = ensure_ee5346(output, mirror)
+    console.print(f"{folder}: {len(FILES)} files verified, {downloaded} downloaded", highlight=False)
+
+
 @app.command("reproduce-ee5346")
 def reproduce_ee5346_cmd(
-    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    data_dir: Path | None = typer.Argument(None, help="the EE5346 folder (pairs/ and published_features/); "
+                                                      "default: downloaded into ~/.cache/vpr-mcap/ee5346"),
     output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
     c: float = typer.Option(1.0, "--C", help="SVM regularisation C"),
 ) -> None:
     """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
     from converters.ee5346 import import_ee5346
+    from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn.evaluate import write_report
     from vpr_mcap.learn.protocol import EE5346_PAPER_FEATURES, run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
+    if data_dir is None:
+        data_dir, _ = ensure_ee5346()
     table = import_ee5346(data_dir)
     result = run_protocol(table, features=EE5346_PAPER_FEATURES, config=SVMConfig(C=c), source=data_dir)
     for (split, method), model in result.models.items():

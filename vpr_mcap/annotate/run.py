@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,8 +27,18 @@ from vpr_mcap.annotate.candidates import (
 )
 from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
+from vpr_mcap.contract import (
+    METADATA_ANNOTATE,
+    METADATA_PROVENANCE,
+    TOPIC_DETECTIONS,
+    TOPIC_MATCHES,
+    TOPIC_PAIR_FEATURES,
+    TOPIC_PAIR_IMAGE,
+    TOPIC_SUBMAP,
+)
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
+from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.identity import provenance_record
 from vpr_mcap.io.reader import copy_messages
 from vpr_mcap.io.sync import SyncConfig
@@ -38,13 +47,6 @@ from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.pairs import read_pairs
 
-TOPIC_MATCHES = "/vpr/matches"
-TOPIC_DETECTIONS = "/vpr/detections"
-TOPIC_PAIR_IMAGE = "/vpr/pair_image"
-TOPIC_PAIR_FEATURES = "/vpr/pair_features"
-TOPIC_SUBMAP = "/vpr/submap"
-METADATA_NAME = "vpr_mcap.annotate"
-PROVENANCE_METADATA = "vpr_mcap.provenance"  # tool version, creation time, name/size/content hash per input
 
 # progress(step, done, total): step is "pairs", "frames <drive>", "pairs matched" or "copy"
 Progress = Callable[[str, int, int | None], None]
@@ -52,8 +54,7 @@ Progress = Callable[[str, int, int | None], None]
 
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/vpr-mcap/frames`` (default ``~/.cache/vpr-mcap/frames``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "vpr-mcap" / "frames"
+    return user_cache_dir("frames")
 
 
 @dataclass
@@ -170,7 +171,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
             raise InputError("--matcher", str(exc)) from None
-    method = stage.matcher.name
+    method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
@@ -213,10 +214,10 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         t0 = time.perf_counter()
         tick("copy", 0, None)
         copy_messages(query_path, writer)
-        writer.add_metadata(METADATA_NAME, _config_record(cfg, query_path, reference_path,
+        writer.add_metadata(METADATA_ANNOTATE, _config_record(cfg, query_path, reference_path,
                                                           Path(pairs_file) if pairs_file else None,
                                                           Path(model_path) if model_path else None, method, len(pairs)))
-        writer.add_metadata(PROVENANCE_METADATA, provenance_record({
+        writer.add_metadata(METADATA_PROVENANCE, provenance_record({
             "query": (query_path, True), "reference": (reference_path, True),
             "pairs_file": (Path(pairs_file) if pairs_file else None, False),
             "model": (Path(model_path) if model_path else None, False)}, __version__))

@@ -26,17 +26,15 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_FEATURES
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.identity import content_hash
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table, write_table
 
-__all__ = ["PAIR_FEATURES_TOPIC", "STAGE_METHOD_SUFFIX", "ExportConfig", "iter_pair_features", "pair_rows",
+__all__ = ["ExportConfig", "iter_pair_features", "pair_rows",
            "export_table", "export"]
 
-PAIR_FEATURES_TOPIC = "/vpr/pair_features"
-# Stage name in vpr.StageFeatures -> suffix of the method variant it defines.
-STAGE_METHOD_SUFFIX = {"matches": "+icp", "dynamic": "+icp+yolo", "ransac": "+icp+yolo+ransac"}
 
 
 @dataclass
@@ -57,7 +55,7 @@ def default_pair_list(path: Path) -> str:
 
 def iter_pair_features(path: str | Path) -> Iterator[object]:
     """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order."""
-    for _topic, _log_time, decoded in iter_messages(path, topics=[PAIR_FEATURES_TOPIC]):
+    for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES]):
         yield decoded
 
 
@@ -122,7 +120,7 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
         pair_list = config.pair_list or default_pair_list(path)
         messages = sorted(iter_pair_features(path), key=lambda m: m.pair_index)  # pair-list order
         if not messages:
-            raise InputError(path, f"no {PAIR_FEATURES_TOPIC} messages (was it made by 'vpr-mcap annotate'?)")
+            raise InputError(path, f"no {TOPIC_PAIR_FEATURES} messages (was it made by 'vpr-mcap annotate'?)")
         indices = [m.pair_index for m in messages]
         if len(set(indices)) != len(indices):
             repeated = next(i for i, j in zip(indices, indices[1:]) if i == j)

@@ -1,0 +1,165 @@
+"""SuperPoint (DeTone et al., CVPR-W 2018): keypoint detector and descriptor, written for this project.
+
+Shared VGG-style encoder (8 conv layers, 3 max-pools: 1/8 resolution), a 65-channel detector head
+(64 cells of an 8x8 block + "no keypoint" dustbin, softmax, depth-to-space) and a 256-d descriptor
+head (bilinearly sampled at the keypoints, L2-normalised). Parameter names follow the authors'
+``superpoint_v1.pth`` so that it loads with ``strict=True``. The network, then the extractor plugin around it
+(``superpoint``: weights lookup, gray input, :class:`Features` out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from vpr_mcap.matching.base import Features, options_key, to_gray_float
+from vpr_mcap.matching.weights import WeightsOptions, load_official
+
+
+@dataclass
+class SuperPointConfig:
+    nms_radius: int = 4
+    keypoint_threshold: float = 0.005
+    max_keypoints: int = 4096  # the paper: four times the outdoor default of 1024
+    remove_borders: int = 4
+
+
+def nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
+    """Keep (B,H,W) scores that are the maximum of their (2r+1)^2 window, zero the rest.
+
+    Two rounds let points that were only suppressed by a suppressed neighbour come back.
+    """
+
+    def window_max(x: torch.Tensor) -> torch.Tensor:
+        return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
+
+    keep = scores == window_max(scores)
+    for _ in range(2):
+        covered = window_max(keep.float()) > 0
+        rest = torch.where(covered, torch.zeros_like(scores), scores)
+        keep = keep | ((rest == window_max(rest)) & ~covered)
+    return torch.where(keep, scores, torch.zeros_like(scores))
+
+
+def sample_descriptors(keypoints: torch.Tensor, dense: torch.Tensor, cell: int = 8) -> torch.Tensor:
+    """Bilinearly sample (1,D,h,w) descriptors at (N,2) pixel xy; returns (N,D), unit norm.
+
+    The authors' mapping, which the released weights were trained with: pixel ``cell/2 - 0.5``
+    lands on the first cell centre and pixel ``w*cell - 1`` (the last column) on the last one,
+    linearly between (``align_corners=True``). It is not ``8 i + 3.5`` at cell i: the grid is
+    stretched by ``8 (w - 1) / (8 w - 4.5)``, which moves a sample by up to 0.44 of a cell at the far edge.
+    """
+    _, _, h, w = dense.shape
+    first = cell / 2 - 0.5
+    span = keypoints.new_tensor([w * cell - 1 - first, h * cell - 1 - first])
+    grid = ((keypoints - first) / span * 2 - 1).view(1, 1, -1, 2)
+    desc = F.grid_sample(dense, grid, mode="bilinear", align_corners=True)
+    return F.normalize(desc.view(dense.shape[1], -1).t(), p=2, dim=1)
+
+
+def inside_border(rows: torch.Tensor, cols: torch.Tensor, border: int, height: int, width: int) -> torch.Tensor:
+    """Mask of pixels at least ``border`` pixels from every edge of a (height, width) map."""
+    return (rows >= border) & (rows < height - border) & (cols >= border) & (cols < width - border)
+
+
+def select_keypoints(heat: torch.Tensor, config: SuperPointConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """NMS, threshold, border removal, top-k on a (H,W) heatmap -> (N,2) xy float, (N,) scores.
+
+    The authors' order of steps, which fixes which keypoints survive and in what order: the
+    thresholded maxima in row-major order, those near the border dropped, then (if more than
+    ``max_keypoints``) ``torch.topk`` of that list, so ties at the cut fall as ``torch.topk`` breaks
+    them and the kept keypoints come in descending score; without a cut they stay row-major.
+    """
+    heat = nms(heat[None], config.nms_radius)[0]
+    rows, cols = torch.nonzero(heat > config.keypoint_threshold, as_tuple=True)
+    keep = inside_border(rows, cols, config.remove_borders, *heat.shape)
+    rows, cols = rows[keep], cols[keep]
+    scores = heat[rows, cols]
+    if 0 < config.max_keypoints < len(scores):
+        scores, top = torch.topk(scores, config.max_keypoints, dim=0)
+        rows, cols = rows[top], cols[top]
+    return torch.stack([cols, rows], 1).float(), scores
+
+
+class SuperPoint(nn.Module):
+    """Image (1,1,H,W) gray in [0,1] -> keypoints (N,2) xy, scores (N,), descriptors (N,256)."""
+
+    def __init__(self, config: SuperPointConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or SuperPointConfig()
+        widths = [(1, 64), (64, 64), (64, 64), (64, 64), (64, 128), (128, 128), (128, 128), (128, 128)]
+        names = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]
+        for name, (cin, cout) in zip(names, widths):
+            setattr(self, name, nn.Conv2d(cin, cout, 3, padding=1))
+        self._encoder_names = names
+        self.convPa = nn.Conv2d(128, 256, 3, padding=1)
+        self.convPb = nn.Conv2d(256, 65, 1)
+        self.convDa = nn.Conv2d(128, 256, 3, padding=1)
+        self.convDb = nn.Conv2d(256, 256, 1)
+
+    def encode(self, image: torch.Tensor) -> torch.Tensor:
+        """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8)."""
+        x = image
+        for i, name in enumerate(self._encoder_names):
+            x = F.relu(getattr(self, name)(x))
+            if i in (1, 3, 5):
+                x = F.max_pool2d(x, 2, 2)
+        return x
+
+    def heatmap(self, x: torch.Tensor) -> torch.Tensor:
+        """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W)."""
+        prob = F.softmax(self.convPb(F.relu(self.convPa(x))), dim=1)[:, :64]
+        return F.pixel_shuffle(prob, 8)[:, 0]
+
+    def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
+        """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels."""
+        return F.normalize(self.convDb(F.relu(self.convDa(x))), p=2, dim=1)
+
+    @torch.no_grad()
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One image (1,1,H,W) -> dict(keypoints, scores, descriptors); H and W should be multiples of 8."""
+        x = self.encode(image)
+        keypoints, scores = select_keypoints(self.heatmap(x)[0], self.config)
+        descriptors = sample_descriptors(keypoints, self.dense_descriptors(x))
+        return {"keypoints": keypoints, "scores": scores, "descriptors": descriptors}
+
+
+# ------------------------------------------------------------------------------------- the extractor plugin
+
+WEIGHTS_FILE = "superpoint_v1.pth"
+WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/master/models/weights/{}"
+
+
+@dataclass
+class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions):
+    """The network's options plus where its official weights come from and where it runs."""
+
+
+class SuperPointExtractor:
+    """SuperPoint keypoints and descriptors with the authors' ``superpoint_v1.pth`` (loaded strictly)."""
+
+    name = "superpoint"
+    version = "2"  # 2: the authors' descriptor sampling and uint8 gray input (features changed)
+    Config = SuperPointExtractorConfig
+
+    def __init__(self, **options: object) -> None:
+        self.config = c = SuperPointExtractorConfig(**options)  # type: ignore[arg-type]
+        network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
+        self.network_config = SuperPointConfig(**network)
+        self.device = torch.device(c.device)
+        self.net = SuperPoint(self.network_config)
+        self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
+
+    def config_key(self) -> str:
+        return options_key(self.name, self.version, {**asdict(self.network_config), "weights": self.weights})
+
+    def extract(self, image_rgb: np.ndarray) -> Features:
+        gray = to_gray_float(image_rgb)
+        out = self.net(torch.from_numpy(gray)[None, None].to(self.device))
+        return Features(out["keypoints"].cpu().numpy(), out["descriptors"].cpu().numpy(),
+                        out["scores"].cpu().numpy(), (gray.shape[1], gray.shape[0]))
+
