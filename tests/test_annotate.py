@@ -180,14 +180,15 @@ def test_pair_index_is_the_line_of_a_list_not_in_time_order(run, tmp_path):
 
 def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
     from vpr_mcap import __version__
-    from vpr_mcap.io.identity import content_hash
+    from vpr_mcap.io.integrity import check_file
 
     record = read_metadata(run["out"], "vpr_mcap.provenance")
     a, b = run["drives"]["a"], run["drives"]["b"]
     assert record["tool_version"] == __version__ and record["created_utc"].endswith("+00:00")
     assert (record["query.name"], record["reference.name"]) == (a.name, b.name)
     assert int(record["query.size_bytes"]) == a.stat().st_size and int(record["reference.size_bytes"]) == b.stat().st_size
-    assert record["query.content_hash"] == content_hash(a) != record["reference.content_hash"] == content_hash(b)
+    query_id, reference_id = (f"mcap-content:{check_file(p).content_id}" for p in (a, b))
+    assert record["query.content_hash"] == query_id != record["reference.content_hash"] == reference_id
     assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
     assert read_metadata(run["out"], "vpr_mcap.annotate")["matching"]  # the configuration beside it
 
@@ -302,3 +303,27 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert any(t == "/vpr/pair_image" for t, _, _ in first)
     assert vpr(small) == first  # features, matches and pair images identical to the large-LRU run
     assert vpr(held) == first
+
+
+def test_provenance_of_a_copy_equals_the_original_and_any_change_differs(tmp_path):
+    from vpr_mcap.io.provenance import file_record
+    from vpr_mcap.io.writer import McapWriter
+    from vpr_mcap.messages import PairFeatures
+
+    def write(path, values):
+        with McapWriter(path, chunk_size=256) as writer:
+            for i, v in enumerate(values):
+                writer.write("/vpr/pair_features", PairFeatures(n_matches=v), 1000 + i)
+        return path
+
+    a = write(tmp_path / "a.mcap", range(40))
+    (tmp_path / "x").mkdir()
+    copy = tmp_path / "x" / "b.mcap"
+    copy.write_bytes(a.read_bytes())
+    assert file_record(copy)["content_hash"] == file_record(a)["content_hash"]
+    assert file_record(copy)["name"] == "b.mcap" and file_record(a)["size_bytes"] == str(a.stat().st_size)
+    changed = write(tmp_path / "c.mcap", [*range(17), 999, *range(18, 40)])
+    assert file_record(changed)["content_hash"] != file_record(a)["content_hash"]
+    text = tmp_path / "pairs.csv"
+    text.write_text("query_timestamp,reference_timestamp\n1,2\n")
+    assert file_record(text, mcap=False)["content_hash"].startswith("sha256:")

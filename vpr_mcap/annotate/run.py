@@ -39,7 +39,7 @@ from vpr_mcap.contract import (
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
-from vpr_mcap.io.identity import provenance_record
+from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import copy_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.writer import McapWriter

@@ -28,7 +28,7 @@ import pyarrow as pa
 
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_FEATURES
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.identity import content_hash
+from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table, write_table
 
@@ -113,7 +113,7 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
     seen: dict[tuple[str, str], Path] = {}  # ("file", resolved path) / ("content", hash) -> the input that had it
     keys: dict[tuple[str, int, str], Path] = {}  # (pair_list, pair_index, method) -> the input it came from
     for path in map(Path, paths):
-        for key in (("file", str(path.resolve())), ("content", content_hash(path))):
+        for key in (("file", str(path.resolve())), ("content", check_file(path).content_id)):
             if key in seen:
                 raise InputError(path, f"given twice (same {key[0]} as {seen[key]}); export each annotated file once")
             seen[key] = path

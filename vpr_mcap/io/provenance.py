@@ -1,0 +1,46 @@
+"""Provenance of an output file: tool version, creation time, and what each input was (name, size, content).
+
+An MCAP input is named by its content id (:func:`vpr_mcap.io.integrity.check_file`: SHA-256 of its
+summary section and data-section CRC, the same id the frame cache keys drives by), so a renamed copy
+has the same id and a drive with any other byte has another; any other input by the SHA-256 of its bytes.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+from collections.abc import Mapping
+from pathlib import Path
+
+from vpr_mcap.io.integrity import check_file
+
+__all__ = ["file_sha256", "file_record", "provenance_record"]
+
+
+def file_sha256(path: str | Path) -> str:
+    """``sha256:<hex>`` of the whole file, streamed in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return f"sha256:{digest.hexdigest()}"
+
+
+def file_record(path: str | Path, mcap: bool = True) -> dict[str, str]:
+    """``{name, size_bytes, content_hash}`` of one input (``mcap-content:<id>`` for an MCAP, else ``sha256:``)."""
+    path = Path(path)
+    content = f"mcap-content:{check_file(path).content_id}" if mcap else file_sha256(path)
+    return {"name": path.name, "size_bytes": str(path.stat().st_size), "content_hash": content}
+
+
+def provenance_record(inputs: Mapping[str, tuple[Path | None, bool]], tool_version: str) -> dict[str, str]:
+    """Flat metadata: tool, version, UTC creation time and ``<role>.name/.size_bytes/.content_hash`` per input.
+
+    ``inputs`` maps a role (``query``, ``pairs_file``, ...) to ``(path or None, is_mcap)``; None is left out.
+    """
+    record = {"tool": "vpr-mcap", "tool_version": tool_version,
+              "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    for role, (path, is_mcap) in inputs.items():
+        if path is not None:
+            record.update({f"{role}.{key}": value for key, value in file_record(path, is_mcap).items()})
+    return record
