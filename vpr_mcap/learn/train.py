@@ -193,16 +193,18 @@ def _icp_failed(table: pa.Table) -> np.ndarray:
 
 
 def failure_fill(table: pa.Table, features: Sequence[str], source: str | Path = "<table>") -> dict[str, float]:
-    """Per ICP column in ``features``: its largest (worst) value among the rows whose ICP succeeded."""
+    """Per ICP column in ``features``: its largest (worst) value among the rows whose ICP succeeded.
+
+    Where ICP succeeded on no training row the column is 0 throughout: a constant, which a model gives
+    no weight, so the value (0) cannot matter.
+    """
     ok = ~_icp_failed(table)
     fill = {}
     for name in features:
         if name in ICP_COLUMNS and name in table.column_names:
             values = column_as_float(table, name)[ok]
             values = values[np.isfinite(values)]
-            if values.size == 0:
-                raise InputError(source, f"column {name!r}: ICP succeeded on no training row, nothing to learn from")
-            fill[name] = float(values.max())
+            fill[name] = float(values.max()) if values.size else 0.0
     return fill
 
 
