@@ -149,8 +149,8 @@ def test_export_refuses_duplicate_inputs_and_duplicate_keys(tmp_path, capsys):
     assert main(["export", str(a), str(b), "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "pair 0 of pair list 'night' (sift) is also in" in err and str(a) in err and not out.exists()
-    # ... or one --pair-list for several files; distinct names are fine
-    assert main(["export", str(a), str(b), "--pair-list", "L", "-o", str(out)]) == 2
+    # ... or one --list-name for several files; distinct names are fine
+    assert main(["export", str(a), str(b), "--list-name", "L", "-o", str(out)]) == 2
     assert "of pair list 'L'" in capsys.readouterr().err and not out.exists()
     renamed = tmp_path / "b" / "day.vpr.mcap"
     b.rename(renamed)

@@ -66,13 +66,13 @@ def test_failed_icp_is_imputed_as_the_worst_successful_value(parquet):
 
 def test_train_and_evaluate_cli(parquet, tmp_path, capsys):
     models = tmp_path / "models"
-    assert main(["train", str(parquet), "-o", str(models), "--pair-list", "SunCloud-easy"]) == 0
+    assert main(["train", str(parquet), "-o", str(models), "--pair-lists", "SunCloud-easy"]) == 0
     assert sorted(p.name for p in models.glob("*.json")) == [
         "pp+icp+yolo+ransac.json", "pp+icp+yolo.json", "pp+icp.json"]
     capsys.readouterr()
     report = tmp_path / "report"
     code = main(["evaluate", str(parquet), "--model", str(models), "-o", str(report),
-                 "--pair-list", "SunCloud-easy,SunCloud-diff", "--json"])
+                 "--pair-lists", "SunCloud-easy,SunCloud-diff", "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     rows = {r["method"]: r for r in out["pair_lists"]["SunCloud-diff"]}
@@ -215,7 +215,7 @@ def test_train_to_a_folder_refuses_nan_naming_method_and_column(parquet, tmp_pat
     bad = _write_variant(table.set_column(table.schema.get_field_index("norm_t_m"), "norm_t_m", values),
                          tmp_path / "hole.parquet")
     models = tmp_path / "models"
-    assert main(["train", str(bad), "-o", str(models), "--pair-list", "Night-easy,Night-diff"]) == 2
+    assert main(["train", str(bad), "-o", str(models), "--pair-lists", "Night-easy,Night-diff"]) == 2
     err = capsys.readouterr().err
     assert "hole.parquet" in err and "'norm_t_m'" in err and "pp+icp+yolo)" in err
     assert not models.exists() or list(models.iterdir()) == []  # no model of the other methods either

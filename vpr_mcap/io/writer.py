@@ -7,6 +7,7 @@ The file appears at its target path only when the ``with`` block ends without an
 from __future__ import annotations
 
 import contextlib
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,8 +39,10 @@ class McapWriter:
         profile: str = PROFILE,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
+        crcs: bool = True,
     ) -> None:
         self.path = Path(path)
+        self._crcs = crcs  # chunk, data-section and summary CRCs (what readers verify; off only to measure them)
         self._profile = profile
         self._chunk_size = chunk_size
         self._compression = CompressionType[compression.upper()]
@@ -53,16 +56,20 @@ class McapWriter:
 
     def __enter__(self) -> McapWriter:
         self._stack = contextlib.ExitStack()
-        tmp = self._stack.enter_context(atomic_path(self.path))
-        stream = self._stack.enter_context(open(tmp, "wb"))
-        self._mcap = _Mcap(
-            stream,
-            chunk_size=self._chunk_size,
-            compression=self._compression,
-            enable_crcs=True,
-            enable_data_crcs=True,
-        )
-        self._mcap.start(profile=self._profile, library=LIBRARY)
+        try:
+            tmp = self._stack.enter_context(atomic_path(self.path))
+            stream = self._stack.enter_context(open(tmp, "wb"))
+            self._mcap = _Mcap(
+                stream,
+                chunk_size=self._chunk_size,
+                compression=self._compression,
+                enable_crcs=self._crcs,
+                enable_data_crcs=self._crcs,
+            )
+            self._mcap.start(profile=self._profile, library=LIBRARY)
+        except BaseException:  # an interrupt before `with` holds us: nobody would call __exit__
+            self._stack.__exit__(*sys.exc_info())
+            raise
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:

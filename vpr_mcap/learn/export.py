@@ -131,7 +131,7 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
                 key = (row["pair_list"], row["pair_index"], row["method"])
                 if key in keys:
                     raise InputError(path, f"pair {key[1]} of pair list {key[0]!r} ({key[2]}) is also in {keys[key]}: "
-                                           "give each input its own pair list (--pair-list, default the file name)")
+                                           "give each input its own pair list (--list-name, default the file name)")
                 keys[key] = path
                 rows.append(row)
         if progress:
