@@ -157,6 +157,42 @@ def test_pair_files_csv_and_ee5346(run, tmp_path):
         assert report.extractions == 0
 
 
+def test_pair_index_is_the_line_of_a_list_not_in_time_order(run, tmp_path):
+    """Positives first, then negatives latest query first: export's pair_index must name the list's line."""
+    msgs = list(iter_pair_features(run["out"]))
+    ordered = [m for m in msgs if m.label == 1] + sorted((m for m in msgs if m.label == 0),
+                                                         key=lambda m: -m.query_timestamp)
+    assert [m.query_timestamp for m in ordered] != sorted(m.query_timestamp for m in ordered)
+    csv = tmp_path / "positives_first.csv"
+    csv.write_text("query_timestamp,reference_timestamp,label\n"
+                   + "".join(f"{m.query_timestamp},{m.reference_timestamp},{m.label}\n" for m in ordered))
+    out = tmp_path / "listed.vpr.mcap"
+    annotate(run["drives"]["a"], out, run["drives"]["b"], pairs_file=csv, config=_config(run["root"] / "cache"))
+    from vpr_mcap.learn.export import export_table
+
+    rows = [r for r in export_table([out]).to_pylist() if r["method"] == "sift"]
+    assert [r["pair_index"] for r in rows] == list(range(len(ordered)))
+    for r in rows:
+        line = ordered[r["pair_index"]]
+        assert (r["query_timestamp"], r["reference_timestamp"], r["label"]) == (
+            line.query_timestamp, line.reference_timestamp, line.label)
+
+
+def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
+    from vpr_mcap import __version__
+    from vpr_mcap.io.integrity import check_file
+
+    record = read_metadata(run["out"], "vpr_mcap.provenance")
+    a, b = run["drives"]["a"], run["drives"]["b"]
+    assert record["tool_version"] == __version__ and record["created_utc"].endswith("+00:00")
+    assert (record["query.name"], record["reference.name"]) == (a.name, b.name)
+    assert int(record["query.size_bytes"]) == a.stat().st_size and int(record["reference.size_bytes"]) == b.stat().st_size
+    query_id, reference_id = (f"mcap-content:{check_file(p).content_id}" for p in (a, b))
+    assert record["query.content_hash"] == query_id != record["reference.content_hash"] == reference_id
+    assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
+    assert read_metadata(run["out"], "vpr_mcap.annotate")["matching"]  # the configuration beside it
+
+
 @pytest.mark.parametrize("case", ["bad_timestamp", "missing_input", "bad_ransac"])
 def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
     out = tmp_path / "out.vpr.mcap"
@@ -218,6 +254,7 @@ def test_automatic_pairs_positives_hard_and_random_negatives():
 
 def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     from vpr_mcap.learn.export import export_table
+    from vpr_mcap.learn.schema import column_as_float
     from vpr_mcap.learn.train import select_rows, train
 
     table = export_table([run["out"]])
@@ -229,6 +266,12 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     expected = model.score_table(select_rows(table, "sift+icp"))
     np.testing.assert_allclose(scores, expected, rtol=1e-12)
     assert read_metadata(out, "vpr_mcap.annotate")["model"].endswith("m.json")
+    assert {m.scored_method for m in iter_pair_features(out)} == {"sift+icp"}
+    exported = select_rows(export_table([out]), "sift+icp")  # the score survives export, on its variant
+    np.testing.assert_allclose(column_as_float(exported, "score"), expected, rtol=1e-12)
+    assert select_rows(export_table([out]), "sift").column("score").null_count == exported.num_rows
+    provenance = read_metadata(out, "vpr_mcap.provenance")
+    assert provenance["model.name"] == "m.json" and provenance["model.content_hash"].startswith("sha256:")
 
 
 def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_path):
@@ -263,3 +306,27 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert any(t == "/vpr/pair_image" for t, _, _ in first)
     assert vpr(small) == first  # features, matches and pair images identical to the large-LRU run
     assert vpr(held) == first
+
+
+def test_provenance_of_a_copy_equals_the_original_and_any_change_differs(tmp_path):
+    from vpr_mcap.io.provenance import file_record
+    from vpr_mcap.io.writer import McapWriter
+    from vpr_mcap.messages import PairFeatures
+
+    def write(path, values):
+        with McapWriter(path, chunk_size=256) as writer:
+            for i, v in enumerate(values):
+                writer.write("/vpr/pair_features", PairFeatures(n_matches=v), 1000 + i)
+        return path
+
+    a = write(tmp_path / "a.mcap", range(40))
+    (tmp_path / "x").mkdir()
+    copy = tmp_path / "x" / "b.mcap"
+    copy.write_bytes(a.read_bytes())
+    assert file_record(copy)["content_hash"] == file_record(a)["content_hash"]
+    assert file_record(copy)["name"] == "b.mcap" and file_record(a)["size_bytes"] == str(a.stat().st_size)
+    changed = write(tmp_path / "c.mcap", [*range(17), 999, *range(18, 40)])
+    assert file_record(changed)["content_hash"] != file_record(a)["content_hash"]
+    text = tmp_path / "pairs.csv"
+    text.write_text("query_timestamp,reference_timestamp\n1,2\n")
+    assert file_record(text, mcap=False)["content_hash"].startswith("sha256:")
