@@ -88,28 +88,36 @@ def coarse_picture(image_rgb: np.ndarray) -> str:
 
 
 def legend_counts(text: str) -> dict[str, int]:
-    """``kept 3  no_depth 1  ransac 2  dynamic 0`` -> counts by fate."""
-    return {fate: int(n) for fate, n in (part.rsplit(" ", 1) for part in text.split("  "))}
+    """``pair 1/3: 2.1 m, label 1  kept 3  no_depth 1  ransac 2  dynamic 0`` -> counts by fate."""
+    return {fate: int(n) for fate, n in (part.rsplit(" ", 1) for part in text.split("  ")[1:])}
 
 
 def per_pair(path: Path) -> list[dict]:
     """For every pair (export order): its features, its match points by fate, a coarse pair image.
 
-    One ``/vpr/matches`` and one ``/vpr/pair_image`` message per pair, in pair order (the layout before the
-    streaming pass).
+    One ``/vpr/matches`` and one ``/vpr/pair_image`` message per query frame: the frame's pairs in pair-list
+    order, a legend line and the non-empty fates' point sets per pair, one picture row per pair.
     """
     feats = [m for _, _, m in iter_messages(path, ["/vpr/pair_features"])]
     matches = [m for _, _, m in iter_messages(path, ["/vpr/matches"])]
     images = [m for _, _, m in iter_messages(path, ["/vpr/pair_image"])]
-    assert len(feats) == len(matches) == len(images)
-    out = []
-    for f, ann, img in zip(feats, matches, images):
-        out.append({
-            "features": fields(MessageToDict(f, preserving_proto_field_name=True)),
-            "match_points": [sha(p.SerializeToString()) for p in ann.points],
-            "legend": legend_counts(ann.texts[0].text),
-            "pair_image": coarse_picture(decode_image(img)),
-        })
+    assert len(matches) == len(images) == len({f.query_timestamp for f in feats})
+    out, i = [], 0
+    for ann, img in zip(matches, images):
+        picture, start = decode_image(img), 0
+        height = picture.shape[0] // len(ann.texts)
+        for row, text in enumerate(ann.texts):
+            counts = legend_counts(text.text)
+            n = sum(1 for c in counts.values() if c)
+            out.append({
+                "features": fields(MessageToDict(feats[i], preserving_proto_field_name=True)),
+                "match_points": [sha(p.SerializeToString()) for p in ann.points[start:start + n]],
+                "legend": counts,
+                "pair_image": coarse_picture(picture[row * height:(row + 1) * height]),
+            })
+            start += n
+            i += 1
+    assert i == len(feats)
     return out
 
 

@@ -120,25 +120,35 @@ def test_match_points_are_keypoints_of_the_stored_image(run):
 
 
 def test_drawn_fates_agree_with_the_pair_features(run):
-    """The legend's kept / no_depth counts are the matches ICP used / lacked depth for (per query frame)."""
-    drawn, written = Counter(), Counter()
+    """Each legend line's kept / no_depth counts are the matches ICP used / lacked depth for (its pair)."""
+    drawn, written = [], []
     for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
-        legend = dict(part.rsplit(" ", 1) for part in ann.texts[0].text.split("  "))
-        drawn[t, int(legend["kept"]), int(legend["no_depth"])] += 1
+        for line in ann.texts:
+            legend = dict(part.rsplit(" ", 1) for part in line.text.split("  ")[1:])
+            drawn.append((t, int(legend["kept"]), int(legend["no_depth"])))
     for m in iter_pair_features(run["out"]):
-        written[m.query_timestamp, m.n_matches, m.n_matches_ransac - m.n_matches] += 1
+        written.append((m.query_timestamp, m.n_matches, m.n_matches_ransac - m.n_matches))
     assert drawn == written and sum(k[1] for k in written) > 0
 
 
-def test_other_channels_are_written(run):
-    counts = Counter(topic for topic, _, _ in iter_messages(run["out"], ["/vpr/matches", "/vpr/pair_image",
-                                                                         "/vpr/detections", "/vpr/submap"]))
-    n = run["report"].n_pairs
-    assert counts["/vpr/matches"] == counts["/vpr/pair_image"] == n
-    queries = len({m.query_timestamp for m in iter_pair_features(run["out"])})
-    assert counts["/vpr/detections"] == counts["/vpr/submap"] == queries
-    _, _, img = next(iter_messages(run["out"], ["/vpr/pair_image"]))
-    assert decode_image(img).shape[1] == 2 * 320
+def test_one_message_per_query_frame_on_every_image_and_annotation_topic(run):
+    """A viewer shows one message per topic per instant: each query frame's pairs are in one message."""
+    topics = ["/vpr/matches", "/vpr/pair_image", "/vpr/detections", "/vpr/submap"]
+    times = {topic: [] for topic in topics}
+    for topic, t, msg in iter_messages(run["out"], topics):
+        times[topic].append(t)
+        stamps = [a.timestamp for a in [*msg.points, *msg.texts]] if topic.endswith(("matches", "detections")) \
+            else [msg.timestamp]
+        assert all(s.ToNanoseconds() == t for s in stamps)  # the image's timestamp: a viewer overlays it
+    pairs_per_query = Counter(m.query_timestamp for m in iter_pair_features(run["out"]))
+    for topic in topics:
+        assert Counter(times[topic]) == Counter(set(pairs_per_query)), topic  # one each, at the query frames
+    for _, t, img in iter_messages(run["out"], ["/vpr/pair_image"]):
+        assert decode_image(img).shape[:2] == (240 * pairs_per_query[t], 2 * 320)  # a row per pair
+        assert img.frame_id == ""  # not a frame: nothing for a transform tree to miss
+    for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
+        assert [line.text.split(":")[0] for line in ann.texts] == [f"pair {i + 1}/{pairs_per_query[t]}"
+                                                                   for i in range(pairs_per_query[t])]
 
 
 def test_pair_files_csv_and_ee5346(run, tmp_path):
@@ -244,10 +254,15 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     small = tmp_path / "lru2.vpr.mcap"
     cfg = dataclasses.replace(_config(run["root"] / "cache"), frame_lru_size=2)
     report = annotate(run["drives"]["a"], small, run["drives"]["b"], config=cfg, progress=progress)
-    assert report.n_frames > 2 and len(live) == report.n_pairs
-    assert max(live) <= 2  # evicted frames are freed, not held elsewhere
-    assert report.frame_loads > report.n_frames  # some frames loaded back from disk more than once
-    assert run["report"].frame_loads == run["report"].n_frames  # LRU 64 > frames: each loaded once
+    msgs = list(iter_pair_features(run["out"]))
+    references = len({m.reference_timestamp for m in msgs})
+    per_query = max(Counter(m.query_timestamp for m in msgs).values())
+    assert report.n_frames > 10 and len(live) == report.n_pairs
+    # held at once: the query frame in hand, its pairs' references (its pair image needs them all), the LRU;
+    # evicted frames are freed, not held elsewhere, so this does not grow with the drive
+    assert max(live) <= 1 + per_query + 2 < report.n_frames / 3
+    assert report.frame_loads > references  # some reference frames loaded back from disk more than once
+    assert run["report"].frame_loads == references  # LRU 64 > frames: each loaded once
     # the in-memory cache holds every frame as before (nothing to load back)
     held = tmp_path / "held.vpr.mcap"
     stage = FrameMatchingStage(cfg.matching, FrameCache(None))

@@ -1,7 +1,7 @@
 """Which frames to compare: pairs from a file, or automatic candidates from the INS poses, labelled by distance.
 
-A drive's *track* is its image timestamps with the INS pose interpolated at each (one cheap pass over the
-image and pose topics). Automatic pairs are drawn per query frame: the nearest reference frame within the
+A drive's *track* is its image timestamps (from the file's message indexes: no image is read) with the INS
+pose interpolated at each (one pass over the pose topic, kept for the smoothing of the frame pass). Automatic pairs are drawn per query frame: the nearest reference frame within the
 positive radius (a positive), the nearest frames just beyond the negative radius (hard negatives: the
 same street, a few metres too far) and random frames beyond it (easy negatives). Pairs between the radii
 are never drawn, so every automatic pair has a label. Everything is seeded, so a rerun draws the same.
@@ -18,7 +18,7 @@ import numpy as np
 from vpr_mcap.contract import TOPIC_IMAGE, TOPIC_INS_POSE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
-from vpr_mcap.io.reader import iter_raw_messages
+from vpr_mcap.io.index import topic_log_times
 from vpr_mcap.io.sync import read_pose_track
 from vpr_mcap.pairs import Pair
 
@@ -46,11 +46,13 @@ class PairSelectionConfig:
 
 @dataclass
 class Track:
-    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each."""
+    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each; the pose
+    track they come from (INS times, 4x4 poses), when read from a drive."""
 
     path: Path
     times_ns: np.ndarray
     positions: np.ndarray
+    poses: tuple[np.ndarray, np.ndarray] | None = None
 
     def index_of(self, t_ns: int) -> int:
         return int(np.searchsorted(self.times_ns, t_ns))
@@ -69,7 +71,7 @@ class LabelledPair:
 def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str = TOPIC_INS_POSE) -> Track:
     """Image times of ``path`` and INS positions interpolated there (images outside the INS span are left out)."""
     path = Path(path)
-    times = np.array([raw.log_time_ns for raw in iter_raw_messages(path, [image_topic])], dtype=np.int64)
+    times = topic_log_times(path, image_topic)
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} messages")
     ins_t, ins_T = read_pose_track(path, pose_topic)
@@ -77,7 +79,7 @@ def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} message lies within the {pose_topic} time span")
     poses = interpolate_poses(ins_t, ins_T, times)
-    return Track(path, times, poses[:, :3, 3].copy())
+    return Track(path, times, poses[:, :3, 3].copy(), (ins_t, ins_T))
 
 
 def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:

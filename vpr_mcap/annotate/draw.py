@@ -1,4 +1,8 @@
-"""What a viewer draws: match points by fate, detection boxes, a side-by-side match image (docs/annotate.md).
+"""What a viewer draws: match points by fate, detection boxes, the query frame's pairs side by side.
+
+One message per query frame on each image and annotation topic, at the query image's log time and with its
+timestamp (so the image panel overlays it), holding every pair of that frame: a viewer shows one message per
+topic per instant, so one message per pair would hide all but the last (docs/annotate.md).
 
 All pixel coordinates are in the image *as stored* in the drive (the matcher's crop/resize undone via
 ``FrameResult.to_original``), so the annotations sit on ``/stereo/centre/image`` exactly.
@@ -6,15 +10,17 @@ All pixel coordinates are in the image *as stored* in the drive (the matcher's c
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 from vpr_mcap.annotate.frames import PreparedFrame
+from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
 from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC
-from vpr_mcap.io.codecs import decode_image, encode_image, pointcloud_from_array
-from vpr_mcap.matching import PairMatchResult
+from vpr_mcap.io.codecs import decode_image, encode_image
 from vpr_mcap.matching.detectors.yolo import COCO_IDS
-from vpr_mcap.messages import Color, ImageAnnotations, Point2, PointCloud, PointsAnnotation, TextAnnotation
+from vpr_mcap.messages import Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation, TextAnnotation
 
 # fate -> RGBA (0..1): kept green, no depth yellow, dropped by RANSAC red, dropped as dynamic magenta
 FATE_COLORS = {
@@ -24,15 +30,9 @@ FATE_COLORS = {
     FATE_DYNAMIC: (0.9, 0.1, 0.9, 1.0),
 }
 BOX_COLOR = (0.1, 0.6, 1.0, 1.0)
-PAIR_IMAGE_FRAME = "vpr_pair_image"
+PAIR_IMAGE_FRAME = ""  # the composite is no camera's picture: no frame (and nothing a transform tree lacks)
+LEGEND_LINE_PX = 14
 _COCO_NAMES = {v: k for k, v in COCO_IDS.items()}
-
-
-def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:
-    """Fate per match: ``dynamic``, ``ransac``, ``kept`` (used by ICP) or ``no_depth``."""
-    fates = match.fates.astype("<U8").copy()
-    fates[(fates == FATE_KEPT) & ~has_depth] = FATE_NO_DEPTH
-    return fates
 
 
 def _color(rgba: tuple[float, float, float, float]) -> Color:
@@ -53,18 +53,24 @@ def _text(xy: tuple[float, float], text: str, rgba, timestamp_ns: int, size: flo
     return ann
 
 
-def matches_annotation(query: PreparedFrame, match: PairMatchResult, fates: np.ndarray) -> ImageAnnotations:
-    """The query frame's match points, one POINTS annotation per fate, and a legend with the counts."""
-    t = query.timestamp_ns
-    xy = query.result.to_original(match.pts_a)
+def legend(index: int, count: int, pair: VerifiedPair) -> str:
+    """``pair 1/3: 2.1 m, label 1  kept 12  no_depth 3  ransac 20  dynamic 0``."""
+    head = f"pair {index + 1}/{count}: {pair.pair.distance_m:.1f} m, label {pair.pair.label}"
+    return "  ".join([head, *(f"{fate} {int((pair.fates == fate).sum())}" for fate in FATE_COLORS)])
+
+
+def matches_annotation(frame: QueryPairs) -> ImageAnnotations:
+    """The query frame's match points of every pair, one POINTS annotation per pair and fate (pair-list order,
+    empty fates left out), and one legend line per pair with its counts."""
+    query, t = frame.query, frame.query.timestamp_ns
     msg = ImageAnnotations()
-    legend = []
-    for fate, rgba in FATE_COLORS.items():
-        sel = fates == fate
-        legend.append(f"{fate} {int(sel.sum())}")
-        if sel.any():
-            msg.points.append(_points_annotation(PointsAnnotation.POINTS, xy[sel], rgba, t, 4.0))
-    msg.texts.append(_text((4, 14), "  ".join(legend), (1, 1, 1, 1), t))
+    for i, pair in enumerate(frame.pairs):
+        xy = query.result.to_original(pair.match.pts_a)
+        for fate, rgba in FATE_COLORS.items():
+            sel = pair.fates == fate
+            if sel.any():
+                msg.points.append(_points_annotation(PointsAnnotation.POINTS, xy[sel], rgba, t, 4.0))
+        msg.texts.append(_text((4, LEGEND_LINE_PX * (i + 1)), legend(i, len(frame.pairs), pair), (1, 1, 1, 1), t))
     return msg
 
 
@@ -81,34 +87,41 @@ def detections_annotation(frame: PreparedFrame) -> ImageAnnotations:
     return msg
 
 
-def _bgr255(rgba) -> tuple[int, int, int]:
+def _rgb255(rgba) -> tuple[int, int, int]:
     return tuple(int(255 * c) for c in rgba[:3])  # RGB order: the canvas is RGB
 
 
-def pair_image(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult, fates: np.ndarray,
-               caption: str) -> object:
-    """Query | reference side by side (stored images), a line per match coloured by fate, a caption."""
-    a, b = decode_image(query.compressed), decode_image(reference.compressed)
+def caption(pair: VerifiedPair) -> str:
+    """INS distance, label, kept / raw matches and, when scored, the score."""
+    msg = pair.features
+    return (f"{pair.pair.distance_m:.1f} m  label {pair.pair.label}  kept {msg.n_matches}/{len(pair.match.matches)}"
+            + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}"))
+
+
+def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair) -> np.ndarray:
+    """Query | reference side by side (stored images), a line per match coloured by fate, the caption."""
+    a, b = query_rgb, decode_image(pair.reference.compressed)
     h = max(a.shape[0], b.shape[0])
     canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), dtype=np.uint8)
     canvas[: a.shape[0], : a.shape[1]] = a
     canvas[: b.shape[0], a.shape[1]:] = b
-    pa = query.result.to_original(match.pts_a)
-    pb = reference.result.to_original(match.pts_b) + np.array([a.shape[1], 0.0])
-    order = np.argsort([list(FATE_COLORS).index(f) for f in fates])[::-1]  # kept drawn last (on top)
+    pa = query.result.to_original(pair.match.pts_a)
+    pb = pair.reference.result.to_original(pair.match.pts_b) + np.array([a.shape[1], 0.0])
+    order = np.argsort([list(FATE_COLORS).index(f) for f in pair.fates])[::-1]  # kept drawn last (on top)
     for i in order:
-        color = _bgr255(FATE_COLORS[fates[i]])
+        color = _rgb255(FATE_COLORS[pair.fates[i]])
         p, q = tuple(int(round(v)) for v in pa[i]), tuple(int(round(v)) for v in pb[i])
         cv2.line(canvas, p, q, color, 1, cv2.LINE_AA)
         cv2.circle(canvas, p, 2, color, -1)
         cv2.circle(canvas, q, 2, color, -1)
-    cv2.putText(canvas, caption, (4, h - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-    return encode_image(canvas, query.timestamp_ns, PAIR_IMAGE_FRAME, lossless=False)
+    cv2.putText(canvas, caption(pair), (4, h - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    return canvas
 
 
-def submap_cloud(points_camera: np.ndarray, timestamp_ns: int, frame_id: str, max_points: int) -> PointCloud:
-    """The frame's LiDAR submap (camera frame), evenly thinned to at most ``max_points``."""
-    pts = np.asarray(points_camera, dtype=np.float32).reshape(-1, 3)
-    if len(pts) > max_points > 0:
-        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
-    return pointcloud_from_array(pts, ("x", "y", "z"), timestamp_ns, frame_id)
+def pair_image(frame: QueryPairs) -> CompressedImage:
+    """Every pair of the query frame, one row each (pair-list order): query | reference with its match lines."""
+    query_rgb = decode_image(frame.query.compressed)
+    rows = [pair_canvas(frame.query, query_rgb, pair) for pair in frame.pairs]
+    width = max(r.shape[1] for r in rows)
+    canvas = np.vstack([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows])
+    return encode_image(canvas, frame.query.timestamp_ns, PAIR_IMAGE_FRAME, lossless=False)

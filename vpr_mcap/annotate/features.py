@@ -9,6 +9,7 @@ reads an unset number as 0, which would look like a real answer.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,11 +28,20 @@ def stage_masks(match: PairMatchResult) -> dict[str, np.ndarray]:
             STAGE_RANSAC: match.keep_ransac}
 
 
-def matched_points(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """3-D points (M, 3) of each match in its own camera frame, and (M,) whether both ends have one."""
+@dataclass
+class MatchedPoints:
+    """3-D points (M, 3) of each match's two ends, each in its own camera frame, and (M,) whether both exist."""
+
+    query: np.ndarray
+    reference: np.ndarray
+    depth: np.ndarray
+
+
+def matched_points(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult) -> MatchedPoints:
+    """The 3-D points of every match, from the frames' per-keypoint points (computed once per pair)."""
     pq = query.points[match.matches[:, 0]].reshape(-1, 3)
     pr = reference.points[match.matches[:, 1]].reshape(-1, 3)
-    return pq, pr, np.isfinite(pq).all(axis=1) & np.isfinite(pr).all(axis=1)
+    return MatchedPoints(pq, pr, np.isfinite(pq).all(axis=1) & np.isfinite(pr).all(axis=1))
 
 
 def stage_features(name: str, keep: np.ndarray, pq: np.ndarray, pr: np.ndarray, depth: np.ndarray) -> StageFeatures:
@@ -44,11 +54,11 @@ def stage_features(name: str, keep: np.ndarray, pq: np.ndarray, pr: np.ndarray, 
                          sum_euler_deg=sum_euler, norm_t_m=norm_t)
 
 
-def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult, method: str,
-                  label: int, distance_m: float) -> PairFeatures:
+def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult, points: MatchedPoints,
+                  method: str, label: int, distance_m: float) -> PairFeatures:
     """One ``vpr.PairFeatures`` message: counts after every stage, per-stage ICP, the final stage's pose."""
-    pq, pr, depth = matched_points(query, reference, match)
-    stages = [stage_features(name, keep, pq, pr, depth) for name, keep in stage_masks(match).items()]
+    stages = [stage_features(name, keep, points.query, points.reference, points.depth)
+              for name, keep in stage_masks(match).items()]
     final = stages[-1]
     return PairFeatures(
         query_drive=query.drive.name, reference_drive=reference.drive.name,

@@ -1,8 +1,11 @@
-"""The frame pass: one streaming read per drive, per-frame work once per needed frame, cached.
+"""The per-frame work: bonnet crop, features, dynamic-object boxes and a 3-D point per keypoint, once per frame.
 
-For every frame a pair needs: bonnet crop, features and dynamic-object boxes (the matching stage,
-cached per frame), and a 3-D point in the camera frame for every keypoint from the frame's LiDAR submap
-(cached beside the features under its own key). Frames nobody asked for are passed over undecoded.
+:meth:`FramePass.prepare` turns one synchronised camera frame into a :class:`PreparedFrame` (the matching
+stage, cached per frame, and the depth lookup in the frame's LiDAR submap, cached beside it under its own
+key): a pure function of the configuration and the frame, so it can run anywhere. The reference drive's
+frames are prepared in one streaming pass (:mod:`vpr_mcap.annotate.processors`) into a :class:`FrameStore`,
+which keeps them bounded in memory and hands them to the pair pass; a query frame is prepared in the query
+drive's stream and used at once.
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import OrderedDict
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -21,14 +24,12 @@ from vpr_mcap.contract import METADATA_SOURCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
 from vpr_mcap.io.integrity import check_file
-from vpr_mcap.io.reader import iter_messages, list_metadata
-from vpr_mcap.io.sync import CameraFrame, SyncConfig, iter_camera_frames
+from vpr_mcap.io.reader import list_metadata
+from vpr_mcap.io.sync import CameraFrame, SyncConfig
 from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for
-
-Progress = Callable[[int, int], None]
-
+from vpr_mcap.messages import CompressedImage
 
 @dataclass
 class Drive:
@@ -124,23 +125,6 @@ class FramePass:
         return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.compressed,
                              frame.image_size, frame.camera_frame_id)
 
-    def run(self, drive: Drive, needed: Collection[int], progress: Progress | None = None) -> Iterator[tuple[PreparedFrame, CameraFrame]]:
-        """Stream ``drive`` once and yield each needed frame prepared (with its raw CameraFrame)."""
-        needed = set(int(t) for t in needed)
-        done = 0
-        for frame in iter_camera_frames(drive.path, self.sync):
-            if frame.timestamp_ns not in needed:
-                continue
-            yield self.prepare(drive, frame), frame
-            done += 1
-            if progress:
-                progress(done, len(needed))
-            if done == len(needed):
-                return
-        raise InputError(drive.path, f"{len(needed) - done} needed image(s) have no complete INS/LiDAR data "
-                                     "(outside the INS span?)")
-
-
 @dataclass
 class FrameRef:
     """What re-loads a prepared frame from the disk cache: its keys and the light fields of its result."""
@@ -158,11 +142,12 @@ class FrameRef:
 
 
 class FrameStore:
-    """Prepared frames between the two passes, bounded in memory when the cache is on disk.
+    """Prepared (reference) frames for the pair pass, bounded in memory when the cache is on disk.
 
-    With an on-disk cache only a :class:`FrameRef` per frame is held and frames are loaded back
-    through an LRU of ``lru_size`` frames (their JPEG re-read from the drive when ``with_image``);
-    with the in-memory cache (``FrameCache(None)``) every frame is held as it is.
+    With an on-disk cache only a :class:`FrameRef` per frame is held: the frame's stored image goes into the
+    cache beside its features (when ``with_image``: the pair images need it), and frames are loaded back
+    through an LRU of ``lru_size`` frames, never re-reading the drive. With the in-memory cache
+    (``FrameCache(None)``) every frame is held as it is.
     """
 
     def __init__(self, frames: FramePass, lru_size: int = 64, with_image: bool = True) -> None:
@@ -185,6 +170,9 @@ class FrameStore:
             self._held[key] = frame
             return
         r = frame.result
+        cache = self.frames.stage.cache
+        if self.with_image and cache.get(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, check_image_arrays) is None:
+            cache.put(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, image_arrays(frame.compressed))
         self._refs[key] = FrameRef(frame.drive, frame.timestamp_ns, self.frames.stage.frame_key(r.bonnet_rows),
                                    self.frames.depth_key(r.bonnet_rows), r.K, r.image_size, r.bonnet_rows,
                                    r.scale, frame.image_size, frame.camera_frame_id)
@@ -214,14 +202,36 @@ class FrameStore:
         self.loads += 1
         result = FrameResult(ref.drive.drive_id, ref.timestamp_ns, ref.K, ref.prepared_size, ref.bonnet_rows,
                              ref.scale, Features.from_arrays(arrays), Detections.from_arrays(arrays))
-        compressed = self._read_image(ref) if self.with_image else None
+        compressed = None
+        if self.with_image:
+            image = cache.get(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY, check_image_arrays)
+            if image is None:
+                raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY),
+                                 "cache entry vanished or broke during the run")
+            compressed = image_from_arrays(image, ref.timestamp_ns)
         return PreparedFrame(ref.drive, result, depth["points"], depth["reasons"], compressed, ref.image_size,
                              ref.camera_frame_id)
 
-    def _read_image(self, ref: FrameRef) -> Any:
-        """The stored CompressedImage of the frame, read back from its drive by log time."""
-        topic = self.frames.sync.image_topic
-        for _topic, _t, msg in iter_messages(ref.drive.path, [topic], start_ns=ref.timestamp_ns,
-                                             end_ns=ref.timestamp_ns + 1):
-            return msg
-        raise InputError(ref.drive.path, f"no {topic} message at {ref.timestamp_ns} ns (file changed during the run?)")
+
+IMAGE_KEY = "image"  # cache key of a frame's stored image (the drive id names the content: no config in it)
+
+
+def image_arrays(msg: Any) -> dict[str, np.ndarray]:
+    """A CompressedImage as cache arrays: its bytes, format and frame id."""
+    return {"data": np.frombuffer(msg.data, dtype=np.uint8), "format": np.frombuffer(msg.format.encode(), np.uint8),
+            "frame_id": np.frombuffer(msg.frame_id.encode(), np.uint8)}
+
+
+def check_image_arrays(arrays: dict[str, np.ndarray]) -> None:
+    """The schema of an image cache entry."""
+    for name in ("data", "format", "frame_id"):
+        if arrays[name].dtype != np.uint8 or arrays[name].ndim != 1:
+            raise ValueError(f"{name}: {arrays[name].dtype} {arrays[name].shape}")
+
+
+def image_from_arrays(arrays: dict[str, np.ndarray], timestamp_ns: int) -> Any:
+    """Inverse of :func:`image_arrays`: the CompressedImage as stored in the drive."""
+    msg = CompressedImage(data=arrays["data"].tobytes(), format=arrays["format"].tobytes().decode(),
+                          frame_id=arrays["frame_id"].tobytes().decode())
+    msg.timestamp.FromNanoseconds(int(timestamp_ns))
+    return msg

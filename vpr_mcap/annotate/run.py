@@ -1,52 +1,53 @@
 """``annotate``: from one or two drives and a pair list to an annotated MCAP (docs/annotate.md).
 
-1. Tracks: image times + INS positions of each drive; pairs from a file or drawn automatically.
-2. Frame pass: each drive read once, each needed frame prepared once (features, boxes, 3-D points; cached).
-3. Pair pass: match, filter, matched ICP per stage, features, optional SVM score.
-4. Output (atomic): every query-drive message copied unchanged, plus the ``/vpr/*`` channels.
+1. Pairs: each drive's image times (message indexes) and INS track (pose topic); pairs from a file or
+   drawn automatically.
+2. Reference pass: one streaming read of the reference drive prepares the frames the pairs need into the
+   frame store (features, boxes, 3-D points; cached).
+3. Query pass: one streaming read of the query drive copies every message and runs the processor chain on
+   it (submap, frames, detections, matches, pair features, pair image, and any added by name); everything
+   is written in log-time order, atomically.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from vpr_mcap.annotate import draw
+import numpy as np
+
+from vpr_mcap import registry
 from vpr_mcap.annotate.candidates import (
     LabelledPair,
     PairSelectionConfig,
+    Track,
     automatic_pairs,
     pairs_from_list,
     read_track,
 )
-from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
-from vpr_mcap.contract import (
-    METADATA_ANNOTATE,
-    TOPIC_DETECTIONS,
-    TOPIC_MATCHES,
-    TOPIC_PAIR_FEATURES,
-    TOPIC_PAIR_IMAGE,
-    TOPIC_SUBMAP,
-)
+from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
+from vpr_mcap.contract import METADATA_ANNOTATE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
-from vpr_mcap.io.reader import copy_messages
 from vpr_mcap.io.sync import SyncConfig
-from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.pairs import read_pairs
+from vpr_mcap.processors.base import Processor, StreamContext
+from vpr_mcap.processors.runner import run_processors
+from vpr_mcap.processors.submap import SubmapProcessor
 
-
-# progress(step, done, total): step is "pairs", "frames <drive>", "pairs matched" or "copy"
+# progress(step, done, total): step is "pairs", "frames <drive>" or "pairs matched"
 Progress = Callable[[str, int, int | None], None]
+# the processors annotate runs over the query drive, in order (names in the vpr_mcap.processors entry points)
+DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-features", "pair-image")
 
 
 def default_cache_dir() -> Path:
@@ -64,9 +65,10 @@ class AnnotateConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     cache_dir: Path | None = None  # None: default_cache_dir(); the in-memory cache is FrameCache(None)
-    submap_max_points: int = 20000  # /vpr/submap thinned to this many points per annotated frame (0: none)
-    pair_images: bool = True  # write /vpr/pair_image
-    frame_lru_size: int = 64  # frames held at once in the pair pass (disk cache; the in-memory cache holds all)
+    submap_max_points: int = 20000  # /vpr/submap thinned to this many points per query frame (0: no /vpr/submap)
+    frame_lru_size: int = 64  # reference frames held at once in the pair pass (disk cache; in-memory holds all)
+    processors: list[str] = field(default_factory=lambda: list(DEFAULT_PROCESSORS))  # the query pass's chain
+    processor_options: dict[str, dict[str, Any]] = field(default_factory=dict)  # name -> options of that one
 
 
 @dataclass
@@ -82,27 +84,90 @@ class AnnotateReport:
     depth_lookups: int
     cache_hits: int
     cache_misses: int
-    seconds: dict[str, float] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)  # select, reference, stream; frames, pairs (work)
     method: str = ""
-    frame_loads: int = 0  # frames loaded back from the disk cache in the pair pass (LRU misses)
+    frame_loads: int = 0  # reference frames loaded back from the disk cache in the pair pass (LRU misses)
 
     @property
     def pairs_per_s(self) -> float:
         return self.n_pairs / max(self.seconds.get("pairs", 0.0), 1e-9)
 
 
+@dataclass
+class AnnotateContext(StreamContext):
+    """What annotate's processors share when the chain is built by name (:meth:`Processor.create`): the
+    query drive being streamed (``path``, ``times``: its frames in pairs), the stage, the frame pass, the
+    reference frames' store, the pairs of each query frame, the model."""
+
+    config: AnnotateConfig = field(default_factory=AnnotateConfig)
+    drive: Drive | None = None
+    reference: Drive | None = None
+    stage: FrameMatchingStage | None = None
+    frames: FramePass | None = None
+    store: FrameStore | None = None
+    pairs_by_query: dict[int, list[LabelledPair]] = field(default_factory=dict)
+    model: Any = None
+    model_path: Path | None = None
+    progress: Progress | None = None
+    image_times: Any = None  # (N,) sorted image log times of the query drive (within its INS span)
+
+    def ticker(self, step: str) -> Callable[[int, int], None]:
+        """``tick(done, total)`` reporting ``step`` to the run's progress callback."""
+        tick = self.progress or (lambda *_: None)
+        return lambda done, total: tick(step, done, total)
+
+    def frame_gaps(self) -> dict[int, int]:
+        """Time from each query frame to the drive's next image (the last frame: the median gap), ns."""
+        times = np.asarray(self.image_times if self.image_times is not None else sorted(self.times or ()))
+        if len(times) < 2:
+            return {}
+        gaps = np.diff(times)
+        after = dict(zip(times[:-1].tolist(), gaps.tolist()))
+        return {int(t): int(after.get(int(t), np.median(gaps))) for t in (self.times or ())}
+
+    def options_for(self, name: str) -> dict[str, Any]:
+        """Options of processor ``name``: annotate's defaults, then the configured ones."""
+        defaults = {"submap": {"max_points": self.config.submap_max_points,
+                               "every": 1 if self.config.submap_max_points else 0}}.get(name, {})
+        return {**defaults, **self.config.processor_options.get(name, {})}
+
+
+@dataclass
+class Plan:
+    """The pairs of a run and what they need from each drive."""
+
+    pairs: list[LabelledPair]
+    query: Track
+    reference: Track
+
+    @property
+    def query_times(self) -> set[int]:
+        return {p.query_timestamp for p in self.pairs}
+
+    @property
+    def reference_times(self) -> set[int]:
+        return {p.reference_timestamp for p in self.pairs}
+
+    def by_query(self) -> dict[int, list[LabelledPair]]:
+        """Pairs grouped by query frame, pair-list order kept within a frame."""
+        out: dict[int, list[LabelledPair]] = {}
+        for p in self.pairs:
+            out.setdefault(p.query_timestamp, []).append(p)
+        return out
+
+
 def select_pairs(query_path: Path, reference_path: Path, same_drive: bool, pairs_file: Path | None,
-                 cfg: PairSelectionConfig, image_topic: str, pose_topic: str) -> list[LabelledPair]:
-    """The run's pairs, resolved to image timestamps and labelled."""
+                 cfg: PairSelectionConfig, image_topic: str, pose_topic: str) -> Plan:
+    """The run's pairs, resolved to image timestamps and labelled (reads the indexes and the pose topics)."""
     query = read_track(query_path, image_topic, pose_topic)
     reference = query if same_drive else read_track(reference_path, image_topic, pose_topic)
     if pairs_file is not None:
-        return pairs_from_list(read_pairs(pairs_file), query, reference, cfg, Path(pairs_file))
+        return Plan(pairs_from_list(read_pairs(pairs_file), query, reference, cfg, Path(pairs_file)), query, reference)
     pairs = automatic_pairs(query, reference, cfg, same_drive)
     if not pairs:
         raise InputError(query_path, f"no automatic pairs: no frames within {cfg.positive_radius_m} m or beyond "
                                      f"{cfg.negative_radius_m} m of each other (change the radii or give --pairs)")
-    return pairs
+    return Plan(pairs, query, reference)
 
 
 def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file: Path | None, model: Path | None,
@@ -113,29 +178,30 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
     return {"query": str(query), "reference": str(reference), "pairs_file": str(pairs_file or ""),
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
             "matcher": method, "matching": flat(cfg.matching), "pair_selection": flat(cfg.pairs),
-            "sync": flat(cfg.sync), "depth": flat(cfg.depth), "cache_dir": str(cfg.cache_dir or "")}
+            "sync": flat(cfg.sync), "depth": flat(cfg.depth), "cache_dir": str(cfg.cache_dir or ""),
+            "processors": json.dumps(cfg.processors), "processor_options": json.dumps(cfg.processor_options,
+                                                                                      sort_keys=True, default=str)}
 
 
-def _frame_pass(frames: FramePass, pairs: list[LabelledPair], query_drive: Drive, reference_drive: Drive,
-                same_drive: bool, cfg: AnnotateConfig, writer: McapWriter, tick: Progress) -> FrameStore:
-    """Prepare every needed frame once (writing the query frames' detections and submaps) into a store."""
-    store = FrameStore(frames, cfg.frame_lru_size, with_image=cfg.pair_images)
-    query_times = {p.query_timestamp for p in pairs}
-    needs = [(query_drive, query_times | ({p.reference_timestamp for p in pairs} if same_drive else set()))]
-    if not same_drive:
-        needs.append((reference_drive, {p.reference_timestamp for p in pairs}))
-    for drive, times in needs:
-        step = f"frames {drive.name}"
-        tick(step, 0, len(times))
-        for frame, raw in frames.run(drive, times, lambda d, n, s=step: tick(s, d, n)):
-            store.add(frame)
-            if drive is query_drive and frame.timestamp_ns in query_times:
-                writer.write(TOPIC_DETECTIONS, draw.detections_annotation(frame), frame.timestamp_ns)
-                if cfg.submap_max_points:
-                    cloud = draw.submap_cloud(raw.submap_camera, frame.timestamp_ns, raw.camera_frame_id,
-                                              cfg.submap_max_points)
-                    writer.write(TOPIC_SUBMAP, cloud, frame.timestamp_ns)
-    return store
+def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
+    """Prepare the ``needed`` frames of ``drive`` into the store in one streaming read (stops when all are)."""
+    ref = StreamContext(drive.path, context.sync, track.poses, needed)
+    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"))
+    chain = [SubmapProcessor.create(ref, every=0), frames, StoreProcessor(context.store)]
+    context.ticker(f"frames {drive.name}")(0, len(needed))
+    run_processors(drive.path, None, chain, copy_input=False, until=lambda: not frames.missing)
+    return frames
+
+
+def query_chain(context: AnnotateContext) -> list[Processor]:
+    """The configured processors, built by name from the registry with annotate's context."""
+    chain = []
+    for name in context.config.processors:
+        try:
+            chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
+        except (ValueError, TypeError) as exc:
+            raise InputError("--config", f"processor {name!r}: {exc}") from None
+    return chain
 
 
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
@@ -158,10 +224,10 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     t0 = time.perf_counter()
     tick("pairs", 0, None)
-    pairs = select_pairs(query_path, reference_path, same_drive, Path(pairs_file) if pairs_file else None,
-                         cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic)
+    plan = select_pairs(query_path, reference_path, same_drive, Path(pairs_file) if pairs_file else None,
+                        cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic)
     seconds["select"] = time.perf_counter() - t0
-    tick("pairs", len(pairs), len(pairs))
+    tick("pairs", len(plan.pairs), len(plan.pairs))
 
     if stage is None:
         cache_dir = cfg.cache_dir if cfg.cache_dir is not None else default_cache_dir()
@@ -174,54 +240,32 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
+    store = FrameStore(frames, cfg.frame_lru_size, with_image="pair-image" in cfg.processors)
+    context = AnnotateContext(query_path, cfg.sync, plan.query.poses, plan.query_times, config=cfg,
+                              drive=query_drive, reference=reference_drive, stage=stage, frames=frames, store=store,
+                              pairs_by_query=plan.by_query(), model=model,
+                              model_path=Path(model_path) if model_path else None, progress=progress,
+                              image_times=plan.query.times_ns)
 
-    with McapWriter(output) as writer:
-        t0 = time.perf_counter()
-        store = _frame_pass(frames, pairs, query_drive, reference_drive, same_drive, cfg, writer, tick)
-        seconds["frames"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
+    seconds["reference"] = time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        tick("pairs matched", 0, len(pairs))
-        # grouped by query frame (stable, so equal-time messages keep the pair-list order) for LRU hits
-        order = sorted(range(len(pairs)), key=lambda i: pairs[i].query_timestamp)
-        features: list = [None] * len(pairs)
-        for done, i in enumerate(order, start=1):
-            pair = pairs[i]
-            q = store.get(query_drive.drive_id, pair.query_timestamp)
-            r = store.get(reference_drive.drive_id, pair.reference_timestamp)
-            match = stage.match_frames(q.result, r.result)
-            msg = pair_features(q, r, match, method, pair.label, pair.distance_m)
-            if model is not None:
-                try:
-                    msg.score = svm_score(msg, model)
-                except (KeyError, ValueError) as exc:
-                    raise InputError(model_path, f"cannot score with this model: {exc}") from None
-            fates = draw.match_fates(match, matched_points(q, r, match)[2])  # the depth test ICP used
-            writer.write(TOPIC_MATCHES, draw.matches_annotation(q, match, fates), q.timestamp_ns)
-            if cfg.pair_images:
-                caption = (f"{pair.distance_m:.1f} m  label {pair.label}  kept {msg.n_matches}/{len(match.matches)}"
-                           + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}"))
-                writer.write(TOPIC_PAIR_IMAGE, draw.pair_image(q, r, match, fates, caption), q.timestamp_ns)
-            features[i] = msg
-            del q, r
-            tick("pairs matched", done, len(pairs))
-        for pair, msg in zip(pairs, features):  # small messages, written in pair-list order (export rows)
-            writer.write(TOPIC_PAIR_FEATURES, msg, pair.query_timestamp)
-        seconds["pairs"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    chain = query_chain(context)
+    record = _config_record(cfg, query_path, reference_path, Path(pairs_file) if pairs_file else None,
+                            Path(model_path) if model_path else None, method, len(plan.pairs))
+    run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record}, processor_records=False)
+    seconds["stream"] = time.perf_counter() - t0
+    seconds["frames"] = ref_frames.seconds + sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "frames")
+    seconds["pairs"] = sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "matches")
 
-        t0 = time.perf_counter()
-        tick("copy", 0, None)
-        copy_messages(query_path, writer)
-        writer.add_metadata(METADATA_ANNOTATE, _config_record(cfg, query_path, reference_path,
-                                                          Path(pairs_file) if pairs_file else None,
-                                                          Path(model_path) if model_path else None, method, len(pairs)))
-        seconds["copy"] = time.perf_counter() - t0
-        tick("copy", 1, 1)
-
-    labels = [p.label for p in pairs]
+    labels = [p.label for p in plan.pairs]
+    distinct = {(query_drive.drive_id, t) for t in plan.query_times} | \
+               {(reference_drive.drive_id, t) for t in plan.reference_times}
     return AnnotateReport(
-        output=output, n_pairs=len(pairs), n_positive=labels.count(1), n_negative=labels.count(0),
-        n_frames=len(store), extractions=stage.extractions, depth_lookups=frames.depth_lookups,
+        output=output, n_pairs=len(plan.pairs), n_positive=labels.count(1), n_negative=labels.count(0),
+        n_frames=len(distinct), extractions=stage.extractions, depth_lookups=frames.depth_lookups,
         cache_hits=stage.cache.stats.hits, cache_misses=stage.cache.stats.misses, seconds=seconds, method=method,
         frame_loads=store.loads,
     )

@@ -126,6 +126,11 @@ class FrameSynchroniser:
         self.dropped_scans = 0
         self.peak_points = 0  # largest submap held, for memory accounting
 
+    @property
+    def oldest_pending_ns(self) -> int | None:
+        """Log time of the oldest frame not released yet (None: none held); released frames are never older."""
+        return self._frames[0].time_ns if self._frames else None
+
     # ------------------------------------------------------------------ input
 
     def push(self, topic: str, log_time_ns: int, msg: Any) -> list[CameraFrame]:
@@ -308,14 +313,21 @@ def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE) -> tuple
     return np.array(times, dtype=np.int64), np.array(poses)
 
 
+def synchroniser_for(mcap_path: str | Path, cfg: SyncConfig,
+                     pose_track: tuple[np.ndarray, np.ndarray] | None = None) -> FrameSynchroniser:
+    """A synchroniser for one drive; ``"rts"`` smoothing smooths its pose track first (``pose_track`` when
+    the caller has read it already, else one pass over the pose topic)."""
+    rts_track = None
+    if cfg.smoothing == "rts":
+        times, poses = pose_track if pose_track is not None else read_pose_track(mcap_path, cfg.pose_topic)
+        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
+    return FrameSynchroniser(cfg, mcap_path, rts_track)
+
+
 def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> Iterator[CameraFrame]:
     """Yield every camera frame of a drive in log-time order with pose, calibration and submap."""
     cfg = cfg or SyncConfig()
-    rts_track = None
-    if cfg.smoothing == "rts":
-        times, poses = read_pose_track(mcap_path, cfg.pose_topic)
-        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
-    sync = FrameSynchroniser(cfg, mcap_path, rts_track)
+    sync = synchroniser_for(mcap_path, cfg)
     for topic, t, msg in iter_messages(mcap_path, cfg.topics):
         yield from sync.push(topic, t, msg)
     yield from sync.finish()

@@ -1,32 +1,79 @@
-"""The streaming stage interface: consume decoded messages in log-time order, emit messages, flush at the end.
+"""The streaming stage interface: consume messages in log-time order, emit messages, flush at the end.
 
 A processor names the topics it reads; the runner (:mod:`vpr_mcap.processors.runner`) decodes only those,
-copies the input through, and writes whatever processors emit. Third-party processors register a class
-in the ``vpr_mcap.processors`` entry-point group (:mod:`vpr_mcap.registry`).
+copies the input through, and writes whatever processors emit, in log-time order. Topics starting with
+``@`` carry Python objects from one processor to the next and are never written: the submap processor
+emits every synchronised :class:`~vpr_mcap.io.sync.CameraFrame` on :data:`FRAMES`, annotate's frame
+processor a prepared frame (features, boxes, 3-D points) on :data:`PREPARED`, its matches processor a
+query frame's verified pairs on :data:`PAIRS`; any processor later in the chain can read them.
+
+A processor that holds input back (a frame waiting for its LiDAR window) says how far back its next
+emission may lie (:meth:`Processor.pending_since`), so the runner can hold the copied messages until
+then and write every chunk in log-time order. Third-party processors register a class in the
+``vpr_mcap.processors`` entry-point group (:mod:`vpr_mcap.registry`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, synchroniser_for
+
+INTERNAL = "@"  # topics starting with this carry Python objects between processors; never written
+FRAMES = "@frames"  # vpr_mcap.io.sync.CameraFrame, at the image's log time
+PREPARED = "@prepared"  # vpr_mcap.annotate.frames.PreparedFrame of a query frame
+PAIRS = "@pairs"  # vpr_mcap.annotate.verify.QueryPairs: a query frame and its verified pairs
+
+
+def is_internal(topic: str) -> bool:
+    """True for a topic between processors (``@...``), False for one written to the output."""
+    return topic.startswith(INTERNAL)
+
+
+@dataclass
+class StreamContext:
+    """What the processors of a chain built by name share: the drive streamed, how its frames are
+    synchronised (with its pose track when already read) and which frames matter (None: all)."""
+
+    path: Path
+    sync: SyncConfig
+    pose_track: tuple[np.ndarray, np.ndarray] | None = None
+    times: Collection[int] | None = None
+
+    def synchroniser(self) -> FrameSynchroniser:
+        return synchroniser_for(self.path, self.sync, self.pose_track)
+
 
 @dataclass
 class Emitted:
     """A message a processor produced: written on ``topic`` at ``log_time_ns`` (may be earlier than the
-    message that triggered it, e.g. a frame held back until its LiDAR window was complete)."""
+    message that triggered it, e.g. a frame held back until its LiDAR window was complete, but never
+    earlier than the processor's :meth:`~Processor.pending_since` said before)."""
 
     topic: str
     log_time_ns: int
-    message: Any  # a protobuf message (foxglove.* or vpr.*)
+    message: Any  # a protobuf message (foxglove.* or vpr.*), or any object on an internal topic
 
 
 class Processor(ABC):
-    """One streaming stage. Subclasses set ``name`` and ``topics`` and implement :meth:`process`."""
+    """One streaming stage. Subclasses set ``name``, ``topics`` (and ``produces``) and implement
+    :meth:`process`."""
 
     name: str = "processor"
-    topics: tuple[str, ...] = ()  # topics this processor wants to see (decoded)
+    topics: tuple[str, ...] = ()  # topics this processor wants to see (decoded), internal ones included
+    produces: tuple[str, ...] = ()  # topics it emits (the runner checks that what a processor reads is made)
+
+    @classmethod
+    def create(cls, context: StreamContext | None = None, **options: Any) -> Processor:
+        """Build from options when a chain is configured by name; ``context`` is what the chain shares (a
+        :class:`StreamContext`; annotate's adds its frames, pairs and stages). Default: ``cls(**options)``."""
+        return cls(**options)
 
     @abstractmethod
     def process(self, topic: str, log_time_ns: int, message: Any) -> Iterable[Emitted]:
@@ -35,6 +82,11 @@ class Processor(ABC):
     def flush(self) -> Iterable[Emitted]:
         """End of input: return everything still held back."""
         return ()
+
+    def pending_since(self) -> int | None:
+        """The earliest log time a later emission may have (None: it emits only at the time of the input it
+        is given); the runner writes nothing from that time on until it has moved past."""
+        return None
 
     def metadata(self) -> dict[str, str]:
         """Configuration to record in the output's ``vpr_mcap.<name>`` metadata (empty: none)."""

@@ -1,18 +1,29 @@
-"""Run streaming processors over a drive: copy it through and interleave what the processors emit."""
+"""Run a chain of streaming processors over one read of a drive, writing everything in log-time order.
+
+The input is read once, in log-time order. Each message a processor reads is decoded once and given to the
+processors in chain order; what a processor emits on an internal topic (``@...``) goes straight on to the
+processors after it, what it emits on a file topic goes to the output. The output is a reorder buffer: a
+copied or emitted message is written only when no processor can still emit anything earlier (the oldest
+:meth:`~vpr_mcap.processors.base.Processor.pending_since` and the input's own time), so chunks come out in
+log-time order and never overlap, and a viewer streaming the file never sees time go backwards.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import heapq
+import itertools
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mcap_protobuf.decoder import DecoderFactory
 
+from vpr_mcap.contract import processor_metadata
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.reader import copy_metadata, iter_raw_messages
+from vpr_mcap.io.reader import RawMessage, copy_metadata, iter_raw_messages
 from vpr_mcap.io.writer import McapWriter
-from vpr_mcap.processors.base import Emitted, Processor
+from vpr_mcap.processors.base import Emitted, Processor, is_internal
 
 # progress(log_time_ns of the message just handled); the CLI turns it into a progress bar
 Progress = Callable[[int], None]
@@ -20,69 +31,165 @@ Progress = Callable[[int], None]
 
 @dataclass
 class RunReport:
-    """Messages read and written, per topic."""
+    """Messages read, and messages emitted per output topic."""
 
     read: int = 0
     emitted: dict[str, int] = field(default_factory=dict)
 
 
+def check_chain(processors: Sequence[Processor]) -> None:
+    """Every internal topic a processor reads is produced by a processor before it; else a ``ValueError``."""
+    made: set[str] = set()
+    for p in processors:
+        missing = [t for t in p.topics if is_internal(t) and t not in made]
+        if missing:
+            makers = "nothing before it makes it" if not made else f"before it: {', '.join(sorted(made))}"
+            raise ValueError(f"processor {p.name!r} reads {', '.join(missing)}, which {makers}")
+        made.update(t for t in p.produces if is_internal(t))
+
+
+class OrderedOutput:
+    """Messages to write, held until :meth:`release` says nothing earlier can come any more."""
+
+    def __init__(self, writer: McapWriter | None) -> None:
+        self.writer = writer
+        self._heap: list[tuple[int, int, bool, Any, str]] = []  # (log time, arrival, raw?, message, topic)
+        self._arrival = itertools.count()
+        self.released_to = -(1 << 63)  # everything before this log time has been written
+
+    def add_raw(self, raw: RawMessage) -> None:
+        heapq.heappush(self._heap, (raw.log_time_ns, next(self._arrival), True, raw, raw.topic))
+
+    def add(self, emitted: Emitted, source: str) -> None:
+        t = int(emitted.log_time_ns)
+        if t < self.released_to:
+            raise RuntimeError(f"processor {source!r} emitted {emitted.topic} at {t} ns, before {self.released_to} ns "
+                               "which it had let pass (its pending_since was wrong)")
+        heapq.heappush(self._heap, (t, next(self._arrival), False, emitted.message, emitted.topic))
+
+    def release(self, before_ns: int | None = None) -> None:
+        """Write every held message earlier than ``before_ns`` (all of them when None), in log-time order."""
+        heap = self._heap
+        while heap and (before_ns is None or heap[0][0] < before_ns):
+            t, _, raw, message, topic = heapq.heappop(heap)
+            if self.writer is not None:
+                self.writer.write_raw(message) if raw else self.writer.write(topic, message, t)
+        if before_ns is not None:
+            self.released_to = max(self.released_to, before_ns)
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+class Chain:
+    """Processors in order, each fed the topics it reads; internal emissions go to the later ones."""
+
+    def __init__(self, processors: Sequence[Processor], output: OrderedOutput, report: RunReport) -> None:
+        check_chain(processors)
+        self.processors = list(processors)
+        self.output, self.report = output, report
+
+    def dispatch(self, topic: str, log_time_ns: int, message: Any, after: int = -1) -> None:
+        """Give a message to every processor after index ``after`` that reads ``topic``."""
+        for i in range(after + 1, len(self.processors)):
+            p = self.processors[i]
+            if topic in p.topics:
+                self.route(p.process(topic, log_time_ns, message), i)
+
+    def route(self, emitted: Iterable[Emitted], source: int) -> None:
+        name = self.processors[source].name
+        for e in emitted:
+            if is_internal(e.topic):
+                self.dispatch(e.topic, e.log_time_ns, e.message, after=source)
+            else:
+                self.report.emitted[e.topic] = self.report.emitted.get(e.topic, 0) + 1
+                self.output.add(e, name)
+
+    def flush(self) -> None:
+        for i, p in enumerate(self.processors):
+            self.route(p.flush(), i)
+
+    def watermark(self, now_ns: int) -> int:
+        """Nothing earlier than this can still be emitted: the input's time, or a processor's held input."""
+        pending = [t for p in self.processors if (t := p.pending_since()) is not None]
+        return min([now_ns, *pending])
+
+    @property
+    def wanted(self) -> set[str]:
+        return {t for p in self.processors for t in p.topics if not is_internal(t)}
+
+
 def run_processors(
     input_path: str | Path,
-    output_path: str | Path,
+    output_path: str | Path | None,
     processors: Sequence[Processor],
     copy_input: bool = True,
     progress: Progress | None = None,
+    until: Callable[[], bool] | None = None,
+    metadata: dict[str, dict[str, str]] | None = None,
+    processor_records: bool = True,
 ) -> RunReport:
     """Stream ``input_path`` once through ``processors`` into ``output_path`` (written atomically).
 
-    With ``copy_input`` every input message and metadata record is copied unchanged, so the output
-    opens in a viewer with the processors' channels over the sensor data.
+    With ``copy_input`` every input message and metadata record is copied unchanged, so the output opens in
+    a viewer with the processors' channels over the sensor data. ``output_path=None`` writes nothing (a pass
+    for the processors' side effects); ``until()`` true stops the read early. ``metadata`` records are
+    written as given; ``processor_records`` adds each processor's own (``vpr_mcap.<name>``).
     """
-    input_path, output_path = Path(input_path), Path(output_path)
-    if input_path.resolve() == output_path.resolve():
+    input_path = Path(input_path)
+    if output_path is not None and input_path.resolve() == Path(output_path).resolve():
         raise InputError(output_path, "output must differ from the input file")
-    wanted = {topic for p in processors for topic in p.topics}
-    decoders: dict[int, Callable[[bytes], Any]] = {}
-    factory = DecoderFactory()
     report = RunReport()
+    if output_path is None:
+        _stream(input_path, processors, None, copy_input, progress, until, report)
+        return report
     with McapWriter(output_path) as writer:
         if copy_input:
             copy_metadata(input_path, writer)
-        for p in processors:
+        for name, record in (metadata or {}).items():
+            writer.add_metadata(name, record)
+        for p in processors if processor_records else ():
             if meta := p.metadata():
-                writer.add_metadata(f"vpr_mcap.{p.name}", meta)
-        topics = None if copy_input else sorted(wanted)
-        for raw in iter_raw_messages(input_path, topics):
-            report.read += 1
-            if copy_input:
-                writer.write_raw(raw)
-            if raw.topic in wanted:
-                message = _decode(raw, decoders, factory, input_path)
-                for p in processors:
-                    if raw.topic in p.topics:
-                        _write(writer, p.process(raw.topic, raw.log_time_ns, message), report)
-            if progress is not None:
-                progress(raw.log_time_ns)
-        for p in processors:
-            _write(writer, p.flush(), report)
+                writer.add_metadata(processor_metadata(p.name), meta)
+        _stream(input_path, processors, writer, copy_input, progress, until, report)
     return report
 
 
-def _decode(raw: Any, decoders: dict[int, Callable[[bytes], Any]], factory: DecoderFactory, path: Path) -> Any:
-    """Decode a raw protobuf message, one decoder per schema."""
-    if raw.schema is None:
-        raise InputError(path, f"{raw.topic}: message has no schema to decode it with")
-    decoder = decoders.get(raw.schema.id)
-    if decoder is None:
-        decoder = factory.decoder_for(raw.message_encoding, raw.schema)
+def _stream(input_path: Path, processors: Sequence[Processor], writer: McapWriter | None, copy_input: bool,
+            progress: Progress | None, until: Callable[[], bool] | None, report: RunReport) -> None:
+    output = OrderedOutput(writer)
+    chain = Chain(processors, output, report)
+    wanted = chain.wanted
+    decode = _Decoder(input_path)
+    for raw in iter_raw_messages(input_path, None if copy_input else sorted(wanted)):
+        report.read += 1
+        if copy_input:
+            output.add_raw(raw)
+        if raw.topic in wanted:
+            chain.dispatch(raw.topic, raw.log_time_ns, decode(raw))
+        output.release(chain.watermark(raw.log_time_ns))
+        if progress is not None:
+            progress(raw.log_time_ns)
+        if until is not None and until():
+            break
+    chain.flush()
+    output.release()
+
+
+class _Decoder:
+    """Decode raw protobuf messages, one decoder per schema."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.factory = path, DecoderFactory()
+        self.decoders: dict[int, Callable[[bytes], Any]] = {}
+
+    def __call__(self, raw: RawMessage) -> Any:
+        if raw.schema is None:
+            raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
+        decoder = self.decoders.get(raw.schema.id)
         if decoder is None:
-            raise InputError(path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
-        decoders[raw.schema.id] = decoder
-    return decoder(raw.data)
-
-
-def _write(writer: McapWriter, emitted: Any, report: RunReport) -> None:
-    for e in emitted:
-        e: Emitted
-        writer.write(e.topic, e.message, e.log_time_ns)
-        report.emitted[e.topic] = report.emitted.get(e.topic, 0) + 1
+            decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
+            if decoder is None:
+                raise InputError(self.path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
+            self.decoders[raw.schema.id] = decoder
+        return decoder(raw.data)

@@ -1,37 +1,68 @@
-"""Processor that publishes the rolling LiDAR submap of selected camera frames, in the camera frame."""
+"""Processor that synchronises a drive's camera frames and publishes the rolling LiDAR submap of some of them.
+
+Every released :class:`~vpr_mcap.io.sync.CameraFrame` (pose, calibration, extrinsics, submap window) is
+emitted on the internal topic :data:`~vpr_mcap.processors.base.FRAMES` for the processors after it; the
+submap of the selected frames goes to ``/vpr/submap`` as a ``foxglove.PointCloud`` in the camera frame,
+at the image's log time, so a viewer overlays it on the image.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import asdict
 from typing import Any
+
+import numpy as np
 
 from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.io.codecs import pointcloud_from_array
 from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig
-from vpr_mcap.processors.base import Emitted, Processor
+from vpr_mcap.processors.base import FRAMES, Emitted, Processor, StreamContext
 
+
+def submap_cloud(frame: CameraFrame, max_points: int = 0) -> Any:
+    """The frame's LiDAR submap (camera frame) as a PointCloud, evenly thinned to at most ``max_points``
+    (0: all)."""
+    pts = np.asarray(frame.submap_camera, dtype=np.float32).reshape(-1, 3)
+    if len(pts) > max_points > 0:
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
+    return pointcloud_from_array(pts, ("x", "y", "z"), frame.timestamp_ns, frame.camera_frame_id)
 
 
 class SubmapProcessor(Processor):
-    """Every ``every``-th camera frame: its +-radius LMS-front submap as a ``foxglove.PointCloud`` on
-    ``/vpr/submap`` at the image's log time, in the camera frame (``stereo_centre``) so a viewer can
-    overlay it on the image. Only ``"none"`` and ``"fixed_lag"`` smoothing stream; ``"rts"`` needs
-    :func:`vpr_mcap.io.sync.iter_camera_frames`' pre-pass."""
+    """Synchronised frames on ``@frames``; the +-radius LMS-front submap of every ``every``-th frame (or of
+    the frames at ``publish`` times; ``every=0``: none) on ``/vpr/submap``, thinned to ``max_points`` (0: all).
+
+    ``"rts"`` smoothing needs the drive's pose track first (``rts_track``, as
+    :func:`vpr_mcap.io.sync.synchroniser_for` builds it); ``"none"`` and ``"fixed_lag"`` stream as they are.
+    """
 
     name = "submap"
+    produces = (FRAMES, TOPIC_SUBMAP)
 
-    def __init__(self, cfg: SyncConfig | None = None, every: int = 1, topic: str = TOPIC_SUBMAP) -> None:
+    def __init__(self, cfg: SyncConfig | None = None, every: int = 1, topic: str = TOPIC_SUBMAP,
+                 publish: Collection[int] | None = None, max_points: int = 0,
+                 synchroniser: FrameSynchroniser | None = None) -> None:
         self.cfg = cfg or SyncConfig()
-        if self.cfg.smoothing == "rts":
-            raise ValueError("SubmapProcessor streams: use smoothing 'none' or 'fixed_lag'")
-        if every < 1:
-            raise ValueError(f"every must be >= 1, got {every}")
-        self.every = every
-        self.topic = topic
+        if synchroniser is None and self.cfg.smoothing == "rts":
+            raise ValueError("SubmapProcessor streams: use smoothing 'none' or 'fixed_lag', or pass the "
+                             "synchroniser_for() of the drive")
+        if every < 0:
+            raise ValueError(f"every must be >= 0 (0: publish no submap), got {every}")
+        self.every, self.topic, self.max_points = every, topic, max_points
+        self.publish = None if publish is None else {int(t) for t in publish}
         self.topics = tuple(self.cfg.topics)
-        self._sync = FrameSynchroniser(self.cfg)
+        self._sync = synchroniser or FrameSynchroniser(self.cfg)
         self._count = 0
+
+    @classmethod
+    def create(cls, context: StreamContext | None = None, **options: Any) -> SubmapProcessor:
+        """In a chain: the context's drive (its pose track smoothed as configured), publishing the submaps of the
+        context's frames unless ``every`` says otherwise (0: none)."""
+        if context is None:
+            return cls(**options)
+        publish = options.pop("publish", context.times if options.get("every", 1) else ())
+        return cls(context.sync, publish=publish, synchroniser=context.synchroniser(), **options)
 
     def process(self, topic: str, log_time_ns: int, message: Any) -> Iterable[Emitted]:
         return self._emit(self._sync.push(topic, log_time_ns, message))
@@ -39,18 +70,26 @@ class SubmapProcessor(Processor):
     def flush(self) -> Iterable[Emitted]:
         return self._emit(self._sync.finish())
 
+    def pending_since(self) -> int | None:
+        return self._sync.oldest_pending_ns
+
     def metadata(self) -> dict[str, str]:
         cfg = asdict(self.cfg)
         cfg.pop("smoother")
         return {**{k: str(v) for k, v in cfg.items()}, "every": str(self.every), "lag": str(self.cfg.smoother.lag)}
 
+    def _published(self, frame: CameraFrame) -> bool:
+        if self.every == 0:
+            return False
+        if self.publish is not None:
+            return frame.timestamp_ns in self.publish
+        return self._count % self.every == 0
+
     def _emit(self, frames: list[CameraFrame]) -> list[Emitted]:
         out = []
         for frame in frames:
-            if self._count % self.every == 0:
-                cloud = pointcloud_from_array(
-                    frame.submap_camera, ("x", "y", "z"), frame.timestamp_ns, frame.camera_frame_id
-                )
-                out.append(Emitted(self.topic, frame.timestamp_ns, cloud))
+            out.append(Emitted(FRAMES, frame.timestamp_ns, frame))
+            if self._published(frame):
+                out.append(Emitted(self.topic, frame.timestamp_ns, submap_cloud(frame, self.max_points)))
             self._count += 1
         return out

@@ -1,0 +1,59 @@
+"""The pair pass: everything done per pair, as one pure function of the configuration and the two frames.
+
+Match, drop matches on dynamic objects, essential-matrix RANSAC (the matching stage), take the 3-D points of
+the matches once, matched ICP after each filter, the pair's features, the SVM score when a model is given,
+and each match's fate as drawn. The processors in :mod:`vpr_mcap.annotate.processors` call it for every
+pair of a query frame and write what it returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.annotate.features import MatchedPoints, matched_points, pair_features, svm_score
+from vpr_mcap.annotate.frames import PreparedFrame
+from vpr_mcap.contract import FATE_KEPT, FATE_NO_DEPTH
+from vpr_mcap.matching import FrameMatchingStage, PairMatchResult
+
+
+@dataclass
+class VerifiedPair:
+    """One pair after the pair pass: its reference frame, matches, 3-D points, fates and features message."""
+
+    pair: LabelledPair
+    reference: PreparedFrame
+    match: PairMatchResult
+    points: MatchedPoints
+    fates: np.ndarray  # (M,) per match: dynamic, ransac, kept (used by ICP) or no_depth
+    features: Any  # vpr.PairFeatures
+
+
+@dataclass
+class QueryPairs:
+    """A query frame and its verified pairs, in pair-list order (what ``@pairs`` carries)."""
+
+    query: PreparedFrame
+    pairs: list[VerifiedPair]
+
+
+def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:
+    """Fate per match: ``dynamic``, ``ransac``, ``kept`` (used by ICP) or ``no_depth``."""
+    fates = match.fates.astype("<U8").copy()
+    fates[(fates == FATE_KEPT) & ~has_depth] = FATE_NO_DEPTH
+    return fates
+
+
+def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
+                model: Any = None) -> VerifiedPair:
+    """The pair pass for one pair; ``model`` (a trained linear SVM) scores it. A ``KeyError``/``ValueError``
+    means the model does not fit this run's features."""
+    match = stage.match_frames(query.result, reference.result)
+    points = matched_points(query, reference, match)
+    msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m)
+    if model is not None:
+        msg.score = svm_score(msg, model)
+    return VerifiedPair(pair, reference, match, points, match_fates(match, points.depth), msg)
