@@ -275,3 +275,143 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert any(t == "/vpr/pair_image" for t, _, _ in first)
     assert vpr(small) == first  # features, matches and pair images identical to the large-LRU run
     assert vpr(held) == first
+
+
+# ---------------------------------------------------------------- playback, reads, layout (issue 10)
+
+
+def test_output_is_written_in_log_time_order_in_chunks_that_do_not_overlap(run):
+    from vpr_mcap.io.reader import open_reader
+
+    with open_reader(run["out"]) as reader:
+        chunks = sorted((c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes)
+        stored = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]  # as written
+    assert len(chunks) >= 2
+    assert all(end <= start for (_, end), (start, _) in zip(chunks, chunks[1:]))
+    assert stored == sorted(stored)
+
+
+class CountingFile:
+    """A binary file adding the bytes read from it to a counter."""
+
+    def __init__(self, handle, counter, key):
+        self._handle, self._counter, self._key = handle, counter, key
+
+    def read(self, *args):
+        data = self._handle.read(*args)
+        self._counter[self._key] += len(data)
+        return data
+
+    def readinto(self, buffer):
+        n = self._handle.readinto(buffer)
+        self._counter[self._key] += n or 0
+        return n
+
+    def __getattr__(self, name):
+        return getattr(self._handle, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._handle.close()
+
+
+def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_poses(run, tmp_path, monkeypatch):
+    import builtins
+
+    import vpr_mcap.annotate.candidates as candidates
+    import vpr_mcap.io.sync as sync
+    from vpr_mcap.io.integrity import verification
+
+    drives = {name: path.resolve() for name, path in run["drives"].items()}
+    read, real_open = Counter(), builtins.open
+
+    def counting_open(file, mode="r", *args, **kwargs):
+        handle = real_open(file, mode, *args, **kwargs)
+        name = next((n for n, p in drives.items() if isinstance(file, (str, Path)) and Path(file).resolve() == p), None)
+        return CountingFile(handle, read, name) if name and "r" in mode else handle
+
+    topics_read = []
+    real_iter = sync.iter_messages
+    monkeypatch.setattr(sync, "iter_messages", lambda path, topics=None, *a, **k: (
+        topics_read.append(tuple(topics or ())), real_iter(path, topics, *a, **k))[1])
+    import vpr_mcap.io.index as index
+
+    monkeypatch.setattr(index, "_times_by_reading", lambda *a: pytest.fail("image times read from the messages"))
+    monkeypatch.setattr(builtins, "open", counting_open)
+    with verification(False):  # the CRC check reads every file once more (io/integrity.py)
+        candidates.read_track(run["drives"]["b"])
+        selection = dict(read)
+        annotate(run["drives"]["a"], tmp_path / "o.vpr.mcap", run["drives"]["b"], config=_config(run["root"] / "cache"))
+    monkeypatch.setattr(builtins, "open", real_open)
+    size = {name: p.stat().st_size for name, p in drives.items()}
+    # pair selection: the message indexes (no image) and the pose topic, whose messages share every chunk
+    assert topics_read == [("/ins/pose",)] * 3  # read_track(b) above, then one per drive in annotate
+    assert 0.8 * size["b"] < selection["b"] < 1.05 * size["b"]
+    # annotate: the pose topic once and the drive once; before, 16-17 reads of each (bench/playback.py)
+    for name in drives:
+        during = read[name] - selection.get(name, 0)
+        assert 1.5 * size[name] < during < 2.1 * size[name], (name, during / size[name])
+
+
+def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_panels_read(run):
+    import json
+
+    from vpr_mcap import contract
+    from vpr_mcap.io.info import describe
+
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
+    schemas = {ch.topic: ch.schema for ch in describe(run["out"]).channels}
+    # what each panel reads (Foxglove studio: ThreeDeeRender.tsx RendererConfig, RawMessages, Plot, Map/config.ts)
+    renderer = {"imageMode", "cameraState", "followMode", "followTf", "scene", "transforms", "topics", "layers",
+                "publish", "synchronize"}
+    fields = {
+        "Image": ({"imageMode"}, renderer),
+        "3D": ({"topics", "followTf"}, renderer),
+        "RawMessages": ({"topicPath"}, {"topicPath", "diffEnabled", "diffMethod", "diffTopicPath",
+                                        "showFullMessageForDiff", "fontSize", "expansion"}),
+        "Plot": ({"paths"}, {"paths", "showLegend", "legendDisplay", "showXAxisLabels", "showYAxisLabels", "isSynced",
+                             "xAxisVal", "minYValue", "maxYValue", "followingViewWidth", "showPlotValuesInLegend"}),
+        "map": ({"customTileUrl", "disabledTopics", "followTopic", "layer", "topicColors"},
+                {"customTileUrl", "disabledTopics", "followTopic", "layer", "topicColors", "zoomLevel",
+                 "maxNativeZoom", "center"}),
+    }
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
+    drawn = {}  # topic -> schema the panel needs
+    for panel_id, config in layout["configById"].items():
+        kind = panel_id.split("!")[0]
+        required, allowed = fields[kind]
+        keys = set(config) - {"foxglovePanelTitle"}
+        assert required <= keys <= allowed, (panel_id, keys)
+        if kind == "Image":
+            mode = config["imageMode"]
+            assert set(mode) <= {"imageTopic", "calibrationTopic", "annotations", "synchronize"}
+            drawn[mode["imageTopic"]] = "foxglove.CompressedImage"
+            drawn.update({t: "foxglove.ImageAnnotations" for t in mode.get("annotations", {})})
+            assert all(set(v) == {"visible"} for v in mode.get("annotations", {}).values())
+            if "calibrationTopic" in mode:
+                drawn[mode["calibrationTopic"]] = "foxglove.CameraCalibration"
+        elif kind == "3D":
+            drawn.update({t: schemas.get(t) for t in config["topics"]})
+        elif kind == "RawMessages":
+            drawn[config["topicPath"].split(".")[0]] = contract.SCHEMAS[contract.TOPIC_PAIR_FEATURES]
+        elif kind == "Plot":
+            for path in config["paths"]:
+                assert {"value", "timestampMethod"} <= set(path) and path["timestampMethod"] in {"receiveTime", "headerStamp"}
+                topic, field = path["value"].split(".", 1)
+                assert field in {f.name for f in __import__("vpr_mcap.messages").messages.PairFeatures.DESCRIPTOR.fields}
+                drawn[topic] = "vpr.PairFeatures"
+        elif kind == "map":
+            drawn[config["followTopic"]] = "foxglove.LocationFix"
+    assert "map" in {p.split("!")[0] for p in layout["configById"]} and drawn["/ins/fix"] == "foxglove.LocationFix"
+    for topic, schema in drawn.items():
+        assert schemas.get(topic) == schema, topic  # the topic is in the annotated file, with what the panel draws
+    # the 3D panel follows a frame of the transform tree; the pair image names no frame at all
+    frames = {f for _, _, tf in iter_messages(run["out"], ["/tf_static", "/tf"]) for f in (tf.parent_frame_id, tf.child_frame_id)}
+    assert layout["configById"]["3D!vprsubmap"]["followTf"] in frames
+    assert {img.frame_id for _, _, img in iter_messages(run["out"], ["/vpr/pair_image"])} == {""}

@@ -20,6 +20,8 @@ import cv2
 import numpy as np
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_uint8
+from vpr_mcap.messages import ImageAnnotations, TextAnnotation
+from vpr_mcap.processors.base import Emitted, Processor
 
 
 @dataclass
@@ -49,6 +51,22 @@ class PatchExtractor:
         pts = pts[(pts[:, 0] >= r) & (pts[:, 1] >= r) & (pts[:, 0] < w - r) & (pts[:, 1] < h - r)]
         desc = np.array([gray[int(y) - r:int(y) + r, int(x) - r:int(x) + r].ravel() for x, y in pts], np.uint8)
         return Features(pts, desc.reshape(len(pts), -1), np.ones(len(pts)), (w, h))
+
+
+class KeypointCount(Processor):
+    """After annotate's frames processor: how many keypoints each query frame has, as a text over the image."""
+
+    name = "toy-keypoints"
+    topics = ("@prepared",)
+    produces = ("/toy/keypoints",)
+
+    def __init__(self, prefix="keypoints"):
+        self.prefix = prefix
+
+    def process(self, topic, log_time_ns, frame):
+        text = TextAnnotation(text=f"{self.prefix} {len(frame.result.features)}")
+        text.timestamp.FromNanoseconds(frame.timestamp_ns)
+        return [Emitted("/toy/keypoints", frame.timestamp_ns, ImageAnnotations(texts=[text]))]
 '''
 
 
@@ -61,7 +79,8 @@ def third_party(tmp_path, monkeypatch):
     info = site / "toy_vpr_plugins-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-vpr-plugins\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[vpr_mcap.extractors]\ntoy-patches = toy_vpr_plugins:PatchExtractor\n")
+    (info / "entry_points.txt").write_text("[vpr_mcap.extractors]\ntoy-patches = toy_vpr_plugins:PatchExtractor\n\n"
+                                           "[vpr_mcap.processors]\ntoy-keypoints = toy_vpr_plugins:KeypointCount\n")
     monkeypatch.syspath_prepend(str(site))
     return site
 
@@ -96,3 +115,32 @@ def test_a_third_party_extractor_is_found_listed_and_combined_by_configuration(t
     shift = a.keypoints[m.indices[:, 0]] - b.keypoints[m.indices[:, 1]]
     assert len(a) > 50 and len(m) > 30
     assert np.median(shift[:, 0]) == 16 and np.median(shift[:, 1]) == 0  # the crop's known offset
+
+
+def test_a_third_party_processor_and_extractor_run_through_annotate(third_party, tmp_path):
+    """No line of the project changes: the distribution on the path, its names in the configuration."""
+    from annotate_golden import drives
+
+    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+    from vpr_mcap.annotate.run import DEFAULT_PROCESSORS
+    from vpr_mcap.io.reader import iter_messages
+    from vpr_mcap.learn.export import iter_pair_features
+    from vpr_mcap.matching import MatchingConfig
+
+    d = drives(tmp_path)
+    cfg = AnnotateConfig(
+        matching=MatchingConfig(extractor="toy-patches", extractor_options={"max_keypoints": 200},
+                                matcher="nn-mutual", detector="none"),
+        pairs=PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=10.0, max_pairs=12),
+        cache_dir=tmp_path / "cache", processors=[*DEFAULT_PROCESSORS, "toy-keypoints"],
+        processor_options={"toy-keypoints": {"prefix": "corners"}})
+    out = tmp_path / "toy.vpr.mcap"
+    report = annotate(d["a"], out, d["b"], config=cfg)
+    assert report.method == "toy-patches-nn-mutual" and report.extractions == report.n_frames
+    pairs = list(iter_pair_features(out))
+    assert {p.method for p in pairs} == {"toy-patches-nn-mutual"} and len(pairs) == 12
+    keypoints = {p.query_timestamp: p.n_keypoints_query for p in pairs}
+    counted = {t: ann.texts[0].text for _, t, ann in iter_messages(out, ["/toy/keypoints"])}
+    assert counted == {t: f"corners {n}" for t, n in keypoints.items()}  # one per query frame, its own count
+    assert all(0 < n <= 200 for n in keypoints.values())
+    assert max(p.n_matches_ransac for p in pairs) > 10  # the patches really match
