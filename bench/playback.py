@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import argparse
 import builtins
+import contextlib
 import importlib.util
 import shutil
 import subprocess
 import sys
 import tempfile
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 from converters.synthetic import SynthConfig, write_traversal
@@ -71,8 +73,9 @@ class CountingFile:
         return iter(self._handle)
 
 
-def count_reads(paths: dict[str, Path]):
-    """Patch ``open`` so that opening one of ``paths`` is counted (opens, bytes); returns the counters."""
+@contextlib.contextmanager
+def counting_reads(paths: dict[str, Path]) -> Iterator[tuple[Counter, Counter]]:
+    """Within the block, every ``open`` of one of ``paths`` (by name) is counted: (opens, bytes read)."""
     opens, read = Counter(), Counter()
     names = {str(p.resolve()): name for name, p in paths.items()}
     real_open = builtins.open
@@ -86,7 +89,10 @@ def count_reads(paths: dict[str, Path]):
         return CountingFile(handle, read, key)
 
     builtins.open = counting_open
-    return opens, read, lambda: setattr(builtins, "open", real_open)
+    try:
+        yield opens, read
+    finally:
+        builtins.open = real_open
 
 
 def chunk_report(path: Path) -> dict[str, int]:
@@ -141,11 +147,8 @@ def main(argv: list[str] | None = None) -> None:
         out = root / "day.vpr.mcap"
         cfg = AnnotateConfig(matching=MatchingConfig(matcher=args.matcher, detector="none"), pairs=demo.pairs,
                              cache_dir=root / "cache")
-        opens, read, restore = count_reads(drives)
-        try:
+        with counting_reads(drives) as (opens, read):
             report = annotate(drives["day"], out, drives["night"], config=cfg)
-        finally:
-            restore()
         print(f"{report.n_pairs} pairs over {report.n_frames} frames, {args.frames}-frame drives, {args.matcher}\n")
         print("| input | opens | MB read | read / size |\n|---|---:|---:|---:|")
         for name, path in drives.items():

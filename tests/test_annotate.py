@@ -291,60 +291,33 @@ def test_output_is_written_in_log_time_order_in_chunks_that_do_not_overlap(run):
     assert stored == sorted(stored)
 
 
-class CountingFile:
-    """A binary file adding the bytes read from it to a counter."""
+def bench_module(name: str):
+    """A module of ``bench/`` (not a package), e.g. the read counter of ``bench/playback.py``."""
+    import importlib.util
 
-    def __init__(self, handle, counter, key):
-        self._handle, self._counter, self._key = handle, counter, key
-
-    def read(self, *args):
-        data = self._handle.read(*args)
-        self._counter[self._key] += len(data)
-        return data
-
-    def readinto(self, buffer):
-        n = self._handle.readinto(buffer)
-        self._counter[self._key] += n or 0
-        return n
-
-    def __getattr__(self, name):
-        return getattr(self._handle, name)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self._handle.close()
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_poses(run, tmp_path, monkeypatch):
-    import builtins
-
     import vpr_mcap.annotate.candidates as candidates
+    import vpr_mcap.io.index as index
     import vpr_mcap.io.sync as sync
     from vpr_mcap.io.integrity import verification
 
     drives = {name: path.resolve() for name, path in run["drives"].items()}
-    read, real_open = Counter(), builtins.open
-
-    def counting_open(file, mode="r", *args, **kwargs):
-        handle = real_open(file, mode, *args, **kwargs)
-        name = next((n for n, p in drives.items() if isinstance(file, (str, Path)) and Path(file).resolve() == p), None)
-        return CountingFile(handle, read, name) if name and "r" in mode else handle
-
     topics_read = []
     real_iter = sync.iter_messages
     monkeypatch.setattr(sync, "iter_messages", lambda path, topics=None, *a, **k: (
         topics_read.append(tuple(topics or ())), real_iter(path, topics, *a, **k))[1])
-    import vpr_mcap.io.index as index
-
     monkeypatch.setattr(index, "_times_by_reading", lambda *a: pytest.fail("image times read from the messages"))
-    monkeypatch.setattr(builtins, "open", counting_open)
-    with verification(False):  # the CRC check reads every file once more (io/integrity.py)
+    # the CRC check reads every file once more (io/integrity.py): off here, counted in bench/playback.py
+    with verification(False), bench_module("playback").counting_reads(drives) as (_, read):
         candidates.read_track(run["drives"]["b"])
         selection = dict(read)
         annotate(run["drives"]["a"], tmp_path / "o.vpr.mcap", run["drives"]["b"], config=_config(run["root"] / "cache"))
-    monkeypatch.setattr(builtins, "open", real_open)
     size = {name: p.stat().st_size for name, p in drives.items()}
     # pair selection: the message indexes (no image) and the pose topic, whose messages share every chunk
     assert topics_read == [("/ins/pose",)] * 3  # read_track(b) above, then one per drive in annotate
