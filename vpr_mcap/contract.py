@@ -11,10 +11,14 @@ from __future__ import annotations
 TOPIC_IMAGE = "/stereo/centre/image"  # foxglove.CompressedImage of the centre camera
 TOPIC_CAMERA_INFO = "/stereo/centre/camera_info"  # foxglove.CameraCalibration of the image as stored
 TOPIC_LMS_FRONT = "/lms_front/points"  # foxglove.PointCloud, the scanner the submap is built from
-TOPIC_INS_POSE = "/ins/pose"  # foxglove.PoseInFrame of the vehicle in ``world``
+TOPIC_INS_POSE = "/ins/pose"  # foxglove.PoseInFrame of the vehicle in ``map`` (``world`` in older files)
 TOPIC_INS_FIX = "/ins/fix"  # foxglove.LocationFix (what a map panel shows)
-TOPIC_TF = "/tf"  # foxglove.FrameTransform world -> vehicle
-TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``vehicle``
+TOPIC_TF = "/tf"  # foxglove.FrameTransform map -> vehicle
+TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``vehicle``, and world -> map
+
+# frames (docs/channels.md): UTM north-east-down, and the drive's local metric frame at its first fix
+FRAME_WORLD = "world"
+FRAME_MAP = "map"
 
 # ------------------------------------------------------------------------------- annotate topics (annotate)
 VPR_PREFIX = "/vpr/"

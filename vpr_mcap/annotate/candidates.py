@@ -19,7 +19,7 @@ from vpr_mcap.contract import TOPIC_IMAGE, TOPIC_INS_POSE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.io.index import topic_log_times
-from vpr_mcap.io.sync import read_pose_track
+from vpr_mcap.io.sync import read_stored_pose_track
 from vpr_mcap.pairs import Pair
 
 
@@ -47,7 +47,7 @@ class PairSelectionConfig:
 @dataclass
 class Track:
     """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each; the pose
-    track they come from (INS times, 4x4 poses), when read from a drive."""
+    track they come from (INS times, 4x4 poses as stored, for the smoothing), when read from a drive."""
 
     path: Path
     times_ns: np.ndarray
@@ -74,12 +74,13 @@ def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str
     times = topic_log_times(path, image_topic)
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} messages")
-    ins_t, ins_T = read_pose_track(path, pose_topic)
+    ins_t, stored, T_world_frame = read_stored_pose_track(path, pose_topic)
+    ins_T = T_world_frame @ stored
     times = np.unique(times[(times >= ins_t[0]) & (times <= ins_t[-1])])
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} message lies within the {pose_topic} time span")
     poses = interpolate_poses(ins_t, ins_T, times)
-    return Track(path, times, poses[:, :3, 3].copy(), (ins_t, ins_T))
+    return Track(path, times, poses[:, :3, 3].copy(), (ins_t, stored))
 
 
 def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
 from vpr_mcap.contract import METADATA_ANNOTATE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
+from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
@@ -52,8 +52,7 @@ DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-feature
 
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/vpr-mcap/frames`` (default ``~/.cache/vpr-mcap/frames``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "vpr-mcap" / "frames"
+    return user_cache_dir("frames")
 
 
 @dataclass
