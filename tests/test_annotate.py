@@ -319,8 +319,9 @@ def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_p
         selection = dict(read)
         annotate(run["drives"]["a"], tmp_path / "o.vpr.mcap", run["drives"]["b"], config=_config(run["root"] / "cache"))
     size = {name: p.stat().st_size for name, p in drives.items()}
-    # pair selection: the message indexes (no image) and the pose topic, whose messages share every chunk
-    assert topics_read == [("/ins/pose",)] * 3  # read_track(b) above, then one per drive in annotate
+    # pair selection: the message indexes (no image) and the pose topic (with the static transforms that place
+    # its frame in world), whose messages share every chunk with the images
+    assert topics_read == [("/ins/pose", "/tf_static")] * 3  # read_track(b) above, then one per drive in annotate
     assert 0.8 * size["b"] < selection["b"] < 1.05 * size["b"]
     # annotate: the pose topic once and the drive once; before, 16-17 reads of each (bench/playback.py)
     for name in drives:
