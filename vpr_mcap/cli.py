@@ -465,20 +465,22 @@ def train_cmd(
     ui.output(output, folder=to_dir)
     table = read_table(features_file)
     names, lists = _split_names(features), _split_names(pair_lists)
-    methods = [method] if method or not to_dir else trainable_methods(table, names)
+    methods, skipped = ([method], {}) if method or not to_dir else trainable_methods(table, names)
     if not methods:
-        raise InputError(features_file, f"no method has every feature {names} without NaN")
-    written, models = [], []
-    for m in methods:
-        model = train(table, names, m, lists, SVMConfig(C=c), features_file)
+        raise InputError(features_file, f"no method has every feature {names} (each is null on every row of "
+                                        f"{', '.join(skipped)})")
+    for m, missing in skipped.items():
+        ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
+    written, summaries = [], []
+    for model in [train(table, names, m, lists, SVMConfig(C=c), features_file) for m in methods]:  # all, then write
         target = output / f"{model.method}.json" if to_dir else output
         model.save(target)
         s = model.summary
         ui.say(f"{model.method}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
                f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f} -> {target}")
         written.append(str(target))
-        models.append({"method": model.method, "path": str(target), **s})
-    return {"written": written, "models": models}
+        summaries.append({"method": model.method, "path": str(target), **s})
+    return {"written": written, "models": summaries, "skipped": skipped}
 
 
 @command(app, "evaluate")
@@ -566,14 +568,14 @@ def reproduce_ee5346_cmd(
     from converters.ee5346 import import_ee5346
     from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn.evaluate import write_report
-    from vpr_mcap.learn.protocol import run_protocol
+    from vpr_mcap.learn.protocol import EE5346_PAPER_FEATURES, run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
     ui.output(output, folder=True)
     if data_dir is None:
         data_dir, _ = ensure_ee5346()
     table = import_ee5346(data_dir)
-    result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
+    result = run_protocol(table, features=EE5346_PAPER_FEATURES, config=SVMConfig(C=c), source=data_dir)
     written = [model.save(output / "models" / f"{split}_{method}.json") for (split, method), model in result.models.items()]
     written += write_report(result.evaluation, output, title="EE5346: the paper's protocol on its published features")
     _show_tables(result.evaluation, ui)

@@ -101,15 +101,15 @@ class DetectionsProcessor(Processor):
 
 class MatchesProcessor(Processor):
     """The pair pass for every pair of each prepared query frame (:func:`verify_pair`, references from the
-    store): ``@pairs`` for the processors after it, and the match points of all the frame's pairs on
-    ``/vpr/matches``."""
+    store; ``pairs_by_query``: query time -> (index in the pair list, pair)): ``@pairs`` for the processors
+    after it, and the match points of all the frame's pairs on ``/vpr/matches``."""
 
     name = "matches"
     topics = (PREPARED,)
     produces = (PAIRS, TOPIC_MATCHES)
 
     def __init__(self, stage: FrameMatchingStage, store: FrameStore, reference: Drive,
-                 pairs_by_query: dict[int, list[LabelledPair]], model: Any = None, model_path: Any = None,
+                 pairs_by_query: dict[int, list[tuple[int, LabelledPair]]], model: Any = None, model_path: Any = None,
                  tick: Tick | None = None) -> None:
         self.stage, self.store, self.reference = stage, store, reference
         self.pairs_by_query, self.model, self.model_path, self.tick = pairs_by_query, model, model_path, tick
@@ -127,12 +127,12 @@ class MatchesProcessor(Processor):
         if not pairs:
             return ()
         verified = []
-        for pair in pairs:
+        for index, pair in pairs:
             reference = self.store.get(self.reference.drive_id, pair.reference_timestamp)
             start = time.perf_counter()
             try:
-                verified.append(verify_pair(self.stage, message, reference, pair, self.model))
-            except (KeyError, ValueError) as exc:
+                verified.append(verify_pair(self.stage, message, reference, pair, index, self.model))
+            except (KeyError, ValueError, InputError) as exc:
                 raise InputError(self.model_path, f"cannot score with this model: {exc}") from None
             self.seconds += time.perf_counter() - start
             self.verified += 1

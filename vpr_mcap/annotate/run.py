@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from vpr_mcap import registry
+from vpr_mcap import __version__, registry
 from vpr_mcap.annotate.candidates import (
     LabelledPair,
     PairSelectionConfig,
@@ -32,10 +32,11 @@ from vpr_mcap.annotate.candidates import (
 )
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
-from vpr_mcap.contract import METADATA_ANNOTATE
+from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
+from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
@@ -104,7 +105,7 @@ class AnnotateContext(StreamContext):
     stage: FrameMatchingStage | None = None
     frames: FramePass | None = None
     store: FrameStore | None = None
-    pairs_by_query: dict[int, list[LabelledPair]] = field(default_factory=dict)
+    pairs_by_query: dict[int, list[tuple[int, LabelledPair]]] = field(default_factory=dict)  # (index, pair)
     model: Any = None
     model_path: Path | None = None
     progress: Progress | None = None
@@ -147,11 +148,11 @@ class Plan:
     def reference_times(self) -> set[int]:
         return {p.reference_timestamp for p in self.pairs}
 
-    def by_query(self) -> dict[int, list[LabelledPair]]:
-        """Pairs grouped by query frame, pair-list order kept within a frame."""
-        out: dict[int, list[LabelledPair]] = {}
-        for p in self.pairs:
-            out.setdefault(p.query_timestamp, []).append(p)
+    def by_query(self) -> dict[int, list[tuple[int, LabelledPair]]]:
+        """(index in the pair list, pair) grouped by query frame, pair-list order kept within a frame."""
+        out: dict[int, list[tuple[int, LabelledPair]]] = {}
+        for i, p in enumerate(self.pairs):
+            out.setdefault(p.query_timestamp, []).append((i, p))
         return out
 
 
@@ -254,7 +255,12 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     chain = query_chain(context)
     record = _config_record(cfg, query_path, reference_path, Path(pairs_file) if pairs_file else None,
                             Path(model_path) if model_path else None, method, len(plan.pairs))
-    run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record}, processor_records=False)
+    provenance = provenance_record({
+        "query": (query_path, True), "reference": (reference_path, True),
+        "pairs_file": (Path(pairs_file) if pairs_file else None, False),
+        "model": (Path(model_path) if model_path else None, False)}, __version__)
+    run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
+                   processor_records=False)
     seconds["stream"] = time.perf_counter() - t0
     seconds["frames"] = ref_frames.seconds + sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "frames")
     seconds["pairs"] = sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "matches")

@@ -48,12 +48,12 @@ def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:
 
 
 def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
-                model: Any = None) -> VerifiedPair:
-    """The pair pass for one pair; ``model`` (a trained linear SVM) scores it. A ``KeyError``/``ValueError``
-    means the model does not fit this run's features."""
+                index: int = 0, model: Any = None) -> VerifiedPair:
+    """The pair pass for pair ``index`` of the pair list; ``model`` (a trained linear SVM) scores it. A
+    ``KeyError``/``ValueError``/``InputError`` means the model does not fit this run's features."""
     match = stage.match_frames(query.result, reference.result)
     points = matched_points(query, reference, match)
-    msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m)
+    msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m, index)
     if model is not None:
-        msg.score = svm_score(msg, model)
+        msg.score, msg.scored_method = svm_score(msg, model), model.method
     return VerifiedPair(pair, reference, match, points, match_fates(match, points.depth), msg)
