@@ -13,6 +13,8 @@ import numpy as np
 
 from converters.robotcar import files
 from vpr_mcap.contract import (
+    FRAME_MAP,
+    FRAME_WORLD,
     TOPIC_CAMERA_INFO,
     TOPIC_IMAGE,
     TOPIC_INS_FIX,
@@ -96,7 +98,8 @@ INS_FIX_TOPIC = TOPIC_INS_FIX
 INS_POSE_TOPIC = TOPIC_INS_POSE
 TF_TOPIC = TOPIC_TF
 TF_STATIC_TOPIC = TOPIC_TF_STATIC
-WORLD = "world"
+WORLD = FRAME_WORLD  # UTM north-east-down
+MAP = FRAME_MAP  # the drive's local metric frame: world axes, origin at the first INS fix (whole metres)
 VEHICLE = "vehicle"
 
 ALL_SENSORS: tuple[str, ...] = (*CAMERAS, *SCANS, INS)
