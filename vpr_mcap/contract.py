@@ -47,6 +47,7 @@ SCHEMAS = {
 # ------------------------------------------------------------------------------------------------ metadata
 METADATA_SOURCE = "vpr_mcap.source"  # written by a converter: traversal, how it was converted
 METADATA_ANNOTATE = "vpr_mcap.annotate"  # written by annotate: inputs and the configuration it ran with
+METADATA_PROVENANCE = "vpr_mcap.provenance"  # written by annotate: tool version, time, each input's name/size/content
 METADATA_PREFIX = "vpr_mcap."  # a processor's own record is METADATA_PREFIX + its name
 
 
@@ -64,8 +65,6 @@ STAGE_METHOD_SUFFIX = {STAGE_MATCHES: "+icp", STAGE_DYNAMIC: "+icp+yolo", STAGE_
 # fate of one match: removed by a filter, or kept (with or without a 3-D point at both ends)
 FATE_DYNAMIC, FATE_RANSAC, FATE_KEPT, FATE_NO_DEPTH = "dynamic", "ransac", "kept", "no_depth"
 
-# Sentinel features of a pair where matched ICP cannot run (fewer than 3 pairs with depth, or collinear
-# points). Chosen to look like "not the same place" to a linear SVM: the largest possible Sum(Euler) and the
-# 100*sqrt(3) translation the paper's published features use for the same case.
-SUM_EULER_SENTINEL_DEG = 540.0
-NORM_T_SENTINEL_M = 173.20508075688772
+# Where matched ICP cannot run (fewer than 3 pairs with depth, or collinear points) the pose features are NaN
+# in vpr.StageFeatures / vpr.PairFeatures and null in the pair-features table, with icp_status saying why:
+# no sentinel values (files annotated before this carry 540 / 173.2 there; export nulls them by status).
