@@ -75,6 +75,12 @@ def options_of(cls: Any) -> dict[str, Any]:
     return {f.name: _default(f) for f in dataclasses.fields(config)}
 
 
+def declared(kind: str, name: str, options: dict[str, Any]) -> dict[str, Any]:
+    """The part of ``options`` that plugin ``name`` declares (e.g. ``device`` for the torch plugins only)."""
+    known = options_of(load(kind, name))
+    return {k: v for k, v in options.items() if k in known}
+
+
 def _default(f: dataclasses.Field) -> Any:
     if f.default is not dataclasses.MISSING:
         return f.default

@@ -255,6 +255,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     chain = query_chain(context)
     record = _config_record(cfg, query_path, reference_path, Path(pairs_file) if pairs_file else None,
                             Path(model_path) if model_path else None, method, len(plan.pairs))
+    record["runtime"] = json.dumps(stage.method.runtime(), sort_keys=True)  # device/precision as resolved
     provenance = provenance_record({
         "query": (query_path, True), "reference": (reference_path, True),
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),

@@ -15,15 +15,16 @@ from vpr_mcap.matching.detectors.yolo import DEFAULT_YOLO_WEIGHTS, ultralytics_a
 from vpr_mcap.matching.weights import find_weights
 
 
-def get_detector(name: str = "auto", **options: Any) -> Detector:
+def get_detector(name: str = "auto", runtime: dict[str, Any] | None = None, **options: Any) -> Detector:
     """A detector plugin by name (``none``, ``yolo``, ...), or ``auto``: YOLO when ultralytics and local weights
-    exist (the path, ``$VPR_MCAP_WEIGHTS`` or ``~/.cache/vpr-mcap/weights``), else ``none``."""
+    exist (the path, ``$VPR_MCAP_WEIGHTS`` or ``~/.cache/vpr-mcap/weights``), else ``none``. ``runtime``
+    (``device``) goes to a detector that declares it, under options given explicitly."""
     if name == "auto":
         local = find_weights(options.get("weights", DEFAULT_YOLO_WEIGHTS))
         if not (ultralytics_available() and local is not None):
             return registry.build("detector", "none")
         name, options = "yolo", {**options, "weights": str(local)}
-    return registry.build("detector", name, options)
+    return registry.build("detector", name, {**registry.declared("detector", name, runtime or {}), **options})
 
 
 def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:

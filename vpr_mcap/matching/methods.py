@@ -55,6 +55,14 @@ class Method:
     def match(self, a: Features, b: Features) -> Matches:
         return self.matcher.match(a, b)
 
+    def runtime(self) -> dict[str, str]:
+        """Where each part ran and in what dtype, as resolved (``auto`` depends on the machine)."""
+        out = {}
+        for role, plugin in (("extractor", self.extractor), ("matcher", self.matcher)):
+            out[f"{role}_device"] = str(getattr(plugin, "device", "cpu"))
+            out[f"{role}_dtype"] = str(getattr(plugin, "dtype", "float32")).removeprefix("torch.")
+        return out
+
 
 def available_methods() -> list[str]:
     """The named methods (any installed extractor with any matcher is a method too)."""
@@ -76,15 +84,18 @@ def split_options(name: str, spec: MethodSpec, options: dict[str, Any]) -> tuple
 
 
 def get_method(name: str, options: dict[str, Any] | None = None, extractor: str | None = None,
-               extractor_options: dict[str, Any] | None = None) -> Method:
+               extractor_options: dict[str, Any] | None = None, runtime: dict[str, Any] | None = None) -> Method:
     """A named method (``"auto"``: :func:`default_method_name`) with ``options`` routed by name; or, with
-    ``extractor``, the extractor plugin of that name with the matcher plugin ``name``."""
+    ``extractor``, the extractor plugin of that name with the matcher plugin ``name``. ``runtime``
+    (``device``, ``precision``) goes to the plugins that declare it, under options given explicitly."""
     options = dict(options or {})
+    runtime = runtime or {}
     if extractor is not None:
-        matcher_opts = dict(options)
+        matcher_opts = {**registry.declared("matcher", name, runtime), **options}
         if "features" in registry.options_of(registry.load("matcher", name)):
             matcher_opts.setdefault("features", extractor)  # matchers trained per feature type (LightGlue)
-        return Method(f"{extractor}-{name}", registry.build("extractor", extractor, extractor_options),
+        extractor_opts = {**registry.declared("extractor", extractor, runtime), **(extractor_options or {})}
+        return Method(f"{extractor}-{name}", registry.build("extractor", extractor, extractor_opts),
                       registry.build("matcher", name, matcher_opts))
     if name == "auto":
         name = default_method_name(options.get("weights_dir"))
@@ -95,7 +106,8 @@ def get_method(name: str, options: dict[str, Any] | None = None, extractor: str 
                          "(or name an extractor and a matcher plugin)")
     spec = METHODS[name]
     ext, mat = split_options(name, spec, options)
-    ext.update(extractor_options or {})
+    ext = {**registry.declared("extractor", spec.extractor, runtime), **ext, **(extractor_options or {})}
+    mat = {**registry.declared("matcher", spec.matcher, runtime), **mat}
     return Method(name, registry.build("extractor", spec.extractor, ext), registry.build("matcher", spec.matcher, mat))
 
 

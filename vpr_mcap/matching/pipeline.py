@@ -37,6 +37,8 @@ class MatchingConfig:
     max_side: int | None = None  # resize after cropping so the longer side is at most this (None: full size)
     detector: str = "auto"  # "auto" = yolo when ultralytics and local weights exist, else "none"
     detector_options: dict[str, Any] = field(default_factory=dict)
+    device: str = "auto"  # where the torch extractor, matcher and detector run: auto (CUDA if present) | cpu | cuda
+    precision: str = "fp32"  # fp32 (the reference) | bf16 | auto: bf16 where measured safe (matching/runtime.py)
     ransac_method: str = DEFAULT_RANSAC  # "magsac" (default) or "paper" (cv2.RANSAC); see docs/matching.md
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.999
@@ -137,8 +139,9 @@ class FrameMatchingStage:
     ) -> None:
         self.config = c = config or MatchingConfig()
         self.cache = cache if cache is not None else FrameCache()
-        self.method = method or get_method(c.matcher, c.matcher_options, c.extractor, c.extractor_options)
-        self.detector = detector or get_detector(c.detector, **c.detector_options)
+        runtime = {"device": c.device, "precision": c.precision}
+        self.method = method or get_method(c.matcher, c.matcher_options, c.extractor, c.extractor_options, runtime)
+        self.detector = detector or get_detector(c.detector, runtime, **c.detector_options)
         self.extractions = 0  # frames whose features were computed (not read from the cache)
 
     def frame_key(self, bonnet_rows: int) -> str:

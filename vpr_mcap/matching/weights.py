@@ -17,17 +17,18 @@ import torch
 
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.io.atomic import atomic_output
+from vpr_mcap.matching.runtime import DeviceOption, resolve_device
 
 WEIGHTS_ENV = "VPR_MCAP_WEIGHTS"
 
 
 @dataclass
-class WeightsOptions:
-    """Options of a network with a downloadable official checkpoint (its plugin's Config inherits them)."""
+class WeightsOptions(DeviceOption):
+    """Options of a network with a downloadable official checkpoint (its plugin's Config inherits them),
+    and where it runs."""
 
     weights_dir: str | None = None  # None: $VPR_MCAP_WEIGHTS, else ~/.cache/vpr-mcap/weights
     download: bool = True  # fetch the checkpoint from its URL when absent
-    device: str = "cpu"
     random_weights: bool = False  # random initialisation: for tests and timing only, never for results
 
 
@@ -80,7 +81,7 @@ def file_fingerprint(path: str | Path) -> str:
 
 
 def load_official(net: torch.nn.Module, name: str, url: str, options: WeightsOptions) -> str:
-    """Load checkpoint ``name`` (fetched from ``url`` if allowed) into ``net``, on ``options.device``, in
+    """Load checkpoint ``name`` (fetched from ``url`` if allowed) into ``net``, on ``options.device`` (resolved), in
     eval mode; returns its fingerprint for cache keys (``"random"`` with ``random_weights``)."""
     fingerprint = "random"
     if options.random_weights:
@@ -89,7 +90,7 @@ def load_official(net: torch.nn.Module, name: str, url: str, options: WeightsOpt
         path = fetch_weights(name, url, options.weights_dir, options.download)
         load_checkpoint(net, path)
         fingerprint = file_fingerprint(path)
-    net.to(torch.device(options.device))
+    net.to(resolve_device(options.device))
     return fingerprint
 
 

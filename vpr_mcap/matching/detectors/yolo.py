@@ -12,6 +12,7 @@ import numpy as np
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.matching.base import options_key, to_rgb_uint8
 from vpr_mcap.matching.detectors.base import Detections
+from vpr_mcap.matching.runtime import resolve_device
 from vpr_mcap.matching.weights import file_fingerprint
 
 # COCO class ids (YOLOv8's training classes) of the names users are likely to ask for.
@@ -27,7 +28,7 @@ class YoloConfig:
     iou: float = 0.7
     image_size: int = 640
     max_detections: int = 300
-    device: str = "cpu"
+    device: str = "auto"  # auto | cpu | cuda; YOLO always runs in float32
 
 
 def class_ids(names: list[str]) -> list[int]:
@@ -50,6 +51,7 @@ class YoloDetector:
 
     def __init__(self, **options: Any) -> None:
         self.config = YoloConfig(**options)
+        self.device = resolve_device(self.config.device)
         self._ids = class_ids(self.config.classes) if self.config.classes else None
         try:
             from ultralytics import YOLO
@@ -68,7 +70,8 @@ class YoloDetector:
         self._weights_id = file_fingerprint(weights)
 
     def config_key(self) -> str:
-        return options_key(self.name, "1", {**asdict(self.config), "weights": self._weights_id})
+        options = {k: v for k, v in asdict(self.config).items() if k != "device"}  # boxes do not follow the device
+        return options_key(self.name, "1", {**options, "weights": self._weights_id})
 
     def detect(self, image_rgb: np.ndarray) -> Detections:
         image = to_rgb_uint8(image_rgb)
@@ -80,7 +83,7 @@ class YoloDetector:
             imgsz=c.image_size,
             max_det=c.max_detections,
             classes=self._ids,
-            device=c.device,
+            device=str(self.device),
             verbose=False,
         )[0]
         boxes = result.boxes

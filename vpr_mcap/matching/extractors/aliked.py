@@ -8,14 +8,14 @@ from types import ModuleType
 import torch
 
 from vpr_mcap.matching.lightglue_package import PackagedExtractor
+from vpr_mcap.matching.runtime import DeviceOption
 
 
 @dataclass
-class AlikedConfig:
+class AlikedConfig(DeviceOption):
     model: str = "aliked-n16"  # ALIKED variant
     max_keypoints: int = 4096  # the paper's SuperPoint budget
     detection_threshold: float = 0.05  # ALIKED's own default 0.2 keeps ~700/640-px frame; see docs/matching.md
-    device: str = "cpu"
 
 
 class AlikedExtractor(PackagedExtractor):

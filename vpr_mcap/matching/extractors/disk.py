@@ -8,13 +8,13 @@ from types import ModuleType
 import torch
 
 from vpr_mcap.matching.lightglue_package import PackagedExtractor
+from vpr_mcap.matching.runtime import DeviceOption
 
 
 @dataclass
-class DiskConfig:
+class DiskConfig(DeviceOption):
     max_keypoints: int = 2048  # DISK keeps the top-k at any image size: denser and slower than ALIKED
     detection_threshold: float = 0.0
-    device: str = "cpu"
 
 
 class DiskExtractor(PackagedExtractor):

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
+from vpr_mcap.matching.runtime import resolve_device
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -150,7 +151,7 @@ class SuperPointExtractor:
         self.config = c = SuperPointExtractorConfig(**options)  # type: ignore[arg-type]
         network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
         self.network_config = SuperPointConfig(**network)
-        self.device = torch.device(c.device)
+        self.device = resolve_device(c.device)
         self.net = SuperPoint(self.network_config)
         self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
 

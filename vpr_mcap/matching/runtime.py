@@ -1,0 +1,71 @@
+"""Where and in what precision the torch networks run (``--device``, ``--precision``).
+
+``device`` (every torch plugin's ``Config`` inherits :class:`DeviceOption`): ``auto`` picks CUDA when
+present, else the CPU. ``precision`` (the matchers, :class:`RuntimeOptions`): ``fp32`` is the reference;
+``bf16`` runs the parts of a network that have bfloat16 kernels in bfloat16 (linear layers,
+attention) and keeps the rest (confidences, assignment, the scores returned) in float32; ``auto`` is
+``bf16`` where the plugin measured it safe for its answers *and* the device computes bfloat16
+natively (CUDA with bf16 support; a CPU with AVX512-BF16 or AMX), else ``fp32``. The extractors stay
+float32 under every precision: in bfloat16 ALIKED's keypoints moved (a third by more than 1 px) and
+it was no faster (``docs/matching.md``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+@dataclass
+class DeviceOption:
+    """Where a torch plugin runs."""
+
+    device: str = "auto"  # auto | cpu | cuda (or cuda:N)
+
+
+@dataclass
+class RuntimeOptions(DeviceOption):
+    """Where a torch matcher runs and the precision it computes in."""
+
+    precision: str = "fp32"  # fp32 | bf16 | auto
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA if available, else CPU; ``cuda`` without a GPU is a one-line ValueError."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"unknown device {name!r}; choose one of {', '.join(DEVICES)}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} asked for, but torch sees no CUDA GPU here (use --device cpu or auto)")
+    return device
+
+
+def native_bf16(device: torch.device) -> bool:
+    """True when ``device`` computes bfloat16 in hardware (not emulated through float32)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def compute_dtype(precision: str, device: torch.device, safe_in_bf16: bool) -> torch.dtype:
+    """The dtype a plugin computes in: ``auto`` gives bfloat16 only where ``safe_in_bf16`` and native."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    if precision == "bf16" or (precision == "auto" and safe_in_bf16 and native_bf16(device)):
+        return torch.bfloat16
+    return torch.float32
+
+
+@contextlib.contextmanager
+def autocast(device: torch.device, dtype: torch.dtype) -> Iterator[None]:
+    """Autocast to ``dtype`` on ``device``; a no-op for float32."""
+    with torch.autocast(device.type, dtype=dtype, enabled=dtype != torch.float32):
+        yield
