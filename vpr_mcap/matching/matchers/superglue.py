@@ -13,9 +13,11 @@ import math
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, Matches, no_matches
+from vpr_mcap.matching.runtime import RuntimeOptions, autocast, compute_dtype, resolve_device
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -74,11 +76,12 @@ class MultiHeadedAttention(nn.Module):
         self.proj = nn.ModuleList([nn.Conv1d(dim, dim, kernel_size=1) for _ in range(3)])
 
     def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+        """softmax(q k / sqrt(head_dim)) v per head, as fused attention on (B, heads, N, head_dim) views."""
         b = query.shape[0]
-        q, k, v = (p(x).view(b, self.head_dim, self.num_heads, -1) for p, x in zip(self.proj, (query, key, value)))
-        weights = torch.softmax(torch.einsum("bdhn,bdhm->bhnm", q, k) / math.sqrt(self.head_dim), dim=-1)
-        out = torch.einsum("bhnm,bdhm->bdhn", weights, v)
-        return self.merge(out.reshape(b, self.head_dim * self.num_heads, -1))
+        q, k, v = (p(x).view(b, self.head_dim, self.num_heads, -1).permute(0, 2, 3, 1)
+                   for p, x in zip(self.proj, (query, key, value)))
+        out = F.scaled_dot_product_attention(q, k, v)  # (B, heads, N, head_dim)
+        return self.merge(out.permute(0, 3, 1, 2).reshape(b, self.head_dim * self.num_heads, -1))
 
 
 class AttentionalPropagation(nn.Module):
@@ -159,9 +162,10 @@ def mutual_assignment(log_z: torch.Tensor, threshold: float) -> tuple[torch.Tens
 class SuperGlue(nn.Module):
     """Two SuperPoint feature sets -> log assignment (M+1,N+1) and the matches it implies."""
 
-    def __init__(self, config: SuperGlueConfig | None = None) -> None:
+    def __init__(self, config: SuperGlueConfig | None = None, dtype: torch.dtype = torch.float32) -> None:
         super().__init__()
         self.config = c = config or SuperGlueConfig()
+        self.dtype = dtype  # of the encoder and the GNN; the scores and the transport are float32
         self.kenc = KeypointEncoder(c.descriptor_dim, c.keypoint_encoder)
         self.gnn = AttentionalGNN(c.descriptor_dim, ["self", "cross"] * c.num_layer_pairs, c.num_heads)
         self.final_proj = nn.Conv1d(c.descriptor_dim, c.descriptor_dim, kernel_size=1)
@@ -171,12 +175,14 @@ class SuperGlue(nn.Module):
     def forward(self, data0: dict[str, torch.Tensor], data1: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Each input: keypoints (N,2) pixels, scores (N,), descriptors (N,D), image_size (W,H) tuple."""
         descs = []
-        for data in (data0, data1):
-            kpts = normalize_keypoints(data["keypoints"], data["image_size"])[None]
-            desc = data["descriptors"].t()[None]
-            descs.append(desc + self.kenc(kpts, data["scores"][None]))
-        d0, d1 = self.gnn(descs[0], descs[1])
-        m0, m1 = self.final_proj(d0), self.final_proj(d1)
+        with autocast(data0["keypoints"].device, self.dtype):
+            for data in (data0, data1):
+                kpts = normalize_keypoints(data["keypoints"], data["image_size"])[None]
+                desc = data["descriptors"].t()[None]
+                descs.append(desc + self.kenc(kpts, data["scores"][None]))
+            d0, d1 = self.gnn(descs[0], descs[1])
+            m0, m1 = self.final_proj(d0), self.final_proj(d1)
+        m0, m1 = m0.float(), m1.float()
         scores = torch.einsum("bdn,bdm->bnm", m0, m1) / math.sqrt(self.config.descriptor_dim)
         log_z = log_optimal_transport(scores, self.bin_score, self.config.sinkhorn_iterations)[0]
         indices, probs = mutual_assignment(log_z, self.config.match_threshold)
@@ -190,7 +196,7 @@ WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/maste
 
 
 @dataclass
-class SuperGlueMatcherConfig(SuperGlueConfig, WeightsOptions):
+class SuperGlueMatcherConfig(SuperGlueConfig, WeightsOptions, RuntimeOptions):
     """The network's options plus where its official (outdoor) weights come from and where it runs."""
 
 
@@ -203,8 +209,9 @@ class SuperGlueMatcher:
     def __init__(self, **options: object) -> None:
         self.config = c = SuperGlueMatcherConfig(**options)  # type: ignore[arg-type]
         self.network_config = SuperGlueConfig(**{f: getattr(c, f) for f in SuperGlueConfig.__dataclass_fields__})
-        self.device = torch.device(c.device)
-        self.net = SuperGlue(self.network_config)
+        self.device = resolve_device(c.device)
+        self.dtype = compute_dtype(c.precision, self.device, safe_in_bf16=False)  # auto: fp32, unmeasured
+        self.net = SuperGlue(self.network_config, self.dtype)
         self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
 
     def match(self, a: Features, b: Features) -> Matches:
