@@ -9,6 +9,8 @@ line on stderr and exit status 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import errno
 import sys
 import time
@@ -102,18 +104,62 @@ def _matcher_option() -> typer.models.OptionInfo:
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
-def _check_ransac(value: str | None) -> str | None:
+def _one_of(flag: str, choices: Callable[[], tuple[str, ...] | dict], what: str, check=None):
+    """A callback refusing a value not in ``choices()`` (looked up only when the option is given)."""
+
+    def callback(value: str | None) -> str | None:
+        if value is None:
+            return None
+        names = list(choices())
+        if value not in names:
+            raise typer.BadParameter(f"unknown {what} {value!r}; choose one of {', '.join(names)}", param_hint=flag)
+        if check is not None:
+            check(value)
+        return value
+
+    return callback
+
+
+def _ransac_names() -> dict:
     from vpr_mcap.matching.ransac import RANSAC_METHODS
 
-    if value is not None and value not in RANSAC_METHODS:
-        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
-                                 param_hint="--ransac")
-    return value
+    return RANSAC_METHODS
 
 
 def _ransac_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--ransac", callback=_check_ransac,
+    return typer.Option(None, "--ransac", callback=_one_of("--ransac", _ransac_names, "estimator"),
                         help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _device_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import DEVICES
+
+    return DEVICES
+
+
+def _device_present(value: str) -> None:
+    from vpr_mcap.matching.runtime import resolve_device
+
+    try:
+        resolve_device(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--device") from None
+
+
+def _device_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--device", callback=_one_of("--device", _device_names, "device", _device_present),
+                        help="where the networks run: auto (default: CUDA if present), cpu, cuda")
+
+
+def _precision_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import PRECISIONS
+
+    return PRECISIONS
+
+
+def _precision_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--precision", callback=_one_of("--precision", _precision_names, "precision"),
+                        help="matcher precision: fp32 (default, the reference), bf16, auto (bf16 where measured safe)")
 
 
 def _given(**options: object) -> dict[str, object]:
@@ -358,6 +404,8 @@ def annotate_cmd(
     max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                         help="resize frames so the longer side is at most this"),
     ransac: str | None = _ransac_option(),
+    device: str | None = _device_option(),
+    precision: str | None = _precision_option(),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
@@ -370,7 +418,8 @@ def annotate_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
     ui.output(output)
-    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
+    matching = MatchingConfig(matcher=matcher, max_side=max_side,
+                              **_given(ransac_method=ransac, device=device, precision=precision))
     config = AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
     with ui.progress("annotate") as progress:
         report = annotate(drive, output, reference, pairs, model, config, progress)
@@ -427,13 +476,16 @@ def demo_cmd(
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
     ransac: str | None = _ransac_option(),
+    device: str | None = _device_option(),
+    precision: str | None = _precision_option(),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
     ui.output(out, folder=True)
-    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher,
+                      **_given(ransac_method=ransac, device=device, precision=precision))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
         result = run_demo(out, demo, progress)

@@ -27,7 +27,6 @@ from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, run_protocol
 from vpr_mcap.learn.schema import write_table
 from vpr_mcap.matching import MatchingConfig
-from vpr_mcap.matching.ransac import DEFAULT_RANSAC
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST = "street-start", "street-end"
@@ -40,7 +39,9 @@ class DemoConfig:
     frames: int = 50  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
-    ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
+    ransac_method: str = MatchingConfig.ransac_method  # essential-matrix estimator (matching/ransac.py)
+    device: str = MatchingConfig.device  # where the networks run (matching/runtime.py)
+    precision: str = MatchingConfig.precision  # the matcher's precision (matching/runtime.py)
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
@@ -97,7 +98,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method)
+    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
+                              precision=cfg.precision)
     acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache")
     report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
     seconds["annotate"] = time.perf_counter() - t0
