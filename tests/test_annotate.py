@@ -401,6 +401,7 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
 
     from vpr_mcap import contract
     from vpr_mcap.io.info import describe
+    from vpr_mcap.messages import PairFeatures
 
     layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
     schemas = {ch.topic: ch.schema for ch in describe(run["out"]).channels}
@@ -445,7 +446,7 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
             for path in config["paths"]:
                 assert {"value", "timestampMethod"} <= set(path) and path["timestampMethod"] in {"receiveTime", "headerStamp"}
                 topic, field = path["value"].split(".", 1)
-                assert field in {f.name for f in __import__("vpr_mcap.messages").messages.PairFeatures.DESCRIPTOR.fields}
+                assert field in {f.name for f in PairFeatures.DESCRIPTOR.fields}
                 drawn[topic] = "vpr.PairFeatures"
         elif kind == "map":
             drawn[config["followTopic"]] = "foxglove.LocationFix"

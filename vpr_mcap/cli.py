@@ -86,7 +86,9 @@ def _matcher_names() -> list[str]:
     return ["auto", *available_methods()]
 
 
-def _check_matcher(value: str) -> str:
+def _check_matcher(value: str | None) -> str | None:
+    if value is None:
+        return value
     names = _matcher_names()
     if value not in names:
         raise typer.BadParameter(f"unknown matcher {value!r}; choose one of {', '.join(names)}", param_hint="--matcher")
@@ -96,8 +98,8 @@ def _check_matcher(value: str) -> str:
 MATCHER_HELP = "one of {names} (auto: the best one available offline)"
 
 
-def _matcher_option() -> typer.models.OptionInfo:
-    return typer.Option("auto", "--matcher", callback=_check_matcher,
+def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
+    return typer.Option(default, "--matcher", callback=_check_matcher,
                         autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
@@ -328,30 +330,38 @@ def annotate_cmd(
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
     model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str = _matcher_option(),
-    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
-                                          help="label 1 at most this INS distance (m)"),
-    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
-                                          help="label 0 at least this INS distance (m)"),
+    matcher: str | None = _matcher_option(None),
+    positive_radius: float | None = typer.Option(None, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+                                                 help="label 1 at most this INS distance (m; default 5)"),
+    negative_radius: float | None = typer.Option(None, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+                                                 help="label 0 at least this INS distance (m; default 20)"),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
     max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
                                          help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                         help="resize frames so the longer side is at most this"),
-    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+    seed: int | None = typer.Option(None, help="seed of the automatic pair draw (default 0)"),
+    config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
+                                            "AnnotateConfig (docs/annotate.md); the options above override it"),
+    config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an "
+                                            "annotated file (*.vpr.mcap), to repeat that run; options override it"),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
-    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-    from vpr_mcap.matching import MatchingConfig
+    from vpr_mcap.annotate import AnnotateConfig, annotate
+    from vpr_mcap.annotate.run import recorded_config
+    from vpr_mcap.config import ConfigError, load_config, override
 
+    if config_file is not None and config_from is not None:
+        raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
+    base = (load_config(AnnotateConfig, config_file) if config_file is not None
+            else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
-        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
-                                        max_pairs=max_pairs, seed=seed)
-    except ValueError as exc:
+        config = override(base, {"matching.matcher": matcher, "matching.max_side": max_side, "cache_dir": cache_dir,
+                                 "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
+                                 "pairs.max_pairs": max_pairs, "pairs.seed": seed})
+    except ConfigError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
     ui.output(output)
-    config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
-                            cache_dir=cache_dir)
     with ui.progress("annotate") as progress:
         report = annotate(drive, output, reference, pairs, model, config, progress)
     s = report.seconds

@@ -32,11 +32,13 @@ from vpr_mcap.annotate.candidates import (
 )
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
+from vpr_mcap.config import ConfigError, from_dict, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.provenance import provenance_record
+from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
@@ -172,15 +174,34 @@ def select_pairs(query_path: Path, reference_path: Path, same_drive: bool, pairs
 
 def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file: Path | None, model: Path | None,
                    method: str, n_pairs: int) -> dict[str, str]:
-    def flat(obj) -> str:
-        return json.dumps(dataclasses.asdict(obj), sort_keys=True, default=str)
-
+    """The ``vpr_mcap.annotate`` record: the inputs, and under ``config`` every field of the configuration."""
     return {"query": str(query), "reference": str(reference), "pairs_file": str(pairs_file or ""),
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
-            "matcher": method, "matching": flat(cfg.matching), "pair_selection": flat(cfg.pairs),
-            "sync": flat(cfg.sync), "depth": flat(cfg.depth), "cache_dir": str(cfg.cache_dir or ""),
-            "processors": json.dumps(cfg.processors), "processor_options": json.dumps(cfg.processor_options,
-                                                                                      sort_keys=True, default=str)}
+            "matcher": method, "config": to_json(cfg)}
+
+
+def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
+    """The configuration with what ``auto`` chose written in (the method, the detector and its options), so a
+    run from the record repeats this one even where the machine's defaults differ."""
+    m = cfg.matching
+    if m.extractor is None and m.matcher == "auto":
+        m = dataclasses.replace(m, matcher=stage.method.name)
+    if m.detector == "auto":
+        options = stage.detector.config
+        m = dataclasses.replace(m, detector=stage.detector.name,
+                                detector_options=dataclasses.asdict(options) if dataclasses.is_dataclass(options) else {})
+    return dataclasses.replace(cfg, matching=m)
+
+
+def recorded_config(path: str | Path) -> AnnotateConfig:
+    """The configuration an annotated file was made with (its ``vpr_mcap.annotate`` record)."""
+    record = read_metadata(path, METADATA_ANNOTATE)
+    if "config" not in record:
+        raise InputError(path, f"the {METADATA_ANNOTATE} record has no configuration (annotated by an older version)")
+    try:
+        return from_dict(AnnotateConfig, json.loads(record["config"]))
+    except (json.JSONDecodeError, ConfigError) as exc:
+        raise InputError(path, f"recorded configuration: {exc}") from None
 
 
 def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
@@ -200,7 +221,7 @@ def query_chain(context: AnnotateContext) -> list[Processor]:
         try:
             chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
-            raise InputError("--config", f"processor {name!r}: {exc}") from None
+            raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
 
 
@@ -234,7 +255,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         try:
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
-            raise InputError("--matcher", str(exc)) from None
+            raise InputError("matching", str(exc)) from None
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
@@ -253,7 +274,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     t0 = time.perf_counter()
     chain = query_chain(context)
-    record = _config_record(cfg, query_path, reference_path, Path(pairs_file) if pairs_file else None,
+    record = _config_record(resolved(cfg, stage), query_path, reference_path, Path(pairs_file) if pairs_file else None,
                             Path(model_path) if model_path else None, method, len(plan.pairs))
     provenance = provenance_record({
         "query": (query_path, True), "reference": (reference_path, True),
