@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
@@ -200,7 +201,7 @@ def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
     query_id, reference_id = (f"mcap-content:{check_file(p).content_id}" for p in (a, b))
     assert record["query.content_hash"] == query_id != record["reference.content_hash"] == reference_id
     assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
-    assert read_metadata(run["out"], "vpr_mcap.annotate")["matching"]  # the configuration beside it
+    assert json.loads(read_metadata(run["out"], "vpr_mcap.annotate")["config"])["matching"]  # the configuration beside it
 
 
 @pytest.mark.parametrize("case", ["bad_timestamp", "missing_input"])
@@ -397,8 +398,6 @@ def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_p
 
 
 def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_panels_read(run):
-    import json
-
     from vpr_mcap import contract
     from vpr_mcap.io.info import describe
     from vpr_mcap.messages import PairFeatures
