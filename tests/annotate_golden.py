@@ -42,8 +42,8 @@ BLOCKS = (4, 8)  # rows x columns of the coarse picture of a pair image (mean RG
 
 
 def config(cache: Path, **pairs) -> AnnotateConfig:
-    """SIFT, no detector, the test radii."""
-    return AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+    """SIFT, no detector, the paper's RANSAC (what the recorded code ran), the test radii."""
+    return AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none", ransac_method="paper"),
                           pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG, **pairs),
                           cache_dir=cache)
 
@@ -152,7 +152,7 @@ def demo_table(root: Path) -> list[dict]:
     """The small demo's held-out table (SIFT: fast and the same on every machine with this OpenCV)."""
     from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
 
-    result = run_demo(root, DemoConfig(frames=12, matcher="sift",
+    result = run_demo(root, DemoConfig(frames=12, matcher="sift", ransac_method="paper",
                                        pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG)))
     return [{"method": r.method, **{k: _finite(float(v)) for k, v in r.scores.as_dict().items()}}
             for r in result.evaluation.results[TEST_LIST]]

@@ -104,6 +104,25 @@ def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
+def _check_ransac(value: str | None) -> str | None:
+    from vpr_mcap.matching.ransac import RANSAC_METHODS
+
+    if value is not None and value not in RANSAC_METHODS:
+        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
+                                 param_hint="--ransac")
+    return value
+
+
+def _ransac_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--ransac", callback=_check_ransac,
+                        help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _given(**options: object) -> dict[str, object]:
+    """The options the user gave (not None), so that a config keeps its own defaults for the rest."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
 class _ListsMatchers(TyperCommand):
     """A command whose --help names the --matcher choices, looked up only then (the matchers import torch)."""
 
@@ -340,6 +359,7 @@ def annotate_cmd(
                                          help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                         help="resize frames so the longer side is at most this"),
+    ransac: str | None = _ransac_option(),
     seed: int | None = typer.Option(None, help="seed of the automatic pair draw (default 0)"),
     config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
                                             "AnnotateConfig (docs/annotate.md); the options above override it"),
@@ -356,7 +376,8 @@ def annotate_cmd(
     base = (load_config(AnnotateConfig, config_file) if config_file is not None
             else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
-        config = override(base, {"matching.matcher": matcher, "matching.max_side": max_side, "cache_dir": cache_dir,
+        config = override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
+                                 "matching.ransac_method": ransac, "cache_dir": cache_dir,
                                  "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
                                  "pairs.max_pairs": max_pairs, "pairs.seed": seed})
     except ConfigError as exc:
@@ -416,15 +437,17 @@ def demo_cmd(
     frames: int = typer.Option(50, "--frames", callback=_at_least(8, "--frames"), help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
+    ransac: str | None = _ransac_option(),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
     ui.output(out, folder=True)
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
-        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
+        result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
     a = result.annotate_report
     ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
