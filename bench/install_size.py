@@ -23,7 +23,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-DEFAULT_SETS = ("base", "lightglue", "yolo", "dev", "all", "all,dev")
+DEFAULT_SETS = ("base", "lightglue", "yolo", "rerun", "dev", "all", "all,dev")
 NOT_COUNTED = {"pip", "setuptools"}
 _LIST_DISTRIBUTIONS = ("import importlib.metadata as m, json; "
                        "print(json.dumps(sorted({d.metadata['Name'].lower() for d in m.distributions()})))")

@@ -447,6 +447,29 @@ def export_cmd(
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
 
 
+@command(app, "view", reads_mcap=True)
+def view_cmd(
+    ui: Ui,
+    drive: Path = typer.Argument(..., help="MCAP file, annotated (*.vpr.mcap) or not"),
+    output: Path = typer.Option(..., "-o", "--output", help="Rerun recording to write (.rrd)"),
+    image_topic: str | None = typer.Option(None, "--image-topic", help="camera under the /vpr overlays "
+                                                                      "(default: the annotate run's)"),
+) -> dict:
+    """Write a Rerun recording: images, match fates, boxes, submap, poses, pair features (docs/view.md)."""
+    try:
+        from vpr_mcap.view.rrd import ViewConfig, write_rrd
+    except ImportError as exc:
+        raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
+
+    ui.output(output)
+    with ui.bar("view (messages)") as update:
+        report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None))
+    ui.say(f"wrote {output}: {report.messages} messages as {sum(report.entities.values())} rows on "
+           f"{len(report.entities)} entities in {report.seconds:.1f} s; open it with: rerun {output}")
+    return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
+            "skipped_topics": report.skipped, "seconds": report.seconds}
+
+
 @command(app, "train")
 def train_cmd(
     ui: Ui,

@@ -1,0 +1,271 @@
+"""``vpr-mcap view``: a real annotated drive -> .rrd, read back with the Rerun SDK and checked with ``rerun rrd verify``.
+
+The drive is a tiny synthetic pair of traversals annotated with SIFT and a detector that boxes one known
+rectangle, so the file holds real match fates, boxes, submaps and pair features; each is compared with the
+MCAP message it came from, and the camera pose with the synthetic ground truth.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from converters.synthetic import SynthConfig, read_poses, write_traversal  # noqa: E402
+from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
+from vpr_mcap.annotate.draw import FATE_COLORS  # noqa: E402
+from vpr_mcap.contract import (  # noqa: E402
+    FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FRAME_MAP, FRAME_WORLD, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_PAIR_FEATURES,
+    TOPIC_PAIR_IMAGE, TOPIC_SUBMAP, TOPIC_TF,
+)
+from vpr_mcap.cli import main  # noqa: E402
+from vpr_mcap.geometry.se3 import invert, rotation_from_quaternion  # noqa: E402
+from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration  # noqa: E402
+from vpr_mcap.io.plugins import convert  # noqa: E402
+from vpr_mcap.io.reader import iter_messages  # noqa: E402
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
+from vpr_mcap.matching.detectors.base import Detections  # noqa: E402
+from vpr_mcap.matching.detectors.yolo import COCO_IDS  # noqa: E402
+from vpr_mcap.messages import ImageAnnotations, Point2, PointsAnnotation  # noqa: E402
+from vpr_mcap.view import archetypes  # noqa: E402
+
+IMAGE = TOPIC_IMAGE
+FATES = list(FATE_COLORS)
+
+
+class OneBoxDetector:
+    """Boxes the lower-left quarter of every (prepared) image as a car: known boxes, real annotate run."""
+
+    name = "one-box"
+
+    def config_key(self) -> str:
+        return "one-box-v1"
+
+    def detect(self, image_rgb: np.ndarray) -> Detections:
+        h, w = image_rgb.shape[:2]
+        return Detections(np.array([[0.05 * w, 0.5 * h, 0.45 * w, 0.95 * h]]), [COCO_IDS["car"]], [0.9])
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("view")
+    drives, folders = {}, {}
+    for name, seed, offset in (("a", 1, 0.0), ("b", 3, 0.5)):
+        folders[name] = write_traversal(root / "src", SynthConfig(frames=8, seed=seed, lateral_offset=offset))
+        drives[name] = root / f"{name}.mcap"
+        convert(folders[name], drives[name])
+    matching = MatchingConfig(matcher="sift")
+    stage = FrameMatchingStage(matching, FrameCache(None), detector=OneBoxDetector())
+    config = AnnotateConfig(matching=matching, pairs=PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=10.0))
+    annotated = root / "a.vpr.mcap"
+    annotate(drives["a"], annotated, drives["b"], config=config, stage=stage)
+    rrd = root / "a.rrd"
+    assert main(["view", str(annotated), "-o", str(rrd)]) == 0
+    return {"root": root, "annotated": annotated, "rrd": rrd, "folder": folders["a"]}
+
+
+def _messages(path: Path, topic: str) -> list[tuple[int, object]]:
+    return [(t, msg) for _topic, t, msg in iter_messages(path, [topic])]
+
+
+def _rows(rrd: Path, entity: str, component: str) -> list[tuple[int | None, object]]:
+    """(log_time ns or None when static, value) of one component of one entity, in logging order."""
+    out = []
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names:
+            continue
+        times = (batch.column("log_time").cast(pa.int64()).to_pylist() if "log_time" in batch.schema.names
+                 else [None] * batch.num_rows)
+        out += [(t, v) for t, v in zip(times, batch.column(component).to_pylist()) if v is not None]
+    return out
+
+
+def _by_time(rows) -> dict[int, list]:
+    grouped = defaultdict(list)
+    for t, v in rows:
+        grouped[t].append(v)
+    return grouped
+
+
+def test_rerun_verifies_the_recording(run):
+    done = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", str(run["rrd"])],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "without error" in done.stdout + done.stderr
+
+
+def test_entities_carry_the_archetypes_that_draw_them(run):
+    schema = RrdReader(run["rrd"]).store().schema()
+    found = defaultdict(set)
+    for column in schema.component_columns():
+        found[column.entity_path].add(column.archetype)
+    expected = {
+        IMAGE: {"rerun.archetypes.EncodedImage", "rerun.archetypes.Pinhole"},
+        f"{IMAGE}/matches": {"rerun.archetypes.Points2D", "rerun.archetypes.AnnotationContext"},
+        f"{IMAGE}/matches/text": {"rerun.archetypes.Points2D"},
+        f"{IMAGE}/detections": {"rerun.archetypes.Boxes2D"},
+        TOPIC_SUBMAP: {"rerun.archetypes.Points3D", "rerun.archetypes.CoordinateFrame"},
+        TOPIC_PAIR_IMAGE: {"rerun.archetypes.EncodedImage"},
+        "/transforms/vehicle": {"rerun.archetypes.Transform3D"},
+        "/transforms/stereo_centre": {"rerun.archetypes.Transform3D"},
+        "/ins/fix": {"rerun.archetypes.GeoPoints"},
+        **{f"{TOPIC_PAIR_FEATURES}/{name}": {"rerun.archetypes.Scalars"}
+           for name in ("n_matches", "n_matches_raw", "sum_euler_deg", "norm_t_m", "distance_m", "label")},
+    }
+    for entity, archetype_names in expected.items():
+        assert archetype_names <= found[entity], (entity, found[entity])
+
+
+def test_match_points_are_classed_by_fate_as_the_pair_features_count_them(run):
+    expected = defaultdict(list)
+    for t, msg in _messages(run["annotated"], TOPIC_PAIR_FEATURES):
+        expected[msg.query_timestamp].append((msg.n_matches_raw, msg.n_matches_ransac, msg.n_matches))
+    rows = _by_time(_rows(run["rrd"], f"{IMAGE}/matches", "Points2D:class_ids"))
+    got = {t: [] for t in rows}
+    for t, batches in rows.items():
+        for ids in batches:
+            fates = Counter(FATES[i] for i in ids)
+            got[t].append((len(ids), fates[FATE_KEPT] + fates[FATE_NO_DEPTH], fates[FATE_KEPT]))  # survived the filters; used by ICP
+    assert {t: sorted(v) for t, v in got.items()} == {t: sorted(v) for t, v in expected.items()}
+    assert sum(len(v) for v in got.values()) > 10
+
+
+def test_match_colours_are_the_fate_colours(run):
+    ids = [i for _t, v in _rows(run["rrd"], f"{IMAGE}/matches", "Points2D:class_ids") for i in v]
+    colors = [c for _t, v in _rows(run["rrd"], f"{IMAGE}/matches", "Points2D:colors") for c in v]
+    assert len(ids) == len(colors) > 0
+    for i, packed in zip(ids, colors):  # Rerun packs RGBA as 0xRRGGBBAA
+        rgba = [(packed >> s) & 0xFF for s in (24, 16, 8, 0)]
+        assert rgba == [round(255 * c) for c in FATE_COLORS[FATES[i]]]
+    assert {FATES[i] for i in ids} >= {FATE_KEPT, FATE_DYNAMIC}
+
+
+def test_boxes_are_the_detections_and_hold_the_dynamic_matches(run):
+    loops = {t: msg.points[0] for t, msg in _messages(run["annotated"], TOPIC_DETECTIONS)}
+    centers = dict(_rows(run["rrd"], f"{IMAGE}/detections", "Boxes2D:centers"))
+    half = dict(_rows(run["rrd"], f"{IMAGE}/detections", "Boxes2D:half_sizes"))
+    labels = dict(_rows(run["rrd"], f"{IMAGE}/detections", "Boxes2D:labels"))
+    assert set(centers) == set(loops) and len(loops) == 8
+    matches = _by_time(_rows(run["rrd"], f"{IMAGE}/matches", "Points2D:positions"))
+    classes = _by_time(_rows(run["rrd"], f"{IMAGE}/matches", "Points2D:class_ids"))
+    in_boxes = []
+    for t, loop in loops.items():
+        xy = np.array([(p.x, p.y) for p in loop.points])
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        assert np.allclose(centers[t][0], (lo + hi) / 2, atol=1e-3) and np.allclose(half[t][0], (hi - lo) / 2, atol=1e-3)
+        assert labels[t] == ["car 0.90"]
+        for positions, ids in zip(matches.get(t, []), classes.get(t, [])):
+            inside = np.all((np.array(positions) > lo + 1) & (np.array(positions) < hi - 1), axis=1)
+            in_boxes += [FATES[i] for i in np.array(ids)[inside]]
+    assert len(in_boxes) > 0 and set(in_boxes) == {FATE_DYNAMIC}  # a query point in a box is dropped as dynamic
+
+
+def test_submap_is_the_annotated_cloud_in_the_camera_frame(run):
+    clouds = _messages(run["annotated"], TOPIC_SUBMAP)
+    rows = dict(_rows(run["rrd"], TOPIC_SUBMAP, "Points3D:positions"))
+    assert len(clouds) == len(rows) == 8
+    for t, msg in clouds:
+        values, names = array_from_pointcloud(msg)
+        assert np.array_equal(np.array(rows[t], dtype=np.float32), values[:, :3])
+    frames = [v[0] for _t, v in _rows(run["rrd"], TOPIC_SUBMAP, "CoordinateFrame:frame")]
+    assert frames == [clouds[0][1].frame_id] == ["stereo_centre"]
+
+
+def _frames(rrd: Path) -> dict[str, list[tuple[int | None, str, np.ndarray]]]:
+    """child frame -> [(time or None if static, parent, T_parent_child)] of every recorded transform, by time."""
+    entities = {c.entity_path for c in RrdReader(rrd).store().schema().component_columns()
+                if c.entity_path.startswith("/transforms/")}
+    frames = {}
+    for entity in entities:
+        rows = zip(*(_rows(rrd, entity, f"Transform3D:{c}") for c in ("child_frame", "parent_frame", "translation",
+                                                                       "quaternion")))
+        for (time, (child,)), (_, (parent,)), (_, (t,)), (_, (q,)) in rows:
+            T = np.eye(4)
+            T[:3, :3] = rotation_from_quaternion(np.array(q))  # Rerun and Foxglove both store x, y, z, w
+            T[:3, 3] = t
+            frames.setdefault(child, []).append((time, parent, T))
+    return {child: sorted(rows, key=lambda r: -1 if r[0] is None else r[0]) for child, rows in frames.items()}
+
+
+def _pose(frames, frame: str, root: str, t: int) -> np.ndarray:
+    """T_root_frame at time t as a viewer resolves it: each frame's latest transform at or before t."""
+    T = np.eye(4)
+    while frame != root:
+        rows = [r for r in frames[frame] if r[0] is None or r[0] <= t]
+        _time, frame, T_parent = rows[-1]
+        T = T_parent @ T
+    return T
+
+
+def test_camera_pose_from_the_recorded_frames_matches_ground_truth(run):
+    frames = _frames(run["rrd"])
+    tf = _messages(run["annotated"], TOPIC_TF)
+    vehicle = frames[tf[0][1].child_frame_id]
+    assert [(t, parent) for t, parent, _T in vehicle] == [(t, m.parent_frame_id) for t, m in tf]
+    assert tf[0][1].parent_frame_id == FRAME_MAP  # local frame: float32 keeps sub-millimetre steps
+    recorded = np.array([T[:3, 3] for _t, _p, T in vehicle])
+    sent = np.array([[m.translation.x, m.translation.y, m.translation.z] for _t, m in tf])
+    assert np.abs(recorded - sent).max() < 1e-3
+    t_us, truth = read_poses(run["folder"] / "ground_truth" / "camera_poses.csv")
+    truth = dict(zip((t_us * 1000).tolist(), truth))
+    images = [t for t, _m in _messages(run["annotated"], TOPIC_IMAGE)]
+    assert len(images) == 8
+    for t in images:  # what the viewer shows at an image time: the latest /tf, then the static chain
+        error = invert(truth[t]) @ _pose(frames, "stereo_centre", FRAME_WORLD, t)
+        # INS noise, and up to one INS interval of lag (latest-at): seen 0.13-0.22 m, 0.01-0.08 deg
+        assert np.linalg.norm(error[:3, 3]) < 0.35
+        assert np.degrees(np.arccos(np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1))) < 0.2
+    T_camera_image = _pose(frames, "stereo_centre_image", "stereo_centre", images[0])
+    assert np.allclose(T_camera_image[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-6)  # image z (forward) = camera x
+
+
+def test_pinhole_is_the_calibration(run):
+    (t, msg), *_ = _messages(run["annotated"], TOPIC_CAMERA_INFO)
+    K, width, height = intrinsics_from_calibration(msg)
+    (_, (matrix,)), = _rows(run["rrd"], IMAGE, "Pinhole:image_from_camera")
+    (_, (resolution,)), = _rows(run["rrd"], IMAGE, "Pinhole:resolution")
+    (_, (parent,)), = _rows(run["rrd"], IMAGE, "Pinhole:parent_frame")
+    assert np.allclose(np.array(matrix).reshape(3, 3).T, K)  # Rerun stores the 3x3 column-major
+    assert resolution == [width, height] and parent == msg.frame_id
+
+
+def test_pair_images_and_features_are_the_annotated_messages(run):
+    images = _messages(run["annotated"], TOPIC_PAIR_IMAGE)
+    blobs = _rows(run["rrd"], TOPIC_PAIR_IMAGE, "EncodedImage:blob")
+    assert sorted((t, msg.data) for t, msg in images) == sorted((t, bytes(b[0])) for t, b in blobs)
+    for name in ("n_matches", "sum_euler_deg", "distance_m", "label"):
+        series = _by_time(_rows(run["rrd"], f"{TOPIC_PAIR_FEATURES}/{name}", "Scalars:scalars"))
+        expected = _by_time((t, [float(getattr(m, name))]) for t, m in _messages(run["annotated"], TOPIC_PAIR_FEATURES))
+        assert {t: sorted(v) for t, v in series.items()} == {t: sorted(v) for t, v in expected.items()}
+
+
+def test_line_annotations_become_line_strips():
+    msg = ImageAnnotations()
+    loop = msg.points.add(type=PointsAnnotation.LINE_LOOP)
+    loop.points.extend([Point2(x=0, y=0), Point2(x=4, y=0), Point2(x=4, y=3)])
+    pairs = msg.points.add(type=PointsAnnotation.LINE_LIST)
+    pairs.points.extend([Point2(x=1, y=1), Point2(x=2, y=2), Point2(x=5, y=5), Point2(x=6, y=7)])
+    msg.points.add(type=PointsAnnotation.POINTS).points.extend([Point2(x=9, y=9)])
+    strips = archetypes.line_strips(msg).strips.as_arrow_array().to_pylist()
+    assert strips == [[[0, 0], [4, 0], [4, 3], [0, 0]], [[1, 1], [2, 2]], [[5, 5], [6, 7]]]
+
+
+def test_bad_input_is_one_line_and_no_output(tmp_path, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    out = tmp_path / "bad.rrd"
+    assert main(["view", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.mcap" in err[0], err
+    assert not out.exists() and not list(tmp_path.glob("*.partial*"))

@@ -1,0 +1,135 @@
+"""One decoded vpr-mcap message -> the Rerun archetypes that show it (docs/view.md).
+
+Pure functions of a message: which entity they go to and when is :mod:`vpr_mcap.view.rrd`'s business.
+Frames are Rerun *named* frames with the MCAP ``frame_id`` names, so the ``/tf`` tree carries over as it
+is (``world``, ``vehicle``, ``stereo_centre``, ...).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rerun as rr
+
+from vpr_mcap.annotate.draw import FATE_COLORS
+from vpr_mcap.geometry.se3 import transform_points
+from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration, pose_from_msg
+from vpr_mcap.messages import PointsAnnotation
+
+# class id of each match fate (its index in draw.FATE_COLORS), for an AnnotationContext legend
+FATE_CLASS_IDS = {fate: i for i, fate in enumerate(FATE_COLORS)}
+_FATE_OF_RGBA = {tuple(round(c, 3) for c in rgba): fate for fate, rgba in FATE_COLORS.items()}
+LINE_KINDS = (PointsAnnotation.LINE_LOOP, PointsAnnotation.LINE_STRIP, PointsAnnotation.LINE_LIST)
+# vpr.PairFeatures fields plotted as time series (one Scalars entity each)
+PAIR_FEATURE_SERIES = ("n_matches_raw", "n_matches_dynamic", "n_matches_ransac", "n_matches", "sum_euler_deg",
+                       "norm_t_m", "score", "distance_m", "label")
+
+
+def _rgba8(color) -> list[int]:
+    """A ``foxglove.Color`` (0..1 floats) as 0..255 RGBA."""
+    return _rgba8_tuple((color.r, color.g, color.b, color.a))
+
+
+def _rgba8_tuple(rgba) -> list[int]:
+    return [int(round(255 * max(0.0, min(1.0, c)))) for c in rgba]
+
+
+def fate_of(color) -> str | None:
+    """The match fate whose colour (draw.FATE_COLORS) a ``foxglove.Color`` is, else None."""
+    return _FATE_OF_RGBA.get(tuple(round(c, 3) for c in (color.r, color.g, color.b, color.a)))
+
+
+def fate_annotation_context() -> rr.AnnotationContext:
+    """Class id -> fate name and colour, so the viewer labels match points by fate."""
+    return rr.AnnotationContext([(i, fate, _rgba8_tuple(FATE_COLORS[fate])) for fate, i in FATE_CLASS_IDS.items()])
+
+
+def transform(msg) -> rr.Transform3D:
+    """A ``foxglove.FrameTransform`` as a Transform3D from ``child_frame_id`` into ``parent_frame_id``."""
+    t, q = msg.translation, msg.rotation
+    return rr.Transform3D(translation=[t.x, t.y, t.z], quaternion=rr.Quaternion(xyzw=[q.x, q.y, q.z, q.w]),
+                          parent_frame=msg.parent_frame_id, child_frame=msg.child_frame_id)
+
+
+def pinhole(msg) -> rr.Pinhole:
+    """A ``foxglove.CameraCalibration`` as a Pinhole hanging off the image's optical frame (x right, y down,
+    z forward, which is Rerun's RDF)."""
+    K, width, height = intrinsics_from_calibration(msg)
+    return rr.Pinhole(image_from_camera=K, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF,
+                      parent_frame=msg.frame_id)
+
+
+def encoded_image(msg) -> rr.EncodedImage:
+    """A ``foxglove.CompressedImage`` as it is stored (JPEG or PNG bytes, not decoded)."""
+    media = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}.get(msg.format.lower())
+    return rr.EncodedImage(contents=msg.data, media_type=media)
+
+
+def points3d(msg) -> rr.Points3D:
+    """A ``foxglove.PointCloud``'s x, y, z in its ``frame_id`` (the message's own pose applied)."""
+    values, names = array_from_pointcloud(msg)
+    xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(np.float64)
+    if msg.HasField("pose"):
+        xyz = transform_points(pose_from_msg(msg.pose), xyz)
+    return rr.Points3D(xyz.astype(np.float32))
+
+
+def geo_point(msg) -> rr.GeoPoints:
+    """A ``foxglove.LocationFix`` as a point on Rerun's map view."""
+    return rr.GeoPoints(lat_lon=[[msg.latitude, msg.longitude]])
+
+
+def match_points(msg) -> rr.Points2D:
+    """The POINTS of a match ``ImageAnnotations``, coloured (and class-labelled) by fate."""
+    xy, colors, class_ids = [], [], []
+    for ann in msg.points:
+        if ann.type != PointsAnnotation.POINTS:
+            continue
+        fate = fate_of(ann.outline_color)
+        for p in ann.points:
+            xy.append((p.x, p.y))
+            colors.append(_rgba8(ann.outline_color))
+            class_ids.append(FATE_CLASS_IDS.get(fate, len(FATE_CLASS_IDS)))
+    return rr.Points2D(np.array(xy, dtype=np.float32).reshape(-1, 2), colors=np.array(colors, np.uint8).reshape(-1, 4),
+                       class_ids=np.array(class_ids, dtype=np.uint16), radii=-2.0)  # negative radius: UI points
+
+
+def line_strips(msg) -> rr.LineStrips2D:
+    """The LINE_STRIP / LINE_LOOP (closed) / LINE_LIST (pairs) annotations of an ``ImageAnnotations``."""
+    strips, colors = [], []
+    for ann in msg.points:
+        if ann.type not in LINE_KINDS:
+            continue
+        xy = [(p.x, p.y) for p in ann.points]
+        if ann.type == PointsAnnotation.LINE_LIST:
+            pieces = [xy[i:i + 2] for i in range(0, len(xy) - 1, 2)]
+        else:
+            pieces = [xy + xy[:1] if ann.type == PointsAnnotation.LINE_LOOP else xy]
+        strips += pieces
+        colors += [_rgba8(ann.outline_color)] * len(pieces)
+    return rr.LineStrips2D(strips, colors=np.array(colors, np.uint8).reshape(-1, 4))
+
+
+def texts(msg) -> rr.Points2D:
+    """An ``ImageAnnotations``' texts as labelled, invisible anchor points (Rerun draws the label)."""
+    xy = np.array([(t.position.x, t.position.y) for t in msg.texts], dtype=np.float32).reshape(-1, 2)
+    return rr.Points2D(xy, labels=[t.text for t in msg.texts], colors=[_rgba8(t.text_color) for t in msg.texts],
+                       radii=0.0, show_labels=True)
+
+
+def boxes(msg) -> rr.Boxes2D:
+    """A detections ``ImageAnnotations`` (one LINE_LOOP per box, its label the text of the same index)."""
+    loops = [a for a in msg.points if a.type == PointsAnnotation.LINE_LOOP]
+    corners = [np.array([(p.x, p.y) for p in a.points], dtype=np.float64).reshape(-1, 2) for a in loops]
+    mins = np.array([c.min(axis=0) for c in corners]).reshape(-1, 2)
+    maxs = np.array([c.max(axis=0) for c in corners]).reshape(-1, 2)
+    labels = [t.text for t in msg.texts] if len(msg.texts) == len(loops) else None
+    return rr.Boxes2D(mins=mins, sizes=maxs - mins, labels=labels,
+                      colors=np.array([_rgba8(a.outline_color) for a in loops], np.uint8).reshape(-1, 4))
+
+
+def pair_feature_values(msg) -> dict[str, float]:
+    """The plotted ``vpr.PairFeatures`` fields (NaN score: no model) as floats, NaNs left out."""
+    values = {name: float(getattr(msg, name)) for name in PAIR_FEATURE_SERIES}
+    return {name: v for name, v in values.items() if not math.isnan(v)}

@@ -1,0 +1,185 @@
+"""``vpr-mcap view``: a drive (annotated or not) as a Rerun recording (``.rrd``), in one streaming pass.
+
+Rerun's own MCAP importer turns ``foxglove.ImageAnnotations`` and ``vpr.PairFeatures`` into raw structs;
+here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.archetypes`), on the
+``log_time`` timeline (the MCAP log time, as Rerun's importer names it):
+
+- every ``CompressedImage`` topic at its topic path (EncodedImage), with a Pinhole from the
+  ``CameraCalibration`` of the same ``frame_id``;
+- the annotate image's overlays below it: match points by fate (Points2D, class ids = fates), line
+  annotations (LineStrips2D), detection boxes (Boxes2D), texts (labels);
+- every ``PointCloud`` (the ``/vpr/submap`` in the camera frame, the raw scans) as Points3D in its
+  ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
+- ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map.
+
+The file is written beside the target and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
+from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.io.reader import iter_messages, list_metadata
+from vpr_mcap.messages import PointsAnnotation
+from vpr_mcap.view import archetypes as arch
+
+TIMELINE = "log_time"
+# progress(messages read so far)
+Progress = Callable[[int], None]
+
+
+@dataclass
+class ViewConfig:
+    """What goes into the recording."""
+
+    image_topic: str | None = None  # the camera the /vpr overlays sit on; None: the annotate run's, else TOPIC_IMAGE
+    static_topics: tuple[str, ...] = (TOPIC_TF_STATIC,)  # logged as static (valid at every time)
+    skip_topics: tuple[str, ...] = ()  # e.g. ("/lms_rear/points",) to keep the file small
+    application_id: str = "vpr-mcap"
+
+
+@dataclass
+class ViewReport:
+    """What was written: rows per entity, topics left out (schema with no archetype), wall time."""
+
+    output: Path
+    entities: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)  # topic -> schema
+    messages: int = 0
+    seconds: float = 0.0
+
+
+def overlay_image_topic(path: Path, config: ViewConfig) -> str:
+    """The image topic the annotations belong to: the option, the annotate run's, or the default camera."""
+    if config.image_topic:
+        return config.image_topic
+    record = list_metadata(path).get(METADATA_ANNOTATE, {})
+    try:
+        return json.loads(record.get("sync", "{}")).get("image_topic") or TOPIC_IMAGE
+    except json.JSONDecodeError:
+        return TOPIC_IMAGE
+
+
+class _RecordingWriter:
+    """Turns decoded messages into archetypes on entities; remembers what each entity last got."""
+
+    def __init__(self, rec: rr.RecordingStream, image_entity: str, config: ViewConfig) -> None:
+        self.rec, self.image_entity, self.config = rec, image_entity, config
+        self.report_entities: dict[str, int] = {}
+        self.skipped: dict[str, str] = {}
+        self._calibrations: dict[str, object] = {}  # frame_id -> latest CameraCalibration
+        self._image_entities: dict[str, str] = {}  # frame_id -> image entity
+        self._logged_pinholes: dict[str, bytes] = {}  # entity -> _calibration_key of the Pinhole logged there
+        self._frames: dict[str, str] = {}  # entity -> CoordinateFrame logged there
+        self._handlers = {
+            "foxglove.FrameTransform": self._transform,
+            "foxglove.CameraCalibration": self._calibration,
+            "foxglove.CompressedImage": self._image,
+            "foxglove.ImageAnnotations": self._annotations,
+            "foxglove.PointCloud": self._cloud,
+            "foxglove.LocationFix": self._fix,
+            "vpr.PairFeatures": self._pair_features,
+        }
+        rec.log(f"{image_entity}/matches", arch.fate_annotation_context(), static=True)
+
+    def write(self, topic: str, log_time_ns: int, msg) -> None:
+        schema = type(msg).DESCRIPTOR.full_name
+        handler = self._handlers.get(schema)
+        if handler is None or topic in self.config.skip_topics:
+            self.skipped[topic] = schema
+            return
+        self.rec.set_time(TIMELINE, timestamp=np.datetime64(int(log_time_ns), "ns"))
+        handler(topic, msg)
+
+    def _log(self, entity: str, archetype, static: bool = False) -> None:
+        self.rec.log(entity, archetype, static=static)
+        self.report_entities[entity] = self.report_entities.get(entity, 0) + 1
+
+    def _in_frame(self, entity: str, frame_id: str) -> None:
+        if self._frames.get(entity) != frame_id:
+            self._log(entity, rr.CoordinateFrame(frame_id))
+            self._frames[entity] = frame_id
+
+    def _transform(self, topic: str, msg) -> None:
+        self._log(f"/transforms/{msg.child_frame_id}", arch.transform(msg), static=topic in self.config.static_topics)
+
+    def _calibration(self, topic: str, msg) -> None:
+        self._calibrations[msg.frame_id] = msg
+        if msg.frame_id in self._image_entities:
+            self._pinhole(self._image_entities[msg.frame_id], msg.frame_id)
+
+    def _pinhole(self, entity: str, frame_id: str) -> None:
+        calibration = self._calibrations.get(frame_id)
+        if calibration is None:
+            return
+        blob = _calibration_key(calibration)
+        if self._logged_pinholes.get(entity) != blob:
+            self._log(entity, arch.pinhole(calibration))
+            self._logged_pinholes[entity] = blob
+
+    def _image(self, topic: str, msg) -> None:
+        if msg.frame_id:
+            self._image_entities[msg.frame_id] = topic
+            self._pinhole(topic, msg.frame_id)
+        self._log(topic, arch.encoded_image(msg))
+
+    def _annotations(self, topic: str, msg) -> None:
+        base = f"{self.image_entity}/{topic.rstrip('/').rsplit('/', 1)[-1]}"
+        if topic == TOPIC_DETECTIONS:
+            self._log(base, arch.boxes(msg))
+            return
+        if topic == TOPIC_MATCHES or any(a.type == PointsAnnotation.POINTS for a in msg.points):
+            self._log(base, arch.match_points(msg))
+        if any(a.type in arch.LINE_KINDS for a in msg.points):
+            self._log(f"{base}/lines", arch.line_strips(msg))
+        if msg.texts:
+            self._log(f"{base}/text", arch.texts(msg))
+
+    def _cloud(self, topic: str, msg) -> None:
+        self._in_frame(topic, msg.frame_id)
+        self._log(topic, arch.points3d(msg))
+
+    def _fix(self, topic: str, msg) -> None:
+        self._log(topic, arch.geo_point(msg))
+
+    def _pair_features(self, topic: str, msg) -> None:
+        for name, value in arch.pair_feature_values(msg).items():
+            self._log(f"{topic}/{name}", rr.Scalars(value))
+
+
+def _calibration_key(msg) -> bytes:
+    """What a Pinhole shows of a calibration: K, width, height, frame."""
+    return np.array([*msg.K, msg.width, msg.height], dtype=np.float64).tobytes() + msg.frame_id.encode()
+
+
+def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None = None,
+              progress: Progress | None = None) -> ViewReport:
+    """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``."""
+    cfg = config or ViewConfig()
+    drive, output = Path(drive), Path(output)
+    start = time.perf_counter()
+    image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
+    report = ViewReport(output=output)
+    with atomic_path(output, suffix=".rrd") as tmp:
+        rec = rr.RecordingStream(cfg.application_id)
+        rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
+        rec.save(tmp)
+        with rec:
+            rec.send_recording_name(drive.name)
+            writer = _RecordingWriter(rec, image_entity, cfg)
+            for report.messages, (topic, t, msg) in enumerate(iter_messages(drive), start=1):
+                writer.write(topic, t, msg)
+                if progress and report.messages % 256 == 0:
+                    progress(report.messages)
+        report.entities, report.skipped = writer.report_entities, writer.skipped
+    report.seconds = time.perf_counter() - start
+    return report
