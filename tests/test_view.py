@@ -7,6 +7,7 @@ MCAP message it came from, and the camera pose with the synthetic ground truth.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from collections import Counter, defaultdict
@@ -246,8 +247,11 @@ def test_pair_images_and_features_are_the_annotated_messages(run):
     assert sorted((t, msg.data) for t, msg in images) == sorted((t, bytes(b[0])) for t, b in blobs)
     for name in ("n_matches", "sum_euler_deg", "distance_m", "label"):
         series = _by_time(_rows(run["rrd"], f"{TOPIC_PAIR_FEATURES}/{name}", "Scalars:scalars"))
-        expected = _by_time((t, [float(getattr(m, name))]) for t, m in _messages(run["annotated"], TOPIC_PAIR_FEATURES))
+        values = [(t, float(getattr(m, name))) for t, m in _messages(run["annotated"], TOPIC_PAIR_FEATURES)]
+        expected = _by_time((t, [v]) for t, v in values if not math.isnan(v))  # NaN (ICP failed, no model): no point
         assert {t: sorted(v) for t, v in series.items()} == {t: sorted(v) for t, v in expected.items()}
+        if name == "n_matches":  # never NaN: one point per pair
+            assert sum(map(len, series.values())) == len(values) > 10
 
 
 def test_line_annotations_become_line_strips():
