@@ -102,6 +102,25 @@ def _matcher_option() -> typer.models.OptionInfo:
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
+def _check_ransac(value: str | None) -> str | None:
+    from vpr_mcap.matching.ransac import RANSAC_METHODS
+
+    if value is not None and value not in RANSAC_METHODS:
+        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
+                                 param_hint="--ransac")
+    return value
+
+
+def _ransac_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--ransac", callback=_check_ransac,
+                        help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _given(**options: object) -> dict[str, object]:
+    """The options the user gave (not None), so that a config keeps its own defaults for the rest."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
 class _ListsMatchers(TyperCommand):
     """A command whose --help names the --matcher choices, looked up only then (the matchers import torch)."""
 
@@ -338,6 +357,7 @@ def annotate_cmd(
                                          help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                         help="resize frames so the longer side is at most this"),
+    ransac: str | None = _ransac_option(),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
@@ -350,8 +370,8 @@ def annotate_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
     ui.output(output)
-    config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
-                            cache_dir=cache_dir)
+    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
+    config = AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
     with ui.progress("annotate") as progress:
         report = annotate(drive, output, reference, pairs, model, config, progress)
     s = report.seconds
@@ -406,15 +426,17 @@ def demo_cmd(
     frames: int = typer.Option(50, "--frames", callback=_at_least(8, "--frames"), help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
+    ransac: str | None = _ransac_option(),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
     ui.output(out, folder=True)
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
-        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
+        result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
     a = result.annotate_report
     ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "

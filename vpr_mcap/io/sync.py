@@ -172,6 +172,11 @@ class FrameSynchroniser:
         self.dropped_scans = 0
         self.peak_points = 0  # largest submap held, for memory accounting
 
+    @property
+    def oldest_pending_ns(self) -> int | None:
+        """Log time of the oldest frame not released yet (None: none held); released frames are never older."""
+        return self._frames[0].time_ns if self._frames else None
+
     # ------------------------------------------------------------------ input
 
     def push(self, topic: str, log_time_ns: int, msg: Any) -> list[CameraFrame]:
@@ -344,6 +349,13 @@ def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
 def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """All ``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (a cheap pass: poses and static transforms):
     ``T_world_vehicle`` by default, so tracks of different drives compare; as stored with ``in_world=False``."""
+    times, poses, T_world_frame = read_stored_pose_track(mcap_path, topic)
+    return times, T_world_frame @ poses if in_world else poses
+
+
+def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(times_ns (N,), poses as stored (N, 4, 4), T_world_frame (4, 4))`` of a pose topic: both of
+    :func:`read_pose_track`'s answers from one pass (the world one is ``T_world_frame @ poses``)."""
     times, poses, frames = [], [], set()
     static = StaticTransforms()
     for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC]):
@@ -357,18 +369,25 @@ def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world
         raise InputError(mcap_path, f"no {topic} messages")
     if len(frames) > 1:
         raise InputError(mcap_path, f"{topic} changes frame ({', '.join(sorted(frames))})")
-    track = np.array(poses)
-    return np.array(times, dtype=np.int64), static.world_of(frames.pop()) @ track if in_world else track
+    return np.array(times, dtype=np.int64), np.array(poses), static.world_of(frames.pop())
+
+
+def synchroniser_for(mcap_path: str | Path, cfg: SyncConfig,
+                     pose_track: tuple[np.ndarray, np.ndarray] | None = None) -> FrameSynchroniser:
+    """A synchroniser for one drive; ``"rts"`` smoothing smooths its pose track first (``pose_track``, as
+    stored, when the caller has read it already, else one pass over the pose topic)."""
+    rts_track = None
+    if cfg.smoothing == "rts":
+        times, poses = pose_track if pose_track is not None else read_pose_track(mcap_path, cfg.pose_topic,
+                                                                                 in_world=False)
+        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
+    return FrameSynchroniser(cfg, mcap_path, rts_track)
 
 
 def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> Iterator[CameraFrame]:
     """Yield every camera frame of a drive in log-time order with pose, calibration and submap."""
     cfg = cfg or SyncConfig()
-    rts_track = None
-    if cfg.smoothing == "rts":
-        times, poses = read_pose_track(mcap_path, cfg.pose_topic, in_world=False)
-        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
-    sync = FrameSynchroniser(cfg, mcap_path, rts_track)
+    sync = synchroniser_for(mcap_path, cfg)
     for topic, t, msg in iter_messages(mcap_path, cfg.topics):
         yield from sync.push(topic, t, msg)
     yield from sync.finish()
