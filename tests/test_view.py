@@ -129,17 +129,19 @@ def test_entities_carry_the_archetypes_that_draw_them(run):
 
 
 def test_match_points_are_classed_by_fate_as_the_pair_features_count_them(run):
-    expected = defaultdict(list)
-    for t, msg in _messages(run["annotated"], TOPIC_PAIR_FEATURES):
-        expected[msg.query_timestamp].append((msg.n_matches_raw, msg.n_matches_ransac, msg.n_matches))
-    rows = _by_time(_rows(run["rrd"], f"{IMAGE}/matches", "Points2D:class_ids"))
-    got = {t: [] for t in rows}
-    for t, batches in rows.items():
-        for ids in batches:
-            fates = Counter(FATES[i] for i in ids)
-            got[t].append((len(ids), fates[FATE_KEPT] + fates[FATE_NO_DEPTH], fates[FATE_KEPT]))  # survived the filters; used by ICP
-    assert {t: sorted(v) for t, v in got.items()} == {t: sorted(v) for t, v in expected.items()}
-    assert sum(len(v) for v in got.values()) > 10
+    """Per query frame (all its pairs together): points = raw matches; kept + no_depth = after the filters;
+    kept = used by ICP."""
+    expected = defaultdict(Counter)
+    for _t, msg in _messages(run["annotated"], TOPIC_PAIR_FEATURES):
+        expected[msg.query_timestamp] += Counter(raw=msg.n_matches_raw, filtered=msg.n_matches_ransac,
+                                                 kept=msg.n_matches)
+    got = defaultdict(Counter)
+    for t, ids in _rows(run["rrd"], f"{IMAGE}/matches", "Points2D:class_ids"):
+        fates = Counter(FATES[i] for i in ids)
+        got[t] += Counter(raw=len(ids), filtered=fates[FATE_KEPT] + fates[FATE_NO_DEPTH], kept=fates[FATE_KEPT])
+    assert set(got) == set(expected) and len(got) == 8
+    assert {t: dict(c) for t, c in got.items()} == {t: dict(c) for t, c in expected.items()}
+    assert sum(c["raw"] for c in got.values()) > 50
 
 
 def test_match_colours_are_the_fate_colours(run):
