@@ -63,9 +63,10 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
     if config.image_topic:
         return config.image_topic
     record = list_metadata(path).get(METADATA_ANNOTATE, {})
-    try:
-        return json.loads(record.get("sync", "{}")).get("image_topic") or TOPIC_IMAGE
-    except json.JSONDecodeError:
+    try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
+        sync = json.loads(record["config"]).get("sync", {}) if "config" in record else json.loads(record.get("sync", "{}"))
+        return sync.get("image_topic") or TOPIC_IMAGE
+    except (json.JSONDecodeError, AttributeError):
         return TOPIC_IMAGE
 
 
