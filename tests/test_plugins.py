@@ -118,25 +118,23 @@ def test_a_third_party_extractor_is_found_listed_and_combined_by_configuration(t
 
 
 def test_a_third_party_processor_and_extractor_run_through_annotate(third_party, tmp_path):
-    """No line of the project changes: the distribution on the path, its names in the configuration."""
+    """No line of the project changes: the distribution on the path, its names in a configuration file."""
     from annotate_golden import drives
 
-    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-    from vpr_mcap.annotate.run import DEFAULT_PROCESSORS
     from vpr_mcap.io.reader import iter_messages
     from vpr_mcap.learn.export import iter_pair_features
-    from vpr_mcap.matching import MatchingConfig
 
     d = drives(tmp_path)
-    cfg = AnnotateConfig(
-        matching=MatchingConfig(extractor="toy-patches", extractor_options={"max_keypoints": 200},
-                                matcher="nn-mutual", detector="none"),
-        pairs=PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=10.0, max_pairs=12),
-        cache_dir=tmp_path / "cache", processors=[*DEFAULT_PROCESSORS, "toy-keypoints"],
-        processor_options={"toy-keypoints": {"prefix": "corners"}})
+    config = tmp_path / "toy.toml"
+    config.write_text(
+        'processors = ["submap", "frames", "detections", "matches", "pair-features", "pair-image", "toy-keypoints"]\n'
+        '[processor_options.toy-keypoints]\nprefix = "corners"\n'
+        '[matching]\nextractor = "toy-patches"\nmatcher = "nn-mutual"\ndetector = "none"\n'
+        '[matching.extractor_options]\nmax_keypoints = 200\n'
+        '[pairs]\npositive_radius_m = 3.0\nnegative_radius_m = 10.0\nmax_pairs = 12\n')
     out = tmp_path / "toy.vpr.mcap"
-    report = annotate(d["a"], out, d["b"], config=cfg)
-    assert report.method == "toy-patches-nn-mutual" and report.extractions == report.n_frames
+    assert main(["annotate", str(d["a"]), "--reference", str(d["b"]), "-o", str(out), "--cache-dir",
+                 str(tmp_path / "cache"), "--config", str(config), "-q"]) == 0
     pairs = list(iter_pair_features(out))
     assert {p.method for p in pairs} == {"toy-patches-nn-mutual"} and len(pairs) == 12
     keypoints = {p.query_timestamp: p.n_keypoints_query for p in pairs}
