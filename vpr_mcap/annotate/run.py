@@ -187,7 +187,7 @@ def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
     if m.extractor is None and m.matcher == "auto":
         m = dataclasses.replace(m, matcher=stage.method.name)
     if m.detector == "auto":
-        options = stage.detector.config
+        options = getattr(stage.detector, "config", None)  # a detector passed in may have none
         m = dataclasses.replace(m, detector=stage.detector.name,
                                 detector_options=dataclasses.asdict(options) if dataclasses.is_dataclass(options) else {})
     return dataclasses.replace(cfg, matching=m)
