@@ -5,6 +5,7 @@ The CUDA tests run where torch sees a GPU and are skipped elsewhere.
 
 from __future__ import annotations
 
+import json
 from functools import cache
 
 import numpy as np
@@ -12,6 +13,12 @@ import pytest
 import torch
 
 from shared_data import ROBOTCAR_FRAMES
+from tests.tiny_drives import tiny_drives
+from vpr_mcap.annotate import AnnotateConfig
+from vpr_mcap.annotate.run import recorded_config
+from vpr_mcap.cli import main
+from vpr_mcap.config import ConfigError, from_dict
+from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.matching import FrameMatchingStage, MatchingConfig, NoDetector, get_method
 from vpr_mcap.matching.lightglue_package import lightglue_available
 from vpr_mcap.matching.preprocess import resize
@@ -35,6 +42,18 @@ def test_auto_device_is_cuda_when_present_else_cpu():
 def test_cuda_without_a_gpu_is_one_clear_error():
     with pytest.raises(ValueError, match="no CUDA GPU"):
         resolve_device("cuda")
+
+
+@pytest.mark.parametrize("matching, message", [
+    ({"device": "mps"}, "matching: unknown device 'mps'; choose one of auto, cpu, cuda"),
+    ({"device": "gpu0"}, "matching: unknown device 'gpu0'"),
+    ({"precision": "fp16"}, "matching: unknown precision 'fp16'; choose one of fp32, bf16, auto"),
+])
+def test_a_configuration_with_an_unknown_device_or_precision_names_the_section(matching, message):
+    with pytest.raises(ConfigError) as info:
+        from_dict(AnnotateConfig, {"matching": matching})
+    assert str(info.value).startswith(message), str(info.value)
+    assert from_dict(AnnotateConfig, {"matching": {"device": "cuda:1", "precision": "bf16"}}).matching.device == "cuda:1"
 
 
 def test_precision_choices():
@@ -156,3 +175,56 @@ def test_cuda_superpoint_equals_cpu():
     a, b = cpu.extract(image), gpu.extract(image)
     assert np.array_equal(a.keypoints, b.keypoints)
     assert np.allclose(a.descriptors, b.descriptors, atol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory):
+    return tiny_drives(tmp_path_factory)
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    return err[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--precision", "fp16"], ["--precision", "fp32, bf16, auto"]),
+    (["--device", "tpu"], ["--device", "auto, cpu, cuda"]),
+    *([] if CUDA else [(["--device", "cuda"], ["--device", "no CUDA GPU"])]),
+])
+def test_bad_device_or_precision_is_refused_before_any_work(drives, tmp_path, capsys, args, words):
+    cache = tmp_path / "cache"
+    argv = [*drives.annotate_args(drives.a, drives.b, tmp_path / "o.vpr.mcap"), *args]
+    argv[argv.index("--cache-dir") + 1] = str(cache)
+    capsys.readouterr()
+    assert main(argv) == 2
+    line = _one_error_line(capsys)
+    assert all(w in line for w in words), line
+    assert not cache.exists() and not (tmp_path / "o.vpr.mcap").exists()
+    assert main(["demo", "-o", str(tmp_path / "demo"), *args]) == 2
+    assert not (tmp_path / "demo").exists()
+
+
+@needs_lightglue
+def test_device_and_precision_are_recorded_and_repeat_from_the_record(drives, tmp_path):
+    """--precision bf16 --device cpu: the config record keeps the choices, the runtime record what ran;
+    --config-from repeats the run with them; a TOML file sets them the same way."""
+    base = ["annotate", str(drives.a), "--reference", str(drives.b), "--cache-dir", str(tmp_path / "cache"),
+            "--positive-radius", "3", "--negative-radius", "10", "--max-pairs", "3", "--matcher", "aliked-lightglue",
+            "-q"]
+    first = tmp_path / "first.vpr.mcap"
+    assert main([*base, "-o", str(first), "--precision", "bf16", "--device", "cpu"]) == 0
+    cfg = recorded_config(first)
+    assert (cfg.matching.device, cfg.matching.precision) == ("cpu", "bf16")
+    runtime = json.loads(read_metadata(first, "vpr_mcap.annotate")["runtime"])
+    assert runtime == {"extractor_device": "cpu", "extractor_dtype": "float32",  # the extractor stays float32
+                       "matcher_device": "cpu", "matcher_dtype": "bfloat16"}
+    again = tmp_path / "again.vpr.mcap"
+    assert main([*base, "-o", str(again), "--config-from", str(first)]) == 0
+    assert recorded_config(again).matching.precision == "bf16"
+    toml = tmp_path / "run.toml"
+    toml.write_text('[matching]\nprecision = "bf16"\ndevice = "cpu"\n')
+    third = tmp_path / "third.vpr.mcap"
+    assert main([*base, "-o", str(third), "--config", str(toml)]) == 0
+    assert json.loads(read_metadata(third, "vpr_mcap.annotate")["runtime"])["matcher_dtype"] == "bfloat16"

@@ -20,6 +20,7 @@ from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes
 from vpr_mcap.matching.methods import Method, get_method
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
 from vpr_mcap.matching.ransac import DEFAULT_RANSAC, essential_inliers
+from vpr_mcap.matching.runtime import check_choices
 
 
 
@@ -42,6 +43,9 @@ class MatchingConfig:
     ransac_method: str = DEFAULT_RANSAC  # "magsac" (default) or "paper" (cv2.RANSAC); see docs/matching.md
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.999
+
+    def __post_init__(self) -> None:
+        check_choices(self.device, self.precision)  # a config file's typo fails here, not after the first frames
 
 
 @dataclass

@@ -36,13 +36,24 @@ class RuntimeOptions(DeviceOption):
     precision: str = "fp32"  # fp32 | bf16 | auto
 
 
+def check_choices(device: str, precision: str) -> None:
+    """A ValueError naming the choices for a device or precision that is not one (the machine is not asked)."""
+    try:
+        known = device == "auto" or torch.device(device).type in ("cpu", "cuda")
+    except (RuntimeError, TypeError):
+        known = False
+    if not known:
+        raise ValueError(f"unknown device {device!r}; choose one of {', '.join(DEVICES)}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+
+
 def resolve_device(name: str) -> torch.device:
     """``auto`` -> CUDA if available, else CPU; ``cuda`` without a GPU is a one-line ValueError."""
+    check_choices(name, "fp32")
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(name)
-    if device.type not in ("cpu", "cuda"):
-        raise ValueError(f"unknown device {name!r}; choose one of {', '.join(DEVICES)}")
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {name!r} asked for, but torch sees no CUDA GPU here (use --device cpu or auto)")
     return device
@@ -57,8 +68,7 @@ def native_bf16(device: torch.device) -> bool:
 
 def compute_dtype(precision: str, device: torch.device, safe_in_bf16: bool) -> torch.dtype:
     """The dtype a plugin computes in: ``auto`` gives bfloat16 only where ``safe_in_bf16`` and native."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    check_choices(device.type, precision)
     if precision == "bf16" or (precision == "auto" and safe_in_bf16 and native_bf16(device)):
         return torch.bfloat16
     return torch.float32
