@@ -121,6 +121,50 @@ def _given(**options: object) -> dict[str, object]:
     return {k: v for k, v in options.items() if v is not None}
 
 
+def _workers_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--workers", callback=_at_least(1, "--workers"),
+                        help="processes (--executor ray: actors) running the frame and pair passes, each with its own "
+                             "model and cores/N torch threads (default: 1, this process; ray: as the cluster's CPUs allow)")
+
+
+def _check_executor(value: str) -> str:
+    if value not in ("local", "ray"):
+        raise typer.BadParameter(f"unknown executor {value!r}; choose local or ray", param_hint="--executor")
+    return value
+
+
+def _executor_option() -> typer.models.OptionInfo:
+    return typer.Option("local", "--executor", callback=_check_executor,
+                        help="local (this process, or --workers processes) or ray (Ray actors; pip install 'vpr-mcap[ray]')")
+
+
+def _ray_address_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--ray-address", help="Ray cluster to join, e.g. ray://head:10001 or auto (default: "
+                                                    "start a local Ray instance)")
+
+
+def _cpus_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--cpus-per-worker", callback=_positive("--cpus-per-worker"),
+                        help="CPUs each Ray worker requests, and its torch threads (default 1)")
+
+
+def _gpus_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--gpus-per-worker", callback=_at_least(0, "--gpus-per-worker"),
+                        help="GPUs each Ray worker requests (default 0)")
+
+
+def _executor_config(workers: int | None, executor: str, ray_address: str | None, cpus: float | None,
+                     gpus: float | None):
+    """The ExecutorConfig of the execution options; the Ray ones need --executor ray."""
+    from vpr_mcap.annotate.executors import ExecutorConfig
+
+    if executor != "ray" and (ray_address is not None or cpus is not None or gpus is not None):
+        raise typer.BadParameter("--ray-address, --cpus-per-worker and --gpus-per-worker need --executor ray",
+                                 param_hint="--executor")
+    return ExecutorConfig(executor=executor, workers=workers, ray_address=ray_address,
+                          **_given(cpus_per_worker=cpus, gpus_per_worker=gpus))
+
+
 class _ListsMatchers(TyperCommand):
     """A command whose --help names the --matcher choices, looked up only then (the matchers import torch)."""
 
@@ -339,6 +383,39 @@ def submap_cmd(
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
 
 
+def _annotate_config(matcher: str, positive_radius: float, negative_radius: float, cache_dir: Path | None,
+                     max_pairs: int | None, max_side: int | None, ransac: str | None, seed: int):
+    """The AnnotateConfig of annotate's (and batch's) options."""
+    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
+    from vpr_mcap.matching import MatchingConfig
+
+    try:
+        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
+                                        max_pairs=max_pairs, seed=seed)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
+    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
+    return AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
+
+
+def _annotate_line(output: Path, report) -> str:
+    """The summary line of one annotated file."""
+    s = report.seconds
+    return (f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
+            f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, {report.cache_hits} cache "
+            f"hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({report.pairs_per_s:.1f} pairs/s "
+            f"per worker), {s['reference'] + s['stream']:.1f} s wall")
+
+
+def _annotate_result(report) -> dict:
+    """The JSON of one annotated file's report."""
+    return {"n_pairs": report.n_pairs, "n_positive": report.n_positive, "n_negative": report.n_negative,
+            "method": report.method, "n_frames": report.n_frames, "extractions": report.extractions,
+            "depth_lookups": report.depth_lookups, "cache_hits": report.cache_hits,
+            "cache_misses": report.cache_misses, "frame_loads": report.frame_loads, "seconds": report.seconds,
+            "pairs_per_s": report.pairs_per_s}
+
+
 @command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
 def annotate_cmd(
     ui: Ui,
@@ -359,33 +436,85 @@ def annotate_cmd(
                                         help="resize frames so the longer side is at most this"),
     ransac: str | None = _ransac_option(),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+    workers: int | None = _workers_option(),
+    executor: str = _executor_option(),
+    ray_address: str | None = _ray_address_option(),
+    cpus_per_worker: float | None = _cpus_option(),
+    gpus_per_worker: float | None = _gpus_option(),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
-    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-    from vpr_mcap.matching import MatchingConfig
+    from vpr_mcap.annotate import annotate
+    from vpr_mcap.annotate.executors import make_executor
 
-    try:
-        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
-                                        max_pairs=max_pairs, seed=seed)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
+    config = _annotate_config(matcher, positive_radius, negative_radius, cache_dir, max_pairs, max_side, ransac, seed)
+    execution = _executor_config(workers, executor, ray_address, cpus_per_worker, gpus_per_worker)
     ui.output(output)
-    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
-    config = AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
-    with ui.progress("annotate") as progress:
-        report = annotate(drive, output, reference, pairs, model, config, progress)
+    with ui.progress("annotate") as progress, make_executor(execution) as passes:
+        report = annotate(drive, output, reference, pairs, model, config, progress, executor=passes)
     s = report.seconds
-    ui.say(f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
-           f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
-           f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
-           f"({report.pairs_per_s:.1f} pairs/s)")
+    ui.say(_annotate_line(output, report))
     ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
               f"lookups; {report.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in s.items()))
-    return {"written": [str(output)], "n_pairs": report.n_pairs, "n_positive": report.n_positive,
-            "n_negative": report.n_negative, "method": report.method, "n_frames": report.n_frames,
-            "extractions": report.extractions, "depth_lookups": report.depth_lookups,
-            "cache_hits": report.cache_hits, "cache_misses": report.cache_misses, "frame_loads": report.frame_loads,
-            "seconds": s, "pairs_per_s": report.pairs_per_s}
+    return {"written": [str(output)], **_annotate_result(report)}
+
+
+@command(app, "batch", reads_mcap=True, cls=_ListsMatchers)
+def batch_cmd(
+    ui: Ui,
+    manifest: Path = typer.Argument(..., help="CSV with a header: query,reference,pairs,output (one annotate job per "
+                                              "row; reference and pairs may be empty)"),
+    output: Path | None = typer.Option(None, "-o", "--output", help="folder for the rows' relative outputs (default: "
+                                                                    "the manifest's folder)"),
+    model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
+    matcher: str = _matcher_option(),
+    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+                                          help="label 1 at most this INS distance (m)"),
+    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+                                          help="label 0 at least this INS distance (m)"),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
+    max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
+                                         help="keep a seeded random subset of this many pairs"),
+    max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
+                                        help="resize frames so the longer side is at most this"),
+    ransac: str | None = _ransac_option(),
+    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+    workers: int | None = _workers_option(),
+    executor: str = _executor_option(),
+    ray_address: str | None = _ray_address_option(),
+    cpus_per_worker: float | None = _cpus_option(),
+    gpus_per_worker: float | None = _gpus_option(),
+) -> dict:
+    """Annotate every row of a manifest (one MCAP each, atomically); finished rows are skipped (docs/annotate.md).
+
+    Idempotent: an output made from the same inputs and settings is kept; one made otherwise is refused
+    unless --overwrite. A row that fails leaves no output; the others go on, and the exit status is 2."""
+    from vpr_mcap.annotate.batch import read_manifest, run_batch
+    from vpr_mcap.annotate.executors import make_executor
+
+    config = _annotate_config(matcher, positive_radius, negative_radius, cache_dir, max_pairs, max_side, ransac, seed)
+    execution = _executor_config(workers, executor, ray_address, cpus_per_worker, gpus_per_worker)
+    if output is not None:
+        check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
+    rows = read_manifest(manifest, output)
+    with ui.progress("batch") as progress, make_executor(execution) as passes:
+        results = run_batch(rows, config, model, passes, ui.overwrite, progress)
+    for r in results:
+        if r.status == "written":
+            ui.say(_annotate_line(r.row.output, r.report))
+        elif r.status == "skipped":
+            ui.detail(f"skipped {r.row.output}: finished (same inputs and settings)")
+    failed = [r for r in results if r.status == "failed"]
+    for r in failed:
+        ui.say(f"failed: {manifest}:{r.row.line}: {r.error}")
+    counts = {status: sum(r.status == status for r in results) for status in ("written", "skipped", "failed")}
+    ui.say(f"{manifest}: {counts['written']} written, {counts['skipped']} skipped (finished), {counts['failed']} failed")
+    if failed:
+        raise InputError(manifest, f"{len(failed)} of {len(results)} rows failed (line "
+                                   f"{', '.join(str(r.row.line) for r in failed)}); the others are written")
+    return {"written": [str(r.row.output) for r in results if r.status == "written"],
+            "skipped": [str(r.row.output) for r in results if r.status == "skipped"],
+            "rows": [{"line": r.row.line, "output": str(r.row.output), "status": r.status,
+                      **(_annotate_result(r.report) if r.report else {})} for r in results]}
 
 
 def _column_names(methods: list[str]) -> tuple[str, list[str]]:
@@ -427,13 +556,17 @@ def demo_cmd(
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
     ransac: str | None = _ransac_option(),
+    workers: int = typer.Option(1, "--workers", callback=_at_least(1, "--workers"),
+                                help="processes running annotate's frame and pair passes, each with its own model "
+                                     "and cores/N torch threads (same output)"),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
     ui.output(out, folder=True)
-    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, workers=workers,
+                      **_given(ransac_method=ransac))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
         result = run_demo(out, demo, progress)

@@ -20,6 +20,7 @@ import pyarrow as pa
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
+from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
@@ -41,6 +42,7 @@ class DemoConfig:
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
     ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
+    workers: int = 1  # processes running annotate's frame and pair passes (annotate/executors.py); same output
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
@@ -99,7 +101,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     annotated = out / "day-night.vpr.mcap"
     matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method)
     acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache")
-    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
+    with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
+        report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, executor=passes)
     seconds["annotate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -30,6 +30,7 @@ from vpr_mcap.annotate.candidates import (
     pairs_from_list,
     read_track,
 )
+from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
@@ -110,6 +111,7 @@ class AnnotateContext(StreamContext):
     model_path: Path | None = None
     progress: Progress | None = None
     image_times: Any = None  # (N,) sorted image log times of the query drive (within its INS span)
+    executor: PassExecutor | None = None  # where the frame and pair passes run (None: inline)
 
     def ticker(self, step: str) -> Callable[[int, int], None]:
         """``tick(done, total)`` reporting ``step`` to the run's progress callback."""
@@ -186,7 +188,7 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
 def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
     """Prepare the ``needed`` frames of ``drive`` into the store in one streaming read (stops when all are)."""
     ref = StreamContext(drive.path, context.sync, track.poses, needed)
-    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"))
+    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"), context.executor)
     chain = [SubmapProcessor.create(ref, every=0), frames, StoreProcessor(context.store)]
     context.ticker(f"frames {drive.name}")(0, len(needed))
     run_processors(drive.path, None, chain, copy_input=False, until=lambda: not frames.missing)
@@ -207,8 +209,13 @@ def query_chain(context: AnnotateContext) -> list[Processor]:
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
              pairs_file: str | Path | None = None, model_path: str | Path | None = None,
              config: AnnotateConfig | None = None, progress: Progress | None = None,
-             stage: FrameMatchingStage | None = None) -> AnnotateReport:
-    """Annotate ``query_path`` against ``reference_path`` (default: itself, revisits) into ``output``."""
+             stage: FrameMatchingStage | None = None, executor: PassExecutor | None = None) -> AnnotateReport:
+    """Annotate ``query_path`` against ``reference_path`` (default: itself, revisits) into ``output``.
+
+    ``executor`` runs the frame and pair passes (:mod:`vpr_mcap.annotate.executors`; default inline); it is
+    left open for the caller's next run. Workers build their own stage from ``config.matching``; a ``stage``
+    given is the writer's (its cache, and the frames found there).
+    """
     cfg = config or AnnotateConfig()
     tick = progress or (lambda *_: None)
     query_path, output = Path(query_path), Path(output)
@@ -239,13 +246,17 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
+    executor = executor or PassExecutor()
+    if executor.name != PassExecutor.name and stage.config != cfg.matching:
+        raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
+    executor.bind(frames, model)
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
     store = FrameStore(frames, cfg.frame_lru_size, with_image="pair-image" in cfg.processors)
     context = AnnotateContext(query_path, cfg.sync, plan.query.poses, plan.query_times, config=cfg,
                               drive=query_drive, reference=reference_drive, stage=stage, frames=frames, store=store,
                               pairs_by_query=plan.by_query(), model=model,
                               model_path=Path(model_path) if model_path else None, progress=progress,
-                              image_times=plan.query.times_ns)
+                              image_times=plan.query.times_ns, executor=executor)
 
     t0 = time.perf_counter()
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -33,13 +34,20 @@ def file_record(path: str | Path, mcap: bool = True) -> dict[str, str]:
     return {"name": path.name, "size_bytes": str(path.stat().st_size), "content_hash": content}
 
 
+def created_utc() -> str:
+    """Now in UTC (ISO 8601, seconds), or ``$SOURCE_DATE_EPOCH`` when set (reproducible-builds.org's variable),
+    so that two runs with equal inputs can be compared byte for byte."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    when = _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc) if epoch.isdigit() else _dt.datetime.now(_dt.timezone.utc)
+    return when.isoformat(timespec="seconds")
+
+
 def provenance_record(inputs: Mapping[str, tuple[Path | None, bool]], tool_version: str) -> dict[str, str]:
     """Flat metadata: tool, version, UTC creation time and ``<role>.name/.size_bytes/.content_hash`` per input.
 
     ``inputs`` maps a role (``query``, ``pairs_file``, ...) to ``(path or None, is_mcap)``; None is left out.
     """
-    record = {"tool": "vpr-mcap", "tool_version": tool_version,
-              "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    record = {"tool": "vpr-mcap", "tool_version": tool_version, "created_utc": created_utc()}
     for role, (path, is_mcap) in inputs.items():
         if path is not None:
             record.update({f"{role}.{key}": value for key, value in file_record(path, is_mcap).items()})

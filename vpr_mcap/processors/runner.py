@@ -5,7 +5,10 @@ processors in chain order; what a processor emits on an internal topic (``@...``
 processors after it, what it emits on a file topic goes to the output. The output is a reorder buffer: a
 copied or emitted message is written only when no processor can still emit anything earlier (the oldest
 :meth:`~vpr_mcap.processors.base.Processor.pending_since` and the input's own time), so chunks come out in
-log-time order and never overlap, and a viewer streaming the file never sees time go backwards.
+log-time order and never overlap, and a viewer streaming the file never sees time go backwards. Messages of
+one log time are written input first, then by processor in chain order, each processor's in the order it
+emitted them: so the file does not depend on when a processor's results came in (a processor whose work
+runs in other processes emits later, not differently).
 """
 
 from __future__ import annotations
@@ -53,25 +56,27 @@ class OrderedOutput:
 
     def __init__(self, writer: McapWriter | None) -> None:
         self.writer = writer
-        self._heap: list[tuple[int, int, bool, Any, str]] = []  # (log time, arrival, raw?, message, topic)
+        # (log time, rank: -1 input, else the emitting processor's place in the chain, arrival, raw?, message, topic)
+        self._heap: list[tuple[int, int, int, bool, Any, str]] = []
         self._arrival = itertools.count()
         self.released_to = -(1 << 63)  # everything before this log time has been written
 
     def add_raw(self, raw: RawMessage) -> None:
-        heapq.heappush(self._heap, (raw.log_time_ns, next(self._arrival), True, raw, raw.topic))
+        heapq.heappush(self._heap, (raw.log_time_ns, -1, next(self._arrival), True, raw, raw.topic))
 
-    def add(self, emitted: Emitted, source: str) -> None:
+    def add(self, emitted: Emitted, source: str, rank: int = 0) -> None:
+        """Hold a processor's message; ``rank`` (its processor's place in the chain) orders messages of one time."""
         t = int(emitted.log_time_ns)
         if t < self.released_to:
             raise RuntimeError(f"processor {source!r} emitted {emitted.topic} at {t} ns, before {self.released_to} ns "
                                "which it had let pass (its pending_since was wrong)")
-        heapq.heappush(self._heap, (t, next(self._arrival), False, emitted.message, emitted.topic))
+        heapq.heappush(self._heap, (t, int(rank), next(self._arrival), False, emitted.message, emitted.topic))
 
     def release(self, before_ns: int | None = None) -> None:
         """Write every held message earlier than ``before_ns`` (all of them when None), in log-time order."""
         heap = self._heap
         while heap and (before_ns is None or heap[0][0] < before_ns):
-            t, _, raw, message, topic = heapq.heappop(heap)
+            t, _, _, raw, message, topic = heapq.heappop(heap)
             if self.writer is not None:
                 self.writer.write_raw(message) if raw else self.writer.write(topic, message, t)
         if before_ns is not None:
@@ -103,7 +108,7 @@ class Chain:
                 self.dispatch(e.topic, e.log_time_ns, e.message, after=source)
             else:
                 self.report.emitted[e.topic] = self.report.emitted.get(e.topic, 0) + 1
-                self.output.add(e, name)
+                self.output.add(e, name, source)
 
     def flush(self) -> None:
         for i, p in enumerate(self.processors):

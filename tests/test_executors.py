@@ -1,0 +1,117 @@
+"""annotate's frame and pair passes in worker processes (issue 11 §3): the same bytes as inline, in order.
+
+Real drives (the tiny synthetic pair), real SIFT, real spawned processes; a cold frame cache at the same path
+for each run, so the workers do the work (the cache path is part of the recorded configuration).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import threading
+import time
+
+import psutil
+import pytest
+
+from tests.tiny_drives import tiny_drives
+from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+from vpr_mcap.annotate.executors import ProcessPoolPassExecutor
+from vpr_mcap.annotate.jobs import InOrder
+from vpr_mcap.cli import main
+from vpr_mcap.io.reader import read_metadata
+from vpr_mcap.matching import MatchingConfig
+
+EPOCH = "1700000000"  # SOURCE_DATE_EPOCH: the provenance time of every run below, so files compare byte for byte
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory):
+    return tiny_drives(tmp_path_factory)
+
+
+class _Gate:
+    """A job that finishes when the test opens it (from another thread, for the blocking case)."""
+
+    seconds = 0.5
+
+    def __init__(self, value) -> None:
+        self.value, self.opened = value, threading.Event()
+
+    def done(self) -> bool:
+        return self.opened.is_set()
+
+    def result(self):
+        self.opened.wait(10)
+        return self.value
+
+
+def test_in_order_gives_back_finished_items_from_the_head_only_and_bounds_what_is_in_flight():
+    queue = InOrder(limit=2)
+    jobs = {t: [_Gate(f"{t}a"), _Gate(f"{t}b")] for t in (10, 20, 30)}
+    for t in (10, 20):
+        queue.add(t, f"item{t}", jobs[t])
+    assert queue.oldest() == 10
+    for j in jobs[20] + jobs[10][:1]:
+        j.opened.set()
+    assert queue.ready() == []  # item 20 is done, but 10 (before it) is not: nothing yet, and no waiting
+    queue.add(30, "item30", jobs[30])
+    threading.Timer(0.2, jobs[10][1].opened.set).start()
+    start = time.perf_counter()
+    done = queue.ready()  # three items queued, limit 2: waits for the head, then takes 20 (done) too
+    assert time.perf_counter() - start >= 0.15
+    assert [(d.time_ns, d.item, d.results, d.seconds) for d in done] == [
+        (10, "item10", ["10a", "10b"], 1.0), (20, "item20", ["20a", "20b"], 1.0)]
+    assert queue.oldest() == 30 and len(queue) == 1
+    threading.Timer(0.1, lambda: [j.opened.set() for j in jobs[30]]).start()
+    assert [d.time_ns for d in queue.ready(wait_all=True)] == [30] and queue.oldest() is None
+
+
+def _annotate_args(drives, out, cache, *extra):
+    args = drives.annotate_args(drives.a, drives.b, out, "--json", "-q", *extra)
+    args[args.index("--cache-dir") + 1] = str(cache)
+    return args
+
+
+def _run(capsys, args) -> dict:
+    capsys.readouterr()
+    assert main(args) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_workers_2_write_the_bytes_of_workers_1(drives, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
+    cache = tmp_path / "cache"
+    one = _run(capsys, _annotate_args(drives, tmp_path / "one.vpr.mcap", cache))
+    shutil.rmtree(cache)  # cold again, at the same path: the workers extract every frame
+    two = _run(capsys, _annotate_args(drives, tmp_path / "two.vpr.mcap", cache, "--workers", "2"))
+    warm = _run(capsys, _annotate_args(drives, tmp_path / "warm.vpr.mcap", cache, "--workers", "2"))
+    assert one["n_pairs"] == two["n_pairs"] > 3
+    assert one["extractions"] == two["extractions"] == one["n_frames"] > 6 and warm["extractions"] == 0
+    for key in ("depth_lookups", "cache_hits", "cache_misses", "frame_loads"):  # the writer counts workers' work
+        assert one[key] == two[key], key
+    first = (tmp_path / "one.vpr.mcap").read_bytes()
+    assert (tmp_path / "two.vpr.mcap").read_bytes() == first
+    assert (tmp_path / "warm.vpr.mcap").read_bytes() == first  # frames from the writer's cache, pairs on workers
+    assert read_metadata(tmp_path / "one.vpr.mcap", "vpr_mcap.provenance")["created_utc"] == "2023-11-14T22:13:20+00:00"
+
+
+def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
+    config = AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10),
+                            cache_dir=tmp_path / "cache")
+    workers: list[psutil.Process] = []
+
+    def stop(step, done, total):
+        if step == "pairs matched" and done == 1:
+            workers.extend(p for p in psutil.Process().children() if "spawn_main" in " ".join(p.cmdline()))
+            raise KeyboardInterrupt
+
+    out = tmp_path / "out" / "cut.vpr.mcap"
+    out.parent.mkdir()
+    with pytest.raises(KeyboardInterrupt), ProcessPoolPassExecutor(2) as passes:
+        annotate(drives.a, out, drives.b, config=config, progress=stop, executor=passes)
+    assert list(out.parent.iterdir()) == []
+    assert len(workers) >= 2
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert alive == []

@@ -1,0 +1,176 @@
+"""``vpr-mcap batch``: many annotate jobs from one manifest, one annotated MCAP per row (docs/annotate.md).
+
+The manifest is a CSV file with a header; ``#`` lines and blank lines are ignored::
+
+    query,reference,pairs,output
+    drives/2014-12-09.mcap,drives/2014-12-16.mcap,lists/day_night.txt,out/day_night.vpr.mcap
+    drives/2014-12-09.mcap,drives/2015-05-19.mcap,,out/day_summer.vpr.mcap
+
+``query`` and ``output`` are required; ``reference`` (default: the query drive, revisits) and ``pairs``
+(default: automatic pairs) may be empty or left out. Relative paths are relative to the manifest's folder
+(outputs to the output folder when one is given). Every row runs with the same configuration and executor
+(workers start once for the whole batch) and the same frame cache, so a drive that appears in several rows
+is prepared once. Each output is written atomically. A row whose output exists and was made from the same
+inputs with the same configuration is finished and skipped; an output made otherwise is stale and refused
+before any work unless ``overwrite``. A row that fails on bad input leaves no output and the batch goes on.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from vpr_mcap import __version__
+from vpr_mcap.annotate.executors import PassExecutor
+from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, _config_record, annotate, default_cache_dir
+from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
+from vpr_mcap.errors import InputError
+from vpr_mcap.io.integrity import verification
+from vpr_mcap.io.provenance import provenance_record
+from vpr_mcap.io.reader import list_metadata
+from vpr_mcap.matching import FrameCache, FrameMatchingStage
+from vpr_mcap.matching.cache import CacheStats
+from vpr_mcap.pairs import _read_text as read_text  # the pair lists' reader: one-line errors for unreadable files
+
+COLUMNS = ("query", "reference", "pairs", "output")
+REQUIRED = ("query", "output")
+Progress = Callable[[str, int, int | None], None]
+
+
+@dataclass(frozen=True)
+class Row:
+    """One job of the manifest: its line, inputs and output (absolute paths)."""
+
+    line: int
+    query: Path
+    reference: Path | None
+    pairs: Path | None
+    output: Path
+
+    @property
+    def inputs(self) -> list[Path]:
+        return [p for p in (self.query, self.reference, self.pairs) if p is not None]
+
+
+@dataclass
+class RowResult:
+    """What happened to a row: ``written``, ``skipped`` (finished before) or ``failed`` (``error`` says why)."""
+
+    row: Row
+    status: str
+    report: AnnotateReport | None = None
+    error: str = ""
+
+
+def read_manifest(path: str | Path, output_dir: str | Path | None = None) -> list[Row]:
+    """The rows of a manifest, checked: columns, files present, outputs distinct and none an input."""
+    path = Path(path)
+    numbered = [(n, line) for n, line in enumerate(read_text(path).splitlines(), start=1)
+                if line.strip() and not line.lstrip().startswith("#")]
+    if not numbered:
+        raise InputError(path, "manifest is empty")
+    header_line, header = numbered[0]
+    columns = [c.strip() for c in next(csv.reader(io.StringIO(header)))]
+    unknown = [c for c in columns if c not in COLUMNS]
+    if unknown or any(c not in columns for c in REQUIRED):
+        raise InputError(path, f"header {columns}: expected the columns {list(COLUMNS)} (query and output "
+                               "required)", line=header_line)
+    base, out_base = path.resolve().parent, Path(output_dir).resolve() if output_dir else path.resolve().parent
+    rows, outputs = [], {}
+    for n, line in numbered[1:]:
+        cells = [c.strip() for c in next(csv.reader(io.StringIO(line)))]
+        if len(cells) != len(columns):
+            raise InputError(path, f"expected {len(columns)} fields, found {len(cells)}", line=n)
+        cell = dict(zip(columns, cells))
+        if not cell["query"] or not cell["output"]:
+            raise InputError(path, "query and output must not be empty", line=n)
+
+        def resolve(name: str, root: Path = base) -> Path | None:
+            value = cell.get(name, "")
+            return (root / value).resolve() if value else None
+
+        row = Row(n, resolve("query"), resolve("reference"), resolve("pairs"), resolve("output", out_base))
+        for p in row.inputs:
+            if not p.is_file():
+                raise InputError(path, f"{p}: no such file", line=n)
+        if row.output in (p.resolve() for p in row.inputs):
+            raise InputError(path, f"output {row.output} would overwrite an input", line=n)
+        if row.output in outputs:
+            raise InputError(path, f"output {row.output} is also the output of line {outputs[row.output]}", line=n)
+        outputs[row.output] = n
+        rows.append(row)
+    if not rows:
+        raise InputError(path, "manifest has a header but no rows")
+    every_input = {p for r in rows for p in r.inputs}
+    for r in rows:
+        if r.output in every_input:
+            raise InputError(path, f"output {r.output} is an input of another row", line=r.line)
+    return rows
+
+
+def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage,
+                     model_path: Path | None) -> dict[str, dict[str, str]]:
+    """The metadata a finished output of ``row`` carries, less what only the run knows (pair count, time)."""
+    reference = row.reference or row.query
+    record = _config_record(config, row.query, reference, row.pairs, model_path, stage.method.name, 0)
+    with verification(False):  # the content ids as stored: no full read of every drive to skip a row
+        provenance = provenance_record({"query": (row.query, True), "reference": (reference, True),
+                                        "pairs_file": (row.pairs, False), "model": (model_path, False)}, __version__)
+    return {METADATA_ANNOTATE: _comparable(record), METADATA_PROVENANCE: _comparable(provenance)}
+
+
+def _comparable(record: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc")}
+
+
+def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:
+    """``absent``, ``finished`` (made from these inputs with this configuration) or ``stale``."""
+    if not row.output.exists():
+        return "absent"
+    try:
+        found = list_metadata(row.output)
+    except InputError:  # not an MCAP file, or a damaged one
+        return "stale"
+    return "finished" if all(_comparable(found.get(name, {})) == want for name, want in expected.items()) else "stale"
+
+
+def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path: str | Path | None = None,
+              executor: PassExecutor | None = None, overwrite: bool = False,
+              progress: Progress | None = None) -> list[RowResult]:
+    """Annotate every row not finished yet; stale outputs are an error first unless ``overwrite``."""
+    cfg = config or AnnotateConfig()
+    tick = progress or (lambda *_: None)
+    model_path = Path(model_path) if model_path is not None else None
+    cache_dir = cfg.cache_dir if cfg.cache_dir is not None else default_cache_dir()
+    try:
+        stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))  # one model load for the whole batch
+    except ValueError as exc:
+        raise InputError("--matcher", str(exc)) from None
+    states = {row: output_state(row, expected_records(row, cfg, stage, model_path)) for row in rows}
+    stale = [row for row in rows if states[row] == "stale"]
+    if stale and not overwrite:
+        raise InputError(stale[0].output, f"exists, made from other inputs or settings ({len(stale)} such output(s)); "
+                                          "--overwrite replaces them")
+    results = []
+    for i, row in enumerate(rows):
+        tick("rows", i, len(rows))
+        if states[row] == "finished":
+            results.append(RowResult(row, "skipped"))
+            continue
+        stage.extractions, stage.cache.stats = 0, CacheStats()  # counters per row
+
+        def row_progress(step: str, done: int, total: int | None, name: str = row.output.name) -> None:
+            tick(f"{name}: {step}", done, total)
+
+        try:
+            report = annotate(row.query, row.output, row.reference, row.pairs, model_path, cfg, row_progress,
+                              stage=stage, executor=executor)
+        except InputError as exc:
+            results.append(RowResult(row, "failed", error=str(exc)))
+            continue
+        results.append(RowResult(row, "written", report))
+    tick("rows", len(rows), len(rows))
+    return results

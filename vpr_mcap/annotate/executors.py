@@ -1,0 +1,275 @@
+"""Where annotate's frame pass and pair pass run: inline, in a process pool, or on Ray.
+
+The writer's process streams the drives, owns the frame cache and writes the output; an executor computes
+the per-frame work (:meth:`FramePass.prepare <vpr_mcap.annotate.frames.FramePass.prepare>`) and the
+per-pair work (:func:`~vpr_mcap.annotate.verify.verify_pair`), both pure functions of the configuration and
+their inputs, and hands the results back as :class:`~vpr_mcap.annotate.jobs.Job` objects, which the frames
+and matches processors emit in stream order. So every executor writes the same bytes (docs/annotate.md,
+"Executors"):
+
+* :class:`PassExecutor` (``--workers 1``): inline, each result computed when the writer needs it.
+* :class:`ProcessPoolPassExecutor` (``--workers N``): N spawned processes, each with its own
+  :class:`~vpr_mcap.annotate.worker.PassWorker` (own model, torch threads = cores / N).
+* :class:`~vpr_mcap.annotate.ray_executor.RayPassExecutor` (``--executor ray``): Ray actors with CPU/GPU
+  requests, restarted and their calls retried by Ray when a worker dies.
+
+A frame whose cache entries are all present is prepared in the writer's process (a read, no model); only
+cache misses travel, with whatever entries the writer has, and the writer stores what comes back.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import multiprocessing
+import os
+import pickle
+import signal
+from dataclasses import dataclass
+from typing import Any
+
+from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_check
+from vpr_mcap.annotate.jobs import Collected, Deferred, Job
+from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
+from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec
+from vpr_mcap.io.sync import CameraFrame
+from vpr_mcap.matching import Features
+from vpr_mcap.matching.cache import Arrays
+from vpr_mcap.matching.pipeline import check_frame_arrays
+from vpr_mcap.messages import CompressedImage
+
+EXECUTORS = ("local", "ray")  # --executor: local (inline, or a process pool with --workers N > 1) or ray
+
+
+class WorkerLost(RuntimeError):
+    """A worker died and its work could not be retried (killed, or out of memory)."""
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+@dataclass
+class ExecutorConfig:
+    """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
+
+    executor: str = "local"  # "local" or "ray"
+    workers: int | None = None  # local: processes (None or 1: inline); ray: actors (None: as the cluster's CPUs allow)
+    threads_per_worker: int | None = None  # torch/OpenCV threads per worker (None: cores / workers; ray: its CPUs)
+    ray_address: str | None = None  # None: start a local Ray instance (or join RAY_ADDRESS); "auto": a running one
+    cpus_per_worker: float = 1.0  # ray: CPUs each actor requests
+    gpus_per_worker: float = 0.0  # ray: GPUs each actor requests
+    retries: int = 3  # ray: restarts of a dead actor, and retries of each call it had
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"unknown executor {self.executor!r}; choose one of {', '.join(EXECUTORS)}")
+        for name in ("workers", "threads_per_worker"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be at least 1, not {value}")
+        if self.cpus_per_worker <= 0 or self.gpus_per_worker < 0 or self.retries < 0:
+            raise ValueError("cpus_per_worker must be > 0, gpus_per_worker and retries >= 0")
+
+
+def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
+    """The executor ``config`` describes (workers start on first use)."""
+    c = config or ExecutorConfig()
+    if c.executor == "ray":
+        from vpr_mcap.annotate.ray_executor import RayPassExecutor
+
+        return RayPassExecutor(c)
+    if (c.workers or 1) > 1:
+        return ProcessPoolPassExecutor(c.workers, c.threads_per_worker)
+    return PassExecutor()
+
+
+class PassExecutor:
+    """Inline: each result computed in this process when the writer asks for it (the reference behaviour)."""
+
+    name = "inline"
+    capacity = 1  # items (frames) each pass keeps in flight
+
+    def __init__(self) -> None:
+        self.frames: FramePass | None = None
+        self.model: Any = None
+
+    def bind(self, frames: FramePass, model: Any = None) -> None:
+        """Use this run's frame pass (the writer's stage and cache) and model."""
+        self.frames, self.model = frames, model
+
+    def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame]:
+        return Deferred(self.frames.prepare, drive, frame)
+
+    def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
+               index: int) -> Job[VerifiedPair]:
+        return Deferred(verify_pair, self.frames.stage, query, reference, pair, index, self.model)
+
+    def close(self, abort: bool = False) -> None:
+        """Stop the workers (``abort``: at once, dropping queued work)."""
+
+    def __enter__(self) -> PassExecutor:
+        return self
+
+    def __exit__(self, exc_type, *_exc) -> None:
+        self.close(abort=exc_type is not None)
+
+
+def cached_entries(frames: FramePass, drive: Drive, frame: CameraFrame) -> tuple[dict[EntryKey, Arrays], bool]:
+    """The writer's sound cache entries for ``frame`` (features, 3-D points), and whether both are there."""
+    rows = frames.bonnet_rows(drive, frame.image_size[1])
+    cache, t = frames.stage.cache, frame.timestamp_ns
+    keys = (frames.stage.frame_key(rows), frames.depth_key(rows))
+    found: dict[EntryKey, Arrays] = {}
+    features = cache.get(drive.drive_id, t, keys[0], check_frame_arrays)
+    if features is not None:
+        found[(drive.drive_id, t, keys[0])] = features
+        depth = cache.get(drive.drive_id, t, keys[1], depth_check(len(Features.from_arrays(features))))
+        if depth is not None:
+            found[(drive.drive_id, t, keys[1])] = depth
+    return found, len(found) == 2
+
+
+class RemotePassExecutor(PassExecutor):
+    """Workers elsewhere: the writer sends cache misses and pairs, stores what comes back. Subclasses start
+    the workers for a :class:`WorkSpec` and submit one call to them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._spec_key: bytes | None = None
+
+    def bind(self, frames: FramePass, model: Any = None) -> None:
+        super().bind(frames, model)
+        spec = WorkSpec(frames.stage.config, frames.sync, frames.depth, model)
+        key = pickle.dumps(spec)
+        if key != self._spec_key:  # another configuration (a batch row with other settings): new workers
+            self.stop()
+            self.start(spec)
+            self._spec_key = key
+
+    def start(self, spec: WorkSpec) -> None:
+        """Start the workers for ``spec``."""
+        raise NotImplementedError
+
+    def stop(self, abort: bool = False) -> None:
+        """Stop the workers (``abort``: at once, dropping queued and running work)."""
+        raise NotImplementedError
+
+    def close(self, abort: bool = False) -> None:
+        self.stop(abort)
+        self._spec_key = None
+
+    def submit(self, method: str, *args: Any) -> Job:
+        """Run ``PassWorker.<method>(*args)`` on a worker."""
+        raise NotImplementedError
+
+    def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame]:
+        found, complete = cached_entries(self.frames, drive, frame)
+        if complete:
+            return super().prepare(drive, frame)
+        return Collected(self.submit("prepare", drive, portable_frame(frame), found),
+                         lambda outcome: self._store(outcome, frame.compressed))
+
+    def _store(self, outcome: FrameOutcome, compressed: Any) -> PreparedFrame:
+        """Put what a worker computed into the writer's cache and counters; the frame keeps the image as read."""
+        outcome.prepared.compressed = compressed
+        stage = self.frames.stage
+        for (drive_id, t, key), arrays in outcome.written.items():
+            stage.cache.put(drive_id, t, key, arrays)
+        stage.cache.stats.hits += outcome.stats.hits
+        stage.cache.stats.misses += outcome.stats.misses
+        stage.extractions += outcome.extractions
+        self.frames.depth_lookups += outcome.depth_lookups
+        return outcome.prepared
+
+    def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
+               index: int) -> Job[VerifiedPair]:
+        def attach(outcome: PairOutcome) -> VerifiedPair:
+            outcome.verified.reference = reference
+            return outcome.verified
+
+        return Collected(self.submit("verify", without_image(query), without_image(reference), pair, index), attach)
+
+
+def portable_frame(frame: CameraFrame) -> CameraFrame:
+    """``frame`` with its image as a :class:`vpr_mcap.messages.CompressedImage` (a decoded message's class is
+    made at run time from the file's schema and does not pickle); nothing decoded is sent."""
+    image = CompressedImage()
+    image.ParseFromString(frame.compressed.SerializeToString())
+    return dataclasses.replace(frame, compressed=image)
+
+
+def without_image(frame: PreparedFrame) -> PreparedFrame:
+    """``frame`` without its stored image, which the pair pass does not read (only the writer draws it)."""
+    return dataclasses.replace(frame, compressed=None)
+
+
+# ---------------------------------------------------------------- process pool
+
+_worker: PassWorker | None = None  # this process's worker, in a pool process
+
+
+def _start_worker(spec: WorkSpec, threads: int) -> None:
+    """Pool-process initializer: build the worker; Ctrl-C is the writer's to handle (it stops the pool)."""
+    global _worker
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _worker = PassWorker(spec, threads)
+
+
+def _call(method: str, *args: Any) -> Any:
+    return getattr(_worker, method)(*args)
+
+
+class _FutureJob:
+    """A job of the process pool."""
+
+    seconds = 0.0
+
+    def __init__(self, future: concurrent.futures.Future) -> None:
+        self.future = future
+
+    def done(self) -> bool:
+        return self.future.done()
+
+    def result(self) -> Any:
+        try:
+            return self.future.result()
+        except concurrent.futures.process.BrokenProcessPool as exc:
+            raise WorkerLost(f"a worker process died (killed, or out of memory?): {exc}") from None
+
+
+class ProcessPoolPassExecutor(RemotePassExecutor):
+    """``workers`` spawned processes, each with its own model and ``threads`` torch threads."""
+
+    name = "processes"
+
+    def __init__(self, workers: int, threads: int | None = None) -> None:
+        super().__init__()
+        self.workers = int(workers)
+        self.threads = threads or max(1, available_cores() // self.workers)
+        self.capacity = 2 * self.workers
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+
+    def start(self, spec: WorkSpec) -> None:
+        self._pool = concurrent.futures.ProcessPoolExecutor(
+            self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
+            initargs=(spec, self.threads))
+
+    def submit(self, method: str, *args: Any) -> Job:
+        return _FutureJob(self._pool.submit(_call, method, *args))
+
+    def stop(self, abort: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if abort:  # queued work is dropped and running work killed: the output it was for is being removed
+            processes = list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()
+        pool.shutdown(wait=True)

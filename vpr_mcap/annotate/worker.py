@@ -1,0 +1,129 @@
+"""One worker of the frame and pair passes: its own model, its own torch threads, no files.
+
+A :class:`PassWorker` is built from a :class:`WorkSpec` (the run's matching, sync and depth configuration
+and the model: everything the per-frame and per-pair results depend on) and computes
+:meth:`FramePass.prepare <vpr_mcap.annotate.frames.FramePass.prepare>` and
+:func:`~vpr_mcap.annotate.verify.verify_pair` exactly as the writer's process would. It touches no file: the
+frame cache belongs to the writer, which sends the entries it already has (:class:`JobCache`) and stores
+what the worker computed, so workers on other machines need no shared disk. Process pools run one per
+process (:mod:`vpr_mcap.annotate.executors`), Ray one per actor (:mod:`vpr_mcap.annotate.ray_executor`).
+"""
+
+from __future__ import annotations
+
+import copyreg
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from vpr_mcap import messages
+from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame
+from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
+from vpr_mcap.geometry.depth import DepthConfig
+from vpr_mcap.io.sync import CameraFrame, SyncConfig
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.cache import Arrays, CacheStats
+
+EntryKey = tuple[str, int, str]  # (drive id, timestamp ns, cache key)
+
+
+def _message(name: str, data: bytes) -> Any:
+    """Rebuild a :mod:`vpr_mcap.messages` message from its wire bytes (the other end of :func:`_reduce`)."""
+    message = getattr(messages, name)()
+    message.ParseFromString(data)
+    return message
+
+
+def _reduce(message: Any) -> tuple:
+    return _message, (type(message).__name__, message.SerializeToString())
+
+
+# The message classes do not pickle by reference (their modules are named by their .proto packages, e.g.
+# foxglove.CompressedImage_pb2, which do not import); they travel to and from workers as their wire bytes.
+for _name in messages.__all__:
+    copyreg.pickle(getattr(messages, _name), _reduce)
+
+
+@dataclass
+class WorkSpec:
+    """What a worker builds its stage from: every setting the frame and pair results depend on."""
+
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    sync: SyncConfig = field(default_factory=SyncConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    model: Any = None  # a trained linear SVM (vpr_mcap.learn.train.LinearModel) scoring each pair, or None
+
+
+class JobCache(FrameCache):
+    """The cache one frame job sees: the entries the writer already had (``found``), and what the job puts
+    (``written``, for the writer to store)."""
+
+    def __init__(self, found: dict[EntryKey, Arrays] | None = None) -> None:
+        super().__init__(None)
+        self.found = dict(found or {})
+        self.written: dict[EntryKey, Arrays] = {}
+
+    def get(self, drive_id: str, timestamp_ns: int, key: str, check=None) -> Arrays | None:
+        k = (drive_id, int(timestamp_ns), key)
+        return self.written.get(k, self.found.get(k))
+
+    def put(self, drive_id: str, timestamp_ns: int, key: str, arrays: Arrays) -> None:
+        self.written[(drive_id, int(timestamp_ns), key)] = arrays
+
+
+@dataclass
+class FrameOutcome:
+    """A prepared frame and what preparing it did: the cache entries to store, the work counters, seconds."""
+
+    prepared: PreparedFrame
+    written: dict[EntryKey, Arrays]
+    stats: CacheStats
+    extractions: int
+    depth_lookups: int
+    seconds: float
+
+
+@dataclass
+class PairOutcome:
+    """A verified pair (its ``reference`` left out: the writer has it) and the seconds it took."""
+
+    verified: VerifiedPair
+    seconds: float
+
+
+def set_threads(threads: int | None) -> None:
+    """Intra-op threads of torch (and OpenCV) in this process; None leaves the defaults."""
+    if not threads:
+        return
+    import cv2
+    import torch
+
+    torch.set_num_threads(int(threads))
+    cv2.setNumThreads(int(threads))
+
+
+class PassWorker:
+    """The frame and pair passes with this worker's own stage (model loaded once, here)."""
+
+    def __init__(self, spec: WorkSpec, threads: int | None = None) -> None:
+        set_threads(threads)
+        self.stage = FrameMatchingStage(spec.matching, JobCache())
+        self.frames = FramePass(self.stage, spec.sync, spec.depth)
+        self.model = spec.model
+
+    def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays]) -> FrameOutcome:
+        """:meth:`FramePass.prepare` of one frame, with the writer's cache entries ``found`` for it."""
+        start = time.perf_counter()
+        cache = self.stage.cache = JobCache(found)
+        extractions, lookups = self.stage.extractions, self.frames.depth_lookups
+        prepared = dataclasses.replace(self.frames.prepare(drive, frame), compressed=None)  # the writer has it
+        return FrameOutcome(prepared, cache.written, cache.stats, self.stage.extractions - extractions,
+                            self.frames.depth_lookups - lookups, time.perf_counter() - start)
+
+    def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair, index: int) -> PairOutcome:
+        """:func:`verify_pair` of pair ``index`` (pair-list order)."""
+        start = time.perf_counter()
+        verified = verify_pair(self.stage, query, reference, pair, index, self.model)
+        return PairOutcome(dataclasses.replace(verified, reference=None), time.perf_counter() - start)
