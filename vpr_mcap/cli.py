@@ -10,6 +10,7 @@ line on stderr and exit status 2.
 from __future__ import annotations
 
 import errno
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -86,7 +87,9 @@ def _matcher_names() -> list[str]:
     return ["auto", *available_methods()]
 
 
-def _check_matcher(value: str) -> str:
+def _check_matcher(value: str | None) -> str | None:
+    if value is None:
+        return value
     names = _matcher_names()
     if value not in names:
         raise typer.BadParameter(f"unknown matcher {value!r}; choose one of {', '.join(names)}", param_hint="--matcher")
@@ -96,8 +99,8 @@ def _check_matcher(value: str) -> str:
 MATCHER_HELP = "one of {names} (auto: the best one available offline)"
 
 
-def _matcher_option() -> typer.models.OptionInfo:
-    return typer.Option("auto", "--matcher", callback=_check_matcher,
+def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
+    return typer.Option(default, "--matcher", callback=_check_matcher,
                         autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
@@ -121,48 +124,10 @@ def _given(**options: object) -> dict[str, object]:
     return {k: v for k, v in options.items() if v is not None}
 
 
-def _workers_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--workers", callback=_at_least(1, "--workers"),
-                        help="processes (--executor ray: actors) running the frame and pair passes, each with its own "
-                             "model and cores/N torch threads (default: 1, this process; ray: as the cluster's CPUs allow)")
-
-
 def _check_executor(value: str) -> str:
     if value not in ("local", "ray"):
         raise typer.BadParameter(f"unknown executor {value!r}; choose local or ray", param_hint="--executor")
     return value
-
-
-def _executor_option() -> typer.models.OptionInfo:
-    return typer.Option("local", "--executor", callback=_check_executor,
-                        help="local (this process, or --workers processes) or ray (Ray actors; pip install 'vpr-mcap[ray]')")
-
-
-def _ray_address_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--ray-address", help="Ray cluster to join, e.g. ray://head:10001 or auto (default: "
-                                                    "start a local Ray instance)")
-
-
-def _cpus_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--cpus-per-worker", callback=_positive("--cpus-per-worker"),
-                        help="CPUs each Ray worker requests, and its torch threads (default 1)")
-
-
-def _gpus_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--gpus-per-worker", callback=_at_least(0, "--gpus-per-worker"),
-                        help="GPUs each Ray worker requests (default 0)")
-
-
-def _executor_config(workers: int | None, executor: str, ray_address: str | None, cpus: float | None,
-                     gpus: float | None):
-    """The ExecutorConfig of the execution options; the Ray ones need --executor ray."""
-    from vpr_mcap.annotate.executors import ExecutorConfig
-
-    if executor != "ray" and (ray_address is not None or cpus is not None or gpus is not None):
-        raise typer.BadParameter("--ray-address, --cpus-per-worker and --gpus-per-worker need --executor ray",
-                                 param_hint="--executor")
-    return ExecutorConfig(executor=executor, workers=workers, ray_address=ray_address,
-                          **_given(cpus_per_worker=cpus, gpus_per_worker=gpus))
 
 
 class _ListsMatchers(TyperCommand):
@@ -383,19 +348,93 @@ def submap_cmd(
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
 
 
-def _annotate_config(matcher: str, positive_radius: float, negative_radius: float, cache_dir: Path | None,
-                     max_pairs: int | None, max_side: int | None, ransac: str | None, seed: int):
-    """The AnnotateConfig of annotate's (and batch's) options."""
-    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
-    from vpr_mcap.matching import MatchingConfig
+def _option(name: str, annotation: object, default: typer.models.OptionInfo) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation, default=default)
 
+
+def _annotate_options() -> list[inspect.Parameter]:
+    """The options annotate and batch share: model, configuration (--config, --config-from and the shortcuts
+    that override it) and where the passes run."""
+    return [
+        _option("model", Path | None, typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to "
+                                                                          "score each pair")),
+        _option("matcher", str | None, _matcher_option(None)),
+        _option("positive_radius", float | None, typer.Option(
+            None, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+            help="label 1 at most this INS distance (m; default 5)")),
+        _option("negative_radius", float | None, typer.Option(
+            None, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+            help="label 0 at least this INS distance (m; default 20)")),
+        _option("cache_dir", Path | None, typer.Option(None, "--cache-dir", help="per-frame cache (default "
+                                                                                 "~/.cache/vpr-mcap/frames)")),
+        _option("max_pairs", int | None, typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
+                                                      help="keep a seeded random subset of this many pairs")),
+        _option("max_side", int | None, typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
+                                                     help="resize frames so the longer side is at most this")),
+        _option("ransac", str | None, _ransac_option()),
+        _option("seed", int | None, typer.Option(None, "--seed", help="seed of the automatic pair draw (default 0)")),
+        _option("config_file", Path | None, typer.Option(
+            None, "--config", help="TOML or JSON file setting any field of AnnotateConfig (docs/annotate.md); the "
+                                   "options above override it")),
+        _option("config_from", Path | None, typer.Option(
+            None, "--config-from", help="the configuration recorded in an annotated file (*.vpr.mcap), to repeat "
+                                        "that run; options override it")),
+        _option("workers", int | None, typer.Option(
+            None, "--workers", callback=_at_least(1, "--workers"),
+            help="processes (--executor ray: actors) running the frame and pair passes, each with its own model and "
+                 "cores/N torch threads (default: 1, this process; ray: as the cluster's CPUs allow)")),
+        _option("executor", str, typer.Option(
+            "local", "--executor", callback=_check_executor,
+            help="local (this process, or --workers processes) or ray (Ray actors; pip install 'vpr-mcap[ray]')")),
+        _option("ray_address", str | None, typer.Option(
+            None, "--ray-address", help="Ray cluster to join, e.g. ray://head:10001 or auto (default: start a local "
+                                        "Ray instance)")),
+        _option("cpus_per_worker", float | None, typer.Option(
+            None, "--cpus-per-worker", callback=_positive("--cpus-per-worker"),
+            help="CPUs each Ray worker requests, and its torch threads (default 1)")),
+        _option("gpus_per_worker", float | None, typer.Option(
+            None, "--gpus-per-worker", callback=_at_least(0, "--gpus-per-worker"),
+            help="GPUs each Ray worker requests (default 0)")),
+    ]
+
+
+def _with_annotate_options(fn):
+    """Give the command ``fn(ui, ..., **options)`` annotate's shared options (:func:`_annotate_options`)."""
+    own = [p for p in inspect.signature(fn).parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    fn.__signature__ = inspect.Signature(own + _annotate_options())
+    return fn
+
+
+def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, cache_dir=None, max_pairs=None,
+                     max_side=None, ransac=None, seed=None, config_file=None, config_from=None, **_execution):
+    """The AnnotateConfig of the shared options: the file's (or the recorded one), the shortcuts over it."""
+    from vpr_mcap.annotate import AnnotateConfig
+    from vpr_mcap.annotate.run import recorded_config
+    from vpr_mcap.config import ConfigError, load_config, override
+
+    if config_file is not None and config_from is not None:
+        raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
+    base = (load_config(AnnotateConfig, config_file) if config_file is not None
+            else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
-        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
-                                        max_pairs=max_pairs, seed=seed)
-    except ValueError as exc:
+        return override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
+                               "matching.ransac_method": ransac, "cache_dir": cache_dir,
+                               "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
+                               "pairs.max_pairs": max_pairs, "pairs.seed": seed})
+    except ConfigError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
-    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
-    return AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
+
+
+def _executor_config(workers=None, executor="local", ray_address=None, cpus_per_worker=None, gpus_per_worker=None,
+                     **_configuration):
+    """The ExecutorConfig of the shared options; the Ray ones need --executor ray."""
+    from vpr_mcap.annotate.executors import ExecutorConfig
+
+    if executor != "ray" and (ray_address is not None or cpus_per_worker is not None or gpus_per_worker is not None):
+        raise typer.BadParameter("--ray-address, --cpus-per-worker and --gpus-per-worker need --executor ray",
+                                 param_hint="--executor")
+    return ExecutorConfig(executor=executor, workers=workers, ray_address=ray_address,
+                          **_given(cpus_per_worker=cpus_per_worker, gpus_per_worker=gpus_per_worker))
 
 
 def _annotate_line(output: Path, report) -> str:
@@ -417,40 +456,23 @@ def _annotate_result(report) -> dict:
 
 
 @command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
+@_with_annotate_options
 def annotate_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
     output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
-    model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str = _matcher_option(),
-    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
-                                          help="label 1 at most this INS distance (m)"),
-    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
-                                          help="label 0 at least this INS distance (m)"),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
-    max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
-                                         help="keep a seeded random subset of this many pairs"),
-    max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
-                                        help="resize frames so the longer side is at most this"),
-    ransac: str | None = _ransac_option(),
-    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
-    workers: int | None = _workers_option(),
-    executor: str = _executor_option(),
-    ray_address: str | None = _ray_address_option(),
-    cpus_per_worker: float | None = _cpus_option(),
-    gpus_per_worker: float | None = _gpus_option(),
+    **options,
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
     from vpr_mcap.annotate import annotate
     from vpr_mcap.annotate.executors import make_executor
 
-    config = _annotate_config(matcher, positive_radius, negative_radius, cache_dir, max_pairs, max_side, ransac, seed)
-    execution = _executor_config(workers, executor, ray_address, cpus_per_worker, gpus_per_worker)
+    config, execution = _annotate_config(**options), _executor_config(**options)
     ui.output(output)
     with ui.progress("annotate") as progress, make_executor(execution) as passes:
-        report = annotate(drive, output, reference, pairs, model, config, progress, executor=passes)
+        report = annotate(drive, output, reference, pairs, options["model"], config, progress, executor=passes)
     s = report.seconds
     ui.say(_annotate_line(output, report))
     ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
@@ -459,30 +481,14 @@ def annotate_cmd(
 
 
 @command(app, "batch", reads_mcap=True, cls=_ListsMatchers)
+@_with_annotate_options
 def batch_cmd(
     ui: Ui,
     manifest: Path = typer.Argument(..., help="CSV with a header: query,reference,pairs,output (one annotate job per "
                                               "row; reference and pairs may be empty)"),
     output: Path | None = typer.Option(None, "-o", "--output", help="folder for the rows' relative outputs (default: "
                                                                     "the manifest's folder)"),
-    model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str = _matcher_option(),
-    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
-                                          help="label 1 at most this INS distance (m)"),
-    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
-                                          help="label 0 at least this INS distance (m)"),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
-    max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
-                                         help="keep a seeded random subset of this many pairs"),
-    max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
-                                        help="resize frames so the longer side is at most this"),
-    ransac: str | None = _ransac_option(),
-    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
-    workers: int | None = _workers_option(),
-    executor: str = _executor_option(),
-    ray_address: str | None = _ray_address_option(),
-    cpus_per_worker: float | None = _cpus_option(),
-    gpus_per_worker: float | None = _gpus_option(),
+    **options,
 ) -> dict:
     """Annotate every row of a manifest (one MCAP each, atomically); finished rows are skipped (docs/annotate.md).
 
@@ -491,13 +497,12 @@ def batch_cmd(
     from vpr_mcap.annotate.batch import read_manifest, run_batch
     from vpr_mcap.annotate.executors import make_executor
 
-    config = _annotate_config(matcher, positive_radius, negative_radius, cache_dir, max_pairs, max_side, ransac, seed)
-    execution = _executor_config(workers, executor, ray_address, cpus_per_worker, gpus_per_worker)
+    config, execution = _annotate_config(**options), _executor_config(**options)
     if output is not None:
         check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
     rows = read_manifest(manifest, output)
     with ui.progress("batch") as progress, make_executor(execution) as passes:
-        results = run_batch(rows, config, model, passes, ui.overwrite, progress)
+        results = run_batch(rows, config, options["model"], passes, ui.overwrite, progress)
     for r in results:
         if r.status == "written":
             ui.say(_annotate_line(r.row.output, r.report))

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from vpr_mcap import __version__
 from vpr_mcap.annotate.executors import PassExecutor
-from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, _config_record, annotate, default_cache_dir
+from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, default_cache_dir, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import verification
@@ -115,7 +115,7 @@ def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage
                      model_path: Path | None) -> dict[str, dict[str, str]]:
     """The metadata a finished output of ``row`` carries, less what only the run knows (pair count, time)."""
     reference = row.reference or row.query
-    record = _config_record(config, row.query, reference, row.pairs, model_path, stage.method.name, 0)
+    record = run_record(config, stage, row.query, reference, row.pairs, model_path, 0)
     with verification(False):  # the content ids as stored: no full read of every drive to skip a row
         provenance = provenance_record({"query": (row.query, True), "reference": (reference, True),
                                         "pairs_file": (row.pairs, False), "model": (model_path, False)}, __version__)
@@ -148,7 +148,7 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
     try:
         stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))  # one model load for the whole batch
     except ValueError as exc:
-        raise InputError("--matcher", str(exc)) from None
+        raise InputError("matching", str(exc)) from None
     states = {row: output_state(row, expected_records(row, cfg, stage, model_path)) for row in rows}
     stale = [row for row in rows if states[row] == "stale"]
     if stale and not overwrite:
