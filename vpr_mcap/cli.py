@@ -28,7 +28,7 @@ from vpr_mcap.cli_support import (
     command,
     signals_interrupt,
 )
-from vpr_mcap.errors import InputError, OfflineError
+from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
 
 app = typer.Typer(
@@ -798,7 +798,7 @@ def main(argv: list[str] | None = None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError) as exc:
+        except (InputError, OfflineError, WorkerLost) as exc:
             _error(str(exc))
             return EXIT_BAD_INPUT
         except OSError as exc:

@@ -21,3 +21,7 @@ class InputError(Exception):
 
 class OfflineError(RuntimeError):
     """Something (model weights, usually) is missing and cannot be downloaded; says where to put it."""
+
+
+class WorkerLost(RuntimeError):
+    """A worker running annotate's passes died and its work could not be retried (killed, out of memory)."""

@@ -33,17 +33,14 @@ from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_chec
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec
+from vpr_mcap.errors import WorkerLost
 from vpr_mcap.io.sync import CameraFrame
-from vpr_mcap.matching import Features
+from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.messages import CompressedImage
 
 EXECUTORS = ("local", "ray")  # --executor: local (inline, or a process pool with --workers N > 1) or ray
-
-
-class WorkerLost(RuntimeError):
-    """A worker died and its work could not be retried (killed, or out of memory)."""
 
 
 def available_cores() -> int:
@@ -99,8 +96,9 @@ class PassExecutor:
         self.frames: FramePass | None = None
         self.model: Any = None
 
-    def bind(self, frames: FramePass, model: Any = None) -> None:
-        """Use this run's frame pass (the writer's stage and cache) and model."""
+    def bind(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> None:
+        """Use this run's frame pass (the writer's stage and cache) and model; ``matching`` is the stage's
+        configuration with its ``auto`` choices written in (what workers build theirs from)."""
         self.frames, self.model = frames, model
 
     def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame]:
@@ -143,9 +141,9 @@ class RemotePassExecutor(PassExecutor):
         super().__init__()
         self._spec_key: bytes | None = None
 
-    def bind(self, frames: FramePass, model: Any = None) -> None:
-        super().bind(frames, model)
-        spec = WorkSpec(frames.stage.config, frames.sync, frames.depth, model)
+    def bind(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> None:
+        super().bind(frames, model, matching)
+        spec = WorkSpec(matching or frames.stage.config, frames.sync, frames.depth, model)
         key = pickle.dumps(spec)
         if key != self._spec_key:  # another configuration (a batch row with other settings): new workers
             self.stop()

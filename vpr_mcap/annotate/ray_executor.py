@@ -13,9 +13,9 @@ from __future__ import annotations
 import signal
 from typing import Any
 
-from vpr_mcap.annotate.executors import ExecutorConfig, RemotePassExecutor, WorkerLost
+from vpr_mcap.annotate.executors import ExecutorConfig, RemotePassExecutor
 from vpr_mcap.annotate.worker import PassWorker, WorkSpec
-from vpr_mcap.errors import InputError
+from vpr_mcap.errors import InputError, WorkerLost
 
 
 def import_ray() -> Any:

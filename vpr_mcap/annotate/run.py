@@ -276,7 +276,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     executor = executor or PassExecutor()
     if executor.name != PassExecutor.name and stage.config != cfg.matching:
         raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
-    executor.bind(frames, model)
+    executor.bind(frames, model, resolved(cfg, stage).matching)  # workers on other machines choose as this one did
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
     store = FrameStore(frames, cfg.frame_lru_size, with_image="pair-image" in cfg.processors)
     context = AnnotateContext(query_path, cfg.sync, plan.query.poses, plan.query_times, config=cfg,
