@@ -1,10 +1,10 @@
 """What annotate reads and how its output plays back: reads per input, chunk overlap, hidden messages.
 
-    python bench/playback.py [--frames 30] [--matcher sift]
+    python bench/playback.py [--frames 30] [--matcher sift] [--no-verify]
 
 Annotates a synthetic day drive against a night drive (the demo's pair settings) and prints:
 1. per input: how often it was opened, bytes read from it (every ``open`` of the file counted), and bytes
-   read over its size;
+   read over its size (``--no-verify``: without the integrity check's own read of every file);
 2. the output's chunks: how many, how many overlap another one in time, how often time goes backwards for
    a reader streaming the file in write order, and what ``rerun mcap info`` says (when installed);
 3. per ``/vpr`` topic: messages, distinct log times and hidden messages (messages minus distinct times:
@@ -28,6 +28,7 @@ from pathlib import Path
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, annotate
 from vpr_mcap.demo import DemoConfig
+from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import open_reader
 from vpr_mcap.matching import MatchingConfig
@@ -133,6 +134,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--matcher", default="sift")
+    parser.add_argument("--no-verify", action="store_true", help="turn the CRC checks of the inputs off")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -147,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
         out = root / "day.vpr.mcap"
         cfg = AnnotateConfig(matching=MatchingConfig(matcher=args.matcher, detector="none"), pairs=demo.pairs,
                              cache_dir=root / "cache")
-        with counting_reads(drives) as (opens, read):
+        with counting_reads(drives) as (opens, read), verification(not args.no_verify):
             report = annotate(drives["day"], out, drives["night"], config=cfg)
         print(f"{report.n_pairs} pairs over {report.n_frames} frames, {args.frames}-frame drives, {args.matcher}\n")
         print("| input | opens | MB read | read / size |\n|---|---:|---:|---:|")
