@@ -219,7 +219,7 @@ def test_device_and_precision_are_recorded_and_repeat_from_the_record(drives, tm
     assert (cfg.matching.device, cfg.matching.precision) == ("cpu", "bf16")
     runtime = json.loads(read_metadata(first, "vpr_mcap.annotate")["runtime"])
     assert runtime == {"extractor_device": "cpu", "extractor_dtype": "float32",  # the extractor stays float32
-                       "matcher_device": "cpu", "matcher_dtype": "bfloat16"}
+                       "matcher_device": "cpu", "matcher_dtype": "bfloat16", "matcher_precision": "bf16"}
     again = tmp_path / "again.vpr.mcap"
     assert main([*base, "-o", str(again), "--config-from", str(first)]) == 0
     assert recorded_config(again).matching.precision == "bf16"
@@ -228,3 +228,6 @@ def test_device_and_precision_are_recorded_and_repeat_from_the_record(drives, tm
     third = tmp_path / "third.vpr.mcap"
     assert main([*base, "-o", str(third), "--config", str(toml)]) == 0
     assert json.loads(read_metadata(third, "vpr_mcap.annotate")["runtime"])["matcher_dtype"] == "bfloat16"
+    fourth = tmp_path / "fourth.vpr.mcap"  # auto is recorded as what it chose here, so a rerun elsewhere repeats it
+    assert main([*base, "-o", str(fourth), "--precision", "auto"]) == 0
+    assert recorded_config(fourth).matching.precision == ("bf16" if native_bf16(torch.device("cpu")) else "fp32")

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import errno
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ from vpr_mcap.cli_support import (
     command,
     signals_interrupt,
 )
-from vpr_mcap.errors import InputError, OfflineError
+from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
 
 app = typer.Typer(
@@ -167,6 +168,12 @@ def _precision_option() -> typer.models.OptionInfo:
 def _given(**options: object) -> dict[str, object]:
     """The options the user gave (not None), so that a config keeps its own defaults for the rest."""
     return {k: v for k, v in options.items() if v is not None}
+
+
+def _check_executor(value: str) -> str:
+    if value not in ("local", "ray"):
+        raise typer.BadParameter(f"unknown executor {value!r}; choose local or ray", param_hint="--executor")
+    return value
 
 
 class _ListsMatchers(TyperCommand):
@@ -387,35 +394,70 @@ def submap_cmd(
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
 
 
-@command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
-def annotate_cmd(
-    ui: Ui,
-    drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
-    output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
-    reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
-    pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
-    model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str | None = _matcher_option(None),
-    positive_radius: float | None = typer.Option(None, "--positive-radius", callback=_at_least(0, "--positive-radius"),
-                                                 help="label 1 at most this INS distance (m; default 5)"),
-    negative_radius: float | None = typer.Option(None, "--negative-radius", callback=_at_least(0, "--negative-radius"),
-                                                 help="label 0 at least this INS distance (m; default 20)"),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
-    max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
-                                         help="keep a seeded random subset of this many pairs"),
-    max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
-                                        help="resize frames so the longer side is at most this"),
-    ransac: str | None = _ransac_option(),
-    device: str | None = _device_option(),
-    precision: str | None = _precision_option(),
-    seed: int | None = typer.Option(None, help="seed of the automatic pair draw (default 0)"),
-    config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
-                                            "AnnotateConfig (docs/annotate.md); the options above override it"),
-    config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an "
-                                            "annotated file (*.vpr.mcap), to repeat that run; options override it"),
-) -> dict:
-    """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
-    from vpr_mcap.annotate import AnnotateConfig, annotate
+def _option(name: str, annotation: object, default: typer.models.OptionInfo) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation, default=default)
+
+
+def _annotate_options() -> list[inspect.Parameter]:
+    """The options annotate and batch share: model, configuration (--config, --config-from and the shortcuts
+    that override it) and where the passes run."""
+    return [
+        _option("model", Path | None, typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to "
+                                                                          "score each pair")),
+        _option("matcher", str | None, _matcher_option(None)),
+        _option("positive_radius", float | None, typer.Option(
+            None, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+            help="label 1 at most this INS distance (m; default 5)")),
+        _option("negative_radius", float | None, typer.Option(
+            None, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+            help="label 0 at least this INS distance (m; default 20)")),
+        _option("cache_dir", Path | None, typer.Option(None, "--cache-dir", help="per-frame cache (default "
+                                                                                 "~/.cache/vpr-mcap/frames)")),
+        _option("max_pairs", int | None, typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
+                                                      help="keep a seeded random subset of this many pairs")),
+        _option("max_side", int | None, typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
+                                                     help="resize frames so the longer side is at most this")),
+        _option("ransac", str | None, _ransac_option()),
+        _option("device", str | None, _device_option()),
+        _option("precision", str | None, _precision_option()),
+        _option("seed", int | None, typer.Option(None, "--seed", help="seed of the automatic pair draw (default 0)")),
+        _option("config_file", Path | None, typer.Option(
+            None, "--config", help="TOML or JSON file setting any field of AnnotateConfig (docs/annotate.md); the "
+                                   "options above override it")),
+        _option("config_from", Path | None, typer.Option(
+            None, "--config-from", help="the configuration recorded in an annotated file (*.vpr.mcap), to repeat "
+                                        "that run; options override it")),
+        _option("workers", int | None, typer.Option(
+            None, "--workers", callback=_at_least(1, "--workers"),
+            help="processes (--executor ray: actors) running the frame and pair passes, each with its own model and "
+                 "cores/N torch threads (default: 1, this process; ray: as the cluster's CPUs allow)")),
+        _option("executor", str, typer.Option(
+            "local", "--executor", callback=_check_executor,
+            help="local (this process, or --workers processes) or ray (Ray actors; pip install 'vpr-mcap[ray]')")),
+        _option("ray_address", str | None, typer.Option(
+            None, "--ray-address", help="Ray cluster to join, e.g. ray://head:10001 or auto (default: start a local "
+                                        "Ray instance)")),
+        _option("cpus_per_worker", float | None, typer.Option(
+            None, "--cpus-per-worker", callback=_positive("--cpus-per-worker"),
+            help="CPUs each Ray worker requests, and its torch threads (default 1)")),
+        _option("gpus_per_worker", float | None, typer.Option(
+            None, "--gpus-per-worker", callback=_at_least(0, "--gpus-per-worker"),
+            help="GPUs each Ray worker requests (default 0)")),
+    ]
+
+
+def _with_annotate_options(fn):
+    """Give the command ``fn(ui, ..., **options)`` annotate's shared options (:func:`_annotate_options`)."""
+    own = [p for p in inspect.signature(fn).parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    fn.__signature__ = inspect.Signature(own + _annotate_options())
+    return fn
+
+
+def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, cache_dir=None, max_pairs=None,
+                     max_side=None, ransac=None, device=None, precision=None, seed=None, config_file=None,
+                     config_from=None, **_execution):
+    """The AnnotateConfig of the shared options: the file's (or the recorded one), the shortcuts over it."""
+    from vpr_mcap.annotate import AnnotateConfig
     from vpr_mcap.annotate.run import recorded_config
     from vpr_mcap.config import ConfigError, load_config, override
 
@@ -424,28 +466,110 @@ def annotate_cmd(
     base = (load_config(AnnotateConfig, config_file) if config_file is not None
             else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
-        config = override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
-                                 "matching.ransac_method": ransac, "matching.device": device,
-                                 "matching.precision": precision, "cache_dir": cache_dir,
-                                 "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
-                                 "pairs.max_pairs": max_pairs, "pairs.seed": seed})
+        return override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
+                               "matching.ransac_method": ransac, "matching.device": device,
+                               "matching.precision": precision, "cache_dir": cache_dir,
+                               "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
+                               "pairs.max_pairs": max_pairs, "pairs.seed": seed})
     except ConfigError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
-    ui.output(output)
-    with ui.progress("annotate") as progress:
-        report = annotate(drive, output, reference, pairs, model, config, progress)
+
+
+def _executor_config(workers=None, executor="local", ray_address=None, cpus_per_worker=None, gpus_per_worker=None,
+                     **_configuration):
+    """The ExecutorConfig of the shared options; the Ray ones need --executor ray."""
+    from vpr_mcap.annotate.executors import ExecutorConfig
+
+    if executor != "ray" and (ray_address is not None or cpus_per_worker is not None or gpus_per_worker is not None):
+        raise typer.BadParameter("--ray-address, --cpus-per-worker and --gpus-per-worker need --executor ray",
+                                 param_hint="--executor")
+    return ExecutorConfig(executor=executor, workers=workers, ray_address=ray_address,
+                          **_given(cpus_per_worker=cpus_per_worker, gpus_per_worker=gpus_per_worker))
+
+
+def _annotate_line(output: Path, report) -> str:
+    """The summary line of one annotated file."""
     s = report.seconds
-    ui.say(f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
-           f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
-           f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
-           f"({report.pairs_per_s:.1f} pairs/s)")
+    return (f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
+            f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, {report.cache_hits} cache "
+            f"hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({report.pairs_per_s:.1f} pairs/s "
+            f"per worker), {s['reference'] + s['stream']:.1f} s wall")
+
+
+def _annotate_result(report) -> dict:
+    """The JSON of one annotated file's report."""
+    return {"n_pairs": report.n_pairs, "n_positive": report.n_positive, "n_negative": report.n_negative,
+            "method": report.method, "n_frames": report.n_frames, "extractions": report.extractions,
+            "depth_lookups": report.depth_lookups, "cache_hits": report.cache_hits,
+            "cache_misses": report.cache_misses, "frame_loads": report.frame_loads, "seconds": report.seconds,
+            "pairs_per_s": report.pairs_per_s}
+
+
+@command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
+@_with_annotate_options
+def annotate_cmd(
+    ui: Ui,
+    drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
+    output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
+    reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
+    pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
+    **options,
+) -> dict:
+    """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
+    from vpr_mcap.annotate import annotate
+    from vpr_mcap.annotate.executors import make_executor
+
+    config, execution = _annotate_config(**options), _executor_config(**options)
+    ui.output(output)
+    with ui.progress("annotate") as progress, make_executor(execution) as passes:
+        report = annotate(drive, output, reference, pairs, options["model"], config, progress, executor=passes)
+    s = report.seconds
+    ui.say(_annotate_line(output, report))
     ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
               f"lookups; {report.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in s.items()))
-    return {"written": [str(output)], "n_pairs": report.n_pairs, "n_positive": report.n_positive,
-            "n_negative": report.n_negative, "method": report.method, "n_frames": report.n_frames,
-            "extractions": report.extractions, "depth_lookups": report.depth_lookups,
-            "cache_hits": report.cache_hits, "cache_misses": report.cache_misses, "frame_loads": report.frame_loads,
-            "seconds": s, "pairs_per_s": report.pairs_per_s}
+    return {"written": [str(output)], **_annotate_result(report)}
+
+
+@command(app, "batch", reads_mcap=True, cls=_ListsMatchers)
+@_with_annotate_options
+def batch_cmd(
+    ui: Ui,
+    manifest: Path = typer.Argument(..., help="CSV with a header: query,reference,pairs,output (one annotate job per "
+                                              "row; reference and pairs may be empty)"),
+    output: Path | None = typer.Option(None, "-o", "--output", help="folder for the rows' relative outputs (default: "
+                                                                    "the manifest's folder)"),
+    **options,
+) -> dict:
+    """Annotate every row of a manifest (one MCAP each, atomically); finished rows are skipped (docs/annotate.md).
+
+    Idempotent: an output made from the same inputs and settings is kept; one made otherwise is refused
+    unless --overwrite. A row that fails leaves no output; the others go on, and the exit status is 2."""
+    from vpr_mcap.annotate.batch import read_manifest, run_batch
+    from vpr_mcap.annotate.executors import make_executor
+
+    config, execution = _annotate_config(**options), _executor_config(**options)
+    if output is not None:
+        check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
+    rows = read_manifest(manifest, output)
+    with ui.progress("batch") as progress, make_executor(execution) as passes:
+        results = run_batch(rows, config, options["model"], passes, ui.overwrite, progress)
+    for r in results:
+        if r.status == "written":
+            ui.say(_annotate_line(r.row.output, r.report))
+        elif r.status == "skipped":
+            ui.detail(f"skipped {r.row.output}: finished (same inputs and settings)")
+    failed = [r for r in results if r.status == "failed"]
+    for r in failed:
+        ui.say(f"failed: {manifest}:{r.row.line}: {r.error}")
+    counts = {status: sum(r.status == status for r in results) for status in ("written", "skipped", "failed")}
+    ui.say(f"{manifest}: {counts['written']} written, {counts['skipped']} skipped (finished), {counts['failed']} failed")
+    if failed:
+        raise InputError(manifest, f"{len(failed)} of {len(results)} rows failed (line "
+                                   f"{', '.join(str(r.row.line) for r in failed)}); the others are written")
+    return {"written": [str(r.row.output) for r in results if r.status == "written"],
+            "skipped": [str(r.row.output) for r in results if r.status == "skipped"],
+            "rows": [{"line": r.row.line, "output": str(r.row.output), "status": r.status,
+                      **(_annotate_result(r.report) if r.report else {})} for r in results]}
 
 
 def _column_names(methods: list[str]) -> tuple[str, list[str]]:
@@ -489,13 +613,16 @@ def demo_cmd(
     ransac: str | None = _ransac_option(),
     device: str | None = _device_option(),
     precision: str | None = _precision_option(),
+    workers: int = typer.Option(1, "--workers", callback=_at_least(1, "--workers"),
+                                help="processes running annotate's frame and pair passes, each with its own model "
+                                     "and cores/N torch threads (same output)"),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
     ui.output(out, folder=True)
-    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher,
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, workers=workers,
                       **_given(ransac_method=ransac, device=device, precision=precision))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
@@ -723,7 +850,7 @@ def main(argv: list[str] | None = None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError) as exc:
+        except (InputError, OfflineError, WorkerLost) as exc:
             _error(str(exc))
             return EXIT_BAD_INPUT
         except OSError as exc:

@@ -20,6 +20,7 @@ import pyarrow as pa
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
+from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
@@ -42,6 +43,7 @@ class DemoConfig:
     ransac_method: str = MatchingConfig.ransac_method  # essential-matrix estimator (matching/ransac.py)
     device: str = MatchingConfig.device  # where the networks run (matching/runtime.py)
     precision: str = MatchingConfig.precision  # the matcher's precision (matching/runtime.py)
+    workers: int = 1  # processes running annotate's frame and pair passes (annotate/executors.py); same output
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
@@ -101,7 +103,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
                               precision=cfg.precision)
     acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache")
-    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
+    with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
+        report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, executor=passes)
     seconds["annotate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -61,6 +61,7 @@ class Method:
         for role, plugin in (("extractor", self.extractor), ("matcher", self.matcher)):
             out[f"{role}_device"] = str(getattr(plugin, "device", "cpu"))
             out[f"{role}_dtype"] = str(getattr(plugin, "dtype", "float32")).removeprefix("torch.")
+        out["matcher_precision"] = "bf16" if out["matcher_dtype"] == "bfloat16" else "fp32"  # what auto chose
         return out
 
 
