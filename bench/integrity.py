@@ -11,7 +11,8 @@ then in one run, each pair of variants interleaved so machine load hits both ali
 * ``annotate`` of the drive against itself with a pair list, warm frame cache (reading and copying
   dominate: the worst case for the checks) and cold (in-memory cache: extraction dominates).
 
-Prints one markdown table; "cost" is the extra wall time the checks add.
+Prints one markdown table; "cost" is the extra CPU time the checks add (CPU time moves less than wall
+time when other jobs share the machine).
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ from vpr_mcap.io.writer import McapWriter  # noqa: E402
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
 
 
-def timed(fn) -> float:
-    integrity._checked.clear()  # every run checks the file afresh, as a new process would
-    start = time.perf_counter()
+def timed(fn) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``fn()``; the file checks start afresh, as in a new process."""
+    integrity._checked.clear()
+    wall, cpu = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - start
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def convert_with(src: Path, out: Path, crcs: bool) -> None:
@@ -100,7 +102,7 @@ def main() -> None:
                 lambda: annotate(drive, root / "w0.vpr.mcap", pairs_file=pairs, config=warm)),
             f"annotate {n_pairs} pairs, cold (SIFT extraction)": (annotate_cold, annotate_cold),
         }
-        best: dict[str, list[list[float]]] = {name: [[], []] for name in work}
+        best: dict[str, list[list[tuple[float, float]]]] = {name: [[], []] for name in work}
         for _ in range(args.repeat):
             for name, (checked, unchecked) in work.items():
                 best[name][0].append(timed(checked))  # convert's "checked" = CRCs written
@@ -108,13 +110,14 @@ def main() -> None:
                     best[name][1].append(timed(unchecked))
 
     print(f"drive: {args.frames} frames {size[0]}x{size[1]} with LMS, LD-MRS, INS; {mb:.1f} MB MCAP; "
-          f"best of {args.repeat}, interleaved; wall seconds")
+          f"best of {args.repeat}, interleaved; seconds (CPU: this process, all its threads)")
     print()
-    print("| work | CRCs on (s) | CRCs off (s) | cost of the CRCs | on, MB/s of drive |")
-    print("|---|---|---|---|---|")
+    print("| work | CRCs on, wall | CRCs off, wall | CRCs on, CPU | CRCs off, CPU | cost of the CRCs (CPU) |")
+    print("|---|---|---|---|---|---|")
     for name, (on, off) in best.items():
-        t_on, t_off = min(on), min(off)
-        print(f"| {name} | {t_on:.3f} | {t_off:.3f} | {100 * (t_on / t_off - 1):+.1f} % | {mb / t_on:.0f} |")
+        (w_on, c_on), (w_off, c_off) = min(on), min(off)
+        c_on, c_off = min(c for _, c in on), min(c for _, c in off)
+        print(f"| {name} | {w_on:.3f} | {w_off:.3f} | {c_on:.3f} | {c_off:.3f} | {100 * (c_on / c_off - 1):+.1f} % |")
 
 
 if __name__ == "__main__":

@@ -148,6 +148,19 @@ def test_quiet_prints_nothing_and_verbose_prints_more(drives, tmp_path, capsys):
     assert len(lines["-v"]) > 1 and any("CRCs verified" in line for line in lines["-v"])
 
 
+def test_verbose_adds_details_on_every_writing_command(drives, models, tmp_path, capsys):
+    for name, args in writing_commands(drives, models, tmp_path / "x").items():
+        if name in ("demo", "reproduce-ee5346"):  # the slow ones; their -v lines come from the same Ui.detail
+            continue
+        counts = []
+        for flag in ([], ["-v"]):
+            out = tmp_path / f"{name}{len(flag)}"
+            capsys.readouterr()
+            assert main([a if a != str(tmp_path / "x") else str(out) for a in args] + flag) == 0, name
+            counts.append(len(capsys.readouterr().err.strip().splitlines()))
+        assert counts[1] > counts[0] >= 1, (name, counts)
+
+
 def test_off_a_terminal_progress_is_plain_lines_and_nothing_wraps(drives, tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("VPR_MCAP_PROGRESS_SECONDS", "0")
     out = tmp_path / ("a-long-output-name-so-that-the-summary-line-is-well-beyond-eighty-columns" * 2 + ".mcap")

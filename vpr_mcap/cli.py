@@ -169,6 +169,8 @@ def synth_cmd(
     with ui.bar("synth") as update:
         folder = write_traversal(out_dir, cfg, update, ui.overwrite)
     ui.say(f"wrote {folder} ({frames} frames, {condition})")
+    ui.detail(f"  seed {seed}, world seed {world_seed}, {image_size}, {camera_hz} Hz, {speed} m/s, "
+              f"{time.perf_counter() - t0:.1f} s")
     return {"written": [str(folder)], "frames": frames, "condition": condition, "seconds": time.perf_counter() - t0}
 
 
@@ -190,9 +192,9 @@ def convert_cmd(
                                 help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
 ) -> dict:
     """Pack a dataset folder into one MCAP file (written atomically)."""
+    ui.output(output)
     from vpr_mcap.io.plugins import ConvertConfig, convert
 
-    ui.output(output)
     config = ConvertConfig(
         sensors=tuple(s.strip() for s in sensors.split(",") if s.strip()) if sensors else None,
         start_s=start, end_s=end, undistort=undistort, crop_bottom=crop_bottom,
@@ -292,6 +294,7 @@ def submap_cmd(
     smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
+    ui.output(output)
     from vpr_mcap.io.reader import open_reader, require_topics
     from vpr_mcap.io.sync import SyncConfig
     from vpr_mcap.processors.runner import run_processors
@@ -301,7 +304,6 @@ def submap_cmd(
         processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    ui.output(output)
     require_topics(drive, processor.topics, "the submap")
     with open_reader(drive) as reader:
         summary = reader.get_summary()
@@ -341,6 +343,7 @@ def annotate_cmd(
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
+    ui.output(output)
     from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
     from vpr_mcap.matching import MatchingConfig
 
@@ -349,7 +352,6 @@ def annotate_cmd(
                                         max_pairs=max_pairs, seed=seed)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
-    ui.output(output)
     config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
                             cache_dir=cache_dir)
     with ui.progress("annotate") as progress:
@@ -408,10 +410,10 @@ def demo_cmd(
     matcher: str = _matcher_option(),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
+    ui.output(out, folder=True)
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
-    ui.output(out, folder=True)
     start = time.perf_counter()
     with ui.progress("demo") as progress:
         result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
@@ -437,12 +439,17 @@ def export_cmd(
     list_name: str | None = typer.Option(None, "--list-name", help="pair-list name written on every row (default: each file's name)"),
 ) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
+    ui.output(output)
     from vpr_mcap.learn.export import ExportConfig, export
 
-    ui.output(output)
     with ui.bar("export") as update:
         done = iter(range(1, len(inputs) + 1))
-        table = export(inputs, output, ExportConfig(pair_list=list_name), lambda _p, _n: update(next(done), len(inputs)))
+
+        def exported(path: Path, n: int) -> None:
+            update(next(done), len(inputs))
+            ui.detail(f"  {path}: {n} pairs")
+
+        table = export(inputs, output, ExportConfig(pair_list=list_name), exported)
     ui.say(f"wrote {table.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
 
@@ -458,16 +465,18 @@ def train_cmd(
     c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
 ) -> dict:
     """Train the linear SVM (StandardScaler + SVC(kernel='linear')) and save it as JSON."""
+    to_dir = output.is_dir() or output.suffix.lower() != ".json"
+    ui.output(output, folder=to_dir)
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import SVMConfig, train, trainable_methods
 
-    to_dir = output.is_dir() or output.suffix.lower() != ".json"
-    ui.output(output, folder=to_dir)
     table = read_table(features_file)
     names, lists = _split_names(features), _split_names(pair_lists)
     methods = [method] if method or not to_dir else trainable_methods(table, names)
     if not methods:
         raise InputError(features_file, f"no method has every feature {names} without NaN")
+    ui.detail(f"  features {', '.join(names)}; C {c}; pair lists {', '.join(lists) if lists else 'all'}; "
+              f"methods {', '.join(methods)}")
     written, models = [], []
     for m in methods:
         model = train(table, names, m, lists, SVMConfig(C=c), features_file)
@@ -490,11 +499,11 @@ def evaluate_cmd(
     pair_lists: str | None = _names_option(None, "comma-separated pair lists (default: all labelled)"),
 ) -> dict:
     """F1, AP and R@100P per method and pair list; SVM-scored where a model is given, else by n_matches."""
+    ui.output(output, folder=True)
     from vpr_mcap.learn.evaluate import evaluate, write_report
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import load_model
 
-    ui.output(output, folder=True)
     table = read_table(features_file)
     files = [f for p in model for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
     models = {}
@@ -503,6 +512,7 @@ def evaluate_cmd(
         if loaded.method in models:
             raise InputError(f, f"a second model for method {loaded.method!r}")
         models[loaded.method] = loaded
+        ui.detail(f"  {loaded.method}: SVM from {f}")
     evaluation = evaluate(table, models, pair_lists=_split_names(pair_lists), source=features_file)
     if not evaluation.results:
         raise InputError(features_file, "no labelled pairs to evaluate")
@@ -519,10 +529,10 @@ def import_ee5346_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
 ) -> dict:
     """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
+    ui.output(output)
     from converters.ee5346 import import_ee5346
     from vpr_mcap.learn.schema import write_table
 
-    ui.output(output)
     lists: dict[str, int] = {}
 
     def listed(name: str, n: int) -> None:
@@ -563,15 +573,16 @@ def reproduce_ee5346_cmd(
     c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
 ) -> dict:
     """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
+    ui.output(output, folder=True)
     from converters.ee5346 import import_ee5346
     from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn.evaluate import write_report
     from vpr_mcap.learn.protocol import run_protocol
     from vpr_mcap.learn.train import SVMConfig
 
-    ui.output(output, folder=True)
     if data_dir is None:
         data_dir, _ = ensure_ee5346()
+    ui.detail(f"  pair lists and published features from {data_dir}")
     table = import_ee5346(data_dir)
     result = run_protocol(table, config=SVMConfig(C=c), source=data_dir)
     written = [model.save(output / "models" / f"{split}_{method}.json") for (split, method), model in result.models.items()]
