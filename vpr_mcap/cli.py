@@ -479,7 +479,7 @@ def train_cmd(
     for m, missing in skipped.items():
         ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
     ui.detail(f"  features {', '.join(names)}; C {c}; pair lists {', '.join(lists) if lists else 'all'}; "
-              f"methods {', '.join(methods)}")
+              f"methods {', '.join(m or '(the only one)' for m in methods)}")
     written, summaries = [], []
     for model in [train(table, names, m, lists, SVMConfig(C=c), features_file) for m in methods]:  # all, then write
         target = output / f"{model.method}.json" if to_dir else output
