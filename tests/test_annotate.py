@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
@@ -120,25 +121,35 @@ def test_match_points_are_keypoints_of_the_stored_image(run):
 
 
 def test_drawn_fates_agree_with_the_pair_features(run):
-    """The legend's kept / no_depth counts are the matches ICP used / lacked depth for (per query frame)."""
-    drawn, written = Counter(), Counter()
+    """Each legend line's kept / no_depth counts are the matches ICP used / lacked depth for (its pair)."""
+    drawn, written = [], []
     for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
-        legend = dict(part.rsplit(" ", 1) for part in ann.texts[0].text.split("  "))
-        drawn[t, int(legend["kept"]), int(legend["no_depth"])] += 1
+        for line in ann.texts:
+            legend = dict(part.rsplit(" ", 1) for part in line.text.split("  ")[1:])
+            drawn.append((t, int(legend["kept"]), int(legend["no_depth"])))
     for m in iter_pair_features(run["out"]):
-        written[m.query_timestamp, m.n_matches, m.n_matches_ransac - m.n_matches] += 1
+        written.append((m.query_timestamp, m.n_matches, m.n_matches_ransac - m.n_matches))
     assert drawn == written and sum(k[1] for k in written) > 0
 
 
-def test_other_channels_are_written(run):
-    counts = Counter(topic for topic, _, _ in iter_messages(run["out"], ["/vpr/matches", "/vpr/pair_image",
-                                                                         "/vpr/detections", "/vpr/submap"]))
-    n = run["report"].n_pairs
-    assert counts["/vpr/matches"] == counts["/vpr/pair_image"] == n
-    queries = len({m.query_timestamp for m in iter_pair_features(run["out"])})
-    assert counts["/vpr/detections"] == counts["/vpr/submap"] == queries
-    _, _, img = next(iter_messages(run["out"], ["/vpr/pair_image"]))
-    assert decode_image(img).shape[1] == 2 * 320
+def test_one_message_per_query_frame_on_every_image_and_annotation_topic(run):
+    """A viewer shows one message per topic per instant: each query frame's pairs are in one message."""
+    topics = ["/vpr/matches", "/vpr/pair_image", "/vpr/detections", "/vpr/submap"]
+    times = {topic: [] for topic in topics}
+    for topic, t, msg in iter_messages(run["out"], topics):
+        times[topic].append(t)
+        stamps = [a.timestamp for a in [*msg.points, *msg.texts]] if topic.endswith(("matches", "detections")) \
+            else [msg.timestamp]
+        assert all(s.ToNanoseconds() == t for s in stamps)  # the image's timestamp: a viewer overlays it
+    pairs_per_query = Counter(m.query_timestamp for m in iter_pair_features(run["out"]))
+    for topic in topics:
+        assert Counter(times[topic]) == Counter(set(pairs_per_query)), topic  # one each, at the query frames
+    for _, t, img in iter_messages(run["out"], ["/vpr/pair_image"]):
+        assert decode_image(img).shape[:2] == (240 * pairs_per_query[t], 2 * 320)  # a row per pair
+        assert img.frame_id == ""  # not a frame: nothing for a transform tree to miss
+    for _, t, ann in iter_messages(run["out"], ["/vpr/matches"]):
+        assert [line.text.split(":")[0] for line in ann.texts] == [f"pair {i + 1}/{pairs_per_query[t]}"
+                                                                   for i in range(pairs_per_query[t])]
 
 
 def test_pair_files_csv_and_ee5346(run, tmp_path):
@@ -190,10 +201,10 @@ def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
     query_id, reference_id = (f"mcap-content:{check_file(p).content_id}" for p in (a, b))
     assert record["query.content_hash"] == query_id != record["reference.content_hash"] == reference_id
     assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
-    assert read_metadata(run["out"], "vpr_mcap.annotate")["matching"]  # the configuration beside it
+    assert json.loads(read_metadata(run["out"], "vpr_mcap.annotate")["config"])["matching"]  # the configuration beside it
 
 
-@pytest.mark.parametrize("case", ["bad_timestamp", "missing_input"])
+@pytest.mark.parametrize("case", ["bad_timestamp", "missing_input", "bad_ransac"])
 def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
     out = tmp_path / "out.vpr.mcap"
     args = [str(run["drives"]["a"]), "--reference", str(run["drives"]["b"]), "-o", str(out), "--matcher", "sift",
@@ -203,13 +214,16 @@ def test_bad_input_is_one_line_exit_2_no_output(run, tmp_path, capsys, case):
         pairs = tmp_path / "p.csv"
         pairs.write_text(f"query_timestamp,reference_timestamp\n{t},{t}\n")  # t is no image of drive b
         args += ["--pairs", str(pairs)]
+    elif case == "bad_ransac":
+        args += ["--ransac", "lmeds"]
     else:
         args[0] = str(tmp_path / "nope.mcap")
     capsys.readouterr()
     assert main(["annotate", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error:" in err[0]
-    assert ("p.csv:2" in err[0] and "reference timestamp" in err[0]) if case == "bad_timestamp" else "nope.mcap" in err[0]
+    expected = {"bad_timestamp": ["p.csv:2", "reference timestamp"], "bad_ransac": ["--ransac", "magsac", "paper"]}
+    assert all(word in err[0] for word in expected.get(case, ["nope.mcap"]))
     assert list(tmp_path.glob("out.vpr.mcap*")) == [] and list(tmp_path.glob(".out.vpr.mcap*")) == []
 
 
@@ -287,10 +301,15 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     small = tmp_path / "lru2.vpr.mcap"
     cfg = dataclasses.replace(_config(run["root"] / "cache"), frame_lru_size=2)
     report = annotate(run["drives"]["a"], small, run["drives"]["b"], config=cfg, progress=progress)
-    assert report.n_frames > 2 and len(live) == report.n_pairs
-    assert max(live) <= 2  # evicted frames are freed, not held elsewhere
-    assert report.frame_loads > report.n_frames  # some frames loaded back from disk more than once
-    assert run["report"].frame_loads == run["report"].n_frames  # LRU 64 > frames: each loaded once
+    msgs = list(iter_pair_features(run["out"]))
+    references = len({m.reference_timestamp for m in msgs})
+    per_query = max(Counter(m.query_timestamp for m in msgs).values())
+    assert report.n_frames > 10 and len(live) == report.n_pairs
+    # held at once: the query frame in hand, its pairs' references (its pair image needs them all), the LRU;
+    # evicted frames are freed, not held elsewhere, so this does not grow with the drive
+    assert max(live) <= 1 + per_query + 2 < report.n_frames / 3
+    assert report.frame_loads > references  # some reference frames loaded back from disk more than once
+    assert run["report"].frame_loads == references  # LRU 64 > frames: each loaded once
     # the in-memory cache holds every frame as before (nothing to load back)
     held = tmp_path / "held.vpr.mcap"
     stage = FrameMatchingStage(cfg.matching, FrameCache(None))
@@ -327,3 +346,116 @@ def test_provenance_of_a_copy_equals_the_original_and_any_change_differs(tmp_pat
     text = tmp_path / "pairs.csv"
     text.write_text("query_timestamp,reference_timestamp\n1,2\n")
     assert file_record(text, mcap=False)["content_hash"].startswith("sha256:")
+
+
+# ---------------------------------------------------------------- playback, reads, layout (issue 10)
+
+
+def test_output_is_written_in_log_time_order_in_chunks_that_do_not_overlap(run):
+    from vpr_mcap.io.reader import open_reader
+
+    with open_reader(run["out"]) as reader:
+        chunks = sorted((c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes)
+        stored = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]  # as written
+    assert len(chunks) >= 2
+    assert all(end <= start for (_, end), (start, _) in zip(chunks, chunks[1:]))
+    assert stored == sorted(stored)
+
+
+def bench_module(name: str):
+    """A module of ``bench/`` (not a package), e.g. the read counter of ``bench/playback.py``."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_poses(run, tmp_path, monkeypatch):
+    import vpr_mcap.annotate.candidates as candidates
+    import vpr_mcap.io.index as index
+    import vpr_mcap.io.sync as sync
+    from vpr_mcap.io.integrity import verification
+
+    drives = {name: path.resolve() for name, path in run["drives"].items()}
+    topics_read = []
+    real_iter = sync.iter_messages
+    monkeypatch.setattr(sync, "iter_messages", lambda path, topics=None, *a, **k: (
+        topics_read.append(tuple(topics or ())), real_iter(path, topics, *a, **k))[1])
+    monkeypatch.setattr(index, "_times_by_reading", lambda *a: pytest.fail("image times read from the messages"))
+    # the CRC check reads every file once more (io/integrity.py): off here, counted in bench/playback.py
+    with verification(False), bench_module("playback").counting_reads(drives) as (_, read):
+        candidates.read_track(run["drives"]["b"])
+        selection = dict(read)
+        annotate(run["drives"]["a"], tmp_path / "o.vpr.mcap", run["drives"]["b"], config=_config(run["root"] / "cache"))
+    size = {name: p.stat().st_size for name, p in drives.items()}
+    # pair selection: the message indexes (no image) and the pose topic (with the static transforms that place
+    # its frame in world), whose messages share every chunk with the images
+    assert topics_read == [("/ins/pose", "/tf_static")] * 3  # read_track(b) above, then one per drive in annotate
+    assert 0.8 * size["b"] < selection["b"] < 1.05 * size["b"]
+    # annotate: the pose topic once and the drive once; before, 16-17 reads of each (bench/playback.py)
+    for name in drives:
+        during = read[name] - selection.get(name, 0)
+        assert 1.5 * size[name] < during < 2.1 * size[name], (name, during / size[name])
+
+
+def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_panels_read(run):
+    from vpr_mcap import contract
+    from vpr_mcap.io.info import describe
+    from vpr_mcap.messages import PairFeatures
+
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
+    schemas = {ch.topic: ch.schema for ch in describe(run["out"]).channels}
+    # what each panel reads (Foxglove studio: ThreeDeeRender.tsx RendererConfig, RawMessages, Plot, Map/config.ts)
+    renderer = {"imageMode", "cameraState", "followMode", "followTf", "scene", "transforms", "topics", "layers",
+                "publish", "synchronize"}
+    fields = {
+        "Image": ({"imageMode"}, renderer),
+        "3D": ({"topics", "followTf"}, renderer),
+        "RawMessages": ({"topicPath"}, {"topicPath", "diffEnabled", "diffMethod", "diffTopicPath",
+                                        "showFullMessageForDiff", "fontSize", "expansion"}),
+        "Plot": ({"paths"}, {"paths", "showLegend", "legendDisplay", "showXAxisLabels", "showYAxisLabels", "isSynced",
+                             "xAxisVal", "minYValue", "maxYValue", "followingViewWidth", "showPlotValuesInLegend"}),
+        "map": ({"customTileUrl", "disabledTopics", "followTopic", "layer", "topicColors"},
+                {"customTileUrl", "disabledTopics", "followTopic", "layer", "topicColors", "zoomLevel",
+                 "maxNativeZoom", "center"}),
+    }
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
+    drawn = {}  # topic -> schema the panel needs
+    for panel_id, config in layout["configById"].items():
+        kind = panel_id.split("!")[0]
+        required, allowed = fields[kind]
+        keys = set(config) - {"foxglovePanelTitle"}
+        assert required <= keys <= allowed, (panel_id, keys)
+        if kind == "Image":
+            mode = config["imageMode"]
+            assert set(mode) <= {"imageTopic", "calibrationTopic", "annotations", "synchronize"}
+            drawn[mode["imageTopic"]] = "foxglove.CompressedImage"
+            drawn.update({t: "foxglove.ImageAnnotations" for t in mode.get("annotations", {})})
+            assert all(set(v) == {"visible"} for v in mode.get("annotations", {}).values())
+            if "calibrationTopic" in mode:
+                drawn[mode["calibrationTopic"]] = "foxglove.CameraCalibration"
+        elif kind == "3D":
+            drawn.update({t: schemas.get(t) for t in config["topics"]})
+        elif kind == "RawMessages":
+            drawn[config["topicPath"].split(".")[0]] = contract.SCHEMAS[contract.TOPIC_PAIR_FEATURES]
+        elif kind == "Plot":
+            for path in config["paths"]:
+                assert {"value", "timestampMethod"} <= set(path) and path["timestampMethod"] in {"receiveTime", "headerStamp"}
+                topic, field = path["value"].split(".", 1)
+                assert field in {f.name for f in PairFeatures.DESCRIPTOR.fields}
+                drawn[topic] = "vpr.PairFeatures"
+        elif kind == "map":
+            drawn[config["followTopic"]] = "foxglove.LocationFix"
+    assert "map" in {p.split("!")[0] for p in layout["configById"]} and drawn["/ins/fix"] == "foxglove.LocationFix"
+    for topic, schema in drawn.items():
+        assert schemas.get(topic) == schema, topic  # the topic is in the annotated file, with what the panel draws
+    # the 3D panel follows a frame of the transform tree; the pair image names no frame at all
+    frames = {f for _, _, tf in iter_messages(run["out"], ["/tf_static", "/tf"]) for f in (tf.parent_frame_id, tf.child_frame_id)}
+    assert layout["configById"]["3D!vprsubmap"]["followTf"] in frames
+    assert {img.frame_id for _, _, img in iter_messages(run["out"], ["/vpr/pair_image"])} == {""}

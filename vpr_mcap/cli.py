@@ -86,7 +86,9 @@ def _matcher_names() -> list[str]:
     return ["auto", *available_methods()]
 
 
-def _check_matcher(value: str) -> str:
+def _check_matcher(value: str | None) -> str | None:
+    if value is None:
+        return value
     names = _matcher_names()
     if value not in names:
         raise typer.BadParameter(f"unknown matcher {value!r}; choose one of {', '.join(names)}", param_hint="--matcher")
@@ -96,10 +98,29 @@ def _check_matcher(value: str) -> str:
 MATCHER_HELP = "one of {names} (auto: the best one available offline)"
 
 
-def _matcher_option() -> typer.models.OptionInfo:
-    return typer.Option("auto", "--matcher", callback=_check_matcher,
+def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
+    return typer.Option(default, "--matcher", callback=_check_matcher,
                         autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
+
+
+def _check_ransac(value: str | None) -> str | None:
+    from vpr_mcap.matching.ransac import RANSAC_METHODS
+
+    if value is not None and value not in RANSAC_METHODS:
+        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
+                                 param_hint="--ransac")
+    return value
+
+
+def _ransac_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--ransac", callback=_check_ransac,
+                        help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _given(**options: object) -> dict[str, object]:
+    """The options the user gave (not None), so that a config keeps its own defaults for the rest."""
+    return {k: v for k, v in options.items() if v is not None}
 
 
 class _ListsMatchers(TyperCommand):
@@ -330,30 +351,40 @@ def annotate_cmd(
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
     model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str = _matcher_option(),
-    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
-                                          help="label 1 at most this INS distance (m)"),
-    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
-                                          help="label 0 at least this INS distance (m)"),
+    matcher: str | None = _matcher_option(None),
+    positive_radius: float | None = typer.Option(None, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+                                                 help="label 1 at most this INS distance (m; default 5)"),
+    negative_radius: float | None = typer.Option(None, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+                                                 help="label 0 at least this INS distance (m; default 20)"),
     cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
     max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
                                          help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                         help="resize frames so the longer side is at most this"),
-    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+    ransac: str | None = _ransac_option(),
+    seed: int | None = typer.Option(None, help="seed of the automatic pair draw (default 0)"),
+    config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
+                                            "AnnotateConfig (docs/annotate.md); the options above override it"),
+    config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an "
+                                            "annotated file (*.vpr.mcap), to repeat that run; options override it"),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
     ui.output(output)
-    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-    from vpr_mcap.matching import MatchingConfig
+    from vpr_mcap.annotate import AnnotateConfig, annotate
+    from vpr_mcap.annotate.run import recorded_config
+    from vpr_mcap.config import ConfigError, load_config, override
 
+    if config_file is not None and config_from is not None:
+        raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
+    base = (load_config(AnnotateConfig, config_file) if config_file is not None
+            else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
-        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
-                                        max_pairs=max_pairs, seed=seed)
-    except ValueError as exc:
+        config = override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
+                                 "matching.ransac_method": ransac, "cache_dir": cache_dir,
+                                 "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
+                                 "pairs.max_pairs": max_pairs, "pairs.seed": seed})
+    except ConfigError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
-    config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
-                            cache_dir=cache_dir)
     with ui.progress("annotate") as progress:
         report = annotate(drive, output, reference, pairs, model, config, progress)
     s = report.seconds
@@ -408,15 +439,17 @@ def demo_cmd(
     frames: int = typer.Option(50, "--frames", callback=_at_least(8, "--frames"), help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
+    ransac: str | None = _ransac_option(),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     ui.output(out, folder=True)
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
-        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
+        result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
     a = result.annotate_report
     ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
@@ -452,6 +485,29 @@ def export_cmd(
         table = export(inputs, output, ExportConfig(pair_list=list_name), exported)
     ui.say(f"wrote {table.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
+
+
+@command(app, "view", reads_mcap=True)
+def view_cmd(
+    ui: Ui,
+    drive: Path = typer.Argument(..., help="MCAP file, annotated (*.vpr.mcap) or not"),
+    output: Path = typer.Option(..., "-o", "--output", help="Rerun recording to write (.rrd)"),
+    image_topic: str | None = typer.Option(None, "--image-topic", help="camera under the /vpr overlays "
+                                                                      "(default: the annotate run's)"),
+) -> dict:
+    """Write a Rerun recording: images, match fates, boxes, submap, poses, pair features (docs/view.md)."""
+    try:
+        from vpr_mcap.view.rrd import ViewConfig, write_rrd
+    except ImportError as exc:
+        raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
+
+    ui.output(output)
+    with ui.bar("view (messages)") as update:
+        report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None))
+    ui.say(f"wrote {output}: {report.messages} messages as {sum(report.entities.values())} rows on "
+           f"{len(report.entities)} entities in {report.seconds:.1f} s; open it with: rerun {output}")
+    return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
+            "skipped_topics": report.skipped, "seconds": report.seconds}
 
 
 @command(app, "train")
