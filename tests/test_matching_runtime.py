@@ -228,6 +228,7 @@ def test_device_and_precision_are_recorded_and_repeat_from_the_record(drives, tm
     third = tmp_path / "third.vpr.mcap"
     assert main([*base, "-o", str(third), "--config", str(toml)]) == 0
     assert json.loads(read_metadata(third, "vpr_mcap.annotate")["runtime"])["matcher_dtype"] == "bfloat16"
-    fourth = tmp_path / "fourth.vpr.mcap"  # auto is recorded as what it chose here, so a rerun elsewhere repeats it
-    assert main([*base, "-o", str(fourth), "--precision", "auto"]) == 0
-    assert recorded_config(fourth).matching.precision == ("bf16" if native_bf16(torch.device("cpu")) else "fp32")
+    fourth = tmp_path / "fourth.vpr.mcap"  # auto is recorded as what it chose, so a rerun elsewhere repeats it:
+    assert main([*base, "-o", str(fourth), "--precision", "auto"]) == 0  # fp32, LightGlue's bf16 not measured safe
+    assert recorded_config(fourth).matching.precision == "fp32"
+    assert json.loads(read_metadata(fourth, "vpr_mcap.annotate")["runtime"])["matcher_dtype"] == "float32"

@@ -30,8 +30,10 @@ class LightGlueConfig(RuntimeOptions):
     fused_attention: bool = True  # False: the package's own cross-attention (the previous behaviour)
 
 
-# bfloat16 kept the per-pair match counts of fp32 (docs/matching.md), so precision "auto" uses it
-SAFE_IN_BF16 = True
+# Not measured safe, so precision "auto" keeps float32: in bfloat16 the per-pair match counts kept their
+# ranking (Spearman 1.000) and the demo's AP moved by at most 0.2 points, but R@100P of the SVM variants
+# moved by 1.7 and 3.5 points, over the 1-point tolerance (docs/benchmarks.md). bf16 is for who asks.
+SAFE_IN_BF16 = False
 
 
 def fused_cross_attention(block: nn.Module, x0: torch.Tensor, x1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
