@@ -260,3 +260,25 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert any(t == "/vpr/pair_image" for t, _, _ in first)
     assert vpr(small) == first  # features, matches and pair images identical to the large-LRU run
     assert vpr(held) == first
+
+
+def test_smoothing_is_fixed_lag_by_default_selectable_and_recorded(run, tmp_path):
+    """Issue 8: annotate used raw INS under the submap. The streaming fixed-lag smoother is the default;
+    ``--smoothing none|fixed_lag|rts`` picks another, the output records it, and it moves the ICP features
+    (the matches, image-only, stay)."""
+    assert read_metadata(run["out"], "vpr_mcap.annotate")["smoothing"] == "fixed_lag"
+    base = [str(run["drives"]["a"]), "--reference", str(run["drives"]["b"]), "--matcher", "sift",
+            "--cache-dir", str(run["root"] / "cache"), "--positive-radius", str(POS), "--negative-radius", str(NEG)]
+    default = {(m.query_timestamp, m.reference_timestamp): m for m in iter_pair_features(run["out"])}
+    for mode in ("none", "rts"):
+        out = tmp_path / f"{mode}.vpr.mcap"
+        assert main(["annotate", *base, "-o", str(out), "--smoothing", mode]) == 0
+        assert read_metadata(out, "vpr_mcap.annotate")["smoothing"] == mode
+        got = {(m.query_timestamp, m.reference_timestamp): m for m in iter_pair_features(out)}
+        assert got.keys() == default.keys()
+        assert all(got[k].n_matches_ransac == default[k].n_matches_ransac for k in got)
+        both_ok = [k for k in got if got[k].icp_ok and default[k].icp_ok]
+        moved = [k for k in both_ok if got[k].translation != default[k].translation]
+        assert len(both_ok) > 5 and len(moved) >= 0.8 * len(both_ok)  # ICP results move (by centimetres)
+    assert main(["annotate", *base, "-o", str(tmp_path / "bad.vpr.mcap"), "--smoothing", "kalman"]) == 2
+    assert not (tmp_path / "bad.vpr.mcap").exists()

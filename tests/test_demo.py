@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pyarrow.compute as pc
 import torch
 
 from vpr_mcap.annotate import PairSelectionConfig
-from vpr_mcap.demo import TEST_LIST, TRAIN_LIST, DemoConfig, run_demo
+from vpr_mcap.demo import RAW_INS_SUFFIX, TEST_LIST, TRAIN_LIST, DemoConfig, run_demo
+from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.learn.schema import read_table
 
 torch.set_num_threads(1)
@@ -28,6 +30,14 @@ def test_small_demo_separates_true_from_false_pairs(tmp_path):
     chance = r.n_positive / (r.n_positive + r.n_negative)
     assert r.n_positive > 0 and r.n_negative > 0
     assert r.ap > chance + 0.3, (r.ap, chance)
+    full, raw = method + "+icp+yolo+ransac", method + "+icp+yolo+ransac" + RAW_INS_SUFFIX
     assert sorted(p.name for p in (tmp_path / "models").glob("*.json")) == sorted(
-        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", method + "+icp+yolo+ransac"))
+        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", full, raw))
     assert np.isfinite(r.f1)
+    # what the INS smoothing changes: the same pairs and matches, ICP on points from the raw INS
+    assert by_method[raw].scored_by == "svm"
+    rows = {m: table.filter(pc.equal(table.column("method"), m)) for m in (full, raw)}
+    assert rows[full].column("n_matches_ransac").to_pylist() == rows[raw].column("n_matches_ransac").to_pylist()
+    assert rows[full].column("norm_t_m").to_pylist() != rows[raw].column("norm_t_m").to_pylist()
+    assert read_metadata(result.raw_ins_annotated, "vpr_mcap.annotate")["smoothing"] == "none"
+    assert read_metadata(result.annotated, "vpr_mcap.annotate")["smoothing"] == "fixed_lag"

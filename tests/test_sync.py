@@ -104,7 +104,8 @@ def test_reader_memory_is_bounded_by_the_window(drives):
     total = sum(len(array_from_pointcloud(m)[0]) for _, _, m in iter_messages(mcap, ["/lms_front/points"]))
     peaks = {}
     for radius in (3.0, 10.0):
-        sync = FrameSynchroniser(SyncConfig(submap_radius_m=radius), mcap)
+        # raw INS: the fixed-lag smoother (the default) also holds the scans of its 1-2 s look-ahead
+        sync = FrameSynchroniser(SyncConfig(submap_radius_m=radius, smoothing="none"), mcap)
         frames = [f for topic, t, m in iter_messages(mcap, sync.cfg.topics) for f in sync.push(topic, t, m)]
         frames += sync.finish()
         assert len(frames) == 3
@@ -145,6 +146,13 @@ def test_smoothing_modes_agree_with_the_truth(drives):
     assert errors["rts"] < 0.25 and errors["fixed_lag"] < 0.25
     with pytest.raises(ValueError, match="smoothing"):
         SyncConfig(smoothing="kalman")
+    # the streaming fixed-lag smoother is the default (issue 8: annotate and submap used raw INS)
+    assert SyncConfig().smoothing == "fixed_lag"
+    default = list(iter_camera_frames(mcap))
+    lagged = list(iter_camera_frames(mcap, SyncConfig(smoothing="fixed_lag")))
+    assert all(np.array_equal(a.T_map_vehicle, b.T_map_vehicle) for a, b in zip(default, lagged))
+    with pytest.raises(ValueError, match="rts"):
+        SubmapProcessor(SyncConfig(smoothing="rts"))
 
 
 def true_correspondences(q, Tq: np.ndarray, r, Tr: np.ndarray, query_world: SyntheticWorld,
@@ -328,11 +336,19 @@ def test_submap_processor_writes_pointclouds_next_to_the_input(drives, tmp_path)
 def test_cli_submap_and_bad_input(drives, tmp_path):
     _, mcap = drives["ref"]
     out = tmp_path / "cli.mcap"
-    assert main(["submap", str(mcap), "-o", str(out), "--every", "3", "--smoothing", "fixed_lag"]) == 0
+    assert main(["submap", str(mcap), "-o", str(out), "--every", "3"]) == 0
     assert sum(1 for _ in iter_messages(out, [TOPIC_SUBMAP])) == 1
     assert main(["submap", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.mcap")]) == 2
     assert not (tmp_path / "x.mcap").exists()
-    assert main(["submap", str(mcap), "-o", str(tmp_path / "y.mcap"), "--smoothing", "rts"]) != 0
+    # every smoothing mode on the command line, recorded in the output; fixed_lag by default
+    assert list_metadata(out)["vpr_mcap.submap"]["smoothing"] == "fixed_lag"
+    assert main(["submap", str(mcap), "-o", str(tmp_path / "rts.mcap"), "--every", "3", "--smoothing", "rts"]) == 0
+    assert list_metadata(tmp_path / "rts.mcap")["vpr_mcap.submap"]["smoothing"] == "rts"
+    rts_cloud = next(m for _, _, m in iter_messages(tmp_path / "rts.mcap", [TOPIC_SUBMAP]))
+    lag_cloud = next(m for _, _, m in iter_messages(out, [TOPIC_SUBMAP]))
+    assert rts_cloud.data != lag_cloud.data  # a different smoother, a (slightly) different submap
+    assert main(["submap", str(mcap), "-o", str(tmp_path / "y.mcap"), "--smoothing", "kalman"]) == 2
+    assert not (tmp_path / "y.mcap").exists()
     # a drive without static transforms cannot place its scans: InputError naming the file
     no_tf = tmp_path / "no_tf.mcap"
     from vpr_mcap.io.reader import copy_messages

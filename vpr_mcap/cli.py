@@ -27,6 +27,8 @@ app = typer.Typer(
 console = Console(stderr=True)
 
 EXIT_BAD_INPUT = 2
+SMOOTHING_HELP = ("INS smoothing under the LiDAR submap: fixed_lag (streaming, 1-2 s behind), rts (offline, "
+                  "one more pass over the poses) or none (raw INS)")
 
 
 @app.callback()
@@ -188,18 +190,20 @@ def submap_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
     every: int = typer.Option(1, "--every", help="publish the submap of every N-th camera frame"),
     radius: float = typer.Option(20.0, "--radius", help="LMS-front scans within this distance along the path, m"),
-    smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
+    smoothing: str = typer.Option("fixed_lag", "--smoothing", help=SMOOTHING_HELP),
 ) -> None:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from vpr_mcap.io.reader import open_reader, require_topics
-    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.io.sync import SyncConfig, rts_track
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
 
     try:
-        processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
+        cfg = SyncConfig(submap_radius_m=radius, smoothing=smoothing)
+        track = rts_track(drive, cfg) if smoothing == "rts" else None
+        processor = SubmapProcessor(cfg, every=every, rts_track=track)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     require_topics(drive, processor.topics, "the submap")
@@ -259,9 +263,11 @@ def annotate_cmd(
     max_pairs: int | None = typer.Option(None, "--max-pairs", help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", help="resize frames so the longer side is at most this"),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+    smoothing: str = typer.Option("fixed_lag", "--smoothing", help=SMOOTHING_HELP),
 ) -> None:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
     from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+    from vpr_mcap.io.sync import SyncConfig
     from vpr_mcap.matching import MatchingConfig
 
     try:
@@ -269,8 +275,12 @@ def annotate_cmd(
                                         max_pairs=max_pairs, seed=seed)
     except ValueError as exc:
         raise InputError("--positive-radius/--negative-radius", str(exc)) from None
+    try:
+        sync = SyncConfig(smoothing=smoothing)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
-                            cache_dir=cache_dir)
+                            cache_dir=cache_dir, sync=sync)
     with _step_progress() as bar:
         report = annotate(drive, output, reference, pairs, model, config, _StepBars(bar))
     s = report.seconds
@@ -328,6 +338,9 @@ def demo_cmd(
     with _step_progress() as bar:
         result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), _StepBars(bar))
     _print_tables(result.evaluation, Console())
+    if result.raw_ins_annotated is not None:
+        console.print("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
+                      "matches with raw INS (--smoothing none)", highlight=False)
     a = result.annotate_report
     console.print(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
                   f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("

@@ -4,10 +4,15 @@ Synthesise a day and a night traversal of one street (different seeds, the night
 right), convert both, annotate day (query) against night (reference) with automatic pairs and the default
 matcher, export, train the linear SVMs on the pairs of the first part of the street and evaluate every
 method on the pairs of the rest (held out).
+
+What the INS smoothing changes: a second annotate run with raw INS (``smoothing="none"``) reuses the
+first run's matches (they depend on the images only), so only the 3-D points and ICP differ; its full
+variant is evaluated beside the others as ``<matcher>+icp+yolo+ransac@raw-ins``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import time
 from collections.abc import Callable
@@ -16,20 +21,24 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
+from vpr_mcap.errors import InputError
 from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
 from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, run_protocol
 from vpr_mcap.learn.schema import write_table
-from vpr_mcap.matching import MatchingConfig
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST = "street-start", "street-end"
+RAW_INS_SUFFIX = "@raw-ins"  # method suffix of the raw-INS comparison variant
 
 
 @dataclass
@@ -43,6 +52,8 @@ class DemoConfig:
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
     train_fraction: float = 0.5  # pairs whose query lies in this first part of the street train the SVMs
+    smoothing: str = "fixed_lag"  # INS smoothing under the submap (annotate's default)
+    compare_raw_ins: bool = True  # also evaluate the full variant with raw INS (a cheap second pass)
     # Positives up to 4 m apart, hard negatives from 8 m on the same street: close enough that the views
     # overlap and match counts alone confuse them, which is what the geometric features are for. (With
     # negatives >= 10 m every method scores 100 % on this street and the table says nothing.)
@@ -62,6 +73,30 @@ class DemoResult:
     evaluation: Evaluation
     annotate_report: AnnotateReport
     seconds: dict[str, float]
+    raw_ins_annotated: Path | None = None
+
+
+class ReusedMatches(FrameMatchingStage):
+    """A matching stage that matches each pair of frames once: annotate runs that differ only in the
+    geometry (here the INS smoothing) get the same matches, which depend on the images alone."""
+
+    def __init__(self, config: MatchingConfig, cache: FrameCache) -> None:
+        super().__init__(config, cache)
+        self._matches: dict[tuple[str, int, str, int], PairMatchResult] = {}
+
+    def match_frames(self, frame_a: FrameResult, frame_b: FrameResult) -> PairMatchResult:
+        key = (frame_a.drive_id, frame_a.timestamp_ns, frame_b.drive_id, frame_b.timestamp_ns)
+        if key not in self._matches:
+            self._matches[key] = super().match_frames(frame_a, frame_b)
+        return self._matches[key]
+
+
+def raw_ins_rows(table: pa.Table, method: str) -> pa.Table:
+    """The full variant's rows of a raw-INS run, renamed ``<method>@raw-ins`` to sit beside the others."""
+    rows = table.filter(pc.equal(table.column("method"), method))
+    field = table.schema.field("method")
+    renamed = pa.array([method + RAW_INS_SUFFIX] * rows.num_rows, type=field.type)
+    return rows.set_column(rows.schema.get_field_index("method"), field, renamed)
 
 
 def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
@@ -95,15 +130,32 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    acfg = AnnotateConfig(matching=MatchingConfig(matcher=cfg.matcher), pairs=cfg.pairs, cache_dir=out / "cache")
-    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
+    acfg = AnnotateConfig(matching=MatchingConfig(matcher=cfg.matcher), pairs=cfg.pairs, cache_dir=out / "cache",
+                          sync=SyncConfig(smoothing=cfg.smoothing))
+    try:
+        stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
+    except ValueError as exc:  # unknown matcher or detector name
+        raise InputError("--matcher", str(exc)) from None
+    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage)
     seconds["annotate"] = time.perf_counter() - t0
+    raw_annotated = None
+    if cfg.compare_raw_ins:
+        t0 = time.perf_counter()
+        raw_annotated = out / "day-night.raw-ins.vpr.mcap"
+        raw_cfg = dataclasses.replace(acfg, sync=SyncConfig(smoothing="none"), pair_images=False, submap_max_points=0)
+        annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage)
+        seconds["annotate raw INS"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     tick("export, train, evaluate", 0, 1)
-    table = split_pair_lists(export_table([annotated]), cfg.train_fraction)
+    table = export_table([annotated])
+    full = report.method + STAGE_METHOD_SUFFIX["ransac"]
+    if raw_annotated is not None:
+        table = pa.concat_tables([table, raw_ins_rows(export_table([raw_annotated]), full)])
+    table = split_pair_lists(table, cfg.train_fraction)
     features = write_table(table, out / "features.parquet")
     geometric = [report.method + suffix for suffix in STAGE_METHOD_SUFFIX.values()]
+    geometric += [full + RAW_INS_SUFFIX] if raw_annotated is not None else []
     result = run_protocol(table, [Split("demo", TRAIN_LIST, (TEST_LIST,))], geometric, source=features)
     models_dir = out / "models"
     shutil.rmtree(models_dir, ignore_errors=True)
@@ -113,4 +165,4 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     tick("export, train, evaluate", 1, 1)
     seconds["learn"] = time.perf_counter() - t0
     return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
-                      report, seconds)
+                      report, seconds, raw_annotated)

@@ -112,7 +112,8 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
     return {"query": str(query), "reference": str(reference), "pairs_file": str(pairs_file or ""),
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
             "matcher": method, "matching": flat(cfg.matching), "pair_selection": flat(cfg.pairs),
-            "sync": flat(cfg.sync), "depth": flat(cfg.depth), "cache_dir": str(cfg.cache_dir or "")}
+            "sync": flat(cfg.sync), "smoothing": cfg.sync.smoothing, "depth": flat(cfg.depth),
+            "cache_dir": str(cfg.cache_dir or "")}
 
 
 def _frame_pass(frames: FramePass, pairs: list[LabelledPair], query_drive: Drive, reference_drive: Drive,

@@ -48,7 +48,9 @@ class SyncConfig:
     """What to read and how to build each frame's submap."""
 
     submap_radius_m: float = 20.0  # scans within this distance along the path, ahead and behind
-    smoothing: str = "none"  # "none" | "rts" (offline: a pre-pass over /ins/pose) | "fixed_lag" (streaming)
+    # "fixed_lag" (streaming, 1-2 s behind: halves the submap error in the camera frame, docs/geometry.md)
+    # | "rts" (offline: a pre-pass over /ins/pose) | "none" (raw INS)
+    smoothing: str = "fixed_lag"
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
     image_topic: str = TOPIC_IMAGE
     calibration_topic: str = TOPIC_CAMERA_INFO
@@ -361,14 +363,16 @@ def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world
     return np.array(times, dtype=np.int64), static.world_of(frames.pop()) @ track if in_world else track
 
 
+def rts_track(mcap_path: str | Path, cfg: SyncConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The whole pose track RTS-smoothed, as stored (for ``FrameSynchroniser(rts_track=...)``)."""
+    times, poses = read_pose_track(mcap_path, cfg.pose_topic, in_world=False)
+    return times, smooth_rts(times, poses, cfg.smoother)
+
+
 def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> Iterator[CameraFrame]:
     """Yield every camera frame of a drive in log-time order with pose, calibration and submap."""
     cfg = cfg or SyncConfig()
-    rts_track = None
-    if cfg.smoothing == "rts":
-        times, poses = read_pose_track(mcap_path, cfg.pose_topic, in_world=False)
-        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
-    sync = FrameSynchroniser(cfg, mcap_path, rts_track)
+    sync = FrameSynchroniser(cfg, mcap_path, rts_track(mcap_path, cfg) if cfg.smoothing == "rts" else None)
     for topic, t, msg in iter_messages(mcap_path, cfg.topics):
         yield from sync.push(topic, t, msg)
     yield from sync.finish()

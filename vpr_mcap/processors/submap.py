@@ -6,6 +6,8 @@ from collections.abc import Iterable
 from dataclasses import asdict
 from typing import Any
 
+import numpy as np
+
 from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.io.codecs import pointcloud_from_array
 from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig
@@ -16,21 +18,22 @@ from vpr_mcap.processors.base import Emitted, Processor
 class SubmapProcessor(Processor):
     """Every ``every``-th camera frame: its +-radius LMS-front submap as a ``foxglove.PointCloud`` on
     ``/vpr/submap`` at the image's log time, in the camera frame (``stereo_centre``) so a viewer can
-    overlay it on the image. Only ``"none"`` and ``"fixed_lag"`` smoothing stream; ``"rts"`` needs
-    :func:`vpr_mcap.io.sync.iter_camera_frames`' pre-pass."""
+    overlay it on the image. ``"none"`` and ``"fixed_lag"`` smoothing stream; ``"rts"`` needs the smoothed
+    track from a pre-pass over the drive (:func:`vpr_mcap.io.sync.rts_track`) as ``rts_track``."""
 
     name = "submap"
 
-    def __init__(self, cfg: SyncConfig | None = None, every: int = 1, topic: str = TOPIC_SUBMAP) -> None:
+    def __init__(self, cfg: SyncConfig | None = None, every: int = 1, topic: str = TOPIC_SUBMAP,
+                 rts_track: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.cfg = cfg or SyncConfig()
-        if self.cfg.smoothing == "rts":
-            raise ValueError("SubmapProcessor streams: use smoothing 'none' or 'fixed_lag'")
+        if (self.cfg.smoothing == "rts") != (rts_track is not None):
+            raise ValueError("smoothing 'rts' needs the smoothed track (io.sync.rts_track), and only it takes one")
         if every < 1:
             raise ValueError(f"every must be >= 1, got {every}")
         self.every = every
         self.topic = topic
         self.topics = tuple(self.cfg.topics)
-        self._sync = FrameSynchroniser(self.cfg)
+        self._sync = FrameSynchroniser(self.cfg, rts_track=rts_track)
         self._count = 0
 
     def process(self, topic: str, log_time_ns: int, message: Any) -> Iterable[Emitted]:
