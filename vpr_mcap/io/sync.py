@@ -20,6 +20,7 @@ import numpy as np
 
 from vpr_mcap.contract import (
     FRAME_WORLD,
+    SMOOTHING_MODES,
     TOPIC_CAMERA_INFO,
     TOPIC_IMAGE,
     TOPIC_INS_POSE,
@@ -40,7 +41,6 @@ from vpr_mcap.io.codecs import (
 )
 from vpr_mcap.io.reader import iter_messages
 
-SMOOTHING_MODES = ("none", "rts", "fixed_lag")
 
 
 @dataclass

@@ -5,7 +5,11 @@ solves the standard hinge-loss SVM with an unregularised intercept, the textbook
 exact (no convergence warnings) at the few hundred pairs of a pair list. ``StandardScaler`` in the same
 Pipeline puts counts, degrees and metres on one scale.
 
-A model is saved as JSON (scaler mean/scale, weights, intercept, feature list, training summary),
+ICP failures are null in the table (``icp_status`` says why). The SVM sees a failed ICP's pose feature
+as the worst value of that feature among the training rows where ICP succeeded (``fill``, stored with
+the model), and may add the failure itself as a 0/1 feature ``icp_failed``; see ``docs/learn.md``.
+
+A model is saved as JSON (scaler mean/scale, weights, intercept, feature list, fill, training summary),
 never as a pickle, so loading a model from a stranger cannot run code. :class:`LinearModel` computes
 the decision value from those numbers, and the same code runs before saving and after loading, so a
 reloaded model gives bit-identical scores.
@@ -30,13 +34,14 @@ from sklearn.svm import SVC
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import FEATURE_COLUMNS, column_as_float
+from vpr_mcap.learn.schema import FEATURE_COLUMNS, ICP_COLUMNS, ICP_OK, column_as_float
 
-__all__ = ["DEFAULT_FEATURES", "SVMConfig", "LinearModel", "select_rows", "feature_matrix", "trainable_methods",
-           "train", "load_model", "MODEL_FORMAT"]
+__all__ = ["DEFAULT_FEATURES", "ICP_FAILED_FEATURE", "SVMConfig", "LinearModel", "select_rows", "feature_matrix",
+           "failure_fill", "trainable_methods", "train", "load_model", "MODEL_FORMAT"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
-MODEL_FORMAT = "vpr-mcap.linear-svm/1"
+ICP_FAILED_FEATURE = "icp_failed"  # 1.0 where icp_status is not "ok", 0.0 where it is (derived, not a column)
+MODEL_FORMAT = "vpr-mcap.linear-svm/1"  # "fill" is optional: older files have none
 
 
 @dataclass
@@ -57,6 +62,7 @@ class LinearModel:
     scale: list[float]
     coef: list[float]
     intercept: float
+    fill: dict[str, float] = field(default_factory=dict)  # ICP column -> value standing in for a failed ICP
     summary: dict = field(default_factory=dict)
 
     def decision_function(self, x: np.ndarray) -> np.ndarray:
@@ -66,7 +72,7 @@ class LinearModel:
 
     def score_table(self, table: pa.Table, source: str | Path = "<table>") -> np.ndarray:
         """Decision values of every row of ``table`` (which must hold this model's features)."""
-        return self.decision_function(feature_matrix(table, self.features, source))
+        return self.decision_function(feature_matrix(table, self.features, source, self.fill))
 
     def save(self, target: str | Path) -> Path:
         """Write the model as JSON, atomically."""
@@ -77,30 +83,91 @@ class LinearModel:
         return Path(target)
 
 
-def load_model(path: str | Path) -> LinearModel:
-    """Load a model saved by :meth:`LinearModel.save` (plain JSON; nothing is executed)."""
+def read_json(path: str | Path, what: str) -> object:
+    """Parse a JSON file; NaN/Infinity literals, bad encoding and deep nesting are one-line InputErrors."""
     path = Path(path)
+
+    def refuse_constant(name: str) -> None:
+        raise ValueError(f"non-finite number {name}")
+
     try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse_constant)
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not a vpr-mcap model (invalid JSON: {exc})") from None
+    except IsADirectoryError:
+        raise InputError(path, f"is a folder, not a {what} file") from None
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        raise InputError(path, f"not a {what} (invalid JSON: {exc})") from None
+    except RecursionError:
+        raise InputError(path, f"not a {what} (JSON nested too deeply)") from None
+
+
+def finite_numbers(payload: dict, key: str, n: int | None, path: Path) -> list[float]:
+    """``payload[key]`` as a list of ``n`` finite floats (any length when n is None), else an InputError."""
+    values = payload.get(key)
+    if not isinstance(values, list) or (n is not None and len(values) != n):
+        raise InputError(path, f"model field {key!r} must be a list of {n if n is not None else 'some'} numbers")
+    return [finite_number(v, f"{key}[{i}]", path) for i, v in enumerate(values)]
+
+
+def finite_number(value: object, name: str, path: Path) -> float:
+    """One finite JSON number (not a bool, string or null), else an InputError naming the field."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise InputError(path, f"model field {name!r} must be a finite number, not {value!r}")
+    return float(value)
+
+
+def load_model(path: str | Path) -> LinearModel:
+    """Load and validate a model saved by :meth:`LinearModel.save` (plain JSON; nothing is executed).
+
+    Every number must be finite, the vectors as long as the feature list, every scale positive and
+    every feature one ``train`` accepts, so a crafted or damaged file is refused here and not turned
+    into NaN or infinite scores later.
+    """
+    path = Path(path)
+    payload = read_json(path, "vpr-mcap model")
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
         raise InputError(path, f"not a vpr-mcap model (expected format {MODEL_FORMAT!r})")
-    try:
-        model = LinearModel(
-            method=str(payload["method"]), features=[str(f) for f in payload["features"]],
-            mean=[float(v) for v in payload["mean"]], scale=[float(v) for v in payload["scale"]],
-            coef=[float(v) for v in payload["coef"]], intercept=float(payload["intercept"]),
-            summary=dict(payload.get("summary", {})),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(path, f"model file is incomplete or malformed ({exc!r})") from None
-    n = len(model.features)
-    if not (len(model.mean) == len(model.scale) == len(model.coef) == n) or n == 0:
-        raise InputError(path, "model's feature list and parameter vectors differ in length")
-    return model
+    method, features = payload.get("method"), payload.get("features")
+    if not isinstance(method, str) or not method:
+        raise InputError(path, "model field 'method' must be a non-empty string")
+    if not isinstance(features, list) or not features or not all(isinstance(f, str) for f in features):
+        raise InputError(path, "model field 'features' must be a non-empty list of column names")
+    for name in features:
+        check_feature_name(name, path)
+    n = len(features)
+    scale = finite_numbers(payload, "scale", n, path)
+    if any(v <= 0 for v in scale):
+        raise InputError(path, f"model field 'scale' must be positive, found {min(scale)!r}")
+    fill = payload.get("fill", {})
+    if not isinstance(fill, dict) or any(k not in ICP_COLUMNS for k in fill):
+        raise InputError(path, f"model field 'fill' must map ICP columns ({', '.join(ICP_COLUMNS)}) to numbers")
+    summary = payload.get("summary", {})
+    if not isinstance(summary, dict):
+        raise InputError(path, "model field 'summary' must be an object")
+    return LinearModel(method=method, features=list(features), mean=finite_numbers(payload, "mean", n, path),
+                       scale=scale, coef=finite_numbers(payload, "coef", n, path),
+                       intercept=finite_number(payload.get("intercept"), "intercept", path),
+                       fill={k: finite_number(v, f"fill.{k}", path) for k, v in fill.items()}, summary=summary)
+
+
+# Columns that are not measurements of a pair: the answer, what defines it, and who/where the pair is.
+NOT_FEATURES = {
+    "label": "it is the answer the model is trained to give",
+    "distance_m": "it is the ground-truth distance that defines the label",
+    "score": "it is a verifier's output",
+    "icp_ok": f"use {ICP_FAILED_FEATURE!r}, the 0/1 form of icp_status",
+}
+
+
+def check_feature_name(name: str, source: str | Path) -> None:
+    """Refuse anything but a numeric measurement as a feature: the label, ground truth and identifiers."""
+    if name in FEATURE_COLUMNS or name == ICP_FAILED_FEATURE:
+        return
+    if name in NOT_FEATURES:
+        raise InputError(source, f"{name!r} cannot be a feature: {NOT_FEATURES[name]}")
+    raise InputError(source, f"{name!r} cannot be a feature (an identifier or unknown column); feature columns: "
+                             f"{', '.join(FEATURE_COLUMNS)}, {ICP_FAILED_FEATURE}")
 
 
 def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence[str] | None = None,
@@ -116,13 +183,47 @@ def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence
     return table.filter(mask)
 
 
-def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path = "<table>") -> np.ndarray:
-    """(N, len(features)) float matrix; refuses unknown columns and NaN/null values, naming the column."""
-    columns = []
+def _icp_failed(table: pa.Table) -> np.ndarray:
+    """(N,) bool: rows whose ICP did not run (icp_status present and not "ok")."""
+    if "icp_status" not in table.column_names:
+        return np.zeros(table.num_rows, dtype=bool)
+    status = table.column("icp_status")
+    failed = pc.fill_null(pc.and_(pc.is_valid(status), pc.not_equal(status, ICP_OK)), False)
+    return failed.to_numpy(zero_copy_only=False).astype(bool)
+
+
+def failure_fill(table: pa.Table, features: Sequence[str], source: str | Path = "<table>") -> dict[str, float]:
+    """Per ICP column in ``features``: its largest (worst) value among the rows whose ICP succeeded.
+
+    Where ICP succeeded on no training row the column is 0 throughout: a constant, which a model gives
+    no weight, so the value (0) cannot matter.
+    """
+    ok = ~_icp_failed(table)
+    fill = {}
     for name in features:
-        if name not in table.column_names:
-            raise InputError(source, f"no column {name!r} (feature columns: {', '.join(FEATURE_COLUMNS)})")
-        values = column_as_float(table, name)
+        if name in ICP_COLUMNS and name in table.column_names:
+            values = column_as_float(table, name)[ok]
+            values = values[np.isfinite(values)]
+            fill[name] = float(values.max()) if values.size else 0.0
+    return fill
+
+
+def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path = "<table>",
+                   fill: dict[str, float] | None = None) -> np.ndarray:
+    """(N, len(features)) float matrix; a failed ICP's null takes ``fill``; other NaN/null is refused, naming the column."""
+    columns = []
+    failed = _icp_failed(table)
+    for name in features:
+        check_feature_name(name, source)
+        if name == ICP_FAILED_FEATURE:
+            status_known = "icp_status" in table.column_names and pc.all(pc.is_valid(table.column("icp_status"))).as_py()
+            values = failed.astype(float) if status_known else np.full(table.num_rows, np.nan)
+        elif name not in table.column_names:
+            raise InputError(source, f"no column {name!r} in the table")
+        else:
+            values = column_as_float(table, name)
+            if fill and name in fill:
+                values = np.where(failed & np.isnan(values), fill[name], values)
         bad = ~np.isfinite(values)
         if bad.any():
             methods = sorted(set(pc.filter(table.column("method"), pa.array(bad)).to_pylist()))
@@ -132,14 +233,28 @@ def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path 
     return np.column_stack(columns) if columns else np.zeros((table.num_rows, 0))
 
 
-def trainable_methods(table: pa.Table, features: Sequence[str]) -> list[str]:
-    """Methods whose rows all have every feature (e.g. the ``+icp`` variants for the default features)."""
-    out = []
+def _feature_applies(rows: pa.Table, name: str) -> bool:
+    """A feature applies to a method unless its column is null on every row (ICP columns of a count-only variant)."""
+    column = "icp_status" if name == ICP_FAILED_FEATURE else name
+    return column in rows.column_names and rows.column(column).null_count < rows.num_rows
+
+
+def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
+    """(methods every feature applies to, {method: features that do not apply} for the others).
+
+    Whether a method's values are usable is ``train``'s to check: a NaN there is refused, not skipped.
+    """
+    for name in features:
+        check_feature_name(name, "--features")
+    usable, skipped = [], {}
     for method in sorted(set(table.column("method").to_pylist())):
         rows = select_rows(table, method)
-        if all(name in rows.column_names and np.isfinite(column_as_float(rows, name)).all() for name in features):
-            out.append(method)
-    return out
+        missing = [name for name in features if not _feature_applies(rows, name)]
+        if missing:
+            skipped[method] = missing
+        else:
+            usable.append(method)
+    return usable, skipped
 
 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
@@ -156,7 +271,8 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     if rows.num_rows == 0:
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""
         raise InputError(source, f"no labelled rows of method {method!r}{where}")
-    x = feature_matrix(rows, features, source)
+    fill = failure_fill(rows, features, source)
+    x = feature_matrix(rows, features, source, fill)
     y = column_as_float(rows, "label").astype(int)
     n_pos, n_neg = int((y == 1).sum()), int((y == 0).sum())
     if n_pos == 0 or n_neg == 0:
@@ -168,7 +284,7 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     model = LinearModel(
         method=method, features=list(features),
         mean=scaler.mean_.tolist(), scale=scaler.scale_.tolist(),
-        coef=svm.coef_[0].tolist(), intercept=float(svm.intercept_[0]),
+        coef=svm.coef_[0].tolist(), intercept=float(svm.intercept_[0]), fill=fill,
     )
     train_scores = metrics.score(y, model.decision_function(x))
     model.summary = {
