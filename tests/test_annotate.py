@@ -305,7 +305,6 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert vpr(held) == first
 
 
-<<<<<<< HEAD
 def test_smoothing_is_fixed_lag_by_default_selectable_and_recorded(run, tmp_path):
     """Issue 8: annotate used raw INS under the submap. The streaming fixed-lag smoother is the default;
     ``--smoothing none|fixed_lag|rts`` picks another, the output records it, and it moves the ICP features
@@ -326,7 +325,8 @@ def test_smoothing_is_fixed_lag_by_default_selectable_and_recorded(run, tmp_path
         assert len(both_ok) > 5 and len(moved) >= 0.8 * len(both_ok)  # ICP results move (by centimetres)
     assert main(["annotate", *base, "-o", str(tmp_path / "bad.vpr.mcap"), "--smoothing", "kalman"]) == 2
     assert not (tmp_path / "bad.vpr.mcap").exists()
-=======
+
+
 def test_provenance_of_a_copy_equals_the_original_and_any_change_differs(tmp_path):
     from vpr_mcap.io.provenance import file_record
     from vpr_mcap.io.writer import McapWriter
@@ -349,4 +349,3 @@ def test_provenance_of_a_copy_equals_the_original_and_any_change_differs(tmp_pat
     text = tmp_path / "pairs.csv"
     text.write_text("query_timestamp,reference_timestamp\n1,2\n")
     assert file_record(text, mcap=False)["content_hash"].startswith("sha256:")
->>>>>>> main
