@@ -317,3 +317,36 @@ def test_interrupted_conversion_leaves_nothing(drive, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         convert(drive, target, progress=interrupt)
     assert not target.exists() and not any(target.parent.glob("*"))
+
+
+def test_raw_velodyne_scans_convert_onto_the_true_geometry(tmp_path):
+    """Synthetic raw HDL-32E PNGs (ray cast from the published extrinsics, no range noise) -> convert ->
+    every point, placed by the true pose, lies on the world's surface along its beam (2 mm range steps)."""
+    from converters.robotcar.files import hdl32e_origin
+    from converters.synthetic import SynthConfig, SyntheticWorld, T_vehicle, read_poses, write_traversal
+
+    cfg = SynthConfig(frames=2, image_size=(64, 48), margin_m=1.0, velodyne_hz=10.0, velodyne_azimuths=360,
+                      lidar_range_noise_m=0.0)
+    src = write_traversal(tmp_path / "synth", cfg)
+    assert sorted(p.suffix for p in (src / "velodyne_left").iterdir()) == [".png"] * len(list((src / "velodyne_left").iterdir()))
+    out = tmp_path / "velodyne.mcap"
+    assert main(["convert", str(src), "-o", str(out), "--sensors", "velodyne_left,velodyne_right,ins"]) == 0
+    world = SyntheticWorld.for_traversal(src)
+    for name in ("velodyne_left", "velodyne_right"):
+        t_us, poses = read_poses(src / "ground_truth" / f"{name}_poses.csv")
+        clouds = [(t, m) for _, t, m in iter_messages(out, [f"/{name}/points"])]
+        assert [t for t, _ in clouds] == (t_us * 1000).tolist()
+        for (_, cloud), T in zip(clouds, poses):
+            pts, fields = codecs.array_from_pointcloud(cloud)
+            assert fields == ["x", "y", "z", "intensity"] and cloud.frame_id == name
+            assert len(pts) > 0.5 * 32 * 360 and pts[:, 3].min() >= 1  # most beams hit; 0 = no return
+            T_world_sensor = T @ T_vehicle(name)
+            origin = T_world_sensor[:3, :3] @ hdl32e_origin() + T_world_sensor[:3, 3]
+            p_world = pts[:, :3].astype(float) @ T_world_sensor[:3, :3].T + T_world_sensor[:3, 3]
+            ray = p_world - origin
+            distance = np.linalg.norm(ray, axis=1)
+            assert distance.min() > 1.0  # ranges up to 1 m are invalid
+            depth, _, _ = world.raycast(np.broadcast_to(origin, ray.shape), ray, max_range=110.0)
+            assert np.abs(depth - distance).max() < 1.5e-3  # the 2 mm range step, rounded
+    static = {m.child_frame_id for _, _, m in iter_messages(out, ["/tf_static"])}
+    assert {"velodyne_left", "velodyne_right"} <= static

@@ -85,3 +85,61 @@ def test_camera_model_and_lut(tmp_path):
     (tmp_path / "cam_distortion_lut.bin").write_bytes(b"\0" * 16)
     with pytest.raises(InputError, match="does not match a 4x4 LUT"):
         files.read_undistort_maps(files.read_camera_model(tmp_path, "cam").lut_path, 4, 4)
+
+
+def _raw_velodyne_png(path, ranges_raw: np.ndarray, intensities: np.ndarray, azimuth_cdeg: np.ndarray, times: np.ndarray):
+    """A raw HDL-32E scan built byte by byte from the published layout (written out here, not the writer's):
+    rows 0-31 intensity; laser k's range as uint16, low byte in row 32 + 2k, high byte in row 33 + 2k (2 mm
+    steps); the azimuth's low / high byte in rows 96 / 97 (0.01 deg); the int64 time's bytes, least
+    significant first, in rows 98-105."""
+    n = ranges_raw.shape[1]
+    img = np.zeros((106, n), np.uint8)
+    img[:32] = intensities
+    for k in range(32):
+        img[32 + 2 * k] = ranges_raw[k] % 256
+        img[33 + 2 * k] = ranges_raw[k] // 256
+    img[96], img[97] = azimuth_cdeg % 256, azimuth_cdeg // 256
+    for b in range(8):
+        img[98 + b] = (times >> (8 * b)) & 0xFF
+    cv2.imwrite(str(path), img)
+
+
+def test_raw_velodyne_png_byte_layout_and_geometry(tmp_path):
+    """Known bytes -> known points: laser 0 (elevation -0.1862 rad, looking up), laser 31 (0.5353 rad, down)."""
+    ranges = np.zeros((32, 3), np.int64)
+    ranges[0, 0] = 6172  # 12.344 m: both bytes matter (6172 = 24 * 256 + 28)
+    ranges[31, 1] = 50000  # 100 m
+    ranges[5, 2] = 500  # exactly 1 m: invalid (ranges up to 1 m are)
+    ranges[6, 2] = 501  # 1.002 m: valid
+    intensity = np.zeros((32, 3), np.uint8)
+    intensity[0, 0], intensity[31, 1], intensity[6, 2] = 77, 200, 9
+    azimuth = np.array([9000, 0, 35999])  # 90 deg, 0 deg, 359.99 deg
+    times = np.array([1_418_132_462_000_001, 1_418_132_462_000_051, 1_418_132_462_050_000], dtype=np.int64)
+    path = tmp_path / "1418132462000000.png"
+    _raw_velodyne_png(path, ranges, intensity, azimuth, times)
+
+    scan = files.read_velodyne_raw(path)
+    assert scan.ranges_m[0, 0] == pytest.approx(12.344) and scan.ranges_m[31, 1] == pytest.approx(100.0)
+    np.testing.assert_allclose(np.degrees(scan.azimuths_rad), [90.0, 0.0, 359.99], atol=1e-9)
+    assert scan.times_us.tolist() == times.tolist() and scan.intensities[0, 0] == 77
+
+    points = files.read_velodyne_png(path)  # x, y, z, intensity in the sensor frame, ranges > 1 m only
+    assert points.shape == (3, 4)
+    h = 0.090805  # base-to-fire height: z = sin(e) r - h (z down)
+    expected = {
+        77: [np.cos(-0.1862) * 12.344, 0.0, np.sin(-0.1862) * 12.344 - h],  # azimuth 90: x = sin(a) cos(e) r
+        200: [0.0, -np.cos(0.5353) * 100.0, np.sin(0.5353) * 100.0 - h],  # azimuth 0: y = -cos(a) cos(e) r
+        9: [np.sin(np.radians(359.99)) * np.cos(-0.0466) * 1.002, -np.cos(np.radians(359.99)) * np.cos(-0.0466) * 1.002,
+            np.sin(-0.0466) * 1.002 - h],  # laser 6
+    }
+    for row in points:
+        np.testing.assert_allclose(row[:3], expected[int(row[3])], atol=1e-9)
+
+
+def test_raw_velodyne_png_that_is_not_one_is_refused(tmp_path):
+    cv2.imwrite(str(tmp_path / "bad.png"), np.zeros((100, 10), np.uint8))
+    with pytest.raises(InputError, match="106-row raw Velodyne"):
+        files.read_velodyne_png(tmp_path / "bad.png")
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match="cannot decode"):
+        files.read_velodyne_png(tmp_path / "junk.png")

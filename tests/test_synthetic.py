@@ -382,3 +382,16 @@ def test_cli_synth(tmp_path):
     assert main(args) == 2  # the folder exists: one line, non-zero
     assert main(["synth", "-o", str(tmp_path), "--image-size", "64by48"]) != 0
     assert main(["synth", "-o", str(tmp_path), "--condition", "dusk"]) != 0
+    assert main(["synth", "-o", str(tmp_path), "--velodyne-hz", "-1"]) == 2
+    assert not (folder / "velodyne_left").exists()  # no Velodyne unless asked for
+
+
+def test_cli_synth_writes_raw_velodyne_scans_when_asked(tmp_path):
+    args = ["synth", "-o", str(tmp_path), "--frames", "1", "--image-size", "64x48", "--velodyne-hz", "2"]
+    assert main(args) == 0
+    (folder,) = tmp_path.iterdir()
+    for side in ("left", "right"):
+        stamps = (folder / f"velodyne_{side}.timestamps").read_text().split()[::2]
+        scans = sorted(p.stem for p in (folder / f"velodyne_{side}").glob("*.png"))
+        assert len(scans) > 5 and scans == sorted(stamps)
+        assert cv2.imread(str(folder / f"velodyne_{side}" / f"{scans[0]}.png"), cv2.IMREAD_UNCHANGED).shape == (106, 720)

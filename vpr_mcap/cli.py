@@ -166,6 +166,8 @@ def synth_cmd(
     camera_hz: float = typer.Option(4.0, "--camera-hz", help="camera frame rate"),
     speed: float = typer.Option(8.0, help="mean speed, m/s"),
     start_m: float = typer.Option(0.0, "--start-m", help="along-street position of the first frame, metres"),
+    velodyne_hz: float = typer.Option(0.0, "--velodyne-hz", callback=_at_least(0, "--velodyne-hz"),
+                                      help="also write both HDL-32E as raw PNG scans at this rate (0: none)"),
 ) -> dict:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
     from converters.synthetic import SynthConfig, write_traversal
@@ -175,6 +177,7 @@ def synth_cmd(
         cfg = SynthConfig(
             frames=frames, condition=condition, lateral_offset=lateral_offset, seed=seed, world_seed=world_seed,
             image_size=_image_size(image_size), camera_hz=camera_hz, speed=speed, start_m=start_m,
+            velodyne_hz=velodyne_hz,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None

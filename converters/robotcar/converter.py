@@ -252,10 +252,7 @@ class _Conversion:
 
     def _scan(self, spec: ScanSpec, stamp: files.Stamp) -> Output:
         t_ns = stamp.timestamp_us * 1000
-        path = self.src / spec.folder / f"{stamp.timestamp_us}.bin"
-        if not path.exists() and path.with_suffix(".png").exists():
-            raise InputError(path.with_suffix(".png"), "raw Velodyne PNG scans are not supported; give .bin (float32 (4, N))")
-        points = spec.points(path)
+        points = spec.points(spec.scan_file(self.src / spec.folder, stamp.timestamp_us))
         return [(spec.topic, codecs.pointcloud_from_array(points, spec.fields, t_ns, spec.name), t_ns)]
 
     def _ins(self, row: files.InsRow) -> Output:

@@ -120,6 +120,79 @@ def read_velodyne_bin(path: Path) -> np.ndarray:
     return read_float_records(path, "<f4", 4, layout="planes")
 
 
+# Velodyne HDL-32E raw scans (Oxford Radar RobotCar ``velodyne_left/right/<t>.png``): an 8-bit grey PNG of
+# 32 + 64 + 2 + 8 rows by one column per azimuth. Rows 0-31: intensity per laser (0 = none); rows 32-95:
+# the 32 ranges, laser k as a little-endian uint16 in rows 32 + 2k (low byte) and 33 + 2k (high byte),
+# in 2 mm steps; rows 96-97: the azimuth, uint16 in hundredths of a degree; rows 98-105: an int64 time per
+# column (us). Ranges up to 1 m are invalid. Values from the dataset's published description (its SDK's
+# velodyne.py), checked by hand-built scans in tests/test_robotcar_files.py.
+HDL32E_ELEVATIONS_RAD = np.array([
+    -0.1862, -0.1628, -0.1396, -0.1164, -0.0930, -0.0698, -0.0466, -0.0232, 0.0, 0.0232, 0.0466, 0.0698,
+    0.0930, 0.1164, 0.1396, 0.1628, 0.1862, 0.2094, 0.2327, 0.2560, 0.2793, 0.3025, 0.3259, 0.3491,
+    0.3723, 0.3957, 0.4189, 0.4421, 0.4655, 0.4887, 0.5119, 0.5353,
+])  # per laser row; positive looks down (the sensor frame is z-down, like the vehicle's)
+HDL32E_LASERS = 32
+HDL32E_ROWS = HDL32E_LASERS + 2 * HDL32E_LASERS + 2 + 8
+HDL32E_RANGE_STEP_M = 0.002
+HDL32E_MIN_RANGE_M = 1.0
+HDL32E_BASE_TO_FIRE_M = 0.090805  # the beams leave this far above the sensor frame's origin
+
+
+@dataclass(frozen=True)
+class VelodyneScan:
+    """One raw HDL-32E scan: (32, N) ranges in metres (0 = none), (32, N) uint8 intensities, (N,) azimuths in
+    radians and (N,) int64 column times (us)."""
+
+    ranges_m: np.ndarray
+    intensities: np.ndarray
+    azimuths_rad: np.ndarray
+    times_us: np.ndarray
+
+
+def _little_endian(rows: np.ndarray, dtype: str) -> np.ndarray:
+    """Per column, the column's bytes (top row first) as little-endian values of ``dtype``: (k, N) uint8
+    rows -> (k / itemsize, N)."""
+    return np.ascontiguousarray(rows.T).view(np.dtype(dtype)).T
+
+
+def read_velodyne_raw(path: Path) -> VelodyneScan:
+    """The rows of a raw HDL-32E PNG, decoded (layout above)."""
+    if not path.is_file():
+        raise InputError(path, "missing scan file")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(path, "cannot decode PNG")
+    if image.ndim != 2 or image.dtype != np.uint8 or image.shape[0] != HDL32E_ROWS:
+        raise InputError(path, f"expected an 8-bit grey {HDL32E_ROWS}-row raw Velodyne scan, got {image.shape} {image.dtype}")
+    n = HDL32E_LASERS
+    return VelodyneScan(
+        ranges_m=_little_endian(image[n : 3 * n], "<u2") * HDL32E_RANGE_STEP_M,
+        intensities=image[:n],
+        azimuths_rad=np.deg2rad(_little_endian(image[3 * n : 3 * n + 2], "<u2")[0] / 100.0),
+        times_us=_little_endian(image[3 * n + 2 :], "<i8")[0],
+    )
+
+
+def hdl32e_directions(azimuths_rad: np.ndarray) -> np.ndarray:
+    """(32, N, 3) unit beam directions in the sensor frame: azimuth a, elevation e -> (sin a cos e, -cos a cos e, sin e)."""
+    a = np.asarray(azimuths_rad, dtype=float)[None, :]
+    e = HDL32E_ELEVATIONS_RAD[:, None]
+    return np.stack(np.broadcast_arrays(np.sin(a) * np.cos(e), -np.cos(a) * np.cos(e), np.sin(e)), axis=-1)
+
+
+def hdl32e_origin() -> np.ndarray:
+    """Where the beams start in the sensor frame (z-down: above the origin)."""
+    return np.array([0.0, 0.0, -HDL32E_BASE_TO_FIRE_M])
+
+
+def read_velodyne_png(path: Path) -> np.ndarray:
+    """(N, 4) ``x, y, z, intensity`` of a raw HDL-32E PNG in the sensor frame; ranges <= 1 m dropped."""
+    scan = read_velodyne_raw(path)
+    points = hdl32e_directions(scan.azimuths_rad) * scan.ranges_m[..., None] + hdl32e_origin()
+    valid = scan.ranges_m > HDL32E_MIN_RANGE_M
+    return np.column_stack([points[valid], scan.intensities[valid].astype(np.float64)])
+
+
 @dataclass(frozen=True)
 class InsRow:
     """One ``gps/ins.csv`` row: the fix and the INS pose ``T_world_ins`` (UTM north-east-down)."""

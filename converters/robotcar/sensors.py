@@ -46,7 +46,8 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class ScanSpec:
-    """A LiDAR: one ``.bin`` per scan in ``folder``, listed in ``timestamps``."""
+    """A LiDAR: one ``.bin`` per scan in ``folder`` (or a raw ``.png``, where ``read_png`` is set), listed
+    in ``timestamps``."""
 
     name: str  # also the frame id
     folder: str
@@ -55,10 +56,17 @@ class ScanSpec:
     fields: tuple[str, ...]  # point cloud fields written (2-D scans get z = 0)
     topic: str
     extrinsics: str
+    read_png: Callable[[Path], np.ndarray] | None = None  # raw scans (Velodyne), same columns as ``read``
+
+    def scan_file(self, folder: Path, timestamp_us: int) -> Path:
+        """``<t>.bin``, or the raw ``<t>.png`` when only that exists and this sensor has a raw format."""
+        path = folder / f"{timestamp_us}.bin"
+        raw = path.with_suffix(".png")
+        return raw if self.read_png is not None and not path.exists() and raw.exists() else path
 
     def points(self, path: Path) -> np.ndarray:
         """(N, len(fields)) values of one scan file, z = 0 inserted for 2-D scanners."""
-        values = self.read(path)
+        values = self.read_png(path) if path.suffix == ".png" and self.read_png is not None else self.read(path)
         if self.fields == ("x", "y", "z", "reflectance") and values.shape[1] == 3:
             values = np.column_stack([values[:, :2], np.zeros(len(values)), values[:, 2]])
         return values
@@ -86,9 +94,9 @@ SCANS: dict[str, ScanSpec] = {
         ScanSpec("lms_rear", "lms_rear", "lms_rear.timestamps", files.read_lms, _LMS_FIELDS, "/lms_rear/points", "lms_rear"),
         ScanSpec("ldmrs", "ldmrs", "ldmrs.timestamps", files.read_ldmrs, ("x", "y", "z"), "/ldmrs/points", "ldmrs"),
         ScanSpec("velodyne_left", "velodyne_left", "velodyne_left.timestamps", files.read_velodyne_bin,
-                 ("x", "y", "z", "intensity"), "/velodyne_left/points", "velodyne_left"),
+                 ("x", "y", "z", "intensity"), "/velodyne_left/points", "velodyne_left", files.read_velodyne_png),
         ScanSpec("velodyne_right", "velodyne_right", "velodyne_right.timestamps", files.read_velodyne_bin,
-                 ("x", "y", "z", "intensity"), "/velodyne_right/points", "velodyne_right"),
+                 ("x", "y", "z", "intensity"), "/velodyne_right/points", "velodyne_right", files.read_velodyne_png),
     )
 }
 

@@ -28,6 +28,8 @@ class SynthConfig:
     lms_hz: float = 50.0
     ldmrs_hz: float = 12.5
     ins_hz: float = 50.0
+    velodyne_hz: float = 0.0  # raw HDL-32E scans (velodyne_left/right/<t>.png) at this rate; 0: none
+    velodyne_azimuths: int = 720  # columns per HDL-32E scan (0.5 deg; the real sensor has about 2170 at 10 Hz)
 
     def __post_init__(self) -> None:
         if self.condition not in ("day", "night"):
@@ -38,3 +40,5 @@ class SynthConfig:
             raise ValueError(f"image size must be even and >= 8 pixels, not {self.image_size}")
         if self.camera_hz <= 0 or self.speed <= 0 or self.margin_m < 0:
             raise ValueError("camera_hz and speed must be > 0, margin_m >= 0")
+        if self.velodyne_hz < 0 or not 1 <= self.velodyne_azimuths <= 36000:
+            raise ValueError("velodyne_hz must be >= 0 and velodyne_azimuths in 1..36000")

@@ -25,6 +25,10 @@ EXTRINSICS: dict[str, tuple[float, ...]] = {
     "mono_left": (-0.0905, 1.6375, 0.2803, 0.2079, -0.2339, 1.2321),
     "mono_right": (-0.2587, -1.6810, 0.3226, -0.1961, -0.2469, -1.2675),
     "mono_rear": (-2.0582, 0.0894, 0.3675, -0.0119, -0.2498, 3.1283),
+    # Radar RobotCar's two HDL-32E (its SDK's extrinsics/velodyne_*.txt, in the vehicle frame as its
+    # build_pointcloud uses them): on the roof, turned by about 180 degrees
+    "velodyne_left": (-0.60072, -0.34077, -0.26837, -0.0053948, -0.041998, -3.1337),
+    "velodyne_right": (-0.61153, 0.55676, -0.27023, 0.0027052, -0.041999, -3.1357),
 }
 
 

@@ -1,4 +1,5 @@
-"""Ray-cast LiDAR scans of the world: SICK LMS-151 (vertical pushbroom) and SICK LD-MRS (4 planes).
+"""Ray-cast LiDAR scans of the world: SICK LMS-151 (vertical pushbroom), SICK LD-MRS (4 planes) and the
+Velodyne HDL-32E (32 lasers around; written as the raw PNG of Radar RobotCar).
 
 Each scan is taken instantaneously at its timestamp from the scanner pose
 ``T_world_vehicle(t) @ T_vehicle_<scanner>`` (published extrinsics); misses (sky, > max range) are
@@ -10,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from converters.robotcar import files
 
 
 @dataclass(frozen=True)
@@ -74,3 +77,45 @@ def scan(
             pts = np.column_stack([pts[:, 0], pts[:, 1], refl[i * b : (i + 1) * b][k]])
         out.append(np.ascontiguousarray(pts, dtype="<f8"))
     return out
+
+
+@dataclass(frozen=True)
+class Hdl32eModel:
+    """Velodyne HDL-32E: 32 lasers (the published elevation table), ``azimuths`` columns per revolution."""
+
+    azimuths: int = 720
+    max_range: float = 100.0
+
+    def azimuths_cdeg(self) -> np.ndarray:
+        """(N,) column azimuths in hundredths of a degree, as the raw scan stores them."""
+        return np.round(np.arange(self.azimuths) * 36000.0 / self.azimuths).astype(np.int64)
+
+
+def velodyne_image(world, T_world_sensor: np.ndarray, model: Hdl32eModel, time_us: int,
+                   rng: np.random.Generator | None, range_noise: float) -> np.ndarray:
+    """One raw HDL-32E scan as its (106, N) uint8 PNG rows (layout in ``converters.robotcar.files``), ray cast
+    from the beams' origin at the stored (quantised) azimuths; misses and ranges <= 1 m are written as 0."""
+    cdeg = model.azimuths_cdeg()
+    dirs = files.hdl32e_directions(np.deg2rad(cdeg / 100.0)).reshape(-1, 3)
+    origin = T_world_sensor[:3, :3] @ files.hdl32e_origin() + T_world_sensor[:3, 3]
+    hits = world.cast(np.broadcast_to(origin, dirs.shape), dirs @ T_world_sensor[:3, :3].T, model.max_range)
+    r = np.where(np.isfinite(hits.t), hits.t, 0.0)
+    if rng is not None and range_noise > 0:
+        r = r + rng.normal(0.0, range_noise, len(r))
+    raw = np.round(r / files.HDL32E_RANGE_STEP_M).astype(np.int64)
+    valid = np.isfinite(hits.t) & (raw * files.HDL32E_RANGE_STEP_M > files.HDL32E_MIN_RANGE_M) & (raw < 2**16)
+    raw = np.where(valid, raw, 0).reshape(files.HDL32E_LASERS, -1)
+    intensity = np.where(valid, np.clip(np.round(world.reflectance(hits) * 254) + 1, 1, 255), 0)
+    lasers = files.HDL32E_LASERS
+    image = np.zeros((files.HDL32E_ROWS, len(cdeg)), np.uint8)
+    image[:lasers] = intensity.reshape(lasers, -1)
+    image[lasers : 3 * lasers] = _bytes_le(raw, 2)
+    image[3 * lasers : 3 * lasers + 2] = _bytes_le(cdeg[None], 2)
+    image[3 * lasers + 2 :] = _bytes_le(np.full((1, len(cdeg)), time_us, dtype=np.int64), 8)  # instantaneous scan
+    return image
+
+
+def _bytes_le(values: np.ndarray, width: int) -> np.ndarray:
+    """(k, N) integers -> (k * width, N) uint8 rows: each value's bytes, least significant first."""
+    shifts = (8 * np.arange(width))[None, :, None]
+    return ((values[:, None, :] >> shifts) & 0xFF).reshape(-1, values.shape[1]).astype(np.uint8)

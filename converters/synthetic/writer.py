@@ -41,6 +41,7 @@ class Timeline:
     ins: np.ndarray
     lms_front: np.ndarray
     ldmrs: np.ndarray
+    velodyne: np.ndarray  # both HDL-32E scan together (empty when the config has none)
 
 
 def start_time_us(cfg: SynthConfig) -> int:
@@ -78,6 +79,7 @@ def timeline(cfg: SynthConfig) -> Timeline:
         ins=_ticks(rng, t0, end, 1e6 / cfg.ins_hz, 50),
         lms_front=_ticks(rng, t0 + 3000, end, 1e6 / cfg.lms_hz, 200),
         ldmrs=_ticks(rng, t0 + 11000, end, 1e6 / cfg.ldmrs_hz, 500),
+        velodyne=_ticks(rng, t0 + 7000, end, 1e6 / cfg.velodyne_hz, 300) if cfg.velodyne_hz else np.zeros(0, np.int64),
     )
 
 
@@ -152,6 +154,21 @@ def _write_scans(root, name, stamps, poses_vehicle, world, cfg, model, reflect) 
     _write_text(root / "ground_truth" / f"{name}_poses.csv", _pose_rows(stamps, poses_vehicle))
 
 
+def _write_velodyne(root: Path, name: str, stamps: np.ndarray, traj: Trajectory, world: SyntheticWorld,
+                    cfg: SynthConfig, stream: int) -> None:
+    """Raw HDL-32E PNG scans ``<name>/<t>.png`` from the published extrinsic, and their true poses."""
+    out = root / name
+    out.mkdir(parents=True)
+    rng = np.random.default_rng([cfg.seed, cfg.world_seed, 23, stream])
+    model = lidar.Hdl32eModel(azimuths=cfg.velodyne_azimuths)
+    poses = traj.vehicle_poses(stamps)
+    for t, T in zip(stamps, poses):
+        image = lidar.velodyne_image(world, T @ T_vehicle(name), model, int(t), rng, cfg.lidar_range_noise_m)
+        cv2.imwrite(str(out / f"{int(t)}.png"), image)
+    _write_text(root / f"{name}.timestamps", "".join(f"{int(t)} 1\n" for t in stamps))
+    _write_text(root / "ground_truth" / f"{name}_poses.csv", _pose_rows(stamps, poses))
+
+
 def _write_ins(root: Path, cfg: SynthConfig, traj: Trajectory, stamps: np.ndarray) -> None:
     xyzrpy, vel, truth = ins_solution(traj, stamps, cfg.seed)
     lat, lon = utm_to_latlon(xyzrpy[:, 0], xyzrpy[:, 1], int(UTM_ZONE[:-1]))
@@ -208,6 +225,9 @@ def write_traversal(
         _write_ins(tmp, cfg, traj, times.ins)
         _write_scans(tmp, "lms_front", times.lms_front, traj.vehicle_poses(times.lms_front), world, cfg, lidar.LmsModel(), True)
         _write_scans(tmp, "ldmrs", times.ldmrs, traj.vehicle_poses(times.ldmrs), world, cfg, lidar.LdmrsModel(), False)
+        if len(times.velodyne):
+            for stream, name in enumerate(("velodyne_left", "velodyne_right")):
+                _write_velodyne(tmp, name, times.velodyne, traj, world, cfg, stream)
         _write_images(tmp, cfg, world, traj, times.stereo, progress)
         if target.exists():
             shutil.rmtree(target)
