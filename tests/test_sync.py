@@ -151,7 +151,7 @@ def test_smoothing_modes_agree_with_the_truth(drives):
     default = list(iter_camera_frames(mcap))
     lagged = list(iter_camera_frames(mcap, SyncConfig(smoothing="fixed_lag")))
     assert all(np.array_equal(a.T_map_vehicle, b.T_map_vehicle) for a, b in zip(default, lagged))
-    with pytest.raises(ValueError, match="rts"):
+    with pytest.raises(ValueError, match="synchroniser_for"):
         SubmapProcessor(SyncConfig(smoothing="rts"))
 
 

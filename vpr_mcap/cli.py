@@ -116,6 +116,25 @@ def _matcher_option() -> typer.models.OptionInfo:
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
+def _check_ransac(value: str | None) -> str | None:
+    from vpr_mcap.matching.ransac import RANSAC_METHODS
+
+    if value is not None and value not in RANSAC_METHODS:
+        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
+                                 param_hint="--ransac")
+    return value
+
+
+def _ransac_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--ransac", callback=_check_ransac,
+                        help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _given(**options: object) -> dict[str, object]:
+    """The options the user gave (not None), so that a config keeps its own defaults for the rest."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
 class _ListsMatchers(TyperCommand):
     """A command whose --help names the --matcher choices, looked up only then (the matchers import torch)."""
 
@@ -310,7 +329,7 @@ def submap_cmd(
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     from vpr_mcap.io.reader import open_reader, require_topics
-    from vpr_mcap.io.sync import SyncConfig, rts_track
+    from vpr_mcap.io.sync import SyncConfig, synchroniser_for
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
 
@@ -320,7 +339,7 @@ def submap_cmd(
         raise typer.BadParameter(str(exc)) from None
     ui.output(output)
     require_topics(drive, cfg.topics, "the submap")
-    processor = SubmapProcessor(cfg, every=every, rts_track=rts_track(drive, cfg) if smoothing == "rts" else None)
+    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg))  # rts: smoothed first
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
@@ -356,6 +375,7 @@ def annotate_cmd(
                                          help="keep a seeded random subset of this many pairs"),
     max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                         help="resize frames so the longer side is at most this"),
+    ransac: str | None = _ransac_option(),
     seed: int = typer.Option(0, help="seed of the automatic pair draw"),
     smoothing: str = _smoothing_option(),
 ) -> dict:
@@ -370,8 +390,8 @@ def annotate_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
     ui.output(output)
-    config = AnnotateConfig(matching=MatchingConfig(matcher=matcher, max_side=max_side), pairs=selection,
-                            cache_dir=cache_dir, sync=SyncConfig(smoothing=smoothing))
+    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
+    config = AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir, sync=SyncConfig(smoothing=smoothing))
     with ui.progress("annotate") as progress:
         report = annotate(drive, output, reference, pairs, model, config, progress)
     s = report.seconds
@@ -426,15 +446,17 @@ def demo_cmd(
     frames: int = typer.Option(50, "--frames", callback=_at_least(8, "--frames"), help="camera frames per synthetic traversal (2 m apart)"),
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
+    ransac: str | None = _ransac_option(),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
     ui.output(out, folder=True)
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
-        result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
+        result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
     if result.raw_ins_annotated is not None:
         ui.say("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
@@ -468,6 +490,29 @@ def export_cmd(
         table = export(inputs, output, ExportConfig(pair_list=list_name), lambda _p, _n: update(next(done), len(inputs)))
     ui.say(f"wrote {table.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
+
+
+@command(app, "view", reads_mcap=True)
+def view_cmd(
+    ui: Ui,
+    drive: Path = typer.Argument(..., help="MCAP file, annotated (*.vpr.mcap) or not"),
+    output: Path = typer.Option(..., "-o", "--output", help="Rerun recording to write (.rrd)"),
+    image_topic: str | None = typer.Option(None, "--image-topic", help="camera under the /vpr overlays "
+                                                                      "(default: the annotate run's)"),
+) -> dict:
+    """Write a Rerun recording: images, match fates, boxes, submap, poses, pair features (docs/view.md)."""
+    try:
+        from vpr_mcap.view.rrd import ViewConfig, write_rrd
+    except ImportError as exc:
+        raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
+
+    ui.output(output)
+    with ui.bar("view (messages)") as update:
+        report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None))
+    ui.say(f"wrote {output}: {report.messages} messages as {sum(report.entities.values())} rows on "
+           f"{len(report.entities)} entities in {report.seconds:.1f} s; open it with: rerun {output}")
+    return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
+            "skipped_topics": report.skipped, "seconds": report.seconds}
 
 
 @command(app, "train")

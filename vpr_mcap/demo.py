@@ -35,6 +35,7 @@ from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, run_protocol
 from vpr_mcap.learn.schema import write_table
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
+from vpr_mcap.matching.ransac import DEFAULT_RANSAC
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST = "street-start", "street-end"
@@ -48,6 +49,7 @@ class DemoConfig:
     frames: int = 50  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
+    ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
@@ -130,8 +132,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    acfg = AnnotateConfig(matching=MatchingConfig(matcher=cfg.matcher), pairs=cfg.pairs, cache_dir=out / "cache",
-                          sync=SyncConfig(smoothing=cfg.smoothing))
+    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method)
+    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=SyncConfig(smoothing=cfg.smoothing))
     try:
         stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
     except ValueError as exc:  # unknown matcher or detector name
@@ -142,7 +144,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     if cfg.compare_raw_ins:
         t0 = time.perf_counter()
         raw_annotated = out / "day-night.raw-ins.vpr.mcap"
-        raw_cfg = dataclasses.replace(acfg, sync=SyncConfig(smoothing="none"), pair_images=False, submap_max_points=0)
+        raw_cfg = dataclasses.replace(acfg, sync=SyncConfig(smoothing="none"), submap_max_points=0,
+                                      processors=[p for p in acfg.processors if p != "pair-image"])
         annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage)
         seconds["annotate raw INS"] = time.perf_counter() - t0
 
