@@ -26,6 +26,7 @@ import pyarrow.compute as pc
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
+from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.sync import SyncConfig
@@ -50,6 +51,7 @@ class DemoConfig:
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
     ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
+    workers: int = 1  # processes running annotate's frame and pair passes (annotate/executors.py); same output
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
@@ -138,7 +140,9 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
         stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
     except ValueError as exc:  # unknown matcher or detector name
         raise InputError("--matcher", str(exc)) from None
-    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage)
+    with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:  # inline: the raw-INS run reuses the matches
+        report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage,
+                          executor=passes)
     seconds["annotate"] = time.perf_counter() - t0
     raw_annotated = None
     if cfg.compare_raw_ins:
@@ -146,7 +150,9 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
         raw_annotated = out / "day-night.raw-ins.vpr.mcap"
         raw_cfg = dataclasses.replace(acfg, sync=SyncConfig(smoothing="none"), submap_max_points=0,
                                       processors=[p for p in acfg.processors if p != "pair-image"])
-        annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage)
+        with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
+            annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage,
+                     executor=passes)
         seconds["annotate raw INS"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
