@@ -9,6 +9,8 @@ line on stderr and exit status 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import errno
 import inspect
 import sys
@@ -119,18 +121,62 @@ def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
-def _check_ransac(value: str | None) -> str | None:
+def _one_of(flag: str, choices: Callable[[], tuple[str, ...] | dict], what: str, check=None):
+    """A callback refusing a value not in ``choices()`` (looked up only when the option is given)."""
+
+    def callback(value: str | None) -> str | None:
+        if value is None:
+            return None
+        names = list(choices())
+        if value not in names:
+            raise typer.BadParameter(f"unknown {what} {value!r}; choose one of {', '.join(names)}", param_hint=flag)
+        if check is not None:
+            check(value)
+        return value
+
+    return callback
+
+
+def _ransac_names() -> dict:
     from vpr_mcap.matching.ransac import RANSAC_METHODS
 
-    if value is not None and value not in RANSAC_METHODS:
-        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
-                                 param_hint="--ransac")
-    return value
+    return RANSAC_METHODS
 
 
 def _ransac_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--ransac", callback=_check_ransac,
+    return typer.Option(None, "--ransac", callback=_one_of("--ransac", _ransac_names, "estimator"),
                         help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _device_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import DEVICES
+
+    return DEVICES
+
+
+def _device_present(value: str) -> None:
+    from vpr_mcap.matching.runtime import resolve_device
+
+    try:
+        resolve_device(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--device") from None
+
+
+def _device_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--device", callback=_one_of("--device", _device_names, "device", _device_present),
+                        help="where the networks run: auto (default: CUDA if present), cpu, cuda")
+
+
+def _precision_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import PRECISIONS
+
+    return PRECISIONS
+
+
+def _precision_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--precision", callback=_one_of("--precision", _precision_names, "precision"),
+                        help="matcher precision: fp32 (default, the reference), bf16, auto (bf16 where measured safe)")
 
 
 def _given(**options: object) -> dict[str, object]:
@@ -392,6 +438,8 @@ def _annotate_options() -> list[inspect.Parameter]:
         _option("max_side", int | None, typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                                      help="resize frames so the longer side is at most this")),
         _option("ransac", str | None, _ransac_option()),
+        _option("device", str | None, _device_option()),
+        _option("precision", str | None, _precision_option()),
         _option("seed", int | None, typer.Option(None, "--seed", help="seed of the automatic pair draw (default 0)")),
         _option("smoothing", str | None, _smoothing_option(None)),
         _option("config_file", Path | None, typer.Option(
@@ -427,8 +475,8 @@ def _with_annotate_options(fn):
 
 
 def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, cache_dir=None, max_pairs=None,
-                     max_side=None, ransac=None, seed=None, smoothing=None, config_file=None, config_from=None,
-                     **_execution):
+                     max_side=None, ransac=None, device=None, precision=None, seed=None, smoothing=None,
+                     config_file=None, config_from=None, **_execution):
     """The AnnotateConfig of the shared options: the file's (or the recorded one), the shortcuts over it."""
     from vpr_mcap.annotate import AnnotateConfig
     from vpr_mcap.annotate.run import recorded_config
@@ -440,7 +488,8 @@ def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, c
             else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
         return override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
-                               "matching.ransac_method": ransac, "cache_dir": cache_dir,
+                               "matching.ransac_method": ransac, "matching.device": device,
+                               "matching.precision": precision, "cache_dir": cache_dir,
                                "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
                                "pairs.max_pairs": max_pairs, "pairs.seed": seed,
                                "sync.smoothing": smoothing})
@@ -584,6 +633,8 @@ def demo_cmd(
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
     ransac: str | None = _ransac_option(),
+    device: str | None = _device_option(),
+    precision: str | None = _precision_option(),
     workers: int = typer.Option(1, "--workers", callback=_at_least(1, "--workers"),
                                 help="processes running annotate's frame and pair passes, each with its own model "
                                      "and cores/N torch threads (same output)"),
@@ -594,7 +645,7 @@ def demo_cmd(
 
     w, h = _image_size(image_size)
     demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, workers=workers,
-                      **_given(ransac_method=ransac))
+                      **_given(ransac_method=ransac, device=device, precision=precision))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
         result = run_demo(out, demo, progress)

@@ -50,7 +50,9 @@ class DemoConfig:
     frames: int = 50  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
-    ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
+    ransac_method: str = MatchingConfig.ransac_method  # essential-matrix estimator (matching/ransac.py)
+    device: str = MatchingConfig.device  # where the networks run (matching/runtime.py)
+    precision: str = MatchingConfig.precision  # the matcher's precision (matching/runtime.py)
     workers: int = 1  # processes running annotate's frame and pair passes (annotate/executors.py); same output
     day_seed: int = 1
     night_seed: int = 2
@@ -134,7 +136,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method)
+    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
+                              precision=cfg.precision)
     acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=SyncConfig(smoothing=cfg.smoothing))
     try:
         stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
