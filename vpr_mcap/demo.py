@@ -36,7 +36,6 @@ from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, run_protocol
 from vpr_mcap.learn.schema import write_table
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
-from vpr_mcap.matching.ransac import DEFAULT_RANSAC
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST = "street-start", "street-end"
