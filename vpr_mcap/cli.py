@@ -30,6 +30,7 @@ from vpr_mcap.cli_support import (
     command,
     signals_interrupt,
 )
+from vpr_mcap.contract import SMOOTHING_MODES
 from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
 
@@ -99,6 +100,19 @@ def _check_matcher(value: str | None) -> str | None:
 
 
 MATCHER_HELP = "one of {names} (auto: the best one available offline)"
+
+
+def _check_smoothing(value: str | None) -> str | None:
+    if value is not None and value not in SMOOTHING_MODES:
+        raise typer.BadParameter(f"unknown smoothing {value!r}; choose one of {', '.join(SMOOTHING_MODES)}",
+                                 param_hint="--smoothing")
+    return value
+
+
+def _smoothing_option(default: str | None = "fixed_lag") -> typer.models.OptionInfo:
+    return typer.Option(default, "--smoothing", callback=_check_smoothing,
+                        help="INS smoothing under the LiDAR submap: fixed_lag (the default; streaming, 1-2 s behind), "
+                             "rts (offline, one more pass over the poses) or none (raw INS)")
 
 
 def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
@@ -226,6 +240,8 @@ def synth_cmd(
     camera_hz: float = typer.Option(4.0, "--camera-hz", help="camera frame rate"),
     speed: float = typer.Option(8.0, help="mean speed, m/s"),
     start_m: float = typer.Option(0.0, "--start-m", help="along-street position of the first frame, metres"),
+    velodyne_hz: float = typer.Option(0.0, "--velodyne-hz", callback=_at_least(0, "--velodyne-hz"),
+                                      help="also write both HDL-32E as raw PNG scans at this rate (0: none)"),
 ) -> dict:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
     from converters.synthetic import SynthConfig, write_traversal
@@ -235,6 +251,7 @@ def synth_cmd(
         cfg = SynthConfig(
             frames=frames, condition=condition, lateral_offset=lateral_offset, seed=seed, world_seed=world_seed,
             image_size=_image_size(image_size), camera_hz=camera_hz, speed=speed, start_m=start_m,
+            velodyne_hz=velodyne_hz,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
@@ -365,20 +382,21 @@ def submap_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
     every: int = typer.Option(1, "--every", callback=_at_least(1, "--every"), help="publish the submap of every N-th camera frame"),
     radius: float = typer.Option(20.0, "--radius", callback=_positive("--radius"), help="LMS-front scans within this distance along the path, m"),
-    smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
+    smoothing: str = _smoothing_option(),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     ui.output(output)
     from vpr_mcap.io.reader import open_reader, require_topics
-    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.io.sync import SyncConfig, synchroniser_for
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
 
     try:
-        processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
+        cfg = SyncConfig(submap_radius_m=radius, smoothing=smoothing)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    require_topics(drive, processor.topics, "the submap")
+    require_topics(drive, cfg.topics, "the submap")
+    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg))  # rts: smoothed first
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
@@ -423,6 +441,7 @@ def _annotate_options() -> list[inspect.Parameter]:
         _option("device", str | None, _device_option()),
         _option("precision", str | None, _precision_option()),
         _option("seed", int | None, typer.Option(None, "--seed", help="seed of the automatic pair draw (default 0)")),
+        _option("smoothing", str | None, _smoothing_option(None)),
         _option("config_file", Path | None, typer.Option(
             None, "--config", help="TOML or JSON file setting any field of AnnotateConfig (docs/annotate.md); the "
                                    "options above override it")),
@@ -456,8 +475,8 @@ def _with_annotate_options(fn):
 
 
 def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, cache_dir=None, max_pairs=None,
-                     max_side=None, ransac=None, device=None, precision=None, seed=None, config_file=None,
-                     config_from=None, **_execution):
+                     max_side=None, ransac=None, device=None, precision=None, seed=None, smoothing=None,
+                     config_file=None, config_from=None, **_execution):
     """The AnnotateConfig of the shared options: the file's (or the recorded one), the shortcuts over it."""
     from vpr_mcap.annotate import AnnotateConfig
     from vpr_mcap.annotate.run import recorded_config
@@ -472,7 +491,8 @@ def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, c
                                "matching.ransac_method": ransac, "matching.device": device,
                                "matching.precision": precision, "cache_dir": cache_dir,
                                "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
-                               "pairs.max_pairs": max_pairs, "pairs.seed": seed})
+                               "pairs.max_pairs": max_pairs, "pairs.seed": seed,
+                               "sync.smoothing": smoothing})
     except ConfigError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
 
@@ -630,6 +650,9 @@ def demo_cmd(
     with ui.progress("demo") as progress:
         result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
+    if result.raw_ins_annotated is not None:
+        ui.say("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
+               "matches with raw INS (--smoothing none)")
     a = result.annotate_report
     ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
            f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("

@@ -179,7 +179,7 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
     """The ``vpr_mcap.annotate`` record: the inputs, and under ``config`` every field of the configuration."""
     return {"query": str(query), "reference": str(reference), "pairs_file": str(pairs_file or ""),
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
-            "matcher": method, "config": to_json(cfg)}
+            "matcher": method, "smoothing": cfg.sync.smoothing, "config": to_json(cfg)}
 
 
 def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:

@@ -20,6 +20,7 @@ import numpy as np
 
 from vpr_mcap.contract import (
     FRAME_WORLD,
+    SMOOTHING_MODES,
     TOPIC_CAMERA_INFO,
     TOPIC_IMAGE,
     TOPIC_INS_POSE,
@@ -40,7 +41,6 @@ from vpr_mcap.io.codecs import (
 )
 from vpr_mcap.io.reader import iter_messages
 
-SMOOTHING_MODES = ("none", "rts", "fixed_lag")
 
 
 @dataclass
@@ -48,7 +48,9 @@ class SyncConfig:
     """What to read and how to build each frame's submap."""
 
     submap_radius_m: float = 20.0  # scans within this distance along the path, ahead and behind
-    smoothing: str = "none"  # "none" | "rts" (offline: a pre-pass over /ins/pose) | "fixed_lag" (streaming)
+    # "fixed_lag" (streaming, 1-2 s behind: halves the submap error in the camera frame, docs/geometry.md)
+    # | "rts" (offline: a pre-pass over /ins/pose) | "none" (raw INS)
+    smoothing: str = "fixed_lag"
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
     image_topic: str = TOPIC_IMAGE
     calibration_topic: str = TOPIC_CAMERA_INFO
