@@ -1,7 +1,8 @@
 """The cost model of annotate (issue 11 §3-4): seconds per frame and per pair, and what more workers buy.
 
     python bench/scale.py [--repeat 2] [--methods sift,orb,aliked-lightglue,...] [--budgets 1024,2048,4096]
-                          [--pool-frames 8] [--pool-pairs 24] [--no-ray] [--skip-costs] [--skip-pool]
+                          [--pool-frames 8] [--pool-pairs 16] [--pool-keypoints 1024] [--no-ray]
+                          [--skip-costs] [--skip-pool]
 
 1. **Costs**, on the two real RobotCar frames (1280x960; the pipeline crops the bonnet, so the matcher sees
    1280x800, or 640x400 at ``--max-side 640``): per frame, ``FrameMatchingStage.process_frame`` (crop,
@@ -9,15 +10,17 @@
    RANSAC) on the same features cut to each keypoint budget (top-k by score, as a budget would). ALIKED
    runs with detection threshold 0, so the budget is the keypoint count; SuperPoint+SuperGlue with random
    weights (the official ones are not downloadable here), which fill the budget too: its times are real
-   for that many keypoints. Torch threads: all cores.
+   for that many keypoints. Torch threads: all cores. Each pair is timed after one untimed warm-up match.
 2. **Workers side by side**, in one run: the same synthetic day/night drives annotated inline (1 process,
    all cores' torch threads), by a pool of 2 processes (1 thread each) and, with ray installed, by 2 Ray
    actors on a local instance, each from a cold cache, interleaved over ``--rounds``; wall time, and the
    writer process's own CPU time per query frame (what bounds how many workers one writer can feed).
-3. **Projections** from the costs: an EE5346 list (400 pairs over 800 frames at 1280x960, 4096 keypoints)
-   and a 100-traversal job on N workers.
+3. **Projections** from the costs: an EE5346 list (400 pairs over 800 frames) and a 100-traversal job on
+   N workers, per method and resolution at its largest budget measured: the work divided by N, capped by
+   the workers one writer process can feed (its own CPU per query frame, from 2.).
 
-Prints markdown tables (docs/benchmarks.md, "Scale"). The machine is shared: read the ratios of one run.
+Prints markdown tables (docs/benchmarks.md, "Scale"); about 8 minutes on 2 idle cores. The machine is
+shared: read the ratios of one run, and the load column.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ class Cost:
     keypoints: int
     frame_s: float  # per frame at the largest budget
     pair_s: dict[int, float]  # per pair, by keypoint budget
+    load: float  # 1-minute load average after the measurement (the machine is shared)
 
 
 def best(fn, repeat: int) -> float:
@@ -98,13 +102,14 @@ def measure_costs(method: str, budgets: list[int], repeat: int) -> list[Cost]:
 
         frame_s = best(extract, repeat) / 2
         a, b = frames
+        stage.match_frames(top_k(a, min(budgets)), top_k(b, min(budgets)))  # warm-up: first-call set-up untimed
         pair_s = {}
         for k in budgets:
             if k > min(len(a.features), len(b.features)) and k != min(budgets):
                 continue  # the method found fewer keypoints than this budget
             fa, fb = top_k(a, k), top_k(b, k)
             pair_s[k] = best(lambda: stage.match_frames(fa, fb), repeat if k <= 2048 else 1)
-        out.append(Cost(method, label, min(len(a.features), len(b.features)), frame_s, pair_s))
+        out.append(Cost(method, label, min(len(a.features), len(b.features)), frame_s, pair_s, os.getloadavg()[0]))
         print(f"  {method} {label}: {out[-1]}", file=sys.stderr, flush=True)
     return out
 
@@ -138,13 +143,14 @@ def run_variant(name: str, drives: tuple[Path, Path], root: Path, config: Annota
             "extractions": report.extractions, "load": os.getloadavg()[0]}
 
 
-def measure_pool(frames: int, pairs: int, rounds: int, with_ray: bool) -> tuple[list[list[str]], dict]:
+def measure_pool(frames: int, pairs: int, keypoints: int, rounds: int, with_ray: bool) -> tuple[list[list[str]], dict]:
     """Inline, 2 processes and 2 Ray actors on the same drives, interleaved; rows of the table and a summary."""
     root = Path(tempfile.mkdtemp(prefix="vpr-scale-"))
     try:
         drives = synthetic_drives(root, frames, (640, 480))
         config = AnnotateConfig(
-            matching=MatchingConfig(matcher="aliked-lightglue", detector="none"),
+            matching=MatchingConfig(matcher="aliked-lightglue", detector="none",
+                                    matcher_options={"max_keypoints": keypoints}),
             pairs=PairSelectionConfig(positive_radius_m=4.0, negative_radius_m=8.0, positives=3, hard_negatives=2,
                                       max_pairs=pairs),
             cache_dir=root / "cache")
@@ -178,21 +184,25 @@ def measure_pool(frames: int, pairs: int, rounds: int, with_ray: bool) -> tuple[
 
 
 def hours(seconds: float) -> str:
+    """A duration the way a person reads it: seconds, minutes or hours."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
     return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
 
 
 def projections(costs: list[Cost], workers: list[int], writer_s_per_frame: float) -> list[list[str]]:
-    """EE5346 list and 100-traversal job at 1280x960 and 4096 keypoints, per method and worker count."""
+    """EE5346 list and 100-traversal job per method and resolution (at its largest keypoint budget measured),
+    by worker count: the work divided by N, while N is below the workers one writer can feed."""
     rows = []
     for c in costs:
-        if c.resolution != "1280x960" or 4096 not in c.pair_s:
-            continue
-        one_list = EE5346["frames"] * c.frame_s + EE5346["pairs"] * c.pair_s[4096]
+        k = max(c.pair_s)
+        one_list = EE5346["frames"] * c.frame_s + EE5346["pairs"] * c.pair_s[k]
         frames, pairs = TRAVERSALS * 400 + 400, TRAVERSALS * 400  # the reference's frames once (cache)
-        job = frames * c.frame_s + pairs * c.pair_s[4096]
+        job = frames * c.frame_s + pairs * c.pair_s[k]
         ceiling = one_list / (EE5346["frames"] * writer_s_per_frame)  # workers one writer can keep busy
-        cells = [f"{hours(one_list / n)} / {hours(job / n)}" for n in workers]
-        rows.append([c.method, f"{c.frame_s:.2f}", f"{c.pair_s[4096]:.2f}", *cells, f"{ceiling:.0f}"])
+        cells = [f"{hours(one_list / min(n, ceiling))} / {hours(job / min(n, ceiling))}" for n in workers]
+        rows.append([c.method, c.resolution, str(k), f"{c.frame_s:.2f}", f"{c.pair_s[k]:.2f}", *cells,
+                     f"{ceiling:.0f}"])
     return rows
 
 
@@ -202,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default="sift,orb,aliked-lightglue,superpoint-superglue")
     ap.add_argument("--budgets", default="1024,2048,4096")
     ap.add_argument("--pool-frames", type=int, default=8, help="frames per synthetic drive (640x480)")
-    ap.add_argument("--pool-pairs", type=int, default=24)
+    ap.add_argument("--pool-pairs", type=int, default=16)
+    ap.add_argument("--pool-keypoints", type=int, default=1024, help="ALIKED budget of the side-by-side runs")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--workers", default="1,2,8,32,100", help="worker counts of the projection table")
     ap.add_argument("--no-ray", action="store_true")
@@ -217,14 +228,16 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_costs:
         for m in args.methods.split(","):
             costs += measure_costs(m, budgets, args.repeat)
-        head = ["method", "image", "keypoints", "s/frame"] + [f"s/pair at {k}" for k in budgets]
+        head = ["method", "image", "keypoints", "s/frame"] + [f"s/pair at {k}" for k in budgets] + ["load"]
         rows = [[c.method, c.resolution, str(c.keypoints), f"{c.frame_s:.3f}",
-                 *[f"{c.pair_s[k]:.3f}" if k in c.pair_s else "" for k in budgets]] for c in costs]
+                 *[f"{c.pair_s[k]:.3f}" if k in c.pair_s else "" for k in budgets], f"{c.load:.1f}"] for c in costs]
         print(markdown(rows, head) + "\n")
     writer = 0.05
     if not args.skip_pool:
-        rows, summary = measure_pool(args.pool_frames, args.pool_pairs, args.rounds, not args.no_ray)
-        print(f"Workers side by side: aliked-lightglue, 2 synthetic 640x480 drives of {args.pool_frames} frames, "
+        rows, summary = measure_pool(args.pool_frames, args.pool_pairs, args.pool_keypoints, args.rounds,
+                                     not args.no_ray)
+        print(f"Workers side by side: aliked-lightglue at {args.pool_keypoints} keypoints at most, 2 synthetic "
+              f"640x480 drives of {args.pool_frames} frames, "
               f"{summary['pairs']} pairs over {summary['frames']} frames, cold cache each run, "
               f"{summary['rounds']} rounds interleaved. Raw match counts equal to the inline run's: "
               + ", ".join(f"{n} {k}/{summary['pairs']}" for n, k in summary["agree"].items())
@@ -234,11 +247,13 @@ def main(argv: list[str] | None = None) -> int:
         writer = float(rows[1][4]) if len(rows) > 1 else writer
     if costs:
         workers = [int(n) for n in args.workers.split(",")]
-        head = ["method", "s/frame", "s/pair"] + [f"{n} worker{'s' if n > 1 else ''}" for n in workers] + \
-               ["workers one writer feeds"]
-        print(f"Projection at 1280x960, 4096 keypoints: EE5346 list ({EE5346['pairs']} pairs, {EE5346['frames']} "
-              f"frames) / {TRAVERSALS}-traversal job ({TRAVERSALS} x 400 query frames + 400 reference frames, "
-              f"{TRAVERSALS} x 400 pairs); writer {writer:.3f} s/frame\n")
+        head = ["method", "image", "keypoints", "s/frame", "s/pair"] + \
+               [f"{n} worker{'s' if n > 1 else ''}" for n in workers] + ["workers one writer feeds"]
+        print(f"Projection: EE5346 list ({EE5346['pairs']} pairs, {EE5346['frames']} frames) / {TRAVERSALS}-traversal "
+              f"job ({TRAVERSALS} x 400 query frames + 400 reference frames, {TRAVERSALS} x 400 pairs). Model: time = "
+              f"(frames x s/frame + pairs x s/pair) / min(N, workers one writer feeds), a worker being one of the "
+              f"measured above ({available_cores()} cores of this CPU); the writer's own CPU, {writer:.3f} s per "
+              f"query frame (measured in the pool runs), caps N\n")
         print(markdown(projections(costs, workers, writer), head))
     return 0
 

@@ -13,11 +13,13 @@ import time
 
 import psutil
 import pytest
+import torch
 
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import ProcessPoolPassExecutor
 from vpr_mcap.annotate.jobs import InOrder
+from vpr_mcap.annotate.worker import set_threads
 from vpr_mcap.cli import main
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.matching import MatchingConfig
@@ -115,3 +117,25 @@ def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
     assert len(workers) >= 2
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert alive == []
+
+
+def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the_same_torch_threads(drives,
+                                                                                                     tmp_path,
+                                                                                                     monkeypatch):
+    """ALIKED+LightGlue: torch's float sums depend on its thread count only, not on where a job runs."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
+    config = AnnotateConfig(matching=MatchingConfig(matcher="aliked-lightglue", detector="none",
+                                                    matcher_options={"max_keypoints": 256}),
+                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10, max_pairs=6),
+                            cache_dir=tmp_path / "cache")
+    threads = torch.get_num_threads()
+    set_threads(1)
+    try:
+        one = annotate(drives.a, tmp_path / "one.vpr.mcap", drives.b, config=config)
+    finally:
+        set_threads(threads)
+    shutil.rmtree(config.cache_dir)
+    with ProcessPoolPassExecutor(2, threads=1) as passes:
+        two = annotate(drives.a, tmp_path / "two.vpr.mcap", drives.b, config=config, executor=passes)
+    assert one.n_pairs == two.n_pairs == 6 and two.extractions == one.extractions == one.n_frames
+    assert (tmp_path / "two.vpr.mcap").read_bytes() == (tmp_path / "one.vpr.mcap").read_bytes()
