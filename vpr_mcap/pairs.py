@@ -64,16 +64,26 @@ def read_pairs(path: str | Path) -> list[Pair]:
     raise InputError(path, "pair list is empty")
 
 
+def csv_table(path: Path, text: str, what: str) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
+    """A CSV file with a header whose ``#`` lines and blank lines are ignored: the header's line number, its
+    columns, and each row's line number and cells (as many as the columns, else one line naming the row)."""
+    numbered = [(n, line) for n, line in enumerate(text.splitlines(), start=1)
+                if line.strip() and not line.lstrip().startswith("#")]
+    if not numbered:
+        raise InputError(path, f"{what} is empty")
+    cells = [(n, [c.strip() for c in next(csv.reader(io.StringIO(line)))]) for n, line in numbered]
+    (header_line, columns), rows = cells[0], cells[1:]
+    for n, row in rows:
+        if len(row) != len(columns):
+            raise InputError(path, f"expected {len(columns)} fields, found {len(row)}", line=n)
+    return header_line, columns, rows
+
+
 def read_pairs_csv(path: str | Path, text: str | None = None) -> list[Pair]:
     """Read the project's CSV pair list (header with ``query_timestamp,reference_timestamp[,label]``)."""
     path = Path(path)
     text = _read_text(path) if text is None else text
-    numbered = [(n, line) for n, line in enumerate(text.splitlines(), start=1)
-                if line.strip() and not line.lstrip().startswith("#")]
-    if not numbered:
-        raise InputError(path, "pair list is empty")
-    header_line, header = numbered[0]
-    columns = [c.strip() for c in next(csv.reader(io.StringIO(header)))]
+    header_line, columns, table = csv_table(path, text, "pair list")
     unknown = [c for c in columns if c not in CSV_COLUMNS]
     if unknown:
         raise InputError(path, f"unknown column(s) {unknown}; expected some of {list(CSV_COLUMNS)}", line=header_line)
@@ -81,10 +91,7 @@ def read_pairs_csv(path: str | Path, text: str | None = None) -> list[Pair]:
     if missing:
         raise InputError(path, f"header lacks required column(s) {missing}", line=header_line)
     pairs = []
-    for n, line in numbered[1:]:
-        cells = [c.strip() for c in next(csv.reader(io.StringIO(line)))]
-        if len(cells) != len(columns):
-            raise InputError(path, f"expected {len(columns)} fields, found {len(cells)}", line=n)
+    for n, cells in table:
         row = dict(zip(columns, cells))
         pairs.append(Pair(
             query_timestamp=_parse_int(path, n, "query_timestamp", row["query_timestamp"]),

@@ -17,8 +17,6 @@ before any work unless ``overwrite``. A row that fails on bad input leaves no ou
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +32,7 @@ from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
 from vpr_mcap.matching.cache import CacheStats
 from vpr_mcap.pairs import _read_text as read_text  # the pair lists' reader: one-line errors for unreadable files
+from vpr_mcap.pairs import csv_table
 
 COLUMNS = ("query", "reference", "pairs", "output")
 REQUIRED = ("query", "output")
@@ -68,22 +67,14 @@ class RowResult:
 def read_manifest(path: str | Path, output_dir: str | Path | None = None) -> list[Row]:
     """The rows of a manifest, checked: columns, files present, outputs distinct and none an input."""
     path = Path(path)
-    numbered = [(n, line) for n, line in enumerate(read_text(path).splitlines(), start=1)
-                if line.strip() and not line.lstrip().startswith("#")]
-    if not numbered:
-        raise InputError(path, "manifest is empty")
-    header_line, header = numbered[0]
-    columns = [c.strip() for c in next(csv.reader(io.StringIO(header)))]
+    header_line, columns, table = csv_table(path, read_text(path), "manifest")
     unknown = [c for c in columns if c not in COLUMNS]
     if unknown or any(c not in columns for c in REQUIRED):
         raise InputError(path, f"header {columns}: expected the columns {list(COLUMNS)} (query and output "
                                "required)", line=header_line)
     base, out_base = path.resolve().parent, Path(output_dir).resolve() if output_dir else path.resolve().parent
     rows, outputs = [], {}
-    for n, line in numbered[1:]:
-        cells = [c.strip() for c in next(csv.reader(io.StringIO(line)))]
-        if len(cells) != len(columns):
-            raise InputError(path, f"expected {len(columns)} fields, found {len(cells)}", line=n)
+    for n, cells in table:
         cell = dict(zip(columns, cells))
         if not cell["query"] or not cell["output"]:
             raise InputError(path, "query and output must not be empty", line=n)
