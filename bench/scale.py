@@ -1,7 +1,7 @@
 """The cost model of annotate (issue 11 §3-4): seconds per frame and per pair, and what more workers buy.
 
     python bench/scale.py [--repeat 2] [--methods sift,orb,aliked-lightglue,...] [--budgets 1024,2048,4096]
-                          [--pool-frames 8] [--pool-pairs 16] [--pool-keypoints 1024] [--no-ray]
+                          [--pool-frames 8] [--pool-pairs 12] [--pool-keypoints 1024] [--no-ray]
                           [--skip-costs] [--skip-pool]
 
 1. **Costs**, on the two real RobotCar frames (1280x960; the pipeline crops the bonnet, so the matcher sees
@@ -10,7 +10,10 @@
    RANSAC) on the same features cut to each keypoint budget (top-k by score, as a budget would). ALIKED
    runs with detection threshold 0, so the budget is the keypoint count; SuperPoint+SuperGlue with random
    weights (the official ones are not downloadable here), which fill the budget too: its times are real
-   for that many keypoints. Torch threads: all cores. Each pair is timed after one untimed warm-up match.
+   for that many keypoints. Torch (and OpenCV) threads: ``--threads``, default 1, so a row is the cost of
+   one core, the unit a worker of the pool gets here (1 thread is also the least disturbed by other jobs on
+   a shared machine: 2 threads on 2 busy cores wait on each other). Each pair is timed after one untimed
+   warm-up match.
 2. **Workers side by side**, in one run: the same synthetic day/night drives annotated inline (1 process,
    all cores' torch threads), by a pool of 2 processes (1 thread each) and, with ray installed, by 2 Ray
    actors on a local instance, each from a cold cache, interleaved over ``--rounds``; wall time, and the
@@ -45,8 +48,8 @@ from matching import K, load, markdown  # noqa: E402  (bench/matching.py: the re
 from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
 from vpr_mcap.annotate.executors import ExecutorConfig, available_cores, make_executor  # noqa: E402
+from vpr_mcap.annotate.worker import set_threads  # noqa: E402
 from vpr_mcap.io.plugins import convert  # noqa: E402
-from vpr_mcap.learn.export import iter_pair_features  # noqa: E402
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
 from vpr_mcap.matching.base import Features  # noqa: E402
 
@@ -132,20 +135,30 @@ def writer_cpu_s() -> float:
 
 
 def run_variant(name: str, drives: tuple[Path, Path], root: Path, config: AnnotateConfig,
-                execution: ExecutorConfig) -> dict:
-    """One annotate run from a cold cache: wall, writer CPU, frames and pairs."""
+                execution: ExecutorConfig, threads: int | None) -> dict:
+    """One annotate run from a cold cache (this process at ``threads`` torch threads): wall, writer CPU, counts."""
     shutil.rmtree(config.cache_dir, ignore_errors=True)
-    cpu0, t0 = writer_cpu_s(), time.perf_counter()
-    with make_executor(execution) as passes:
-        report = annotate(drives[0], root / f"{name}.vpr.mcap", drives[1], config=config, executor=passes)
-    wall, cpu = time.perf_counter() - t0, writer_cpu_s() - cpu0
+    before = torch.get_num_threads()
+    set_threads(threads)
+    try:
+        cpu0, t0 = writer_cpu_s(), time.perf_counter()
+        with make_executor(execution) as passes:
+            report = annotate(drives[0], root / f"{name}.vpr.mcap", drives[1], config=config, executor=passes)
+        wall, cpu = time.perf_counter() - t0, writer_cpu_s() - cpu0
+    finally:
+        set_threads(before)
     return {"wall": wall, "writer_cpu": cpu, "frames": report.n_frames, "pairs": report.n_pairs,
             "extractions": report.extractions, "load": os.getloadavg()[0]}
 
 
+POOL = "pool"  # the variant whose writer CPU per frame caps the projections
+
+
 def measure_pool(frames: int, pairs: int, keypoints: int, rounds: int, with_ray: bool) -> tuple[list[list[str]], dict]:
-    """Inline, 2 processes and 2 Ray actors on the same drives, interleaved; rows of the table and a summary."""
+    """Inline at all cores' and at 1 torch thread, 2 processes and 2 Ray actors of 1 thread on the same drives,
+    interleaved; rows of the table and a summary (writer CPU, which outputs have the bytes of inline at 1 thread)."""
     root = Path(tempfile.mkdtemp(prefix="vpr-scale-"))
+    os.environ["SOURCE_DATE_EPOCH"] = "1700000000"  # one provenance time: outputs compare byte for byte
     try:
         drives = synthetic_drives(root, frames, (640, 480))
         config = AnnotateConfig(
@@ -154,32 +167,37 @@ def measure_pool(frames: int, pairs: int, keypoints: int, rounds: int, with_ray:
             pairs=PairSelectionConfig(positive_radius_m=4.0, negative_radius_m=8.0, positives=3, hard_negatives=2,
                                       max_pairs=pairs),
             cache_dir=root / "cache")
-        variants = {"inline (1 process, %d torch threads)" % available_cores(): ExecutorConfig(),
-                    "pool, 2 processes x 1 thread": ExecutorConfig(workers=2)}
+        cores = available_cores()
+        variants = {"inline": (f"inline, 1 process x {cores} torch threads (annotate's default)", ExecutorConfig(),
+                               cores),
+                    "inline1": ("inline, 1 process x 1 thread (--workers 1 of 1 core)", ExecutorConfig(), 1),
+                    POOL: ("pool, --workers 2: 2 processes x 1 thread", ExecutorConfig(workers=2), None)}
         if with_ray:
             import ray
 
-            ray.init(num_cpus=available_cores(), include_dashboard=False, log_to_driver=False)
-            variants["ray, 2 actors x 1 CPU (local)"] = ExecutorConfig(executor="ray", workers=2)
+            ray.init(num_cpus=cores, include_dashboard=False, log_to_driver=False)
+            variants["ray"] = ("ray, 2 actors x 1 CPU (local instance)", ExecutorConfig(executor="ray", workers=2),
+                               None)
         runs: dict[str, list[dict]] = {v: [] for v in variants}
         for _ in range(rounds):
-            for v, execution in variants.items():
-                runs[v].append(run_variant(v.split()[0], drives, root, config, execution))
-                print(f"  {v}: {runs[v][-1]}", file=sys.stderr, flush=True)
-        counts = {p.stem: [m.n_matches_raw for m in iter_pair_features(p)] for p in root.glob("*.vpr.mcap")}
-        reference = counts.pop("inline")
-        agree = {name: sum(a == b for a, b in zip(reference, c)) for name, c in counts.items()}
-        base = min(r["wall"] for r in runs[next(iter(variants))])
+            for name, (label, execution, threads) in variants.items():
+                runs[name].append(run_variant(name, drives, root, config, execution, threads))
+                print(f"  {label}: {runs[name][-1]}", file=sys.stderr, flush=True)
+        reference = (root / "inline1.vpr.mcap").read_bytes()
+        same = {name: (root / f"{name}.vpr.mcap").read_bytes() == reference for name in variants}
+        base = min(r["wall"] for r in runs["inline"])
         rows = []
-        for v, rs in runs.items():
+        for name, rs in runs.items():
             w = min(r["wall"] for r in rs)
-            rows.append([v, " / ".join(f"{r['wall']:.0f}" for r in rs), f"{w:.0f}", f"{base / w:.2f}x",
+            rows.append([variants[name][0], " / ".join(f"{r['wall']:.0f}" for r in rs), f"{w:.0f}", f"{base / w:.2f}x",
                          f"{min(r['writer_cpu'] for r in rs) / rs[0]['frames']:.3f}",
-                         " / ".join(f"{r['load']:.1f}" for r in rs)])
-        first = runs[next(iter(variants))][0]
-        summary = {"frames": first["frames"], "pairs": first["pairs"], "agree": agree, "rounds": rounds}
+                         "yes" if same[name] else "no", " / ".join(f"{r['load']:.1f}" for r in rs)])
+        first = runs["inline"][0]
+        writer = min(r["writer_cpu"] for r in runs[POOL]) / first["frames"]
+        summary = {"frames": first["frames"], "pairs": first["pairs"], "rounds": rounds, "writer": writer}
         return rows, summary
     finally:
+        os.environ.pop("SOURCE_DATE_EPOCH", None)
         shutil.rmtree(root, ignore_errors=True)
 
 
@@ -200,7 +218,8 @@ def projections(costs: list[Cost], workers: list[int], writer_s_per_frame: float
         frames, pairs = TRAVERSALS * 400 + 400, TRAVERSALS * 400  # the reference's frames once (cache)
         job = frames * c.frame_s + pairs * c.pair_s[k]
         ceiling = one_list / (EE5346["frames"] * writer_s_per_frame)  # workers one writer can keep busy
-        cells = [f"{hours(one_list / min(n, ceiling))} / {hours(job / min(n, ceiling))}" for n in workers]
+        cells = [f"{hours(one_list / min(n, max(1.0, ceiling)))} / {hours(job / min(n, max(1.0, ceiling)))}"
+                 for n in workers]
         rows.append([c.method, c.resolution, str(k), f"{c.frame_s:.2f}", f"{c.pair_s[k]:.2f}", *cells,
                      f"{ceiling:.0f}"])
     return rows
@@ -209,10 +228,11 @@ def projections(costs: list[Cost], workers: list[int], writer_s_per_frame: float
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads of the cost rows")
     ap.add_argument("--methods", default="sift,orb,aliked-lightglue,superpoint-superglue")
     ap.add_argument("--budgets", default="1024,2048,4096")
     ap.add_argument("--pool-frames", type=int, default=8, help="frames per synthetic drive (640x480)")
-    ap.add_argument("--pool-pairs", type=int, default=16)
+    ap.add_argument("--pool-pairs", type=int, default=12)
     ap.add_argument("--pool-keypoints", type=int, default=1024, help="ALIKED budget of the side-by-side runs")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--workers", default="1,2,8,32,100", help="worker counts of the projection table")
@@ -221,8 +241,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-pool", action="store_true")
     args = ap.parse_args(argv)
     budgets = [int(b) for b in args.budgets.split(",")]
-    env = (f"{platform.machine()}, {available_cores()} cores, torch {torch.__version__} with "
-           f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} at the start")
+    threads = torch.get_num_threads()
+    set_threads(args.threads)
+    env = (f"{platform.machine()}, {available_cores()} cores, torch {torch.__version__}, cost rows at "
+           f"{args.threads} torch thread(s), load average {os.getloadavg()[0]:.1f} at the start")
     print(f"## Scale\n\n`python bench/scale.py` ({env}; the machine is shared with other jobs)\n")
     costs: list[Cost] = []
     if not args.skip_costs:
@@ -232,27 +254,27 @@ def main(argv: list[str] | None = None) -> int:
         rows = [[c.method, c.resolution, str(c.keypoints), f"{c.frame_s:.3f}",
                  *[f"{c.pair_s[k]:.3f}" if k in c.pair_s else "" for k in budgets], f"{c.load:.1f}"] for c in costs]
         print(markdown(rows, head) + "\n")
+    set_threads(threads)  # the inline run of the side-by-side table uses every core, as annotate does
     writer = 0.05
     if not args.skip_pool:
         rows, summary = measure_pool(args.pool_frames, args.pool_pairs, args.pool_keypoints, args.rounds,
                                      not args.no_ray)
         print(f"Workers side by side: aliked-lightglue at {args.pool_keypoints} keypoints at most, 2 synthetic "
-              f"640x480 drives of {args.pool_frames} frames, "
-              f"{summary['pairs']} pairs over {summary['frames']} frames, cold cache each run, "
-              f"{summary['rounds']} rounds interleaved. Raw match counts equal to the inline run's: "
-              + ", ".join(f"{n} {k}/{summary['pairs']}" for n, k in summary["agree"].items())
-              + " (torch sums differ in the last bits between 2 threads and 1: docs/annotate.md, Executors)\n")
+              f"640x480 drives of {args.pool_frames} frames, {summary['pairs']} pairs over {summary['frames']} "
+              f"query frames, cold cache each run, {summary['rounds']} rounds interleaved. Speed-up: against the "
+              "first row's best wall time. Same bytes: the output equals inline at 1 thread's byte for byte (torch "
+              "sums depend on the thread count: docs/annotate.md, Executors)\n")
         print(markdown(rows, ["executor", "wall s per round", "best wall s", "speed-up", "writer CPU s/frame",
-                              "load average after each"]) + "\n")
-        writer = float(rows[1][4]) if len(rows) > 1 else writer
+                              "same bytes", "load average after each"]) + "\n")
+        writer = summary["writer"]
     if costs:
         workers = [int(n) for n in args.workers.split(",")]
         head = ["method", "image", "keypoints", "s/frame", "s/pair"] + \
                [f"{n} worker{'s' if n > 1 else ''}" for n in workers] + ["workers one writer feeds"]
         print(f"Projection: EE5346 list ({EE5346['pairs']} pairs, {EE5346['frames']} frames) / {TRAVERSALS}-traversal "
               f"job ({TRAVERSALS} x 400 query frames + 400 reference frames, {TRAVERSALS} x 400 pairs). Model: time = "
-              f"(frames x s/frame + pairs x s/pair) / min(N, workers one writer feeds), a worker being one of the "
-              f"measured above ({available_cores()} cores of this CPU); the writer's own CPU, {writer:.3f} s per "
+              f"(frames x s/frame + pairs x s/pair) / min(N, workers one writer feeds), a worker being the "
+              f"{args.threads} core(s) of this CPU measured above; the writer's own CPU, {writer:.3f} s per "
               f"query frame (measured in the pool runs), caps N\n")
         print(markdown(projections(costs, workers, writer), head))
     return 0
