@@ -9,6 +9,8 @@ line on stderr and exit status 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import errno
 import inspect
 import sys
@@ -28,6 +30,7 @@ from vpr_mcap.cli_support import (
     command,
     signals_interrupt,
 )
+from vpr_mcap.contract import SMOOTHING_MODES
 from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
 
@@ -99,24 +102,81 @@ def _check_matcher(value: str | None) -> str | None:
 MATCHER_HELP = "one of {names} (auto: the best one available offline)"
 
 
+def _check_smoothing(value: str | None) -> str | None:
+    if value is not None and value not in SMOOTHING_MODES:
+        raise typer.BadParameter(f"unknown smoothing {value!r}; choose one of {', '.join(SMOOTHING_MODES)}",
+                                 param_hint="--smoothing")
+    return value
+
+
+def _smoothing_option(default: str | None = "fixed_lag") -> typer.models.OptionInfo:
+    return typer.Option(default, "--smoothing", callback=_check_smoothing,
+                        help="INS smoothing under the LiDAR submap: fixed_lag (the default; streaming, 1-2 s behind), "
+                             "rts (offline, one more pass over the poses) or none (raw INS)")
+
+
 def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
     return typer.Option(default, "--matcher", callback=_check_matcher,
                         autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
-def _check_ransac(value: str | None) -> str | None:
+def _one_of(flag: str, choices: Callable[[], tuple[str, ...] | dict], what: str, check=None):
+    """A callback refusing a value not in ``choices()`` (looked up only when the option is given)."""
+
+    def callback(value: str | None) -> str | None:
+        if value is None:
+            return None
+        names = list(choices())
+        if value not in names:
+            raise typer.BadParameter(f"unknown {what} {value!r}; choose one of {', '.join(names)}", param_hint=flag)
+        if check is not None:
+            check(value)
+        return value
+
+    return callback
+
+
+def _ransac_names() -> dict:
     from vpr_mcap.matching.ransac import RANSAC_METHODS
 
-    if value is not None and value not in RANSAC_METHODS:
-        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
-                                 param_hint="--ransac")
-    return value
+    return RANSAC_METHODS
 
 
 def _ransac_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--ransac", callback=_check_ransac,
+    return typer.Option(None, "--ransac", callback=_one_of("--ransac", _ransac_names, "estimator"),
                         help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _device_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import DEVICES
+
+    return DEVICES
+
+
+def _device_present(value: str) -> None:
+    from vpr_mcap.matching.runtime import resolve_device
+
+    try:
+        resolve_device(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--device") from None
+
+
+def _device_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--device", callback=_one_of("--device", _device_names, "device", _device_present),
+                        help="where the networks run: auto (default: CUDA if present), cpu, cuda")
+
+
+def _precision_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import PRECISIONS
+
+    return PRECISIONS
+
+
+def _precision_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--precision", callback=_one_of("--precision", _precision_names, "precision"),
+                        help="matcher precision: fp32 (default, the reference), bf16, auto (bf16 where measured safe)")
 
 
 def _given(**options: object) -> dict[str, object]:
@@ -180,6 +240,8 @@ def synth_cmd(
     camera_hz: float = typer.Option(4.0, "--camera-hz", help="camera frame rate"),
     speed: float = typer.Option(8.0, help="mean speed, m/s"),
     start_m: float = typer.Option(0.0, "--start-m", help="along-street position of the first frame, metres"),
+    velodyne_hz: float = typer.Option(0.0, "--velodyne-hz", callback=_at_least(0, "--velodyne-hz"),
+                                      help="also write both HDL-32E as raw PNG scans at this rate (0: none)"),
 ) -> dict:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
     from converters.synthetic import SynthConfig, write_traversal
@@ -189,6 +251,7 @@ def synth_cmd(
         cfg = SynthConfig(
             frames=frames, condition=condition, lateral_offset=lateral_offset, seed=seed, world_seed=world_seed,
             image_size=_image_size(image_size), camera_hz=camera_hz, speed=speed, start_m=start_m,
+            velodyne_hz=velodyne_hz,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
@@ -319,20 +382,21 @@ def submap_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
     every: int = typer.Option(1, "--every", callback=_at_least(1, "--every"), help="publish the submap of every N-th camera frame"),
     radius: float = typer.Option(20.0, "--radius", callback=_positive("--radius"), help="LMS-front scans within this distance along the path, m"),
-    smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
+    smoothing: str = _smoothing_option(),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     ui.output(output)
     from vpr_mcap.io.reader import open_reader, require_topics
-    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.io.sync import SyncConfig, synchroniser_for
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
 
     try:
-        processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
+        cfg = SyncConfig(submap_radius_m=radius, smoothing=smoothing)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    require_topics(drive, processor.topics, "the submap")
+    require_topics(drive, cfg.topics, "the submap")
+    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg))  # rts: smoothed first
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
@@ -374,7 +438,10 @@ def _annotate_options() -> list[inspect.Parameter]:
         _option("max_side", int | None, typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
                                                      help="resize frames so the longer side is at most this")),
         _option("ransac", str | None, _ransac_option()),
+        _option("device", str | None, _device_option()),
+        _option("precision", str | None, _precision_option()),
         _option("seed", int | None, typer.Option(None, "--seed", help="seed of the automatic pair draw (default 0)")),
+        _option("smoothing", str | None, _smoothing_option(None)),
         _option("config_file", Path | None, typer.Option(
             None, "--config", help="TOML or JSON file setting any field of AnnotateConfig (docs/annotate.md); the "
                                    "options above override it")),
@@ -408,7 +475,8 @@ def _with_annotate_options(fn):
 
 
 def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, cache_dir=None, max_pairs=None,
-                     max_side=None, ransac=None, seed=None, config_file=None, config_from=None, **_execution):
+                     max_side=None, ransac=None, device=None, precision=None, seed=None, smoothing=None,
+                     config_file=None, config_from=None, **_execution):
     """The AnnotateConfig of the shared options: the file's (or the recorded one), the shortcuts over it."""
     from vpr_mcap.annotate import AnnotateConfig
     from vpr_mcap.annotate.run import recorded_config
@@ -420,9 +488,11 @@ def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, c
             else recorded_config(config_from) if config_from is not None else AnnotateConfig())
     try:
         return override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
-                               "matching.ransac_method": ransac, "cache_dir": cache_dir,
+                               "matching.ransac_method": ransac, "matching.device": device,
+                               "matching.precision": precision, "cache_dir": cache_dir,
                                "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
-                               "pairs.max_pairs": max_pairs, "pairs.seed": seed})
+                               "pairs.max_pairs": max_pairs, "pairs.seed": seed,
+                               "sync.smoothing": smoothing})
     except ConfigError as exc:
         raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
 
@@ -563,6 +633,8 @@ def demo_cmd(
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
     ransac: str | None = _ransac_option(),
+    device: str | None = _device_option(),
+    precision: str | None = _precision_option(),
     workers: int = typer.Option(1, "--workers", callback=_at_least(1, "--workers"),
                                 help="processes running annotate's frame and pair passes, each with its own model "
                                      "and cores/N torch threads (same output)"),
@@ -573,11 +645,14 @@ def demo_cmd(
 
     w, h = _image_size(image_size)
     demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, workers=workers,
-                      **_given(ransac_method=ransac))
+                      **_given(ransac_method=ransac, device=device, precision=precision))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
         result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
+    if result.raw_ins_annotated is not None:
+        ui.say("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
+               "matches with raw INS (--smoothing none)")
     a = result.annotate_report
     ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
            f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("

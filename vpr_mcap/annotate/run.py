@@ -179,15 +179,18 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
     """The ``vpr_mcap.annotate`` record: the inputs, and under ``config`` every field of the configuration."""
     return {"query": str(query), "reference": str(reference), "pairs_file": str(pairs_file or ""),
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
-            "matcher": method, "config": to_json(cfg)}
+            "matcher": method, "smoothing": cfg.sync.smoothing, "config": to_json(cfg)}
 
 
 def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
-    """The configuration with what ``auto`` chose written in (the method, the detector and its options), so a
-    run from the record repeats this one even where the machine's defaults differ."""
+    """The configuration with what ``auto`` chose written in (the method, the detector and its options, the
+    precision), so a run from the record repeats this one even where the machine's defaults differ. The device
+    stays as given: ``auto`` lets each worker use its own GPU."""
     m = cfg.matching
     if m.extractor is None and m.matcher == "auto":
         m = dataclasses.replace(m, matcher=stage.method.name)
+    if m.precision == "auto":
+        m = dataclasses.replace(m, precision=stage.method.runtime()["matcher_precision"])
     if m.detector == "auto":
         options = getattr(stage.detector, "config", None)  # a detector passed in may have none
         m = dataclasses.replace(m, detector=stage.detector.name,
@@ -197,8 +200,10 @@ def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
 
 def run_record(cfg: AnnotateConfig, stage: FrameMatchingStage, query: Path, reference: Path, pairs_file: Path | None,
                model: Path | None, n_pairs: int) -> dict[str, str]:
-    """The ``vpr_mcap.annotate`` record of a run of ``cfg`` with ``stage`` (its ``auto`` choices written in)."""
-    return _config_record(resolved(cfg, stage), query, reference, pairs_file, model, stage.method.name, n_pairs)
+    """The ``vpr_mcap.annotate`` record of a run of ``cfg`` with ``stage`` (its ``auto`` choices written in), and
+    under ``runtime`` where each network ran and in what dtype."""
+    record = _config_record(resolved(cfg, stage), query, reference, pairs_file, model, stage.method.name, n_pairs)
+    return {**record, "runtime": json.dumps(stage.method.runtime(), sort_keys=True)}
 
 
 def recorded_config(path: str | Path) -> AnnotateConfig:
