@@ -15,12 +15,13 @@
    a shared machine: 2 threads on 2 busy cores wait on each other). Each pair is timed after one untimed
    warm-up match.
 2. **Workers side by side**, in one run: the same synthetic day/night drives annotated inline (1 process,
-   all cores' torch threads), by a pool of 2 processes (1 thread each) and, with ray installed, by 2 Ray
-   actors on a local instance, each from a cold cache, interleaved over ``--rounds``; wall time, and the
-   writer process's own CPU time per query frame (what bounds how many workers one writer can feed).
+   all cores' torch threads, and 1 thread), by a pool of 2 processes (1 thread each) and, with ray
+   installed, by 2 Ray actors on a local instance, each from a cold cache, interleaved over ``--rounds``;
+   wall time, the writer process's own CPU time per frame (what bounds how many workers one writer can
+   feed), and whether each output has the bytes of the inline run at 1 thread.
 3. **Projections** from the costs: an EE5346 list (400 pairs over 800 frames) and a 100-traversal job on
-   N workers, per method and resolution at its largest budget measured: the work divided by N, capped by
-   the workers one writer process can feed (its own CPU per query frame, from 2.).
+   N workers, per method and resolution at its largest budget measured: the work divided by N, or the
+   single writer's own time (its CPU per frame, from 2.) when that is longer.
 
 Prints markdown tables (docs/benchmarks.md, "Scale"); about 8 minutes on 2 idle cores. The machine is
 shared: read the ratios of one run, and the load column.
@@ -210,16 +211,15 @@ def hours(seconds: float) -> str:
 
 def projections(costs: list[Cost], workers: list[int], writer_s_per_frame: float) -> list[list[str]]:
     """EE5346 list and 100-traversal job per method and resolution (at its largest keypoint budget measured),
-    by worker count: the work divided by N, while N is below the workers one writer can feed."""
+    by worker count: the work divided by N, or the writer's own time when that is longer."""
     rows = []
     for c in costs:
         k = max(c.pair_s)
-        one_list = EE5346["frames"] * c.frame_s + EE5346["pairs"] * c.pair_s[k]
-        frames, pairs = TRAVERSALS * 400 + 400, TRAVERSALS * 400  # the reference's frames once (cache)
-        job = frames * c.frame_s + pairs * c.pair_s[k]
-        ceiling = one_list / (EE5346["frames"] * writer_s_per_frame)  # workers one writer can keep busy
-        cells = [f"{hours(one_list / min(n, max(1.0, ceiling)))} / {hours(job / min(n, max(1.0, ceiling)))}"
-                 for n in workers]
+        jobs = [(EE5346["frames"], EE5346["pairs"]),  # the list
+                (TRAVERSALS * 400 + 400, TRAVERSALS * 400)]  # 100 query drives, the reference's frames once
+        work = [(f * c.frame_s + p * c.pair_s[k], f * writer_s_per_frame) for f, p in jobs]
+        cells = [" / ".join(hours(max(w / n, writer)) for w, writer in work) for n in workers]
+        ceiling = work[0][0] / work[0][1]  # workers one writer can keep busy
         rows.append([c.method, c.resolution, str(k), f"{c.frame_s:.2f}", f"{c.pair_s[k]:.2f}", *cells,
                      f"{ceiling:.0f}"])
     return rows
@@ -273,9 +273,10 @@ def main(argv: list[str] | None = None) -> int:
                [f"{n} worker{'s' if n > 1 else ''}" for n in workers] + ["workers one writer feeds"]
         print(f"Projection: EE5346 list ({EE5346['pairs']} pairs, {EE5346['frames']} frames) / {TRAVERSALS}-traversal "
               f"job ({TRAVERSALS} x 400 query frames + 400 reference frames, {TRAVERSALS} x 400 pairs). Model: time = "
-              f"(frames x s/frame + pairs x s/pair) / min(N, workers one writer feeds), a worker being the "
-              f"{args.threads} core(s) of this CPU measured above; the writer's own CPU, {writer:.3f} s per "
-              f"query frame (measured in the pool runs), caps N\n")
+              f"max((frames x s/frame + pairs x s/pair) / N, frames x writer s/frame), a worker being the "
+              f"{args.threads} core(s) of this CPU measured above, and the writer (one process: reads, caches, "
+              f"draws, writes) taking {writer:.3f} s of its own CPU per frame (measured in the pool runs at 640x480)"
+              f"; workers one writer feeds = work / writer time\n")
         print(markdown(projections(costs, workers, writer), head))
     return 0
 

@@ -57,7 +57,8 @@ def inline(drives, tmp_path_factory):
 
 
 class _Killer(threading.Thread):
-    """SIGKILLs the first Ray worker process seen running one of PassWorker's methods (its title says so)."""
+    """SIGKILLs the first worker of this test's Ray instance (a process below this one: another job's Ray
+    workers on the machine are left alone) seen running one of PassWorker's methods (its title says so)."""
 
     def __init__(self, methods=("prepare", "verify")) -> None:
         super().__init__(daemon=True)
@@ -67,11 +68,14 @@ class _Killer(threading.Thread):
 
     def run(self) -> None:
         while not self.stop.is_set() and not self.killed:
-            for p in psutil.process_iter(["pid", "cmdline"]):
-                title = (p.info["cmdline"] or [""])[0]
+            for p in psutil.Process().children(recursive=True):
+                try:
+                    title = (p.cmdline() or [""])[0]
+                except psutil.Error:  # gone meanwhile
+                    continue
                 if title.startswith(self.titles):
-                    os.kill(p.info["pid"], signal.SIGKILL)
-                    self.killed.append((p.info["pid"], title))
+                    os.kill(p.pid, signal.SIGKILL)
+                    self.killed.append((p.pid, title))
                     break
             time.sleep(0.005)
 
