@@ -252,7 +252,7 @@ def test_automatic_pairs_positives_hard_and_random_negatives():
 def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     from vpr_mcap.learn.export import export_table
     from vpr_mcap.learn.schema import column_as_float
-    from vpr_mcap.learn.train import select_rows, train
+    from vpr_mcap.learn.train import select_rows, table_columns, train
 
     table = export_table([run["out"]])
     model = train(table, ("n_matches", "sum_euler_deg", "norm_t_m"), "sift+icp")
@@ -260,7 +260,7 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     out = tmp_path / "scored.vpr.mcap"
     annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "m.json", config=_config(run["root"] / "cache"))
     scores = np.array([m.score for m in iter_pair_features(out)])
-    expected = model.score_table(select_rows(table, "sift+icp"))
+    expected = model.score(table_columns(select_rows(table, "sift+icp"), model.parsed_features))
     np.testing.assert_allclose(scores, expected, rtol=1e-12)
     assert read_metadata(out, "vpr_mcap.annotate")["model"].endswith("m.json")
     assert {m.scored_method for m in iter_pair_features(out)} == {"sift+icp"}
@@ -269,6 +269,42 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     assert select_rows(export_table([out]), "sift").column("score").null_count == exported.num_rows
     provenance = read_metadata(out, "vpr_mcap.provenance")
     assert provenance["model.name"] == "m.json" and provenance["model.content_hash"].startswith("sha256:")
+
+
+def test_verifier_probability_and_decision_are_written_and_exported(run, tmp_path):
+    """A calibrated verifier on our own pipeline's features: probability and accept flag per pair, in MCAP and Parquet."""
+    from vpr_mcap.learn.export import export_table
+    from vpr_mcap.learn.schema import column_as_float
+    from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns, train
+
+    table = export_table([run["out"]])
+    features = ("log1p(n_matches)", "log1p(sum_euler_deg)", "icp_failed", "n_matches_ransac/n_matches_dynamic",
+                "log1p(icp_rmse_m)", "log1p(n_points_3d)", "depth_coverage_query", "depth_coverage_reference")
+    model = train(table, features, "sift+icp+yolo+ransac", config=TrainConfig(kind="logistic", folds=3),
+                  name="sift+verifier")
+    assert model.calibration is not None and model.threshold is not None
+    model.save(tmp_path / "v.json")
+    out = tmp_path / "verified.vpr.mcap"
+    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "v.json", config=_config(run["root"] / "cache"))
+    exported = export_table([out])
+    rows = select_rows(exported, "sift+icp+yolo+ransac")
+    expected = model.assess(table_columns(select_rows(table, "sift+icp+yolo+ransac"), model.parsed_features))
+    np.testing.assert_allclose(column_as_float(rows, "score"), expected.score, rtol=1e-12)
+    np.testing.assert_allclose(column_as_float(rows, "probability"), expected.probability, rtol=1e-12)
+    assert rows.column("accepted").to_pylist() == expected.accepted.tolist()
+    assert (column_as_float(rows, "score") >= model.threshold).tolist() == expected.accepted.tolist()
+    probability = column_as_float(rows, "probability")
+    assert ((0 < probability) & (probability < 1)).all()
+    labels = column_as_float(rows, "label")
+    assert probability[labels == 1].mean() > probability[labels == 0].mean()  # it means something
+    for m in iter_pair_features(out):
+        assert m.scored_method == "sift+icp+yolo+ransac" and m.accepted in (0, 1) and 0 < m.probability < 1
+    other = select_rows(exported, "sift+icp")  # only the scored variant carries them
+    assert other.column("probability").null_count == other.column("accepted").null_count == other.num_rows
+    # without a model: NaN and -1 in the messages, null in the table
+    first = next(iter_pair_features(run["out"]))
+    assert np.isnan(first.probability) and first.accepted == -1 and first.scored_method == ""
+    assert select_rows(table, "sift+icp+yolo+ransac").column("accepted").null_count == len(rows)
 
 
 def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_path):

@@ -29,5 +29,14 @@ def test_small_demo_separates_true_from_false_pairs(tmp_path):
     assert r.n_positive > 0 and r.n_negative > 0
     assert r.ap > chance + 0.3, (r.ap, chance)
     assert sorted(p.name for p in (tmp_path / "models").glob("*.json")) == sorted(
-        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", method + "+icp+yolo+ransac"))
+        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", method + "+icp+yolo+ransac", method + "+verifier"))
     assert np.isfinite(r.f1)
+    verifier = by_method[method + "+verifier"]  # our own features, calibrated logistic regression
+    assert verifier.scored_by == "logistic" and verifier.scores.ap > chance + 0.3, verifier.scores
+    # the table of the features the paper did not have: defined, in range, and ordered as geometry says
+    summary = {name: (same, other) for name, same, other in result.feature_summary}
+    assert set(summary) == {"inlier ratio", "ICP RMSE (m)", "matched 3-D points", "depth coverage, query",
+                            "depth coverage, reference"}
+    for name in ("inlier ratio", "depth coverage, query", "depth coverage, reference"):
+        assert all(0 <= v <= 1 for v in summary[name]), (name, summary[name])
+    assert summary["matched 3-D points"][0] > summary["matched 3-D points"][1]  # same place: more matches with depth

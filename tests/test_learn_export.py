@@ -82,7 +82,7 @@ def test_export_round_trip(tmp_path):
 def json_coef(path):
     import json
 
-    return np.array(json.loads(path.read_text())["coef"])
+    return np.array(json.loads(path.read_text())["scorer"]["coef"])
 
 
 def test_export_refuses_file_without_pair_features(tmp_path, capsys):

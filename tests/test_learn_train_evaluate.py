@@ -17,11 +17,22 @@ from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.schema import column_as_float, read_table, write_table
-from vpr_mcap.learn.train import feature_matrix, load_model, select_rows, train
+from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns, train
+from vpr_mcap.verifier import design_matrix, load_verifier, parse_feature
 
 DATA = EE5346
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="EE5346 data not present")
 FEATURES = ["n_matches", "sum_euler_deg", "norm_t_m"]
+
+
+def scores(model, rows):
+    """A model's scores of table rows, as evaluate computes them."""
+    return model.score(table_columns(rows, model.parsed_features))
+
+
+def feature_matrix(rows, features, fill):
+    parsed = [parse_feature(f) for f in features]
+    return design_matrix(table_columns(rows, parsed), parsed, fill)
 
 
 @pytest.fixture(scope="module")
@@ -36,9 +47,9 @@ def test_trained_svm_reloads_with_identical_decision_values(parquet, tmp_path):
     model = train(table, FEATURES, "pp+icp+yolo+ransac", ["Night-easy"], source=parquet)
     assert (model.summary["n_positive"], model.summary["n_negative"]) == (200, 200)
     test = select_rows(table, "pp+icp+yolo+ransac", ["Night-diff"])
-    before = model.score_table(test)
+    before = scores(model, test)
     model.save(tmp_path / "m.json")
-    after = load_model(tmp_path / "m.json").score_table(test)
+    after = scores(load_verifier(tmp_path / "m.json"), test)
     assert np.array_equal(before, after)  # bit-identical, not merely close
     # and equal (to rounding) to the scikit-learn pipeline it was extracted from
     train_rows = select_rows(table, "pp+icp+yolo+ransac", ["Night-easy"])
@@ -128,7 +139,7 @@ def test_untrusted_model_file_is_refused(tmp_path, capsys):
     bad = tmp_path / "model.json"
     bad.write_bytes(b"\x80\x04cos\nsystem\n.")  # a pickle, not our JSON format
     with pytest.raises(Exception) as err:
-        load_model(bad)
+        load_verifier(bad)
     assert "not a vpr-mcap model" in str(err.value)
 
 
@@ -141,7 +152,7 @@ def test_reproduce_matches_the_papers_count_baseline(tmp_path):
     assert round(100 * night["pp"]["r_at_100p"], 1) == 56.0  # the number the paper reports
     assert night["pp+icp+yolo+ransac"]["r_at_100p"] > night["pp"]["r_at_100p"]  # geometry helps here
     assert len(list((out / "models").glob("*.json"))) == 6
-    assert load_model(out / "models" / "Night_pp+icp.json").summary["pair_lists"] == ["Night-easy"]
+    assert load_verifier(out / "models" / "Night_pp+icp.json").summary["pair_lists"] == ["Night-easy"]
 
 
 def test_paper_protocol_numbers_equal_the_committed_results(tmp_path):
@@ -153,46 +164,59 @@ def test_paper_protocol_numbers_equal_the_committed_results(tmp_path):
     assert fresh["pair_lists"] == committed["pair_lists"]  # floats compared exactly
 
 
-def _model_payload(parquet, tmp_path) -> dict:
-    model = train(read_table(parquet), FEATURES, "pp+icp", ["Night-easy"])
+def _model_payload(parquet, tmp_path, kind="svm") -> dict:
+    config = TrainConfig(kind=kind, max_iter=5, max_depth=2)
+    model = train(read_table(parquet), FEATURES, "pp+icp", ["Night-easy"], config)
     return json.loads(model.save(tmp_path / "good.json").read_text())
 
 
+def _break(payload: dict, case: str) -> str:
+    """The JSON text of ``payload`` damaged as ``case`` says."""
+    scorer = payload["scorer"]
+    edits = {
+        "scale_zero": lambda: scorer["scale"].__setitem__(1, 0.0),
+        "short_coef": lambda: scorer.__setitem__("coef", scorer["coef"][:2]),
+        "string_coef": lambda: scorer["coef"].__setitem__(1, "1.0"),
+        "label_feature": lambda: payload["features"].__setitem__(2, "label"),
+        "bad_fill": lambda: payload.__setitem__("fill", {"n_matches": 3}),
+        "calibration_slope": lambda: payload["calibration"].__setitem__("a", -1.0),
+        "tree_loop": lambda: scorer["trees"][0]["left"].__setitem__(0, 0),
+        "tree_feature": lambda: scorer["trees"][0]["feature"].__setitem__(0, 7),
+        "unknown_kind": lambda: payload.__setitem__("kind", "pickle"),
+    }
+    if case in edits:
+        edits[case]()
+    text = json.dumps(payload)
+    if case == "nan_mean":
+        text = text.replace(repr(scorer["mean"][0]), "NaN", 1)
+    elif case in ("inf_intercept", "huge_intercept"):
+        text = text.replace(repr(scorer["intercept"]), "Infinity" if case == "inf_intercept" else "1e999", 1)
+    elif case == "deep":
+        text = "[" * 200_000 + "]" * 200_000
+    return text
+
+
 @pytest.mark.parametrize("case, expect", [
-    ("scale_zero", "'scale' must be positive"),
+    ("scale_zero", "'scorer.scale' must be positive"),
     ("nan_mean", "non-finite number NaN"),
     ("inf_intercept", "non-finite number Infinity"),
-    ("huge_intercept", "'intercept' must be a finite number"),
-    ("short_coef", "'coef' must be a list of 3 numbers"),
-    ("string_coef", r"'coef\[1\]' must be a finite number"),
+    ("huge_intercept", "'scorer.intercept' must be a finite number"),
+    ("short_coef", "'scorer.coef' must be a list of 3 numbers"),
+    ("string_coef", r"'scorer.coef\[1\]' must be a finite number"),
     ("label_feature", "'label' cannot be a feature"),
     ("deep", "nested too deeply"),
     ("bad_fill", "'fill' must map ICP columns"),
+    ("calibration_slope", "'calibration.a' must be positive"),
+    ("unknown_kind", "'kind' must be one of svm, logistic, gbm"),
+    ("tree_loop", "children must come after their parent"),
+    ("tree_feature", r"'scorer.trees\[0\].feature' must be a list of \d+ integers in \[-1, 3\)"),
 ])
 def test_model_json_is_validated_at_load(parquet, tmp_path, capsys, case, expect):
-    payload = _model_payload(parquet, tmp_path)
-    text = None
-    if case == "scale_zero":
-        payload["scale"][1] = 0.0
-    elif case == "short_coef":
-        payload["coef"] = payload["coef"][:2]
-    elif case == "string_coef":
-        payload["coef"][1] = "1.0"
-    elif case == "label_feature":
-        payload["features"][2] = "label"
-    elif case == "bad_fill":
-        payload["fill"] = {"n_matches": 3}
-    text = json.dumps(payload)
-    if case == "nan_mean":
-        text = text.replace(str(payload["mean"][0]), "NaN", 1)
-    elif case in ("inf_intercept", "huge_intercept"):
-        text = text.replace(repr(payload["intercept"]), "Infinity" if case == "inf_intercept" else "1e999", 1)
-    elif case == "deep":
-        text = "[" * 200_000 + "]" * 200_000
+    payload = _model_payload(parquet, tmp_path, "gbm" if case.startswith("tree") else "svm")
     bad = tmp_path / "bad.json"
-    bad.write_text(text)
+    bad.write_text(_break(payload, case))
     with pytest.raises(InputError, match=expect):
-        load_model(bad)
+        load_verifier(bad)
     capsys.readouterr()
     report = tmp_path / "report"
     assert main(["evaluate", str(parquet), "--model", str(bad), "-o", str(report)]) == 2
@@ -204,6 +228,19 @@ def test_model_json_is_validated_at_load(parquet, tmp_path, capsys, case, expect
     out = tmp_path / "out.vpr.mcap"
     assert main(["annotate", str(drive), "-o", str(out), "--model", str(bad)]) == 2
     assert "bad.json" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_model_of_the_older_linear_svm_format_still_scores(parquet, tmp_path):
+    table = read_table(parquet)
+    model = train(table, FEATURES, "pp+icp", ["Night-easy"])
+    legacy = {"format": "vpr-mcap.linear-svm/1", "method": "pp+icp", "features": FEATURES, **{
+        k: model.scorer.__dict__[k] for k in ("mean", "scale", "coef", "intercept")}, "fill": model.fill}
+    (tmp_path / "old.json").write_text(json.dumps(legacy))
+    old = load_verifier(tmp_path / "old.json")
+    rows = select_rows(table, "pp+icp", ["Night-diff"])
+    assert np.array_equal(scores(old, rows), scores(model, rows))
+    assessed = old.assess(table_columns(rows, old.parsed_features))
+    assert assessed.accepted is None and np.isnan(assessed.probability).all()  # it has neither
 
 
 def test_train_to_a_folder_refuses_nan_naming_method_and_column(parquet, tmp_path, capsys):

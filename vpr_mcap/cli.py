@@ -377,6 +377,10 @@ def _column_names(methods: list[str]) -> tuple[str, list[str]]:
     return "", methods
 
 
+_SCORED_BY = {"svm": "SVM decision value", "logistic": "logistic log-odds", "gbm": "boosted-trees log-odds",
+              "n_matches": "match count"}
+
+
 def _show_tables(evaluation, ui: Ui) -> None:
     """One rich table per pair list on stdout: rows F1/AP/R@100P in percent, one column per method."""
     from rich.table import Table
@@ -385,11 +389,11 @@ def _show_tables(evaluation, ui: Ui) -> None:
 
     for pair_list, rows in evaluation.results.items():
         matcher, names = _column_names([r.method for r in rows])
-        svm = [name for name, r in zip(names, rows) if r.scored_by == "svm"]
-        counts = [name for name, r in zip(names, rows) if r.scored_by != "svm"]
+        by_kind: dict[str, list[str]] = {}
+        for name, r in zip(names, rows):
+            by_kind.setdefault(r.scored_by, []).append(name)
         title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
-        caption = "; ".join(part for part in (f"{', '.join(svm)}: SVM decision value" if svm else "",
-                                               f"{', '.join(counts)}: match count" if counts else "") if part)
+        caption = "; ".join(f"{', '.join(cols)}: {_SCORED_BY.get(kind, kind + ' score')}" for kind, cols in by_kind.items())
         table = Table(title=title + (f", {matcher}" if matcher else ""), caption=caption)
         table.add_column("")
         for name in names:
@@ -397,6 +401,19 @@ def _show_tables(evaluation, ui: Ui) -> None:
         for name, values in as_percent_rows(rows):
             table.add_row(name, *values)
         ui.show(table)
+
+
+def _show_feature_summary(summary: list[tuple[str, float, float]], ui: Ui) -> None:
+    """The features the paper did not have: median over same-place and other pairs."""
+    from rich.table import Table
+
+    table = Table(title="our pipeline's extra features, held-out pairs, full variant",
+                  caption="median; ICP RMSE where ICP ran")
+    for column in ("", "same place", "not"):
+        table.add_column(column, justify="right" if column else "left")
+    for name, same, other in summary:
+        table.add_row(name, *(f"{v:.3g}" for v in (same, other)))
+    ui.show(table)
 
 
 @command(app, "demo", cls=_ListsMatchers)
@@ -416,8 +433,9 @@ def demo_cmd(
     with ui.progress("demo") as progress:
         result = run_demo(out, DemoConfig(frames=frames, image_size=(w, h), matcher=matcher), progress)
     _show_tables(result.evaluation, ui)
+    _show_feature_summary(result.feature_summary, ui)
     a = result.annotate_report
-    ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs trained on the "
+    ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier trained on the "
            f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
            + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
            + f"; annotate {a.pairs_per_s:.2f} pairs/s)")
@@ -426,7 +444,7 @@ def demo_cmd(
     ui.say(f"report:         {result.out_dir / 'report' / 'results.md'}")
     return {"written": [str(result.annotated), str(result.features), *map(str, result.report_files)],
             "output": str(result.out_dir), "n_pairs": a.n_pairs, "method": a.method, "seconds": result.seconds,
-            "pairs_per_s": a.pairs_per_s, **result.evaluation.as_dict()}
+            "pairs_per_s": a.pairs_per_s, "feature_summary": result.feature_summary, **result.evaluation.as_dict()}
 
 
 @command(app, "export", reads_mcap=True)
@@ -452,15 +470,29 @@ def train_cmd(
     ui: Ui,
     features_file: Path = typer.Argument(..., help="pair-features Parquet file"),
     output: Path = typer.Option(..., "-o", "--output", help="model.json, or a folder for one model per method"),
-    features: str = _names_option("n_matches,sum_euler_deg,norm_t_m", "comma-separated feature columns"),
+    features: str = _names_option("n_matches,sum_euler_deg,norm_t_m",
+                                  "comma-separated features: column, log1p(column), column/column, icp_failed"),
     method: str | None = typer.Option(None, help="method to train (default: the only one / all, for a folder)"),
     pair_lists: str | None = _names_option(None, "comma-separated pair lists to train on (default: all)"),
-    c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
+    kind: str = typer.Option("svm", "--kind", help="svm (the paper's linear SVM), logistic, or gbm (monotone boosted trees)"),
+    c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="regularisation C (> 0; svm, logistic)"),
+    max_depth: int = typer.Option(3, "--max-depth", callback=_at_least(1, "--max-depth"), help="tree depth (gbm)"),
+    max_iter: int = typer.Option(100, "--max-iter", callback=_at_least(1, "--max-iter"), help="boosting rounds (gbm)"),
+    learning_rate: float = typer.Option(0.1, "--learning-rate", callback=_positive("--learning-rate"),
+                                        help="learning rate (> 0; gbm)"),
+    target_precision: float = typer.Option(1.0, "--target-precision", callback=_positive("--target-precision"),
+                                           help="precision (0, 1] the accept threshold aims at, out of fold on the training rows"),
+    name: str | None = typer.Option(None, "--name", help="what tables call the model (default: its method)"),
 ) -> dict:
-    """Train the linear SVM (StandardScaler + SVC(kernel='linear')) and save it as JSON."""
+    """Train a verifier (default: the paper's linear SVM), calibrate it and choose its accept threshold; save as JSON."""
     from vpr_mcap.learn.schema import read_table
-    from vpr_mcap.learn.train import SVMConfig, train, trainable_methods
+    from vpr_mcap.learn.train import TrainConfig, train, trainable_methods
 
+    try:
+        config = TrainConfig(kind=kind, C=c, max_depth=max_depth, max_iter=max_iter, learning_rate=learning_rate,
+                             target_precision=target_precision)
+    except ValueError as exc:
+        raise InputError("--kind/--target-precision", str(exc)) from None
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
     ui.output(output, folder=to_dir)
     table = read_table(features_file)
@@ -472,14 +504,18 @@ def train_cmd(
     for m, missing in skipped.items():
         ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
     written, summaries = [], []
-    for model in [train(table, names, m, lists, SVMConfig(C=c), features_file) for m in methods]:  # all, then write
-        target = output / f"{model.method}.json" if to_dir else output
+    for model in [train(table, names, m, lists, config, features_file, name or "") for m in methods]:  # all, then write
+        target = output / f"{model.name}.json" if to_dir else output
         model.save(target)
         s = model.summary
-        ui.say(f"{model.method}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
-               f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f} -> {target}")
+        threshold = "" if model.threshold is None else (
+            f", accepts {s['oof_accepted']} out of fold (precision "
+            + ("-" if s["oof_precision_at_threshold"] is None else f"{100 * s['oof_precision_at_threshold']:.1f}")
+            + f", recall {100 * s['oof_recall_at_threshold']:.1f})")
+        ui.say(f"{model.name}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
+               f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f}{threshold} -> {target}")
         written.append(str(target))
-        summaries.append({"method": model.method, "path": str(target), **s})
+        summaries.append({"method": model.method, "name": model.name, "path": str(target), **s})
     return {"written": written, "models": summaries, "skipped": skipped}
 
 
@@ -491,20 +527,20 @@ def evaluate_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="report folder (results.md/json, PR PNGs)"),
     pair_lists: str | None = _names_option(None, "comma-separated pair lists (default: all labelled)"),
 ) -> dict:
-    """F1, AP and R@100P per method and pair list; SVM-scored where a model is given, else by n_matches."""
+    """F1, AP and R@100P per method and pair list; scored by a model where one is given, else by n_matches."""
     from vpr_mcap.learn.evaluate import evaluate, write_report
     from vpr_mcap.learn.schema import read_table
-    from vpr_mcap.learn.train import load_model
+    from vpr_mcap.verifier import load_verifier
 
     ui.output(output, folder=True)
     table = read_table(features_file)
     files = [f for p in model for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
     models = {}
     for f in files:
-        loaded = load_model(f)
-        if loaded.method in models:
-            raise InputError(f, f"a second model for method {loaded.method!r}")
-        models[loaded.method] = loaded
+        loaded = load_verifier(f)
+        if loaded.name in models:
+            raise InputError(f, f"a second model named {loaded.name!r}")
+        models[loaded.name] = loaded
     evaluation = evaluate(table, models, pair_lists=_split_names(pair_lists), source=features_file)
     if not evaluation.results:
         raise InputError(features_file, "no labelled pairs to evaluate")
@@ -562,22 +598,39 @@ def reproduce_ee5346_cmd(
     data_dir: Path | None = typer.Argument(None, help="the EE5346 folder (pairs/ and published_features/); "
                                                       "default: downloaded into ~/.cache/vpr-mcap/ee5346"),
     output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
-    c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="SVM regularisation C (> 0)"),
+    protocol: str = typer.Option("paper", "--protocol",
+                                 help="paper: SVMs trained on easy, tested on easy+diff; cross: train on one "
+                                      "traversal's lists, test on the other's, plus a verifier chosen by CV"),
+    c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="the paper SVMs' regularisation C (> 0)"),
 ) -> dict:
-    """The paper's protocol on its published features: counts for SIFT/ORB/PP, SVMs trained on easy."""
+    """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
     from converters.ee5346 import import_ee5346
     from converters.ee5346_sources import ensure_ee5346
+    from vpr_mcap.learn import protocol as protocols
     from vpr_mcap.learn.evaluate import write_report
-    from vpr_mcap.learn.protocol import EE5346_PAPER_FEATURES, run_protocol
-    from vpr_mcap.learn.train import SVMConfig
+    from vpr_mcap.learn.select import write_selection
+    from vpr_mcap.learn.train import TrainConfig
 
+    if protocol not in ("paper", "cross"):
+        raise InputError("--protocol", f"must be paper or cross, not {protocol!r}")
     ui.output(output, folder=True)
     if data_dir is None:
         data_dir, _ = ensure_ee5346()
     table = import_ee5346(data_dir)
-    result = run_protocol(table, features=EE5346_PAPER_FEATURES, config=SVMConfig(C=c), source=data_dir)
-    written = [model.save(output / "models" / f"{split}_{method}.json") for (split, method), model in result.models.items()]
-    written += write_report(result.evaluation, output, title="EE5346: the paper's protocol on its published features")
+    cross = protocol == "cross"
+    with ui.progress(f"reproduce ({protocol})") as progress:
+        progress(f"{protocol} protocol", 0, None)
+        result = protocols.run_protocol(
+            table, protocols.EE5346_CROSS_SPLITS if cross else protocols.EE5346_SPLITS,
+            features=protocols.EE5346_PAPER_FEATURES, config=TrainConfig(C=c), source=data_dir,
+            verifier=protocols.EE5346_VERIFIER if cross else None)
+        progress(f"{protocol} protocol", 1, 1)
+    written = [model.save(output / "models" / f"{split}_{name}.json") for (split, name), model in result.models.items()]
+    title = ("EE5346: cross-traversal protocol on the published features" if cross
+             else "EE5346: the paper's protocol on its published features")
+    written += write_report(result.evaluation, output, title=title)
+    if result.selections:
+        written += write_selection(result.selections, output)
     _show_tables(result.evaluation, ui)
     ui.say(f"report: {', '.join(str(p) for p in written)}")
     return {"written": [str(p) for p in written], **result.evaluation.as_dict()}

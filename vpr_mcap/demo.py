@@ -2,12 +2,15 @@
 
 Synthesise a day and a night traversal of one street (different seeds, the night one driven 2 m to the
 right), convert both, annotate day (query) against night (reference) with automatic pairs and the default
-matcher, export, train the linear SVMs on the pairs of the first part of the street and evaluate every
-method on the pairs of the rest (held out).
+matcher, export, train the linear SVMs and a verifier on our own pipeline's features (``M+verifier``:
+calibrated logistic regression on log counts, ICP pose and RMSE, inlier ratio, matched 3-D points and
+depth coverage) on the pairs of the first part of the street, and evaluate every method on the pairs of
+the rest (held out). The features the paper did not have are also summarised per class.
 """
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 from collections.abc import Callable
@@ -24,12 +27,24 @@ from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
 from vpr_mcap.learn.plots import pr_figure_path
-from vpr_mcap.learn.protocol import Split, run_protocol
-from vpr_mcap.learn.schema import write_table
+from vpr_mcap.learn.protocol import Split, VerifierSearch, run_protocol
+from vpr_mcap.learn.schema import column_as_float, write_table
+from vpr_mcap.learn.select import Candidate
+from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap.verifier.features import feature_values, parse_feature
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST = "street-start", "street-end"
+
+# The demo's verifier: the paper's three numbers, log-scaled, plus what only our pipeline measures.
+VERIFIER_FEATURES = ("log1p(n_matches)", "log1p(sum_euler_deg)", "log1p(norm_t_m)", "icp_failed",
+                     "n_matches_ransac/n_matches_dynamic", "log1p(icp_rmse_m)", "log1p(n_points_3d)",
+                     "depth_coverage_query", "depth_coverage_reference")
+# What the feature table shows: (heading, feature spec), on the full variant's held-out rows.
+SUMMARY_FEATURES = (("inlier ratio", "n_matches_ransac/n_matches_dynamic"), ("ICP RMSE (m)", "icp_rmse_m"),
+                    ("matched 3-D points", "n_points_3d"), ("depth coverage, query", "depth_coverage_query"),
+                    ("depth coverage, reference", "depth_coverage_reference"))
 
 
 @dataclass
@@ -62,6 +77,7 @@ class DemoResult:
     evaluation: Evaluation
     annotate_report: AnnotateReport
     seconds: dict[str, float]
+    feature_summary: list[tuple[str, float, float]] = field(default_factory=list)  # (feature, median same, median not)
 
 
 def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
@@ -71,6 +87,20 @@ def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
     cut = unique[min(int(len(unique) * fraction), len(unique) - 1)]
     names = pa.array(np.where(t < cut, TRAIN_LIST, TEST_LIST))
     return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", names)
+
+
+def summarise_features(table: pa.Table, method: str, pair_list: str) -> list[tuple[str, float, float]]:
+    """Median of each :data:`SUMMARY_FEATURES` over the same-place and the other pairs (where it is defined)."""
+    rows = select_rows(table, method, [pair_list], labelled=True)
+    labels = column_as_float(rows, "label")
+    out = []
+    for heading, spec in SUMMARY_FEATURES:
+        feature = parse_feature(spec)
+        values = feature_values(table_columns(rows, [feature]), feature)
+        medians = [float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan
+                   for v in (values[labels == 1], values[labels == 0])]
+        out.append((heading, *medians))
+    return out
 
 
 def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Progress | None = None) -> DemoResult:
@@ -104,13 +134,16 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     table = split_pair_lists(export_table([annotated]), cfg.train_fraction)
     features = write_table(table, out / "features.parquet")
     geometric = [report.method + suffix for suffix in STAGE_METHOD_SUFFIX.values()]
-    result = run_protocol(table, [Split("demo", TRAIN_LIST, (TEST_LIST,))], geometric, source=features)
+    verifier = VerifierSearch(geometric[-1], report.method + "+verifier",
+                              (Candidate("demo", VERIFIER_FEATURES, TrainConfig(kind="logistic")),))
+    result = run_protocol(table, [Split("demo", (TRAIN_LIST,), (TEST_LIST,))], geometric, source=features,
+                          verifier=verifier)
     models_dir = out / "models"
     shutil.rmtree(models_dir, ignore_errors=True)
-    for (_split, method), model in result.models.items():
-        model.save(models_dir / f"{method}.json")
+    for (_split, name), model in result.models.items():
+        model.save(models_dir / f"{name}.json")
     files = write_report(result.evaluation, out / "report", title="vpr-mcap demo: day vs night, held-out pairs")
     tick("export, train, evaluate", 1, 1)
     seconds["learn"] = time.perf_counter() - t0
     return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
-                      report, seconds)
+                      report, seconds, summarise_features(table, geometric[-1], TEST_LIST))

@@ -56,6 +56,7 @@ _STAGE_FIELDS = [
     ("translation", _F.TYPE_DOUBLE, _F.LABEL_REPEATED),  # metres
     ("sum_euler_deg", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # NaN when ICP did not run (icp_status)
     ("norm_t_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # NaN when ICP did not run
+    ("icp_rmse_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # residual RMS of the matched points after ICP; NaN when not run
 ]
 
 _PAIR_FIELDS = [
@@ -76,12 +77,17 @@ _PAIR_FIELDS = [
     ("norm_t_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),
     ("icp_ok", _F.TYPE_BOOL, _F.LABEL_OPTIONAL),
     ("label", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # 1 same place, 0 not, -1 unknown
-    ("score", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # SVM decision value; NaN when no model
+    ("score", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # the verifier's score (SVM decision value, log-odds); NaN when no model
     ("distance_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # ground-truth/INS distance; NaN if unknown
     ("stages", _F.TYPE_MESSAGE, _F.LABEL_REPEATED),  # per-stage ICP features (ablations)
     ("icp_status", _F.TYPE_STRING, _F.LABEL_OPTIONAL),  # final stage: ok, too_few_pairs, degenerate
     ("pair_index", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # position of the pair in the run's pair list (0-based)
     ("scored_method", _F.TYPE_STRING, _F.LABEL_OPTIONAL),  # method variant ``score`` is for; "" when unscored
+    ("icp_rmse_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # final stage; NaN when ICP did not run
+    ("depth_coverage_query", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # fraction of query keypoints with a LiDAR point
+    ("depth_coverage_reference", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # the same for the reference image
+    ("probability", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # calibrated P(same place); NaN without such a model
+    ("accepted", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # the model's decision: 1 accept, 0 reject, -1 none
 ]
 
 

@@ -2,9 +2,9 @@
 
 ICP runs three times per pair, on the matches after each filter (stage ``matches``, ``dynamic``,
 ``ransac``), so every ablation of the paper can be read from one file. The pair's headline numbers are
-those of the last stage. Unknown values are written explicitly (label -1, score/distance NaN, the pose
-features NaN where ICP could not run, with ``icp_status`` saying why): proto3 reads an unset number as
-0, which would look like a real answer.
+those of the last stage. Unknown values are written explicitly (label and accepted -1; score,
+probability and distance NaN; the pose features NaN where ICP could not run, with ``icp_status``
+saying why): proto3 reads an unset number as 0, which would look like a real answer.
 """
 
 from __future__ import annotations
@@ -16,9 +16,6 @@ import numpy as np
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.contract import STAGE_DYNAMIC, STAGE_MATCHES, STAGE_RANSAC
 from vpr_mcap.geometry.icp import align_matched, pose_features
-from vpr_mcap.learn.export import pair_rows
-from vpr_mcap.learn.schema import build_table
-from vpr_mcap.learn.train import LinearModel
 from vpr_mcap.matching import PairMatchResult
 from vpr_mcap.messages import PairFeatures, StageFeatures
 
@@ -43,7 +40,13 @@ def stage_features(name: str, keep: np.ndarray, pq: np.ndarray, pr: np.ndarray, 
     sum_euler, norm_t = pose_features(icp)
     return StageFeatures(stage=name, n_matches=int(keep.sum()), n_with_depth=int(use.sum()), icp_ok=icp.ok,
                          icp_status=icp.status, rotation=icp.R.ravel().tolist(), translation=icp.t.tolist(),
-                         sum_euler_deg=sum_euler, norm_t_m=norm_t)
+                         sum_euler_deg=sum_euler, norm_t_m=norm_t, icp_rmse_m=icp.rmse_m)
+
+
+def depth_coverage(frame: PreparedFrame) -> float:
+    """Fraction of the frame's keypoints that got a LiDAR point (NaN for a frame without keypoints)."""
+    has_point = np.isfinite(frame.points).all(axis=1)
+    return float(has_point.mean()) if has_point.size else math.nan
 
 
 def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMatchResult, method: str,
@@ -59,14 +62,9 @@ def pair_features(query: PreparedFrame, reference: PreparedFrame, match: PairMat
         n_matches_raw=len(match.matches), n_matches_dynamic=int(match.keep_dynamic.sum()),
         n_matches_ransac=int(match.keep_ransac.sum()), n_matches=final.n_with_depth,
         rotation=list(final.rotation), translation=list(final.translation), sum_euler_deg=final.sum_euler_deg,
-        norm_t_m=final.norm_t_m, icp_ok=final.icp_ok, icp_status=final.icp_status, label=int(label), score=math.nan,
+        norm_t_m=final.norm_t_m, icp_ok=final.icp_ok, icp_status=final.icp_status, icp_rmse_m=final.icp_rmse_m,
+        label=int(label), score=math.nan, probability=math.nan, accepted=-1,
         distance_m=float(distance_m) if np.isfinite(distance_m) else math.nan, stages=stages, pair_index=pair_index,
+        depth_coverage_query=depth_coverage(query), depth_coverage_reference=depth_coverage(reference),
     )
 
-
-def svm_score(msg: PairFeatures, model: LinearModel) -> float:
-    """The model's decision value on the variant of this pair it was trained for (the export's row)."""
-    rows = [r for r in pair_rows(msg) if r["method"] == model.method]
-    if not rows:
-        raise ValueError(f"model is for method {model.method!r}, this run makes {msg.method!r} and its +icp variants")
-    return float(model.score_table(build_table(rows[:1]), source=f"pair {msg.pair_index}")[0])

@@ -2,7 +2,7 @@
 
 1. Tracks: image times + INS positions of each drive; pairs from a file or drawn automatically.
 2. Frame pass: each drive read once, each needed frame prepared once (features, boxes, 3-D points; cached).
-3. Pair pass: match, filter, matched ICP per stage, features, optional SVM score.
+3. Pair pass: match, filter, matched ICP per stage, features, optional verifier score / probability / decision.
 4. Output (atomic): every query-drive message copied unchanged, plus the ``/vpr/*`` channels.
 """
 
@@ -25,7 +25,7 @@ from vpr_mcap.annotate.candidates import (
     pairs_from_list,
     read_track,
 )
-from vpr_mcap.annotate.features import matched_points, pair_features, svm_score
+from vpr_mcap.annotate.features import matched_points, pair_features
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.contract import (
     METADATA_ANNOTATE,
@@ -43,9 +43,9 @@ from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import copy_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.writer import McapWriter
-from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.pairs import read_pairs
+from vpr_mcap.verifier import assess_pair, load_verifier
 
 
 # progress(step, done, total): step is "pairs", "frames <drive>", "pairs matched" or "copy"
@@ -155,7 +155,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if output.resolve() in (query_path.resolve(), reference_path.resolve()):
         raise InputError(output, "output would overwrite an input file")
     same_drive = query_path.resolve() == reference_path.resolve()
-    model = load_model(model_path) if model_path is not None else None
+    model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
 
     t0 = time.perf_counter()
@@ -195,14 +195,17 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             msg = pair_features(q, r, match, method, pair.label, pair.distance_m, pair_index=i)
             if model is not None:
                 try:
-                    msg.score, msg.scored_method = svm_score(msg, model), model.method
+                    msg.score, msg.probability, msg.accepted = assess_pair(model, msg)
                 except (KeyError, ValueError, InputError) as exc:
                     raise InputError(model_path, f"cannot score with this model: {exc}") from None
+                msg.scored_method = model.method
             fates = draw.match_fates(match, matched_points(q, r, match)[2])  # the depth test ICP used
             writer.write(TOPIC_MATCHES, draw.matches_annotation(q, match, fates), q.timestamp_ns)
             if cfg.pair_images:
                 caption = (f"{pair.distance_m:.1f} m  label {pair.label}  kept {msg.n_matches}/{len(match.matches)}"
-                           + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}"))
+                           + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}")
+                           + ("" if math.isnan(msg.probability) else f"  p {msg.probability:.2f}")
+                           + {1: "  accepted", 0: "  rejected"}.get(msg.accepted, ""))
                 writer.write(TOPIC_PAIR_IMAGE, draw.pair_image(q, r, match, fates, caption), q.timestamp_ns)
             features[i] = msg
             del q, r

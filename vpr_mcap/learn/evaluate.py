@@ -1,7 +1,7 @@
 """Score every method on every pair list: F1, AP, R@100P, PR curves; tables in percent, one decimal.
 
-A method with a trained model (``train``) is scored by the SVM decision value; any other method by its
-``n_matches`` (the paper's baselines). Unlabelled rows (label -1) are left out; a pair list with no
+A method with a trained model (``train``) is scored by the model (the SVM decision value, or another
+verifier's score); any other method by its ``n_matches`` (the paper's baselines). Unlabelled rows (label -1) are left out; a pair list with no
 labelled rows is skipped and named in ``skipped``.
 """
 
@@ -18,7 +18,8 @@ from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.schema import column_as_float
-from vpr_mcap.learn.train import LinearModel, select_rows
+from vpr_mcap.learn.train import select_rows, table_columns
+from vpr_mcap.verifier import Verifier
 
 __all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
 
@@ -31,7 +32,7 @@ class MethodResult:
 
     method: str
     pair_list: str
-    scored_by: str  # "svm" or "n_matches"
+    scored_by: str  # the model's kind ("svm", "logistic", "gbm") or "n_matches"
     scores: metrics.Scores
     curve: metrics.PRCurve
 
@@ -56,30 +57,37 @@ def _ordered_unique(values: list) -> list:
     return list(dict.fromkeys(v for v in values if v is not None))
 
 
-def evaluate(table: pa.Table, models: Mapping[str, LinearModel] | None = None,
+def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
              methods: list[str] | None = None, pair_lists: list[str] | None = None,
              source: str | Path = "<table>") -> Evaluation:
-    """Evaluate ``methods`` (default: all, in file order) on ``pair_lists`` (default: all)."""
+    """Evaluate ``methods`` (default: all, in file order) and every model on ``pair_lists`` (default: all).
+
+    ``models`` are keyed by their name: a model named like a method scores that method's rows in its
+    place (the paper's SVMs); any other (``pp+verifier``) is an extra entry, after the methods, scoring
+    the rows of its own ``method``.
+    """
     models = dict(models or {})
     methods = methods or _ordered_unique(table.column("method").to_pylist())
     pair_lists = pair_lists or _ordered_unique(table.column("pair_list").to_pylist())
-    unknown = [m for m in models if m not in methods]
+    unknown = sorted({m.method for m in models.values()} - set(methods))
     if unknown:
         raise InputError(source, f"model(s) for method(s) {unknown} but the table holds {methods}")
+    entries = [(method, models.get(method)) for method in methods]
+    entries += [(name, model) for name, model in models.items() if name not in methods]
     out = Evaluation()
     for pair_list in pair_lists:
         rows_of_list = []
-        for method in methods:
-            rows = select_rows(table, method, [pair_list], labelled=True)
+        for name, model in entries:
+            rows = select_rows(table, model.method if model else name, [pair_list], labelled=True)
             if rows.num_rows == 0:
                 continue
             labels = column_as_float(rows, "label").astype(int)
             if not (labels == 1).any():
-                raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {method!r}")
-            model = models.get(method)
-            values = model.score_table(rows, source) if model else column_as_float(rows, "n_matches")
+                raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {name!r}")
+            values = (model.score(table_columns(rows, model.parsed_features), source) if model
+                      else column_as_float(rows, "n_matches"))
             rows_of_list.append(MethodResult(
-                method=method, pair_list=pair_list, scored_by="svm" if model else "n_matches",
+                method=name, pair_list=pair_list, scored_by=model.kind if model else "n_matches",
                 scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values),
             ))
         if rows_of_list:

@@ -1,41 +1,26 @@
 """Annotated MCAP (``/vpr/pair_features``) to Parquet: one row per pair per method variant.
 
-A ``vpr.PairFeatures`` message of matcher ``M`` becomes up to four rows, named as in the paper:
-
-| method | n_matches | geometry (sum_euler_deg, norm_t_m, icp_ok, icp_status) |
-|---|---|---|
-| ``M`` | ``n_matches_raw`` (matcher output) | none (null) |
-| ``M+icp`` | stage ``matches`` | ICP on all matches |
-| ``M+icp+yolo`` | stage ``dynamic`` | ICP after dropping matches on dynamic objects |
-| ``M+icp+yolo+ransac`` | stage ``ransac`` | ICP after the essential-matrix RANSAC |
-
-A geometric variant is written only when its stage is present in the message. The per-stage counts
-(``n_matches_raw``, ``n_matches_dynamic``, ``n_matches_ransac``) are copied to every row of the pair.
-Where ICP did not run the pose features are null and ``icp_status`` says why (files annotated before
-NaN replaced the sentinels carry 540 / 173.2 there: they are nulled by status, not by value).
-``pair_index`` is the message's own (the pair's position in the run's pair list), and ``score`` goes on
-the row of the variant the model scored (``scored_method``).
+The rows are :func:`vpr_mcap.verifier.pair_rows` of each message (the same rows ``annotate --model``
+scores), in pair-list order (``pair_index``), one file after another. Refused: an input given twice,
+a file without distinct pair indices, and any duplicate (pair_list, pair_index, method) key.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
 
-from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_FEATURES
+from vpr_mcap.contract import TOPIC_PAIR_FEATURES
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.reader import iter_messages
-from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table, write_table
+from vpr_mcap.learn.schema import build_table, write_table
+from vpr_mcap.verifier.rows import pair_rows
 
-__all__ = ["ExportConfig", "iter_pair_features", "pair_rows",
-           "export_table", "export"]
-
-
+__all__ = ["ExportConfig", "iter_pair_features", "pair_rows", "export_table", "export"]
 
 @dataclass
 class ExportConfig:
@@ -57,52 +42,6 @@ def iter_pair_features(path: str | Path) -> Iterator[object]:
     """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order."""
     for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES]):
         yield decoded
-
-
-def _finite_or_none(value: float) -> float | None:
-    return value if math.isfinite(value) else None
-
-
-def pair_rows(msg: object, pair_list: str = "", source: str = "") -> list[dict]:
-    """The Parquet rows (one per method variant) of one PairFeatures message."""
-    label = msg.label if msg.label in (0, 1) else LABEL_UNKNOWN
-    common = {
-        "pair_list": pair_list,
-        "pair_index": msg.pair_index,
-        "query_drive": msg.query_drive or None,
-        "reference_drive": msg.reference_drive or None,
-        "query_timestamp": msg.query_timestamp,
-        "reference_timestamp": msg.reference_timestamp,
-        "label": label,
-        "matcher": msg.method,
-        "n_matches_raw": msg.n_matches_raw,
-        "n_matches_dynamic": msg.n_matches_dynamic,
-        "n_matches_ransac": msg.n_matches_ransac,
-        "n_keypoints_query": msg.n_keypoints_query,
-        "n_keypoints_reference": msg.n_keypoints_reference,
-        "distance_m": _finite_or_none(msg.distance_m),
-        "source": source,
-    }
-    rows = [{**common, "method": msg.method, "n_matches": msg.n_matches_raw}]
-    for stage in msg.stages:
-        suffix = STAGE_METHOD_SUFFIX.get(stage.stage)
-        if suffix is None:
-            continue
-        ok = bool(stage.icp_ok)
-        rows.append({
-            **common,
-            "method": msg.method + suffix,
-            "n_matches": stage.n_matches,
-            "sum_euler_deg": _finite_or_none(stage.sum_euler_deg) if ok else None,
-            "norm_t_m": _finite_or_none(stage.norm_t_m) if ok else None,
-            "icp_ok": ok,
-            "icp_status": ICP_OK if ok else (stage.icp_status or ICP_FAILED),
-        })
-    if msg.scored_method:
-        for row in rows:
-            if row["method"] == msg.scored_method:
-                row["score"] = _finite_or_none(msg.score)
-    return rows
 
 
 def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None,

@@ -15,26 +15,11 @@ import pyarrow.parquet as pq
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.verifier.columns import FEATURE_COLUMNS, ICP_COLUMNS, ICP_FAILED, ICP_OK, ICP_STATUSES
+from vpr_mcap.verifier.rows import LABEL_UNKNOWN
 
 __all__ = ["SCHEMA", "LABEL_UNKNOWN", "FEATURE_COLUMNS", "ICP_COLUMNS", "ICP_FAILED", "ICP_OK", "ICP_STATUSES",
            "build_table", "write_table", "read_table", "column_as_float"]
-
-LABEL_UNKNOWN = -1
-
-# icp_status values: ok, the two reasons matched ICP reports (vpr_mcap.geometry.icp), and "failed" for
-# the published EE5346 features, whose sentinels say that ICP failed but not why.
-ICP_OK = "ok"
-ICP_FAILED = "failed"
-ICP_STATUSES = (ICP_OK, "too_few_pairs", "degenerate", ICP_FAILED)
-
-# Columns computed by matched ICP: null exactly where it did not run (icp_status other than "ok").
-ICP_COLUMNS = ("sum_euler_deg", "norm_t_m")
-
-# Columns that may be used as SVM features (numeric, per row).
-FEATURE_COLUMNS = (
-    "n_matches", *ICP_COLUMNS, "n_matches_raw", "n_matches_dynamic", "n_matches_ransac",
-    "n_keypoints_query", "n_keypoints_reference", "published_sum_euler", "published_norm_t",
-)
 
 SCHEMA = pa.schema([
     pa.field("pair_list", pa.string(), nullable=False),
@@ -49,6 +34,8 @@ SCHEMA = pa.schema([
     pa.field("n_matches", pa.int32(), nullable=False),
     pa.field("sum_euler_deg", pa.float64()),
     pa.field("norm_t_m", pa.float64()),
+    pa.field("icp_rmse_m", pa.float64()),
+    pa.field("n_points_3d", pa.int32()),
     pa.field("icp_ok", pa.bool_()),
     pa.field("icp_status", pa.string()),
     pa.field("n_matches_raw", pa.int32()),
@@ -56,12 +43,16 @@ SCHEMA = pa.schema([
     pa.field("n_matches_ransac", pa.int32()),
     pa.field("n_keypoints_query", pa.int32()),
     pa.field("n_keypoints_reference", pa.int32()),
+    pa.field("depth_coverage_query", pa.float64()),
+    pa.field("depth_coverage_reference", pa.float64()),
     pa.field("distance_m", pa.float64()),
     pa.field("score", pa.float64()),
+    pa.field("probability", pa.float64()),
+    pa.field("accepted", pa.bool_()),
     pa.field("source", pa.string()),
     pa.field("published_sum_euler", pa.float64()),
     pa.field("published_norm_t", pa.float64()),
-], metadata={b"vpr_mcap.schema": b"pair_features/2"})
+], metadata={b"vpr_mcap.schema": b"pair_features/3"})
 
 
 def build_table(rows: Iterable[Mapping[str, object]]) -> pa.Table:

@@ -1,173 +1,83 @@
-"""The paper's fusion step: a linear SVM on [n_matches, Sum(Euler), Norm(t)], with feature scaling.
+"""Training verifiers: the paper's linear SVM, a calibrated logistic regression, monotone gradient-boosted trees.
 
-scikit-learn's ``SVC(kernel="linear")`` (libsvm) is used rather than ``LinearSVC`` (liblinear): it
-solves the standard hinge-loss SVM with an unregularised intercept, the textbook formulation, and is
-exact (no convergence warnings) at the few hundred pairs of a pair list. ``StandardScaler`` in the same
-Pipeline puts counts, degrees and metres on one scale.
+Each kind is fitted with scikit-learn on the labelled rows of one method variant and turned into a
+:class:`~vpr_mcap.verifier.Verifier` (plain numbers, saved as JSON, never a pickle, so loading a model
+from a stranger cannot run code). The verifier module scores with the same code before saving and
+after loading, so a reloaded model gives bit-identical scores.
 
-ICP failures are null in the table (``icp_status`` says why). The SVM sees a failed ICP's pose feature
-as the worst value of that feature among the training rows where ICP succeeded (``fill``, stored with
-the model), and may add the failure itself as a 0/1 feature ``icp_failed``; see ``docs/learn.md``.
+- ``svm``: ``StandardScaler`` + ``SVC(kernel="linear")`` (libsvm), the paper's fusion step. ``SVC``
+  rather than ``LinearSVC`` solves the standard hinge-loss SVM with an unregularised intercept,
+  exactly, at the few hundred pairs of a pair list. Score: the decision value.
+- ``logistic``: ``StandardScaler`` + ``LogisticRegression`` (L2, lbfgs). Score: the log-odds.
+- ``gbm``: ``HistGradientBoostingClassifier`` with each feature constrained monotone in the direction
+  its column declares (``vpr_mcap.verifier.columns.DIRECTION``: more matches never lowers the score,
+  a larger rotation never raises it). Score: the raw log-odds.
 
-A model is saved as JSON (scaler mean/scale, weights, intercept, feature list, fill, training summary),
-never as a pickle, so loading a model from a stranger cannot run code. :class:`LinearModel` computes
-the decision value from those numbers, and the same code runs before saving and after loading, so a
-reloaded model gives bit-identical scores.
+Every kind then gets, from **out-of-fold** scores on its own training rows (folds grouped by query
+image, so one image's pairs never sit on both sides, stratified by label): a Platt calibration
+(``probability = sigmoid(a * score + b)``) and an operating threshold for a target precision (default
+1.0, the loop-closure use). ICP failures are imputed as ``vpr_mcap.verifier.features`` describes.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import sklearn
-from sklearn.pipeline import make_pipeline
-from sklearn.preprocessing import StandardScaler
-from sklearn.svm import SVC
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import FEATURE_COLUMNS, ICP_COLUMNS, ICP_OK, column_as_float
+from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
+from vpr_mcap.verifier.features import parse_feature
+from vpr_mcap.verifier.model import KINDS
 
-__all__ = ["DEFAULT_FEATURES", "ICP_FAILED_FEATURE", "SVMConfig", "LinearModel", "select_rows", "feature_matrix",
-           "failure_fill", "trainable_methods", "train", "load_model", "MODEL_FORMAT"]
+__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
+           "fold_scores", "fit_verifier", "train", "operating_threshold"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
-ICP_FAILED_FEATURE = "icp_failed"  # 1.0 where icp_status is not "ok", 0.0 where it is (derived, not a column)
-MODEL_FORMAT = "vpr-mcap.linear-svm/1"  # "fill" is optional: older files have none
 
 
-@dataclass
-class SVMConfig:
-    """Linear SVM settings; ``C`` is scikit-learn's default, the paper names none."""
+@dataclass(frozen=True)
+class TrainConfig:
+    """How to train one verifier; ``C`` (svm, logistic) is scikit-learn's default, the paper names none."""
 
+    kind: str = "svm"  # svm, logistic or gbm
     C: float = 1.0
     class_weight: str | None = None  # "balanced" for unbalanced pair lists
+    max_depth: int = 3  # gbm
+    max_iter: int = 100  # gbm: boosting rounds
+    learning_rate: float = 0.1  # gbm
+    min_samples_leaf: int = 20  # gbm
+    l2_regularization: float = 1.0  # gbm
+    target_precision: float = 1.0  # the operating threshold's precision on out-of-fold training scores
+    folds: int = 5  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
+    seed: int = 0
 
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {self.kind!r}")
+        if not (math.isfinite(self.C) and self.C > 0):
+            raise ValueError(f"C must be a positive number, not {self.C!r}")
+        if not 0 < self.target_precision <= 1:
+            raise ValueError(f"target precision must be in (0, 1], not {self.target_precision!r}")
+        if self.max_depth < 1 or self.max_iter < 1 or self.min_samples_leaf < 1 or self.folds < 2:
+            raise ValueError("max_depth, max_iter, min_samples_leaf must be >= 1 and folds >= 2")
+        if not (self.learning_rate > 0 and self.l2_regularization >= 0):
+            raise ValueError("learning_rate must be > 0 and l2_regularization >= 0")
 
-@dataclass
-class LinearModel:
-    """A trained linear verifier: ``score = ((x - mean) / scale) . coef + intercept``."""
-
-    method: str
-    features: list[str]
-    mean: list[float]
-    scale: list[float]
-    coef: list[float]
-    intercept: float
-    fill: dict[str, float] = field(default_factory=dict)  # ICP column -> value standing in for a failed ICP
-    summary: dict = field(default_factory=dict)
-
-    def decision_function(self, x: np.ndarray) -> np.ndarray:
-        """Signed distance to the separating plane (higher = more likely the same place)."""
-        x = np.asarray(x, dtype=float)
-        return ((x - np.asarray(self.mean)) / np.asarray(self.scale)) @ np.asarray(self.coef) + self.intercept
-
-    def score_table(self, table: pa.Table, source: str | Path = "<table>") -> np.ndarray:
-        """Decision values of every row of ``table`` (which must hold this model's features)."""
-        return self.decision_function(feature_matrix(table, self.features, source, self.fill))
-
-    def save(self, target: str | Path) -> Path:
-        """Write the model as JSON, atomically."""
-        payload = {"format": MODEL_FORMAT, **asdict(self)}
-        with atomic_output(target, "w") as (_tmp, handle):
-            json.dump(payload, handle, indent=2)
-            handle.write("\n")
-        return Path(target)
-
-
-def read_json(path: str | Path, what: str) -> object:
-    """Parse a JSON file; NaN/Infinity literals, bad encoding and deep nesting are one-line InputErrors."""
-    path = Path(path)
-
-    def refuse_constant(name: str) -> None:
-        raise ValueError(f"non-finite number {name}")
-
-    try:
-        return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse_constant)
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(path, f"is a folder, not a {what} file") from None
-    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
-        raise InputError(path, f"not a {what} (invalid JSON: {exc})") from None
-    except RecursionError:
-        raise InputError(path, f"not a {what} (JSON nested too deeply)") from None
-
-
-def finite_numbers(payload: dict, key: str, n: int | None, path: Path) -> list[float]:
-    """``payload[key]`` as a list of ``n`` finite floats (any length when n is None), else an InputError."""
-    values = payload.get(key)
-    if not isinstance(values, list) or (n is not None and len(values) != n):
-        raise InputError(path, f"model field {key!r} must be a list of {n if n is not None else 'some'} numbers")
-    return [finite_number(v, f"{key}[{i}]", path) for i, v in enumerate(values)]
-
-
-def finite_number(value: object, name: str, path: Path) -> float:
-    """One finite JSON number (not a bool, string or null), else an InputError naming the field."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise InputError(path, f"model field {name!r} must be a finite number, not {value!r}")
-    return float(value)
-
-
-def load_model(path: str | Path) -> LinearModel:
-    """Load and validate a model saved by :meth:`LinearModel.save` (plain JSON; nothing is executed).
-
-    Every number must be finite, the vectors as long as the feature list, every scale positive and
-    every feature one ``train`` accepts, so a crafted or damaged file is refused here and not turned
-    into NaN or infinite scores later.
-    """
-    path = Path(path)
-    payload = read_json(path, "vpr-mcap model")
-    if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
-        raise InputError(path, f"not a vpr-mcap model (expected format {MODEL_FORMAT!r})")
-    method, features = payload.get("method"), payload.get("features")
-    if not isinstance(method, str) or not method:
-        raise InputError(path, "model field 'method' must be a non-empty string")
-    if not isinstance(features, list) or not features or not all(isinstance(f, str) for f in features):
-        raise InputError(path, "model field 'features' must be a non-empty list of column names")
-    for name in features:
-        check_feature_name(name, path)
-    n = len(features)
-    scale = finite_numbers(payload, "scale", n, path)
-    if any(v <= 0 for v in scale):
-        raise InputError(path, f"model field 'scale' must be positive, found {min(scale)!r}")
-    fill = payload.get("fill", {})
-    if not isinstance(fill, dict) or any(k not in ICP_COLUMNS for k in fill):
-        raise InputError(path, f"model field 'fill' must map ICP columns ({', '.join(ICP_COLUMNS)}) to numbers")
-    summary = payload.get("summary", {})
-    if not isinstance(summary, dict):
-        raise InputError(path, "model field 'summary' must be an object")
-    return LinearModel(method=method, features=list(features), mean=finite_numbers(payload, "mean", n, path),
-                       scale=scale, coef=finite_numbers(payload, "coef", n, path),
-                       intercept=finite_number(payload.get("intercept"), "intercept", path),
-                       fill={k: finite_number(v, f"fill.{k}", path) for k, v in fill.items()}, summary=summary)
-
-
-# Columns that are not measurements of a pair: the answer, what defines it, and who/where the pair is.
-NOT_FEATURES = {
-    "label": "it is the answer the model is trained to give",
-    "distance_m": "it is the ground-truth distance that defines the label",
-    "score": "it is a verifier's output",
-    "icp_ok": f"use {ICP_FAILED_FEATURE!r}, the 0/1 form of icp_status",
-}
-
-
-def check_feature_name(name: str, source: str | Path) -> None:
-    """Refuse anything but a numeric measurement as a feature: the label, ground truth and identifiers."""
-    if name in FEATURE_COLUMNS or name == ICP_FAILED_FEATURE:
-        return
-    if name in NOT_FEATURES:
-        raise InputError(source, f"{name!r} cannot be a feature: {NOT_FEATURES[name]}")
-    raise InputError(source, f"{name!r} cannot be a feature (an identifier or unknown column); feature columns: "
-                             f"{', '.join(FEATURE_COLUMNS)}, {ICP_FAILED_FEATURE}")
+    def describe(self) -> str:
+        """One line: kind and the hyper-parameters that matter for it."""
+        if self.kind == "gbm":
+            return (f"gbm depth {self.max_depth}, {self.max_iter} rounds, lr {self.learning_rate}, "
+                    f"leaf >= {self.min_samples_leaf}, l2 {self.l2_regularization}")
+        return f"{self.kind} C {self.C}" + (f", {self.class_weight}" if self.class_weight else "")
 
 
 def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence[str] | None = None,
@@ -183,60 +93,21 @@ def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence
     return table.filter(mask)
 
 
-def _icp_failed(table: pa.Table) -> np.ndarray:
-    """(N,) bool: rows whose ICP did not run (icp_status present and not "ok")."""
-    if "icp_status" not in table.column_names:
-        return np.zeros(table.num_rows, dtype=bool)
-    status = table.column("icp_status")
-    failed = pc.fill_null(pc.and_(pc.is_valid(status), pc.not_equal(status, ICP_OK)), False)
-    return failed.to_numpy(zero_copy_only=False).astype(bool)
+def table_columns(table: pa.Table, features: Sequence[Feature]) -> dict[str, np.ndarray]:
+    """The columns ``features`` read, as the verifier's :data:`~vpr_mcap.verifier.Columns` (nulls as NaN / None)."""
+    out: dict[str, np.ndarray] = {}
+    for name in ("method", "icp_status"):
+        if name in table.column_names:
+            out[name] = np.array(table.column(name).to_pylist(), dtype=object)
+    for name in {c for f in features for c in f.columns} - set(out):
+        if name in table.column_names:
+            out[name] = column_as_float(table, name)
+    return out
 
 
-def failure_fill(table: pa.Table, features: Sequence[str], source: str | Path = "<table>") -> dict[str, float]:
-    """Per ICP column in ``features``: its largest (worst) value among the rows whose ICP succeeded.
-
-    Where ICP succeeded on no training row the column is 0 throughout: a constant, which a model gives
-    no weight, so the value (0) cannot matter.
-    """
-    ok = ~_icp_failed(table)
-    fill = {}
-    for name in features:
-        if name in ICP_COLUMNS and name in table.column_names:
-            values = column_as_float(table, name)[ok]
-            values = values[np.isfinite(values)]
-            fill[name] = float(values.max()) if values.size else 0.0
-    return fill
-
-
-def feature_matrix(table: pa.Table, features: Sequence[str], source: str | Path = "<table>",
-                   fill: dict[str, float] | None = None) -> np.ndarray:
-    """(N, len(features)) float matrix; a failed ICP's null takes ``fill``; other NaN/null is refused, naming the column."""
-    columns = []
-    failed = _icp_failed(table)
-    for name in features:
-        check_feature_name(name, source)
-        if name == ICP_FAILED_FEATURE:
-            status_known = "icp_status" in table.column_names and pc.all(pc.is_valid(table.column("icp_status"))).as_py()
-            values = failed.astype(float) if status_known else np.full(table.num_rows, np.nan)
-        elif name not in table.column_names:
-            raise InputError(source, f"no column {name!r} in the table")
-        else:
-            values = column_as_float(table, name)
-            if fill and name in fill:
-                values = np.where(failed & np.isnan(values), fill[name], values)
-        bad = ~np.isfinite(values)
-        if bad.any():
-            methods = sorted(set(pc.filter(table.column("method"), pa.array(bad)).to_pylist()))
-            raise InputError(source, f"column {name!r} has {int(bad.sum())} NaN/null/infinite value(s) "
-                                     f"(method {', '.join(methods)}); drop those rows or choose other features")
-        columns.append(values)
-    return np.column_stack(columns) if columns else np.zeros((table.num_rows, 0))
-
-
-def _feature_applies(rows: pa.Table, name: str) -> bool:
-    """A feature applies to a method unless its column is null on every row (ICP columns of a count-only variant)."""
-    column = "icp_status" if name == ICP_FAILED_FEATURE else name
-    return column in rows.column_names and rows.column(column).null_count < rows.num_rows
+def _feature_applies(rows: pa.Table, feature: Feature) -> bool:
+    """A feature applies to a method unless a column it reads is null on every row (ICP columns of a count-only variant)."""
+    return all(c in rows.column_names and rows.column(c).null_count < rows.num_rows for c in feature.columns)
 
 
 def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
@@ -244,12 +115,11 @@ def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[st
 
     Whether a method's values are usable is ``train``'s to check: a NaN there is refused, not skipped.
     """
-    for name in features:
-        check_feature_name(name, "--features")
+    parsed = [parse_feature(f) for f in features]
     usable, skipped = [], {}
     for method in sorted(set(table.column("method").to_pylist())):
         rows = select_rows(table, method)
-        missing = [name for name in features if not _feature_applies(rows, name)]
+        missing = [f.spec for f in parsed if not _feature_applies(rows, f)]
         if missing:
             skipped[method] = missing
         else:
@@ -257,11 +127,144 @@ def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[st
     return usable, skipped
 
 
+def _subset(columns: Columns, index: np.ndarray) -> dict[str, np.ndarray]:
+    return {name: values[index] for name, values in columns.items()}
+
+
+def grouped_folds(y: np.ndarray, groups: np.ndarray, n_folds: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, test) index pairs: stratified by label, grouped (a group, e.g. a query image, never split)."""
+    from sklearn.model_selection import StratifiedGroupKFold
+
+    n_folds = min(n_folds, int(np.bincount(y).min()), len(np.unique(groups)))
+    if n_folds < 2:
+        return []
+    splitter = StratifiedGroupKFold(n_splits=n_folds, shuffle=True, random_state=seed)
+    return list(splitter.split(np.zeros(len(y)), y, groups))
+
+
+def _fit_scorer(x: np.ndarray, y: np.ndarray, features: Sequence[Feature], config: TrainConfig) -> Linear | Trees:
+    """Fit the configured estimator and return its scorer as plain numbers."""
+    if config.kind == "gbm":
+        from sklearn.ensemble import HistGradientBoostingClassifier
+        from threadpoolctl import threadpool_limits
+
+        model = HistGradientBoostingClassifier(
+            max_depth=config.max_depth, max_iter=config.max_iter, learning_rate=config.learning_rate,
+            min_samples_leaf=config.min_samples_leaf, l2_regularization=config.l2_regularization,
+            monotonic_cst=[f.direction for f in features], early_stopping=False, class_weight=config.class_weight,
+            random_state=config.seed)
+        with threadpool_limits(1):  # OpenMP threads cost 30x more than they save on a few hundred rows
+            model.fit(x, y)
+        return _trees_of(model)
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    estimator = (SVC(kernel="linear", C=config.C, class_weight=config.class_weight) if config.kind == "svm" else
+                 LogisticRegression(C=config.C, class_weight=config.class_weight, max_iter=10_000))
+    pipeline = make_pipeline(StandardScaler(), estimator).fit(x, y)
+    scaler, fitted = pipeline[0], pipeline[1]
+    return Linear(mean=scaler.mean_.tolist(), scale=scaler.scale_.tolist(), coef=fitted.coef_[0].tolist(),
+                  intercept=float(fitted.intercept_[0]))
+
+
+def _trees_of(model) -> Trees:
+    """The fitted trees of a binary HistGradientBoostingClassifier as node lists (pre-order, as it stores them)."""
+    trees = []
+    for (predictor,) in model._predictors:  # one tree per round for a binary problem
+        nodes = predictor.nodes
+        leaf = nodes["is_leaf"].astype(bool)
+        trees.append({"feature": np.where(leaf, -1, nodes["feature_idx"]).astype(int).tolist(),
+                      "threshold": np.where(leaf, 0.0, nodes["num_threshold"]).astype(float).tolist(),
+                      "left": np.where(leaf, 0, nodes["left"]).astype(int).tolist(),
+                      "right": np.where(leaf, 0, nodes["right"]).astype(int).tolist(),
+                      "value": nodes["value"].astype(float).tolist()})
+    return Trees(baseline=float(np.ravel(model._baseline_prediction)[0]), trees=trees)
+
+
+def _scorer_of(columns: Columns, y: np.ndarray, features: Sequence[Feature], config: TrainConfig,
+               source: str | Path) -> tuple[Linear | Trees, dict[str, float], np.ndarray]:
+    """(scorer, fill, design matrix) fitted on these rows."""
+    fill = failure_fill(columns, features)
+    x = design_matrix(columns, features, fill, source)
+    return _fit_scorer(x, y, features, config), fill, x
+
+
+def fold_scores(columns: Columns, y: np.ndarray, features: Sequence[Feature], config: TrainConfig,
+                folds: Sequence[tuple[np.ndarray, np.ndarray]], source: str | Path = "<table>") -> np.ndarray:
+    """Out-of-fold scores: each row scored by a model fitted (fill included) on the other folds."""
+    scores = np.full(len(y), np.nan)
+    for train_index, test_index in folds:
+        scorer, fill, _x = _scorer_of(_subset(columns, train_index), y[train_index], features, config, source)
+        scores[test_index] = scorer.score(design_matrix(_subset(columns, test_index), features, fill, source))
+    return scores
+
+
+def _platt(scores: np.ndarray, y: np.ndarray) -> Calibration | None:
+    """Platt scaling on out-of-fold scores; None when they do not rank positives higher (slope <= 0)."""
+    from sklearn.linear_model import LogisticRegression
+
+    fitted = LogisticRegression(C=1e6, max_iter=10_000).fit(scores.reshape(-1, 1), y)
+    a, b = float(fitted.coef_[0, 0]), float(fitted.intercept_[0])
+    return Calibration(a=a, b=b) if a > 0 and math.isfinite(a) and math.isfinite(b) else None
+
+
+def operating_threshold(scores: np.ndarray, y: np.ndarray, target_precision: float) -> float:
+    """The score threshold (accept ``score >= t``) with the most recall at precision >= target on ``scores``.
+
+    The threshold sits midway between the lowest accepted score and the next lower one, so it does not
+    sit on a training pair. When no threshold reaches the target, it lies just above the highest score
+    (nothing seen in training would be accepted).
+    """
+    order = np.unique(scores)[::-1]  # distinct scores, highest first
+    best = None
+    for i, value in enumerate(order):
+        accepted = scores >= value
+        if y[accepted].mean() >= target_precision:
+            best = i
+    if best is None:
+        return float(np.nextafter(order[0], np.inf))
+    if best + 1 < len(order):
+        return float((order[best] + order[best + 1]) / 2)
+    return float(order[best])
+
+
+def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: Sequence[str], method: str,
+                 config: TrainConfig, source: str | Path = "<table>", name: str = "") -> Verifier:
+    """Fit on these rows; calibrate and set the operating threshold from out-of-fold scores."""
+    parsed = [parse_feature(f, source) for f in features]
+    scorer, fill, x = _scorer_of(columns, y, parsed, config, source)
+    model = Verifier(method=method, kind=config.kind, features=[f.spec for f in parsed], scorer=scorer, fill=fill,
+                     target_precision=config.target_precision, name=name)
+    folds = grouped_folds(y, groups, config.folds, config.seed)
+    summary: dict = {"n_folds": len(folds)}
+    if folds:
+        oof = fold_scores(columns, y, parsed, config, folds, source)
+        model.calibration = _platt(oof, y)
+        model.threshold = operating_threshold(oof, y, config.target_precision)
+        oof_scores = metrics.score(y, oof)
+        accepted = oof >= model.threshold
+        summary.update({"oof_ap": oof_scores.ap, "oof_r_at_100p": oof_scores.r_at_100p,
+                        "oof_accepted": int(accepted.sum()),
+                        "oof_precision_at_threshold": float(y[accepted].mean()) if accepted.any() else None,
+                        "oof_recall_at_threshold": float(accepted[y == 1].mean()),
+                        "calibration": "platt, out of fold" if model.calibration else "none: out-of-fold scores "
+                                       "do not rank same-place pairs higher"})
+    train_scores = metrics.score(y, model.score_matrix(x))
+    model.summary = {
+        "source": str(source), "n_positive": int((y == 1).sum()), "n_negative": int((y == 0).sum()),
+        "train_f1": train_scores.f1, "train_ap": train_scores.ap, "train_r_at_100p": train_scores.r_at_100p,
+        **summary, "config": asdict(config), "estimator": config.describe(), "sklearn_version": sklearn.__version__,
+    }
+    return model
+
+
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
-          pair_lists: Sequence[str] | None = None, config: SVMConfig | None = None,
-          source: str | Path = "<table>") -> LinearModel:
-    """Fit scaler + linear SVM on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors."""
-    config = config or SVMConfig()
+          pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
+          source: str | Path = "<table>", name: str = "") -> Verifier:
+    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors."""
+    config = config or TrainConfig()
     if method is None:
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
         if len(methods) != 1:
@@ -271,37 +274,13 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     if rows.num_rows == 0:
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""
         raise InputError(source, f"no labelled rows of method {method!r}{where}")
-    fill = failure_fill(rows, features, source)
-    x = feature_matrix(rows, features, source, fill)
+    parsed = [parse_feature(f, source) for f in features]
     y = column_as_float(rows, "label").astype(int)
     n_pos, n_neg = int((y == 1).sum()), int((y == 0).sum())
     if n_pos == 0 or n_neg == 0:
         raise InputError(source, f"column 'label' has one class only ({n_pos} positive, {n_neg} negative rows "
-                                 f"of method {method!r}); an SVM needs both")
-    pipeline = make_pipeline(StandardScaler(), SVC(kernel="linear", C=config.C, class_weight=config.class_weight))
-    pipeline.fit(x, y)
-    scaler, svm = pipeline[0], pipeline[1]
-    model = LinearModel(
-        method=method, features=list(features),
-        mean=scaler.mean_.tolist(), scale=scaler.scale_.tolist(),
-        coef=svm.coef_[0].tolist(), intercept=float(svm.intercept_[0]), fill=fill,
-    )
-    train_scores = metrics.score(y, model.decision_function(x))
-    model.summary = {
-        "source": str(source),
-        "pair_lists": sorted(set(rows.column("pair_list").to_pylist())),
-        "n_positive": n_pos,
-        "n_negative": n_neg,
-        "n_support_vectors": int(svm.n_support_.sum()),
-        "train_accuracy": float((pipeline.predict(x) == y).mean()),
-        "train_f1": train_scores.f1,
-        "train_ap": train_scores.ap,
-        "train_r_at_100p": train_scores.r_at_100p,
-        "estimator": "StandardScaler + sklearn.svm.SVC(kernel='linear')",
-        "C": config.C,
-        "class_weight": config.class_weight,
-        "sklearn_version": sklearn.__version__,
-    }
-    if not all(math.isfinite(v) for v in model.coef + [model.intercept]):
-        raise InputError(source, "SVM training produced non-finite weights")
+                                 f"of method {method!r}); a verifier needs both")
+    groups = rows.column("query_timestamp").to_numpy()
+    model = fit_verifier(table_columns(rows, parsed), y, groups, features, method, config, source, name)
+    model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
     return model

@@ -1,0 +1,102 @@
+"""A ``vpr.PairFeatures`` message as per-pair rows, one per method variant (the columns of ``docs/learn.md``).
+
+``export`` writes these rows to Parquet and ``annotate --model`` scores the row of the variant its model
+was trained for, so both see the same numbers. A message of matcher ``M`` gives up to four rows:
+
+| method | n_matches | geometry (sum_euler_deg, norm_t_m, icp_rmse_m, n_points_3d, icp_status) |
+|---|---|---|
+| ``M`` | ``n_matches_raw`` (matcher output) | none (null) |
+| ``M+icp`` | stage ``matches`` | ICP on all matches |
+| ``M+icp+yolo`` | stage ``dynamic`` | ICP after dropping matches on dynamic objects |
+| ``M+icp+yolo+ransac`` | stage ``ransac`` | ICP after the essential-matrix RANSAC |
+
+A geometric variant is written only when its stage is present. The per-stage counts and the depth
+coverage of both images are copied to every row of the pair. Where ICP did not run the pose features
+are null and ``icp_status`` says why (files annotated before NaN replaced the sentinels carry
+540 / 173.2 there: they are nulled by status, not by value). ``score``, ``probability`` and
+``accepted`` go on the row of the variant the model scored (``scored_method``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX
+from vpr_mcap.verifier.columns import ICP_FAILED, ICP_OK
+from vpr_mcap.verifier.features import columns_of_rows
+
+if TYPE_CHECKING:
+    from vpr_mcap.verifier.model import Verifier
+
+__all__ = ["LABEL_UNKNOWN", "pair_rows", "assess_pair"]
+
+LABEL_UNKNOWN = -1
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def pair_rows(msg: object, pair_list: str = "", source: str = "") -> list[dict]:
+    """The rows (one per method variant) of one PairFeatures message, as dicts of column values."""
+    label = msg.label if msg.label in (0, 1) else LABEL_UNKNOWN
+    common = {
+        "pair_list": pair_list,
+        "pair_index": msg.pair_index,
+        "query_drive": msg.query_drive or None,
+        "reference_drive": msg.reference_drive or None,
+        "query_timestamp": msg.query_timestamp,
+        "reference_timestamp": msg.reference_timestamp,
+        "label": label,
+        "matcher": msg.method,
+        "n_matches_raw": msg.n_matches_raw,
+        "n_matches_dynamic": msg.n_matches_dynamic,
+        "n_matches_ransac": msg.n_matches_ransac,
+        "n_keypoints_query": msg.n_keypoints_query,
+        "n_keypoints_reference": msg.n_keypoints_reference,
+        "depth_coverage_query": _finite_or_none(msg.depth_coverage_query) if msg.n_keypoints_query else None,
+        "depth_coverage_reference": (_finite_or_none(msg.depth_coverage_reference)
+                                     if msg.n_keypoints_reference else None),
+        "distance_m": _finite_or_none(msg.distance_m),
+        "source": source,
+    }
+    rows = [{**common, "method": msg.method, "n_matches": msg.n_matches_raw}]
+    for stage in msg.stages:
+        suffix = STAGE_METHOD_SUFFIX.get(stage.stage)
+        if suffix is None:
+            continue
+        ok = bool(stage.icp_ok)
+        rows.append({
+            **common,
+            "method": msg.method + suffix,
+            "n_matches": stage.n_matches,
+            "n_points_3d": stage.n_with_depth,
+            "sum_euler_deg": _finite_or_none(stage.sum_euler_deg) if ok else None,
+            "norm_t_m": _finite_or_none(stage.norm_t_m) if ok else None,
+            "icp_rmse_m": _finite_or_none(stage.icp_rmse_m) if ok else None,
+            "icp_ok": ok,
+            "icp_status": ICP_OK if ok else (stage.icp_status or ICP_FAILED),
+        })
+    if msg.scored_method:
+        for row in rows:
+            if row["method"] == msg.scored_method:
+                row["score"] = _finite_or_none(msg.score)
+                row["probability"] = _finite_or_none(msg.probability)
+                row["accepted"] = None if msg.accepted not in (0, 1) else bool(msg.accepted)
+    return rows
+
+
+def assess_pair(model: Verifier, msg: object) -> tuple[float, float, int]:
+    """``(score, probability, accepted)`` of one message by ``model``, on the row of its variant.
+
+    ``probability`` is NaN and ``accepted`` -1 where the model has no calibration / threshold.
+    Raises ValueError when the message has no row of the model's variant.
+    """
+    rows = [r for r in pair_rows(msg) if r["method"] == model.method]
+    if not rows:
+        raise ValueError(f"model is for method {model.method!r}, this run makes {msg.method!r} and its +icp variants")
+    needed = {c for f in model.parsed_features for c in f.columns} | {"icp_status", "method"}
+    result = model.assess(columns_of_rows(rows, sorted(needed)), source=f"pair {msg.pair_index}")
+    accepted = -1 if result.accepted is None else int(result.accepted[0])
+    return float(result.score[0]), float(result.probability[0]), accepted
