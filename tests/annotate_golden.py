@@ -42,8 +42,8 @@ BLOCKS = (4, 8)  # rows x columns of the coarse picture of a pair image (mean RG
 
 
 def config(cache: Path, **pairs) -> AnnotateConfig:
-    """SIFT, no detector, the test radii."""
-    return AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+    """SIFT, no detector, the paper's RANSAC (what the recorded code ran), the test radii."""
+    return AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none", ransac_method="paper"),
                           pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG, **pairs),
                           cache_dir=cache)
 
@@ -88,28 +88,36 @@ def coarse_picture(image_rgb: np.ndarray) -> str:
 
 
 def legend_counts(text: str) -> dict[str, int]:
-    """``kept 3  no_depth 1  ransac 2  dynamic 0`` -> counts by fate."""
-    return {fate: int(n) for fate, n in (part.rsplit(" ", 1) for part in text.split("  "))}
+    """``pair 1/3: 2.1 m, label 1  kept 3  no_depth 1  ransac 2  dynamic 0`` -> counts by fate."""
+    return {fate: int(n) for fate, n in (part.rsplit(" ", 1) for part in text.split("  ")[1:])}
 
 
 def per_pair(path: Path) -> list[dict]:
     """For every pair (export order): its features, its match points by fate, a coarse pair image.
 
-    One ``/vpr/matches`` and one ``/vpr/pair_image`` message per pair, in pair order (the layout before the
-    streaming pass).
+    One ``/vpr/matches`` and one ``/vpr/pair_image`` message per query frame: the frame's pairs in pair-list
+    order, a legend line and the non-empty fates' point sets per pair, one picture row per pair.
     """
     feats = [m for _, _, m in iter_messages(path, ["/vpr/pair_features"])]
     matches = [m for _, _, m in iter_messages(path, ["/vpr/matches"])]
     images = [m for _, _, m in iter_messages(path, ["/vpr/pair_image"])]
-    assert len(feats) == len(matches) == len(images)
-    out = []
-    for f, ann, img in zip(feats, matches, images):
-        out.append({
-            "features": fields(MessageToDict(f, preserving_proto_field_name=True)),
-            "match_points": [sha(p.SerializeToString()) for p in ann.points],
-            "legend": legend_counts(ann.texts[0].text),
-            "pair_image": coarse_picture(decode_image(img)),
-        })
+    assert len(matches) == len(images) == len({f.query_timestamp for f in feats})
+    out, i = [], 0
+    for ann, img in zip(matches, images):
+        picture, start = decode_image(img), 0
+        height = picture.shape[0] // len(ann.texts)
+        for row, text in enumerate(ann.texts):
+            counts = legend_counts(text.text)
+            n = sum(1 for c in counts.values() if c)
+            out.append({
+                "features": fields(MessageToDict(feats[i], preserving_proto_field_name=True)),
+                "match_points": [sha(p.SerializeToString()) for p in ann.points[start:start + n]],
+                "legend": counts,
+                "pair_image": coarse_picture(picture[row * height:(row + 1) * height]),
+            })
+            start += n
+            i += 1
+    assert i == len(feats)
     return out
 
 
@@ -144,7 +152,7 @@ def demo_table(root: Path) -> list[dict]:
     """The small demo's held-out table (SIFT: fast and the same on every machine with this OpenCV)."""
     from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
 
-    result = run_demo(root, DemoConfig(frames=12, matcher="sift",
+    result = run_demo(root, DemoConfig(frames=12, matcher="sift", ransac_method="paper",
                                        pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG)))
     return [{"method": r.method, **{k: _finite(float(v)) for k, v in r.scores.as_dict().items()}}
             for r in result.evaluation.results[TEST_LIST]]

@@ -190,7 +190,7 @@ def test_reproduce_cross_writes_verifier_rows_and_its_cv(monkeypatch, tmp_path):
 
 def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
     """Synthetic frames with known 3-D points and a known motion: every new number is what it must be."""
-    from vpr_mcap.annotate.features import pair_features
+    from vpr_mcap.annotate.features import matched_points, pair_features
     from vpr_mcap.annotate.frames import Drive, PreparedFrame
     from vpr_mcap.matching import Detections, Features, FrameResult, PairMatchResult
     from vpr_mcap.verifier import pair_rows
@@ -219,7 +219,8 @@ def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
     keep_ransac[:3] = False
     match = PairMatchResult(matches, np.ones(n), keep_dynamic, keep_ransac, np.array(["kept"] * n), np.zeros((n, 2)),
                             np.zeros((n, 2)))
-    msg = pair_features(frame(query_points, "q"), frame(reference_points, "r"), match, "m", 1, 2.0, pair_index=7)
+    q, r = frame(query_points, "q"), frame(reference_points, "r")
+    msg = pair_features(q, r, match, matched_points(q, r, match), "m", 1, 2.0, pair_index=7)
     # query: rows 0, 4, ..., 36 missing (10); reference: those (it is built from them) plus 1, 6, ..., 36 (8, two shared)
     assert msg.depth_coverage_query == pytest.approx(30 / 40) and msg.depth_coverage_reference == pytest.approx(24 / 40)
     both = np.isfinite(query_points).all(1) & np.isfinite(reference_points).all(1)

@@ -32,6 +32,7 @@ from vpr_mcap.learn.schema import column_as_float, write_table
 from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap.matching.ransac import DEFAULT_RANSAC
 from vpr_mcap.verifier.features import feature_values, parse_feature
 
 Progress = Callable[[str, int, int | None], None]
@@ -54,6 +55,7 @@ class DemoConfig:
     frames: int = 50  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
+    ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
@@ -125,7 +127,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    acfg = AnnotateConfig(matching=MatchingConfig(matcher=cfg.matcher), pairs=cfg.pairs, cache_dir=out / "cache")
+    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method)
+    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache")
     report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
     seconds["annotate"] = time.perf_counter() - t0
 
