@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
@@ -200,7 +201,7 @@ def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
     query_id, reference_id = (f"mcap-content:{check_file(p).content_id}" for p in (a, b))
     assert record["query.content_hash"] == query_id != record["reference.content_hash"] == reference_id
     assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
-    assert read_metadata(run["out"], "vpr_mcap.annotate")["matching"]  # the configuration beside it
+    assert json.loads(read_metadata(run["out"], "vpr_mcap.annotate")["config"])["matching"]  # the configuration beside it
 
 
 @pytest.mark.parametrize("case", ["bad_timestamp", "missing_input", "bad_ransac"])
@@ -359,6 +360,28 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert vpr(held) == first
 
 
+def test_smoothing_is_fixed_lag_by_default_selectable_and_recorded(run, tmp_path):
+    """Issue 8: annotate used raw INS under the submap. The streaming fixed-lag smoother is the default;
+    ``--smoothing none|fixed_lag|rts`` picks another, the output records it, and it moves the ICP features
+    (the matches, image-only, stay)."""
+    assert read_metadata(run["out"], "vpr_mcap.annotate")["smoothing"] == "fixed_lag"
+    base = [str(run["drives"]["a"]), "--reference", str(run["drives"]["b"]), "--matcher", "sift",
+            "--cache-dir", str(run["root"] / "cache"), "--positive-radius", str(POS), "--negative-radius", str(NEG)]
+    default = {(m.query_timestamp, m.reference_timestamp): m for m in iter_pair_features(run["out"])}
+    for mode in ("none", "rts"):
+        out = tmp_path / f"{mode}.vpr.mcap"
+        assert main(["annotate", *base, "-o", str(out), "--smoothing", mode]) == 0
+        assert read_metadata(out, "vpr_mcap.annotate")["smoothing"] == mode
+        got = {(m.query_timestamp, m.reference_timestamp): m for m in iter_pair_features(out)}
+        assert got.keys() == default.keys()
+        assert all(got[k].n_matches_ransac == default[k].n_matches_ransac for k in got)
+        both_ok = [k for k in got if got[k].icp_ok and default[k].icp_ok]
+        moved = [k for k in both_ok if got[k].translation != default[k].translation]
+        assert len(both_ok) > 5 and len(moved) >= 0.8 * len(both_ok)  # ICP results move (by centimetres)
+    assert main(["annotate", *base, "-o", str(tmp_path / "bad.vpr.mcap"), "--smoothing", "kalman"]) == 2
+    assert not (tmp_path / "bad.vpr.mcap").exists()
+
+
 def test_provenance_of_a_copy_equals_the_original_and_any_change_differs(tmp_path):
     from vpr_mcap.io.provenance import file_record
     from vpr_mcap.io.writer import McapWriter
@@ -436,10 +459,9 @@ def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_p
 
 
 def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_panels_read(run):
-    import json
-
     from vpr_mcap import contract
     from vpr_mcap.io.info import describe
+    from vpr_mcap.messages import PairFeatures
 
     layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove-layout.json").read_text())
     schemas = {ch.topic: ch.schema for ch in describe(run["out"]).channels}
@@ -484,7 +506,7 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
             for path in config["paths"]:
                 assert {"value", "timestampMethod"} <= set(path) and path["timestampMethod"] in {"receiveTime", "headerStamp"}
                 topic, field = path["value"].split(".", 1)
-                assert field in {f.name for f in __import__("vpr_mcap.messages").messages.PairFeatures.DESCRIPTOR.fields}
+                assert field in {f.name for f in PairFeatures.DESCRIPTOR.fields}
                 drawn[topic] = "vpr.PairFeatures"
         elif kind == "map":
             drawn[config["followTopic"]] = "foxglove.LocationFix"

@@ -335,3 +335,25 @@ def test_corrupted_pair_lists_are_refused_by_line_or_read_as_written(drives, tmp
         err = capsys.readouterr().err.strip().splitlines()
         if code == 2:
             assert len(err) == 1 and f"{name}.csv" in err[0] and not out.exists()
+
+
+def test_a_pair_list_out_of_time_order_keeps_its_order_through_annotate_and_export(drives, tmp_path):
+    """Issue 9 item 3 through the commands: pair_index is the line of the list, whatever the times."""
+    import pyarrow.parquet as pq
+
+    pairs = sorted(iter_pair_features(drives.annotated), key=lambda p: (-p.query_timestamp, p.reference_timestamp))
+    rng = np.random.default_rng(21)
+    order = [pairs[i] for i in rng.permutation(len(pairs))]
+    times = [p.query_timestamp for p in order]
+    assert times not in (sorted(times), sorted(times, reverse=True))  # neither time order nor its reverse
+    listed = tmp_path / "shuffled.csv"
+    listed.write_text("query_timestamp,reference_timestamp\n"
+                      + "".join(f"{p.query_timestamp},{p.reference_timestamp}\n" for p in order))
+    out, table = tmp_path / "shuffled.vpr.mcap", tmp_path / "shuffled.parquet"
+    assert main(drives.annotate_args(drives.a, drives.b, out, "--pairs", str(listed), "-q")) == 0
+    assert main(["export", str(out), "-o", str(table), "-q"]) == 0
+    rows = [r for r in pq.read_table(table).to_pylist() if r["method"] == "sift"]
+    assert sorted(r["pair_index"] for r in rows) == list(range(len(order)))
+    for r in rows:
+        line = order[r["pair_index"]]
+        assert (r["query_timestamp"], r["reference_timestamp"]) == (line.query_timestamp, line.reference_timestamp)

@@ -9,7 +9,10 @@ line on stderr and exit status 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import errno
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -27,7 +30,8 @@ from vpr_mcap.cli_support import (
     command,
     signals_interrupt,
 )
-from vpr_mcap.errors import InputError, OfflineError
+from vpr_mcap.contract import SMOOTHING_MODES
+from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
 
 app = typer.Typer(
@@ -86,7 +90,9 @@ def _matcher_names() -> list[str]:
     return ["auto", *available_methods()]
 
 
-def _check_matcher(value: str) -> str:
+def _check_matcher(value: str | None) -> str | None:
+    if value is None:
+        return value
     names = _matcher_names()
     if value not in names:
         raise typer.BadParameter(f"unknown matcher {value!r}; choose one of {', '.join(names)}", param_hint="--matcher")
@@ -96,29 +102,92 @@ def _check_matcher(value: str) -> str:
 MATCHER_HELP = "one of {names} (auto: the best one available offline)"
 
 
-def _matcher_option() -> typer.models.OptionInfo:
-    return typer.Option("auto", "--matcher", callback=_check_matcher,
+def _check_smoothing(value: str | None) -> str | None:
+    if value is not None and value not in SMOOTHING_MODES:
+        raise typer.BadParameter(f"unknown smoothing {value!r}; choose one of {', '.join(SMOOTHING_MODES)}",
+                                 param_hint="--smoothing")
+    return value
+
+
+def _smoothing_option(default: str | None = "fixed_lag") -> typer.models.OptionInfo:
+    return typer.Option(default, "--smoothing", callback=_check_smoothing,
+                        help="INS smoothing under the LiDAR submap: fixed_lag (the default; streaming, 1-2 s behind), "
+                             "rts (offline, one more pass over the poses) or none (raw INS)")
+
+
+def _matcher_option(default: str | None = "auto") -> typer.models.OptionInfo:
+    return typer.Option(default, "--matcher", callback=_check_matcher,
                         autocompletion=lambda incomplete: [n for n in _matcher_names() if n.startswith(incomplete)],
                         help=MATCHER_HELP.format(names="a named method, see `vpr-mcap plugins`"))
 
 
-def _check_ransac(value: str | None) -> str | None:
+def _one_of(flag: str, choices: Callable[[], tuple[str, ...] | dict], what: str, check=None):
+    """A callback refusing a value not in ``choices()`` (looked up only when the option is given)."""
+
+    def callback(value: str | None) -> str | None:
+        if value is None:
+            return None
+        names = list(choices())
+        if value not in names:
+            raise typer.BadParameter(f"unknown {what} {value!r}; choose one of {', '.join(names)}", param_hint=flag)
+        if check is not None:
+            check(value)
+        return value
+
+    return callback
+
+
+def _ransac_names() -> dict:
     from vpr_mcap.matching.ransac import RANSAC_METHODS
 
-    if value is not None and value not in RANSAC_METHODS:
-        raise typer.BadParameter(f"unknown estimator {value!r}; choose one of {', '.join(RANSAC_METHODS)}",
-                                 param_hint="--ransac")
-    return value
+    return RANSAC_METHODS
 
 
 def _ransac_option() -> typer.models.OptionInfo:
-    return typer.Option(None, "--ransac", callback=_check_ransac,
+    return typer.Option(None, "--ransac", callback=_one_of("--ransac", _ransac_names, "estimator"),
                         help="essential-matrix estimator: magsac (default) or paper (the paper's cv2.RANSAC)")
+
+
+def _device_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import DEVICES
+
+    return DEVICES
+
+
+def _device_present(value: str) -> None:
+    from vpr_mcap.matching.runtime import resolve_device
+
+    try:
+        resolve_device(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--device") from None
+
+
+def _device_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--device", callback=_one_of("--device", _device_names, "device", _device_present),
+                        help="where the networks run: auto (default: CUDA if present), cpu, cuda")
+
+
+def _precision_names() -> tuple[str, ...]:
+    from vpr_mcap.matching.runtime import PRECISIONS
+
+    return PRECISIONS
+
+
+def _precision_option() -> typer.models.OptionInfo:
+    return typer.Option(None, "--precision", callback=_one_of("--precision", _precision_names, "precision"),
+                        help="matcher precision: fp32 (default, the reference), bf16, auto (bf16 where measured safe)")
 
 
 def _given(**options: object) -> dict[str, object]:
     """The options the user gave (not None), so that a config keeps its own defaults for the rest."""
     return {k: v for k, v in options.items() if v is not None}
+
+
+def _check_executor(value: str) -> str:
+    if value not in ("local", "ray"):
+        raise typer.BadParameter(f"unknown executor {value!r}; choose local or ray", param_hint="--executor")
+    return value
 
 
 class _ListsMatchers(TyperCommand):
@@ -171,6 +240,8 @@ def synth_cmd(
     camera_hz: float = typer.Option(4.0, "--camera-hz", help="camera frame rate"),
     speed: float = typer.Option(8.0, help="mean speed, m/s"),
     start_m: float = typer.Option(0.0, "--start-m", help="along-street position of the first frame, metres"),
+    velodyne_hz: float = typer.Option(0.0, "--velodyne-hz", callback=_at_least(0, "--velodyne-hz"),
+                                      help="also write both HDL-32E as raw PNG scans at this rate (0: none)"),
 ) -> dict:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
     from converters.synthetic import SynthConfig, write_traversal
@@ -180,6 +251,7 @@ def synth_cmd(
         cfg = SynthConfig(
             frames=frames, condition=condition, lateral_offset=lateral_offset, seed=seed, world_seed=world_seed,
             image_size=_image_size(image_size), camera_hz=camera_hz, speed=speed, start_m=start_m,
+            velodyne_hz=velodyne_hz,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
@@ -188,6 +260,8 @@ def synth_cmd(
     with ui.bar("synth") as update:
         folder = write_traversal(out_dir, cfg, update, ui.overwrite)
     ui.say(f"wrote {folder} ({frames} frames, {condition})")
+    ui.detail(f"  seed {seed}, world seed {world_seed}, {image_size}, {camera_hz} Hz, {speed} m/s, "
+              f"{time.perf_counter() - t0:.1f} s")
     return {"written": [str(folder)], "frames": frames, "condition": condition, "seconds": time.perf_counter() - t0}
 
 
@@ -209,9 +283,9 @@ def convert_cmd(
                                 help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
 ) -> dict:
     """Pack a dataset folder into one MCAP file (written atomically)."""
+    ui.output(output)
     from vpr_mcap.io.plugins import ConvertConfig, convert
 
-    ui.output(output)
     config = ConvertConfig(
         sensors=tuple(s.strip() for s in sensors.split(",") if s.strip()) if sensors else None,
         start_s=start, end_s=end, undistort=undistort, crop_bottom=crop_bottom,
@@ -308,20 +382,21 @@ def submap_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
     every: int = typer.Option(1, "--every", callback=_at_least(1, "--every"), help="publish the submap of every N-th camera frame"),
     radius: float = typer.Option(20.0, "--radius", callback=_positive("--radius"), help="LMS-front scans within this distance along the path, m"),
-    smoothing: str = typer.Option("none", "--smoothing", help="INS smoothing: none or fixed_lag"),
+    smoothing: str = _smoothing_option(),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
+    ui.output(output)
     from vpr_mcap.io.reader import open_reader, require_topics
-    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.io.sync import SyncConfig, synchroniser_for
     from vpr_mcap.processors.runner import run_processors
     from vpr_mcap.processors.submap import SubmapProcessor
 
     try:
-        processor = SubmapProcessor(SyncConfig(submap_radius_m=radius, smoothing=smoothing), every=every)
+        cfg = SyncConfig(submap_radius_m=radius, smoothing=smoothing)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    ui.output(output)
-    require_topics(drive, processor.topics, "the submap")
+    require_topics(drive, cfg.topics, "the submap")
+    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg))  # rts: smoothed first
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
@@ -339,53 +414,184 @@ def submap_cmd(
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
 
 
+def _option(name: str, annotation: object, default: typer.models.OptionInfo) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation, default=default)
+
+
+def _annotate_options() -> list[inspect.Parameter]:
+    """The options annotate and batch share: model, configuration (--config, --config-from and the shortcuts
+    that override it) and where the passes run."""
+    return [
+        _option("model", Path | None, typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to "
+                                                                          "score each pair")),
+        _option("matcher", str | None, _matcher_option(None)),
+        _option("positive_radius", float | None, typer.Option(
+            None, "--positive-radius", callback=_at_least(0, "--positive-radius"),
+            help="label 1 at most this INS distance (m; default 5)")),
+        _option("negative_radius", float | None, typer.Option(
+            None, "--negative-radius", callback=_at_least(0, "--negative-radius"),
+            help="label 0 at least this INS distance (m; default 20)")),
+        _option("cache_dir", Path | None, typer.Option(None, "--cache-dir", help="per-frame cache (default "
+                                                                                 "~/.cache/vpr-mcap/frames)")),
+        _option("max_pairs", int | None, typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
+                                                      help="keep a seeded random subset of this many pairs")),
+        _option("max_side", int | None, typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
+                                                     help="resize frames so the longer side is at most this")),
+        _option("ransac", str | None, _ransac_option()),
+        _option("device", str | None, _device_option()),
+        _option("precision", str | None, _precision_option()),
+        _option("seed", int | None, typer.Option(None, "--seed", help="seed of the automatic pair draw (default 0)")),
+        _option("smoothing", str | None, _smoothing_option(None)),
+        _option("config_file", Path | None, typer.Option(
+            None, "--config", help="TOML or JSON file setting any field of AnnotateConfig (docs/annotate.md); the "
+                                   "options above override it")),
+        _option("config_from", Path | None, typer.Option(
+            None, "--config-from", help="the configuration recorded in an annotated file (*.vpr.mcap), to repeat "
+                                        "that run; options override it")),
+        _option("workers", int | None, typer.Option(
+            None, "--workers", callback=_at_least(1, "--workers"),
+            help="processes (--executor ray: actors) running the frame and pair passes, each with its own model and "
+                 "cores/N torch threads (default: 1, this process; ray: as the cluster's CPUs allow)")),
+        _option("executor", str, typer.Option(
+            "local", "--executor", callback=_check_executor,
+            help="local (this process, or --workers processes) or ray (Ray actors; pip install 'vpr-mcap[ray]')")),
+        _option("ray_address", str | None, typer.Option(
+            None, "--ray-address", help="Ray cluster to join, e.g. ray://head:10001 or auto (default: start a local "
+                                        "Ray instance)")),
+        _option("cpus_per_worker", float | None, typer.Option(
+            None, "--cpus-per-worker", callback=_positive("--cpus-per-worker"),
+            help="CPUs each Ray worker requests, and its torch threads (default 1)")),
+        _option("gpus_per_worker", float | None, typer.Option(
+            None, "--gpus-per-worker", callback=_at_least(0, "--gpus-per-worker"),
+            help="GPUs each Ray worker requests (default 0)")),
+    ]
+
+
+def _with_annotate_options(fn):
+    """Give the command ``fn(ui, ..., **options)`` annotate's shared options (:func:`_annotate_options`)."""
+    own = [p for p in inspect.signature(fn).parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    fn.__signature__ = inspect.Signature(own + _annotate_options())
+    return fn
+
+
+def _annotate_config(matcher=None, positive_radius=None, negative_radius=None, cache_dir=None, max_pairs=None,
+                     max_side=None, ransac=None, device=None, precision=None, seed=None, smoothing=None,
+                     config_file=None, config_from=None, **_execution):
+    """The AnnotateConfig of the shared options: the file's (or the recorded one), the shortcuts over it."""
+    from vpr_mcap.annotate import AnnotateConfig
+    from vpr_mcap.annotate.run import recorded_config
+    from vpr_mcap.config import ConfigError, load_config, override
+
+    if config_file is not None and config_from is not None:
+        raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
+    base = (load_config(AnnotateConfig, config_file) if config_file is not None
+            else recorded_config(config_from) if config_from is not None else AnnotateConfig())
+    try:
+        return override(base, {"matching.matcher": matcher, "matching.max_side": max_side,
+                               "matching.ransac_method": ransac, "matching.device": device,
+                               "matching.precision": precision, "cache_dir": cache_dir,
+                               "pairs.positive_radius_m": positive_radius, "pairs.negative_radius_m": negative_radius,
+                               "pairs.max_pairs": max_pairs, "pairs.seed": seed,
+                               "sync.smoothing": smoothing})
+    except ConfigError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
+
+
+def _executor_config(workers=None, executor="local", ray_address=None, cpus_per_worker=None, gpus_per_worker=None,
+                     **_configuration):
+    """The ExecutorConfig of the shared options; the Ray ones need --executor ray."""
+    from vpr_mcap.annotate.executors import ExecutorConfig
+
+    if executor != "ray" and (ray_address is not None or cpus_per_worker is not None or gpus_per_worker is not None):
+        raise typer.BadParameter("--ray-address, --cpus-per-worker and --gpus-per-worker need --executor ray",
+                                 param_hint="--executor")
+    return ExecutorConfig(executor=executor, workers=workers, ray_address=ray_address,
+                          **_given(cpus_per_worker=cpus_per_worker, gpus_per_worker=gpus_per_worker))
+
+
+def _annotate_line(output: Path, report) -> str:
+    """The summary line of one annotated file."""
+    s = report.seconds
+    return (f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
+            f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, {report.cache_hits} cache "
+            f"hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({report.pairs_per_s:.1f} pairs/s "
+            f"per worker), {s['reference'] + s['stream']:.1f} s wall")
+
+
+def _annotate_result(report) -> dict:
+    """The JSON of one annotated file's report."""
+    return {"n_pairs": report.n_pairs, "n_positive": report.n_positive, "n_negative": report.n_negative,
+            "method": report.method, "n_frames": report.n_frames, "extractions": report.extractions,
+            "depth_lookups": report.depth_lookups, "cache_hits": report.cache_hits,
+            "cache_misses": report.cache_misses, "frame_loads": report.frame_loads, "seconds": report.seconds,
+            "pairs_per_s": report.pairs_per_s}
+
+
 @command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
+@_with_annotate_options
 def annotate_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
     output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE itself, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text); default: automatic from INS"),
-    model: Path | None = typer.Option(None, "--model", help="SVM model JSON ('vpr-mcap train') to score each pair"),
-    matcher: str = _matcher_option(),
-    positive_radius: float = typer.Option(5.0, "--positive-radius", callback=_at_least(0, "--positive-radius"),
-                                          help="label 1 at most this INS distance (m)"),
-    negative_radius: float = typer.Option(20.0, "--negative-radius", callback=_at_least(0, "--negative-radius"),
-                                          help="label 0 at least this INS distance (m)"),
-    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="per-frame cache (default ~/.cache/vpr-mcap/frames)"),
-    max_pairs: int | None = typer.Option(None, "--max-pairs", callback=_at_least(1, "--max-pairs"),
-                                         help="keep a seeded random subset of this many pairs"),
-    max_side: int | None = typer.Option(None, "--max-side", callback=_at_least(1, "--max-side"),
-                                        help="resize frames so the longer side is at most this"),
-    ransac: str | None = _ransac_option(),
-    seed: int = typer.Option(0, help="seed of the automatic pair draw"),
+    **options,
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
-    from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-    from vpr_mcap.matching import MatchingConfig
-
-    try:
-        selection = PairSelectionConfig(positive_radius_m=positive_radius, negative_radius_m=negative_radius,
-                                        max_pairs=max_pairs, seed=seed)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--positive-radius/--negative-radius") from None
     ui.output(output)
-    matching = MatchingConfig(matcher=matcher, max_side=max_side, **_given(ransac_method=ransac))
-    config = AnnotateConfig(matching=matching, pairs=selection, cache_dir=cache_dir)
-    with ui.progress("annotate") as progress:
-        report = annotate(drive, output, reference, pairs, model, config, progress)
+    from vpr_mcap.annotate import annotate
+    from vpr_mcap.annotate.executors import make_executor
+
+    config, execution = _annotate_config(**options), _executor_config(**options)
+    with ui.progress("annotate") as progress, make_executor(execution) as passes:
+        report = annotate(drive, output, reference, pairs, options["model"], config, progress, executor=passes)
     s = report.seconds
-    ui.say(f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
-           f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, "
-           f"{report.cache_hits} cache hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s "
-           f"({report.pairs_per_s:.1f} pairs/s)")
+    ui.say(_annotate_line(output, report))
     ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
               f"lookups; {report.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in s.items()))
-    return {"written": [str(output)], "n_pairs": report.n_pairs, "n_positive": report.n_positive,
-            "n_negative": report.n_negative, "method": report.method, "n_frames": report.n_frames,
-            "extractions": report.extractions, "depth_lookups": report.depth_lookups,
-            "cache_hits": report.cache_hits, "cache_misses": report.cache_misses, "frame_loads": report.frame_loads,
-            "seconds": s, "pairs_per_s": report.pairs_per_s}
+    return {"written": [str(output)], **_annotate_result(report)}
+
+
+@command(app, "batch", reads_mcap=True, cls=_ListsMatchers)
+@_with_annotate_options
+def batch_cmd(
+    ui: Ui,
+    manifest: Path = typer.Argument(..., help="CSV with a header: query,reference,pairs,output (one annotate job per "
+                                              "row; reference and pairs may be empty)"),
+    output: Path | None = typer.Option(None, "-o", "--output", help="folder for the rows' relative outputs (default: "
+                                                                    "the manifest's folder)"),
+    **options,
+) -> dict:
+    """Annotate every row of a manifest (one MCAP each, atomically); finished rows are skipped (docs/annotate.md).
+
+    Idempotent: an output made from the same inputs and settings is kept; one made otherwise is refused
+    unless --overwrite. A row that fails leaves no output; the others go on, and the exit status is 2."""
+    from vpr_mcap.annotate.batch import read_manifest, run_batch
+    from vpr_mcap.annotate.executors import make_executor
+
+    config, execution = _annotate_config(**options), _executor_config(**options)
+    if output is not None:
+        check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
+    rows = read_manifest(manifest, output)
+    with ui.progress("batch") as progress, make_executor(execution) as passes:
+        results = run_batch(rows, config, options["model"], passes, ui.overwrite, progress)
+    for r in results:
+        if r.status == "written":
+            ui.say(_annotate_line(r.row.output, r.report))
+        elif r.status == "skipped":
+            ui.detail(f"skipped {r.row.output}: finished (same inputs and settings)")
+    failed = [r for r in results if r.status == "failed"]
+    for r in failed:
+        ui.say(f"failed: {manifest}:{r.row.line}: {r.error}")
+    counts = {status: sum(r.status == status for r in results) for status in ("written", "skipped", "failed")}
+    ui.say(f"{manifest}: {counts['written']} written, {counts['skipped']} skipped (finished), {counts['failed']} failed")
+    if failed:
+        raise InputError(manifest, f"{len(failed)} of {len(results)} rows failed (line "
+                                   f"{', '.join(str(r.row.line) for r in failed)}); the others are written")
+    return {"written": [str(r.row.output) for r in results if r.status == "written"],
+            "skipped": [str(r.row.output) for r in results if r.status == "skipped"],
+            "rows": [{"line": r.row.line, "output": str(r.row.output), "status": r.status,
+                      **(_annotate_result(r.report) if r.report else {})} for r in results]}
 
 
 def _column_names(methods: list[str]) -> tuple[str, list[str]]:
@@ -444,18 +650,27 @@ def demo_cmd(
     image_size: str = typer.Option("320x240", "--image-size", help="WxH of the synthetic camera"),
     matcher: str = _matcher_option(),
     ransac: str | None = _ransac_option(),
+    device: str | None = _device_option(),
+    precision: str | None = _precision_option(),
+    workers: int = typer.Option(1, "--workers", callback=_at_least(1, "--workers"),
+                                help="processes running annotate's frame and pair passes, each with its own model "
+                                     "and cores/N torch threads (same output)"),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
+    ui.output(out, folder=True)
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
-    ui.output(out, folder=True)
-    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, **_given(ransac_method=ransac))
+    demo = DemoConfig(frames=frames, image_size=(w, h), matcher=matcher, workers=workers,
+                      **_given(ransac_method=ransac, device=device, precision=precision))
     start = time.perf_counter()
     with ui.progress("demo") as progress:
         result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
     _show_feature_summary(result.feature_summary, ui)
+    if result.raw_ins_annotated is not None:
+        ui.say("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
+               "matches with raw INS (--smoothing none)")
     a = result.annotate_report
     ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier trained on the "
            f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
@@ -477,12 +692,17 @@ def export_cmd(
     list_name: str | None = typer.Option(None, "--list-name", help="pair-list name written on every row (default: each file's name)"),
 ) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
+    ui.output(output)
     from vpr_mcap.learn.export import ExportConfig, export
 
-    ui.output(output)
     with ui.bar("export") as update:
         done = iter(range(1, len(inputs) + 1))
-        table = export(inputs, output, ExportConfig(pair_list=list_name), lambda _p, _n: update(next(done), len(inputs)))
+
+        def exported(path: Path, n: int) -> None:
+            update(next(done), len(inputs))
+            ui.detail(f"  {path}: {n} pairs")
+
+        table = export(inputs, output, ExportConfig(pair_list=list_name), exported)
     ui.say(f"wrote {table.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
 
@@ -530,6 +750,8 @@ def train_cmd(
     name: str | None = typer.Option(None, "--name", help="what tables call the model (default: its method)"),
 ) -> dict:
     """Train a verifier (default: the paper's linear SVM), calibrate it and choose its accept threshold; save as JSON."""
+    to_dir = output.is_dir() or output.suffix.lower() != ".json"
+    ui.output(output, folder=to_dir)
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import TrainConfig, train, trainable_methods
 
@@ -538,8 +760,6 @@ def train_cmd(
                              target_precision=target_precision)
     except ValueError as exc:
         raise InputError("--kind/--target-precision", str(exc)) from None
-    to_dir = output.is_dir() or output.suffix.lower() != ".json"
-    ui.output(output, folder=to_dir)
     table = read_table(features_file)
     names, lists = _split_names(features), _split_names(pair_lists)
     methods, skipped = ([method], {}) if method or not to_dir else trainable_methods(table, names)
@@ -548,6 +768,8 @@ def train_cmd(
                                         f"{', '.join(skipped)})")
     for m, missing in skipped.items():
         ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
+    ui.detail(f"  features {', '.join(names)}; {kind}, C {c}; pair lists {', '.join(lists) if lists else 'all'}; "
+              f"methods {', '.join(m or '(the only one)' for m in methods)}")
     written, summaries = [], []
     for model in [train(table, names, m, lists, config, features_file, name or "") for m in methods]:  # all, then write
         target = output / f"{model.name}.json" if to_dir else output
@@ -573,11 +795,11 @@ def evaluate_cmd(
     pair_lists: str | None = _names_option(None, "comma-separated pair lists (default: all labelled)"),
 ) -> dict:
     """F1, AP and R@100P per method and pair list; scored by a model where one is given, else by n_matches."""
+    ui.output(output, folder=True)
     from vpr_mcap.learn.evaluate import evaluate, write_report
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.verifier import load_verifier
 
-    ui.output(output, folder=True)
     table = read_table(features_file)
     files = [f for p in model for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
     models = {}
@@ -586,6 +808,7 @@ def evaluate_cmd(
         if loaded.name in models:
             raise InputError(f, f"a second model named {loaded.name!r}")
         models[loaded.name] = loaded
+        ui.detail(f"  {loaded.name}: {loaded.kind} from {f}")
     evaluation = evaluate(table, models, pair_lists=_split_names(pair_lists), source=features_file)
     if not evaluation.results:
         raise InputError(features_file, "no labelled pairs to evaluate")
@@ -602,10 +825,10 @@ def import_ee5346_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
 ) -> dict:
     """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
+    ui.output(output)
     from converters.ee5346 import import_ee5346
     from vpr_mcap.learn.schema import write_table
 
-    ui.output(output)
     lists: dict[str, int] = {}
 
     def listed(name: str, n: int) -> None:
@@ -649,6 +872,7 @@ def reproduce_ee5346_cmd(
     c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="the paper SVMs' regularisation C (> 0)"),
 ) -> dict:
     """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
+    ui.output(output, folder=True)
     from converters.ee5346 import import_ee5346
     from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn import protocol as protocols
@@ -658,9 +882,9 @@ def reproduce_ee5346_cmd(
 
     if protocol not in ("paper", "cross"):
         raise InputError("--protocol", f"must be paper or cross, not {protocol!r}")
-    ui.output(output, folder=True)
     if data_dir is None:
         data_dir, _ = ensure_ee5346()
+    ui.detail(f"  pair lists and published features from {data_dir}")
     table = import_ee5346(data_dir)
     cross = protocol == "cross"
     with ui.progress(f"reproduce ({protocol})") as progress:
@@ -713,7 +937,7 @@ def main(argv: list[str] | None = None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError) as exc:
+        except (InputError, OfflineError, WorkerLost) as exc:
             _error(str(exc))
             return EXIT_BAD_INPUT
         except OSError as exc:

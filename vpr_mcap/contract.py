@@ -16,6 +16,9 @@ TOPIC_INS_FIX = "/ins/fix"  # foxglove.LocationFix (what a map panel shows)
 TOPIC_TF = "/tf"  # foxglove.FrameTransform map -> vehicle
 TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``vehicle``, and world -> map
 
+# INS smoothing under the LiDAR submap (io.sync.SyncConfig.smoothing; recorded in the metadata as "smoothing")
+SMOOTHING_MODES = ("fixed_lag", "rts", "none")
+
 # frames (docs/channels.md): UTM north-east-down, and the drive's local metric frame at its first fix
 FRAME_WORLD = "world"
 FRAME_MAP = "map"

@@ -6,10 +6,15 @@ matcher, export, train the linear SVMs and a verifier on our own pipeline's feat
 calibrated logistic regression on log counts, ICP pose and RMSE, inlier ratio, matched 3-D points and
 depth coverage) on the pairs of the first part of the street, and evaluate every method on the pairs of
 the rest (held out). The features the paper did not have are also summarised per class.
+
+What the INS smoothing changes: a second annotate run with raw INS (``smoothing="none"``) reuses the
+first run's matches (they depend on the images only), so only the 3-D points and ICP differ; its full
+variant is evaluated beside the others as ``<matcher>+icp+yolo+ransac@raw-ins``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import time
@@ -19,11 +24,15 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
+from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
+from vpr_mcap.errors import InputError
 from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
 from vpr_mcap.learn.plots import pr_figure_path
@@ -31,12 +40,12 @@ from vpr_mcap.learn.protocol import Split, VerifierSearch, run_protocol
 from vpr_mcap.learn.schema import column_as_float, write_table
 from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
-from vpr_mcap.matching import MatchingConfig
-from vpr_mcap.matching.ransac import DEFAULT_RANSAC
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
 from vpr_mcap.verifier.features import feature_values, parse_feature
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST = "street-start", "street-end"
+RAW_INS_SUFFIX = "@raw-ins"  # method suffix of the raw-INS comparison variant
 
 # The demo's verifier: the paper's three numbers, log-scaled, plus what only our pipeline measures.
 VERIFIER_FEATURES = ("log1p(n_matches)", "log1p(sum_euler_deg)", "log1p(norm_t_m)", "icp_failed",
@@ -55,11 +64,16 @@ class DemoConfig:
     frames: int = 50  # camera frames per traversal (2 m apart)
     image_size: tuple[int, int] = (320, 240)
     matcher: str = "auto"
-    ransac_method: str = DEFAULT_RANSAC  # essential-matrix estimator (matching/ransac.py)
+    ransac_method: str = MatchingConfig.ransac_method  # essential-matrix estimator (matching/ransac.py)
+    device: str = MatchingConfig.device  # where the networks run (matching/runtime.py)
+    precision: str = MatchingConfig.precision  # the matcher's precision (matching/runtime.py)
+    workers: int = 1  # processes running annotate's frame and pair passes (annotate/executors.py); same output
     day_seed: int = 1
     night_seed: int = 2
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
     train_fraction: float = 0.5  # pairs whose query lies in this first part of the street train the SVMs
+    smoothing: str = "fixed_lag"  # INS smoothing under the submap (annotate's default)
+    compare_raw_ins: bool = True  # also evaluate the full variant with raw INS (a cheap second pass)
     # Positives up to 4 m apart, hard negatives from 8 m on the same street: close enough that the views
     # overlap and match counts alone confuse them, which is what the geometric features are for. (With
     # negatives >= 10 m every method scores 100 % on this street and the table says nothing.)
@@ -80,6 +94,30 @@ class DemoResult:
     annotate_report: AnnotateReport
     seconds: dict[str, float]
     feature_summary: list[tuple[str, float, float]] = field(default_factory=list)  # (feature, median same, median not)
+    raw_ins_annotated: Path | None = None
+
+
+class ReusedMatches(FrameMatchingStage):
+    """A matching stage that matches each pair of frames once: annotate runs that differ only in the
+    geometry (here the INS smoothing) get the same matches, which depend on the images alone."""
+
+    def __init__(self, config: MatchingConfig, cache: FrameCache) -> None:
+        super().__init__(config, cache)
+        self._matches: dict[tuple[str, int, str, int], PairMatchResult] = {}
+
+    def match_frames(self, frame_a: FrameResult, frame_b: FrameResult) -> PairMatchResult:
+        key = (frame_a.drive_id, frame_a.timestamp_ns, frame_b.drive_id, frame_b.timestamp_ns)
+        if key not in self._matches:
+            self._matches[key] = super().match_frames(frame_a, frame_b)
+        return self._matches[key]
+
+
+def raw_ins_rows(table: pa.Table, method: str) -> pa.Table:
+    """The full variant's rows of a raw-INS run, renamed ``<method>@raw-ins`` to sit beside the others."""
+    rows = table.filter(pc.equal(table.column("method"), method))
+    field = table.schema.field("method")
+    renamed = pa.array([method + RAW_INS_SUFFIX] * rows.num_rows, type=field.type)
+    return rows.set_column(rows.schema.get_field_index("method"), field, renamed)
 
 
 def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
@@ -127,17 +165,39 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method)
-    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache")
-    report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick)
+    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
+                              precision=cfg.precision)
+    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=SyncConfig(smoothing=cfg.smoothing))
+    try:
+        stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
+    except ValueError as exc:  # unknown matcher or detector name
+        raise InputError("--matcher", str(exc)) from None
+    with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:  # inline: the raw-INS run reuses the matches
+        report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage,
+                          executor=passes)
     seconds["annotate"] = time.perf_counter() - t0
+    raw_annotated = None
+    if cfg.compare_raw_ins:
+        t0 = time.perf_counter()
+        raw_annotated = out / "day-night.raw-ins.vpr.mcap"
+        raw_cfg = dataclasses.replace(acfg, sync=SyncConfig(smoothing="none"), submap_max_points=0,
+                                      processors=[p for p in acfg.processors if p != "pair-image"])
+        with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
+            annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage,
+                     executor=passes)
+        seconds["annotate raw INS"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     tick("export, train, evaluate", 0, 1)
-    table = split_pair_lists(export_table([annotated]), cfg.train_fraction)
+    table = export_table([annotated])
+    full = report.method + STAGE_METHOD_SUFFIX["ransac"]
+    if raw_annotated is not None:
+        table = pa.concat_tables([table, raw_ins_rows(export_table([raw_annotated]), full)])
+    table = split_pair_lists(table, cfg.train_fraction)
     features = write_table(table, out / "features.parquet")
     geometric = [report.method + suffix for suffix in STAGE_METHOD_SUFFIX.values()]
-    verifier = VerifierSearch(geometric[-1], report.method + "+verifier",
+    geometric += [full + RAW_INS_SUFFIX] if raw_annotated is not None else []
+    verifier = VerifierSearch(full, report.method + "+verifier",
                               (Candidate("demo", VERIFIER_FEATURES, TrainConfig(kind="logistic")),))
     result = run_protocol(table, [Split("demo", (TRAIN_LIST,), (TEST_LIST,))], geometric, source=features,
                           verifier=verifier)
@@ -149,4 +209,4 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     tick("export, train, evaluate", 1, 1)
     seconds["learn"] = time.perf_counter() - t0
     return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
-                      report, seconds, summarise_features(table, geometric[-1], TEST_LIST))
+                      report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated)

@@ -30,13 +30,16 @@ from vpr_mcap.annotate.candidates import (
     pairs_from_list,
     read_track,
 )
+from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
+from vpr_mcap.config import ConfigError, from_dict, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.provenance import provenance_record
+from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.pairs import read_pairs
@@ -110,6 +113,7 @@ class AnnotateContext(StreamContext):
     model_path: Path | None = None
     progress: Progress | None = None
     image_times: Any = None  # (N,) sorted image log times of the query drive (within its INS span)
+    executor: PassExecutor | None = None  # where the frame and pair passes run (None: inline)
 
     def ticker(self, step: str) -> Callable[[int, int], None]:
         """``tick(done, total)`` reporting ``step`` to the run's progress callback."""
@@ -172,21 +176,51 @@ def select_pairs(query_path: Path, reference_path: Path, same_drive: bool, pairs
 
 def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file: Path | None, model: Path | None,
                    method: str, n_pairs: int) -> dict[str, str]:
-    def flat(obj) -> str:
-        return json.dumps(dataclasses.asdict(obj), sort_keys=True, default=str)
-
+    """The ``vpr_mcap.annotate`` record: the inputs, and under ``config`` every field of the configuration."""
     return {"query": str(query), "reference": str(reference), "pairs_file": str(pairs_file or ""),
             "pairs": "file" if pairs_file else "automatic", "n_pairs": str(n_pairs), "model": str(model or ""),
-            "matcher": method, "matching": flat(cfg.matching), "pair_selection": flat(cfg.pairs),
-            "sync": flat(cfg.sync), "depth": flat(cfg.depth), "cache_dir": str(cfg.cache_dir or ""),
-            "processors": json.dumps(cfg.processors), "processor_options": json.dumps(cfg.processor_options,
-                                                                                      sort_keys=True, default=str)}
+            "matcher": method, "smoothing": cfg.sync.smoothing, "config": to_json(cfg)}
+
+
+def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
+    """The configuration with what ``auto`` chose written in (the method, the detector and its options, the
+    precision), so a run from the record repeats this one even where the machine's defaults differ. The device
+    stays as given: ``auto`` lets each worker use its own GPU."""
+    m = cfg.matching
+    if m.extractor is None and m.matcher == "auto":
+        m = dataclasses.replace(m, matcher=stage.method.name)
+    if m.precision == "auto":
+        m = dataclasses.replace(m, precision=stage.method.runtime()["matcher_precision"])
+    if m.detector == "auto":
+        options = getattr(stage.detector, "config", None)  # a detector passed in may have none
+        m = dataclasses.replace(m, detector=stage.detector.name,
+                                detector_options=dataclasses.asdict(options) if dataclasses.is_dataclass(options) else {})
+    return dataclasses.replace(cfg, matching=m)
+
+
+def run_record(cfg: AnnotateConfig, stage: FrameMatchingStage, query: Path, reference: Path, pairs_file: Path | None,
+               model: Path | None, n_pairs: int) -> dict[str, str]:
+    """The ``vpr_mcap.annotate`` record of a run of ``cfg`` with ``stage`` (its ``auto`` choices written in), and
+    under ``runtime`` where each network ran and in what dtype."""
+    record = _config_record(resolved(cfg, stage), query, reference, pairs_file, model, stage.method.name, n_pairs)
+    return {**record, "runtime": json.dumps(stage.method.runtime(), sort_keys=True)}
+
+
+def recorded_config(path: str | Path) -> AnnotateConfig:
+    """The configuration an annotated file was made with (its ``vpr_mcap.annotate`` record)."""
+    record = read_metadata(path, METADATA_ANNOTATE)
+    if "config" not in record:
+        raise InputError(path, f"the {METADATA_ANNOTATE} record has no configuration (annotated by an older version)")
+    try:
+        return from_dict(AnnotateConfig, json.loads(record["config"]))
+    except (json.JSONDecodeError, ConfigError) as exc:
+        raise InputError(path, f"recorded configuration: {exc}") from None
 
 
 def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
     """Prepare the ``needed`` frames of ``drive`` into the store in one streaming read (stops when all are)."""
     ref = StreamContext(drive.path, context.sync, track.poses, needed)
-    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"))
+    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"), context.executor)
     chain = [SubmapProcessor.create(ref, every=0), frames, StoreProcessor(context.store)]
     context.ticker(f"frames {drive.name}")(0, len(needed))
     run_processors(drive.path, None, chain, copy_input=False, until=lambda: not frames.missing)
@@ -200,15 +234,20 @@ def query_chain(context: AnnotateContext) -> list[Processor]:
         try:
             chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
-            raise InputError("--config", f"processor {name!r}: {exc}") from None
+            raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
 
 
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
              pairs_file: str | Path | None = None, model_path: str | Path | None = None,
              config: AnnotateConfig | None = None, progress: Progress | None = None,
-             stage: FrameMatchingStage | None = None) -> AnnotateReport:
-    """Annotate ``query_path`` against ``reference_path`` (default: itself, revisits) into ``output``."""
+             stage: FrameMatchingStage | None = None, executor: PassExecutor | None = None) -> AnnotateReport:
+    """Annotate ``query_path`` against ``reference_path`` (default: itself, revisits) into ``output``.
+
+    ``executor`` runs the frame and pair passes (:mod:`vpr_mcap.annotate.executors`; default inline); it is
+    left open for the caller's next run. Workers build their own stage from ``config.matching``; a ``stage``
+    given is the writer's (its cache, and the frames found there).
+    """
     cfg = config or AnnotateConfig()
     tick = progress or (lambda *_: None)
     query_path, output = Path(query_path), Path(output)
@@ -234,18 +273,22 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         try:
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
-            raise InputError("--matcher", str(exc)) from None
+            raise InputError("matching", str(exc)) from None
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
+    executor = executor or PassExecutor()
+    if executor.name != PassExecutor.name and stage.config != cfg.matching:
+        raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
+    executor.bind(frames, model, resolved(cfg, stage).matching)  # workers on other machines choose as this one did
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
     store = FrameStore(frames, cfg.frame_lru_size, with_image="pair-image" in cfg.processors)
     context = AnnotateContext(query_path, cfg.sync, plan.query.poses, plan.query_times, config=cfg,
                               drive=query_drive, reference=reference_drive, stage=stage, frames=frames, store=store,
                               pairs_by_query=plan.by_query(), model=model,
                               model_path=Path(model_path) if model_path else None, progress=progress,
-                              image_times=plan.query.times_ns)
+                              image_times=plan.query.times_ns, executor=executor)
 
     t0 = time.perf_counter()
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
@@ -253,8 +296,8 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     t0 = time.perf_counter()
     chain = query_chain(context)
-    record = _config_record(cfg, query_path, reference_path, Path(pairs_file) if pairs_file else None,
-                            Path(model_path) if model_path else None, method, len(plan.pairs))
+    record = run_record(cfg, stage, query_path, reference_path, Path(pairs_file) if pairs_file else None,
+                        Path(model_path) if model_path else None, len(plan.pairs))
     provenance = provenance_record({
         "query": (query_path, True), "reference": (reference_path, True),
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),
