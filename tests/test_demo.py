@@ -32,8 +32,17 @@ def test_small_demo_separates_true_from_false_pairs(tmp_path):
     assert r.ap > chance + 0.3, (r.ap, chance)
     full, raw = method + "+icp+yolo+ransac", method + "+icp+yolo+ransac" + RAW_INS_SUFFIX
     assert sorted(p.name for p in (tmp_path / "models").glob("*.json")) == sorted(
-        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", full, raw))
+        f"{m}.json" for m in (method + "+icp", method + "+icp+yolo", full, raw, method + "+verifier"))
     assert np.isfinite(r.f1)
+    verifier = by_method[method + "+verifier"]  # our own features, calibrated logistic regression
+    assert verifier.scored_by == "logistic" and verifier.scores.ap > chance + 0.3, verifier.scores
+    # the table of the features the paper did not have: defined, in range, and ordered as geometry says
+    summary = {name: (same, other) for name, same, other in result.feature_summary}
+    assert set(summary) == {"inlier ratio", "ICP RMSE (m)", "matched 3-D points", "depth coverage, query",
+                            "depth coverage, reference"}
+    for name in ("inlier ratio", "depth coverage, query", "depth coverage, reference"):
+        assert all(0 <= v <= 1 for v in summary[name]), (name, summary[name])
+    assert summary["matched 3-D points"][0] > summary["matched 3-D points"][1]  # same place: more matches with depth
     # what the INS smoothing changes: the same pairs and matches, ICP on points from the raw INS
     assert by_method[raw].scored_by == "svm"
     rows = {m: table.filter(pc.equal(table.column("method"), m)) for m in (full, raw)}

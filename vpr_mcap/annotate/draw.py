@@ -92,10 +92,12 @@ def _rgb255(rgba) -> tuple[int, int, int]:
 
 
 def caption(pair: VerifiedPair) -> str:
-    """INS distance, label, kept / raw matches and, when scored, the score."""
+    """INS distance, label, kept / raw matches and, when scored, the score, probability and decision."""
     msg = pair.features
     return (f"{pair.pair.distance_m:.1f} m  label {pair.pair.label}  kept {msg.n_matches}/{len(pair.match.matches)}"
-            + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}"))
+            + ("" if math.isnan(msg.score) else f"  score {msg.score:.2f}")
+            + ("" if math.isnan(msg.probability) else f"  p {msg.probability:.2f}")
+            + {1: "  accepted", 0: "  rejected"}.get(msg.accepted, ""))
 
 
 def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair) -> np.ndarray:
