@@ -41,12 +41,12 @@ from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
-from vpr_mcap.learn.train import load_model
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.processors.submap import SubmapProcessor
+from vpr_mcap.verifier import load_verifier
 
 # progress(step, done, total): step is "pairs", "frames <drive>" or "pairs matched"
 Progress = Callable[[str, int, int | None], None]
@@ -258,7 +258,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if output.resolve() in (query_path.resolve(), reference_path.resolve()):
         raise InputError(output, "output would overwrite an input file")
     same_drive = query_path.resolve() == reference_path.resolve()
-    model = load_model(model_path) if model_path is not None else None
+    model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
 
     t0 = time.perf_counter()

@@ -1,7 +1,8 @@
 """The pair pass: everything done per pair, as one pure function of the configuration and the two frames.
 
 Match, drop matches on dynamic objects, essential-matrix RANSAC (the matching stage), take the 3-D points of
-the matches once, matched ICP after each filter, the pair's features, the SVM score when a model is given,
+the matches once, matched ICP after each filter, the pair's features, the verifier's score, probability and
+decision when a model is given (:mod:`vpr_mcap.verifier`),
 and each match's fate as drawn. The processors in :mod:`vpr_mcap.annotate.processors` call it for every
 pair of a query frame and write what it returns.
 """
@@ -14,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from vpr_mcap.annotate.candidates import LabelledPair
-from vpr_mcap.annotate.features import MatchedPoints, matched_points, pair_features, svm_score
+from vpr_mcap.annotate.features import MatchedPoints, matched_points, pair_features
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.contract import FATE_KEPT, FATE_NO_DEPTH
 from vpr_mcap.matching import FrameMatchingStage, PairMatchResult
+from vpr_mcap.verifier import assess_pair
 
 
 @dataclass
@@ -49,11 +51,12 @@ def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:
 
 def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
                 index: int = 0, model: Any = None) -> VerifiedPair:
-    """The pair pass for pair ``index`` of the pair list; ``model`` (a trained linear SVM) scores it. A
-    ``KeyError``/``ValueError``/``InputError`` means the model does not fit this run's features."""
+    """The pair pass for pair ``index`` of the pair list; ``model`` (a :class:`~vpr_mcap.verifier.Verifier`)
+    scores it. A ``KeyError``/``ValueError``/``InputError`` means the model does not fit this run's features."""
     match = stage.match_frames(query.result, reference.result)
     points = matched_points(query, reference, match)
     msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m, index)
     if model is not None:
-        msg.score, msg.scored_method = svm_score(msg, model), model.method
+        msg.score, msg.probability, msg.accepted = assess_pair(model, msg)
+        msg.scored_method = model.method
     return VerifiedPair(pair, reference, match, points, match_fates(match, points.depth), msg)
