@@ -239,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--skip-costs", action="store_true")
     ap.add_argument("--skip-pool", action="store_true")
+    ap.add_argument("--writer-s", type=float, default=0.104,
+                    help="the writer's CPU s/frame for the projection when --skip-pool measures none (default: "
+                         "the idle-machine pool run in docs/benchmarks.md)")
     args = ap.parse_args(argv)
     budgets = [int(b) for b in args.budgets.split(",")]
     threads = torch.get_num_threads()
@@ -255,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                  *[f"{c.pair_s[k]:.3f}" if k in c.pair_s else "" for k in budgets], f"{c.load:.1f}"] for c in costs]
         print(markdown(rows, head) + "\n")
     set_threads(threads)  # the inline run of the side-by-side table uses every core, as annotate does
-    writer = 0.05
+    writer, writer_source = args.writer_s, "given with --writer-s"
     if not args.skip_pool:
         rows, summary = measure_pool(args.pool_frames, args.pool_pairs, args.pool_keypoints, args.rounds,
                                      not args.no_ray)
@@ -266,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
               "sums depend on the thread count: docs/annotate.md, Executors)\n")
         print(markdown(rows, ["executor", "wall s per round", "best wall s", "speed-up", "writer CPU s/frame",
                               "same bytes", "load average after each"]) + "\n")
-        writer = summary["writer"]
+        writer, writer_source = summary["writer"], "measured in the pool runs at 640x480"
     if costs:
         workers = [int(n) for n in args.workers.split(",")]
         head = ["method", "image", "keypoints", "s/frame", "s/pair"] + \
@@ -275,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
               f"job ({TRAVERSALS} x 400 query frames + 400 reference frames, {TRAVERSALS} x 400 pairs). Model: time = "
               f"max((frames x s/frame + pairs x s/pair) / N, frames x writer s/frame), a worker being the "
               f"{args.threads} core(s) of this CPU measured above, and the writer (one process: reads, caches, "
-              f"draws, writes) taking {writer:.3f} s of its own CPU per frame (measured in the pool runs at 640x480)"
+              f"draws, writes) taking {writer:.3f} s of its own CPU per frame ({writer_source})"
               f"; workers one writer feeds = work / writer time\n")
         print(markdown(projections(costs, workers, writer), head))
     return 0
