@@ -48,6 +48,9 @@ from vpr_mcap.matching import MatchingConfig, get_method
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.runtime import native_bf16
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timing import best_seconds  # noqa: E402  (bench/timing.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES = ROOT.parent / "shared" / "data" / "robotcar_frames"
 K = np.array([[983.044, 0, 643.646], [0, 983.044, 493.378], [0, 0, 1]])
@@ -135,15 +138,6 @@ def real_frames() -> list[np.ndarray]:
     return [np.ascontiguousarray(cv2.imread(str(FRAMES / n))[:, :, ::-1]) for n in ("day0.jpg", "day1.jpg")]
 
 
-def best_time(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def real_frames_section(args: argparse.Namespace) -> str:
     full = real_frames()
     rows = []
@@ -195,15 +189,15 @@ def levers_section(args: argparse.Namespace, root: Path) -> str:
     # threads: the torch pool of the bf16 path at 1 and 2 threads
     for n in (1, 2):
         torch.set_num_threads(n)
-        rows.append([f"bf16 path, {n} torch thread(s)", f"{best_time(pair, args.real_repeat):.2f} s/pair", ""])
+        rows.append([f"bf16 path, {n} torch thread(s)", f"{best_seconds(pair, args.real_repeat):.2f} s/pair", ""])
     torch.set_num_threads(args.threads)
     # batching the frame pass: ALIKED's dense network (its cost; keypoint counts differ per frame, so the
     # package's own forward cannot stack a batch) on both frames at once against one at a time
     net = fast.extractor.net
     tensors = [torch.from_numpy(im).permute(2, 0, 1).float().div(255.0) for im in ims]
     with torch.no_grad():
-        one = best_time(lambda: [net.extract_dense_map(t[None]) for t in tensors], args.real_repeat)
-        two = best_time(lambda: net.extract_dense_map(torch.stack(tensors)), args.real_repeat)
+        one = best_seconds(lambda: [net.extract_dense_map(t[None]) for t in tensors], args.real_repeat)
+        two = best_seconds(lambda: net.extract_dense_map(torch.stack(tensors)), args.real_repeat)
     rows.append(["ALIKED dense network, 2 frames one at a time", f"{one / 2:.2f} s/frame", ""])
     rows.append(["ALIKED dense network, 2 frames as one batch", f"{two / 2:.2f} s/frame", f"{one / two:.2f}x"])
     rows += layer_levers(fast, features, root, args.real_repeat)
@@ -229,11 +223,11 @@ def layer_levers(method, features, root: Path, repeat: int) -> list[list[str]]:
     rows = []
     with torch.no_grad():
         layer.dtype = torch.float32
-        eager = best_time(lambda: layer(*inputs), repeat)
+        eager = best_seconds(lambda: layer(*inputs), repeat)
         rows.append([f"LightGlue layer, eager fp32 ({len(features[0])}+{len(features[1])} points)",
                      f"{1000 * eager:.0f} ms", ""])
         layer.dtype = torch.bfloat16
-        rows.append(["LightGlue layer, eager bf16 (kept)", f"{1000 * best_time(lambda: layer(*inputs), repeat):.0f} ms",
+        rows.append(["LightGlue layer, eager bf16 (kept)", f"{1000 * best_seconds(lambda: layer(*inputs), repeat):.0f} ms",
                      ""])
         layer.dtype = torch.float32
         path = root / "layer.onnx"
@@ -244,14 +238,14 @@ def layer_levers(method, features, root: Path, repeat: int) -> list[list[str]]:
         session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         feed = {k: t.numpy() for k, t in zip(("d0", "d1", "e0", "e1"), inputs)}
         diff = max(float(np.abs(a - b.numpy()).max()) for a, b in zip(session.run(None, feed), layer(*inputs)))
-        ort_s = best_time(lambda: session.run(None, feed), repeat)
+        ort_s = best_seconds(lambda: session.run(None, feed), repeat)
         rows.append([f"LightGlue layer, ONNX Runtime fp32 (max abs. diff {diff:.1e})", f"{1000 * ort_s:.0f} ms",
                      f"{eager / ort_s:.2f}x vs eager fp32"])
         compiled = torch.compile(layer, dynamic=True)
-        first = best_time(lambda: compiled(*inputs), 1)
+        first = best_seconds(lambda: compiled(*inputs), 1)
         other = (inputs[0][:, :-97], inputs[1], inputs[2][..., :-97, :], inputs[3])
-        second = best_time(lambda: compiled(*other), 1)
-        steady = best_time(lambda: compiled(*inputs), repeat)
+        second = best_seconds(lambda: compiled(*other), 1)
+        steady = best_seconds(lambda: compiled(*inputs), repeat)
         rows.append([f"LightGlue layer, torch.compile fp32: first call {first:.1f} s, a new keypoint count "
                      f"{second:.1f} s", f"{1000 * steady:.0f} ms", f"{eager / steady:.2f}x vs eager fp32"])
     return rows
@@ -268,7 +262,7 @@ def budget_rows(repeat: int) -> list[list[str]]:
         matches = method.match(*features)
         pts = [f.keypoints[matches.indices[:, i]] for i, f in enumerate(features)]
         inliers = essential_inliers(pts[0], pts[1], K, K, 1.0, 0.999).sum()
-        s = best_time(lambda: method.match(*features), repeat)
+        s = best_seconds(lambda: method.match(*features), repeat)
         rows.append([f"1280x800, budget {budget} ({len(features[0])}+{len(features[1])} keypoints): "
                      f"{len(matches)} matches, {inliers} RANSAC inliers", f"{s:.2f} s/pair", ""])
     return rows

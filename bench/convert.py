@@ -41,6 +41,16 @@ SENSORS = (("stereo.timestamps", "stereo/centre", ".png"), ("lms_front.timestamp
            ("ldmrs.timestamps", "ldmrs", ".bin"))
 
 
+TILE_CAMERA_HZ = 16.0  # camera rate of the tileable base (and so of every tiled drive)
+
+
+def tileable_base(out: Path, frames: int, image_size: tuple[int, int]) -> Path:
+    """A short synthetic traversal that :func:`tile_traversal` repeats without a seam: no INS margin, so the
+    INS rows span exactly the frames' period."""
+    return write_traversal(out, SynthConfig(frames=frames, image_size=image_size, camera_hz=TILE_CAMERA_HZ,
+                                            margin_m=0.0))
+
+
 def tile_traversal(base: Path, out: Path, frames: int) -> Path:
     """A ``frames``-frame drive made of ``base`` repeated in time (files hard-linked, INS rows re-timed)."""
     cam = [int(line.split()[0]) for line in (base / "stereo.timestamps").read_text().splitlines() if line.strip()]
@@ -111,8 +121,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
         root = Path(tmp)
-        synth = SynthConfig(frames=args.rendered, image_size=size, camera_hz=16.0, margin_m=0.0)
-        base = write_traversal(root / "base", synth)
+        base = tileable_base(root / "base", args.rendered, size)
         short = tile_traversal(base, root / "short", args.frames)
         long = tile_traversal(base, root / "long", 10 * args.frames)
         frames = args.frames
@@ -133,7 +142,7 @@ def main() -> None:
             rows.append((name, frames / t, png_mb / t, all_mb / t if name != "decode-only" else float("nan"), floor / t))
         rss_short = peak_rss_mb(short, root / "s.mcap", False, args.workers)
         rss_long = peak_rss_mb(long, root / "l.mcap", False, args.workers)
-        drive_s = frames / synth.camera_hz
+        drive_s = frames / TILE_CAMERA_HZ
 
     print(f"synthetic drive: {frames} frames {size[0]}x{size[1]} (~{drive_s:.0f} s with LMS, LD-MRS, INS), "
           f"{all_mb:.1f} MB of source files of which {png_mb:.1f} MB PNG; best of {args.repeat}")

@@ -25,9 +25,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from convert import folder_bytes, tile_traversal  # noqa: E402  (bench/convert.py)
+from convert import folder_bytes, tile_traversal, tileable_base  # noqa: E402  (bench/convert.py)
 
-from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 from vpr_mcap.annotate import AnnotateConfig, annotate  # noqa: E402
 from vpr_mcap.annotate.candidates import read_track  # noqa: E402
 from vpr_mcap.io import integrity  # noqa: E402
@@ -75,8 +74,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
         root = Path(tmp)
-        base = write_traversal(root / "base", SynthConfig(frames=args.rendered, image_size=size, camera_hz=16.0,
-                                                          margin_m=0.0))
+        base = tileable_base(root / "base", args.rendered, size)
         src = tile_traversal(base, root / "drive", args.frames)
         drive, plain = root / "drive.mcap", root / "plain.mcap"
         convert_with(src, drive, True)

@@ -45,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matching import K, load, markdown  # noqa: E402  (bench/matching.py: the real frames, the table)
+from timing import best_seconds  # noqa: E402  (bench/timing.py)
 
 from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
@@ -72,16 +73,6 @@ class Cost:
     load: float  # 1-minute load average after the measurement (the machine is shared)
 
 
-def best(fn, repeat: int) -> float:
-    """Least wall seconds of ``repeat`` calls (the least disturbed by the other jobs on the machine)."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def top_k(result, k: int):
     """The frame with only its ``k`` best-scored keypoints."""
     f = result.features
@@ -104,7 +95,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int) -> list[Cost]:
         def extract() -> None:
             frames[:] = [stage.process_frame(f"bench{next(runs)}", 0, im, K) for im in images]
 
-        frame_s = best(extract, repeat) / 2
+        frame_s = best_seconds(extract, repeat) / 2
         a, b = frames
         stage.match_frames(top_k(a, min(budgets)), top_k(b, min(budgets)))  # warm-up: first-call set-up untimed
         pair_s = {}
@@ -112,7 +103,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int) -> list[Cost]:
             if k > min(len(a.features), len(b.features)) and k != min(budgets):
                 continue  # the method found fewer keypoints than this budget
             fa, fb = top_k(a, k), top_k(b, k)
-            pair_s[k] = best(lambda: stage.match_frames(fa, fb), repeat if k <= 2048 else 1)
+            pair_s[k] = best_seconds(lambda: stage.match_frames(fa, fb), repeat if k <= 2048 else 1)
         out.append(Cost(method, label, min(len(a.features), len(b.features)), frame_s, pair_s, os.getloadavg()[0]))
         print(f"  {method} {label}: {out[-1]}", file=sys.stderr, flush=True)
     return out
