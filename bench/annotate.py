@@ -166,7 +166,8 @@ def demo_section(args: argparse.Namespace, root: Path) -> str:
 
     rows = {}
     for precision in ("fp32", "bf16"):
-        result = run_demo(root / "demo", DemoConfig(frames=args.demo_frames, matcher=METHOD, precision=precision))
+        result = run_demo(root / "demo", DemoConfig(frames=args.demo_frames,
+                                                    matching=MatchingConfig(matcher=METHOD, precision=precision)))
         for r in result.evaluation.results[TEST_LIST]:
             rows.setdefault(r.method, {})[precision] = r.scores
         rows.setdefault("_pairs/s", {})[precision] = result.annotate_report.pairs_per_s

@@ -152,7 +152,7 @@ def demo_table(root: Path) -> list[dict]:
     """The small demo's held-out table (SIFT: fast and the same on every machine with this OpenCV)."""
     from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
 
-    result = run_demo(root, DemoConfig(frames=12, matcher="sift", ransac_method="paper",
+    result = run_demo(root, DemoConfig(frames=12, matching=MatchingConfig(matcher="sift", ransac_method="paper"),
                                        pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG)))
     return [{"method": r.method, **{k: _finite(float(v)) for k, v in r.scores.as_dict().items()}}
             for r in result.evaluation.results[TEST_LIST]]

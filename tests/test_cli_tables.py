@@ -1,6 +1,6 @@
 """Terminal table column names: a matcher's variants are shortened to their suffixes, anything else is kept."""
 
-from vpr_mcap.cli import _column_names
+from vpr_mcap.learn.report import column_names as _column_names
 
 
 def test_variants_of_one_matcher_are_named_by_suffix():

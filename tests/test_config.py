@@ -74,8 +74,8 @@ def test_every_field_loads_nested_and_typed():
     ({"matching": {"max_side": True}}, "matching.max_side: expected an integer or null, got bool True"),
     ({"processors": "submap"}, "processors: expected a list of strings, got str 'submap'"),
     ({"processors": ["submap", 3]}, "processors[1]: expected a string, got int 3"),
-    ({"pairs": {"positive_radius_m": 30.0}}, "pairs: need 0 <= positive radius (30.0) <= negative radius (20.0)"),
-    ({"sync": {"smoothing": "kalman"}}, "sync: smoothing must be one of"),
+    ({"pairs": {"positive_radius_m": 30.0}}, "pairs.negative_radius_m: must be at least positive_radius_m (30.0)"),
+    ({"sync": {"smoothing": "kalman"}}, "sync.smoothing: unknown smoothing 'kalman'; choose one of fixed_lag, rts"),
     ({"pairs": 3}, "pairs: expected a table, got int 3"),
 ])
 def test_unknown_keys_and_wrong_types_name_the_key(data, message):
@@ -118,7 +118,7 @@ def test_config_file_sets_the_run_and_options_override_it(drives, tmp_path):
     args = ["annotate", str(drives.a), "--reference", str(drives.b), "-o", str(out), "--cache-dir",
             str(tmp_path / "cache"), "--config", str(path), "--seed", "8", "-q"]
     assert main(args) == 0
-    cfg = recorded_config(out)
+    cfg = from_dict(AnnotateConfig, json.loads(read_metadata(out, "vpr_mcap.annotate")["config"]))  # as recorded
     want = override(from_dict(AnnotateConfig, tomllib.loads(CONFIG)),
                     {"pairs.seed": 8, "cache_dir": tmp_path / "cache"})
     assert cfg == want  # every field as the file (orb is a named method; 'none' a detector: nothing to resolve)

@@ -45,9 +45,9 @@ def test_cuda_without_a_gpu_is_one_clear_error():
 
 
 @pytest.mark.parametrize("matching, message", [
-    ({"device": "mps"}, "matching: unknown device 'mps'; choose one of auto, cpu, cuda"),
-    ({"device": "gpu0"}, "matching: unknown device 'gpu0'"),
-    ({"precision": "fp16"}, "matching: unknown precision 'fp16'; choose one of fp32, bf16, auto"),
+    ({"device": "mps"}, "matching.device: unknown device 'mps'; choose one of auto, cpu, cuda"),
+    ({"device": "gpu0"}, "matching.device: unknown device 'gpu0'"),
+    ({"precision": "fp16"}, "matching.precision: unknown precision 'fp16'; choose one of fp32, bf16, auto"),
 ])
 def test_a_configuration_with_an_unknown_device_or_precision_names_the_section(matching, message):
     with pytest.raises(ConfigError) as info:

@@ -16,7 +16,10 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import errno
 import functools
+import importlib
 import inspect
 import json
 import logging
@@ -24,17 +27,26 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+import typing
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import typer
 from rich.console import Console
+from rich.text import Text
+from typer.core import TyperCommand
 
+from vpr_mcap.choices import what
+from vpr_mcap.config import ConfigError, choose, not_one_of, override
+from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+# environment failures (not bugs, not bad input files) that still deserve one line and exit status 2
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
 PROGRESS_SECONDS_ENV = "VPR_MCAP_PROGRESS_SECONDS"
 _HANDLED_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
 
@@ -122,6 +134,16 @@ class _StepBars:
         self.bar.update(self.tasks[step], completed=done, total=total)
 
 
+def table(columns: Sequence[str], rows: Iterable[Sequence[object]]) -> Any:
+    """A rich table of plain cells, one row per item of ``rows``."""
+    from rich.table import Table
+
+    out = Table(*columns)
+    for row in rows:
+        out.add_row(*map(str, row))
+    return out
+
+
 class _LogToUi(logging.Handler):
     """Library log records as ``warning: ...`` lines (and, with -v, ``info`` lines) on stderr."""
 
@@ -155,10 +177,16 @@ class Ui:
         if self.verbose and not self.quiet:
             self.err.print(text, highlight=False, soft_wrap=True, markup=False)
 
-    def show(self, renderable: Any) -> None:
-        """A result for people on stdout (a table), unless --json or --quiet."""
+    def show(self, *renderables: Any) -> None:
+        """Results for people on stdout (tables), unless --json or --quiet."""
         if not self.json and not self.quiet:
-            self.out.print(renderable)
+            for renderable in renderables:
+                self.out.print(renderable)
+
+    def result(self, *parts: Any) -> None:
+        """Results on stdout (lines, tables) whatever ``-q`` says: what a command that writes nothing is run for."""
+        for part in parts:
+            self.out.print(part, highlight=False, soft_wrap=True, markup=False)
 
     def output(self, path: Path, folder: bool = False) -> Path:
         """Check an output before any work: writable, and not already there unless --overwrite."""
@@ -201,32 +229,217 @@ class Ui:
             logger.setLevel(old_level)
 
 
+# ---------------------------------------------------------------- options that set a configuration
+
+
+@dataclass(frozen=True)
+class Setting:
+    """An option that sets one field of a configuration; ``key`` is the field's dotted path (``pairs.max_pairs``).
+
+    The value is None unless given, so a configuration file keeps its own; ``--help`` shows the configuration's
+    default (looked up then: importing a configuration can cost seconds); a value the configuration refuses is
+    reported against this option (``Invalid value for --max-pairs: pairs.max_pairs: must be at least 1, not 0``).
+    ``choices`` (an enum of :mod:`vpr_mcap.choices`, or a function listing names) are checked as it is parsed."""
+
+    key: str
+    flags: tuple[str, ...]
+    help: str
+    choices: type[StrEnum] | Callable[[], Sequence[str]] | None = None
+    parser: Callable[[str], Any] | None = None  # the option's text to the field's value (``320x240`` -> (320, 240))
+    shown: Callable[[Any], str] = str  # the field's default as ``--help`` shows it
+    metavar: str | None = None  # what ``--help`` calls the value (default: its type, or the choices)
+    check: Callable[[Any], None] | None = None  # more than the configuration checks (a ValueError refuses the value)
+
+    def option(self) -> Any:
+        """The typer option."""
+        choices, enum = self.choices, isinstance(self.choices, type)
+        return typer.Option(
+            None, *self.flags, help=self.help, parser=self.parser,
+            callback=one_of(choices, self.flags[-1].lstrip("-"), self.check) if choices else None,
+            metavar="<" + "|".join(choices) + ">" if enum else self.metavar,
+            autocompletion=(lambda incomplete: [n for n in _names(choices) if n.startswith(incomplete)]) if choices else None)
+
+
+def setting(key: str, *flags: str, help: str, choices: type[StrEnum] | Callable[[], Sequence[str]] | None = None,
+            parser: Callable[[str], Any] | None = None, shown: Callable[[Any], str] = str,
+            metavar: str | None = None, check: Callable[[Any], None] | None = None) -> Any:
+    """An option group's field: the option setting configuration field ``key`` (:class:`Setting`)."""
+    return Setting(key, flags, help, choices, parser, shown, metavar, check)
+
+
+def _names(choices: type[StrEnum] | Callable[[], Sequence[str]]) -> list[str]:
+    return [m.value for m in choices] if isinstance(choices, type) else list(choices())
+
+
+def one_of(choices: type[StrEnum] | Callable[[], Sequence[str]], what: str,
+           then: Callable[[Any], None] | None = None) -> Callable[[Any], Any]:
+    """An option callback refusing a value that is not one of ``choices`` (an enum's member is passed on), with
+    the message a configuration file gets for it; ``then(value)`` may refuse more (a ValueError)."""
+
+    def check(value: Any) -> Any:
+        if value is None:
+            return None
+        try:
+            if isinstance(choices, type):
+                value = choose(choices, value)
+            elif value not in (names := _names(choices)):
+                raise not_one_of(what, value, names)
+            if then is not None:
+                then(value)
+            return value
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc)) from None
+
+    return check
+
+
+def choice(choices: type[StrEnum], default: StrEnum, *flags: str, help: str) -> Any:
+    """An option that is one of an enum's members (not a configuration field: those are :func:`setting` s)."""
+    return typer.Option(default, *flags, help=help, callback=one_of(choices, what(choices)),
+                        metavar="<" + "|".join(choices) + ">")
+
+
+def split_names(value: str | None) -> list[str] | None:
+    """``a, b,`` -> ``["a", "b"]``; None for None."""
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+def names_option(default: str | None, help: str) -> Any:
+    """An option holding comma-separated names; given, it must name at least one."""
+
+    def check(value: str | None) -> str | None:
+        if value is not None and not split_names(value):
+            raise typer.BadParameter("give at least one name (comma-separated)")
+        return value
+
+    return typer.Option(default, callback=check, help=help)
+
+
+def image_size(value: str) -> tuple[int, int]:
+    """``WxH`` (``320x240``) as ``(320, 240)``."""
+    try:
+        w, h = (int(p) for p in value.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"expected WxH, e.g. 320x240, not {value!r}") from None
+    return w, h
+
+
+def shown_size(size: tuple[int, int]) -> str:
+    return f"{size[0]}x{size[1]}"
+
+
+class OptionGroup:
+    """Base of an option group: a dataclass of options, its settings for the configuration ``CONFIG`` names
+    (``"module:Class"``); a command takes it as one parameter (:func:`command`)."""
+
+    CONFIG: ClassVar[str | None] = None
+
+    def given(self) -> dict[str, Any]:
+        """The values given for the group's settings, by dotted key (for :func:`vpr_mcap.config.override`)."""
+        return {f.default.key: getattr(self, f.name) for f in dataclasses.fields(self)  # type: ignore[arg-type]
+                if isinstance(f.default, Setting) and getattr(self, f.name) is not None}
+
+    def config(self) -> Any:
+        """The configuration with the options given over its defaults (checked: a value it refuses is an
+        error naming its option)."""
+        module, _, name = str(self.CONFIG).partition(":")
+        return override(getattr(importlib.import_module(module), name)(), self.given())
+
+
+def _field_of(config: str, key: str, made: dict[str, Any]) -> tuple[Any, dataclasses.Field]:
+    """The default and the field of ``key`` in configuration ``config`` (``"module:Class"``, imported now)."""
+    if config not in made:
+        module, _, name = config.partition(":")
+        made[config] = getattr(importlib.import_module(module), name)()
+    owner, *path = [made[config], *key.split(".")]
+    for part in path[:-1]:
+        owner = getattr(owner, part)
+    return getattr(owner, path[-1]), next(f for f in dataclasses.fields(owner) if f.name == path[-1])
+
+
+def _limits(field: dataclasses.Field) -> str:
+    """A field's declared bounds for ``--help``: ``>= 1``, ``> 0, <= 1``."""
+    words = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
+    return ", ".join(f"{words[k]} {field.metadata[k]}" for k in words if k in field.metadata)
+
+
+def _command_class(settings: dict[str, tuple[Setting, str]]) -> type[TyperCommand]:
+    """A command whose ``--help`` shows each setting's default, limits and choices, looked up only then."""
+
+    class Command(TyperCommand):
+        def format_help(self, ctx: Any, formatter: Any) -> None:
+            made: dict[str, Any] = {}
+            for param in self.params:
+                if param.name not in settings:
+                    continue
+                s, config = settings[param.name]
+                if s.choices is not None and not isinstance(s.choices, type):
+                    param.metavar = "<" + "|".join(s.choices()) + ">"
+                try:
+                    value, field = _field_of(config, s.key, made)
+                except ImportError:  # an optional extra (view: the Rerun SDK): no defaults to show
+                    continue
+                if _limits(field):
+                    param.help = f"{s.help} ({_limits(field)})"
+                if value is not None and not isinstance(value, bool):  # a flag's default is its absence
+                    param.default, param.show_default = s.shown(value), True
+            super().format_help(ctx, formatter)
+
+    return Command
+
+
+def _option_error(exc: ConfigError, given: dict[str, Setting]) -> Exception:
+    """A refused configuration value as a usage error of the option that gave it (else as it is)."""
+    if exc.key in given:
+        return typer.BadParameter(str(exc), param_hint=list(given[exc.key].flags))  # quoted, as click quotes them
+    return exc
+
+
 def _param(name: str, default: Any, *decls: str, help: str) -> inspect.Parameter:
     return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=type(default),
                              default=typer.Option(default, *decls, help=help))
 
 
 def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: bool = False,
-            overwrite: bool | None = None, cls: type | None = None) -> Callable:
+            overwrite: bool | None = None) -> Callable:
     """Register ``fn(ui, ...)`` as command ``name`` with the common options (module docstring).
 
     ``fn`` returns the JSON-ready dict of what it wrote and measured (``--json`` prints it with the
     command's name and ``written`` list first), or None. ``overwrite`` (default: ``writes``) adds
     ``--overwrite``; an idempotent command (one that keeps what is already right) goes without it.
+
+    A parameter annotated with an option group (an :class:`OptionGroup` dataclass: options and
+    :func:`setting` s) becomes one option per field and arrives as that dataclass; ``--help`` shows each
+    setting's default and limits from the group's ``CONFIG``.
     """
     overwrite = writes if overwrite is None else overwrite
 
     def register(fn: Callable[..., dict | None]) -> Callable:
-        own = [p for p in inspect.signature(fn).parameters.values() if p.name != "ui"]
-        common = [_param("quiet", False, "-q", "--quiet", help="print only warnings and errors"),
-                  _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings")]
+        hints = typing.get_type_hints(fn)
+        params, groups, settings = [], {}, {}  # settings: option name -> (Setting, its group's CONFIG)
+        for p in inspect.signature(fn).parameters.values():
+            group = hints.get(p.name)
+            if p.name == "ui":
+                continue
+            if not (isinstance(group, type) and issubclass(group, OptionGroup)):
+                params.append(p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=group))
+                continue
+            groups[p.name], types = group, typing.get_type_hints(group)
+            for f in dataclasses.fields(group):
+                default = f.default
+                if isinstance(default, Setting):
+                    settings[f.name], default = (default, group.CONFIG), default.option()
+                params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=types[f.name],
+                                                default=default))
+        params += [_param("quiet", False, "-q", "--quiet", help="print only warnings and errors"),
+                   _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings")]
         if writes:
-            common.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was "
+            params.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was "
                                                                   "written and measured"))
         if overwrite:
-            common.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
+            params.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
         if reads_mcap:
-            common.append(_param("no_verify", False, "--no-verify", help="skip the CRC checks of input MCAP files"))
+            params.append(_param("no_verify", False, "--no-verify", help="skip the CRC checks of input MCAP files"))
 
         @functools.wraps(fn)
         def run(**kwargs: Any) -> None:
@@ -235,13 +448,64 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json", False),
                     overwrite=kwargs.pop("overwrite", False))
             verify = not kwargs.pop("no_verify", False)
+            given = {s.key: s for member, (s, _) in settings.items() if kwargs.get(member) is not None}
+            for group_name, group in groups.items():
+                kwargs[group_name] = group(**{f.name: kwargs.pop(f.name) for f in dataclasses.fields(group)})
             with ui.logging(), verification(verify):
-                result = fn(ui, **kwargs)
+                try:
+                    result = fn(ui, **kwargs)
+                except ConfigError as exc:
+                    raise _option_error(exc, given) from None
             if ui.json and result is not None:
                 typer.echo(json.dumps({"command": name, **result}, indent=2, default=str))
 
-        run.__signature__ = inspect.Signature(own + common)
-        run.__annotations__ = {k: v for k, v in fn.__annotations__.items() if k != "ui"}
-        return app.command(name, cls=cls)(run)
+        run.__signature__ = inspect.Signature(params)
+        run.__annotations__ = {p.name: p.annotation for p in params}
+        return app.command(name, cls=_command_class(settings))(run)
 
     return register
+
+
+# ---------------------------------------------------------------- exit status
+
+
+def _error(text: str) -> None:
+    """The one stderr line of a failed command."""
+    _console(stderr=True).print(Text.assemble(("error:", "bold red"), " ", text), soft_wrap=True, highlight=False)
+
+
+def run_app(app: typer.Typer, argv: list[str] | None) -> int:
+    """Run ``app`` on ``argv`` and return the exit status: each error a user can fix (bad input, options or
+    configuration; an environment that refuses the output) is one line on stderr and status 2; a signal is
+    128 + its number; anything else is a bug and shows its traceback (status 1)."""
+    with signals_interrupt():
+        try:
+            status = app(args=argv, prog_name="vpr-mcap", standalone_mode=False)
+        except Interrupted as exc:
+            _error(f"interrupted by {exc.name}; the output being written was removed")
+            return exc.exit_code
+        except KeyboardInterrupt:  # raised by something other than our handler
+            _error("interrupted; the output being written was removed")
+            return EXIT_INTERRUPTED
+        except typer.Exit as exc:
+            return exc.exit_code
+        except typer.TyperException as exc:  # usage errors: bad option, missing argument
+            if type(exc).__name__ == "NoArgsIsHelpError":  # bare `vpr-mcap` or a group without a command
+                _console(stderr=True).print(exc.format_message(), highlight=False, markup=False)
+                return exc.exit_code
+            ctx = getattr(exc, "ctx", None)
+            hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            _error(exc.format_message().replace("\n", " ") + hint)
+            return exc.exit_code
+        except typer.Abort:
+            _error("aborted")
+            return EXIT_INTERRUPTED
+        except (InputError, OfflineError, WorkerLost, ConfigError) as exc:
+            _error(str(exc))
+            return EXIT_BAD_INPUT
+        except OSError as exc:
+            if exc.errno not in _ENVIRONMENT_ERRNOS:
+                raise  # a bug: let the traceback show (exit status 1)
+            _error(f"{exc.filename or ''}: {exc.strerror}".lstrip(": "))
+            return EXIT_BAD_INPUT
+    return status if isinstance(status, int) else 0

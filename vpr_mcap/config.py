@@ -1,26 +1,44 @@
-"""Configuration files: a config dataclass from TOML or JSON, checked key by key, and back to JSON.
+"""Configuration dataclasses: their limits, loading them from TOML or JSON key by key, and back to JSON.
 
 Every field of a config dataclass (nested ones included) is a key of the file; a section is a table
-(``[matching]``, ``[pairs]``, ``[sync.smoother]``). A key the dataclass does not have, or a value of the
-wrong type, is one :class:`ConfigError` naming the key (``matching.max_side: expected an integer or null,
-got 'big'``); values the dataclass itself refuses (its ``__post_init__``) name their section. JSON written
-by :func:`to_json` loads back to an equal dataclass, which is how an annotated file's recorded configuration
-is reused (``--config-from``).
+(``[matching]``, ``[pairs]``, ``[sync.smoother]``). A field's limits are declared beside it with
+:func:`setting` (``max_pairs: int | None = setting(None, ge=1)``) and checked by :func:`check`, which every
+config dataclass calls in its ``__post_init__``: so a value is refused where the configuration is built,
+whether it comes from a file, a recorded run or a command-line option. On top of what a field declares, a
+float must be finite, an integer fit in 64 bits, and a ``StrEnum`` field (:mod:`vpr_mcap.choices`) hold one
+of its members. Every refusal is one :class:`ConfigError` naming the dotted key (``pairs.max_pairs: must be
+at least 1, not 0``).
+
+JSON written by :func:`to_json` loads back to an equal dataclass, which is how an annotated file's recorded
+configuration is reused (``--config-from``). Such a file comes from elsewhere, so it is read with
+``received=True``: the fields declared ``local`` (paths and other things that describe this machine, not the
+method) keep this machine's values.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import logging
+import math
 import tomllib
 import types
 import typing
+from collections.abc import Callable, Iterable
+from enum import Enum
 from pathlib import Path
 from typing import Any, TypeVar
 
+from vpr_mcap.choices import what
 from vpr_mcap.errors import InputError
 
 T = TypeVar("T")
+E = TypeVar("E", bound=Enum)
+log = logging.getLogger(__name__)
+
+INT64 = 2**63 - 1  # an integer field holds what numpy, protobuf and MCAP hold, unless it declares less
+MAX_NESTING = 32  # levels of lists and tables in a free-form value (a plugin's options)
 
 
 class ConfigError(ValueError):
@@ -28,25 +46,131 @@ class ConfigError(ValueError):
 
     def __init__(self, key: str, message: str) -> None:
         super().__init__(f"{key}: {message}" if key else message)
-        self.key = key
+        self.key, self.message = key, message
+
+
+def setting(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING,
+            ge: float | None = None, gt: float | None = None, le: float | None = None, lt: float | None = None,
+            non_empty: bool = False, check: Callable[[Any], None] | None = None,
+            local: bool | Callable[[Any], Any] = False) -> Any:
+    """A dataclass field with its limits: ``ge``/``gt``/``le``/``lt`` bound a number (each number of a tuple),
+    ``non_empty`` refuses an empty string or list, ``check(value)`` raises a ValueError for anything else.
+    ``local``: the value describes this machine (a path, a download policy), so a received file never sets it
+    (True), or only the part of it that ``local(value)`` returns."""
+    limits = {"ge": ge, "gt": gt, "le": le, "lt": lt, "non_empty": non_empty, "check": check, "local": local}
+    return dataclasses.field(default=default, default_factory=default_factory,
+                             metadata={k: v for k, v in limits.items() if v is not None and v is not False})
+
+
+def check(config: Any) -> None:
+    """Check (and for a ``StrEnum`` field, convert) every field of ``config``; the first bad one is a
+    :class:`ConfigError` naming it. Call it first in a config dataclass's ``__post_init__``."""
+    hints = _hints(type(config))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        try:
+            checked = _checked(hints[f.name], value, f.metadata)
+        except ConfigError as exc:
+            raise ConfigError(_join(f.name, exc.key), exc.message) from None
+        except ValueError as exc:
+            raise ConfigError(f.name, str(exc)) from None
+        if checked is not value:
+            object.__setattr__(config, f.name, checked)  # frozen dataclasses too
+
+
+def choose(enum: type[E], value: object) -> E:
+    """``value`` as a member of ``enum``, else a ValueError naming the choices: the one message for a choice,
+    from a file or from the command line."""
+    if isinstance(value, str):
+        try:
+            return enum(value)
+        except ValueError:
+            pass
+    raise not_one_of(what(enum), value, [m.value for m in enum])
+
+
+def not_one_of(what: str, value: object, names: Iterable[str]) -> ValueError:
+    """The error for a ``value`` that is none of ``names``: ``unknown smoothing 'x'; choose one of a, b``."""
+    return ValueError(f"unknown {what} {shown(value)}; choose one of {', '.join(names)}")
+
+
+def shown(value: Any) -> str:
+    """``value`` for a message, at most 40 characters (an integer of 5,000 digits included)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 128:
+        return f"an integer of about {int(value.bit_length() * math.log10(2)) + 1} digits"
+    text = repr(value.value if isinstance(value, Enum) else value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _checked(tp: Any, value: Any, limits: typing.Mapping[str, Any]) -> Any:
+    """``value`` checked against its field's type and limits (an enum's string converted to the member)."""
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        tp = next((a for a in args if a is not type(None)), tp) if len(args) == 2 else tp
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        return choose(tp, value)
+    if limits.get("non_empty") and isinstance(value, (str, list, tuple, dict)) and not value:
+        raise ValueError("must not be empty")
+    for number in (value if isinstance(value, (list, tuple)) else [value]):
+        if isinstance(number, (int, float)) and not isinstance(number, bool):
+            _in_limits(number, limits)
+    if "check" in limits:
+        limits["check"](value)
+    return value
+
+
+def _in_limits(value: float, limits: typing.Mapping[str, Any]) -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"must be a finite number, not {value}")
+    if isinstance(value, int) and not -INT64 - 1 <= value <= INT64:
+        raise ValueError(f"must fit in 64 bits, not {shown(value)}")
+    for name, fails, words in (("ge", value.__lt__, "at least"), ("gt", value.__le__, ">"),
+                               ("le", value.__gt__, "at most"), ("lt", value.__ge__, "<")):
+        if name in limits and fails(limits[name]):
+            raise ValueError(f"must be {words} {limits[name]}, not {shown(value)}")
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
     """The table in a ``.toml`` or ``.json`` file; a file that does not parse is an :class:`InputError`."""
     path = Path(path)
-    if path.suffix.lower() not in (".toml", ".json"):
+    kind = path.suffix.lower()[1:]
+    if kind not in ("toml", "json"):
         raise InputError(path, "a configuration file is .toml or .json")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise InputError(path, f"cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})") from None
     try:
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"not valid {path.suffix[1:].upper()}: {exc}") from None
+        data = tomllib.loads(text) if kind == "toml" else parse_json(text)
+    except ValueError as exc:  # TOMLDecodeError, JSONDecodeError, an integer too long to read, nesting
+        raise InputError(path, f"not valid {kind.upper()}: {_first_sentence(exc)}") from None
+    except RecursionError:
+        raise InputError(path, f"not valid {kind.upper()}: nested too deeply") from None
     if not isinstance(data, dict):
         raise InputError(path, "the configuration must be a table (an object) of keys")
     return data
+
+
+def parse_json(text: str) -> Any:
+    """``json.loads``; JSON nested too deeply for the parser is a ValueError like any other bad JSON."""
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+
+
+def _first_sentence(exc: Exception) -> str:
+    """The parser's message without its advice to programmers (``...; use sys.set_int_max_str_digits()``)."""
+    return str(exc).split("; use sys.", 1)[0].splitlines()[0]
 
 
 def load_config(cls: type[T], path: str | Path) -> T:
@@ -57,35 +181,49 @@ def load_config(cls: type[T], path: str | Path) -> T:
         raise InputError(path, str(exc)) from None
 
 
-def from_dict(cls: type[T], data: Any, key: str = "") -> T:
-    """``cls(**data)`` with every value checked and converted to its field's type (recursively)."""
+def from_dict(cls: type[T], data: Any, key: str = "", received: bool = False) -> T:
+    """``cls(**data)`` with every value checked and converted to its field's type (recursively).
+
+    ``received``: the data come from a file made elsewhere; fields declared ``local`` keep their defaults."""
     if not isinstance(data, dict):
         raise ConfigError(key, f"expected a table, got {_shown(data)}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    unknown = [k for k in data if k not in names]
+    hints = _hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = [k for k in data if k not in fields]
     if unknown:
-        raise ConfigError(_join(key, unknown[0]), f"unknown key (known: {', '.join(names)})")
-    values = {name: convert(hints[name], value, _join(key, name)) for name, value in data.items()}
+        raise ConfigError(_join(key, unknown[0]), f"unknown key (known: {', '.join(fields)})")
+    values = {}
+    for name, value in data.items():
+        local = fields[name].metadata.get("local", False) if received else False
+        if local is True:
+            log.info("%s: this machine's, not taken from the received file", _join(key, name))
+            continue
+        values[name] = convert(hints[name], value, _join(key, name), received)
+        if local:
+            values[name] = local(values[name])
     try:
         return cls(**values)
+    except ConfigError as exc:
+        raise ConfigError(_join(key, exc.key), exc.message) from None
     except (ValueError, TypeError) as exc:
         raise ConfigError(key or cls.__name__, str(exc)) from None
 
 
-def convert(tp: Any, value: Any, key: str) -> Any:
+def convert(tp: Any, value: Any, key: str, received: bool = False) -> Any:
     """``value`` as type ``tp`` (the types config dataclasses use), or a :class:`ConfigError`."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     if tp is Any:
+        if _nesting(value) > MAX_NESTING:
+            raise ConfigError(key, f"nested deeper than {MAX_NESTING} levels")
         return value
     if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, key)
+        return from_dict(tp, value, key, received)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
         for option in (a for a in args if a is not type(None)):
             try:
-                return convert(option, value, key)
+                return convert(option, value, key, received)
             except ConfigError:
                 continue
         raise ConfigError(key, f"expected {_describe(tp)}, got {_shown(value)}")
@@ -95,13 +233,18 @@ def convert(tp: Any, value: Any, key: str) -> Any:
         if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
             if len(value) != len(args):
                 raise ConfigError(key, f"expected {len(args)} values, got {len(value)}")
-            return tuple(convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-        items = [convert(args[0] if args else Any, v, f"{key}[{i}]") for i, v in enumerate(value)]
+            return tuple(convert(a, v, f"{key}[{i}]", received) for i, (a, v) in enumerate(zip(args, value)))
+        items = [convert(args[0] if args else Any, v, f"{key}[{i}]", received) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
     if origin is dict:
         if not isinstance(value, dict):
             raise ConfigError(key, f"expected {_describe(tp)}, got {_shown(value)}")
-        return {str(k): convert(args[1] if args else Any, v, _join(key, str(k))) for k, v in value.items()}
+        return {str(k): convert(args[1] if args else Any, v, _join(key, str(k)), received) for k, v in value.items()}
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        try:
+            return choose(tp, value)
+        except ValueError as exc:
+            raise ConfigError(key, str(exc)) from None
     if tp is bool:
         if isinstance(value, bool):
             return value
@@ -119,6 +262,16 @@ def convert(tp: Any, value: Any, key: str) -> Any:
     raise ConfigError(key, f"expected {_describe(tp)}, got {_shown(value)}")
 
 
+def _nesting(value: Any) -> int:
+    """Levels of lists and tables in ``value`` (0 for a scalar; at most MAX_NESTING + 1), without recursion."""
+    depth, level = 0, [value]
+    while depth <= MAX_NESTING and any(isinstance(v, (list, tuple, dict)) for v in level):
+        depth += 1
+        level = [child for v in level if isinstance(v, (list, tuple, dict))
+                 for child in (v.values() if isinstance(v, dict) else v)]
+    return depth
+
+
 def to_dict(config: Any) -> dict[str, Any]:
     """The dataclass as plain JSON values (paths as strings, tuples as lists), loadable by :func:`from_dict`."""
     return json.loads(to_json(config))
@@ -134,8 +287,7 @@ def _join(key: str, name: str) -> str:
 
 
 def _shown(value: Any) -> str:
-    text = repr(value)
-    return f"{type(value).__name__} {text if len(text) <= 40 else text[:37] + '...'}"
+    return f"{type(value).__name__} {shown(value)}"
 
 
 def _describe(tp: Any) -> str:
@@ -147,6 +299,8 @@ def _describe(tp: Any) -> str:
         return f"a list of {_describe(args[0]).split(' ', 1)[-1]}s" if args else "a list"
     if origin is dict or dataclasses.is_dataclass(tp):
         return "a table"
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        return "one of " + ", ".join(m.value for m in tp)
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string",
             Path: "a path (string)"}.get(tp, str(tp))
 

@@ -16,8 +16,8 @@ TOPIC_INS_FIX = "/ins/fix"  # foxglove.LocationFix (what a map panel shows)
 TOPIC_TF = "/tf"  # foxglove.FrameTransform map -> vehicle
 TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``vehicle``, and world -> map
 
-# INS smoothing under the LiDAR submap (io.sync.SyncConfig.smoothing; recorded in the metadata as "smoothing")
-SMOOTHING_MODES = ("fixed_lag", "rts", "none")
+# INS smoothing under the LiDAR submap: io.sync.SyncConfig.smoothing, one of vpr_mcap.choices.Smoothing (recorded
+# in the metadata as "smoothing")
 
 # frames (docs/channels.md): UTM north-east-down, and the drive's local metric frame at its first fix
 FRAME_WORLD = "world"

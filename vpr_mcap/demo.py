@@ -21,12 +21,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
 from converters.synthetic import SynthConfig, write_traversal
+from converters.synthetic.config import MAX_SEED, camera_size
+from vpr_mcap.choices import Smoothing
+from vpr_mcap.config import check, setting
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
@@ -61,24 +65,24 @@ SUMMARY_FEATURES = (("inlier ratio", "n_matches_ransac/n_matches_dynamic"), ("IC
 class DemoConfig:
     """Size of the demo world and the annotate settings it uses."""
 
-    frames: int = 50  # camera frames per traversal (2 m apart)
-    image_size: tuple[int, int] = (320, 240)
-    matcher: str = "auto"
-    ransac_method: str = MatchingConfig.ransac_method  # essential-matrix estimator (matching/ransac.py)
-    device: str = MatchingConfig.device  # where the networks run (matching/runtime.py)
-    precision: str = MatchingConfig.precision  # the matcher's precision (matching/runtime.py)
-    workers: int = 1  # processes running annotate's frame and pair passes (annotate/executors.py); same output
-    day_seed: int = 1
-    night_seed: int = 2
+    frames: int = setting(50, ge=8)  # camera frames per traversal (2 m apart)
+    image_size: tuple[int, int] = setting((320, 240), check=camera_size)  # of the synthetic camera (W, H)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)  # annotate's method, RANSAC, device, precision
+    sync: SyncConfig = field(default_factory=SyncConfig)  # annotate's INS smoothing under the submap
+    workers: int = setting(1, ge=1)  # processes running annotate's frame and pair passes (annotate/executors.py)
+    day_seed: int = setting(1, ge=0, le=MAX_SEED)
+    night_seed: int = setting(2, ge=0, le=MAX_SEED)
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
-    train_fraction: float = 0.5  # pairs whose query lies in this first part of the street train the SVMs
-    smoothing: str = "fixed_lag"  # INS smoothing under the submap (annotate's default)
+    train_fraction: float = setting(0.5, gt=0, lt=1)  # pairs whose query lies in this first part train the SVMs
     compare_raw_ins: bool = True  # also evaluate the full variant with raw INS (a cheap second pass)
     # Positives up to 4 m apart, hard negatives from 8 m on the same street: close enough that the views
     # overlap and match counts alone confuse them, which is what the geometric features are for. (With
     # negatives >= 10 m every method scores 100 % on this street and the table says nothing.)
     pairs: PairSelectionConfig = field(default_factory=lambda: PairSelectionConfig(
         positive_radius_m=4.0, negative_radius_m=8.0, positives=3, hard_negatives=2))
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 @dataclass
@@ -95,6 +99,26 @@ class DemoResult:
     seconds: dict[str, float]
     feature_summary: list[tuple[str, float, float]] = field(default_factory=list)  # (feature, median same, median not)
     raw_ins_annotated: Path | None = None
+
+    def summary(self, seconds: float) -> str:
+        """What the demo did and where to look (``seconds``: the whole run, wall)."""
+        a = self.annotate_report
+        lines = ["3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
+                 "matches with raw INS (--smoothing none)"] if self.raw_ins_annotated is not None else []
+        steps = ", ".join(f"{k} {v:.0f} s" for k, v in self.seconds.items())
+        lines += [f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier trained on "
+                  f"the first half of the street, evaluated on the rest; {seconds:.0f} s in all ({steps}; annotate "
+                  f"{a.pairs_per_s:.2f} pairs/s)",
+                  f"annotated MCAP: {self.annotated}  (open in Foxglove with docs/foxglove-layout.json)",
+                  f"PR figure:      {self.pr_figure}", f"report:         {self.out_dir / 'report' / 'results.md'}"]
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict[str, Any]:
+        """What was written and measured, as JSON values."""
+        a = self.annotate_report
+        return {"written": [str(self.annotated), str(self.features), *map(str, self.report_files)],
+                "output": str(self.out_dir), "n_pairs": a.n_pairs, "method": a.method, "seconds": self.seconds,
+                "pairs_per_s": a.pairs_per_s, "feature_summary": self.feature_summary, **self.evaluation.as_dict()}
 
 
 class ReusedMatches(FrameMatchingStage):
@@ -165,9 +189,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
-                              precision=cfg.precision)
-    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=SyncConfig(smoothing=cfg.smoothing))
+    acfg = AnnotateConfig(matching=cfg.matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=cfg.sync)
     try:
         stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
     except ValueError as exc:  # unknown matcher or detector name
@@ -180,8 +202,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     if cfg.compare_raw_ins:
         t0 = time.perf_counter()
         raw_annotated = out / "day-night.raw-ins.vpr.mcap"
-        raw_cfg = dataclasses.replace(acfg, sync=SyncConfig(smoothing="none"), submap_max_points=0,
-                                      processors=[p for p in acfg.processors if p != "pair-image"])
+        raw_cfg = dataclasses.replace(acfg, sync=dataclasses.replace(cfg.sync, smoothing=Smoothing.NONE),
+                                      submap_max_points=0, processors=[p for p in acfg.processors if p != "pair-image"])
         with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
             annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage,
                      executor=passes)

@@ -102,3 +102,17 @@ def build(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
         return cls(**options)
     except TypeError as exc:  # a plugin without a Config: its constructor is the only check
         raise ValueError(f"{kind} {name!r}: {exc}") from None
+
+
+def installed() -> list[dict[str, str]]:
+    """Every installed plugin: kind, name, entry point, distribution and its options (or why it cannot load)."""
+    rows = []
+    for kind in KINDS:
+        for name, plugin in sorted(plugins(kind).items()):
+            try:
+                options = ", ".join(options_of(plugin.load()))
+            except ImportError as exc:  # an optional extra that is not installed
+                options = f"(not importable: {exc})"
+            rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
+                         "options": options})
+    return rows

@@ -4,6 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from vpr_mcap.choices import Condition
+from vpr_mcap.config import check, setting
+
+
+MAX_SEED = 100_000  # a traversal starts 3 days later per seed (writer.start_time_us): it stays a calendar date
+
+
+def camera_size(size: tuple[int, int]) -> None:
+    """A synthetic camera's (W, H): even (the intrinsics scale from 1280x960 by halves) and at least 8 px."""
+    if min(size) < 8 or any(s % 2 for s in size):
+        raise ValueError(f"must be even and >= 8 pixels, not {size[0]}x{size[1]}")
+
 
 @dataclass(frozen=True)
 class SynthConfig:
@@ -13,32 +25,23 @@ class SynthConfig:
     traversal: INS noise, parked cars, start time, speed variations, sensor noise.
     """
 
-    frames: int = 20
-    condition: str = "day"  # "day" or "night"
+    frames: int = setting(20, ge=1)
+    condition: Condition = Condition.DAY
     lateral_offset: float = 0.0  # metres to the right of the usual driving line
-    seed: int = 0
-    world_seed: int = 0
-    image_size: tuple[int, int] = (320, 240)  # (W, H); intrinsics scale from the published 1280x960
-    camera_hz: float = 4.0  # RobotCar's stereo runs at 16 Hz; 4 Hz spaces frames 2 m apart at 8 m/s
-    speed: float = 8.0  # mean speed, m/s
-    margin_m: float = 25.0  # INS and LiDAR start this far before the first frame and end after the last
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    world_seed: int = setting(0, ge=0)
+    image_size: tuple[int, int] = setting((320, 240), check=camera_size)  # (W, H); intrinsics scale from 1280x960
+    camera_hz: float = setting(4.0, gt=0)  # RobotCar's stereo runs at 16 Hz; 4 Hz spaces frames 2 m apart at 8 m/s
+    speed: float = setting(8.0, gt=0)  # mean speed, m/s
+    margin_m: float = setting(25.0, ge=0)  # INS and LiDAR start this far before the first frame and end after the last
     start_m: float = 0.0  # along-street position (local x, north) of the first camera frame
     lane_y: float = -1.75  # driving line across the street (UK: left lane), before lateral_offset
-    lidar_range_noise_m: float = 0.01
-    lms_hz: float = 50.0
-    ldmrs_hz: float = 12.5
-    ins_hz: float = 50.0
-    velodyne_hz: float = 0.0  # raw HDL-32E scans (velodyne_left/right/<t>.png) at this rate; 0: none
-    velodyne_azimuths: int = 720  # columns per HDL-32E scan (0.5 deg; the real sensor has about 2170 at 10 Hz)
+    lidar_range_noise_m: float = setting(0.01, ge=0)
+    lms_hz: float = setting(50.0, gt=0)
+    ldmrs_hz: float = setting(12.5, gt=0)
+    ins_hz: float = setting(50.0, gt=0)
+    velodyne_hz: float = setting(0.0, ge=0)  # raw HDL-32E scans (velodyne_left/right/<t>.png) at this rate; 0: none
+    velodyne_azimuths: int = setting(720, ge=1, le=36000)  # columns per HDL-32E scan (0.5 deg; the real one ~2170)
 
     def __post_init__(self) -> None:
-        if self.condition not in ("day", "night"):
-            raise ValueError(f"condition must be 'day' or 'night', not {self.condition!r}")
-        if self.frames < 1:
-            raise ValueError("frames must be >= 1")
-        if min(self.image_size) < 8 or any(s % 2 for s in self.image_size):
-            raise ValueError(f"image size must be even and >= 8 pixels, not {self.image_size}")
-        if self.camera_hz <= 0 or self.speed <= 0 or self.margin_m < 0:
-            raise ValueError("camera_hz and speed must be > 0, margin_m >= 0")
-        if self.velodyne_hz < 0 or not 1 <= self.velodyne_azimuths <= 36000:
-            raise ValueError("velodyne_hz must be >= 0 and velodyne_azimuths in 1..36000")
+        check(self)

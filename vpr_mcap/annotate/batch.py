@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from vpr_mcap import __version__
 from vpr_mcap.annotate.executors import PassExecutor
@@ -62,6 +63,28 @@ class RowResult:
     status: str
     report: AnnotateReport | None = None
     error: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row's outcome as JSON values (with its report's, when written)."""
+        return {"line": self.row.line, "output": str(self.row.output), "status": self.status,
+                **(self.report.as_dict() if self.report else {})}
+
+
+def as_dict(results: list[RowResult]) -> dict[str, Any]:
+    """The outputs written and skipped, and each row's outcome, as JSON values."""
+    return {"written": [str(r.row.output) for r in results if r.status == "written"],
+            "skipped": [str(r.row.output) for r in results if r.status == "skipped"],
+            "rows": [r.as_dict() for r in results]}
+
+
+def outcome(manifest: Path, results: list[RowResult]) -> tuple[str, InputError | None]:
+    """The batch in a line (written, skipped, failed), and the error to end with when a row failed."""
+    counts = {status: sum(r.status == status for r in results) for status in ("written", "skipped", "failed")}
+    line = f"{manifest}: {counts['written']} written, {counts['skipped']} skipped (finished), {counts['failed']} failed"
+    failed = [str(r.row.line) for r in results if r.status == "failed"]
+    error = InputError(manifest, f"{len(failed)} of {len(results)} rows failed (line {', '.join(failed)}); the others "
+                                 "are written") if failed else None
+    return line, error
 
 
 def read_manifest(path: str | Path, output_dir: str | Path | None = None) -> list[Row]:

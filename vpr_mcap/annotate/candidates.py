@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vpr_mcap.config import ConfigError, check, setting
 from vpr_mcap.contract import TOPIC_IMAGE, TOPIC_INS_POSE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.interpolate import interpolate_poses
@@ -27,21 +28,22 @@ from vpr_mcap.pairs import Pair
 class PairSelectionConfig:
     """Radii (metres, INS distance between the vehicle positions) and how many pairs per query frame."""
 
-    positive_radius_m: float = 5.0  # label 1 when the INS positions are at most this far apart
-    negative_radius_m: float = 20.0  # label 0 when at least this far; pairs in between are dropped
-    positives: int = 1  # nearest reference frames within the positive radius, per query frame
-    hard_negatives: int = 1  # nearest reference frames beyond the negative radius
-    random_negatives: int = 1  # random reference frames beyond the negative radius
-    min_gap_s: float = 30.0  # within one drive: reference frames at least this long before/after the query
-    query_stride: int = 1  # use every n-th image of the query drive as a query frame
-    max_pairs: int | None = None  # keep a seeded random subset of at most this many pairs
-    seed: int = 0
-    timestamp_tolerance_ns: int = 1_000_000  # a pair-file timestamp maps to the nearest image within this
+    positive_radius_m: float = setting(5.0, ge=0)  # label 1 when the INS positions are at most this far apart
+    negative_radius_m: float = setting(20.0, ge=0)  # label 0 when at least this far; pairs in between are dropped
+    positives: int = setting(1, ge=0)  # nearest reference frames within the positive radius, per query frame
+    hard_negatives: int = setting(1, ge=0)  # nearest reference frames beyond the negative radius
+    random_negatives: int = setting(1, ge=0)  # random reference frames beyond the negative radius
+    min_gap_s: float = setting(30.0, ge=0)  # within one drive: reference frames at least this long before/after
+    query_stride: int = setting(1, ge=1)  # use every n-th image of the query drive as a query frame
+    max_pairs: int | None = setting(None, ge=1)  # keep a seeded random subset of at most this many pairs
+    seed: int = setting(0, ge=0)
+    timestamp_tolerance_ns: int = setting(1_000_000, ge=0)  # a pair-file timestamp maps to the nearest image within
 
     def __post_init__(self) -> None:
-        if not 0 <= self.positive_radius_m <= self.negative_radius_m:
-            raise ValueError(f"need 0 <= positive radius ({self.positive_radius_m}) <= negative radius "
-                             f"({self.negative_radius_m})")
+        check(self)
+        if self.negative_radius_m < self.positive_radius_m:
+            raise ConfigError("negative_radius_m", f"must be at least positive_radius_m ({self.positive_radius_m}), "
+                                                   f"not {self.negative_radius_m}")
 
 
 @dataclass

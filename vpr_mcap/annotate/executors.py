@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.choices import Executor
+from vpr_mcap.config import check, setting
 from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_check
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
@@ -39,9 +41,6 @@ from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.messages import CompressedImage
-
-EXECUTORS = ("local", "ray")  # --executor: local (inline, or a process pool with --workers N > 1) or ray
-
 
 def available_cores() -> int:
     """CPU cores this process may run on."""
@@ -55,23 +54,16 @@ def available_cores() -> int:
 class ExecutorConfig:
     """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
 
-    executor: str = "local"  # "local" or "ray"
-    workers: int | None = None  # local: processes (None or 1: inline); ray: actors (None: as the cluster's CPUs allow)
-    threads_per_worker: int | None = None  # torch/OpenCV threads per worker (None: cores / workers; ray: its CPUs)
-    ray_address: str | None = None  # None: start a local Ray instance (or join RAY_ADDRESS); "auto": a running one
-    cpus_per_worker: float = 1.0  # ray: CPUs each actor requests
-    gpus_per_worker: float = 0.0  # ray: GPUs each actor requests
-    retries: int = 3  # ray: restarts of a dead actor, and retries of each call it had
+    executor: Executor = Executor.LOCAL  # local (inline, or a process pool with workers > 1) or ray
+    workers: int | None = setting(None, ge=1)  # local: processes (None or 1: inline); ray: actors (None: as CPUs allow)
+    threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
+    ray_address: str | None = setting(None, non_empty=True)  # None: a local Ray instance (or RAY_ADDRESS); "auto"
+    cpus_per_worker: float = setting(1.0, gt=0)  # ray: CPUs each actor requests
+    gpus_per_worker: float = setting(0.0, ge=0)  # ray: GPUs each actor requests
+    retries: int = setting(3, ge=0)  # ray: restarts of a dead actor, and retries of each call it had
 
     def __post_init__(self) -> None:
-        if self.executor not in EXECUTORS:
-            raise ValueError(f"unknown executor {self.executor!r}; choose one of {', '.join(EXECUTORS)}")
-        for name in ("workers", "threads_per_worker"):
-            value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ValueError(f"{name} must be at least 1, not {value}")
-        if self.cpus_per_worker <= 0 or self.gpus_per_worker < 0 or self.retries < 0:
-            raise ValueError("cpus_per_worker must be > 0, gpus_per_worker and retries >= 0")
+        check(self)
 
 
 def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:

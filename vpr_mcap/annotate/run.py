@@ -33,7 +33,7 @@ from vpr_mcap.annotate.candidates import (
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
-from vpr_mcap.config import ConfigError, from_dict, to_json
+from vpr_mcap.config import check, from_dict, parse_json, setting, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
@@ -42,6 +42,7 @@ from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.weights import received_options
 from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
@@ -52,6 +53,15 @@ from vpr_mcap.verifier import load_verifier
 Progress = Callable[[str, int, int | None], None]
 # the processors annotate runs over the query drive, in order (names in the vpr_mcap.processors entry points)
 DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-features", "pair-image")
+
+
+def names(values: list[str]) -> None:
+    """A chain of processor names: each named once, none empty."""
+    if any(not v for v in values):
+        raise ValueError("a processor name must not be empty")
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise ValueError(f"{', '.join(twice)} given more than once")
 
 
 def default_cache_dir() -> Path:
@@ -67,11 +77,18 @@ class AnnotateConfig:
     pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
     sync: SyncConfig = field(default_factory=SyncConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
-    cache_dir: Path | None = None  # None: default_cache_dir(); the in-memory cache is FrameCache(None)
-    submap_max_points: int = 20000  # /vpr/submap thinned to this many points per query frame (0: no /vpr/submap)
-    frame_lru_size: int = 64  # reference frames held at once in the pair pass (disk cache; in-memory holds all)
-    processors: list[str] = field(default_factory=lambda: list(DEFAULT_PROCESSORS))  # the query pass's chain
-    processor_options: dict[str, dict[str, Any]] = field(default_factory=dict)  # name -> options of that one
+    # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
+    cache_dir: Path | None = setting(None, local=True)
+    submap_max_points: int = setting(20000, ge=0)  # /vpr/submap thinned to this many points per query frame (0: none)
+    frame_lru_size: int = setting(64, ge=1)  # reference frames held at once in the pair pass (disk cache)
+    processors: list[str] = setting(default_factory=lambda: list(DEFAULT_PROCESSORS), non_empty=True,
+                                    check=names)  # the query pass's chain
+    # name -> options of that one (a received file's: without this machine's paths)
+    processor_options: dict[str, dict[str, Any]] = setting(
+        default_factory=dict, local=lambda table: {name: received_options(o) for name, o in table.items()})
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 @dataclass
@@ -94,6 +111,24 @@ class AnnotateReport:
     @property
     def pairs_per_s(self) -> float:
         return self.n_pairs / max(self.seconds.get("pairs", 0.0), 1e-9)
+
+    def summary(self) -> str:
+        """The run in one line: pairs, method, frames and cache use, work and wall time."""
+        s = self.seconds
+        return (f"wrote {self.output}: {self.n_pairs} pairs ({self.n_positive}+ / {self.n_negative}-) with "
+                f"{self.method}, {self.n_frames} frames ({self.extractions} extracted, {self.cache_hits} cache hits); "
+                f"frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({self.pairs_per_s:.1f} pairs/s per "
+                f"worker), {s['reference'] + s['stream']:.1f} s wall")
+
+    def details(self) -> str:
+        """Cache use, depth lookups, reloads and the seconds of each step, in a line."""
+        return (f"  cache: {self.cache_hits} hits, {self.cache_misses} misses; {self.depth_lookups} depth lookups; "
+                f"{self.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
+
+    def as_dict(self) -> dict[str, Any]:
+        """The report as JSON values (what ``--json`` prints), without the output's path."""
+        out = {k: v for k, v in dataclasses.asdict(self).items() if k != "output"}
+        return {**out, "pairs_per_s": self.pairs_per_s}
 
 
 @dataclass
@@ -207,13 +242,14 @@ def run_record(cfg: AnnotateConfig, stage: FrameMatchingStage, query: Path, refe
 
 
 def recorded_config(path: str | Path) -> AnnotateConfig:
-    """The configuration an annotated file was made with (its ``vpr_mcap.annotate`` record)."""
+    """The configuration an annotated file was made with (its ``vpr_mcap.annotate`` record), less what describes
+    the machine it was made on (the cache folder, weights folders: this machine's own apply)."""
     record = read_metadata(path, METADATA_ANNOTATE)
     if "config" not in record:
         raise InputError(path, f"the {METADATA_ANNOTATE} record has no configuration (annotated by an older version)")
-    try:
-        return from_dict(AnnotateConfig, json.loads(record["config"]))
-    except (json.JSONDecodeError, ConfigError) as exc:
+    try:  # made elsewhere: the method and its parameters, never this machine's paths (``local`` fields)
+        return from_dict(AnnotateConfig, parse_json(record["config"]), received=True)
+    except ValueError as exc:  # bad JSON, a ConfigError
         raise InputError(path, f"recorded configuration: {exc}") from None
 
 

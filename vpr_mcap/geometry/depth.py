@@ -15,6 +15,7 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
+from vpr_mcap.config import ConfigError, check, setting
 from vpr_mcap.geometry.projection import DepthImage, zbuffer_project
 from vpr_mcap.geometry.se3 import transform_points
 
@@ -31,22 +32,27 @@ class DepthReason(IntEnum):
 FOUND, NO_DEPTH, BOX_TOO_WIDE, DEPTH_SPREAD = (int(r) for r in DepthReason)
 
 
+def odd(value: int) -> None:
+    """A box side: odd, so the box has a centre pixel."""
+    if value % 2 == 0:
+        raise ValueError(f"must be odd, not {value}")
+
+
 @dataclass
 class DepthConfig:
     """Box search parameters (method.md, section 3)."""
 
-    min_side_px: int = 3  # smallest box side (odd)
-    max_side_px: int = 51  # largest box side (odd); sides grow in steps of 2
-    x_max_m: float = 0.2  # largest metric width of the box at its depth: d * side / f_x
-    y_max_m: float = 0.2  # largest metric height: d * side / f_y
-    max_depth_std_m: float = 0.15  # largest standard deviation (ddof 0) of the depths in the box
-    min_depth_m: float = 0.1  # points nearer than this to the image plane are not projected
+    min_side_px: int = setting(3, ge=1, check=odd)  # smallest box side
+    max_side_px: int = setting(51, ge=1, check=odd)  # largest box side; sides grow in steps of 2
+    x_max_m: float = setting(0.2, gt=0)  # largest metric width of the box at its depth: d * side / f_x
+    y_max_m: float = setting(0.2, gt=0)  # largest metric height: d * side / f_y
+    max_depth_std_m: float = setting(0.15, ge=0)  # largest standard deviation (ddof 0) of the depths in the box
+    min_depth_m: float = setting(0.1, ge=0)  # points nearer than this to the image plane are not projected
 
     def __post_init__(self) -> None:
-        if self.min_side_px < 1 or self.min_side_px % 2 == 0 or self.max_side_px % 2 == 0:
-            raise ValueError(f"box sides must be odd and >= 1, got {self.min_side_px}..{self.max_side_px}")
+        check(self)
         if self.max_side_px < self.min_side_px:
-            raise ValueError(f"max_side_px {self.max_side_px} < min_side_px {self.min_side_px}")
+            raise ConfigError("max_side_px", f"must be at least min_side_px ({self.min_side_px}), not {self.max_side_px}")
 
 
 def lookup_points(

@@ -17,6 +17,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.geometry.se3 import pose_from_xyzrpy, xyzrpy_from_pose
 
 N_AXES = 6
@@ -26,11 +27,14 @@ N_AXES = 6
 class SmootherConfig:
     """Noise model of the INS track (standard deviations; densities are per second)."""
 
-    position_std_m: float = 0.025  # white noise of an INS position sample (NovAtel SPAN class: 2-3 cm)
-    angle_std_rad: float = 0.0007  # white noise of an INS attitude sample (0.04 deg)
-    accel_density: float = 1.0  # (m/s^2)^2 s: how fast the velocity may change
-    angular_accel_density: float = 0.05  # (rad/s^2)^2 s
-    lag: int = 50  # fixed-lag smoother: samples of look-ahead before a pose is released (1 s at 50 Hz)
+    position_std_m: float = setting(0.025, gt=0)  # white noise of an INS position sample (NovAtel SPAN: 2-3 cm)
+    angle_std_rad: float = setting(0.0007, gt=0)  # white noise of an INS attitude sample (0.04 deg)
+    accel_density: float = setting(1.0, gt=0)  # (m/s^2)^2 s: how fast the velocity may change
+    angular_accel_density: float = setting(0.05, gt=0)  # (rad/s^2)^2 s
+    lag: int = setting(50, ge=1)  # fixed-lag smoother: samples of look-ahead before a pose is released (1 s at 50 Hz)
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 def _transition(dt: float, cfg: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -51,6 +51,16 @@ class FileInfo:
         """JSON-ready dictionary (``duration_s`` included)."""
         return {**asdict(self), "duration_s": self.duration_s}
 
+    def summary(self) -> str:
+        """Size, messages, chunks, time range and writer, in a line."""
+        return (f"{self.path}: {self.size_bytes / 1e6:.1f} MB, {self.messages} messages in {self.chunks} chunks, "
+                f"{self.duration_s:.2f} s [{self.start_ns} .. {self.end_ns}] ns, library {self.library!r}")
+
+    def metadata_lines(self) -> list[str]:
+        """One line per metadata record: its name and keys."""
+        return [f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items())
+                for name, data in self.metadata.items()]
+
 
 def _channel_time_ranges(path: Path, summary) -> dict[int, tuple[int, int]]:
     """First and last log time per channel from the MessageIndex records after each chunk (not decompressed).

@@ -10,9 +10,10 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from vpr_mcap import registry
+from vpr_mcap.config import ConfigError, check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.writer import McapWriter
 
@@ -20,18 +21,29 @@ from vpr_mcap.io.writer import McapWriter
 Progress = Callable[[int, int], None]
 
 
+def names(values: tuple[str, ...]) -> None:
+    """Sensor names: none empty."""
+    if any(not v for v in values):
+        raise ValueError("a sensor name must not be empty")
+
+
 @dataclass
 class ConvertConfig:
     """Options of ``vpr-mcap convert``; a converter ignores those its format has no use for."""
 
-    sensors: tuple[str, ...] | None = None  # None: every sensor the source has
-    start_s: float | None = None  # window start, seconds after the source's first timestamp
-    end_s: float | None = None  # window end (exclusive), same clock
+    sensors: tuple[str, ...] | None = setting(None, non_empty=True, check=names)  # None: every sensor the source has
+    start_s: float | None = setting(None, ge=0)  # window start, seconds after the source's first timestamp
+    end_s: float | None = setting(None, ge=0)  # window end (exclusive), same clock
     undistort: bool = False  # resample images with the camera's distortion LUT
-    crop_bottom: int = 0  # image rows removed at the bottom (RobotCar: the bonnet)
+    crop_bottom: int = setting(0, ge=0)  # image rows removed at the bottom (RobotCar: the bonnet)
     lossless: bool = False  # png instead of jpeg images
     skip_bad: bool = False  # skip and report bad records instead of stopping at the first
-    workers: int = 0  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
+    workers: int = setting(0, ge=0, le=1024)  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
+
+    def __post_init__(self) -> None:
+        check(self)
+        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
+            raise ConfigError("end_s", f"must be after start_s ({self.start_s}), not {self.end_s}")
 
     def worker_count(self) -> int:
         """``workers``, or for 0 one per CPU, 2 to 4: OpenCV's decode/encode releases the GIL, and on an idle
@@ -53,6 +65,24 @@ class ConvertReport:
         self.messages[topic] = self.messages.get(topic, 0) + 1
         self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
         self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+
+    @property
+    def span_s(self) -> float:
+        """Log time from the first message to the last, seconds."""
+        return (self.end_ns - self.start_ns) / 1e9 if self.start_ns is not None and self.end_ns is not None else 0.0
+
+    def summary(self, output: Path) -> str:
+        """What was written, in a line, and each skipped record on a line of its own."""
+        lines = [f"wrote {output}: {sum(self.messages.values())} messages on {len(self.messages)} topics, "
+                 f"{self.span_s:.1f} s"]
+        if self.skipped:
+            lines += [f"skipped {len(self.skipped)} bad record(s):", *(f"  {line}" for line in self.skipped)]
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The report as JSON values, with the time span."""
+        return {"messages": self.messages, "start_ns": self.start_ns, "end_ns": self.end_ns, "duration_s": self.span_s,
+                "skipped": self.skipped}
 
 
 @runtime_checkable

@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from vpr_mcap.choices import Smoothing
+from vpr_mcap.config import check, setting
 from vpr_mcap.contract import (
     FRAME_WORLD,
-    SMOOTHING_MODES,
     TOPIC_CAMERA_INFO,
     TOPIC_IMAGE,
     TOPIC_INS_POSE,
@@ -47,22 +48,21 @@ from vpr_mcap.io.reader import iter_messages
 class SyncConfig:
     """What to read and how to build each frame's submap."""
 
-    submap_radius_m: float = 20.0  # scans within this distance along the path, ahead and behind
-    # "fixed_lag" (streaming, 1-2 s behind: halves the submap error in the camera frame, docs/geometry.md)
-    # | "rts" (offline: a pre-pass over /ins/pose) | "none" (raw INS)
-    smoothing: str = "fixed_lag"
+    submap_radius_m: float = setting(20.0, gt=0)  # scans within this distance along the path, ahead and behind
+    # fixed_lag (streaming, 1-2 s behind: halves the submap error in the camera frame, docs/geometry.md)
+    # | rts (offline: a pre-pass over /ins/pose) | none (raw INS)
+    smoothing: Smoothing = Smoothing.FIXED_LAG
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
-    image_topic: str = TOPIC_IMAGE
-    calibration_topic: str = TOPIC_CAMERA_INFO
-    lidar_topic: str = TOPIC_LMS_FRONT
-    pose_topic: str = TOPIC_INS_POSE
-    tf_static_topic: str = TOPIC_TF_STATIC
-    vehicle_frame: str = "vehicle"
-    arc_step_m: float = 0.5  # path length is summed over chords of at least this length (ignores jitter)
+    image_topic: str = setting(TOPIC_IMAGE, non_empty=True)
+    calibration_topic: str = setting(TOPIC_CAMERA_INFO, non_empty=True)
+    lidar_topic: str = setting(TOPIC_LMS_FRONT, non_empty=True)
+    pose_topic: str = setting(TOPIC_INS_POSE, non_empty=True)
+    tf_static_topic: str = setting(TOPIC_TF_STATIC, non_empty=True)
+    vehicle_frame: str = setting("vehicle", non_empty=True)
+    arc_step_m: float = setting(0.5, gt=0)  # path length is summed over chords of at least this length (ignores jitter)
 
     def __post_init__(self) -> None:
-        if self.smoothing not in SMOOTHING_MODES:
-            raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {self.smoothing!r}")
+        check(self)
 
     @property
     def topics(self) -> list[str]:

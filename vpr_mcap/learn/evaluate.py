@@ -8,7 +8,7 @@ labelled rows is skipped and named in ``skipped``.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,11 +17,12 @@ import pyarrow as pa
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows, table_columns
-from vpr_mcap.verifier import Verifier
+from vpr_mcap.verifier import Verifier, load_verifier
 
-__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
+__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES",
+           "load_models", "EvaluationReport", "evaluate_files"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
 
@@ -139,3 +140,38 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Veri
 def as_percent_rows(rows: list[MethodResult]) -> list[tuple[str, list[str]]]:
     """(metric name, per-method values as '12.3') for a rich or text table."""
     return [(name, [f"{100 * getattr(r.scores, key):.1f}" for r in rows]) for key, name in METRIC_NAMES.items()]
+
+
+def load_models(paths: Sequence[str | Path]) -> dict[str, tuple[Verifier, Path]]:
+    """Every model JSON of ``paths`` (a folder: each ``*.json`` in it), by model name with the file it came from;
+    two models of one name are an error."""
+    files = [f for p in map(Path, paths) for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    models: dict[str, tuple[Verifier, Path]] = {}
+    for f in files:
+        model = load_verifier(f)
+        if model.name in models:
+            raise InputError(f, f"a second model named {model.name!r} (the first: {models[model.name][1]})")
+        models[model.name] = (model, f)
+    return models
+
+
+@dataclass
+class EvaluationReport:
+    """What :func:`evaluate_files` scored and wrote, and the models it loaded (with their files)."""
+
+    evaluation: Evaluation
+    written: list[Path]
+    models: dict[str, tuple[Verifier, Path]]
+
+
+def evaluate_files(features_file: str | Path, model_paths: Sequence[str | Path], out_dir: str | Path,
+                   pair_lists: list[str] | None = None) -> EvaluationReport:
+    """Evaluate the pair-features table in ``features_file`` with the models of ``model_paths`` (files or
+    folders) and write the report into ``out_dir`` (:func:`write_report`)."""
+    table = read_table(features_file)
+    models = load_models(model_paths)
+    evaluation = evaluate(table, {name: m for name, (m, _f) in models.items()}, pair_lists=pair_lists,
+                          source=features_file)
+    if not evaluation.results:
+        raise InputError(features_file, "no labelled pairs to evaluate")
+    return EvaluationReport(evaluation, write_report(evaluation, out_dir), models)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.contract import TOPIC_PAIR_FEATURES
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
@@ -26,7 +27,10 @@ __all__ = ["ExportConfig", "iter_pair_features", "pair_rows", "export_table", "e
 class ExportConfig:
     """What to call the pair list of each input (default: the file name without ``.vpr.mcap``)."""
 
-    pair_list: str | None = None
+    pair_list: str | None = setting(None, non_empty=True)
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 def default_pair_list(path: Path) -> str:

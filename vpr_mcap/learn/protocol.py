@@ -11,21 +11,22 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
 
-from vpr_mcap.learn.evaluate import Evaluation, evaluate
+from vpr_mcap.choices import Protocol
+from vpr_mcap.learn.evaluate import Evaluation, evaluate, write_report
 from vpr_mcap.learn.schema import column_as_float
-from vpr_mcap.learn.select import VERIFIER_GRID, Candidate, CandidateResult, select
+from vpr_mcap.learn.select import VERIFIER_GRID, Candidate, CandidateResult, select, write_selection
 from vpr_mcap.learn.train import DEFAULT_FEATURES, TrainConfig, select_rows, table_columns, train
 from vpr_mcap.verifier import Verifier
 from vpr_mcap.verifier.features import parse_feature
 
 __all__ = ["Split", "VerifierSearch", "ProtocolResult", "run_protocol", "EE5346_SPLITS", "EE5346_CROSS_SPLITS",
-           "EE5346_SVM_METHODS", "EE5346_PAPER_FEATURES", "EE5346_VERIFIER"]
+           "EE5346_SVM_METHODS", "EE5346_PAPER_FEATURES", "EE5346_VERIFIER", "Reproduction", "reproduce_ee5346"]
 
 EE5346_SVM_METHODS = ("pp+icp", "pp+icp+yolo", "pp+icp+yolo+ransac")
 # The paper's SVM input: the three published rows exactly as published (sentinels included).
@@ -100,3 +101,33 @@ def run_protocol(table: pa.Table, splits: Sequence[Split] = EE5346_SPLITS,
         result.evaluation.results.update(evaluation.results)
         result.evaluation.skipped.extend(evaluation.skipped)
     return result
+
+
+@dataclass
+class Reproduction:
+    """The test-list results of a reproduction and every file it wrote (models, report, CV ranking)."""
+
+    evaluation: Evaluation
+    written: list[Path]
+
+
+def reproduce_ee5346(table: pa.Table, out_dir: str | Path, protocol: Protocol = Protocol.PAPER,
+                     config: TrainConfig | None = None, source: str | Path = "<table>",
+                     progress: Callable[[str, int, int | None], None] | None = None) -> Reproduction:
+    """The EE5346 pair lists (``table``: the published features, imported) under ``protocol``, written into
+    ``out_dir``: ``models/<split>_<name>.json``, the report (``results.md``, PR figures) and, for ``cross``, the
+    verifier's cross-validation (``cv.json``, ``cv.md``). ``progress(step, done, total)``: the protocol, 0 then 1."""
+    out_dir = Path(out_dir)
+    cross = protocol == Protocol.CROSS
+    tick = progress or (lambda *_: None)
+    tick(f"{protocol} protocol", 0, None)
+    result = run_protocol(table, EE5346_CROSS_SPLITS if cross else EE5346_SPLITS, features=EE5346_PAPER_FEATURES,
+                          config=config, source=source, verifier=EE5346_VERIFIER if cross else None)
+    written = [model.save(out_dir / "models" / f"{split}_{name}.json") for (split, name), model in result.models.items()]
+    title = ("EE5346: cross-traversal protocol on the published features" if cross
+             else "EE5346: the paper's protocol on its published features")
+    written += write_report(result.evaluation, out_dir, title=title)
+    if result.selections:
+        written += write_selection(result.selections, out_dir)
+    tick(f"{protocol} protocol", 1, 1)
+    return Reproduction(result.evaluation, written)

@@ -25,21 +25,23 @@ import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import sklearn
 
+from vpr_mcap.choices import ClassWeight, VerifierKind
+from vpr_mcap.config import check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
 from vpr_mcap.verifier.features import parse_feature
-from vpr_mcap.verifier.model import KINDS
 
 __all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
-           "fold_scores", "fit_verifier", "train", "operating_threshold"]
+           "fold_scores", "fit_verifier", "train", "operating_threshold", "TrainedModels", "to_folder", "train_models"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 
@@ -48,29 +50,20 @@ DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 class TrainConfig:
     """How to train one verifier; ``C`` (svm, logistic) is scikit-learn's default, the paper names none."""
 
-    kind: str = "svm"  # svm, logistic or gbm
-    C: float = 1.0
-    class_weight: str | None = None  # "balanced" for unbalanced pair lists
-    max_depth: int = 3  # gbm
-    max_iter: int = 100  # gbm: boosting rounds
-    learning_rate: float = 0.1  # gbm
-    min_samples_leaf: int = 20  # gbm
-    l2_regularization: float = 1.0  # gbm
-    target_precision: float = 1.0  # the operating threshold's precision on out-of-fold training scores
-    folds: int = 5  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
-    seed: int = 0
+    kind: VerifierKind = VerifierKind.SVM
+    C: float = setting(1.0, gt=0)
+    class_weight: ClassWeight | None = None  # balanced, for unbalanced pair lists
+    max_depth: int = setting(3, ge=1)  # gbm
+    max_iter: int = setting(100, ge=1)  # gbm: boosting rounds
+    learning_rate: float = setting(0.1, gt=0)  # gbm
+    min_samples_leaf: int = setting(20, ge=1)  # gbm
+    l2_regularization: float = setting(1.0, ge=0)  # gbm
+    target_precision: float = setting(1.0, gt=0, le=1)  # the operating threshold's precision on out-of-fold scores
+    folds: int = setting(5, ge=2)  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
+    seed: int = setting(0, ge=0, le=2**32 - 1)  # scikit-learn's random_state holds 32 bits
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {self.kind!r}")
-        if not (math.isfinite(self.C) and self.C > 0):
-            raise ValueError(f"C must be a positive number, not {self.C!r}")
-        if not 0 < self.target_precision <= 1:
-            raise ValueError(f"target precision must be in (0, 1], not {self.target_precision!r}")
-        if self.max_depth < 1 or self.max_iter < 1 or self.min_samples_leaf < 1 or self.folds < 2:
-            raise ValueError("max_depth, max_iter, min_samples_leaf must be >= 1 and folds >= 2")
-        if not (self.learning_rate > 0 and self.l2_regularization >= 0):
-            raise ValueError("learning_rate must be > 0 and l2_regularization >= 0")
+        check(self)
 
     def describe(self) -> str:
         """One line: kind and the hyper-parameters that matter for it."""
@@ -284,3 +277,40 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     model = fit_verifier(table_columns(rows, parsed), y, groups, features, method, config, source, name)
     model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
     return model
+
+
+@dataclass
+class TrainedModels:
+    """What :func:`train_models` saved (each model with its file) and the methods it left out, with the
+    features each lacks."""
+
+    saved: list[tuple[Verifier, Path]]
+    skipped: dict[str, list[str]]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The files written, the methods skipped and each model's training summary, as JSON values."""
+        return {"written": [str(path) for _, path in self.saved], "skipped": self.skipped,
+                "models": [{"method": m.method, "name": m.name, "path": str(p), **m.summary} for m, p in self.saved]}
+
+
+def to_folder(output: str | Path) -> bool:
+    """Whether ``output`` is a folder for one model per method (a folder, or any name but ``*.json``)."""
+    return Path(output).is_dir() or Path(output).suffix.lower() != ".json"
+
+
+def train_models(features_file: str | Path, output: str | Path, features: Sequence[str] = DEFAULT_FEATURES,
+                 method: str | None = None, pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
+                 name: str = "") -> TrainedModels:
+    """Train on the pair-features table in ``features_file`` and save: the model of ``method`` (default: the
+    table's only one) as the file ``output``, or, into the folder ``output`` (:func:`to_folder`), one model per
+    method (default: each that every feature applies to), named ``<model name>.json``. All are trained before
+    any is written."""
+    output = Path(output)
+    table = read_table(features_file)
+    folder = to_folder(output)
+    methods, skipped = ([method], {}) if method or not folder else trainable_methods(table, features)
+    if not methods:
+        raise InputError(features_file, f"no method has every feature {list(features)} (each is null on every row "
+                                        f"of {', '.join(skipped)})")
+    models = [train(table, features, m, pair_lists, config, features_file, name) for m in methods]
+    return TrainedModels([(m, m.save(output / f"{m.name}.json" if folder else output)) for m in models], skipped)

@@ -17,13 +17,14 @@ from vpr_mcap.matching.weights import find_weights
 
 def get_detector(name: str = "auto", runtime: dict[str, Any] | None = None, **options: Any) -> Detector:
     """A detector plugin by name (``none``, ``yolo``, ...), or ``auto``: YOLO when ultralytics and local weights
-    exist (the path, ``$VPR_MCAP_WEIGHTS`` or ``~/.cache/vpr-mcap/weights``), else ``none``. ``runtime``
+    exist (the path, ``$VPR_MCAP_WEIGHTS`` or ``~/.cache/vpr-mcap/weights``), else ``none``; YOLO's weights
+    are found there when they are (a name, or a path, as ultralytics takes it otherwise). ``runtime``
     (``device``) goes to a detector that declares it, under options given explicitly."""
-    if name == "auto":
+    if name in ("auto", "yolo"):
         local = find_weights(options.get("weights", DEFAULT_YOLO_WEIGHTS))
-        if not (ultralytics_available() and local is not None):
+        if name == "auto" and not (ultralytics_available() and local is not None):
             return registry.build("detector", "none")
-        name, options = "yolo", {**options, "weights": str(local)}
+        name, options = "yolo", {**options, "weights": str(local)} if local is not None else options
     return registry.build("detector", name, {**registry.declared("detector", name, runtime or {}), **options})
 
 

@@ -7,11 +7,13 @@ the essential matrix. Every match keeps its fate, so each stage's survivors can 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from vpr_mcap.choices import Device, Precision, RansacMethod
+from vpr_mcap.config import check, setting
 from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_RANSAC
 from vpr_mcap.matching.base import Features
 from vpr_mcap.matching.cache import FrameCache
@@ -20,8 +22,8 @@ from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes
 from vpr_mcap.matching.methods import Method, get_method
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
 from vpr_mcap.matching.ransac import DEFAULT_RANSAC, essential_inliers
-from vpr_mcap.matching.runtime import check_choices
-
+from vpr_mcap.matching.runtime import check_device
+from vpr_mcap.matching.weights import received_options
 
 
 @dataclass
@@ -30,22 +32,24 @@ class MatchingConfig:
 
     # a named method (matching/methods.py; "auto": superpoint-superglue > aliked-lightglue > sift), or with
     # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>")
-    matcher: str = "auto"
-    matcher_options: dict[str, Any] = field(default_factory=dict)  # a named method's: routed to both by name
-    extractor: str | None = None  # an extractor plugin, to combine with the matcher plugin ``matcher``
-    extractor_options: dict[str, Any] = field(default_factory=dict)
-    bonnet_rows: int | None = None  # None: 160 rows per 960 (RobotCar centre camera), scaled to the height
-    max_side: int | None = None  # resize after cropping so the longer side is at most this (None: full size)
-    detector: str = "auto"  # "auto" = yolo when ultralytics and local weights exist, else "none"
-    detector_options: dict[str, Any] = field(default_factory=dict)
-    device: str = "auto"  # where the torch extractor, matcher and detector run: auto (CUDA if present) | cpu | cuda
-    precision: str = "fp32"  # fp32 (the reference) | bf16 | auto: bf16 where measured safe (matching/runtime.py)
-    ransac_method: str = DEFAULT_RANSAC  # "magsac" (default) or "paper" (cv2.RANSAC); see docs/matching.md
-    ransac_threshold_px: float = 1.0
-    ransac_confidence: float = 0.999
+    matcher: str = setting("auto", non_empty=True)
+    # a named method's: routed to both by name (a received file's: without this machine's paths)
+    matcher_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
+    extractor: str | None = setting(None, non_empty=True)  # an extractor plugin, with the matcher plugin ``matcher``
+    extractor_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
+    bonnet_rows: int | None = setting(None, ge=0)  # None: 160 rows per 960 (RobotCar centre camera), scaled
+    max_side: int | None = setting(None, ge=1)  # resize after cropping so the longer side is at most this (None: full)
+    detector: str = setting("auto", non_empty=True)  # "auto" = yolo when ultralytics and local weights exist, else "none"
+    detector_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
+    # where the torch extractor, matcher and detector run (CUDA if present for auto; cuda:N for one GPU of several)
+    device: str = setting(Device.AUTO, check=check_device)
+    precision: Precision = Precision.FP32  # the reference; bf16; auto: bf16 where measured safe (matching/runtime.py)
+    ransac_method: RansacMethod = DEFAULT_RANSAC  # magsac (default) or paper (cv2.RANSAC); see docs/matching.md
+    ransac_threshold_px: float = setting(1.0, gt=0)
+    ransac_confidence: float = setting(0.999, gt=0, lt=1)
 
     def __post_init__(self) -> None:
-        check_choices(self.device, self.precision)  # a config file's typo fails here, not after the first frames
+        check(self)  # a config file's typo fails here, not after the first frames
 
 
 @dataclass

@@ -12,22 +12,25 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vpr_mcap.choices import RansacMethod
+from vpr_mcap.config import choose
+
 
 @dataclass(frozen=True)
-class RansacMethod:
+class Estimator:
     """An OpenCV robust-estimation flag and its iteration cap."""
 
     flag: int
     max_iters: int
 
 
-RANSAC_METHODS: dict[str, RansacMethod] = {
+RANSAC_METHODS: dict[RansacMethod, Estimator] = {
     # findEssentialMat's own defaults (1000 iterations), as the paper ran it
-    "paper": RansacMethod(cv2.RANSAC, 1000),
+    RansacMethod.PAPER: Estimator(cv2.RANSAC, 1000),
     # MAGSAC++ stops by its confidence long before 10000 iterations unless outliers dominate
-    "magsac": RansacMethod(cv2.USAC_MAGSAC, 10000),
+    RansacMethod.MAGSAC: Estimator(cv2.USAC_MAGSAC, 10000),
 }
-DEFAULT_RANSAC = "magsac"
+DEFAULT_RANSAC = RansacMethod.MAGSAC
 
 
 def normalise_points(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -38,11 +41,9 @@ def normalise_points(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
     return rays[:, :2] / rays[:, 2:3]
 
 
-def ransac_method(name: str) -> RansacMethod:
+def ransac_method(name: str) -> Estimator:
     """The estimator registered as ``name``; an unknown name is a ValueError listing the choices."""
-    if name not in RANSAC_METHODS:
-        raise ValueError(f"unknown RANSAC method {name!r}; choose one of {', '.join(RANSAC_METHODS)}")
-    return RANSAC_METHODS[name]
+    return RANSAC_METHODS[choose(RansacMethod, name)]
 
 
 def essential_inliers(

@@ -13,13 +13,14 @@ it was no faster (``docs/matching.md``).
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
 
-DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "bf16", "auto")
+from vpr_mcap.choices import Device, Precision
+from vpr_mcap.config import choose
 
 
 @dataclass
@@ -36,21 +37,16 @@ class RuntimeOptions(DeviceOption):
     precision: str = "fp32"  # fp32 | bf16 | auto
 
 
-def check_choices(device: str, precision: str) -> None:
-    """A ValueError naming the choices for a device or precision that is not one (the machine is not asked)."""
-    try:
-        known = device == "auto" or torch.device(device).type in ("cpu", "cuda")
-    except (RuntimeError, TypeError):
-        known = False
-    if not known:
-        raise ValueError(f"unknown device {device!r}; choose one of {', '.join(DEVICES)}")
-    if precision not in PRECISIONS:
-        raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+def check_device(device: object) -> None:
+    """A ValueError naming the choices unless ``device`` is a :class:`Device` or one device of a kind
+    (``cuda:1``); the machine is not asked."""
+    if not (isinstance(device, str) and re.fullmatch(r"auto|(cpu|cuda)(:\d+)?", device)):
+        choose(Device, device)  # the message every choice has
 
 
 def resolve_device(name: str) -> torch.device:
     """``auto`` -> CUDA if available, else CPU; ``cuda`` without a GPU is a one-line ValueError."""
-    check_choices(name, "fp32")
+    check_device(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(name)
@@ -68,7 +64,7 @@ def native_bf16(device: torch.device) -> bool:
 
 def compute_dtype(precision: str, device: torch.device, safe_in_bf16: bool) -> torch.dtype:
     """The dtype a plugin computes in: ``auto`` gives bfloat16 only where ``safe_in_bf16`` and native."""
-    check_choices(device.type, precision)
+    choose(Precision, precision)
     if precision == "bf16" or (precision == "auto" and safe_in_bf16 and native_bf16(device)):
         return torch.bfloat16
     return torch.float32

@@ -7,14 +7,17 @@ a URL and downloading is allowed; otherwise a one-line :class:`OfflineError` say
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
+from vpr_mcap.config import setting
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.matching.runtime import DeviceOption, resolve_device
@@ -27,9 +30,20 @@ class WeightsOptions(DeviceOption):
     """Options of a network with a downloadable official checkpoint (its plugin's Config inherits them),
     and where it runs."""
 
-    weights_dir: str | None = None  # None: $VPR_MCAP_WEIGHTS, else ~/.cache/vpr-mcap/weights
-    download: bool = True  # fetch the checkpoint from its URL when absent
+    weights_dir: str | None = setting(None, local=True)  # None: $VPR_MCAP_WEIGHTS, else ~/.cache/vpr-mcap/weights
+    download: bool = setting(True, local=True)  # fetch the checkpoint from its URL when absent
     random_weights: bool = False  # random initialisation: for tests and timing only, never for results
+
+
+def received_options(options: dict[str, Any]) -> dict[str, Any]:
+    """A plugin's options as a file made elsewhere may set them (``--config-from``): without those that describe
+    this machine (:class:`WeightsOptions`' local fields), and a ``weights`` file (YOLO's) by its name only, so it
+    is looked up in this machine's weights directory, never at the sender's path."""
+    local = {f.name for f in dataclasses.fields(WeightsOptions) if f.metadata.get("local")}
+    kept = {k: v for k, v in options.items() if k not in local}
+    if isinstance(kept.get("weights"), str):
+        kept["weights"] = Path(kept["weights"]).name
+    return kept
 
 
 def weights_directory(weights_dir: str | Path | None = None) -> Path:

@@ -8,16 +8,20 @@ at the image's log time, so a viewer overlays it on the image.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Iterable
-from dataclasses import asdict
+from collections.abc import Callable, Collection, Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.io.codecs import pointcloud_from_array
-from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig
+from vpr_mcap.io.reader import open_reader, require_topics
+from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig, synchroniser_for
 from vpr_mcap.processors.base import FRAMES, Emitted, Processor, StreamContext
+from vpr_mcap.processors.runner import run_processors
+from vpr_mcap.timing import Timer
 
 
 def submap_cloud(frame: CameraFrame, max_points: int = 0) -> Any:
@@ -93,3 +97,34 @@ class SubmapProcessor(Processor):
                 out.append(Emitted(self.topic, frame.timestamp_ns, submap_cloud(frame, self.max_points)))
             self._count += 1
         return out
+
+
+@dataclass
+class SubmapReport:
+    """What :func:`add_submap` wrote: submaps published, input messages copied, wall seconds."""
+
+    output: Path
+    submaps: int
+    input_messages: int
+    seconds: float
+
+    def summary(self) -> str:
+        return f"wrote {self.output}: {self.submaps} submaps on {TOPIC_SUBMAP}, {self.input_messages} input messages copied"
+
+
+def add_submap(drive: str | Path, output: str | Path, config: SyncConfig | None = None, every: int = 1,
+               progress: Callable[[int, int], None] | None = None) -> SubmapReport:
+    """``output``: the drive with the submap of every ``every``-th camera frame on ``/vpr/submap``.
+    ``progress(done, total)`` counts seconds of log time."""
+    cfg = config or SyncConfig()
+    require_topics(drive, cfg.topics, "the submap")
+    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg))  # rts: smoothed first
+    with open_reader(drive) as reader:
+        summary = reader.get_summary()
+        stats = summary.statistics if summary else None
+    start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+    tick = progress or (lambda *_: None)
+    with Timer() as timer:
+        report = run_processors(drive, output, [processor],
+                                progress=lambda t: tick(int((t - start) / 1e9), int((end - start) / 1e9)))
+    return SubmapReport(Path(output), report.emitted.get(processor.topic, 0), report.read, timer.seconds)

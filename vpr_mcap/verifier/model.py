@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vpr_mcap.choices import VerifierKind
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.verifier.columns import ICP_COLUMNS
@@ -32,7 +33,7 @@ __all__ = ["FORMAT", "LEGACY_FORMAT", "KINDS", "Linear", "Trees", "Calibration",
 
 FORMAT = "vpr-mcap.verifier/1"
 LEGACY_FORMAT = "vpr-mcap.linear-svm/1"  # linear SVM without probability or threshold
-KINDS = ("svm", "logistic", "gbm")  # the estimator that was trained; the scorer type follows from it
+KINDS = tuple(k.value for k in VerifierKind)  # the estimator that was trained; the scorer type follows from it
 
 
 @dataclass

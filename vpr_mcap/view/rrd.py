@@ -17,7 +17,6 @@ The file is written beside the target and renamed when complete.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from vpr_mcap.config import check, parse_json, setting
 from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
 from vpr_mcap.io.atomic import atomic_path
 from vpr_mcap.io.reader import iter_messages, list_metadata
@@ -41,10 +41,13 @@ Progress = Callable[[int], None]
 class ViewConfig:
     """What goes into the recording."""
 
-    image_topic: str | None = None  # the camera the /vpr overlays sit on; None: the annotate run's, else TOPIC_IMAGE
+    image_topic: str | None = setting(None, non_empty=True)  # the camera under the /vpr overlays; None: the annotate run's
     static_topics: tuple[str, ...] = (TOPIC_TF_STATIC,)  # logged as static (valid at every time)
     skip_topics: tuple[str, ...] = ()  # e.g. ("/lms_rear/points",) to keep the file small
-    application_id: str = "vpr-mcap"
+    application_id: str = setting("vpr-mcap", non_empty=True)
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 @dataclass
@@ -57,6 +60,10 @@ class ViewReport:
     messages: int = 0
     seconds: float = 0.0
 
+    def summary(self) -> str:
+        return (f"wrote {self.output}: {self.messages} messages as {sum(self.entities.values())} rows on "
+                f"{len(self.entities)} entities in {self.seconds:.1f} s; open it with: rerun {self.output}")
+
 
 def overlay_image_topic(path: Path, config: ViewConfig) -> str:
     """The image topic the annotations belong to: the option, the annotate run's, or the default camera."""
@@ -64,9 +71,9 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
         return config.image_topic
     record = list_metadata(path).get(METADATA_ANNOTATE, {})
     try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
-        sync = json.loads(record["config"]).get("sync", {}) if "config" in record else json.loads(record.get("sync", "{}"))
+        sync = parse_json(record["config"]).get("sync", {}) if "config" in record else parse_json(record.get("sync", "{}"))
         return sync.get("image_topic") or TOPIC_IMAGE
-    except (json.JSONDecodeError, AttributeError):
+    except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
         return TOPIC_IMAGE
 
 

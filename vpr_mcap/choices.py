@@ -1,0 +1,82 @@
+"""Every closed set of choices a configuration holds, as ``StrEnum``: one source of truth for the
+configuration dataclasses (their field types), the command line (its choices, checks and ``--help``) and
+the files a run records (members serialise as their plain string values).
+
+No imports beyond the standard library, so the command line lists these choices without loading a model.
+"""
+
+from __future__ import annotations
+
+import re
+from enum import StrEnum
+
+
+class Smoothing(StrEnum):
+    """INS smoothing under the LiDAR submap (``docs/geometry.md``); recorded in the metadata as ``smoothing``."""
+
+    FIXED_LAG = "fixed_lag"  # streaming, 1-2 s behind: halves the submap error in the camera frame
+    RTS = "rts"  # offline: one more pass over the poses first
+    NONE = "none"  # raw INS
+
+
+class Executor(StrEnum):
+    """Where annotate's frame and pair passes run (``vpr_mcap/annotate/executors.py``)."""
+
+    LOCAL = "local"  # this process, or a process pool with workers > 1
+    RAY = "ray"  # Ray actors on this machine or a cluster
+
+
+class RansacMethod(StrEnum):
+    """The essential-matrix estimator of the RANSAC filter (``vpr_mcap/matching/ransac.py``)."""
+
+    MAGSAC = "magsac"  # OpenCV's USAC MAGSAC++ (the default)
+    PAPER = "paper"  # cv2.RANSAC with findEssentialMat's defaults, as the paper ran it
+
+
+class Device(StrEnum):
+    """Where the torch networks run (``vpr_mcap/matching/runtime.py``); a configuration may also say ``cuda:N``."""
+
+    AUTO = "auto"  # CUDA when present, else the CPU
+    CPU = "cpu"
+    CUDA = "cuda"
+
+
+class Precision(StrEnum):
+    """What the matchers compute in (``vpr_mcap/matching/runtime.py``)."""
+
+    FP32 = "fp32"  # the reference
+    BF16 = "bf16"
+    AUTO = "auto"  # bf16 where the plugin measured it safe and the device computes it natively
+
+
+class VerifierKind(StrEnum):
+    """The estimator a verifier is trained with (``vpr_mcap/learn/train.py``)."""
+
+    SVM = "svm"  # the paper's linear SVM
+    LOGISTIC = "logistic"
+    GBM = "gbm"  # monotone gradient-boosted trees
+
+
+class ClassWeight(StrEnum):
+    """scikit-learn's class weighting for unbalanced pair lists (None: every pair counts once)."""
+
+    BALANCED = "balanced"
+
+
+class Protocol(StrEnum):
+    """How ``reproduce-ee5346`` splits the pair lists (``vpr_mcap/learn/protocol.py``)."""
+
+    PAPER = "paper"  # SVMs trained on easy, tested on easy + diff
+    CROSS = "cross"  # train on one traversal's lists, test on the other's, plus a verifier chosen by CV
+
+
+class Condition(StrEnum):
+    """Lighting of a synthetic traversal (``converters/synthetic``)."""
+
+    DAY = "day"
+    NIGHT = "night"
+
+
+def what(enum: type[StrEnum]) -> str:
+    """What the choice is called in a message: ``RansacMethod`` -> ``ransac method``."""
+    return re.sub(r"(?<!^)(?=[A-Z])", " ", enum.__name__).lower()

@@ -1,0 +1,70 @@
+"""What a person reads on a terminal after ``evaluate``, ``train``, ``reproduce-ee5346`` and ``demo``: rich tables
+and summary lines, built here and printed by the command line (the files a report writes are
+:func:`vpr_mcap.learn.evaluate.write_report`'s).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.table import Table
+
+from vpr_mcap.learn.evaluate import Evaluation, as_percent_rows
+from vpr_mcap.verifier import Verifier
+
+# what scored a method, by MethodResult.scored_by
+SCORED_BY = {"svm": "SVM decision value", "logistic": "logistic log-odds", "gbm": "boosted-trees log-odds",
+             "n_matches": "match count"}
+
+
+def column_names(methods: list[str]) -> tuple[str, list[str]]:
+    """Short column names for a terminal: ``(matcher, ["count", "+icp", ...])`` when every method is one
+    matcher's variant (``M``, ``M+icp``, ...), else ``("", methods)``."""
+    base = min(methods, key=len)
+    if len(methods) > 1 and all(m == base or m.startswith(base + "+") for m in methods):
+        return base, ["count" if m == base else m[len(base):] for m in methods]
+    return "", methods
+
+
+def evaluation_tables(evaluation: Evaluation) -> list[Table]:
+    """One table per pair list: rows F1/AP/R@100P in percent, one column per method, what scored each below."""
+    tables = []
+    for pair_list, rows in evaluation.results.items():
+        matcher, names = column_names([r.method for r in rows])
+        by_kind: dict[str, list[str]] = {}
+        for name, r in zip(names, rows):
+            by_kind.setdefault(r.scored_by, []).append(name)
+        title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
+        caption = "; ".join(f"{', '.join(cols)}: {SCORED_BY.get(kind, kind + ' score')}" for kind, cols in by_kind.items())
+        table = Table(title=title + (f", {matcher}" if matcher else ""), caption=caption)
+        table.add_column("")
+        for name in names:
+            table.add_column(name, justify="right", overflow="fold")
+        for name, values in as_percent_rows(rows):
+            table.add_row(name, *values)
+        tables.append(table)
+    return tables
+
+
+def feature_summary_table(summary: list[tuple[str, float, float]]) -> Table:
+    """The features the paper did not have: their median over same-place and other pairs (the demo's)."""
+    table = Table(title="our pipeline's extra features, held-out pairs, full variant",
+                  caption="median; ICP RMSE where ICP ran")
+    for column in ("", "same place", "not"):
+        table.add_column(column, justify="right" if column else "left")
+    for name, same, other in summary:
+        table.add_row(name, *(f"{v:.3g}" for v in (same, other)))
+    return table
+
+
+def trained_line(model: Verifier, path: Path) -> str:
+    """One line for a trained model: its pairs, training AP and R@100P, what its threshold accepts, where it went."""
+    s = model.summary
+    threshold = ""
+    if model.threshold is not None:
+        precision = s["oof_precision_at_threshold"]
+        threshold = (f", accepts {s['oof_accepted']} out of fold (precision "
+                     + ("-" if precision is None else f"{100 * precision:.1f}")
+                     + f", recall {100 * s['oof_recall_at_threshold']:.1f})")
+    return (f"{model.name}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP {100 * s['train_ap']:.1f}, "
+            f"R@100P {100 * s['train_r_at_100p']:.1f}{threshold} -> {path}")
