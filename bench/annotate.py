@@ -32,7 +32,6 @@ import argparse
 import platform
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -47,6 +46,7 @@ from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching import MatchingConfig, get_method
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.runtime import native_bf16
+from vpr_mcap.timing import Timer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import best_seconds  # noqa: E402  (bench/timing.py)
@@ -150,9 +150,9 @@ def real_frames_section(args: argparse.Namespace) -> str:
         for _ in range(args.real_repeat):
             for v, m in methods.items():
                 use_variant(v)
-                t0 = time.perf_counter()
-                found[v] = {tuple(p) for p in m.match(*features).indices.tolist()}
-                times[v].append(time.perf_counter() - t0)
+                with Timer() as timer:
+                    found[v] = {tuple(p) for p in m.match(*features).indices.tolist()}
+                times[v].append(timer.seconds)
         for v in VARIANTS:
             same = len(found[v] & found["fp32"]) / max(len(found["fp32"]), 1)
             rows.append([label, f"{len(features[0])}+{len(features[1])}", v, f"{min(times[v]):.2f}",

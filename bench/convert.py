@@ -17,7 +17,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -25,6 +24,7 @@ import numpy as np
 
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.timing import Timer
 
 # VmHWM is the peak RSS of this process's own address space; ru_maxrss would also count the
 # parent's RSS at fork time (Linux carries it over exec), which is this benchmark's, not convert's.
@@ -88,18 +88,18 @@ def folder_bytes(path: Path) -> int:
 
 def decode_only(src: Path) -> float:
     """Seconds to read and decode every centre-camera PNG (no demosaic): the floor convert is held to."""
-    start = time.perf_counter()
-    for line in (src / "stereo.timestamps").read_text().split("\n"):
-        if line.strip():
-            data = (src / "stereo" / "centre" / f"{line.split()[0]}.png").read_bytes()
-            cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    return time.perf_counter() - start
+    with Timer() as timer:
+        for line in (src / "stereo.timestamps").read_text().split("\n"):
+            if line.strip():
+                data = (src / "stereo" / "centre" / f"{line.split()[0]}.png").read_bytes()
+                cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    return timer.seconds
 
 
 def convert_time(src: Path, out: Path, lossless: bool, workers: int) -> float:
-    start = time.perf_counter()
-    convert(src, out, ConvertConfig(lossless=lossless, workers=workers))
-    return time.perf_counter() - start
+    with Timer() as timer:
+        convert(src, out, ConvertConfig(lossless=lossless, workers=workers))
+    return timer.seconds
 
 
 def peak_rss_mb(src: Path, out: Path, lossless: bool, workers: int) -> float:

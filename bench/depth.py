@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from vpr_mcap.geometry.depth import BOX_TOO_WIDE, DEPTH_SPREAD, FOUND, NO_DEPTH,
 from vpr_mcap.geometry.projection import DepthImage, zbuffer_project
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.sync import iter_camera_frames
+from vpr_mcap.timing import Timer
 
 K_FULL = np.array([[964.828979, 0.0, 643.788025], [0.0, 964.828979, 484.407990], [0.0, 0.0, 1.0]])
 SIZE = (1280, 960)
@@ -57,9 +57,9 @@ def timed(fn, repeat: int) -> tuple[float, float]:
     """(min, median) milliseconds of ``repeat`` calls."""
     times = []
     for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - start) * 1e3)
+        with Timer() as timer:
+            fn()
+        times.append(timer.seconds * 1e3)
     return float(np.min(times)), float(np.median(times))
 
 
@@ -85,9 +85,9 @@ def main() -> None:
     ]
     fast, why = lookup_in_depth_image(img, K_FULL, keypoints, cfg)
     sub = keypoints[: args.reference_keypoints]
-    start = time.perf_counter()
-    ref, ref_why = reference_lookup(img, K_FULL, sub, cfg)
-    ref_ms = (time.perf_counter() - start) * 1e3 * len(keypoints) / len(sub)
+    with Timer() as timer:
+        ref, ref_why = reference_lookup(img, K_FULL, sub, cfg)
+    ref_ms = timer.seconds * 1e3 * len(keypoints) / len(sub)
     n = len(sub)
     assert np.array_equal(ref_why, why[:n]), "vectorised reason codes differ from the reference loop"
     assert np.allclose(ref, fast[:n], equal_nan=True, atol=1e-9), "vectorised points differ from the reference loop"

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -35,14 +34,15 @@ from vpr_mcap.io.plugins import ConvertConfig, find_converter  # noqa: E402
 from vpr_mcap.io.reader import iter_raw_messages  # noqa: E402
 from vpr_mcap.io.writer import McapWriter  # noqa: E402
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
+from vpr_mcap.timing import Timer
 
 
 def timed(fn) -> tuple[float, float]:
     """(wall, CPU) seconds of ``fn()``; the file checks start afresh, as in a new process."""
     integrity._checked.clear()
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - wall, time.process_time() - cpu
+    with Timer() as timer:
+        fn()
+    return timer.seconds, timer.cpu_seconds
 
 
 def convert_with(src: Path, out: Path, crcs: bool) -> None:

@@ -16,7 +16,6 @@ import itertools
 import platform
 import re
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -25,6 +24,7 @@ import torch
 
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig, NoDetector, get_method
 from vpr_mcap.matching.preprocess import resize
+from vpr_mcap.timing import Timer
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES = ROOT.parent / "shared" / "data" / "robotcar_frames"
@@ -46,14 +46,12 @@ def time_matcher(name: str, images: list[np.ndarray], repeat: int) -> tuple[floa
     m.extract(images[0])  # warm-up (lazy init, allocator)
     ext, mat = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        clock = Timer()
         fa = m.extract(images[0])
         fb = m.extract(images[1])
-        t1 = time.perf_counter()
+        ext.append(clock.lap() / 2)
         matches = m.match(fa, fb)
-        t2 = time.perf_counter()
-        ext.append((t1 - t0) / 2)
-        mat.append(t2 - t1)
+        mat.append(clock.lap())
     return 1000 * min(ext), 1000 * min(mat), (len(fa) + len(fb)) // 2, len(matches)
 
 
@@ -63,18 +61,17 @@ def cache_saving(name: str, frames: int, pairs_per_frame: int) -> dict[str, floa
     views = [np.ascontiguousarray(np.roll(base, 16 * i, axis=1)) for i in range(frames)]
     pairs = [p for p in itertools.combinations(range(frames), 2)][: frames * pairs_per_frame]
     m = build(name)
-    t0 = time.perf_counter()
-    for i, j in pairs:
-        m.match(m.extract(views[i]), m.extract(views[j]))
-    naive = time.perf_counter() - t0
+    with Timer() as naive:
+        for i, j in pairs:
+            m.match(m.extract(views[i]), m.extract(views[j]))
     stage = FrameMatchingStage(MatchingConfig(bonnet_rows=0), FrameCache(None), method=m, detector=NoDetector())
-    t0 = time.perf_counter()
-    for i, j in pairs:
-        a = stage.process_frame("bench", i, views[i], K)
-        b = stage.process_frame("bench", j, views[j], K)
-        stage.match_frames(a, b)
-    cached = time.perf_counter() - t0
-    return {"pairs": len(pairs), "frames": frames, "extractions": stage.extractions, "naive_s": naive, "cached_s": cached}
+    with Timer() as cached:
+        for i, j in pairs:
+            a = stage.process_frame("bench", i, views[i], K)
+            b = stage.process_frame("bench", j, views[j], K)
+            stage.match_frames(a, b)
+    return {"pairs": len(pairs), "frames": frames, "extractions": stage.extractions, "naive_s": naive.seconds,
+            "cached_s": cached.seconds}
 
 
 def markdown(rows: list[list[str]], header: list[str]) -> str:

@@ -18,12 +18,12 @@ from __future__ import annotations
 import argparse
 import platform
 import sys
-import time
 
 import cv2
 import numpy as np
 
 from vpr_mcap.matching.ransac import RANSAC_METHODS, essential_inliers, normalise_points
+from vpr_mcap.timing import Timer
 
 K = np.array([[983.044, 0, 643.646], [0, 983.044, 493.378], [0, 0, 1]])
 SIZE = np.array([1280.0, 800.0])
@@ -75,9 +75,9 @@ def run(args: argparse.Namespace) -> str:
         stats = {m: {"tp": 0, "fp": 0, "fn": 0, "failed": 0, "ms": []} for m in methods}
         for a, b, truth, _ in pairs:
             for m in methods:
-                t0 = time.perf_counter()
-                mask = essential_inliers(a, b, K, K, args.threshold, 0.999, method=m)
-                stats[m]["ms"].append(1000 * (time.perf_counter() - t0))
+                with Timer() as timer:
+                    mask = essential_inliers(a, b, K, K, args.threshold, 0.999, method=m)
+                stats[m]["ms"].append(1000 * timer.seconds)
                 s = stats[m]
                 s["tp"] += int((mask & truth).sum())
                 s["fp"] += int((mask & ~truth).sum())

@@ -37,7 +37,6 @@ import resource
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -54,6 +53,7 @@ from vpr_mcap.annotate.worker import set_threads  # noqa: E402
 from vpr_mcap.io.plugins import convert  # noqa: E402
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
 from vpr_mcap.matching.base import Features  # noqa: E402
+from vpr_mcap.timing import Timer
 
 # options that make each method's keypoint count its budget (see the module docstring)
 FILL_BUDGET = {"aliked-lightglue": {"detection_threshold": 0.0}, "disk-lightglue": {},
@@ -133,10 +133,10 @@ def run_variant(name: str, drives: tuple[Path, Path], root: Path, config: Annota
     before = torch.get_num_threads()
     set_threads(threads)
     try:
-        cpu0, t0 = writer_cpu_s(), time.perf_counter()
-        with make_executor(execution) as passes:
+        cpu0 = writer_cpu_s()
+        with Timer() as timer, make_executor(execution) as passes:
             report = annotate(drives[0], root / f"{name}.vpr.mcap", drives[1], config=config, executor=passes)
-        wall, cpu = time.perf_counter() - t0, writer_cpu_s() - cpu0
+        wall, cpu = timer.seconds, writer_cpu_s() - cpu0
     finally:
         set_threads(before)
     return {"wall": wall, "writer_cpu": cpu, "frames": report.n_frames, "pairs": report.n_pairs,

@@ -19,7 +19,6 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,16 +31,18 @@ from vpr_mcap.io.codecs import array_from_pointcloud
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import read_pose_track
+from vpr_mcap.timing import Timer
 
 _RSS_CHILD = """
-import json, sys, time
+import json, sys
 import psutil
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig
 from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.timing import Timer
 proc = psutil.Process()
 base = peak = proc.memory_info().rss  # current RSS (not the high-water mark, which the imports set)
 sync = FrameSynchroniser(SyncConfig(smoothing=sys.argv[2]), sys.argv[1])
-start, n = time.perf_counter(), 0
+timer, n = Timer(), 0
 def use(frames):
     global n, peak
     for f in frames:
@@ -51,7 +52,7 @@ def use(frames):
 for topic, t, msg in iter_messages(sys.argv[1], sync.cfg.topics):
     use(sync.push(topic, t, msg))
 use(sync.finish())
-print(json.dumps({"frames": n, "s": time.perf_counter() - start, "base_kb": base / 1024, "peak_points": sync.peak_points,
+print(json.dumps({"frames": n, "s": timer.seconds, "base_kb": base / 1024, "peak_points": sync.peak_points,
                   "maxrss_kb": peak / 1024}))
 """
 
@@ -72,11 +73,11 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
     t_ins_us, ins_true = read_poses(folder / "ground_truth" / "ins_poses.csv")
     assert np.array_equal(t_ins_us * 1000, times)
     truth = ins_true @ invert(T_vehicle("ins"))  # T_world_vehicle = T_world_ins inv(T_vehicle_ins)
-    t0 = time.perf_counter()
+    clock = Timer()
     rts = smooth_rts(times, raw)
-    t1 = time.perf_counter()
+    rts_s = clock.lap()
     lag = smooth_fixed_lag(times, raw)
-    t2 = time.perf_counter()
+    lag_s = clock.lap()
     tracks = {"raw INS": raw, "RTS (offline)": rts, "fixed lag, 50 samples": lag}
     scans = [(t, array_from_pointcloud(m)[0][:, :3].astype(float)) for _, t, m in iter_messages(mcap, ["/lms_front/points"])]
     scan_t = np.array([t for t, _ in scans])
@@ -89,7 +90,7 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
     true_scan = interpolate_poses(times, truth, scan_t) @ T_vl
     true_cam = interpolate_poses(times, truth, cam_t)
     print(f"drive: {len(times)} INS samples, {len(scans)} LMS scans, {len(cam_t)} frames; "
-          f"RTS {1e3 * (t1 - t0) / len(times):.2f} ms/sample, fixed lag {1e3 * (t2 - t1) / len(times):.2f} ms/sample\n")
+          f"RTS {1e3 * rts_s / len(times):.2f} ms/sample, fixed lag {1e3 * lag_s / len(times):.2f} ms/sample\n")
     print("| track | position RMSE (m) | yaw RMSE (deg) | LMS points, world RMS (m) | submap in camera frame RMS (m) |")
     print("|---|---|---|---|---|")
     for name, poses in tracks.items():

@@ -7,17 +7,17 @@ from __future__ import annotations
 
 import resource
 import tempfile
-import time
 
 import numpy as np
 
 from converters.synthetic import SynthConfig, SyntheticWorld, camera_matrix, trajectory, write_traversal
+from vpr_mcap.timing import Timer
 
 
 def _timed(fn) -> tuple[float, float]:
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - wall, time.process_time() - cpu
+    with Timer() as timer:
+        fn()
+    return timer.seconds, timer.cpu_seconds
 
 
 def main() -> None:

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import time
+import gc
+import timeit
 from collections.abc import Callable
 
 
 def best_seconds(fn: Callable[[], object], repeat: int) -> float:
-    """Least wall seconds of ``repeat`` calls of ``fn`` (the call least disturbed by other jobs)."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+    """Least wall seconds of ``repeat`` calls of ``fn`` (the call least disturbed by other jobs), with the garbage
+    collector on, as in the commands (timeit turns it off unless told)."""
+    return min(timeit.repeat(fn, setup="gc.enable()", repeat=repeat, number=1, globals={"gc": gc}))

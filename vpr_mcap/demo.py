@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import shutil
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +44,7 @@ from vpr_mcap.learn.schema import column_as_float, write_table
 from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
+from vpr_mcap.timing import Timer
 from vpr_mcap.verifier.features import feature_values, parse_feature
 
 Progress = Callable[[str, int, int | None], None]
@@ -174,7 +174,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     out = Path(out_dir)
     seconds: dict[str, float] = {}
 
-    t0 = time.perf_counter()
+    clock = Timer()
     drives = {}
     for name, seed, condition, offset in (("day", cfg.day_seed, "day", 0.0),
                                           ("night", cfg.night_seed, "night", cfg.night_lateral_offset_m)):
@@ -185,9 +185,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
         drives[name] = out / f"{name}.mcap"
         tick(f"convert {name}", 0, None)
         convert(folder, drives[name], ConvertConfig(), None, lambda d, n, s=f"convert {name}": tick(s, d, n))
-    seconds["synth+convert"] = time.perf_counter() - t0
+    seconds["synth+convert"] = clock.lap()
 
-    t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
     acfg = AnnotateConfig(matching=cfg.matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=cfg.sync)
     try:
@@ -197,19 +196,17 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:  # inline: the raw-INS run reuses the matches
         report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage,
                           executor=passes)
-    seconds["annotate"] = time.perf_counter() - t0
+    seconds["annotate"] = clock.lap()
     raw_annotated = None
     if cfg.compare_raw_ins:
-        t0 = time.perf_counter()
         raw_annotated = out / "day-night.raw-ins.vpr.mcap"
         raw_cfg = dataclasses.replace(acfg, sync=dataclasses.replace(cfg.sync, smoothing=Smoothing.NONE),
                                       submap_max_points=0, processors=[p for p in acfg.processors if p != "pair-image"])
         with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
             annotate(drives["day"], raw_annotated, drives["night"], config=raw_cfg, progress=tick, stage=stage,
                      executor=passes)
-        seconds["annotate raw INS"] = time.perf_counter() - t0
+        seconds["annotate raw INS"] = clock.lap()
 
-    t0 = time.perf_counter()
     tick("export, train, evaluate", 0, 1)
     table = export_table([annotated])
     full = report.method + STAGE_METHOD_SUFFIX["ransac"]
@@ -229,6 +226,6 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
         model.save(models_dir / f"{name}.json")
     files = write_report(result.evaluation, out / "report", title="vpr-mcap demo: day vs night, held-out pairs")
     tick("export, train, evaluate", 1, 1)
-    seconds["learn"] = time.perf_counter() - t0
+    seconds["learn"] = clock.lap()
     return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
                       report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated)

@@ -8,10 +8,11 @@ on the spot; only *when* changes, never *what* or in which order (docs/annotate.
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, Generic, NamedTuple, Protocol, TypeVar
+
+from vpr_mcap.timing import Timer
 
 T = TypeVar("T")
 U = TypeVar("U")
@@ -44,10 +45,9 @@ class Deferred(Generic[T]):
 
     def result(self) -> T:
         if self._value is None:
-            start = time.perf_counter()
-            self._value = (self.fn(*self.args),)
-            self.args = ()
-            self.seconds = time.perf_counter() - start
+            with Timer() as timer:
+                self._value = (self.fn(*self.args),)
+            self.args, self.seconds = (), timer.seconds
         return self._value[0]
 
 

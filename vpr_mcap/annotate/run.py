@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,7 @@ from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.processors.submap import SubmapProcessor
+from vpr_mcap.timing import Timer
 from vpr_mcap.verifier import load_verifier
 
 # progress(step, done, total): step is "pairs", "frames <drive>" or "pairs matched"
@@ -297,11 +297,11 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
 
-    t0 = time.perf_counter()
+    clock = Timer()
     tick("pairs", 0, None)
     plan = select_pairs(query_path, reference_path, same_drive, Path(pairs_file) if pairs_file else None,
                         cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic)
-    seconds["select"] = time.perf_counter() - t0
+    seconds["select"] = clock.lap()
     tick("pairs", len(plan.pairs), len(plan.pairs))
 
     if stage is None:
@@ -326,11 +326,10 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                               model_path=Path(model_path) if model_path else None, progress=progress,
                               image_times=plan.query.times_ns, executor=executor)
 
-    t0 = time.perf_counter()
+    clock.restart()  # the stage, the model and the context are no step
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
-    seconds["reference"] = time.perf_counter() - t0
+    seconds["reference"] = clock.lap()
 
-    t0 = time.perf_counter()
     chain = query_chain(context)
     record = run_record(cfg, stage, query_path, reference_path, Path(pairs_file) if pairs_file else None,
                         Path(model_path) if model_path else None, len(plan.pairs))
@@ -340,7 +339,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         "model": (Path(model_path) if model_path else None, False)}, __version__)
     run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
                    processor_records=False)
-    seconds["stream"] = time.perf_counter() - t0
+    seconds["stream"] = clock.lap()
     seconds["frames"] = ref_frames.seconds + sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "frames")
     seconds["pairs"] = sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "matches")
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copyreg
 import dataclasses
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,6 +24,7 @@ from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.sync import CameraFrame, SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.cache import Arrays, CacheStats
+from vpr_mcap.timing import Timer
 
 EntryKey = tuple[str, int, str]  # (drive id, timestamp ns, cache key)
 
@@ -115,15 +115,15 @@ class PassWorker:
 
     def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays]) -> FrameOutcome:
         """:meth:`FramePass.prepare` of one frame, with the writer's cache entries ``found`` for it."""
-        start = time.perf_counter()
-        cache = self.stage.cache = JobCache(found)
-        extractions, lookups = self.stage.extractions, self.frames.depth_lookups
-        prepared = dataclasses.replace(self.frames.prepare(drive, frame), compressed=None)  # the writer has it
+        with Timer() as timer:
+            cache = self.stage.cache = JobCache(found)
+            extractions, lookups = self.stage.extractions, self.frames.depth_lookups
+            prepared = dataclasses.replace(self.frames.prepare(drive, frame), compressed=None)  # the writer has it
         return FrameOutcome(prepared, cache.written, cache.stats, self.stage.extractions - extractions,
-                            self.frames.depth_lookups - lookups, time.perf_counter() - start)
+                            self.frames.depth_lookups - lookups, timer.seconds)
 
     def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair, index: int) -> PairOutcome:
         """:func:`verify_pair` of pair ``index`` (pair-list order)."""
-        start = time.perf_counter()
-        verified = verify_pair(self.stage, query, reference, pair, index, self.model)
-        return PairOutcome(dataclasses.replace(verified, reference=None), time.perf_counter() - start)
+        with Timer() as timer:
+            verified = verify_pair(self.stage, query, reference, pair, index, self.model)
+        return PairOutcome(dataclasses.replace(verified, reference=None), timer.seconds)

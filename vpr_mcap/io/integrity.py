@@ -20,13 +20,13 @@ import contextvars
 import hashlib
 import logging
 import struct
-import time
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.timing import Timer
 
 log = logging.getLogger(__name__)
 
@@ -91,11 +91,10 @@ def check_file(path: str | Path) -> FileCheck:
     found = _checked.get(key) or (_checked.get(key[:-1] + (True,)) if not verify else None)
     if found is not None:
         return found
-    t0 = time.perf_counter()
-    with open(path, "rb") as f:
+    with Timer() as timer, open(path, "rb") as f:
         result = _check(path, f, st.st_size, verify)
     log.info("%s: %s in %.2f s (%d bytes)", path, "CRCs verified" if result.verified else "layout checked",
-             time.perf_counter() - t0, st.st_size)
+             timer.seconds, st.st_size)
     _checked[key] = result
     return result
 

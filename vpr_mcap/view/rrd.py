@@ -17,7 +17,6 @@ The file is written beside the target and renamed when complete.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, 
 from vpr_mcap.io.atomic import atomic_path
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
+from vpr_mcap.timing import Timer
 from vpr_mcap.view import archetypes as arch
 
 TIMELINE = "log_time"
@@ -174,10 +174,9 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
     """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``."""
     cfg = config or ViewConfig()
     drive, output = Path(drive), Path(output)
-    start = time.perf_counter()
     image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
     report = ViewReport(output=output)
-    with atomic_path(output, suffix=".rrd") as tmp:
+    with Timer() as timer, atomic_path(output, suffix=".rrd") as tmp:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
         rec.save(tmp)
@@ -189,5 +188,5 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
                 if progress and report.messages % 256 == 0:
                     progress(report.messages)
         report.entities, report.skipped = writer.report_entities, writer.skipped
-    report.seconds = time.perf_counter() - start
+    report.seconds = timer.seconds
     return report
