@@ -10,9 +10,9 @@ drive's stream and used at once.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,7 +26,7 @@ from vpr_mcap.geometry.depth import DepthConfig, lookup_points
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.io.sync import CameraFrame, SyncConfig
-from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameResult
+from vpr_mcap.matching import Detections, Features, FrameCache, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for
 from vpr_mcap.messages import CompressedImage
@@ -157,8 +157,16 @@ class FrameStore:
         self.hold = frames.stage.cache.root is None
         self._held: dict[tuple[str, int], PreparedFrame] = {}
         self._refs: dict[tuple[str, int], FrameRef] = {}
-        self._lru: OrderedDict[tuple[str, int], PreparedFrame] = OrderedDict()
-        self.loads = 0  # frames loaded back from the disk cache
+        # the last lru_size frames asked for, each loaded back from the disk cache on a miss (the closure holds
+        # no reference to the store: no cycle keeps a finished run's frames alive until the garbage collector)
+        refs = self._refs
+        self._recent = functools.lru_cache(maxsize=self.lru_size)(
+            lambda key: load_frame(frames.stage.cache, refs[key], with_image))
+
+    @property
+    def loads(self) -> int:
+        """Frames loaded back from the disk cache (the LRU's misses)."""
+        return self._recent.cache_info().misses
 
     def __len__(self) -> int:
         return len(self._held) + len(self._refs)
@@ -182,35 +190,28 @@ class FrameStore:
         key = (drive_id, int(timestamp_ns))
         if self.hold:
             return self._held[key]
-        if key in self._lru:
-            self._lru.move_to_end(key)
-            return self._lru[key]
-        frame = self._load(self._refs[key])
-        self._lru[key] = frame
-        while len(self._lru) > self.lru_size:
-            self._lru.popitem(last=False)
-        return frame
+        return self._recent(key)
 
-    def _load(self, ref: FrameRef) -> PreparedFrame:
-        cache = self.frames.stage.cache
-        arrays = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key, check_frame_arrays)
-        depth = arrays and cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.depth_key,
-                                     depth_check(len(Features.from_arrays(arrays))))
-        if arrays is None or depth is None:
-            raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key if arrays is None
-                                        else ref.depth_key), "cache entry vanished or broke during the run")
-        self.loads += 1
-        result = FrameResult(ref.drive.drive_id, ref.timestamp_ns, ref.K, ref.prepared_size, ref.bonnet_rows,
-                             ref.scale, Features.from_arrays(arrays), Detections.from_arrays(arrays))
-        compressed = None
-        if self.with_image:
-            image = cache.get(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY, check_image_arrays)
-            if image is None:
-                raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY),
-                                 "cache entry vanished or broke during the run")
-            compressed = image_from_arrays(image, ref.timestamp_ns)
-        return PreparedFrame(ref.drive, result, depth["points"], depth["reasons"], compressed, ref.image_size,
-                             ref.camera_frame_id)
+
+def load_frame(cache: FrameCache, ref: FrameRef, with_image: bool) -> PreparedFrame:
+    """A prepared frame from the disk cache (its features, boxes, 3-D points and, ``with_image``, its image)."""
+    arrays = cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key, check_frame_arrays)
+    depth = arrays and cache.get(ref.drive.drive_id, ref.timestamp_ns, ref.depth_key,
+                                 depth_check(len(Features.from_arrays(arrays))))
+    if arrays is None or depth is None:
+        raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, ref.frame_key if arrays is None
+                                    else ref.depth_key), "cache entry vanished or broke during the run")
+    result = FrameResult(ref.drive.drive_id, ref.timestamp_ns, ref.K, ref.prepared_size, ref.bonnet_rows,
+                         ref.scale, Features.from_arrays(arrays), Detections.from_arrays(arrays))
+    compressed = None
+    if with_image:
+        image = cache.get(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY, check_image_arrays)
+        if image is None:
+            raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY),
+                             "cache entry vanished or broke during the run")
+        compressed = image_from_arrays(image, ref.timestamp_ns)
+    return PreparedFrame(ref.drive, result, depth["points"], depth["reasons"], compressed, ref.image_size,
+                         ref.camera_frame_id)
 
 
 IMAGE_KEY = "image"  # cache key of a frame's stored image (the drive id names the content: no config in it)
