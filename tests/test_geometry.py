@@ -11,7 +11,18 @@ from vpr_mcap.geometry.depth import BOX_TOO_WIDE, DEPTH_SPREAD, FOUND, NO_DEPTH,
 from vpr_mcap.geometry.icp import STATUS_DEGENERATE, STATUS_TOO_FEW, align_matched, pose_features, sum_euler_deg
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.projection import zbuffer_project
-from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rotation_from_rpy, so3_exp, so3_log, transform_points
+from vpr_mcap.geometry.se3 import (
+    invert,
+    pose_from_xyzrpy,
+    quaternion_from_rotation,
+    rotation_from_quaternion,
+    rotation_from_rpy,
+    rpy_from_rotation,
+    so3_exp,
+    so3_log,
+    transform_points,
+    xyzrpy_from_pose,
+)
 from vpr_mcap.geometry.smoothing import SmootherConfig, smooth_fixed_lag, smooth_rts
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, path_length, place_scan, window_in_frame
 
@@ -23,6 +34,50 @@ SIZE = (320, 240)
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     w = rng.normal(size=3)
     return so3_exp(w / np.linalg.norm(w) * rng.uniform(0.1, 3.0))
+
+
+# ---------------------------------------------------------------------------- rotations
+
+
+def _elementary(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rz(yaw) @ Ry(pitch) @ Rx(roll) from the three elementary rotations, written out."""
+    c, s = np.cos, np.sin
+    rx = np.array([[1, 0, 0], [0, c(roll), -s(roll)], [0, s(roll), c(roll)]])
+    ry = np.array([[c(pitch), 0, s(pitch)], [0, 1, 0], [-s(pitch), 0, c(pitch)]])
+    rz = np.array([[c(yaw), -s(yaw), 0], [s(yaw), c(yaw), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def test_closed_form_euler_angles_follow_the_robotcar_convention_and_equal_scipys():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    for roll, pitch, yaw in rng.uniform(-1, 1, (50, 3)) * [3.1, 1.5, 3.1]:
+        R = rotation_from_rpy(roll, pitch, yaw)
+        np.testing.assert_allclose(R, _elementary(roll, pitch, yaw), atol=1e-14)
+        np.testing.assert_allclose(R, Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix(), atol=1e-14)
+        np.testing.assert_allclose(rpy_from_rotation(R), [roll, pitch, yaw], atol=1e-12)
+        T = pose_from_xyzrpy(1.0, -2.0, 3.0, roll, pitch, yaw)
+        np.testing.assert_allclose(xyzrpy_from_pose(T), [1.0, -2.0, 3.0, roll, pitch, yaw], atol=1e-12)
+    # gimbal lock (pitch +-90 deg): yaw and roll are one angle, all of it in yaw
+    locked = rpy_from_rotation(_elementary(0.4, np.pi / 2, 0.1))
+    assert locked[0] == 0.0 and locked[2] == pytest.approx(0.1 - 0.4, abs=1e-9)
+    np.testing.assert_allclose(rotation_from_rpy(*locked), _elementary(0.4, np.pi / 2, 0.1), atol=1e-12)
+
+
+def test_closed_form_quaternions_equal_scipys():
+    """Each branch of the closed form (trace > 0, and each diagonal entry the largest) against Rotation."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    rotations = [random_rotation(rng) for _ in range(200)]
+    rotations += [_elementary(np.pi - 0.01, 0, 0), _elementary(0, np.pi - 0.01, 0), _elementary(0, 0, np.pi - 0.01)]
+    for R in rotations:
+        q = quaternion_from_rotation(R)
+        np.testing.assert_allclose(q, Rotation.from_matrix(R).as_quat(canonical=True), atol=1e-12)
+        assert q[3] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
+        np.testing.assert_allclose(rotation_from_quaternion(q), R, atol=1e-12)
+        np.testing.assert_allclose(rotation_from_quaternion(3.0 * q), R, atol=1e-12)  # normalised first
 
 
 # ---------------------------------------------------------------------------- interpolation, frames

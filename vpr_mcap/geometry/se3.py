@@ -9,6 +9,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 
+# Euler angles and quaternions stay closed-form rather than scipy's Rotation (which so3_log and so3_exp use): they
+# run on one matrix at a time in hot loops, where Rotation's per-call cost dominates. Measured side by side on the
+# (loaded) 2-core machine: rotation_from_rpy 7 us closed-form vs 65 us through Rotation.from_euler, rpy_from_rotation
+# 17 vs 172 us, pose_to_msg 23 vs 186 us (best of 7 x 3000 calls); in context, smooth_fixed_lag over 3000 INS samples
+# (one pose a push: annotate's default smoothing) 2.6 s vs 3.6 s, and `convert` of a 48-frame 1280x960 traversal at
+# RobotCar's rates 1.04x the CPU with Rotation for the quaternions (farm-bench, median of 7 pairs).
+# tests/test_geometry.py checks each against Rotation.
+
+
 def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Rotation matrix R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (intrinsic z-y-x)."""
     cr, sr = np.cos(roll), np.sin(roll)
@@ -113,15 +122,9 @@ def so3_log(R: np.ndarray) -> np.ndarray:
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3) (Rodrigues' formula)."""
+    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3) (Rodrigues' formula, through scipy's Rotation)."""
     w = np.asarray(w, dtype=float)
-    angle = np.linalg.norm(w, axis=-1)
-    small = angle < 1e-9
-    safe = np.where(small, 1.0, angle)
-    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(angle) / safe)
-    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(angle)) / safe**2)
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
-
+    flat = w.reshape(-1, 3)
+    if len(flat) == 0:
+        return np.zeros(w.shape[:-1] + (3, 3))
+    return Rotation.from_rotvec(flat).as_matrix().reshape(w.shape[:-1] + (3, 3))
