@@ -10,7 +10,6 @@ import pytest
 
 from tests.tiny_drives import messages, tiny_drives
 from vpr_mcap.annotate import AnnotateConfig
-from vpr_mcap.annotate.run import recorded_config
 from vpr_mcap.cli import main
 from vpr_mcap.config import ConfigError, from_dict, override, to_dict
 from vpr_mcap.io.reader import read_metadata

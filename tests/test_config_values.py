@@ -169,7 +169,8 @@ def test_a_recording_never_sets_this_machines_paths(drives, tmp_path, monkeypatc
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "here"))
     out = tmp_path / "o.vpr.mcap"
     sent["matching"]["detector_options"] = {}
-    source = recording(drives, tmp_path / "sent2.vpr.mcap", {**sent, "matching": {**sent["matching"], "detector": "none"}})
+    sent["matching"]["detector"] = "none"
+    source = recording(drives, tmp_path / "sent2.vpr.mcap", sent)
     assert main(["annotate", str(drives.a), "--reference", str(drives.b), "-o", str(out), "--config-from",
                  str(source), "-q"]) == 0
     assert not elsewhere.exists()
@@ -210,6 +211,8 @@ def test_a_configuration_recorded_before_the_choices_were_enums_loads_and_record
     (["--executor", "ray", "--cpus-per-worker", "0"], ["'--cpus-per-worker'", "cpus_per_worker"]),
     (["--smoothing", "kalman"], ["'--smoothing'", "unknown smoothing 'kalman'; choose one of fixed_lag, rts, none"]),
     (["--ransac", "lmeds"], ["'--ransac'", "unknown ransac method 'lmeds'; choose one of magsac, paper"]),
+    (["--seed", "1" * 5001], ["'--seed'", "integer"]),
+    (["--seed", "1" * 30], ["'--seed'", "pairs.seed: must fit in 64 bits"]),
 ])
 def test_a_bad_annotate_option_names_its_option_and_key(drives, tmp_path, capsys, args, words):
     out = tmp_path / "o.vpr.mcap"

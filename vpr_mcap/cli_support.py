@@ -232,46 +232,55 @@ class Ui:
 # ---------------------------------------------------------------- options that set a configuration
 
 
-@dataclass(frozen=True)
+Choices = type[StrEnum] | Callable[[], Sequence[str]]  # an enum of vpr_mcap.choices, or a function listing names
+
+
+@dataclass(eq=False)
 class Setting:
-    """An option that sets one field of a configuration; ``key`` is the field's dotted path (``pairs.max_pairs``).
+    """An option of an option group that sets one field of its configuration: ``key``, the field's dotted path
+    (default: the group field's own name), by the option ``flag`` (default: ``--`` and that name, ``_`` as ``-``).
 
     The value is None unless given, so a configuration file keeps its own; ``--help`` shows the configuration's
-    default (looked up then: importing a configuration can cost seconds); a value the configuration refuses is
-    reported against this option (``Invalid value for --max-pairs: pairs.max_pairs: must be at least 1, not 0``).
-    ``choices`` (an enum of :mod:`vpr_mcap.choices`, or a function listing names) are checked as it is parsed."""
+    default and limits (looked up then: importing a configuration can cost seconds); a value the configuration
+    refuses is reported against this option (``Invalid value for '--max-pairs': pairs.max_pairs: must be at least
+    1, not 0``). ``choices`` (an enum of :mod:`vpr_mcap.choices`, or a function listing names) are checked as the
+    option is read."""
 
-    key: str
-    flags: tuple[str, ...]
     help: str
-    choices: type[StrEnum] | Callable[[], Sequence[str]] | None = None
+    key: str = ""
+    flag: str = ""
+    choices: Choices | None = None
     parser: Callable[[str], Any] | None = None  # the option's text to the field's value (``320x240`` -> (320, 240))
     shown: Callable[[Any], str] = str  # the field's default as ``--help`` shows it
     metavar: str | None = None  # what ``--help`` calls the value (default: its type, or the choices)
     check: Callable[[Any], None] | None = None  # more than the configuration checks (a ValueError refuses the value)
 
+    def __set_name__(self, owner: type, name: str) -> None:  # the group field this is the default of
+        self.key, self.flag = self.key or name, self.flag or "--" + name.replace("_", "-")
+
     def option(self) -> Any:
         """The typer option."""
         choices, enum = self.choices, isinstance(self.choices, type)
         return typer.Option(
-            None, *self.flags, help=self.help, parser=self.parser,
-            callback=one_of(choices, self.flags[-1].lstrip("-"), self.check) if choices else None,
+            None, self.flag, help=self.help, parser=self.parser,
+            callback=one_of(choices, self.flag.lstrip("-"), self.check) if choices else None,
             metavar="<" + "|".join(choices) + ">" if enum else self.metavar,
-            autocompletion=(lambda incomplete: [n for n in _names(choices) if n.startswith(incomplete)]) if choices else None)
+            autocompletion=(lambda incomplete: [n for n in _names(choices) if n.startswith(incomplete)])
+            if choices else None)
 
 
-def setting(key: str, *flags: str, help: str, choices: type[StrEnum] | Callable[[], Sequence[str]] | None = None,
-            parser: Callable[[str], Any] | None = None, shown: Callable[[Any], str] = str,
-            metavar: str | None = None, check: Callable[[Any], None] | None = None) -> Any:
-    """An option group's field: the option setting configuration field ``key`` (:class:`Setting`)."""
-    return Setting(key, flags, help, choices, parser, shown, metavar, check)
+def setting(help: str, *, key: str = "", flag: str = "", choices: Choices | None = None,
+            parser: Callable[[str], Any] | None = None, shown: Callable[[Any], str] = str, metavar: str | None = None,
+            check: Callable[[Any], None] | None = None) -> Any:
+    """An option group field's default: the option that sets a configuration field (:class:`Setting`)."""
+    return Setting(help, key, flag, choices, parser, shown, metavar, check)
 
 
-def _names(choices: type[StrEnum] | Callable[[], Sequence[str]]) -> list[str]:
+def _names(choices: Choices) -> list[str]:
     return [m.value for m in choices] if isinstance(choices, type) else list(choices())
 
 
-def one_of(choices: type[StrEnum] | Callable[[], Sequence[str]], what: str,
+def one_of(choices: Choices, what: str,
            then: Callable[[Any], None] | None = None) -> Callable[[Any], Any]:
     """An option callback refusing a value that is not one of ``choices`` (an enum's member is passed on), with
     the message a configuration file gets for it; ``then(value)`` may refuse more (a ValueError)."""
@@ -391,7 +400,7 @@ def _command_class(settings: dict[str, tuple[Setting, str]]) -> type[TyperComman
 def _option_error(exc: ConfigError, given: dict[str, Setting]) -> Exception:
     """A refused configuration value as a usage error of the option that gave it (else as it is)."""
     if exc.key in given:
-        return typer.BadParameter(str(exc), param_hint=list(given[exc.key].flags))  # quoted, as click quotes them
+        return typer.BadParameter(str(exc), param_hint=[given[exc.key].flag])  # quoted, as click quotes them
     return exc
 
 

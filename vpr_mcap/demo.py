@@ -106,9 +106,9 @@ class DemoResult:
         lines = ["3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
                  "matches with raw INS (--smoothing none)"] if self.raw_ins_annotated is not None else []
         steps = ", ".join(f"{k} {v:.0f} s" for k, v in self.seconds.items())
-        lines += [f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier trained on "
-                  f"the first half of the street, evaluated on the rest; {seconds:.0f} s in all ({steps}; annotate "
-                  f"{a.pairs_per_s:.2f} pairs/s)",
+        lines += [f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier "
+                  f"trained on the first half of the street, evaluated on the rest; {seconds:.0f} s in all ({steps}; "
+                  f"annotate {a.pairs_per_s:.2f} pairs/s)",
                   f"annotated MCAP: {self.annotated}  (open in Foxglove with docs/foxglove-layout.json)",
                   f"PR figure:      {self.pr_figure}", f"report:         {self.out_dir / 'report' / 'results.md'}"]
         return "\n".join(lines)

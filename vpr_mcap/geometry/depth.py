@@ -52,7 +52,8 @@ class DepthConfig:
     def __post_init__(self) -> None:
         check(self)
         if self.max_side_px < self.min_side_px:
-            raise ConfigError("max_side_px", f"must be at least min_side_px ({self.min_side_px}), not {self.max_side_px}")
+            raise ConfigError("max_side_px", f"must be at least min_side_px ({self.min_side_px}), "
+                                             f"not {self.max_side_px}")
 
 
 def lookup_points(

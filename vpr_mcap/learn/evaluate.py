@@ -21,8 +21,8 @@ from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier, load_verifier
 
-__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES",
-           "load_models", "EvaluationReport", "evaluate_files"]
+__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows",
+           "METRIC_NAMES", "load_models", "EvaluationReport", "evaluate_files"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
 

@@ -123,7 +123,8 @@ def reproduce_ee5346(table: pa.Table, out_dir: str | Path, protocol: Protocol = 
     tick(f"{protocol} protocol", 0, None)
     result = run_protocol(table, EE5346_CROSS_SPLITS if cross else EE5346_SPLITS, features=EE5346_PAPER_FEATURES,
                           config=config, source=source, verifier=EE5346_VERIFIER if cross else None)
-    written = [model.save(out_dir / "models" / f"{split}_{name}.json") for (split, name), model in result.models.items()]
+    written = [model.save(out_dir / "models" / f"{split}_{name}.json")
+               for (split, name), model in result.models.items()]
     title = ("EE5346: cross-traversal protocol on the published features" if cross
              else "EE5346: the paper's protocol on its published features")
     written += write_report(result.evaluation, out_dir, title=title)

@@ -35,7 +35,8 @@ def evaluation_tables(evaluation: Evaluation) -> list[Table]:
         for name, r in zip(names, rows):
             by_kind.setdefault(r.scored_by, []).append(name)
         title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
-        caption = "; ".join(f"{', '.join(cols)}: {SCORED_BY.get(kind, kind + ' score')}" for kind, cols in by_kind.items())
+        caption = "; ".join(f"{', '.join(cols)}: {SCORED_BY.get(kind, kind + ' score')}"
+                            for kind, cols in by_kind.items())
         table = Table(title=title + (f", {matcher}" if matcher else ""), caption=caption)
         table.add_column("")
         for name in names:

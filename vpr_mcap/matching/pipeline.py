@@ -39,7 +39,7 @@ class MatchingConfig:
     extractor_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
     bonnet_rows: int | None = setting(None, ge=0)  # None: 160 rows per 960 (RobotCar centre camera), scaled
     max_side: int | None = setting(None, ge=1)  # resize after cropping so the longer side is at most this (None: full)
-    detector: str = setting("auto", non_empty=True)  # "auto" = yolo when ultralytics and local weights exist, else "none"
+    detector: str = setting("auto", non_empty=True)  # "auto": yolo when ultralytics and local weights exist, else none
     detector_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
     # where the torch extractor, matcher and detector run (CUDA if present for auto; cuda:N for one GPU of several)
     device: str = setting(Device.AUTO, check=check_device)

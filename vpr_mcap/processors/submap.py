@@ -109,7 +109,8 @@ class SubmapReport:
     seconds: float
 
     def summary(self) -> str:
-        return f"wrote {self.output}: {self.submaps} submaps on {TOPIC_SUBMAP}, {self.input_messages} input messages copied"
+        return (f"wrote {self.output}: {self.submaps} submaps on {TOPIC_SUBMAP}, {self.input_messages} input "
+                "messages copied")
 
 
 def add_submap(drive: str | Path, output: str | Path, config: SyncConfig | None = None, every: int = 1,

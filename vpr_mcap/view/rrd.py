@@ -41,7 +41,7 @@ Progress = Callable[[int], None]
 class ViewConfig:
     """What goes into the recording."""
 
-    image_topic: str | None = setting(None, non_empty=True)  # the camera under the /vpr overlays; None: the annotate run's
+    image_topic: str | None = setting(None, non_empty=True)  # camera under the /vpr overlays; None: the annotate run's
     static_topics: tuple[str, ...] = (TOPIC_TF_STATIC,)  # logged as static (valid at every time)
     skip_topics: tuple[str, ...] = ()  # e.g. ("/lms_rear/points",) to keep the file small
     application_id: str = setting("vpr-mcap", non_empty=True)
@@ -71,7 +71,8 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
         return config.image_topic
     record = list_metadata(path).get(METADATA_ANNOTATE, {})
     try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
-        sync = parse_json(record["config"]).get("sync", {}) if "config" in record else parse_json(record.get("sync", "{}"))
+        sync = (parse_json(record["config"]).get("sync", {}) if "config" in record
+                else parse_json(record.get("sync", "{}")))
         return sync.get("image_topic") or TOPIC_IMAGE
     except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
         return TOPIC_IMAGE
