@@ -337,3 +337,17 @@ def test_the_command_line_starts_without_importing_torch():
     code = "import sys, vpr_mcap.cli; print(sorted(m for m in ('torch', 'cv2') if m in sys.modules))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
+
+
+def test_info_and_plugins_print_tables_and_json_only_with_json(drives, capsys):
+    """Their --json is the common option (it was their own, always on: every `info` printed JSON)."""
+    assert main(["info", str(drives.a)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{drives.a}: ") and "/ins/pose" in out and not out.lstrip().startswith("{")
+    assert main(["info", str(drives.a), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["path"] == str(drives.a)
+    assert main(["plugins"]) == 0
+    out = capsys.readouterr().out
+    assert "methods (--matcher NAME):" in out and not out.lstrip().startswith("{")
+    assert main(["plugins", "--json"]) == 0
+    assert "sift" in json.loads(capsys.readouterr().out)["methods"]

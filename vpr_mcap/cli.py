@@ -102,30 +102,26 @@ def convert_cmd(
 def info_cmd(
     ui: Ui,
     path: Path = typer.Argument(..., help="MCAP file"),
-    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
 ) -> None:
     """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
     from vpr_mcap.io.info import describe
 
     info = describe(path)
-    if as_json:
+    if ui.json:
         return typer.echo(json.dumps(info.to_dict(), indent=2))
     channels = [(ch.topic, ch.schema, ch.messages, f"{ch.rate_hz:.2f}") for ch in info.channels]
     ui.result(info.summary(), table(("topic", "schema", "messages", "rate (Hz)"), channels), *info.metadata_lines())
 
 
 @command(app, "plugins", writes=False)
-def plugins_cmd(
-    ui: Ui,
-    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
-) -> None:
+def plugins_cmd(ui: Ui) -> None:
     """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
     from vpr_mcap import registry
     from vpr_mcap.matching.methods import METHODS
 
     rows = registry.installed()
     methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
-    if as_json:
+    if ui.json:
         return typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
     ui.result(table(("kind", "name", "distribution", "options"),
                     [(r["kind"], r["name"], r["distribution"], r["options"]) for r in rows]),

@@ -4,9 +4,9 @@
   left behind); 130 interrupted by Ctrl-C (128 + the signal number for SIGTERM and SIGHUP); 1 only
   for a bug, with its traceback.
 * Options on every command: ``-q/--quiet`` (only warnings and errors), ``-v/--verbose`` (library
-  details: file checks, cache decisions, per-step times); on every command that writes something
-  ``--json`` (one JSON object on stdout: what was written and measured) and ``--overwrite`` (an
-  existing output is refused without it, before any work); on commands that read MCAP files
+  details: file checks, cache decisions, per-step times), ``--json`` (one JSON object on stdout: what was
+  written and measured, or what a command that writes nothing found); on every command that writes something
+  ``--overwrite`` (an existing output is refused without it, before any work); on commands that read MCAP files
   ``--no-verify`` (skip the CRC checks, :mod:`vpr_mcap.io.integrity`).
 * Human output goes to stderr, stdout carries only results (tables, JSON). On a terminal progress is a
   transient bar; elsewhere (a pipe, a log file, CI) it is a plain line every
@@ -442,9 +442,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
                                                 default=default))
         params += [_param("quiet", False, "-q", "--quiet", help="print only warnings and errors"),
                    _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings")]
-        if writes:
-            params.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was "
-                                                                  "written and measured"))
+        params.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was written "
+                                                              "and measured" if writes else "print it as JSON on stdout"))
         if overwrite:
             params.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
         if reads_mcap:
