@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from shared_data import EE5346
-from converters.ee5346 import import_ee5346, load_npy_restricted
+from vpr_mcap.importers.ee5346 import import_ee5346, load_npy_restricted
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn.schema import column_as_float, read_table
@@ -103,3 +103,69 @@ def test_importer_rows_and_values(tmp_path):
 def test_missing_folder_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="no 'pairs/' folder"):
         import_ee5346(tmp_path)
+
+
+COUNTS = DATA / "external_counts"
+CRAYON = ("crayon:sift", "crayon:orb", "crayon:aspanformer", "crayon:aspanformer-removeego",
+          "crayon:aspanformer-removeego-bgmask")
+
+
+def test_published_counts_are_methods_on_the_same_pairs(tmp_path):
+    """external_counts/ as the source 'crayon': its numbers, on the pairs of the same lines, scored as published."""
+    from vpr_mcap.learn.metrics import score
+
+    table = import_ee5346(DATA)
+    for name in ("Night-easy", "Night-diff", "SunCloud-easy", "SunCloud-diff"):
+        pp = select_rows(table, "pp", [name])
+        for method in CRAYON:
+            rows = select_rows(table, method, [name])
+            assert rows.num_rows == 400
+            for column in ("pair_index", "query_timestamp", "reference_timestamp", "label"):
+                assert rows.column(column).to_pylist() == pp.column(column).to_pylist()
+    assert select_rows(table, "crayon:sift", ["Night-val"]).num_rows == 0  # the source scored no val list
+    rows = select_rows(table, "crayon:aspanformer-removeego-bgmask", ["SunCloud-diff"])
+    published = np.loadtxt(COUNTS / "Aspanformer_RemoveEgo_BgMask" /
+                           "match_points_cnt_robotcar_qAutumn_dbSunCloud_diff_final.txt")
+    assert np.array_equal(column_as_float(rows, "n_matches"), published)
+    assert set(rows.column("matcher").to_pylist()) == {"aspanformer"}
+    s = score(column_as_float(rows, "label"), column_as_float(rows, "n_matches"))
+    assert (round(100 * s.ap, 1), round(100 * s.r_at_100p, 1)) == (99.1, 73.0)  # the README's table
+    assert import_ee5346(DATA, scores={}).num_rows == table.num_rows - 5 * 4 * 400  # no sources: the paper's alone
+
+
+def _layout(tmp_path: Path) -> Path:
+    """A two-pair EE5346 folder (one list) built from the shared one's first lines."""
+    root = tmp_path / "ee"
+    (root / "pairs").mkdir(parents=True)
+    (root / "published_features").mkdir()
+    name = "robotcar_qAutumn_dbNight_easy_final.txt"
+    lines = (DATA / "pairs" / name).read_text().splitlines()[:2]
+    (root / "pairs" / name).write_text("\n".join(lines) + "\n")
+    full = np.load(DATA / "published_features" / "dbNight_easy.npy", allow_pickle=True).item()
+    small = {k: v[..., :2] for k, v in full.items()}
+    np.save(root / "published_features" / "dbNight_easy.npy", np.array(small, dtype=object), allow_pickle=True)
+    return root
+
+
+def test_any_score_source_by_name_floats_as_scores_and_bad_files_refused(tmp_path):
+    root = _layout(tmp_path)
+    netvlad = tmp_path / "netvlad" / "cosine"
+    netvlad.mkdir(parents=True)
+    (netvlad / "sim_robotcar_qAutumn_dbNight_easy_final.txt").write_text("0.93\n0.125\n")
+    out = tmp_path / "t.parquet"
+    assert main(["import-ee5346", str(root), "-o", str(out), "--scores", f"lab={netvlad.parent}"]) == 0
+    rows = select_rows(read_table(out), "lab:cosine")
+    assert column_as_float(rows, "pair_score").tolist() == [0.93, 0.125]  # not counts: a score, n_matches null
+    assert rows.column("n_matches").null_count == 2 and rows.column("pair_index").to_pylist() == [0, 1]
+    for content, message in (("0.5\n", "1 scores for a pair list of 2 pairs"),
+                             ("0.5\nnan\n", r"final.txt:2: score .nan. is not a finite"),
+                             ("0.5\nabc\n", "expected one number per line")):
+        (netvlad / "sim_robotcar_qAutumn_dbNight_easy_final.txt").write_text(content)
+        with pytest.raises(InputError, match=message):
+            import_ee5346(root, scores={"lab": netvlad.parent})
+    (netvlad / "sim_robotcar_qAutumn_dbNight_easy_final.txt").rename(netvlad / "sim_other_list.txt")
+    with pytest.raises(InputError, match="names no pair list"):
+        import_ee5346(root, scores={"lab": netvlad.parent})
+    bad = tmp_path / "bad.parquet"
+    assert main(["import-ee5346", str(root), "-o", str(bad), "--scores", "nofolder"]) == 2
+    assert not bad.exists()

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from shared_data import EE5346
-from converters.ee5346_sources import FILES, SOURCES, ensure_ee5346, source_url
+from vpr_mcap.importers.ee5346_sources import FILES, SOURCES, ensure_ee5346, source_url
 from vpr_mcap.cli import main
 from vpr_mcap.io.download import sha256_of
 
@@ -65,13 +65,19 @@ def test_pinned_checksums_are_those_of_the_shared_copy():
         assert sha256_of(EE5346 / relative) == sha256, relative
 
 
-def test_urls_point_at_the_pinned_commits_of_the_two_repositories():
+def test_urls_point_at_the_pinned_commits_of_the_three_repositories():
     assert source_url("pairs/robotcar_qAutumn_dbNight_easy_final.txt") == (
         "https://raw.githubusercontent.com/MedlarTea/EE5346_2023_project/"
         "2b6e2a2e81cecd7fd0f3e2005168951eafbd093e/robotcar_qAutumn_dbNight_easy_final.txt")
     assert source_url("published_features/dbNight_easy.npy") == (
         "https://raw.githubusercontent.com/MrZZZZzzzz/EE5346-Visual-Place-Recognition-Project/"
         "31f983b220ec66782421e65bfc86f0e0556d9dc5/report_results/dbNight_easy.npy")
+    counts = "external_counts/Aspanformer_RemoveEgo/match_points_cnt_robotcar_qAutumn_dbNight_diff_final.txt"
+    assert source_url(counts) == (
+        "https://raw.githubusercontent.com/Crayon-new/Loop-Closure-Verification-Based-on-Environmental-Invariance-"
+        "Feature-Points/9e01dea0a4941cbe0f82d742892bdd5b7354a84e/output/Aspanformer_RemoveEgo/"
+        "match_points_cnt_robotcar_qAutumn_dbNight_diff_final.txt")
+    assert FILES[counts] == "3a8307450c35d2f934d6b86e26f29cc7af1509523d0f7be76b6e031a13eeb5ba"  # the shared copy's
     assert set(SOURCES) == {r.split("/")[0] for r in FILES}
     assert source_url("pairs/a.txt", "http://host/x/") == "http://host/x/pairs/a.txt"
 
@@ -79,11 +85,11 @@ def test_urls_point_at_the_pinned_commits_of_the_two_repositories():
 def test_download_gives_the_published_bytes_once(served, tmp_path):
     url, _root, requests = served
     folder, downloaded = ensure_ee5346(tmp_path / "cache", mirror=url)
-    assert downloaded == len(FILES) == len(requests) == 12
+    assert downloaded == len(FILES) == len(requests) == 32  # 6 pair lists, 6 feature files, 5 methods x 4 counts
     for relative in FILES:
         assert (folder / relative).read_bytes() == (EE5346 / relative).read_bytes()
     assert ensure_ee5346(folder, mirror=url) == (folder, 0)  # all verified: nothing fetched again
-    assert len(requests) == 12
+    assert len(requests) == 32
     (folder / "pairs/robotcar_qAutumn_dbNight_easy_final.txt").write_text("changed\n")  # a damaged cache file
     assert ensure_ee5346(folder, mirror=url)[1] == 1
     assert requests[-1] == "/pairs/robotcar_qAutumn_dbNight_easy_final.txt"
@@ -91,7 +97,7 @@ def test_download_gives_the_published_bytes_once(served, tmp_path):
 
 def test_file_urls_work_as_a_mirror(tmp_path):
     folder, downloaded = ensure_ee5346(tmp_path / "cache", mirror=EE5346.resolve().as_uri())
-    assert downloaded == 12
+    assert downloaded == 32
     assert sha256_of(folder / "published_features/dbSunCloud_val_final.npy") == FILES[
         "published_features/dbSunCloud_val_final.npy"]
 

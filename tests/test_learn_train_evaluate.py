@@ -12,7 +12,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
 from shared_data import EE5346
-from converters.ee5346 import import_ee5346
+from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics

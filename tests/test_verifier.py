@@ -14,7 +14,7 @@ import pyarrow as pa
 import pytest
 
 from shared_data import EE5346
-from converters.ee5346 import import_ee5346
+from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import protocol as protocol_module
 from vpr_mcap.learn.protocol import EE5346_CROSS_SPLITS, VerifierSearch, run_protocol

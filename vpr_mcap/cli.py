@@ -821,12 +821,14 @@ def evaluate_cmd(
 @command(app, "import-ee5346")
 def import_ee5346_cmd(
     ui: Ui,
-    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/, published_features/, external_counts/)"),
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
+    scores: list[str] = typer.Option([], "--scores", help="a further per-pair score source NAME=FOLDER (its "
+                                                          "<method>/<prefix><pair list file> files; repeatable)"),
 ) -> dict:
-    """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
+    """Import the EE5346 pair lists, the paper's published features and per-pair scores into the pair-features schema."""
     ui.output(output)
-    from converters.ee5346 import import_ee5346
+    from vpr_mcap.importers import import_table, parse_score_sources
     from vpr_mcap.learn.schema import write_table
 
     lists: dict[str, int] = {}
@@ -835,7 +837,7 @@ def import_ee5346_cmd(
         lists[name] = n
         ui.detail(f"{name}: {n} rows")
 
-    table = import_ee5346(data_dir, listed)
+    table = import_table("ee5346", data_dir, {"scores": parse_score_sources(scores)}, listed)
     write_table(table, output)
     ui.say(f"wrote {table.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "pair_lists": lists}
@@ -845,13 +847,15 @@ def import_ee5346_cmd(
 def download_ee5346_cmd(
     ui: Ui,
     output: Path | None = typer.Option(None, "-o", "--output", help="folder (default: ~/.cache/vpr-mcap/ee5346)"),
-    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/ "
-                                                            "(default: the two public GitHub repositories)"),
+    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/, "
+                                                            "external_counts/ (default: the three public GitHub "
+                                                            "repositories)"),
 ) -> dict:
-    """Download the EE5346 pair lists and the paper's published features, each checked by its SHA-256.
+    """Download the EE5346 pair lists, the paper's published features and the per-pair counts, each checked by its
+    SHA-256.
 
     Idempotent, so no --overwrite: files whose SHA-256 matches are kept, the others fetched again."""
-    from converters.ee5346_sources import FILES, ensure_ee5346
+    from vpr_mcap.importers.ee5346_sources import FILES, ensure_ee5346
 
     if output is not None:
         check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
@@ -873,8 +877,8 @@ def reproduce_ee5346_cmd(
 ) -> dict:
     """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
     ui.output(output, folder=True)
-    from converters.ee5346 import import_ee5346
-    from converters.ee5346_sources import ensure_ee5346
+    from vpr_mcap.importers import import_table
+    from vpr_mcap.importers.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn import protocol as protocols
     from vpr_mcap.learn.evaluate import write_report
     from vpr_mcap.learn.select import write_selection
@@ -885,7 +889,7 @@ def reproduce_ee5346_cmd(
     if data_dir is None:
         data_dir, _ = ensure_ee5346()
     ui.detail(f"  pair lists and published features from {data_dir}")
-    table = import_ee5346(data_dir)
+    table = import_table("ee5346", data_dir)
     cross = protocol == "cross"
     with ui.progress(f"reproduce ({protocol})") as progress:
         progress(f"{protocol} protocol", 0, None)

@@ -1,4 +1,4 @@
-"""One plugin registry: converters, processors, feature extractors, matchers and detectors.
+"""One plugin registry: converters, importers, processors, feature extractors, matchers and detectors.
 
 Each kind is an entry-point group (``vpr_mcap.<kind>s``). The project registers its own plugins in its
 ``pyproject.toml`` like any third party would, so adding one, in this tree or in another distribution, is a
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-KINDS = ("converter", "processor", "extractor", "matcher", "detector")
+KINDS = ("converter", "importer", "processor", "extractor", "matcher", "detector")
 
 
 def group(kind: str) -> str:

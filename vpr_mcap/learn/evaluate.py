@@ -84,10 +84,11 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
             labels = column_as_float(rows, "label").astype(int)
             if not (labels == 1).any():
                 raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {name!r}")
+            baseline = None if model else baseline_column(rows)
             values = (model.score(table_columns(rows, model.parsed_features), source) if model
-                      else column_as_float(rows, "n_matches"))
+                      else column_as_float(rows, baseline))
             rows_of_list.append(MethodResult(
-                method=name, pair_list=pair_list, scored_by=model.kind if model else "n_matches",
+                method=name, pair_list=pair_list, scored_by=model.kind if model else baseline,
                 scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values),
             ))
         if rows_of_list:
@@ -95,6 +96,13 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
         else:
             out.skipped.append(pair_list)
     return out
+
+
+def baseline_column(rows: pa.Table) -> str:
+    """What scores a method without a model: its published ``pair_score`` where it has one, else ``n_matches``."""
+    if "pair_score" in rows.column_names and rows.column("pair_score").null_count == 0:
+        return "pair_score"
+    return "n_matches"
 
 
 def markdown_tables(evaluation: Evaluation) -> str:

@@ -31,7 +31,7 @@ SCHEMA = pa.schema([
     pa.field("label", pa.int8(), nullable=False),
     pa.field("method", pa.string(), nullable=False),
     pa.field("matcher", pa.string()),
-    pa.field("n_matches", pa.int32(), nullable=False),
+    pa.field("n_matches", pa.int32()),  # null only where a score source publishes a score that is not a count
     pa.field("sum_euler_deg", pa.float64()),
     pa.field("norm_t_m", pa.float64()),
     pa.field("icp_rmse_m", pa.float64()),
@@ -52,7 +52,9 @@ SCHEMA = pa.schema([
     pa.field("source", pa.string()),
     pa.field("published_sum_euler", pa.float64()),
     pa.field("published_norm_t", pa.float64()),
-], metadata={b"vpr_mcap.schema": b"pair_features/3"})
+    pa.field("pair_score", pa.float64()),
+    pa.field("decision", pa.string()),
+], metadata={b"vpr_mcap.schema": b"pair_features/4"})
 
 
 def build_table(rows: Iterable[Mapping[str, object]]) -> pa.Table:

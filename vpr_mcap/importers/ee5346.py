@@ -2,7 +2,10 @@
 
 Writes the pair-features Parquet schema of :mod:`vpr_mcap.learn.schema`, one row per pair per method:
 ``sift``, ``orb``, ``pp`` (match counts) and ``pp+icp``, ``pp+icp+yolo``, ``pp+icp+yolo+ransac`` (the
-published ``pp+icp+yolo+geo``), whose three rows are [n_matches, Sum(Euler), Norm(t)].
+published ``pp+icp+yolo+geo``), whose three rows are [n_matches, Sum(Euler), Norm(t)]; and for every
+score source (:mod:`vpr_mcap.importers.pair_scores`; by default the folders of
+:data:`~vpr_mcap.importers.ee5346_sources.SCORE_SOURCES` found in the folder, e.g. ``external_counts/``
+as ``crayon``) its methods, ``crayon:aspanformer-removeego`` etc., on the same pairs.
 
 Where ICP did not run the published arrays hold sentinels (173.2, -3, 540; see ``docs/results.md``).
 They are mapped as ``export`` maps our own failures: the sentinel becomes null in ``sum_euler_deg`` /
@@ -22,17 +25,21 @@ import io
 import math
 import pickle
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.importers.ee5346_sources import SCORE_SOURCES
+from vpr_mcap.importers.pair_scores import ScoreFile, read_scores, score_fields, score_files
 from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table
 from vpr_mcap.pairs import Pair, read_pairs_ee5346
 
-__all__ = ["DRIVES", "METHODS", "load_npy_restricted", "pair_list_files", "import_pair_list", "import_ee5346"]
+__all__ = ["DRIVES", "METHODS", "EE5346Importer", "load_npy_restricted", "pair_list_files", "import_pair_list",
+           "import_ee5346", "default_score_sources"]
 
 # EE5346 folder prefix -> (drive name, RobotCar traversal folder); see the data set's README.
 DRIVES = {
@@ -154,28 +161,36 @@ def _is_sentinel(value: float) -> bool:
     return any(math.isclose(value, s) for s in _PUBLISHED_SENTINELS)
 
 
-def import_pair_list(name: str, pair_file: Path, feature_file: Path) -> list[dict]:
-    """Rows for one pair list: every pair, every published method."""
+def import_pair_list(name: str, pair_file: Path, feature_file: Path,
+                     scores: list[ScoreFile] | None = None) -> list[dict]:
+    """Rows for one pair list: every pair, every published method, then every score file of this list."""
     pairs = read_pairs_ee5346(pair_file)
     f = _check_features(feature_file, load_npy_restricted(feature_file), len(pairs))
+    common = [_pair_fields(name, i, pair, pair_file) for i, pair in enumerate(pairs)]
     rows = []
     for key, method in METHODS.items():
-        for i, pair in enumerate(pairs):
-            rows.append(_row(name, i, pair, pair_file, feature_file, key, method, f))
+        for i in range(len(pairs)):
+            rows.append(_row(common[i], i, feature_file, key, method, f))
+    for score in scores or []:
+        for pair, fields in zip(common, score_fields(read_scores(score.path, len(pairs)))):
+            rows.append({**pair, **fields, "method": score.method, "matcher": score.matcher,
+                         "source": score.path.name})
     return rows
 
 
-def _row(name: str, i: int, pair: Pair, pair_file: Path, feature_file: Path, key: str, method: str,
-         f: dict[str, np.ndarray]) -> dict:
-    row = {
+def _pair_fields(name: str, i: int, pair: Pair, pair_file: Path) -> dict:
+    """The columns that name pair ``i`` of a list (the same on every method's row)."""
+    return {
         "pair_list": name, "pair_index": i,
         "query_drive": _drive(pair_file, pair.query_folder, pair.line)[1],
         "reference_drive": _drive(pair_file, pair.reference_folder, pair.line)[1],
         "query_timestamp": pair.query_timestamp, "reference_timestamp": pair.reference_timestamp,
         "label": LABEL_UNKNOWN if pair.label is None else pair.label,
-        "method": method, "matcher": "pp" if key.startswith("pp") else key,
-        "source": feature_file.name,
     }
+
+
+def _row(pair: dict, i: int, feature_file: Path, key: str, method: str, f: dict[str, np.ndarray]) -> dict:
+    row = {**pair, "method": method, "matcher": "pp" if key.startswith("pp") else key, "source": feature_file.name}
     if key not in _GEOMETRY_KEYS:
         count = int(f[key][i])
         return {**row, "n_matches": count, "n_matches_raw": count}
@@ -192,12 +207,52 @@ def _row(name: str, i: int, pair: Pair, pair_file: Path, feature_file: Path, key
     }
 
 
-def import_ee5346(data_dir: str | Path, progress: Callable[[str, int], None] | None = None) -> pa.Table:
-    """All pair lists of ``data_dir`` as one pair-features table; ``progress(name, n_rows)`` per list."""
+def default_score_sources(data_dir: str | Path) -> dict[str, Path]:
+    """The score sources of :data:`SCORE_SOURCES` that ``data_dir`` holds (name -> folder)."""
+    return {name: Path(data_dir) / folder for name, folder in SCORE_SOURCES.items() if (Path(data_dir) / folder).is_dir()}
+
+
+def import_ee5346(data_dir: str | Path, progress: Callable[[str, int], None] | None = None,
+                  scores: Mapping[str, str | Path] | None = None) -> pa.Table:
+    """All pair lists of ``data_dir`` as one pair-features table; ``progress(name, n_rows)`` per list.
+
+    ``scores`` (source name -> folder) are the per-pair score sources to add; None: those of
+    :func:`default_score_sources` (an empty mapping: none, the published features alone).
+    """
+    lists = pair_list_files(data_dir)
+    sources = default_score_sources(data_dir) if scores is None else scores
+    by_file: dict[str, list[ScoreFile]] = {}
+    for source, folder in sources.items():
+        for score in score_files(source, folder, [pair_file.name for _, pair_file, _ in lists]):
+            by_file.setdefault(score.pair_file_name, []).append(score)
     rows = []
-    for name, pair_file, feature_file in pair_list_files(data_dir):
-        new = import_pair_list(name, pair_file, feature_file)
+    for name, pair_file, feature_file in lists:
+        new = import_pair_list(name, pair_file, feature_file, by_file.get(pair_file.name))
         rows.extend(new)
         if progress:
             progress(name, len(new))
     return build_table(rows)
+
+
+@dataclass
+class EE5346ImporterConfig:
+    """Options of the ``ee5346`` importer."""
+
+    scores: dict[str, str] = field(default_factory=dict)  # further score sources: name -> folder
+    default_scores: bool = True  # also the sources of SCORE_SOURCES that the folder holds
+
+
+class EE5346Importer:
+    """The ``ee5346`` importer plugin (``vpr_mcap.importers``): an EE5346 folder as a pair-features table."""
+
+    name = "ee5346"
+    Config = EE5346ImporterConfig
+
+    def __init__(self, **options: object) -> None:
+        self.config = EE5346ImporterConfig(**options)  # type: ignore[arg-type]
+
+    def read(self, source: str | Path, progress: Callable[[str, int], None] | None = None) -> pa.Table:
+        """The pair-features table of the EE5346 folder ``source``."""
+        c = self.config
+        scores = {**(default_score_sources(source) if c.default_scores else {}), **c.scores}
+        return import_ee5346(source, progress, scores)
