@@ -17,11 +17,12 @@ from shared_data import EE5346
 from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import protocol as protocol_module
+from vpr_mcap.learn.decision import DecisionRule, RuleCheck, check_rule, choose_rule, rule_thresholds
 from vpr_mcap.learn.protocol import EE5346_CROSS_SPLITS, VerifierSearch, run_protocol
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, fold_scores, grouped_folds, operating_threshold, select_rows, table_columns, train
-from vpr_mcap.verifier import design_matrix, load_verifier, parse_feature
+from vpr_mcap.verifier import Calibration, Linear, Verifier, design_matrix, load_verifier, parse_feature
 from vpr_mcap.verifier.features import feature_values
 
 needs_data = pytest.mark.skipif(not EE5346.is_dir(), reason="EE5346 data not present")
@@ -35,7 +36,7 @@ def table() -> pa.Table:
 
 
 def _columns(rows, model):
-    return table_columns(rows, model.parsed_features)
+    return table_columns(rows, model.parsed_features, rows)
 
 
 def test_feature_specs_compute_what_they_say():
@@ -145,46 +146,143 @@ def test_calibration_and_threshold_come_from_grouped_out_of_fold_scores(table):
     assert abs(p.mean() - labels.mean()) < 0.1
 
 
+FUSED = (*LOG[:4], "log1p(n_matches@crayon:aspanformer-removeego)", "log1p(n_matches@crayon:aspanformer-removeego-bgmask)")
+FEW_RULES = (DecisionRule("precision", 1.0), DecisionRule("conformal", 0.005), DecisionRule("probability", 0.999),
+             DecisionRule("margin", 2.0))
+
+
 @needs_data
 def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
-    """Scrambling every test list's labels and features changes nothing the protocol chooses."""
+    """Scrambling every test list's labels and features (the published counts too) changes nothing the
+    protocol chooses: features, model, decision rule, thresholds; only the test results move."""
     grid = (Candidate("log", tuple(LOG[:4]), TrainConfig(kind="svm", C=0.1)),
             Candidate("log", tuple(LOG[:4]), TrainConfig(kind="logistic", C=1.0)))
-    search = VerifierSearch(METHOD, "pp+verifier", grid)
+    searches = (VerifierSearch(METHOD, "pp+verifier", grid, FEW_RULES),
+                VerifierSearch(METHOD, "pp+crayon+verifier", (
+                    Candidate("log+counts", FUSED, TrainConfig(kind="logistic", C=1.0)),
+                    Candidate("log", tuple(LOG[:4]), TrainConfig(kind="logistic", C=1.0))), FEW_RULES))
     split = EE5346_CROSS_SPLITS[1]  # train on the Night lists, test on SunCloud's
-    first = run_protocol(table, [split], svm_methods=[METHOD], source="t", verifier=search)
+    first = run_protocol(table, [split], svm_methods=[METHOD], source="t", verifiers=searches)
     rng = np.random.default_rng(0)
     is_test = np.isin(np.array(table.column("pair_list").to_pylist()), split.test_lists)
     scrambled = table
-    for name in ("label", "n_matches"):  # the label flipped, the match counts shuffled
-        values = table.column(name).to_numpy().copy()
+    for name in ("label", "n_matches"):  # the label flipped, every method's match counts shuffled
+        values = table.column(name).to_numpy(zero_copy_only=False).copy()
         values[is_test] = rng.permutation(values[is_test]) if name != "label" else 1 - values[is_test]
         scrambled = scrambled.set_column(table.schema.get_field_index(name), name, pa.array(values, table.schema.field(name).type))
-    second = run_protocol(scrambled, [split], svm_methods=[METHOD], source="t", verifier=search)
-    assert [r.as_dict() for r in first.selections["Night"]] == [r.as_dict() for r in second.selections["Night"]]
+    second = run_protocol(scrambled, [split], svm_methods=[METHOD], source="t", verifiers=searches)
+    for key in ("Night", "Night pp+crayon+verifier"):
+        assert [r.as_dict() for r in first.selections[key]] == [r.as_dict() for r in second.selections[key]]
+    for key in first.rules:
+        assert first.rules[key].as_dict() == second.rules[key].as_dict()
     for key in first.models:
         assert first.models[key].to_json() == second.models[key].to_json()
     assert first.evaluation.as_dict() != second.evaluation.as_dict()  # the scrambling did reach the test lists
-    names = [r.method for r in first.evaluation.results["SunCloud-diff"]]
-    assert names[-1] == "pp+verifier" and first.evaluation.results["SunCloud-diff"][-1].scored_by in ("svm", "logistic")
+    rows = first.evaluation.results["SunCloud-diff"]
+    assert [r.method for r in rows[-2:]] == ["pp+verifier", "pp+crayon+verifier"]
+    fused = first.models[("Night", "pp+crayon+verifier")]
+    assert fused.summary["chosen_by"]["cv"]["feature_set"] == "log+counts"  # the published counts help in CV
+    assert fused.inputs == [METHOD, "crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
+    assert fused.reject_threshold <= fused.threshold and fused.decision_rule == first.rules[("Night", fused.name)].rule.label
+    d = rows[-1].as_dict()  # the three-way decision's counts on the test list
+    assert d["accepted"] + d["undecided"] <= 400 and 0 <= d["false_accepts"] <= d["accepted"]
 
 
 @needs_data
-def test_reproduce_cross_writes_verifier_rows_and_its_cv(monkeypatch, tmp_path):
+def test_a_column_of_another_method_is_that_methods_value_on_the_same_pair(table):
+    rows = select_rows(table, METHOD, ["SunCloud-diff"])
+    features = [parse_feature("log1p(n_matches@crayon:aspanformer-removeego)"), parse_feature("icp_failed@pp+icp"),
+                parse_feature("sum_euler_deg@pp+icp")]
+    columns = table_columns(rows, features, table)
+    published = np.loadtxt(EE5346 / "external_counts" / "Aspanformer_RemoveEgo" /
+                           "match_points_cnt_robotcar_qAutumn_dbSunCloud_diff_final.txt")
+    assert np.array_equal(columns["n_matches@crayon:aspanformer-removeego"], published)
+    icp = select_rows(table, "pp+icp", ["SunCloud-diff"])
+    failed = np.array(icp.column("icp_status").to_pylist()) != "ok"
+    x = design_matrix(columns, features, {"sum_euler_deg@pp+icp": 99.0})
+    assert np.array_equal(x[:, 1], failed.astype(float))
+    published = column_as_float(icp, "sum_euler_deg")  # null where pp+icp's ICP failed (a sentinel), not this row's
+    assert np.isnan(published).sum() == 20 and np.array_equal(x[:, 2], np.where(np.isnan(published), 99.0, published))
+    assert features[0].direction == 1 and features[1].direction == -1
+    val = select_rows(table, METHOD, ["Night-val"])  # the source scored no val pairs: refused, naming the column
+    with pytest.raises(InputError, match=r"'n_matches@crayon:aspanformer-removeego' has 1600 NaN"):
+        design_matrix(table_columns(val, features[:1], table), features[:1])
+
+
+def test_decision_rules_set_two_thresholds_from_training_scores_only():
+    rng = np.random.default_rng(1)
+    scores = np.concatenate([rng.normal(2, 1, 200), rng.normal(-2, 1, 200)])
+    y = np.r_[np.ones(200, int), np.zeros(200, int)]
+    negatives, positives = np.sort(scores[y == 0]), np.sort(scores[y == 1])
+    accept, reject = rule_thresholds(DecisionRule("conformal", 0.01), scores, y, None, (0.0, 0.0))
+    assert negatives[198] < accept <= negatives[199]  # just above the ceil(0.99 * 201) = 199th smallest negative
+    assert positives[0] < reject < positives[1]  # the same bound of the positives from below: one rejected
+    accept, reject = rule_thresholds(DecisionRule("conformal", 0.0), scores, y, None, (0.0, 0.0))
+    assert accept > negatives[-1] and (scores >= accept).sum() == (positives > negatives[-1]).sum()
+    calibration = Calibration(a=2.0, b=0.5)
+    accept, reject = rule_thresholds(DecisionRule("probability", 0.999), scores, y, calibration, (0.0, 0.0))
+    assert calibration.probability(np.array([accept]))[0] == pytest.approx(0.999)
+    assert calibration.probability(np.array([reject]))[0] == pytest.approx(0.001)
+    accept, reject = rule_thresholds(DecisionRule("margin", 2.0), scores, y, None, (0.25, 0.5))
+    assert accept == pytest.approx(negatives[-1] + 0.5) and reject == pytest.approx(positives[0] - 1.0)
+    check = check_rule(DecisionRule("margin", 2.0), "a -> b", scores, y, (accept, reject))
+    assert check.false_accepts == 0 and check.accepted == (positives >= accept).sum() and check.holds
+    assert check.undecided == ((scores < accept) & (scores >= reject)).sum()
+
+
+def test_the_rule_kept_is_the_one_that_held_with_the_most_recall():
+    strict, loose, bad = DecisionRule("margin", 4.0), DecisionRule("margin", 1.0), DecisionRule("precision", 1.0)
+    checks = [RuleCheck(strict, "a", 100, 40, 0, 10), RuleCheck(strict, "b", 100, 50, 0, 10),
+              RuleCheck(loose, "a", 100, 101, 1, 0), RuleCheck(loose, "b", 100, 80, 0, 0),  # 1 wrong in 101: holds
+              RuleCheck(bad, "a", 100, 99, 1, 0), RuleCheck(bad, "b", 100, 100, 0, 0)]  # 1 wrong in 99: does not
+    choice = choose_rule(checks, (bad, loose, strict))
+    assert choice.rule == loose and choice.held
+    none = choose_rule([RuleCheck(bad, "a", 100, 99, 1, 0), RuleCheck(strict, "a", 100, 90, 3, 0)], (bad, strict))
+    assert none.rule == bad and not none.held  # nothing held: the fewest false accepts
+
+
+def test_a_three_way_model_reloads_and_decides_the_same(tmp_path):
+    model = Verifier(method="m", kind="logistic", features=["n_matches"],
+                     scorer=Linear(mean=[0.0], scale=[1.0], coef=[1.0], intercept=-5.0), threshold=2.0,
+                     reject_threshold=-1.0, decision_rule="margin 2")
+    again = load_verifier(model.save(tmp_path / "m.json"))
+    decided = again.assess({"n_matches": np.array([8.0, 5.0, 3.0, 1.0]), "method": np.array(["m"] * 4, object)})
+    assert decided.decision.tolist() == ["accept", "undecided", "reject", "reject"]  # scores 3, 0, -2, -4 vs 2 and -1
+    assert decided.accepted.tolist() == [True, False, False, False] and again.decision_rule == "margin 2"
+    payload = json.loads((tmp_path / "m.json").read_text())
+    payload["reject_threshold"] = 3.0
+    (tmp_path / "bad.json").write_text(json.dumps(payload))
+    with pytest.raises(InputError, match="'reject_threshold' must be at most the threshold"):
+        load_verifier(tmp_path / "bad.json")
+
+
+@needs_data
+def test_reproduce_cross_writes_verifier_rows_its_cv_and_rules(monkeypatch, tmp_path):
     from vpr_mcap.cli import main
 
-    small = VerifierSearch(METHOD, "pp+verifier", (Candidate("log", tuple(LOG[:4]), TrainConfig(kind="logistic")),))
-    monkeypatch.setattr(protocol_module, "EE5346_VERIFIER", small)
+    small = (VerifierSearch(METHOD, "pp+verifier", (Candidate("log", tuple(LOG[:4]), TrainConfig(kind="logistic")),),
+                            FEW_RULES),
+             VerifierSearch(METHOD, "pp+crayon+verifier", (Candidate("f", FUSED, TrainConfig(kind="logistic")),),
+                            FEW_RULES))
+    monkeypatch.setattr(protocol_module, "EE5346_VERIFIERS", small)
     out = tmp_path / "cross"
     assert main(["reproduce-ee5346", str(EE5346), "-o", str(out), "--protocol", "cross"]) == 0
     results = json.loads((out / "results.json").read_text())["pair_lists"]
     assert list(results) == ["Night-easy", "Night-diff", "SunCloud-easy", "SunCloud-diff"]
     for rows in results.values():
-        assert rows[-1]["method"] == "pp+verifier" and rows[-1]["scored_by"] == "logistic"
+        assert [r["method"] for r in rows[-2:]] == ["pp+verifier", "pp+crayon+verifier"]
+        assert {"crayon:aspanformer-removeego-bgmask", "pp"} <= {r["method"] for r in rows}
+        for row in rows[-2:]:
+            assert row["scored_by"] == "logistic" and {"accepted", "false_accepts", "undecided"} <= set(row)
+        assert "accepted" not in rows[0]  # a count baseline decides nothing
     cv = json.loads((out / "cv.json").read_text())
-    assert set(cv) == {"SunCloud", "Night"} and cv["Night"][0]["n_folds"] == 10
-    model = load_verifier(out / "models" / "Night_pp+verifier.json")
-    assert model.summary["pair_lists"] == ["Night-diff", "Night-easy"] and model.name == "pp+verifier"
+    assert set(cv) == {"SunCloud", "Night", "SunCloud pp+crayon+verifier", "Night pp+crayon+verifier"}
+    assert cv["Night"][0]["n_folds"] == 10
+    rules = json.loads((out / "rules.json").read_text())
+    assert len(rules["Night pp+crayon+verifier"]["checks"]) == 2 * len(FEW_RULES)  # each rule, both directions
+    model = load_verifier(out / "models" / "Night_pp+crayon+verifier.json")
+    assert model.summary["pair_lists"] == ["Night-diff", "Night-easy"] and model.decision_rule
+    assert "| false accepts |" in (out / "results.md").read_text()
     assert main(["reproduce-ee5346", str(EE5346), "-o", str(tmp_path / "x"), "--protocol", "bogus"]) == 2
 
 

@@ -881,6 +881,7 @@ def reproduce_ee5346_cmd(
     from vpr_mcap.importers.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn import protocol as protocols
     from vpr_mcap.learn.evaluate import write_report
+    from vpr_mcap.learn.decision import write_rule_choices
     from vpr_mcap.learn.select import write_selection
     from vpr_mcap.learn.train import TrainConfig
 
@@ -896,7 +897,7 @@ def reproduce_ee5346_cmd(
         result = protocols.run_protocol(
             table, protocols.EE5346_CROSS_SPLITS if cross else protocols.EE5346_SPLITS,
             features=protocols.EE5346_PAPER_FEATURES, config=TrainConfig(C=c), source=data_dir,
-            verifier=protocols.EE5346_VERIFIER if cross else None)
+            verifiers=protocols.EE5346_VERIFIERS if cross else ())
         progress(f"{protocol} protocol", 1, 1)
     written = [model.save(output / "models" / f"{split}_{name}.json") for (split, name), model in result.models.items()]
     title = ("EE5346: cross-traversal protocol on the published features" if cross
@@ -904,6 +905,8 @@ def reproduce_ee5346_cmd(
     written += write_report(result.evaluation, output, title=title)
     if result.selections:
         written += write_selection(result.selections, output)
+    if result.rules:
+        written += write_rule_choices(result.rules, output)
     _show_tables(result.evaluation, ui)
     ui.say(f"report: {', '.join(str(p) for p in written)}")
     return {"written": [str(p) for p in written], **result.evaluation.as_dict()}

@@ -200,7 +200,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     verifier = VerifierSearch(full, report.method + "+verifier",
                               (Candidate("demo", VERIFIER_FEATURES, TrainConfig(kind="logistic")),))
     result = run_protocol(table, [Split("demo", (TRAIN_LIST,), (TEST_LIST,))], geometric, source=features,
-                          verifier=verifier)
+                          verifiers=(verifier,))
     models_dir = out / "models"
     shutil.rmtree(models_dir, ignore_errors=True)
     for (_split, name), model in result.models.items():

@@ -87,7 +87,8 @@ _PAIR_FIELDS = [
     ("depth_coverage_query", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # fraction of query keypoints with a LiDAR point
     ("depth_coverage_reference", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # the same for the reference image
     ("probability", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # calibrated P(same place); NaN without such a model
-    ("accepted", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # the model's decision: 1 accept, 0 reject, -1 none
+    ("accepted", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # the model's decision: 1 accept, 0 not accepted, -1 none
+    ("decision", _F.TYPE_STRING, _F.LABEL_OPTIONAL),  # accept, reject or undecided (three-way model); "" none
 ]
 
 

@@ -57,6 +57,6 @@ def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: Prep
     points = matched_points(query, reference, match)
     msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m, index)
     if model is not None:
-        msg.score, msg.probability, msg.accepted = assess_pair(model, msg)
+        msg.score, msg.probability, msg.accepted, msg.decision = assess_pair(model, msg)
         msg.scored_method = model.method
     return VerifiedPair(pair, reference, match, points, match_fates(match, points.depth), msg)

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 
 from vpr_mcap.errors import InputError
@@ -20,10 +21,26 @@ from vpr_mcap.learn import metrics
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier
+from vpr_mcap.verifier.columns import ACCEPT, UNDECIDED
 
-__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
+__all__ = ["DecisionCounts", "MethodResult", "Evaluation", "baseline_column", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
+DECISION_NAMES = {"accepted": "accepted", "false_accepts": "false accepts", "undecided": "undecided"}
+
+
+@dataclass(frozen=True)
+class DecisionCounts:
+    """What a verifier with a decision rule decided on one list: pairs accepted, of them wrong, undecided."""
+
+    accepted: int
+    false_accepts: int
+    undecided: int
+
+    @classmethod
+    def of(cls, decision: np.ndarray, labels: np.ndarray) -> DecisionCounts:
+        accepted = decision == ACCEPT
+        return cls(int(accepted.sum()), int((accepted & (labels == 0)).sum()), int((decision == UNDECIDED).sum()))
 
 
 @dataclass
@@ -32,13 +49,15 @@ class MethodResult:
 
     method: str
     pair_list: str
-    scored_by: str  # the model's kind ("svm", "logistic", "gbm") or "n_matches"
+    scored_by: str  # the model's kind ("svm", "logistic", "gbm"), "n_matches" or "pair_score"
     scores: metrics.Scores
     curve: metrics.PRCurve
+    decisions: DecisionCounts | None = None  # a verifier with a decision rule (three outcomes)
 
     def as_dict(self) -> dict:
-        return {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
-                **self.scores.as_dict()}
+        out = {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
+               **self.scores.as_dict()}
+        return {**out, **asdict(self.decisions)} if self.decisions else out
 
 
 @dataclass
@@ -85,11 +104,14 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
             if not (labels == 1).any():
                 raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {name!r}")
             baseline = None if model else baseline_column(rows)
-            values = (model.score(table_columns(rows, model.parsed_features), source) if model
+            values = (model.score(table_columns(rows, model.parsed_features, table), source) if model
                       else column_as_float(rows, baseline))
+            decisions = None
+            if model is not None and model.reject_threshold is not None:
+                decisions = DecisionCounts.of(model.assess_scores(values).decision, labels)
             rows_of_list.append(MethodResult(
                 method=name, pair_list=pair_list, scored_by=model.kind if model else baseline,
-                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values),
+                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values), decisions=decisions,
             ))
         if rows_of_list:
             out.results[pair_list] = rows_of_list
@@ -114,6 +136,9 @@ def markdown_tables(evaluation: Evaluation) -> str:
         rule = "|---|" + "---:|" * len(rows)
         lines = [f"**{pair_list}** ({n_pos} positive, {n_neg} negative pairs)", "", header, rule]
         lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in as_percent_rows(rows)]
+        if any(r.decisions for r in rows):
+            lines += [f"| {label} | " + " | ".join(str(getattr(r.decisions, key)) if r.decisions else "–" for r in rows)
+                      + " |" for key, label in DECISION_NAMES.items()]
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
 

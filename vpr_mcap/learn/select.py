@@ -22,7 +22,8 @@ from vpr_mcap.learn.train import TrainConfig, fold_scores, grouped_folds
 from vpr_mcap.verifier import Columns
 from vpr_mcap.verifier.features import parse_feature
 
-__all__ = ["Candidate", "CandidateResult", "FEATURE_SETS", "VERIFIER_GRID", "cross_validate", "select", "write_selection"]
+__all__ = ["Candidate", "CandidateResult", "FEATURE_SETS", "VERIFIER_GRID", "fused_feature_sets", "grid",
+           "cross_validate", "select", "write_selection"]
 
 # Named feature sets on the rows of the full variant (M+icp+yolo+ransac): its RANSAC count and ICP,
 # plus the counts of the earlier stages that every row carries.
@@ -48,15 +49,27 @@ class Candidate:
         return f"{self.feature_set}, {self.config.describe()}"
 
 
-def _grid() -> tuple[Candidate, ...]:
+def fused_feature_sets(count_methods: Sequence[str], stage_methods: Sequence[str] = ("sift", "orb")) -> dict[str, tuple[str, ...]]:
+    """Feature sets with the evidence of other methods of the pair: ``log`` and ``log+stages`` each plus
+    log1p of every ``count_methods`` count, and ``counts``: log1p of every count the pair has (the full
+    variant's stages, ``stage_methods`` and ``count_methods``)."""
+    others = tuple(f"log1p(n_matches@{m})" for m in count_methods)
+    stages = ("log1p(n_matches)", "log1p(n_matches_raw)", "log1p(n_matches_dynamic)",
+              *(f"log1p(n_matches@{m})" for m in stage_methods))
+    return {"log+counts": FEATURE_SETS["log"] + others, "log+stages+counts": FEATURE_SETS["log+stages"] + others,
+            "counts": stages + others}
+
+
+def grid(feature_sets: dict[str, tuple[str, ...]]) -> tuple[Candidate, ...]:
+    """Every feature set with each estimator: svm and logistic at C 0.01-10, three monotone boosted settings."""
     configs = ([TrainConfig(kind="svm", C=c) for c in (0.01, 0.1, 1.0, 10.0)]
                + [TrainConfig(kind="logistic", C=c) for c in (0.01, 0.1, 1.0, 10.0)]
                + [TrainConfig(kind="gbm", max_depth=d, max_iter=n, learning_rate=lr)
                   for d, n, lr in ((2, 100, 0.1), (3, 100, 0.05), (3, 300, 0.05))])
-    return tuple(Candidate(name, features, config) for name, features in FEATURE_SETS.items() for config in configs)
+    return tuple(Candidate(name, features, config) for name, features in feature_sets.items() for config in configs)
 
 
-VERIFIER_GRID = _grid()
+VERIFIER_GRID = grid(FEATURE_SETS)
 CV_FOLDS, CV_SEEDS = 5, (0, 1)
 
 
@@ -111,7 +124,9 @@ def write_selection(selections: dict[str, list[CandidateResult]], out_dir: str |
              f"query image, stratified, seeds {', '.join(map(str, CV_SEEDS))}; criterion mean (AP + R@100P) / 2 "
              "over the folds; percent.\n"]
     for split, ranking in selections.items():
-        lines += [f"\n**trained on the {split} lists** ({len(ranking)} candidates, best {min(top, len(ranking))}):\n",
+        traversal, _, name = split.partition(" ")
+        title = f"{name or 'pp+verifier'}, trained on the {traversal} lists"
+        lines += [f"\n**{title}** ({len(ranking)} candidates, best {min(top, len(ranking))}):\n",
                   "| rank | features | estimator | CV AP | CV R@100P | criterion |", "|---:|---|---|---:|---:|---:|"]
         for rank, r in enumerate(ranking[:top], start=1):
             d = r.as_dict()

@@ -33,9 +33,10 @@ import sklearn
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
+from vpr_mcap.learn.decision import DecisionRule, fold_spread, rule_thresholds
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
-from vpr_mcap.verifier.features import parse_feature
+from vpr_mcap.verifier.features import parse_feature, split_method
 from vpr_mcap.verifier.model import KINDS
 
 __all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
@@ -93,21 +94,53 @@ def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence
     return table.filter(mask)
 
 
-def table_columns(table: pa.Table, features: Sequence[Feature]) -> dict[str, np.ndarray]:
-    """The columns ``features`` read, as the verifier's :data:`~vpr_mcap.verifier.Columns` (nulls as NaN / None)."""
+def table_columns(table: pa.Table, features: Sequence[Feature], full: pa.Table | None = None) -> dict[str, np.ndarray]:
+    """The columns ``features`` read, as the verifier's :data:`~vpr_mcap.verifier.Columns` (nulls as NaN / None).
+
+    A column of another method of the pair (``n_matches@crayon:sift``) comes from that method's row of the
+    same pair (pair list and index) in ``full`` (the whole table; default ``table``); NaN where it has none.
+    """
     out: dict[str, np.ndarray] = {}
     for name in ("method", "icp_status"):
         if name in table.column_names:
             out[name] = np.array(table.column(name).to_pylist(), dtype=object)
-    for name in {c for f in features for c in f.columns} - set(out):
+    wanted = {c for f in features for c in f.columns}
+    for name in {c for c in wanted if "@" not in c} - set(out):
         if name in table.column_names:
             out[name] = column_as_float(table, name)
+    by_method: dict[str, set[str]] = {}
+    for name in wanted - set(out):
+        column, method = split_method(name)
+        by_method.setdefault(method[1:], set()).add(column)
+    for method, names in by_method.items():
+        out.update(_joined(table, full if full is not None else table, method, names | {"icp_status"}))
+    return out
+
+
+def _joined(rows: pa.Table, full: pa.Table, method: str, names: set[str]) -> dict[str, np.ndarray]:
+    """``column@method`` for each of ``names``: method's value on the pair of each of ``rows`` (NaN / None if absent)."""
+    other = select_rows(full, method, sorted(set(rows.column("pair_list").to_pylist())))
+    index = {key: i for i, key in enumerate(zip(other.column("pair_list").to_pylist(),
+                                                other.column("pair_index").to_pylist()))}
+    where = np.array([index.get(key, -1) for key in zip(rows.column("pair_list").to_pylist(),
+                                                         rows.column("pair_index").to_pylist())], dtype=int)
+    found = where >= 0
+    out: dict[str, np.ndarray] = {}
+    for name in names:
+        if name not in other.column_names:
+            continue
+        if name == "icp_status":
+            values = np.array(other.column(name).to_pylist() + [None], dtype=object)
+        else:
+            values = np.append(column_as_float(other, name), np.nan)
+        out[f"{name}@{method}"] = values[np.where(found, where, len(values) - 1)]
     return out
 
 
 def _feature_applies(rows: pa.Table, feature: Feature) -> bool:
     """A feature applies to a method unless a column it reads is null on every row (ICP columns of a count-only variant)."""
-    return all(c in rows.column_names and rows.column(c).null_count < rows.num_rows for c in feature.columns)
+    return all("@" in c or (c in rows.column_names and rows.column(c).null_count < rows.num_rows)
+               for c in feature.columns)
 
 
 def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
@@ -231,8 +264,13 @@ def operating_threshold(scores: np.ndarray, y: np.ndarray, target_precision: flo
 
 
 def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: Sequence[str], method: str,
-                 config: TrainConfig, source: str | Path = "<table>", name: str = "") -> Verifier:
-    """Fit on these rows; calibrate and set the operating threshold from out-of-fold scores."""
+                 config: TrainConfig, source: str | Path = "<table>", name: str = "",
+                 rule: DecisionRule | None = None) -> Verifier:
+    """Fit on these rows; calibrate and set the operating threshold from out-of-fold scores.
+
+    ``rule`` (:mod:`vpr_mcap.learn.decision`) sets an accept and a reject threshold (three outcomes);
+    without one the threshold is the operating threshold for ``config.target_precision`` (two outcomes).
+    """
     parsed = [parse_feature(f, source) for f in features]
     scorer, fill, x = _scorer_of(columns, y, parsed, config, source)
     model = Verifier(method=method, kind=config.kind, features=[f.spec for f in parsed], scorer=scorer, fill=fill,
@@ -243,6 +281,10 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
         oof = fold_scores(columns, y, parsed, config, folds, source)
         model.calibration = _platt(oof, y)
         model.threshold = operating_threshold(oof, y, config.target_precision)
+        if rule is not None:
+            model.threshold, model.reject_threshold = rule_thresholds(rule, oof, y, model.calibration,
+                                                                      fold_spread(oof, y, folds))
+            model.decision_rule = rule.label
         oof_scores = metrics.score(y, oof)
         accepted = oof >= model.threshold
         summary.update({"oof_ap": oof_scores.ap, "oof_r_at_100p": oof_scores.r_at_100p,
@@ -262,8 +304,9 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
           pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
-          source: str | Path = "<table>", name: str = "") -> Verifier:
-    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors."""
+          source: str | Path = "<table>", name: str = "", rule: DecisionRule | None = None) -> Verifier:
+    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors; ``rule``:
+    the decision rule of its thresholds (default: the operating threshold, two outcomes)."""
     config = config or TrainConfig()
     if method is None:
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
@@ -281,6 +324,6 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
         raise InputError(source, f"column 'label' has one class only ({n_pos} positive, {n_neg} negative rows "
                                  f"of method {method!r}); a verifier needs both")
     groups = rows.column("query_timestamp").to_numpy()
-    model = fit_verifier(table_columns(rows, parsed), y, groups, features, method, config, source, name)
+    model = fit_verifier(table_columns(rows, parsed, table), y, groups, features, method, config, source, name, rule)
     model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
     return model

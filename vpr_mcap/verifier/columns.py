@@ -6,7 +6,7 @@ column means one thing everywhere.
 
 from __future__ import annotations
 
-__all__ = ["ICP_OK", "ICP_FAILED", "ICP_STATUSES", "ICP_COLUMNS", "ICP_FAILED_FEATURE", "FEATURE_COLUMNS",
+__all__ = ["ACCEPT", "REJECT", "UNDECIDED", "DECISIONS", "ICP_OK", "ICP_FAILED", "ICP_STATUSES", "ICP_COLUMNS", "ICP_FAILED_FEATURE", "FEATURE_COLUMNS",
            "NOT_FEATURES", "DIRECTION"]
 
 # icp_status values: ok, the two reasons matched ICP reports (vpr_mcap.geometry.icp), and "failed" for
@@ -14,6 +14,10 @@ __all__ = ["ICP_OK", "ICP_FAILED", "ICP_STATUSES", "ICP_COLUMNS", "ICP_FAILED_FE
 ICP_OK = "ok"
 ICP_FAILED = "failed"
 ICP_STATUSES = (ICP_OK, "too_few_pairs", "degenerate", ICP_FAILED)
+
+# A verifier's three outcomes for a pair (the ``decision`` column and PairFeatures field; "" / null: no model).
+ACCEPT, REJECT, UNDECIDED = "accept", "reject", "undecided"
+DECISIONS = (ACCEPT, REJECT, UNDECIDED)
 
 # Columns computed by matched ICP: null exactly where it did not run (icp_status other than "ok").
 ICP_COLUMNS = ("sum_euler_deg", "norm_t_m", "icp_rmse_m")
@@ -25,7 +29,7 @@ ICP_FAILED_FEATURE = "icp_failed"
 FEATURE_COLUMNS = (
     "n_matches", *ICP_COLUMNS, "n_points_3d", "n_matches_raw", "n_matches_dynamic", "n_matches_ransac",
     "n_keypoints_query", "n_keypoints_reference", "depth_coverage_query", "depth_coverage_reference",
-    "published_sum_euler", "published_norm_t",
+    "published_sum_euler", "published_norm_t", "pair_score",
 )
 
 # Columns that are not measurements of a pair: the answer, what defines it, and what the model made.
@@ -35,6 +39,7 @@ NOT_FEATURES = {
     "score": "it is a verifier's output",
     "probability": "it is a verifier's output",
     "accepted": "it is a verifier's output",
+    "decision": "it is a verifier's output",
     "icp_ok": f"use {ICP_FAILED_FEATURE!r}, the 0/1 form of icp_status",
 }
 
@@ -46,4 +51,5 @@ DIRECTION = {
     "sum_euler_deg": -1, "norm_t_m": -1, "icp_rmse_m": -1, ICP_FAILED_FEATURE: -1,
     "depth_coverage_query": 0, "depth_coverage_reference": 0,
     "n_keypoints_query": 0, "n_keypoints_reference": 0, "published_sum_euler": 0, "published_norm_t": 0,
+    "pair_score": 1,
 }

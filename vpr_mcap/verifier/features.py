@@ -1,10 +1,12 @@
 """Feature specs and the design matrix: from per-pair columns to the numbers a verifier scores.
 
 A feature is a column (``n_matches``), ``log1p(column)``, a ratio ``a/b`` (0 where ``b`` is 0: no
-matches, no inliers), or ``icp_failed`` (1 where ``icp_status`` is not ``ok``). A pose feature of a
-pair whose ICP did not run is null; it is imputed with the model's ``fill`` (the worst value of that
-column among the training rows where ICP worked, :func:`failure_fill`) before any transform. Any
-other missing or non-finite value is refused, naming the column and the method.
+matches, no inliers), or ``icp_failed`` (1 where ``icp_status`` is not ``ok``). Any column may name
+another method of the same pair, ``column@method`` (``log1p(n_matches@crayon:aspanformer-removeego)``,
+``icp_failed@pp+icp``): the evidence of every matcher the pair went through, joined on the pair.
+A pose feature of a pair whose ICP did not run is null; it is imputed with the model's ``fill`` (the
+worst value of that column among the training rows where ICP worked, :func:`failure_fill`) before any
+transform. Any other missing or non-finite value is refused, naming the column and the method.
 """
 
 from __future__ import annotations
@@ -26,13 +28,20 @@ from vpr_mcap.verifier.columns import (
     NOT_FEATURES,
 )
 
-__all__ = ["Columns", "Feature", "parse_feature", "check_feature_name", "icp_failed", "failure_fill",
+__all__ = ["Columns", "Feature", "parse_feature", "check_feature_name", "split_method", "icp_failed", "failure_fill",
            "feature_values", "design_matrix", "columns_of_rows"]
 
 # name -> (N,) array: numeric columns as float64 with NaN for null; "icp_status" and "method" as object arrays.
 Columns = Mapping[str, np.ndarray]
 
-_SPEC = re.compile(r"^(?:log1p\((?P<log>\w+)\)|(?P<num>\w+)/(?P<den>\w+)|(?P<col>\w+))$")
+_COLUMN = r"\w+(?:@[\w+.:-]+)?"  # a column, optionally of another method of the pair (no "/" in method names)
+_SPEC = re.compile(rf"^(?:log1p\((?P<log>{_COLUMN})\)|(?P<num>{_COLUMN})/(?P<den>{_COLUMN})|(?P<col>{_COLUMN}))$")
+
+
+def split_method(name: str) -> tuple[str, str]:
+    """``"n_matches@crayon:sift"`` -> ``("n_matches", "@crayon:sift")``; a column of the row itself has suffix ``""``."""
+    column, at, method = name.partition("@")
+    return column, at + method
 
 
 @dataclass(frozen=True)
@@ -46,7 +55,12 @@ class Feature:
     @property
     def direction(self) -> int:
         """+1 / -1 / 0: whether a larger value means more likely the same place (log1p and ratio follow the first column)."""
-        return DIRECTION.get(self.spec if self.transform == "icp_failed" else self.columns[0], 0)
+        return DIRECTION.get(ICP_FAILED_FEATURE if self.transform == "icp_failed" else split_method(self.columns[0])[0], 0)
+
+    @property
+    def methods(self) -> set[str]:
+        """The other methods of the pair this feature reads (empty: the row's own)."""
+        return {split_method(c)[1][1:] for c in self.columns if "@" in c}
 
 
 def check_feature_name(name: str, source: str | Path) -> None:
@@ -68,20 +82,20 @@ def parse_feature(spec: str, source: str | Path = "--features") -> Feature:
         feature = Feature(m.group(0), "log1p", (m["log"],))
     elif m["num"]:
         feature = Feature(m.group(0), "ratio", (m["num"], m["den"]))
-    elif m["col"] == ICP_FAILED_FEATURE:
-        return Feature(ICP_FAILED_FEATURE, "icp_failed", ("icp_status",))
+    elif split_method(m["col"])[0] == ICP_FAILED_FEATURE:
+        return Feature(m.group(0), "icp_failed", ("icp_status" + split_method(m["col"])[1],))
     else:
         feature = Feature(m.group(0), "column", (m["col"],))
     for name in feature.columns:
-        if name == ICP_FAILED_FEATURE:
+        if split_method(name)[0] == ICP_FAILED_FEATURE:
             raise InputError(source, f"feature {spec!r}: {ICP_FAILED_FEATURE} is 0/1 already, use it alone")
-        check_feature_name(name, source)
+        check_feature_name(split_method(name)[0], source)
     return feature
 
 
-def icp_failed(columns: Columns) -> np.ndarray:
-    """(N,) bool: rows whose ICP did not run (icp_status present and not "ok")."""
-    status = columns.get("icp_status")
+def icp_failed(columns: Columns, method: str = "") -> np.ndarray:
+    """(N,) bool: rows whose ICP did not run (icp_status present and not "ok"); ``method``: ``"@m"`` for method m's."""
+    status = columns.get("icp_status" + method)
     if status is None:
         n = len(next(iter(columns.values()))) if columns else 0
         return np.zeros(n, dtype=bool)
@@ -94,33 +108,33 @@ def failure_fill(columns: Columns, features: Sequence[Feature]) -> dict[str, flo
     Where ICP succeeded on no training row the column is 0 throughout: a constant, which a model gives
     no weight, so the value (0) cannot matter.
     """
-    ok = ~icp_failed(columns)
     fill = {}
-    for name in dict.fromkeys(c for f in features for c in f.columns if c in ICP_COLUMNS):
+    for name in dict.fromkeys(c for f in features for c in f.columns if split_method(c)[0] in ICP_COLUMNS):
+        ok = ~icp_failed(columns, split_method(name)[1])
         values = np.asarray(columns[name], dtype=float)[ok] if name in columns else np.zeros(0)
         values = values[np.isfinite(values)]
         fill[name] = float(values.max()) if values.size else 0.0
     return fill
 
 
-def _column(columns: Columns, name: str, failed: np.ndarray, fill: Mapping[str, float], source) -> np.ndarray:
+def _column(columns: Columns, name: str, fill: Mapping[str, float], source) -> np.ndarray:
     if name not in columns:
         raise InputError(source, f"no column {name!r} in the table")
     values = np.asarray(columns[name], dtype=float)
     if name in fill:
-        values = np.where(failed & np.isnan(values), fill[name], values)
+        values = np.where(icp_failed(columns, split_method(name)[1]) & np.isnan(values), fill[name], values)
     return values
 
 
 def feature_values(columns: Columns, feature: Feature, fill: Mapping[str, float] | None = None,
                    source: str | Path = "<table>") -> np.ndarray:
     """(N,) values of one feature, failed-ICP nulls imputed with ``fill``; NaN where an input is missing."""
-    failed = icp_failed(columns)
     if feature.transform == "icp_failed":
-        status = columns.get("icp_status")
+        status = columns.get(feature.columns[0])
+        failed = icp_failed(columns, split_method(feature.columns[0])[1])
         known = status is not None and all(s is not None for s in status)
         return failed.astype(float) if known else np.full(len(failed), np.nan)
-    raw = [_column(columns, name, failed, fill or {}, source) for name in feature.columns]
+    raw = [_column(columns, name, fill or {}, source) for name in feature.columns]
     with np.errstate(invalid="ignore", divide="ignore"):
         if feature.transform == "log1p":
             return np.log1p(raw[0])
@@ -132,7 +146,7 @@ def feature_values(columns: Columns, feature: Feature, fill: Mapping[str, float]
 def _culprit(columns: Columns, feature: Feature, bad: np.ndarray) -> str:
     """The input column missing where the feature is bad, else the feature itself (e.g. log1p of a negative)."""
     for name in feature.columns:
-        if name in columns and name != "icp_status" and not np.isfinite(np.asarray(columns[name], dtype=float)[bad]).all():
+        if name in columns and not name.startswith("icp_status") and not np.isfinite(np.asarray(columns[name], dtype=float)[bad]).all():
             return name
     return feature.spec
 
@@ -159,7 +173,7 @@ def columns_of_rows(rows: Sequence[Mapping[str, object]], names: Sequence[str]) 
     out: dict[str, np.ndarray] = {}
     for name in names:
         values = [row.get(name) for row in rows]
-        if name in ("icp_status", "method"):
+        if split_method(name)[0] in ("icp_status", "method"):
             out[name] = np.array(values, dtype=object)
         else:
             out[name] = np.array([np.nan if v is None else float(v) for v in values], dtype=float)

@@ -9,8 +9,11 @@ JSON gives bit-identical scores (JSON floats round-trip exactly).
   node sends ``x[feature] <= threshold`` left. Nodes are stored in pre-order (children after their
   parent), which the loader checks, so a crafted file cannot loop.
 - ``probability = 1 / (1 + exp(-(a * score + b)))`` (Platt scaling fitted out of fold), and
-  ``accepted = score >= threshold`` (chosen out of fold for a target precision). A model without them
-  (the old ``vpr-mcap.linear-svm/1`` format) scores only.
+  ``accepted = score >= threshold`` (chosen out of fold for a target precision, or by the decision rule
+  that held across training lists: ``vpr_mcap.learn.decision``). With a ``reject_threshold`` (<= the
+  threshold) the decision has three outcomes: ``accept`` (score >= threshold), ``reject`` (score <
+  reject_threshold) and ``undecided`` between them; without one, accept or reject. A model without a
+  threshold (the old ``vpr-mcap.linear-svm/1`` format) scores only.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ import numpy as np
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
-from vpr_mcap.verifier.columns import ICP_COLUMNS
-from vpr_mcap.verifier.features import Columns, Feature, design_matrix, parse_feature
+from vpr_mcap.verifier.columns import ACCEPT, ICP_COLUMNS, REJECT, UNDECIDED
+from vpr_mcap.verifier.features import Columns, Feature, design_matrix, parse_feature, split_method
 
 __all__ = ["FORMAT", "LEGACY_FORMAT", "KINDS", "Linear", "Trees", "Calibration", "Assessment", "Verifier",
            "load_verifier", "read_json"]
@@ -86,11 +89,13 @@ class Calibration:
 
 @dataclass
 class Assessment:
-    """Per pair: the score, the calibrated probability (NaN without calibration), accepted (None without a threshold)."""
+    """Per pair: the score, the calibrated probability (NaN without calibration), accepted (None without a
+    threshold) and the decision (``accept`` / ``reject`` / ``undecided``; None without a threshold)."""
 
     score: np.ndarray
     probability: np.ndarray
     accepted: np.ndarray | None
+    decision: np.ndarray | None = None
 
 
 @dataclass
@@ -105,6 +110,8 @@ class Verifier:
     calibration: Calibration | None = None
     threshold: float | None = None  # accepted = score >= threshold
     target_precision: float | None = None
+    reject_threshold: float | None = None  # rejected = score < reject_threshold (<= threshold); None: two-way
+    decision_rule: str = ""  # how the thresholds were chosen (vpr_mcap.learn.decision), for people
     name: str = ""
     summary: dict = field(default_factory=dict)
 
@@ -115,6 +122,11 @@ class Verifier:
     @property
     def parsed_features(self) -> list[Feature]:
         return self._parsed
+
+    @property
+    def inputs(self) -> list[str]:
+        """Every method of the pair the features read: its own first, then the others by name."""
+        return [self.method, *sorted(set().union(*(f.methods for f in self._parsed)) - {self.method})]
 
     def matrix(self, columns: Columns, source: str | Path = "<table>") -> np.ndarray:
         """The design matrix of ``columns`` for this model (its features, its fill)."""
@@ -132,8 +144,14 @@ class Verifier:
         """Probability and decision for given scores."""
         probability = (self.calibration.probability(score) if self.calibration
                        else np.full(len(score), np.nan))
-        accepted = None if self.threshold is None else np.asarray(score) >= self.threshold
-        return Assessment(np.asarray(score), probability, accepted)
+        score = np.asarray(score)
+        if self.threshold is None:
+            return Assessment(score, probability, None)
+        accepted = score >= self.threshold
+        decision = np.where(accepted, ACCEPT, REJECT).astype(object)
+        if self.reject_threshold is not None:
+            decision[~accepted & (score >= self.reject_threshold)] = UNDECIDED
+        return Assessment(score, probability, accepted, decision)
 
     def assess(self, columns: Columns, source: str | Path = "<table>") -> Assessment:
         """Score, probability and accept/reject of every row of ``columns``."""
@@ -142,10 +160,12 @@ class Verifier:
     def to_json(self) -> dict:
         """The JSON payload (what :meth:`save` writes and :func:`load_verifier` reads)."""
         scorer = {"type": "linear" if isinstance(self.scorer, Linear) else "trees", **asdict(self.scorer)}
+        three_way = {"reject_threshold": self.reject_threshold, "decision_rule": self.decision_rule}
         return {"format": FORMAT, "method": self.method, "name": self.name, "kind": self.kind,
                 "features": list(self.features), "fill": dict(self.fill), "scorer": scorer,
                 "calibration": asdict(self.calibration) if self.calibration else None,
-                "threshold": self.threshold, "target_precision": self.target_precision, "summary": self.summary}
+                "threshold": self.threshold, "target_precision": self.target_precision,
+                **(three_way if self.reject_threshold is not None else {}), "summary": self.summary}
 
     def save(self, target: str | Path) -> Path:
         """Write the model as JSON, atomically."""
@@ -284,7 +304,7 @@ def load_verifier(path: str | Path) -> Verifier:
     if scorer is None:
         raise s.fail("type", "must be 'linear' or 'trees'")
     fill = payload.get("fill", {})
-    if not isinstance(fill, dict) or any(k not in ICP_COLUMNS for k in fill):
+    if not isinstance(fill, dict) or any(split_method(k)[0] not in ICP_COLUMNS for k in fill):
         raise f.fail("fill", f"must map ICP columns ({', '.join(ICP_COLUMNS)}) to numbers")
     calibration = f.obj("calibration", optional=True)
     if calibration is not None:
@@ -301,8 +321,15 @@ def load_verifier(path: str | Path) -> Verifier:
     name = payload.get("name") or method
     if not isinstance(name, str):
         raise f.fail("name", "must be a string")
+    threshold = f.number("threshold", optional=True)
+    reject = f.number("reject_threshold", optional=True)
+    if reject is not None and (threshold is None or reject > threshold):
+        raise f.fail("reject_threshold", f"must be at most the threshold ({threshold!r}), not {reject!r}")
+    rule = payload.get("decision_rule") or ""
+    if not isinstance(rule, str):
+        raise f.fail("decision_rule", "must be a string")
     return Verifier(method=method, kind=kind, features=list(features), scorer=scorer(),
                     fill={k: f.number(f"fill.{k}", v) for k, v in fill.items()}, calibration=calibration,
-                    threshold=f.number("threshold", optional=True), target_precision=target, name=name,
-                    summary=summary)
+                    threshold=threshold, target_precision=target, name=name, summary=summary,
+                    reject_threshold=reject, decision_rule=rule)
 

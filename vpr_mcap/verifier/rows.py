@@ -14,7 +14,7 @@ A geometric variant is written only when its stage is present. The per-stage cou
 coverage of both images are copied to every row of the pair. Where ICP did not run the pose features
 are null and ``icp_status`` says why (files annotated before NaN replaced the sentinels carry
 540 / 173.2 there: they are nulled by status, not by value). ``score``, ``probability`` and
-``accepted`` go on the row of the variant the model scored (``scored_method``).
+``accepted`` and ``decision`` go on the row of the variant the model scored (``scored_method``).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
 from vpr_mcap.verifier.columns import ICP_FAILED, ICP_OK
-from vpr_mcap.verifier.features import columns_of_rows
+from vpr_mcap.verifier.features import columns_of_rows, split_method
 
 if TYPE_CHECKING:
     from vpr_mcap.verifier.model import Verifier
@@ -84,19 +84,34 @@ def pair_rows(msg: object, pair_list: str = "", source: str = "") -> list[dict]:
                 row["score"] = _finite_or_none(msg.score)
                 row["probability"] = _finite_or_none(msg.probability)
                 row["accepted"] = None if msg.accepted not in (0, 1) else bool(msg.accepted)
+                row["decision"] = msg.decision or None
     return rows
 
 
-def assess_pair(model: Verifier, msg: object) -> tuple[float, float, int]:
-    """``(score, probability, accepted)`` of one message by ``model``, on the row of its variant.
+def assess_pair(model: Verifier, msg: object) -> tuple[float, float, int, str]:
+    """``(score, probability, accepted, decision)`` of one message by ``model``, on the row of its variant.
 
-    ``probability`` is NaN and ``accepted`` -1 where the model has no calibration / threshold.
-    Raises ValueError when the message has no row of the model's variant.
+    ``probability`` is NaN, ``accepted`` -1 and ``decision`` "" where the model has no calibration /
+    threshold; ``decision`` is accept / reject (two-way model) or also undecided (three-way). Raises
+    ValueError when the message has no row of the model's variant, or the model reads methods of other
+    matchers (score those on the exported table: ``evaluate``).
     """
-    rows = [r for r in pair_rows(msg) if r["method"] == model.method]
-    if not rows:
+    rows = pair_rows(msg)
+    own = [r for r in rows if r["method"] == model.method]
+    if not own:
         raise ValueError(f"model is for method {model.method!r}, this run makes {msg.method!r} and its +icp variants")
+    others = {r["method"]: r for r in rows}
+    missing = [m for m in model.inputs[1:] if m not in others]
+    if missing:
+        raise ValueError(f"model reads methods {missing} of other matchers, which this run does not make; "
+                         "annotate with each, export them under one --list-name and score with 'evaluate'")
     needed = {c for f in model.parsed_features for c in f.columns} | {"icp_status", "method"}
-    result = model.assess(columns_of_rows(rows, sorted(needed)), source=f"pair {msg.pair_index}")
-    accepted = -1 if result.accepted is None else int(result.accepted[0])
-    return float(result.score[0]), float(result.probability[0]), accepted
+    needed |= {f"icp_status@{m}" for m in model.inputs[1:]}
+    columns = columns_of_rows(own, sorted(n for n in needed if "@" not in n))
+    for name in (n for n in needed if "@" in n):  # column@method: from that method's row of the pair
+        column, method = split_method(name)
+        columns[name] = columns_of_rows([{name: others[method[1:]].get(column)}], [name])[name]
+    result = model.assess(columns, source=f"pair {msg.pair_index}")
+    if result.accepted is None:
+        return float(result.score[0]), float(result.probability[0]), -1, ""
+    return float(result.score[0]), float(result.probability[0]), int(result.accepted[0]), str(result.decision[0])
