@@ -172,4 +172,6 @@ def scenario(root: Path) -> dict:
     scored = root / "a-scored.vpr.mcap"
     annotate(d["a"], scored, d["b"], model_path=root / "model.json", config=config(root / "cache"))
     return {"cross": annotated(cross), "same_drive": annotated(same),
-            "scored": [p["features"]["score"] for p in per_pair(scored)], "demo": demo_table(root / "demo")}
+            "scored": [p["features"]["score"] for p in per_pair(scored)],
+            "scored_decisions": [p["features"].get("decision") for p in per_pair(scored)],
+            "demo": demo_table(root / "demo")}

@@ -62,4 +62,5 @@ def test_query_frames_and_parquet_rows_equal_the_previous_output(now, before, ru
 
 def test_scores_and_demo_table_equal_the_previous_output(now, before):
     assert now["scored"] == before["scored"] and len(set(now["scored"])) > 5
+    assert now["scored_decisions"] == before["scored_decisions"]  # the model's two-way decision, written since 21
     assert now["demo"] == before["demo"]

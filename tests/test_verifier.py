@@ -332,3 +332,26 @@ def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
     final = rows["m+icp+yolo+ransac"]
     assert final["n_points_3d"] == (keep_ransac & both).sum() and final["icp_rmse_m"] == msg.stages[-1].icp_rmse_m
     assert final["depth_coverage_query"] == 0.75 and rows["m"].get("n_points_3d") is None and final["pair_index"] == 7
+
+
+def test_annotate_scores_with_other_variants_of_its_matcher_and_refuses_another_matchers():
+    """assess_pair (what annotate --model runs per pair) joins the variants of the pair's own message."""
+    from vpr_mcap.messages import PairFeatures, StageFeatures
+    from vpr_mcap.verifier import assess_pair
+
+    stages = [StageFeatures(stage=name, n_matches=n, n_with_depth=n, icp_ok=True, icp_status="ok", sum_euler_deg=2.0,
+                            norm_t_m=0.5, icp_rmse_m=0.1) for name, n in (("matches", 90), ("dynamic", 70), ("ransac", 40))]
+    msg = PairFeatures(method="m", n_matches_raw=100, n_matches_dynamic=70, n_matches_ransac=40, stages=stages,
+                       label=1, pair_index=3)
+    model = Verifier(method="m+icp+yolo+ransac", kind="logistic", features=["log1p(n_matches)", "n_matches@m+icp"],
+                     scorer=Linear(mean=[0.0, 0.0], scale=[1.0, 1.0], coef=[1.0, 0.01], intercept=-4.0), threshold=0.5,
+                     reject_threshold=0.0, decision_rule="margin 2")
+    score, probability, accepted, decision = assess_pair(model, msg)
+    assert score == pytest.approx(np.log1p(40) + 0.9 - 4.0) and (accepted, decision) == (1, "accept")
+    assert np.isnan(probability)  # no calibration
+    model.threshold = 0.7  # 0.61 lies between the two thresholds
+    assert assess_pair(model, msg)[2:] == (0, "undecided")
+    other = Verifier(method="m+icp+yolo+ransac", kind="logistic", features=["log1p(n_matches@sift)"],
+                     scorer=Linear(mean=[0.0], scale=[1.0], coef=[1.0], intercept=0.0))
+    with pytest.raises(ValueError, match=r"reads methods \['sift'\] of other matchers"):
+        assess_pair(other, msg)
