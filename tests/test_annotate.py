@@ -14,6 +14,7 @@ from converters.synthetic import SynthConfig, read_poses, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.candidates import Track, automatic_pairs
 from vpr_mcap.cli import main
+from vpr_mcap.errors import InputError
 from vpr_mcap.io.codecs import decode_image
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import iter_messages, iter_raw_messages, read_metadata
@@ -517,3 +518,48 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
     frames = {f for _, _, tf in iter_messages(run["out"], ["/tf_static", "/tf"]) for f in (tf.parent_frame_id, tf.child_frame_id)}
     assert layout["configById"]["3D!vprsubmap"]["followTf"] in frames
     assert {img.frame_id for _, _, img in iter_messages(run["out"], ["/vpr/pair_image"])} == {""}
+
+
+def test_three_way_decision_written_and_exported_and_evidence_of_another_matcher(run, tmp_path):
+    """A verifier with a decision rule and a feature of another variant: annotate writes its decision per pair
+    (the one the exported rows give); a second matcher's run of the same pairs, exported under the same list
+    name, gives the rows a verifier of both matchers trains and is evaluated on."""
+    from vpr_mcap.learn.decision import DecisionRule
+    from vpr_mcap.learn.evaluate import evaluate
+    from vpr_mcap.learn.export import ExportConfig, export_table
+    from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns, train
+
+    table = export_table([run["out"]])
+    features = ("log1p(n_matches)", "log1p(n_matches@sift+icp)", "icp_failed")
+    model = train(table, features, "sift+icp+yolo+ransac", config=TrainConfig(kind="logistic", folds=3),
+                  rule=DecisionRule("margin", 1.0))
+    assert model.reject_threshold <= model.threshold and model.decision_rule == "margin 1"
+    model.save(tmp_path / "v.json")
+    out = tmp_path / "decided.vpr.mcap"
+    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "v.json",
+             config=_config(run["root"] / "cache"))
+    rows = select_rows(table, "sift+icp+yolo+ransac")
+    expected = model.assess(table_columns(rows, model.parsed_features, table)).decision.tolist()
+    assert [m.decision for m in iter_pair_features(out)] == expected and set(expected) <= {"accept", "reject", "undecided"}
+    assert select_rows(export_table([out]), "sift+icp+yolo+ransac").column("decision").to_pylist() == expected
+    assert "accept" in expected and "reject" in expected
+    # the same pairs through ORB, exported with the SIFT run under one list name: two matchers' rows per pair
+    orb_out = tmp_path / "orb.vpr.mcap"
+    orb = AnnotateConfig(matching=MatchingConfig(matcher="orb", detector="none"), pairs=_config(run["root"]).pairs,
+                         cache_dir=run["root"] / "cache")
+    annotate(run["drives"]["a"], orb_out, run["drives"]["b"], config=orb)
+    both = export_table([run["out"], orb_out], ExportConfig(pair_list="street"))
+    assert {"sift", "orb", "orb+icp+yolo+ransac"} <= set(both.column("method").to_pylist())
+    fused = train(both, ("log1p(n_matches)", "log1p(n_matches@orb)"), "sift+icp+yolo+ransac",
+                  config=TrainConfig(kind="logistic", folds=3), name="sift+orb+verifier")
+    assert fused.inputs == ["sift+icp+yolo+ransac", "orb"]
+    orb_counts = table_columns(select_rows(both, "sift+icp+yolo+ransac"), fused.parsed_features, both)["n_matches@orb"]
+    assert orb_counts.tolist() == [float(m.n_matches_raw) for m in sorted(iter_pair_features(orb_out),
+                                                                         key=lambda m: m.pair_index)]
+    result = evaluate(both, {"sift+orb+verifier": fused}, methods=["sift+icp+yolo+ransac"])
+    assert [r.method for r in result.results["street"]] == ["sift+icp+yolo+ransac", "sift+orb+verifier"]
+    with pytest.raises(InputError, match="reads methods \\['orb'\\] of other matchers"):  # annotate cannot join them
+        fused.save(tmp_path / "f.json")
+        annotate(run["drives"]["a"], tmp_path / "x.vpr.mcap", run["drives"]["b"], model_path=tmp_path / "f.json",
+                 config=_config(run["root"] / "cache"))
+    assert not (tmp_path / "x.vpr.mcap").exists()
