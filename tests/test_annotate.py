@@ -540,7 +540,8 @@ def test_three_way_decision_written_and_exported_and_evidence_of_another_matcher
              config=_config(run["root"] / "cache"))
     rows = select_rows(table, "sift+icp+yolo+ransac")
     expected = model.assess(table_columns(rows, model.parsed_features, table)).decision.tolist()
-    assert [m.decision for m in iter_pair_features(out)] == expected and set(expected) <= {"accept", "reject", "undecided"}
+    assert [m.decision for m in iter_pair_features(out)] == expected
+    assert set(expected) <= {"accept", "reject", "undecided"}
     assert select_rows(export_table([out]), "sift+icp+yolo+ransac").column("decision").to_pylist() == expected
     assert "accept" in expected and "reject" in expected
     # the same pairs through ORB, exported with the SIFT run under one list name: two matchers' rows per pair

@@ -146,7 +146,8 @@ def test_calibration_and_threshold_come_from_grouped_out_of_fold_scores(table):
     assert abs(p.mean() - labels.mean()) < 0.1
 
 
-FUSED = (*LOG[:4], "log1p(n_matches@crayon:aspanformer-removeego)", "log1p(n_matches@crayon:aspanformer-removeego-bgmask)")
+FUSED = (*LOG[:4], "log1p(n_matches@crayon:aspanformer-removeego)",
+         "log1p(n_matches@crayon:aspanformer-removeego-bgmask)")
 FEW_RULES = (DecisionRule("precision", 1.0), DecisionRule("conformal", 0.005), DecisionRule("probability", 0.999),
              DecisionRule("margin", 2.0))
 
@@ -183,7 +184,8 @@ def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
     fused = first.models[("Night", "pp+crayon+verifier")]
     assert fused.summary["chosen_by"]["cv"]["feature_set"] == "log+counts"  # the published counts help in CV
     assert fused.inputs == [METHOD, "crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
-    assert fused.reject_threshold <= fused.threshold and fused.decision_rule == first.rules[("Night", fused.name)].rule.label
+    assert fused.reject_threshold <= fused.threshold
+    assert fused.decision_rule == first.rules[("Night", fused.name)].rule.label
     d = rows[-1].as_dict()  # the three-way decision's counts on the test list
     assert d["accepted"] + d["undecided"] <= 400 and 0 <= d["false_accepts"] <= d["accepted"]
 
@@ -340,7 +342,8 @@ def test_annotate_scores_with_other_variants_of_its_matcher_and_refuses_another_
     from vpr_mcap.verifier import assess_pair
 
     stages = [StageFeatures(stage=name, n_matches=n, n_with_depth=n, icp_ok=True, icp_status="ok", sum_euler_deg=2.0,
-                            norm_t_m=0.5, icp_rmse_m=0.1) for name, n in (("matches", 90), ("dynamic", 70), ("ransac", 40))]
+                            norm_t_m=0.5, icp_rmse_m=0.1)
+              for name, n in (("matches", 90), ("dynamic", 70), ("ransac", 40))]
     msg = PairFeatures(method="m", n_matches_raw=100, n_matches_dynamic=70, n_matches_ransac=40, stages=stages,
                        label=1, pair_index=3)
     model = Verifier(method="m+icp+yolo+ransac", kind="logistic", features=["log1p(n_matches)", "n_matches@m+icp"],

@@ -826,7 +826,7 @@ def import_ee5346_cmd(
     scores: list[str] = typer.Option([], "--scores", help="a further per-pair score source NAME=FOLDER (its "
                                                           "<method>/<prefix><pair list file> files; repeatable)"),
 ) -> dict:
-    """Import the EE5346 pair lists, the paper's published features and per-pair scores into the pair-features schema."""
+    """Import the EE5346 pair lists, the paper's features and per-pair scores into the pair-features schema."""
     ui.output(output)
     from vpr_mcap.importers import import_table, parse_score_sources
     from vpr_mcap.learn.schema import write_table

@@ -209,7 +209,8 @@ def _row(pair: dict, i: int, feature_file: Path, key: str, method: str, f: dict[
 
 def default_score_sources(data_dir: str | Path) -> dict[str, Path]:
     """The score sources of :data:`SCORE_SOURCES` that ``data_dir`` holds (name -> folder)."""
-    return {name: Path(data_dir) / folder for name, folder in SCORE_SOURCES.items() if (Path(data_dir) / folder).is_dir()}
+    found = {name: Path(data_dir) / folder for name, folder in SCORE_SOURCES.items()}
+    return {name: folder for name, folder in found.items() if folder.is_dir()}
 
 
 def import_ee5346(data_dir: str | Path, progress: Callable[[str, int], None] | None = None,

@@ -65,11 +65,12 @@ def _conformal_upper(values: np.ndarray, alpha: float) -> float:
     """The ceil((1-alpha)(n+1))-th smallest value; above every value when that rank exceeds n."""
     values = np.sort(values)
     rank = math.ceil((1 - alpha) * (len(values) + 1))
-    return float(np.nextafter(values[-1], np.inf)) if rank > len(values) else float(np.nextafter(values[rank - 1], np.inf))
+    return float(np.nextafter(values[min(rank, len(values)) - 1], np.inf))
 
 
-def fold_spread(scores: np.ndarray, y: np.ndarray, folds: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
-    """(spread of the highest negative, spread of the lowest positive) over the held-out folds (std; 0 without folds)."""
+def fold_spread(scores: np.ndarray, y: np.ndarray,
+                folds: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
+    """(spread of the highest negative, spread of the lowest positive) over the held-out folds (std; 0 without)."""
     tops = [scores[test][y[test] == 0].max() for _, test in folds if (y[test] == 0).any()]
     bottoms = [scores[test][y[test] == 1].min() for _, test in folds if (y[test] == 1).any()]
     return float(np.std(tops)) if len(tops) > 1 else 0.0, float(np.std(bottoms)) if len(bottoms) > 1 else 0.0

@@ -23,7 +23,8 @@ from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier
 from vpr_mcap.verifier.columns import ACCEPT, UNDECIDED
 
-__all__ = ["DecisionCounts", "MethodResult", "Evaluation", "baseline_column", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
+__all__ = ["DecisionCounts", "MethodResult", "Evaluation", "baseline_column", "evaluate", "markdown_tables",
+           "write_report", "as_percent_rows", "METRIC_NAMES"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
 DECISION_NAMES = {"accepted": "accepted", "false_accepts": "false accepts", "undecided": "undecided"}
@@ -137,8 +138,8 @@ def markdown_tables(evaluation: Evaluation) -> str:
         lines = [f"**{pair_list}** ({n_pos} positive, {n_neg} negative pairs)", "", header, rule]
         lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in as_percent_rows(rows)]
         if any(r.decisions for r in rows):
-            lines += [f"| {label} | " + " | ".join(str(getattr(r.decisions, key)) if r.decisions else "–" for r in rows)
-                      + " |" for key, label in DECISION_NAMES.items()]
+            lines += [f"| {label} | " + " | ".join(str(getattr(r.decisions, key)) if r.decisions else "–"
+                                                   for r in rows) + " |" for key, label in DECISION_NAMES.items()]
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
 

@@ -49,7 +49,8 @@ class Candidate:
         return f"{self.feature_set}, {self.config.describe()}"
 
 
-def fused_feature_sets(count_methods: Sequence[str], stage_methods: Sequence[str] = ("sift", "orb")) -> dict[str, tuple[str, ...]]:
+def fused_feature_sets(count_methods: Sequence[str],
+                       stage_methods: Sequence[str] = ("sift", "orb")) -> dict[str, tuple[str, ...]]:
     """Feature sets with the evidence of other methods of the pair: ``log`` and ``log+stages`` each plus
     log1p of every ``count_methods`` count, and ``counts``: log1p of every count the pair has (the full
     variant's stages, ``stage_methods`` and ``count_methods``)."""

@@ -118,7 +118,7 @@ def table_columns(table: pa.Table, features: Sequence[Feature], full: pa.Table |
 
 
 def _joined(rows: pa.Table, full: pa.Table, method: str, names: set[str]) -> dict[str, np.ndarray]:
-    """``column@method`` for each of ``names``: method's value on the pair of each of ``rows`` (NaN / None if absent)."""
+    """``column@method`` for each of ``names``: method's value on each row's pair (NaN / None where absent)."""
     other = select_rows(full, method, sorted(set(rows.column("pair_list").to_pylist())))
     index = {key: i for i, key in enumerate(zip(other.column("pair_list").to_pylist(),
                                                 other.column("pair_index").to_pylist()))}

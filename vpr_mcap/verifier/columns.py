@@ -6,7 +6,8 @@ column means one thing everywhere.
 
 from __future__ import annotations
 
-__all__ = ["ACCEPT", "REJECT", "UNDECIDED", "DECISIONS", "ICP_OK", "ICP_FAILED", "ICP_STATUSES", "ICP_COLUMNS", "ICP_FAILED_FEATURE", "FEATURE_COLUMNS",
+__all__ = ["ACCEPT", "REJECT", "UNDECIDED", "DECISIONS",
+           "ICP_OK", "ICP_FAILED", "ICP_STATUSES", "ICP_COLUMNS", "ICP_FAILED_FEATURE", "FEATURE_COLUMNS",
            "NOT_FEATURES", "DIRECTION"]
 
 # icp_status values: ok, the two reasons matched ICP reports (vpr_mcap.geometry.icp), and "failed" for

@@ -39,7 +39,7 @@ _SPEC = re.compile(rf"^(?:log1p\((?P<log>{_COLUMN})\)|(?P<num>{_COLUMN})/(?P<den
 
 
 def split_method(name: str) -> tuple[str, str]:
-    """``"n_matches@crayon:sift"`` -> ``("n_matches", "@crayon:sift")``; a column of the row itself has suffix ``""``."""
+    """``"n_matches@crayon:sift"`` -> ``("n_matches", "@crayon:sift")``; the row's own column has suffix ``""``."""
     column, at, method = name.partition("@")
     return column, at + method
 
@@ -55,7 +55,8 @@ class Feature:
     @property
     def direction(self) -> int:
         """+1 / -1 / 0: whether a larger value means more likely the same place (log1p and ratio follow the first column)."""
-        return DIRECTION.get(ICP_FAILED_FEATURE if self.transform == "icp_failed" else split_method(self.columns[0])[0], 0)
+        base = ICP_FAILED_FEATURE if self.transform == "icp_failed" else split_method(self.columns[0])[0]
+        return DIRECTION.get(base, 0)
 
     @property
     def methods(self) -> set[str]:
@@ -146,7 +147,8 @@ def feature_values(columns: Columns, feature: Feature, fill: Mapping[str, float]
 def _culprit(columns: Columns, feature: Feature, bad: np.ndarray) -> str:
     """The input column missing where the feature is bad, else the feature itself (e.g. log1p of a negative)."""
     for name in feature.columns:
-        if name in columns and not name.startswith("icp_status") and not np.isfinite(np.asarray(columns[name], dtype=float)[bad]).all():
+        if (name in columns and not name.startswith("icp_status")
+                and not np.isfinite(np.asarray(columns[name], dtype=float)[bad]).all()):
             return name
     return feature.spec
 
