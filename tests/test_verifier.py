@@ -358,3 +358,21 @@ def test_annotate_scores_with_other_variants_of_its_matcher_and_refuses_another_
                      scorer=Linear(mean=[0.0], scale=[1.0], coef=[1.0], intercept=0.0))
     with pytest.raises(ValueError, match=r"reads methods \['sift'\] of other matchers"):
         assess_pair(other, msg)
+
+
+@needs_data
+def test_train_command_makes_a_three_way_model(tmp_path, capsys):
+    from vpr_mcap.cli import main
+    from vpr_mcap.learn.schema import write_table
+
+    features = write_table(import_ee5346(EE5346), tmp_path / "t.parquet")
+    out = tmp_path / "m.json"
+    assert main(["train", str(features), "-o", str(out), "--method", METHOD, "--pair-lists", "Night-easy,Night-diff",
+                 "--kind", "logistic", "--features", ",".join(FUSED), "--decision-rule", "margin 2"]) == 0
+    model = load_verifier(out)
+    assert model.decision_rule == "margin 2" and model.reject_threshold < model.threshold
+    assert model.inputs[1:] == ["crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
+    for bad in ("margin", "median 2", "probability 1.5"):
+        assert main(["train", str(features), "-o", str(tmp_path / "x.json"), "--method", METHOD,
+                     "--decision-rule", bad]) == 2
+        assert "--decision-rule" in capsys.readouterr().err and not (tmp_path / "x.json").exists()

@@ -748,10 +748,14 @@ def train_cmd(
     target_precision: float = typer.Option(1.0, "--target-precision", callback=_positive("--target-precision"),
                                            help="precision (0, 1] the accept threshold aims at, out of fold on the training rows"),
     name: str | None = typer.Option(None, "--name", help="what tables call the model (default: its method)"),
+    decision_rule: str | None = typer.Option(None, "--decision-rule", help="accept/reject/undecided by a rule of "
+                                             "docs/learn.md, e.g. 'margin 2' (default: the --target-precision "
+                                             "threshold, accept or reject)"),
 ) -> dict:
     """Train a verifier (default: the paper's linear SVM), calibrate it and choose its accept threshold; save as JSON."""
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
     ui.output(output, folder=to_dir)
+    from vpr_mcap.learn.decision import parse_rule
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import TrainConfig, train, trainable_methods
 
@@ -771,7 +775,8 @@ def train_cmd(
     ui.detail(f"  features {', '.join(names)}; {kind}, C {c}; pair lists {', '.join(lists) if lists else 'all'}; "
               f"methods {', '.join(m or '(the only one)' for m in methods)}")
     written, summaries = [], []
-    for model in [train(table, names, m, lists, config, features_file, name or "") for m in methods]:  # all, then write
+    rule = parse_rule(decision_rule) if decision_rule else None
+    for model in [train(table, names, m, lists, config, features_file, name or "", rule) for m in methods]:
         target = output / f"{model.name}.json" if to_dir else output
         model.save(target)
         s = model.summary

@@ -35,7 +35,7 @@ from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.verifier.model import Calibration
 
 __all__ = ["DecisionRule", "DECISION_RULES", "RuleCheck", "RuleChoice", "fold_spread", "rule_thresholds",
-           "check_rule", "choose_rule", "write_rule_choices", "MAX_FALSE_ACCEPT_RATE"]
+           "check_rule", "choose_rule", "parse_rule", "write_rule_choices", "MAX_FALSE_ACCEPT_RATE"]
 
 MAX_FALSE_ACCEPT_RATE = 0.01  # a rule holds on a list where at most 1 in 100 accepted pairs is wrong
 
@@ -59,6 +59,27 @@ DECISION_RULES = (
     *(DecisionRule("probability", p) for p in (0.99, 0.995, 0.999, 0.9995, 0.9999)),
     *(DecisionRule("margin", k) for k in (1.0, 2.0, 4.0, 8.0, 16.0)),
 )
+
+
+FAMILIES = ("precision", "conformal", "probability", "margin")
+
+
+def parse_rule(text: str) -> DecisionRule:
+    """``"margin 2"`` -> ``DecisionRule("margin", 2.0)``; an unknown family or a level out of range refused."""
+    from vpr_mcap.errors import InputError
+
+    family, _, level = text.strip().partition(" ")
+    try:
+        value = float(level)
+    except ValueError:
+        raise InputError("--decision-rule", f"expected 'FAMILY LEVEL' (e.g. 'margin 2'), not {text!r}") from None
+    if family not in FAMILIES:
+        raise InputError("--decision-rule", f"family must be one of {', '.join(FAMILIES)}, not {family!r}")
+    valid = {"precision": 0 < value <= 1, "conformal": 0 <= value < 1, "probability": 0.5 < value < 1,
+             "margin": 0 <= value < math.inf}[family]
+    if not valid:
+        raise InputError("--decision-rule", f"level {level} out of range for {family} (docs/learn.md)")
+    return DecisionRule(family, value)
 
 
 def _conformal_upper(values: np.ndarray, alpha: float) -> float:
