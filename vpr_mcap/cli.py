@@ -343,7 +343,7 @@ def plugins_cmd(
     ui: Ui,
     as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
 ) -> None:
-    """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
+    """Installed plugins: converters, importers, processors, extractors, matchers, detectors (and named methods)."""
     import json
 
     from rich.table import Table
