@@ -12,7 +12,6 @@ from pathlib import Path
 
 import typer
 
-from vpr_mcap.choices import Protocol
 from vpr_mcap.cli_options import (
     AnnotateOptions,
     ConvertOptions,
@@ -25,7 +24,7 @@ from vpr_mcap.cli_options import (
     TrainOptions,
     ViewOptions,
 )
-from vpr_mcap.cli_support import Ui, choice, command, names_option, run_app, shown_size, split_names, table
+from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import check_output
 from vpr_mcap.timing import Timer
@@ -99,10 +98,7 @@ def convert_cmd(
 
 
 @command(app, "info", writes=False, reads_mcap=True)
-def info_cmd(
-    ui: Ui,
-    path: Path = typer.Argument(..., help="MCAP file"),
-) -> None:
+def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file")) -> None:
     """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
     from vpr_mcap.io.info import describe
 
@@ -115,7 +111,7 @@ def info_cmd(
 
 @command(app, "plugins", writes=False)
 def plugins_cmd(ui: Ui) -> None:
-    """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
+    """Installed plugins: converters, importers, processors, extractors, matchers, detectors (and named methods)."""
     from vpr_mcap import registry
     from vpr_mcap.matching.methods import METHODS
 
@@ -288,7 +284,8 @@ def train_cmd(
     config = options.config()
     ui.output(output, folder=to_folder(output))
     chosen = split_names(features) or list(DEFAULT_FEATURES)
-    trained = train_models(features_file, output, chosen, method, split_names(pair_lists), config, name or "")
+    trained = train_models(features_file, output, chosen, method, split_names(pair_lists), config, name or "",
+                           options.rule())
     for m, missing in trained.skipped.items():
         ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
     ui.detail(f"  features {', '.join(chosen)}; {config.describe()}; pair lists {pair_lists or 'all'}; methods "
@@ -322,16 +319,19 @@ def evaluate_cmd(
 @command(app, "import-ee5346")
 def import_ee5346_cmd(
     ui: Ui,
-    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/, published_features/, external_counts/)"),
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
+    scores: list[str] = typer.Option([], "--scores", help="a further per-pair score source NAME=FOLDER (its "
+                                                          "<method>/<prefix><pair list file> files; repeatable)"),
 ) -> dict:
-    """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
+    """Import the EE5346 pair lists, the paper's features and per-pair scores into the pair-features schema."""
     ui.output(output)
-    from converters.ee5346 import import_ee5346
+    from vpr_mcap.importers import import_table, parse_score_sources
     from vpr_mcap.learn.schema import write_table
 
     lists: dict[str, int] = {}
-    rows = import_ee5346(data_dir, lambda name, n: (lists.update({name: n}), ui.detail(f"{name}: {n} rows")))
+    rows = import_table("ee5346", data_dir, {"scores": parse_score_sources(scores)},
+                        lambda name, n: (lists.update({name: n}), ui.detail(f"{name}: {n} rows")))
     write_table(rows, output)
     ui.say(f"wrote {rows.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": rows.num_rows, "pair_lists": lists}
@@ -341,13 +341,15 @@ def import_ee5346_cmd(
 def download_ee5346_cmd(
     ui: Ui,
     output: Path | None = typer.Option(None, "-o", "--output", help="folder (default: ~/.cache/vpr-mcap/ee5346)"),
-    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/ "
-                                                            "(default: the two public GitHub repositories)"),
+    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/, "
+                                                            "external_counts/ (default: the three public GitHub "
+                                                            "repositories)"),
 ) -> dict:
-    """Download the EE5346 pair lists and the paper's published features, each checked by its SHA-256.
+    """Download the EE5346 pair lists, the paper's published features and the per-pair counts, each checked by its
+    SHA-256.
 
     Idempotent, so no --overwrite: files whose SHA-256 matches are kept, the others fetched again."""
-    from converters.ee5346_sources import FILES, ensure_ee5346
+    from vpr_mcap.importers.ee5346_sources import FILES, ensure_ee5346
 
     if output is not None:
         check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
@@ -362,13 +364,11 @@ def reproduce_ee5346_cmd(
     data_dir: Path | None = typer.Argument(None, help="the EE5346 folder (pairs/ and published_features/); "
                                                       "default: downloaded into ~/.cache/vpr-mcap/ee5346"),
     output: Path = typer.Option(..., "-o", "--output", help="folder for tables, PR figures and models"),
-    protocol: str = choice(Protocol, Protocol.PAPER, "--protocol", help="paper: SVMs trained on easy, tested on easy"
-                           "+diff; cross: trained on one traversal's lists, tested on the other's, plus a CV verifier"),
     options: ReproduceOptions = ReproduceOptions(),
 ) -> dict:
     """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
-    from converters.ee5346 import import_ee5346
-    from converters.ee5346_sources import ensure_ee5346
+    from vpr_mcap.importers import import_table
+    from vpr_mcap.importers.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn.protocol import reproduce_ee5346
     from vpr_mcap.learn.report import evaluation_tables
 
@@ -376,8 +376,8 @@ def reproduce_ee5346_cmd(
     ui.output(output, folder=True)
     folder = data_dir if data_dir is not None else ensure_ee5346()[0]
     ui.detail(f"  pair lists and published features from {folder}")
-    with ui.progress(f"reproduce ({protocol})") as progress:
-        result = reproduce_ee5346(import_ee5346(folder), output, protocol, config, folder, progress)
+    with ui.progress(f"reproduce ({options.protocol})") as progress:
+        result = reproduce_ee5346(import_table("ee5346", folder), output, options.protocol, config, folder, progress)
     ui.show(*evaluation_tables(result.evaluation))
     ui.say(f"report: {', '.join(str(p) for p in result.written)}")
     return {"written": [str(p) for p in result.written], **result.evaluation.as_dict()}

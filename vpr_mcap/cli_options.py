@@ -16,8 +16,8 @@ from typing import Any, ClassVar
 
 import typer
 
-from vpr_mcap.choices import Condition, Device, Executor, Precision, RansacMethod, Smoothing, VerifierKind
-from vpr_mcap.cli_support import OptionGroup, image_size, setting, shown_size
+from vpr_mcap.choices import Condition, Device, Executor, Precision, Protocol, RansacMethod, Smoothing, VerifierKind
+from vpr_mcap.cli_support import OptionGroup, choice, image_size, setting, shown_size
 from vpr_mcap.cli_support import split_names as names
 
 
@@ -165,11 +165,22 @@ class TrainOptions(OptionGroup):
     max_iter: int | None = setting("boosting rounds (gbm)")
     learning_rate: float | None = setting("learning rate (gbm)")
     target_precision: float | None = setting("precision the accept threshold aims at, out of fold on the training rows")
+    decision_rule: str | None = typer.Option(None, "--decision-rule", help="accept/reject/undecided by a rule of "
+                                             "docs/learn.md, e.g. 'margin 2' (default: the --target-precision "
+                                             "threshold, accept or reject)")
+
+    def rule(self) -> Any:
+        """The decision rule given (a ``learn.decision.DecisionRule``), or None."""
+        from vpr_mcap.learn.decision import parse_rule
+
+        return parse_rule(self.decision_rule) if self.decision_rule else None
 
 
 @dataclass
 class ReproduceOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.learn.train:TrainConfig"
+    protocol: str = choice(Protocol, Protocol.PAPER, "--protocol", help="paper: SVMs trained on easy, tested on easy"
+                           "+diff; cross: trained on one traversal's lists, tested on the other's, plus CV verifiers")
     C: float | None = setting("the paper SVMs' regularisation C")
 
 
