@@ -14,12 +14,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
 
+from vpr_mcap.choices import Protocol
 from vpr_mcap.learn.decision import (
     DECISION_RULES,
     DecisionRule,
@@ -29,10 +30,19 @@ from vpr_mcap.learn.decision import (
     choose_rule,
     fold_spread,
     rule_thresholds,
+    write_rule_choices,
 )
-from vpr_mcap.learn.evaluate import Evaluation, evaluate
+from vpr_mcap.learn.evaluate import Evaluation, evaluate, write_report
 from vpr_mcap.learn.schema import column_as_float
-from vpr_mcap.learn.select import VERIFIER_GRID, Candidate, CandidateResult, fused_feature_sets, grid, select
+from vpr_mcap.learn.select import (
+    VERIFIER_GRID,
+    Candidate,
+    CandidateResult,
+    fused_feature_sets,
+    grid,
+    select,
+    write_selection,
+)
 from vpr_mcap.learn.train import (
     DEFAULT_FEATURES,
     TrainConfig,
@@ -47,7 +57,7 @@ from vpr_mcap.verifier.features import parse_feature
 
 __all__ = ["Split", "VerifierSearch", "ProtocolResult", "run_protocol", "leave_one_list_out", "EE5346_SPLITS",
            "EE5346_CROSS_SPLITS", "EE5346_SVM_METHODS", "EE5346_PAPER_FEATURES", "EE5346_VERIFIER",
-           "EE5346_COUNT_METHODS", "EE5346_FUSED_VERIFIER", "EE5346_VERIFIERS"]
+           "EE5346_COUNT_METHODS", "EE5346_FUSED_VERIFIER", "EE5346_VERIFIERS", "Reproduction", "reproduce_ee5346"]
 
 EE5346_SVM_METHODS = ("pp+icp", "pp+icp+yolo", "pp+icp+yolo+ransac")
 # The paper's SVM input: the three published rows exactly as published (sentinels included).
@@ -167,3 +177,37 @@ def run_protocol(table: pa.Table, splits: Sequence[Split] = EE5346_SPLITS,
         result.evaluation.results.update(evaluation.results)
         result.evaluation.skipped.extend(evaluation.skipped)
     return result
+
+
+@dataclass
+class Reproduction:
+    """The test-list results of a reproduction and every file it wrote (models, report, CV ranking)."""
+
+    evaluation: Evaluation
+    written: list[Path]
+
+
+def reproduce_ee5346(table: pa.Table, out_dir: str | Path, protocol: Protocol = Protocol.PAPER,
+                     config: TrainConfig | None = None, source: str | Path = "<table>",
+                     progress: Callable[[str, int, int | None], None] | None = None) -> Reproduction:
+    """The EE5346 pair lists (``table``: the published features, imported) under ``protocol``, written into
+    ``out_dir``: ``models/<split>_<name>.json``, the report (``results.md``, PR figures) and, for ``cross``, the
+    verifiers' cross-validation (``cv.json``, ``cv.md``) and decision rules. ``progress(step, done, total)``: the
+    protocol, 0 then 1."""
+    out_dir = Path(out_dir)
+    cross = protocol == Protocol.CROSS
+    tick = progress or (lambda *_: None)
+    tick(f"{protocol} protocol", 0, None)
+    result = run_protocol(table, EE5346_CROSS_SPLITS if cross else EE5346_SPLITS, features=EE5346_PAPER_FEATURES,
+                          config=config, source=source, verifiers=EE5346_VERIFIERS if cross else ())
+    written = [model.save(out_dir / "models" / f"{split}_{name}.json")
+               for (split, name), model in result.models.items()]
+    title = ("EE5346: cross-traversal protocol on the published features" if cross
+             else "EE5346: the paper's protocol on its published features")
+    written += write_report(result.evaluation, out_dir, title=title)
+    if result.selections:
+        written += write_selection(result.selections, out_dir)
+    if result.rules:
+        written += write_rule_choices(result.rules, out_dir)
+    tick(f"{protocol} protocol", 1, 1)
+    return Reproduction(result.evaluation, written)
