@@ -33,6 +33,7 @@ from vpr_mcap.cli_support import (
 from vpr_mcap.contract import SMOOTHING_MODES
 from vpr_mcap.errors import InputError, OfflineError, WorkerLost
 from vpr_mcap.io.atomic import check_output
+from vpr_mcap.text import count
 
 app = typer.Typer(
     name="vpr-mcap",
@@ -259,7 +260,7 @@ def synth_cmd(
     t0 = time.perf_counter()
     with ui.bar("synth") as update:
         folder = write_traversal(out_dir, cfg, update, ui.overwrite)
-    ui.say(f"wrote {folder} ({frames} frames, {condition})")
+    ui.say(f"wrote {folder} ({count(frames, 'frame')}, {condition})")
     ui.detail(f"  seed {seed}, world seed {world_seed}, {image_size}, {camera_hz} Hz, {speed} m/s, "
               f"{time.perf_counter() - t0:.1f} s")
     return {"written": [str(folder)], "frames": frames, "condition": condition, "seconds": time.perf_counter() - t0}
@@ -297,11 +298,12 @@ def convert_cmd(
     seconds = time.perf_counter() - t0
     written = sum(report.messages.values())
     span = (report.end_ns - report.start_ns) / 1e9 if report.start_ns is not None else 0.0
-    ui.say(f"wrote {output}: {written} messages on {len(report.messages)} topics, {span:.1f} s")
+    ui.say(f"wrote {output}: {count(written, 'message')} on {count(len(report.messages), 'topic')}, {span:.1f} s of "
+           f"drive, converted in {seconds:.1f} s")
     for topic, n in sorted(report.messages.items()):
         ui.detail(f"  {topic}: {n}")
     if report.skipped:
-        ui.say(f"skipped {len(report.skipped)} bad record(s):")
+        ui.say(f"skipped {count(len(report.skipped), 'bad record')}:")
         for line in report.skipped:
             ui.say(f"  {line}")
     return {"written": [str(output)], "bytes": output.stat().st_size, "messages": report.messages,
@@ -313,39 +315,32 @@ def convert_cmd(
 def info_cmd(
     ui: Ui,
     path: Path = typer.Argument(..., help="MCAP file"),
-    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
-) -> None:
+) -> dict:
     """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
-    import json
-
     from rich.table import Table
 
     from vpr_mcap.io.info import describe
 
     info = describe(path)
-    if as_json:
-        typer.echo(json.dumps(info.to_dict(), indent=2))
-        return
-    ui.out.print(f"{info.path}: {info.size_bytes / 1e6:.1f} MB, {info.messages} messages in {info.chunks} chunks, "
-                 f"{info.duration_s:.2f} s [{info.start_ns} .. {info.end_ns}] ns, library {info.library!r}",
-                 highlight=False, soft_wrap=True)
-    table = Table("topic", "schema", "messages", "rate (Hz)")
-    for ch in info.channels:
-        table.add_row(ch.topic, ch.schema, str(ch.messages), f"{ch.rate_hz:.2f}")
-    ui.out.print(table)
-    for name, data in info.metadata.items():
-        ui.out.print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()), highlight=False,
-                     soft_wrap=True, markup=False)
+    if not ui.json:
+        ui.out.print(info.headline(), highlight=False, soft_wrap=True, markup=False)
+        rows = info.channel_rows()
+        table = Table(box=None, pad_edge=False)  # a topic name is never cut; a schema folds on a narrow terminal
+        table.add_column("topic", no_wrap=True, min_width=max([len(r[0]) for r in rows], default=5))
+        table.add_column("schema", overflow="fold")
+        for heading in ("count", "Hz", "span (s)"):
+            table.add_column(heading, justify="right", no_wrap=True)
+        for row in rows:
+            table.add_row(*row)
+        ui.out.print(table)
+        for line in info.metadata_lines():
+            ui.out.print(line, highlight=False, soft_wrap=True, markup=False)
+    return info.to_dict()
 
 
 @command(app, "plugins", writes=False)
-def plugins_cmd(
-    ui: Ui,
-    as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
-) -> None:
+def plugins_cmd(ui: Ui) -> dict:
     """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
-    import json
-
     from rich.table import Table
 
     from vpr_mcap import registry
@@ -361,15 +356,14 @@ def plugins_cmd(
             rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
                          "options": options})
     methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
-    if as_json:
-        typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
-        return
-    table = Table("kind", "name", "distribution", "options")
-    for r in rows:
-        table.add_row(r["kind"], r["name"], r["distribution"], r["options"])
-    ui.out.print(table)
-    ui.out.print("methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()), highlight=False,
-                 soft_wrap=True)
+    if not ui.json:
+        table = Table("kind", "name", "distribution", "options")
+        for r in rows:
+            table.add_row(r["kind"], r["name"], r["distribution"], r["options"])
+        ui.out.print(table)
+        ui.out.print("methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()),
+                     highlight=False, soft_wrap=True)
+    return {"plugins": rows, "methods": methods}
 
 
 # ---------------------------------------------------------------- geometry (issue 3)
@@ -406,8 +400,8 @@ def submap_cmd(
         report = run_processors(drive, output, [processor],
                                 progress=lambda t: update(int((t - start) / 1e9), int((end - start) / 1e9)))
     n, seconds = report.emitted.get(processor.topic, 0), time.perf_counter() - t0
-    ui.say(f"wrote {output}: {n} submaps on {processor.topic}, {report.read} input messages copied")
-    ui.detail(f"  radius {radius} m, smoothing {smoothing}, every {every} frame(s); {seconds:.2f} s")
+    ui.say(f"wrote {output}: {count(n, 'submap')} on {processor.topic}, {count(report.read, 'input message')} copied")
+    ui.detail(f"  radius {radius} m, smoothing {smoothing}, every {count(every, 'frame') if every > 1 else 'frame'}; {seconds:.2f} s")
     return {"written": [str(output)], "submaps": n, "input_messages": report.read, "seconds": seconds}
 
 
@@ -512,9 +506,9 @@ def _executor_config(workers=None, executor="local", ray_address=None, cpus_per_
 def _annotate_line(output: Path, report) -> str:
     """The summary line of one annotated file."""
     s = report.seconds
-    return (f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
-            f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, {report.cache_hits} cache "
-            f"hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({report.pairs_per_s:.1f} pairs/s "
+    return (f"wrote {output}: {count(report.n_pairs, 'pair')} ({report.n_positive}+ / {report.n_negative}-) with "
+            f"{report.method}, {count(report.n_frames, 'frame')} ({report.extractions} extracted, "
+            f"{count(report.cache_hits, 'cache hit')}); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({report.pairs_per_s:.1f} pairs/s "
             f"per worker), {s['reference'] + s['stream']:.1f} s wall")
 
 
@@ -548,7 +542,7 @@ def annotate_cmd(
     s = report.seconds
     ui.say(_annotate_line(output, report))
     ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
-              f"lookups; {report.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in s.items()))
+              f"lookups; {count(report.frame_loads, 'frame')} reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in s.items()))
     return {"written": [str(output)], **_annotate_result(report)}
 
 
@@ -672,7 +666,7 @@ def demo_cmd(
         ui.say("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
                "matches with raw INS (--smoothing none)")
     a = result.annotate_report
-    ui.say(f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier trained on the "
+    ui.say(f"{count(a.n_pairs, 'pair')} ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier trained on the "
            f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
            + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
            + f"; annotate {a.pairs_per_s:.2f} pairs/s)")
@@ -700,10 +694,10 @@ def export_cmd(
 
         def exported(path: Path, n: int) -> None:
             update(next(done), len(inputs))
-            ui.detail(f"  {path}: {n} pairs")
+            ui.detail(f"  {path}: {count(n, 'pair')}")
 
         table = export(inputs, output, ExportConfig(pair_list=list_name), exported)
-    ui.say(f"wrote {table.num_rows} rows to {output}")
+    ui.say(f"wrote {count(table.num_rows, 'row')} to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
 
 
@@ -724,8 +718,8 @@ def view_cmd(
     ui.output(output)
     with ui.bar("view (messages)") as update:
         report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None))
-    ui.say(f"wrote {output}: {report.messages} messages as {sum(report.entities.values())} rows on "
-           f"{len(report.entities)} entities in {report.seconds:.1f} s; open it with: rerun {output}")
+    ui.say(f"wrote {output}: {count(report.messages, 'message')} as {count(sum(report.entities.values()), 'row')} on "
+           f"{count(len(report.entities), 'entity', 'entities')} in {report.seconds:.1f} s; open it with: rerun {output}")
     return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
             "skipped_topics": report.skipped, "seconds": report.seconds}
 
@@ -753,7 +747,7 @@ def train_cmd(
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
     ui.output(output, folder=to_dir)
     from vpr_mcap.learn.schema import read_table
-    from vpr_mcap.learn.train import TrainConfig, train, trainable_methods
+    from vpr_mcap.learn.train import TrainConfig, skip_reason, train, trainable_methods
 
     try:
         config = TrainConfig(kind=kind, C=c, max_depth=max_depth, max_iter=max_iter, learning_rate=learning_rate,
@@ -767,7 +761,7 @@ def train_cmd(
         raise InputError(features_file, f"no method has every feature {names} (each is null on every row of "
                                         f"{', '.join(skipped)})")
     for m, missing in skipped.items():
-        ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
+        ui.say(skip_reason(table, m, missing))
     ui.detail(f"  features {', '.join(names)}; {kind}, C {c}; pair lists {', '.join(lists) if lists else 'all'}; "
               f"methods {', '.join(m or '(the only one)' for m in methods)}")
     written, summaries = [], []
@@ -833,11 +827,11 @@ def import_ee5346_cmd(
 
     def listed(name: str, n: int) -> None:
         lists[name] = n
-        ui.detail(f"{name}: {n} rows")
+        ui.detail(f"{name}: {count(n, 'row')}")
 
     table = import_ee5346(data_dir, listed)
     write_table(table, output)
-    ui.say(f"wrote {table.num_rows} rows to {output}")
+    ui.say(f"wrote {count(table.num_rows, 'row')} to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "pair_lists": lists}
 
 
@@ -856,7 +850,7 @@ def download_ee5346_cmd(
     if output is not None:
         check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
     folder, downloaded = ensure_ee5346(output, mirror)
-    ui.say(f"{folder}: {len(FILES)} files verified, {downloaded} downloaded")
+    ui.say(f"{folder}: {count(len(FILES), 'file')} verified, {downloaded} downloaded")
     return {"written": [str(folder / relative) for relative in FILES], "downloaded": downloaded}
 
 

@@ -4,9 +4,9 @@
   left behind); 130 interrupted by Ctrl-C (128 + the signal number for SIGTERM and SIGHUP); 1 only
   for a bug, with its traceback.
 * Options on every command: ``-q/--quiet`` (only warnings and errors), ``-v/--verbose`` (library
-  details: file checks, cache decisions, per-step times); on every command that writes something
-  ``--json`` (one JSON object on stdout: what was written and measured) and ``--overwrite`` (an
-  existing output is refused without it, before any work); on commands that read MCAP files
+  details: file checks, cache decisions, per-step times), ``--json`` (one JSON object on stdout: what
+  was written and measured, or what was described); on every command that writes something
+  ``--overwrite`` (an existing output is refused without it, before any work); on commands that read MCAP files
   ``--no-verify`` (skip the CRC checks, :mod:`vpr_mcap.io.integrity`).
 * Human output goes to stderr, stdout carries only results (tables, JSON). On a terminal progress is a
   transient bar; elsewhere (a pipe, a log file, CI) it is a plain line every
@@ -218,11 +218,13 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
 
     def register(fn: Callable[..., dict | None]) -> Callable:
         own = [p for p in inspect.signature(fn).parameters.values() if p.name != "ui"]
+        if "as_json" in {p.name for p in own}:  # --json is common: a command reads it as ``ui.json``
+            raise TypeError(f"command {name!r} declares its own --json; it gets ui.json")
+        json_help = ("print one JSON object on stdout: what was written and measured" if writes
+                     else "print one JSON object on stdout instead of the table")
         common = [_param("quiet", False, "-q", "--quiet", help="print only warnings and errors"),
-                  _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings")]
-        if writes:
-            common.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was "
-                                                                  "written and measured"))
+                  _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings"),
+                  _param("as_json", False, "--json", help=json_help)]
         if overwrite:
             common.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
         if reads_mcap:
@@ -232,7 +234,7 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
         def run(**kwargs: Any) -> None:
             from vpr_mcap.io.integrity import verification
 
-            ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json", False),
+            ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json"),
                     overwrite=kwargs.pop("overwrite", False))
             verify = not kwargs.pop("no_verify", False)
             with ui.logging(), verification(verify):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as _dt
 import struct
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -13,6 +14,13 @@ from vpr_mcap.io.integrity import chunk_label
 from vpr_mcap.io.reader import metadata_records, open_reader
 
 OP_MESSAGE_INDEX = 0x07
+METADATA_VALUE_CHARS = 80  # a longer metadata value (a recorded configuration) is summarised; --json has it whole
+
+
+def iso_utc(ns: int) -> str:
+    """A log time (ns since the Unix epoch) as an ISO 8601 UTC time to the millisecond."""
+    when = _dt.datetime.fromtimestamp(ns // 1_000_000_000, _dt.timezone.utc) + _dt.timedelta(microseconds=(ns % 1_000_000_000) // 1000)
+    return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 @dataclass
@@ -50,6 +58,35 @@ class FileInfo:
     def to_dict(self) -> dict:
         """JSON-ready dictionary (``duration_s`` included)."""
         return {**asdict(self), "duration_s": self.duration_s}
+
+    # What a person reads (``vpr-mcap info`` without --json): seconds, rounded rates, ISO times.
+
+    def headline(self) -> str:
+        """Two lines: ``day.mcap: 3.9 MB, 1966 messages on 8 topics in 2 chunks (written by vpr-mcap)`` and
+        ``9.1 s of log, 2014-12-09T13:21:02.000Z to 13:21:11.102Z``."""
+        topics, chunks = len(self.channels), self.chunks
+        start, end = iso_utc(self.start_ns), iso_utc(self.end_ns)
+        if end[:11] == start[:11]:  # same day: the end's time only
+            end = end[11:]
+        return (f"{self.path}: {self.size_bytes / 1e6:.1f} MB, {self.messages} messages on {topics} "
+                f"topic{'s' if topics != 1 else ''} in {chunks} chunk{'s' if chunks != 1 else ''}"
+                + (f" (written by {self.library})" if self.library else "")
+                + f"\n{self.duration_s:.1f} s of log, {start} to {end}")
+
+    def channel_rows(self) -> list[tuple[str, str, str, str, str]]:
+        """Per topic: topic, schema, messages, rate (Hz, 1 decimal; ``-`` for messages at one instant) and the
+        span of its messages (s after the file's first message)."""
+        return [(ch.topic, ch.schema, str(ch.messages), f"{ch.rate_hz:.1f}" if ch.rate_hz > 0 else "-",
+                 f"{(ch.start_ns - self.start_ns) / 1e9:.1f}-{(ch.end_ns - self.start_ns) / 1e9:.1f}")
+                for ch in self.channels]
+
+    def metadata_lines(self) -> list[str]:
+        """``metadata NAME: key=value, ...``; a value over :data:`METADATA_VALUE_CHARS` is shown by its length."""
+        def shown(value: str) -> str:
+            return value if len(value) <= METADATA_VALUE_CHARS else f"({len(value)} characters; --json shows it)"
+
+        return [f"metadata {name}: " + ", ".join(f"{k}={shown(v)}" for k, v in data.items())
+                for name, data in self.metadata.items()]
 
 
 def _channel_time_ranges(path: Path, summary) -> dict[int, tuple[int, int]]:

@@ -38,7 +38,7 @@ from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Veri
 from vpr_mcap.verifier.features import parse_feature
 from vpr_mcap.verifier.model import KINDS
 
-__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
+__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "skip_reason", "grouped_folds",
            "fold_scores", "fit_verifier", "train", "operating_threshold"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
@@ -125,6 +125,15 @@ def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[st
         else:
             usable.append(method)
     return usable, skipped
+
+
+def skip_reason(table: pa.Table, method: str, missing: Sequence[str]) -> str:
+    """Why ``train`` makes no model for ``method``: a match-count variant has no geometry by design (the
+    baseline, scored by its count); any other lacks a column a feature needs."""
+    rows = select_rows(table, method)
+    if "icp_status" in rows.column_names and rows.column("icp_status").null_count == rows.num_rows:
+        return f"{method}: a match count, no model to train (evaluate scores it by n_matches)"
+    return f"skipped {method}: no {', '.join(missing)} (null on every row)"
 
 
 def _subset(columns: Columns, index: np.ndarray) -> dict[str, np.ndarray]:
