@@ -28,14 +28,26 @@ from vpr_mcap.matching import MatchingConfig  # noqa: E402
 EPOCH = "1700000000"
 
 
+# The module's Ray instance keeps its session (logs, sockets) in a folder of its own, removed afterwards: by default
+# every test run left a session folder in /tmp/ray. Short, under /tmp: Ray's socket paths must fit 107 bytes.
+RAY_TEMP = Path("/tmp") / f"vpr-mcap-ray-{os.getpid()}"
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        RAY_TEMP.mkdir(exist_ok=True)
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=str(RAY_TEMP))
     yield ray
     if started:
         ray.shutdown()
+        shutil.rmtree(RAY_TEMP, ignore_errors=True)
+
+
+def test_the_test_ray_instance_keeps_its_session_in_a_folder_removed_afterwards(local_ray):
+    temp = Path(ray._private.worker.global_worker.current_temp_dir)
+    assert temp == RAY_TEMP and (temp / "session_latest").exists()  # not /tmp/ray, which nothing cleans
 
 
 @pytest.fixture(scope="module")
