@@ -31,7 +31,7 @@ from vpr_mcap.cli_support import (
     signals_interrupt,
 )
 from vpr_mcap.contract import SMOOTHING_MODES
-from vpr_mcap.errors import InputError, OfflineError, WorkerLost
+from vpr_mcap.errors import InputError, MissingExtra, OfflineError, WorkerLost, missing_system_library
 from vpr_mcap.io.atomic import check_output
 from vpr_mcap.text import count
 
@@ -609,12 +609,17 @@ def _show_tables(evaluation, ui: Ui) -> None:
 
     for pair_list, rows in evaluation.results.items():
         matcher, names = _column_names([r.method for r in rows])
+        names = [name + ("*" if r.in_sample else "") for name, r in zip(names, rows)]
         by_kind: dict[str, list[str]] = {}
         for name, r in zip(names, rows):
             by_kind.setdefault(r.scored_by, []).append(name)
         title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
+        if pair_list in evaluation.held_out:
+            title += ", the part held out by train --holdout"
         caption = "; ".join(f"{', '.join(cols)}: {_SCORED_BY.get(kind, kind + ' score')}" for kind, cols in by_kind.items())
-        table = Table(title=title + (f", {matcher}" if matcher else ""), caption=caption)
+        if any(r.in_sample for r in rows):
+            caption += "; *: IN-SAMPLE, scored on pairs its model was trained on (not a held-out result)"
+        table = Table(title=title + (f", matcher {matcher}" if matcher else ""), caption=caption)
         table.add_column("")
         for name in names:
             table.add_column(name, justify="right", overflow="fold")
@@ -662,6 +667,8 @@ def demo_cmd(
         result = run_demo(out, demo, progress)
     _show_tables(result.evaluation, ui)
     _show_feature_summary(result.feature_summary, ui)
+    for line in result.choices:  # what produced these numbers (said at the start too, long scrolled away)
+        ui.say(line)
     if result.raw_ins_annotated is not None:
         ui.say("3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
                "matches with raw INS (--smoothing none)")
@@ -670,9 +677,13 @@ def demo_cmd(
            f"first half of the street, evaluated on the rest; {time.perf_counter() - start:.0f} s in all ("
            + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
            + f"; annotate {a.pairs_per_s:.2f} pairs/s)")
-    ui.say(f"annotated MCAP: {result.annotated}  (open in Foxglove with docs/foxglove-layout.json)")
-    ui.say(f"PR figure:      {result.pr_figure}")
-    ui.say(f"report:         {result.out_dir / 'report' / 'results.md'}")
+    annotated, rrd = result.annotated.resolve(), result.annotated.resolve().with_name("day-night.rrd")
+    ui.say(f"annotated MCAP: {annotated}")
+    ui.say(f"  in Foxglove:  open it, then Layouts > Import from file: {result.layout.resolve()}")
+    ui.say(f"  in Rerun:     vpr-mcap view {annotated} -o {rrd} && rerun {rrd}")
+    ui.say(f"PR figure:      {result.pr_figure.resolve()}")
+    ui.say(f"pair images:    {', '.join(str(p.resolve()) for p in result.pair_pictures)}")
+    ui.say(f"report:         {(result.out_dir / 'report' / 'results.md').resolve()}")
     return {"written": [str(result.annotated), str(result.features), *map(str, result.report_files)],
             "output": str(result.out_dir), "n_pairs": a.n_pairs, "method": a.method, "seconds": result.seconds,
             "pairs_per_s": a.pairs_per_s, "feature_summary": result.feature_summary, **result.evaluation.as_dict()}
@@ -713,7 +724,9 @@ def view_cmd(
     try:
         from vpr_mcap.view.rrd import ViewConfig, write_rrd
     except ImportError as exc:
-        raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
+        if not (exc.name or "").startswith("rerun"):  # something else failed to load (a system library)
+            raise
+        raise MissingExtra("vpr-mcap view (the Rerun SDK)", "rerun", str(exc)) from None
 
     ui.output(output)
     with ui.bar("view (messages)") as update:
@@ -742,6 +755,8 @@ def train_cmd(
     target_precision: float = typer.Option(1.0, "--target-precision", callback=_positive("--target-precision"),
                                            help="precision (0, 1] the accept threshold aims at, out of fold on the training rows"),
     name: str | None = typer.Option(None, "--name", help="what tables call the model (default: its method)"),
+    holdout: float | None = typer.Option(None, "--holdout", help="hold out this fraction (0-1) of each pair list "
+                                         "by place, the end of its query route, for evaluate to score"),
 ) -> dict:
     """Train a verifier (default: the paper's linear SVM), calibrate it and choose its accept threshold; save as JSON."""
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
@@ -751,9 +766,9 @@ def train_cmd(
 
     try:
         config = TrainConfig(kind=kind, C=c, max_depth=max_depth, max_iter=max_iter, learning_rate=learning_rate,
-                             target_precision=target_precision)
+                             target_precision=target_precision, holdout=holdout)
     except ValueError as exc:
-        raise InputError("--kind/--target-precision", str(exc)) from None
+        raise InputError("--kind/--target-precision/--holdout", str(exc)) from None
     table = read_table(features_file)
     names, lists = _split_names(features), _split_names(pair_lists)
     methods, skipped = ([method], {}) if method or not to_dir else trainable_methods(table, names)
@@ -773,8 +788,10 @@ def train_cmd(
             f", accepts {s['oof_accepted']} out of fold (precision "
             + ("-" if s["oof_precision_at_threshold"] is None else f"{100 * s['oof_precision_at_threshold']:.1f}")
             + f", recall {100 * s['oof_recall_at_threshold']:.1f})")
+        held = "" if "holdout" not in s else (f"; {count(s['holdout']['held_out'], 'pair')} held out for evaluate "
+                                               f"({count(s['holdout']['gap'], 'pair')} beside them left out)")
         ui.say(f"{model.name}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP "
-               f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f}{threshold} -> {target}")
+               f"{100 * s['train_ap']:.1f}, R@100P {100 * s['train_r_at_100p']:.1f}{threshold}{held} -> {target}")
         written.append(str(target))
         summaries.append({"method": model.method, "name": model.name, "path": str(target), **s})
     return {"written": written, "models": summaries, "skipped": skipped}
@@ -787,8 +804,13 @@ def evaluate_cmd(
     model: list[Path] = typer.Option([], "--model", help="model JSON file or folder of them (repeatable)"),
     output: Path = typer.Option(..., "-o", "--output", help="report folder (results.md/json, PR PNGs)"),
     pair_lists: str | None = _names_option(None, "comma-separated pair lists (default: all labelled)"),
+    in_sample: bool = typer.Option(False, "--in-sample", help="score a model on pairs it was trained on too, the "
+                                                              "columns marked in-sample (refused without it)"),
 ) -> dict:
-    """F1, AP and R@100P per method and pair list; scored by a model where one is given, else by n_matches."""
+    """F1, AP and R@100P per method and pair list; scored by a model where one is given, else by n_matches.
+
+    A model is never scored on the pairs it was trained on without --in-sample (then marked so); a list split by
+    train --holdout is scored on its held-out part."""
     ui.output(output, folder=True)
     from vpr_mcap.learn.evaluate import evaluate, write_report
     from vpr_mcap.learn.schema import read_table
@@ -796,6 +818,9 @@ def evaluate_cmd(
 
     table = read_table(features_file)
     files = [f for p in model for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    empty = [p for p in model if p.is_dir() and not any(p.glob("*.json"))]
+    if empty:  # else every method would be scored by its match count, as if no --model had been given
+        raise InputError(empty[0], "no model files (*.json) in this folder ('vpr-mcap train -o FOLDER' writes them)")
     models = {}
     for f in files:
         loaded = load_verifier(f)
@@ -803,7 +828,8 @@ def evaluate_cmd(
             raise InputError(f, f"a second model named {loaded.name!r}")
         models[loaded.name] = loaded
         ui.detail(f"  {loaded.name}: {loaded.kind} from {f}")
-    evaluation = evaluate(table, models, pair_lists=_split_names(pair_lists), source=features_file)
+    evaluation = evaluate(table, models, pair_lists=_split_names(pair_lists), source=features_file,
+                          in_sample="label" if in_sample else "refuse")
     if not evaluation.results:
         raise InputError(features_file, "no labelled pairs to evaluate")
     written = write_report(evaluation, output)
@@ -931,8 +957,14 @@ def main(argv: list[str] | None = None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError, WorkerLost) as exc:
+        except (InputError, OfflineError, WorkerLost, MissingExtra) as exc:
             _error(str(exc))
+            return EXIT_BAD_INPUT
+        except ImportError as exc:  # a system library the loader cannot find (libGL): the environment, not a bug
+            line = missing_system_library(exc)
+            if line is None:
+                raise
+            _error(line)
             return EXIT_BAD_INPUT
         except OSError as exc:
             if exc.errno not in _ENVIRONMENT_ERRNOS:

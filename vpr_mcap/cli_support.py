@@ -33,6 +33,7 @@ import typer
 from rich.console import Console
 
 from vpr_mcap.io.atomic import check_output
+from vpr_mcap.text import NOTICE
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROGRESS_SECONDS_ENV = "VPR_MCAP_PROGRESS_SECONDS"
@@ -186,10 +187,11 @@ class Ui:
 
     @contextlib.contextmanager
     def logging(self) -> Iterator[None]:
-        """Route the library's log records (``vpr_mcap.*``) to stderr: warnings always, info with -v."""
+        """Route the library's log records (``vpr_mcap.*``) to stderr: warnings always, notices (what a run chose,
+        :data:`vpr_mcap.text.NOTICE`) unless -q, info with -v."""
         logger = logging.getLogger("vpr_mcap")
         handler = _LogToUi(self)
-        level = logging.INFO if self.verbose else logging.WARNING
+        level = logging.WARNING if self.quiet else logging.INFO if self.verbose else NOTICE
         handler.setLevel(level)
         old_level = logger.level
         logger.addHandler(handler)

@@ -18,33 +18,41 @@ import dataclasses
 import math
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
 from converters.synthetic import SynthConfig, write_traversal
-from vpr_mcap.contract import STAGE_METHOD_SUFFIX
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_IMAGE
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.io.codecs import decode_image
 from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
+from vpr_mcap.learn.heldout import split_by_place
 from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, VerifierSearch, run_protocol
 from vpr_mcap.learn.schema import column_as_float, write_table
 from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
+from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.verifier.features import feature_values, parse_feature
+from vpr_mcap.view.layout import write_foxglove_layout
 
 Progress = Callable[[str, int, int | None], None]
-TRAIN_LIST, TEST_LIST = "street-start", "street-end"
+TRAIN_LIST, TEST_LIST, GAP_LIST = "street-start", "street-end", "street-gap"
+PAIR_PICTURES = 3  # held-out query frames whose pair images the demo writes as PNG
 RAW_INS_SUFFIX = "@raw-ins"  # method suffix of the raw-INS comparison variant
 
 # The demo's verifier: the paper's three numbers, log-scaled, plus what only our pipeline measures.
@@ -95,6 +103,9 @@ class DemoResult:
     seconds: dict[str, float]
     feature_summary: list[tuple[str, float, float]] = field(default_factory=list)  # (feature, median same, median not)
     raw_ins_annotated: Path | None = None
+    choices: list[str] = field(default_factory=list)  # the method and detector it ran, and why (matching.choice_lines)
+    pair_pictures: list[Path] = field(default_factory=list)  # a few held-out frames' pair images, PNG, in report/
+    layout: Path | None = None  # the Foxglove layout (view/layout.py), beside the annotated MCAP
 
 
 class ReusedMatches(FrameMatchingStage):
@@ -121,12 +132,29 @@ def raw_ins_rows(table: pa.Table, method: str) -> pa.Table:
 
 
 def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
-    """Name each row's pair list by where its query frame lies: the first ``fraction`` of the queries or the rest."""
-    t = table.column("query_timestamp").to_numpy()
-    unique = np.unique(t)
-    cut = unique[min(int(len(unique) * fraction), len(unique) - 1)]
-    names = pa.array(np.where(t < cut, TRAIN_LIST, TEST_LIST))
-    return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", names)
+    """Name each row's pair list by place (:func:`vpr_mcap.learn.heldout.split_by_place`): the pairs of the first
+    ``fraction`` of the query frames train (``street-start``), those of the rest are held out (``street-end``), and
+    the pairs of the first part that use a place of the held-out part (the frames at the cut) do neither
+    (``street-gap``), so no place is on both sides."""
+    split = split_by_place(table, 1 - fraction)
+    names = np.where(split.test, TEST_LIST, np.where(split.train, TRAIN_LIST, GAP_LIST))
+    return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", pa.array(names.tolist()))
+
+
+def write_pair_pictures(annotated: Path, folder: Path, query_times: Sequence[int], n: int = PAIR_PICTURES) -> list[Path]:
+    """The pair images (:data:`~vpr_mcap.contract.TOPIC_PAIR_IMAGE`) of ``n`` of the ``query_times`` frames, spread
+    evenly along them, as ``pairs_<k>.png`` in ``folder``: what a person looks at first."""
+    times = np.unique(np.asarray(query_times, dtype=np.int64))
+    wanted = {int(times[i]) for i in np.unique(np.linspace(0, len(times) - 1, min(n, len(times))).round().astype(int))}
+    written = []
+    for _topic, log_time, msg in iter_messages(annotated, [TOPIC_PAIR_IMAGE]):
+        if log_time in wanted:
+            target = folder / f"pairs_{len(written) + 1}.png"
+            with atomic_path(target, suffix=".png") as tmp:
+                if not cv2.imwrite(str(tmp), cv2.cvtColor(decode_image(msg), cv2.COLOR_RGB2BGR)):
+                    raise OSError(f"cannot write {target}")
+            written.append(target)
+    return written
 
 
 def summarise_features(table: pa.Table, method: str, pair_list: str) -> list[tuple[str, float, float]]:
@@ -149,6 +177,14 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     tick = progress or (lambda *_: None)
     out = Path(out_dir)
     seconds: dict[str, float] = {}
+    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
+                              precision=cfg.precision)
+    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=SyncConfig(smoothing=cfg.smoothing))
+    try:  # first: a missing extra or an unknown name fails before any work, and the run says what it will use
+        stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
+    except ValueError as exc:  # unknown matcher or detector name
+        raise InputError("--matcher", str(exc)) from None
+    announce(stage)
 
     t0 = time.perf_counter()
     drives = {}
@@ -165,13 +201,6 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     t0 = time.perf_counter()
     annotated = out / "day-night.vpr.mcap"
-    matching = MatchingConfig(matcher=cfg.matcher, ransac_method=cfg.ransac_method, device=cfg.device,
-                              precision=cfg.precision)
-    acfg = AnnotateConfig(matching=matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=SyncConfig(smoothing=cfg.smoothing))
-    try:
-        stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
-    except ValueError as exc:  # unknown matcher or detector name
-        raise InputError("--matcher", str(exc)) from None
     with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:  # inline: the raw-INS run reuses the matches
         report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage,
                           executor=passes)
@@ -206,7 +235,11 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     for (_split, name), model in result.models.items():
         model.save(models_dir / f"{name}.json")
     files = write_report(result.evaluation, out / "report", title="vpr-mcap demo: day vs night, held-out pairs")
+    held_out = select_rows(table, None, [TEST_LIST]).column("query_timestamp").to_numpy()
+    pictures = write_pair_pictures(annotated, out / "report", held_out)
+    layout = write_foxglove_layout(out / "foxglove-layout.json")
     tick("export, train, evaluate", 1, 1)
     seconds["learn"] = time.perf_counter() - t0
-    return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
-                      report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated)
+    return DemoResult(out, annotated, features, files + pictures + [layout], pr_figure_path(out / "report", TEST_LIST),
+                      result.evaluation, report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated,
+                      stage.choices, pictures, layout)

@@ -1,8 +1,16 @@
-"""Words in the lines people read: a count with its noun in the right number ("1 pair", "3 pairs")."""
+"""Words in the lines people read: a count with its noun in the right number ("1 pair", "3 pairs"), and the
+log level of the lines every run says about itself."""
 
 from __future__ import annotations
 
-__all__ = ["count"]
+import logging
+
+__all__ = ["NOTICE", "count"]
+
+# Between INFO (shown with -v) and WARNING: what a run chose and what will not run, said on every run (not with
+# -q) and without "warning:", since nothing is wrong (cli_support routes it).
+NOTICE = 25
+logging.addLevelName(NOTICE, "NOTICE")
 
 
 def count(n: int, noun: str, plural: str | None = None) -> str:

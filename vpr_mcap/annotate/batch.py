@@ -30,6 +30,7 @@ from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
+from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.matching.cache import CacheStats
 from vpr_mcap.pairs import _read_text as read_text  # the pair lists' reader: one-line errors for unreadable files
 from vpr_mcap.pairs import csv_table
@@ -140,6 +141,7 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
         stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))  # one model load for the whole batch
     except ValueError as exc:
         raise InputError("matching", str(exc)) from None
+    announce(stage)
     states = {row: output_state(row, expected_records(row, cfg, stage, model_path)) for row in rows}
     stale = [row for row in rows if states[row] == "stale"]
     if stale and not overwrite:

@@ -100,8 +100,31 @@ def caption(pair: VerifiedPair) -> str:
             + {1: "  accepted", 0: "  rejected"}.get(msg.accepted, ""))
 
 
+# what the pair image's legend calls each fate, in the order it lists them (kept first: what ICP used)
+FATE_LEGEND = {FATE_KEPT: "kept (ICP)", FATE_NO_DEPTH: "no LiDAR depth", FATE_RANSAC: "RANSAC outlier",
+               FATE_DYNAMIC: "on a vehicle"}
+OTHER_LINES_OPACITY = 0.45  # the matches ICP did not use are drawn thin and faded under the kept ones
+
+
+def _legend_box(canvas: np.ndarray, counts: dict[str, int]) -> None:
+    """A colour legend in the top-left corner: a line of each fate's colour, its name and its count."""
+    scale, thick, line_h = 0.38, 1, 13
+    width = 14 + max(cv2.getTextSize(f"{FATE_LEGEND[f]} {counts.get(f, 0)}", cv2.FONT_HERSHEY_SIMPLEX, scale, thick)[0][0]
+                     for f in FATE_LEGEND) + 26
+    height = 6 + line_h * len(FATE_LEGEND)
+    region = canvas[2:2 + height, 2:2 + width]
+    region[:] = (region * 0.35).astype(np.uint8)  # a dark box, so the legend reads on any picture
+    for i, fate in enumerate(FATE_LEGEND):
+        y = 2 + 4 + line_h * i + line_h // 2
+        color = _rgb255(FATE_COLORS[fate])
+        cv2.line(canvas, (8, y), (26, y), color, 2 if fate == FATE_KEPT else 1, cv2.LINE_AA)
+        cv2.putText(canvas, f"{FATE_LEGEND[fate]} {counts.get(fate, 0)}", (32, y + 4), cv2.FONT_HERSHEY_SIMPLEX,
+                    scale, (255, 255, 255), thick, cv2.LINE_AA)
+
+
 def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair) -> np.ndarray:
-    """Query | reference side by side (stored images), a line per match coloured by fate, the caption."""
+    """Query | reference side by side (stored images), a line per match coloured by fate (the kept ones, which
+    ICP used, bold and on top of the others, which are thin and faded), a colour legend and the caption."""
     a, b = query_rgb, decode_image(pair.reference.compressed)
     h = max(a.shape[0], b.shape[0])
     canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), dtype=np.uint8)
@@ -109,13 +132,20 @@ def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair)
     canvas[: b.shape[0], a.shape[1]:] = b
     pa = query.result.to_original(pair.match.pts_a)
     pb = pair.reference.result.to_original(pair.match.pts_b) + np.array([a.shape[1], 0.0])
-    order = np.argsort([list(FATE_COLORS).index(f) for f in pair.fates])[::-1]  # kept drawn last (on top)
-    for i in order:
+    kept = pair.fates == FATE_KEPT
+    others = canvas.copy()
+    for i in np.flatnonzero(~kept)[::-1]:  # the others first, faded onto the picture
         color = _rgb255(FATE_COLORS[pair.fates[i]])
         p, q = tuple(int(round(v)) for v in pa[i]), tuple(int(round(v)) for v in pb[i])
-        cv2.line(canvas, p, q, color, 1, cv2.LINE_AA)
+        cv2.line(others, p, q, color, 1, cv2.LINE_AA)
+    canvas[:] = cv2.addWeighted(others, OTHER_LINES_OPACITY, canvas, 1 - OTHER_LINES_OPACITY, 0)
+    color = _rgb255(FATE_COLORS[FATE_KEPT])
+    for i in np.flatnonzero(kept):  # then the kept ones, bold, on top
+        p, q = tuple(int(round(v)) for v in pa[i]), tuple(int(round(v)) for v in pb[i])
+        cv2.line(canvas, p, q, color, 2, cv2.LINE_AA)
         cv2.circle(canvas, p, 2, color, -1)
         cv2.circle(canvas, q, 2, color, -1)
+    _legend_box(canvas, {fate: int((pair.fates == fate).sum()) for fate in FATE_LEGEND})
     cv2.putText(canvas, caption(pair), (4, h - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     return canvas
 

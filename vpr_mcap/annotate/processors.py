@@ -26,7 +26,7 @@ from vpr_mcap.annotate.candidates import LabelledPair
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, PreparedFrame
 from vpr_mcap.annotate.jobs import InOrder
-from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
+from vpr_mcap.annotate.verify import ModelMismatch, QueryPairs, VerifiedPair
 from vpr_mcap.contract import TOPIC_DETECTIONS, TOPIC_MATCHES, TOPIC_PAIR_FEATURES, TOPIC_PAIR_IMAGE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.sync import CameraFrame
@@ -161,8 +161,8 @@ class MatchesProcessor(Processor):
         out = []
         try:
             finished = self.jobs.ready(wait_all)
-        except (KeyError, ValueError, InputError) as exc:
-            raise InputError(self.model_path, f"cannot score with this model: {exc}") from None
+        except ModelMismatch as exc:
+            raise InputError(self.model_path, f"cannot score with this model: {exc.message}") from None
         for done in finished:
             self.seconds += done.seconds
             for _ in done.results:

@@ -42,6 +42,7 @@ from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
@@ -274,6 +275,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
             raise InputError("matching", str(exc)) from None
+        announce(stage)  # what auto chose and what will not run, before the work (a stage given: its maker's)
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")

@@ -18,6 +18,7 @@ from vpr_mcap.annotate.candidates import LabelledPair
 from vpr_mcap.annotate.features import MatchedPoints, matched_points, pair_features
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.contract import FATE_KEPT, FATE_NO_DEPTH
+from vpr_mcap.errors import InputError
 from vpr_mcap.matching import FrameMatchingStage, PairMatchResult
 from vpr_mcap.verifier import assess_pair
 
@@ -49,14 +50,26 @@ def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:
     return fates
 
 
+class ModelMismatch(InputError):
+    """The model given cannot score this run's pairs (a feature it reads is not in them)."""
+
+
 def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
                 index: int = 0, model: Any = None) -> VerifiedPair:
     """The pair pass for pair ``index`` of the pair list; ``model`` (a :class:`~vpr_mcap.verifier.Verifier`)
-    scores it. A ``KeyError``/``ValueError``/``InputError`` means the model does not fit this run's features."""
-    match = stage.match_frames(query.result, reference.result)
-    points = matched_points(query, reference, match)
+    scores it. A model that cannot score the features is a :class:`ModelMismatch`; a linear-algebra failure of the
+    geometry (a singular camera matrix) an InputError naming the pair, never a model error."""
+    try:
+        match = stage.match_frames(query.result, reference.result)
+        points = matched_points(query, reference, match)
+    except np.linalg.LinAlgError as exc:
+        raise InputError(f"pair {index}", f"query {pair.query_timestamp} ns, reference {pair.reference_timestamp} ns: "
+                                          f"{exc} in its geometry (a camera calibration with a zero focal length?)") from None
     msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m, index)
     if model is not None:
-        msg.score, msg.probability, msg.accepted = assess_pair(model, msg)
+        try:
+            msg.score, msg.probability, msg.accepted = assess_pair(model, msg)
+        except (KeyError, ValueError, InputError) as exc:
+            raise ModelMismatch("model", str(exc)) from None
         msg.scored_method = model.method
     return VerifiedPair(pair, reference, match, points, match_fates(match, points.depth), msg)

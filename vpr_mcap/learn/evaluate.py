@@ -12,18 +12,23 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
-from vpr_mcap.learn import metrics
+from vpr_mcap.learn import heldout, metrics
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier
 
-__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
+__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES",
+           "IN_SAMPLE_POLICIES", "column_label", "list_heading"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
+
+
+IN_SAMPLE_POLICIES = ("refuse", "label")
 
 
 @dataclass
@@ -35,37 +40,78 @@ class MethodResult:
     scored_by: str  # the model's kind ("svm", "logistic", "gbm") or "n_matches"
     scores: metrics.Scores
     curve: metrics.PRCurve
+    in_sample: int = 0  # pairs scored that its model was trained on (in_sample="label" only; else none)
 
     def as_dict(self) -> dict:
         return {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
-                **self.scores.as_dict()}
+                "in_sample_pairs": self.in_sample, **self.scores.as_dict()}
 
 
 @dataclass
 class Evaluation:
-    """Results per pair list, methods in table order."""
+    """Results per pair list, methods in table order; ``held_out``: the lists scored on the part a model's
+    ``train --holdout`` held out (list -> pairs scored, pairs of the list)."""
 
     results: dict[str, list[MethodResult]] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)
+    held_out: dict[str, tuple[int, int]] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"pair_lists": {name: [r.as_dict() for r in rows] for name, rows in self.results.items()},
-                "skipped_pair_lists": self.skipped}
+                "skipped_pair_lists": self.skipped,
+                "held_out": {name: {"pairs": n, "of": total} for name, (n, total) in self.held_out.items()}}
+
+    @property
+    def in_sample(self) -> bool:
+        return any(r.in_sample for rows in self.results.values() for r in rows)
 
 
 def _ordered_unique(values: list) -> list:
     return list(dict.fromkeys(v for v in values if v is not None))
 
 
+def _held_out_part(models: Mapping[str, Verifier], rows: pa.Table, pair_list: str,
+                   source: str | Path) -> pa.Table | None:
+    """The rows of one pair list in the part the models' ``train --holdout`` held out, or None when no model
+    held out part of this list; models that disagree on where it starts are refused."""
+    found = {}
+    for name, model in models.items():
+        mask = heldout.holdout_rows(model.summary.get("training"), rows)
+        if mask is not None:
+            found[name] = mask
+    if not found:
+        return None
+    first, *others = found.values()
+    if any(not np.array_equal(first, other) for other in others):
+        raise InputError(source, f"the models {sorted(found)} held out different parts of pair list {pair_list!r} "
+                                 "(trained with different --holdout): evaluate them separately")
+    return rows.filter(pa.array(first))
+
+
+def _in_sample_error(source: str | Path, name: str, pair_list: str, n: int, total: int) -> InputError:
+    return InputError(source, f"model {name!r} was trained on {n} of the {total} labelled pairs of pair list "
+                              f"{pair_list!r}: scores there measure how well it fits its own training pairs, not how "
+                              "well it verifies; evaluate pair lists it was not trained on (--pair-lists), train with "
+                              "--holdout or --pair-lists, or pass --in-sample to score them labelled as in-sample")
+
+
 def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
              methods: list[str] | None = None, pair_lists: list[str] | None = None,
-             source: str | Path = "<table>") -> Evaluation:
+             source: str | Path = "<table>", in_sample: str = "refuse") -> Evaluation:
     """Evaluate ``methods`` (default: all, in file order) and every model on ``pair_lists`` (default: all).
 
     ``models`` are keyed by their name: a model named like a method scores that method's rows in its
     place (the paper's SVMs); any other (``pp+verifier``) is an extra entry, after the methods, scoring
     the rows of its own ``method``.
+
+    No model is scored on the pairs it was trained on without saying so (:mod:`vpr_mcap.learn.heldout`): a list
+    that a model's ``train --holdout`` split is scored on its held-out part only (every method, so the columns
+    compare); any other pair a model was fitted on is refused (``in_sample="refuse"``, an :class:`InputError`
+    naming the model, the list and the way out) or scored and counted in ``MethodResult.in_sample``
+    (``"label"``: the paper's protocol tests on its training lists).
     """
+    if in_sample not in IN_SAMPLE_POLICIES:
+        raise ValueError(f"in_sample must be one of {IN_SAMPLE_POLICIES}, not {in_sample!r}")
     models = dict(models or {})
     methods = methods or _ordered_unique(table.column("method").to_pylist())
     pair_lists = pair_lists or _ordered_unique(table.column("pair_list").to_pylist())
@@ -76,19 +122,28 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
     entries += [(name, model) for name, model in models.items() if name not in methods]
     out = Evaluation()
     for pair_list in pair_lists:
+        list_rows = select_rows(table, None, [pair_list])
+        part = _held_out_part(models, list_rows, pair_list, source)
+        if part is not None:
+            out.held_out[pair_list] = (len(np.unique(heldout.pair_keys(part))),
+                                       len(np.unique(heldout.pair_keys(list_rows))))
+            list_rows = part
         rows_of_list = []
         for name, model in entries:
-            rows = select_rows(table, model.method if model else name, [pair_list], labelled=True)
+            rows = select_rows(list_rows, model.method if model else name, labelled=True)
             if rows.num_rows == 0:
                 continue
             labels = column_as_float(rows, "label").astype(int)
             if not (labels == 1).any():
                 raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {name!r}")
+            trained = int(heldout.trained_mask(model.summary.get("training"), rows).sum()) if model else 0
+            if trained and in_sample == "refuse":
+                raise _in_sample_error(source, name, pair_list, trained, rows.num_rows)
             values = (model.score(table_columns(rows, model.parsed_features), source) if model
                       else column_as_float(rows, "n_matches"))
             rows_of_list.append(MethodResult(
                 method=name, pair_list=pair_list, scored_by=model.kind if model else "n_matches",
-                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values),
+                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values), in_sample=trained,
             ))
         if rows_of_list:
             out.results[pair_list] = rows_of_list
@@ -97,14 +152,36 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
     return out
 
 
+IN_SAMPLE_MARK = " (in-sample)"  # after a column whose model was trained on pairs it scores
+
+
+def column_label(result: MethodResult) -> str:
+    """What a table or a legend calls a result: its method, marked when its model trained on the pairs it scores."""
+    return result.method + (IN_SAMPLE_MARK if result.in_sample else "")
+
+
+def list_heading(evaluation: Evaluation, pair_list: str) -> str:
+    """``night (30+ / 30- pairs)``, with the held-out part and the in-sample columns said."""
+    rows = evaluation.results[pair_list]
+    n_pos, n_neg = rows[0].scores.n_positive, rows[0].scores.n_negative
+    notes = [f"{n_pos} positive, {n_neg} negative pairs"]
+    if pair_list in evaluation.held_out:
+        n, total = evaluation.held_out[pair_list]
+        notes.append(f"the {n} of {total} pairs held out from training by train --holdout")
+    marked = [f"{r.method}: {r.in_sample} of them" for r in rows if r.in_sample]
+    if marked:
+        notes.append("in-sample: scored on pairs its model was trained on (" + "; ".join(marked) + ")")
+    return f"{pair_list} (" + "; ".join(notes) + ")"
+
+
 def markdown_tables(evaluation: Evaluation) -> str:
     """One Markdown table per pair list: rows F1/AP/R@100P, one column per method, percent with one decimal."""
     parts = []
     for pair_list, rows in evaluation.results.items():
-        n_pos, n_neg = rows[0].scores.n_positive, rows[0].scores.n_negative
-        header = "| " + pair_list + " | " + " | ".join(r.method for r in rows) + " |"
+        header = "| " + pair_list + " | " + " | ".join(column_label(r) for r in rows) + " |"
         rule = "|---|" + "---:|" * len(rows)
-        lines = [f"**{pair_list}** ({n_pos} positive, {n_neg} negative pairs)", "", header, rule]
+        head, _, rest = list_heading(evaluation, pair_list).partition(" (")
+        lines = [f"**{head}** ({rest}", "", header, rule]
         lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in as_percent_rows(rows)]
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
@@ -112,7 +189,7 @@ def markdown_tables(evaluation: Evaluation) -> str:
 
 def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Verification results") -> list[Path]:
     """Write ``results.json``, ``results.md`` and one ``pr_<pair list>.png`` per pair list into ``out_dir``."""
-    from vpr_mcap.learn.plots import pr_figure_path, save_pr_figure
+    from vpr_mcap.learn.plots import figure_paths, save_pr_figure
 
     out_dir = Path(out_dir)
     written = []
@@ -121,8 +198,9 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Veri
         handle.write("\n")
     written.append(out_dir / "results.json")
     figures = []
+    paths = figure_paths(out_dir, list(evaluation.results))
     for pair_list, rows in evaluation.results.items():
-        path = pr_figure_path(out_dir, pair_list)
+        path = paths[pair_list]
         save_pr_figure(rows, path, title=f"PR curves, {pair_list}")
         figures.append(path)
     with atomic_output(out_dir / "results.md", "w") as (_tmp, handle):

@@ -2,40 +2,81 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
 
 from vpr_mcap.io.atomic import atomic_path  # noqa: E402
 
-__all__ = ["pr_figure_path", "save_pr_figure"]
+__all__ = ["pr_figure_path", "figure_paths", "save_pr_figure", "coinciding"]
+
+
+def _safe(pair_list: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", pair_list)
 
 
 def pr_figure_path(out_dir: str | Path, pair_list: str) -> Path:
-    """``out_dir/pr_<pair list>.png`` with the name made file-system safe."""
-    safe = re.sub(r"[^A-Za-z0-9_.+-]+", "_", pair_list)
-    return Path(out_dir) / f"pr_{safe}.png"
+    """``out_dir/pr_<pair list>.png`` with the name made file-system safe (see :func:`figure_paths` for several)."""
+    return Path(out_dir) / f"pr_{_safe(pair_list)}.png"
+
+
+def figure_paths(out_dir: str | Path, pair_lists: Sequence[str]) -> dict[str, Path]:
+    """One figure path per pair list: :func:`pr_figure_path`, unless two names map to one file name
+    (``night easy`` and ``night_easy``): then each of those gets a short hash of its own name, so no figure
+    replaces another."""
+    safe = {name: _safe(name) for name in pair_lists}
+    clash = {s for s in safe.values() if list(safe.values()).count(s) > 1}
+    out = {}
+    for name, s in safe.items():
+        tag = f"-{hashlib.sha256(name.encode()).hexdigest()[:6]}" if s in clash else ""
+        out[name] = Path(out_dir) / f"pr_{s}{tag}.png"
+    return out
+
+
+def coinciding(results: Sequence) -> dict[int, int]:
+    """{i: j} for each result i whose PR curve is exactly that of an earlier result j (same precision and recall
+    at every threshold), e.g. ``+icp+yolo`` and ``+icp`` when no detector ran."""
+    out = {}
+    for i, r in enumerate(results):
+        for j in range(i):
+            a, b = results[j].curve, r.curve
+            if (len(a.recall) == len(b.recall) and np.array_equal(a.recall, b.recall)
+                    and np.array_equal(a.precision, b.precision)):
+                out[i] = out.get(j, j)
+                break
+    return out
 
 
 def save_pr_figure(results: Sequence, target: str | Path, title: str = "") -> Path:
-    """Draw the step-wise PR curve of each ``MethodResult`` (legend: AP, R@100P) and save a PNG atomically."""
+    """Draw the step-wise PR curve of each ``MethodResult`` (legend: AP, R@100P; a curve equal to an earlier one
+    dashed and said so, an in-sample one said so) and save a PNG atomically."""
+    from vpr_mcap.learn.evaluate import column_label
+
+    same = coinciding(results)
     fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
     try:
-        for result in results:
+        for i, result in enumerate(results):
             curve, s = result.curve, result.scores
-            ax.step(curve.recall, curve.precision, where="post",
-                    label=f"{result.method}  AP {100 * s.ap:.1f}  R@100P {100 * s.r_at_100p:.1f}")
+            label = f"{column_label(result)}  AP {100 * s.ap:.1f}  R@100P {100 * s.r_at_100p:.1f}"
+            style: dict = {"linewidth": 1.5}
+            if i in same:  # dashed over the curve it equals, each copy's dashes shifted so every colour shows
+                copies = sorted(k for k, j in same.items() if j == same[i])
+                label += f"  (= {results[same[i]].method})"
+                style = {"linewidth": 2.0, "linestyle": (3 * copies.index(i), (3, 3 * len(copies)))}
+            ax.step(curve.recall, curve.precision, where="post", label=label, **style)
         ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.01), ylim=(0, 1.02), title=title)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower left", fontsize=8)
-        fig.tight_layout()
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=7, frameon=False, handlelength=4,
+                  title="(= M): the same curve as M, dashed over it" if same else None, title_fontsize=7)
         with atomic_path(target, suffix=".png") as tmp:
-            fig.savefig(tmp, format="png")
+            fig.savefig(tmp, format="png", bbox_inches="tight")  # the legend below the axes, whole
     finally:
         plt.close(fig)
     return Path(target)

@@ -96,7 +96,8 @@ def run_protocol(table: pa.Table, splits: Sequence[Split] = EE5346_SPLITS,
         if verifier is not None:
             models[verifier.name], result.selections[split.name] = _choose(table, split, verifier, source)
         result.models.update({(split.name, name): model for name, model in models.items()})
-        evaluation = evaluate(table, models, pair_lists=list(split.test_lists), source=source)
+        # a split whose test lists are its training lists (the paper's easy lists) is in-sample by design: labelled
+        evaluation = evaluate(table, models, pair_lists=list(split.test_lists), source=source, in_sample="label")
         result.evaluation.results.update(evaluation.results)
         result.evaluation.skipped.extend(evaluation.skipped)
     return result

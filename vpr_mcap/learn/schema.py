@@ -82,7 +82,40 @@ def read_table(path: str | Path) -> pa.Table:
     missing = [f.name for f in SCHEMA if not f.nullable and f.name not in table.column_names]
     if missing:
         raise InputError(path, f"not a pair-features table: missing column(s) {missing}")
+    check_types(table, path)
     return table
+
+
+def _family(t: pa.DataType) -> str:
+    for name, test in (("integer", pa.types.is_integer), ("floating-point", pa.types.is_floating),
+                       ("string", lambda x: pa.types.is_string(x) or pa.types.is_large_string(x)),
+                       ("boolean", pa.types.is_boolean), ("null", pa.types.is_null)):
+        if test(t):
+            return name
+    return str(t)
+
+
+def check_types(table: pa.Table, path: str | Path) -> None:
+    """Every column of :data:`SCHEMA` the table has is of its kind (an integer column may be any integer width, a
+    float column any number, a nullable column all null), and ``label`` holds only the numbers 1, 0 and -1: else
+    one InputError naming the column, what it holds and what was expected."""
+    for f in SCHEMA:
+        if f.name not in table.column_names:
+            continue
+        got, want = _family(table.schema.field(f.name).type), _family(f.type)
+        numbers = {"integer", "floating-point"}  # a float column of whole numbers is read as one, the label's too
+        fits = (got == want or (want == "floating-point" and got == "integer") or (got == "null" and f.nullable)
+                or (f.name == "label" and got in numbers))
+        if not fits:
+            raise InputError(path, f"column {f.name!r} holds {got} values ({table.schema.field(f.name).type}); a "
+                                   f"pair-features table has {want} values there ({f.type})")
+    labels = table.column("label")
+    if labels.null_count:
+        raise InputError(path, f"column 'label' has {labels.null_count} null value(s); use -1 for an unknown label")
+    values = np.asarray(labels.to_numpy(zero_copy_only=False), dtype=float)
+    bad = sorted({v for v in np.unique(values).tolist() if v not in (-1, 0, 1)}, key=str)
+    if bad:
+        raise InputError(path, f"column 'label' holds {bad[:5]}; labels are 1 (same place), 0 (not) or -1 (unknown)")
 
 
 def column_as_float(table: pa.Table, name: str) -> np.ndarray:

@@ -33,6 +33,7 @@ import sklearn
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
+from vpr_mcap.learn.heldout import split_by_place, training_record
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
 from vpr_mcap.verifier.features import parse_feature
@@ -59,6 +60,7 @@ class TrainConfig:
     target_precision: float = 1.0  # the operating threshold's precision on out-of-fold training scores
     folds: int = 5  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
     seed: int = 0
+    holdout: float | None = None  # hold out this fraction of each pair list by place (learn/heldout.py); None: none
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -71,6 +73,8 @@ class TrainConfig:
             raise ValueError("max_depth, max_iter, min_samples_leaf must be >= 1 and folds >= 2")
         if not (self.learning_rate > 0 and self.l2_regularization >= 0):
             raise ValueError("learning_rate must be > 0 and l2_regularization >= 0")
+        if self.holdout is not None and not 0 < self.holdout < 1:
+            raise ValueError(f"the held-out fraction must be in (0, 1), not {self.holdout!r}")
 
     def describe(self) -> str:
         """One line: kind and the hyper-parameters that matter for it."""
@@ -272,7 +276,10 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
           pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
           source: str | Path = "<table>", name: str = "") -> Verifier:
-    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors."""
+    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists`` (with ``config.holdout``, on the part of
+    each list before its held-out part, :func:`vpr_mcap.learn.heldout.split_by_place`); ``source`` names errors.
+    The model records which pairs it was fitted on (``summary["training"]``), so ``evaluate`` can refuse to
+    score it on them."""
     config = config or TrainConfig()
     if method is None:
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
@@ -284,6 +291,9 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""
         raise InputError(source, f"no labelled rows of method {method!r}{where}")
     parsed = [parse_feature(f, source) for f in features]
+    split = split_by_place(rows, config.holdout) if config.holdout is not None else None
+    if split is not None:
+        rows = rows.filter(pa.array(split.train))
     y = column_as_float(rows, "label").astype(int)
     n_pos, n_neg = int((y == 1).sum()), int((y == 0).sum())
     if n_pos == 0 or n_neg == 0:
@@ -292,4 +302,10 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     groups = rows.column("query_timestamp").to_numpy()
     model = fit_verifier(table_columns(rows, parsed), y, groups, features, method, config, source, name)
     model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
+    lists = select_rows(table, None, model.summary["pair_lists"])
+    model.summary["training"] = training_record(lists, rows, Path(str(source)).name, split and split.starts,
+                                                config.holdout)
+    if split is not None:
+        model.summary["holdout"] = {"trained": int(split.train.sum()), "held_out": int(split.test.sum()),
+                                    "gap": int(split.gap.sum())}
     return model

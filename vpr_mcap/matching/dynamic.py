@@ -12,18 +12,27 @@ import numpy as np
 from vpr_mcap import registry
 from vpr_mcap.matching.detectors.base import Detector
 from vpr_mcap.matching.detectors.yolo import DEFAULT_YOLO_WEIGHTS, ultralytics_available
-from vpr_mcap.matching.weights import find_weights
+from vpr_mcap.matching.weights import find_weights, weights_directory
+
+
+def resolve_detector(name: str = "auto", **options: Any) -> tuple[str, dict[str, Any], str]:
+    """(detector, its options, why) for ``name``; ``auto`` is YOLO when ultralytics and local weights exist (the
+    path, ``$VPR_MCAP_WEIGHTS`` or ``~/.cache/vpr-mcap/weights``), else ``none`` with the reason it is off."""
+    if name != "auto":
+        return name, options, "as configured"
+    weights = options.get("weights", DEFAULT_YOLO_WEIGHTS)
+    if not ultralytics_available():
+        return "none", {}, "ultralytics not installed (pip install 'vpr-mcap[yolo]')"
+    local = find_weights(weights)
+    if local is None:
+        return "none", {}, f"{weights} not found in {weights_directory()} (put it there to drop dynamic objects)"
+    return "yolo", {**options, "weights": str(local)}, f"weights {local}"
 
 
 def get_detector(name: str = "auto", runtime: dict[str, Any] | None = None, **options: Any) -> Detector:
-    """A detector plugin by name (``none``, ``yolo``, ...), or ``auto``: YOLO when ultralytics and local weights
-    exist (the path, ``$VPR_MCAP_WEIGHTS`` or ``~/.cache/vpr-mcap/weights``), else ``none``. ``runtime``
+    """A detector plugin by name (``none``, ``yolo``, ...), or ``auto`` (:func:`resolve_detector`). ``runtime``
     (``device``) goes to a detector that declares it, under options given explicitly."""
-    if name == "auto":
-        local = find_weights(options.get("weights", DEFAULT_YOLO_WEIGHTS))
-        if not (ultralytics_available() and local is not None):
-            return registry.build("detector", "none")
-        name, options = "yolo", {**options, "weights": str(local)}
+    name, options, _why = resolve_detector(name, **options)
     return registry.build("detector", name, {**registry.declared("detector", name, runtime or {}), **options})
 
 

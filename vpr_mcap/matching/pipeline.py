@@ -7,6 +7,7 @@ the essential matrix. Every match keeps its fate, so each stage's survivors can 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,11 +17,14 @@ from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_RANSAC
 from vpr_mcap.matching.base import Features
 from vpr_mcap.matching.cache import FrameCache
 from vpr_mcap.matching.detectors.base import Detections, Detector
-from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes
+from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes, resolve_detector
 from vpr_mcap.matching.methods import Method, get_method
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
 from vpr_mcap.matching.ransac import DEFAULT_RANSAC, essential_inliers
 from vpr_mcap.matching.runtime import check_choices
+from vpr_mcap.text import NOTICE
+
+log = logging.getLogger(__name__)
 
 
 
@@ -131,6 +135,27 @@ def check_frame_arrays(arrays: dict[str, np.ndarray]) -> None:
         raise ValueError(f"{len(det.boxes)} boxes, {len(det.class_ids)} class ids, {len(det.scores)} scores")
 
 
+def choice_lines(config: MatchingConfig, method: Method, detector: Detector, detector_why: str) -> list[str]:
+    """What a run says before it starts: the method it resolved (and why, for ``auto``) and the detector, or why
+    the detector is off (then the ``+yolo`` variants equal the ones without)."""
+    asked = config.matcher if config.extractor is None else f"{config.extractor} + {config.matcher}"
+    lines = [f"matcher: auto → {method.name}: {method.chosen_because}" if method.chosen_because
+             else f"matcher: {method.name}" + ("" if asked == method.name else f" ({asked})")]
+    if detector.name == "none":
+        off = detector_why if config.detector == "auto" else "detector none configured"
+        lines.append(f"detector: off — {off}; the +yolo variants equal the ones without")
+    else:
+        lines.append(f"detector: {detector.name}" + (f" ({detector_why})" if detector_why not in ("", "given",
+                                                                                                   "as configured") else ""))
+    return lines
+
+
+def announce(stage: FrameMatchingStage) -> None:
+    """Log the stage's :func:`choice_lines` as notices: every run shows them (not only with -v), before its work."""
+    for line in stage.choices:
+        log.log(NOTICE, line)
+
+
 class FrameMatchingStage:
     """Holds one method and detector; prepares frames once (cache) and matches pairs of them."""
 
@@ -145,7 +170,12 @@ class FrameMatchingStage:
         self.cache = cache if cache is not None else FrameCache()
         runtime = {"device": c.device, "precision": c.precision}
         self.method = method or get_method(c.matcher, c.matcher_options, c.extractor, c.extractor_options, runtime)
-        self.detector = detector or get_detector(c.detector, runtime, **c.detector_options)
+        detector_why = "given"
+        if detector is None:
+            name, options, detector_why = resolve_detector(c.detector, **c.detector_options)
+            detector = get_detector(name, runtime, **options)
+        self.detector = detector
+        self.choices = choice_lines(c, self.method, detector, detector_why)
         self.extractions = 0  # frames whose features were computed (not read from the cache)
 
     def frame_key(self, bonnet_rows: int) -> str:

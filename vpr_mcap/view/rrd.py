@@ -10,7 +10,9 @@ here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.arche
   annotations (LineStrips2D), detection boxes (Boxes2D), texts (labels);
 - every ``PointCloud`` (the ``/vpr/submap`` in the camera frame, the raw scans) as Points3D in its
   ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
-- ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map.
+- ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map;
+- a blueprint (:mod:`vpr_mcap.view.layout`): the query image large, the pair image beside it, the 3-D view
+  of the submap around the camera and one plot of the pair features, instead of Rerun's automatic grid.
 
 The file is written beside the target and renamed when complete.
 """
@@ -31,6 +33,7 @@ from vpr_mcap.io.atomic import atomic_path
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.view import archetypes as arch
+from vpr_mcap.view.layout import Arrangement, rerun_blueprint
 
 TIMELINE = "log_time"
 # progress(messages read so far)
@@ -176,6 +179,7 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
         rec.save(tmp)
         with rec:
             rec.send_recording_name(drive.name)
+            rec.send_blueprint(rerun_blueprint(Arrangement(image_topic=image_entity)))  # what the viewer opens on
             writer = _RecordingWriter(rec, image_entity, cfg)
             for report.messages, (topic, t, msg) in enumerate(iter_messages(drive), start=1):
                 writer.write(topic, t, msg)

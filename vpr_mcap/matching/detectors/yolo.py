@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from vpr_mcap.errors import OfflineError
+from vpr_mcap.errors import MissingExtra, OfflineError
 from vpr_mcap.matching.base import options_key, to_rgb_uint8
 from vpr_mcap.matching.detectors.base import Detections
 from vpr_mcap.matching.runtime import resolve_device
@@ -40,7 +40,11 @@ def class_ids(names: list[str]) -> list[int]:
 
 
 def ultralytics_available() -> bool:
-    return importlib.util.find_spec("ultralytics") is not None
+    """True when ultralytics can be found (a finder refusing it counts as absent)."""
+    try:
+        return importlib.util.find_spec("ultralytics") is not None
+    except (ImportError, ValueError):
+        return False
 
 
 class YoloDetector:
@@ -55,8 +59,8 @@ class YoloDetector:
         self._ids = class_ids(self.config.classes) if self.config.classes else None
         try:
             from ultralytics import YOLO
-        except ImportError:
-            raise ImportError("the YOLO detector needs the optional extra: pip install 'vpr-mcap[yolo]'") from None
+        except ImportError as exc:
+            raise MissingExtra("the YOLO detector (ultralytics)", "yolo", str(exc)) from None
         weights = self.config.weights
         try:
             self.model = YOLO(weights)
