@@ -83,11 +83,14 @@ def test_train_and_evaluate_cli(parquet, tmp_path, capsys):
     capsys.readouterr()
     report = tmp_path / "report"
     code = main(["evaluate", str(parquet), "--model", str(models), "-o", str(report),
-                 "--pair-lists", "SunCloud-easy,SunCloud-diff", "--json"])
+                 "--pair-lists", "SunCloud-easy,SunCloud-diff", "--json", "--in-sample"])  # easy trained them
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     rows = {r["method"]: r for r in out["pair_lists"]["SunCloud-diff"]}
     assert rows["pp"]["scored_by"] == "n_matches" and rows["pp+icp"]["scored_by"] == "svm"
+    assert rows["pp+icp"]["in_sample_pairs"] == 0  # another list: held out
+    easy = {r["method"]: r for r in out["pair_lists"]["SunCloud-easy"]}
+    assert easy["pp+icp"]["in_sample_pairs"] == 400 and easy["pp"]["in_sample_pairs"] == 0
     # the count baseline equals the metric computed directly on the published counts
     raw = np.load(DATA / "published_features" / "dbSunCloud_diff.npy", allow_pickle=True).item()
     labels = [int(l.split(",")[2]) for l in (DATA / "pairs" / "robotcar_qAutumn_dbSunCloud_diff_final.txt")
@@ -259,7 +262,9 @@ def test_train_to_a_folder_refuses_nan_naming_method_and_column(parquet, tmp_pat
     # the clean table: the three geometric variants, and the count-only ones skipped out loud
     assert main(["train", str(parquet), "-o", str(models)]) == 0
     err = capsys.readouterr().err
-    assert "skipped pp: no sum_euler_deg, norm_t_m" in err and "skipped sift" in err
+    # the count-only variants are the baselines they are by design, not a failure (issue 19 item 10)
+    assert "pp: a match count, no model to train (evaluate scores it by n_matches)" in err and "sift: a match" in err
+    assert "skipped" not in err
     assert len(list(models.glob("*.json"))) == 3
 
 

@@ -168,9 +168,9 @@ def list_heading(evaluation: Evaluation, pair_list: str) -> str:
     if pair_list in evaluation.held_out:
         n, total = evaluation.held_out[pair_list]
         notes.append(f"the {n} of {total} pairs held out from training by train --holdout")
-    marked = [f"{r.method}: {r.in_sample} of them" for r in rows if r.in_sample]
+    marked = [f"{r.method} on {r.in_sample} of its training pairs" for r in rows if r.in_sample]
     if marked:
-        notes.append("in-sample: scored on pairs its model was trained on (" + "; ".join(marked) + ")")
+        notes.append("in-sample: " + ", ".join(marked))
     return f"{pair_list} (" + "; ".join(notes) + ")"
 
 
