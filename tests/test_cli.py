@@ -45,7 +45,7 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
         "annotate": drives.annotate_args(drives.a, drives.b, out, "--max-pairs", "2"),
         "export": ["export", str(drives.annotated), "-o", str(out)],
         "train": ["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp"],
-        "evaluate": ["evaluate", str(drives.parquet), "--model", str(models), "-o", str(out)],
+        "evaluate": ["evaluate", str(drives.parquet), "--model", str(models), "-o", str(out), "--in-sample"],  # its training rows
         "import-ee5346": ["import-ee5346", str(EE5346), "-o", str(out)],
         "reproduce-ee5346": ["reproduce-ee5346", str(EE5346), "-o", str(out)],
         "demo": ["demo", "-o", str(out), "--frames", "8", "--image-size", "64x48", "--matcher", "sift"],
@@ -309,7 +309,9 @@ def test_ctrl_c_during_annotate(drives, tmp_path):
     args = drives.annotate_args(drives.a, drives.b, target)
     args[args.index("--cache-dir") + 1] = str(tmp_path / "cache")  # cold: it has work to do
     done = _run_until_partial(args, target, signal.SIGINT)
-    assert done.returncode == 130 and len(done.stderr.strip().splitlines()) == 1
+    lines = done.stderr.strip().splitlines()  # what the run chose (said before its work), then the one error line
+    assert done.returncode == 130 and lines[:-1] == ["matcher: sift", lines[1]] and lines[1].startswith("detector: ")
+    assert lines[-1] == "error: interrupted by SIGINT; the output being written was removed"
     assert not list(tmp_path.glob("*.vpr.mcap")) and not list(tmp_path.glob(".*.partial"))
 
 

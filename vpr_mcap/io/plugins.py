@@ -6,6 +6,7 @@ group (:mod:`vpr_mcap.registry`); ``vpr-mcap convert`` then finds it with no cha
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,6 +16,9 @@ from typing import Protocol, runtime_checkable
 from vpr_mcap import registry
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.writer import McapWriter
+from vpr_mcap.text import NOTICE
+
+log = logging.getLogger(__name__)
 
 # progress(done, total): called after each source record; total is known before the first call
 Progress = Callable[[int, int], None]
@@ -94,6 +98,32 @@ def find_converter(src: str | Path, name: str | None = None) -> Converter:
     raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(converters))})")
 
 
+LISTED_SOURCES = 8  # a folder holding more traversals than this lists the first ones and how many more
+
+
+def resolve_source(src: str | Path, name: str | None = None) -> tuple[Path, Converter]:
+    """(folder to convert, converter): ``src`` itself, or, when no converter recognises ``src`` but exactly one
+    folder inside it is a source (the folder above a traversal), that folder, said as a notice. Several such
+    folders are an InputError listing them: converting all of them into one file is never what was meant."""
+    src = Path(src)
+    try:
+        return src, find_converter(src, name)
+    except InputError:
+        if name is not None or not src.is_dir():
+            raise
+    converters = list(available_converters().values())
+    inside = [d for d in sorted(src.iterdir()) if d.is_dir() and any(c.can_open(d) for c in converters)]
+    if len(inside) == 1:
+        log.log(NOTICE, f"{src} is the folder above a traversal: converting the one it holds, {inside[0]}")
+        return inside[0], find_converter(inside[0])
+    if inside:
+        shown = ", ".join(d.name for d in inside[:LISTED_SOURCES])
+        more = f" and {len(inside) - LISTED_SOURCES} more" if len(inside) > LISTED_SOURCES else ""
+        raise InputError(src, f"holds {len(inside)} traversals, not one: {shown}{more}; convert each into its own "
+                              f"file (vpr-mcap convert {inside[0]} -o {inside[0].name}.mcap)")
+    return src, find_converter(src)  # the error that names the installed converters
+
+
 def convert(
     src: str | Path,
     out: str | Path,
@@ -101,10 +131,11 @@ def convert(
     converter: str | None = None,
     progress: Progress | None = None,
 ) -> ConvertReport:
-    """Convert ``src`` into the MCAP file ``out`` (written atomically: nothing there on failure)."""
+    """Convert ``src`` into the MCAP file ``out`` (written atomically: nothing there on failure); ``src`` may be the
+    folder above a single traversal (:func:`resolve_source`)."""
     src = Path(src)
     if not src.exists():
         raise InputError(src, "no such file or folder")
-    plugin = find_converter(src, converter)
+    src, plugin = resolve_source(src, converter)
     with McapWriter(out) as writer:
         return plugin.convert(src, writer, config or ConvertConfig(), progress)

@@ -13,11 +13,12 @@ model records (``summary["training"]``, :func:`training_record`):
 - ``holdout``: for ``train --holdout``, where each list's held-out part starts (:func:`split_by_place`).
 
 The split by place: per pair list and query drive, the query images in time order along the route; the
-last ``fraction`` of them and every pair they make are held out. The places of the held-out part are the
-images of its same-place pairs (a reference image paired as the same place with a held-out query lies
-there); a pair before the cut that uses one of those images (the boundary's reference frames, a negative
-matched against a held-out place) is left out of training too, so no place is on both sides. What those
-gap pairs are is recorded by the cut and the trained keys.
+last ``fraction`` of them and every pair they make are held out. A place is what a same-place pair shows: the
+places of the held-out part are the images of its same-place pairs, and a same-place pair before the cut that
+uses one of those images (a reference frame at the boundary, matched as the same place from both sides) is
+left out of training too, so no place is on both sides. A different-place pair before the cut is about two
+places and stays, even when one of them is held out: it says that its query is not there, nothing about which
+held-out query is. What those gap pairs are is recorded by the cut and the trained keys.
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def split_by_place(rows: pa.Table, fraction: float) -> Split:
     same_place = rows.column("label").to_numpy(zero_copy_only=False) == 1
     held_images = {n for i in np.flatnonzero(test & same_place) for n in (query_names[i], reference_names[i])}
     shares = np.array([q in held_images or r in held_images for q, r in zip(query_names, reference_names)], dtype=bool)
-    return Split(train=~test & ~shares, test=test, starts=starts)
+    return Split(train=~test & ~(shares & same_place), test=test, starts=starts)
 
 
 def training_record(table: pa.Table, trained: pa.Table, source: str, starts: dict | None = None,
