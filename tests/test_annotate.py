@@ -510,7 +510,7 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
                 drawn[topic] = "vpr.PairFeatures"
         elif kind == "map":
             drawn[config["followTopic"]] = "foxglove.LocationFix"
-    assert "map" in {p.split("!")[0] for p in layout["configById"]} and drawn["/ins/fix"] == "foxglove.LocationFix"
+    assert {p.split("!")[0] for p in layout["configById"]} == {"Image", "3D", "Plot"}  # vpr_mcap/view/layout.py
     for topic, schema in drawn.items():
         assert schemas.get(topic) == schema, topic  # the topic is in the annotated file, with what the panel draws
     # the 3D panel follows a frame of the transform tree; the pair image names no frame at all

@@ -275,3 +275,76 @@ def test_bad_input_is_one_line_and_no_output(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bad.mcap" in err[0], err
     assert not out.exists() and not list(tmp_path.glob("*.partial*"))
+
+
+# ---------------------------------------------------------------- what the viewer opens on (issue 19 item 9)
+
+
+def _blueprint(rrd: Path) -> dict:
+    """The blueprint sent with a recording, read back: the viewport's container tree with each view's class,
+    name, origin, contents query and 3-D target frame."""
+    reader = RrdReader(rrd)
+    (store,) = reader.blueprints()
+    parts: dict[str, dict] = defaultdict(dict)
+    for chunk in reader.stream(store=store).to_chunks():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:
+                values = [v for v in batch.column(name).to_pylist() if v is not None]
+                if values:
+                    parts[chunk.entity_path.lstrip("/")][name.split(":", 1)[1]] = values[-1]
+
+    def node(path: str) -> dict:
+        p = parts[path]
+        if path.startswith("container/"):
+            return {"kind": {1: "tabs", 2: "horizontal", 3: "vertical", 4: "grid"}[p["container_kind"][0]],
+                    "shares": p.get("row_shares") or p.get("col_shares"), "children": [node(c) for c in p["contents"]]}
+        return {"class": p["class_identifier"][0], "name": p["display_name"][0], "origin": p["space_origin"][0],
+                "contents": parts[f"{path}/ViewContents"]["query"],
+                "target_frame": parts.get(f"{path}/SpatialInformation", {}).get("target_frame", [None])[0]}
+
+    import uuid
+    root = uuid.UUID(bytes=bytes(parts["viewport"]["root_container"][0]))
+    return node(f"container/{root}")
+
+
+def test_the_recording_opens_on_the_four_panels_not_rerun_s_automatic_grid(run):
+    from vpr_mcap.view.layout import PLOT_FIELDS, TITLES
+
+    root = _blueprint(run["rrd"])
+    assert root["kind"] == "vertical" and root["shares"] == [3.0, 2.0]  # the images' row is the larger
+    (top, bottom) = root["children"]
+    assert top["kind"] == bottom["kind"] == "horizontal" and top["shares"] == [3.0, 2.0]
+    image, pair = top["children"]
+    assert (image["class"], image["origin"], image["name"]) == ("2D", IMAGE, TITLES["image"])  # large, with overlays
+    assert image["contents"] == ["$origin/**"]  # the matches by fate and the boxes under the image entity
+    assert (pair["class"], pair["origin"]) == ("2D", TOPIC_PAIR_IMAGE)  # beside it
+    space, plot = bottom["children"]
+    assert space["class"] == "3D" and space["target_frame"] == "stereo_centre"  # around the camera, as the submap
+    assert {f"+ {TOPIC_SUBMAP}/**", f"+ {IMAGE}", "+ /transforms/**"} <= set(space["contents"])  # frustum: the Pinhole
+    assert {f"- {IMAGE}/matches/**", f"- {IMAGE}/detections/**"} <= set(space["contents"])  # no legend text over 3-D
+    assert plot["class"] == "TimeSeries" and plot["origin"] == TOPIC_PAIR_FEATURES
+    assert plot["contents"] == [f"{TOPIC_PAIR_FEATURES}/{f}" for f in PLOT_FIELDS]  # one plot, not one per field
+    # every entity the panels name is in the recording
+    entities = {c.entity_path for c in RrdReader(run["rrd"]).stream().to_chunks()}
+    for path in (IMAGE, f"{IMAGE}/matches", TOPIC_PAIR_IMAGE, TOPIC_SUBMAP, f"{TOPIC_PAIR_FEATURES}/sum_euler_deg",
+                 f"{TOPIC_PAIR_FEATURES}/norm_t_m", f"{TOPIC_PAIR_FEATURES}/distance_m"):
+        assert path in entities, path
+
+
+def test_the_foxglove_layout_has_the_same_arrangement():
+    import json
+
+    from vpr_mcap.view.layout import FOXGLOVE_LAYOUT_DOC, PLOT_FIELDS, TITLES, layout_text
+
+    assert FOXGLOVE_LAYOUT_DOC.read_text() == layout_text()  # the docs file is the arrangement, regenerated
+    layout = json.loads(layout_text())
+    tree, panels = layout["layout"], layout["configById"]
+    assert tree["direction"] == "column" and tree["splitPercentage"] == 60.0  # 3 : 2, as the blueprint's rows
+    assert [tree["first"]["first"], tree["first"]["second"], tree["second"]["first"], tree["second"]["second"]] == [
+        "Image!vprquery", "Image!vprpair", "3D!vprsubmap", "Plot!vprfeatures"]
+    assert tree["first"]["splitPercentage"] == tree["second"]["splitPercentage"] == 60.0
+    assert [panels[p]["foxglovePanelTitle"] for p in ("Image!vprquery", "Image!vprpair", "3D!vprsubmap",
+                                                       "Plot!vprfeatures")] == list(TITLES.values())
+    assert panels["3D!vprsubmap"]["followTf"] == "stereo_centre"
+    assert [p["value"] for p in panels["Plot!vprfeatures"]["paths"]] == [f"{TOPIC_PAIR_FEATURES}.{f}" for f in PLOT_FIELDS]

@@ -107,7 +107,7 @@ OTHER_LINES_OPACITY = 0.45  # the matches ICP did not use are drawn thin and fad
 
 
 def _legend_box(canvas: np.ndarray, counts: dict[str, int]) -> None:
-    """A colour legend in the top-left corner: a line of each fate's colour, its name and its count."""
+    """A colour legend in the top-left corner: a swatch of each fate's colour, its name and its count."""
     scale, thick, line_h = 0.38, 1, 13
     width = 14 + max(cv2.getTextSize(f"{FATE_LEGEND[f]} {counts.get(f, 0)}", cv2.FONT_HERSHEY_SIMPLEX, scale, thick)[0][0]
                      for f in FATE_LEGEND) + 26
@@ -117,7 +117,7 @@ def _legend_box(canvas: np.ndarray, counts: dict[str, int]) -> None:
     for i, fate in enumerate(FATE_LEGEND):
         y = 2 + 4 + line_h * i + line_h // 2
         color = _rgb255(FATE_COLORS[fate])
-        cv2.line(canvas, (8, y), (26, y), color, 2 if fate == FATE_KEPT else 1, cv2.LINE_AA)
+        cv2.rectangle(canvas, (8, y - 1), (26, y + 1), color, -1)  # a swatch of the line colour
         cv2.putText(canvas, f"{FATE_LEGEND[fate]} {counts.get(fate, 0)}", (32, y + 4), cv2.FONT_HERSHEY_SIMPLEX,
                     scale, (255, 255, 255), thick, cv2.LINE_AA)
 
