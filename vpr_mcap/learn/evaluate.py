@@ -90,9 +90,9 @@ def _held_out_part(models: Mapping[str, Verifier], rows: pa.Table, pair_list: st
 
 def _in_sample_error(source: str | Path, name: str, pair_list: str, n: int, total: int) -> InputError:
     return InputError(source, f"model {name!r} was trained on {n} of the {total} labelled pairs of pair list "
-                              f"{pair_list!r}: scores there measure how well it fits its own training pairs, not how "
-                              "well it verifies; evaluate pair lists it was not trained on (--pair-lists), train with "
-                              "--holdout or --pair-lists, or pass --in-sample to score them labelled as in-sample")
+                              f"{pair_list!r}, so scores there are its fit, not a test; evaluate lists it was not "
+                              "trained on (--pair-lists), train with --holdout, or pass --in-sample to score them "
+                              "marked in-sample")
 
 
 def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
