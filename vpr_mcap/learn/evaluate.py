@@ -8,6 +8,7 @@ labelled rows is skipped and named in ``skipped``.
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,8 @@ from vpr_mcap.learn import heldout, metrics
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier
+
+log = logging.getLogger(__name__)
 
 __all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES",
            "IN_SAMPLE_POLICIES", "column_label", "list_heading"]
@@ -113,6 +116,10 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
     if in_sample not in IN_SAMPLE_POLICIES:
         raise ValueError(f"in_sample must be one of {IN_SAMPLE_POLICIES}, not {in_sample!r}")
     models = dict(models or {})
+    for name, model in models.items():
+        if "training" not in model.summary:
+            log.warning("model %r records no training pairs (trained by an older vpr-mcap): whether it is scored on "
+                        "pairs it was trained on cannot be checked; train it again", name)
     methods = methods or _ordered_unique(table.column("method").to_pylist())
     pair_lists = pair_lists or _ordered_unique(table.column("pair_list").to_pylist())
     unknown = sorted({m.method for m in models.values()} - set(methods))
