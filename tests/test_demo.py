@@ -7,7 +7,7 @@ import pyarrow.compute as pc
 import torch
 
 from vpr_mcap.annotate import PairSelectionConfig
-from vpr_mcap.demo import RAW_INS_SUFFIX, TEST_LIST, TRAIN_LIST, DemoConfig, run_demo
+from vpr_mcap.demo import GAP_LIST, RAW_INS_SUFFIX, TEST_LIST, TRAIN_LIST, DemoConfig, run_demo
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.learn.schema import read_table
 
@@ -20,7 +20,7 @@ def test_small_demo_separates_true_from_false_pairs(tmp_path):
     assert result.annotated.is_file() and result.pr_figure.is_file()
     assert (tmp_path / "report" / "results.md").is_file()
     table = read_table(result.features)
-    assert set(table.column("pair_list").to_pylist()) == {TRAIN_LIST, TEST_LIST}
+    assert {TRAIN_LIST, TEST_LIST} <= set(table.column("pair_list").to_pylist()) <= {TRAIN_LIST, TEST_LIST, GAP_LIST}
     rows = result.evaluation.results[TEST_LIST]
     method = result.annotate_report.method
     by_method = {r.method: r for r in rows}
