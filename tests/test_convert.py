@@ -293,7 +293,7 @@ def test_skip_bad_skips_counts_and_lists(drive, tmp_path, capsys):
     target = tmp_path / "drive.mcap"
     assert main(["convert", str(drive), "-o", str(target), "--skip-bad"]) == 0
     err = capsys.readouterr().err
-    assert "skipped 4 bad record(s):" in err
+    assert "skipped 4 bad records:" in err
     for where in (png, binf, ins_line, order_line):
         assert f"{where}:" in err
     counts: dict[str, int] = {}

@@ -141,12 +141,12 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
         stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))  # one model load for the whole batch
     except ValueError as exc:
         raise InputError("matching", str(exc)) from None
-    announce(stage)
     states = {row: output_state(row, expected_records(row, cfg, stage, model_path)) for row in rows}
     stale = [row for row in rows if states[row] == "stale"]
     if stale and not overwrite:
         raise InputError(stale[0].output, f"exists, made from other inputs or settings ({len(stale)} such output(s)); "
                                           "--overwrite replaces them")
+    announce(stage)  # what it chose, once for every row: after the checks, before the work
     results = []
     for i, row in enumerate(rows):
         tick("rows", i, len(rows))

@@ -228,12 +228,23 @@ def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed:
     return frames
 
 
+def processor_classes(names: list[str]) -> list[type]:
+    """The processor plugins of ``names``; an unknown one is an InputError naming it (checked before any work)."""
+    classes = []
+    for name in names:
+        try:
+            classes.append(registry.load("processor", name))
+        except ValueError as exc:
+            raise InputError("processors", f"{name!r}: {exc}") from None
+    return classes
+
+
 def query_chain(context: AnnotateContext) -> list[Processor]:
     """The configured processors, built by name from the registry with annotate's context."""
     chain = []
-    for name in context.config.processors:
+    for name, cls in zip(context.config.processors, processor_classes(context.config.processors)):
         try:
-            chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
+            chain.append(cls.create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
             raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
@@ -259,6 +270,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if output.resolve() in (query_path.resolve(), reference_path.resolve()):
         raise InputError(output, "output would overwrite an input file")
     same_drive = query_path.resolve() == reference_path.resolve()
+    processor_classes(cfg.processors)  # a name no plugin has fails here, before any work
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
 
@@ -275,7 +287,9 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
             raise InputError("matching", str(exc)) from None
-        announce(stage)  # what auto chose and what will not run, before the work (a stage given: its maker's)
+        announcing = True
+    else:
+        announcing = False  # a stage given: its maker says what it chose
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
@@ -292,6 +306,8 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                               model_path=Path(model_path) if model_path else None, progress=progress,
                               image_times=plan.query.times_ns, executor=executor)
 
+    if announcing:
+        announce(stage)  # what auto chose and what will not run: after the checks, before the work
     t0 = time.perf_counter()
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
     seconds["reference"] = time.perf_counter() - t0
