@@ -68,7 +68,7 @@ def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: Prep
     msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m, index)
     if model is not None:
         try:
-            msg.score, msg.probability, msg.accepted = assess_pair(model, msg)
+            msg.score, msg.probability, msg.accepted, msg.decision = assess_pair(model, msg)
         except (KeyError, ValueError, InputError) as exc:
             raise ModelMismatch("model", str(exc)) from None
         msg.scored_method = model.method

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,13 +22,29 @@ from vpr_mcap.learn import heldout, metrics
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier
+from vpr_mcap.verifier.columns import ACCEPT, UNDECIDED
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES",
-           "IN_SAMPLE_POLICIES", "column_label", "list_heading"]
+__all__ = ["DecisionCounts", "MethodResult", "Evaluation", "baseline_column", "evaluate", "markdown_tables",
+           "write_report", "as_percent_rows", "METRIC_NAMES", "IN_SAMPLE_POLICIES", "column_label", "list_heading"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
+DECISION_NAMES = {"accepted": "accepted", "false_accepts": "false accepts", "undecided": "undecided"}
+
+
+@dataclass(frozen=True)
+class DecisionCounts:
+    """What a verifier with a decision rule decided on one list: pairs accepted, of them wrong, undecided."""
+
+    accepted: int
+    false_accepts: int
+    undecided: int
+
+    @classmethod
+    def of(cls, decision: np.ndarray, labels: np.ndarray) -> DecisionCounts:
+        accepted = decision == ACCEPT
+        return cls(int(accepted.sum()), int((accepted & (labels == 0)).sum()), int((decision == UNDECIDED).sum()))
 
 
 IN_SAMPLE_POLICIES = ("refuse", "label")
@@ -40,14 +56,16 @@ class MethodResult:
 
     method: str
     pair_list: str
-    scored_by: str  # the model's kind ("svm", "logistic", "gbm") or "n_matches"
+    scored_by: str  # the model's kind ("svm", "logistic", "gbm"), "n_matches" or "pair_score"
     scores: metrics.Scores
     curve: metrics.PRCurve
+    decisions: DecisionCounts | None = None  # a verifier with a decision rule (three outcomes)
     in_sample: int = 0  # pairs scored that its model was trained on (in_sample="label" only; else none)
 
     def as_dict(self) -> dict:
-        return {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
-                "in_sample_pairs": self.in_sample, **self.scores.as_dict()}
+        out = {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
+               "in_sample_pairs": self.in_sample, **self.scores.as_dict()}
+        return {**out, **asdict(self.decisions)} if self.decisions else out
 
 
 @dataclass
@@ -146,11 +164,16 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
             trained = int(heldout.trained_mask(model.summary.get("training"), rows).sum()) if model else 0
             if trained and in_sample == "refuse":
                 raise _in_sample_error(source, name, pair_list, trained, rows.num_rows)
-            values = (model.score(table_columns(rows, model.parsed_features), source) if model
-                      else column_as_float(rows, "n_matches"))
+            baseline = None if model else baseline_column(rows)
+            values = (model.score(table_columns(rows, model.parsed_features, table), source) if model
+                      else column_as_float(rows, baseline))
+            decisions = None
+            if model is not None and model.reject_threshold is not None:
+                decisions = DecisionCounts.of(model.assess_scores(values).decision, labels)
             rows_of_list.append(MethodResult(
-                method=name, pair_list=pair_list, scored_by=model.kind if model else "n_matches",
-                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values), in_sample=trained,
+                method=name, pair_list=pair_list, scored_by=model.kind if model else baseline,
+                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values), decisions=decisions,
+                in_sample=trained,
             ))
         if rows_of_list:
             out.results[pair_list] = rows_of_list
@@ -181,6 +204,13 @@ def list_heading(evaluation: Evaluation, pair_list: str) -> str:
     return f"{pair_list} (" + "; ".join(notes) + ")"
 
 
+def baseline_column(rows: pa.Table) -> str:
+    """What scores a method without a model: its published ``pair_score`` where it has one, else ``n_matches``."""
+    if "pair_score" in rows.column_names and rows.column("pair_score").null_count == 0:
+        return "pair_score"
+    return "n_matches"
+
+
 def markdown_tables(evaluation: Evaluation) -> str:
     """One Markdown table per pair list: rows F1/AP/R@100P, one column per method, percent with one decimal."""
     parts = []
@@ -190,6 +220,9 @@ def markdown_tables(evaluation: Evaluation) -> str:
         head, _, rest = list_heading(evaluation, pair_list).partition(" (")
         lines = [f"**{head}** ({rest}", "", header, rule]
         lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in as_percent_rows(rows)]
+        if any(r.decisions for r in rows):
+            lines += [f"| {label} | " + " | ".join(str(getattr(r.decisions, key)) if r.decisions else "–"
+                                                   for r in rows) + " |" for key, label in DECISION_NAMES.items()]
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
 
