@@ -6,7 +6,6 @@ What all commands share (exit status, -q/-v/--json/--overwrite, progress, signal
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -24,9 +23,10 @@ from vpr_mcap.cli_options import (
     TrainOptions,
     ViewOptions,
 )
-from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table
-from vpr_mcap.errors import InputError
+from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
+from vpr_mcap.errors import MissingExtra
 from vpr_mcap.io.atomic import check_output
+from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
 app = typer.Typer(
@@ -71,7 +71,7 @@ def synth_cmd(
     ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True)
     with ui.bar("synth") as update, Timer() as timer:
         folder = write_traversal(out_dir, cfg, update, ui.overwrite)
-    ui.say(f"wrote {folder} ({cfg.frames} frames, {cfg.condition})")
+    ui.say(f"wrote {folder} ({count(cfg.frames, 'frame')}, {cfg.condition})")
     ui.detail(f"  seed {cfg.seed}, world seed {cfg.world_seed}, {shown_size(cfg.image_size)}, {cfg.camera_hz} Hz, "
               f"{cfg.speed} m/s, {timer.seconds:.1f} s")
     return {"written": [str(folder)], "frames": cfg.frames, "condition": cfg.condition, "seconds": timer.seconds}
@@ -92,36 +92,36 @@ def convert_cmd(
     ui.output(output)
     with ui.bar("convert") as update, Timer() as timer:
         report = convert(source, output, config, converter, update)
-    ui.say(report.summary(output))
+    ui.say(report.summary(output, timer.seconds))
     ui.detail("\n".join(f"  {topic}: {n}" for topic, n in sorted(report.messages.items())))
     return {"written": [str(output)], "bytes": output.stat().st_size, **report.as_dict(), "seconds": timer.seconds}
 
 
 @command(app, "info", writes=False, reads_mcap=True)
-def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file")) -> None:
+def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file")) -> dict:
     """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
     from vpr_mcap.io.info import describe
 
     info = describe(path)
-    if ui.json:
-        return typer.echo(json.dumps(info.to_dict(), indent=2))
-    channels = [(ch.topic, ch.schema, ch.messages, f"{ch.rate_hz:.2f}") for ch in info.channels]
-    ui.result(info.summary(), table(("topic", "schema", "messages", "rate (Hz)"), channels), *info.metadata_lines())
+    if not ui.json:
+        ui.result(info.headline(), topic_table(("topic", "schema", "count", "Hz", "span (s)"), info.channel_rows()),
+                  *info.metadata_lines())
+    return info.to_dict()
 
 
 @command(app, "plugins", writes=False)
-def plugins_cmd(ui: Ui) -> None:
+def plugins_cmd(ui: Ui) -> dict:
     """Installed plugins: converters, importers, processors, extractors, matchers, detectors (and named methods)."""
     from vpr_mcap import registry
     from vpr_mcap.matching.methods import METHODS
 
     rows = registry.installed()
     methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
-    if ui.json:
-        return typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
-    ui.result(table(("kind", "name", "distribution", "options"),
-                    [(r["kind"], r["name"], r["distribution"], r["options"]) for r in rows]),
-              "methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()))
+    if not ui.json:
+        ui.result(table(("kind", "name", "distribution", "options"),
+                        [(r["kind"], r["name"], r["distribution"], r["options"]) for r in rows]),
+                  "methods (--matcher NAME): " + "; ".join(f"{n} = {m}" for n, m in methods.items()))
+    return {"plugins": rows, "methods": methods}
 
 
 @command(app, "submap", reads_mcap=True)
@@ -238,8 +238,8 @@ def export_cmd(
     ui.output(output)
     with ui.bar("export") as update:
         table = export(inputs, output, config, lambda path, n: (update(inputs.index(path) + 1, len(inputs)),
-                                                                ui.detail(f"  {path}: {n} pairs")))
-    ui.say(f"wrote {table.num_rows} rows to {output}")
+                                                                ui.detail(f"  {path}: {count(n, 'pair')}")))
+    ui.say(f"wrote {count(table.num_rows, 'row')} to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
 
 
@@ -254,7 +254,9 @@ def view_cmd(
     try:
         from vpr_mcap.view.rrd import write_rrd
     except ImportError as exc:
-        raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
+        if not (exc.name or "").startswith("rerun"):  # something else failed to load (a system library)
+            raise
+        raise MissingExtra("vpr-mcap view (the Rerun SDK)", "rerun", str(exc)) from None
 
     config = options.config()
     ui.output(output)
@@ -286,8 +288,8 @@ def train_cmd(
     chosen = split_names(features) or list(DEFAULT_FEATURES)
     trained = train_models(features_file, output, chosen, method, split_names(pair_lists), config, name or "",
                            options.rule())
-    for m, missing in trained.skipped.items():
-        ui.say(f"skipped {m}: no {', '.join(missing)} (null on every row)")
+    for line in trained.skip_lines:
+        ui.say(line)
     ui.detail(f"  features {', '.join(chosen)}; {config.describe()}; pair lists {pair_lists or 'all'}; methods "
               + ", ".join(m.method for m, _ in trained.saved))
     for model, path in trained.saved:
@@ -302,13 +304,17 @@ def evaluate_cmd(
     model: list[Path] = typer.Option([], "--model", help="model JSON file or folder of them (repeatable)"),
     output: Path = typer.Option(..., "-o", "--output", help="report folder (results.md/json, PR PNGs)"),
     pair_lists: str | None = names_option(None, "comma-separated pair lists (default: all labelled)"),
+    in_sample: bool = typer.Option(False, "--in-sample", help="score a model on pairs it was trained on too, the "
+                                                              "columns marked in-sample (refused without it)"),
 ) -> dict:
-    """F1, AP and R@100P per method and pair list; scored by a model where one is given, else by n_matches."""
+    """F1, AP and R@100P per method and pair list, scored by a model where one is given (never on the pairs it was
+    trained on without --in-sample; a list split by train --holdout on its held-out part), else by n_matches."""
     ui.output(output, folder=True)
     from vpr_mcap.learn.evaluate import evaluate_files
     from vpr_mcap.learn.report import evaluation_tables
 
-    report = evaluate_files(features_file, model, output, split_names(pair_lists))
+    report = evaluate_files(features_file, model, output, split_names(pair_lists),
+                            "label" if in_sample else "refuse")
     for loaded, source in report.models.values():
         ui.detail(f"  {loaded.name}: {loaded.kind} from {source}")
     ui.show(*evaluation_tables(report.evaluation))
@@ -331,9 +337,9 @@ def import_ee5346_cmd(
 
     lists: dict[str, int] = {}
     rows = import_table("ee5346", data_dir, {"scores": parse_score_sources(scores)},
-                        lambda name, n: (lists.update({name: n}), ui.detail(f"{name}: {n} rows")))
+                        lambda name, n: (lists.update({name: n}), ui.detail(f"{name}: {count(n, 'row')}")))
     write_table(rows, output)
-    ui.say(f"wrote {rows.num_rows} rows to {output}")
+    ui.say(f"wrote {count(rows.num_rows, 'row')} to {output}")
     return {"written": [str(output)], "rows": rows.num_rows, "pair_lists": lists}
 
 
@@ -354,7 +360,7 @@ def download_ee5346_cmd(
     if output is not None:
         check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
     folder, downloaded = ensure_ee5346(output, mirror)
-    ui.say(f"{folder}: {len(FILES)} files verified, {downloaded} downloaded")
+    ui.say(f"{folder}: {count(len(FILES), 'file')} verified, {downloaded} downloaded")
     return {"written": [str(folder / relative) for relative in FILES], "downloaded": downloaded}
 
 

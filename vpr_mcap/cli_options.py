@@ -165,6 +165,8 @@ class TrainOptions(OptionGroup):
     max_iter: int | None = setting("boosting rounds (gbm)")
     learning_rate: float | None = setting("learning rate (gbm)")
     target_precision: float | None = setting("precision the accept threshold aims at, out of fold on the training rows")
+    holdout: float | None = setting("hold out this fraction of each pair list by place, the end of its query route, "
+                                    "for evaluate to score")
     decision_rule: str | None = typer.Option(None, "--decision-rule", help="accept/reject/undecided by a rule of "
                                              "docs/learn.md, e.g. 'margin 2' (default: the --target-precision "
                                              "threshold, accept or reject)")

@@ -41,8 +41,9 @@ from typer.core import TyperCommand
 
 from vpr_mcap.choices import what
 from vpr_mcap.config import ConfigError, choose, not_one_of, override
-from vpr_mcap.errors import InputError, OfflineError, WorkerLost
+from vpr_mcap.errors import InputError, MissingExtra, OfflineError, WorkerLost, missing_system_library
 from vpr_mcap.io.atomic import check_output
+from vpr_mcap.text import NOTICE
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 # environment failures (not bugs, not bad input files) that still deserve one line and exit status 2
@@ -144,6 +145,22 @@ def table(columns: Sequence[str], rows: Iterable[Sequence[object]]) -> Any:
     return out
 
 
+def topic_table(columns: Sequence[str], rows: Iterable[Sequence[object]]) -> Any:
+    """A table whose first column (a topic name) is never cut, its second folds on a narrow terminal and the rest
+    are right-aligned numbers."""
+    from rich.table import Table
+
+    rows = [list(map(str, row)) for row in rows]
+    out = Table(box=None, pad_edge=False)
+    out.add_column(columns[0], no_wrap=True, min_width=max([len(r[0]) for r in rows], default=len(columns[0])))
+    out.add_column(columns[1], overflow="fold")
+    for heading in columns[2:]:
+        out.add_column(heading, justify="right", no_wrap=True)
+    for row in rows:
+        out.add_row(*row)
+    return out
+
+
 class _LogToUi(logging.Handler):
     """Library log records as ``warning: ...`` lines (and, with -v, ``info`` lines) on stderr."""
 
@@ -214,10 +231,11 @@ class Ui:
 
     @contextlib.contextmanager
     def logging(self) -> Iterator[None]:
-        """Route the library's log records (``vpr_mcap.*``) to stderr: warnings always, info with -v."""
+        """Route the library's log records (``vpr_mcap.*``) to stderr: warnings always, notices (what a run chose,
+        :data:`vpr_mcap.text.NOTICE`) unless -q, info with -v."""
         logger = logging.getLogger("vpr_mcap")
         handler = _LogToUi(self)
-        level = logging.INFO if self.verbose else logging.WARNING
+        level = logging.WARNING if self.quiet else logging.INFO if self.verbose else NOTICE
         handler.setLevel(level)
         old_level = logger.level
         logger.addHandler(handler)
@@ -430,6 +448,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             group = hints.get(p.name)
             if p.name == "ui":
                 continue
+            if p.name == "as_json":  # --json is common: a command reads it as ``ui.json``
+                raise TypeError(f"command {name!r} declares its own --json; it gets ui.json")
             if not (isinstance(group, type) and issubclass(group, OptionGroup)):
                 params.append(p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=group))
                 continue
@@ -443,7 +463,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
         params += [_param("quiet", False, "-q", "--quiet", help="print only warnings and errors"),
                    _param("verbose", False, "-v", "--verbose", help="print details: file checks, cache, timings")]
         params.append(_param("as_json", False, "--json", help="print one JSON object on stdout: what was written "
-                                                              "and measured" if writes else "print it as JSON on stdout"))
+                                                              "and measured" if writes
+                             else "print one JSON object on stdout instead of the table"))
         if overwrite:
             params.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
         if reads_mcap:
@@ -453,7 +474,7 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
         def run(**kwargs: Any) -> None:
             from vpr_mcap.io.integrity import verification
 
-            ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json", False),
+            ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json"),
                     overwrite=kwargs.pop("overwrite", False))
             verify = not kwargs.pop("no_verify", False)
             given = {s.key: s for member, (s, _) in settings.items() if kwargs.get(member) is not None}
@@ -508,8 +529,14 @@ def run_app(app: typer.Typer, argv: list[str] | None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError, WorkerLost, ConfigError) as exc:
+        except (InputError, OfflineError, WorkerLost, ConfigError, MissingExtra) as exc:
             _error(str(exc))
+            return EXIT_BAD_INPUT
+        except ImportError as exc:  # a system library the loader cannot find (libGL): the environment, not a bug
+            line = missing_system_library(exc)
+            if line is None:
+                raise
+            _error(line)
             return EXIT_BAD_INPUT
         except OSError as exc:
             if exc.errno not in _ENVIRONMENT_ERRNOS:

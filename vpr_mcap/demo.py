@@ -17,11 +17,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -30,25 +31,33 @@ from converters.synthetic import SynthConfig, write_traversal
 from converters.synthetic.config import MAX_SEED, camera_size
 from vpr_mcap.choices import Smoothing
 from vpr_mcap.config import check, setting
-from vpr_mcap.contract import STAGE_METHOD_SUFFIX
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_IMAGE
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.io.codecs import decode_image
 from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
+from vpr_mcap.learn.heldout import split_by_place
 from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, VerifierSearch, run_protocol
 from vpr_mcap.learn.schema import column_as_float, write_table
 from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
+from vpr_mcap.matching.pipeline import announce
+from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier.features import feature_values, parse_feature
+from vpr_mcap.view.layout import write_foxglove_layout
 
 Progress = Callable[[str, int, int | None], None]
-TRAIN_LIST, TEST_LIST = "street-start", "street-end"
+TRAIN_LIST, TEST_LIST, GAP_LIST = "street-start", "street-end", "street-gap"
+PAIR_PICTURES = 3  # held-out query frames whose pair images the demo writes as PNG
 RAW_INS_SUFFIX = "@raw-ins"  # method suffix of the raw-INS comparison variant
 
 # The demo's verifier: the paper's three numbers, log-scaled, plus what only our pipeline measures.
@@ -99,6 +108,9 @@ class DemoResult:
     seconds: dict[str, float]
     feature_summary: list[tuple[str, float, float]] = field(default_factory=list)  # (feature, median same, median not)
     raw_ins_annotated: Path | None = None
+    choices: list[str] = field(default_factory=list)  # the method and detector it ran, and why (matching.choice_lines)
+    pair_pictures: list[Path] = field(default_factory=list)  # a few held-out frames' pair images, PNG, in report/
+    layout: Path | None = None  # the Foxglove layout (view/layout.py), beside the annotated MCAP
 
     def summary(self, seconds: float) -> str:
         """What the demo did and where to look (``seconds``: the whole run, wall)."""
@@ -106,11 +118,20 @@ class DemoResult:
         lines = ["3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
                  "matches with raw INS (--smoothing none)"] if self.raw_ins_annotated is not None else []
         steps = ", ".join(f"{k} {v:.0f} s" for k, v in self.seconds.items())
-        lines += [f"{a.n_pairs} pairs ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier "
+        lines = list(self.choices) + lines  # what produced these numbers (said at the start too, long scrolled away)
+        annotated = self.annotated.resolve()
+        rrd = annotated.with_name("day-night.rrd")
+        lines += [f"{count(a.n_pairs, 'pair')} ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier "
                   f"trained on the first half of the street, evaluated on the rest; {seconds:.0f} s in all ({steps}; "
                   f"annotate {a.pairs_per_s:.2f} pairs/s)",
-                  f"annotated MCAP: {self.annotated}  (open in Foxglove with docs/foxglove-layout.json)",
-                  f"PR figure:      {self.pr_figure}", f"report:         {self.out_dir / 'report' / 'results.md'}"]
+                  f"annotated MCAP: {annotated}"]
+        if self.layout is not None:
+            lines.append(f"  in Foxglove:  open it, then Layouts > Import from file: {self.layout.resolve()}")
+        lines += [f"  in Rerun:     vpr-mcap view {annotated} -o {rrd} && rerun {rrd}",
+                  f"PR figure:      {self.pr_figure.resolve()}"]
+        if self.pair_pictures:
+            lines.append(f"pair images:    {', '.join(str(p.resolve()) for p in self.pair_pictures)}")
+        lines.append(f"report:         {(self.out_dir / 'report' / 'results.md').resolve()}")
         return "\n".join(lines)
 
     def as_dict(self) -> dict[str, Any]:
@@ -145,12 +166,29 @@ def raw_ins_rows(table: pa.Table, method: str) -> pa.Table:
 
 
 def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
-    """Name each row's pair list by where its query frame lies: the first ``fraction`` of the queries or the rest."""
-    t = table.column("query_timestamp").to_numpy()
-    unique = np.unique(t)
-    cut = unique[min(int(len(unique) * fraction), len(unique) - 1)]
-    names = pa.array(np.where(t < cut, TRAIN_LIST, TEST_LIST))
-    return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", names)
+    """Name each row's pair list by place (:func:`vpr_mcap.learn.heldout.split_by_place`): the pairs of the first
+    ``fraction`` of the query frames train (``street-start``), those of the rest are held out (``street-end``), and
+    the pairs of the first part that use a place of the held-out part (the frames at the cut) do neither
+    (``street-gap``), so no place is on both sides."""
+    split = split_by_place(table, 1 - fraction)
+    names = np.where(split.test, TEST_LIST, np.where(split.train, TRAIN_LIST, GAP_LIST))
+    return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", pa.array(names.tolist()))
+
+
+def write_pair_pictures(annotated: Path, folder: Path, query_times: Sequence[int], n: int = PAIR_PICTURES) -> list[Path]:
+    """The pair images (:data:`~vpr_mcap.contract.TOPIC_PAIR_IMAGE`) of ``n`` of the ``query_times`` frames, spread
+    evenly along them, as ``pairs_<k>.png`` in ``folder``: what a person looks at first."""
+    times = np.unique(np.asarray(query_times, dtype=np.int64))
+    wanted = {int(times[i]) for i in np.unique(np.linspace(0, len(times) - 1, min(n, len(times))).round().astype(int))}
+    written = []
+    for _topic, log_time, msg in iter_messages(annotated, [TOPIC_PAIR_IMAGE]):
+        if log_time in wanted:
+            target = folder / f"pairs_{len(written) + 1}.png"
+            with atomic_path(target, suffix=".png") as tmp:
+                if not cv2.imwrite(str(tmp), cv2.cvtColor(decode_image(msg), cv2.COLOR_RGB2BGR)):
+                    raise OSError(f"cannot write {target}")
+            written.append(target)
+    return written
 
 
 def summarise_features(table: pa.Table, method: str, pair_list: str) -> list[tuple[str, float, float]]:
@@ -173,6 +211,12 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     tick = progress or (lambda *_: None)
     out = Path(out_dir)
     seconds: dict[str, float] = {}
+    acfg = AnnotateConfig(matching=cfg.matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=cfg.sync)
+    try:  # first: a missing extra or an unknown name fails before any work, and the run says what it will use
+        stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
+    except ValueError as exc:  # unknown matcher or detector name
+        raise InputError("--matcher", str(exc)) from None
+    announce(stage)
 
     clock = Timer()
     drives = {}
@@ -188,11 +232,6 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     seconds["synth+convert"] = clock.lap()
 
     annotated = out / "day-night.vpr.mcap"
-    acfg = AnnotateConfig(matching=cfg.matching, pairs=cfg.pairs, cache_dir=out / "cache", sync=cfg.sync)
-    try:
-        stage = ReusedMatches(acfg.matching, FrameCache(out / "cache"))
-    except ValueError as exc:  # unknown matcher or detector name
-        raise InputError("--matcher", str(exc)) from None
     with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:  # inline: the raw-INS run reuses the matches
         report = annotate(drives["day"], annotated, drives["night"], config=acfg, progress=tick, stage=stage,
                           executor=passes)
@@ -225,7 +264,11 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     for (_split, name), model in result.models.items():
         model.save(models_dir / f"{name}.json")
     files = write_report(result.evaluation, out / "report", title="vpr-mcap demo: day vs night, held-out pairs")
+    held_out = select_rows(table, None, [TEST_LIST]).column("query_timestamp").to_numpy()
+    pictures = write_pair_pictures(annotated, out / "report", held_out)
+    layout = write_foxglove_layout(out / "foxglove-layout.json")
     tick("export, train, evaluate", 1, 1)
     seconds["learn"] = clock.lap()
-    return DemoResult(out, annotated, features, files, pr_figure_path(out / "report", TEST_LIST), result.evaluation,
-                      report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated)
+    return DemoResult(out, annotated, features, files + pictures + [layout], pr_figure_path(out / "report", TEST_LIST),
+                      result.evaluation, report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated,
+                      stage.choices, pictures, layout)

@@ -31,6 +31,7 @@ from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
+from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.matching.cache import CacheStats
 from vpr_mcap.pairs import _read_text as read_text  # the pair lists' reader: one-line errors for unreadable files
 from vpr_mcap.pairs import csv_table
@@ -168,6 +169,7 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
     if stale and not overwrite:
         raise InputError(stale[0].output, f"exists, made from other inputs or settings ({len(stale)} such output(s)); "
                                           "--overwrite replaces them")
+    announce(stage)  # what it chose, once for every row: after the checks, before the work
     results = []
     for i, row in enumerate(rows):
         tick("rows", i, len(rows))

@@ -41,11 +41,13 @@ from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.matching.weights import received_options
 from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.processors.submap import SubmapProcessor
+from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier import load_verifier
 
@@ -115,15 +117,16 @@ class AnnotateReport:
     def summary(self) -> str:
         """The run in one line: pairs, method, frames and cache use, work and wall time."""
         s = self.seconds
-        return (f"wrote {self.output}: {self.n_pairs} pairs ({self.n_positive}+ / {self.n_negative}-) with "
-                f"{self.method}, {self.n_frames} frames ({self.extractions} extracted, {self.cache_hits} cache hits); "
+        return (f"wrote {self.output}: {count(self.n_pairs, 'pair')} ({self.n_positive}+ / {self.n_negative}-) with "
+                f"{self.method}, {count(self.n_frames, 'frame')} ({self.extractions} extracted, "
+                f"{count(self.cache_hits, 'cache hit')}); "
                 f"frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({self.pairs_per_s:.1f} pairs/s per "
                 f"worker), {s['reference'] + s['stream']:.1f} s wall")
 
     def details(self) -> str:
         """Cache use, depth lookups, reloads and the seconds of each step, in a line."""
         return (f"  cache: {self.cache_hits} hits, {self.cache_misses} misses; {self.depth_lookups} depth lookups; "
-                f"{self.frame_loads} frames reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
+                f"{count(self.frame_loads, 'frame')} reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
 
     def as_dict(self) -> dict[str, Any]:
         """The report as JSON values (what ``--json`` prints), without the output's path."""
@@ -263,12 +266,23 @@ def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed:
     return frames
 
 
+def processor_classes(names: list[str]) -> list[type]:
+    """The processor plugins of ``names``; an unknown one is an InputError naming it (checked before any work)."""
+    classes = []
+    for name in names:
+        try:
+            classes.append(registry.load("processor", name))
+        except ValueError as exc:
+            raise InputError("processors", f"{name!r}: {exc}") from None
+    return classes
+
+
 def query_chain(context: AnnotateContext) -> list[Processor]:
     """The configured processors, built by name from the registry with annotate's context."""
     chain = []
-    for name in context.config.processors:
+    for name, cls in zip(context.config.processors, processor_classes(context.config.processors)):
         try:
-            chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
+            chain.append(cls.create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
             raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
@@ -294,6 +308,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if output.resolve() in (query_path.resolve(), reference_path.resolve()):
         raise InputError(output, "output would overwrite an input file")
     same_drive = query_path.resolve() == reference_path.resolve()
+    processor_classes(cfg.processors)  # a name no plugin has fails here, before any work
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
 
@@ -310,6 +325,9 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
             raise InputError("matching", str(exc)) from None
+        announcing = True
+    else:
+        announcing = False  # a stage given: its maker says what it chose
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
@@ -326,6 +344,8 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                               model_path=Path(model_path) if model_path else None, progress=progress,
                               image_times=plan.query.times_ns, executor=executor)
 
+    if announcing:
+        announce(stage)  # what auto chose and what will not run: after the checks, before the work
     clock.restart()  # the stage, the model and the context are no step
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
     seconds["reference"] = clock.lap()

@@ -10,6 +10,7 @@ from pathlib import Path
 from rich.table import Table
 
 from vpr_mcap.learn.evaluate import Evaluation, as_percent_rows
+from vpr_mcap.text import count
 from vpr_mcap.verifier import Verifier
 
 # what scored a method, by MethodResult.scored_by
@@ -31,13 +32,18 @@ def evaluation_tables(evaluation: Evaluation) -> list[Table]:
     tables = []
     for pair_list, rows in evaluation.results.items():
         matcher, names = column_names([r.method for r in rows])
+        names = [name + ("*" if r.in_sample else "") for name, r in zip(names, rows)]
         by_kind: dict[str, list[str]] = {}
         for name, r in zip(names, rows):
             by_kind.setdefault(r.scored_by, []).append(name)
         title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
+        if pair_list in evaluation.held_out:
+            title += ", the part held out by train --holdout"
         caption = "; ".join(f"{', '.join(cols)}: {SCORED_BY.get(kind, kind + ' score')}"
                             for kind, cols in by_kind.items())
-        table = Table(title=title + (f", {matcher}" if matcher else ""), caption=caption)
+        if any(r.in_sample for r in rows):
+            caption += "; *: IN-SAMPLE, scored on pairs its model was trained on (not a held-out result)"
+        table = Table(title=title + (f", matcher {matcher}" if matcher else ""), caption=caption)
         table.add_column("")
         for name in names:
             table.add_column(name, justify="right", overflow="fold")
@@ -67,5 +73,7 @@ def trained_line(model: Verifier, path: Path) -> str:
         threshold = (f", accepts {s['oof_accepted']} out of fold (precision "
                      + ("-" if precision is None else f"{100 * precision:.1f}")
                      + f", recall {100 * s['oof_recall_at_threshold']:.1f})")
+    held = "" if "holdout" not in s else (f"; {count(s['holdout']['held_out'], 'pair')} held out for evaluate "
+                                           f"({count(s['holdout']['gap'], 'pair')} beside them left out)")
     return (f"{model.name}: {s['n_positive']}+ / {s['n_negative']}- pairs, train AP {100 * s['train_ap']:.1f}, "
-            f"R@100P {100 * s['train_r_at_100p']:.1f}{threshold} -> {path}")
+            f"R@100P {100 * s['train_r_at_100p']:.1f}{threshold}{held} -> {path}")

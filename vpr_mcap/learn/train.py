@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,12 +37,14 @@ from vpr_mcap.config import check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.decision import DecisionRule, fold_spread, rule_thresholds
+from vpr_mcap.learn.heldout import split_by_place, training_record
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
 from vpr_mcap.verifier.features import parse_feature, split_method
 
-__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
-           "fold_scores", "fit_verifier", "train", "operating_threshold", "TrainedModels", "to_folder", "train_models"]
+__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "skip_reason",
+           "grouped_folds", "fold_scores", "fit_verifier", "train", "operating_threshold", "TrainedModels", "to_folder",
+           "train_models"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 
@@ -62,6 +64,8 @@ class TrainConfig:
     target_precision: float = setting(1.0, gt=0, le=1)  # the operating threshold's precision on out-of-fold scores
     folds: int = setting(5, ge=2)  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
     seed: int = setting(0, ge=0, le=2**32 - 1)  # scikit-learn's random_state holds 32 bits
+    # hold out this fraction of each pair list by place (learn/heldout.py); None: none
+    holdout: float | None = setting(None, gt=0, lt=1)
 
     def __post_init__(self) -> None:
         check(self)
@@ -151,6 +155,15 @@ def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[st
         else:
             usable.append(method)
     return usable, skipped
+
+
+def skip_reason(table: pa.Table, method: str, missing: Sequence[str]) -> str:
+    """Why ``train`` makes no model for ``method``: a match-count variant has no geometry by design (the
+    baseline, scored by its count); any other lacks a column a feature needs."""
+    rows = select_rows(table, method)
+    if "icp_status" in rows.column_names and rows.column("icp_status").null_count == rows.num_rows:
+        return f"{method}: a match count, no model to train (evaluate scores it by n_matches)"
+    return f"skipped {method}: no {', '.join(missing)} (null on every row)"
 
 
 def _subset(columns: Columns, index: np.ndarray) -> dict[str, np.ndarray]:
@@ -298,8 +311,10 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
           pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
           source: str | Path = "<table>", name: str = "", rule: DecisionRule | None = None) -> Verifier:
-    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors; ``rule``:
-    the decision rule of its thresholds (default: the operating threshold, two outcomes)."""
+    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists`` (with ``config.holdout``, on the part of
+    each list before its held-out part, :func:`vpr_mcap.learn.heldout.split_by_place`); ``source`` names errors;
+    ``rule``: the decision rule of its thresholds (default: the operating threshold, two outcomes). The model
+    records which pairs it was fitted on (``summary["training"]``), so ``evaluate`` can refuse to score it on them."""
     config = config or TrainConfig()
     if method is None:
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
@@ -311,6 +326,9 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""
         raise InputError(source, f"no labelled rows of method {method!r}{where}")
     parsed = [parse_feature(f, source) for f in features]
+    split = split_by_place(rows, config.holdout) if config.holdout is not None else None
+    if split is not None:
+        rows = rows.filter(pa.array(split.train))
     y = column_as_float(rows, "label").astype(int)
     n_pos, n_neg = int((y == 1).sum()), int((y == 0).sum())
     if n_pos == 0 or n_neg == 0:
@@ -319,6 +337,12 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     groups = rows.column("query_timestamp").to_numpy()
     model = fit_verifier(table_columns(rows, parsed, table), y, groups, features, method, config, source, name, rule)
     model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
+    lists = select_rows(table, None, model.summary["pair_lists"])
+    model.summary["training"] = training_record(lists, rows, Path(str(source)).name, split and split.starts,
+                                                config.holdout)
+    if split is not None:
+        model.summary["holdout"] = {"trained": int(split.train.sum()), "held_out": int(split.test.sum()),
+                                    "gap": int(split.gap.sum())}
     return model
 
 
@@ -329,6 +353,7 @@ class TrainedModels:
 
     saved: list[tuple[Verifier, Path]]
     skipped: dict[str, list[str]]
+    skip_lines: list[str] = field(default_factory=list)  # why each skipped method has no model (skip_reason)
 
     def as_dict(self) -> dict[str, Any]:
         """The files written, the methods skipped and each model's training summary, as JSON values."""
@@ -356,4 +381,5 @@ def train_models(features_file: str | Path, output: str | Path, features: Sequen
         raise InputError(features_file, f"no method has every feature {list(features)} (each is null on every row "
                                         f"of {', '.join(skipped)})")
     models = [train(table, features, m, pair_lists, config, features_file, name, rule) for m in methods]
-    return TrainedModels([(m, m.save(output / f"{m.name}.json" if folder else output)) for m in models], skipped)
+    return TrainedModels([(m, m.save(output / f"{m.name}.json" if folder else output)) for m in models], skipped,
+                         [skip_reason(table, m, missing) for m, missing in skipped.items()])

@@ -18,9 +18,15 @@ import numpy as np
 from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.io.codecs import pointcloud_from_array
 from vpr_mcap.io.reader import open_reader, require_topics
-from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig, synchroniser_for
+from vpr_mcap.io.sync import (
+    CameraFrame,
+    FrameSynchroniser,
+    SyncConfig,
+    synchroniser_for,
+)
 from vpr_mcap.processors.base import FRAMES, Emitted, Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
+from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
 
@@ -109,8 +115,8 @@ class SubmapReport:
     seconds: float
 
     def summary(self) -> str:
-        return (f"wrote {self.output}: {self.submaps} submaps on {TOPIC_SUBMAP}, {self.input_messages} input "
-                "messages copied")
+        return (f"wrote {self.output}: {count(self.submaps, 'submap')} on {TOPIC_SUBMAP}, "
+                f"{count(self.input_messages, 'input message')} copied")
 
 
 def add_submap(drive: str | Path, output: str | Path, config: SyncConfig | None = None, every: int = 1,
