@@ -557,8 +557,11 @@ def test_three_way_decision_written_and_exported_and_evidence_of_another_matcher
     orb_counts = table_columns(select_rows(both, "sift+icp+yolo+ransac"), fused.parsed_features, both)["n_matches@orb"]
     assert orb_counts.tolist() == [float(m.n_matches_raw) for m in sorted(iter_pair_features(orb_out),
                                                                          key=lambda m: m.pair_index)]
-    result = evaluate(both, {"sift+orb+verifier": fused}, methods=["sift+icp+yolo+ransac"])
+    with pytest.raises(InputError, match="was trained on 42 of the 42 labelled pairs"):  # its own fit, refused
+        evaluate(both, {"sift+orb+verifier": fused}, methods=["sift+icp+yolo+ransac"])
+    result = evaluate(both, {"sift+orb+verifier": fused}, methods=["sift+icp+yolo+ransac"], in_sample="label")
     assert [r.method for r in result.results["street"]] == ["sift+icp+yolo+ransac", "sift+orb+verifier"]
+    assert [r.in_sample for r in result.results["street"]] == [0, 42]
     with pytest.raises(InputError, match="reads methods \\['orb'\\] of other matchers"):  # annotate cannot join them
         fused.save(tmp_path / "f.json")
         annotate(run["drives"]["a"], tmp_path / "x.vpr.mcap", run["drives"]["b"], model_path=tmp_path / "f.json",

@@ -14,6 +14,7 @@ from vpr_mcap.matching import (
     FrameCache,
     FrameMatchingStage,
     MatchingConfig,
+    Method,
     NoDetector,
     available_methods,
     default_method_name,
@@ -90,23 +91,17 @@ def test_methods_and_default(tmp_path, monkeypatch):
     assert default_method_name() == "superpoint-superglue"
 
 
-class CountingMatcher:
+class CountingMatcher(Method):
     """The real SIFT method, counting how often it really extracts."""
 
     def __init__(self, **options) -> None:
-        self.inner = get_method("sift", options)
-        self.name = self.inner.name
+        inner = get_method("sift", options)
+        super().__init__(inner.name, inner.extractor, inner.matcher)
         self.calls = 0
-
-    def config_key(self) -> str:
-        return self.inner.config_key()
 
     def extract(self, image):
         self.calls += 1
-        return self.inner.extract(image)
-
-    def match(self, a, b):
-        return self.inner.match(a, b)
+        return super().extract(image)
 
 
 def distinct_frames(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
