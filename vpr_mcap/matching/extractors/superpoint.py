@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
-from vpr_mcap.matching.runtime import resolve_device
+from vpr_mcap.matching.runtime import autocast, resolve_device
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -29,20 +29,35 @@ class SuperPointConfig:
     remove_borders: int = 4
 
 
+def window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Maximum over each (2r+1)^2 window of (B,H,W) (padding never wins), as one row pass then one column pass:
+    the same values as a square max-pool (a maximum is exact), in 2 (2r+1) instead of (2r+1)^2 comparisons."""
+    k = 2 * radius + 1
+    rows = F.max_pool2d(x, kernel_size=(1, k), stride=1, padding=(0, radius))
+    return F.max_pool2d(rows, kernel_size=(k, 1), stride=1, padding=(radius, 0))
+
+
+def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
+    """2x2 max-pooling, stride 2, of (B,C,H,W): ``max_pool2d`` on channels-last maps, else the maximum of the even
+    and odd rows, then of the even and odd columns (the same values; 3x faster than ``max_pool2d`` on NCHW,
+    which also computes the arg-max indices)."""
+    if x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous():
+        return F.max_pool2d(x, 2, 2)
+    h, w = x.shape[-2] // 2 * 2, x.shape[-1] // 2 * 2
+    rows = torch.maximum(x[..., 0:h:2, :w], x[..., 1:h:2, :w])
+    return torch.maximum(rows[..., 0::2], rows[..., 1::2])
+
+
 def nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
     """Keep (B,H,W) scores that are the maximum of their (2r+1)^2 window, zero the rest.
 
     Two rounds let points that were only suppressed by a suppressed neighbour come back.
     """
-
-    def window_max(x: torch.Tensor) -> torch.Tensor:
-        return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
-
-    keep = scores == window_max(scores)
+    keep = scores == window_max(scores, radius)
     for _ in range(2):
-        covered = window_max(keep.float()) > 0
+        covered = window_max(keep.float(), radius) > 0
         rest = torch.where(covered, torch.zeros_like(scores), scores)
-        keep = keep | ((rest == window_max(rest)) & ~covered)
+        keep = keep | ((rest == window_max(rest, radius)) & ~covered)
     return torch.where(keep, scores, torch.zeros_like(scores))
 
 
@@ -89,9 +104,10 @@ def select_keypoints(heat: torch.Tensor, config: SuperPointConfig) -> tuple[torc
 class SuperPoint(nn.Module):
     """Image (1,1,H,W) gray in [0,1] -> keypoints (N,2) xy, scores (N,), descriptors (N,256)."""
 
-    def __init__(self, config: SuperPointConfig | None = None) -> None:
+    def __init__(self, config: SuperPointConfig | None = None, dtype: torch.dtype = torch.float32) -> None:
         super().__init__()
         self.config = config or SuperPointConfig()
+        self.dtype = dtype  # of the convolutions; softmax, normalisation and keypoint selection are float32
         widths = [(1, 64), (64, 64), (64, 64), (64, 64), (64, 128), (128, 128), (128, 128), (128, 128)]
         names = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]
         for name, (cin, cout) in zip(names, widths):
@@ -101,31 +117,42 @@ class SuperPoint(nn.Module):
         self.convPb = nn.Conv2d(256, 65, 1)
         self.convDa = nn.Conv2d(128, 256, 3, padding=1)
         self.convDb = nn.Conv2d(256, 256, 1)
+        self.to(memory_format=self.memory_format())  # loading a state dict keeps the layout
+
+    def memory_format(self) -> torch.memory_format:
+        """NCHW in float32: the reference's layout, whose convolutions give the reference's bits (another layout
+        sums in another order, and 1e-6 on the heatmap moves keypoints across the top-k cut). Channels-last in
+        bfloat16, where oneDNN's AMX convolutions need it (5.6x faster than NCHW bfloat16)."""
+        return torch.contiguous_format if self.dtype == torch.float32 else torch.channels_last
 
     def encode(self, image: torch.Tensor) -> torch.Tensor:
         """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8)."""
-        x = image
+        x = image.contiguous(memory_format=self.memory_format())
         for i, name in enumerate(self._encoder_names):
-            x = F.relu(getattr(self, name)(x))
+            x = F.relu_(getattr(self, name)(x))  # in place: a full-resolution map is 315 MB at 1280x960
             if i in (1, 3, 5):
-                x = F.max_pool2d(x, 2, 2)
+                x = max_pool_2x2(x)
         return x
 
     def heatmap(self, x: torch.Tensor) -> torch.Tensor:
         """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W)."""
-        prob = F.softmax(self.convPb(F.relu(self.convPa(x))), dim=1)[:, :64]
+        logits = self.convPb(F.relu_(self.convPa(x))).float()
+        prob = F.softmax(logits, dim=1)[:, :64].contiguous()
         return F.pixel_shuffle(prob, 8)[:, 0]
 
     def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
         """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels."""
-        return F.normalize(self.convDb(F.relu(self.convDa(x))), p=2, dim=1)
+        return F.normalize(self.convDb(F.relu_(self.convDa(x))).float(), p=2, dim=1)
 
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """One image (1,1,H,W) -> dict(keypoints, scores, descriptors); H and W should be multiples of 8."""
-        x = self.encode(image)
-        keypoints, scores = select_keypoints(self.heatmap(x)[0], self.config)
-        descriptors = sample_descriptors(keypoints, self.dense_descriptors(x))
+        with autocast(image.device, self.dtype):
+            x = self.encode(image)
+            heat = self.heatmap(x)[0]
+            dense = self.dense_descriptors(x)
+        keypoints, scores = select_keypoints(heat, self.config)
+        descriptors = sample_descriptors(keypoints, dense)
         return {"keypoints": keypoints, "scores": scores, "descriptors": descriptors}
 
 

@@ -2,14 +2,21 @@
 
 Keypoint encoder (MLP on normalised x, y, score) added to the descriptors, an attentional GNN of
 alternating self/cross layers (outdoor: 9 pairs, 4 heads, 256 dims), a final projection, a score
-matrix with a learnable dustbin, log-domain Sinkhorn and a mutual, thresholded assignment.
+matrix with a learnable dustbin, Sinkhorn normalisation and a mutual, thresholded assignment.
 Parameter names follow the authors' ``superglue_outdoor.pth`` so that it loads with ``strict=True``.
-The network, then the matcher plugin around it (``superglue``: weights lookup, :class:`Features` in).
+
+Computed for a CPU (docs/benchmarks.md, "Paper setting"): the 1x1 convolutions as matrix products on
+(N, D) token rows, both images through one product, each attention head a contiguous block for fused
+attention; the authors' 100 log-domain Sinkhorn iterations as matrix-vector products on an absorbed
+exp-domain kernel, with their answer to float32 rounding on any scores
+(tests/test_matching_superglue_transport.py). The network, then the matcher plugin around it
+(``superglue``: weights lookup, :class:`Features` in).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import torch
@@ -32,13 +39,34 @@ class SuperGlueConfig:
 
 
 def mlp(channels: list[int]) -> nn.Sequential:
-    """1x1 Conv1d layers with BatchNorm + ReLU between them (none after the last)."""
+    """1x1 Conv1d layers with BatchNorm + ReLU between them (none after the last): the checkpoint's layout."""
     layers: list[nn.Module] = []
     for i in range(1, len(channels)):
         layers.append(nn.Conv1d(channels[i - 1], channels[i], kernel_size=1, bias=True))
         if i < len(channels) - 1:
             layers += [nn.BatchNorm1d(channels[i]), nn.ReLU()]
     return nn.Sequential(*layers)
+
+
+def linear_of(conv: nn.Conv1d, bn: nn.BatchNorm1d | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """A 1x1 Conv1d as the (out, in) matrix and bias of a linear layer, an eval-mode BatchNorm after it folded in."""
+    weight, bias = conv.weight[:, :, 0], conv.bias
+    if bn is not None:
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        weight, bias = weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias
+    return weight, bias
+
+
+def mlp_tokens(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """:func:`mlp` on (N, C) token rows: each 1x1 conv (BatchNorm folded) a matrix product, ReLU between."""
+    modules = list(seq)
+    for i, module in enumerate(modules):
+        if isinstance(module, nn.Conv1d):
+            bn = modules[i + 1] if i + 1 < len(modules) and isinstance(modules[i + 1], nn.BatchNorm1d) else None
+            x = F.linear(x, *linear_of(module, bn))
+        elif isinstance(module, nn.ReLU):
+            x = F.relu(x)
+    return x
 
 
 def normalize_keypoints(kpts: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
@@ -57,14 +85,16 @@ class KeypointEncoder(nn.Module):
         nn.init.constant_(self.encoder[-1].bias, 0.0)
 
     def forward(self, kpts: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
-        """(B,N,2), (B,N) -> (B,D,N)."""
-        return self.encoder(torch.cat([kpts.transpose(1, 2), scores.unsqueeze(1)], dim=1))
+        """(N,2) normalised xy, (N,) scores -> (N,D) token rows."""
+        return mlp_tokens(self.encoder, torch.cat([kpts, scores[:, None]], dim=1))
 
 
 class MultiHeadedAttention(nn.Module):
-    """Multi-head dot-product attention on (B,D,N) tensors.
+    """Multi-head dot-product attention; the checkpoint puts channel c in head ``c % num_heads``.
 
-    Channel c belongs to head ``c % num_heads`` (the checkpoint's layout: view as (B, D/h, h, N)).
+    The forward pass runs on (N, D) token rows with the projections' output channels (and the merge's
+    input channels) reordered head-major, so that each head is a contiguous (N, head_dim) block for
+    fused attention: the same products and sums as the channel-interleaved layout, in another order.
     """
 
     def __init__(self, num_heads: int, dim: int) -> None:
@@ -75,13 +105,23 @@ class MultiHeadedAttention(nn.Module):
         self.merge = nn.Conv1d(dim, dim, kernel_size=1)
         self.proj = nn.ModuleList([nn.Conv1d(dim, dim, kernel_size=1) for _ in range(3)])
 
-    def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
-        """softmax(q k / sqrt(head_dim)) v per head, as fused attention on (B, heads, N, head_dim) views."""
-        b = query.shape[0]
-        q, k, v = (p(x).view(b, self.head_dim, self.num_heads, -1).permute(0, 2, 3, 1)
-                   for p, x in zip(self.proj, (query, key, value)))
-        out = F.scaled_dot_product_attention(q, k, v)  # (B, heads, N, head_dim)
-        return self.merge(out.permute(0, 3, 1, 2).reshape(b, self.head_dim * self.num_heads, -1))
+    def head_major(self) -> torch.Tensor:
+        """Channel order: head 0's channels, then head 1's, ... (the checkpoint interleaves them)."""
+        c = torch.arange(self.num_heads * self.head_dim, device=self.merge.weight.device)
+        return (c % self.head_dim) * self.num_heads + c // self.head_dim
+
+    def project(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, D) tokens -> (3, heads, N, head_dim): query, key and value of every token, one matrix product."""
+        order = self.head_major()
+        weights, biases = zip(*(linear_of(p) for p in self.proj))
+        qkv = F.linear(x, torch.cat([w[order] for w in weights]), torch.cat([b[order] for b in biases]))
+        return qkv.view(-1, 3, self.num_heads, self.head_dim).permute(1, 2, 0, 3)
+
+    def forward(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """softmax(q k / sqrt(head_dim)) v on (heads, N, head_dim) projections -> merged (N, D) tokens."""
+        out = F.scaled_dot_product_attention(q.contiguous()[None], k.contiguous()[None], v.contiguous()[None])[0]
+        weight, bias = linear_of(self.merge)
+        return F.linear(out.transpose(0, 1).reshape(q.shape[1], -1), weight[:, self.head_major()], bias)
 
 
 class AttentionalPropagation(nn.Module):
@@ -93,8 +133,20 @@ class AttentionalPropagation(nn.Module):
         self.mlp = mlp([2 * dim, 2 * dim, dim])
         nn.init.constant_(self.mlp[-1].bias, 0.0)
 
-    def forward(self, x: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
-        return self.mlp(torch.cat([x, self.attn(x, source, source)], dim=1))
+    def forward(self, x0: torch.Tensor, x1: torch.Tensor, cross: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both images' (M,D), (N,D) tokens updated; the source is the image itself, or with ``cross`` the other.
+
+        The projections and the MLP of both images run as one matrix product each (the weights are shared).
+        """
+        m = len(x0)
+        x = torch.cat([x0, x1])
+        q, k, v = self.attn.project(x)
+        own, other = slice(0, m), slice(m, None)
+        src0, src1 = (other, own) if cross else (own, other)
+        message = torch.cat([self.attn(q[:, own], k[:, src0], v[:, src0]),
+                             self.attn(q[:, other], k[:, src1], v[:, src1])])
+        x = x + mlp_tokens(self.mlp, torch.cat([x, message], dim=1))
+        return x[:m], x[m:]
 
 
 class AttentionalGNN(nn.Module):
@@ -106,41 +158,137 @@ class AttentionalGNN(nn.Module):
         self.kinds = kinds
 
     def forward(self, d0: torch.Tensor, d1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M,D), (N,D) token rows through every layer."""
         for layer, kind in zip(self.layers, self.kinds):
-            s0, s1 = (d0, d1) if kind == "self" else (d1, d0)
-            d0, d1 = d0 + layer(d0, s0), d1 + layer(d1, s1)
+            d0, d1 = layer(d0, d1, cross=kind == "cross")
         return d0, d1
 
+# -------------------------------------------------------------------------------------- the optimal transport
 
-def log_sinkhorn(scores: torch.Tensor, log_mu: torch.Tensor, log_nu: torch.Tensor, iters: int) -> torch.Tensor:
-    """Sinkhorn normalisation in log space: returns Z + u + v with row/column marginals mu, nu."""
+# The exp-domain Sinkhorn below keeps a float32 kernel exp(Z + f + g) around float64 potentials (f, g) it
+# absorbed, so that no entry exceeds 1; exponents under EXP_FLOOR are raised to it, and a scaling exp(v - g)
+# or exp(u - f) is kept within exp(+-MAX_DRIFT) by re-absorbing: so no product in a matrix-vector sum is ever
+# subnormal (exp(-64 - 16) > 2**-126) and each of the n terms of a sum is overstated by at most
+# exp(EXP_FLOOR) times the largest scaling. A row (column) whose sum is not at least 1 / SUM_RELATIVE_ERROR
+# times that bound is updated in the log domain instead, so every sum has relative error under
+# SUM_RELATIVE_ERROR plus float32 rounding: the potentials are the log-domain ones to about 1e-6, and the log
+# assignment Z + u + v is rounded to float32 once, from float64.
+EXP_FLOOR = -64.0
+MAX_DRIFT = 16.0
+SUM_RELATIVE_ERROR = 1e-7
+SUM_BLOCK = 128  # rows per partial column sum (kernel_sums)
+CHUNK_ROWS = 32  # rows (or columns) per float64 pass: its temporaries stay in a core's L2 cache at N = 4097
+
+
+def chunks(n: int) -> Iterator[slice]:
+    """Consecutive slices of at most CHUNK_ROWS covering range(n)."""
+    return (slice(i, min(i + CHUNK_ROWS, n)) for i in range(0, n, CHUNK_ROWS))
+
+
+def absorbed_kernel(z: torch.Tensor, f: torch.Tensor, g: torch.Tensor, out: torch.Tensor | None) -> torch.Tensor:
+    """exp(max(Z + f_i + g_j, EXP_FLOOR)) as float32, the exponent summed in float64; rows padded with zeros
+    to a multiple of SUM_BLOCK (for :func:`kernel_sums`), written into ``out`` when given."""
+    if out is None:
+        out = z.new_empty((-(-len(z) // SUM_BLOCK) * SUM_BLOCK, z.shape[1]))
+        out[len(z):] = 0
+    for rows in chunks(len(z)):
+        out[rows] = (z[rows].double() + f[rows, None] + g[None, :]).clamp_(min=EXP_FLOOR).float().exp_()
+    return out
+
+
+def kernel_sums(kernel: torch.Tensor, scaling: torch.Tensor, dim: int, rows: int) -> torch.Tensor:
+    """Row sums (``dim`` 1) of kernel * scaling[None] or column sums (``dim`` 0) of kernel * scaling[:, None], float64.
+
+    A column sum runs down the rows, which a matrix-vector product adds one after another (relative error
+    growing with the row count: 2e-6 at 4097 rows); it is summed per block of SUM_BLOCK rows, then the blocks
+    in float64 (8e-8), at the same speed."""
+    if dim == 1:
+        return torch.mv(kernel[:rows], scaling.float()).double()
+    padded = kernel.new_zeros(len(kernel))
+    padded[:rows] = scaling
+    blocks = len(kernel) // SUM_BLOCK
+    partial = torch.bmm(padded.view(blocks, 1, SUM_BLOCK), kernel.view(blocks, SUM_BLOCK, -1))
+    return partial.sum(dim=0, dtype=torch.float64)[0]
+
+
+def log_domain_update(z: torch.Tensor, lines: torch.Tensor, log_marginal: torch.Tensor, other: torch.Tensor,
+                      dim: int) -> torch.Tensor:
+    """log_marginal - logsumexp(Z + other) in float64 for the given rows (``dim`` 1) or columns (``dim`` 0)."""
+    out = torch.empty(len(lines), dtype=torch.float64, device=z.device)
+    for part in chunks(len(lines)):
+        block = z.index_select(1 - dim, lines[part]).double()
+        block = block if dim == 1 else block.t()
+        out[part] = log_marginal[lines[part]] - torch.logsumexp(block + other[None, :], dim=1)
+    return out
+
+
+def scaled_update(z: torch.Tensor, kernel: torch.Tensor, log_marginal: torch.Tensor, own: torch.Tensor,
+                  other_shift: torch.Tensor, other: torch.Tensor, dim: int) -> torch.Tensor:
+    """One half-iteration along ``dim`` (1: rows, 0: columns): log_marginal - logsumexp(Z + other), from the
+    kernel's matrix-vector product where its sum is safe, in the log domain where it is not.
+
+    ``own`` is the absorbed potential on this side (f for rows), ``other_shift`` that of the other side (g) and
+    ``other`` the other side's current potential (v); all float64."""
+    scaling = torch.exp(other - other_shift)
+    sums = kernel_sums(kernel, scaling, dim, len(z))
+    bound = len(scaling) * math.exp(EXP_FLOOR) * max(float(scaling.max()), 1.0) / SUM_RELATIVE_ERROR
+    updated = log_marginal + own - torch.log(sums)
+    unsafe = torch.nonzero(sums < bound).flatten()
+    if len(unsafe):
+        updated[unsafe] = log_domain_update(z, unsafe, log_marginal, other, dim)
+    return updated
+
+
+def drifted(potential: torch.Tensor, absorbed: torch.Tensor) -> bool:
+    """True when exp(potential - absorbed) would leave exp(+-MAX_DRIFT): time to absorb it into the kernel."""
+    return bool((potential - absorbed).abs().max() > MAX_DRIFT)
+
+
+def sinkhorn_potentials(z: torch.Tensor, log_mu: torch.Tensor, log_nu: torch.Tensor,
+                        iters: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The float64 potentials (u, v) after ``iters`` of the authors' log-domain iterations
+    (u = log_mu - logsumexp(Z + v) over columns, then v = log_nu - logsumexp(Z + u) over rows, from zero) on
+    a (M,N) float32 matrix, with two matrix-vector products an iteration on an absorbed kernel (notes above).
+
+    The first row update is taken around each row's maximum, as logsumexp itself does; afterwards the
+    kernel is rebuilt around the current potentials only when a scaling drifts out of range."""
+    log_mu, log_nu = log_mu.double(), log_nu.double()
     u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
+    if iters == 0:
+        return u, v
+    f, g = -z.max(dim=1).values.double(), torch.zeros_like(log_nu)
+    kernel = absorbed_kernel(z, f, g, None)
     for _ in range(iters):
-        u = log_mu - torch.logsumexp(scores + v.unsqueeze(1), dim=2)
-        v = log_nu - torch.logsumexp(scores + u.unsqueeze(2), dim=1)
-    return scores + u.unsqueeze(2) + v.unsqueeze(1)
+        if drifted(v, g):
+            f, g = u, v
+            kernel = absorbed_kernel(z, f, g, kernel)
+        u = scaled_update(z, kernel, log_mu, f, g, v, dim=1)
+        if drifted(u, f):
+            f, g = u, v
+            kernel = absorbed_kernel(z, f, g, kernel)
+        v = scaled_update(z, kernel, log_nu, g, f, u, dim=0)
+    return u, v
 
 
 def log_optimal_transport(scores: torch.Tensor, bin_score: torch.Tensor, iters: int) -> torch.Tensor:
-    """(B,M,N) scores -> (B,M+1,N+1) log assignment with a dustbin row and column.
+    """(B,M,N) scores -> (B,M+1,N+1) float32 log assignment with a dustbin row and column.
 
     Real rows/columns get mass 1, the dustbin column mass M and the dustbin row mass N, so in
     ``exp(result)`` every real row and column sums to 1.
     """
     b, m, n = scores.shape
-    one = scores.new_tensor(1.0)
-    ms, ns = (m * one), (n * one)
-    couplings = torch.cat(
-        [
-            torch.cat([scores, bin_score.expand(b, m, 1)], dim=2),
-            bin_score.expand(b, 1, n + 1),
-        ],
-        dim=1,
-    )
-    norm = -(ms + ns).log()
-    log_mu = torch.cat([norm.expand(m), ns.log()[None] + norm]).expand(b, -1)
-    log_nu = torch.cat([norm.expand(n), ms.log()[None] + norm]).expand(b, -1)
-    return log_sinkhorn(couplings, log_mu, log_nu, iters) - norm
+    norm = -math.log(m + n)
+    couplings = scores.new_empty((b, m + 1, n + 1), dtype=torch.float32)
+    couplings[:, :m, :n] = scores
+    couplings[:, :m, n] = couplings[:, m, :] = bin_score.to(torch.float32)
+    log_mu = torch.full((m + 1,), norm, dtype=torch.float64, device=scores.device)
+    log_nu = torch.full((n + 1,), norm, dtype=torch.float64, device=scores.device)
+    log_mu[m], log_nu[n] = math.log(n) + norm, math.log(m) + norm
+    for z in couplings:  # in place, one float32 rounding of the float64 Z + u + v - norm
+        u, v = sinkhorn_potentials(z, log_mu, log_nu, iters)
+        for rows in chunks(m + 1):
+            z[rows] = z[rows].double() + u[rows, None] + (v - norm)[None, :]
+    return couplings
 
 
 def mutual_assignment(log_z: torch.Tensor, threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -153,7 +301,7 @@ def mutual_assignment(log_z: torch.Tensor, threshold: float) -> tuple[torch.Tens
         return torch.zeros((0, 2), dtype=torch.long), torch.zeros(0)
     best0, idx0 = inner.max(dim=1)
     _, idx1 = inner.max(dim=0)
-    rows = torch.arange(inner.shape[0])
+    rows = torch.arange(inner.shape[0], device=inner.device)
     prob = best0.exp()
     keep = (idx1[idx0] == rows) & (prob > threshold)
     return torch.stack([rows[keep], idx0[keep]], dim=1), prob[keep]
@@ -174,17 +322,17 @@ class SuperGlue(nn.Module):
     @torch.no_grad()
     def forward(self, data0: dict[str, torch.Tensor], data1: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Each input: keypoints (N,2) pixels, scores (N,), descriptors (N,D), image_size (W,H) tuple."""
-        descs = []
+        tokens = []
         with autocast(data0["keypoints"].device, self.dtype):
             for data in (data0, data1):
-                kpts = normalize_keypoints(data["keypoints"], data["image_size"])[None]
-                desc = data["descriptors"].t()[None]
-                descs.append(desc + self.kenc(kpts, data["scores"][None]))
-            d0, d1 = self.gnn(descs[0], descs[1])
-            m0, m1 = self.final_proj(d0), self.final_proj(d1)
-        m0, m1 = m0.float(), m1.float()
-        scores = torch.einsum("bdn,bdm->bnm", m0, m1) / math.sqrt(self.config.descriptor_dim)
-        log_z = log_optimal_transport(scores, self.bin_score, self.config.sinkhorn_iterations)[0]
+                kpts = normalize_keypoints(data["keypoints"], data["image_size"])
+                tokens.append(data["descriptors"] + self.kenc(kpts, data["scores"]))
+            d0, d1 = self.gnn(*tokens)
+            weight, bias = linear_of(self.final_proj)
+            m0, m1 = F.linear(d0, weight, bias), F.linear(d1, weight, bias)
+        # 1/sqrt(256) = 1/16 is a power of two: scaling m0 first gives the same floats as scaling the product
+        scores = (m0.float() / math.sqrt(self.config.descriptor_dim)) @ m1.float().t()
+        log_z = log_optimal_transport(scores[None], self.bin_score, self.config.sinkhorn_iterations)[0]
         indices, probs = mutual_assignment(log_z, self.config.match_threshold)
         return {"log_assignment": log_z, "matches": indices, "scores": probs}
 
