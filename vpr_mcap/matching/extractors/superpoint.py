@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
-from vpr_mcap.matching.runtime import autocast, resolve_device
+from vpr_mcap.matching.runtime import RuntimeOptions, autocast, compute_dtype, native_bf16, resolve_device
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -38,14 +38,33 @@ def window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
 
 
 def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
-    """2x2 max-pooling, stride 2, of (B,C,H,W): ``max_pool2d`` on channels-last maps, else the maximum of the even
-    and odd rows, then of the even and odd columns (the same values; 3x faster than ``max_pool2d`` on NCHW,
-    which also computes the arg-max indices)."""
-    if x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous():
+    """2x2 max-pooling, stride 2, of (B,C,H,W): ``max_pool2d`` on oneDNN tensors (its own fast kernel), else the
+    maximum of the even and odd rows, then of the even and odd columns (the same values; 3x faster than
+    ``max_pool2d`` on a NCHW CPU tensor, which also computes the arg-max indices)."""
+    if x.is_mkldnn or x.device.type != "cpu":
         return F.max_pool2d(x, 2, 2)
     h, w = x.shape[-2] // 2 * 2, x.shape[-1] // 2 * 2
     rows = torch.maximum(x[..., 0:h:2, :w], x[..., 1:h:2, :w])
     return torch.maximum(rows[..., 0::2], rows[..., 1::2])
+
+
+def conv_relu(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """ReLU(conv(x)) in place; on a oneDNN tensor by oneDNN directly, in the tensor's dtype."""
+    if not x.is_mkldnn:
+        return F.relu_(conv(x))
+    weight, bias = conv.weight.to(x.dtype), conv.bias.to(x.dtype)
+    return torch.relu_(torch.mkldnn_convolution(x, weight, bias, conv.padding, conv.stride, conv.dilation, conv.groups))
+
+
+def dense_float(x: torch.Tensor) -> torch.Tensor:
+    """A dense float32 tensor of a oneDNN or dense one of any dtype."""
+    return (x.to_dense() if x.is_mkldnn else x).float()
+
+
+def onednn_layout(image: torch.Tensor, dtype: torch.dtype) -> bool:
+    """Whether the convolutions run on oneDNN tensors: on a CPU with oneDNN, for float32 or native bfloat16."""
+    return (image.device.type == "cpu" and torch.backends.mkldnn.is_available()
+            and (dtype == torch.float32 or (dtype == torch.bfloat16 and native_bf16(image.device))))
 
 
 def nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
@@ -117,37 +136,41 @@ class SuperPoint(nn.Module):
         self.convPb = nn.Conv2d(256, 65, 1)
         self.convDa = nn.Conv2d(128, 256, 3, padding=1)
         self.convDb = nn.Conv2d(256, 256, 1)
-        self.to(memory_format=self.memory_format())  # loading a state dict keeps the layout
-
-    def memory_format(self) -> torch.memory_format:
-        """NCHW in float32: the reference's layout, whose convolutions give the reference's bits (another layout
-        sums in another order, and 1e-6 on the heatmap moves keypoints across the top-k cut). Channels-last in
-        bfloat16, where oneDNN's AMX convolutions need it (5.6x faster than NCHW bfloat16)."""
-        return torch.contiguous_format if self.dtype == torch.float32 else torch.channels_last
 
     def encode(self, image: torch.Tensor) -> torch.Tensor:
-        """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8)."""
-        x = image.contiguous(memory_format=self.memory_format())
+        """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8).
+
+        On a CPU the maps stay in oneDNN's blocked layout from the first convolution to the heads' first:
+        the convolutions a NCHW float32 call runs, without the reorders to and from NCHW around each of
+        them (same bits, 1.5x faster at 1280x960) and with oneDNN's own pooling; bfloat16 the same way.
+        """
+        x = image  # elsewhere (CUDA, a CPU without oneDNN or native bfloat16) the forward pass's autocast rules
+        if onednn_layout(image, self.dtype):
+            x = image.to_mkldnn(self.dtype) if self.dtype != torch.float32 else image.to_mkldnn()
         for i, name in enumerate(self._encoder_names):
-            x = F.relu_(getattr(self, name)(x))  # in place: a full-resolution map is 315 MB at 1280x960
+            x = conv_relu(getattr(self, name), x)  # in place: a full-resolution map is 315 MB at 1280x960
             if i in (1, 3, 5):
                 x = max_pool_2x2(x)
         return x
 
     def heatmap(self, x: torch.Tensor) -> torch.Tensor:
-        """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W)."""
-        logits = self.convPb(F.relu_(self.convPa(x))).float()
-        prob = F.softmax(logits, dim=1)[:, :64].contiguous()
+        """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W), float32.
+
+        The 1x1 convolution runs on the dense float32 map (the path and bits of a NCHW call)."""
+        hidden = conv_relu(self.convPa, x)
+        logits = self.convPb(dense_float(hidden))
+        prob = F.softmax(logits, dim=1)[:, :64]
         return F.pixel_shuffle(prob, 8)[:, 0]
 
     def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
-        """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels."""
-        return F.normalize(self.convDb(F.relu_(self.convDa(x))).float(), p=2, dim=1)
+        """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels, float32."""
+        hidden = conv_relu(self.convDa, x)
+        return F.normalize(self.convDb(dense_float(hidden)), p=2, dim=1)
 
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """One image (1,1,H,W) -> dict(keypoints, scores, descriptors); H and W should be multiples of 8."""
-        with autocast(image.device, self.dtype):
+        with autocast(image.device, self.dtype if not onednn_layout(image, self.dtype) else torch.float32):
             x = self.encode(image)
             heat = self.heatmap(x)[0]
             dense = self.dense_descriptors(x)
@@ -163,8 +186,12 @@ WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/maste
 
 
 @dataclass
-class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions):
-    """The network's options plus where its official weights come from and where it runs."""
+class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions, RuntimeOptions):
+    """The network's options plus where its official weights come from, where it runs and in what precision."""
+
+
+# Not measured safe, so precision "auto" keeps float32 (docs/benchmarks.md, "Paper setting"); bf16 is for who asks.
+SAFE_IN_BF16 = False
 
 
 class SuperPointExtractor:
@@ -179,11 +206,16 @@ class SuperPointExtractor:
         network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
         self.network_config = SuperPointConfig(**network)
         self.device = resolve_device(c.device)
-        self.net = SuperPoint(self.network_config)
+        self.dtype = compute_dtype(c.precision, self.device, safe_in_bf16=SAFE_IN_BF16)
+        self.net = SuperPoint(self.network_config, self.dtype)
         self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
 
     def config_key(self) -> str:
-        return options_key(self.name, self.version, {**asdict(self.network_config), "weights": self.weights})
+        """Cached features follow the options, the weights and a bfloat16 network (float32 keys as before)."""
+        options = {**asdict(self.network_config), "weights": self.weights}
+        if self.dtype != torch.float32:
+            options["dtype"] = str(self.dtype)
+        return options_key(self.name, self.version, options)
 
     def extract(self, image_rgb: np.ndarray) -> Features:
         gray = to_gray_float(image_rgb)

@@ -65,7 +65,7 @@ def mlp_tokens(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
             bn = modules[i + 1] if i + 1 < len(modules) and isinstance(modules[i + 1], nn.BatchNorm1d) else None
             x = F.linear(x, *linear_of(module, bn))
         elif isinstance(module, nn.ReLU):
-            x = F.relu(x)
+            x = F.relu_(x)
     return x
 
 
@@ -118,10 +118,14 @@ class MultiHeadedAttention(nn.Module):
         return qkv.view(-1, 3, self.num_heads, self.head_dim).permute(1, 2, 0, 3)
 
     def forward(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """softmax(q k / sqrt(head_dim)) v on (heads, N, head_dim) projections -> merged (N, D) tokens."""
+        """softmax(q k / sqrt(head_dim)) v on (heads, N, head_dim) projections -> (N, D) head-major, before the merge."""
         out = F.scaled_dot_product_attention(q.contiguous()[None], k.contiguous()[None], v.contiguous()[None])[0]
+        return out.transpose(0, 1).reshape(q.shape[1], -1)
+
+    def merge_head_major(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The merge layer's matrix (input channels head-major) and bias."""
         weight, bias = linear_of(self.merge)
-        return F.linear(out.transpose(0, 1).reshape(q.shape[1], -1), weight[:, self.head_major()], bias)
+        return weight[:, self.head_major()], bias
 
 
 class AttentionalPropagation(nn.Module):
@@ -133,20 +137,30 @@ class AttentionalPropagation(nn.Module):
         self.mlp = mlp([2 * dim, 2 * dim, dim])
         nn.init.constant_(self.mlp[-1].bias, 0.0)
 
-    def forward(self, x0: torch.Tensor, x1: torch.Tensor, cross: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        """Both images' (M,D), (N,D) tokens updated; the source is the image itself, or with ``cross`` the other.
+    def forward(self, x: torch.Tensor, m: int, cross: bool) -> torch.Tensor:
+        """Both images' tokens, (M+N, D) with image 0 in the first ``m`` rows, updated; each image's source is
+        itself, or with ``cross`` the other image.
 
-        The projections and the MLP of both images run as one matrix product each (the weights are shared).
+        The weights are shared by the images, so each product runs once on both; the merge is folded into the
+        MLP's first layer (W1 [x, merge(h)] = W1x x + (W1m Wmerge) h + W1m bmerge), one product fewer.
         """
-        m = len(x0)
-        x = torch.cat([x0, x1])
         q, k, v = self.attn.project(x)
         own, other = slice(0, m), slice(m, None)
         src0, src1 = (other, own) if cross else (own, other)
-        message = torch.cat([self.attn(q[:, own], k[:, src0], v[:, src0]),
-                             self.attn(q[:, other], k[:, src1], v[:, src1])])
-        x = x + mlp_tokens(self.mlp, torch.cat([x, message], dim=1))
-        return x[:m], x[m:]
+        heads = torch.cat([self.attn(q[:, own], k[:, src0], v[:, src0]),
+                           self.attn(q[:, other], k[:, src1], v[:, src1])])
+        w_x, w_heads, bias = self.first_layer(x.device)
+        hidden = torch.addmm(torch.addmm(bias, x, w_x.t()), heads, w_heads.t()).relu_()
+        return x + F.linear(hidden, *linear_of(self.mlp[-1]))
+
+    def first_layer(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The MLP's first layer (BatchNorm folded) split into its x part and its message part with the merge
+        folded in: matrices for x and for the heads, and the bias; folded in float32 (outside any autocast)."""
+        with torch.autocast(device.type, enabled=False):
+            weight, bias = linear_of(self.mlp[0], self.mlp[1])
+            w_x, w_message = weight.split(weight.shape[1] // 2, dim=1)
+            w_merge, b_merge = self.attn.merge_head_major()
+            return w_x, w_message @ w_merge, bias + w_message @ b_merge
 
 
 class AttentionalGNN(nn.Module):
@@ -159,9 +173,11 @@ class AttentionalGNN(nn.Module):
 
     def forward(self, d0: torch.Tensor, d1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(M,D), (N,D) token rows through every layer."""
+        x = torch.cat([d0, d1])
         for layer, kind in zip(self.layers, self.kinds):
-            d0, d1 = layer(d0, d1, cross=kind == "cross")
-        return d0, d1
+            x = layer(x, len(d0), cross=kind == "cross")
+        return x[: len(d0)], x[len(d0):]
+
 
 # -------------------------------------------------------------------------------------- the optimal transport
 
