@@ -96,8 +96,10 @@ def official_shapes(file: str) -> dict[str, list[int]]:
 
 
 def write_random_checkpoints(folder: Path, seed: int = 0) -> Path:
-    """Random weights under the official file names: He-scaled matrices, small vectors; SuperGlue's residual
-    updates damped and its final projection near the identity so that it still finds mutual matches."""
+    """Random weights under the official file names: He-scaled matrices (SuperPoint's filters zero-mean), small
+    vectors; SuperGlue's residual updates damped and its final projection near 32 x the identity, so that it
+    finds tens of mutual matches on neighbouring synthetic frames, most of them right (60-70 % within 20 px),
+    as the official weights would, rather than none (plain He-initialised descriptors are all alike)."""
     import torch
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -111,13 +113,15 @@ def write_random_checkpoints(folder: Path, seed: int = 0) -> Path:
                 state[name] = torch.rand(shape, generator=g) + 0.5
             elif len(shape) >= 2:
                 state[name] = torch.randn(shape, generator=g) * math.sqrt(2.0 / math.prod(shape[1:]))
+                if len(shape) == 4 and math.prod(shape[1:]) > 1:  # SuperPoint: zero-mean filters respond to
+                    state[name] -= state[name].mean(dim=(1, 2, 3), keepdim=True)  # texture, so descriptors differ
             else:
                 state[name] = torch.randn(shape, generator=g) * 0.05
         if file.startswith("superglue"):
             for name in state:
                 if name.endswith("mlp.3.weight") or name == "kenc.encoder.12.weight":
                     state[name] = state[name] * 0.2
-            state["final_proj.weight"] = state["final_proj.weight"] + 8 * torch.eye(256)[:, :, None]
+            state["final_proj.weight"] = state["final_proj.weight"] + 32 * torch.eye(256)[:, :, None]
             state["bin_score"] = torch.tensor(0.3)
         torch.save(state, folder / file)
     return folder
@@ -175,7 +179,7 @@ def measure_peaks(threads: int) -> dict[str, float]:
         "mat-vec GB/s": k.numel() * 4 / best(lambda: torch.mv(k, v), 10) / 1e9,
         "theoretical fp32 GFLOP/s": min(threads, cores) * ghz * fp32_per_cycle,
         "theoretical bf16 GFLOP/s": min(threads, cores) * ghz * (1024 if "amx_bf16" in flags else 2 * fp32_per_cycle),
-        "cores": cores, "GHz": ghz, "model": info.get("Model name", platform.processor()),
+        "cores": cores, "used cores": min(threads, cores), "GHz": ghz, "model": info.get("Model name", platform.processor()),
         "amx": "amx_bf16" in flags, "avx512": "avx512f" in flags,
     }
 
@@ -183,8 +187,8 @@ def measure_peaks(threads: int) -> dict[str, float]:
 def machine_section(peaks: dict) -> str:
     rows = [
         ["fp32 matrix product (4096^3)", f"{peaks['fp32 GFLOP/s']:.0f} GFLOP/s",
-         f"{peaks['theoretical fp32 GFLOP/s']:.0f} GFLOP/s ({peaks['cores']} cores x {peaks['GHz']:.2f} GHz x 64: "
-         "two AVX-512 FMA units)" if peaks["avx512"] else f"{peaks['theoretical fp32 GFLOP/s']:.0f} GFLOP/s"],
+         f"{peaks['theoretical fp32 GFLOP/s']:.0f} GFLOP/s ({peaks['used cores']} core(s) x {peaks['GHz']:.2f} GHz x "
+         "64: two AVX-512 FMA units)" if peaks["avx512"] else f"{peaks['theoretical fp32 GFLOP/s']:.0f} GFLOP/s"],
         ["bf16 matrix product (4096^3)", f"{peaks['bf16 GFLOP/s']:.0f} GFLOP/s",
          f"{peaks['theoretical bf16 GFLOP/s']:.0f} GFLOP/s (AMX-BF16: 1024 FLOP a cycle a core)" if peaks["amx"]
          else f"{peaks['theoretical bf16 GFLOP/s']:.0f} GFLOP/s"],

@@ -204,3 +204,53 @@ def test_no_keypoints_gives_empty_features_and_matches():
     f = m.extract(np.zeros((64, 96, 3), np.uint8))
     assert f.keypoints.shape == (0, 2) and f.descriptors.shape == (0, 256)
     assert len(m.match(f, f)) == 0
+
+
+def _shared_keypoints(a, b) -> tuple[float, float]:
+    """Share of a's keypoints also in b, and the least cosine between their descriptors there."""
+    where = {tuple(p): i for i, p in enumerate(b.keypoints.tolist())}
+    pairs = [(i, where[tuple(p)]) for i, p in enumerate(a.keypoints.tolist()) if tuple(p) in where]
+    cos = min(float(a.descriptors[i] @ b.descriptors[j]) for i, j in pairs)
+    return len(pairs) / len(a), cos
+
+
+def test_superpoint_bf16_extractor_close_to_fp32_with_its_own_cache_key():
+    """--precision bf16 reaches SuperPoint: its convolutions in bfloat16, the keypoints mostly the float32
+    ones (the top-k cut and NMS see rounded scores), descriptors close; cached apart from float32 features,
+    whose key is the one it always was."""
+    from dataclasses import asdict
+
+    from vpr_mcap.matching.base import options_key
+
+    image = np.kron(textured_image(96, 128, seed=3), np.ones((2, 2, 1), dtype=np.uint8))
+    fp32 = SuperPointSuperGlue(random_weights=True, max_keypoints=300)
+    bf16 = get_method("superpoint-superglue", {"random_weights": True, "max_keypoints": 300},
+                      runtime={"precision": "bf16", "device": "cpu"})
+    bf16.extractor.net.load_state_dict(fp32.extractor.net.state_dict())
+    assert bf16.extractor.dtype == torch.bfloat16 and fp32.extractor.dtype == torch.float32
+    a, b = fp32.extract(image), bf16.extract(image)
+    share, cos = _shared_keypoints(a, b)
+    assert len(a) == 300 and share >= 0.8 and cos >= 0.99
+    assert b.descriptors.dtype == np.float32 and np.allclose(np.linalg.norm(b.descriptors, axis=1), 1, atol=1e-5)
+    ext = fp32.extractor
+    assert fp32.config_key() == options_key(ext.name, ext.version, {**asdict(ext.network_config), "weights": "random"})
+    assert bf16.config_key() != fp32.config_key()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_superpoint_onednn_layout_equals_the_plain_path(monkeypatch, dtype):
+    """On a CPU the convolutions run on oneDNN tensors; elsewhere (CUDA, no oneDNN) as plain NCHW calls under
+    autocast. Both give the same keypoints and descriptors (float32: the same bits)."""
+    from vpr_mcap.matching.extractors import superpoint
+
+    torch.manual_seed(2)
+    net = SuperPoint(SuperPointConfig(max_keypoints=200), dtype=dtype).eval()
+    image = torch.from_numpy(textured_image(seed=4).mean(axis=2).astype(np.float32) / 255)[None, None]
+    fast = net(image)
+    monkeypatch.setattr(superpoint, "onednn_layout", lambda image, dtype: False)
+    plain = net(image)
+    if dtype == torch.float32:
+        assert all(torch.equal(fast[k], plain[k]) for k in fast)
+    else:
+        same = (fast["keypoints"][:, None] == plain["keypoints"][None]).all(-1).any(1).float().mean()
+        assert same >= 0.95 and len(fast["keypoints"]) == len(plain["keypoints"])

@@ -156,16 +156,18 @@ class SuperPoint(nn.Module):
     def heatmap(self, x: torch.Tensor) -> torch.Tensor:
         """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W), float32.
 
-        The 1x1 convolution runs on the dense float32 map (the path and bits of a NCHW call)."""
+        The 1x1 convolution runs in float32 on the dense map (in float32 the path and bits of a NCHW call)."""
         hidden = conv_relu(self.convPa, x)
-        logits = self.convPb(dense_float(hidden))
+        with torch.autocast(hidden.device.type, enabled=False):  # float32 on every path
+            logits = self.convPb(dense_float(hidden))
         prob = F.softmax(logits, dim=1)[:, :64]
         return F.pixel_shuffle(prob, 8)[:, 0]
 
     def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
         """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels, float32."""
         hidden = conv_relu(self.convDa, x)
-        return F.normalize(self.convDb(dense_float(hidden)), p=2, dim=1)
+        with torch.autocast(hidden.device.type, enabled=False):
+            return F.normalize(self.convDb(dense_float(hidden)), p=2, dim=1)
 
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
