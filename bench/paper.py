@@ -51,6 +51,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timing import best_seconds  # noqa: E402  (bench/timing.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("VPR_MCAP_SHARED", ROOT.parent / "shared"))
 FRAMES = SHARED / "data" / "robotcar_frames"
@@ -153,13 +156,8 @@ def measure_peaks(threads: int) -> dict[str, float]:
     torch.set_num_threads(threads)
 
     def best(fn, repeat: int = 3) -> float:
-        fn()
-        times = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        return min(times)
+        fn()  # warm-up: oneDNN picks and caches its kernels on the first call
+        return best_seconds(fn, repeat)
 
     n = 4096
     a, b = torch.randn(n, n), torch.randn(n, n)
@@ -253,7 +251,10 @@ def steps_child(args: argparse.Namespace) -> int:
         for step, values in times.items():
             per = sum(values) / (2 if STEPS.get(step, ("pair",))[0] == "frame" or step == "frame total" else 1)
             best[step] = min(best.get(step, math.inf), per)
-    out = {"seconds": best, "keypoints": [len(f) for f in features], "size": list(features[0].image_size),
+    import vpr_mcap
+
+    out = {"code": str(Path(vpr_mcap.__file__).resolve().parents[1]), "seconds": best,
+           "keypoints": [len(f) for f in features], "size": list(features[0].image_size),
            "matches": sorted(map(tuple, matches.indices.tolist()))}
     print(json.dumps(out))
     return 0
@@ -263,15 +264,16 @@ def run_child(code: Path, argv: list[str], env: dict[str, str]) -> tuple[dict, f
     """This script as a child with ``code`` first on the path: its JSON line, wall and CPU seconds."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, str(Path(__file__).resolve()), *argv], capture_output=True, text=True,
-                          env={**os.environ, **env, "PYTHONPATH": os.pathsep.join([str(code), str(ROOT)])},
-                          check=False)
+    done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), *argv], capture_output=True,
+                          text=True, env={**os.environ, **env, "PYTHONPATH": str(code)}, check=False)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"child {argv[:2]} with {code} failed:\n{done.stderr[-3000:]}")
-    line = [ln for ln in done.stdout.splitlines() if ln.startswith("{")][-1]
-    return json.loads(line), wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    line = json.loads([ln for ln in done.stdout.splitlines() if ln.startswith("{")][-1])
+    if Path(line["code"]) != code.resolve():
+        raise SystemExit(f"child ran the code in {line['code']}, not {code}")
+    return line, wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
 def step_costs(h: int, w: int, m: int, n: int) -> dict[str, tuple[float, float]]:
@@ -405,8 +407,9 @@ def cli(code: Path, argv: list[str], env: dict[str, str]) -> tuple[float, float,
     """``vpr-mcap ARGV`` with ``code`` first on the path, as its own process: wall and CPU seconds, stdout."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", "import sys; from vpr_mcap.cli import main; sys.exit(main())", *argv],
-                          capture_output=True, text=True, check=False,
+    # -P: no current directory on the path, so PYTHONPATH alone says whose vpr_mcap runs
+    done = subprocess.run([sys.executable, "-P", "-c", "import sys; from vpr_mcap.cli import main; sys.exit(main())",
+                           *argv], capture_output=True, text=True, check=False,
                           env={**os.environ, **env, "PYTHONPATH": str(code)})
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -441,6 +444,10 @@ def e2e_section(args: argparse.Namespace, base: Path, weights: Path, root: Path)
     variants = {args.base: (base, "fp32"), "this tree, fp32": (ROOT, "fp32"), "this tree, bf16": (ROOT, "bf16")}
     rows, counts, info = [], {}, {}
     for name, (code, precision) in variants.items():
+        runs = subprocess.run([sys.executable, "-P", "-c", "import vpr_mcap; print(vpr_mcap.__file__)"], text=True,
+                              capture_output=True, env={**os.environ, "PYTHONPATH": str(code)}, check=True).stdout
+        if Path(runs.strip()).resolve().parents[1] != code.resolve():
+            raise SystemExit(f"the {name} run would import {runs.strip()}, not the code in {code}")
         cache = root / f"cache-{len(counts)}"
         out = root / f"out-{len(counts)}.vpr.mcap"
         wall, cpu, stdout = cli(code, ["annotate", str(query), "--reference", str(reference), "-o", str(out),

@@ -3,8 +3,10 @@
 Shared VGG-style encoder (8 conv layers, 3 max-pools: 1/8 resolution), a 65-channel detector head
 (64 cells of an 8x8 block + "no keypoint" dustbin, softmax, depth-to-space) and a 256-d descriptor
 head (bilinearly sampled at the keypoints, L2-normalised). Parameter names follow the authors'
-``superpoint_v1.pth`` so that it loads with ``strict=True``. The network, then the extractor plugin around it
-(``superpoint``: weights lookup, gray input, :class:`Features` out).
+``superpoint_v1.pth`` so that it loads with ``strict=True``. On a CPU the convolutions run on oneDNN
+tensors (float32: the same bits as NCHW calls, faster; bfloat16 under ``precision``); NMS windows are
+separable (exact). The network, then the extractor plugin around it (``superpoint``: weights lookup, gray
+input, :class:`Features` out).
 """
 
 from __future__ import annotations
