@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from shared_data import CHECKPOINT_MANIFEST, ROBOTCAR_FRAMES
 from vpr_mcap.errors import OfflineError
@@ -254,3 +255,14 @@ def test_superpoint_onednn_layout_equals_the_plain_path(monkeypatch, dtype):
     else:
         same = (fast["keypoints"][:, None] == plain["keypoints"][None]).all(-1).any(1).float().mean()
         assert same >= 0.95 and len(fast["keypoints"]) == len(plain["keypoints"])
+
+
+@pytest.mark.parametrize("shape", [(1, 7, 5), (1, 33, 17), (2, 3, 200), (1, 96, 128)])
+def test_window_max_equals_square_max_pool(shape):
+    """NMS's separable, doubling window maximum is a square max-pool padded by -inf, for every radius."""
+    from vpr_mcap.matching.extractors.superpoint import window_max
+
+    x = torch.rand(shape)
+    x[..., 0, 0] = 2.0  # a maximum on the border
+    for radius in range(1, 6):
+        assert torch.equal(window_max(x, radius), F.max_pool2d(x, 2 * radius + 1, stride=1, padding=radius))
