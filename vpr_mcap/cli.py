@@ -176,7 +176,7 @@ def _precision_names() -> tuple[str, ...]:
 
 def _precision_option() -> typer.models.OptionInfo:
     return typer.Option(None, "--precision", callback=_one_of("--precision", _precision_names, "precision"),
-                        help="matcher precision: fp32 (default, the reference), bf16, auto (bf16 where measured safe)")
+                        help="matcher (and SuperPoint) precision: fp32 (default, the reference), bf16, auto (bf16 where measured safe)")
 
 
 def _given(**options: object) -> dict[str, object]:

@@ -5,9 +5,10 @@ present, else the CPU. ``precision`` (the matchers, :class:`RuntimeOptions`): ``
 ``bf16`` runs the parts of a network that have bfloat16 kernels in bfloat16 (linear layers,
 attention) and keeps the rest (confidences, assignment, the scores returned) in float32; ``auto`` is
 ``bf16`` where the plugin measured it safe for its answers *and* the device computes bfloat16
-natively (CUDA with bf16 support; a CPU with AVX512-BF16 or AMX), else ``fp32``. The extractors stay
-float32 under every precision: in bfloat16 ALIKED's keypoints moved (a third by more than 1 px) and
-it was no faster (``docs/matching.md``).
+natively (CUDA with bf16 support; a CPU with AVX512-BF16 or AMX), else ``fp32``. Of the extractors only
+SuperPoint takes ``precision`` (its bf16 features are cached apart); the others stay float32 under every
+precision: in bfloat16 ALIKED's keypoints moved (a third by more than 1 px) and it was no faster
+(``docs/matching.md``).
 """
 
 from __future__ import annotations
