@@ -3,6 +3,7 @@ previous commit's code, with the share of the machine's peak each step reaches.
 
     python bench/paper.py [--base ea4ee8b] [--threads N] [--repeat 1] [--frames 3] [--max-pairs 4]
                           [--skip-steps] [--skip-e2e] [--skip-demo] [--demo-frames 30] [--keep DIR]
+                          [--official-weights DIR]
 
 The setting: SuperPoint with 4096 keypoints at most, SuperGlue outdoor (18 layers), 100 Sinkhorn iterations,
 1280x960 frames (the matcher sees 1280x800: annotate cuts the bonnet). The official checkpoints cannot be
@@ -10,7 +11,9 @@ downloaded here, so random weights are written as ``superpoint_v1.pth`` and ``su
 official names and shapes, ``shared/reference``) and found through ``$VPR_MCAP_WEIGHTS``, as a user's would
 be; they are scaled so that SuperGlue still finds matches (its residual updates damped, its final
 projection near the identity, as in tests/test_matching_superpoint_reference.py), so match counts mean
-something to compare. The cost does not depend on the weights beyond the keypoint count, which they fill.
+something to compare (``--official-weights DIR`` uses the real ones). The cost does not depend on the weights
+beyond the keypoint count, which they fill. With random weights the demo's AP sits near chance (the match
+counts carry no place information), so its AP and R@100P compare precisions, not methods.
 
 1. **Machine**: lscpu's cores and flags, the theoretical peak (cores x clock x 64 fp32 FLOP a cycle for two
    AVX-512 FMA units, x 1024 bf16 FLOP a cycle for AMX), and the measured one at ``--threads`` (a 4096^3
@@ -533,6 +536,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-e2e", action="store_true")
     ap.add_argument("--skip-demo", action="store_true")
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
+    ap.add_argument("--official-weights", type=Path, help="a folder with the official superpoint_v1.pth and "
+                    "superglue_outdoor.pth to use instead of random ones (parity on real weights)")
     ap.add_argument("--child-steps", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--precision", default="fp32", help=argparse.SUPPRESS)
     ap.add_argument("--weights", help=argparse.SUPPRESS)
@@ -546,7 +551,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.keep:
             shutil.rmtree(root, ignore_errors=True)
         root.mkdir(parents=True, exist_ok=True)
-        weights = write_random_checkpoints(root / "weights")
+        weights = args.official_weights or write_random_checkpoints(root / "weights")
         base = base_code(args.base, root)
         peaks = measure_peaks(args.threads)
         print(machine_section(peaks) + "\n", flush=True)
