@@ -205,7 +205,7 @@ def machine_section(peaks: dict) -> str:
 
 def instrument(times: dict[str, list[float]]) -> None:
     """Wrap the steps of whatever vpr_mcap is imported (this tree or the base commit's: the same names) so each
-    call adds its wall seconds to ``times[step]``."""
+    call adds its wall seconds to ``times[step]`` and its process CPU seconds to ``times[step + " (CPU)"]``."""
     from vpr_mcap.matching.extractors import superpoint as sp
     from vpr_mcap.matching.matchers import superglue as sg
 
@@ -213,9 +213,10 @@ def instrument(times: dict[str, list[float]]) -> None:
         original = getattr(owner, attribute)
 
         def timed(*args, **kwargs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = original(*args, **kwargs)
             times.setdefault(step, []).append(time.perf_counter() - t0)
+            times.setdefault(f"{step} (CPU)", []).append(time.process_time() - c0)
             return out
 
         setattr(owner, attribute, timed)
@@ -252,13 +253,16 @@ def steps_child(args: argparse.Namespace) -> int:
         features = [method.extract(im) for im in images]
         matches = method.match(*features)
         for step, values in times.items():
-            per = sum(values) / (2 if STEPS.get(step, ("pair",))[0] == "frame" or step == "frame total" else 1)
+            name = step.removesuffix(" (CPU)")
+            per = sum(values) / (2 if STEPS.get(name, ("pair",))[0] == "frame" or name == "frame total" else 1)
             best[step] = min(best.get(step, math.inf), per)
     import vpr_mcap
 
     out = {"code": str(Path(vpr_mcap.__file__).resolve().parents[1]), "seconds": best,
            "keypoints": [len(f) for f in features], "size": list(features[0].image_size),
-           "matches": sorted(map(tuple, matches.indices.tolist()))}
+           "matches": sorted(map(tuple, matches.indices.tolist())),
+           "matched points": sorted(tuple(features[0].keypoints[i].tolist() + features[1].keypoints[j].tolist())
+                                    for i, j in matches.indices.tolist())}
     print(json.dumps(out))
     return 0
 
@@ -315,16 +319,17 @@ def step_costs(h: int, w: int, m: int, n: int) -> dict[str, tuple[float, float]]
 
 
 def rate(step: str, seconds: float, costs: dict, peaks: dict, bf16: bool) -> str:
-    """GFLOP/s and its % of the measured matrix-product peak, or GB/s and % of the measured copy bandwidth,
-    whichever share is larger (the step's bound)."""
+    """GFLOP/s and its % of the measured matrix-product peak (and of the theoretical one), or GB/s and % of the
+    measured copy bandwidth, whichever share is larger (the step's bound)."""
     flops, traffic = costs[step]
     traffic = traffic / 2 if bf16 and step in ("encoder", "GNN (18 layers)") else traffic
     gflops, gbs = flops / seconds / 1e9, traffic / seconds / 1e9
-    fpeak = peaks["bf16 GFLOP/s" if bf16 and step in ("encoder", "detector head", "descriptor head",
-                                                       "GNN (18 layers)", "keypoint encoder") else "fp32 GFLOP/s"]
+    kind = "bf16" if bf16 and step in ("encoder", "detector head", "descriptor head", "GNN (18 layers)",
+                                        "keypoint encoder") else "fp32"
+    fpeak, theoretical = peaks[f"{kind} GFLOP/s"], peaks[f"theoretical {kind} GFLOP/s"]
     share_f, share_m = gflops / fpeak, gbs / peaks["copy GB/s"]
     if share_f >= share_m:
-        return f"{gflops:.0f} GFLOP/s, {100 * share_f:.0f} % of {fpeak:.0f}"
+        return f"{gflops:.0f} GFLOP/s, {100 * share_f:.0f} % of {fpeak:.0f} ({100 * gflops / theoretical:.0f} % of {theoretical:.0f})"
     return f"{gbs:.1f} GB/s, {100 * share_m:.0f} % of {peaks['copy GB/s']:.1f}"
 
 
@@ -351,7 +356,9 @@ def steps_section(args: argparse.Namespace, base: Path, weights: Path, peaks: di
             for name in list(variants)[1:]:
                 value = results[name]["seconds"][step]
                 cells += [f"**{value:.2f}**", f"**{base_s / value:.1f}x**"]
-            rows.append([f"**{kind} total**", what, *cells, ""])
+            cpu = [results[name]["seconds"][f"{step} (CPU)"] for name in variants]
+            rows.append([f"**{kind} total**", what, *cells, "CPU s: " + " / ".join(f"{c:.2f}" for c in cpu)
+                         + f" ({cpu[0] / cpu[1]:.1f}x, {cpu[0] / cpu[2]:.1f}x)"])
             continue
         if kind == "pair" and step == "projection + scores":
             for r in results.values():  # the remainder of the pair: final projection and score matrix
@@ -368,14 +375,15 @@ def steps_section(args: argparse.Namespace, base: Path, weights: Path, peaks: di
         rows.append([step, what, *cells, peak_cells])
     same = first["matches"] == results["this tree, fp32"]["matches"]
     bf = results["this tree, bf16"]["matches"]
-    shared = len(set(map(tuple, bf)) & set(map(tuple, first["matches"]))) / max(len(first["matches"]), 1)
+    points = [set(map(tuple, r["matched points"])) for r in (results["this tree, fp32"], results["this tree, bf16"])]
+    shared = len(points[0] & points[1]) / max(len(points[0]), 1)  # by keypoint position: bf16 moves keypoints
     head = (f"The two real RobotCar frames ({w}x{h}, {m} and {n} keypoints), {args.threads} torch thread(s), best of "
             f"{args.repeat}; seconds per frame (frame steps) and per pair; load average after each code: "
             f"{', '.join(loads)}. Matches: {args.base} {len(first['matches'])}, this tree fp32 "
             f"{len(results['this tree, fp32']['matches'])} ({'identical' if same else 'DIFFERENT'}), bf16 {len(bf)} "
             f"({100 * shared:.1f} % of the fp32 matches)")
     table = markdown(["step", "what", f"{args.base} s", "fp32 s", "fp32 vs base", "bf16 s", "bf16 vs base",
-                      "rate, % of measured peak (fp32 / bf16)"], rows)
+                      "rate: % of the measured (theoretical) peak, fp32 / bf16"], rows)
     return head + "\n\n" + table, results
 
 
@@ -383,12 +391,16 @@ def projection_section(results: dict, threads: int) -> str:
     rows = []
     for name, r in results.items():
         s = r["seconds"]
-        total = 800 * s["frame total"] + 400 * s["pair total"]
-        rows.append([name, f"{s['frame total']:.2f}", f"{s['pair total']:.2f}", f"{total / 3600:.2f} h",
-                     "yes" if total < 3600 else "no"])
-    return (f"One EE5346 list: 800 frames x s/frame + 400 pairs x s/pair (the step totals above, {threads} thread(s);"
-            " the writer, depth and RANSAC add about 0.1-0.3 s a frame, docs/benchmarks.md 'Scale')\n\n"
-            + markdown(["code", "s/frame", "s/pair", "one list", "under 1 h"], rows))
+        wall = 800 * s["frame total"] + 400 * s["pair total"]
+        cpu = 800 * s["frame total (CPU)"] + 400 * s["pair total (CPU)"]
+        rows.append([name, f"{s['frame total']:.2f}", f"{s['pair total']:.2f}", f"{wall / 3600:.2f} h",
+                     f"{s['frame total (CPU)']:.2f}", f"{s['pair total (CPU)']:.2f}", f"{cpu / 3600:.2f} h"])
+    return (f"One EE5346 list: 800 frames x s/frame + 400 pairs x s/pair, from the step totals above ({threads} "
+            "torch thread(s)): at the wall seconds this run saw, and at the process's CPU seconds (what the list "
+            "costs in core-hours, and its wall time on that many idle cores when the threads scale). The writer, "
+            "depth and RANSAC add about 0.1-0.3 s a frame (docs/benchmarks.md, 'Scale').\n\n"
+            + markdown(["code", "s/frame", "s/pair", "one list (wall)", "CPU s/frame", "CPU s/pair",
+                        "one list (CPU)"], rows))
 
 
 # ------------------------------------------------------------------------------------------------ end to end
