@@ -152,7 +152,7 @@ def demo_table(root: Path) -> list[dict]:
     """The small demo's held-out table (SIFT: fast and the same on every machine with this OpenCV)."""
     from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
 
-    result = run_demo(root, DemoConfig(frames=12, matcher="sift", ransac_method="paper",
+    result = run_demo(root, DemoConfig(frames=12, matching=MatchingConfig(matcher="sift", ransac_method="paper"),
                                        pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG)))
     return [{"method": r.method, **{k: _finite(float(v)) for k, v in r.scores.as_dict().items()}}
             for r in result.evaluation.results[TEST_LIST]]
@@ -172,4 +172,6 @@ def scenario(root: Path) -> dict:
     scored = root / "a-scored.vpr.mcap"
     annotate(d["a"], scored, d["b"], model_path=root / "model.json", config=config(root / "cache"))
     return {"cross": annotated(cross), "same_drive": annotated(same),
-            "scored": [p["features"]["score"] for p in per_pair(scored)], "demo": demo_table(root / "demo")}
+            "scored": [p["features"]["score"] for p in per_pair(scored)],
+            "scored_decisions": [p["features"].get("decision") for p in per_pair(scored)],
+            "demo": demo_table(root / "demo")}

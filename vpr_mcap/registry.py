@@ -1,4 +1,4 @@
-"""One plugin registry: converters, processors, feature extractors, matchers and detectors.
+"""One plugin registry: converters, importers, processors, feature extractors, matchers and detectors.
 
 Each kind is an entry-point group (``vpr_mcap.<kind>s``). The project registers its own plugins in its
 ``pyproject.toml`` like any third party would, so adding one, in this tree or in another distribution, is a
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-KINDS = ("converter", "processor", "extractor", "matcher", "detector")
+KINDS = ("converter", "importer", "processor", "extractor", "matcher", "detector")
 
 
 def group(kind: str) -> str:
@@ -102,3 +102,17 @@ def build(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
         return cls(**options)
     except TypeError as exc:  # a plugin without a Config: its constructor is the only check
         raise ValueError(f"{kind} {name!r}: {exc}") from None
+
+
+def installed() -> list[dict[str, str]]:
+    """Every installed plugin: kind, name, entry point, distribution and its options (or why it cannot load)."""
+    rows = []
+    for kind in KINDS:
+        for name, plugin in sorted(plugins(kind).items()):
+            try:
+                options = ", ".join(options_of(plugin.load()))
+            except ImportError as exc:  # an optional extra that is not installed
+                options = f"(not importable: {exc})"
+            rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
+                         "options": options})
+    return rows

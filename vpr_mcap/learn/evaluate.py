@@ -8,22 +8,40 @@ labelled rows is skipped and named in ``skipped``.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows, table_columns
-from vpr_mcap.verifier import Verifier
+from vpr_mcap.verifier import Verifier, load_verifier
+from vpr_mcap.verifier.columns import ACCEPT, UNDECIDED
 
-__all__ = ["MethodResult", "Evaluation", "evaluate", "markdown_tables", "write_report", "as_percent_rows", "METRIC_NAMES"]
+__all__ = ["DecisionCounts", "MethodResult", "Evaluation", "baseline_column", "evaluate", "markdown_tables",
+           "write_report", "as_percent_rows", "METRIC_NAMES", "load_models", "EvaluationReport", "evaluate_files"]
 
 METRIC_NAMES = {"f1": "F1", "ap": "AP", "r_at_100p": "R@100P"}
+DECISION_NAMES = {"accepted": "accepted", "false_accepts": "false accepts", "undecided": "undecided"}
+
+
+@dataclass(frozen=True)
+class DecisionCounts:
+    """What a verifier with a decision rule decided on one list: pairs accepted, of them wrong, undecided."""
+
+    accepted: int
+    false_accepts: int
+    undecided: int
+
+    @classmethod
+    def of(cls, decision: np.ndarray, labels: np.ndarray) -> DecisionCounts:
+        accepted = decision == ACCEPT
+        return cls(int(accepted.sum()), int((accepted & (labels == 0)).sum()), int((decision == UNDECIDED).sum()))
 
 
 @dataclass
@@ -32,13 +50,15 @@ class MethodResult:
 
     method: str
     pair_list: str
-    scored_by: str  # the model's kind ("svm", "logistic", "gbm") or "n_matches"
+    scored_by: str  # the model's kind ("svm", "logistic", "gbm"), "n_matches" or "pair_score"
     scores: metrics.Scores
     curve: metrics.PRCurve
+    decisions: DecisionCounts | None = None  # a verifier with a decision rule (three outcomes)
 
     def as_dict(self) -> dict:
-        return {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
-                **self.scores.as_dict()}
+        out = {"method": self.method, "pair_list": self.pair_list, "scored_by": self.scored_by,
+               **self.scores.as_dict()}
+        return {**out, **asdict(self.decisions)} if self.decisions else out
 
 
 @dataclass
@@ -84,17 +104,28 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
             labels = column_as_float(rows, "label").astype(int)
             if not (labels == 1).any():
                 raise InputError(source, f"pair list {pair_list!r} has no positive pairs for method {name!r}")
-            values = (model.score(table_columns(rows, model.parsed_features), source) if model
-                      else column_as_float(rows, "n_matches"))
+            baseline = None if model else baseline_column(rows)
+            values = (model.score(table_columns(rows, model.parsed_features, table), source) if model
+                      else column_as_float(rows, baseline))
+            decisions = None
+            if model is not None and model.reject_threshold is not None:
+                decisions = DecisionCounts.of(model.assess_scores(values).decision, labels)
             rows_of_list.append(MethodResult(
-                method=name, pair_list=pair_list, scored_by=model.kind if model else "n_matches",
-                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values),
+                method=name, pair_list=pair_list, scored_by=model.kind if model else baseline,
+                scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values), decisions=decisions,
             ))
         if rows_of_list:
             out.results[pair_list] = rows_of_list
         else:
             out.skipped.append(pair_list)
     return out
+
+
+def baseline_column(rows: pa.Table) -> str:
+    """What scores a method without a model: its published ``pair_score`` where it has one, else ``n_matches``."""
+    if "pair_score" in rows.column_names and rows.column("pair_score").null_count == 0:
+        return "pair_score"
+    return "n_matches"
 
 
 def markdown_tables(evaluation: Evaluation) -> str:
@@ -106,6 +137,9 @@ def markdown_tables(evaluation: Evaluation) -> str:
         rule = "|---|" + "---:|" * len(rows)
         lines = [f"**{pair_list}** ({n_pos} positive, {n_neg} negative pairs)", "", header, rule]
         lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in as_percent_rows(rows)]
+        if any(r.decisions for r in rows):
+            lines += [f"| {label} | " + " | ".join(str(getattr(r.decisions, key)) if r.decisions else "–"
+                                                   for r in rows) + " |" for key, label in DECISION_NAMES.items()]
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
 
@@ -139,3 +173,38 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Veri
 def as_percent_rows(rows: list[MethodResult]) -> list[tuple[str, list[str]]]:
     """(metric name, per-method values as '12.3') for a rich or text table."""
     return [(name, [f"{100 * getattr(r.scores, key):.1f}" for r in rows]) for key, name in METRIC_NAMES.items()]
+
+
+def load_models(paths: Sequence[str | Path]) -> dict[str, tuple[Verifier, Path]]:
+    """Every model JSON of ``paths`` (a folder: each ``*.json`` in it), by model name with the file it came from;
+    two models of one name are an error."""
+    files = [f for p in map(Path, paths) for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    models: dict[str, tuple[Verifier, Path]] = {}
+    for f in files:
+        model = load_verifier(f)
+        if model.name in models:
+            raise InputError(f, f"a second model named {model.name!r} (the first: {models[model.name][1]})")
+        models[model.name] = (model, f)
+    return models
+
+
+@dataclass
+class EvaluationReport:
+    """What :func:`evaluate_files` scored and wrote, and the models it loaded (with their files)."""
+
+    evaluation: Evaluation
+    written: list[Path]
+    models: dict[str, tuple[Verifier, Path]]
+
+
+def evaluate_files(features_file: str | Path, model_paths: Sequence[str | Path], out_dir: str | Path,
+                   pair_lists: list[str] | None = None) -> EvaluationReport:
+    """Evaluate the pair-features table in ``features_file`` with the models of ``model_paths`` (files or
+    folders) and write the report into ``out_dir`` (:func:`write_report`)."""
+    table = read_table(features_file)
+    models = load_models(model_paths)
+    evaluation = evaluate(table, {name: m for name, (m, _f) in models.items()}, pair_lists=pair_lists,
+                          source=features_file)
+    if not evaluation.results:
+        raise InputError(features_file, "no labelled pairs to evaluate")
+    return EvaluationReport(evaluation, write_report(evaluation, out_dir), models)
