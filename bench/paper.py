@@ -180,7 +180,8 @@ def measure_peaks(threads: int) -> dict[str, float]:
         "mat-vec GB/s": k.numel() * 4 / best(lambda: torch.mv(k, v), 10) / 1e9,
         "theoretical fp32 GFLOP/s": min(threads, cores) * ghz * fp32_per_cycle,
         "theoretical bf16 GFLOP/s": min(threads, cores) * ghz * (1024 if "amx_bf16" in flags else 2 * fp32_per_cycle),
-        "cores": cores, "used cores": min(threads, cores), "GHz": ghz, "model": info.get("Model name", platform.processor()),
+        "cores": cores, "used cores": min(threads, cores), "GHz": ghz,
+        "model": info.get("Model name", platform.processor()),
         "amx": "amx_bf16" in flags, "avx512": "avx512f" in flags,
     }
 
@@ -329,7 +330,8 @@ def rate(step: str, seconds: float, costs: dict, peaks: dict, bf16: bool) -> str
     fpeak, theoretical = peaks[f"{kind} GFLOP/s"], peaks[f"theoretical {kind} GFLOP/s"]
     share_f, share_m = gflops / fpeak, gbs / peaks["copy GB/s"]
     if share_f >= share_m:
-        return f"{gflops:.0f} GFLOP/s, {100 * share_f:.0f} % of {fpeak:.0f} ({100 * gflops / theoretical:.0f} % of {theoretical:.0f})"
+        return (f"{gflops:.0f} GFLOP/s, {100 * share_f:.0f} % of {fpeak:.0f} "
+                f"({100 * gflops / theoretical:.0f} % of {theoretical:.0f})")
     return f"{gbs:.1f} GB/s, {100 * share_m:.0f} % of {peaks['copy GB/s']:.1f}"
 
 

@@ -118,7 +118,7 @@ class MultiHeadedAttention(nn.Module):
         return qkv.view(-1, 3, self.num_heads, self.head_dim).permute(1, 2, 0, 3)
 
     def forward(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """softmax(q k / sqrt(head_dim)) v on (heads, N, head_dim) projections -> (N, D) head-major, before the merge."""
+        """softmax(q k / sqrt(head_dim)) v on (heads, N, head_dim) projections -> (N, D) head-major, unmerged."""
         out = F.scaled_dot_product_attention(q.contiguous()[None], k.contiguous()[None], v.contiguous()[None])[0]
         return out.transpose(0, 1).reshape(q.shape[1], -1)
 
