@@ -85,8 +85,8 @@ class MatchingOptions(OptionGroup):
                                  key="matching.ransac_method", choices=RansacMethod)
     device: str | None = setting("where the networks run (auto: CUDA if present)", key="matching.device",
                                  choices=Device, check=_present)
-    precision: str | None = setting("matcher precision (fp32: the reference; auto: bf16 where measured safe)",
-                                    key="matching.precision", choices=Precision)
+    precision: str | None = setting("matcher (and SuperPoint) precision (fp32: the reference; auto: bf16 where "
+                                    "measured safe)", key="matching.precision", choices=Precision)
 
 
 @dataclass

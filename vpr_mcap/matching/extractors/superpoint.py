@@ -3,12 +3,15 @@
 Shared VGG-style encoder (8 conv layers, 3 max-pools: 1/8 resolution), a 65-channel detector head
 (64 cells of an 8x8 block + "no keypoint" dustbin, softmax, depth-to-space) and a 256-d descriptor
 head (bilinearly sampled at the keypoints, L2-normalised). Parameter names follow the authors'
-``superpoint_v1.pth`` so that it loads with ``strict=True``. The network, then the extractor plugin around it
-(``superpoint``: weights lookup, gray input, :class:`Features` out).
+``superpoint_v1.pth`` so that it loads with ``strict=True``. On a CPU the convolutions run on oneDNN
+tensors (float32: the same bits as NCHW calls, faster; bfloat16 under ``precision``); NMS windows are
+separable (exact). The network, then the extractor plugin around it (``superpoint``: weights lookup, gray
+input, :class:`Features` out).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -17,7 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
-from vpr_mcap.matching.runtime import resolve_device
+from vpr_mcap.matching.runtime import RuntimeOptions, autocast, compute_dtype, native_bf16, resolve_device
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -29,20 +32,67 @@ class SuperPointConfig:
     remove_borders: int = 4
 
 
+def sliding_max(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
+    """Maximum of x over [i - r, i + r] along ``dim`` (-1 or -2), beyond the edges nothing (-inf), as
+    ``max_pool2d`` pads: windows of doubling width, then two overlapping ones cover 2r + 1 (log2 passes)."""
+    k = 2 * radius + 1
+    m = F.pad(x, (radius, radius) if dim == -1 else (0, 0, radius, radius), value=-math.inf)
+    width = 1
+    while 2 * width <= k:
+        m = torch.maximum(m.narrow(dim, 0, m.shape[dim] - width), m.narrow(dim, width, m.shape[dim] - width))
+        width *= 2
+    if width < k:
+        rest = k - width
+        m = torch.maximum(m.narrow(dim, 0, m.shape[dim] - rest), m.narrow(dim, rest, m.shape[dim] - rest))
+    return m
+
+
+def window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Maximum over each (2r+1)^2 window of (B,H,W) (padding never wins), as one row pass then one column pass:
+    the same values as a square max-pool (a maximum is exact), 4x faster at r = 4."""
+    return sliding_max(sliding_max(x, radius, -1), radius, -2)
+
+
+def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
+    """2x2 max-pooling, stride 2, of (B,C,H,W): ``max_pool2d`` on oneDNN tensors (its own fast kernel), else the
+    maximum of the even and odd rows, then of the even and odd columns (the same values; 3x faster than
+    ``max_pool2d`` on a NCHW CPU tensor, which also computes the arg-max indices)."""
+    if x.is_mkldnn or x.device.type != "cpu":
+        return F.max_pool2d(x, 2, 2)
+    h, w = x.shape[-2] // 2 * 2, x.shape[-1] // 2 * 2
+    rows = torch.maximum(x[..., 0:h:2, :w], x[..., 1:h:2, :w])
+    return torch.maximum(rows[..., 0::2], rows[..., 1::2])
+
+
+def conv_relu(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """ReLU(conv(x)) in place; on a oneDNN tensor by oneDNN directly, in the tensor's dtype."""
+    if not x.is_mkldnn:
+        return F.relu_(conv(x))
+    weight, bias = conv.weight.to(x.dtype), conv.bias.to(x.dtype)
+    return torch.relu_(torch.mkldnn_convolution(x, weight, bias, conv.padding, conv.stride, conv.dilation, conv.groups))
+
+
+def dense_float(x: torch.Tensor) -> torch.Tensor:
+    """A dense float32 tensor of a oneDNN or dense one of any dtype."""
+    return (x.to_dense() if x.is_mkldnn else x).float()
+
+
+def onednn_layout(image: torch.Tensor, dtype: torch.dtype) -> bool:
+    """Whether the convolutions run on oneDNN tensors: on a CPU with oneDNN, for float32 or native bfloat16."""
+    return (image.device.type == "cpu" and torch.backends.mkldnn.is_available()
+            and (dtype == torch.float32 or (dtype == torch.bfloat16 and native_bf16(image.device))))
+
+
 def nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
     """Keep (B,H,W) scores that are the maximum of their (2r+1)^2 window, zero the rest.
 
     Two rounds let points that were only suppressed by a suppressed neighbour come back.
     """
-
-    def window_max(x: torch.Tensor) -> torch.Tensor:
-        return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
-
-    keep = scores == window_max(scores)
+    keep = scores == window_max(scores, radius)
     for _ in range(2):
-        covered = window_max(keep.float()) > 0
+        covered = window_max(keep.float(), radius) > 0
         rest = torch.where(covered, torch.zeros_like(scores), scores)
-        keep = keep | ((rest == window_max(rest)) & ~covered)
+        keep = keep | ((rest == window_max(rest, radius)) & ~covered)
     return torch.where(keep, scores, torch.zeros_like(scores))
 
 
@@ -89,9 +139,10 @@ def select_keypoints(heat: torch.Tensor, config: SuperPointConfig) -> tuple[torc
 class SuperPoint(nn.Module):
     """Image (1,1,H,W) gray in [0,1] -> keypoints (N,2) xy, scores (N,), descriptors (N,256)."""
 
-    def __init__(self, config: SuperPointConfig | None = None) -> None:
+    def __init__(self, config: SuperPointConfig | None = None, dtype: torch.dtype = torch.float32) -> None:
         super().__init__()
         self.config = config or SuperPointConfig()
+        self.dtype = dtype  # of the convolutions; softmax, normalisation and keypoint selection are float32
         widths = [(1, 64), (64, 64), (64, 64), (64, 64), (64, 128), (128, 128), (128, 128), (128, 128)]
         names = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]
         for name, (cin, cout) in zip(names, widths):
@@ -103,29 +154,46 @@ class SuperPoint(nn.Module):
         self.convDb = nn.Conv2d(256, 256, 1)
 
     def encode(self, image: torch.Tensor) -> torch.Tensor:
-        """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8)."""
-        x = image
+        """Shared encoder: (B,1,H,W) -> (B,128,H/8,W/8).
+
+        On a CPU the maps stay in oneDNN's blocked layout from the first convolution to the heads' first:
+        the convolutions a NCHW float32 call runs, without the reorders to and from NCHW around each of
+        them (same bits, 1.5x faster at 1280x960) and with oneDNN's own pooling; bfloat16 the same way.
+        """
+        x = image  # elsewhere (CUDA, a CPU without oneDNN or native bfloat16) the forward pass's autocast rules
+        if onednn_layout(image, self.dtype):
+            x = image.to_mkldnn(self.dtype) if self.dtype != torch.float32 else image.to_mkldnn()
         for i, name in enumerate(self._encoder_names):
-            x = F.relu(getattr(self, name)(x))
+            x = conv_relu(getattr(self, name), x)  # in place: a full-resolution map is 315 MB at 1280x960
             if i in (1, 3, 5):
-                x = F.max_pool2d(x, 2, 2)
+                x = max_pool_2x2(x)
         return x
 
     def heatmap(self, x: torch.Tensor) -> torch.Tensor:
-        """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W)."""
-        prob = F.softmax(self.convPb(F.relu(self.convPa(x))), dim=1)[:, :64]
+        """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W), float32.
+
+        The 1x1 convolution runs in float32 on the dense map (in float32 the path and bits of a NCHW call)."""
+        hidden = conv_relu(self.convPa, x)
+        with torch.autocast(hidden.device.type, enabled=False):  # float32 on every path
+            logits = self.convPb(dense_float(hidden))
+        prob = F.softmax(logits, dim=1)[:, :64]
         return F.pixel_shuffle(prob, 8)[:, 0]
 
     def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
-        """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels."""
-        return F.normalize(self.convDb(F.relu(self.convDa(x))), p=2, dim=1)
+        """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels, float32."""
+        hidden = conv_relu(self.convDa, x)
+        with torch.autocast(hidden.device.type, enabled=False):
+            return F.normalize(self.convDb(dense_float(hidden)), p=2, dim=1)
 
     @torch.no_grad()
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """One image (1,1,H,W) -> dict(keypoints, scores, descriptors); H and W should be multiples of 8."""
-        x = self.encode(image)
-        keypoints, scores = select_keypoints(self.heatmap(x)[0], self.config)
-        descriptors = sample_descriptors(keypoints, self.dense_descriptors(x))
+        with autocast(image.device, self.dtype if not onednn_layout(image, self.dtype) else torch.float32):
+            x = self.encode(image)
+            heat = self.heatmap(x)[0]
+            dense = self.dense_descriptors(x)
+        keypoints, scores = select_keypoints(heat, self.config)
+        descriptors = sample_descriptors(keypoints, dense)
         return {"keypoints": keypoints, "scores": scores, "descriptors": descriptors}
 
 
@@ -136,8 +204,12 @@ WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/maste
 
 
 @dataclass
-class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions):
-    """The network's options plus where its official weights come from and where it runs."""
+class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions, RuntimeOptions):
+    """The network's options plus where its official weights come from, where it runs and in what precision."""
+
+
+# Not measured safe, so precision "auto" keeps float32 (docs/benchmarks.md, "Paper setting"); bf16 is for who asks.
+SAFE_IN_BF16 = False
 
 
 class SuperPointExtractor:
@@ -152,11 +224,16 @@ class SuperPointExtractor:
         network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
         self.network_config = SuperPointConfig(**network)
         self.device = resolve_device(c.device)
-        self.net = SuperPoint(self.network_config)
+        self.dtype = compute_dtype(c.precision, self.device, safe_in_bf16=SAFE_IN_BF16)
+        self.net = SuperPoint(self.network_config, self.dtype)
         self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
 
     def config_key(self) -> str:
-        return options_key(self.name, self.version, {**asdict(self.network_config), "weights": self.weights})
+        """Cached features follow the options, the weights and a bfloat16 network (float32 keys as before)."""
+        options = {**asdict(self.network_config), "weights": self.weights}
+        if self.dtype != torch.float32:
+            options["dtype"] = str(self.dtype)
+        return options_key(self.name, self.version, options)
 
     def extract(self, image_rgb: np.ndarray) -> Features:
         gray = to_gray_float(image_rgb)
