@@ -5,8 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import ModuleType
 
+import numpy as np
 import torch
 
+from vpr_mcap.matching.base import Features, to_rgb_uint8
 from vpr_mcap.matching.lightglue_package import PackagedExtractor
 from vpr_mcap.matching.runtime import DeviceOption
 
@@ -16,6 +18,7 @@ class AlikedConfig(DeviceOption):
     model: str = "aliked-n16"  # ALIKED variant
     max_keypoints: int = 4096  # the paper's SuperPoint budget
     detection_threshold: float = 0.05  # ALIKED's own default 0.2 keeps ~700/640-px frame; see docs/matching.md
+    fast: bool = True  # the same network computed with less memory traffic (aliked_forward.py); False: the package's
 
 
 class AlikedExtractor(PackagedExtractor):
@@ -24,7 +27,25 @@ class AlikedExtractor(PackagedExtractor):
     name = "aliked"
     Config = AlikedConfig
 
+    def __init__(self, **options: object) -> None:
+        super().__init__(**options)
+        self.forward = None
+        if self.config.fast:
+            from vpr_mcap.matching.extractors.aliked_forward import FastAliked
+
+            self.forward = FastAliked(self.net)
+
     def build(self, package: ModuleType) -> torch.nn.Module:
         c = self.config
         return package.ALIKED(model_name=c.model, max_num_keypoints=c.max_keypoints,
                               detection_threshold=c.detection_threshold)
+
+    @torch.no_grad()
+    def extract(self, image_rgb: np.ndarray) -> Features:
+        if self.forward is None:
+            return super().extract(image_rgb)
+        image = to_rgb_uint8(image_rgb)
+        tensor = torch.from_numpy(image).to(self.device).float().div(255.0).permute(2, 0, 1)[None]  # channels-last
+        out = self.forward(tensor)
+        h, w = image.shape[:2]
+        return Features(out.keypoints.cpu().numpy(), out.descriptors.cpu().numpy(), out.scores.cpu().numpy(), (w, h))
