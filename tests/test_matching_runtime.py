@@ -90,7 +90,7 @@ def test_fused_cross_attention_equals_the_packages():
     """Same weights, same inputs: the fused block and the package's block agree to float rounding."""
     from vpr_mcap.matching.matchers.lightglue import FastTransformerLayer, fused_cross_attention
 
-    method = get_method("aliked-lightglue", {"fused_attention": True}, runtime={"device": "cpu"})
+    method = get_method("aliked-lightglue", {"fast": False}, runtime={"device": "cpu"})  # the package's module
     layer = method.matcher.net.transformers[3]
     assert isinstance(layer, FastTransformerLayer)
     g = torch.Generator().manual_seed(0)

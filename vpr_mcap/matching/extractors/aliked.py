@@ -9,8 +9,8 @@ import numpy as np
 import torch
 
 from vpr_mcap.matching.base import Features, to_rgb_uint8
-from vpr_mcap.matching.lightglue_package import PackagedExtractor
-from vpr_mcap.matching.runtime import DeviceOption
+from vpr_mcap.matching.lightglue_package import PackagedExtractor, load_package_weights
+from vpr_mcap.matching.runtime import DeviceOption, resolve_device
 
 
 @dataclass
@@ -18,7 +18,7 @@ class AlikedConfig(DeviceOption):
     model: str = "aliked-n16"  # ALIKED variant
     max_keypoints: int = 4096  # the paper's SuperPoint budget
     detection_threshold: float = 0.05  # ALIKED's own default 0.2 keeps ~700/640-px frame; see docs/matching.md
-    fast: bool = True  # the same network computed with less memory traffic (aliked_forward.py); False: the package's
+    fast: bool = True  # the network computed with less memory traffic (aliked_forward.py); False: the package's own
 
 
 class AlikedExtractor(PackagedExtractor):
@@ -28,12 +28,16 @@ class AlikedExtractor(PackagedExtractor):
     Config = AlikedConfig
 
     def __init__(self, **options: object) -> None:
-        super().__init__(**options)
-        self.forward = None
-        if self.config.fast:
-            from vpr_mcap.matching.extractors.aliked_forward import FastAliked
+        c = AlikedConfig(**options)
+        if not c.fast:
+            super().__init__(**options)  # the package's network
+            self.forward = None
+            return
+        from vpr_mcap.matching.extractors.aliked_forward import FastAliked
 
-            self.forward = FastAliked(self.net)
+        self.config, self.device, self.net = c, resolve_device(c.device), None
+        self.forward = FastAliked(load_package_weights(f"{c.model}.pth", self.device), c.max_keypoints,
+                                  c.detection_threshold)
 
     def build(self, package: ModuleType) -> torch.nn.Module:
         c = self.config
