@@ -1,7 +1,9 @@
-"""annotate's frame and pair passes in worker processes (issue 11 §3): the same bytes as inline, in order.
+"""annotate's frame and pair passes in worker processes (issue 11 §3) and in threads of the writer's process
+(issue 17 §3): the same bytes as inline, in order.
 
-Real drives (the tiny synthetic pair), real SIFT, real spawned processes; a cold frame cache at the same path
-for each run, so the workers do the work (the cache path is part of the recorded configuration).
+Real drives (the tiny synthetic pair), real SIFT and ALIKED+LightGlue, real spawned processes and threads; a cold
+frame cache at the same path for each run, so the workers do the work (the cache path is part of the recorded
+configuration).
 """
 
 from __future__ import annotations
@@ -17,7 +19,13 @@ import torch
 
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-from vpr_mcap.annotate.executors import ProcessPoolPassExecutor
+from vpr_mcap.annotate.executors import (
+    ExecutorConfig,
+    PassExecutor,
+    ProcessPoolPassExecutor,
+    ThreadPassExecutor,
+    make_executor,
+)
 from vpr_mcap.annotate.jobs import InOrder
 from vpr_mcap.annotate.worker import set_threads
 from vpr_mcap.cli import main
@@ -139,3 +147,105 @@ def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the
         two = annotate(drives.a, tmp_path / "two.vpr.mcap", drives.b, config=config, executor=passes)
     assert one.n_pairs == two.n_pairs == 6 and two.extractions == one.extractions == one.n_frames
     assert (tmp_path / "two.vpr.mcap").read_bytes() == (tmp_path / "one.vpr.mcap").read_bytes()
+
+
+def test_threads_write_the_bytes_of_the_inline_pass_at_one_torch_thread(drives, tmp_path, monkeypatch):
+    """ALIKED+LightGlue on 2 threads of this process sharing one model: the inline pass's bytes at 1 torch thread
+    (each job runs torch at 1 thread), and torch's thread count back as it was once the executor closes."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
+    config = AnnotateConfig(matching=MatchingConfig(matcher="aliked-lightglue", detector="none",
+                                                    matcher_options={"max_keypoints": 256}),
+                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10, max_pairs=6),
+                            cache_dir=tmp_path / "cache")
+    threads = torch.get_num_threads()
+    set_threads(1)
+    try:
+        one = annotate(drives.a, tmp_path / "one.vpr.mcap", drives.b, config=config)
+    finally:
+        set_threads(threads)
+    shutil.rmtree(config.cache_dir)
+    set_threads(2)
+    try:
+        with ThreadPassExecutor(2) as passes:
+            two = annotate(drives.a, tmp_path / "two.vpr.mcap", drives.b, config=config, executor=passes)
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+    finally:
+        set_threads(threads)
+    assert one.n_pairs == two.n_pairs == 6 and two.extractions == one.extractions == one.n_frames
+    assert (two.cache_hits, two.cache_misses, two.depth_lookups) == (one.cache_hits, one.cache_misses,
+                                                                     one.depth_lookups)
+    assert (tmp_path / "two.vpr.mcap").read_bytes() == (tmp_path / "one.vpr.mcap").read_bytes()
+
+
+class _Probe:
+    """An extractor that records how many of its calls overlap (each takes 200 ms)."""
+
+    name = "probe"
+
+    def __init__(self, thread_safe: bool) -> None:
+        self.thread_safe, self.running, self.most = thread_safe, 0, 0
+        self.guard = threading.Lock()
+
+    def extract(self, image):
+        with self.guard:
+            self.running += 1
+            self.most = max(self.most, self.running)
+        time.sleep(0.2)
+        with self.guard:
+            self.running -= 1
+        return image
+
+
+def _ratio_matcher():
+    from vpr_mcap.matching.matchers.nearest_neighbor import RatioMatcher
+
+    return RatioMatcher()
+
+
+@pytest.mark.parametrize("thread_safe", [False, True])
+def test_threads_call_a_plugin_not_declared_thread_safe_one_job_at_a_time(thread_safe):
+    import concurrent.futures
+
+    from vpr_mcap.annotate.worker import concurrent_stage
+    from vpr_mcap.matching import FrameMatchingStage, NoDetector
+    from vpr_mcap.matching.methods import Method
+
+    probe = _Probe(thread_safe)
+    stage = FrameMatchingStage(MatchingConfig(matcher="sift", detector="none"), detector=NoDetector(),
+                               method=Method("probe-nn", probe, _ratio_matcher()))
+    shared = concurrent_stage(stage)
+    with concurrent.futures.ThreadPoolExecutor(4) as pool:
+        assert list(pool.map(shared.method.extract, range(8))) == list(range(8))
+    assert (probe.most >= 2) if thread_safe else (probe.most == 1)
+    assert shared.method.extractor.name == "probe" and shared.detector.name == "none"
+
+
+def test_an_interrupted_threads_run_leaves_no_file_and_no_thread(drives, tmp_path):
+    config = AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10),
+                            cache_dir=tmp_path / "cache")
+
+    def stop(step, done, total):
+        if step == "pairs matched" and done == 1:
+            raise KeyboardInterrupt
+
+    out = tmp_path / "out" / "cut.vpr.mcap"
+    out.parent.mkdir()
+    with pytest.raises(KeyboardInterrupt), ThreadPassExecutor(2) as passes:
+        annotate(drives.a, out, drives.b, config=config, progress=stop, executor=passes)
+    assert list(out.parent.iterdir()) == []
+    assert not [t for t in threading.enumerate() if t.name.startswith("vpr-mcap-pass")]
+
+
+def test_the_default_executor_is_threads_on_several_cores_and_inline_for_one_worker(monkeypatch):
+    from vpr_mcap.annotate import executors
+
+    monkeypatch.setattr(executors, "available_cores", lambda: 4)
+    assert isinstance(make_executor(ExecutorConfig()), ThreadPassExecutor)
+    assert make_executor(ExecutorConfig()).workers == 4
+    assert type(make_executor(ExecutorConfig(workers=1))) is PassExecutor
+    assert isinstance(make_executor(ExecutorConfig(workers=3)), ProcessPoolPassExecutor)
+    assert make_executor(ExecutorConfig(executor="threads", workers=3)).workers == 3
+    monkeypatch.setattr(executors, "available_cores", lambda: 1)
+    assert type(make_executor(ExecutorConfig())) is PassExecutor

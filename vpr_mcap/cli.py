@@ -185,8 +185,8 @@ def _given(**options: object) -> dict[str, object]:
 
 
 def _check_executor(value: str) -> str:
-    if value not in ("local", "ray"):
-        raise typer.BadParameter(f"unknown executor {value!r}; choose local or ray", param_hint="--executor")
+    if value not in ("local", "threads", "ray"):
+        raise typer.BadParameter(f"unknown executor {value!r}; choose local, threads or ray", param_hint="--executor")
     return value
 
 
@@ -450,11 +450,13 @@ def _annotate_options() -> list[inspect.Parameter]:
                                         "that run; options override it")),
         _option("workers", int | None, typer.Option(
             None, "--workers", callback=_at_least(1, "--workers"),
-            help="processes (--executor ray: actors) running the frame and pair passes, each with its own model and "
-                 "cores/N torch threads (default: 1, this process; ray: as the cluster's CPUs allow)")),
+            help="1: this process, inline; N > 1: processes (--executor threads: threads; ray: actors) running the "
+                 "frame and pair passes, each process with its own model and cores/N torch threads (default: a "
+                 "thread per core in this process, sharing one model; ray: as the cluster's CPUs allow)")),
         _option("executor", str, typer.Option(
             "local", "--executor", callback=_check_executor,
-            help="local (this process, or --workers processes) or ray (Ray actors; pip install 'vpr-mcap[ray]')")),
+            help="local (this process's threads, inline with --workers 1, or --workers processes), threads "
+                 "(--workers threads of this process) or ray (Ray actors; pip install 'vpr-mcap[ray]')")),
         _option("ray_address", str | None, typer.Option(
             None, "--ray-address", help="Ray cluster to join, e.g. ray://head:10001 or auto (default: start a local "
                                         "Ray instance)")),

@@ -10,6 +10,9 @@ and matches processors emit in stream order. So every executor writes the same b
 * :class:`PassExecutor` (``--workers 1``): inline, each result computed when the writer needs it.
 * :class:`ProcessPoolPassExecutor` (``--workers N``): N spawned processes, each with its own
   :class:`~vpr_mcap.annotate.worker.PassWorker` (own model, torch threads = cores / N).
+* :class:`ThreadPassExecutor` (the default on a machine with more than one core; ``--executor threads``): one
+  thread per core in the writer's process, sharing its stage (one model, loaded once), torch at 1 thread each,
+  so frames and pairs run side by side while the writer reads, decodes and writes.
 * :class:`~vpr_mcap.annotate.ray_executor.RayPassExecutor` (``--executor ray``): Ray actors with CPU/GPU
   requests, restarted and their calls retried by Ray when a worker dies.
 
@@ -40,7 +43,9 @@ from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.messages import CompressedImage
 
-EXECUTORS = ("local", "ray")  # --executor: local (inline, or a process pool with --workers N > 1) or ray
+# --executor: local (threads of this process by default; --workers 1 inline; --workers N > 1 a process pool),
+# threads (--workers N threads of this process) or ray
+EXECUTORS = ("local", "threads", "ray")
 
 
 def available_cores() -> int:
@@ -55,8 +60,10 @@ def available_cores() -> int:
 class ExecutorConfig:
     """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
 
-    executor: str = "local"  # "local" or "ray"
-    workers: int | None = None  # local: processes (None or 1: inline); ray: actors (None: as the cluster's CPUs allow)
+    executor: str = "local"  # "local", "threads" or "ray"
+    # local: None = a thread per core (inline on one core), 1 = inline, N = processes; threads: threads (None: a
+    # thread per core); ray: actors (None: as the cluster's CPUs allow)
+    workers: int | None = None
     threads_per_worker: int | None = None  # torch/OpenCV threads per worker (None: cores / workers; ray: its CPUs)
     ray_address: str | None = None  # None: start a local Ray instance (or join RAY_ADDRESS); "auto": a running one
     cpus_per_worker: float = 1.0  # ray: CPUs each actor requests
@@ -81,6 +88,8 @@ def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
         from vpr_mcap.annotate.ray_executor import RayPassExecutor
 
         return RayPassExecutor(c)
+    if c.executor == "threads" or (c.workers is None and available_cores() > 1):
+        return ThreadPassExecutor(c.workers, c.threads_per_worker or 1)
     if (c.workers or 1) > 1:
         return ProcessPoolPassExecutor(c.workers, c.threads_per_worker)
     return PassExecutor()
@@ -170,8 +179,12 @@ class RemotePassExecutor(PassExecutor):
         found, complete = cached_entries(self.frames, drive, frame)
         if complete:
             return super().prepare(drive, frame)
-        return Collected(self.submit("prepare", drive, portable_frame(frame), found),
+        return Collected(self.submit("prepare", drive, self.portable(frame), found),
                          lambda outcome: self._store(outcome, frame.compressed))
+
+    def portable(self, frame: CameraFrame) -> CameraFrame:
+        """``frame`` as it travels to a worker (:func:`portable_frame`: workers in other processes unpickle it)."""
+        return portable_frame(frame)
 
     def _store(self, outcome: FrameOutcome, compressed: Any) -> PreparedFrame:
         """Put what a worker computed into the writer's cache and counters; the frame keeps the image as read."""
@@ -271,3 +284,53 @@ class ProcessPoolPassExecutor(RemotePassExecutor):
             for process in processes:
                 process.terminate()
         pool.shutdown(wait=True)
+
+
+# ---------------------------------------------------------------- threads of this process
+
+
+class ThreadPassExecutor(RemotePassExecutor):
+    """``workers`` threads (default: one per core) of the writer's process running its frame and pair jobs on the
+    writer's own stage: the model is loaded once and shared, frames are not copied, and the writer's reading,
+    decoding and writing go on beside the jobs. Torch runs ``threads`` intra-op threads (default 1) while the
+    pool lives, so each core runs one job instead of every core waiting on every op; results equal those of the
+    inline pass at that thread count. A plugin not declared ``thread_safe`` is called one job at a time."""
+
+    name = "threads"
+
+    def __init__(self, workers: int | None = None, threads: int = 1) -> None:
+        super().__init__()
+        self.workers = int(workers or available_cores())
+        self.threads = int(threads)
+        self.capacity = 2 * self.workers
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._worker: PassWorker | None = None
+        self._torch_threads: int | None = None
+
+    def bind(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> None:
+        PassExecutor.bind(self, frames, model, matching)
+        if self._pool is None:
+            self.start(WorkSpec(frames.stage.config, frames.sync, frames.depth, model))
+        self._worker = PassWorker.sharing(frames, model)  # this run's stage: a batch row may bring another
+
+    def start(self, spec: WorkSpec) -> None:
+        import torch
+
+        self._torch_threads = torch.get_num_threads()
+        torch.set_num_threads(self.threads)
+        self._pool = concurrent.futures.ThreadPoolExecutor(self.workers, thread_name_prefix="vpr-mcap-pass")
+
+    def submit(self, method: str, *args: Any) -> Job:
+        return _FutureJob(self._pool.submit(getattr(self._worker, method), *args))
+
+    def portable(self, frame: CameraFrame) -> CameraFrame:
+        return frame  # the same process: nothing to pickle
+
+    def stop(self, abort: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        pool.shutdown(wait=True, cancel_futures=abort)  # running jobs finish (a thread cannot be killed)
+        import torch
+
+        torch.set_num_threads(self._torch_threads)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copyreg
 import dataclasses
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,6 +26,7 @@ from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.sync import CameraFrame, SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.cache import Arrays, CacheStats
+from vpr_mcap.matching.methods import Method
 
 EntryKey = tuple[str, int, str]  # (drive id, timestamp ns, cache key)
 
@@ -104,23 +106,62 @@ def set_threads(threads: int | None) -> None:
     cv2.setNumThreads(int(threads))
 
 
-class PassWorker:
-    """The frame and pair passes with this worker's own stage (model loaded once, here)."""
+class OneAtATime:
+    """``plugin`` with its work method ``call`` made by one thread at a time (a plugin that does not declare
+    ``thread_safe``, shared by the threads of :class:`~vpr_mcap.annotate.executors.ThreadPassExecutor`); every
+    other attribute is the plugin's own."""
 
-    def __init__(self, spec: WorkSpec, threads: int | None = None) -> None:
+    def __init__(self, plugin: Any, call: str) -> None:
+        self.plugin, self.lock = plugin, threading.Lock()
+        work = getattr(plugin, call)
+
+        def locked(*args: Any, **kwargs: Any) -> Any:
+            with self.lock:
+                return work(*args, **kwargs)
+
+        setattr(self, call, locked)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.plugin, name)
+
+
+def concurrent_stage(stage: FrameMatchingStage) -> FrameMatchingStage:
+    """``stage``'s method and detector for several threads at once: each plugin not declared thread-safe behind
+    its own lock."""
+
+    def share(plugin: Any, call: str) -> Any:
+        return plugin if getattr(plugin, "thread_safe", False) else OneAtATime(plugin, call)
+
+    m = stage.method
+    method = Method(m.name, share(m.extractor, "extract"), share(m.matcher, "match"))
+    return FrameMatchingStage(stage.config, stage.cache, method, share(stage.detector, "detect"))
+
+
+class PassWorker:
+    """The frame and pair passes with this worker's own stage (model loaded once, here), or with the writer's
+    (:meth:`sharing`: threads of the writer's process). Calls may come from several threads at once: each
+    frame job works on its own view of the stage and its own :class:`JobCache`."""
+
+    def __init__(self, spec: WorkSpec, threads: int | None = None, stage: FrameMatchingStage | None = None) -> None:
         set_threads(threads)
-        self.stage = FrameMatchingStage(spec.matching, JobCache())
-        self.frames = FramePass(self.stage, spec.sync, spec.depth)
+        self.stage = stage or FrameMatchingStage(spec.matching, JobCache())
+        self.sync, self.depth = spec.sync, spec.depth
         self.model = spec.model
+
+    @classmethod
+    def sharing(cls, frames: FramePass, model: Any = None) -> PassWorker:
+        """A worker on the writer's frame pass (its stage, sync and depth settings, no copy of the model)."""
+        return cls(WorkSpec(frames.stage.config, frames.sync, frames.depth, model), stage=concurrent_stage(frames.stage))
 
     def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays]) -> FrameOutcome:
         """:meth:`FramePass.prepare` of one frame, with the writer's cache entries ``found`` for it."""
         start = time.perf_counter()
-        cache = self.stage.cache = JobCache(found)
-        extractions, lookups = self.stage.extractions, self.frames.depth_lookups
-        prepared = dataclasses.replace(self.frames.prepare(drive, frame), compressed=None)  # the writer has it
-        return FrameOutcome(prepared, cache.written, cache.stats, self.stage.extractions - extractions,
-                            self.frames.depth_lookups - lookups, time.perf_counter() - start)
+        cache = JobCache(found)
+        stage = FrameMatchingStage(self.stage.config, cache, self.stage.method, self.stage.detector)
+        frames = FramePass(stage, self.sync, self.depth)
+        prepared = dataclasses.replace(frames.prepare(drive, frame), compressed=None)  # the writer has it
+        return FrameOutcome(prepared, cache.written, cache.stats, stage.extractions, frames.depth_lookups,
+                            time.perf_counter() - start)
 
     def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair, index: int) -> PairOutcome:
         """:func:`verify_pair` of pair ``index`` (pair-list order)."""

@@ -2,7 +2,9 @@
 (a :class:`Matcher`, per pair), and the image conversions extractors share.
 
 Extractors live in ``matching/extractors/``, matchers in ``matching/matchers/``, each registered as a plugin
-(:mod:`vpr_mcap.registry`); a method (:mod:`vpr_mcap.matching.methods`) is one of each.
+(:mod:`vpr_mcap.registry`); a method (:mod:`vpr_mcap.matching.methods`) is one of each. A plugin class that sets
+``thread_safe = True`` (its calls change no state of the instance) is called from several threads of one
+process at once by annotate's default executor; any other is called one thread at a time.
 """
 
 from __future__ import annotations

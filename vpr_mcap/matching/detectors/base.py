@@ -57,6 +57,7 @@ class NoDetector:
 
     name = "none"
     Config = NoDetectorConfig
+    thread_safe = True
 
     def __init__(self, **options: object) -> None:
         self.config = NoDetectorConfig(**options)  # type: ignore[arg-type]

@@ -144,6 +144,7 @@ class SuperPointExtractor:
     """SuperPoint keypoints and descriptors with the authors' ``superpoint_v1.pth`` (loaded strictly)."""
 
     name = "superpoint"
+    thread_safe = True  # a call changes no state: threads of one process may share one instance
     version = "2"  # 2: the authors' descriptor sampling and uint8 gray input (features changed)
     Config = SuperPointExtractorConfig
 

@@ -36,6 +36,7 @@ class RatioMatcher:
 
     name = "nn-ratio"
     Config = RatioConfig
+    thread_safe = True  # a new OpenCV matcher per call
 
     def __init__(self, **options: object) -> None:
         self.config = RatioConfig(**options)  # type: ignore[arg-type]
@@ -58,6 +59,7 @@ class MutualMatcher:
 
     name = "nn-mutual"
     Config = MutualConfig
+    thread_safe = True
 
     def __init__(self, **options: object) -> None:
         self.config = MutualConfig(**options)  # type: ignore[arg-type]

@@ -205,6 +205,7 @@ class SuperGlueMatcher:
 
     name = "superglue"
     Config = SuperGlueMatcherConfig
+    thread_safe = True  # a call changes no state: threads of one process may share one instance
 
     def __init__(self, **options: object) -> None:
         self.config = c = SuperGlueMatcherConfig(**options)  # type: ignore[arg-type]
