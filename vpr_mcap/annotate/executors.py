@@ -35,7 +35,7 @@ from vpr_mcap.annotate.candidates import LabelledPair
 from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_check
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
-from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec
+from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec, set_threads
 from vpr_mcap.errors import WorkerLost
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
@@ -294,7 +294,8 @@ class ThreadPassExecutor(RemotePassExecutor):
     writer's own stage: the model is loaded once and shared, frames are not copied, and the writer's reading,
     decoding and writing go on beside the jobs. Torch runs ``threads`` intra-op threads (default 1) while the
     pool lives, so each core runs one job instead of every core waiting on every op; results equal those of the
-    inline pass at that thread count. A plugin not declared ``thread_safe`` is called one job at a time."""
+    inline pass at that thread count (OpenCV's threads follow torch's). A plugin not declared ``thread_safe`` is
+    called one job at a time."""
 
     name = "threads"
 
@@ -305,7 +306,7 @@ class ThreadPassExecutor(RemotePassExecutor):
         self.capacity = 2 * self.workers
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._worker: PassWorker | None = None
-        self._torch_threads: int | None = None
+        self._threads_before = (0, 0)  # torch's and OpenCV's threads before the pool started
 
     def bind(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> None:
         PassExecutor.bind(self, frames, model, matching)
@@ -314,10 +315,11 @@ class ThreadPassExecutor(RemotePassExecutor):
         self._worker = PassWorker.sharing(frames, model)  # this run's stage: a batch row may bring another
 
     def start(self, spec: WorkSpec) -> None:
+        import cv2
         import torch
 
-        self._torch_threads = torch.get_num_threads()
-        torch.set_num_threads(self.threads)
+        self._threads_before = (torch.get_num_threads(), cv2.getNumThreads())
+        set_threads(self.threads)
         self._pool = concurrent.futures.ThreadPoolExecutor(self.workers, thread_name_prefix="vpr-mcap-pass")
 
     def submit(self, method: str, *args: Any) -> Job:
@@ -331,6 +333,8 @@ class ThreadPassExecutor(RemotePassExecutor):
         if pool is None:
             return
         pool.shutdown(wait=True, cancel_futures=abort)  # running jobs finish (a thread cannot be killed)
+        import cv2
         import torch
 
-        torch.set_num_threads(self._torch_threads)
+        torch.set_num_threads(self._threads_before[0])
+        cv2.setNumThreads(self._threads_before[1])
