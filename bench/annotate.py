@@ -9,7 +9,8 @@ of earlier commits (their own ``git worktree``, run with PYTHONPATH pointing the
    ``--frames`` each at ``--size``), ``vpr-mcap annotate night --reference day --matcher aliked-lightglue
    --max-pairs N`` with a new, empty frame cache each run, every code in turns (ABCABC, so the machine's load
    falls on all alike). Each baseline commit is checked out with ``git worktree add --detach`` into a temporary
-   folder and removed after. This tree runs as its ``--variants``: ``default`` (no option), ``workers1``
+   folder and removed after; every run imports ``vpr_mcap`` from its own folder (``python -P``, checked
+   before the runs). This tree runs as its ``--variants``: ``default`` (no option), ``workers1``
    (``--workers 1``: inline, torch on every core, the serial reference) and ``bf16`` (``--precision bf16``).
    Reports the wall time of the whole process (imports, model loads, both passes, writing), its CPU seconds,
    the ratio to each baseline and the 1-minute load average before each run.
@@ -19,9 +20,10 @@ of earlier commits (their own ``git worktree``, run with PYTHONPATH pointing the
 4. Steps, in this process (the dominant ones, one frame or pair at a time, the real RobotCar pair at
    640x400 as in the cost model): ALIKED per frame (the package's forward, ours), LightGlue per pair (the
    package's module, our forward in fp32 and bf16; the default budget and at most 1024 keypoints), at 1
-   torch thread and at all cores: seconds, GFLOP counted from the operators' shapes (matrix products,
-   convolutions, attention; gathers and elementwise work are not counted) and the share of the peak that a
-   large matrix product reaches in the same process at that thread count and precision.
+   torch thread and at all cores: CPU seconds (on a shared machine a call's wall time is mostly the other
+   jobs' share of the cores), GFLOP counted from the operators' shapes (matrix products, convolutions,
+   attention; gathers and elementwise work are not counted) and the GFLOP per CPU second as a share of one
+   core's peak (a large matrix product at 1 thread, same precision).
 5. The demo with fp32 and bf16 (``--skip-demo`` to leave out): AP and R@100P of every method.
 
 Prints markdown. The machine is shared: read the ratios of one run beside its load column.
@@ -114,15 +116,23 @@ def this_tree_label() -> str:
     return f"{head}{'+changes' if dirty else ''} (this tree)"
 
 
+def check_imports_from(code: Code) -> None:
+    """The code a run of ``code`` imports is the one in its folder (``-P``: not the current directory's)."""
+    out = subprocess.run([sys.executable, "-P", "-c", "import vpr_mcap; print(vpr_mcap.__file__)"], cwd=code.tree,
+                         env={**os.environ, "PYTHONPATH": str(code.tree)}, capture_output=True, text=True, check=True)
+    if not Path(out.stdout.strip()).resolve().is_relative_to(code.tree.resolve()):
+        raise RuntimeError(f"{code.label} would import {out.stdout.strip()}, not the code in {code.tree}")
+
+
 def run_annotate(code: Code, query: Path, reference: Path, out: Path, cache: Path, max_pairs: int) -> Run:
     """One ``vpr-mcap annotate`` process of ``code``: wall and CPU seconds (user + system) as the shell would see."""
     env = {**os.environ, "PYTHONPATH": str(code.tree)}
-    args = [sys.executable, "-c", CLI, "annotate", str(query), "--reference", str(reference), "-o", str(out),
+    args = [sys.executable, "-P", "-c", CLI, "annotate", str(query), "--reference", str(reference), "-o", str(out),
             "--matcher", METHOD, "--max-pairs", str(max_pairs), "--cache-dir", str(cache), *code.options]
     load = os.getloadavg()[0]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    proc = subprocess.run(args, env=env, capture_output=True, text=True)
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, cwd=code.tree)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -152,6 +162,8 @@ def per_pair(path: Path) -> dict[tuple[int, int], tuple[int, int]]:
 def end_to_end(args: argparse.Namespace, root: Path, codes: list[Code], baselines: list[Code]) -> str:
     size = tuple(int(v) for v in args.size.split("x"))
     day, night = drives(root / "drives", args.frames, size)
+    for c in codes:
+        check_imports_from(c)
     for r in range(args.repeat):
         for c in codes:
             tag = f"{re.sub(r'[^A-Za-z0-9]+', '-', c.label)}-{r}"
@@ -230,10 +242,14 @@ def gflop(fn: Callable[[], object]) -> float:
 
 
 def peak_gflops(dtype: torch.dtype, repeat: int) -> float:
-    """GFLOP/s of a 2048^3 matrix product at this process's torch threads: the reachable peak."""
+    """GFLOP per CPU second of a 2048^3 matrix product at 1 torch thread: one core's reachable peak."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
     a @ b
-    return 2 * 2048 ** 3 / best_seconds(lambda: a @ b, max(repeat, 3)) / 1e9
+    seconds = best_seconds(lambda: a @ b, max(repeat, 3), time.process_time)
+    torch.set_num_threads(threads)
+    return 2 * 2048 ** 3 / seconds / 1e9
 
 
 def real_frames(side: int) -> list[np.ndarray]:
@@ -248,22 +264,20 @@ def steps(args: argparse.Namespace) -> str:
     register_flop_formulas()
     images = real_frames(640)
     cores = os.cpu_count() or 1
+    peak = {torch.float32: peak_gflops(torch.float32, args.steps_repeat),
+            torch.bfloat16: peak_gflops(torch.bfloat16, args.steps_repeat)}
     rows = []
     for threads in sorted({1, cores}):
         torch.set_num_threads(threads)
-        peak = {torch.float32: peak_gflops(torch.float32, args.steps_repeat),
-                torch.bfloat16: peak_gflops(torch.bfloat16, args.steps_repeat)}
 
         def row(step: str, fn: Callable[[], object], dtype: torch.dtype = torch.float32, base: float | None = None):
-            seconds = best_seconds(fn, args.steps_repeat)
+            seconds = best_seconds(fn, args.steps_repeat, time.process_time)
             work = gflop(fn)
             rate = work / seconds
             rows.append([str(threads), step, f"{seconds:.3f}", f"{base / seconds:.2f}x" if base else "",
                          f"{work:.2f}", f"{rate:.1f}", f"{100 * rate / peak[dtype]:.0f} %"])
             return seconds
 
-        rows.append([str(threads), f"peak: 2048^3 matrix product, fp32 {peak[torch.float32]:.0f} GFLOP/s, bf16 "
-                                   f"{peak[torch.bfloat16]:.0f} GFLOP/s", "", "", "", "", ""])
         package = get_method(METHOD, {"fast": False}, runtime={"device": "cpu"})
         ours = get_method(METHOD, runtime={"device": "cpu"})
         base = row("ALIKED, the package's forward, 640x400 frame", lambda: package.extract(images[0]))
@@ -275,17 +289,18 @@ def steps(args: argparse.Namespace) -> str:
             label = f"{len(feats[0])}+{len(feats[1])} keypoints"
             pkg = get_method(METHOD, {**options, "fast": False}, runtime={"device": "cpu"})
             torch.backends.cuda.enable_flash_sdp(True)  # the package switches it off when built with flash=False
-            base = row(f"LightGlue, the package's module (fused cross-attention), {label}", lambda: pkg.match(*feats))
+            base = row(f"LightGlue, the package's module (fused cross-attention: ea4ee8b), {label}",
+                       lambda: pkg.match(*feats))
             row("LightGlue, ours fp32 (default)", lambda: method.match(*feats), base=base)
             bf16 = get_method(METHOD, options, runtime={"device": "cpu", "precision": "bf16"})
             row("LightGlue, ours bf16 (--precision bf16)", lambda: bf16.match(*feats), torch.bfloat16, base=base)
     torch.set_num_threads(cores)
     head = ("**Steps** (the real RobotCar pair, bonnet cut, 640x400; LightGlue on ALIKED's features at the default "
-            "budget and at 1024 keypoints; best of "
-            f"{args.steps_repeat}; % of peak = counted GFLOP / s over the matrix-product peak at the same threads "
-            "and precision)")
-    return head + "\n\n" + markdown(["torch threads", "step", "s", "vs the package", "GFLOP", "GFLOP/s",
-                                     "% of peak"], rows)
+            f"budget and at 1024 keypoints; CPU seconds of this process, best of {args.steps_repeat}; % of peak = "
+            "counted GFLOP per CPU second over one core's peak, a 2048^3 matrix product at 1 thread: fp32 "
+            f"{peak[torch.float32]:.0f}, bf16 {peak[torch.bfloat16]:.0f} GFLOP per CPU second)")
+    return head + "\n\n" + markdown(["torch threads", "step", "CPU s", "vs the package", "GFLOP",
+                                     "GFLOP per CPU s", "% of one core's peak"], rows)
 
 
 def demo_section(args: argparse.Namespace, root: Path) -> str:

@@ -15,7 +15,8 @@
    a shared machine: 2 threads on 2 busy cores wait on each other). Each pair is timed after one untimed
    warm-up match.
 2. **Workers side by side**, in one run: the same synthetic day/night drives annotated inline (1 process,
-   all cores' torch threads, and 1 thread), by a pool of 2 processes (1 thread each) and, with ray
+   all cores' torch threads, and 1 thread), by the threads of one process (annotate's default: a job per
+   core at 1 torch thread), by a pool of 2 processes (1 thread each) and, with ray
    installed, by 2 Ray actors on a local instance, each from a cold cache, interleaved over ``--rounds``;
    wall time, the writer process's own CPU time per frame (what bounds how many workers one writer can
    feed), and whether each output has the bytes of the inline run at 1 thread.
@@ -60,6 +61,7 @@ FILL_BUDGET = {"aliked-lightglue": {"detection_threshold": 0.0}, "disk-lightglue
                "superpoint-superglue": {"random_weights": True}, "sift": {}, "orb": {}}
 RESOLUTIONS = (("640x480", 640), ("1280x960", None))  # label, --max-side (after the bonnet crop)
 EE5346 = {"frames": 800, "pairs": 400}
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}  # --clock
 TRAVERSALS = 100  # each against one reference with an EE5346-sized list: 400 query frames and 400 pairs per row
 
 
@@ -81,8 +83,8 @@ def top_k(result, k: int):
     return dataclasses.replace(result, features=cut)
 
 
-def measure_costs(method: str, budgets: list[int], repeat: int) -> list[Cost]:
-    """Per-frame and per-pair seconds of ``method`` at each resolution."""
+def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_counter) -> list[Cost]:  # noqa: ANN001
+    """Per-frame and per-pair seconds of ``method`` at each resolution, on ``clock`` (wall, or CPU time)."""
     images = [load("day0.jpg"), load("day1.jpg")]
     out = []
     for label, max_side in RESOLUTIONS:
@@ -95,7 +97,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int) -> list[Cost]:
         def extract() -> None:
             frames[:] = [stage.process_frame(f"bench{next(runs)}", 0, im, K) for im in images]
 
-        frame_s = best_seconds(extract, repeat) / 2
+        frame_s = best_seconds(extract, repeat, clock) / 2
         a, b = frames
         stage.match_frames(top_k(a, min(budgets)), top_k(b, min(budgets)))  # warm-up: first-call set-up untimed
         pair_s = {}
@@ -103,7 +105,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int) -> list[Cost]:
             if k > min(len(a.features), len(b.features)) and k != min(budgets):
                 continue  # the method found fewer keypoints than this budget
             fa, fb = top_k(a, k), top_k(b, k)
-            pair_s[k] = best_seconds(lambda: stage.match_frames(fa, fb), repeat if k <= 2048 else 1)
+            pair_s[k] = best_seconds(lambda: stage.match_frames(fa, fb), repeat if k <= 2048 else 1, clock)
         out.append(Cost(method, label, min(len(a.features), len(b.features)), frame_s, pair_s, os.getloadavg()[0]))
         print(f"  {method} {label}: {out[-1]}", file=sys.stderr, flush=True)
     return out
@@ -160,9 +162,11 @@ def measure_pool(frames: int, pairs: int, keypoints: int, rounds: int, with_ray:
                                       max_pairs=pairs),
             cache_dir=root / "cache")
         cores = available_cores()
-        variants = {"inline": (f"inline, 1 process x {cores} torch threads (annotate's default)", ExecutorConfig(),
-                               cores),
-                    "inline1": ("inline, 1 process x 1 thread (--workers 1 of 1 core)", ExecutorConfig(), 1),
+        variants = {"inline": (f"inline, 1 process x {cores} torch threads (--workers 1; the default before issue 17)",
+                               ExecutorConfig(workers=1), cores),
+                    "inline1": ("inline, 1 process x 1 thread (--workers 1 of 1 core)", ExecutorConfig(workers=1), 1),
+                    "threads": (f"threads, 1 process: {cores} jobs x 1 torch thread (annotate's default)",
+                                ExecutorConfig(), None),
                     POOL: ("pool, --workers 2: 2 processes x 1 thread", ExecutorConfig(workers=2), None)}
         if with_ray:
             import ray
@@ -220,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads of the cost rows")
+    ap.add_argument("--clock", choices=list(CLOCKS), default="wall",
+                    help="cost rows in wall seconds, or in this process's CPU seconds (on a loaded machine the work "
+                         "itself, where wall time is mostly the other jobs' share of the cores)")
     ap.add_argument("--methods", default="sift,orb,aliked-lightglue,superpoint-superglue")
     ap.add_argument("--budgets", default="1024,2048,4096")
     ap.add_argument("--pool-frames", type=int, default=8, help="frames per synthetic drive (640x480)")
@@ -238,12 +245,13 @@ def main(argv: list[str] | None = None) -> int:
     threads = torch.get_num_threads()
     set_threads(args.threads)
     env = (f"{platform.machine()}, {available_cores()} cores, torch {torch.__version__}, cost rows at "
-           f"{args.threads} torch thread(s), load average {os.getloadavg()[0]:.1f} at the start")
+           f"{args.threads} torch thread(s) in {args.clock} seconds, load average {os.getloadavg()[0]:.1f} at the "
+           "start")
     print(f"## Scale\n\n`python bench/scale.py` ({env}; the machine is shared with other jobs)\n")
     costs: list[Cost] = []
     if not args.skip_costs:
         for m in args.methods.split(","):
-            costs += measure_costs(m, budgets, args.repeat)
+            costs += measure_costs(m, budgets, args.repeat, CLOCKS[args.clock])
         head = ["method", "image", "keypoints", "s/frame"] + [f"s/pair at {k}" for k in budgets] + ["load"]
         rows = [[c.method, c.resolution, str(c.keypoints), f"{c.frame_s:.3f}",
                  *[f"{c.pair_s[k]:.3f}" if k in c.pair_s else "" for k in budgets], f"{c.load:.1f}"] for c in costs]

@@ -12,6 +12,7 @@ import json
 import shutil
 import threading
 import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -106,32 +107,41 @@ def test_workers_2_write_the_bytes_of_workers_1(drives, tmp_path, capsys, monkey
     assert read_metadata(tmp_path / "one.vpr.mcap", "vpr_mcap.provenance")["created_utc"] == "2023-11-14T22:13:20+00:00"
 
 
-def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
+def _interrupt_at_the_first_pair(drives, tmp_path, executor, before=lambda: None) -> Path:
+    """annotate (SIFT) on ``executor`` stopped by Ctrl-C (``before()``, then KeyboardInterrupt) once its first pair
+    is matched; the output's folder."""
     config = AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
                             pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10),
                             cache_dir=tmp_path / "cache")
-    workers: list[psutil.Process] = []
 
     def stop(step, done, total):
         if step == "pairs matched" and done == 1:
-            workers.extend(p for p in psutil.Process().children() if "spawn_main" in " ".join(p.cmdline()))
+            before()
             raise KeyboardInterrupt
 
     out = tmp_path / "out" / "cut.vpr.mcap"
     out.parent.mkdir()
-    with pytest.raises(KeyboardInterrupt), ProcessPoolPassExecutor(2) as passes:
+    with pytest.raises(KeyboardInterrupt), executor as passes:
         annotate(drives.a, out, drives.b, config=config, progress=stop, executor=passes)
-    assert list(out.parent.iterdir()) == []
+    return out.parent
+
+
+def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
+    workers: list[psutil.Process] = []
+
+    def note_workers():
+        workers.extend(p for p in psutil.Process().children() if "spawn_main" in " ".join(p.cmdline()))
+
+    folder = _interrupt_at_the_first_pair(drives, tmp_path, ProcessPoolPassExecutor(2), note_workers)
+    assert list(folder.iterdir()) == []
     assert len(workers) >= 2
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert alive == []
 
 
-def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the_same_torch_threads(drives,
-                                                                                                     tmp_path,
-                                                                                                     monkeypatch):
-    """ALIKED+LightGlue: torch's float sums depend on its thread count only, not on where a job runs."""
-    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
+def _learned_inline_at_one_thread(drives, tmp_path):
+    """ALIKED+LightGlue (256 keypoints, 6 pairs) inline at 1 torch thread into ``one.vpr.mcap``; the cache emptied
+    after, so the next run extracts every frame again."""
     config = AnnotateConfig(matching=MatchingConfig(matcher="aliked-lightglue", detector="none",
                                                     matcher_options={"max_keypoints": 256}),
                             pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10, max_pairs=6),
@@ -143,6 +153,15 @@ def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the
     finally:
         set_threads(threads)
     shutil.rmtree(config.cache_dir)
+    return config, one
+
+
+def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the_same_torch_threads(drives,
+                                                                                                     tmp_path,
+                                                                                                     monkeypatch):
+    """ALIKED+LightGlue: torch's float sums depend on its thread count only, not on where a job runs."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
+    config, one = _learned_inline_at_one_thread(drives, tmp_path)
     with ProcessPoolPassExecutor(2, threads=1) as passes:
         two = annotate(drives.a, tmp_path / "two.vpr.mcap", drives.b, config=config, executor=passes)
     assert one.n_pairs == two.n_pairs == 6 and two.extractions == one.extractions == one.n_frames
@@ -153,17 +172,8 @@ def test_threads_write_the_bytes_of_the_inline_pass_at_one_torch_thread(drives, 
     """ALIKED+LightGlue on 2 threads of this process sharing one model: the inline pass's bytes at 1 torch thread
     (each job runs torch at 1 thread), and torch's thread count back as it was once the executor closes."""
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
-    config = AnnotateConfig(matching=MatchingConfig(matcher="aliked-lightglue", detector="none",
-                                                    matcher_options={"max_keypoints": 256}),
-                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10, max_pairs=6),
-                            cache_dir=tmp_path / "cache")
+    config, one = _learned_inline_at_one_thread(drives, tmp_path)
     threads = torch.get_num_threads()
-    set_threads(1)
-    try:
-        one = annotate(drives.a, tmp_path / "one.vpr.mcap", drives.b, config=config)
-    finally:
-        set_threads(threads)
-    shutil.rmtree(config.cache_dir)
     set_threads(2)
     try:
         with ThreadPassExecutor(2) as passes:
@@ -222,19 +232,8 @@ def test_threads_call_a_plugin_not_declared_thread_safe_one_job_at_a_time(thread
 
 
 def test_an_interrupted_threads_run_leaves_no_file_and_no_thread(drives, tmp_path):
-    config = AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
-                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10),
-                            cache_dir=tmp_path / "cache")
-
-    def stop(step, done, total):
-        if step == "pairs matched" and done == 1:
-            raise KeyboardInterrupt
-
-    out = tmp_path / "out" / "cut.vpr.mcap"
-    out.parent.mkdir()
-    with pytest.raises(KeyboardInterrupt), ThreadPassExecutor(2) as passes:
-        annotate(drives.a, out, drives.b, config=config, progress=stop, executor=passes)
-    assert list(out.parent.iterdir()) == []
+    folder = _interrupt_at_the_first_pair(drives, tmp_path, ThreadPassExecutor(2))
+    assert list(folder.iterdir()) == []
     assert not [t for t in threading.enumerate() if t.name.startswith("vpr-mcap-pass")]
 
 
