@@ -56,6 +56,7 @@ from vpr_mcap.io.plugins import convert
 from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.runtime import native_bf16
+from vpr_mcap.timing import Timer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import best_seconds  # noqa: E402  (bench/timing.py)
@@ -131,9 +132,9 @@ def run_annotate(code: Code, query: Path, reference: Path, out: Path, cache: Pat
             "--matcher", METHOD, "--max-pairs", str(max_pairs), "--cache-dir", str(cache), *code.options]
     load = os.getloadavg()[0]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, cwd=code.tree)
-    wall = time.perf_counter() - start
+    with Timer() as timer:
+        proc = subprocess.run(args, env=env, capture_output=True, text=True, cwd=code.tree)
+    wall = timer.seconds
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise RuntimeError(f"{code.label}: annotate failed ({proc.returncode}):\n{proc.stderr[-3000:]}")

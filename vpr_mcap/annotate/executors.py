@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.choices import Executor
+from vpr_mcap.config import check, setting
 from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_check
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
@@ -42,10 +44,6 @@ from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.messages import CompressedImage
-
-# --executor: local (threads of this process by default; --workers 1 inline; --workers N > 1 a process pool),
-# threads (--workers N threads of this process) or ray
-EXECUTORS = ("local", "threads", "ray")
 
 
 def available_cores() -> int:
@@ -60,25 +58,18 @@ def available_cores() -> int:
 class ExecutorConfig:
     """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
 
-    executor: str = "local"  # "local", "threads" or "ray"
-    # local: None = a thread per core (inline on one core), 1 = inline, N = processes; threads: threads (None: a
+    executor: Executor = Executor.LOCAL  # local, threads or ray
+    # local: None = a thread per core (inline on one core), 1 = inline, N = processes; threads: N threads (None: a
     # thread per core); ray: actors (None: as the cluster's CPUs allow)
-    workers: int | None = None
-    threads_per_worker: int | None = None  # torch/OpenCV threads per worker (None: cores / workers; ray: its CPUs)
-    ray_address: str | None = None  # None: start a local Ray instance (or join RAY_ADDRESS); "auto": a running one
-    cpus_per_worker: float = 1.0  # ray: CPUs each actor requests
-    gpus_per_worker: float = 0.0  # ray: GPUs each actor requests
-    retries: int = 3  # ray: restarts of a dead actor, and retries of each call it had
+    workers: int | None = setting(None, ge=1)
+    threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
+    ray_address: str | None = setting(None, non_empty=True)  # None: a local Ray instance (or RAY_ADDRESS); "auto"
+    cpus_per_worker: float = setting(1.0, gt=0)  # ray: CPUs each actor requests
+    gpus_per_worker: float = setting(0.0, ge=0)  # ray: GPUs each actor requests
+    retries: int = setting(3, ge=0)  # ray: restarts of a dead actor, and retries of each call it had
 
     def __post_init__(self) -> None:
-        if self.executor not in EXECUTORS:
-            raise ValueError(f"unknown executor {self.executor!r}; choose one of {', '.join(EXECUTORS)}")
-        for name in ("workers", "threads_per_worker"):
-            value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ValueError(f"{name} must be at least 1, not {value}")
-        if self.cpus_per_worker <= 0 or self.gpus_per_worker < 0 or self.retries < 0:
-            raise ValueError("cpus_per_worker must be > 0, gpus_per_worker and retries >= 0")
+        check(self)
 
 
 def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
@@ -88,7 +79,7 @@ def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
         from vpr_mcap.annotate.ray_executor import RayPassExecutor
 
         return RayPassExecutor(c)
-    if c.executor == "threads" or (c.workers is None and available_cores() > 1):
+    if c.executor == Executor.THREADS or (c.workers is None and available_cores() > 1):
         return ThreadPassExecutor(c.workers, c.threads_per_worker or 1)
     if (c.workers or 1) > 1:
         return ProcessPoolPassExecutor(c.workers, c.threads_per_worker)

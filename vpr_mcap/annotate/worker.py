@@ -14,7 +14,6 @@ from __future__ import annotations
 import copyreg
 import dataclasses
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +26,7 @@ from vpr_mcap.io.sync import CameraFrame, SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.cache import Arrays, CacheStats
 from vpr_mcap.matching.methods import Method
+from vpr_mcap.timing import Timer
 
 EntryKey = tuple[str, int, str]  # (drive id, timestamp ns, cache key)
 
@@ -155,16 +155,16 @@ class PassWorker:
 
     def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays]) -> FrameOutcome:
         """:meth:`FramePass.prepare` of one frame, with the writer's cache entries ``found`` for it."""
-        start = time.perf_counter()
-        cache = JobCache(found)
-        stage = FrameMatchingStage(self.stage.config, cache, self.stage.method, self.stage.detector)
-        frames = FramePass(stage, self.sync, self.depth)
-        prepared = dataclasses.replace(frames.prepare(drive, frame), compressed=None)  # the writer has it
+        with Timer() as timer:
+            cache = JobCache(found)
+            stage = FrameMatchingStage(self.stage.config, cache, self.stage.method, self.stage.detector)
+            frames = FramePass(stage, self.sync, self.depth)
+            prepared = dataclasses.replace(frames.prepare(drive, frame), compressed=None)  # the writer has it
         return FrameOutcome(prepared, cache.written, cache.stats, stage.extractions, frames.depth_lookups,
-                            time.perf_counter() - start)
+                            timer.seconds)
 
     def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair, index: int) -> PairOutcome:
         """:func:`verify_pair` of pair ``index`` (pair-list order)."""
-        start = time.perf_counter()
-        verified = verify_pair(self.stage, query, reference, pair, index, self.model)
-        return PairOutcome(dataclasses.replace(verified, reference=None), time.perf_counter() - start)
+        with Timer() as timer:
+            verified = verify_pair(self.stage, query, reference, pair, index, self.model)
+        return PairOutcome(dataclasses.replace(verified, reference=None), timer.seconds)

@@ -25,21 +25,24 @@ import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import sklearn
 
+from vpr_mcap.choices import ClassWeight, VerifierKind
+from vpr_mcap.config import check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.learn.decision import DecisionRule, fold_spread, rule_thresholds
+from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
-from vpr_mcap.verifier.features import parse_feature
-from vpr_mcap.verifier.model import KINDS
+from vpr_mcap.verifier.features import parse_feature, split_method
 
 __all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
-           "fold_scores", "fit_verifier", "train", "operating_threshold"]
+           "fold_scores", "fit_verifier", "train", "operating_threshold", "TrainedModels", "to_folder", "train_models"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 
@@ -48,29 +51,20 @@ DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 class TrainConfig:
     """How to train one verifier; ``C`` (svm, logistic) is scikit-learn's default, the paper names none."""
 
-    kind: str = "svm"  # svm, logistic or gbm
-    C: float = 1.0
-    class_weight: str | None = None  # "balanced" for unbalanced pair lists
-    max_depth: int = 3  # gbm
-    max_iter: int = 100  # gbm: boosting rounds
-    learning_rate: float = 0.1  # gbm
-    min_samples_leaf: int = 20  # gbm
-    l2_regularization: float = 1.0  # gbm
-    target_precision: float = 1.0  # the operating threshold's precision on out-of-fold training scores
-    folds: int = 5  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
-    seed: int = 0
+    kind: VerifierKind = VerifierKind.SVM
+    C: float = setting(1.0, gt=0)
+    class_weight: ClassWeight | None = None  # balanced, for unbalanced pair lists
+    max_depth: int = setting(3, ge=1)  # gbm
+    max_iter: int = setting(100, ge=1)  # gbm: boosting rounds
+    learning_rate: float = setting(0.1, gt=0)  # gbm
+    min_samples_leaf: int = setting(20, ge=1)  # gbm
+    l2_regularization: float = setting(1.0, ge=0)  # gbm
+    target_precision: float = setting(1.0, gt=0, le=1)  # the operating threshold's precision on out-of-fold scores
+    folds: int = setting(5, ge=2)  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
+    seed: int = setting(0, ge=0, le=2**32 - 1)  # scikit-learn's random_state holds 32 bits
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {self.kind!r}")
-        if not (math.isfinite(self.C) and self.C > 0):
-            raise ValueError(f"C must be a positive number, not {self.C!r}")
-        if not 0 < self.target_precision <= 1:
-            raise ValueError(f"target precision must be in (0, 1], not {self.target_precision!r}")
-        if self.max_depth < 1 or self.max_iter < 1 or self.min_samples_leaf < 1 or self.folds < 2:
-            raise ValueError("max_depth, max_iter, min_samples_leaf must be >= 1 and folds >= 2")
-        if not (self.learning_rate > 0 and self.l2_regularization >= 0):
-            raise ValueError("learning_rate must be > 0 and l2_regularization >= 0")
+        check(self)
 
     def describe(self) -> str:
         """One line: kind and the hyper-parameters that matter for it."""
@@ -93,21 +87,53 @@ def select_rows(table: pa.Table, method: str | None = None, pair_lists: Sequence
     return table.filter(mask)
 
 
-def table_columns(table: pa.Table, features: Sequence[Feature]) -> dict[str, np.ndarray]:
-    """The columns ``features`` read, as the verifier's :data:`~vpr_mcap.verifier.Columns` (nulls as NaN / None)."""
+def table_columns(table: pa.Table, features: Sequence[Feature], full: pa.Table | None = None) -> dict[str, np.ndarray]:
+    """The columns ``features`` read, as the verifier's :data:`~vpr_mcap.verifier.Columns` (nulls as NaN / None).
+
+    A column of another method of the pair (``n_matches@crayon:sift``) comes from that method's row of the
+    same pair (pair list and index) in ``full`` (the whole table; default ``table``); NaN where it has none.
+    """
     out: dict[str, np.ndarray] = {}
     for name in ("method", "icp_status"):
         if name in table.column_names:
             out[name] = np.array(table.column(name).to_pylist(), dtype=object)
-    for name in {c for f in features for c in f.columns} - set(out):
+    wanted = {c for f in features for c in f.columns}
+    for name in {c for c in wanted if "@" not in c} - set(out):
         if name in table.column_names:
             out[name] = column_as_float(table, name)
+    by_method: dict[str, set[str]] = {}
+    for name in wanted - set(out):
+        column, method = split_method(name)
+        by_method.setdefault(method[1:], set()).add(column)
+    for method, names in by_method.items():
+        out.update(_joined(table, full if full is not None else table, method, names | {"icp_status"}))
+    return out
+
+
+def _joined(rows: pa.Table, full: pa.Table, method: str, names: set[str]) -> dict[str, np.ndarray]:
+    """``column@method`` for each of ``names``: method's value on each row's pair (NaN / None where absent)."""
+    other = select_rows(full, method, sorted(set(rows.column("pair_list").to_pylist())))
+    index = {key: i for i, key in enumerate(zip(other.column("pair_list").to_pylist(),
+                                                other.column("pair_index").to_pylist()))}
+    where = np.array([index.get(key, -1) for key in zip(rows.column("pair_list").to_pylist(),
+                                                         rows.column("pair_index").to_pylist())], dtype=int)
+    found = where >= 0
+    out: dict[str, np.ndarray] = {}
+    for name in names:
+        if name not in other.column_names:
+            continue
+        if name == "icp_status":
+            values = np.array(other.column(name).to_pylist() + [None], dtype=object)
+        else:
+            values = np.append(column_as_float(other, name), np.nan)
+        out[f"{name}@{method}"] = values[np.where(found, where, len(values) - 1)]
     return out
 
 
 def _feature_applies(rows: pa.Table, feature: Feature) -> bool:
     """A feature applies to a method unless a column it reads is null on every row (ICP columns of a count-only variant)."""
-    return all(c in rows.column_names and rows.column(c).null_count < rows.num_rows for c in feature.columns)
+    return all("@" in c or (c in rows.column_names and rows.column(c).null_count < rows.num_rows)
+               for c in feature.columns)
 
 
 def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
@@ -231,8 +257,13 @@ def operating_threshold(scores: np.ndarray, y: np.ndarray, target_precision: flo
 
 
 def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: Sequence[str], method: str,
-                 config: TrainConfig, source: str | Path = "<table>", name: str = "") -> Verifier:
-    """Fit on these rows; calibrate and set the operating threshold from out-of-fold scores."""
+                 config: TrainConfig, source: str | Path = "<table>", name: str = "",
+                 rule: DecisionRule | None = None) -> Verifier:
+    """Fit on these rows; calibrate and set the operating threshold from out-of-fold scores.
+
+    ``rule`` (:mod:`vpr_mcap.learn.decision`) sets an accept and a reject threshold (three outcomes);
+    without one the threshold is the operating threshold for ``config.target_precision`` (two outcomes).
+    """
     parsed = [parse_feature(f, source) for f in features]
     scorer, fill, x = _scorer_of(columns, y, parsed, config, source)
     model = Verifier(method=method, kind=config.kind, features=[f.spec for f in parsed], scorer=scorer, fill=fill,
@@ -243,6 +274,10 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
         oof = fold_scores(columns, y, parsed, config, folds, source)
         model.calibration = _platt(oof, y)
         model.threshold = operating_threshold(oof, y, config.target_precision)
+        if rule is not None:
+            model.threshold, model.reject_threshold = rule_thresholds(rule, oof, y, model.calibration,
+                                                                      fold_spread(oof, y, folds))
+            model.decision_rule = rule.label
         oof_scores = metrics.score(y, oof)
         accepted = oof >= model.threshold
         summary.update({"oof_ap": oof_scores.ap, "oof_r_at_100p": oof_scores.r_at_100p,
@@ -262,8 +297,9 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
           pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
-          source: str | Path = "<table>", name: str = "") -> Verifier:
-    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors."""
+          source: str | Path = "<table>", name: str = "", rule: DecisionRule | None = None) -> Verifier:
+    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors; ``rule``:
+    the decision rule of its thresholds (default: the operating threshold, two outcomes)."""
     config = config or TrainConfig()
     if method is None:
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
@@ -281,6 +317,43 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
         raise InputError(source, f"column 'label' has one class only ({n_pos} positive, {n_neg} negative rows "
                                  f"of method {method!r}); a verifier needs both")
     groups = rows.column("query_timestamp").to_numpy()
-    model = fit_verifier(table_columns(rows, parsed), y, groups, features, method, config, source, name)
+    model = fit_verifier(table_columns(rows, parsed, table), y, groups, features, method, config, source, name, rule)
     model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
     return model
+
+
+@dataclass
+class TrainedModels:
+    """What :func:`train_models` saved (each model with its file) and the methods it left out, with the
+    features each lacks."""
+
+    saved: list[tuple[Verifier, Path]]
+    skipped: dict[str, list[str]]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The files written, the methods skipped and each model's training summary, as JSON values."""
+        return {"written": [str(path) for _, path in self.saved], "skipped": self.skipped,
+                "models": [{"method": m.method, "name": m.name, "path": str(p), **m.summary} for m, p in self.saved]}
+
+
+def to_folder(output: str | Path) -> bool:
+    """Whether ``output`` is a folder for one model per method (a folder, or any name but ``*.json``)."""
+    return Path(output).is_dir() or Path(output).suffix.lower() != ".json"
+
+
+def train_models(features_file: str | Path, output: str | Path, features: Sequence[str] = DEFAULT_FEATURES,
+                 method: str | None = None, pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
+                 name: str = "", rule: DecisionRule | None = None) -> TrainedModels:
+    """Train on the pair-features table in ``features_file`` and save: the model of ``method`` (default: the
+    table's only one) as the file ``output``, or, into the folder ``output`` (:func:`to_folder`), one model per
+    method (default: each that every feature applies to), named ``<model name>.json``. All are trained before
+    any is written; ``rule``: their decision rule (:func:`train`)."""
+    output = Path(output)
+    table = read_table(features_file)
+    folder = to_folder(output)
+    methods, skipped = ([method], {}) if method or not folder else trainable_methods(table, features)
+    if not methods:
+        raise InputError(features_file, f"no method has every feature {list(features)} (each is null on every row "
+                                        f"of {', '.join(skipped)})")
+    models = [train(table, features, m, pair_lists, config, features_file, name, rule) for m in methods]
+    return TrainedModels([(m, m.save(output / f"{m.name}.json" if folder else output)) for m in models], skipped)
