@@ -22,7 +22,8 @@ class Smoothing(StrEnum):
 class Executor(StrEnum):
     """Where annotate's frame and pair passes run (``vpr_mcap/annotate/executors.py``)."""
 
-    LOCAL = "local"  # this process, or a process pool with workers > 1
+    LOCAL = "local"  # this machine: threads of this process (workers unset), inline (1) or a process pool (N > 1)
+    THREADS = "threads"  # threads of this process sharing one model (workers: how many; unset: one per core)
     RAY = "ray"  # Ray actors on this machine or a cluster
 
 

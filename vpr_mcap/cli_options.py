@@ -126,11 +126,13 @@ class ExecutorOptions(OptionGroup):
     """Where annotate's passes run; never changes what is written."""
 
     CONFIG: ClassVar[str] = "vpr_mcap.annotate.executors:ExecutorConfig"
-    workers: int | None = setting("processes (--executor ray: actors) running the frame and pair passes, each with "
-                                  "its own model and cores/N torch threads (default: 1, this process; ray: as the "
-                                  "cluster's CPUs allow)")
-    executor: str | None = setting("local (this process, or --workers processes) or ray (Ray actors; pip install "
-                                   "'vpr-mcap[ray]')", choices=Executor)
+    workers: int | None = setting("1: this process, inline; N > 1: processes (--executor threads: threads; ray: "
+                                  "actors) running the frame and pair passes, each process with its own model and "
+                                  "cores/N torch threads (default: a thread per core in this process, sharing one "
+                                  "model; ray: as the cluster's CPUs allow)")
+    executor: str | None = setting("local (this process's threads, inline with --workers 1, or --workers "
+                                   "processes), threads (--workers threads of this process) or ray (Ray actors; pip "
+                                   "install 'vpr-mcap[ray]')", choices=Executor)
     ray_address: str | None = setting("Ray cluster to join, e.g. ray://head:10001 or auto (default: start a local "
                                       "Ray instance)")
     cpus_per_worker: float | None = setting("CPUs each Ray worker requests, and its torch threads")

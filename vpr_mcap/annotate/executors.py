@@ -10,6 +10,9 @@ and matches processors emit in stream order. So every executor writes the same b
 * :class:`PassExecutor` (``--workers 1``): inline, each result computed when the writer needs it.
 * :class:`ProcessPoolPassExecutor` (``--workers N``): N spawned processes, each with its own
   :class:`~vpr_mcap.annotate.worker.PassWorker` (own model, torch threads = cores / N).
+* :class:`ThreadPassExecutor` (the default on a machine with more than one core; ``--executor threads``): one
+  thread per core in the writer's process, sharing its stage (one model, loaded once), torch at 1 thread each,
+  so frames and pairs run side by side while the writer reads, decodes and writes.
 * :class:`~vpr_mcap.annotate.ray_executor.RayPassExecutor` (``--executor ray``): Ray actors with CPU/GPU
   requests, restarted and their calls retried by Ray when a worker dies.
 
@@ -34,13 +37,14 @@ from vpr_mcap.config import check, setting
 from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_check
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
-from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec
+from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec, set_threads
 from vpr_mcap.errors import WorkerLost
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.messages import CompressedImage
+
 
 def available_cores() -> int:
     """CPU cores this process may run on."""
@@ -54,8 +58,10 @@ def available_cores() -> int:
 class ExecutorConfig:
     """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
 
-    executor: Executor = Executor.LOCAL  # local (inline, or a process pool with workers > 1) or ray
-    workers: int | None = setting(None, ge=1)  # local: processes (None or 1: inline); ray: actors (None: as CPUs allow)
+    executor: Executor = Executor.LOCAL  # local, threads or ray
+    # local: None = a thread per core (inline on one core), 1 = inline, N = processes; threads: N threads (None: a
+    # thread per core); ray: actors (None: as the cluster's CPUs allow)
+    workers: int | None = setting(None, ge=1)
     threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
     ray_address: str | None = setting(None, non_empty=True)  # None: a local Ray instance (or RAY_ADDRESS); "auto"
     cpus_per_worker: float = setting(1.0, gt=0)  # ray: CPUs each actor requests
@@ -73,6 +79,8 @@ def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
         from vpr_mcap.annotate.ray_executor import RayPassExecutor
 
         return RayPassExecutor(c)
+    if c.executor == Executor.THREADS or (c.workers is None and available_cores() > 1):
+        return ThreadPassExecutor(c.workers, c.threads_per_worker or 1)
     if (c.workers or 1) > 1:
         return ProcessPoolPassExecutor(c.workers, c.threads_per_worker)
     return PassExecutor()
@@ -162,8 +170,12 @@ class RemotePassExecutor(PassExecutor):
         found, complete = cached_entries(self.frames, drive, frame)
         if complete:
             return super().prepare(drive, frame)
-        return Collected(self.submit("prepare", drive, portable_frame(frame), found),
+        return Collected(self.submit("prepare", drive, self.portable(frame), found),
                          lambda outcome: self._store(outcome, frame.compressed))
+
+    def portable(self, frame: CameraFrame) -> CameraFrame:
+        """``frame`` as it travels to a worker (:func:`portable_frame`: workers in other processes unpickle it)."""
+        return portable_frame(frame)
 
     def _store(self, outcome: FrameOutcome, compressed: Any) -> PreparedFrame:
         """Put what a worker computed into the writer's cache and counters; the frame keeps the image as read."""
@@ -263,3 +275,57 @@ class ProcessPoolPassExecutor(RemotePassExecutor):
             for process in processes:
                 process.terminate()
         pool.shutdown(wait=True)
+
+
+# ---------------------------------------------------------------- threads of this process
+
+
+class ThreadPassExecutor(RemotePassExecutor):
+    """``workers`` threads (default: one per core) of the writer's process running its frame and pair jobs on the
+    writer's own stage: the model is loaded once and shared, frames are not copied, and the writer's reading,
+    decoding and writing go on beside the jobs. Torch runs ``threads`` intra-op threads (default 1) while the
+    pool lives, so each core runs one job instead of every core waiting on every op; results equal those of the
+    inline pass at that thread count (OpenCV's threads follow torch's). A plugin not declared ``thread_safe`` is
+    called one job at a time."""
+
+    name = "threads"
+
+    def __init__(self, workers: int | None = None, threads: int = 1) -> None:
+        super().__init__()
+        self.workers = int(workers or available_cores())
+        self.threads = int(threads)
+        self.capacity = 2 * self.workers
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._worker: PassWorker | None = None
+        self._threads_before = (0, 0)  # torch's and OpenCV's threads before the pool started
+
+    def bind(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> None:
+        PassExecutor.bind(self, frames, model, matching)
+        if self._pool is None:
+            self.start(WorkSpec(frames.stage.config, frames.sync, frames.depth, model))
+        self._worker = PassWorker.sharing(frames, model)  # this run's stage: a batch row may bring another
+
+    def start(self, spec: WorkSpec) -> None:
+        import cv2
+        import torch
+
+        self._threads_before = (torch.get_num_threads(), cv2.getNumThreads())
+        set_threads(self.threads)
+        self._pool = concurrent.futures.ThreadPoolExecutor(self.workers, thread_name_prefix="vpr-mcap-pass")
+
+    def submit(self, method: str, *args: Any) -> Job:
+        return _FutureJob(self._pool.submit(getattr(self._worker, method), *args))
+
+    def portable(self, frame: CameraFrame) -> CameraFrame:
+        return frame  # the same process: nothing to pickle
+
+    def stop(self, abort: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        pool.shutdown(wait=True, cancel_futures=abort)  # running jobs finish (a thread cannot be killed)
+        import cv2
+        import torch
+
+        torch.set_num_threads(self._threads_before[0])
+        cv2.setNumThreads(self._threads_before[1])

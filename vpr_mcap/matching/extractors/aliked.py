@@ -5,10 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import ModuleType
 
+import numpy as np
 import torch
 
-from vpr_mcap.matching.lightglue_package import PackagedExtractor
-from vpr_mcap.matching.runtime import DeviceOption
+from vpr_mcap.matching.base import Features, to_rgb_uint8
+from vpr_mcap.matching.lightglue_package import PackagedExtractor, load_package_weights
+from vpr_mcap.matching.runtime import DeviceOption, resolve_device
 
 
 @dataclass
@@ -16,6 +18,7 @@ class AlikedConfig(DeviceOption):
     model: str = "aliked-n16"  # ALIKED variant
     max_keypoints: int = 4096  # the paper's SuperPoint budget
     detection_threshold: float = 0.05  # ALIKED's own default 0.2 keeps ~700/640-px frame; see docs/matching.md
+    fast: bool = True  # the network computed with less memory traffic (aliked_forward.py); False: the package's own
 
 
 class AlikedExtractor(PackagedExtractor):
@@ -24,7 +27,29 @@ class AlikedExtractor(PackagedExtractor):
     name = "aliked"
     Config = AlikedConfig
 
+    def __init__(self, **options: object) -> None:
+        c = AlikedConfig(**options)
+        if not c.fast:
+            super().__init__(**options)  # the package's network
+            self.forward = None
+            return
+        from vpr_mcap.matching.extractors.aliked_forward import FastAliked
+
+        self.config, self.device, self.net = c, resolve_device(c.device), None
+        self.forward = FastAliked(load_package_weights(f"{c.model}.pth", self.device), c.max_keypoints,
+                                  c.detection_threshold)
+
     def build(self, package: ModuleType) -> torch.nn.Module:
         c = self.config
         return package.ALIKED(model_name=c.model, max_num_keypoints=c.max_keypoints,
                               detection_threshold=c.detection_threshold)
+
+    @torch.no_grad()
+    def extract(self, image_rgb: np.ndarray) -> Features:
+        if self.forward is None:
+            return super().extract(image_rgb)
+        image = to_rgb_uint8(image_rgb)
+        tensor = torch.from_numpy(image).to(self.device).float().div(255.0).permute(2, 0, 1)[None]  # channels-last
+        out = self.forward(tensor)
+        h, w = image.shape[:2]
+        return Features(out.keypoints.cpu().numpy(), out.descriptors.cpu().numpy(), out.scores.cpu().numpy(), (w, h))
