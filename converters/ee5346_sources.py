@@ -57,6 +57,15 @@ def source_url(relative: str, mirror: str | None = None) -> str:
     return SOURCES[folder] + name
 
 
+def local_mirror(mirror: str | None) -> Path | None:
+    """The folder a ``file://`` mirror names (an input the download must not write into), else None."""
+    if not mirror or not mirror.startswith("file:"):
+        return None
+    from urllib.parse import unquote, urlparse
+
+    return Path(unquote(urlparse(mirror).path))
+
+
 def ensure_ee5346(folder: str | Path | None = None, mirror: str | None = None,
                   progress: Progress | None = None) -> tuple[Path, int]:
     """Make ``folder`` (default :func:`default_ee5346_dir`) hold every file verified; returns it and how

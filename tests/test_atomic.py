@@ -72,13 +72,18 @@ def test_partial_of_an_interrupted_write_is_removed_at_once(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("existing", [False, True])
 @pytest.mark.parametrize("writer", ["atomic_output", "atomic_path"])
-def test_file_is_fsynced_before_the_rename_and_the_folder_after(tmp_path, monkeypatch, writer):
+def test_file_is_fsynced_before_the_rename_and_the_folder_after(tmp_path, monkeypatch, writer, existing):
+    target = tmp_path / "out.bin"
+    if existing:
+        target.write_bytes(b"old")
     events = []
     real_fsync, real_replace = os.fsync, os.replace
 
-    def fsync(fd):  # the real fsync, recording what it was given
-        events.append(("fsync", "folder" if stat.S_ISDIR(os.fstat(fd).st_mode) else "file"))
+    def fsync(fd):  # the real fsync, recording what it was given and whether the target holds the new bytes
+        kind = "folder" if stat.S_ISDIR(os.fstat(fd).st_mode) else "file"
+        events.append(("fsync", kind, target.exists() and target.read_bytes() == b"data"))
         real_fsync(fd)
 
     def replace(a, b):
@@ -87,14 +92,15 @@ def test_file_is_fsynced_before_the_rename_and_the_folder_after(tmp_path, monkey
 
     monkeypatch.setattr(os, "fsync", fsync)
     monkeypatch.setattr(os, "replace", replace)
-    target = tmp_path / "out.bin"
     if writer == "atomic_output":
         with atomic_output(target) as (_, f):
             f.write(b"data")
     else:
         with atomic_path(target) as tmp:
             tmp.write_bytes(b"data")
-    assert events == [("fsync", "file"), ("replace", "out.bin"), ("fsync", "folder")]
+    # a new target is renamed without replacing (renameat2), an existing one replaced by os.replace
+    assert events == [("fsync", "file", False), *([("replace", "out.bin")] if existing else []),
+                      ("fsync", "folder", True)]
     assert target.read_bytes() == b"data"
 
 

@@ -66,9 +66,9 @@ def test_batch_writes_each_row_as_annotate_would_skips_finished_and_refuses_stal
 @pytest.mark.parametrize("case, words", [
     ("empty", ["manifest is empty"]),
     ("columns", ["jobs.csv:1", "expected the columns"]),
-    ("missing", ["jobs.csv:2", "nope.mcap", "no such file"]),
+    ("missing", ["jobs.csv:2", "nope.mcap", "no such MCAP file"]),
     ("twice", ["jobs.csv:3", "also the output of line 2"]),
-    ("input", ["jobs.csv:2", "would overwrite an input"]),
+    ("input", ["jobs.csv:2", "would overwrite the input"]),
 ])
 def test_a_bad_manifest_is_one_line_exit_2_before_any_work(drives, tmp_path, capsys, case, words):
     text = {"empty": "# nothing\n",

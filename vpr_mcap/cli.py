@@ -32,7 +32,6 @@ from vpr_mcap.cli_support import (
 )
 from vpr_mcap.contract import SMOOTHING_MODES
 from vpr_mcap.errors import InputError, OfflineError, WorkerLost
-from vpr_mcap.io.atomic import check_output
 
 app = typer.Typer(
     name="vpr-mcap",
@@ -255,7 +254,7 @@ def synth_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True)
+    ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True, inputs=())
     t0 = time.perf_counter()
     with ui.bar("synth") as update:
         folder = write_traversal(out_dir, cfg, update, ui.overwrite)
@@ -283,7 +282,7 @@ def convert_cmd(
                                 help="threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)"),
 ) -> dict:
     """Pack a dataset folder into one MCAP file (written atomically)."""
-    ui.output(output)
+    ui.output(output, inputs=[source])
     from vpr_mcap.io.plugins import ConvertConfig, convert
 
     config = ConvertConfig(
@@ -385,7 +384,7 @@ def submap_cmd(
     smoothing: str = _smoothing_option(),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
-    ui.output(output)
+    ui.output(output, inputs=[drive])
     from vpr_mcap.io.reader import open_reader, require_topics
     from vpr_mcap.io.sync import SyncConfig, synchroniser_for
     from vpr_mcap.processors.runner import run_processors
@@ -538,7 +537,7 @@ def annotate_cmd(
     **options,
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
-    ui.output(output)
+    ui.output(output, inputs=[drive, reference, pairs, options["model"], options["config_file"], options["config_from"]])
     from vpr_mcap.annotate import annotate
     from vpr_mcap.annotate.executors import make_executor
 
@@ -570,9 +569,8 @@ def batch_cmd(
     from vpr_mcap.annotate.executors import make_executor
 
     config, execution = _annotate_config(**options), _executor_config(**options)
-    if output is not None:
-        check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
-    rows = read_manifest(manifest, output)
+    ui.output(output or manifest.parent, container=True, inputs=())  # a folder; its finished outputs stay
+    rows = read_manifest(manifest, output, [options["model"], options["config_file"], options["config_from"]])
     with ui.progress("batch") as progress, make_executor(execution) as passes:
         results = run_batch(rows, config, options["model"], passes, ui.overwrite, progress)
     for r in results:
@@ -657,7 +655,7 @@ def demo_cmd(
                                      "and cores/N torch threads (same output)"),
 ) -> dict:
     """Synthesise day + night drives, convert, annotate, export, train, evaluate; print the table."""
-    ui.output(out, folder=True)
+    ui.output(out, folder=True, inputs=())
     from vpr_mcap.demo import DemoConfig, run_demo
 
     w, h = _image_size(image_size)
@@ -692,7 +690,7 @@ def export_cmd(
     list_name: str | None = typer.Option(None, "--list-name", help="pair-list name written on every row (default: each file's name)"),
 ) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
-    ui.output(output)
+    ui.output(output, inputs=inputs)
     from vpr_mcap.learn.export import ExportConfig, export
 
     with ui.bar("export") as update:
@@ -721,7 +719,7 @@ def view_cmd(
     except ImportError as exc:
         raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
 
-    ui.output(output)
+    ui.output(output, inputs=[drive])
     with ui.bar("view (messages)") as update:
         report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None))
     ui.say(f"wrote {output}: {report.messages} messages as {sum(report.entities.values())} rows on "
@@ -751,7 +749,7 @@ def train_cmd(
 ) -> dict:
     """Train a verifier (default: the paper's linear SVM), calibrate it and choose its accept threshold; save as JSON."""
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
-    ui.output(output, folder=to_dir)
+    ui.output(output, folder=to_dir, inputs=[features_file])
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import TrainConfig, train, trainable_methods
 
@@ -795,7 +793,7 @@ def evaluate_cmd(
     pair_lists: str | None = _names_option(None, "comma-separated pair lists (default: all labelled)"),
 ) -> dict:
     """F1, AP and R@100P per method and pair list; scored by a model where one is given, else by n_matches."""
-    ui.output(output, folder=True)
+    ui.output(output, folder=True, inputs=[features_file, *model])
     from vpr_mcap.learn.evaluate import evaluate, write_report
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.verifier import load_verifier
@@ -825,7 +823,7 @@ def import_ee5346_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
 ) -> dict:
     """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
-    ui.output(output)
+    ui.output(output, inputs=[data_dir])
     from converters.ee5346 import import_ee5346
     from vpr_mcap.learn.schema import write_table
 
@@ -853,8 +851,10 @@ def download_ee5346_cmd(
     Idempotent, so no --overwrite: files whose SHA-256 matches are kept, the others fetched again."""
     from converters.ee5346_sources import FILES, ensure_ee5346
 
-    if output is not None:
-        check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
+    from converters.ee5346_sources import default_ee5346_dir, local_mirror
+
+    # a folder (not a file); its verified files stay
+    ui.output(output or default_ee5346_dir(), container=True, inputs=[local_mirror(mirror)])
     folder, downloaded = ensure_ee5346(output, mirror)
     ui.say(f"{folder}: {len(FILES)} files verified, {downloaded} downloaded")
     return {"written": [str(folder / relative) for relative in FILES], "downloaded": downloaded}
@@ -872,7 +872,9 @@ def reproduce_ee5346_cmd(
     c: float = typer.Option(1.0, "--C", callback=_positive("--C"), help="the paper SVMs' regularisation C (> 0)"),
 ) -> dict:
     """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
-    ui.output(output, folder=True)
+    from converters.ee5346_sources import default_ee5346_dir
+
+    ui.output(output, folder=True, inputs=[data_dir or default_ee5346_dir()])
     from converters.ee5346 import import_ee5346
     from converters.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn import protocol as protocols

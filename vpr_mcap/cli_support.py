@@ -24,7 +24,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,7 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from vpr_mcap.io.atomic import check_output
+from vpr_mcap.io.outputs import check_output, command_outputs, declare
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROGRESS_SECONDS_ENV = "VPR_MCAP_PROGRESS_SECONDS"
@@ -160,9 +160,15 @@ class Ui:
         if not self.json and not self.quiet:
             self.out.print(renderable)
 
-    def output(self, path: Path, folder: bool = False) -> Path:
-        """Check an output before any work: writable, and not already there unless --overwrite."""
-        return check_output(path, self.overwrite, folder)
+    def output(self, path: Path, *, inputs: Iterable[Path | None], folder: bool = False,
+               container: bool = False) -> Path:
+        """Check an output before any work: never one of the command's ``inputs`` (files or folders: the same
+        file, a link to one, inside an input folder, or a folder holding one), writable, and not already there
+        unless --overwrite; then declare it, so that what the command wrote there is removed if it fails. A
+        ``container`` is a folder the outputs go into, whose files stay (batch, download-ee5346)."""
+        check_output(path, self.overwrite, folder, inputs, container)
+        declare(path, container)
+        return path
 
     @contextlib.contextmanager
     def progress(self, label: str) -> Iterator[Callable[[str, int, int | None], None]]:
@@ -230,12 +236,14 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
 
         @functools.wraps(fn)
         def run(**kwargs: Any) -> None:
+            from vpr_mcap.io.inputs import reading_once
             from vpr_mcap.io.integrity import verification
 
             ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json", False),
                     overwrite=kwargs.pop("overwrite", False))
             verify = not kwargs.pop("no_verify", False)
-            with ui.logging(), verification(verify):
+            # every input read once; what the command wrote undone if it fails (vpr_mcap.io.outputs)
+            with ui.logging(), verification(verify), reading_once(), command_outputs(ui.overwrite):
                 result = fn(ui, **kwargs)
             if ui.json and result is not None:
                 typer.echo(json.dumps({"command": name, **result}, indent=2, default=str))

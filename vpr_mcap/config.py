@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import read_input_text
 
 T = TypeVar("T")
 
@@ -36,10 +37,7 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.suffix.lower() not in (".toml", ".json"):
         raise InputError(path, "a configuration file is .toml or .json")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(path, f"cannot read ({exc.strerror or exc})") from None
+    text = read_input_text(path, "configuration file")  # read once: a pipe works
     try:
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:

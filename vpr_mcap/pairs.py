@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import read_input_text
 
 __all__ = ["Pair", "read_pairs", "read_pairs_csv", "read_pairs_ee5346", "CSV_COLUMNS"]
 
@@ -131,14 +132,7 @@ def read_pairs_ee5346(path: str | Path, text: str | None = None) -> list[Pair]:
 
 
 def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheet exports) is dropped
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except (IsADirectoryError, PermissionError) as exc:
-        raise InputError(path, f"cannot read it ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"not a UTF-8 text file ({exc.reason})") from None
+    return read_input_text(path, "pair list")  # read once (a pipe works), one-line errors, BOM dropped
 
 
 def _parse_image_name(path: Path, line: int, name: str) -> tuple[str, int]:

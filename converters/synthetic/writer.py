@@ -5,9 +5,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -22,6 +19,7 @@ from converters.synthetic.noise import hash_u64
 from converters.synthetic.world import SyntheticWorld
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import pose_from_xyzrpy, xyzrpy_from_pose
+from vpr_mcap.io.atomic import atomic_folder
 
 INS_HEADER = (
     "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,"
@@ -114,6 +112,14 @@ def _write_text(path: Path, text: str) -> None:
     path.write_text(text)
 
 
+def _write_png(path: Path, image: np.ndarray) -> None:
+    """Encode with OpenCV, write with Python: a full disk is an error naming the errno (imwrite only says False)."""
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise ValueError(f"OpenCV cannot encode {path.name} as PNG ({image.shape}, {image.dtype})")
+    path.write_bytes(data.tobytes())
+
+
 def _write_static(root: Path, cfg: SynthConfig) -> None:
     """extrinsics/*.txt and models/stereo_narrow_left.txt."""
     for sensor, values in EXTRINSICS.items():
@@ -132,7 +138,7 @@ def _write_images(root, cfg, world, traj, stamps, progress) -> None:
     for i, (t, T) in enumerate(zip(stamps, poses)):
         noise_seed = int(hash_u64(cfg.seed, cfg.world_seed, 13, i)[0] >> np.uint64(1))
         rgb = world.render(T, K, cfg.image_size, cfg.condition, noise_seed, bonnet=True, exposure=exposure)
-        cv2.imwrite(str(out / f"{int(t)}.png"), camera.mosaic_gbrg(rgb))
+        _write_png(out / f"{int(t)}.png", camera.mosaic_gbrg(rgb))
         if progress:
             progress(i + 1, len(stamps))
     _write_text(root / "stereo.timestamps", "".join(f"{int(t)} 1\n" for t in stamps))
@@ -164,7 +170,7 @@ def _write_velodyne(root: Path, name: str, stamps: np.ndarray, traj: Trajectory,
     poses = traj.vehicle_poses(stamps)
     for t, T in zip(stamps, poses):
         image = lidar.velodyne_image(world, T @ T_vehicle(name), model, int(t), rng, cfg.lidar_range_noise_m)
-        cv2.imwrite(str(out / f"{int(t)}.png"), image)
+        _write_png(out / f"{int(t)}.png", image)
     _write_text(root / f"{name}.timestamps", "".join(f"{int(t)} 1\n" for t in stamps))
     _write_text(root / "ground_truth" / f"{name}_poses.csv", _pose_rows(stamps, poses))
 
@@ -215,9 +221,8 @@ def write_traversal(
     target = Path(out_dir) / folder_name(start_time_us(cfg))
     if target.exists() and not overwrite:
         raise InputError(target, "already exists (remove it, pass overwrite, or pick another --seed)")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
-    try:
+    # built beside the target and put in place whole; on failure nothing stays, not even a folder it made
+    with atomic_folder(target, replace=overwrite) as tmp:
         world = SyntheticWorld(world_seed=cfg.world_seed, seed=cfg.seed)
         traj = Trajectory(cfg, int(times.stereo[0]))
         _write_static(tmp, cfg)
@@ -229,10 +234,4 @@ def write_traversal(
             for stream, name in enumerate(("velodyne_left", "velodyne_right")):
                 _write_velodyne(tmp, name, times.velodyne, traj, world, cfg, stream)
         _write_images(tmp, cfg, world, traj, times.stereo, progress)
-        if target.exists():
-            shutil.rmtree(target)
-        os.replace(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return target

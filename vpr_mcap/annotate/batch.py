@@ -17,7 +17,7 @@ before any work unless ``overwrite``. A row that fails on bad input leaves no ou
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,12 +26,13 @@ from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, default_cache_dir, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file
 from vpr_mcap.io.integrity import verification
+from vpr_mcap.io.outputs import overlap
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
 from vpr_mcap.matching.cache import CacheStats
-from vpr_mcap.pairs import _read_text as read_text  # the pair lists' reader: one-line errors for unreadable files
 from vpr_mcap.pairs import csv_table
 
 COLUMNS = ("query", "reference", "pairs", "output")
@@ -64,10 +65,12 @@ class RowResult:
     error: str = ""
 
 
-def read_manifest(path: str | Path, output_dir: str | Path | None = None) -> list[Row]:
-    """The rows of a manifest, checked: columns, files present, outputs distinct and none an input."""
+def read_manifest(path: str | Path, output_dir: str | Path | None = None,
+                  inputs: Iterable[Path | None] = ()) -> list[Row]:
+    """The rows of a manifest, checked: columns, files present, outputs distinct and none an input (of any row,
+    the manifest itself, or the other ``inputs`` of the batch: model, configuration)."""
     path = Path(path)
-    header_line, columns, table = csv_table(path, read_text(path), "manifest")
+    header_line, columns, table = csv_table(path, read_input_text(path, "manifest"), "manifest")
     unknown = [c for c in columns if c not in COLUMNS]
     if unknown or any(c not in columns for c in REQUIRED):
         raise InputError(path, f"header {columns}: expected the columns {list(COLUMNS)} (query and output "
@@ -84,21 +87,25 @@ def read_manifest(path: str | Path, output_dir: str | Path | None = None) -> lis
             return (root / value).resolve() if value else None
 
         row = Row(n, resolve("query"), resolve("reference"), resolve("pairs"), resolve("output", out_base))
-        for p in row.inputs:
-            if not p.is_file():
-                raise InputError(path, f"{p}: no such file", line=n)
-        if row.output in (p.resolve() for p in row.inputs):
-            raise InputError(path, f"output {row.output} would overwrite an input", line=n)
+        for p in (row.query, row.reference):
+            if p is not None:
+                try:
+                    require_regular_file(p, "MCAP file")
+                except InputError as exc:
+                    raise InputError(path, str(exc), line=n) from None
+        if row.pairs is not None and not row.pairs.exists():  # a pipe is fine: it is read once
+            raise InputError(path, f"{row.pairs}: no such file", line=n)
         if row.output in outputs:
             raise InputError(path, f"output {row.output} is also the output of line {outputs[row.output]}", line=n)
         outputs[row.output] = n
         rows.append(row)
     if not rows:
         raise InputError(path, "manifest has a header but no rows")
-    every_input = {p for r in rows for p in r.inputs}
+    every_input = [path, *inputs, *dict.fromkeys(p for r in rows for p in r.inputs)]
     for r in rows:
-        if r.output in every_input:
-            raise InputError(path, f"output {r.output} is an input of another row", line=r.line)
+        reason = overlap(r.output, every_input)
+        if reason is not None:
+            raise InputError(path, f"output {r.output} {reason}", line=r.line)
     return rows
 
 
@@ -128,6 +135,7 @@ def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:
     return "finished" if all(_comparable(found.get(name, {})) == want for name, want in expected.items()) else "stale"
 
 
+@reading_once()  # a model or pair list named by several rows is read once
 def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path: str | Path | None = None,
               executor: PassExecutor | None = None, overwrite: bool = False,
               progress: Progress | None = None) -> list[RowResult]:

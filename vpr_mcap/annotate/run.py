@@ -38,6 +38,8 @@ from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
+from vpr_mcap.io.inputs import reading_once, require_regular_file
+from vpr_mcap.io.outputs import refuse_overlap
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
@@ -217,6 +219,13 @@ def recorded_config(path: str | Path) -> AnnotateConfig:
         raise InputError(path, f"recorded configuration: {exc}") from None
 
 
+def weights_of(matching: MatchingConfig) -> list[Path]:
+    """The weights folders and files a run of ``matching`` reads (:func:`~vpr_mcap.matching.weights.weights_locations`)."""
+    from vpr_mcap.matching.weights import weights_locations
+
+    return weights_locations(matching.matcher_options, matching.extractor_options, matching.detector_options)
+
+
 def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
     """Prepare the ``needed`` frames of ``drive`` into the store in one streaming read (stops when all are)."""
     ref = StreamContext(drive.path, context.sync, track.poses, needed)
@@ -238,6 +247,7 @@ def query_chain(context: AnnotateContext) -> list[Processor]:
     return chain
 
 
+@reading_once()  # the pair list and the model are read once, and hashed from what was read
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
              pairs_file: str | Path | None = None, model_path: str | Path | None = None,
              config: AnnotateConfig | None = None, progress: Progress | None = None,
@@ -253,10 +263,8 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     query_path, output = Path(query_path), Path(output)
     reference_path = Path(reference_path) if reference_path is not None else query_path
     for p in (query_path, reference_path):
-        if not p.is_file():
-            raise InputError(p, "no such MCAP file")
-    if output.resolve() in (query_path.resolve(), reference_path.resolve()):
-        raise InputError(output, "output would overwrite an input file")
+        require_regular_file(p, "MCAP file")
+    refuse_overlap(output, [query_path, reference_path, pairs_file, model_path, *weights_of(cfg.matching)])
     same_drive = query_path.resolve() == reference_path.resolve()
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}

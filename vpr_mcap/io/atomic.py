@@ -5,39 +5,45 @@ The temporary file is ``.<target name>.<host>-<pid>.<random>.partial``: on an er
 power cut it stays, and the next write into that folder removes it once the process that made it is
 gone (same host, pid no longer alive), so a concurrent run's live partial is never touched. Before the
 rename the file is fsynced, and the folder after it, so a crash leaves the old target or the new one,
-never an empty file.
+never an empty file. The rename of a new output never replaces a file that appeared meanwhile, folders
+the write made are removed again when it fails, and a full disk is named by the output it hit
+(:mod:`vpr_mcap.io.outputs`). A folder output (:func:`atomic_folder`) is built the same way and put in
+place whole.
 """
 
 from __future__ import annotations
 
 import contextlib
+import glob
 import logging
 import os
 import re
-import glob
-import socket
+import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from vpr_mcap.errors import InputError
+from vpr_mcap.io.outputs import (
+    FULL_ERRNOS,
+    check_output,
+    commit,
+    host,
+    make_folders,
+    overwriting,
+    partial_prefix,
+    remove_empty_folders,
+)
+
+__all__ = ["atomic_output", "atomic_path", "atomic_folder", "check_output", "remove_stale_partials"]
 
 log = logging.getLogger(__name__)
 
 
-def _umask_mode() -> int:
-    """The mode a plain ``open()`` would give a new file (mkstemp makes 0600 files)."""
+def _umask_mode(folder: bool = False) -> int:
+    """The mode a plain ``open()`` (``mkdir()``) would give a new file (folder); mkstemp makes 0600 files."""
     mask = os.umask(0)
     os.umask(mask)
-    return 0o666 & ~mask
-
-
-def _host() -> str:
-    return re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname()) or "host"
-
-
-def _partial_prefix(target: Path, pid: int | None = None) -> str:
-    return f".{target.name}.{_host()}-{os.getpid() if pid is None else pid}."
+    return (0o777 if folder else 0o666) & ~mask
 
 
 def _pid_alive(pid: int) -> bool:
@@ -54,11 +60,11 @@ _swept: set[Path] = set()
 
 
 def remove_stale_partials(folder: str | Path) -> list[Path]:
-    """Remove the partial files in ``folder`` left by dead processes of this host (one warning each).
+    """Remove the partial files and folders in ``folder`` left by dead processes of this host (one warning each).
 
     A partial whose process is alive (a concurrent run) or that another host made is left alone.
     """
-    pattern = re.compile(rf"^\..+\.{re.escape(_host())}-(\d+)\.[^.]+\.partial")
+    pattern = re.compile(rf"^\..+\.{re.escape(host())}-(\d+)\.[^.]+\.partial")
     removed = []
     try:
         entries = list(os.scandir(folder))
@@ -70,34 +76,12 @@ def remove_stale_partials(folder: str | Path) -> list[Path]:
             continue
         with contextlib.suppress(FileNotFoundError):  # a concurrent run removed it first
             if entry.is_dir(follow_symlinks=False):
-                continue
-            os.unlink(entry.path)
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
             removed.append(Path(entry.path))
             log.warning("removed %s, left by an interrupted run (pid %s)", entry.path, m.group(1))
     return removed
-
-
-def check_output(target: str | Path, overwrite: bool = True, folder: bool = False) -> Path:
-    """Refuse an output path that cannot be written before any work: an existing folder where a file is
-    wanted (or a file where a folder is), a path under a file, an existing output without ``overwrite``."""
-    target = Path(target)
-    for parent in target.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(target, f"cannot be created: {parent} is a file, not a folder")
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise InputError(target, f"cannot be created: no permission to write in {parent}")
-            break
-    if target.exists() or target.is_symlink():
-        if folder and not target.is_dir():
-            raise InputError(target, "is a file; the output is a folder")
-        if not folder and target.is_dir():
-            raise InputError(target, "is a folder; give the output file's name")
-        if folder and target.is_dir() and not any(target.iterdir()):
-            return target  # an empty folder is no output to lose
-        if not overwrite:
-            raise InputError(target, "already exists (pass --overwrite to replace it)")
-    return target
 
 
 def _fsync_folder(folder: Path) -> None:
@@ -119,64 +103,99 @@ def _fsync_file(path: Path) -> None:
         os.fsync(handle.fileno())
 
 
-def _temporary(target: Path, suffix: str) -> tuple[int, Path]:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    folder = target.parent.resolve()
+def _sweep(folder: Path) -> None:
+    folder = folder.resolve()
     if folder not in _swept:  # once per folder and process: a cache folder holds thousands of entries
         _swept.add(folder)
         remove_stale_partials(folder)
-    fd, name = tempfile.mkstemp(prefix=_partial_prefix(target), suffix=f".partial{suffix}", dir=target.parent)
-    return fd, Path(name)
 
 
 def _remove_own_partials(target: Path) -> None:
     """Remove this process's partials of ``target``: what an interrupt inside the set-up could leave."""
-    for p in target.parent.glob(f"{glob.escape(_partial_prefix(target))}*.partial*"):
-        p.unlink(missing_ok=True)
+    for p in target.parent.glob(f"{glob.escape(partial_prefix(target))}*.partial*"):
+        if p.name.endswith(".partial.old"):  # what an earlier commit of this run replaced, kept to put back
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
 
 
-def _commit(tmp: Path, target: Path) -> None:
-    os.chmod(tmp, _umask_mode())
-    os.replace(tmp, target)
-    _fsync_folder(target.parent)
+def _named(exc: OSError, target: Path) -> OSError:
+    """A full disk (or quota, or file-size limit) named by the output it hit, not by its partial file."""
+    if exc.errno in FULL_ERRNOS:
+        return OSError(exc.errno, f"cannot be written: {exc.strerror or os.strerror(exc.errno)}", str(target))
+    return exc
 
 
 @contextlib.contextmanager
-def atomic_output(target: str | Path, mode: str = "wb") -> Iterator[tuple[Path, object]]:
+def _writing(target: str | Path, replace: bool | None, make: Callable[[Path], Path], folder: bool = False):
+    """The steps every atomic writer shares: check, make the folders, a partial beside the target, and at the
+    end the rename, or on any failure the removal of the partial and of the folders this write made."""
+    target = Path(target)
+    check_output(target, folder=folder)
+    existed = target.exists() or target.is_symlink()
+    replace = replace if replace is not None else existed or overwriting()
+    made: list[Path] = []
+    try:
+        made = make_folders(target.parent)
+        _sweep(target.parent)
+        tmp = make(target)
+        yield tmp
+        if not folder:
+            _fsync_file(tmp)
+        os.chmod(tmp, _umask_mode(folder))
+        commit(tmp, target, replace)
+        _fsync_folder(target.parent)
+    except BaseException as exc:  # an error or an interrupt, even one inside the set-up: leave nothing
+        _remove_own_partials(target)
+        remove_empty_folders(made)
+        if isinstance(exc, OSError) and _named(exc, target) is not exc:
+            raise _named(exc, target) from exc
+        raise
+
+
+def _partial_file(suffix: str) -> Callable[[Path], Path]:
+    def make(target: Path) -> Path:
+        fd, name = tempfile.mkstemp(prefix=partial_prefix(target), suffix=f".partial{suffix}", dir=target.parent)
+        os.close(fd)
+        return Path(name)
+
+    return make
+
+
+@contextlib.contextmanager
+def atomic_output(target: str | Path, mode: str = "wb", replace: bool | None = None) -> Iterator[tuple[Path, object]]:
     """Yield ``(temp_path, open_file)`` for a temporary file next to ``target``.
 
     On normal exit the file is flushed, fsynced and renamed to ``target`` (then the folder fsynced); on
     any exception (including KeyboardInterrupt) it is deleted, so no half-written file is left at ``target``.
+    ``replace`` (default: when ``target`` existed at the start, or the command runs with --overwrite) lets
+    the rename replace a file at ``target``; otherwise a file that appeared meanwhile is an error
+    (:class:`~vpr_mcap.io.outputs.OutputAppeared`). Caches, whose entries are equal whoever writes them, pass True.
     """
-    target = Path(target)
-    check_output(target)
-    try:
-        fd, tmp = _temporary(target, "")
-        with os.fdopen(fd, mode) as handle:
-            yield tmp, handle
-            handle.flush()
-            os.fsync(handle.fileno())
-        _commit(tmp, target)
-    except BaseException:  # an error or an interrupt, even one inside the set-up: remove this run's partial
-        _remove_own_partials(target)
-        raise
+    with _writing(target, replace, _partial_file("")) as tmp, open(tmp, mode) as handle:
+        yield tmp, handle
 
 
 @contextlib.contextmanager
-def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
+def atomic_path(target: str | Path, suffix: str = "", replace: bool | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``target`` for libraries that open files themselves.
 
     When the block ends the file is fsynced and renamed to ``target`` (then the folder fsynced); on
-    failure it is removed.
+    failure it is removed. ``replace`` as for :func:`atomic_output`.
     """
-    target = Path(target)
-    check_output(target)
-    try:
-        fd, tmp = _temporary(target, suffix)
-        os.close(fd)
+    with _writing(target, replace, _partial_file(suffix)) as tmp:
         yield tmp
-        _fsync_file(tmp)
-        _commit(tmp, target)
-    except BaseException:  # an error or an interrupt, even one inside the set-up: remove this run's partial
-        _remove_own_partials(target)
-        raise
+
+
+def _partial_folder(target: Path) -> Path:
+    return Path(tempfile.mkdtemp(prefix=partial_prefix(target), suffix=".partial", dir=target.parent))
+
+
+@contextlib.contextmanager
+def atomic_folder(target: str | Path, replace: bool | None = None) -> Iterator[Path]:
+    """Yield a temporary folder next to ``target``, filled by the block and put in place whole when it ends
+    (an old folder there swapped out in one step); on failure removed. ``replace`` as for :func:`atomic_output`."""
+    with _writing(target, replace, _partial_folder, folder=True) as tmp:
+        yield tmp

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import require_regular_file
 
 log = logging.getLogger(__name__)
 
@@ -80,12 +81,8 @@ def check_file(path: str | Path) -> FileCheck:
     Raises :class:`InputError` naming the damaged byte range; memoised per file version.
     """
     path = Path(path)
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        raise InputError(path, "no such MCAP file") from None
-    if not path.is_file():
-        raise InputError(path, "not a file")
+    require_regular_file(path, "MCAP file")  # a pipe cannot be sought: refused with a clear message
+    st = path.stat()
     verify = verifying()
     key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, verify)
     found = _checked.get(key) or (_checked.get(key[:-1] + (True,)) if not verify else None)

@@ -2,36 +2,33 @@
 
 An MCAP input is named by its content id (:func:`vpr_mcap.io.integrity.check_file`: SHA-256 of its
 summary section and data-section CRC, the same id the frame cache keys drives by), so a renamed copy
-has the same id and a drive with any other byte has another; any other input by the SHA-256 of its bytes.
+has the same id and a drive with any other byte has another; any other input by the SHA-256 of the bytes
+the run read (:mod:`vpr_mcap.io.inputs`: never by opening it a second time, so a pipe works).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from vpr_mcap.io.inputs import input_digest
 from vpr_mcap.io.integrity import check_file
 
-__all__ = ["file_sha256", "file_record", "provenance_record"]
-
-
-def file_sha256(path: str | Path) -> str:
-    """``sha256:<hex>`` of the whole file, streamed in 1 MiB blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        for block in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(block)
-    return f"sha256:{digest.hexdigest()}"
+__all__ = ["file_record", "provenance_record"]
 
 
 def file_record(path: str | Path, mcap: bool = True) -> dict[str, str]:
-    """``{name, size_bytes, content_hash}`` of one input (``mcap-content:<id>`` for an MCAP, else ``sha256:``)."""
+    """``{name, size_bytes, content_hash}`` of one input (``mcap-content:<id>`` for an MCAP, else ``sha256:``
+    of the bytes this run read)."""
     path = Path(path)
-    content = f"mcap-content:{check_file(path).content_id}" if mcap else file_sha256(path)
-    return {"name": path.name, "size_bytes": str(path.stat().st_size), "content_hash": content}
+    if mcap:
+        check = check_file(path)
+        content, size = f"mcap-content:{check.content_id}", check.size
+    else:
+        content, size = input_digest(path)
+    return {"name": path.name, "size_bytes": str(size), "content_hash": content}
 
 
 def created_utc() -> str:

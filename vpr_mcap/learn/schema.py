@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.io.inputs import is_regular_file, read_input
 from vpr_mcap.verifier.columns import FEATURE_COLUMNS, ICP_COLUMNS, ICP_FAILED, ICP_OK, ICP_STATUSES
 from vpr_mcap.verifier.rows import LABEL_UNKNOWN
 
@@ -73,10 +74,10 @@ def write_table(table: pa.Table, target: str | Path) -> Path:
 def read_table(path: str | Path) -> pa.Table:
     """Read a pair-features Parquet file, checking that it has this schema's required columns."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such file")
+    # a file is read by Arrow itself (memory-mapped pages, no copy); a pipe is read once into memory first
+    source = path if is_regular_file(path) else pa.BufferReader(read_input(path, "Parquet file").data)
     try:
-        table = pq.read_table(path)
+        table = pq.read_table(source)
     except (pa.ArrowInvalid, OSError) as exc:
         raise InputError(path, f"not a readable Parquet file ({exc})") from None
     missing = [f.name for f in SCHEMA if not f.nullable and f.name not in table.column_names]

@@ -41,6 +41,18 @@ def weights_directory(weights_dir: str | Path | None = None) -> Path:
     return Path.home() / ".cache" / "vpr-mcap" / "weights"
 
 
+def weights_locations(*option_sets: dict) -> list[Path]:
+    """The weights folders and files that plugins with these options read: each ``weights_dir`` (or the default
+    folder) and each ``weights`` path that exists; an output must never land on or in one of them."""
+    found = {weights_directory(None)}
+    for options in option_sets:
+        if options.get("weights_dir"):
+            found.add(weights_directory(options["weights_dir"]))
+        if options.get("weights") and Path(str(options["weights"])).exists():
+            found.add(Path(str(options["weights"])))
+    return sorted(found)
+
+
 def find_weights(name: str, weights_dir: str | Path | None = None) -> Path | None:
     """``name`` as a path, else in the weights directory; None when neither exists (never downloads)."""
     for candidate in (Path(name), weights_directory(weights_dir) / name):

@@ -24,6 +24,7 @@ import numpy as np
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
+from vpr_mcap.io.inputs import read_input
 from vpr_mcap.verifier.columns import ICP_COLUMNS
 from vpr_mcap.verifier.features import Columns, Feature, design_matrix, parse_feature
 
@@ -165,12 +166,9 @@ def read_json(path: str | Path, what: str) -> object:
     def refuse_constant(name: str) -> None:
         raise ValueError(f"non-finite number {name}")
 
+    data = read_input(path, f"{what} file").data  # read once: a pipe works, and provenance hashes these bytes
     try:
-        return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse_constant)
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(path, f"is a folder, not a {what} file") from None
+        return json.loads(data.decode("utf-8"), parse_constant=refuse_constant)
     except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
         raise InputError(path, f"not a {what} (invalid JSON: {exc})") from None
     except RecursionError:
