@@ -51,7 +51,10 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
     rows: list[dict] = []
     seen: dict[tuple[str, str], Path] = {}  # ("file", resolved path) / ("content", hash) -> the input that had it
     keys: dict[tuple[str, int, str], Path] = {}  # (pair_list, pair_index, method) -> the input it came from
-    for path in map(Path, paths):
+    paths = [Path(p) for p in paths]
+    for path in paths:  # every input checked (a pipe, a damaged file) before the first is read
+        check_file(path)
+    for path in paths:
         for key in (("file", str(path.resolve())), ("content", check_file(path).content_id)):
             if key in seen:
                 raise InputError(path, f"given twice (same {key[0]} as {seen[key]}); export each annotated file once")
