@@ -2,8 +2,8 @@
 
 The summary's chunk indexes point at the message-index records written after each chunk: one per channel,
 (log time, offset) for every message of the chunk. Reading those gives every image time of a drive from a
-few kilobytes instead of the images themselves (what pair selection needs). A file without message indexes
-is read the slow way, message by message.
+few kilobytes instead of the images themselves (what pair selection needs). A file whose summary cannot
+index it (:func:`~vpr_mcap.io.linear.messages_indexed`) is read the slow way, message by message.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from mcap.records import MessageIndex
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
+from vpr_mcap.io.linear import messages_indexed
 from vpr_mcap.io.reader import iter_raw_messages
 
 OP_MESSAGE_INDEX = 0x07
@@ -32,13 +33,11 @@ def topic_log_times(path: str | Path, topic: str) -> np.ndarray:
             summary = make_reader(stream).get_summary()
         except (McapError, EOFError, ValueError) as exc:
             raise InputError(path, f"cannot read the summary ({type(exc).__name__}: {exc})") from None
-        if summary is None or not summary.chunk_indexes:
+        if not messages_indexed(summary):  # no summary, chunk or message indexes, or channels not repeated
             return _times_by_reading(path, topic)
         channels = [cid for cid, ch in summary.channels.items() if ch.topic == topic]
         offsets = [ci.message_index_offsets[cid] for ci in summary.chunk_indexes for cid in channels
                    if cid in ci.message_index_offsets]
-        if any(not ci.message_index_offsets for ci in summary.chunk_indexes):
-            return _times_by_reading(path, topic)  # a writer that left the message indexes out
         times: list[int] = []
         for offset in offsets:
             times.extend(t for t, _ in _message_index(stream, offset, path).records)

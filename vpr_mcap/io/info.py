@@ -1,4 +1,6 @@
-"""What is in an MCAP file, from its summary and message indexes (the file's CRCs checked, no chunk decompressed)."""
+"""What is in an MCAP file, from its summary and message indexes (the file's CRCs checked, no chunk decompressed);
+a file whose summary cannot say (no summary, statistics, chunk or message indexes: other writers' options)
+is read once from the start instead (:mod:`vpr_mcap.io.linear`) and checked against what statistics it has."""
 
 from __future__ import annotations
 
@@ -9,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.integrity import chunk_label
+from vpr_mcap.io import linear
+from vpr_mcap.io.integrity import chunk_label, verifying
 from vpr_mcap.io.reader import metadata_records, open_reader
 
 OP_MESSAGE_INDEX = 0x07
@@ -88,43 +91,52 @@ def _channel_time_ranges(path: Path, summary) -> dict[int, tuple[int, int]]:
                 t_lo, t_hi = int(times.min()), int(times.max())
                 lo, hi = ranges.get(cid, (t_lo, t_hi))
                 ranges[cid] = (min(lo, t_lo), max(hi, t_hi))
-    expected = summary.statistics.channel_message_counts
-    every_chunk_indexed = all(chunk.message_index_offsets for chunk in summary.chunk_indexes)
+    expected = summary.statistics.channel_message_counts  # every chunk is indexed here (messages_indexed)
     wrong = [getattr(summary.channels.get(c), "topic", f"channel {c}") for c in set(counts) | set(expected)
-             if every_chunk_indexed and counts.get(c, 0) != expected.get(c, 0)]
+             if counts.get(c, 0) != expected.get(c, 0)]
     if wrong:
         raise InputError(path, f"message indexes disagree with the statistics on the message count of {', '.join(wrong)}")
     return ranges
 
 
+def _agrees(path: Path, summary, found: linear.Scan) -> None:
+    """The statistics a file carries must describe the messages it holds (else it is damaged)."""
+    stats = summary.statistics if summary is not None else None
+    if stats is None:
+        return
+    wrong = [getattr(found.channels.get(c), "topic", f"channel {c}")
+             for c in sorted(set(found.counts) | set(stats.channel_message_counts))
+             if found.counts.get(c, 0) != stats.channel_message_counts.get(c, 0)]
+    if wrong or stats.message_count != found.message_count:
+        raise InputError(path, f"the statistics disagree with the messages in the file ({stats.message_count} counted, "
+                               f"{found.message_count} found; on {', '.join(wrong) or 'no channel'})")
+
+
 def describe(path: str | Path) -> FileInfo:
-    """Channels, counts, rates, time range and metadata of ``path``; needs the summary section."""
+    """Channels, counts, rates, time range and metadata of ``path`` (from the summary where it can tell)."""
     path = Path(path)
     with open_reader(path) as reader:
         header = reader.get_header()
         summary = reader.get_summary()
-        if summary is None or summary.statistics is None:
-            raise InputError(path, "no summary/statistics section (file not finished, or written without one)")
         metadata = metadata_records(reader)
-    stats = summary.statistics
-    ranges = _channel_time_ranges(path, summary)
-    channels = []
-    for channel_id, channel in sorted(summary.channels.items(), key=lambda kv: kv[1].topic):
-        count = stats.channel_message_counts.get(channel_id, 0)
-        schema = summary.schemas.get(channel.schema_id)
-        lo, hi = ranges.get(channel_id, (stats.message_start_time, stats.message_end_time))
+        if summary is not None and summary.statistics is not None and linear.messages_indexed(summary):
+            stats = summary.statistics
+            ranges = _channel_time_ranges(path, summary)
+            channels, schemas, counts = summary.channels, summary.schemas, stats.channel_message_counts
+            totals = (stats.message_count, stats.chunk_count, stats.message_start_time, stats.message_end_time)
+        else:
+            found = linear.scan(path, verifying())
+            _agrees(path, summary, found)
+            ranges, channels, schemas, counts = found.ranges, found.channels, found.schemas, found.counts
+            totals = (found.message_count, found.chunks, found.start_ns, found.end_ns)
+    infos = []
+    for channel_id, channel in sorted(channels.items(), key=lambda kv: (kv[1].topic, kv[0])):
+        count = counts.get(channel_id, 0)
+        schema = schemas.get(channel.schema_id)
+        lo, hi = ranges.get(channel_id, totals[2:])
         rate = (count - 1) / ((hi - lo) / 1e9) if hi > lo and count > 1 else 0.0
-        schema_name = schema.name if schema else ""
-        channels.append(ChannelInfo(channel.topic, schema_name, channel.message_encoding, count, rate, lo, hi))
-    return FileInfo(
-        path=str(path),
-        size_bytes=path.stat().st_size,
-        library=header.library,
-        profile=header.profile,
-        messages=stats.message_count,
-        chunks=stats.chunk_count,
-        start_ns=stats.message_start_time,
-        end_ns=stats.message_end_time,
-        channels=channels,
-        metadata=metadata,
-    )
+        infos.append(ChannelInfo(channel.topic, schema.name if schema else "", channel.message_encoding, count, rate,
+                                 lo, hi))
+    return FileInfo(path=str(path), size_bytes=path.stat().st_size, library=header.library, profile=header.profile,
+                    messages=totals[0], chunks=totals[1], start_ns=totals[2], end_ns=totals[3], channels=infos,
+                    metadata=metadata)

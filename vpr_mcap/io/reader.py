@@ -16,12 +16,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mcap.exceptions import McapError
-from mcap.reader import McapReader, make_reader
-from mcap.records import Schema
+from mcap.reader import McapReader, SeekingReader
+from mcap.records import Metadata, Schema
 from google.protobuf.message import DecodeError
 from mcap_protobuf.decoder import DecoderFactory
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io import linear
 from vpr_mcap.io.integrity import check_file, chunk_label, describe_damage, verifying
 
 if TYPE_CHECKING:
@@ -69,6 +70,35 @@ class _SeekTracker:
         return getattr(self._stream, name)
 
 
+class _Reader(SeekingReader):
+    """The mcap seeking reader, reading from the start instead where the summary cannot index the file: no
+    summary, no chunks or chunk indexes, channels or schemas not repeated, metadata not indexed
+    (:mod:`vpr_mcap.io.linear`)."""
+
+    def __init__(self, path: Path, stream, **options: Any) -> None:
+        super().__init__(stream, **options)
+        self._path = path
+
+    def iter_messages(self, topics: Iterable[str] | str | None = None, start_time: int | None = None,
+                      end_time: int | None = None, log_time_order: bool = True, reverse: bool = False, *,
+                      starting_at: int | None = None, ending_before: int | None = None, **bounds: Any):
+        if linear.indexed(self.get_summary()):
+            return super().iter_messages(topics, start_time, end_time, log_time_order, reverse,
+                                         starting_at=starting_at, ending_before=ending_before, **bounds)
+        if reverse or bounds:
+            raise NotImplementedError("reading a file without a chunk index: only forward, [starting_at, ending_before)")
+        topics = [topics] if isinstance(topics, str) else topics
+        start = starting_at if starting_at is not None else start_time
+        end = ending_before if ending_before is not None else end_time
+        return linear.iter_linear(self._path, self._stream, topics, start, end, self._validate_crcs)
+
+    def iter_metadata(self):
+        if linear.metadata_indexed(self.get_summary()):
+            return super().iter_metadata()
+        return (Metadata(name=name, metadata=data)
+                for name, data in linear.scan(self._path, self._validate_crcs).metadata)
+
+
 @contextlib.contextmanager
 def open_reader(path: str | Path) -> Iterator[McapReader]:
     """An mcap reader with the protobuf decoder, on a file that passed :func:`~vpr_mcap.io.integrity.check_file`.
@@ -83,7 +113,7 @@ def open_reader(path: str | Path) -> Iterator[McapReader]:
         stream = _SeekTracker(raw)
         reader = None
         try:
-            reader = make_reader(stream, validate_crcs=verifying(), decoder_factories=[DecoderFactory()])
+            reader = _Reader(path, stream, validate_crcs=verifying(), decoder_factories=[DecoderFactory()])
             yield reader
         except _DAMAGE as exc:
             raise InputError(path, _where_damaged(reader, stream.last_seek, exc)) from exc
@@ -200,14 +230,17 @@ def copy_metadata(src: str | Path, writer: McapWriter, skip: Iterable[str] = ())
 
 
 def topic_message_counts(path: str | Path) -> dict[str, int]:
-    """Messages per topic from the summary statistics (no message is read); {} when the file has none."""
+    """Messages per topic from the summary statistics (no message is read), else from one pass over the file."""
     with open_reader(path) as reader:
         summary = reader.get_summary()
-    if summary is None or summary.statistics is None:
-        return {}
-    counts = summary.statistics.channel_message_counts
+        if summary is not None and summary.statistics is not None and \
+                len(summary.channels) == summary.statistics.channel_count:
+            counts, channels = summary.statistics.channel_message_counts, summary.channels
+        else:
+            found = linear.scan(path, verifying())
+            counts, channels = found.counts, found.channels
     out: dict[str, int] = {}
-    for channel_id, channel in summary.channels.items():
+    for channel_id, channel in channels.items():
         out[channel.topic] = out.get(channel.topic, 0) + counts.get(channel_id, 0)
     return out
 
