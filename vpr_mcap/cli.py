@@ -31,7 +31,7 @@ from vpr_mcap.cli_support import (
     signals_interrupt,
 )
 from vpr_mcap.contract import SMOOTHING_MODES
-from vpr_mcap.errors import InputError, OfflineError, WorkerLost
+from vpr_mcap.errors import InputError, OfflineError, PluginError, WorkerLost
 
 app = typer.Typer(
     name="vpr-mcap",
@@ -44,7 +44,7 @@ app = typer.Typer(
 )
 
 # environment failures (not bugs, not bad input files) that still deserve one line and exit status 2
-_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 
 
 def _version(value: bool) -> None:
@@ -350,15 +350,12 @@ def plugins_cmd(
     from vpr_mcap import registry
     from vpr_mcap.matching.methods import METHODS
 
-    rows = []
-    for kind in registry.KINDS:
-        for name, plugin in sorted(registry.plugins(kind).items()):
-            try:
-                options = ", ".join(registry.options_of(plugin.load()))
-            except ImportError as exc:  # an optional extra that is not installed
-                options = f"(not importable: {exc})"
-            rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
-                         "options": options})
+    rows = [{"kind": r.plugin.kind, "name": r.plugin.name, "target": r.plugin.target,
+             "distribution": r.plugin.distribution,
+             "options": f"(not usable: {r.problem})" if r.problem else ", ".join(r.options)}
+            for r in registry.inventory()]  # a broken or clashing plugin is a row that says so
+    for problem in dict.fromkeys(r.problem for r in registry.inventory() if " is registered by " in r.problem):
+        ui.say(f"warning: {problem}")
     methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
     if as_json:
         typer.echo(json.dumps({"plugins": rows, "methods": methods}, indent=2))
@@ -939,7 +936,7 @@ def main(argv: list[str] | None = None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError, WorkerLost) as exc:
+        except (InputError, OfflineError, PluginError, WorkerLost) as exc:
             _error(str(exc))
             return EXIT_BAD_INPUT
         except OSError as exc:

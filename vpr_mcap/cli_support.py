@@ -239,7 +239,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             from vpr_mcap.io.inputs import reading_once
             from vpr_mcap.io.integrity import verification
 
-            ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json", False),
+            as_json = kwargs.pop("as_json", False) if writes else False  # a read-only command's own --json stays its
+            ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=as_json,
                     overwrite=kwargs.pop("overwrite", False))
             verify = not kwargs.pop("no_verify", False)
             # every input read once; what the command wrote undone if it fails (vpr_mcap.io.outputs)

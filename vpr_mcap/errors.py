@@ -25,3 +25,7 @@ class OfflineError(RuntimeError):
 
 class WorkerLost(RuntimeError):
     """A worker running annotate's passes died and its work could not be retried (killed, out of memory)."""
+
+
+class PluginError(ValueError):
+    """A plugin that cannot be used: its module does not import, or two distributions register its name."""

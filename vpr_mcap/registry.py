@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
+from vpr_mcap.errors import PluginError
+
 KINDS = ("converter", "processor", "extractor", "matcher", "detector")
 
 
@@ -38,33 +40,91 @@ class Plugin:
     distribution: str
 
     def load(self) -> Any:
-        """Import the plugin's class (or factory)."""
-        return EntryPoint(self.name, self.target, group(self.kind)).load()
+        """Import the plugin's class (or factory); any failure is one :class:`PluginError` naming it."""
+        try:
+            return EntryPoint(self.name, self.target, group(self.kind)).load()
+        except Exception as exc:  # noqa: BLE001 - a broken third-party module may raise anything on import
+            raise PluginError(f"{self.kind} plugin {self.name!r} of {self.distribution} ({self.target}) cannot be "
+                              f"loaded: {type(exc).__name__}: {exc}") from exc
+
+
+def registrations(kind: str) -> dict[str, list[Plugin]]:
+    """Every entry point of ``kind`` by name: one per name, or several when distributions clash."""
+    found: dict[str, list[Plugin]] = {}
+    for ep in entry_points(group=group(kind)):
+        plugin = Plugin(kind, ep.name, ep.value, ep.dist.name if ep.dist is not None else "?")
+        same = found.setdefault(ep.name, [])
+        if plugin not in same:
+            same.append(plugin)
+    if not found:  # the project registers its own: none at all means its install metadata is stale
+        raise PluginError(f"no {group(kind)} plugins are installed: vpr-mcap's installed metadata predates them; "
+                          "reinstall it (pip install -e .)")
+    return found
+
+
+def clash(plugins: list[Plugin]) -> str:
+    """Why a name registered more than once cannot be used, naming every distribution and target."""
+    first = plugins[0]
+    return (f"{first.kind} {first.name!r} is registered by " + " and by ".join(
+        f"{p.distribution} ({p.target})" for p in plugins) + "; uninstall one of them or rename its entry point")
 
 
 def plugins(kind: str) -> dict[str, Plugin]:
-    """Every installed plugin of ``kind`` by name (read from the installed metadata on each call)."""
+    """Every installed plugin of ``kind`` by name (read from the installed metadata on each call); a name two
+    distributions register is a :class:`PluginError` naming both, never one silently chosen over the other."""
     found = {}
-    for ep in entry_points(group=group(kind)):
-        dist = ep.dist.name if ep.dist is not None else "?"
-        found.setdefault(ep.name, Plugin(kind, ep.name, ep.value, dist))
-    if not found:  # the project registers its own: none at all means its install metadata is stale
-        raise RuntimeError(f"no {group(kind)} plugins are installed: vpr-mcap's installed metadata predates them; "
-                           "reinstall it (pip install -e .)")
+    for name, registered in registrations(kind).items():
+        if len(registered) > 1:
+            raise PluginError(clash(registered))
+        found[name] = registered[0]
     return found
 
 
 def names(kind: str) -> list[str]:
     """Names of the installed plugins of ``kind``, sorted."""
-    return sorted(plugins(kind))
+    return sorted(registrations(kind))
 
 
 def load(kind: str, name: str) -> Any:
-    """The class (or factory) of plugin ``name``; a ``ValueError`` naming the installed ones if unknown."""
-    found = plugins(kind)
+    """The class (or factory) of plugin ``name``; a ``ValueError`` naming the installed ones if unknown, a
+    :class:`PluginError` if it cannot be loaded or its name clashes."""
+    found = registrations(kind)
     if name not in found:
         raise ValueError(f"unknown {kind} {name!r}; installed: {', '.join(sorted(found))}")
-    return found[name].load()
+    if len(found[name]) > 1:
+        raise PluginError(clash(found[name]))
+    return found[name][0].load()
+
+
+@dataclass(frozen=True)
+class Listed:
+    """One row of ``vpr-mcap plugins``: a registration, its options, and what is wrong with it if anything."""
+
+    plugin: Plugin
+    options: tuple[str, ...] = ()
+    problem: str = ""
+
+
+def inventory() -> list[Listed]:
+    """Every registration of every kind, sorted, each loaded to list its options: a broken module or a name
+    registered twice is a row that says so, never a crash."""
+    rows = []
+    for kind in KINDS:
+        try:
+            registered = registrations(kind)
+        except PluginError as exc:
+            rows.append(Listed(Plugin(kind, "", "", ""), problem=str(exc)))
+            continue
+        for name, entries in sorted(registered.items()):
+            for plugin in entries:
+                if len(entries) > 1:
+                    rows.append(Listed(plugin, problem=clash(entries)))
+                    continue
+                try:
+                    rows.append(Listed(plugin, tuple(options_of(plugin.load()))))
+                except PluginError as exc:
+                    rows.append(Listed(plugin, problem=str(exc.__cause__ or exc)))
+    return rows
 
 
 def options_of(cls: Any) -> dict[str, Any]:

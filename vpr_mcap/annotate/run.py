@@ -236,12 +236,23 @@ def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed:
     return frames
 
 
+def processor_classes(names: list[str]) -> list[type[Processor]]:
+    """The processor plugin of each name; one unknown, broken or registered twice is refused (before any work)."""
+    classes = []
+    for name in names:
+        try:
+            classes.append(registry.load("processor", name))
+        except ValueError as exc:
+            raise InputError("processors", f"{name!r}: {exc}") from None
+    return classes
+
+
 def query_chain(context: AnnotateContext) -> list[Processor]:
     """The configured processors, built by name from the registry with annotate's context."""
     chain = []
-    for name in context.config.processors:
+    for name, cls in zip(context.config.processors, processor_classes(context.config.processors)):
         try:
-            chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
+            chain.append(cls.create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
             raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
@@ -265,6 +276,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     for p in (query_path, reference_path):
         require_regular_file(p, "MCAP file")
     refuse_overlap(output, [query_path, reference_path, pairs_file, model_path, *weights_of(cfg.matching)])
+    processor_classes(cfg.processors)  # each one installed and loadable, before any work
     same_drive = query_path.resolve() == reference_path.resolve()
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}

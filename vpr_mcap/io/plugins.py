@@ -6,6 +6,7 @@ group (:mod:`vpr_mcap.registry`); ``vpr-mcap convert`` then finds it with no cha
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,6 +16,8 @@ from typing import Protocol, runtime_checkable
 from vpr_mcap import registry
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.writer import McapWriter
+
+log = logging.getLogger(__name__)
 
 # progress(done, total): called after each source record; total is known before the first call
 Progress = Callable[[int, int], None]
@@ -73,25 +76,55 @@ class Converter(Protocol):
 
 
 def available_converters() -> dict[str, Converter]:
-    """Every installed converter plugin by name (instantiated)."""
+    """Every installed converter plugin that loads, by name (instantiated); one that does not is skipped with a
+    warning naming it and why, so that a broken third-party plugin does not stop the others."""
     found: dict[str, Converter] = {}
-    for name, plugin in registry.plugins("converter").items():
-        converter = plugin.load()()
-        found[getattr(converter, "name", name)] = converter
+    for name, registered in registry.registrations("converter").items():
+        for plugin in registered:
+            try:
+                converter = _instance(plugin)
+            except registry.PluginError as exc:
+                log.warning("skipped: %s", exc)
+                continue
+            found.setdefault(getattr(converter, "name", name), converter)
     return found
 
 
+def _instance(plugin: registry.Plugin) -> Converter:
+    cls = plugin.load()
+    try:
+        return cls()
+    except Exception as exc:  # noqa: BLE001 - a third party's constructor may raise anything
+        raise registry.PluginError(f"converter plugin {plugin.name!r} of {plugin.distribution} ({plugin.target}) "
+                                   f"cannot be created: {type(exc).__name__}: {exc}") from exc
+
+
 def find_converter(src: str | Path, name: str | None = None) -> Converter:
-    """The converter called ``name``, or the first one that can open ``src``."""
-    converters = available_converters()
+    """The converter called ``name``, or the first that can open ``src``. A name two distributions register, or
+    a named converter that cannot be loaded, is an :class:`InputError` that says so; others that cannot be
+    loaded are skipped with a warning."""
+    registered = registry.registrations("converter")
     if name is not None:
-        if name not in converters:
-            raise InputError(src, f"no converter named {name!r} (installed: {', '.join(sorted(converters))})")
-        return converters[name]
-    for converter in converters.values():
-        if converter.can_open(Path(src)):
-            return converter
-    raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(converters))})")
+        if name not in registered:
+            raise InputError(src, f"no converter named {name!r} (installed: {', '.join(sorted(registered))})")
+        if len(registered[name]) > 1:
+            raise InputError(src, registry.clash(registered[name]))
+        try:
+            return _instance(registered[name][0])
+        except registry.PluginError as exc:
+            raise InputError(src, str(exc)) from None
+    for plugins in registered.values():
+        for plugin in plugins:
+            try:
+                converter = _instance(plugin)
+            except registry.PluginError as exc:
+                log.warning("skipped: %s", exc)
+                continue
+            if converter.can_open(Path(src)):
+                if len(plugins) > 1:
+                    raise InputError(src, registry.clash(plugins))
+                return converter
+    raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(registered))})")
 
 
 def convert(
