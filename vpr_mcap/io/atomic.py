@@ -124,7 +124,7 @@ def _remove_own_partials(target: Path) -> None:
 def _named(exc: OSError, target: Path) -> OSError:
     """A full disk (or quota, or file-size limit) named by the output it hit, not by its partial file."""
     if exc.errno in FULL_ERRNOS:
-        return OSError(exc.errno, f"cannot be written: {exc.strerror or os.strerror(exc.errno)}", str(target))
+        return OSError(exc.errno, f"cannot be written: {os.strerror(exc.errno)}", str(target))
     return exc
 
 

@@ -75,7 +75,13 @@ class McapWriter:
     def __exit__(self, exc_type, exc, tb) -> bool:
         assert self._stack is not None
         if exc_type is None:
-            self._writer.finish()
+            try:
+                self._writer.finish()  # the last chunk and the summary: a full disk shows here
+            except BaseException:
+                self._mcap = None
+                if not self._stack.__exit__(*sys.exc_info()):  # the partial removed, the error named
+                    raise
+                return False
         self._mcap = None
         # closes the stream, then renames it into place (no error) or deletes it (error)
         return self._stack.__exit__(exc_type, exc, tb)

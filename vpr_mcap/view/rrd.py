@@ -12,14 +12,20 @@ here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.arche
   ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
 - ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map.
 
-The file is written beside the target and renamed when complete.
+The file is written beside the target and renamed when complete; the Rerun SDK saves into a pipe that this
+process copies into it, so a full disk is an error naming the output like any other writer's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
+import tempfile
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +33,7 @@ import numpy as np
 import rerun as rr
 
 from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
-from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.view import archetypes as arch
@@ -162,6 +168,39 @@ def _calibration_key(msg) -> bytes:
     return np.array([*msg.K, msg.width, msg.height], dtype=np.float64).tobytes() + msg.frame_id.encode()
 
 
+@contextlib.contextmanager
+def _pipe_into(handle) -> Iterator[Path]:
+    """A FIFO for the Rerun SDK to save into, copied into ``handle`` by a thread: a full disk (or any write error)
+    is then Python's OSError naming the output, not a Rerun log line and a 'writer thread shut down' error.
+    After an error the pipe is drained to its end, so the SDK finishes normally."""
+    folder = Path(tempfile.mkdtemp(prefix="vpr-mcap-rrd-"))
+    pipe = folder / "recording.rrd"
+    os.mkfifo(pipe)
+    failed: list[OSError] = []
+
+    def copy() -> None:
+        with open(pipe, "rb") as source:
+            for block in iter(lambda: source.read(1 << 20), b""):
+                if not failed:
+                    try:
+                        handle.write(block)
+                    except OSError as exc:
+                        failed.append(exc)
+
+    pump = threading.Thread(target=copy, name="rrd-writer", daemon=True)
+    pump.start()
+    try:
+        yield pipe
+    finally:
+        if pump.is_alive():  # a copy still waiting for the SDK to open the pipe (an error came first) ends
+            with contextlib.suppress(OSError):
+                os.close(os.open(pipe, os.O_WRONLY | os.O_NONBLOCK))
+        pump.join()
+        shutil.rmtree(folder, ignore_errors=True)
+    if failed:
+        raise failed[0]
+
+
 def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None = None,
               progress: Progress | None = None) -> ViewReport:
     """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``."""
@@ -170,17 +209,20 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
     start = time.perf_counter()
     image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
     report = ViewReport(output=output)
-    with atomic_path(output, suffix=".rrd") as tmp:
+    with atomic_output(output) as (_tmp, handle), _pipe_into(handle) as pipe:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
-        rec.save(tmp)
-        with rec:
-            rec.send_recording_name(drive.name)
-            writer = _RecordingWriter(rec, image_entity, cfg)
-            for report.messages, (topic, t, msg) in enumerate(iter_messages(drive), start=1):
-                writer.write(topic, t, msg)
-                if progress and report.messages % 256 == 0:
-                    progress(report.messages)
+        rec.save(pipe)
+        try:
+            with rec:
+                rec.send_recording_name(drive.name)
+                writer = _RecordingWriter(rec, image_entity, cfg)
+                for report.messages, (topic, t, msg) in enumerate(iter_messages(drive), start=1):
+                    writer.write(topic, t, msg)
+                    if progress and report.messages % 256 == 0:
+                        progress(report.messages)
+        finally:
+            rec.disconnect()  # the SDK closes the pipe: the copy ends
         report.entities, report.skipped = writer.report_entities, writer.skipped
     report.seconds = time.perf_counter() - start
     return report
