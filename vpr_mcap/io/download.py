@@ -49,7 +49,9 @@ def download_verified(url: str, target: str | Path, sha256: str, timeout_s: floa
     target = Path(target)
     digest = hashlib.sha256()
     try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as response, atomic_output(target) as (_, handle):
+        # replace=True: verified bytes are the same whoever downloads them first
+        with urllib.request.urlopen(url, timeout=timeout_s) as response, \
+                atomic_output(target, replace=True) as (_, handle):
             for block in iter(lambda: response.read(_BLOCK), b""):
                 digest.update(block)
                 handle.write(block)

@@ -112,7 +112,8 @@ class FrameCache:
             self._memory[(drive_id, int(timestamp_ns), key)] = arrays
             return
         info = self._info(drive_id, timestamp_ns, key)
-        with atomic_output(self.path(drive_id, timestamp_ns, key)) as (_, handle):
+        # replace=True: an entry is the same whoever writes it, so a concurrent run's copy may be replaced
+        with atomic_output(self.path(drive_id, timestamp_ns, key), replace=True) as (_, handle):
             np.savez(handle, **arrays, **{_INFO: np.frombuffer(info, dtype=np.uint8),
                                           _CHECKSUM: _checksum(info, arrays)})
 

@@ -72,7 +72,7 @@ def fetch_weights(name: str, url: str | None, weights_dir: str | Path | None = N
     if not download or url is None:
         raise OfflineError(f"weights {name} not found: {where}")
     try:
-        with urllib.request.urlopen(url, timeout=30) as response, atomic_output(path) as (_, handle):
+        with urllib.request.urlopen(url, timeout=30) as response, atomic_output(path, replace=True) as (_, handle):
             handle.write(response.read())
     except OSError as exc:
         raise OfflineError(f"cannot download {name} ({exc.__class__.__name__}): {where}") from None
