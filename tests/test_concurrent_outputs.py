@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -100,7 +101,8 @@ def test_two_annotate_runs_onto_one_new_output_one_wins_and_the_other_says_so(dr
     winner = next(n for n, (code, _) in results.items() if code == 0)
     _, loser_err = next(r for r in results.values() if r[0] == 2)
     assert len(loser_err) == 1 and loser_err[0].startswith(f"error: {out}: "), loser_err
-    assert "appeared while this run was writing it" in loser_err[0] or "already exists" in loser_err[0], loser_err
+    assert any(why in loser_err[0] for why in ("is being written by another run", "appeared while this run was writing",
+                                                "already exists")), loser_err
     assert read_metadata(out, METADATA_ANNOTATE)["n_pairs"] == str(winner)  # the winner's whole file
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shared.vpr.mcap"]
 
@@ -132,3 +134,35 @@ def test_two_annotate_runs_with_overwrite_both_succeed_and_the_file_is_whole(dri
     assert read_metadata(out, METADATA_ANNOTATE)["n_pairs"] in ("3", "1")
     assert messages(out)  # a whole, readable file
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.vpr.mcap"]
+
+
+HOLD = """
+import sys, time
+from vpr_mcap.io.outputs import command_outputs, declare
+with command_outputs(overwrite=False):
+    declare(sys.argv[1])
+    print("held", flush=True)
+    time.sleep(float(sys.argv[2]))
+"""
+
+
+def test_a_run_writing_an_output_holds_it_the_next_is_refused_or_with_overwrite_waits(drives, tmp_path, capsys):
+    out = tmp_path / "f.parquet"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out), "8"], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        held_at = time.monotonic()
+        capsys.readouterr()
+        assert main(["export", str(drives.annotated), "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"error: {out}: is being written by another run (wait for it to finish, or pass --overwrite to "
+                       "replace its result when it is done)"]
+        assert not out.exists()
+        assert main(["export", str(drives.annotated), "-o", str(out), "--overwrite"]) == 0  # waits, then writes
+        assert time.monotonic() - held_at >= 8  # it wrote only after the other run had finished
+        assert "waiting for it to finish" in capsys.readouterr().err
+    finally:
+        holder.kill()
+        holder.wait()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.parquet"]  # the lock file gone with its run

@@ -7,8 +7,9 @@
 * :func:`rename_new`: the final rename of a new output, which never replaces a file that appeared
   meanwhile (``renameat2(RENAME_NOREPLACE)``, else a hard link), so two runs onto one new path cannot
   silently replace each other's result.
-* :func:`command_outputs`: one command's run: the outputs it declared, the folders it made, the files it
-  put in place and the ones it replaced. When the command fails (an error or an interrupt) the files it
+* :func:`command_outputs`: one command's run: the outputs it declared (each held by a lock beside it, so a
+  second run onto the same output is refused at once, or with --overwrite waits for the first), the folders
+  it made, the files it put in place and the ones it replaced. When the command fails (an error or an interrupt) the files it
   added under its declared outputs are removed, the ones it replaced are put back, and the folders it
   made are removed when empty; nothing of a concurrent run's is touched.
 """
@@ -216,13 +217,15 @@ class OutputRun:
     created: list[Path] = field(default_factory=list)  # folders this run made
     added: list[tuple[Path, tuple[int, int] | None]] = field(default_factory=list)  # new files put in place
     replaced: list[tuple[Path, Path]] = field(default_factory=list)  # (target, backup of what was there)
+    locks: list[tuple[Path, int]] = field(default_factory=list)  # (lock file, its descriptor) held till the end
 
     def under_declared(self, path: Path) -> bool:
         path = Path(os.path.abspath(path))
         return any(path == d or d in path.parents for d in self.declared)
 
     def undo(self) -> None:
-        """Put back what was replaced, remove what was added under the declared outputs, then empty folders."""
+        """Put back what was replaced and remove what was added under the declared outputs (the folders this run
+        made go when its locks are released, :func:`command_outputs`)."""
         for target, backup in reversed(self.replaced):
             with contextlib.suppress(OSError):
                 if _is_dir(backup) and not backup.is_symlink():  # a folder: swap back, drop the new one
@@ -242,7 +245,6 @@ class OutputRun:
                         _remove_tree(path)
                     else:
                         path.unlink()
-        remove_empty_folders(self.created)
 
     def finish(self) -> None:
         """The command succeeded: drop the backups of what it replaced."""
@@ -260,8 +262,10 @@ def command_outputs(overwrite: bool) -> Iterator[OutputRun]:
     :func:`declare`, and if the block fails what it wrote is undone (module docstring)."""
     run = OutputRun(overwrite)
     token = _run.set(run)
+    failed = True
     try:
         yield run
+        failed = False
     except BaseException:
         run.undo()
         raise
@@ -269,6 +273,12 @@ def command_outputs(overwrite: bool) -> Iterator[OutputRun]:
         run.finish()
     finally:
         _run.reset(token)
+        for lock, fd in run.locks:  # removed while held, so a waiting run sees it gone and takes a new one
+            with contextlib.suppress(OSError):
+                os.unlink(lock)
+            os.close(fd)
+        if failed:
+            remove_empty_folders(run.created)  # after the locks: a folder holding only its lock was made for it
 
 
 def current_run() -> OutputRun | None:
@@ -277,10 +287,45 @@ def current_run() -> OutputRun | None:
 
 
 def declare(target: str | Path, container: bool = False) -> None:
-    """Record ``target`` as one of the running command's outputs (a ``container`` keeps its files on failure)."""
+    """Record ``target`` as one of the running command's outputs (a ``container`` keeps its files on failure) and
+    hold the lock beside it (:func:`_claim`) until the command ends."""
     run = _run.get()
-    if run is not None:
-        (run.containers if container else run.declared).append(Path(os.path.abspath(target)))
+    if run is None:
+        return
+    target = Path(os.path.abspath(target))
+    (run.containers if container else run.declared).append(target)
+    if not container:
+        _claim(target, run)
+
+
+def lock_path(target: Path) -> Path:
+    """``.<name>.lock`` beside ``target``: held by the run writing it."""
+    return target.parent / f".{target.name}.lock"
+
+
+def _claim(target: Path, run: OutputRun) -> None:
+    """An exclusive lock beside ``target`` for the whole command, so that two runs onto one output never interleave:
+    without --overwrite a second run is refused at once; with it, it waits and then replaces the first's result."""
+    import fcntl
+
+    lock = lock_path(target)
+    make_folders(target.parent)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if not run.overwrite:
+                os.close(fd)
+                raise InputError(target, "is being written by another run (wait for it to finish, or pass "
+                                         "--overwrite to replace its result when it is done)") from None
+            log.warning("%s: another run is writing it; waiting for it to finish, then replacing its result", target)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        held = os.fstat(fd)
+        if _identity(lock) == (held.st_dev, held.st_ino):  # still the lock file there
+            run.locks.append((lock, fd))
+            return
+        os.close(fd)  # the run before removed it as it finished: take the one there now
 
 
 def overwriting() -> bool:
