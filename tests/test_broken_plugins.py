@@ -12,7 +12,7 @@ import textwrap
 
 import pytest
 
-from tests.tiny_drives import tiny_drives
+from tests.tiny_drives import drives  # noqa: F401 (fixtures)
 from vpr_mcap.cli import main
 
 DIST = "third-party-plugins"
@@ -46,11 +46,6 @@ submap = third_party_plugins:Submap
 sift = third_party_plugins:Sift
 missing = third_party_plugins:NotThere
 """
-
-
-@pytest.fixture(scope="module")
-def drives(tmp_path_factory):
-    return tiny_drives(tmp_path_factory)
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.tiny_drives import messages, tiny_drives
+from tests.tiny_drives import drives, messages, model  # noqa: F401 (fixtures)
 from vpr_mcap.cli import main
 from vpr_mcap.contract import METADATA_ANNOTATE
 from vpr_mcap.errors import InputError
@@ -81,11 +81,6 @@ def test_a_failed_command_puts_back_what_it_replaced_and_removes_what_it_added(t
     assert (report / "results.json").read_text() == "old"
 
 
-@pytest.fixture(scope="module")
-def drives(tmp_path_factory):
-    return tiny_drives(tmp_path_factory)
-
-
 def start_cli(*args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "SOURCE_DATE_EPOCH": "0"}
     return subprocess.Popen([sys.executable, "-c", "from vpr_mcap.cli import run; run()", *args], env=env, cwd=ROOT,
@@ -107,9 +102,7 @@ def test_two_annotate_runs_onto_one_new_output_one_wins_and_the_other_says_so(dr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shared.vpr.mcap"]
 
 
-def test_two_evaluate_runs_onto_one_new_report_folder(drives, tmp_path):
-    model = tmp_path / "m.json"
-    assert main(["train", str(drives.parquet), "-o", str(model), "--method", "sift+icp", "-q"]) == 0
+def test_two_evaluate_runs_onto_one_new_report_folder(drives, model, tmp_path):
     out = tmp_path / "report"
     runs = [start_cli("evaluate", str(drives.parquet), "-o", str(out), "-q", *extra) for extra in
             (["--model", str(model)], [])]

@@ -17,8 +17,7 @@ from pathlib import Path
 import pytest
 
 from tests.shared_data import EE5346
-from tests.tiny_drives import tiny_drives
-from vpr_mcap.cli import main
+from tests.tiny_drives import drives, model  # noqa: F401 (fixtures)
 
 ROOT = Path(__file__).resolve().parents[1]
 ON_SMALL_DISK = r"""
@@ -49,18 +48,6 @@ def _can_mount() -> bool:
 
 
 SMALL_DISK = pytest.mark.skipif(not _can_mount(), reason="no private mount namespace (unshare -rm) for a small tmpfs")
-
-
-@pytest.fixture(scope="module")
-def drives(tmp_path_factory):
-    return tiny_drives(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def model(drives, tmp_path_factory):
-    out = tmp_path_factory.mktemp("model") / "m.json"
-    assert main(["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp", "-q"]) == 0
-    return out
 
 
 def commands(drives, model, out: Path) -> dict[str, tuple[list[str], Path]]:

@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from tests.tiny_drives import messages, tiny_drives
+from tests.tiny_drives import drives, messages  # noqa: F401 (fixtures)
 from vpr_mcap.cli import main
 from vpr_mcap.contract import TOPIC_IMAGE as IMAGE
 from vpr_mcap.io.index import topic_log_times
@@ -23,11 +23,6 @@ from vpr_mcap.io.info import describe
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.reader import iter_raw_messages, list_metadata, topic_message_counts
 
-
-
-@pytest.fixture(scope="module")
-def drives(tmp_path_factory):
-    return tiny_drives(tmp_path_factory)
 
 
 def rewrite(src: Path, target: Path, keep=None, order=None, **options) -> Path:

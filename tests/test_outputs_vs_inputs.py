@@ -13,22 +13,10 @@ from pathlib import Path
 import pytest
 
 from tests.shared_data import EE5346
-from tests.tiny_drives import tiny_drives
+from tests.tiny_drives import drives, model  # noqa: F401 (fixtures)
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.outputs import check_output, overlap
-
-
-@pytest.fixture(scope="module")
-def drives(tmp_path_factory):
-    return tiny_drives(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def model(drives, tmp_path_factory):
-    out = tmp_path_factory.mktemp("model") / "m.json"
-    assert main(["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp", "-q"]) == 0
-    return out
 
 
 def snapshot(root: Path) -> dict[str, str]:

@@ -18,7 +18,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from tests.tiny_drives import messages, tiny_drives
+from tests.tiny_drives import drives, messages, model  # noqa: F401 (fixtures)
 from vpr_mcap.cli import main
 from vpr_mcap.contract import METADATA_PROVENANCE
 from vpr_mcap.io.inputs import read_input, reading_once
@@ -26,18 +26,6 @@ from vpr_mcap.io.reader import read_metadata
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 600  # a hang fails here; a clean run of these tiny inputs takes seconds
-
-
-@pytest.fixture(scope="module")
-def drives(tmp_path_factory):
-    return tiny_drives(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def model(drives, tmp_path_factory):
-    out = tmp_path_factory.mktemp("model") / "m.json"
-    assert main(["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp", "-q"]) == 0
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
+
 from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.cli import main
 from vpr_mcap.io.reader import iter_raw_messages
@@ -54,3 +56,17 @@ def tiny_drives(tmp_path_factory) -> TinyDrives:
 def messages(path: Path) -> list[tuple[str, int, bytes]]:
     """Every message of an MCAP file as (topic, log time, bytes), in file order."""
     return [(r.topic, r.log_time_ns, r.data) for r in iter_raw_messages(path)]
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory) -> TinyDrives:
+    """The session's tiny drives as a fixture (``from tests.tiny_drives import drives``)."""
+    return tiny_drives(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def model(drives, tmp_path_factory) -> Path:
+    """A linear SVM (sift+icp) trained on the clean export, as a fixture."""
+    out = tmp_path_factory.mktemp("model") / "m.json"
+    assert main(["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp", "-q"]) == 0
+    return out

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -75,18 +75,22 @@ class Converter(Protocol):
         ...
 
 
-def available_converters() -> dict[str, Converter]:
-    """Every installed converter plugin that loads, by name (instantiated); one that does not is skipped with a
-    warning naming it and why, so that a broken third-party plugin does not stop the others."""
-    found: dict[str, Converter] = {}
-    for name, registered in registry.registrations("converter").items():
-        for plugin in registered:
+def _loadable(registered: dict[str, list[registry.Plugin]]) -> Iterator[tuple[str, Converter, int]]:
+    """``(name, converter, registrations of that name)`` for every converter that loads and can be made; one that
+    cannot is skipped with a warning naming it and why, so that a broken third-party plugin stops no other."""
+    for name, plugins in registered.items():
+        for plugin in plugins:
             try:
-                converter = _instance(plugin)
+                yield name, _instance(plugin), len(plugins)
             except registry.PluginError as exc:
                 log.warning("skipped: %s", exc)
-                continue
-            found.setdefault(getattr(converter, "name", name), converter)
+
+
+def available_converters() -> dict[str, Converter]:
+    """Every installed converter plugin that loads, by name (instantiated; broken ones skipped with a warning)."""
+    found: dict[str, Converter] = {}
+    for name, converter, _ in _loadable(registry.registrations("converter")):
+        found.setdefault(getattr(converter, "name", name), converter)
     return found
 
 
@@ -113,17 +117,11 @@ def find_converter(src: str | Path, name: str | None = None) -> Converter:
             return _instance(registered[name][0])
         except registry.PluginError as exc:
             raise InputError(src, str(exc)) from None
-    for plugins in registered.values():
-        for plugin in plugins:
-            try:
-                converter = _instance(plugin)
-            except registry.PluginError as exc:
-                log.warning("skipped: %s", exc)
-                continue
-            if converter.can_open(Path(src)):
-                if len(plugins) > 1:
-                    raise InputError(src, registry.clash(plugins))
-                return converter
+    for found, converter, registrations in _loadable(registered):
+        if converter.can_open(Path(src)):
+            if registrations > 1:
+                raise InputError(src, registry.clash(registered[found]))
+            return converter
     raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(registered))})")
 
 
