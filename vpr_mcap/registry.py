@@ -96,37 +96,6 @@ def load(kind: str, name: str) -> Any:
     return found[name][0].load()
 
 
-@dataclass(frozen=True)
-class Listed:
-    """One row of ``vpr-mcap plugins``: a registration, its options, and what is wrong with it if anything."""
-
-    plugin: Plugin
-    options: tuple[str, ...] = ()
-    problem: str = ""
-
-
-def inventory() -> list[Listed]:
-    """Every registration of every kind, sorted, each loaded to list its options: a broken module or a name
-    registered twice is a row that says so, never a crash."""
-    rows = []
-    for kind in KINDS:
-        try:
-            registered = registrations(kind)
-        except PluginError as exc:
-            rows.append(Listed(Plugin(kind, "", "", ""), problem=str(exc)))
-            continue
-        for name, entries in sorted(registered.items()):
-            for plugin in entries:
-                if len(entries) > 1:
-                    rows.append(Listed(plugin, problem=clash(entries)))
-                    continue
-                try:
-                    rows.append(Listed(plugin, tuple(options_of(plugin.load()))))
-                except PluginError as exc:
-                    rows.append(Listed(plugin, problem=str(exc.__cause__ or exc)))
-    return rows
-
-
 def options_of(cls: Any) -> dict[str, Any]:
     """The options a plugin class takes (its ``Config`` dataclass's fields with defaults); empty if none."""
     config = getattr(cls, "Config", None)
@@ -162,3 +131,38 @@ def build(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
         return cls(**options)
     except TypeError as exc:  # a plugin without a Config: its constructor is the only check
         raise ValueError(f"{kind} {name!r}: {exc}") from None
+
+
+def installed() -> list[dict[str, str]]:
+    """Every registration of every kind: kind, name, entry point, distribution and its options, or why it cannot
+    be used (``(not usable: ...)``: a module that does not load, a name two distributions register), never a crash."""
+    rows = []
+    for kind in KINDS:
+        try:
+            registered = registrations(kind)
+        except PluginError as exc:
+            rows.append({"kind": kind, "name": "", "target": "", "distribution": "", "options": f"(not usable: {exc})"})
+            continue
+        for name, entries in sorted(registered.items()):
+            for plugin in entries:
+                try:
+                    if len(entries) > 1:
+                        raise PluginError(clash(entries))
+                    options = ", ".join(options_of(plugin.load()))
+                except PluginError as exc:
+                    options = f"(not usable: {exc.__cause__ if len(entries) == 1 and exc.__cause__ else exc})"
+                rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
+                             "options": options})
+    return rows
+
+
+def clashes() -> list[str]:
+    """One line per plugin name that two distributions register (what ``vpr-mcap plugins`` warns about)."""
+    found = []
+    for kind in KINDS:
+        try:
+            registered = registrations(kind)
+        except PluginError:
+            continue
+        found += [clash(entries) for _name, entries in sorted(registered.items()) if len(entries) > 1]
+    return found

@@ -19,12 +19,10 @@ process copies into it, so a full disk is an error naming the output like any ot
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 import tempfile
 import threading
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,10 +30,12 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from vpr_mcap.config import check, parse_json, setting
 from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
+from vpr_mcap.timing import Timer
 from vpr_mcap.view import archetypes as arch
 
 TIMELINE = "log_time"
@@ -47,10 +47,13 @@ Progress = Callable[[int], None]
 class ViewConfig:
     """What goes into the recording."""
 
-    image_topic: str | None = None  # the camera the /vpr overlays sit on; None: the annotate run's, else TOPIC_IMAGE
+    image_topic: str | None = setting(None, non_empty=True)  # camera under the /vpr overlays; None: the annotate run's
     static_topics: tuple[str, ...] = (TOPIC_TF_STATIC,)  # logged as static (valid at every time)
     skip_topics: tuple[str, ...] = ()  # e.g. ("/lms_rear/points",) to keep the file small
-    application_id: str = "vpr-mcap"
+    application_id: str = setting("vpr-mcap", non_empty=True)
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 @dataclass
@@ -63,6 +66,10 @@ class ViewReport:
     messages: int = 0
     seconds: float = 0.0
 
+    def summary(self) -> str:
+        return (f"wrote {self.output}: {self.messages} messages as {sum(self.entities.values())} rows on "
+                f"{len(self.entities)} entities in {self.seconds:.1f} s; open it with: rerun {self.output}")
+
 
 def overlay_image_topic(path: Path, config: ViewConfig) -> str:
     """The image topic the annotations belong to: the option, the annotate run's, or the default camera."""
@@ -70,9 +77,10 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
         return config.image_topic
     record = list_metadata(path).get(METADATA_ANNOTATE, {})
     try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
-        sync = json.loads(record["config"]).get("sync", {}) if "config" in record else json.loads(record.get("sync", "{}"))
+        sync = (parse_json(record["config"]).get("sync", {}) if "config" in record
+                else parse_json(record.get("sync", "{}")))
         return sync.get("image_topic") or TOPIC_IMAGE
-    except (json.JSONDecodeError, AttributeError):
+    except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
         return TOPIC_IMAGE
 
 
@@ -206,10 +214,9 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
     """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``."""
     cfg = config or ViewConfig()
     drive, output = Path(drive), Path(output)
-    start = time.perf_counter()
     image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
     report = ViewReport(output=output)
-    with atomic_output(output) as (_tmp, handle), _pipe_into(handle) as pipe:
+    with Timer() as timer, atomic_output(output) as (_tmp, handle), _pipe_into(handle) as pipe:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
         rec.save(pipe)
@@ -224,5 +231,5 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
         finally:
             rec.disconnect()  # the SDK closes the pipe: the copy ends
         report.entities, report.skipped = writer.report_entities, writer.skipped
-    report.seconds = time.perf_counter() - start
+    report.seconds = timer.seconds
     return report
