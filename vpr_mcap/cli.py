@@ -25,7 +25,6 @@ from vpr_mcap.cli_options import (
 )
 from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
 from vpr_mcap.errors import MissingExtra
-from vpr_mcap.io.atomic import check_output
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
@@ -68,7 +67,7 @@ def synth_cmd(
     from converters.synthetic.writer import folder_name, start_time_us
 
     cfg = options.config()
-    ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True)
+    ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True, inputs=())
     with ui.bar("synth") as update, Timer() as timer:
         folder = write_traversal(out_dir, cfg, update, ui.overwrite)
     ui.say(f"wrote {folder} ({count(cfg.frames, 'frame')}, {cfg.condition})")
@@ -89,7 +88,7 @@ def convert_cmd(
     from vpr_mcap.io.plugins import convert
 
     config = options.config()
-    ui.output(output)
+    ui.output(output, inputs=[source])
     with ui.bar("convert") as update, Timer() as timer:
         report = convert(source, output, config, converter, update)
     ui.say(report.summary(output, timer.seconds))
@@ -115,7 +114,9 @@ def plugins_cmd(ui: Ui) -> dict:
     from vpr_mcap import registry
     from vpr_mcap.matching.methods import METHODS
 
-    rows = registry.installed()
+    rows = registry.installed()  # a broken or clashing plugin is a row that says so
+    for problem in registry.clashes():
+        ui.say(f"warning: {problem}")
     methods = {name: f"{spec.extractor} + {spec.matcher}" for name, spec in METHODS.items()}
     if not ui.json:
         ui.result(table(("kind", "name", "distribution", "options"),
@@ -136,7 +137,7 @@ def submap_cmd(
     from vpr_mcap.processors.submap import add_submap
 
     cfg = options.config()
-    ui.output(output)
+    ui.output(output, inputs=[drive])
     with ui.bar("submap") as update:  # progress in seconds of log time
         report = add_submap(drive, output, cfg, every, update)
     ui.say(report.summary())
@@ -157,7 +158,7 @@ def annotate_cmd(
     execution: ExecutorOptions = ExecutorOptions(),
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
-    ui.output(output)
+    ui.output(output, inputs=[drive, reference, pairs, options.model, options.config_file, options.config_from])
     from vpr_mcap.annotate import annotate
     from vpr_mcap.annotate.executors import make_executor
 
@@ -187,9 +188,8 @@ def batch_cmd(
     from vpr_mcap.annotate.executors import make_executor
 
     config, executor = options.config(), execution.config()
-    if output is not None:
-        check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
-    rows = read_manifest(manifest, output)
+    ui.output(output or manifest.parent, container=True, inputs=())  # a folder; its finished outputs stay
+    rows = read_manifest(manifest, output, [options.model, options.config_file, options.config_from])
     with ui.progress("batch") as progress, make_executor(executor) as passes:
         results = run_batch(rows, config, options.model, passes, ui.overwrite, progress)
     for r in results:
@@ -216,7 +216,7 @@ def demo_cmd(
     from vpr_mcap.learn.report import evaluation_tables, feature_summary_table
 
     demo = options.config()
-    ui.output(out, folder=True)
+    ui.output(out, folder=True, inputs=())
     with ui.progress("demo") as progress, Timer() as timer:
         result = run_demo(out, demo, progress)
     ui.show(*evaluation_tables(result.evaluation), feature_summary_table(result.feature_summary))
@@ -235,7 +235,7 @@ def export_cmd(
     from vpr_mcap.learn.export import export
 
     config = options.config()
-    ui.output(output)
+    ui.output(output, inputs=inputs)
     with ui.bar("export") as update:
         table = export(inputs, output, config, lambda path, n: (update(inputs.index(path) + 1, len(inputs)),
                                                                 ui.detail(f"  {path}: {count(n, 'pair')}")))
@@ -259,7 +259,7 @@ def view_cmd(
         raise MissingExtra("vpr-mcap view (the Rerun SDK)", "rerun", str(exc)) from None
 
     config = options.config()
-    ui.output(output)
+    ui.output(output, inputs=[drive])
     with ui.bar("view (messages)") as update:
         report = write_rrd(drive, output, config, lambda n: update(n, None))
     ui.say(report.summary())
@@ -284,7 +284,7 @@ def train_cmd(
     from vpr_mcap.learn.train import DEFAULT_FEATURES, to_folder, train_models
 
     config = options.config()
-    ui.output(output, folder=to_folder(output))
+    ui.output(output, folder=to_folder(output), inputs=[features_file])
     chosen = split_names(features) or list(DEFAULT_FEATURES)
     trained = train_models(features_file, output, chosen, method, split_names(pair_lists), config, name or "",
                            options.rule())
@@ -309,7 +309,7 @@ def evaluate_cmd(
 ) -> dict:
     """F1, AP and R@100P per method and pair list, scored by a model where one is given (never on the pairs it was
     trained on without --in-sample; a list split by train --holdout on its held-out part), else by n_matches."""
-    ui.output(output, folder=True)
+    ui.output(output, folder=True, inputs=[features_file, *model])
     from vpr_mcap.learn.evaluate import evaluate_files
     from vpr_mcap.learn.report import evaluation_tables
 
@@ -331,12 +331,13 @@ def import_ee5346_cmd(
                                                           "<method>/<prefix><pair list file> files; repeatable)"),
 ) -> dict:
     """Import the EE5346 pair lists, the paper's features and per-pair scores into the pair-features schema."""
-    ui.output(output)
     from vpr_mcap.importers import import_table, parse_score_sources
     from vpr_mcap.learn.schema import write_table
 
+    sources = parse_score_sources(scores)
+    ui.output(output, inputs=[data_dir, *map(Path, sources.values())])
     lists: dict[str, int] = {}
-    rows = import_table("ee5346", data_dir, {"scores": parse_score_sources(scores)},
+    rows = import_table("ee5346", data_dir, {"scores": sources},
                         lambda name, n: (lists.update({name: n}), ui.detail(f"{name}: {count(n, 'row')}")))
     write_table(rows, output)
     ui.say(f"wrote {count(rows.num_rows, 'row')} to {output}")
@@ -355,10 +356,10 @@ def download_ee5346_cmd(
     SHA-256.
 
     Idempotent, so no --overwrite: files whose SHA-256 matches are kept, the others fetched again."""
-    from vpr_mcap.importers.ee5346_sources import FILES, ensure_ee5346
+    from vpr_mcap.importers.ee5346_sources import FILES, default_ee5346_dir, ensure_ee5346, local_mirror
 
-    if output is not None:
-        check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
+    # a folder (not a file); its verified files stay
+    ui.output(output or default_ee5346_dir(), container=True, inputs=[local_mirror(mirror)])
     folder, downloaded = ensure_ee5346(output, mirror)
     ui.say(f"{folder}: {count(len(FILES), 'file')} verified, {downloaded} downloaded")
     return {"written": [str(folder / relative) for relative in FILES], "downloaded": downloaded}
@@ -374,12 +375,12 @@ def reproduce_ee5346_cmd(
 ) -> dict:
     """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
     from vpr_mcap.importers import import_table
-    from vpr_mcap.importers.ee5346_sources import ensure_ee5346
+    from vpr_mcap.importers.ee5346_sources import default_ee5346_dir, ensure_ee5346
     from vpr_mcap.learn.protocol import reproduce_ee5346
     from vpr_mcap.learn.report import evaluation_tables
 
     config = options.config()
-    ui.output(output, folder=True)
+    ui.output(output, folder=True, inputs=[data_dir or default_ee5346_dir()])
     folder = data_dir if data_dir is not None else ensure_ee5346()[0]
     ui.detail(f"  pair lists and published features from {folder}")
     with ui.progress(f"reproduce ({options.protocol})") as progress:

@@ -41,13 +41,13 @@ from typer.core import TyperCommand
 
 from vpr_mcap.choices import what
 from vpr_mcap.config import ConfigError, choose, not_one_of, override
-from vpr_mcap.errors import InputError, MissingExtra, OfflineError, WorkerLost, missing_system_library
-from vpr_mcap.io.atomic import check_output
+from vpr_mcap.errors import InputError, MissingExtra, OfflineError, PluginError, WorkerLost, missing_system_library
+from vpr_mcap.io.outputs import check_output, command_outputs, declare
 from vpr_mcap.text import NOTICE
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 # environment failures (not bugs, not bad input files) that still deserve one line and exit status 2
-_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 PROGRESS_SECONDS_ENV = "VPR_MCAP_PROGRESS_SECONDS"
 _HANDLED_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
 
@@ -205,9 +205,15 @@ class Ui:
         for part in parts:
             self.out.print(part, highlight=False, soft_wrap=True, markup=False)
 
-    def output(self, path: Path, folder: bool = False) -> Path:
-        """Check an output before any work: writable, and not already there unless --overwrite."""
-        return check_output(path, self.overwrite, folder)
+    def output(self, path: Path, *, inputs: Iterable[Path | None], folder: bool = False,
+               container: bool = False) -> Path:
+        """Check an output before any work: never one of the command's ``inputs`` (files or folders: the same
+        file, a link to one, inside an input folder, or a folder holding one), writable, and not already there
+        unless --overwrite; then declare it, so that what the command wrote there is removed if it fails. A
+        ``container`` is a folder the outputs go into, whose files stay (batch, download-ee5346)."""
+        check_output(path, self.overwrite, folder, inputs, container)
+        declare(path, container)
+        return path
 
     @contextlib.contextmanager
     def progress(self, label: str) -> Iterator[Callable[[str, int, int | None], None]]:
@@ -472,6 +478,7 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
 
         @functools.wraps(fn)
         def run(**kwargs: Any) -> None:
+            from vpr_mcap.io.inputs import reading_once
             from vpr_mcap.io.integrity import verification
 
             ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json"),
@@ -480,7 +487,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             given = {s.key: s for member, (s, _) in settings.items() if kwargs.get(member) is not None}
             for group_name, group in groups.items():
                 kwargs[group_name] = group(**{f.name: kwargs.pop(f.name) for f in dataclasses.fields(group)})
-            with ui.logging(), verification(verify):
+            # every input read once; what the command wrote undone if it fails (vpr_mcap.io.outputs)
+            with ui.logging(), verification(verify), reading_once(), command_outputs(ui.overwrite):
                 try:
                     result = fn(ui, **kwargs)
                 except ConfigError as exc:
@@ -529,7 +537,7 @@ def run_app(app: typer.Typer, argv: list[str] | None) -> int:
         except typer.Abort:
             _error("aborted")
             return EXIT_INTERRUPTED
-        except (InputError, OfflineError, WorkerLost, ConfigError, MissingExtra) as exc:
+        except (InputError, OfflineError, PluginError, WorkerLost, ConfigError, MissingExtra) as exc:
             _error(str(exc))
             return EXIT_BAD_INPUT
         except ImportError as exc:  # a system library the loader cannot find (libGL): the environment, not a bug

@@ -32,6 +32,7 @@ from typing import Any, TypeVar
 
 from vpr_mcap.choices import what
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import read_input
 
 T = TypeVar("T")
 E = TypeVar("E", bound=Enum)
@@ -143,10 +144,9 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     kind = path.suffix.lower()[1:]
     if kind not in ("toml", "json"):
         raise InputError(path, "a configuration file is .toml or .json")
+    raw = read_input(path, "configuration file").data  # read once: a pipe works
     try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise InputError(path, f"cannot read ({exc.strerror or exc})") from None
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputError(path, f"not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})") from None
     try:

@@ -84,3 +84,7 @@ def _importing_module(exc: BaseException) -> str:
             name = module
         tb = tb.tb_next
     return name
+
+
+class PluginError(ValueError):
+    """A plugin that cannot be used: its module does not import, or two distributions register its name."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -18,6 +18,8 @@ from vpr_mcap.config import ConfigError, check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.text import NOTICE, count
+
+log = logging.getLogger(__name__)
 
 log = logging.getLogger(__name__)
 
@@ -107,26 +109,54 @@ class Converter(Protocol):
         ...
 
 
+def _loadable(registered: dict[str, list[registry.Plugin]]) -> Iterator[tuple[str, Converter, int]]:
+    """``(name, converter, registrations of that name)`` for every converter that loads and can be made; one that
+    cannot is skipped with a warning naming it and why, so that a broken third-party plugin stops no other."""
+    for name, plugins in registered.items():
+        for plugin in plugins:
+            try:
+                yield name, _instance(plugin), len(plugins)
+            except registry.PluginError as exc:
+                log.warning("skipped: %s", exc)
+
+
 def available_converters() -> dict[str, Converter]:
-    """Every installed converter plugin by name (instantiated)."""
+    """Every installed converter plugin that loads, by name (instantiated; broken ones skipped with a warning)."""
     found: dict[str, Converter] = {}
-    for name, plugin in registry.plugins("converter").items():
-        converter = plugin.load()()
-        found[getattr(converter, "name", name)] = converter
+    for name, converter, _ in _loadable(registry.registrations("converter")):
+        found.setdefault(getattr(converter, "name", name), converter)
     return found
 
 
+def _instance(plugin: registry.Plugin) -> Converter:
+    cls = plugin.load()
+    try:
+        return cls()
+    except Exception as exc:  # noqa: BLE001 - a third party's constructor may raise anything
+        raise registry.PluginError(f"converter plugin {plugin.name!r} of {plugin.distribution} ({plugin.target}) "
+                                   f"cannot be created: {type(exc).__name__}: {exc}") from exc
+
+
 def find_converter(src: str | Path, name: str | None = None) -> Converter:
-    """The converter called ``name``, or the first one that can open ``src``."""
-    converters = available_converters()
+    """The converter called ``name``, or the first that can open ``src``. A name two distributions register, or
+    a named converter that cannot be loaded, is an :class:`InputError` that says so; others that cannot be
+    loaded are skipped with a warning."""
+    registered = registry.registrations("converter")
     if name is not None:
-        if name not in converters:
-            raise InputError(src, f"no converter named {name!r} (installed: {', '.join(sorted(converters))})")
-        return converters[name]
-    for converter in converters.values():
+        if name not in registered:
+            raise InputError(src, f"no converter named {name!r} (installed: {', '.join(sorted(registered))})")
+        if len(registered[name]) > 1:
+            raise InputError(src, registry.clash(registered[name]))
+        try:
+            return _instance(registered[name][0])
+        except registry.PluginError as exc:
+            raise InputError(src, str(exc)) from None
+    for found, converter, registrations in _loadable(registered):
         if converter.can_open(Path(src)):
+            if registrations > 1:
+                raise InputError(src, registry.clash(registered[found]))
             return converter
-    raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(converters))})")
+    raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(registered))})")
 
 
 LISTED_SOURCES = 8  # a folder holding more traversals than this lists the first ones and how many more
