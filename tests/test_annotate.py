@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from mcap.reader import make_reader
 
 from converters.synthetic import SynthConfig, read_poses, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
@@ -452,10 +453,14 @@ def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_p
     # its frame in world), whose messages share every chunk with the images
     assert topics_read == [("/ins/pose", "/tf_static")] * 3  # read_track(b) above, then one per drive in annotate
     assert 0.8 * size["b"] < selection["b"] < 1.05 * size["b"]
-    # annotate: the pose topic once and the drive once; before, 16-17 reads of each (bench/playback.py)
+    # annotate: the pose topic once and the drive once, and the first chunk again (the calibration checked
+    # against the first image before any work, annotate/frames.py preflight_drive); before, 16-17 reads of each
+    # (bench/playback.py)
     for name in drives:
         during = read[name] - selection.get(name, 0)
-        assert 1.5 * size[name] < during < 2.1 * size[name], (name, during / size[name])
+        with open(drives[name], "rb") as f:
+            first_chunk = min(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+        assert 1.5 * size[name] < during < 2.1 * size[name] + first_chunk.chunk_length, (name, during / size[name])
 
 
 def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_panels_read(run):

@@ -302,3 +302,28 @@ def test_smoothing_moves_noisy_ins_towards_the_truth():
     raw_yaw = np.sqrt(np.mean(np.angle(np.exp(1j * (yaw(noisy) - yaw(truth)))) ** 2))
     rts_yaw = np.sqrt(np.mean(np.angle(np.exp(1j * (yaw(rts) - yaw(truth)))) ** 2))
     assert rts_yaw < raw_yaw
+
+
+def test_a_pose_track_drops_repeated_stamps_and_splits_at_a_backward_step():
+    """The recorded order: samples 0-9, sample 9 again, four samples stamped 30 ms early (30-60 ms: the clock stepped back),
+    then samples 10-19. Kept: each time once; the step splits the track between 90 and 100 ms, where no pose is
+    interpolated; elsewhere the poses are the truth's (a car at 8 m/s, turning at 0.5 rad/s)."""
+    from vpr_mcap.geometry.se3 import pose_from_xyzrpy
+    from vpr_mcap.geometry.track import REPEAT, STEP_BACK, PoseTrack
+
+    def truth(t_ns):
+        s = t_ns / 1e9
+        return pose_from_xyzrpy(8.0 * s, 0.0, 0.0, 0.0, 0.0, 0.5 * s)
+
+    times = [10_000_000 * k for k in range(20)]
+    recorded = times[:10] + [times[9]] + [t - 30_000_000 for t in times[6:10]] + times[10:]
+    track = PoseTrack.from_recorded(recorded, [truth(t) for t in recorded])
+    assert track.times_ns.tolist() == times and track.segments.tolist() == [0] * 10 + [1] * 10
+    assert [(e.kind, e.index, e.time_ns, e.previous_ns, e.dropped) for e in track.events] == [
+        (REPEAT, 10, times[9], times[9], 1), (STEP_BACK, 11, 30_000_000, times[9], 4)]
+    assert track.gaps() == [(times[9], times[10])]
+    query = np.array([35_000_000, 90_000_000, 95_000_000, 100_000_000, 155_000_000])
+    poses, ok = track.poses_at(query)
+    assert ok.tolist() == [True, True, False, True, True] and np.isnan(poses[2]).all()
+    for T, t in zip(poses[ok], query[ok]):
+        assert np.allclose(T, truth(int(t)), atol=1e-9)

@@ -119,11 +119,18 @@ def test_submap_frames_and_detections_processors_alone_put_boxes_on_a_drive(driv
         assert ann.texts[0].text == "car 0.50"
 
 
-def test_frames_that_never_come_are_an_error_naming_the_drive(drive, tmp_path):
-    stage = FrameMatchingStage(MatchingConfig(matcher="sift", detector="none"), FrameCache(None))
-    chain = [SubmapProcessor(SyncConfig()), FramesProcessor(FramePass(stage), open_drive(drive), [123])]
+def test_frames_that_never_come_are_skipped_naming_the_drive_or_with_strict_an_error(drive, tmp_path):
     from vpr_mcap.errors import InputError
+    from vpr_mcap.io.problems import MessageProblems
 
-    with pytest.raises(InputError, match=r"a\.mcap.*1 needed image\(s\) have no complete INS/LiDAR data"):
-        run_processors(drive, None, chain, copy_input=False)
+    stage = FrameMatchingStage(MatchingConfig(matcher="sift", detector="none"), FrameCache(None))
+    problems = MessageProblems()
+    chain = [SubmapProcessor(SyncConfig()), FramesProcessor(FramePass(stage), open_drive(drive), [123], problems=problems)]
+    run_processors(drive, None, chain, copy_input=False)
+    assert chain[1].skipped == {123} and problems.skipped == {(str(drive), "/stereo/centre/image"): 1}
+    assert "never got a pose" in problems.first[(str(drive), "/stereo/centre/image")]
     assert FRAMES in chain[0].produces
+    strict = [SubmapProcessor(SyncConfig()),
+              FramesProcessor(FramePass(stage), open_drive(drive), [123], problems=MessageProblems(strict=True))]
+    with pytest.raises(InputError, match=r"a\.mcap: /stereo/centre/image at 123 ns: never got a pose"):
+        run_processors(drive, None, strict, copy_input=False)

@@ -375,7 +375,7 @@ def plugins_cmd(
 # ---------------------------------------------------------------- geometry (issue 3)
 
 
-@command(app, "submap", reads_mcap=True)
+@command(app, "submap", reads_mcap=True, reads_messages=True)
 def submap_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="drive MCAP written by `vpr-mcap convert`"),
@@ -386,6 +386,8 @@ def submap_cmd(
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
     ui.output(output)
+    from vpr_mcap.contract import METADATA_PROBLEMS
+    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.io.reader import open_reader, require_topics
     from vpr_mcap.io.sync import SyncConfig, synchroniser_for
     from vpr_mcap.processors.runner import run_processors
@@ -396,7 +398,8 @@ def submap_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     require_topics(drive, cfg.topics, "the submap")
-    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg))  # rts: smoothed first
+    problems = MessageProblems(strict=ui.strict)
+    processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg, problems=problems))
     with open_reader(drive) as reader:
         summary = reader.get_summary()
         stats = summary.statistics if summary else None
@@ -404,11 +407,14 @@ def submap_cmd(
     t0 = time.perf_counter()
     with ui.bar("submap") as update:  # progress in seconds of log time
         report = run_processors(drive, output, [processor],
-                                progress=lambda t: update(int((t - start) / 1e9), int((end - start) / 1e9)))
+                                progress=lambda t: update(int((t - start) / 1e9), int((end - start) / 1e9)),
+                                problems=problems, closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     n, seconds = report.emitted.get(processor.topic, 0), time.perf_counter() - t0
-    ui.say(f"wrote {output}: {n} submaps on {processor.topic}, {report.read} input messages copied")
+    ui.say(f"wrote {output}: {n} submaps on {processor.topic}, {report.read} input messages copied; "
+           f"{problems.summary()}")
     ui.detail(f"  radius {radius} m, smoothing {smoothing}, every {every} frame(s); {seconds:.2f} s")
-    return {"written": [str(output)], "submaps": n, "input_messages": report.read, "seconds": seconds}
+    return {"written": [str(output)], "submaps": n, "input_messages": report.read, "seconds": seconds,
+            "problems": problems.record()}
 
 
 # ---------------------------------------------------------------- annotate / export / train / evaluate / demo (issue 5)
@@ -515,7 +521,7 @@ def _annotate_line(output: Path, report) -> str:
     return (f"wrote {output}: {report.n_pairs} pairs ({report.n_positive}+ / {report.n_negative}-) with "
             f"{report.method}, {report.n_frames} frames ({report.extractions} extracted, {report.cache_hits} cache "
             f"hits); frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({report.pairs_per_s:.1f} pairs/s "
-            f"per worker), {s['reference'] + s['stream']:.1f} s wall")
+            f"per worker), {s['reference'] + s['stream']:.1f} s wall; {report.problems.summary()}")
 
 
 def _annotate_result(report) -> dict:
@@ -524,10 +530,10 @@ def _annotate_result(report) -> dict:
             "method": report.method, "n_frames": report.n_frames, "extractions": report.extractions,
             "depth_lookups": report.depth_lookups, "cache_hits": report.cache_hits,
             "cache_misses": report.cache_misses, "frame_loads": report.frame_loads, "seconds": report.seconds,
-            "pairs_per_s": report.pairs_per_s}
+            "pairs_per_s": report.pairs_per_s, "problems": report.problems.record()}
 
 
-@command(app, "annotate", reads_mcap=True, cls=_ListsMatchers)
+@command(app, "annotate", reads_mcap=True, reads_messages=True, cls=_ListsMatchers)
 @_with_annotate_options
 def annotate_cmd(
     ui: Ui,
@@ -541,10 +547,12 @@ def annotate_cmd(
     ui.output(output)
     from vpr_mcap.annotate import annotate
     from vpr_mcap.annotate.executors import make_executor
+    from vpr_mcap.io.problems import MessageProblems
 
     config, execution = _annotate_config(**options), _executor_config(**options)
     with ui.progress("annotate") as progress, make_executor(execution) as passes:
-        report = annotate(drive, output, reference, pairs, options["model"], config, progress, executor=passes)
+        report = annotate(drive, output, reference, pairs, options["model"], config, progress, executor=passes,
+                          problems=MessageProblems(strict=ui.strict))
     s = report.seconds
     ui.say(_annotate_line(output, report))
     ui.detail(f"  cache: {report.cache_hits} hits, {report.cache_misses} misses; {report.depth_lookups} depth "
@@ -552,7 +560,7 @@ def annotate_cmd(
     return {"written": [str(output)], **_annotate_result(report)}
 
 
-@command(app, "batch", reads_mcap=True, cls=_ListsMatchers)
+@command(app, "batch", reads_mcap=True, reads_messages=True, cls=_ListsMatchers)
 @_with_annotate_options
 def batch_cmd(
     ui: Ui,
@@ -574,7 +582,7 @@ def batch_cmd(
         check_output(output, overwrite=True, folder=True)  # a folder; its finished outputs stay
     rows = read_manifest(manifest, output)
     with ui.progress("batch") as progress, make_executor(execution) as passes:
-        results = run_batch(rows, config, options["model"], passes, ui.overwrite, progress)
+        results = run_batch(rows, config, options["model"], passes, ui.overwrite, progress, ui.strict)
     for r in results:
         if r.status == "written":
             ui.say(_annotate_line(r.row.output, r.report))
@@ -684,7 +692,7 @@ def demo_cmd(
             "pairs_per_s": a.pairs_per_s, "feature_summary": result.feature_summary, **result.evaluation.as_dict()}
 
 
-@command(app, "export", reads_mcap=True)
+@command(app, "export", reads_mcap=True, reads_messages=True)
 def export_cmd(
     ui: Ui,
     inputs: list[Path] = typer.Argument(..., help="annotated files (*.vpr.mcap)"),
@@ -693,6 +701,7 @@ def export_cmd(
 ) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
     ui.output(output)
+    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.learn.export import ExportConfig, export
 
     with ui.bar("export") as update:
@@ -702,12 +711,14 @@ def export_cmd(
             update(next(done), len(inputs))
             ui.detail(f"  {path}: {n} pairs")
 
-        table = export(inputs, output, ExportConfig(pair_list=list_name), exported)
-    ui.say(f"wrote {table.num_rows} rows to {output}")
-    return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
+        problems = MessageProblems(strict=ui.strict)
+        table = export(inputs, output, ExportConfig(pair_list=list_name), exported, problems)
+    ui.say(f"wrote {table.num_rows} rows to {output}; {problems.summary()}")
+    return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs],
+            "problems": problems.record()}
 
 
-@command(app, "view", reads_mcap=True)
+@command(app, "view", reads_mcap=True, reads_messages=True)
 def view_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="MCAP file, annotated (*.vpr.mcap) or not"),
@@ -721,13 +732,17 @@ def view_cmd(
     except ImportError as exc:
         raise InputError("view", f"needs the Rerun SDK ({exc.name}): pip install 'vpr-mcap[rerun]'") from None
 
+    from vpr_mcap.io.problems import MessageProblems
+
     ui.output(output)
     with ui.bar("view (messages)") as update:
-        report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None))
+        report = write_rrd(drive, output, ViewConfig(image_topic=image_topic), lambda n: update(n, None),
+                           MessageProblems(strict=ui.strict))
     ui.say(f"wrote {output}: {report.messages} messages as {sum(report.entities.values())} rows on "
-           f"{len(report.entities)} entities in {report.seconds:.1f} s; open it with: rerun {output}")
+           f"{len(report.entities)} entities in {report.seconds:.1f} s; {report.problems.summary()}; open it with: "
+           f"rerun {output}")
     return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
-            "skipped_topics": report.skipped, "seconds": report.seconds}
+            "skipped_topics": report.skipped, "seconds": report.seconds, "problems": report.problems.record()}
 
 
 @command(app, "train")

@@ -7,7 +7,8 @@
   details: file checks, cache decisions, per-step times); on every command that writes something
   ``--json`` (one JSON object on stdout: what was written and measured) and ``--overwrite`` (an
   existing output is refused without it, before any work); on commands that read MCAP files
-  ``--no-verify`` (skip the CRC checks, :mod:`vpr_mcap.io.integrity`).
+  ``--no-verify`` (skip the CRC checks, :mod:`vpr_mcap.io.integrity`); on commands that decode messages
+  ``--strict`` (a message that cannot be used is an error, not skipped: :mod:`vpr_mcap.io.problems`).
 * Human output goes to stderr, stdout carries only results (tables, JSON). On a terminal progress is a
   transient bar; elsewhere (a pipe, a log file, CI) it is a plain line every
   ``$VPR_MCAP_PROGRESS_SECONDS`` (default 10) and nothing is wrapped.
@@ -142,6 +143,7 @@ class Ui:
     verbose: bool = False
     json: bool = False
     overwrite: bool = False
+    strict: bool = False  # --strict: a message that cannot be used is an error, not skipped (io/problems.py)
     err: Console = field(default_factory=lambda: _console(stderr=True))
     out: Console = field(default_factory=lambda: _console(stderr=False))
 
@@ -207,8 +209,9 @@ def _param(name: str, default: Any, *decls: str, help: str) -> inspect.Parameter
 
 
 def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: bool = False,
-            overwrite: bool | None = None, cls: type | None = None) -> Callable:
-    """Register ``fn(ui, ...)`` as command ``name`` with the common options (module docstring).
+            overwrite: bool | None = None, cls: type | None = None, reads_messages: bool = False) -> Callable:
+    """Register ``fn(ui, ...)`` as command ``name`` with the common options (module docstring);
+    ``reads_messages``: the command decodes messages, and ``--strict`` makes one it cannot use an error.
 
     ``fn`` returns the JSON-ready dict of what it wrote and measured (``--json`` prints it with the
     command's name and ``written`` list first), or None. ``overwrite`` (default: ``writes``) adds
@@ -227,13 +230,17 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             common.append(_param("overwrite", False, "--overwrite", help="replace an existing output"))
         if reads_mcap:
             common.append(_param("no_verify", False, "--no-verify", help="skip the CRC checks of input MCAP files"))
+        if reads_messages:
+            common.append(_param("strict", False, "--strict", help="a message that cannot be used (an image that "
+                                                                   "does not decode, a bad point cloud, a non-finite "
+                                                                   "pose) is an error, not skipped with a warning"))
 
         @functools.wraps(fn)
         def run(**kwargs: Any) -> None:
             from vpr_mcap.io.integrity import verification
 
             ui = Ui(quiet=kwargs.pop("quiet"), verbose=kwargs.pop("verbose"), json=kwargs.pop("as_json", False),
-                    overwrite=kwargs.pop("overwrite", False))
+                    overwrite=kwargs.pop("overwrite", False), strict=kwargs.pop("strict", False))
             verify = not kwargs.pop("no_verify", False)
             with ui.logging(), verification(verify):
                 result = fn(ui, **kwargs)

@@ -16,6 +16,11 @@ TOPIC_INS_FIX = "/ins/fix"  # foxglove.LocationFix (what a map panel shows)
 TOPIC_TF = "/tf"  # foxglove.FrameTransform map -> vehicle
 TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``vehicle``, and world -> map
 
+# the smallest image side a frame can be used with (after the bonnet crop and any resize): DISK needs more than 16 px,
+# ORB's pyramid more than 1 (measured on random images: SIFT, ORB, ALIKED and DISK all extract and match at 32 px);
+# a smaller image is a message annotate cannot use (skipped)
+MIN_IMAGE_SIDE_PX = 32
+
 # INS smoothing under the LiDAR submap (io.sync.SyncConfig.smoothing; recorded in the metadata as "smoothing")
 SMOOTHING_MODES = ("fixed_lag", "rts", "none")
 
@@ -51,6 +56,7 @@ SCHEMAS = {
 METADATA_SOURCE = "vpr_mcap.source"  # written by a converter: traversal, how it was converted
 METADATA_ANNOTATE = "vpr_mcap.annotate"  # written by annotate: inputs and the configuration it ran with
 METADATA_PROVENANCE = "vpr_mcap.provenance"  # written by annotate: tool version, time, each input's name/size/content
+METADATA_PROBLEMS = "vpr_mcap.problems"  # written by annotate and submap: messages skipped, pairs dropped (io/problems.py)
 METADATA_PREFIX = "vpr_mcap."  # a processor's own record is METADATA_PREFIX + its name
 
 

@@ -25,3 +25,9 @@ class OfflineError(RuntimeError):
 
 class WorkerLost(RuntimeError):
     """A worker running annotate's passes died and its work could not be retried (killed, out of memory)."""
+
+
+class UnusableMessage(ValueError):
+    """One message that cannot be used (an image that does not decode, a point cloud whose layout disagrees with
+    its fields, a non-finite pose): the run skips it and goes on (:class:`vpr_mcap.io.problems.MessageProblems`),
+    or stops with ``--strict``. The text says what is wrong with the message, not where it is."""

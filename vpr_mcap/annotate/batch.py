@@ -32,6 +32,7 @@ from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
 from vpr_mcap.matching.cache import CacheStats
 from vpr_mcap.pairs import _read_text as read_text  # the pair lists' reader: one-line errors for unreadable files
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.pairs import csv_table
 
 COLUMNS = ("query", "reference", "pairs", "output")
@@ -130,8 +131,9 @@ def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:
 
 def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path: str | Path | None = None,
               executor: PassExecutor | None = None, overwrite: bool = False,
-              progress: Progress | None = None) -> list[RowResult]:
-    """Annotate every row not finished yet; stale outputs are an error first unless ``overwrite``."""
+              progress: Progress | None = None, strict: bool = False) -> list[RowResult]:
+    """Annotate every row not finished yet; stale outputs are an error first unless ``overwrite``. Each row
+    skips the messages it cannot use (``strict``: such a row fails) and counts them in its own report."""
     cfg = config or AnnotateConfig()
     tick = progress or (lambda *_: None)
     model_path = Path(model_path) if model_path is not None else None
@@ -158,7 +160,7 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
 
         try:
             report = annotate(row.query, row.output, row.reference, row.pairs, model_path, cfg, row_progress,
-                              stage=stage, executor=executor)
+                              stage=stage, executor=executor, problems=MessageProblems(strict=strict))
         except InputError as exc:
             results.append(RowResult(row, "failed", error=str(exc)))
             continue

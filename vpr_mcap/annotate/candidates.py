@@ -9,6 +9,7 @@ are never drawn, so every automatic pair has a label. Everything is seeded, so a
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,8 +18,9 @@ import numpy as np
 
 from vpr_mcap.contract import TOPIC_IMAGE, TOPIC_INS_POSE
 from vpr_mcap.errors import InputError
-from vpr_mcap.geometry.interpolate import interpolate_poses
+from vpr_mcap.geometry.track import PoseTrack
 from vpr_mcap.io.index import topic_log_times
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import read_stored_pose_track
 from vpr_mcap.pairs import Pair
 
@@ -46,13 +48,17 @@ class PairSelectionConfig:
 
 @dataclass
 class Track:
-    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each; the pose
-    track they come from (INS times, 4x4 poses as stored, for the smoothing), when read from a drive."""
+    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each (NaN for an
+    image where the pose track is split: it has no pose); the pose track they come from (as stored, for the
+    synchroniser and its smoothing), when read from a drive."""
 
     path: Path
     times_ns: np.ndarray
     positions: np.ndarray
-    poses: tuple[np.ndarray, np.ndarray] | None = None
+    pose_track: PoseTrack | None = None
+
+    def has_pose(self, t_ns: int) -> bool:
+        return bool(np.isfinite(self.positions[self.index_of(t_ns)]).all())
 
     def index_of(self, t_ns: int) -> int:
         return int(np.searchsorted(self.times_ns, t_ns))
@@ -68,19 +74,20 @@ class LabelledPair:
     distance_m: float
 
 
-def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str = TOPIC_INS_POSE) -> Track:
-    """Image times of ``path`` and INS positions interpolated there (images outside the INS span are left out)."""
+def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str = TOPIC_INS_POSE,
+               problems: MessageProblems | None = None) -> Track:
+    """Image times of ``path`` and INS positions interpolated there (images outside the INS span are left out;
+    those where the track is split have NaN positions). Pose samples that cannot be used go to ``problems``."""
     path = Path(path)
     times = topic_log_times(path, image_topic)
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} messages")
-    ins_t, stored, T_world_frame = read_stored_pose_track(path, pose_topic)
-    ins_T = T_world_frame @ stored
-    times = np.unique(times[(times >= ins_t[0]) & (times <= ins_t[-1])])
+    track, T_world_frame = read_stored_pose_track(path, pose_topic, problems)
+    times = np.unique(times[(times >= track.times_ns[0]) & (times <= track.times_ns[-1])])
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} message lies within the {pose_topic} time span")
-    poses = interpolate_poses(ins_t, ins_T, times)
-    return Track(path, times, poses[:, :3, 3].copy(), (ins_t, stored))
+    poses, _ = track.with_poses(T_world_frame @ track.poses).poses_at(times)
+    return Track(path, times, poses[:, :3, 3].copy(), track)
 
 
 def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:
@@ -117,7 +124,7 @@ def automatic_pairs(query: Track, reference: Track, cfg: PairSelectionConfig, sa
     return limit_pairs(pairs, cfg)
 
 
-def limit_pairs(pairs: list[LabelledPair], cfg: PairSelectionConfig) -> list[LabelledPair]:
+def limit_pairs(pairs: list, cfg: PairSelectionConfig) -> list:
     """At most ``max_pairs`` pairs: a seeded random subset, in the original order."""
     if cfg.max_pairs is None or len(pairs) <= cfg.max_pairs:
         return pairs
@@ -125,27 +132,98 @@ def limit_pairs(pairs: list[LabelledPair], cfg: PairSelectionConfig) -> list[Lab
     return [pairs[i] for i in keep]
 
 
-def resolve_timestamp(track: Track, t_ns: int, tolerance_ns: int, pairs_file: Path, line: int, role: str) -> int:
-    """The image timestamp of ``track`` equal to ``t_ns`` or nearest within the tolerance; else an InputError."""
+# how a timestamp off by a unit shows: (factor it was multiplied by to be right, what the values then are)
+_UNIT_HINTS = ((1_000, "microseconds"), (1_000_000, "milliseconds"), (1_000_000_000, "seconds"))
+
+
+def _within(track: Track, t_ns: int, tolerance_ns: int) -> bool:
+    times = track.times_ns
+    i = int(np.clip(np.searchsorted(times, t_ns), 0, len(times) - 1))
+    return any(abs(int(times[k]) - t_ns) <= tolerance_ns for k in {max(i - 1, 0), i})
+
+
+def _unit_hint(track: Track, t_ns: int, tolerance_ns: int, listed_unit: str, other: Track | None) -> str:
+    """Why a timestamp is no image: it would be one in another unit, or of the other drive; else ``""``."""
+    for factor, unit in _UNIT_HINTS:
+        if _within(track, t_ns * factor, tolerance_ns * factor):
+            return (f"; times {factor:,} it is one: the list's values look like {unit}, where {listed_unit} are "
+                    f"expected (multiply them by {factor:,})")
+        if t_ns % factor == 0 and _within(track, t_ns // factor, tolerance_ns):
+            return (f"; divided by {factor:,} it is one: the list's values look {factor:,} times too large for "
+                    f"{listed_unit} (divide them by {factor:,})")
+    if other is not None and other.path != track.path and _within(other, t_ns, tolerance_ns):
+        return f"; it is an image of {other.path.name}: are the query and reference columns swapped?"
+    return ""
+
+
+def resolve_timestamp(track: Track, t_ns: int, tolerance_ns: int, pairs_file: Path, line: int, role: str,
+                      listed_unit: str = "nanoseconds", other: Track | None = None) -> int:
+    """The image timestamp of ``track`` equal to ``t_ns`` or nearest within the tolerance; else an InputError
+    saying how far the nearest is and, when the value is one in another unit (or of the ``other`` drive), so."""
     times = track.times_ns
     i = int(np.clip(np.searchsorted(times, t_ns), 1, max(len(times) - 1, 1)))
     nearest = min((int(times[k]) for k in {i - 1, i} if 0 <= k < len(times)), key=lambda t: abs(t - t_ns))
     if abs(nearest - t_ns) > tolerance_ns:
         raise InputError(pairs_file, f"{role} timestamp {t_ns} ns is no image of {track.path.name} "
                                      f"(nearest {nearest} ns, {abs(nearest - t_ns) / 1e6:.3f} ms away; "
-                                     f"tolerance {tolerance_ns / 1e6:g} ms)", line=line)
+                                     f"tolerance {tolerance_ns / 1e6:g} ms)"
+                                     + _unit_hint(track, t_ns, tolerance_ns, listed_unit, other), line=line)
     return nearest
+
+
+@dataclass
+class ResolvedList:
+    """A pair list on the drives' images: the pairs in list order (index = place in it), and those that will
+    not be annotated, by index, with why (a frame without a pose, a pair listed before)."""
+
+    pairs: list[LabelledPair]
+    skipped: dict[int, str]
+
+    def limited(self, cfg: PairSelectionConfig) -> ResolvedList:
+        """At most ``cfg.max_pairs`` pairs (:func:`limit_pairs`' seeded subset), indexes renumbered."""
+        keep = limit_pairs(list(range(len(self.pairs))), cfg)
+        return ResolvedList([self.pairs[i] for i in keep],
+                            {k: self.skipped[i] for k, i in enumerate(keep) if i in self.skipped})
 
 
 def pairs_from_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: PairSelectionConfig,
                     pairs_file: Path) -> list[LabelledPair]:
     """Map a pair list onto image timestamps; its label wins, else the INS distance gives one."""
-    out = []
+    return resolve_list(pairs, query, reference, cfg, pairs_file).pairs
+
+
+def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: PairSelectionConfig,
+                 pairs_file: Path) -> ResolvedList:
+    """Map a pair list onto image timestamps (its label wins, else the INS distance gives one). A pair listed
+    twice (the same two images) is annotated once; listed with labels 1 and 0 it is refused, naming both
+    lines. A pair whose image lies where the pose track is split has no distance and is skipped."""
+    out: list[LabelledPair] = []
+    skipped: dict[int, str] = {}
+    first: dict[tuple[int, int], tuple[int, int, int | None]] = {}  # images -> (index, line, label) first listed
     for p in pairs:
-        tq = resolve_timestamp(query, p.query_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line, "query")
-        tr = resolve_timestamp(reference, p.reference_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line, "reference")
+        unit = "microseconds (EE5346 image names)" if p.query_folder is not None else "nanoseconds"
+        tq = resolve_timestamp(query, p.query_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line, "query",
+                               unit, reference)
+        tr = resolve_timestamp(reference, p.reference_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line,
+                               "reference", unit, query)
         d = float(np.linalg.norm(query.positions[query.index_of(tq)] - reference.positions[reference.index_of(tr)]))
+        index = len(out)
         out.append(LabelledPair(tq, tr, p.label if p.label is not None else label_for(d, cfg), d))
+        if (tq, tr) in first:
+            j, line, label = first[(tq, tr)]
+            if label is not None and p.label is not None and label != p.label:
+                raise InputError(pairs_file, f"lines {line} and {p.line} list the same pair (query {tq} ns, reference "
+                                             f"{tr} ns) with labels {label} and {p.label}: one of them is wrong",
+                                 line=p.line)
+            if label is None and p.label is not None:  # the later line says what the first left open
+                out[j] = dataclasses.replace(out[j], label=p.label)
+                first[(tq, tr)] = (j, line, p.label)
+            skipped[index] = "listed twice (annotated once)"
+            continue
+        first[(tq, tr)] = (index, p.line, p.label)
+        if not np.isfinite(d):
+            role = "query" if not query.has_pose(tq) else "reference"
+            skipped[index] = f"{role} image without a pose (the pose track is split there)"
     if not out:
         raise InputError(pairs_file, "pair list is empty")
-    return limit_pairs(out, cfg)
+    return ResolvedList(out, skipped).limited(cfg)

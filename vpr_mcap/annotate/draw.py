@@ -6,6 +6,11 @@ topic per instant, so one message per pair would hide all but the last (docs/ann
 
 All pixel coordinates are in the image *as stored* in the drive (the matcher's crop/resize undone via
 ``FrameResult.to_original``), so the annotations sit on ``/stereo/centre/image`` exactly.
+
+A query frame with more than :data:`DRAWN_PAIRS` pairs has its first :data:`DRAWN_PAIRS` drawn, and the
+picture and the legend say how many more there are (every pair still gets its ``/vpr/pair_features``): a
+picture of 300 pairs would pass OpenCV's 65,500-pixel limit, and nobody reads 300 legend lines. A picture
+larger than that limit either way (huge frames) is scaled down to fit.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import numpy as np
 
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
-from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC
+from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC, TOPIC_PAIR_FEATURES
 from vpr_mcap.io.codecs import decode_image, encode_image
 from vpr_mcap.matching.detectors.yolo import COCO_IDS
 from vpr_mcap.messages import Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation, TextAnnotation
@@ -32,6 +37,8 @@ FATE_COLORS = {
 BOX_COLOR = (0.1, 0.6, 1.0, 1.0)
 PAIR_IMAGE_FRAME = ""  # the composite is no camera's picture: no frame (and nothing a transform tree lacks)
 LEGEND_LINE_PX = 14
+DRAWN_PAIRS = 8  # pairs of one query frame drawn in its /vpr/matches and /vpr/pair_image
+MAX_PICTURE_PX = 65_500  # OpenCV's JPEG encoder refuses a side longer than this
 _COCO_NAMES = {v: k for k, v in COCO_IDS.items()}
 
 
@@ -53,6 +60,13 @@ def _text(xy: tuple[float, float], text: str, rgba, timestamp_ns: int, size: flo
     return ann
 
 
+def more_pairs(frame: QueryPairs) -> str:
+    """``pairs 1-8 of 300 drawn; every pair is on /vpr/pair_features`` ("" when all are drawn)."""
+    if frame.count <= len(frame.pairs):
+        return ""
+    return f"pairs 1-{len(frame.pairs)} of {frame.count} drawn; every pair is on {TOPIC_PAIR_FEATURES}"
+
+
 def legend(index: int, count: int, pair: VerifiedPair) -> str:
     """``pair 1/3: 2.1 m, label 1  kept 12  no_depth 3  ransac 20  dynamic 0``."""
     head = f"pair {index + 1}/{count}: {pair.pair.distance_m:.1f} m, label {pair.pair.label}"
@@ -60,8 +74,9 @@ def legend(index: int, count: int, pair: VerifiedPair) -> str:
 
 
 def matches_annotation(frame: QueryPairs) -> ImageAnnotations:
-    """The query frame's match points of every pair, one POINTS annotation per pair and fate (pair-list order,
-    empty fates left out), and one legend line per pair with its counts."""
+    """The query frame's match points of every pair of this batch, one POINTS annotation per pair and fate
+    (pair-list order, empty fates left out), one legend line per pair with its counts, and a last line when
+    the frame has more pairs than are drawn (:func:`more_pairs`)."""
     query, t = frame.query, frame.query.timestamp_ns
     msg = ImageAnnotations()
     for i, pair in enumerate(frame.pairs):
@@ -70,7 +85,10 @@ def matches_annotation(frame: QueryPairs) -> ImageAnnotations:
             sel = pair.fates == fate
             if sel.any():
                 msg.points.append(_points_annotation(PointsAnnotation.POINTS, xy[sel], rgba, t, 4.0))
-        msg.texts.append(_text((4, LEGEND_LINE_PX * (i + 1)), legend(i, len(frame.pairs), pair), (1, 1, 1, 1), t))
+        msg.texts.append(_text((4, LEGEND_LINE_PX * (i + 1)), legend(frame.first + i, frame.count, pair),
+                               (1, 1, 1, 1), t))
+    if more := more_pairs(frame):
+        msg.texts.append(_text((4, LEGEND_LINE_PX * (len(frame.pairs) + 1)), more, (1, 1, 1, 1), t))
     return msg
 
 
@@ -121,9 +139,20 @@ def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair)
 
 
 def pair_image(frame: QueryPairs) -> CompressedImage:
-    """Every pair of the query frame, one row each (pair-list order): query | reference with its match lines."""
+    """The pairs of this batch, one row each (pair-list order): query | reference with its match lines; under
+    them a line saying how many more the frame has (:func:`more_pairs`). Scaled down when a side would pass
+    :data:`MAX_PICTURE_PX`."""
     query_rgb = decode_image(frame.query.compressed)
     rows = [pair_canvas(frame.query, query_rgb, pair) for pair in frame.pairs]
     width = max(r.shape[1] for r in rows)
+    if more := more_pairs(frame):
+        banner = np.zeros((2 * LEGEND_LINE_PX, width, 3), dtype=np.uint8)
+        cv2.putText(banner, more, (4, LEGEND_LINE_PX + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        rows.append(banner)
     canvas = np.vstack([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows])
+    if max(canvas.shape[:2]) > MAX_PICTURE_PX:
+        s = MAX_PICTURE_PX / max(canvas.shape[:2])
+        size = (max(1, int(canvas.shape[1] * s)), max(1, int(canvas.shape[0] * s)))
+        canvas = cv2.resize(canvas, size, interpolation=cv2.INTER_AREA)
     return encode_image(canvas, frame.query.timestamp_ns, PAIR_IMAGE_FRAME, lossless=False)

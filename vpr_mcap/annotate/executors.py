@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from vpr_mcap.annotate.candidates import LabelledPair
-from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, depth_check
+from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, UnusableFrame, depth_check
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec
@@ -101,7 +101,7 @@ class PassExecutor:
         configuration with its ``auto`` choices written in (what workers build theirs from)."""
         self.frames, self.model = frames, model
 
-    def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame]:
+    def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame | UnusableFrame]:
         return Deferred(self.frames.prepare, drive, frame)
 
     def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
@@ -166,16 +166,17 @@ class RemotePassExecutor(PassExecutor):
         """Run ``PassWorker.<method>(*args)`` on a worker."""
         raise NotImplementedError
 
-    def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame]:
+    def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame | UnusableFrame]:
         found, complete = cached_entries(self.frames, drive, frame)
         if complete:
             return super().prepare(drive, frame)
         return Collected(self.submit("prepare", drive, portable_frame(frame), found),
                          lambda outcome: self._store(outcome, frame.compressed))
 
-    def _store(self, outcome: FrameOutcome, compressed: Any) -> PreparedFrame:
+    def _store(self, outcome: FrameOutcome, compressed: Any) -> PreparedFrame | UnusableFrame:
         """Put what a worker computed into the writer's cache and counters; the frame keeps the image as read."""
-        outcome.prepared.compressed = compressed
+        if isinstance(outcome.prepared, PreparedFrame):
+            outcome.prepared.compressed = compressed
         stage = self.frames.stage
         for (drive_id, t, key), arrays in outcome.written.items():
             stage.cache.put(drive_id, t, key, arrays)

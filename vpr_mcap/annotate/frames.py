@@ -6,6 +6,10 @@ key): a pure function of the configuration and the frame, so it can run anywhere
 frames are prepared in one streaming pass (:mod:`vpr_mcap.annotate.processors`) into a :class:`FrameStore`,
 which keeps them bounded in memory and hands them to the pair pass; a query frame is prepared in the query
 drive's stream and used at once.
+
+A frame that cannot be used (its image does not decode, or is too small for the crop and the extractor)
+becomes an :class:`UnusableFrame`, which the frames processor reports as a skipped message; an image whose
+size disagrees with its calibration is refused (the geometry would land in the wrong pixels).
 """
 
 from __future__ import annotations
@@ -20,11 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from vpr_mcap.contract import METADATA_SOURCE
-from vpr_mcap.errors import InputError
+from vpr_mcap.contract import METADATA_SOURCE, MIN_IMAGE_SIDE_PX
+from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
+from vpr_mcap.io.codecs import decode_image, intrinsics_from_calibration
 from vpr_mcap.io.integrity import check_file
-from vpr_mcap.io.reader import list_metadata
+from vpr_mcap.io.problems import MessageProblems
+from vpr_mcap.io.reader import iter_messages, list_metadata, topic_message_counts
 from vpr_mcap.io.sync import CameraFrame, SyncConfig
 from vpr_mcap.matching import Detections, Features, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.pipeline import check_frame_arrays
@@ -69,6 +75,79 @@ def depth_check(n_keypoints: int) -> Callable[[dict[str, np.ndarray]], None]:
     return check
 
 
+@dataclass(frozen=True)
+class UnusableFrame:
+    """A frame :meth:`FramePass.prepare` could not use: its time and why (the image topic is the drive's)."""
+
+    drive: Drive
+    timestamp_ns: int
+    reason: str
+
+
+def check_image_fits(pixels: np.ndarray, frame: CameraFrame, sync: SyncConfig, source: str | Path) -> None:
+    """An image too small to use is an :class:`UnusableMessage` (skipped); one whose size is not its
+    calibration's is an :class:`InputError`: every 3-D point of the frame would land in the wrong pixels."""
+    height, width = pixels.shape[:2]
+    if min(width, height) < MIN_IMAGE_SIDE_PX:
+        raise UnusableMessage(f"image is {width}x{height} px, smaller than the {MIN_IMAGE_SIDE_PX} px a side the "
+                              "extractors need")
+    if (width, height) != tuple(frame.image_size):
+        raise calibration_mismatch(source, sync, tuple(frame.image_size), frame.timestamp_ns, (width, height))
+
+
+PREFLIGHT_IMAGES = 5  # images preflight_drive tries before it leaves the calibration check to the stream
+
+
+def preflight_drive(path: str | Path, sync: SyncConfig, problems: MessageProblems) -> None:
+    """Before any work on a drive: refuse one the frame pass can never use (no calibration or static
+    transforms; a calibration that cannot describe a camera or does not fit its images, tried on the first
+    images that decode), and warn once, through ``problems``, when it has no LiDAR scans (no 3-D points, so no
+    ICP: every pair's pose features would be empty)."""
+    counts = topic_message_counts(path)  # {} when the file has no statistics: the stream finds out instead
+    if counts:
+        missing = [t for t in (sync.calibration_topic, sync.tf_static_topic) if not counts.get(t)]
+        if missing:
+            raise InputError(path, f"no {', '.join(missing)} messages: the frames cannot be placed (topics: "
+                                   f"{', '.join(sorted(counts))})")
+        if not counts.get(sync.lidar_topic):
+            problems.stage_off(path, f"no {sync.lidar_topic} messages: no frame gets 3-D points, so matched ICP "
+                                     "cannot run (norm_t_m and sum_euler_deg empty, icp_status too_few_pairs on every "
+                                     "pair)")
+    latest: tuple[int, int] | None = None  # (width, height) of the newest calibration read
+    first: tuple[int, tuple[int, int]] | None = None  # (time, size) of the first image that decodes
+    tried = 0
+    for topic, t, msg in iter_messages(path, [sync.image_topic, sync.calibration_topic], problems=MessageProblems()):
+        if first is not None and t > first[0]:  # every calibration at or before the image's time has come
+            break
+        if topic == sync.calibration_topic:
+            try:
+                _, width, height = intrinsics_from_calibration(msg)
+            except ValueError as exc:
+                raise InputError(path, f"{sync.calibration_topic} at {t} ns: {exc}") from None
+            latest = (width, height)
+        elif first is None:
+            tried += 1
+            try:
+                pixels = decode_image(msg)
+            except UnusableMessage:
+                continue
+            if min(pixels.shape[:2]) >= MIN_IMAGE_SIDE_PX:
+                first = (t, (pixels.shape[1], pixels.shape[0]))
+            elif tried >= PREFLIGHT_IMAGES:
+                return
+    if first is not None and latest is not None and latest != first[1]:
+        raise calibration_mismatch(path, sync, latest, first[0], first[1])
+
+
+def calibration_mismatch(path: str | Path, sync: SyncConfig, calibrated: tuple[int, int], time_ns: int,
+                         size: tuple[int, int]) -> InputError:
+    """The error for an image whose size is not its calibration's (both sizes, the topics, the image's time)."""
+    (cw, ch), (w, h) = calibrated, size
+    return InputError(path, f"{sync.calibration_topic} is for a {cw}x{ch} image, but the {sync.image_topic} image at "
+                            f"{time_ns} ns is {w}x{h}: a calibration must describe the image as stored (a resized "
+                            "or cropped image needs its own K, width and height)")
+
+
 @dataclass
 class PreparedFrame:
     """A frame's matching result plus a 3-D point (camera frame, NaN if none) and depth reason per keypoint."""
@@ -109,10 +188,16 @@ class FramePass:
             return 0 if drive.bonnet_rows_cropped else configured
         return bonnet_rows_for(height, drive.bonnet_rows_cropped)
 
-    def prepare(self, drive: Drive, frame: CameraFrame) -> PreparedFrame:
-        """Per-frame work for one frame (each part read from the cache when present)."""
+    def prepare(self, drive: Drive, frame: CameraFrame) -> PreparedFrame | UnusableFrame:
+        """Per-frame work for one frame (each part read from the cache when present); an :class:`UnusableFrame`
+        when its image does not decode or is too small (:func:`check_image_fits`)."""
         rows = self.bonnet_rows(drive, frame.image_size[1])
-        result = self.stage.process_frame(drive.drive_id, frame.timestamp_ns, frame.image, frame.K, rows)
+        try:
+            pixels = frame.image
+            check_image_fits(pixels, frame, self.sync, drive.path)
+            result = self.stage.process_frame(drive.drive_id, frame.timestamp_ns, pixels, frame.K, rows)
+        except UnusableMessage as exc:
+            return UnusableFrame(drive, frame.timestamp_ns, str(exc))
 
         def lookup() -> dict[str, np.ndarray]:
             self.depth_lookups += 1
@@ -162,6 +247,11 @@ class FrameStore:
 
     def __len__(self) -> int:
         return len(self._held) + len(self._refs)
+
+    def has(self, drive_id: str, timestamp_ns: int) -> bool:
+        """Whether the frame was prepared (a frame that could not be used never is)."""
+        key = (drive_id, int(timestamp_ns))
+        return key in self._held or key in self._refs
 
     def add(self, frame: PreparedFrame) -> None:
         """Keep ``frame`` (in-memory cache) or only what re-loads it (disk cache)."""

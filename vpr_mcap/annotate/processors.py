@@ -14,21 +14,29 @@ how a chain configured by name gets them. Every message goes out at the query im
 The frames and matches processors hand their work to an executor (:mod:`vpr_mcap.annotate.executors`:
 inline by default, or worker processes, or Ray) and emit the results in stream order as they finish,
 holding back (``pending_since``) until the oldest is in, so the output is the same whichever runs them.
+
+A frame that cannot be used is skipped (reported to the run's :class:`~vpr_mcap.io.problems.MessageProblems`),
+and so are the pairs it is in: they get no pair features. A query frame with many pairs is matched a window
+of pairs at a time and handed on in batches of :data:`~vpr_mcap.annotate.draw.DRAWN_PAIRS` (memory holds a
+window, whatever the pair list); its pictures show the first batch.
 """
 
 from __future__ import annotations
 
+from collections import Counter, deque
 from collections.abc import Callable, Collection, Iterable
+from dataclasses import dataclass, field
 from typing import Any
 
 from vpr_mcap.annotate import draw
 from vpr_mcap.annotate.candidates import LabelledPair
 from vpr_mcap.annotate.executors import PassExecutor
-from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, PreparedFrame
-from vpr_mcap.annotate.jobs import InOrder
+from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, PreparedFrame, UnusableFrame
+from vpr_mcap.annotate.jobs import InOrder, Job
 from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
 from vpr_mcap.contract import TOPIC_DETECTIONS, TOPIC_MATCHES, TOPIC_PAIR_FEATURES, TOPIC_PAIR_IMAGE
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import FrameMatchingStage
 from vpr_mcap.processors.base import FRAMES, PAIRS, PREPARED, Emitted, Processor
@@ -38,18 +46,20 @@ Tick = Callable[[int, int], None]  # (done, total)
 
 class FramesProcessor(Processor):
     """``@frames`` -> ``@prepared`` for the frames at the ``needed`` times of ``drive``: features, boxes and a
-    3-D point per keypoint (:meth:`FramePass.prepare`, cached; run by ``executor``, default inline). A needed
-    frame that never comes (outside the INS span) is an error at the end."""
+    3-D point per keypoint (:meth:`FramePass.prepare`, cached; run by ``executor``, default inline). A frame
+    that cannot be used, or a needed frame that never comes (no pose), is skipped through ``problems``."""
 
     name = "frames"
     topics = (FRAMES,)
     produces = (PREPARED,)
 
     def __init__(self, frames: FramePass, drive: Drive, needed: Collection[int], tick: Tick | None = None,
-                 executor: PassExecutor | None = None) -> None:
+                 executor: PassExecutor | None = None, problems: MessageProblems | None = None) -> None:
         self.frames, self.drive, self.tick = frames, drive, tick
+        self.problems = problems if problems is not None else MessageProblems()
         self.needed = {int(t) for t in needed}
         self.done: set[int] = set()  # handed to the executor
+        self.skipped: set[int] = set()  # frames that could not be used
         self.emitted = 0
         self.seconds = 0.0
         if executor is None:
@@ -61,7 +71,7 @@ class FramesProcessor(Processor):
     @classmethod
     def create(cls, context: Any = None, **options: Any) -> FramesProcessor:
         return cls(context.frames, context.drive, context.times, context.ticker(f"frames {context.drive.name}"),
-                   context.executor, **options)
+                   context.executor, context.problems, **options)
 
     @property
     def missing(self) -> set[int]:
@@ -81,7 +91,12 @@ class FramesProcessor(Processor):
             self.emitted += 1
             if self.tick:
                 self.tick(self.emitted, len(self.needed))
-            out.append(Emitted(PREPARED, done.time_ns, done.results[0]))
+            prepared = done.results[0]
+            if isinstance(prepared, UnusableFrame):
+                self.skipped.add(prepared.timestamp_ns)
+                self.problems.skip(self.drive.path, self.frames.sync.image_topic, prepared.timestamp_ns, prepared.reason)
+                continue
+            out.append(Emitted(PREPARED, done.time_ns, prepared))
         return out
 
     def pending_since(self) -> int | None:
@@ -89,9 +104,13 @@ class FramesProcessor(Processor):
 
     def flush(self) -> Iterable[Emitted]:
         out = self._finished(wait_all=True)
-        if self.missing:
-            raise InputError(self.drive.path, f"{len(self.missing)} needed image(s) have no complete INS/LiDAR data "
-                                              "(outside the INS span?)")
+        topic = self.frames.sync.image_topic
+        for t in sorted(self.missing):
+            self.skipped.add(t)
+            if not self.problems.skipped_at(self.drive.path, topic, t):  # else already said why
+                self.problems.skip(self.drive.path, topic, t, "never got a pose and its LiDAR window (no INS data "
+                                                             "around it?)")
+        self.done |= self.missing
         return out
 
 
@@ -120,11 +139,29 @@ class DetectionsProcessor(Processor):
         return [Emitted(TOPIC_DETECTIONS, message.timestamp_ns, draw.detections_annotation(message))]
 
 
+@dataclass
+class _QueryWork:
+    """One query frame in the pair pass: its usable pairs, how many were submitted and handed on, the batch
+    being filled."""
+
+    query: PreparedFrame
+    pairs: list[tuple[int, LabelledPair]]
+    submitted: int = 0
+    handed: int = 0
+    batch: list[VerifiedPair] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return self.handed + len(self.batch) == len(self.pairs)
+
+
 class MatchesProcessor(Processor):
     """The pair pass for every pair of each prepared query frame (:func:`verify_pair`, run by ``executor``,
     default inline; references from the store; ``pairs_by_query``: query time -> (index in the pair list,
-    pair)): ``@pairs`` for the processors after it, and the match points of all the frame's pairs on
-    ``/vpr/matches``, frame by frame in stream order."""
+    pair)): ``@pairs`` for the processors after it, in batches of ``batch`` pairs, and the match points of the
+    frame's first batch on ``/vpr/matches``, frame by frame in stream order. At most ``window`` pairs are in
+    flight at once, whatever the number of pairs of a frame. A pair whose query or reference frame was
+    skipped is dropped through ``problems``."""
 
     name = "matches"
     topics = (PREPARED,)
@@ -132,9 +169,12 @@ class MatchesProcessor(Processor):
 
     def __init__(self, stage: FrameMatchingStage, store: FrameStore, reference: Drive,
                  pairs_by_query: dict[int, list[tuple[int, LabelledPair]]], model: Any = None, model_path: Any = None,
-                 tick: Tick | None = None, executor: PassExecutor | None = None) -> None:
+                 tick: Tick | None = None, executor: PassExecutor | None = None,
+                 problems: MessageProblems | None = None, batch: int = draw.DRAWN_PAIRS,
+                 window: int | None = None) -> None:
         self.stage, self.store, self.reference = stage, store, reference
         self.pairs_by_query, self.model, self.model_path, self.tick = pairs_by_query, model, model_path, tick
+        self.problems = problems if problems is not None else MessageProblems()
         self.total = sum(len(p) for p in pairs_by_query.values())
         self.verified = 0
         self.seconds = 0.0
@@ -142,42 +182,93 @@ class MatchesProcessor(Processor):
             executor = PassExecutor()
             executor.bind(store.frames, model)
         self.executor = executor
-        self.jobs: InOrder[VerifiedPair] = InOrder(executor.capacity)
+        self.batch = max(1, int(batch))
+        self.window = int(window) if window else max(16, 4 * executor.capacity)
+        self.frame_limit = executor.capacity  # query frames queued before the oldest is waited for
+        self.queue: deque[_QueryWork] = deque()  # query frames not handed on completely, in stream order
+        self.jobs: deque[tuple[_QueryWork, Job[VerifiedPair]]] = deque()  # pairs in flight, in submission order
+        self.seen: set[int] = set()  # query frames that came
+        self.labels: Counter[int] = Counter()  # labels of the pairs verified (what the output holds)
 
     @classmethod
     def create(cls, context: Any = None, **options: Any) -> MatchesProcessor:
         return cls(context.stage, context.store, context.reference, context.pairs_by_query, context.model,
-                   context.model_path, context.ticker("pairs matched"), context.executor, **options)
+                   context.model_path, context.ticker("pairs matched"), context.executor, context.problems, **options)
 
     def process(self, topic: str, log_time_ns: int, message: PreparedFrame) -> Iterable[Emitted]:
-        pairs = self.pairs_by_query.get(message.timestamp_ns)
-        if pairs:
-            jobs = [self.executor.verify(message, self.store.get(self.reference.drive_id, pair.reference_timestamp),
-                                         pair, index) for index, pair in pairs]
-            self.jobs.add(message.timestamp_ns, message, jobs)
+        self.seen.add(message.timestamp_ns)
+        usable = []
+        for index, pair in self.pairs_by_query.get(message.timestamp_ns, ()):
+            if self.store.has(self.reference.drive_id, pair.reference_timestamp):
+                usable.append((index, pair))
+            else:
+                self.problems.skip_pair(index, "reference frame skipped")
+                self._tick()
+        if usable:
+            self.queue.append(_QueryWork(message, usable))
+            self._submit()
         return self._finished()
 
+    def _tick(self) -> None:
+        self.verified += 1
+        if self.tick:
+            self.tick(self.verified, self.total)
+
+    def _submit(self) -> None:
+        """Start pairs, oldest query frame first, while fewer than ``window`` are in flight."""
+        for work in self.queue:
+            while work.submitted < len(work.pairs) and len(self.jobs) < self.window:
+                index, pair = work.pairs[work.submitted]
+                reference = self.store.get(self.reference.drive_id, pair.reference_timestamp)
+                self.jobs.append((work, self.executor.verify(work.query, reference, pair, index)))
+                work.submitted += 1
+            if len(self.jobs) >= self.window:
+                return
+
     def _finished(self, wait_all: bool = False) -> list[Emitted]:
-        out = []
-        try:
-            finished = self.jobs.ready(wait_all)
-        except (KeyError, ValueError, InputError) as exc:
-            raise InputError(self.model_path, f"cannot score with this model: {exc}") from None
-        for done in finished:
-            self.seconds += done.seconds
-            for _ in done.results:
-                self.verified += 1
-                if self.tick:
-                    self.tick(self.verified, self.total)
-            frame = QueryPairs(done.item, done.results)
-            out += [Emitted(PAIRS, done.time_ns, frame), Emitted(TOPIC_MATCHES, done.time_ns, draw.matches_annotation(frame))]
+        out: list[Emitted] = []
+        while self.jobs:
+            work, job = self.jobs[0]
+            must_wait = wait_all or len(self.jobs) >= self.window or len(self.queue) > self.frame_limit
+            if not (must_wait or job.done()):
+                break
+            self.jobs.popleft()
+            try:
+                verified = job.result()
+            except (KeyError, ValueError, InputError) as exc:
+                raise InputError(self.model_path, f"cannot score with this model: {exc}") from None
+            self.seconds += job.seconds
+            self._tick()
+            self.labels[verified.pair.label] += 1
+            work.batch.append(verified)
+            if len(work.batch) >= self.batch or work.complete:
+                out += self._hand_on(work)
+            while self.queue and self.queue[0].complete and not self.queue[0].batch:
+                self.queue.popleft()
+            self._submit()
+        return out
+
+    def _hand_on(self, work: _QueryWork) -> list[Emitted]:
+        """The batch as ``@pairs`` (and, for the frame's first, its match points on ``/vpr/matches``)."""
+        t = work.query.timestamp_ns
+        frame = QueryPairs(work.query, work.batch, work.handed, len(work.pairs))
+        work.handed += len(work.batch)
+        work.batch = []
+        out = [Emitted(PAIRS, t, frame)]
+        if frame.first == 0:
+            out.append(Emitted(TOPIC_MATCHES, t, draw.matches_annotation(frame)))
         return out
 
     def pending_since(self) -> int | None:
-        return self.jobs.oldest()
+        return self.queue[0].query.timestamp_ns if self.queue else None
 
     def flush(self) -> Iterable[Emitted]:
-        return self._finished(wait_all=True)
+        out = self._finished(wait_all=True)
+        for t, pairs in self.pairs_by_query.items():
+            if t not in self.seen:
+                for index, _ in pairs:
+                    self.problems.skip_pair(index, "query frame skipped")
+        return out
 
 
 class PairFeaturesProcessor(Processor):
@@ -197,17 +288,21 @@ class PairFeaturesProcessor(Processor):
         return cls(context.frame_gaps(), **options)
 
     def process(self, topic: str, log_time_ns: int, message: QueryPairs) -> Iterable[Emitted]:
-        t, k = message.query.timestamp_ns, len(message.pairs)
+        t, k = message.query.timestamp_ns, message.count
         gap = self.gaps.get(t, 0)
-        return [Emitted(TOPIC_PAIR_FEATURES, t + i * gap // k, p.features) for i, p in enumerate(message.pairs)]
+        return [Emitted(TOPIC_PAIR_FEATURES, t + (message.first + i) * gap // k, p.features)
+                for i, p in enumerate(message.pairs)]
 
 
 class PairImageProcessor(Processor):
-    """Every pair of a query frame in one picture (query | reference rows) on ``/vpr/pair_image``."""
+    """The pairs of a query frame in one picture (query | reference rows) on ``/vpr/pair_image``: its first
+    batch, at most :data:`~vpr_mcap.annotate.draw.DRAWN_PAIRS` pairs (the picture says when there are more)."""
 
     name = "pair-image"
     topics = (PAIRS,)
     produces = (TOPIC_PAIR_IMAGE,)
 
     def process(self, topic: str, log_time_ns: int, message: QueryPairs) -> Iterable[Emitted]:
+        if message.first != 0:
+            return []
         return [Emitted(TOPIC_PAIR_IMAGE, message.query.timestamp_ns, draw.pair_image(message))]

@@ -7,6 +7,10 @@
 3. Query pass: one streaming read of the query drive copies every message and runs the processor chain on
    it (submap, frames, detections, matches, pair features, pair image, and any added by name); everything
    is written in log-time order, atomically.
+
+Messages that cannot be used are skipped, and pairs whose frame was skipped dropped, through one
+:class:`~vpr_mcap.io.problems.MessageProblems` (``strict``: an error instead); what it counted is in the
+report and the output's ``vpr_mcap.problems`` record.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,17 +32,18 @@ from vpr_mcap.annotate.candidates import (
     PairSelectionConfig,
     Track,
     automatic_pairs,
-    pairs_from_list,
     read_track,
+    resolve_list,
 )
 from vpr_mcap.annotate.executors import PassExecutor
-from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive
+from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive, preflight_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
 from vpr_mcap.config import ConfigError, from_dict, to_json
-from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
+from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROBLEMS, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
@@ -90,6 +96,7 @@ class AnnotateReport:
     seconds: dict[str, float] = field(default_factory=dict)  # select, reference, stream; frames, pairs (work)
     method: str = ""
     frame_loads: int = 0  # reference frames loaded back from the disk cache in the pair pass (LRU misses)
+    problems: MessageProblems = field(default_factory=MessageProblems)  # messages skipped, pairs dropped
 
     @property
     def pairs_per_s(self) -> float:
@@ -138,35 +145,42 @@ class AnnotateContext(StreamContext):
 
 @dataclass
 class Plan:
-    """The pairs of a run and what they need from each drive."""
+    """The pairs of a run (index: place in the pair list) and what they need from each drive; ``skipped``:
+    the pairs that will not be annotated, by index, and why (listed twice, a frame without a pose)."""
 
     pairs: list[LabelledPair]
     query: Track
     reference: Track
+    skipped: dict[int, str] = field(default_factory=dict)
+
+    def usable(self) -> list[tuple[int, LabelledPair]]:
+        return [(i, p) for i, p in enumerate(self.pairs) if i not in self.skipped]
 
     @property
     def query_times(self) -> set[int]:
-        return {p.query_timestamp for p in self.pairs}
+        return {p.query_timestamp for _, p in self.usable()}
 
     @property
     def reference_times(self) -> set[int]:
-        return {p.reference_timestamp for p in self.pairs}
+        return {p.reference_timestamp for _, p in self.usable()}
 
     def by_query(self) -> dict[int, list[tuple[int, LabelledPair]]]:
         """(index in the pair list, pair) grouped by query frame, pair-list order kept within a frame."""
         out: dict[int, list[tuple[int, LabelledPair]]] = {}
-        for i, p in enumerate(self.pairs):
+        for i, p in self.usable():
             out.setdefault(p.query_timestamp, []).append((i, p))
         return out
 
 
 def select_pairs(query_path: Path, reference_path: Path, same_drive: bool, pairs_file: Path | None,
-                 cfg: PairSelectionConfig, image_topic: str, pose_topic: str) -> Plan:
+                 cfg: PairSelectionConfig, image_topic: str, pose_topic: str,
+                 problems: MessageProblems | None = None) -> Plan:
     """The run's pairs, resolved to image timestamps and labelled (reads the indexes and the pose topics)."""
-    query = read_track(query_path, image_topic, pose_topic)
-    reference = query if same_drive else read_track(reference_path, image_topic, pose_topic)
+    query = read_track(query_path, image_topic, pose_topic, problems)
+    reference = query if same_drive else read_track(reference_path, image_topic, pose_topic, problems)
     if pairs_file is not None:
-        return Plan(pairs_from_list(read_pairs(pairs_file), query, reference, cfg, Path(pairs_file)), query, reference)
+        resolved = resolve_list(read_pairs(pairs_file), query, reference, cfg, Path(pairs_file))
+        return Plan(resolved.pairs, query, reference, resolved.skipped)
     pairs = automatic_pairs(query, reference, cfg, same_drive)
     if not pairs:
         raise InputError(query_path, f"no automatic pairs: no frames within {cfg.positive_radius_m} m or beyond "
@@ -219,11 +233,13 @@ def recorded_config(path: str | Path) -> AnnotateConfig:
 
 def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
     """Prepare the ``needed`` frames of ``drive`` into the store in one streaming read (stops when all are)."""
-    ref = StreamContext(drive.path, context.sync, track.poses, needed)
-    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"), context.executor)
+    ref = StreamContext(drive.path, context.sync, track.pose_track, needed, context.problems)
+    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"), context.executor,
+                             context.problems)
     chain = [SubmapProcessor.create(ref, every=0), frames, StoreProcessor(context.store)]
     context.ticker(f"frames {drive.name}")(0, len(needed))
-    run_processors(drive.path, None, chain, copy_input=False, until=lambda: not frames.missing)
+    run_processors(drive.path, None, chain, copy_input=False, until=lambda: not frames.missing,
+                   problems=context.problems)
     return frames
 
 
@@ -241,14 +257,17 @@ def query_chain(context: AnnotateContext) -> list[Processor]:
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
              pairs_file: str | Path | None = None, model_path: str | Path | None = None,
              config: AnnotateConfig | None = None, progress: Progress | None = None,
-             stage: FrameMatchingStage | None = None, executor: PassExecutor | None = None) -> AnnotateReport:
+             stage: FrameMatchingStage | None = None, executor: PassExecutor | None = None,
+             problems: MessageProblems | None = None) -> AnnotateReport:
     """Annotate ``query_path`` against ``reference_path`` (default: itself, revisits) into ``output``.
 
     ``executor`` runs the frame and pair passes (:mod:`vpr_mcap.annotate.executors`; default inline); it is
     left open for the caller's next run. Workers build their own stage from ``config.matching``; a ``stage``
-    given is the writer's (its cache, and the frames found there).
+    given is the writer's (its cache, and the frames found there). ``problems`` decides what happens to a
+    message that cannot be used (default: skipped, with a warning; ``MessageProblems(strict=True)``: an error).
     """
     cfg = config or AnnotateConfig()
+    problems = problems if problems is not None else MessageProblems()
     tick = progress or (lambda *_: None)
     query_path, output = Path(query_path), Path(output)
     reference_path = Path(reference_path) if reference_path is not None else query_path
@@ -263,8 +282,12 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     t0 = time.perf_counter()
     tick("pairs", 0, None)
+    for path in dict.fromkeys((query_path, reference_path)):
+        preflight_drive(path, cfg.sync, problems)
     plan = select_pairs(query_path, reference_path, same_drive, Path(pairs_file) if pairs_file else None,
-                        cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic)
+                        cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic, problems)
+    for index, why in plan.skipped.items():
+        problems.skip_pair(index, why)
     seconds["select"] = time.perf_counter() - t0
     tick("pairs", len(plan.pairs), len(plan.pairs))
 
@@ -284,7 +307,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     executor.bind(frames, model, resolved(cfg, stage).matching)  # workers on other machines choose as this one did
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
     store = FrameStore(frames, cfg.frame_lru_size, with_image="pair-image" in cfg.processors)
-    context = AnnotateContext(query_path, cfg.sync, plan.query.poses, plan.query_times, config=cfg,
+    context = AnnotateContext(query_path, cfg.sync, plan.query.pose_track, plan.query_times, problems, config=cfg,
                               drive=query_drive, reference=reference_drive, stage=stage, frames=frames, store=store,
                               pairs_by_query=plan.by_query(), model=model,
                               model_path=Path(model_path) if model_path else None, progress=progress,
@@ -303,17 +326,18 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),
         "model": (Path(model_path) if model_path else None, False)}, __version__)
     run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
-                   processor_records=False)
+                   processor_records=False, problems=problems,
+                   closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     seconds["stream"] = time.perf_counter() - t0
     seconds["frames"] = ref_frames.seconds + sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "frames")
     seconds["pairs"] = sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "matches")
 
-    labels = [p.label for p in plan.pairs]
+    matched = next((p for p in chain if p.name == "matches" and hasattr(p, "labels")), None)
+    labels = matched.labels if matched is not None else Counter(p.label for _, p in plan.usable())
     distinct = {(query_drive.drive_id, t) for t in plan.query_times} | \
                {(reference_drive.drive_id, t) for t in plan.reference_times}
     return AnnotateReport(
-        output=output, n_pairs=len(plan.pairs), n_positive=labels.count(1), n_negative=labels.count(0),
-        n_frames=len(distinct), extractions=stage.extractions, depth_lookups=frames.depth_lookups,
-        cache_hits=stage.cache.stats.hits, cache_misses=stage.cache.stats.misses, seconds=seconds, method=method,
-        frame_loads=store.loads,
+        output=output, n_pairs=sum(labels.values()), n_positive=labels[1], n_negative=labels[0], n_frames=len(distinct), extractions=stage.extractions,
+        depth_lookups=frames.depth_lookups, cache_hits=stage.cache.stats.hits, cache_misses=stage.cache.stats.misses,
+        seconds=seconds, method=method, frame_loads=store.loads, problems=problems,
     )

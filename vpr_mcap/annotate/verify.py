@@ -36,10 +36,19 @@ class VerifiedPair:
 
 @dataclass
 class QueryPairs:
-    """A query frame and its verified pairs, in pair-list order (what ``@pairs`` carries)."""
+    """A query frame and a batch of its verified pairs, in pair-list order (what ``@pairs`` carries): pairs
+    ``first`` to ``first + len(pairs) - 1`` of the frame's ``total``. A frame with many pairs comes in several
+    batches (so memory holds one batch, not all of them); most come in one (``first`` 0, ``total`` None)."""
 
     query: PreparedFrame
     pairs: list[VerifiedPair]
+    first: int = 0
+    total: int | None = None
+
+    @property
+    def count(self) -> int:
+        """Verified pairs of the query frame, in all its batches."""
+        return len(self.pairs) if self.total is None else self.total
 
 
 def match_fates(match: PairMatchResult, has_depth: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from typing import Any
 
 from vpr_mcap import messages
 from vpr_mcap.annotate.candidates import LabelledPair
-from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame
+from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, UnusableFrame
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.sync import CameraFrame, SyncConfig
@@ -75,9 +75,10 @@ class JobCache(FrameCache):
 
 @dataclass
 class FrameOutcome:
-    """A prepared frame and what preparing it did: the cache entries to store, the work counters, seconds."""
+    """A prepared frame (or why it cannot be used) and what preparing it did: the cache entries to store, the
+    work counters, seconds."""
 
-    prepared: PreparedFrame
+    prepared: PreparedFrame | UnusableFrame
     written: dict[EntryKey, Arrays]
     stats: CacheStats
     extractions: int
@@ -118,7 +119,9 @@ class PassWorker:
         start = time.perf_counter()
         cache = self.stage.cache = JobCache(found)
         extractions, lookups = self.stage.extractions, self.frames.depth_lookups
-        prepared = dataclasses.replace(self.frames.prepare(drive, frame), compressed=None)  # the writer has it
+        prepared = self.frames.prepare(drive, frame)
+        if isinstance(prepared, PreparedFrame):
+            prepared = dataclasses.replace(prepared, compressed=None)  # the writer has it
         return FrameOutcome(prepared, cache.written, cache.stats, self.stage.extractions - extractions,
                             self.frames.depth_lookups - lookups, time.perf_counter() - start)
 

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.geometry.se3 import quaternion_from_rotation, rotation_from_quaternion
 from vpr_mcap.messages import (
     CameraCalibration,
@@ -70,10 +71,16 @@ def encode_image(
 
 
 def decode_image(msg: CompressedImage) -> np.ndarray:
-    """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads)."""
-    bgr = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"cannot decode {msg.format!r} image of {len(msg.data)} bytes")
+    """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads); an
+    :class:`~vpr_mcap.errors.UnusableMessage` when its data is empty or does not decode."""
+    if not msg.data:
+        raise UnusableMessage(f"empty {msg.format!r} image (0 bytes)")
+    try:
+        bgr = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:  # some truncations trip an assertion inside the decoder instead of returning None
+        bgr = None
+    if bgr is None or bgr.size == 0:
+        raise UnusableMessage(f"cannot decode {msg.format!r} image of {len(msg.data)} bytes")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -98,19 +105,37 @@ def pointcloud_from_array(
     return msg
 
 
-def array_from_pointcloud(msg: PointCloud) -> tuple[np.ndarray, list[str]]:
-    """(N, k) float32 values and the field names of a ``PointCloud`` (any numeric field types)."""
+def pointcloud_dtype(msg: PointCloud) -> np.dtype:
+    """The numpy record type of one point of ``msg``; an :class:`~vpr_mcap.errors.UnusableMessage` when its
+    fields, their types or offsets, the point stride and the data length do not fit together."""
     names = [f.name for f in msg.fields]
-    dtype = np.dtype(
-        {
-            "names": names,
-            "formats": [_NUMPY_OF_FIELD_TYPE[f.type] for f in msg.fields],
-            "offsets": [f.offset for f in msg.fields],
-            "itemsize": msg.point_stride,
-        }
-    )
-    if msg.point_stride == 0 or len(msg.data) % msg.point_stride:
-        raise ValueError(f"point cloud data of {len(msg.data)} bytes is not a multiple of stride {msg.point_stride}")
+    if not names:
+        raise UnusableMessage("point cloud has no fields")
+    if len(set(names)) != len(names):
+        raise UnusableMessage(f"point cloud fields repeat a name ({', '.join(names)})")
+    unknown = [f"{f.name} (type {f.type})" for f in msg.fields if f.type not in _NUMPY_OF_FIELD_TYPE]
+    if unknown:
+        raise UnusableMessage(f"point cloud field of unknown numeric type: {', '.join(unknown)}")
+    formats = [np.dtype(_NUMPY_OF_FIELD_TYPE[f.type]) for f in msg.fields]
+    end = max(f.offset + fmt.itemsize for f, fmt in zip(msg.fields, formats))
+    if msg.point_stride < end:
+        raise UnusableMessage(f"point_stride {msg.point_stride} is shorter than its fields, which end at byte {end} "
+                              f"({', '.join(f'{f.name}@{f.offset}' for f in msg.fields)})")
+    if len(msg.data) % msg.point_stride:
+        raise UnusableMessage(f"point cloud data of {len(msg.data)} bytes is not a multiple of point_stride "
+                              f"{msg.point_stride}")
+    try:
+        return np.dtype({"names": names, "formats": formats, "offsets": [f.offset for f in msg.fields],
+                         "itemsize": msg.point_stride})
+    except ValueError as exc:  # e.g. overlapping fields of object type; numeric ones may overlap
+        raise UnusableMessage(f"point cloud fields do not fit point_stride {msg.point_stride}: {exc}") from None
+
+
+def array_from_pointcloud(msg: PointCloud) -> tuple[np.ndarray, list[str]]:
+    """(N, k) float32 values and the field names of a ``PointCloud`` (any numeric field types); an
+    :class:`~vpr_mcap.errors.UnusableMessage` when its layout does not fit together (:func:`pointcloud_dtype`)."""
+    dtype = pointcloud_dtype(msg)
+    names = list(dtype.names)
     records = np.frombuffer(msg.data, dtype=dtype)
     out = np.empty((len(records), len(names)), dtype=np.float32)
     for i, name in enumerate(names):
@@ -130,16 +155,27 @@ def pose_to_msg(T: np.ndarray) -> Pose:
     return msg
 
 
+QUATERNION_MIN_NORM = 1e-6  # a quaternion this short holds no rotation (all zero: an unset orientation)
+
+
 def _matrix(t, q) -> np.ndarray:
-    """4x4 transform of a Foxglove ``Vector3``/``Point`` translation and ``Quaternion``."""
+    """4x4 transform of a Foxglove ``Vector3``/``Point`` translation and ``Quaternion``; an
+    :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite value or a quaternion of (near) zero length."""
+    translation, quaternion = np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w])
+    if not np.isfinite(translation).all():
+        raise UnusableMessage(f"non-finite position ({', '.join(f'{v:g}' for v in translation)})")
+    if not np.isfinite(quaternion).all():
+        raise UnusableMessage(f"non-finite orientation (quaternion {', '.join(f'{v:g}' for v in quaternion)})")
+    if np.linalg.norm(quaternion) < QUATERNION_MIN_NORM:
+        raise UnusableMessage(f"orientation is no rotation (quaternion of length {np.linalg.norm(quaternion):g})")
     T = np.eye(4)
-    T[:3, :3] = rotation_from_quaternion([q.x, q.y, q.z, q.w])
-    T[:3, 3] = (t.x, t.y, t.z)
+    T[:3, :3] = rotation_from_quaternion(quaternion)
+    T[:3, 3] = translation
     return T
 
 
 def pose_from_msg(msg: Pose) -> np.ndarray:
-    """4x4 transform of a ``Pose``."""
+    """4x4 transform of a ``Pose`` (an :class:`~vpr_mcap.errors.UnusableMessage` when it holds none)."""
     return _matrix(msg.position, msg.orientation)
 
 
@@ -200,7 +236,22 @@ def calibration_msg(K: np.ndarray, width: int, height: int, timestamp_ns: int, f
 
 
 def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int, int]:
-    """``(K 3x3, width, height)`` of a ``CameraCalibration``."""
+    """``(K 3x3, width, height)`` of a ``CameraCalibration``; a ``ValueError`` saying what is wrong when it
+    cannot describe a pinhole camera: K not 9 values, a size of 0, a non-finite entry, a focal length or
+    principal point that is not positive, or a last row other than ``0 0 1``."""
     if len(msg.K) != 9:
         raise ValueError(f"CameraCalibration.K has {len(msg.K)} values, expected 9")
-    return np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)
+    K, width, height = np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)
+    if width <= 0 or height <= 0:
+        raise ValueError(f"calibration size is {width}x{height}: width and height must be positive")
+    if not np.isfinite(K).all():
+        raise ValueError(f"K has a non-finite value ({', '.join(f'{v:g}' for v in K.ravel())})")
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if fx <= 0 or fy <= 0:
+        raise ValueError(f"focal length fx={fx:g}, fy={fy:g} px: both must be positive")
+    if cx <= 0 or cy <= 0:
+        raise ValueError(f"principal point ({cx:g}, {cy:g}) px: both coordinates must be positive")
+    if not np.allclose(K[2], (0.0, 0.0, 1.0)) or K[1, 0] != 0:
+        raise ValueError(f"K's last row is ({', '.join(f'{v:g}' for v in K[2])}) and K[1,0] {K[1, 0]:g}: a pinhole "
+                         "K is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+    return K, width, height

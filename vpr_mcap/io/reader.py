@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,6 +25,7 @@ from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file, chunk_label, describe_damage, verifying
 
 if TYPE_CHECKING:
+    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.io.writer import McapWriter
 
 
@@ -107,19 +108,53 @@ def _where_damaged(reader: McapReader | None, last_seek: int, exc: BaseException
     return f"damaged near byte {last_seek}: {reason}"
 
 
+class MessageDecoder:
+    """Decodes raw protobuf messages of one file, one decoder per schema. A message whose bytes do not parse
+    (in a file whose CRCs are sound: written that way) is a bad message, not a damaged file: with
+    ``problems`` it is skipped there (:meth:`decode` returns None), else an :class:`InputError` names its
+    topic and log time."""
+
+    def __init__(self, path: str | Path, problems: MessageProblems | None = None) -> None:
+        self.path, self.problems, self.factory = Path(path), problems, DecoderFactory()
+        self.decoders: dict[int, Callable[[bytes], Any]] = {}
+
+    def decode(self, raw: RawMessage) -> Any:
+        if raw.schema is None:
+            raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
+        decoder = self.decoders.get(raw.schema.id)
+        if decoder is None:
+            decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
+            if decoder is None:
+                raise InputError(self.path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
+            self.decoders[raw.schema.id] = decoder
+        try:
+            return decoder(raw.data)
+        except DecodeError as exc:
+            reason = f"its {raw.schema.name} bytes do not parse ({exc})"
+            if self.problems is None:
+                raise InputError(self.path, f"{raw.topic} at {raw.log_time_ns} ns: {reason}") from None
+            self.problems.skip(self.path, raw.topic, raw.log_time_ns, reason)
+            return None
+
+    __call__ = decode
+
+
 def iter_messages(
     path: str | Path,
     topics: Iterable[str] | None = None,
     start_ns: int | None = None,
     end_ns: int | None = None,
+    problems: MessageProblems | None = None,
+    log_time_order: bool = True,
 ) -> Iterator[tuple[str, int, Any]]:
-    """Yield ``(topic, log_time_ns, decoded protobuf)`` in log-time order, chunk by chunk."""
-    topics = list(topics) if topics is not None else None
-    with open_reader(path) as reader:
-        for _schema, channel, message, decoded in reader.iter_decoded_messages(
-            topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True
-        ):
-            yield channel.topic, message.log_time, decoded
+    """Yield ``(topic, log_time_ns, decoded protobuf)`` in log-time order (``log_time_order=False``: in the order
+    recorded in the file), chunk by chunk. A message that does not decode is skipped through ``problems``
+    (an :class:`InputError` without it; :class:`MessageDecoder`)."""
+    decode = MessageDecoder(path, problems)
+    for raw in iter_raw_messages(path, topics, start_ns, end_ns, log_time_order=log_time_order):
+        decoded = decode(raw)
+        if decoded is not None:
+            yield raw.topic, raw.log_time_ns, decoded
 
 
 def iter_raw_messages(
@@ -128,18 +163,21 @@ def iter_raw_messages(
     start_ns: int | None = None,
     end_ns: int | None = None,
     decode: bool = False,
+    log_time_order: bool = True,
 ) -> Iterator[RawMessage]:
-    """Yield every message as a :class:`RawMessage` in log-time order (decoded too if ``decode``).
+    """Yield every message as a :class:`RawMessage` in log-time order (decoded too if ``decode``;
+    ``log_time_order=False``: in the order recorded in the file).
 
     Pass each to :meth:`McapWriter.write_raw` to copy it; e.g. annotate copies a drive this way and
     writes its own messages in between.
     """
     topics = list(topics) if topics is not None else None
     with open_reader(path) as reader:
+        window = {"starting_at": start_ns, "ending_before": end_ns, "log_time_order": log_time_order}
         if decode:
-            stream = reader.iter_decoded_messages(topics, starting_at=start_ns, ending_before=end_ns)
+            stream = reader.iter_decoded_messages(topics, **window)
         else:
-            stream = ((*rec, None) for rec in reader.iter_messages(topics, starting_at=start_ns, ending_before=end_ns))
+            stream = ((*rec, None) for rec in reader.iter_messages(topics, **window))
         for schema, channel, message, decoded in stream:
             yield RawMessage(
                 topic=channel.topic,

@@ -5,6 +5,11 @@ scan's and each image's time, in the frame ``/ins/pose`` is in (the drive's loca
 in files converted before it existed); scans go into a :class:`~vpr_mcap.geometry.submap.RollingSubmap`; a frame
 is released once a scan more than ``submap_radius_m`` ahead of it along the path has arrived (its window
 is complete), so the reader holds only one window of scans and frames, not the drive.
+
+Bad messages do not stop the pass (:mod:`vpr_mcap.io.problems`): a scan or pose that cannot be used is
+skipped, the non-finite points of a scan are dropped, and the pose track is made strictly increasing
+(:mod:`vpr_mcap.geometry.track`: repeated stamps dropped, split at a backward step); an image or scan whose
+time falls in a split has no pose and is skipped. A calibration that cannot describe its camera is refused.
 """
 
 from __future__ import annotations
@@ -27,11 +32,12 @@ from vpr_mcap.contract import (
     TOPIC_LMS_FRONT,
     TOPIC_TF_STATIC,
 )
-from vpr_mcap.errors import InputError
+from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.se3 import transform_points
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, place_scan, window_in_frame
+from vpr_mcap.geometry.track import KEEP, REPEAT, STEP_BACK, MonotoneTrack, PoseTrack
 from vpr_mcap.io.codecs import (
     array_from_pointcloud,
     decode_image,
@@ -39,8 +45,10 @@ from vpr_mcap.io.codecs import (
     pose_from_msg,
     transform_from_msg,
 )
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages
 
+GAP = "gap"  # FrameSynchroniser._pose_at: the time falls between two segments of the pose track (never posed)
 
 
 @dataclass
@@ -126,6 +134,7 @@ class StaticTransforms:
         self.parents: dict[str, tuple[str, np.ndarray]] = {}
 
     def add(self, msg: Any) -> None:
+        """Keep one ``FrameTransform`` (an :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite one)."""
         self.parents[msg.child_frame_id] = (msg.parent_frame_id, transform_from_msg(msg))
 
     def chain(self, frame: str, root: str) -> np.ndarray | None:
@@ -150,21 +159,28 @@ class FrameSynchroniser:
     """Push-based core of :func:`iter_camera_frames` (processors drive it message by message).
 
     ``push(topic, log_time_ns, msg)`` returns the frames completed by this message; ``finish()``
-    releases the rest with whatever part of their window exists. ``rts_track`` (times, poses) replaces
-    each ``/ins/pose`` sample by its smoothed value (offline smoothing).
+    releases the rest with whatever part of their window exists. ``track`` (the drive's pose track as
+    :func:`read_stored_pose_track` reads it, possibly smoothed) gives the pose of every ``/ins/pose`` message
+    and where the track is split; without it the messages' own poses are used, made strictly increasing as
+    they come. Skipped messages go to ``problems``.
     """
 
-    def __init__(self, cfg: SyncConfig, source: str | Path = "<stream>", rts_track: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    def __init__(self, cfg: SyncConfig, source: str | Path = "<stream>", track: PoseTrack | None = None,
+                 problems: MessageProblems | None = None) -> None:
         self.cfg = cfg
         self.source = source
+        self.problems = problems if problems is not None else MessageProblems()
         self.submap = RollingSubmap(cfg.submap_radius_m)
         self.static = StaticTransforms()
         self.pose_frame: str | None = None  # frame_id of /ins/pose (``map`` for drives converted now)
-        self._smoother = FixedLagSmoother(cfg.smoother) if cfg.smoothing == "fixed_lag" else None
-        self._rts = dict(zip((int(t) for t in rts_track[0]), rts_track[1])) if rts_track is not None else None
+        self._track, self._cursor = track, 0  # next sample of ``track`` not yet seen in the stream
+        self._live = MonotoneTrack()  # without a track: the stream's own order decides
+        self._smoother: FixedLagSmoother | None = None
+        self._smoother_segment: int | None = None
         self._ins_t: deque[int] = deque()
         self._ins_T: deque[np.ndarray] = deque()
         self._ins_arc: deque[float] = deque()
+        self._ins_segment: deque[int] = deque()
         self._anchor: tuple[np.ndarray, float] | None = None  # odometer anchor: (position, path length)
         self._scans: deque[tuple[int, np.ndarray, str]] = deque()  # waiting for the INS to pass them
         self._frames: deque[_PendingFrame] = deque()
@@ -185,32 +201,32 @@ class FrameSynchroniser:
         """Consume one message; returns the frames whose window it completed."""
         cfg = self.cfg
         if topic == cfg.tf_static_topic:
-            self.static.add(msg)
+            with self.problems.guard(self.source, topic, log_time_ns):
+                self.static.add(msg)
             return []
         if topic == cfg.calibration_topic:
-            calib = intrinsics_from_calibration(msg)
-            self._calibration, self._calibration_t = calib, log_time_ns
-            for frame in self._frames:
-                if frame.time_ns == log_time_ns:
-                    frame.calibration = calib
+            self._add_calibration(log_time_ns, msg)
             return []
         if topic == cfg.image_topic:
             self._frames.append(_PendingFrame(log_time_ns, msg, self._calibration))
             return self._advance()
         if topic == cfg.lidar_topic:
-            self._scans.append((log_time_ns, _scan_points(msg, self.source), msg.frame_id))
+            points = self._usable_points(log_time_ns, msg)
+            if points is None:
+                return []
+            self._scans.append((log_time_ns, points, msg.frame_id))
             return self._advance()
         if topic == cfg.pose_topic:
             if self.pose_frame is None:
                 self.pose_frame = msg.frame_id
             elif msg.frame_id != self.pose_frame:
                 raise InputError(self.source, f"{cfg.pose_topic}: frame {msg.frame_id!r} after {self.pose_frame!r}")
-            T = pose_from_msg(msg.pose)
-            if self._rts is not None:
-                T = self._rts.get(int(log_time_ns), T)
-            released = [(log_time_ns, T)] if self._smoother is None else self._smoother.push(log_time_ns, T)
-            for t, pose in released:
-                self._add_ins(t, pose)
+            sample = self._track_sample(log_time_ns) if self._track is not None else self._live_sample(log_time_ns, msg)
+            if sample is None:
+                return []
+            released = self._smooth(log_time_ns, *sample)
+            for t, pose, segment in released:
+                self._add_ins(t, pose, segment)
             return self._advance() if released else []
         return []
 
@@ -218,7 +234,7 @@ class FrameSynchroniser:
         """End of stream: flush the smoother, place what can be placed, release every held frame."""
         if self._smoother is not None:
             for t, pose in self._smoother.flush():
-                self._add_ins(t, pose)
+                self._add_ins(t, pose, self._smoother_segment)
         out = self._advance()
         while self._frames and self._frames[0].T_map_vehicle is not None:
             out.append(self._build(self._frames.popleft()))
@@ -230,7 +246,69 @@ class FrameSynchroniser:
 
     # ------------------------------------------------------------------ internals
 
-    def _add_ins(self, t: int, T: np.ndarray) -> None:
+    def _add_calibration(self, log_time_ns: int, msg: Any) -> None:
+        """The calibration of the images from here on; one that cannot describe a camera is refused."""
+        try:
+            calib = intrinsics_from_calibration(msg)
+        except ValueError as exc:
+            raise InputError(self.source, f"{self.cfg.calibration_topic} at {log_time_ns} ns: {exc}") from None
+        self._calibration, self._calibration_t = calib, log_time_ns
+        for frame in self._frames:
+            if frame.time_ns == log_time_ns:
+                frame.calibration = calib
+
+    def _usable_points(self, log_time_ns: int, msg: Any) -> np.ndarray | None:
+        """A scan's points without its non-finite ones (a repair); None for a scan that cannot be used."""
+        topic = self.cfg.lidar_topic
+        try:
+            points, dropped = _scan_points(msg)
+        except UnusableMessage as exc:
+            self.problems.skip(self.source, topic, log_time_ns, str(exc))
+            return None
+        if dropped:
+            self.problems.repair(self.source, topic, log_time_ns,
+                                 f"{dropped} of its {dropped + len(points)} points are not finite, dropped")
+        return points
+
+    def _track_sample(self, log_time_ns: int) -> tuple[np.ndarray, int] | None:
+        """The track's pose and segment at a pose message's time; None for a message the track left out
+        (a repeat, a step back or an unusable pose: reported when the track was read)."""
+        times = self._track.times_ns
+        if self._cursor < len(times) and times[self._cursor] < log_time_ns:  # the stream passed some samples
+            self._cursor = int(np.searchsorted(times, log_time_ns))
+        if self._cursor >= len(times) or times[self._cursor] != log_time_ns:
+            return None
+        i, self._cursor = self._cursor, self._cursor + 1
+        return self._track.poses[i], int(self._track.segments[i])
+
+    def _live_sample(self, log_time_ns: int, msg: Any) -> tuple[np.ndarray, int] | None:
+        """The message's own pose, when it is usable and later than the last one kept."""
+        topic = self.cfg.pose_topic
+        try:
+            T = pose_from_msg(msg.pose)
+        except UnusableMessage as exc:
+            self.problems.skip(self.source, topic, log_time_ns, str(exc))
+            return None
+        previous = self._live.last_ns
+        verdict = self._live.push(log_time_ns)
+        if verdict != KEEP:
+            self.problems.skip(self.source, topic, log_time_ns, track_problem(verdict, log_time_ns, previous))
+            return None
+        return T, self._live.segment
+
+    def _smooth(self, t: int, T: np.ndarray, segment: int) -> list[tuple[int, np.ndarray, int]]:
+        """INS samples released now (fixed lag: a smoother per track segment, flushed where the track splits)."""
+        if self.cfg.smoothing != "fixed_lag":
+            return [(t, T, segment)]
+        out = []
+        if self._smoother is not None and segment != self._smoother_segment:
+            out += [(tt, pose, self._smoother_segment) for tt, pose in self._smoother.flush()]
+            self._smoother = None
+        if self._smoother is None:
+            self._smoother, self._smoother_segment = FixedLagSmoother(self.cfg.smoother), segment
+        return out + [(tt, pose, segment) for tt, pose in self._smoother.push(t, T)]
+
+    def _add_ins(self, t: int, T: np.ndarray, segment: int) -> None:
         if self._ins_t and t <= self._ins_t[-1]:
             raise InputError(self.source, f"{self.cfg.pose_topic}: time {t} ns does not increase")
         # odometer with a dead band: distance counts from an anchor moved every arc_step_m, so INS jitter
@@ -245,17 +323,27 @@ class FrameSynchroniser:
         self._ins_t.append(int(t))
         self._ins_T.append(T)
         self._ins_arc.append(arc)
+        self._ins_segment.append(int(segment))
 
-    def _pose_at(self, t: int) -> tuple[np.ndarray, float] | None:
-        """Interpolated pose and path position at ``t``; None while the INS has not reached ``t``."""
+    def _pose_at(self, t: int) -> tuple[np.ndarray, float] | str | None:
+        """Interpolated pose and path position at ``t``; None while the INS has not reached ``t``; :data:`GAP`
+        when ``t`` falls between two segments of the track (it never gets a pose)."""
         if not self._ins_t or t > self._ins_t[-1] or t < self._ins_t[0]:
             return None
         times = np.fromiter(self._ins_t, dtype=np.int64, count=len(self._ins_t))
         i = int(np.clip(np.searchsorted(times, t), 1, max(len(times) - 1, 1)))
         lo = max(i - 1, 0)
+        if t not in (times[lo], times[i]) and self._ins_segment[lo] != self._ins_segment[i]:
+            return GAP
         pose = interpolate_poses(times[lo : i + 1], np.array([self._ins_T[k] for k in range(lo, i + 1)]), t)[0]
         arcs = [self._ins_arc[k] for k in range(lo, i + 1)]
         return pose, float(np.interp(t, times[lo : i + 1], arcs))
+
+    def _gap_reason(self, t: int) -> str:
+        times = np.fromiter(self._ins_t, dtype=np.int64, count=len(self._ins_t))
+        i = int(np.searchsorted(times, t))
+        return (f"no pose: it lies between {self.cfg.pose_topic} samples at {times[i - 1]} and {times[i]} ns, where "
+                "the track is split (its clock stepped back)")
 
     def _before_ins(self, t: int) -> bool:
         return bool(self._ins_t) and t < self._ins_t[0]
@@ -271,12 +359,22 @@ class FrameSynchroniser:
             if (placed := self._pose_at(t)) is None:
                 break
             self._scans.popleft()
+            if placed == GAP:
+                self.problems.skip(self.source, self.cfg.lidar_topic, t, self._gap_reason(t))
+                continue
             pose, arc = placed
             self.submap.add(arc, place_scan(t, points, pose, self._extrinsic(frame_id)))
         self.peak_points = max(self.peak_points, self.submap.n_points)
+        in_gap = []
         for frame in self._frames:
             if frame.T_map_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
+                if posed == GAP:
+                    self.problems.skip(self.source, self.cfg.image_topic, frame.time_ns, self._gap_reason(frame.time_ns))
+                    in_gap.append(frame)
+                    continue
                 frame.T_map_vehicle, frame.arc_m = posed
+        if in_gap:
+            self._frames = deque(f for f in self._frames if not any(f is g for g in in_gap))
         out = []
         while self._frames:
             head = self._frames[0]
@@ -303,6 +401,7 @@ class FrameSynchroniser:
             self._ins_t.popleft()
             self._ins_T.popleft()
             self._ins_arc.popleft()
+            self._ins_segment.popleft()
 
     def _extrinsic(self, frame_id: str) -> np.ndarray:
         """``T_vehicle_frame`` from the static transforms (chains through intermediate frames)."""
@@ -338,58 +437,99 @@ class FrameSynchroniser:
         )
 
 
-def _scan_points(msg: Any, source: str | Path) -> np.ndarray:
-    """(N, 3) x, y, z of a PointCloud in its frame (the message's own pose applied)."""
+def _scan_points(msg: Any) -> tuple[np.ndarray, int]:
+    """(N, 3) finite x, y, z of a PointCloud in its frame (the message's own pose applied) and how many
+    non-finite points were dropped; an :class:`~vpr_mcap.errors.UnusableMessage` for a cloud that cannot be
+    read, has no x/y/z, no finite point or a non-finite pose."""
     values, names = array_from_pointcloud(msg)
     try:
         xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(float)
     except ValueError:
-        raise InputError(source, f"point cloud in frame {msg.frame_id!r} lacks x/y/z fields (has {names})") from None
-    return transform_points(pose_from_msg(msg.pose), xyz) if msg.HasField("pose") else xyz
+        raise UnusableMessage(f"point cloud in frame {msg.frame_id!r} lacks x/y/z fields (has {names})") from None
+    finite = np.isfinite(xyz).all(axis=1)
+    if len(xyz) and not finite.any():
+        raise UnusableMessage(f"none of its {len(xyz)} points is finite")
+    xyz = xyz[finite]
+    if msg.HasField("pose"):
+        xyz = transform_points(pose_from_msg(msg.pose), xyz)
+    return xyz, int((~finite).sum())
+
+
+def track_problem(verdict: str, time_ns: int, previous_ns: int | None, dropped: int = 1,
+                  next_ns: int | None = None) -> str:
+    """What a warning says about a pose sample :class:`~vpr_mcap.geometry.track.MonotoneTrack` did not keep."""
+    if verdict == REPEAT:
+        return "repeats the time of the sample before it"
+    back = (previous_ns - time_ns) / 1e9
+    text = (f"time steps back {back:.3f} s (the sample before is at {previous_ns} ns): the track is split there, "
+            f"the samples up to {previous_ns} ns are dropped")
+    return text + (f", no pose between {previous_ns} and {next_ns} ns" if next_ns is not None else "")
+
+
+def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
+                           problems: MessageProblems | None = None) -> tuple[PoseTrack, np.ndarray]:
+    """A pose topic as stored, read in the order recorded (a cheap pass: poses and static transforms) and made
+    strictly increasing (:class:`~vpr_mcap.geometry.track.PoseTrack`: repeated stamps dropped, split at a
+    backward step; unusable poses skipped; each reported to ``problems``), and ``T_world_frame`` (4, 4) of
+    the frame it is in (``T_world_frame @ track.poses`` compares across drives)."""
+    problems = problems if problems is not None else MessageProblems()
+    times, poses, frames = [], [], set()
+    static = StaticTransforms()
+    for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC], problems=problems, log_time_order=False):
+        with problems.guard(mcap_path, _topic, t):
+            if _topic == TOPIC_TF_STATIC:
+                static.add(msg)
+                continue
+            poses.append(pose_from_msg(msg.pose))
+            times.append(t)
+            frames.add(msg.frame_id)
+    if not times:
+        raise InputError(mcap_path, f"no usable {topic} messages" if problems.skipped else f"no {topic} messages")
+    if len(frames) > 1:
+        raise InputError(mcap_path, f"{topic} changes frame ({', '.join(sorted(frames))})")
+    track = PoseTrack.from_recorded(times, poses)
+    for event in track.events:
+        after = track.times_ns[np.searchsorted(track.times_ns, event.previous_ns, side="right"):][:1]
+        reason = track_problem(event.kind, event.time_ns, event.previous_ns, event.dropped,
+                               int(after[0]) if event.kind == STEP_BACK and len(after) else None)
+        problems.skip(mcap_path, topic, event.time_ns, reason, count=event.dropped)
+    return track, static.world_of(frames.pop())
 
 
 def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """All ``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (a cheap pass: poses and static transforms):
+    """``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (:func:`read_stored_pose_track`'s samples):
     ``T_world_vehicle`` by default, so tracks of different drives compare; as stored with ``in_world=False``."""
-    times, poses, T_world_frame = read_stored_pose_track(mcap_path, topic)
-    return times, T_world_frame @ poses if in_world else poses
+    track, T_world_frame = read_stored_pose_track(mcap_path, topic)
+    return track.times_ns, T_world_frame @ track.poses if in_world else track.poses
 
 
-def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(times_ns (N,), poses as stored (N, 4, 4), T_world_frame (4, 4))`` of a pose topic: both of
-    :func:`read_pose_track`'s answers from one pass (the world one is ``T_world_frame @ poses``)."""
-    times, poses, frames = [], [], set()
-    static = StaticTransforms()
-    for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC]):
-        if _topic == TOPIC_TF_STATIC:
-            static.add(msg)
-            continue
-        times.append(t)
-        poses.append(pose_from_msg(msg.pose))
-        frames.add(msg.frame_id)
-    if not times:
-        raise InputError(mcap_path, f"no {topic} messages")
-    if len(frames) > 1:
-        raise InputError(mcap_path, f"{topic} changes frame ({', '.join(sorted(frames))})")
-    return np.array(times, dtype=np.int64), np.array(poses), static.world_of(frames.pop())
+def smoothed_track(track: PoseTrack, cfg: SyncConfig) -> PoseTrack:
+    """The track the synchroniser uses: ``"rts"`` smooths each segment offline; the other modes keep the
+    samples (``"fixed_lag"`` smooths them as they stream)."""
+    if cfg.smoothing != "rts":
+        return track
+    poses = track.poses.copy()
+    for part in track.segment_slices():
+        poses[part] = smooth_rts(track.times_ns[part], track.poses[part], cfg.smoother)
+    return track.with_poses(poses)
 
 
-def synchroniser_for(mcap_path: str | Path, cfg: SyncConfig,
-                     pose_track: tuple[np.ndarray, np.ndarray] | None = None) -> FrameSynchroniser:
-    """A synchroniser for one drive; ``"rts"`` smoothing smooths its pose track first (``pose_track``, as
-    stored, when the caller has read it already, else one pass over the pose topic)."""
-    rts_track = None
-    if cfg.smoothing == "rts":
-        times, poses = pose_track if pose_track is not None else read_pose_track(mcap_path, cfg.pose_topic,
-                                                                                 in_world=False)
-        rts_track = (times, smooth_rts(times, poses, cfg.smoother))
-    return FrameSynchroniser(cfg, mcap_path, rts_track)
+def synchroniser_for(mcap_path: str | Path, cfg: SyncConfig, track: PoseTrack | None = None,
+                     problems: MessageProblems | None = None) -> FrameSynchroniser:
+    """A synchroniser for one drive with its pose track (``track``, as stored, when the caller has read it
+    already, else one pass over the pose topic), smoothed first for ``"rts"``."""
+    problems = problems if problems is not None else MessageProblems()
+    if track is None:
+        track, _ = read_stored_pose_track(mcap_path, cfg.pose_topic, problems)
+    return FrameSynchroniser(cfg, mcap_path, smoothed_track(track, cfg), problems)
 
 
-def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None) -> Iterator[CameraFrame]:
+def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None,
+                       problems: MessageProblems | None = None) -> Iterator[CameraFrame]:
     """Yield every camera frame of a drive in log-time order with pose, calibration and submap."""
     cfg = cfg or SyncConfig()
-    sync = synchroniser_for(mcap_path, cfg)
-    for topic, t, msg in iter_messages(mcap_path, cfg.topics):
+    problems = problems if problems is not None else MessageProblems()
+    sync = synchroniser_for(mcap_path, cfg, problems=problems)
+    for topic, t, msg in iter_messages(mcap_path, cfg.topics, problems=problems):
         yield from sync.push(topic, t, msg)
     yield from sync.finish()

@@ -2,7 +2,10 @@
 
 The rows are :func:`vpr_mcap.verifier.pair_rows` of each message (the same rows ``annotate --model``
 scores), in pair-list order (``pair_index``), one file after another. Refused: an input given twice,
-a file without distinct pair indices, and any duplicate (pair_list, pair_index, method) key.
+a file without distinct pair indices, and any duplicate (pair_list, pair_index, method) key. A message that
+does not decode is skipped (:mod:`vpr_mcap.io.problems`; ``strict``: an error); pairs annotate dropped (their
+frame could not be used) have no row, which a warning says; both are counted in the Parquet file's
+``vpr_mcap.problems`` metadata.
 """
 
 from __future__ import annotations
@@ -11,14 +14,20 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import json
+import logging
+
 import pyarrow as pa
 
-from vpr_mcap.contract import TOPIC_PAIR_FEATURES
+from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_PAIR_FEATURES
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
-from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.io.problems import MessageProblems
+from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.learn.schema import build_table, write_table
 from vpr_mcap.verifier.rows import pair_rows
+
+log = logging.getLogger(__name__)
 
 __all__ = ["ExportConfig", "iter_pair_features", "pair_rows", "export_table", "export"]
 
@@ -38,16 +47,30 @@ def default_pair_list(path: Path) -> str:
     return path.stem
 
 
-def iter_pair_features(path: str | Path) -> Iterator[object]:
-    """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order."""
-    for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES]):
+def iter_pair_features(path: str | Path, problems: MessageProblems | None = None) -> Iterator[object]:
+    """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order (one that does not
+    decode skipped through ``problems``; an error without)."""
+    for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES], problems=problems):
         yield decoded
 
 
+def pairs_dropped_by_annotate(path: Path) -> tuple[int, dict[str, int]]:
+    """How many pairs annotate dropped from ``path`` (their frame could not be used), and why."""
+    record = list_metadata(path).get(METADATA_PROBLEMS, {})
+    try:
+        return int(record.get("pairs_dropped", "0")), json.loads(record.get("pairs_dropped_why", "{}"))
+    except (ValueError, TypeError):
+        return 0, {}
+
+
 def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None,
-                 progress: Callable[[Path, int], None] | None = None) -> pa.Table:
-    """Read every input's pair features into one table; ``progress(path, n_pairs)`` after each file."""
+                 progress: Callable[[Path, int], None] | None = None,
+                 problems: MessageProblems | None = None) -> pa.Table:
+    """Read every input's pair features into one table; ``progress(path, n_pairs)`` after each file. What
+    was skipped (here, and the pairs annotate dropped) is counted in ``problems`` and the table's metadata."""
     config = config or ExportConfig()
+    problems = problems if problems is not None else MessageProblems()
+    dropped_by_annotate: dict[str, int] = {}
     rows: list[dict] = []
     seen: dict[tuple[str, str], Path] = {}  # ("file", resolved path) / ("content", hash) -> the input that had it
     keys: dict[tuple[str, int, str], Path] = {}  # (pair_list, pair_index, method) -> the input it came from
@@ -57,7 +80,13 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
                 raise InputError(path, f"given twice (same {key[0]} as {seen[key]}); export each annotated file once")
             seen[key] = path
         pair_list = config.pair_list or default_pair_list(path)
-        messages = sorted(iter_pair_features(path), key=lambda m: m.pair_index)  # pair-list order
+        messages = sorted(iter_pair_features(path, problems), key=lambda m: m.pair_index)  # pair-list order
+        dropped, why = pairs_dropped_by_annotate(path)
+        if dropped:
+            dropped_by_annotate[str(path)] = dropped
+            log.warning(f"{path}: annotate dropped {dropped} pair{'s' * (dropped != 1)} ("
+                        + "; ".join(f"{n} {reason}" for reason, n in why.items())
+                        + "): they have no row (vpr_mcap.problems lists their pair_index)")
         if not messages:
             raise InputError(path, f"no {TOPIC_PAIR_FEATURES} messages (was it made by 'vpr-mcap annotate'?)")
         indices = [m.pair_index for m in messages]
@@ -75,12 +104,15 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
                 rows.append(row)
         if progress:
             progress(path, len(messages))
-    return build_table(rows)
+    record = {**problems.record(), "pairs_dropped_by_annotate": json.dumps(dropped_by_annotate, sort_keys=True)}
+    table = build_table(rows)
+    return table.replace_schema_metadata({**(table.schema.metadata or {}), METADATA_PROBLEMS.encode():
+                                          json.dumps(record, sort_keys=True).encode()})
 
 
 def export(paths: Iterable[str | Path], output: str | Path, config: ExportConfig | None = None,
-           progress: Callable[[Path, int], None] | None = None) -> pa.Table:
+           progress: Callable[[Path, int], None] | None = None, problems: MessageProblems | None = None) -> pa.Table:
     """Export annotated MCAP files to one Parquet file, written atomically."""
-    table = export_table(paths, config, progress)
+    table = export_table(paths, config, progress, problems)
     write_table(table, output)
     return table

@@ -63,10 +63,12 @@ def build_table(rows: Iterable[Mapping[str, object]]) -> pa.Table:
 
 
 def write_table(table: pa.Table, target: str | Path) -> Path:
-    """Write ``table`` atomically to ``target`` (Parquet, zstd)."""
+    """Write ``table`` atomically to ``target`` (Parquet, zstd), in :data:`SCHEMA` with the table's own metadata
+    records beside the schema's."""
     target = Path(target)
+    metadata = {**(table.schema.metadata or {}), **SCHEMA.metadata}
     with atomic_path(target, suffix=".parquet") as tmp:
-        pq.write_table(table.cast(SCHEMA), tmp, compression="zstd")
+        pq.write_table(table.cast(SCHEMA).replace_schema_metadata(metadata), tmp, compression="zstd")
     return target
 
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from vpr_mcap.contract import MIN_IMAGE_SIDE_PX
+from vpr_mcap.errors import UnusableMessage
+
 ROBOTCAR_BONNET_ROWS = 160  # bottom rows of the 1280x960 RobotCar centre image that show the bonnet
 ROBOTCAR_HEIGHT = 960
 
@@ -61,9 +64,17 @@ def bonnet_rows_for(height: int, already_cropped_rows: int = 0) -> int:
 def prepare(
     image: np.ndarray, K: np.ndarray, bonnet_rows: int, max_side: int | None
 ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
-    """Bonnet crop, then resize: the image the matcher sees, its K, and the (sx, sy) resize factors."""
+    """Bonnet crop, then resize: the image the matcher sees, its K, and the (sx, sy) resize factors; an
+    :class:`~vpr_mcap.errors.UnusableMessage` when less than :data:`MIN_IMAGE_SIDE_PX` a side is left."""
+    h, w = image.shape[:2]
+    if h - bonnet_rows < MIN_IMAGE_SIDE_PX or w < MIN_IMAGE_SIDE_PX:
+        raise UnusableMessage(f"image is {w}x{h} px; without the {bonnet_rows} bonnet rows it is {w}x{h - bonnet_rows}, "
+                              f"smaller than the {MIN_IMAGE_SIDE_PX} px a side the extractors need")
     cropped, K1 = crop_bottom(image, K, bonnet_rows)
     out, K2 = resize(cropped, K1, max_side)
+    if min(out.shape[:2]) < MIN_IMAGE_SIDE_PX:
+        raise UnusableMessage(f"image is {out.shape[1]}x{out.shape[0]} px after resizing to max_side {max_side}, "
+                              f"smaller than the {MIN_IMAGE_SIDE_PX} px a side the extractors need")
     sx = out.shape[1] / cropped.shape[1]
     sy = out.shape[0] / cropped.shape[0]
     return out, K2, (sx, sy)

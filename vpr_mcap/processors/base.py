@@ -17,12 +17,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Collection, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from vpr_mcap.geometry.track import PoseTrack
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, synchroniser_for
 
 INTERNAL = "@"  # topics starting with this carry Python objects between processors; never written
@@ -39,15 +39,17 @@ def is_internal(topic: str) -> bool:
 @dataclass
 class StreamContext:
     """What the processors of a chain built by name share: the drive streamed, how its frames are
-    synchronised (with its pose track when already read) and which frames matter (None: all)."""
+    synchronised (with its pose track, as stored, when already read), which frames matter (None: all) and
+    where the messages that cannot be used are reported (:mod:`vpr_mcap.io.problems`)."""
 
     path: Path
     sync: SyncConfig
-    pose_track: tuple[np.ndarray, np.ndarray] | None = None
+    pose_track: PoseTrack | None = None
     times: Collection[int] | None = None
+    problems: MessageProblems = field(default_factory=MessageProblems)
 
     def synchroniser(self) -> FrameSynchroniser:
-        return synchroniser_for(self.path, self.sync, self.pose_track)
+        return synchroniser_for(self.path, self.sync, self.pose_track, self.problems)
 
 
 @dataclass

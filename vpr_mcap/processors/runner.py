@@ -20,11 +20,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap_protobuf.decoder import DecoderFactory
-
 from vpr_mcap.contract import processor_metadata
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.reader import RawMessage, copy_metadata, iter_raw_messages
+from vpr_mcap.io.problems import MessageProblems
+from vpr_mcap.io.reader import MessageDecoder, RawMessage, copy_metadata, iter_raw_messages
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.processors.base import Emitted, Processor, is_internal
 
@@ -133,20 +132,24 @@ def run_processors(
     until: Callable[[], bool] | None = None,
     metadata: dict[str, dict[str, str]] | None = None,
     processor_records: bool = True,
+    problems: MessageProblems | None = None,
+    closing_metadata: Callable[[], dict[str, dict[str, str]]] | None = None,
 ) -> RunReport:
     """Stream ``input_path`` once through ``processors`` into ``output_path`` (written atomically).
 
     With ``copy_input`` every input message and metadata record is copied unchanged, so the output opens in
     a viewer with the processors' channels over the sensor data. ``output_path=None`` writes nothing (a pass
     for the processors' side effects); ``until()`` true stops the read early. ``metadata`` records are
-    written as given; ``processor_records`` adds each processor's own (``vpr_mcap.<name>``).
+    written as given; ``processor_records`` adds each processor's own (``vpr_mcap.<name>``); the records
+    ``closing_metadata()`` returns are written after the stream (what it found: counts of skipped messages).
+    A message the processors read that does not decode is skipped through ``problems`` (an error without).
     """
     input_path = Path(input_path)
     if output_path is not None and input_path.resolve() == Path(output_path).resolve():
         raise InputError(output_path, "output must differ from the input file")
     report = RunReport()
     if output_path is None:
-        _stream(input_path, processors, None, copy_input, progress, until, report)
+        _stream(input_path, processors, None, copy_input, progress, until, report, problems)
         return report
     with McapWriter(output_path) as writer:
         if copy_input:
@@ -156,22 +159,25 @@ def run_processors(
         for p in processors if processor_records else ():
             if meta := p.metadata():
                 writer.add_metadata(processor_metadata(p.name), meta)
-        _stream(input_path, processors, writer, copy_input, progress, until, report)
+        _stream(input_path, processors, writer, copy_input, progress, until, report, problems)
+        for name, record in (closing_metadata() if closing_metadata else {}).items():
+            writer.add_metadata(name, record)
     return report
 
 
 def _stream(input_path: Path, processors: Sequence[Processor], writer: McapWriter | None, copy_input: bool,
-            progress: Progress | None, until: Callable[[], bool] | None, report: RunReport) -> None:
+            progress: Progress | None, until: Callable[[], bool] | None, report: RunReport,
+            problems: MessageProblems | None) -> None:
     output = OrderedOutput(writer)
     chain = Chain(processors, output, report)
     wanted = chain.wanted
-    decode = _Decoder(input_path)
+    decode = MessageDecoder(input_path, problems)
     for raw in iter_raw_messages(input_path, None if copy_input else sorted(wanted)):
         report.read += 1
         if copy_input:
             output.add_raw(raw)
-        if raw.topic in wanted:
-            chain.dispatch(raw.topic, raw.log_time_ns, decode(raw))
+        if raw.topic in wanted and (message := decode(raw)) is not None:
+            chain.dispatch(raw.topic, raw.log_time_ns, message)
         output.release(chain.watermark(raw.log_time_ns))
         if progress is not None:
             progress(raw.log_time_ns)
@@ -179,22 +185,3 @@ def _stream(input_path: Path, processors: Sequence[Processor], writer: McapWrite
             break
     chain.flush()
     output.release()
-
-
-class _Decoder:
-    """Decode raw protobuf messages, one decoder per schema."""
-
-    def __init__(self, path: Path) -> None:
-        self.path, self.factory = path, DecoderFactory()
-        self.decoders: dict[int, Callable[[bytes], Any]] = {}
-
-    def __call__(self, raw: RawMessage) -> Any:
-        if raw.schema is None:
-            raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
-        decoder = self.decoders.get(raw.schema.id)
-        if decoder is None:
-            decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
-            if decoder is None:
-                raise InputError(self.path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
-            self.decoders[raw.schema.id] = decoder
-        return decoder(raw.data)

@@ -13,8 +13,9 @@ import numpy as np
 import rerun as rr
 
 from vpr_mcap.annotate.draw import FATE_COLORS
+from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.geometry.se3 import transform_points
-from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration, pose_from_msg
+from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration, pose_from_msg, transform_from_msg
 from vpr_mcap.messages import PointsAnnotation
 
 # class id of each match fate (its index in draw.FATE_COLORS), for an AnnotationContext legend
@@ -46,7 +47,9 @@ def fate_annotation_context() -> rr.AnnotationContext:
 
 
 def transform(msg) -> rr.Transform3D:
-    """A ``foxglove.FrameTransform`` as a Transform3D from ``child_frame_id`` into ``parent_frame_id``."""
+    """A ``foxglove.FrameTransform`` as a Transform3D from ``child_frame_id`` into ``parent_frame_id`` (an
+    :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite one)."""
+    transform_from_msg(msg)  # checks it holds a transform
     t, q = msg.translation, msg.rotation
     return rr.Transform3D(translation=[t.x, t.y, t.z], quaternion=rr.Quaternion(xyzw=[q.x, q.y, q.z, q.w]),
                           parent_frame=msg.parent_frame_id, child_frame=msg.child_frame_id)
@@ -54,8 +57,12 @@ def transform(msg) -> rr.Transform3D:
 
 def pinhole(msg) -> rr.Pinhole:
     """A ``foxglove.CameraCalibration`` as a Pinhole hanging off the image's optical frame (x right, y down,
-    z forward, which is Rerun's RDF)."""
-    K, width, height = intrinsics_from_calibration(msg)
+    z forward, which is Rerun's RDF); an :class:`~vpr_mcap.errors.UnusableMessage` for one that describes no
+    camera."""
+    try:
+        K, width, height = intrinsics_from_calibration(msg)
+    except ValueError as exc:
+        raise UnusableMessage(str(exc)) from None
     return rr.Pinhole(image_from_camera=K, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF,
                       parent_frame=msg.frame_id)
 
@@ -67,8 +74,11 @@ def encoded_image(msg) -> rr.EncodedImage:
 
 
 def points3d(msg) -> rr.Points3D:
-    """A ``foxglove.PointCloud``'s x, y, z in its ``frame_id`` (the message's own pose applied)."""
+    """A ``foxglove.PointCloud``'s x, y, z in its ``frame_id`` (the message's own pose applied); an
+    :class:`~vpr_mcap.errors.UnusableMessage` for a cloud that cannot be read or has no x, y, z."""
     values, names = array_from_pointcloud(msg)
+    if not {"x", "y", "z"} <= set(names):
+        raise UnusableMessage(f"point cloud lacks x/y/z fields (has {names})")
     xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(np.float64)
     if msg.HasField("pose"):
         xyz = transform_points(pose_from_msg(msg.pose), xyz)

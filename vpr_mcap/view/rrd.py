@@ -12,7 +12,10 @@ here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.arche
   ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
 - ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map.
 
-The file is written beside the target and renamed when complete.
+A message that cannot be shown (a point cloud that does not read, a calibration that describes no camera,
+a non-finite transform, bytes that do not parse) is skipped through :mod:`vpr_mcap.io.problems` and counted
+in the recording's ``vpr_mcap_problems`` property. The file is written beside the target and renamed when
+complete.
 """
 
 from __future__ import annotations
@@ -27,12 +30,15 @@ import numpy as np
 import rerun as rr
 
 from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
+from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.view import archetypes as arch
 
 TIMELINE = "log_time"
+PROBLEMS_PROPERTY = "vpr_mcap_problems"  # recording property: what io.problems counted
 # progress(messages read so far)
 Progress = Callable[[int], None]
 
@@ -56,6 +62,7 @@ class ViewReport:
     skipped: dict[str, str] = field(default_factory=dict)  # topic -> schema
     messages: int = 0
     seconds: float = 0.0
+    problems: MessageProblems = field(default_factory=MessageProblems)
 
 
 def overlay_image_topic(path: Path, config: ViewConfig) -> str:
@@ -73,8 +80,10 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
 class _RecordingWriter:
     """Turns decoded messages into archetypes on entities; remembers what each entity last got."""
 
-    def __init__(self, rec: rr.RecordingStream, image_entity: str, config: ViewConfig) -> None:
+    def __init__(self, rec: rr.RecordingStream, image_entity: str, config: ViewConfig,
+                 problems: MessageProblems | None = None, source: str | Path = "<stream>") -> None:
         self.rec, self.image_entity, self.config = rec, image_entity, config
+        self.problems, self.source = problems if problems is not None else MessageProblems(), source
         self.report_entities: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
         self._calibrations: dict[str, object] = {}  # frame_id -> latest CameraCalibration
@@ -99,7 +108,10 @@ class _RecordingWriter:
             self.skipped[topic] = schema
             return
         self.rec.set_time(TIMELINE, timestamp=np.datetime64(int(log_time_ns), "ns"))
-        handler(topic, msg)
+        try:
+            handler(topic, msg)
+        except UnusableMessage as exc:
+            self.problems.skip(self.source, topic, log_time_ns, str(exc))
 
     def _log(self, entity: str, archetype, static: bool = False) -> None:
         self.rec.log(entity, archetype, static=static)
@@ -114,6 +126,7 @@ class _RecordingWriter:
         self._log(f"/transforms/{msg.child_frame_id}", arch.transform(msg), static=topic in self.config.static_topics)
 
     def _calibration(self, topic: str, msg) -> None:
+        arch.pinhole(msg)  # one that describes no camera is skipped here, not with the images it would go with
         self._calibrations[msg.frame_id] = msg
         if msg.frame_id in self._image_entities:
             self._pinhole(self._image_entities[msg.frame_id], msg.frame_id)
@@ -163,24 +176,26 @@ def _calibration_key(msg) -> bytes:
 
 
 def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None = None,
-              progress: Progress | None = None) -> ViewReport:
-    """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``."""
+              progress: Progress | None = None, problems: MessageProblems | None = None) -> ViewReport:
+    """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``; a message that cannot be
+    shown is skipped through ``problems`` (default: with a warning)."""
     cfg = config or ViewConfig()
     drive, output = Path(drive), Path(output)
     start = time.perf_counter()
     image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
-    report = ViewReport(output=output)
+    report = ViewReport(output=output, problems=problems if problems is not None else MessageProblems())
     with atomic_path(output, suffix=".rrd") as tmp:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
         rec.save(tmp)
         with rec:
             rec.send_recording_name(drive.name)
-            writer = _RecordingWriter(rec, image_entity, cfg)
-            for report.messages, (topic, t, msg) in enumerate(iter_messages(drive), start=1):
+            writer = _RecordingWriter(rec, image_entity, cfg, report.problems, drive)
+            for report.messages, (topic, t, msg) in enumerate(iter_messages(drive, problems=report.problems), start=1):
                 writer.write(topic, t, msg)
                 if progress and report.messages % 256 == 0:
                     progress(report.messages)
+            rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))
         report.entities, report.skipped = writer.report_entities, writer.skipped
     report.seconds = time.perf_counter() - start
     return report
