@@ -268,6 +268,7 @@ class MatchesProcessor(Processor):
             if t not in self.seen:
                 for index, _ in pairs:
                     self.problems.skip_pair(index, "query frame skipped")
+                    self._tick()
         return out
 
 
