@@ -1,14 +1,15 @@
 """Peak memory of ``vpr-mcap annotate`` against the length of its pair list: the previous commit and this tree.
 
-    python bench/pair_memory.py [--previous REV] [--query-frames 317] [--reference-frames 317] [--lines 100000]
-                                [--cap-gib 5]
+    python bench/pair_memory.py [--previous REV] [--query-frames 20] [--reference-frames 5000] [--lines 100000]
+                                [--size 128x96] [--cap-gib 5]
 
-Two synthetic drives (160x120 px, frames 0.5 m apart), a CSV pair list of ``--lines`` distinct pairs, every
+Two synthetic drives (``--size`` px, frames 0.5 m apart) and a CSV pair list of ``--lines`` lines, every
 reference frame paired with each query frame in turn (so each query frame has ``--reference-frames`` pairs:
-the worst case for what is held per query frame), then ``annotate --matcher sift --pairs`` as a whole process
-for the previous commit (``git archive REV``, default ``main``) and for this tree, in turns, each with its own
-cold frame cache. Peak RSS is the child's ``ru_maxrss``; a run whose RSS passes ``--cap-gib`` is killed there
-(the machine is shared) and reported as such, with the pairs it had written by then. Prints a markdown table.
+the worst case for what is held per query frame; a list longer than query x reference frames starts again,
+repeating pairs, as a long list over a short drive does), then ``annotate --matcher sift --pairs`` as a whole
+process for the previous commit (``git archive REV``, default ``main``) and for this tree, in turns, each with
+its own cold frame cache. Peak RSS is the child's ``ru_maxrss``; a run whose RSS passes ``--cap-gib`` is
+killed there (the machine is shared) and reported as such. Prints a markdown table.
 """
 
 from __future__ import annotations
@@ -30,26 +31,25 @@ from vpr_mcap.io.index import topic_log_times  # noqa: E402
 from vpr_mcap.io.plugins import convert  # noqa: E402
 
 
-def drives(root: Path, query_frames: int, reference_frames: int) -> tuple[Path, Path]:
+def drives(root: Path, query_frames: int, reference_frames: int, size: tuple[int, int]) -> tuple[Path, Path]:
     out = []
     for name, frames, seed, offset in (("q", query_frames, 1, 0.0), ("r", reference_frames, 3, 0.5)):
         folder = write_traversal(root / "src" / name, SynthConfig(frames=frames, seed=seed, lateral_offset=offset,
-                                                                  image_size=(160, 120), camera_hz=16.0,
-                                                                  margin_m=10.0))
+                                                                  image_size=size, camera_hz=16.0, margin_m=10.0))
         convert(folder, root / f"{name}.mcap")
         out.append(root / f"{name}.mcap")
     return out[0], out[1]
 
 
 def pair_list(path: Path, query: Path, reference: Path, lines: int) -> int:
-    """``lines`` distinct pairs, query frame by query frame; returns how many were written."""
+    """``lines`` pairs, query frame by query frame (again from the first when the drives run out); returns how
+    many of them are distinct."""
     q, r = topic_log_times(query, "/stereo/centre/image"), topic_log_times(reference, "/stereo/centre/image")
-    n = min(lines, len(q) * len(r))
     with open(path, "w") as f:
         f.write("query_timestamp,reference_timestamp\n")
-        for k in range(n):
-            f.write(f"{q[k // len(r)]},{r[k % len(r)]}\n")
-    return n
+        for k in range(lines):
+            f.write(f"{q[k // len(r) % len(q)]},{r[k % len(r)]}\n")
+    return min(lines, len(q) * len(r))
 
 
 def tree_of(rev: str, into: Path) -> Path:
@@ -96,21 +96,24 @@ def run(tree: Path, args: list[str], cap: int) -> tuple[int, float, int, bool]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--previous", default="main")
-    p.add_argument("--query-frames", type=int, default=317)
-    p.add_argument("--reference-frames", type=int, default=317)
+    p.add_argument("--query-frames", type=int, default=20)
+    p.add_argument("--reference-frames", type=int, default=5000)
     p.add_argument("--lines", type=int, default=100_000)
+    p.add_argument("--size", default="128x96", help="WxH of the synthetic cameras")
     p.add_argument("--cap-gib", type=float, default=5.0)
     a = p.parse_args()
     cap = int(a.cap_gib * 2**30)
     with tempfile.TemporaryDirectory(prefix="pair-memory-") as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
-        query, reference = drives(root, a.query_frames, a.reference_frames)
-        n = pair_list(root / "pairs.csv", query, reference, a.lines)
-        print(f"drives and a list of {n} pairs ({a.reference_frames} per query frame) in "
+        width, height = (int(v) for v in a.size.split("x"))
+        query, reference = drives(root, a.query_frames, a.reference_frames, (width, height))
+        distinct = pair_list(root / "pairs.csv", query, reference, a.lines)
+        print(f"{a.query_frames} query and {a.reference_frames} reference frames of {a.size} px, a list of {a.lines} "
+              f"lines ({distinct} distinct pairs; {a.lines // a.query_frames} lines on each query frame), made in "
               f"{time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n")
         trees = {f"previous ({a.previous})": tree_of(a.previous, root / "previous"), "this tree": ROOT}
-        print("| code | pairs in the list | exit | peak RSS | wall |\n|---|---:|---:|---:|---:|")
+        print("| code | lines | exit | peak RSS | wall |\n|---|---:|---:|---:|---:|")
         for name, tree in trees.items():
             out = root / f"{tree.name}.vpr.mcap"
             args = ["annotate", str(query), "--reference", str(reference), "-o", str(out), "--pairs",
@@ -118,7 +121,7 @@ def main() -> None:
                     "--positive-radius", "3", "--negative-radius", "10", "-q"]
             code, wall, peak, killed = run(tree, args, cap)
             rss = f"> {a.cap_gib:g} GiB (killed)" if killed else f"{peak / 2**30:.2f} GiB"
-            print(f"| {name} | {n} | {'-' if killed else code} | {rss} | {wall:.0f} s |", flush=True)
+            print(f"| {name} | {a.lines} | {'-' if killed else code} | {rss} | {wall:.0f} s |", flush=True)
 
 
 if __name__ == "__main__":

@@ -76,7 +76,10 @@ def test_a_pair_listed_twice_is_annotated_once_and_counted(drives, tmp_path, cap
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
     assert main(drives.annotate_args(drives.a, drives.b, out, "--pairs", str(pairs))) == 0
-    assert "1 pair dropped (1 listed twice (annotated once))" in capsys.readouterr().err.splitlines()[-1]
+    err = capsys.readouterr().err.splitlines()
+    assert f"warning: {pairs}: 1 line lists a pair listed before (line 4 repeats line 2); each pair is annotated once" \
+        in err
+    assert "1 pair dropped (1 listed twice (annotated once))" in err[-1]
     got = sorted(features(out), key=lambda f: f.pair_index)
     assert [(f.pair_index, f.query_timestamp, f.reference_timestamp, f.label) for f in got] == [
         (0, q, r, 1), (1, q2, r2, 0)]  # the first line's open label is the later line's

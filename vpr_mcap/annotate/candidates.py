@@ -10,6 +10,7 @@ are never drawn, so every automatic pair has a label. Everything is seeded, so a
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ from vpr_mcap.io.index import topic_log_times
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import read_stored_pose_track
 from vpr_mcap.pairs import Pair
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -200,6 +203,7 @@ def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: Pai
     out: list[LabelledPair] = []
     skipped: dict[int, str] = {}
     first: dict[tuple[int, int], tuple[int, int, int | None]] = {}  # images -> (index, line, label) first listed
+    repeats: list[tuple[int, int]] = []  # (line, the line it repeats)
     for p in pairs:
         unit = "microseconds (EE5346 image names)" if p.query_folder is not None else "nanoseconds"
         tq = resolve_timestamp(query, p.query_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line, "query",
@@ -219,6 +223,7 @@ def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: Pai
                 out[j] = dataclasses.replace(out[j], label=p.label)
                 first[(tq, tr)] = (j, line, p.label)
             skipped[index] = "listed twice (annotated once)"
+            repeats.append((p.line, line))
             continue
         first[(tq, tr)] = (index, p.line, p.label)
         if not np.isfinite(d):
@@ -226,4 +231,8 @@ def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: Pai
             skipped[index] = f"{role} image without a pose (the pose track is split there)"
     if not out:
         raise InputError(pairs_file, "pair list is empty")
+    if repeats:
+        n = len(repeats)
+        log.warning(f"{pairs_file}: {n} line{'s' * (n != 1)} list{'s' * (n == 1)} a pair listed before (line "
+                    f"{repeats[0][0]} repeats line {repeats[0][1]}); each pair is annotated once")
     return ResolvedList(out, skipped).limited(cfg)

@@ -116,7 +116,7 @@ def preflight_drive(path: str | Path, sync: SyncConfig, problems: MessageProblem
     latest: tuple[int, int] | None = None  # (width, height) of the newest calibration read
     first: tuple[int, tuple[int, int]] | None = None  # (time, size) of the first image that decodes
     tried = 0
-    for topic, t, msg in iter_messages(path, [sync.image_topic, sync.calibration_topic], problems=MessageProblems()):
+    for topic, t, msg in iter_messages(path, [sync.image_topic, sync.calibration_topic], problems=problems):
         if first is not None and t > first[0]:  # every calibration at or before the image's time has come
             break
         if topic == sync.calibration_topic:

@@ -217,13 +217,10 @@ class FrameSynchroniser:
             self._scans.append((log_time_ns, points, msg.frame_id))
             return self._advance()
         if topic == cfg.pose_topic:
-            if self.pose_frame is None:
-                self.pose_frame = msg.frame_id
-            elif msg.frame_id != self.pose_frame:
-                raise InputError(self.source, f"{cfg.pose_topic}: frame {msg.frame_id!r} after {self.pose_frame!r}")
             sample = self._track_sample(log_time_ns) if self._track is not None else self._live_sample(log_time_ns, msg)
             if sample is None:
                 return []
+            self.pose_frame = self.pose_frame or msg.frame_id
             released = self._smooth(log_time_ns, *sample)
             for t, pose, segment in released:
                 self._add_ins(t, pose, segment)
@@ -285,6 +282,8 @@ class FrameSynchroniser:
         """The message's own pose, when it is usable and later than the last one kept."""
         topic = self.cfg.pose_topic
         try:
+            if self.pose_frame is not None and msg.frame_id != self.pose_frame:
+                raise UnusableMessage(other_frame(msg.frame_id, self.pose_frame))
             T = pose_from_msg(msg.pose)
         except UnusableMessage as exc:
             self.problems.skip(self.source, topic, log_time_ns, str(exc))
@@ -455,6 +454,11 @@ def _scan_points(msg: Any) -> tuple[np.ndarray, int]:
     return xyz, int((~finite).sum())
 
 
+def other_frame(frame: str, track_frame: str) -> str:
+    """Why a pose in another frame than the track's is not used."""
+    return f"pose in frame {frame!r}, the track's samples are in {track_frame!r}"
+
+
 def track_problem(verdict: str, time_ns: int, previous_ns: int | None, dropped: int = 1,
                   next_ns: int | None = None) -> str:
     """What a warning says about a pose sample :class:`~vpr_mcap.geometry.track.MonotoneTrack` did not keep."""
@@ -473,27 +477,27 @@ def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
     backward step; unusable poses skipped; each reported to ``problems``), and ``T_world_frame`` (4, 4) of
     the frame it is in (``T_world_frame @ track.poses`` compares across drives)."""
     problems = problems if problems is not None else MessageProblems()
-    times, poses, frames = [], [], set()
+    times, poses, frame = [], [], None
     static = StaticTransforms()
     for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC], problems=problems, log_time_order=False):
         with problems.guard(mcap_path, _topic, t):
             if _topic == TOPIC_TF_STATIC:
                 static.add(msg)
                 continue
+            if frame is not None and msg.frame_id != frame:
+                raise UnusableMessage(other_frame(msg.frame_id, frame))
             poses.append(pose_from_msg(msg.pose))
             times.append(t)
-            frames.add(msg.frame_id)
+            frame = msg.frame_id
     if not times:
         raise InputError(mcap_path, f"no usable {topic} messages" if problems.skipped else f"no {topic} messages")
-    if len(frames) > 1:
-        raise InputError(mcap_path, f"{topic} changes frame ({', '.join(sorted(frames))})")
     track = PoseTrack.from_recorded(times, poses)
     for event in track.events:
         after = track.times_ns[np.searchsorted(track.times_ns, event.previous_ns, side="right"):][:1]
         reason = track_problem(event.kind, event.time_ns, event.previous_ns, event.dropped,
                                int(after[0]) if event.kind == STEP_BACK and len(after) else None)
         problems.skip(mcap_path, topic, event.time_ns, reason, count=event.dropped)
-    return track, static.world_of(frames.pop())
+    return track, static.world_of(frame)
 
 
 def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
