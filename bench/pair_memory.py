@@ -1,7 +1,7 @@
 """Peak memory of ``vpr-mcap annotate`` against the length of its pair list: the previous commit and this tree.
 
     python bench/pair_memory.py [--previous REV] [--query-frames 20] [--reference-frames 5000] [--lines 100000]
-                                [--size 128x96] [--cap-gib 5]
+                                [--size 128x96] [--cap-gib 5] [--workdir DIR] [--trees previous,this]
 
 Two synthetic drives (``--size`` px, frames 0.5 m apart) and a CSV pair list of ``--lines`` lines, every
 reference frame paired with each query frame in turn (so each query frame has ``--reference-frames`` pairs:
@@ -9,7 +9,9 @@ the worst case for what is held per query frame; a list longer than query x refe
 repeating pairs, as a long list over a short drive does), then ``annotate --matcher sift --pairs`` as a whole
 process for the previous commit (``git archive REV``, default ``main``) and for this tree, in turns, each with
 its own cold frame cache. Peak RSS is the child's ``ru_maxrss``; a run whose RSS passes ``--cap-gib`` is
-killed there (the machine is shared) and reported as such. Prints a markdown table.
+killed there (the machine is shared) and reported as such. Prints a markdown table. ``--workdir`` keeps the
+drives and the list there and reuses them on the next run (building 5,000 frames takes minutes);
+``--trees`` runs only some of the two.
 """
 
 from __future__ import annotations
@@ -101,23 +103,34 @@ def main() -> None:
     p.add_argument("--lines", type=int, default=100_000)
     p.add_argument("--size", default="128x96", help="WxH of the synthetic cameras")
     p.add_argument("--cap-gib", type=float, default=5.0)
+    p.add_argument("--workdir", type=Path, default=None, help="keep (and reuse) the drives and the list here")
+    p.add_argument("--trees", default="previous,this", help="which code to run: previous, this or both")
     a = p.parse_args()
     cap = int(a.cap_gib * 2**30)
     with tempfile.TemporaryDirectory(prefix="pair-memory-") as tmp:
-        root = Path(tmp)
+        root = a.workdir or Path(tmp)
+        root.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         width, height = (int(v) for v in a.size.split("x"))
-        query, reference = drives(root, a.query_frames, a.reference_frames, (width, height))
+        if (root / "q.mcap").exists() and (root / "r.mcap").exists():
+            query, reference = root / "q.mcap", root / "r.mcap"
+        else:
+            query, reference = drives(root, a.query_frames, a.reference_frames, (width, height))
         distinct = pair_list(root / "pairs.csv", query, reference, a.lines)
         print(f"{a.query_frames} query and {a.reference_frames} reference frames of {a.size} px, a list of {a.lines} "
               f"lines ({distinct} distinct pairs; {a.lines // a.query_frames} lines on each query frame), made in "
               f"{time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n")
-        trees = {f"previous ({a.previous})": tree_of(a.previous, root / "previous"), "this tree": ROOT}
+        wanted = set(a.trees.split(","))
+        trees = {}
+        if "previous" in wanted:
+            trees[f"previous ({a.previous})"] = tree_of(a.previous, Path(tmp) / "previous")
+        if "this" in wanted:
+            trees["this tree"] = ROOT
         print("| code | lines | exit | peak RSS | wall |\n|---|---:|---:|---:|---:|")
         for name, tree in trees.items():
-            out = root / f"{tree.name}.vpr.mcap"
+            out = Path(tmp) / f"{tree.name}.vpr.mcap"
             args = ["annotate", str(query), "--reference", str(reference), "-o", str(out), "--pairs",
-                    str(root / "pairs.csv"), "--matcher", "sift", "--cache-dir", str(root / f"cache-{tree.name}"),
+                    str(root / "pairs.csv"), "--matcher", "sift", "--cache-dir", str(Path(tmp) / f"cache-{tree.name}"),
                     "--positive-radius", "3", "--negative-radius", "10", "-q"]
             code, wall, peak, killed = run(tree, args, cap)
             rss = f"> {a.cap_gib:g} GiB (killed)" if killed else f"{peak / 2**30:.2f} GiB"

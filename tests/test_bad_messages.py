@@ -268,6 +268,21 @@ def test_a_non_finite_pose_is_skipped(drives, tmp_path, capsys, kind, change, re
     assert problems_record(out)["skipped_by_topic"] == {str(drive): {POSE: 1}}
 
 
+def test_a_pose_in_another_frame_is_skipped_not_the_drive(drives, tmp_path, capsys):
+    def other_frame(i, raw, m):
+        if i != 80:
+            return None
+        m.frame_id = "world"
+        return [with_data(raw, m)]
+
+    drive = tampered(drives.a, tmp_path / "a.mcap", {POSE: other_frame})
+    t = [r.log_time_ns for r in iter_raw_messages(drive, [POSE])][80]
+    capsys.readouterr()
+    assert annotate(drives, drive, tmp_path / "a.vpr.mcap") == 0
+    assert (f"warning: {drive}: {POSE} at {t} ns: pose in frame 'world', the track's samples are in 'map'; skipped"
+            in capsys.readouterr().err)
+
+
 def test_a_repeated_pose_stamp_is_dropped_and_changes_nothing(drives, tmp_path, capsys):
     """The same INS sample recorded twice: the second is dropped, so the output is the clean run's."""
     drive = tampered(drives.a, tmp_path / "a.mcap", {POSE: lambda i, raw, m: [raw, raw] if i == 80 else None})

@@ -88,17 +88,22 @@ class McapWriter:
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Write a protobuf ``message`` on ``topic`` at ``log_time_ns`` (publish time defaults to it)."""
-        channel_id = self._known.get((topic, type(message)))
-        if channel_id is None:
-            channel_id = self._known[(topic, type(message))] = self._protobuf_channel(topic, message)
-        self._add(channel_id, log_time_ns, publish_time_ns, message.SerializeToString(), 0)
+        self.write_serialized(topic, type(message), message.SerializeToString(), log_time_ns, publish_time_ns)
 
-    def _protobuf_channel(self, topic: str, message: Any) -> int:
-        """Channel of ``topic``, registering it and the message's schema (descriptors embedded) first."""
-        type_name = type(message).DESCRIPTOR.full_name
+    def write_serialized(self, topic: str, message_type: type, data: bytes, log_time_ns: int,
+                         publish_time_ns: int | None = None) -> None:
+        """Write the bytes of a ``message_type`` protobuf (what :meth:`write` writes of a message of it)."""
+        channel_id = self._known.get((topic, message_type))
+        if channel_id is None:
+            channel_id = self._known[(topic, message_type)] = self._protobuf_channel(topic, message_type)
+        self._add(channel_id, log_time_ns, publish_time_ns, data, 0)
+
+    def _protobuf_channel(self, topic: str, message_type: type) -> int:
+        """Channel of ``topic``, registering it and the message type's schema (descriptors embedded) first."""
+        type_name = message_type.DESCRIPTOR.full_name
         data = self._descriptors.get(type_name)
         if data is None:
-            data = self._descriptors[type_name] = build_file_descriptor_set(type(message)).SerializeToString()
+            data = self._descriptors[type_name] = build_file_descriptor_set(message_type).SerializeToString()
         schema_id = self._schema(type_name, SchemaEncoding.Protobuf, data)
         return self._channel(topic, schema_id, MessageEncoding.Protobuf, {}, type_name)
 

@@ -5,7 +5,8 @@ copies the input through, and writes whatever processors emit, in log-time order
 ``@`` carry Python objects from one processor to the next and are never written: the submap processor
 emits every synchronised :class:`~vpr_mcap.io.sync.CameraFrame` on :data:`FRAMES`, annotate's frame
 processor a prepared frame (features, boxes, 3-D points) on :data:`PREPARED`, its matches processor a
-query frame's verified pairs on :data:`PAIRS`; any processor later in the chain can read them.
+query frame's verified pairs on :data:`PAIRS` (in batches: ``first`` and ``total`` say which); any
+processor later in the chain can read them.
 
 A processor that holds input back (a frame waiting for its LiDAR window) says how far back its next
 emission may lie (:meth:`Processor.pending_since`), so the runner can hold the copied messages until
@@ -28,7 +29,7 @@ from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, synchroniser_for
 INTERNAL = "@"  # topics starting with this carry Python objects between processors; never written
 FRAMES = "@frames"  # vpr_mcap.io.sync.CameraFrame, at the image's log time
 PREPARED = "@prepared"  # vpr_mcap.annotate.frames.PreparedFrame of a query frame
-PAIRS = "@pairs"  # vpr_mcap.annotate.verify.QueryPairs: a query frame and its verified pairs
+PAIRS = "@pairs"  # vpr_mcap.annotate.verify.QueryPairs: a query frame and a batch of its verified pairs
 
 
 def is_internal(topic: str) -> bool:

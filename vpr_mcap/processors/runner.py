@@ -64,12 +64,15 @@ class OrderedOutput:
         heapq.heappush(self._heap, (raw.log_time_ns, -1, next(self._arrival), True, raw, raw.topic))
 
     def add(self, emitted: Emitted, source: str, rank: int = 0) -> None:
-        """Hold a processor's message; ``rank`` (its processor's place in the chain) orders messages of one time."""
+        """Hold a processor's message, serialized (a protobuf object takes 3-4 times its bytes: a frame's pair
+        features wait here for the LiDAR window); ``rank`` (its processor's place in the chain) orders messages
+        of one time."""
         t = int(emitted.log_time_ns)
         if t < self.released_to:
             raise RuntimeError(f"processor {source!r} emitted {emitted.topic} at {t} ns, before {self.released_to} ns "
                                "which it had let pass (its pending_since was wrong)")
-        heapq.heappush(self._heap, (t, int(rank), next(self._arrival), False, emitted.message, emitted.topic))
+        held = (type(emitted.message), emitted.message.SerializeToString())
+        heapq.heappush(self._heap, (t, int(rank), next(self._arrival), False, held, emitted.topic))
 
     def release(self, before_ns: int | None = None) -> None:
         """Write every held message earlier than ``before_ns`` (all of them when None), in log-time order."""
@@ -77,7 +80,7 @@ class OrderedOutput:
         while heap and (before_ns is None or heap[0][0] < before_ns):
             t, _, _, raw, message, topic = heapq.heappop(heap)
             if self.writer is not None:
-                self.writer.write_raw(message) if raw else self.writer.write(topic, message, t)
+                self.writer.write_raw(message) if raw else self.writer.write_serialized(topic, *message, t)
         if before_ns is not None:
             self.released_to = max(self.released_to, before_ns)
 
