@@ -343,7 +343,7 @@ def plugins_cmd(
     ui: Ui,
     as_json: bool = typer.Option(False, "--json", help="print machine-readable JSON on stdout"),
 ) -> None:
-    """Installed plugins: converters, processors, extractors, matchers, detectors (and named methods)."""
+    """Installed plugins: converters, importers, processors, extractors, matchers, detectors (and named methods)."""
     import json
 
     from rich.table import Table
@@ -763,10 +763,14 @@ def train_cmd(
     target_precision: float = typer.Option(1.0, "--target-precision", callback=_positive("--target-precision"),
                                            help="precision (0, 1] the accept threshold aims at, out of fold on the training rows"),
     name: str | None = typer.Option(None, "--name", help="what tables call the model (default: its method)"),
+    decision_rule: str | None = typer.Option(None, "--decision-rule", help="accept/reject/undecided by a rule of "
+                                             "docs/learn.md, e.g. 'margin 2' (default: the --target-precision "
+                                             "threshold, accept or reject)"),
 ) -> dict:
     """Train a verifier (default: the paper's linear SVM), calibrate it and choose its accept threshold; save as JSON."""
     to_dir = output.is_dir() or output.suffix.lower() != ".json"
     ui.output(output, folder=to_dir)
+    from vpr_mcap.learn.decision import parse_rule
     from vpr_mcap.learn.schema import read_table
     from vpr_mcap.learn.train import TrainConfig, train, trainable_methods
 
@@ -786,7 +790,8 @@ def train_cmd(
     ui.detail(f"  features {', '.join(names)}; {kind}, C {c}; pair lists {', '.join(lists) if lists else 'all'}; "
               f"methods {', '.join(m or '(the only one)' for m in methods)}")
     written, summaries = [], []
-    for model in [train(table, names, m, lists, config, features_file, name or "") for m in methods]:  # all, then write
+    rule = parse_rule(decision_rule) if decision_rule else None
+    for model in [train(table, names, m, lists, config, features_file, name or "", rule) for m in methods]:
         target = output / f"{model.name}.json" if to_dir else output
         model.save(target)
         s = model.summary
@@ -836,12 +841,14 @@ def evaluate_cmd(
 @command(app, "import-ee5346")
 def import_ee5346_cmd(
     ui: Ui,
-    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/ and published_features/)"),
+    data_dir: Path = typer.Argument(..., help="the EE5346 folder (pairs/, published_features/, external_counts/)"),
     output: Path = typer.Option(..., "-o", "--output", help="Parquet file to write"),
+    scores: list[str] = typer.Option([], "--scores", help="a further per-pair score source NAME=FOLDER (its "
+                                                          "<method>/<prefix><pair list file> files; repeatable)"),
 ) -> dict:
-    """Import the EE5346 pair lists and the paper's published features into the pair-features schema."""
+    """Import the EE5346 pair lists, the paper's features and per-pair scores into the pair-features schema."""
     ui.output(output)
-    from converters.ee5346 import import_ee5346
+    from vpr_mcap.importers import import_table, parse_score_sources
     from vpr_mcap.learn.schema import write_table
 
     lists: dict[str, int] = {}
@@ -850,7 +857,7 @@ def import_ee5346_cmd(
         lists[name] = n
         ui.detail(f"{name}: {n} rows")
 
-    table = import_ee5346(data_dir, listed)
+    table = import_table("ee5346", data_dir, {"scores": parse_score_sources(scores)}, listed)
     write_table(table, output)
     ui.say(f"wrote {table.num_rows} rows to {output}")
     return {"written": [str(output)], "rows": table.num_rows, "pair_lists": lists}
@@ -860,13 +867,15 @@ def import_ee5346_cmd(
 def download_ee5346_cmd(
     ui: Ui,
     output: Path | None = typer.Option(None, "-o", "--output", help="folder (default: ~/.cache/vpr-mcap/ee5346)"),
-    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/ "
-                                                            "(default: the two public GitHub repositories)"),
+    mirror: str | None = typer.Option(None, "--mirror", help="base URL laid out as pairs/, published_features/, "
+                                                            "external_counts/ (default: the three public GitHub "
+                                                            "repositories)"),
 ) -> dict:
-    """Download the EE5346 pair lists and the paper's published features, each checked by its SHA-256.
+    """Download the EE5346 pair lists, the paper's published features and the per-pair counts, each checked by its
+    SHA-256.
 
     Idempotent, so no --overwrite: files whose SHA-256 matches are kept, the others fetched again."""
-    from converters.ee5346_sources import FILES, ensure_ee5346
+    from vpr_mcap.importers.ee5346_sources import FILES, ensure_ee5346
 
     if output is not None:
         check_output(output, overwrite=True, folder=True)  # a folder (not a file); its verified files stay
@@ -888,10 +897,11 @@ def reproduce_ee5346_cmd(
 ) -> dict:
     """The published features under the paper's protocol or the cross-traversal one (docs/results.md)."""
     ui.output(output, folder=True)
-    from converters.ee5346 import import_ee5346
-    from converters.ee5346_sources import ensure_ee5346
+    from vpr_mcap.importers import import_table
+    from vpr_mcap.importers.ee5346_sources import ensure_ee5346
     from vpr_mcap.learn import protocol as protocols
     from vpr_mcap.learn.evaluate import write_report
+    from vpr_mcap.learn.decision import write_rule_choices
     from vpr_mcap.learn.select import write_selection
     from vpr_mcap.learn.train import TrainConfig
 
@@ -900,14 +910,14 @@ def reproduce_ee5346_cmd(
     if data_dir is None:
         data_dir, _ = ensure_ee5346()
     ui.detail(f"  pair lists and published features from {data_dir}")
-    table = import_ee5346(data_dir)
+    table = import_table("ee5346", data_dir)
     cross = protocol == "cross"
     with ui.progress(f"reproduce ({protocol})") as progress:
         progress(f"{protocol} protocol", 0, None)
         result = protocols.run_protocol(
             table, protocols.EE5346_CROSS_SPLITS if cross else protocols.EE5346_SPLITS,
             features=protocols.EE5346_PAPER_FEATURES, config=TrainConfig(C=c), source=data_dir,
-            verifier=protocols.EE5346_VERIFIER if cross else None)
+            verifiers=protocols.EE5346_VERIFIERS if cross else ())
         progress(f"{protocol} protocol", 1, 1)
     written = [model.save(output / "models" / f"{split}_{name}.json") for (split, name), model in result.models.items()]
     title = ("EE5346: cross-traversal protocol on the published features" if cross
@@ -915,6 +925,8 @@ def reproduce_ee5346_cmd(
     written += write_report(result.evaluation, output, title=title)
     if result.selections:
         written += write_selection(result.selections, output)
+    if result.rules:
+        written += write_rule_choices(result.rules, output)
     _show_tables(result.evaluation, ui)
     ui.say(f"report: {', '.join(str(p) for p in written)}")
     return {"written": [str(p) for p in written], **result.evaluation.as_dict()}
