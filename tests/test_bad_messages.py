@@ -79,8 +79,16 @@ def problems_record(path: Path) -> dict:
             for k, v in record.items()}
 
 
+def annotate_args(drives, query: Path, reference: Path, out: Path, *extra: str) -> list[str]:
+    """The tiny drives' annotate command with a frame cache of the test's own (beside ``out``): the session's
+    cache stays as the clean runs left it, for the tests that damage its entries."""
+    args = drives.annotate_args(query, reference, out, *extra)
+    args[args.index("--cache-dir") + 1] = str(out.parent / "cache")
+    return args
+
+
 def annotate(drives, query: Path, out: Path, *extra: str, reference: Path | None = None) -> int:
-    return main(drives.annotate_args(query, reference or drives.b, out, *extra))
+    return main(annotate_args(drives, query, reference or drives.b, out, *extra))
 
 
 def image_index_with_pairs(drives) -> tuple[int, int, int]:
@@ -214,7 +222,7 @@ def test_a_bad_point_cloud_is_skipped_or_repaired_through_annotate_submap_and_vi
     before = digest(drive)
     counted = f"1 message skipped (a.mcap {LIDAR} 1)" if outcome == "skipped" else \
         f"0 messages skipped, 1 repaired (a.mcap {LIDAR} 1)"
-    for args, out in ((drives.annotate_args(drive, drives.b, tmp_path / "a.vpr.mcap"), tmp_path / "a.vpr.mcap"),
+    for args, out in ((annotate_args(drives, drive, drives.b, tmp_path / "a.vpr.mcap"), tmp_path / "a.vpr.mcap"),
                       (["submap", str(drive), "-o", str(tmp_path / "s.mcap")], tmp_path / "s.mcap")):
         capsys.readouterr()
         assert main(args) == 0, args[0]
@@ -374,7 +382,7 @@ def test_a_drive_without_lidar_is_said_once_before_the_work_and_recorded(drives,
     drive = tampered(drives.a, tmp_path / "a.mcap", {LIDAR: lambda i, raw, m: []})
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
-    assert main(drives.annotate_args(drive, drives.b, out, "--verbose")) == 0
+    assert main(annotate_args(drives, drive, drives.b, out, "--verbose")) == 0
     lines = capsys.readouterr().err.splitlines()
     said = (f"warning: {drive}: no {LIDAR} messages: no frame gets 3-D points, so matched ICP cannot run (norm_t_m "
             "and sum_euler_deg empty, icp_status too_few_pairs on every pair)")
@@ -449,6 +457,8 @@ def test_a_query_frame_with_many_pairs_is_matched_a_window_at_a_time_and_drawn_c
 def test_export_skips_pair_features_that_do_not_parse_and_says_which_pairs_annotate_dropped(drives, tmp_path, capsys):
     import pyarrow.parquet as pq
 
+    from vpr_mcap.learn.schema import SCHEMA
+
     index, t, n_pairs = image_index_with_pairs(drives)
     drive = tampered(drives.a, tmp_path / "a.mcap",
                      {IMAGE: lambda i, raw, m: [with_data(raw, data=b"\xff\xff\xff\xff\x0f")] if i == index else None})
@@ -470,6 +480,6 @@ def test_export_skips_pair_features_that_do_not_parse_and_says_which_pairs_annot
     assert set(table.column("pair_index").to_pylist()) == {f.pair_index for f in features(annotated)[1:]}
     record = json.loads(table.schema.metadata[b"vpr_mcap.problems"])
     assert record["messages_skipped"] == "1" and json.loads(record["pairs_dropped_by_annotate"]) == {str(garbled): n_pairs}
-    assert table.schema.metadata[b"vpr_mcap.schema"] == b"pair_features/3"
+    assert table.schema.metadata[b"vpr_mcap.schema"] == SCHEMA.metadata[b"vpr_mcap.schema"]
     assert main(["export", str(garbled), "-o", str(tmp_path / "strict.parquet"), "--strict"]) == 2
     assert not (tmp_path / "strict.parquet").exists()

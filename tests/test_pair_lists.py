@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.test_bad_messages import digest, features, problems_record
+from tests.test_bad_messages import annotate_args, digest, features, problems_record
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.cli import main
 
@@ -29,7 +29,7 @@ def refused(drives, tmp_path, capsys, text: str) -> str:
     before = digest(pairs, drives.a, drives.b)
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
-    assert main(drives.annotate_args(drives.a, drives.b, out, "--pairs", str(pairs))) == 2
+    assert main(annotate_args(drives, drives.a, drives.b, out, "--pairs", str(pairs))) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {pairs}:"), err
     assert not out.exists() and digest(pairs, drives.a, drives.b) == before
@@ -75,7 +75,7 @@ def test_a_pair_listed_twice_is_annotated_once_and_counted(drives, tmp_path, cap
     pairs.write_text(f"query_timestamp,reference_timestamp,label\n{q},{r},\n{q2},{r2},0\n{q},{r},1\n")
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
-    assert main(drives.annotate_args(drives.a, drives.b, out, "--pairs", str(pairs))) == 0
+    assert main(annotate_args(drives, drives.a, drives.b, out, "--pairs", str(pairs))) == 0
     err = capsys.readouterr().err.splitlines()
     assert f"warning: {pairs}: 1 line lists a pair listed before (line 4 repeats line 2); each pair is annotated once" \
         in err
@@ -91,11 +91,11 @@ def test_manifests_share_the_csv_reading_and_its_messages(drives, tmp_path, caps
     manifest = tmp_path / "jobs.csv"
     manifest.write_text(f"query;reference;pairs;output\n{drives.a};{drives.b};;out.vpr.mcap\n")
     capsys.readouterr()
-    assert main(["batch", str(manifest), "--matcher", "sift", "--cache-dir", str(drives.cache)]) == 2
+    assert main(["batch", str(manifest), "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")]) == 2
     assert capsys.readouterr().err.strip() == (
         f"error: {manifest}:1: the header's columns are separated by ';': expected commas "
         "('query,reference,pairs,output')")
     manifest.write_text(f"query,reference,pairs,output\n{drives.a} {drives.b},,out.vpr.mcap\n")
-    assert main(["batch", str(manifest), "--matcher", "sift", "--cache-dir", str(drives.cache)]) == 2
+    assert main(["batch", str(manifest), "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")]) == 2
     assert capsys.readouterr().err.strip().endswith("(a missing comma?)")
     assert not (tmp_path / "out.vpr.mcap").exists()
