@@ -21,8 +21,8 @@ TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransform of every sensor in ``v
 # a smaller image is a message annotate cannot use (skipped)
 MIN_IMAGE_SIDE_PX = 32
 
-# INS smoothing under the LiDAR submap (io.sync.SyncConfig.smoothing; recorded in the metadata as "smoothing")
-SMOOTHING_MODES = ("fixed_lag", "rts", "none")
+# INS smoothing under the LiDAR submap: io.sync.SyncConfig.smoothing, one of vpr_mcap.choices.Smoothing (recorded
+# in the metadata as "smoothing")
 
 # frames (docs/channels.md): UTM north-east-down, and the drive's local metric frame at its first fix
 FRAME_WORLD = "world"

@@ -33,7 +33,7 @@ from vpr_mcap.annotate.candidates import LabelledPair
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, PreparedFrame, UnusableFrame
 from vpr_mcap.annotate.jobs import InOrder, Job
-from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
+from vpr_mcap.annotate.verify import ModelMismatch, QueryPairs, VerifiedPair
 from vpr_mcap.contract import TOPIC_DETECTIONS, TOPIC_MATCHES, TOPIC_PAIR_FEATURES, TOPIC_PAIR_IMAGE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
@@ -235,8 +235,8 @@ class MatchesProcessor(Processor):
             self.jobs.popleft()
             try:
                 verified = job.result()
-            except (KeyError, ValueError, InputError) as exc:
-                raise InputError(self.model_path, f"cannot score with this model: {exc}") from None
+            except ModelMismatch as exc:
+                raise InputError(self.model_path, f"cannot score with this model: {exc.message}") from None
             self.seconds += job.seconds
             self._tick()
             self.labels[verified.pair.label] += 1

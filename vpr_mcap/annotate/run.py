@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,7 +37,7 @@ from vpr_mcap.annotate.candidates import (
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive, preflight_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
-from vpr_mcap.config import ConfigError, from_dict, to_json
+from vpr_mcap.config import check, from_dict, parse_json, setting, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROBLEMS, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import DepthConfig
@@ -48,16 +47,29 @@ from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.pipeline import announce
+from vpr_mcap.matching.weights import received_options
 from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.processors.submap import SubmapProcessor
+from vpr_mcap.text import count
+from vpr_mcap.timing import Timer
 from vpr_mcap.verifier import load_verifier
 
 # progress(step, done, total): step is "pairs", "frames <drive>" or "pairs matched"
 Progress = Callable[[str, int, int | None], None]
 # the processors annotate runs over the query drive, in order (names in the vpr_mcap.processors entry points)
 DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-features", "pair-image")
+
+
+def names(values: list[str]) -> None:
+    """A chain of processor names: each named once, none empty."""
+    if any(not v for v in values):
+        raise ValueError("a processor name must not be empty")
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise ValueError(f"{', '.join(twice)} given more than once")
 
 
 def default_cache_dir() -> Path:
@@ -73,11 +85,18 @@ class AnnotateConfig:
     pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
     sync: SyncConfig = field(default_factory=SyncConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
-    cache_dir: Path | None = None  # None: default_cache_dir(); the in-memory cache is FrameCache(None)
-    submap_max_points: int = 20000  # /vpr/submap thinned to this many points per query frame (0: no /vpr/submap)
-    frame_lru_size: int = 64  # reference frames held at once in the pair pass (disk cache; in-memory holds all)
-    processors: list[str] = field(default_factory=lambda: list(DEFAULT_PROCESSORS))  # the query pass's chain
-    processor_options: dict[str, dict[str, Any]] = field(default_factory=dict)  # name -> options of that one
+    # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
+    cache_dir: Path | None = setting(None, local=True)
+    submap_max_points: int = setting(20000, ge=0)  # /vpr/submap thinned to this many points per query frame (0: none)
+    frame_lru_size: int = setting(64, ge=1)  # reference frames held at once in the pair pass (disk cache)
+    processors: list[str] = setting(default_factory=lambda: list(DEFAULT_PROCESSORS), non_empty=True,
+                                    check=names)  # the query pass's chain
+    # name -> options of that one (a received file's: without this machine's paths)
+    processor_options: dict[str, dict[str, Any]] = setting(
+        default_factory=dict, local=lambda table: {name: received_options(o) for name, o in table.items()})
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 @dataclass
@@ -101,6 +120,25 @@ class AnnotateReport:
     @property
     def pairs_per_s(self) -> float:
         return self.n_pairs / max(self.seconds.get("pairs", 0.0), 1e-9)
+
+    def summary(self) -> str:
+        """The run in one line: pairs, method, frames and cache use, work and wall time, what was skipped."""
+        s = self.seconds
+        return (f"wrote {self.output}: {count(self.n_pairs, 'pair')} ({self.n_positive}+ / {self.n_negative}-) with "
+                f"{self.method}, {count(self.n_frames, 'frame')} ({self.extractions} extracted, "
+                f"{count(self.cache_hits, 'cache hit')}); "
+                f"frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({self.pairs_per_s:.1f} pairs/s per "
+                f"worker), {s['reference'] + s['stream']:.1f} s wall; {self.problems.summary()}")
+
+    def details(self) -> str:
+        """Cache use, depth lookups, reloads and the seconds of each step, in a line."""
+        return (f"  cache: {self.cache_hits} hits, {self.cache_misses} misses; {self.depth_lookups} depth lookups; "
+                f"{count(self.frame_loads, 'frame')} reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
+
+    def as_dict(self) -> dict[str, Any]:
+        """The report as JSON values (what ``--json`` prints), without the output's path."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("output", "problems")}
+        return {**out, "pairs_per_s": self.pairs_per_s, "problems": self.problems.record()}
 
 
 @dataclass
@@ -221,13 +259,14 @@ def run_record(cfg: AnnotateConfig, stage: FrameMatchingStage, query: Path, refe
 
 
 def recorded_config(path: str | Path) -> AnnotateConfig:
-    """The configuration an annotated file was made with (its ``vpr_mcap.annotate`` record)."""
+    """The configuration an annotated file was made with (its ``vpr_mcap.annotate`` record), less what describes
+    the machine it was made on (the cache folder, weights folders: this machine's own apply)."""
     record = read_metadata(path, METADATA_ANNOTATE)
     if "config" not in record:
         raise InputError(path, f"the {METADATA_ANNOTATE} record has no configuration (annotated by an older version)")
-    try:
-        return from_dict(AnnotateConfig, json.loads(record["config"]))
-    except (json.JSONDecodeError, ConfigError) as exc:
+    try:  # made elsewhere: the method and its parameters, never this machine's paths (``local`` fields)
+        return from_dict(AnnotateConfig, parse_json(record["config"]), received=True)
+    except ValueError as exc:  # bad JSON, a ConfigError
         raise InputError(path, f"recorded configuration: {exc}") from None
 
 
@@ -243,12 +282,23 @@ def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed:
     return frames
 
 
+def processor_classes(names: list[str]) -> list[type]:
+    """The processor plugins of ``names``; an unknown one is an InputError naming it (checked before any work)."""
+    classes = []
+    for name in names:
+        try:
+            classes.append(registry.load("processor", name))
+        except ValueError as exc:
+            raise InputError("processors", f"{name!r}: {exc}") from None
+    return classes
+
+
 def query_chain(context: AnnotateContext) -> list[Processor]:
     """The configured processors, built by name from the registry with annotate's context."""
     chain = []
-    for name in context.config.processors:
+    for name, cls in zip(context.config.processors, processor_classes(context.config.processors)):
         try:
-            chain.append(registry.load("processor", name).create(context, **context.options_for(name)))
+            chain.append(cls.create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
             raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
@@ -277,10 +327,11 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if output.resolve() in (query_path.resolve(), reference_path.resolve()):
         raise InputError(output, "output would overwrite an input file")
     same_drive = query_path.resolve() == reference_path.resolve()
+    processor_classes(cfg.processors)  # a name no plugin has fails here, before any work
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
 
-    t0 = time.perf_counter()
+    clock = Timer()
     tick("pairs", 0, None)
     for path in dict.fromkeys((query_path, reference_path)):
         preflight_drive(path, cfg.sync, problems)
@@ -288,7 +339,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                         cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic, problems)
     for index, why in plan.skipped.items():
         problems.skip_pair(index, why)
-    seconds["select"] = time.perf_counter() - t0
+    seconds["select"] = clock.lap()
     tick("pairs", len(plan.pairs), len(plan.pairs))
 
     if stage is None:
@@ -297,6 +348,9 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
             stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
         except ValueError as exc:  # unknown matcher or detector name, bad options
             raise InputError("matching", str(exc)) from None
+        announcing = True
+    else:
+        announcing = False  # a stage given: its maker says what it chose
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
@@ -313,11 +367,12 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                               model_path=Path(model_path) if model_path else None, progress=progress,
                               image_times=plan.query.times_ns, executor=executor)
 
-    t0 = time.perf_counter()
+    if announcing:
+        announce(stage)  # what auto chose and what will not run: after the checks, before the work
+    clock.restart()  # the stage, the model and the context are no step
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
-    seconds["reference"] = time.perf_counter() - t0
+    seconds["reference"] = clock.lap()
 
-    t0 = time.perf_counter()
     chain = query_chain(context)
     record = run_record(cfg, stage, query_path, reference_path, Path(pairs_file) if pairs_file else None,
                         Path(model_path) if model_path else None, len(plan.pairs))
@@ -328,7 +383,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
                    processor_records=False, problems=problems,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
-    seconds["stream"] = time.perf_counter() - t0
+    seconds["stream"] = clock.lap()
     seconds["frames"] = ref_frames.seconds + sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "frames")
     seconds["pairs"] = sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "matches")
 

@@ -6,32 +6,48 @@ group (:mod:`vpr_mcap.registry`); ``vpr-mcap convert`` then finds it with no cha
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from vpr_mcap import registry
+from vpr_mcap.config import ConfigError, check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.writer import McapWriter
+from vpr_mcap.text import NOTICE, count
+
+log = logging.getLogger(__name__)
 
 # progress(done, total): called after each source record; total is known before the first call
 Progress = Callable[[int, int], None]
+
+
+def names(values: tuple[str, ...]) -> None:
+    """Sensor names: none empty."""
+    if any(not v for v in values):
+        raise ValueError("a sensor name must not be empty")
 
 
 @dataclass
 class ConvertConfig:
     """Options of ``vpr-mcap convert``; a converter ignores those its format has no use for."""
 
-    sensors: tuple[str, ...] | None = None  # None: every sensor the source has
-    start_s: float | None = None  # window start, seconds after the source's first timestamp
-    end_s: float | None = None  # window end (exclusive), same clock
+    sensors: tuple[str, ...] | None = setting(None, non_empty=True, check=names)  # None: every sensor the source has
+    start_s: float | None = setting(None, ge=0)  # window start, seconds after the source's first timestamp
+    end_s: float | None = setting(None, ge=0)  # window end (exclusive), same clock
     undistort: bool = False  # resample images with the camera's distortion LUT
-    crop_bottom: int = 0  # image rows removed at the bottom (RobotCar: the bonnet)
+    crop_bottom: int = setting(0, ge=0)  # image rows removed at the bottom (RobotCar: the bonnet)
     lossless: bool = False  # png instead of jpeg images
     skip_bad: bool = False  # skip and report bad records instead of stopping at the first
-    workers: int = 0  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
+    workers: int = setting(0, ge=0, le=1024)  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
+
+    def __post_init__(self) -> None:
+        check(self)
+        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
+            raise ConfigError("end_s", f"must be after start_s ({self.start_s}), not {self.end_s}")
 
     def worker_count(self) -> int:
         """``workers``, or for 0 one per CPU, 2 to 4: OpenCV's decode/encode releases the GIL, and on an idle
@@ -53,6 +69,25 @@ class ConvertReport:
         self.messages[topic] = self.messages.get(topic, 0) + 1
         self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
         self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+
+    @property
+    def span_s(self) -> float:
+        """Log time from the first message to the last, seconds."""
+        return (self.end_ns - self.start_ns) / 1e9 if self.start_ns is not None and self.end_ns is not None else 0.0
+
+    def summary(self, output: Path, seconds: float) -> str:
+        """What was written, in a line (``seconds``: the conversion's wall time), and each skipped record on a line
+        of its own."""
+        lines = [f"wrote {output}: {count(sum(self.messages.values()), 'message')} on "
+                 f"{count(len(self.messages), 'topic')}, {self.span_s:.1f} s of drive, converted in {seconds:.1f} s"]
+        if self.skipped:
+            lines += [f"skipped {count(len(self.skipped), 'bad record')}:", *(f"  {line}" for line in self.skipped)]
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The report as JSON values, with the time span."""
+        return {"messages": self.messages, "start_ns": self.start_ns, "end_ns": self.end_ns, "duration_s": self.span_s,
+                "skipped": self.skipped}
 
 
 @runtime_checkable
@@ -94,6 +129,32 @@ def find_converter(src: str | Path, name: str | None = None) -> Converter:
     raise InputError(src, f"no installed converter recognises this source (installed: {', '.join(sorted(converters))})")
 
 
+LISTED_SOURCES = 8  # a folder holding more traversals than this lists the first ones and how many more
+
+
+def resolve_source(src: str | Path, name: str | None = None) -> tuple[Path, Converter]:
+    """(folder to convert, converter): ``src`` itself, or, when no converter recognises ``src`` but exactly one
+    folder inside it is a source (the folder above a traversal), that folder, said as a notice. Several such
+    folders are an InputError listing them: converting all of them into one file is never what was meant."""
+    src = Path(src)
+    try:
+        return src, find_converter(src, name)
+    except InputError:
+        if name is not None or not src.is_dir():
+            raise
+    converters = list(available_converters().values())
+    inside = [d for d in sorted(src.iterdir()) if d.is_dir() and any(c.can_open(d) for c in converters)]
+    if len(inside) == 1:
+        log.log(NOTICE, f"{src} is the folder above a traversal: converting the one it holds, {inside[0]}")
+        return inside[0], find_converter(inside[0])
+    if inside:
+        shown = ", ".join(d.name for d in inside[:LISTED_SOURCES])
+        more = f" and {len(inside) - LISTED_SOURCES} more" if len(inside) > LISTED_SOURCES else ""
+        raise InputError(src, f"holds {len(inside)} traversals, not one: {shown}{more}; convert each into its own "
+                              f"file (vpr-mcap convert {inside[0]} -o {inside[0].name}.mcap)")
+    return src, find_converter(src)  # the error that names the installed converters
+
+
 def convert(
     src: str | Path,
     out: str | Path,
@@ -101,10 +162,11 @@ def convert(
     converter: str | None = None,
     progress: Progress | None = None,
 ) -> ConvertReport:
-    """Convert ``src`` into the MCAP file ``out`` (written atomically: nothing there on failure)."""
+    """Convert ``src`` into the MCAP file ``out`` (written atomically: nothing there on failure); ``src`` may be the
+    folder above a single traversal (:func:`resolve_source`)."""
     src = Path(src)
     if not src.exists():
         raise InputError(src, "no such file or folder")
-    plugin = find_converter(src, converter)
+    src, plugin = resolve_source(src, converter)
     with McapWriter(out) as writer:
         return plugin.convert(src, writer, config or ConvertConfig(), progress)

@@ -23,24 +23,28 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import sklearn
 
+from vpr_mcap.choices import ClassWeight, VerifierKind
+from vpr_mcap.config import check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.decision import DecisionRule, fold_spread, rule_thresholds
-from vpr_mcap.learn.schema import column_as_float
+from vpr_mcap.learn.heldout import split_by_place, training_record
+from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
 from vpr_mcap.verifier.features import parse_feature, split_method
-from vpr_mcap.verifier.model import KINDS
 
-__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "grouped_folds",
-           "fold_scores", "fit_verifier", "train", "operating_threshold"]
+__all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "skip_reason",
+           "grouped_folds", "fold_scores", "fit_verifier", "train", "operating_threshold", "TrainedModels", "to_folder",
+           "train_models"]
 
 DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 
@@ -49,29 +53,22 @@ DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 class TrainConfig:
     """How to train one verifier; ``C`` (svm, logistic) is scikit-learn's default, the paper names none."""
 
-    kind: str = "svm"  # svm, logistic or gbm
-    C: float = 1.0
-    class_weight: str | None = None  # "balanced" for unbalanced pair lists
-    max_depth: int = 3  # gbm
-    max_iter: int = 100  # gbm: boosting rounds
-    learning_rate: float = 0.1  # gbm
-    min_samples_leaf: int = 20  # gbm
-    l2_regularization: float = 1.0  # gbm
-    target_precision: float = 1.0  # the operating threshold's precision on out-of-fold training scores
-    folds: int = 5  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
-    seed: int = 0
+    kind: VerifierKind = VerifierKind.SVM
+    C: float = setting(1.0, gt=0)
+    class_weight: ClassWeight | None = None  # balanced, for unbalanced pair lists
+    max_depth: int = setting(3, ge=1)  # gbm
+    max_iter: int = setting(100, ge=1)  # gbm: boosting rounds
+    learning_rate: float = setting(0.1, gt=0)  # gbm
+    min_samples_leaf: int = setting(20, ge=1)  # gbm
+    l2_regularization: float = setting(1.0, ge=0)  # gbm
+    target_precision: float = setting(1.0, gt=0, le=1)  # the operating threshold's precision on out-of-fold scores
+    folds: int = setting(5, ge=2)  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
+    seed: int = setting(0, ge=0, le=2**32 - 1)  # scikit-learn's random_state holds 32 bits
+    # hold out this fraction of each pair list by place (learn/heldout.py); None: none
+    holdout: float | None = setting(None, gt=0, lt=1)
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {', '.join(KINDS)}, not {self.kind!r}")
-        if not (math.isfinite(self.C) and self.C > 0):
-            raise ValueError(f"C must be a positive number, not {self.C!r}")
-        if not 0 < self.target_precision <= 1:
-            raise ValueError(f"target precision must be in (0, 1], not {self.target_precision!r}")
-        if self.max_depth < 1 or self.max_iter < 1 or self.min_samples_leaf < 1 or self.folds < 2:
-            raise ValueError("max_depth, max_iter, min_samples_leaf must be >= 1 and folds >= 2")
-        if not (self.learning_rate > 0 and self.l2_regularization >= 0):
-            raise ValueError("learning_rate must be > 0 and l2_regularization >= 0")
+        check(self)
 
     def describe(self) -> str:
         """One line: kind and the hyper-parameters that matter for it."""
@@ -158,6 +155,15 @@ def trainable_methods(table: pa.Table, features: Sequence[str]) -> tuple[list[st
         else:
             usable.append(method)
     return usable, skipped
+
+
+def skip_reason(table: pa.Table, method: str, missing: Sequence[str]) -> str:
+    """Why ``train`` makes no model for ``method``: a match-count variant has no geometry by design (the
+    baseline, scored by its count); any other lacks a column a feature needs."""
+    rows = select_rows(table, method)
+    if "icp_status" in rows.column_names and rows.column("icp_status").null_count == rows.num_rows:
+        return f"{method}: a match count, no model to train (evaluate scores it by n_matches)"
+    return f"skipped {method}: no {', '.join(missing)} (null on every row)"
 
 
 def _subset(columns: Columns, index: np.ndarray) -> dict[str, np.ndarray]:
@@ -305,8 +311,10 @@ def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: 
 def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: str | None = None,
           pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
           source: str | Path = "<table>", name: str = "", rule: DecisionRule | None = None) -> Verifier:
-    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists``; ``source`` names errors; ``rule``:
-    the decision rule of its thresholds (default: the operating threshold, two outcomes)."""
+    """Fit a verifier on the labelled rows of ``method`` in ``pair_lists`` (with ``config.holdout``, on the part of
+    each list before its held-out part, :func:`vpr_mcap.learn.heldout.split_by_place`); ``source`` names errors;
+    ``rule``: the decision rule of its thresholds (default: the operating threshold, two outcomes). The model
+    records which pairs it was fitted on (``summary["training"]``), so ``evaluate`` can refuse to score it on them."""
     config = config or TrainConfig()
     if method is None:
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
@@ -318,6 +326,9 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""
         raise InputError(source, f"no labelled rows of method {method!r}{where}")
     parsed = [parse_feature(f, source) for f in features]
+    split = split_by_place(rows, config.holdout) if config.holdout is not None else None
+    if split is not None:
+        rows = rows.filter(pa.array(split.train))
     y = column_as_float(rows, "label").astype(int)
     n_pos, n_neg = int((y == 1).sum()), int((y == 0).sum())
     if n_pos == 0 or n_neg == 0:
@@ -326,4 +337,49 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
     groups = rows.column("query_timestamp").to_numpy()
     model = fit_verifier(table_columns(rows, parsed, table), y, groups, features, method, config, source, name, rule)
     model.summary["pair_lists"] = sorted(set(rows.column("pair_list").to_pylist()))
+    lists = select_rows(table, None, model.summary["pair_lists"])
+    model.summary["training"] = training_record(lists, rows, Path(str(source)).name, split and split.starts,
+                                                config.holdout)
+    if split is not None:
+        model.summary["holdout"] = {"trained": int(split.train.sum()), "held_out": int(split.test.sum()),
+                                    "gap": int(split.gap.sum())}
     return model
+
+
+@dataclass
+class TrainedModels:
+    """What :func:`train_models` saved (each model with its file) and the methods it left out, with the
+    features each lacks."""
+
+    saved: list[tuple[Verifier, Path]]
+    skipped: dict[str, list[str]]
+    skip_lines: list[str] = field(default_factory=list)  # why each skipped method has no model (skip_reason)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The files written, the methods skipped and each model's training summary, as JSON values."""
+        return {"written": [str(path) for _, path in self.saved], "skipped": self.skipped,
+                "models": [{"method": m.method, "name": m.name, "path": str(p), **m.summary} for m, p in self.saved]}
+
+
+def to_folder(output: str | Path) -> bool:
+    """Whether ``output`` is a folder for one model per method (a folder, or any name but ``*.json``)."""
+    return Path(output).is_dir() or Path(output).suffix.lower() != ".json"
+
+
+def train_models(features_file: str | Path, output: str | Path, features: Sequence[str] = DEFAULT_FEATURES,
+                 method: str | None = None, pair_lists: Sequence[str] | None = None, config: TrainConfig | None = None,
+                 name: str = "", rule: DecisionRule | None = None) -> TrainedModels:
+    """Train on the pair-features table in ``features_file`` and save: the model of ``method`` (default: the
+    table's only one) as the file ``output``, or, into the folder ``output`` (:func:`to_folder`), one model per
+    method (default: each that every feature applies to), named ``<model name>.json``. All are trained before
+    any is written; ``rule``: their decision rule (:func:`train`)."""
+    output = Path(output)
+    table = read_table(features_file)
+    folder = to_folder(output)
+    methods, skipped = ([method], {}) if method or not folder else trainable_methods(table, features)
+    if not methods:
+        raise InputError(features_file, f"no method has every feature {list(features)} (each is null on every row "
+                                        f"of {', '.join(skipped)})")
+    models = [train(table, features, m, pair_lists, config, features_file, name, rule) for m in methods]
+    return TrainedModels([(m, m.save(output / f"{m.name}.json" if folder else output)) for m in models], skipped,
+                         [skip_reason(table, m, missing) for m, missing in skipped.items()])

@@ -7,20 +7,27 @@ the essential matrix. Every match keeps its fate, so each stage's survivors can 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import logging
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from vpr_mcap.choices import Device, Precision, RansacMethod
+from vpr_mcap.config import check, setting
 from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_RANSAC
 from vpr_mcap.matching.base import Features
 from vpr_mcap.matching.cache import FrameCache
 from vpr_mcap.matching.detectors.base import Detections, Detector
-from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes
+from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes, resolve_detector
 from vpr_mcap.matching.methods import Method, get_method
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
 from vpr_mcap.matching.ransac import DEFAULT_RANSAC, essential_inliers
-from vpr_mcap.matching.runtime import check_choices
+from vpr_mcap.matching.runtime import check_device
+from vpr_mcap.matching.weights import received_options
+from vpr_mcap.text import NOTICE
+
+log = logging.getLogger(__name__)
 
 
 
@@ -30,22 +37,24 @@ class MatchingConfig:
 
     # a named method (matching/methods.py; "auto": superpoint-superglue > aliked-lightglue > sift), or with
     # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>")
-    matcher: str = "auto"
-    matcher_options: dict[str, Any] = field(default_factory=dict)  # a named method's: routed to both by name
-    extractor: str | None = None  # an extractor plugin, to combine with the matcher plugin ``matcher``
-    extractor_options: dict[str, Any] = field(default_factory=dict)
-    bonnet_rows: int | None = None  # None: 160 rows per 960 (RobotCar centre camera), scaled to the height
-    max_side: int | None = None  # resize after cropping so the longer side is at most this (None: full size)
-    detector: str = "auto"  # "auto" = yolo when ultralytics and local weights exist, else "none"
-    detector_options: dict[str, Any] = field(default_factory=dict)
-    device: str = "auto"  # where the torch extractor, matcher and detector run: auto (CUDA if present) | cpu | cuda
-    precision: str = "fp32"  # fp32 (the reference) | bf16 | auto: bf16 where measured safe (matching/runtime.py)
-    ransac_method: str = DEFAULT_RANSAC  # "magsac" (default) or "paper" (cv2.RANSAC); see docs/matching.md
-    ransac_threshold_px: float = 1.0
-    ransac_confidence: float = 0.999
+    matcher: str = setting("auto", non_empty=True)
+    # a named method's: routed to both by name (a received file's: without this machine's paths)
+    matcher_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
+    extractor: str | None = setting(None, non_empty=True)  # an extractor plugin, with the matcher plugin ``matcher``
+    extractor_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
+    bonnet_rows: int | None = setting(None, ge=0)  # None: 160 rows per 960 (RobotCar centre camera), scaled
+    max_side: int | None = setting(None, ge=1)  # resize after cropping so the longer side is at most this (None: full)
+    detector: str = setting("auto", non_empty=True)  # "auto": yolo when ultralytics and local weights exist, else none
+    detector_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
+    # where the torch extractor, matcher and detector run (CUDA if present for auto; cuda:N for one GPU of several)
+    device: str = setting(Device.AUTO, check=check_device)
+    precision: Precision = Precision.FP32  # the reference; bf16; auto: bf16 where measured safe (matching/runtime.py)
+    ransac_method: RansacMethod = DEFAULT_RANSAC  # magsac (default) or paper (cv2.RANSAC); see docs/matching.md
+    ransac_threshold_px: float = setting(1.0, gt=0)
+    ransac_confidence: float = setting(0.999, gt=0, lt=1)
 
     def __post_init__(self) -> None:
-        check_choices(self.device, self.precision)  # a config file's typo fails here, not after the first frames
+        check(self)  # a config file's typo fails here, not after the first frames
 
 
 @dataclass
@@ -131,6 +140,27 @@ def check_frame_arrays(arrays: dict[str, np.ndarray]) -> None:
         raise ValueError(f"{len(det.boxes)} boxes, {len(det.class_ids)} class ids, {len(det.scores)} scores")
 
 
+def choice_lines(config: MatchingConfig, method: Method, detector: Detector, detector_why: str) -> list[str]:
+    """What a run says before it starts: the method it resolved (and why, for ``auto``) and the detector, or why
+    the detector is off (then the ``+yolo`` variants equal the ones without)."""
+    asked = config.matcher if config.extractor is None else f"{config.extractor} + {config.matcher}"
+    lines = [f"matcher: auto → {method.name}: {method.chosen_because}" if method.chosen_because
+             else f"matcher: {method.name}" + ("" if asked == method.name else f" ({asked})")]
+    if detector.name == "none":
+        off = detector_why if config.detector == "auto" else "detector none configured"
+        lines.append(f"detector: off — {off}; the +yolo variants equal the ones without")
+    else:
+        lines.append(f"detector: {detector.name}" + (f" ({detector_why})" if detector_why not in ("", "given",
+                                                                                                   "as configured") else ""))
+    return lines
+
+
+def announce(stage: FrameMatchingStage) -> None:
+    """Log the stage's :func:`choice_lines` as notices: every run shows them (not only with -v), before its work."""
+    for line in stage.choices:
+        log.log(NOTICE, line)
+
+
 class FrameMatchingStage:
     """Holds one method and detector; prepares frames once (cache) and matches pairs of them."""
 
@@ -145,7 +175,12 @@ class FrameMatchingStage:
         self.cache = cache if cache is not None else FrameCache()
         runtime = {"device": c.device, "precision": c.precision}
         self.method = method or get_method(c.matcher, c.matcher_options, c.extractor, c.extractor_options, runtime)
-        self.detector = detector or get_detector(c.detector, runtime, **c.detector_options)
+        detector_why = "given"
+        if detector is None:
+            name, options, detector_why = resolve_detector(c.detector, **c.detector_options)
+            detector = get_detector(name, runtime, **options)
+        self.detector = detector
+        self.choices = choice_lines(c, self.method, detector, detector_why)
         self.extractions = 0  # frames whose features were computed (not read from the cache)
 
     def frame_key(self, bonnet_rows: int) -> str:

@@ -10,7 +10,9 @@ here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.arche
   annotations (LineStrips2D), detection boxes (Boxes2D), texts (labels);
 - every ``PointCloud`` (the ``/vpr/submap`` in the camera frame, the raw scans) as Points3D in its
   ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
-- ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map.
+- ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map;
+- a blueprint (:mod:`vpr_mcap.view.layout`): the query image large, the pair image beside it, the 3-D view
+  of the submap around the camera and one plot of the pair features, instead of Rerun's automatic grid.
 
 A message that cannot be shown (a point cloud that does not read, a calibration that describes no camera,
 a non-finite transform, bytes that do not parse) is skipped through :mod:`vpr_mcap.io.problems` and counted
@@ -20,8 +22,6 @@ complete.
 
 from __future__ import annotations
 
-import json
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,13 +29,23 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
+from vpr_mcap.config import check, parse_json, setting
+from vpr_mcap.contract import (
+    METADATA_ANNOTATE,
+    TOPIC_DETECTIONS,
+    TOPIC_IMAGE,
+    TOPIC_MATCHES,
+    TOPIC_TF_STATIC,
+)
 from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.io.atomic import atomic_path
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
+from vpr_mcap.text import count
+from vpr_mcap.timing import Timer
 from vpr_mcap.view import archetypes as arch
+from vpr_mcap.view.layout import Arrangement, rerun_blueprint
 
 TIMELINE = "log_time"
 PROBLEMS_PROPERTY = "vpr_mcap_problems"  # recording property: what io.problems counted
@@ -47,10 +57,13 @@ Progress = Callable[[int], None]
 class ViewConfig:
     """What goes into the recording."""
 
-    image_topic: str | None = None  # the camera the /vpr overlays sit on; None: the annotate run's, else TOPIC_IMAGE
+    image_topic: str | None = setting(None, non_empty=True)  # camera under the /vpr overlays; None: the annotate run's
     static_topics: tuple[str, ...] = (TOPIC_TF_STATIC,)  # logged as static (valid at every time)
     skip_topics: tuple[str, ...] = ()  # e.g. ("/lms_rear/points",) to keep the file small
-    application_id: str = "vpr-mcap"
+    application_id: str = setting("vpr-mcap", non_empty=True)
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 @dataclass
@@ -64,6 +77,11 @@ class ViewReport:
     seconds: float = 0.0
     problems: MessageProblems = field(default_factory=MessageProblems)
 
+    def summary(self) -> str:
+        return (f"wrote {self.output}: {count(self.messages, 'message')} as {count(sum(self.entities.values()), 'row')}"
+                f" on {count(len(self.entities), 'entity', 'entities')} in {self.seconds:.1f} s; "
+                f"{self.problems.summary()}; open it with: rerun {self.output}")
+
 
 def overlay_image_topic(path: Path, config: ViewConfig) -> str:
     """The image topic the annotations belong to: the option, the annotate run's, or the default camera."""
@@ -71,9 +89,10 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
         return config.image_topic
     record = list_metadata(path).get(METADATA_ANNOTATE, {})
     try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
-        sync = json.loads(record["config"]).get("sync", {}) if "config" in record else json.loads(record.get("sync", "{}"))
+        sync = (parse_json(record["config"]).get("sync", {}) if "config" in record
+                else parse_json(record.get("sync", "{}")))
         return sync.get("image_topic") or TOPIC_IMAGE
-    except (json.JSONDecodeError, AttributeError):
+    except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
         return TOPIC_IMAGE
 
 
@@ -181,15 +200,15 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
     shown is skipped through ``problems`` (default: with a warning)."""
     cfg = config or ViewConfig()
     drive, output = Path(drive), Path(output)
-    start = time.perf_counter()
     image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
     report = ViewReport(output=output, problems=problems if problems is not None else MessageProblems())
-    with atomic_path(output, suffix=".rrd") as tmp:
+    with Timer() as timer, atomic_path(output, suffix=".rrd") as tmp:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
         rec.save(tmp)
         with rec:
             rec.send_recording_name(drive.name)
+            rec.send_blueprint(rerun_blueprint(Arrangement(image_topic=image_entity)))  # what the viewer opens on
             writer = _RecordingWriter(rec, image_entity, cfg, report.problems, drive)
             for report.messages, (topic, t, msg) in enumerate(iter_messages(drive, problems=report.problems), start=1):
                 writer.write(topic, t, msg)
@@ -197,5 +216,5 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
                     progress(report.messages)
             rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))
         report.entities, report.skipped = writer.report_entities, writer.skipped
-    report.seconds = time.perf_counter() - start
+    report.seconds = timer.seconds
     return report
