@@ -61,6 +61,15 @@ def tampered(src: Path, dst: Path, changes: dict[str, Change]) -> Path:
     return dst
 
 
+def the_error(err: str) -> str:
+    """The one ``error:`` line of a failed run, which ends it (before it only the lines saying what the run chose,
+    ``matcher: ...``, ``detector: ...``: no warning, no traceback)."""
+    lines = err.strip().splitlines()
+    assert [x for x in lines if x.startswith("error:")] == lines[-1:], lines
+    assert not [x for x in lines if x.startswith(("warning:", "Traceback"))], lines
+    return lines[-1]
+
+
 def digest(*paths: Path) -> list[str]:
     return [hashlib.sha256(p.read_bytes()).hexdigest() for p in paths]
 
@@ -145,8 +154,7 @@ def test_a_bad_query_image_is_skipped_with_its_pairs_and_with_strict_is_an_error
     # --strict: the same line as an error, exit 2, nothing written
     strict = tmp_path / "strict.vpr.mcap"
     assert annotate(drives, drive, strict, "--strict") == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"error: {drive}: {IMAGE} at {t} ns: {reason}")
+    assert the_error(capsys.readouterr().err).startswith(f"error: {drive}: {IMAGE} at {t} ns: {reason}")
     assert not strict.exists() and not list(tmp_path.glob(".strict*")) and digest(drive, drives.b) == before
 
 
@@ -235,8 +243,8 @@ def test_a_bad_point_cloud_is_skipped_or_repaired_through_annotate_submap_and_vi
         key = "skipped_by_topic" if outcome == "skipped" else "repaired_by_topic"
         assert record[key] == {str(drive): {LIDAR: 1}}
         assert main([*args, "--strict", "-o", str(tmp_path / "strict.mcap")]) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].startswith(f"error: {drive}: {LIDAR} at {t} ns: ") and reason in err[0]
+        line = the_error(capsys.readouterr().err)
+        assert line.startswith(f"error: {drive}: {LIDAR} at {t} ns: ") and reason in line
         assert not (tmp_path / "strict.mcap").exists()
     pytest.importorskip("rerun")
     if kind in ("stride", "field-type", "no-xyz", "non-finite-pose"):  # the viewer cannot read these; NaNs it draws not
@@ -302,7 +310,7 @@ def test_a_repeated_pose_stamp_is_dropped_and_changes_nothing(drives, tmp_path, 
     assert f"warning: {drive}: {POSE} at {t} ns: repeats the time of the sample before it; skipped" in err
     assert vpr_messages(out) == vpr_messages(drives.annotated)
     assert annotate(drives, drive, tmp_path / "strict.vpr.mcap", "--strict") == 2
-    assert capsys.readouterr().err.strip() == (f"error: {drive}: {POSE} at {t} ns: repeats the time of the sample "
+    assert the_error(capsys.readouterr().err) == (f"error: {drive}: {POSE} at {t} ns: repeats the time of the sample "
                                                "before it")
 
 
@@ -373,8 +381,7 @@ def test_a_calibration_that_cannot_be_right_is_refused(drives, tmp_path, capsys,
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
     assert annotate(drives, drive, out) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"error: {drive}: {words.format(t=t)}"), err
+    assert the_error(capsys.readouterr().err).startswith(f"error: {drive}: {words.format(t=t)}")
     assert not out.exists() and not list(tmp_path.glob(".a.vpr*")) and digest(drive) == before
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.test_bad_messages import annotate_args, digest, features, problems_record
+from tests.test_bad_messages import annotate_args, digest, features, problems_record, the_error
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.cli import main
 
@@ -30,10 +30,10 @@ def refused(drives, tmp_path, capsys, text: str) -> str:
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
     assert main(annotate_args(drives, drives.a, drives.b, out, "--pairs", str(pairs))) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"error: {pairs}:"), err
+    line = the_error(capsys.readouterr().err)
+    assert line.startswith(f"error: {pairs}:")
     assert not out.exists() and digest(pairs, drives.a, drives.b) == before
-    return err[0]
+    return line
 
 
 @pytest.mark.parametrize("unit, factor", [("microseconds", 1_000), ("milliseconds", 1_000_000),
@@ -92,10 +92,10 @@ def test_manifests_share_the_csv_reading_and_its_messages(drives, tmp_path, caps
     manifest.write_text(f"query;reference;pairs;output\n{drives.a};{drives.b};;out.vpr.mcap\n")
     capsys.readouterr()
     assert main(["batch", str(manifest), "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")]) == 2
-    assert capsys.readouterr().err.strip() == (
+    assert the_error(capsys.readouterr().err) == (
         f"error: {manifest}:1: the header's columns are separated by ';': expected commas "
         "('query,reference,pairs,output')")
     manifest.write_text(f"query,reference,pairs,output\n{drives.a} {drives.b},,out.vpr.mcap\n")
     assert main(["batch", str(manifest), "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")]) == 2
-    assert capsys.readouterr().err.strip().endswith("(a missing comma?)")
+    assert the_error(capsys.readouterr().err).endswith("(a missing comma?)")
     assert not (tmp_path / "out.vpr.mcap").exists()
