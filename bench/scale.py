@@ -38,6 +38,7 @@ import resource
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -54,7 +55,7 @@ from vpr_mcap.annotate.worker import set_threads  # noqa: E402
 from vpr_mcap.io.plugins import convert  # noqa: E402
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
 from vpr_mcap.matching.base import Features  # noqa: E402
-from vpr_mcap.timing import Timer
+from vpr_mcap.timing import Timer  # noqa: E402
 
 # options that make each method's keypoint count its budget (see the module docstring)
 FILL_BUDGET = {"aliked-lightglue": {"detection_threshold": 0.0}, "disk-lightglue": {},

@@ -125,7 +125,7 @@ def plugins_cmd(ui: Ui) -> dict:
     return {"plugins": rows, "methods": methods}
 
 
-@command(app, "submap", reads_mcap=True)
+@command(app, "submap", reads_mcap=True, reads_messages=True)
 def submap_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="drive MCAP written by `vpr-mcap convert`"),
@@ -134,20 +134,21 @@ def submap_cmd(
     options: SubmapOptions = SubmapOptions(),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
+    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.processors.submap import add_submap
 
     cfg = options.config()
     ui.output(output, inputs=[drive])
     with ui.bar("submap") as update:  # progress in seconds of log time
-        report = add_submap(drive, output, cfg, every, update)
+        report = add_submap(drive, output, cfg, every, update, MessageProblems(strict=ui.strict))
     ui.say(report.summary())
     ui.detail(f"  radius {cfg.submap_radius_m} m, smoothing {cfg.smoothing}, every {every} frame(s); "
               f"{report.seconds:.2f} s")
     return {"written": [str(output)], "submaps": report.submaps, "input_messages": report.input_messages,
-            "seconds": report.seconds}
+            "seconds": report.seconds, "problems": report.problems.record()}
 
 
-@command(app, "annotate", reads_mcap=True)
+@command(app, "annotate", reads_mcap=True, reads_messages=True)
 def annotate_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
@@ -161,16 +162,18 @@ def annotate_cmd(
     ui.output(output, inputs=[drive, reference, pairs, options.model, options.config_file, options.config_from])
     from vpr_mcap.annotate import annotate
     from vpr_mcap.annotate.executors import make_executor
+    from vpr_mcap.io.problems import MessageProblems
 
     config, executor = options.config(), execution.config()
     with ui.progress("annotate") as progress, make_executor(executor) as passes:
-        report = annotate(drive, output, reference, pairs, options.model, config, progress, executor=passes)
+        report = annotate(drive, output, reference, pairs, options.model, config, progress, executor=passes,
+                          problems=MessageProblems(strict=ui.strict))
     ui.say(report.summary())
     ui.detail(report.details())
     return {"written": [str(output)], **report.as_dict()}
 
 
-@command(app, "batch", reads_mcap=True)
+@command(app, "batch", reads_mcap=True, reads_messages=True)
 def batch_cmd(
     ui: Ui,
     manifest: Path = typer.Argument(..., help="CSV with a header: query,reference,pairs,output (one annotate job per "
@@ -191,7 +194,7 @@ def batch_cmd(
     ui.output(output or manifest.parent, container=True, inputs=())  # a folder; its finished outputs stay
     rows = read_manifest(manifest, output, [options.model, options.config_file, options.config_from])
     with ui.progress("batch") as progress, make_executor(executor) as passes:
-        results = run_batch(rows, config, options.model, passes, ui.overwrite, progress)
+        results = run_batch(rows, config, options.model, passes, ui.overwrite, progress, ui.strict)
     for r in results:
         if r.status == "skipped":
             ui.detail(f"skipped {r.row.output}: finished (same inputs and settings)")
@@ -224,7 +227,7 @@ def demo_cmd(
     return result.as_dict()
 
 
-@command(app, "export", reads_mcap=True)
+@command(app, "export", reads_mcap=True, reads_messages=True)
 def export_cmd(
     ui: Ui,
     inputs: list[Path] = typer.Argument(..., help="annotated files (*.vpr.mcap)"),
@@ -232,18 +235,21 @@ def export_cmd(
     options: ExportOptions = ExportOptions(),
 ) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
+    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.learn.export import export
 
     config = options.config()
     ui.output(output, inputs=inputs)
+    problems = MessageProblems(strict=ui.strict)
     with ui.bar("export") as update:
         table = export(inputs, output, config, lambda path, n: (update(inputs.index(path) + 1, len(inputs)),
-                                                                ui.detail(f"  {path}: {count(n, 'pair')}")))
-    ui.say(f"wrote {count(table.num_rows, 'row')} to {output}")
-    return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs]}
+                                                                ui.detail(f"  {path}: {count(n, 'pair')}")), problems)
+    ui.say(f"wrote {count(table.num_rows, 'row')} to {output}; {problems.summary()}")
+    return {"written": [str(output)], "rows": table.num_rows, "inputs": [str(p) for p in inputs],
+            "problems": problems.record()}
 
 
-@command(app, "view", reads_mcap=True)
+@command(app, "view", reads_mcap=True, reads_messages=True)
 def view_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="MCAP file, annotated (*.vpr.mcap) or not"),
@@ -258,13 +264,15 @@ def view_cmd(
             raise
         raise MissingExtra("vpr-mcap view (the Rerun SDK)", "rerun", str(exc)) from None
 
+    from vpr_mcap.io.problems import MessageProblems
+
     config = options.config()
     ui.output(output, inputs=[drive])
     with ui.bar("view (messages)") as update:
-        report = write_rrd(drive, output, config, lambda n: update(n, None))
+        report = write_rrd(drive, output, config, lambda n: update(n, None), MessageProblems(strict=ui.strict))
     ui.say(report.summary())
     return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
-            "skipped_topics": report.skipped, "seconds": report.seconds}
+            "skipped_topics": report.skipped, "seconds": report.seconds, "problems": report.problems.record()}
 
 
 @command(app, "train")

@@ -28,6 +28,7 @@ from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, defa
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.outputs import overlap
 from vpr_mcap.io.provenance import provenance_record
@@ -162,8 +163,9 @@ def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:
 @reading_once()  # a model or pair list named by several rows is read once
 def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path: str | Path | None = None,
               executor: PassExecutor | None = None, overwrite: bool = False,
-              progress: Progress | None = None) -> list[RowResult]:
-    """Annotate every row not finished yet; stale outputs are an error first unless ``overwrite``."""
+              progress: Progress | None = None, strict: bool = False) -> list[RowResult]:
+    """Annotate every row not finished yet; stale outputs are an error first unless ``overwrite``. Each row
+    skips the messages it cannot use (``strict``: such a row fails) and counts them in its own report."""
     cfg = config or AnnotateConfig()
     tick = progress or (lambda *_: None)
     model_path = Path(model_path) if model_path is not None else None
@@ -191,7 +193,7 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
 
         try:
             report = annotate(row.query, row.output, row.reference, row.pairs, model_path, cfg, row_progress,
-                              stage=stage, executor=executor)
+                              stage=stage, executor=executor, problems=MessageProblems(strict=strict))
         except InputError as exc:
             results.append(RowResult(row, "failed", error=str(exc)))
             continue

@@ -5,7 +5,8 @@ copies the input through, and writes whatever processors emit, in log-time order
 ``@`` carry Python objects from one processor to the next and are never written: the submap processor
 emits every synchronised :class:`~vpr_mcap.io.sync.CameraFrame` on :data:`FRAMES`, annotate's frame
 processor a prepared frame (features, boxes, 3-D points) on :data:`PREPARED`, its matches processor a
-query frame's verified pairs on :data:`PAIRS`; any processor later in the chain can read them.
+query frame's verified pairs on :data:`PAIRS` (in batches: ``first`` and ``total`` say which); any
+processor later in the chain can read them.
 
 A processor that holds input back (a frame waiting for its LiDAR window) says how far back its next
 emission may lie (:meth:`Processor.pending_since`), so the runner can hold the copied messages until
@@ -17,18 +18,18 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Collection, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from vpr_mcap.geometry.track import PoseTrack
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, synchroniser_for
 
 INTERNAL = "@"  # topics starting with this carry Python objects between processors; never written
 FRAMES = "@frames"  # vpr_mcap.io.sync.CameraFrame, at the image's log time
 PREPARED = "@prepared"  # vpr_mcap.annotate.frames.PreparedFrame of a query frame
-PAIRS = "@pairs"  # vpr_mcap.annotate.verify.QueryPairs: a query frame and its verified pairs
+PAIRS = "@pairs"  # vpr_mcap.annotate.verify.QueryPairs: a query frame and a batch of its verified pairs
 
 
 def is_internal(topic: str) -> bool:
@@ -39,15 +40,17 @@ def is_internal(topic: str) -> bool:
 @dataclass
 class StreamContext:
     """What the processors of a chain built by name share: the drive streamed, how its frames are
-    synchronised (with its pose track when already read) and which frames matter (None: all)."""
+    synchronised (with its pose track, as stored, when already read), which frames matter (None: all) and
+    where the messages that cannot be used are reported (:mod:`vpr_mcap.io.problems`)."""
 
     path: Path
     sync: SyncConfig
-    pose_track: tuple[np.ndarray, np.ndarray] | None = None
+    pose_track: PoseTrack | None = None
     times: Collection[int] | None = None
+    problems: MessageProblems = field(default_factory=MessageProblems)
 
     def synchroniser(self) -> FrameSynchroniser:
-        return synchroniser_for(self.path, self.sync, self.pose_track)
+        return synchroniser_for(self.path, self.sync, self.pose_track, self.problems)
 
 
 @dataclass

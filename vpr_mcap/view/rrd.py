@@ -14,8 +14,11 @@ here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.arche
 - a blueprint (:mod:`vpr_mcap.view.layout`): the query image large, the pair image beside it, the 3-D view
   of the submap around the camera and one plot of the pair features, instead of Rerun's automatic grid.
 
-The file is written beside the target and renamed when complete; the Rerun SDK saves into a pipe that this
-process copies into it, so a full disk is an error naming the output like any other writer's.
+A message that cannot be shown (a point cloud that does not read, a calibration that describes no camera,
+a non-finite transform, bytes that do not parse) is skipped through :mod:`vpr_mcap.io.problems` and counted
+in the recording's ``vpr_mcap_problems`` property. The file is written beside the target and renamed when
+complete; the Rerun SDK saves into a pipe that this process copies into it, so a full disk is an error
+naming the output like any other writer's.
 """
 
 from __future__ import annotations
@@ -34,7 +37,9 @@ import rerun as rr
 
 from vpr_mcap.config import check, parse_json, setting
 from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
+from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.io.atomic import atomic_output
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.text import count
@@ -43,6 +48,7 @@ from vpr_mcap.view import archetypes as arch
 from vpr_mcap.view.layout import Arrangement, rerun_blueprint
 
 TIMELINE = "log_time"
+PROBLEMS_PROPERTY = "vpr_mcap_problems"  # recording property: what io.problems counted
 # progress(messages read so far)
 Progress = Callable[[int], None]
 
@@ -69,11 +75,12 @@ class ViewReport:
     skipped: dict[str, str] = field(default_factory=dict)  # topic -> schema
     messages: int = 0
     seconds: float = 0.0
+    problems: MessageProblems = field(default_factory=MessageProblems)
 
     def summary(self) -> str:
         return (f"wrote {self.output}: {count(self.messages, 'message')} as {count(sum(self.entities.values()), 'row')}"
-                f" on {count(len(self.entities), 'entity', 'entities')} in {self.seconds:.1f} s; open it with: rerun "
-                f"{self.output}")
+                f" on {count(len(self.entities), 'entity', 'entities')} in {self.seconds:.1f} s; "
+                f"{self.problems.summary()}; open it with: rerun {self.output}")
 
 
 def overlay_image_topic(path: Path, config: ViewConfig) -> str:
@@ -92,8 +99,10 @@ def overlay_image_topic(path: Path, config: ViewConfig) -> str:
 class _RecordingWriter:
     """Turns decoded messages into archetypes on entities; remembers what each entity last got."""
 
-    def __init__(self, rec: rr.RecordingStream, image_entity: str, config: ViewConfig) -> None:
+    def __init__(self, rec: rr.RecordingStream, image_entity: str, config: ViewConfig,
+                 problems: MessageProblems | None = None, source: str | Path = "<stream>") -> None:
         self.rec, self.image_entity, self.config = rec, image_entity, config
+        self.problems, self.source = problems if problems is not None else MessageProblems(), source
         self.report_entities: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
         self._calibrations: dict[str, object] = {}  # frame_id -> latest CameraCalibration
@@ -118,7 +127,10 @@ class _RecordingWriter:
             self.skipped[topic] = schema
             return
         self.rec.set_time(TIMELINE, timestamp=np.datetime64(int(log_time_ns), "ns"))
-        handler(topic, msg)
+        try:
+            handler(topic, msg)
+        except UnusableMessage as exc:
+            self.problems.skip(self.source, topic, log_time_ns, str(exc))
 
     def _log(self, entity: str, archetype, static: bool = False) -> None:
         self.rec.log(entity, archetype, static=static)
@@ -133,6 +145,7 @@ class _RecordingWriter:
         self._log(f"/transforms/{msg.child_frame_id}", arch.transform(msg), static=topic in self.config.static_topics)
 
     def _calibration(self, topic: str, msg) -> None:
+        arch.pinhole(msg)  # one that describes no camera is skipped here, not with the images it would go with
         self._calibrations[msg.frame_id] = msg
         if msg.frame_id in self._image_entities:
             self._pinhole(self._image_entities[msg.frame_id], msg.frame_id)
@@ -215,12 +228,13 @@ def _pipe_into(handle) -> Iterator[Path]:
 
 
 def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None = None,
-              progress: Progress | None = None) -> ViewReport:
-    """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``."""
+              progress: Progress | None = None, problems: MessageProblems | None = None) -> ViewReport:
+    """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``; a message that cannot be
+    shown is skipped through ``problems`` (default: with a warning)."""
     cfg = config or ViewConfig()
     drive, output = Path(drive), Path(output)
     image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
-    report = ViewReport(output=output)
+    report = ViewReport(output=output, problems=problems if problems is not None else MessageProblems())
     with Timer() as timer, atomic_output(output) as (_tmp, handle), _pipe_into(handle) as pipe:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
@@ -229,11 +243,13 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
             with rec:
                 rec.send_recording_name(drive.name)
                 rec.send_blueprint(rerun_blueprint(Arrangement(image_topic=image_entity)))  # what the viewer opens on
-                writer = _RecordingWriter(rec, image_entity, cfg)
-                for report.messages, (topic, t, msg) in enumerate(iter_messages(drive), start=1):
+                writer = _RecordingWriter(rec, image_entity, cfg, report.problems, drive)
+                messages = iter_messages(drive, problems=report.problems)
+                for report.messages, (topic, t, msg) in enumerate(messages, start=1):
                     writer.write(topic, t, msg)
                     if progress and report.messages % 256 == 0:
                         progress(report.messages)
+                rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))
         finally:
             rec.disconnect()  # the SDK closes the pipe: the copy ends
         report.entities, report.skipped = writer.report_entities, writer.skipped
