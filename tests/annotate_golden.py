@@ -103,7 +103,7 @@ def per_pair(path: Path) -> list[dict]:
     images = [m for _, _, m in iter_messages(path, ["/vpr/pair_image"])]
     assert len(matches) == len(images) == len({f.query_timestamp for f in feats})
     out, i = [], 0
-    for ann, img in zip(matches, images):
+    for ann, img in zip(matches, images, strict=True):
         picture, start = decode_image(img), 0
         height = picture.shape[0] // len(ann.texts)
         for row, text in enumerate(ann.texts):

@@ -22,8 +22,8 @@ from vpr_mcap.io.reader import iter_messages, iter_raw_messages, read_metadata
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching import MatchingConfig
-from vpr_mcap.matching.preprocess import default_bonnet_rows
 from vpr_mcap.matching.extractors.sift import SiftExtractor
+from vpr_mcap.matching.preprocess import default_bonnet_rows
 
 torch.set_num_threads(1)
 POS, NEG = 3.0, 10.0
@@ -45,7 +45,7 @@ def run(tmp_path_factory):
         drives[name] = root / f"{name}.mcap"
         convert(folder, drives[name])
         t_us, poses = read_poses(folder / "ground_truth" / "camera_poses.csv")
-        truth[name] = dict(zip((t_us * 1000).tolist(), poses[:, :3, 3]))
+        truth[name] = dict(zip((t_us * 1000).tolist(), poses[:, :3, 3], strict=True))
     out = root / "a.vpr.mcap"
     report = annotate(drives["a"], out, drives["b"], config=_config(root / "cache"))
     return {"root": root, "drives": drives, "truth": truth, "out": out, "report": report}
@@ -418,7 +418,7 @@ def test_output_is_written_in_log_time_order_in_chunks_that_do_not_overlap(run):
         chunks = sorted((c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes)
         stored = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]  # as written
     assert len(chunks) >= 2
-    assert all(end <= start for (_, end), (start, _) in zip(chunks, chunks[1:]))
+    assert all(end <= start for (_, end), (start, _) in zip(chunks, chunks[1:], strict=False))
     assert stored == sorted(stored)
 
 

@@ -36,13 +36,13 @@ def _features_as_before(now_pair: dict, before_pair: dict) -> dict:
 def test_pairs_equal_the_previous_output(now, before, run):
     got, want = now[run]["pairs"], before[run]["pairs"]
     assert len(got) == len(want) > 5
-    for i, (g, w) in enumerate(zip(got, want)):
+    for i, (g, w) in enumerate(zip(got, want, strict=True)):
         assert _features_as_before(g, w) == w["features"], f"pair {i}"
         assert g["match_points"] == w["match_points"], f"pair {i}: match points by fate"
         assert g["legend"] == w["legend"], f"pair {i}"
         # the pair image is JPEG-compressed: block means agree to JPEG noise, a wrong picture differs by far more
         got_img, want_img = (list(map(float, p["pair_image"].split())) for p in (g, w))
-        diff = max(abs(a - b) for a, b in zip(got_img, want_img))
+        diff = max(abs(a - b) for a, b in zip(got_img, want_img, strict=True))
         assert len(got_img) == len(want_img) and diff < 1.5, f"pair {i}: pair image off by {diff}"
 
 
@@ -54,7 +54,7 @@ def test_query_frames_and_parquet_rows_equal_the_previous_output(now, before, ru
         g = got[t]
         assert g["/vpr/detections"] == w["/vpr/detections"], t
         (gn, gf, *gm), (wn, wf, *wm) = g["/vpr/submap"].split(), w["/vpr/submap"].split()
-        assert (gn, gf) == (wn, wf) and max(abs(float(a) - float(b)) for a, b in zip(gm, wm)) <= 0.002, t
+        assert (gn, gf) == (wn, wf) and max(abs(float(a) - float(b)) for a, b in zip(gm, wm, strict=True)) <= 0.002, t
     got, want = now[run]["parquet"], before[run]["parquet"]
     assert int(want["rows"]) > 20
     assert {k: got.get(k) for k in want} == want  # a column added since is not compared

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader
 from mcap_protobuf.decoder import DecoderFactory
-from robotcar_folder import EXTRINSICS, make_traversal
 
+from robotcar_folder import EXTRINSICS, make_traversal
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy
@@ -47,7 +47,7 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
     cam = source_stamps(src, "stereo")
     assert [t for t, _ in by_topic["/stereo/centre/image"]] == [ts * 1000 for ts in cam]
     assert counts["/stereo/centre/camera_info"] == len(cam)
-    for (t, img), ts in zip(by_topic["/stereo/centre/image"], cam):
+    for (t, img), ts in zip(by_topic["/stereo/centre/image"], cam, strict=True):
         assert img.frame_id == "stereo_centre_image" and img.timestamp.ToNanoseconds() == t
         raw = cv2.imread(str(src / "stereo" / "centre" / f"{ts}.png"), cv2.IMREAD_UNCHANGED)
         expected = cv2.cvtColor(raw, GBRG)
@@ -61,7 +61,7 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
     for name, topic in (("lms_front", "/lms_front/points"), ("ldmrs", "/ldmrs/points")):
         stamps = source_stamps(src, name)
         assert [t for t, _ in by_topic[topic]] == [ts * 1000 for ts in stamps]
-        for (_, cloud), ts in zip(by_topic[topic], stamps):
+        for (_, cloud), ts in zip(by_topic[topic], stamps, strict=True):
             src_pts = np.fromfile(src / name / f"{ts}.bin", dtype="<f8").reshape(-1, 3)
             pts, fields = codecs.array_from_pointcloud(cloud)
             assert cloud.frame_id == name
@@ -79,7 +79,7 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
     # the local map frame: world axes, origin at the first fix rounded to the metre, placed by /tf_static
     parent, T_world_map, t_map = static.pop("map")
     first = None
-    for line, (t, fix), (_, pose), (_, tf) in zip(lines, by_topic["/ins/fix"], by_topic["/ins/pose"], by_topic["/tf"]):
+    for line, (t, fix), (_, pose), (_, tf) in zip(lines, by_topic["/ins/fix"], by_topic["/ins/pose"], by_topic["/tf"], strict=True):
         c = line.split(",")
         assert t == int(c[0]) * 1000
         assert (fix.latitude, fix.longitude, fix.altitude) == (float(c[2]), float(c[3]), float(c[4]))
@@ -336,7 +336,7 @@ def test_raw_velodyne_scans_convert_onto_the_true_geometry(tmp_path):
         t_us, poses = read_poses(src / "ground_truth" / f"{name}_poses.csv")
         clouds = [(t, m) for _, t, m in iter_messages(out, [f"/{name}/points"])]
         assert [t for t, _ in clouds] == (t_us * 1000).tolist()
-        for (_, cloud), T in zip(clouds, poses):
+        for (_, cloud), T in zip(clouds, poses, strict=True):
             pts, fields = codecs.array_from_pointcloud(cloud)
             assert fields == ["x", "y", "z", "intensity"] and cloud.frame_id == name
             assert len(pts) > 0.5 * 32 * 360 and pts[:, 3].min() >= 1  # most beams hit; 0 = no return

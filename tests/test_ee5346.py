@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from shared_data import EE5346
-from vpr_mcap.importers.ee5346 import import_ee5346, load_npy_restricted
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
+from vpr_mcap.importers.ee5346 import import_ee5346, load_npy_restricted
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows
 

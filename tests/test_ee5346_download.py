@@ -12,13 +12,12 @@ import shutil
 import socket
 import threading
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 
 import pytest
 
 from shared_data import EE5346
-from vpr_mcap.importers.ee5346_sources import FILES, SOURCES, ensure_ee5346, source_url
 from vpr_mcap.cli import main
+from vpr_mcap.importers.ee5346_sources import FILES, SOURCES, ensure_ee5346, source_url
 from vpr_mcap.io.download import sha256_of
 
 pytestmark = pytest.mark.skipif(not EE5346.is_dir(), reason="EE5346 data not present")

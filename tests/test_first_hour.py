@@ -360,7 +360,7 @@ def test_a_missing_libgl_is_one_line_naming_it_and_the_package_that_installs_it(
         done = cli(args, env=env)
         assert done.returncode == 2, done.stderr  # before: 81 lines ending in ImportError
         assert done.stderr.strip().splitlines() == [
-            f"error: cv2 (OpenCV) cannot load the system library libGL.so.1 (file too short); on Debian/Ubuntu: "
+            "error: cv2 (OpenCV) cannot load the system library libGL.so.1 (file too short); on Debian/Ubuntu: "
             "apt-get install libgl1 libglib2.0-0"], done.stderr
         assert not target.exists()
 

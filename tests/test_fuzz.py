@@ -128,10 +128,15 @@ def refused_or_equal(capsys, code: int, variant, output, outputs_equal) -> str:
     return "equal"
 
 
+def vpr_messages(path) -> list:
+    """The annotation messages (topics under /vpr/) of a file, in order."""
+    return [m for m in messages(path) if m[0].startswith("/vpr/")]
+
+
 def test_corrupted_drives_through_every_command_that_reads_them(drives, tmp_path, capsys):
     clean_info = _info_json(capsys, drives.a)
     assert main(["submap", str(drives.a), "-o", str(tmp_path / "clean.sub.mcap"), "-q"]) == 0
-    clean_submap, clean_annotated = messages(tmp_path / "clean.sub.mcap"), messages(drives.annotated)
+    clean_submap, clean_vpr = messages(tmp_path / "clean.sub.mcap"), vpr_messages(drives.annotated)
     variants = list(corruptions(drives.a, 7, DRIVE_FLIPS, n_truncations=8, no_data_crc_flips=6))
     assert len(variants) >= 30
     fates = []
@@ -149,13 +154,12 @@ def test_corrupted_drives_through_every_command_that_reads_them(drives, tmp_path
         fates.append(code)
         sub = tmp_path / f"{name}.sub.mcap"
         fates.append(refused_or_equal(capsys, main(["submap", str(variant), "-o", str(sub)]), variant, sub,
-                                      lambda: messages(sub) == clean_submap))
+                                      lambda sub=sub: messages(sub) == clean_submap))
         for query, reference in ((variant, drives.b), (drives.a, variant)):
             out_file = tmp_path / f"{name}.{'q' if query == variant else 'r'}.vpr.mcap"
             code = main(drives.annotate_args(query, reference, out_file))
-            vpr = lambda: [m for m in messages(out_file) if m[0].startswith("/vpr/")]  # noqa: E731
             fates.append(refused_or_equal(capsys, code, variant, out_file,
-                                          lambda: vpr() == [m for m in clean_annotated if m[0].startswith("/vpr/")]))
+                                          lambda out_file=out_file: vpr_messages(out_file) == clean_vpr))
     assert fates.count("refused") >= 3 * len(variants) - 3  # the CRCs leave (almost) nothing to luck
 
 
@@ -175,7 +179,7 @@ def test_corrupted_annotated_files_through_export(drives, tmp_path, capsys):
         out = tmp_path / f"{name}.parquet"
         capsys.readouterr()
         code = main(["export", str(variant), "-o", str(out), "--list-name", "tiny"])
-        refused_or_equal(capsys, code, variant, out, lambda: pq.read_table(out).drop(["source"]).equals(clean))
+        refused_or_equal(capsys, code, variant, out, lambda out=out: pq.read_table(out).drop(["source"]).equals(clean))
 
 
 def _info_json(capsys, path) -> dict:
@@ -321,7 +325,7 @@ def test_corrupted_pair_lists_are_refused_by_line_or_read_as_written(drives, tmp
         listed = [line.split(",") for line in data.decode("utf-8-sig").splitlines()[1:] if line.strip()]
         assert [(x.query_timestamp, x.reference_timestamp) for x in resolved] == [(int(a), int(b)) for a, b, *_ in listed]
         assert [x.label for x in resolved] == [int(c) if c.strip() in ("0", "1") else x.label
-                                              for (*_, c), x in zip(listed, resolved)]
+                                              for (*_, c), x in zip(listed, resolved, strict=True)]
         outcomes[name] = "read"
     assert outcomes["bom"] == outcomes["crlf"] == outcomes["no-final-newline"] == "read"
     assert outcomes["empty"] == outcomes["latin1-byte"] == outcomes["huge-number"] == "refused"

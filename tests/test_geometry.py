@@ -380,5 +380,5 @@ def test_a_pose_track_drops_repeated_stamps_and_splits_at_a_backward_step():
     query = np.array([35_000_000, 90_000_000, 95_000_000, 100_000_000, 155_000_000])
     poses, ok = track.poses_at(query)
     assert ok.tolist() == [True, True, False, True, True] and np.isnan(poses[2]).all()
-    for T, t in zip(poses[ok], query[ok]):
+    for T, t in zip(poses[ok], query[ok], strict=True):
         assert np.allclose(T, truth(int(t)), atol=1e-9)

@@ -99,7 +99,7 @@ def test_without_verification_the_same_flip_reads_as_wrong_data(clouds, tmp_path
     with verification(False):
         got = [r.data for r in iter_raw_messages(bad)]
     want = [r.data for r in iter_raw_messages(path)]
-    assert len(got) == len(want) and sum(a != b for a, b in zip(got, want)) == 1  # silently wrong: why we verify
+    assert len(got) == len(want) and sum(a != b for a, b in zip(got, want, strict=True)) == 1  # silently wrong: why we verify
 
 
 def test_chunk_crc_catches_a_flip_in_a_file_without_data_crc(clouds, tmp_path):

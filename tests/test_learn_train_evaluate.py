@@ -12,9 +12,9 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
 from shared_data import EE5346
-from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
+from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.schema import column_as_float, read_table, write_table
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns, train

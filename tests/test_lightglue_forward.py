@@ -31,7 +31,7 @@ def frame_features(side: int) -> tuple:
 def matches(options: dict, a, b) -> dict[tuple[int, int], float]:
     matcher = get_method("aliked-lightglue", options, runtime={"device": "cpu"}).matcher
     out = matcher.match(a, b)
-    return {tuple(m): float(s) for m, s in zip(out.indices.tolist(), out.scores)}
+    return {tuple(m): float(s) for m, s in zip(out.indices.tolist(), out.scores, strict=True)}
 
 
 @pytest.mark.parametrize("options", [{}, {"depth_confidence": -1}, {"width_confidence": -1},

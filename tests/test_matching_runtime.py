@@ -89,7 +89,7 @@ def test_fused_cross_attention_equals_the_packages():
     with torch.no_grad():
         ours = fused_cross_attention(layer.layer.cross_attn, x0, x1)
         theirs = layer.layer.cross_attn(x0, x1)  # the package's explicit similarity matrix + two softmaxes
-    for a, b in zip(ours, theirs):
+    for a, b in zip(ours, theirs, strict=True):
         assert a.shape == b.shape and torch.allclose(a, b, atol=1e-5, rtol=1e-5)
 
 
@@ -143,6 +143,7 @@ def test_superglue_precision_runs_the_gnn_only_in_bf16():
     assert out["log_assignment"].dtype == torch.float32 and torch.isfinite(out["log_assignment"]).all()
 
 
+@pytest.mark.cuda
 @needs_cuda
 @needs_lightglue
 def test_cuda_matches_equal_cpu_matches():
@@ -154,6 +155,7 @@ def test_cuda_matches_equal_cpu_matches():
     assert len(got & want) >= 0.95 * len(want)
 
 
+@pytest.mark.cuda
 @needs_cuda
 def test_cuda_superpoint_equals_cpu():
     options = {"random_weights": True, "max_keypoints": 200}

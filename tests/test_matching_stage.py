@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
-import torch
 
 from shared_data import ROBOTCAR_FRAMES
 from vpr_mcap.matching import (

@@ -21,8 +21,8 @@ from scipy.ndimage import maximum_filter
 from scipy.special import logsumexp
 
 from shared_data import CHECKPOINT_MANIFEST
-from vpr_mcap.matching.matchers.superglue import SuperGlue
 from vpr_mcap.matching.extractors.superpoint import SuperPoint, SuperPointConfig, sample_descriptors, select_keypoints
+from vpr_mcap.matching.matchers.superglue import SuperGlue
 
 torch.set_num_threads(1)
 ENCODER = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]

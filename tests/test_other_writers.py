@@ -24,7 +24,6 @@ from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.reader import iter_raw_messages, list_metadata, topic_message_counts
 
 
-
 def rewrite(src: Path, target: Path, keep=None, order=None, **options) -> Path:
     """``src``'s messages (those ``keep`` selects, in ``order``) and metadata, written by the mcap library's
     Writer with ``options``."""
@@ -64,7 +63,7 @@ def _combinations():
             continue  # lz4 is read like zstd: once is enough
         for values in itertools.product((True, False), repeat=len(flags)):
             yield dict(use_chunking=chunked, compression=CompressionType[compression.upper()],
-                       index_types=indexes[index], chunk_size=4096, **dict(zip(flags, values)))
+                       index_types=indexes[index], chunk_size=4096, **dict(zip(flags, values, strict=True)))
 
 
 COMBINATIONS = list(_combinations())

@@ -120,7 +120,6 @@ def test_a_third_party_extractor_is_found_listed_and_combined_by_configuration(t
 def test_a_third_party_processor_and_extractor_run_through_annotate(third_party, tmp_path):
     """No line of the project changes: the distribution on the path, its names in a configuration file."""
     from annotate_golden import drives
-
     from vpr_mcap.io.reader import iter_messages
     from vpr_mcap.learn.export import iter_pair_features
 

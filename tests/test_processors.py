@@ -64,7 +64,7 @@ def test_output_in_log_time_order_even_when_a_processor_emits_into_the_past(driv
         stored = [(m.log_time, ch.topic) for _, ch, m in reader.iter_messages(log_time_order=False)]
         chunks = sorted((c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes)
     assert [t for t, _ in stored] == sorted(t for t, _ in stored)  # written in log-time order
-    assert all(end <= start for (_, end), (start, _) in zip(chunks, chunks[1:]))
+    assert all(end <= start for (_, end), (start, _) in zip(chunks, chunks[1:], strict=False))
     assert [t for t, topic in stored if topic == "/echo"] == images.tolist()
     n_in = sum(1 for _ in iter_raw_messages(drive))
     assert len(stored) == n_in + len(images)

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from converters.synthetic import SynthConfig, SyntheticWorld, read_poses, write_traversal
 from converters.synthetic.camera import pixel_rays, project
 from vpr_mcap.cli import main
+from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import FOUND, lookup_points
 from vpr_mcap.geometry.icp import align_matched
@@ -20,7 +21,6 @@ from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, iter_camera_frames
 from vpr_mcap.processors.runner import run_processors
-from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.processors.submap import SubmapProcessor
 
 LATERAL_M = 1.5  # the second traversal drives this far right of the first
@@ -49,7 +49,7 @@ def test_frames_carry_pose_calibration_and_submap(drives):
     frames = list(iter_camera_frames(mcap))
     t_ns, cams = truth(folder, "camera")
     assert [f.timestamp_ns for f in frames] == t_ns.tolist()
-    for f, T_true in zip(frames, cams):
+    for f, T_true in zip(frames, cams, strict=True):
         assert f.image.shape == (240, 320, 3) and f.image_size == (320, 240)
         assert f.K[0, 0] == pytest.approx(964.828979 / 4) and f.camera_frame_id == "stereo_centre"
         np.testing.assert_allclose(f.G_camera_image[:3, :3], [[0, 0, 1], [1, 0, 0], [0, 1, 0]], atol=1e-12)
@@ -87,7 +87,7 @@ def test_submap_window_is_radius_along_the_path(drives):
     frames = list(iter_camera_frames(mcap, SyncConfig(submap_radius_m=radius)))
     _, cams = truth(folder, "camera")
     _, lms = truth(folder, "lms_front")
-    for f, T_true in zip(frames, cams):
+    for f, T_true in zip(frames, cams, strict=True):
         world = f.submap_camera @ f.T_world_camera[:3, :3].T + f.T_world_camera[:3, 3]
         # the street runs north (world x); the LMS plane is 1.76 m ahead of the vehicle, tilted 6 deg from
         # vertical, so facade points up to 15 m high spread +-1.6 m along the street
@@ -130,7 +130,7 @@ def test_submap_is_the_window_at_release_even_when_read_later(drives):
     frames += sync.finish()
     assert len(frames) == 3 and "submap_camera" not in vars(frames[0])  # not built until asked for
     assert len(sync.submap.window(frames[0].arc_m)) < len(at_release[0])  # its early scans are gone now
-    for f, expected in zip(frames, at_release):
+    for f, expected in zip(frames, at_release, strict=True):
         assert f.submap_camera.dtype == np.float32 and len(f.submap_camera) > 1000
         np.testing.assert_allclose(f.submap_camera, expected, rtol=0, atol=1e-5)  # float64 path vs float32 offsets
 
@@ -142,7 +142,7 @@ def test_smoothing_modes_agree_with_the_truth(drives):
     for mode in ("none", "rts", "fixed_lag"):
         frames = list(iter_camera_frames(mcap, SyncConfig(smoothing=mode)))
         assert len(frames) == 3
-        errors[mode] = np.mean([np.linalg.norm(f.T_world_camera[:3, 3] - T[:3, 3]) for f, T in zip(frames, cams)])
+        errors[mode] = np.mean([np.linalg.norm(f.T_world_camera[:3, 3] - T[:3, 3]) for f, T in zip(frames, cams, strict=True)])
     assert errors["rts"] < 0.25 and errors["fixed_lag"] < 0.25
     with pytest.raises(ValueError, match="smoothing"):
         SyncConfig(smoothing="kalman")
@@ -150,7 +150,7 @@ def test_smoothing_modes_agree_with_the_truth(drives):
     assert SyncConfig().smoothing == "fixed_lag"
     default = list(iter_camera_frames(mcap))
     lagged = list(iter_camera_frames(mcap, SyncConfig(smoothing="fixed_lag")))
-    assert all(np.array_equal(a.T_map_vehicle, b.T_map_vehicle) for a, b in zip(default, lagged))
+    assert all(np.array_equal(a.T_map_vehicle, b.T_map_vehicle) for a, b in zip(default, lagged, strict=True))
     with pytest.raises(ValueError, match="synchroniser_for"):
         SubmapProcessor(SyncConfig(smoothing="rts"))
 
@@ -181,7 +181,7 @@ def frame_pairs(drives, config: SyncConfig | None = None):
     refs, queries = list(iter_camera_frames(ref_mcap, config)), list(iter_camera_frames(query_mcap, config))
     _, ref_true = truth(ref_folder, "camera")
     _, query_true = truth(query_folder, "camera")
-    for q, Tq in zip(queries, query_true):
+    for q, Tq in zip(queries, query_true, strict=True):
         j = int(np.argmin(np.linalg.norm(ref_true[:, :3, 3] - Tq[:3, 3], axis=1)))
         yield q, Tq, refs[j], ref_true[j]
 

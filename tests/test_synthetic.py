@@ -133,7 +133,7 @@ def test_lms_points_lie_on_world_surfaces(traversals):
     assert np.array_equal(stamps, _stamps(folder / "lms_front.timestamps"))
     T_vl = T_vehicle("lms_front")
     surfaces = []
-    for t, T in list(zip(stamps, poses))[::40]:
+    for t, T in list(zip(stamps, poses, strict=True))[::40]:
         scan = _bin(folder / "lms_front" / f"{t}.bin")
         assert len(scan) > 300  # a vertical sweep sees road, facades, cars
         local = np.column_stack([scan[:, :2], np.zeros(len(scan))])
@@ -179,7 +179,7 @@ def test_ldmrs_points_lie_on_world_surfaces(traversals):
     folder = traversals["day"]
     world = SyntheticWorld.for_traversal(folder)
     stamps, poses = read_poses(folder / "ground_truth" / "ldmrs_poses.csv")
-    for t, T in list(zip(stamps, poses))[::10]:
+    for t, T in list(zip(stamps, poses, strict=True))[::10]:
         scan = _bin(folder / "ldmrs" / f"{t}.bin")
         T_ws = T @ T_vehicle("ldmrs")
         pts = transform_points(T_ws, scan)
@@ -221,7 +221,7 @@ def test_parked_cars_are_dynamic_and_sensed(traversals):
     world = SyntheticWorld.for_traversal(folder)
     stamps, poses = read_poses(folder / "ground_truth" / "lms_front_poses.csv")
     hits = []
-    for t, T in zip(stamps[::5], poses[::5]):
+    for t, T in zip(stamps[::5], poses[::5], strict=True):
         scan = _bin(folder / "lms_front" / f"{t}.bin")
         T_ws = T @ T_vehicle("lms_front")
         pts = transform_points(T_ws, np.column_stack([scan[:, :2], np.zeros(len(scan))]))

@@ -14,14 +14,22 @@ import pyarrow as pa
 import pytest
 
 from shared_data import EE5346
-from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.errors import InputError
+from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.learn import protocol as protocol_module
 from vpr_mcap.learn.decision import DecisionRule, RuleCheck, check_rule, choose_rule, rule_thresholds
 from vpr_mcap.learn.protocol import EE5346_CROSS_SPLITS, VerifierSearch, run_protocol
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.select import Candidate
-from vpr_mcap.learn.train import TrainConfig, fold_scores, grouped_folds, operating_threshold, select_rows, table_columns, train
+from vpr_mcap.learn.train import (
+    TrainConfig,
+    fold_scores,
+    grouped_folds,
+    operating_threshold,
+    select_rows,
+    table_columns,
+    train,
+)
 from vpr_mcap.verifier import Calibration, Linear, Verifier, design_matrix, load_verifier, parse_feature
 from vpr_mcap.verifier.features import feature_values
 
@@ -324,7 +332,7 @@ def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
     # query: rows 0, 4, ..., 36 missing (10); reference: those (it is built from them) plus 1, 6, ..., 36 (8, two shared)
     assert msg.depth_coverage_query == pytest.approx(30 / 40) and msg.depth_coverage_reference == pytest.approx(24 / 40)
     both = np.isfinite(query_points).all(1) & np.isfinite(reference_points).all(1)
-    for stage, keep in zip(msg.stages, (np.ones(n, bool), keep_dynamic, keep_ransac)):
+    for stage, keep in zip(msg.stages, (np.ones(n, bool), keep_dynamic, keep_ransac), strict=True):
         use = keep & both
         assert stage.n_with_depth == use.sum()
         # the residual of the best rigid fit of these points: the noise, less what the fit absorbs (6 dof)

@@ -23,11 +23,21 @@ from rerun.chunk import RrdReader  # noqa: E402
 from converters.synthetic import SynthConfig, read_poses, write_traversal  # noqa: E402
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
 from vpr_mcap.annotate.draw import FATE_COLORS  # noqa: E402
-from vpr_mcap.contract import (  # noqa: E402
-    FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FRAME_MAP, FRAME_WORLD, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_PAIR_FEATURES,
-    TOPIC_PAIR_IMAGE, TOPIC_SUBMAP, TOPIC_TF,
-)
 from vpr_mcap.cli import main  # noqa: E402
+from vpr_mcap.contract import (  # noqa: E402
+    FATE_DYNAMIC,
+    FATE_KEPT,
+    FATE_NO_DEPTH,
+    FRAME_MAP,
+    FRAME_WORLD,
+    TOPIC_CAMERA_INFO,
+    TOPIC_DETECTIONS,
+    TOPIC_IMAGE,
+    TOPIC_PAIR_FEATURES,
+    TOPIC_PAIR_IMAGE,
+    TOPIC_SUBMAP,
+    TOPIC_TF,
+)
 from vpr_mcap.geometry.se3 import invert, rotation_from_quaternion  # noqa: E402
 from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration  # noqa: E402
 from vpr_mcap.io.plugins import convert  # noqa: E402
@@ -88,7 +98,7 @@ def _rows(rrd: Path, entity: str, component: str) -> list[tuple[int | None, obje
             continue
         times = (batch.column("log_time").cast(pa.int64()).to_pylist() if "log_time" in batch.schema.names
                  else [None] * batch.num_rows)
-        out += [(t, v) for t, v in zip(times, batch.column(component).to_pylist()) if v is not None]
+        out += [(t, v) for t, v in zip(times, batch.column(component).to_pylist(), strict=True) if v is not None]
     return out
 
 
@@ -148,7 +158,7 @@ def test_match_colours_are_the_fate_colours(run):
     ids = [i for _t, v in _rows(run["rrd"], f"{IMAGE}/matches", "Points2D:class_ids") for i in v]
     colors = [c for _t, v in _rows(run["rrd"], f"{IMAGE}/matches", "Points2D:colors") for c in v]
     assert len(ids) == len(colors) > 0
-    for i, packed in zip(ids, colors):  # Rerun packs RGBA as 0xRRGGBBAA
+    for i, packed in zip(ids, colors, strict=True):  # Rerun packs RGBA as 0xRRGGBBAA
         rgba = [(packed >> s) & 0xFF for s in (24, 16, 8, 0)]
         assert rgba == [round(255 * c) for c in FATE_COLORS[FATES[i]]]
     assert {FATES[i] for i in ids} >= {FATE_KEPT, FATE_DYNAMIC}
@@ -168,7 +178,7 @@ def test_boxes_are_the_detections_and_hold_the_dynamic_matches(run):
         lo, hi = xy.min(axis=0), xy.max(axis=0)
         assert np.allclose(centers[t][0], (lo + hi) / 2, atol=1e-3) and np.allclose(half[t][0], (hi - lo) / 2, atol=1e-3)
         assert labels[t] == ["car 0.90"]
-        for positions, ids in zip(matches.get(t, []), classes.get(t, [])):
+        for positions, ids in zip(matches.get(t, []), classes.get(t, []), strict=True):
             inside = np.all((np.array(positions) > lo + 1) & (np.array(positions) < hi - 1), axis=1)
             in_boxes += [FATES[i] for i in np.array(ids)[inside]]
     assert len(in_boxes) > 0 and set(in_boxes) == {FATE_DYNAMIC}  # a query point in a box is dropped as dynamic
@@ -192,7 +202,7 @@ def _frames(rrd: Path) -> dict[str, list[tuple[int | None, str, np.ndarray]]]:
     frames = {}
     for entity in entities:
         rows = zip(*(_rows(rrd, entity, f"Transform3D:{c}") for c in ("child_frame", "parent_frame", "translation",
-                                                                       "quaternion")))
+                                                                       "quaternion")), strict=True)
         for (time, (child,)), (_, (parent,)), (_, (t,)), (_, (q,)) in rows:
             T = np.eye(4)
             T[:3, :3] = rotation_from_quaternion(np.array(q))  # Rerun and Foxglove both store x, y, z, w
@@ -221,7 +231,7 @@ def test_camera_pose_from_the_recorded_frames_matches_ground_truth(run):
     sent = np.array([[m.translation.x, m.translation.y, m.translation.z] for _t, m in tf])
     assert np.abs(recorded - sent).max() < 1e-3
     t_us, truth = read_poses(run["folder"] / "ground_truth" / "camera_poses.csv")
-    truth = dict(zip((t_us * 1000).tolist(), truth))
+    truth = dict(zip((t_us * 1000).tolist(), truth, strict=True))
     images = [t for t, _m in _messages(run["annotated"], TOPIC_IMAGE)]
     assert len(images) == 8
     for t in images:  # what the viewer shows at an image time: the latest /tf, then the static chain

@@ -51,7 +51,7 @@ def rrd_column(rrd: Path, entity: str, component: str) -> list:
         if component not in batch.schema.names:
             continue
         times = batch.column("message_log_time").cast("int64").to_pylist()
-        rows += [(t, v[0]) for t, v in zip(times, batch.column(component).to_pylist()) if v]
+        rows += [(t, v[0]) for t, v in zip(times, batch.column(component).to_pylist(), strict=True) if v]
     return sorted(rows, key=lambda row: row[0])
 
 

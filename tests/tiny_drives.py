@@ -44,7 +44,7 @@ def tiny_drives(tmp_path_factory) -> TinyDrives:
                                                          image_size=IMAGE_SIZE))
                for seed, offset in ((1, 0.0), (3, 0.5))]
     a, b = root / "a.mcap", root / "b.mcap"
-    for folder, drive in zip(folders, (a, b)):
+    for folder, drive in zip(folders, (a, b), strict=True):
         assert main(["convert", str(folder), "-o", str(drive), "-q"]) == 0
     drives = TinyDrives(root, folders[0], a, b, root / "cache", root / "a.vpr.mcap", root / "a.parquet")
     assert main(drives.annotate_args(a, b, drives.annotated, "-q")) == 0

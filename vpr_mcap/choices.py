@@ -8,7 +8,7 @@ No imports beyond the standard library, so the command line lists these choices 
 from __future__ import annotations
 
 import re
-from enum import StrEnum
+from enum import Enum, StrEnum
 
 
 class Smoothing(StrEnum):
@@ -78,6 +78,6 @@ class Condition(StrEnum):
     NIGHT = "night"
 
 
-def what(enum: type[StrEnum]) -> str:
+def what(enum: type[Enum]) -> str:
     """What the choice is called in a message: ``RansacMethod`` -> ``ransac method``."""
     return re.sub(r"(?<!^)(?=[A-Z])", " ", enum.__name__).lower()

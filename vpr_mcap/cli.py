@@ -11,6 +11,7 @@ from pathlib import Path
 
 import typer
 
+from vpr_mcap.choices import Protocol
 from vpr_mcap.cli_options import (
     AnnotateOptions,
     ConvertOptions,
@@ -392,7 +393,8 @@ def reproduce_ee5346_cmd(
     folder = data_dir if data_dir is not None else ensure_ee5346()[0]
     ui.detail(f"  pair lists and published features from {folder}")
     with ui.progress(f"reproduce ({options.protocol})") as progress:
-        result = reproduce_ee5346(import_table("ee5346", folder), output, options.protocol, config, folder, progress)
+        result = reproduce_ee5346(import_table("ee5346", folder), output, Protocol(options.protocol), config, folder,
+                                  progress)
     ui.show(*evaluation_tables(result.evaluation))
     ui.say(f"report: {', '.join(str(p) for p in result.written)}")
     return {"written": [str(p) for p in result.written], **result.evaluation.as_dict()}

@@ -35,6 +35,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, ClassVar
 
+import click
 import typer
 from rich.console import Console
 from rich.text import Text
@@ -151,13 +152,13 @@ def topic_table(columns: Sequence[str], rows: Iterable[Sequence[object]]) -> Any
     are right-aligned numbers."""
     from rich.table import Table
 
-    rows = [list(map(str, row)) for row in rows]
+    cells = [list(map(str, row)) for row in rows]
     out = Table(box=None, pad_edge=False)
-    out.add_column(columns[0], no_wrap=True, min_width=max([len(r[0]) for r in rows], default=len(columns[0])))
+    out.add_column(columns[0], no_wrap=True, min_width=max([len(r[0]) for r in cells], default=len(columns[0])))
     out.add_column(columns[1], overflow="fold")
     for heading in columns[2:]:
         out.add_column(heading, justify="right", no_wrap=True)
-    for row in rows:
+    for row in cells:
         out.add_row(*row)
     return out
 
@@ -286,11 +287,11 @@ class Setting:
 
     def option(self) -> Any:
         """The typer option."""
-        choices, enum = self.choices, isinstance(self.choices, type)
+        choices = self.choices
         return typer.Option(
             None, self.flag, help=self.help, parser=self.parser,
             callback=one_of(choices, self.flag.lstrip("-"), self.check) if choices else None,
-            metavar="<" + "|".join(choices) + ">" if enum else self.metavar,
+            metavar="<" + "|".join(_names(choices)) + ">" if isinstance(choices, type) else self.metavar,
             autocompletion=(lambda incomplete: [n for n in _names(choices) if n.startswith(incomplete)])
             if choices else None)
 
@@ -303,7 +304,9 @@ def setting(help: str, *, key: str = "", flag: str = "", choices: Choices | None
 
 
 def _names(choices: Choices) -> list[str]:
-    return [m.value for m in choices] if isinstance(choices, type) else list(choices())
+    if isinstance(choices, type) and issubclass(choices, StrEnum):
+        return [m.value for m in choices]
+    return list(choices())
 
 
 def one_of(choices: Choices, what: str,
@@ -405,7 +408,7 @@ def _command_class(settings: dict[str, tuple[Setting, str]]) -> type[TyperComman
         def format_help(self, ctx: Any, formatter: Any) -> None:
             made: dict[str, Any] = {}
             for param in self.params:
-                if param.name not in settings:
+                if param.name not in settings or not isinstance(param, click.Option):  # settings are options
                     continue
                 s, config = settings[param.name]
                 if s.choices is not None and not isinstance(s.choices, type):
@@ -463,6 +466,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
                 params.append(p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=group))
                 continue
             groups[p.name], types = group, typing.get_type_hints(group)
+            if not dataclasses.is_dataclass(group):
+                raise TypeError(f"option group {group.__name__} is not a dataclass")
             for f in dataclasses.fields(group):
                 default = f.default
                 if isinstance(default, Setting):
@@ -503,7 +508,7 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             if ui.json and result is not None:
                 typer.echo(json.dumps({"command": name, **result}, indent=2, default=str))
 
-        run.__signature__ = inspect.Signature(params)
+        typing.cast(Any, run).__signature__ = inspect.Signature(params)  # what typer reads the options from
         run.__annotations__ = {p.name: p.annotation for p in params}
         return app.command(name, cls=_command_class(settings))(run)
 

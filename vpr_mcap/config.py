@@ -187,6 +187,8 @@ def from_dict(cls: type[T], data: Any, key: str = "", received: bool = False) ->
     ``received``: the data come from a file made elsewhere; fields declared ``local`` keep their defaults."""
     if not isinstance(data, dict):
         raise ConfigError(key, f"expected a table, got {_shown(data)}")
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
     hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = [k for k in data if k not in fields]
@@ -216,7 +218,7 @@ def convert(tp: Any, value: Any, key: str, received: bool = False) -> Any:
         if _nesting(value) > MAX_NESTING:
             raise ConfigError(key, f"nested deeper than {MAX_NESTING} levels")
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_dict(tp, value, key, received)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -233,7 +235,7 @@ def convert(tp: Any, value: Any, key: str, received: bool = False) -> Any:
         if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
             if len(value) != len(args):
                 raise ConfigError(key, f"expected {len(args)} values, got {len(value)}")
-            return tuple(convert(a, v, f"{key}[{i}]", received) for i, (a, v) in enumerate(zip(args, value)))
+            return tuple(convert(a, v, f"{key}[{i}]", received) for i, (a, v) in enumerate(zip(args, value, strict=True)))
         items = [convert(args[0] if args else Any, v, f"{key}[{i}]", received) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
     if origin is dict:

@@ -25,15 +25,15 @@ from typing import Any
 import cv2
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
+import pyarrow.compute
 
 from converters.synthetic import SynthConfig, write_traversal
 from converters.synthetic.config import MAX_SEED, camera_size
-from vpr_mcap.choices import Smoothing
-from vpr_mcap.config import check, setting
-from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_IMAGE
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
+from vpr_mcap.choices import Condition, Smoothing, VerifierKind
+from vpr_mcap.config import check, setting
+from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_IMAGE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_path
 from vpr_mcap.io.codecs import decode_image
@@ -54,6 +54,8 @@ from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier.features import feature_values, parse_feature
 from vpr_mcap.view.layout import write_foxglove_layout
+
+pc: Any = pyarrow.compute  # Arrow makes its compute functions at import: pyarrow's stubs name none of them
 
 Progress = Callable[[str, int, int | None], None]
 TRAIN_LIST, TEST_LIST, GAP_LIST = "street-start", "street-end", "street-gap"
@@ -220,8 +222,8 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
 
     clock = Timer()
     drives = {}
-    for name, seed, condition, offset in (("day", cfg.day_seed, "day", 0.0),
-                                          ("night", cfg.night_seed, "night", cfg.night_lateral_offset_m)):
+    for name, seed, condition, offset in (("day", cfg.day_seed, Condition.DAY, 0.0),
+                                          ("night", cfg.night_seed, Condition.NIGHT, cfg.night_lateral_offset_m)):
         synth = SynthConfig(frames=cfg.frames, condition=condition, seed=seed, lateral_offset=offset,
                             image_size=cfg.image_size)
         tick(f"synth {name}", 0, cfg.frames)
@@ -256,7 +258,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     geometric = [report.method + suffix for suffix in STAGE_METHOD_SUFFIX.values()]
     geometric += [full + RAW_INS_SUFFIX] if raw_annotated is not None else []
     verifier = VerifierSearch(full, report.method + "+verifier",
-                              (Candidate("demo", VERIFIER_FEATURES, TrainConfig(kind="logistic")),))
+                              (Candidate("demo", VERIFIER_FEATURES, TrainConfig(kind=VerifierKind.LOGISTIC)),))
     result = run_protocol(table, [Split("demo", (TRAIN_LIST,), (TEST_LIST,))], geometric, source=features,
                           verifiers=(verifier,))
     models_dir = out / "models"

@@ -8,6 +8,8 @@ decode them.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -23,6 +25,7 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import Message
 
 __all__ = [
     "CameraCalibration",
@@ -105,5 +108,18 @@ def _build_vpr_file() -> descriptor_pb2.FileDescriptorProto:
 
 _POOL = descriptor_pool.DescriptorPool()
 _POOL.Add(_build_vpr_file())
-StageFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.StageFeatures"))
-PairFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.PairFeatures"))
+if TYPE_CHECKING:  # built at run time from the descriptor above: a type checker knows none of their fields
+
+    class _BuiltAtRunTime(Message):
+        def __init__(self, *args: Any, **fields: Any) -> None: ...
+        def __getattr__(self, name: str) -> Any: ...
+        def __setattr__(self, name: str, value: Any) -> None: ...
+
+    StageFeatures = PairFeatures = _BuiltAtRunTime
+else:
+    StageFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.StageFeatures"))
+    PairFeatures = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("vpr.PairFeatures"))
+
+# A decoded message as the reader yields it: a ``vpr.*`` class is built at run time from the descriptor above,
+# so a type checker knows none of its fields (Any rather than object: reading its fields is what callers do).
+Decoded = Any

@@ -127,7 +127,7 @@ def read_pairs_csv(path: str | Path, text: str | None = None) -> list[Pair]:
         raise InputError(path, f"header lacks required column(s) {missing}", line=header_line)
     pairs = []
     for n, cells in table:
-        row = dict(zip(columns, cells))
+        row = dict(zip(columns, cells, strict=True))
         pairs.append(Pair(
             query_timestamp=_parse_int(path, n, "query_timestamp", row["query_timestamp"]),
             reference_timestamp=_parse_int(path, n, "reference_timestamp", row["reference_timestamp"]),

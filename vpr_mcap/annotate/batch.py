@@ -28,14 +28,14 @@ from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, defa
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file
-from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.outputs import overlap
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import list_metadata
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
-from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.matching.cache import CacheStats
+from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.pairs import csv_table
 
 COLUMNS = ("query", "reference", "pairs", "output")
@@ -103,15 +103,16 @@ def read_manifest(path: str | Path, output_dir: str | Path | None = None,
     base, out_base = path.resolve().parent, Path(output_dir).resolve() if output_dir else path.resolve().parent
     rows, outputs = [], {}
     for n, cells in table:
-        cell = dict(zip(columns, cells))
+        cell = dict(zip(columns, cells, strict=True))
         if not cell["query"] or not cell["output"]:
             raise InputError(path, "query and output must not be empty", line=n)
 
-        def resolve(name: str, root: Path = base) -> Path | None:
+        def resolve(name: str, cell: dict[str, str] = cell) -> Path | None:
             value = cell.get(name, "")
-            return (root / value).resolve() if value else None
+            return (base / value).resolve() if value else None
 
-        row = Row(n, resolve("query"), resolve("reference"), resolve("pairs"), resolve("output", out_base))
+        row = Row(n, (base / cell["query"]).resolve(), resolve("reference"), resolve("pairs"),
+                  (out_base / cell["output"]).resolve())  # both checked non-empty above
         for p in (row.query, row.reference):
             if p is not None:
                 try:

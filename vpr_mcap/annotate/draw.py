@@ -46,7 +46,7 @@ def _color(rgba: tuple[float, float, float, float]) -> Color:
     return Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
-def _points_annotation(kind: int, xy: np.ndarray, rgba, timestamp_ns: int, thickness: float) -> PointsAnnotation:
+def _points_annotation(kind: PointsAnnotation.Type.ValueType, xy: np.ndarray, rgba, timestamp_ns: int, thickness: float) -> PointsAnnotation:
     ann = PointsAnnotation(type=kind, outline_color=_color(rgba), thickness=thickness)
     ann.timestamp.FromNanoseconds(int(timestamp_ns))
     ann.points.extend(Point2(x=float(x), y=float(y)) for x, y in xy)
@@ -97,7 +97,7 @@ def detections_annotation(frame: PreparedFrame) -> ImageAnnotations:
     t = frame.timestamp_ns
     det = frame.result.detections
     msg = ImageAnnotations()
-    for box, cls, score in zip(det.boxes, det.class_ids, det.scores):
+    for box, cls, score in zip(det.boxes, det.class_ids, det.scores, strict=True):
         (x0, y0), (x1, y1) = frame.result.to_original(box.reshape(2, 2))
         corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
         msg.points.append(_points_annotation(PointsAnnotation.LINE_LOOP, corners, BOX_COLOR, t, 2.0))
@@ -106,7 +106,8 @@ def detections_annotation(frame: PreparedFrame) -> ImageAnnotations:
 
 
 def _rgb255(rgba) -> tuple[int, int, int]:
-    return tuple(int(255 * c) for c in rgba[:3])  # RGB order: the canvas is RGB
+    r, g, b = (int(255 * c) for c in rgba[:3])  # RGB order: the canvas is RGB
+    return r, g, b
 
 
 def caption(pair: VerifiedPair) -> str:
@@ -153,7 +154,7 @@ def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair)
     kept = pair.fates == FATE_KEPT
     others = canvas.copy()
     for i in np.flatnonzero(~kept)[::-1]:  # the others first, faded onto the picture
-        color = _rgb255(FATE_COLORS[pair.fates[i]])
+        color = _rgb255(FATE_COLORS[str(pair.fates[i])])
         p, q = tuple(int(round(v)) for v in pa[i]), tuple(int(round(v)) for v in pb[i])
         cv2.line(others, p, q, color, 1, cv2.LINE_AA)
     canvas[:] = cv2.addWeighted(others, OTHER_LINES_OPACITY, canvas, 1 - OTHER_LINES_OPACITY, 0)

@@ -32,12 +32,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from vpr_mcap.annotate.candidates import LabelledPair
-from vpr_mcap.choices import Executor
-from vpr_mcap.config import check, setting
 from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, UnusableFrame, depth_check
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec, set_threads
+from vpr_mcap.choices import Executor
+from vpr_mcap.config import check, setting
 from vpr_mcap.errors import WorkerLost
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
@@ -82,7 +82,7 @@ def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
     if c.executor == Executor.THREADS or (c.workers is None and available_cores() > 1):
         return ThreadPassExecutor(c.workers, c.threads_per_worker or 1)
     if (c.workers or 1) > 1:
-        return ProcessPoolPassExecutor(c.workers, c.threads_per_worker)
+        return ProcessPoolPassExecutor(c.workers or 1, c.threads_per_worker)
     return PassExecutor()
 
 
@@ -101,12 +101,19 @@ class PassExecutor:
         configuration with its ``auto`` choices written in (what workers build theirs from)."""
         self.frames, self.model = frames, model
 
+    @property
+    def bound(self) -> FramePass:
+        """The frame pass :meth:`bind` gave (an error before it)."""
+        if self.frames is None:
+            raise RuntimeError(f"{type(self).__name__} used before bind()")
+        return self.frames
+
     def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame | UnusableFrame]:
-        return Deferred(self.frames.prepare, drive, frame)
+        return Deferred(self.bound.prepare, drive, frame)
 
     def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
                index: int) -> Job[VerifiedPair]:
-        return Deferred(verify_pair, self.frames.stage, query, reference, pair, index, self.model)
+        return Deferred(verify_pair, self.bound.stage, query, reference, pair, index, self.model)
 
     def close(self, abort: bool = False) -> None:
         """Stop the workers (``abort``: at once, dropping queued work)."""
@@ -167,7 +174,7 @@ class RemotePassExecutor(PassExecutor):
         raise NotImplementedError
 
     def prepare(self, drive: Drive, frame: CameraFrame) -> Job[PreparedFrame | UnusableFrame]:
-        found, complete = cached_entries(self.frames, drive, frame)
+        found, complete = cached_entries(self.bound, drive, frame)
         if complete:
             return super().prepare(drive, frame)
         return Collected(self.submit("prepare", drive, self.portable(frame), found),
@@ -181,13 +188,13 @@ class RemotePassExecutor(PassExecutor):
         """Put what a worker computed into the writer's cache and counters; the frame keeps the image as read."""
         if isinstance(outcome.prepared, PreparedFrame):
             outcome.prepared.compressed = compressed
-        stage = self.frames.stage
+        stage = self.bound.stage
         for (drive_id, t, key), arrays in outcome.written.items():
             stage.cache.put(drive_id, t, key, arrays)
         stage.cache.stats.hits += outcome.stats.hits
         stage.cache.stats.misses += outcome.stats.misses
         stage.extractions += outcome.extractions
-        self.frames.depth_lookups += outcome.depth_lookups
+        self.bound.depth_lookups += outcome.depth_lookups
         return outcome.prepared
 
     def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair,
@@ -264,6 +271,7 @@ class ProcessPoolPassExecutor(RemotePassExecutor):
             initargs=(spec, self.threads))
 
     def submit(self, method: str, *args: Any) -> Job:
+        assert self._pool is not None, "submit() before start()"
         return _FutureJob(self._pool.submit(_call, method, *args))
 
     def stop(self, abort: bool = False) -> None:
@@ -315,6 +323,7 @@ class ThreadPassExecutor(RemotePassExecutor):
         self._pool = concurrent.futures.ThreadPoolExecutor(self.workers, thread_name_prefix="vpr-mcap-pass")
 
     def submit(self, method: str, *args: Any) -> Job:
+        assert self._pool is not None, "submit() before start()"
         return _FutureJob(self._pool.submit(getattr(self._worker, method), *args))
 
     def portable(self, frame: CameraFrame) -> CameraFrame:

@@ -40,7 +40,7 @@ def matched_points(query: PreparedFrame, reference: PreparedFrame, match: PairMa
     """The 3-D points of every match, from the frames' per-keypoint points (computed once per pair)."""
     pq = query.points[match.matches[:, 0]].reshape(-1, 3)
     pr = reference.points[match.matches[:, 1]].reshape(-1, 3)
-    return MatchedPoints(pq, pr, np.isfinite(pq).all(axis=1) & np.isfinite(pr).all(axis=1))
+    return MatchedPoints(pq, pr, np.asarray(np.isfinite(pq).all(axis=1) & np.isfinite(pr).all(axis=1)))
 
 
 def stage_features(name: str, keep: np.ndarray, pq: np.ndarray, pr: np.ndarray, depth: np.ndarray) -> StageFeatures:

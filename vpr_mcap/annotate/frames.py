@@ -37,6 +37,7 @@ from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for
 from vpr_mcap.messages import CompressedImage
 
+
 @dataclass
 class Drive:
     """One input drive: its file, a cache id (traversal name + hash of its content), its source info."""
@@ -92,7 +93,8 @@ def check_image_fits(pixels: np.ndarray, frame: CameraFrame, sync: SyncConfig, s
         raise UnusableMessage(f"image is {width}x{height} px, smaller than the {MIN_IMAGE_SIDE_PX} px a side the "
                               "extractors need")
     if (width, height) != tuple(frame.image_size):
-        raise calibration_mismatch(source, sync, tuple(frame.image_size), frame.timestamp_ns, (width, height))
+        raise calibration_mismatch(source, sync, (frame.image_size[0], frame.image_size[1]), frame.timestamp_ns,
+                                   (width, height))
 
 
 PREFLIGHT_IMAGES = 5  # images preflight_drive tries before it leaves the calibration check to the stream

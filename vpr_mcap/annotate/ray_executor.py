@@ -15,6 +15,7 @@ from typing import Any
 
 from vpr_mcap.annotate.executors import ExecutorConfig, RemotePassExecutor
 from vpr_mcap.annotate.worker import PassWorker, WorkSpec
+from vpr_mcap.choices import Executor
 from vpr_mcap.errors import InputError, WorkerLost
 
 
@@ -59,7 +60,7 @@ class RayPassExecutor(RemotePassExecutor):
 
     def __init__(self, config: ExecutorConfig | None = None) -> None:
         super().__init__()
-        self.config = config or ExecutorConfig(executor="ray")
+        self.config = config or ExecutorConfig(executor=Executor.RAY)
         self.ray = import_ray()
         self.actors: list[Any] = []
         self.outstanding: list[int] = []

@@ -8,7 +8,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-
 # Euler angles and quaternions stay closed-form rather than scipy's Rotation (which so3_log and so3_exp use): they
 # run on one matrix at a time in hot loops, where Rotation's per-call cost dominates. Measured side by side on the
 # (loaded) 2-core machine: rotation_from_rpy 7 us closed-form vs 65 us through Rotation.from_euler, rpy_from_rotation

@@ -43,7 +43,7 @@ def _transition(dt: float, cfg: SmootherConfig) -> tuple[np.ndarray, np.ndarray]
     q = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
     F = block_diag(*[f] * N_AXES)
     Q = block_diag(*([q * cfg.accel_density] * 3 + [q * cfg.angular_accel_density] * 3))
-    return F, Q
+    return np.asarray(F), np.asarray(Q)
 
 
 def _new_filter(z0: np.ndarray, cfg: SmootherConfig) -> KalmanFilter:
@@ -117,6 +117,7 @@ class FixedLagSmoother:
             self._kf = _new_filter(z, self.cfg)
             F, Q = _transition(0.0, self.cfg)
         else:
+            assert self._last_t is not None  # set with the filter
             if time_ns <= self._last_t:
                 raise ValueError(f"INS time {time_ns} ns does not increase (previous {self._last_t} ns)")
             F, Q = _transition((time_ns - self._last_t) * 1e-9, self.cfg)
@@ -141,7 +142,7 @@ class FixedLagSmoother:
             return []
         assert self._kf is not None
         x, _, _, _ = self._kf.rts_smoother(np.array(self._x), np.array(self._P), Fs=self._F, Qs=self._Q)
-        out = list(zip(self._times[:count], _poses(x[:count])))
+        out = list(zip(self._times[:count], _poses(x[:count]), strict=True))
         for buffer in (self._times, self._x, self._P, self._F, self._Q):
             del buffer[:count]
         return out
@@ -151,7 +152,7 @@ def smooth_fixed_lag(times_ns: Iterable[int], poses: Iterable[np.ndarray], cfg: 
     """Run :class:`FixedLagSmoother` over a whole track (for comparisons with :func:`smooth_rts`)."""
     smoother = FixedLagSmoother(cfg)
     out: list[tuple[int, np.ndarray]] = []
-    for t, T in zip(times_ns, poses):
+    for t, T in zip(times_ns, poses, strict=True):
         out.extend(smoother.push(int(t), T))
     out.extend(smoother.flush())
     return np.array([T for _, T in out])

@@ -101,6 +101,7 @@ class PoseTrack:
                 events[-1] = TrackEvent(events[-1].kind, events[-1].index, events[-1].time_ns,
                                         events[-1].previous_ns, events[-1].dropped + 1)
             else:
+                assert previous is not None, "a step needs a sample before it"
                 events.append(TrackEvent(verdict, i, t, int(previous)))
         return cls(times[keep], poses[keep], segments[keep], events)
 
@@ -140,4 +141,4 @@ class PoseTrack:
     def segment_slices(self) -> list[slice]:
         """The sample ranges of the segments, in order."""
         cut = [0, *(np.flatnonzero(np.diff(self.segments)) + 1).tolist(), len(self.times_ns)]
-        return [slice(a, b) for a, b in zip(cut[:-1], cut[1:]) if b > a]
+        return [slice(a, b) for a, b in zip(cut[:-1], cut[1:], strict=True) if b > a]

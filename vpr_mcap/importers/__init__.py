@@ -29,11 +29,11 @@ class Importer(Protocol):
 
     name: str
 
-    def read(self, source: str | Path, progress: Callable[[str, int], None] | None = None) -> pa.Table: ...
+    def read(self, source: str | Path, progress: Callable[[str, int], object] | None = None) -> pa.Table: ...
 
 
 def import_table(name: str, source: str | Path, options: dict[str, Any] | None = None,
-                 progress: Callable[[str, int], None] | None = None) -> pa.Table:
+                 progress: Callable[[str, int], object] | None = None) -> pa.Table:
     """The table the importer plugin ``name`` (built with ``options``) reads from ``source``."""
     try:
         importer = registry.build("importer", name, options)

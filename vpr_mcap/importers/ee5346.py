@@ -28,6 +28,7 @@ import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -172,7 +173,7 @@ def import_pair_list(name: str, pair_file: Path, feature_file: Path,
         for i in range(len(pairs)):
             rows.append(_row(common[i], i, feature_file, key, method, f))
     for score in scores or []:
-        for pair, fields in zip(common, score_fields(read_scores(score.path, len(pairs)))):
+        for pair, fields in zip(common, score_fields(read_scores(score.path, len(pairs))), strict=True):
             rows.append({**pair, **fields, "method": score.method, "matcher": score.matcher,
                          "source": score.path.name})
     return rows
@@ -182,8 +183,8 @@ def _pair_fields(name: str, i: int, pair: Pair, pair_file: Path) -> dict:
     """The columns that name pair ``i`` of a list (the same on every method's row)."""
     return {
         "pair_list": name, "pair_index": i,
-        "query_drive": _drive(pair_file, pair.query_folder, pair.line)[1],
-        "reference_drive": _drive(pair_file, pair.reference_folder, pair.line)[1],
+        "query_drive": _drive(pair_file, pair.query_folder or "", pair.line)[1],
+        "reference_drive": _drive(pair_file, pair.reference_folder or "", pair.line)[1],
         "query_timestamp": pair.query_timestamp, "reference_timestamp": pair.reference_timestamp,
         "label": LABEL_UNKNOWN if pair.label is None else pair.label,
     }
@@ -213,7 +214,7 @@ def default_score_sources(data_dir: str | Path) -> dict[str, Path]:
     return {name: folder for name, folder in found.items() if folder.is_dir()}
 
 
-def import_ee5346(data_dir: str | Path, progress: Callable[[str, int], None] | None = None,
+def import_ee5346(data_dir: str | Path, progress: Callable[[str, int], object] | None = None,
                   scores: Mapping[str, str | Path] | None = None) -> pa.Table:
     """All pair lists of ``data_dir`` as one pair-features table; ``progress(name, n_rows)`` per list.
 
@@ -249,10 +250,10 @@ class EE5346Importer:
     name = "ee5346"
     Config = EE5346ImporterConfig
 
-    def __init__(self, **options: object) -> None:
-        self.config = EE5346ImporterConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = EE5346ImporterConfig(**options)
 
-    def read(self, source: str | Path, progress: Callable[[str, int], None] | None = None) -> pa.Table:
+    def read(self, source: str | Path, progress: Callable[[str, int], object] | None = None) -> pa.Table:
         """The pair-features table of the EE5346 folder ``source``."""
         c = self.config
         scores = {**(default_score_sources(source) if c.default_scores else {}), **c.scores}

@@ -22,6 +22,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import IO, Any
 
 from vpr_mcap.io.outputs import (
     FULL_ERRNOS,
@@ -165,7 +166,7 @@ def _partial_file(suffix: str) -> Callable[[Path], Path]:
 
 
 @contextlib.contextmanager
-def atomic_output(target: str | Path, mode: str = "wb", replace: bool | None = None) -> Iterator[tuple[Path, object]]:
+def atomic_output(target: str | Path, mode: str = "wb", replace: bool | None = None) -> Iterator[tuple[Path, IO[Any]]]:
     """Yield ``(temp_path, open_file)`` for a temporary file next to ``target``.
 
     On normal exit the file is flushed, fsynced and renamed to ``target`` (then the folder fsynced); on

@@ -117,7 +117,7 @@ def pointcloud_dtype(msg: PointCloud) -> np.dtype:
     if unknown:
         raise UnusableMessage(f"point cloud field of unknown numeric type: {', '.join(unknown)}")
     formats = [np.dtype(_NUMPY_OF_FIELD_TYPE[f.type]) for f in msg.fields]
-    end = max(f.offset + fmt.itemsize for f, fmt in zip(msg.fields, formats))
+    end = max(f.offset + fmt.itemsize for f, fmt in zip(msg.fields, formats, strict=True))
     if msg.point_stride < end:
         raise UnusableMessage(f"point_stride {msg.point_stride} is shorter than its fields, which end at byte {end} "
                               f"({', '.join(f'{f.name}@{f.offset}' for f in msg.fields)})")
@@ -135,7 +135,7 @@ def array_from_pointcloud(msg: PointCloud) -> tuple[np.ndarray, list[str]]:
     """(N, k) float32 values and the field names of a ``PointCloud`` (any numeric field types); an
     :class:`~vpr_mcap.errors.UnusableMessage` when its layout does not fit together (:func:`pointcloud_dtype`)."""
     dtype = pointcloud_dtype(msg)
-    names = list(dtype.names)
+    names = list(dtype.names or ())
     records = np.frombuffer(msg.data, dtype=dtype)
     out = np.empty((len(records), len(names)), dtype=np.float32)
     for i, name in enumerate(names):

@@ -22,7 +22,7 @@ METADATA_VALUE_CHARS = 80  # a longer metadata value (a recorded configuration) 
 
 def iso_utc(ns: int) -> str:
     """A log time (ns since the Unix epoch) as an ISO 8601 UTC time to the millisecond."""
-    when = _dt.datetime.fromtimestamp(ns // 1_000_000_000, _dt.timezone.utc) + _dt.timedelta(microseconds=(ns % 1_000_000_000) // 1000)
+    when = _dt.datetime.fromtimestamp(ns // 1_000_000_000, _dt.UTC) + _dt.timedelta(microseconds=(ns % 1_000_000_000) // 1000)
     return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 

@@ -176,9 +176,9 @@ def chunk_label(index: int, count: int, offset: int, start_ns: int, end_ns: int,
 
 def damage_outside_summary(path: Path, f) -> str:
     """The data-section CRC failed: find the first damaged chunk, else blame the records between chunks."""
+    from mcap.data_stream import ReadDataStream
     from mcap.reader import make_reader
     from mcap.records import Chunk
-    from mcap.data_stream import ReadDataStream
     from mcap.stream_reader import get_chunk_data_stream
 
     try:

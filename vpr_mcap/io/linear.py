@@ -42,7 +42,7 @@ def indexed(summary: Summary | None) -> bool:
 
 def messages_indexed(summary: Summary | None) -> bool:
     """:func:`indexed`, and every chunk that holds messages has its message indexes (per-channel log times)."""
-    return indexed(summary) and all(ci.message_index_offsets or (ci.message_start_time == ci.message_end_time == 0)
+    return summary is not None and indexed(summary) and all(ci.message_index_offsets or (ci.message_start_time == ci.message_end_time == 0)
                                     for ci in summary.chunk_indexes)
 
 

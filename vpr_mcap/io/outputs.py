@@ -28,6 +28,7 @@ import socket
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from vpr_mcap.errors import InputError
 
@@ -132,7 +133,7 @@ def check_output(target: str | Path, overwrite: bool = True, folder: bool = Fals
 # ---------------------------------------------------------------- the final rename
 
 _RENAME_NOREPLACE, _RENAME_EXCHANGE, _AT_FDCWD = 1, 2, -100
-_libc = None
+_libc: ctypes.CDLL | Literal[False] | None = None  # None: not looked up yet; False: no renameat2
 
 
 def _renameat2(src: Path, dst: Path, flags: int) -> bool:
@@ -389,7 +390,7 @@ def commit(tmp: Path, target: Path, replace: bool) -> None:
     keep_old = run is not None and existed and run.under_declared(target)
     if _is_dir(tmp):
         _commit_folder(tmp, target, existed, run if keep_old else None)
-    elif keep_old:
+    elif keep_old and run is not None:
         backup = _backup_name(target)
         try:
             os.link(target, backup, follow_symlinks=False)

@@ -199,4 +199,5 @@ def convert(
         raise InputError(src, "no such file or folder")
     src, plugin = resolve_source(src, converter)
     with McapWriter(out) as writer:
-        return plugin.convert(src, writer, config or ConvertConfig(), progress)
+        report = plugin.convert(src, writer, config or ConvertConfig(), progress)
+    return report

@@ -35,7 +35,7 @@ def created_utc() -> str:
     """Now in UTC (ISO 8601, seconds), or ``$SOURCE_DATE_EPOCH`` when set (reproducible-builds.org's variable),
     so that two runs with equal inputs can be compared byte for byte."""
     epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
-    when = _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc) if epoch.isdigit() else _dt.datetime.now(_dt.timezone.utc)
+    when = _dt.datetime.fromtimestamp(int(epoch), _dt.UTC) if epoch.isdigit() else _dt.datetime.now(_dt.UTC)
     return when.isoformat(timespec="seconds")
 
 

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, SeekingReader
 from mcap.records import Metadata, Schema
-from google.protobuf.message import DecodeError
 from mcap_protobuf.decoder import DecoderFactory
 
 from vpr_mcap.errors import InputError

@@ -176,7 +176,7 @@ class FrameSynchroniser:
         self._track, self._cursor = track, 0  # next sample of ``track`` not yet seen in the stream
         self._live = MonotoneTrack()  # without a track: the stream's own order decides
         self._smoother: FixedLagSmoother | None = None
-        self._smoother_segment: int | None = None
+        self._smoother_segment = 0  # the track segment the smoother is on (while there is a smoother)
         self._ins_t: deque[int] = deque()
         self._ins_T: deque[np.ndarray] = deque()
         self._ins_arc: deque[float] = deque()
@@ -270,6 +270,7 @@ class FrameSynchroniser:
     def _track_sample(self, log_time_ns: int) -> tuple[np.ndarray, int] | None:
         """The track's pose and segment at a pose message's time; None for a message the track left out
         (a repeat, a step back or an unusable pose: reported when the track was read)."""
+        assert self._track is not None  # the caller checks
         times = self._track.times_ns
         if self._cursor < len(times) and times[self._cursor] < log_time_ns:  # the stream passed some samples
             self._cursor = int(np.searchsorted(times, log_time_ns))
@@ -358,7 +359,7 @@ class FrameSynchroniser:
             if (placed := self._pose_at(t)) is None:
                 break
             self._scans.popleft()
-            if placed == GAP:
+            if isinstance(placed, str):  # GAP
                 self.problems.skip(self.source, self.cfg.lidar_topic, t, self._gap_reason(t))
                 continue
             pose, arc = placed
@@ -367,7 +368,7 @@ class FrameSynchroniser:
         in_gap = []
         for frame in self._frames:
             if frame.T_map_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
-                if posed == GAP:
+                if isinstance(posed, str):  # GAP
                     self.problems.skip(self.source, self.cfg.image_topic, frame.time_ns, self._gap_reason(frame.time_ns))
                     in_gap.append(frame)
                     continue
@@ -464,6 +465,7 @@ def track_problem(verdict: str, time_ns: int, previous_ns: int | None, dropped: 
     """What a warning says about a pose sample :class:`~vpr_mcap.geometry.track.MonotoneTrack` did not keep."""
     if verdict == REPEAT:
         return "repeats the time of the sample before it"
+    assert previous_ns is not None, "a step back has a sample before it"
     back = (previous_ns - time_ns) / 1e9
     text = (f"time steps back {back:.3f} s (the sample before is at {previous_ns} ns): the track is split there, "
             f"the samples up to {previous_ns} ns are dropped")
@@ -497,6 +499,7 @@ def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
         reason = track_problem(event.kind, event.time_ns, event.previous_ns, event.dropped,
                                int(after[0]) if event.kind == STEP_BACK and len(after) else None)
         problems.skip(mcap_path, topic, event.time_ns, reason, count=event.dropped)
+    assert frame is not None  # set with the first of ``times``
     return track, static.world_of(frame)
 
 

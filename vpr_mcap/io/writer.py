@@ -84,7 +84,7 @@ class McapWriter:
                 return False
         self._mcap = None
         # closes the stream, then renames it into place (no error) or deletes it (error)
-        return self._stack.__exit__(exc_type, exc, tb)
+        return bool(self._stack.__exit__(exc_type, exc, tb))
 
     @property
     def _writer(self) -> _Mcap:

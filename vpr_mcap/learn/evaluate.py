@@ -165,14 +165,18 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
             trained = int(heldout.trained_mask(model.summary.get("training"), rows).sum()) if model else 0
             if trained and in_sample == "refuse":
                 raise _in_sample_error(source, name, pair_list, trained, rows.num_rows)
-            baseline = None if model else baseline_column(rows)
-            values = (model.score(table_columns(rows, model.parsed_features, table), source) if model
-                      else column_as_float(rows, baseline))
+            if model:
+                scored_by = model.kind
+                values = model.score(table_columns(rows, model.parsed_features, table), source)
+            else:
+                scored_by = baseline_column(rows)
+                values = column_as_float(rows, scored_by)
             decisions = None
             if model is not None and model.reject_threshold is not None:
-                decisions = DecisionCounts.of(model.assess_scores(values).decision, labels)
+                decision = model.assess_scores(values).decision
+                decisions = DecisionCounts.of(decision, labels) if decision is not None else None
             rows_of_list.append(MethodResult(
-                method=name, pair_list=pair_list, scored_by=model.kind if model else baseline,
+                method=name, pair_list=pair_list, scored_by=scored_by,
                 scores=metrics.score(labels, values), curve=metrics.pr_curve(labels, values), decisions=decisions,
                 in_sample=trained,
             ))

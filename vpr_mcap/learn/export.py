@@ -10,12 +10,12 @@ frame could not be used) have no row, which a warning says; both are counted in 
 
 from __future__ import annotations
 
+import json
+import logging
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-
-import json
-import logging
+from typing import TYPE_CHECKING
 
 import pyarrow as pa
 
@@ -27,6 +27,9 @@ from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, list_metadata
 from vpr_mcap.learn.schema import build_table, write_table
 from vpr_mcap.verifier.rows import pair_rows
+
+if TYPE_CHECKING:
+    from vpr_mcap.messages import Decoded
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +54,7 @@ def default_pair_list(path: Path) -> str:
     return path.stem
 
 
-def iter_pair_features(path: str | Path, problems: MessageProblems | None = None) -> Iterator[object]:
+def iter_pair_features(path: str | Path, problems: MessageProblems | None = None) -> Iterator[Decoded]:
     """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order (one that does not
     decode skipped through ``problems``; an error without)."""
     for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES], problems=problems):
@@ -68,7 +71,7 @@ def pairs_dropped_by_annotate(path: Path) -> tuple[int, dict[str, int]]:
 
 
 def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None,
-                 progress: Callable[[Path, int], None] | None = None,
+                 progress: Callable[[Path, int], object] | None = None,
                  problems: MessageProblems | None = None) -> pa.Table:
     """Read every input's pair features into one table; ``progress(path, n_pairs)`` after each file. What
     was skipped (here, and the pairs annotate dropped) is counted in ``problems`` and the table's metadata."""
@@ -98,7 +101,7 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
             raise InputError(path, f"no {TOPIC_PAIR_FEATURES} messages (was it made by 'vpr-mcap annotate'?)")
         indices = [m.pair_index for m in messages]
         if len(set(indices)) != len(indices):
-            repeated = next(i for i, j in zip(indices, indices[1:]) if i == j)
+            repeated = next(i for i, j in zip(indices, indices[1:], strict=False) if i == j)
             raise InputError(path, f"pair_index {repeated} appears more than once (annotated by a vpr-mcap older "
                                    "than pair_index? annotate it again)")
         for msg in messages:
@@ -118,7 +121,7 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
 
 
 def export(paths: Iterable[str | Path], output: str | Path, config: ExportConfig | None = None,
-           progress: Callable[[Path, int], None] | None = None, problems: MessageProblems | None = None) -> pa.Table:
+           progress: Callable[[Path, int], object] | None = None, problems: MessageProblems | None = None) -> pa.Table:
     """Export annotated MCAP files to one Parquet file, written atomically."""
     table = export_table(paths, config, progress, problems)
     write_table(table, output)

@@ -26,10 +26,13 @@ from __future__ import annotations
 import base64
 import hashlib
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
+import pyarrow.compute
+
+pc: Any = pyarrow.compute  # Arrow makes its compute functions at import: pyarrow's stubs name none of them
 
 __all__ = ["PAIR_KEY_COLUMNS", "pair_keys", "content_id", "Split", "split_by_place", "training_record",
            "trained_mask", "holdout_rows"]
@@ -40,12 +43,12 @@ PAIR_KEY_COLUMNS = ("query_drive", "reference_drive", "query_timestamp", "refere
 def _image_names(rows: pa.Table, side: str) -> list[str]:
     drives = rows.column(f"{side}_drive").to_pylist() if f"{side}_drive" in rows.column_names else [None] * rows.num_rows
     times = rows.column(f"{side}_timestamp").to_pylist()
-    return [f"{d or ''}@{int(t)}" for d, t in zip(drives, times)]
+    return [f"{d or ''}@{int(t)}" for d, t in zip(drives, times, strict=True)]
 
 
 def pair_keys(rows: pa.Table) -> np.ndarray:
     """(N,) uint64: a 64-bit BLAKE2b hash of each row's two images (drive and timestamp of query and reference)."""
-    names = zip(_image_names(rows, "query"), _image_names(rows, "reference"))
+    names = zip(_image_names(rows, "query"), _image_names(rows, "reference"), strict=True)
     return np.array([int.from_bytes(hashlib.blake2b(f"{q}|{r}".encode(), digest_size=8).digest(), "little")
                      for q, r in names], dtype=np.uint64)
 
@@ -88,7 +91,7 @@ def split_by_place(rows: pa.Table, fraction: float) -> Split:
             test |= here & (times >= start)
     same_place = rows.column("label").to_numpy(zero_copy_only=False) == 1
     held_images = {n for i in np.flatnonzero(test & same_place) for n in (query_names[i], reference_names[i])}
-    shares = np.array([q in held_images or r in held_images for q, r in zip(query_names, reference_names)], dtype=bool)
+    shares = np.array([q in held_images or r in held_images for q, r in zip(query_names, reference_names, strict=True)], dtype=bool)
     return Split(train=~test & ~(shares & same_place), test=test, starts=starts)
 
 
@@ -128,7 +131,7 @@ def holdout_rows(record: dict | None, rows: pa.Table) -> np.ndarray | None:
     holdout = (record or {}).get("holdout") or {}
     if not holdout or rows.num_rows == 0:
         return None
-    ids = {name: entry.get("content_id") for name, entry in (record.get("pair_lists") or {}).items()}
+    ids = {name: entry.get("content_id") for name, entry in ((record or {}).get("pair_lists") or {}).items()}
     here = content_id(rows)
     name = next((n for n, cid in ids.items() if cid == here), None)
     starts = (holdout.get("starts") or {}).get(name) if name is not None else None

@@ -32,9 +32,9 @@ def evaluation_tables(evaluation: Evaluation) -> list[Table]:
     tables = []
     for pair_list, rows in evaluation.results.items():
         matcher, names = column_names([r.method for r in rows])
-        names = [name + ("*" if r.in_sample else "") for name, r in zip(names, rows)]
+        names = [name + ("*" if r.in_sample else "") for name, r in zip(names, rows, strict=True)]
         by_kind: dict[str, list[str]] = {}
-        for name, r in zip(names, rows):
+        for name, r in zip(names, rows, strict=True):
             by_kind.setdefault(r.scored_by, []).append(name)
         title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
         if pair_list in evaluation.held_out:

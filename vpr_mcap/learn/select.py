@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vpr_mcap.choices import VerifierKind
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.train import TrainConfig, fold_scores, grouped_folds
@@ -63,9 +64,9 @@ def fused_feature_sets(count_methods: Sequence[str],
 
 def grid(feature_sets: dict[str, tuple[str, ...]]) -> tuple[Candidate, ...]:
     """Every feature set with each estimator: svm and logistic at C 0.01-10, three monotone boosted settings."""
-    configs = ([TrainConfig(kind="svm", C=c) for c in (0.01, 0.1, 1.0, 10.0)]
-               + [TrainConfig(kind="logistic", C=c) for c in (0.01, 0.1, 1.0, 10.0)]
-               + [TrainConfig(kind="gbm", max_depth=d, max_iter=n, learning_rate=lr)
+    configs = ([TrainConfig(kind=VerifierKind.SVM, C=c) for c in (0.01, 0.1, 1.0, 10.0)]
+               + [TrainConfig(kind=VerifierKind.LOGISTIC, C=c) for c in (0.01, 0.1, 1.0, 10.0)]
+               + [TrainConfig(kind=VerifierKind.GBM, max_depth=d, max_iter=n, learning_rate=lr)
                   for d, n, lr in ((2, 100, 0.1), (3, 100, 0.05), (3, 300, 0.05))])
     return tuple(Candidate(name, features, config) for name, features in feature_sets.items() for config in configs)
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
+import pyarrow.compute
 import sklearn
 
 from vpr_mcap.choices import ClassWeight, VerifierKind
@@ -41,6 +41,8 @@ from vpr_mcap.learn.heldout import split_by_place, training_record
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
 from vpr_mcap.verifier.features import parse_feature, split_method
+
+pc: Any = pyarrow.compute  # Arrow makes its compute functions at import: pyarrow's stubs name none of them
 
 __all__ = ["DEFAULT_FEATURES", "TrainConfig", "select_rows", "table_columns", "trainable_methods", "skip_reason",
            "grouped_folds", "fold_scores", "fit_verifier", "train", "operating_threshold", "TrainedModels", "to_folder",
@@ -118,9 +120,9 @@ def _joined(rows: pa.Table, full: pa.Table, method: str, names: set[str]) -> dic
     """``column@method`` for each of ``names``: method's value on each row's pair (NaN / None where absent)."""
     other = select_rows(full, method, sorted(set(rows.column("pair_list").to_pylist())))
     index = {key: i for i, key in enumerate(zip(other.column("pair_list").to_pylist(),
-                                                other.column("pair_index").to_pylist()))}
+                                                other.column("pair_index").to_pylist(), strict=True))}
     where = np.array([index.get(key, -1) for key in zip(rows.column("pair_list").to_pylist(),
-                                                         rows.column("pair_index").to_pylist())], dtype=int)
+                                                         rows.column("pair_index").to_pylist(), strict=True)], dtype=int)
     found = where >= 0
     out: dict[str, np.ndarray] = {}
     for name in names:
@@ -190,7 +192,9 @@ def _fit_scorer(x: np.ndarray, y: np.ndarray, features: Sequence[Feature], confi
         model = HistGradientBoostingClassifier(
             max_depth=config.max_depth, max_iter=config.max_iter, learning_rate=config.learning_rate,
             min_samples_leaf=config.min_samples_leaf, l2_regularization=config.l2_regularization,
-            monotonic_cst=[f.direction for f in features], early_stopping=False, class_weight=config.class_weight,
+            monotonic_cst=[f.direction for f in features],
+            early_stopping=False,  # pyright: ignore[reportArgumentType]  # sklearn's stub says str; it takes a bool
+            class_weight=config.class_weight,
             random_state=config.seed)
         with threadpool_limits(1):  # OpenMP threads cost 30x more than they save on a few hundred rows
             model.fit(x, y)
@@ -203,7 +207,8 @@ def _fit_scorer(x: np.ndarray, y: np.ndarray, features: Sequence[Feature], confi
     estimator = (SVC(kernel="linear", C=config.C, class_weight=config.class_weight) if config.kind == "svm" else
                  LogisticRegression(C=config.C, class_weight=config.class_weight, max_iter=10_000))
     pipeline = make_pipeline(StandardScaler(), estimator).fit(x, y)
-    scaler, fitted = pipeline[0], pipeline[1]
+    scaler: Any = pipeline[0]  # sklearn's stub types an int index of a Pipeline as a Pipeline, not its step
+    fitted: Any = pipeline[1]
     return Linear(mean=scaler.mean_.tolist(), scale=scaler.scale_.tolist(), coef=fitted.coef_[0].tolist(),
                   intercept=float(fitted.intercept_[0]))
 
@@ -320,7 +325,7 @@ def train(table: pa.Table, features: Sequence[str] = DEFAULT_FEATURES, method: s
         methods = sorted(set(select_rows(table, None, pair_lists, labelled=True).column("method").to_pylist()))
         if len(methods) != 1:
             raise InputError(source, f"choose a method with --method; the table holds {methods or 'none'}")
-        method = methods[0]
+        method = str(methods[0])
     rows = select_rows(table, method, pair_lists, labelled=True)
     if rows.num_rows == 0:
         where = f" in pair list(s) {list(pair_lists)}" if pair_lists else ""

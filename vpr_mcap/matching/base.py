@@ -58,7 +58,7 @@ class Features:
             keypoints=arrays[f"{prefix}keypoints"],
             descriptors=arrays[f"{prefix}descriptors"],
             scores=arrays[f"{prefix}scores"],
-            image_size=tuple(int(v) for v in arrays[f"{prefix}image_size"]),
+            image_size=(int(arrays[f"{prefix}image_size"][0]), int(arrays[f"{prefix}image_size"][1])),
         )
 
     def save(self, path: str | Path) -> None:
@@ -66,7 +66,7 @@ class Features:
         from vpr_mcap.io.atomic import atomic_output
 
         with atomic_output(path) as (_, handle):
-            np.savez(handle, **self.to_arrays())
+            np.savez(handle, **self.to_arrays())  # pyright: ignore[reportArgumentType]  # numpy's stub matches **arrays to allow_pickle
 
     @classmethod
     def load(cls, path: str | Path) -> Features:

@@ -47,7 +47,7 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         return np.zeros(len(points), dtype=bool)
     x, y = points[:, :1], points[:, 1:]
     inside = (x >= boxes[:, 0]) & (x <= boxes[:, 2]) & (y >= boxes[:, 1]) & (y <= boxes[:, 3])
-    return inside.any(axis=1)
+    return np.asarray(inside.any(axis=1))
 
 
 def matches_outside_boxes(

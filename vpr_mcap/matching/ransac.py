@@ -72,7 +72,7 @@ def essential_inliers(
     if n < 5:
         return np.zeros(n, dtype=bool)
     na, nb = normalise_points(pts_a, K_a), normalise_points(pts_b, K_b)
-    focal = np.mean([K_a[0][0], K_a[1][1], K_b[0][0], K_b[1][1]])
+    focal = float(np.mean([K_a[0][0], K_a[1][1], K_b[0][0], K_b[1][1]]))
     still = np.linalg.norm(na - nb, axis=1) * focal <= threshold_px
     try:
         E, mask = cv2.findEssentialMat(

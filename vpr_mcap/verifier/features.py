@@ -15,6 +15,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -170,7 +171,7 @@ def design_matrix(columns: Columns, features: Sequence[Feature], fill: Mapping[s
     return np.column_stack(out) if out else np.zeros((len(icp_failed(columns)), 0))
 
 
-def columns_of_rows(rows: Sequence[Mapping[str, object]], names: Sequence[str]) -> dict[str, np.ndarray]:
+def columns_of_rows(rows: Sequence[Mapping[str, Any]], names: Sequence[str]) -> dict[str, np.ndarray]:
     """Columns (as :data:`Columns`) of dict rows such as :func:`vpr_mcap.verifier.rows.pair_rows` makes."""
     out: dict[str, np.ndarray] = {}
     for name in names:

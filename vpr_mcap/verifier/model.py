@@ -22,6 +22,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Literal, overload
 
 import numpy as np
 
@@ -205,6 +206,11 @@ class _Fields:
     def fail(self, key: str, what: str) -> InputError:
         return InputError(self.path, f"model field {self.prefix + key!r} {what}")
 
+    @overload
+    def number(self, key: str, value: object = ..., optional: Literal[False] = False) -> float: ...
+    @overload
+    def number(self, key: str, value: object = ..., optional: bool = ...) -> float | None: ...
+
     def number(self, key: str, value: object = ..., optional: bool = False) -> float | None:
         value = self.payload.get(key) if value is ... else value
         if value is None and optional:
@@ -231,6 +237,11 @@ class _Fields:
         if not isinstance(value, str) or not value:
             raise self.fail(key, "must be a non-empty string")
         return value
+
+    @overload
+    def obj(self, key: str, optional: Literal[False] = False) -> dict: ...
+    @overload
+    def obj(self, key: str, optional: bool = ...) -> dict | None: ...
 
     def obj(self, key: str, optional: bool = False) -> dict | None:
         value = self.payload.get(key)
@@ -299,7 +310,7 @@ def load_verifier(path: str | Path) -> Verifier:
     scorer_payload = f.obj("scorer")
     s = _Fields(scorer_payload, path, "scorer.")
     scorer = {"linear": lambda: _linear(s, len(features)), "trees": lambda: _trees(s, len(features))}.get(
-        scorer_payload.get("type"))
+        str(scorer_payload.get("type")))
     if scorer is None:
         raise s.fail("type", "must be 'linear' or 'trees'")
     fill = payload.get("fill", {})

@@ -27,6 +27,7 @@ from vpr_mcap.verifier.columns import ICP_FAILED, ICP_OK
 from vpr_mcap.verifier.features import columns_of_rows, split_method
 
 if TYPE_CHECKING:
+    from vpr_mcap.messages import Decoded
     from vpr_mcap.verifier.model import Verifier
 
 __all__ = ["LABEL_UNKNOWN", "pair_rows", "assess_pair"]
@@ -38,7 +39,7 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def pair_rows(msg: object, pair_list: str = "", source: str = "") -> list[dict]:
+def pair_rows(msg: Decoded, pair_list: str = "", source: str = "") -> list[dict]:
     """The rows (one per method variant) of one PairFeatures message, as dicts of column values."""
     label = msg.label if msg.label in (0, 1) else LABEL_UNKNOWN
     common = {
@@ -88,7 +89,7 @@ def pair_rows(msg: object, pair_list: str = "", source: str = "") -> list[dict]:
     return rows
 
 
-def assess_pair(model: Verifier, msg: object) -> tuple[float, float, int, str]:
+def assess_pair(model: Verifier, msg: Decoded) -> tuple[float, float, int, str]:
     """``(score, probability, accepted, decision)`` of one message by ``model``, on the row of its variant.
 
     ``probability`` is NaN, ``accepted`` -1 and ``decision`` "" where the model has no calibration /
@@ -114,4 +115,4 @@ def assess_pair(model: Verifier, msg: object) -> tuple[float, float, int, str]:
     result = model.assess(columns, source=f"pair {msg.pair_index}")
     if result.accepted is None:
         return float(result.score[0]), float(result.probability[0]), -1, ""
-    return float(result.score[0]), float(result.probability[0]), int(result.accepted[0]), str(result.decision[0])
+    return float(result.score[0]), float(result.probability[0]), int(result.accepted[0]), str(result.decision[0] if result.decision is not None else "")

@@ -100,7 +100,7 @@ def match_points(msg) -> rr.Points2D:
         for p in ann.points:
             xy.append((p.x, p.y))
             colors.append(_rgba8(ann.outline_color))
-            class_ids.append(FATE_CLASS_IDS.get(fate, len(FATE_CLASS_IDS)))
+            class_ids.append(FATE_CLASS_IDS.get(fate or "", len(FATE_CLASS_IDS)))
     return rr.Points2D(np.array(xy, dtype=np.float32).reshape(-1, 2), colors=np.array(colors, np.uint8).reshape(-1, 4),
                        class_ids=np.array(class_ids, dtype=np.uint16), radii=-2.0)  # negative radius: UI points
 

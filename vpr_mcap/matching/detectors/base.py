@@ -59,8 +59,8 @@ class NoDetector:
     Config = NoDetectorConfig
     thread_safe = True
 
-    def __init__(self, **options: object) -> None:
-        self.config = NoDetectorConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = NoDetectorConfig(**options)
 
     def config_key(self) -> str:
         return "none"

@@ -80,7 +80,7 @@ class YoloDetector:
     def detect(self, image_rgb: np.ndarray) -> Detections:
         image = to_rgb_uint8(image_rgb)
         c = self.config
-        result = self.model.predict(
+        results: Any = self.model.predict(  # ultralytics annotates a stream; without stream=True it is a list
             np.ascontiguousarray(image[:, :, ::-1]),  # ultralytics takes numpy images as BGR
             conf=c.confidence,
             iou=c.iou,
@@ -89,8 +89,8 @@ class YoloDetector:
             classes=self._ids,
             device=str(self.device),
             verbose=False,
-        )[0]
-        boxes = result.boxes
+        )
+        boxes = results[0].boxes
         xyxy = boxes.xyxy.cpu().numpy()
         h, w = image.shape[:2]
         xyxy[:, [0, 2]] = xyxy[:, [0, 2]].clip(0, w)

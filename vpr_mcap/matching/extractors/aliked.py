@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 import torch
@@ -27,7 +28,7 @@ class AlikedExtractor(PackagedExtractor):
     name = "aliked"
     Config = AlikedConfig
 
-    def __init__(self, **options: object) -> None:
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
         c = AlikedConfig(**options)
         if not c.fast:
             super().__init__(**options)  # the package's network

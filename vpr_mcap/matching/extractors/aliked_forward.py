@@ -221,10 +221,10 @@ class FastAliked:
         x3 = self.block3(F.avg_pool2d(x2, 4))
         x4 = self.block4(F.avg_pool2d(x3, 4))
         scales = [torch.selu_(conv(xs).contiguous(memory_format=torch.channels_last))
-                  for conv, xs in zip(self.aggregate, (x1, x2, x3, x4))]
+                  for conv, xs in zip(self.aggregate, (x1, x2, x3, x4), strict=True)]
         size = scales[0].shape[2:]
         s = F.conv2d(scales[0], self.score_in[0])
-        for xs, wi in zip(scales[1:], self.score_in[1:]):
+        for xs, wi in zip(scales[1:], self.score_in[1:], strict=True):
             low = F.conv2d(xs, wi)
             s = s + F.interpolate(low, size=size, mode="bilinear", align_corners=True)
         for conv in self.score_rest:

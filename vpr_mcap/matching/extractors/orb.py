@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -26,9 +27,9 @@ class OrbExtractor:
     version = "1"
     Config = OrbConfig
 
-    def __init__(self, **options: object) -> None:
-        self.config = c = OrbConfig(**options)  # type: ignore[arg-type]
-        self._orb = cv2.ORB_create(
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = c = OrbConfig(**options)
+        self._orb = cv2.ORB_create(  # pyright: ignore[reportAttributeAccessIssue]  # cv2's stubs omit the factories
             nfeatures=c.max_keypoints, scaleFactor=c.scale_factor, nlevels=c.n_levels, fastThreshold=c.fast_threshold
         )
 

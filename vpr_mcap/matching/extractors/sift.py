@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -25,9 +26,9 @@ class SiftExtractor:
     version = "1"
     Config = SiftConfig
 
-    def __init__(self, **options: object) -> None:
-        self.config = c = SiftConfig(**options)  # type: ignore[arg-type]
-        self._sift = cv2.SIFT_create(
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = c = SiftConfig(**options)
+        self._sift = cv2.SIFT_create(  # pyright: ignore[reportAttributeAccessIssue]  # cv2's stubs omit the factories
             nfeatures=c.max_keypoints, contrastThreshold=c.contrast_threshold, edgeThreshold=c.edge_threshold
         )
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -68,6 +69,7 @@ def conv_relu(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
     """ReLU(conv(x)) in place; on a oneDNN tensor by oneDNN directly, in the tensor's dtype."""
     if not x.is_mkldnn:
         return F.relu_(conv(x))
+    assert conv.bias is not None and not isinstance(conv.padding, str)  # SuperPoint's convolutions: bias, int padding
     weight, bias = conv.weight.to(x.dtype), conv.bias.to(x.dtype)
     return torch.relu_(torch.mkldnn_convolution(x, weight, bias, conv.padding, conv.stride, conv.dilation, conv.groups))
 
@@ -145,7 +147,7 @@ class SuperPoint(nn.Module):
         self.dtype = dtype  # of the convolutions; softmax, normalisation and keypoint selection are float32
         widths = [(1, 64), (64, 64), (64, 64), (64, 64), (64, 128), (128, 128), (128, 128), (128, 128)]
         names = ["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]
-        for name, (cin, cout) in zip(names, widths):
+        for name, (cin, cout) in zip(names, widths, strict=True):
             setattr(self, name, nn.Conv2d(cin, cout, 3, padding=1))
         self._encoder_names = names
         self.convPa = nn.Conv2d(128, 256, 3, padding=1)
@@ -220,8 +222,8 @@ class SuperPointExtractor:
     version = "2"  # 2: the authors' descriptor sampling and uint8 gray input (features changed)
     Config = SuperPointExtractorConfig
 
-    def __init__(self, **options: object) -> None:
-        self.config = c = SuperPointExtractorConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = c = SuperPointExtractorConfig(**options)
         network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
         self.network_config = SuperPointConfig(**network)
         self.device = resolve_device(c.device)

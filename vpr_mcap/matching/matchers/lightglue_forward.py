@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -84,7 +85,8 @@ class FeedForward:
 
     def __call__(self, x: torch.Tensor, message: torch.Tensor) -> torch.Tensor:
         hidden = torch.addmm(self.first_x(x), message, self.first_message.weight_t)
-        hidden = F.gelu(F.layer_norm(hidden, hidden.shape[-1:], *self.norm))
+        weight, bias = self.norm
+        hidden = F.gelu(F.layer_norm(hidden, hidden.shape[-1:], weight, bias))
         return x + self.second(hidden)
 
     def to(self, device: torch.device) -> FeedForward:
@@ -254,7 +256,7 @@ class LightGlueNet:
         return mutual & (scores > self.options.filter_threshold), best, scores
 
 
-def load_state_dict(path: str) -> dict[str, torch.Tensor]:
+def load_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     """A LightGlue checkpoint, with the package's renaming of its oldest parameter names applied."""
     sd = torch.load(path, map_location="cpu", weights_only=True)
     out = {}

@@ -7,6 +7,7 @@ The distance follows the descriptors: Hamming for binary (uint8) ones, L2 for fl
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,8 +39,8 @@ class RatioMatcher:
     Config = RatioConfig
     thread_safe = True  # a new OpenCV matcher per call
 
-    def __init__(self, **options: object) -> None:
-        self.config = RatioConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = RatioConfig(**options)
 
     def match(self, a: Features, b: Features) -> Matches:
         if len(a) < 2 or len(b) < 2:
@@ -61,8 +62,8 @@ class MutualMatcher:
     Config = MutualConfig
     thread_safe = True
 
-    def __init__(self, **options: object) -> None:
-        self.config = MutualConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = MutualConfig(**options)
 
     def match(self, a: Features, b: Features) -> Matches:
         if len(a) == 0 or len(b) == 0:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -38,20 +39,25 @@ class SuperGlueConfig:
     match_threshold: float = 0.2
 
 
-def mlp(channels: list[int]) -> nn.Sequential:
+def mlp(channels: list[int], zero_last_bias: bool = False) -> nn.Sequential:
     """1x1 Conv1d layers with BatchNorm + ReLU between them (none after the last): the checkpoint's layout."""
     layers: list[nn.Module] = []
     for i in range(1, len(channels)):
-        layers.append(nn.Conv1d(channels[i - 1], channels[i], kernel_size=1, bias=True))
+        last = nn.Conv1d(channels[i - 1], channels[i], kernel_size=1, bias=True)
+        layers.append(last)
         if i < len(channels) - 1:
             layers += [nn.BatchNorm1d(channels[i]), nn.ReLU()]
+        elif zero_last_bias and last.bias is not None:
+            nn.init.constant_(last.bias, 0.0)
     return nn.Sequential(*layers)
 
 
-def linear_of(conv: nn.Conv1d, bn: nn.BatchNorm1d | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def linear_of(conv: nn.Module, bn: nn.Module | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A 1x1 Conv1d as the (out, in) matrix and bias of a linear layer, an eval-mode BatchNorm after it folded in."""
+    assert isinstance(conv, nn.Conv1d) and conv.bias is not None, conv  # mlp()'s layers: Module to a type checker
     weight, bias = conv.weight[:, :, 0], conv.bias
     if bn is not None:
+        assert isinstance(bn, nn.BatchNorm1d) and bn.running_var is not None and bn.running_mean is not None, bn
         scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
         weight, bias = weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias
     return weight, bias
@@ -81,8 +87,7 @@ class KeypointEncoder(nn.Module):
 
     def __init__(self, dim: int, layers: list[int]) -> None:
         super().__init__()
-        self.encoder = mlp([3, *layers, dim])
-        nn.init.constant_(self.encoder[-1].bias, 0.0)
+        self.encoder = mlp([3, *layers, dim], zero_last_bias=True)
 
     def forward(self, kpts: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
         """(N,2) normalised xy, (N,) scores -> (N,D) token rows."""
@@ -113,7 +118,7 @@ class MultiHeadedAttention(nn.Module):
     def project(self, x: torch.Tensor) -> torch.Tensor:
         """(N, D) tokens -> (3, heads, N, head_dim): query, key and value of every token, one matrix product."""
         order = self.head_major()
-        weights, biases = zip(*(linear_of(p) for p in self.proj))
+        weights, biases = zip(*(linear_of(p) for p in self.proj), strict=True)
         qkv = F.linear(x, torch.cat([w[order] for w in weights]), torch.cat([b[order] for b in biases]))
         return qkv.view(-1, 3, self.num_heads, self.head_dim).permute(1, 2, 0, 3)
 
@@ -134,8 +139,7 @@ class AttentionalPropagation(nn.Module):
     def __init__(self, dim: int, num_heads: int) -> None:
         super().__init__()
         self.attn = MultiHeadedAttention(num_heads, dim)
-        self.mlp = mlp([2 * dim, 2 * dim, dim])
-        nn.init.constant_(self.mlp[-1].bias, 0.0)
+        self.mlp = mlp([2 * dim, 2 * dim, dim], zero_last_bias=True)
 
     def forward(self, x: torch.Tensor, m: int, cross: bool) -> torch.Tensor:
         """Both images' tokens, (M+N, D) with image 0 in the first ``m`` rows, updated; each image's source is
@@ -174,7 +178,7 @@ class AttentionalGNN(nn.Module):
     def forward(self, d0: torch.Tensor, d1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(M,D), (N,D) token rows through every layer."""
         x = torch.cat([d0, d1])
-        for layer, kind in zip(self.layers, self.kinds):
+        for layer, kind in zip(self.layers, self.kinds, strict=True):
             x = layer(x, len(d0), cross=kind == "cross")
         return x[: len(d0)], x[len(d0):]
 
@@ -333,10 +337,10 @@ class SuperGlue(nn.Module):
         self.kenc = KeypointEncoder(c.descriptor_dim, c.keypoint_encoder)
         self.gnn = AttentionalGNN(c.descriptor_dim, ["self", "cross"] * c.num_layer_pairs, c.num_heads)
         self.final_proj = nn.Conv1d(c.descriptor_dim, c.descriptor_dim, kernel_size=1)
-        self.register_parameter("bin_score", nn.Parameter(torch.tensor(1.0)))
+        self.bin_score = nn.Parameter(torch.tensor(1.0))
 
     @torch.no_grad()
-    def forward(self, data0: dict[str, torch.Tensor], data1: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def forward(self, data0: dict[str, Any], data1: dict[str, Any]) -> dict[str, torch.Tensor]:
         """Each input: keypoints (N,2) pixels, scores (N,), descriptors (N,D), image_size (W,H) tuple."""
         tokens = []
         with autocast(data0["keypoints"].device, self.dtype):
@@ -371,8 +375,8 @@ class SuperGlueMatcher:
     Config = SuperGlueMatcherConfig
     thread_safe = True  # a call changes no state: threads of one process may share one instance
 
-    def __init__(self, **options: object) -> None:
-        self.config = c = SuperGlueMatcherConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = c = SuperGlueMatcherConfig(**options)
         self.network_config = SuperGlueConfig(**{f: getattr(c, f) for f in SuperGlueConfig.__dataclass_fields__})
         self.device = resolve_device(c.device)
         self.dtype = compute_dtype(c.precision, self.device, safe_in_bf16=False)  # auto: fp32, unmeasured
