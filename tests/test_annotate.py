@@ -60,7 +60,7 @@ def test_verifier_separates_true_from_false_pairs(run):
 
 
 def test_every_input_message_is_copied_unchanged(run):
-    key = lambda r: (r.topic, r.log_time_ns, r.publish_time_ns, r.data)  # noqa: E731
+    key = lambda r: (r.topic, r.log_time_ns, r.publish_time_ns, r.data)
     src = Counter(key(r) for r in iter_raw_messages(run["drives"]["a"]))
     out = Counter(key(r) for r in iter_raw_messages(run["out"]) if not r.topic.startswith("/vpr/"))
     assert out == src
@@ -538,6 +538,7 @@ def test_three_way_decision_written_and_exported_and_evidence_of_another_matcher
     features = ("log1p(n_matches)", "log1p(n_matches@sift+icp)", "icp_failed")
     model = train(table, features, "sift+icp+yolo+ransac", config=TrainConfig(kind="logistic", folds=3),
                   rule=DecisionRule("margin", 1.0))
+    assert model.reject_threshold is not None and model.threshold is not None
     assert model.reject_threshold <= model.threshold and model.decision_rule == "margin 1"
     model.save(tmp_path / "v.json")
     out = tmp_path / "decided.vpr.mcap"

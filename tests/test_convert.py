@@ -50,6 +50,7 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
     for (t, img), ts in zip(by_topic["/stereo/centre/image"], cam, strict=True):
         assert img.frame_id == "stereo_centre_image" and img.timestamp.ToNanoseconds() == t
         raw = cv2.imread(str(src / "stereo" / "centre" / f"{ts}.png"), cv2.IMREAD_UNCHANGED)
+        assert raw is not None
         expected = cv2.cvtColor(raw, GBRG)
         got = codecs.decode_image(img)
         if lossless:
@@ -146,7 +147,9 @@ def test_crop_bottom_keeps_intrinsics_and_records_height(drive, tmp_path):
     msgs = list(iter_messages(out))
     assert {t for t, _, _ in msgs} == {"/stereo/centre/image", "/stereo/centre/camera_info", "/tf_static"}
     ts = source_stamps(drive, "stereo")[0]
-    full = cv2.cvtColor(cv2.imread(str(drive / "stereo" / "centre" / f"{ts}.png"), cv2.IMREAD_UNCHANGED), GBRG)
+    raw = cv2.imread(str(drive / "stereo" / "centre" / f"{ts}.png"), cv2.IMREAD_UNCHANGED)
+    assert raw is not None
+    full = cv2.cvtColor(raw, GBRG)
     first_image = next(m for t, _, m in msgs if t == "/stereo/centre/image")
     assert np.array_equal(codecs.decode_image(first_image), full[:18])
     K, w, h = codecs.intrinsics_from_calibration(next(m for t, _, m in msgs if t == "/stereo/centre/camera_info"))
@@ -161,7 +164,9 @@ def test_undistort_samples_the_lut_positions(drive, tmp_path):
     out = tmp_path / "drive.mcap"
     convert(drive, out, ConvertConfig(sensors=("stereo_centre",), undistort=True, lossless=True))
     ts = source_stamps(drive, "stereo")[0]
-    full = cv2.cvtColor(cv2.imread(str(drive / "stereo" / "centre" / f"{ts}.png"), cv2.IMREAD_UNCHANGED), GBRG)
+    raw = cv2.imread(str(drive / "stereo" / "centre" / f"{ts}.png"), cv2.IMREAD_UNCHANGED)
+    assert raw is not None
+    full = cv2.cvtColor(raw, GBRG)
     got = codecs.decode_image(next(m for t, _, m in iter_messages(out, ["/stereo/centre/image"])))
     assert np.array_equal(got[:, :-1], full[:, 1:])  # sample x+1: the image moves one column left
     assert not got[:, -1].any()  # sampled outside: black

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.skipif(not EE5346.is_dir(), reason="EE5346 data not pre
 class _CountingHandler(SimpleHTTPRequestHandler):
     requests: list[str]
 
-    def do_GET(self) -> None:  # noqa: N802 - http.server's name
+    def do_GET(self) -> None:  # http.server's name
         self.requests.append(self.path)
         super().do_GET()
 

@@ -353,7 +353,7 @@ def test_smoothing_moves_noisy_ins_towards_the_truth():
     assert lag_err == pytest.approx(rts_err, rel=0.05)  # half a second of look-ahead is nearly offline
     assert len(lag) == len(noisy)
     # attitude: smoothed yaw error no larger than the raw one
-    yaw = lambda P: np.arctan2(P[:, 1, 0], P[:, 0, 0])  # noqa: E731
+    yaw = lambda P: np.arctan2(P[:, 1, 0], P[:, 0, 0])
     raw_yaw = np.sqrt(np.mean(np.angle(np.exp(1j * (yaw(noisy) - yaw(truth)))) ** 2))
     rts_yaw = np.sqrt(np.mean(np.angle(np.exp(1j * (yaw(rts) - yaw(truth)))) ** 2))
     assert rts_yaw < raw_yaw

@@ -196,7 +196,7 @@ def test_match_fates_record_every_stage():
     b = stage.process_frame("d", 2, *frames[1])
     assert a.bonnet_rows == 0 and a.image_size == (320, 200)
     r = stage.match_frames(a, b)
-    in_box = lambda p: (p[:, 0] >= 100) & (p[:, 0] <= 200) & (p[:, 1] >= 50) & (p[:, 1] <= 150)  # noqa: E731
+    in_box = lambda p: (p[:, 0] >= 100) & (p[:, 0] <= 200) & (p[:, 1] >= 50) & (p[:, 1] <= 150)
     expected_dynamic = in_box(r.pts_a) | in_box(r.pts_b)
     assert expected_dynamic.any() and (~expected_dynamic).any()
     assert np.array_equal(r.keep_dynamic, ~expected_dynamic)

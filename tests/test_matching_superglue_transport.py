@@ -41,7 +41,7 @@ def float64_transport(scores: np.ndarray, alpha: float, iters: int = 100) -> np.
 def hostile(name: str) -> tuple[np.ndarray, float]:
     """Scores (float32 values) and a dustbin score; every case but the first puts exp out of float32's range."""
     rng = np.random.default_rng(zlib.crc32(name.encode()))
-    noise = lambda m, n, std=3.0: rng.standard_normal((m, n)) * std  # noqa: E731
+    noise = lambda m, n, std=3.0: rng.standard_normal((m, n)) * std
     alpha = 1.0
     if name == "random std 3":  # the network's usual range: no fallback needed
         s = noise(300, 280)

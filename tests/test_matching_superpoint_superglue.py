@@ -19,7 +19,7 @@ from vpr_mcap.matching.methods import official_weights_present as weights_presen
 from vpr_mcap.matching.weights import load_checkpoint
 
 
-def SuperPointSuperGlue(**options):  # noqa: N802 - the paper's method, as a test builds it
+def SuperPointSuperGlue(**options):  # the paper's method, as a test builds it
     return get_method("superpoint-superglue", options)
 
 MANIFEST = CHECKPOINT_MANIFEST
@@ -169,7 +169,9 @@ def test_superglue_outputs_are_mutual_and_thresholded():
     with torch.no_grad():  # GNN updates and positional code off, final projection = 20 * identity:
         for layer in sg.gnn.layers:  # scores become 25 * cosine, so identical sets match i <-> i
             layer.mlp[-1].weight.zero_()
-        sg.kenc.encoder[-1].weight.zero_()
+        last = sg.kenc.encoder[-1]
+        assert isinstance(last, torch.nn.Conv1d)
+        last.weight.zero_()
         sg.final_proj.weight.copy_(20 * torch.eye(256)[:, :, None])
         sg.final_proj.bias.zero_()
     n = 40

@@ -23,8 +23,8 @@ from vpr_mcap.errors import WorkerLost
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.ray
 
-from vpr_mcap.annotate.ray_executor import RayPassExecutor  # noqa: E402 - imports ray: after the skip above
-from vpr_mcap.matching import MatchingConfig  # noqa: E402 - after the skip above
+from vpr_mcap.annotate.ray_executor import RayPassExecutor  # imports ray: after the skip above
+from vpr_mcap.matching import MatchingConfig  # after the skip above
 
 EPOCH = "1700000000"
 

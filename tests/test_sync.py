@@ -252,7 +252,7 @@ class Float64Chain:
 
 def reference_icp(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``dst = R src + t`` by scipy's Wahba solver on the centred sets (not our SVD)."""
-    rotation, _ = Rotation.align_vectors(dst - dst.mean(axis=0), src - src.mean(axis=0))
+    rotation = Rotation.align_vectors(dst - dst.mean(axis=0), src - src.mean(axis=0))[0]
     R = rotation.as_matrix()
     return R, dst.mean(axis=0) - R @ src.mean(axis=0)
 

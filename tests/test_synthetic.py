@@ -57,7 +57,7 @@ def _bin(path: Path) -> np.ndarray:
     return np.fromfile(path, dtype="<f8").reshape(-1, 3)
 
 
-def _ins_rows(folder: Path) -> tuple[list[str], np.ndarray]:
+def _ins_rows(folder: Path) -> tuple[str, list[list[str]]]:
     lines = (folder / "gps" / "ins.csv").read_text().splitlines()
     rows = [line.split(",") for line in lines[1:]]
     return lines[0], rows
@@ -281,7 +281,8 @@ def test_day_and_night_surfaces_render_as_expected(traversals):
 
 def test_full_resolution_frame():
     world = SyntheticWorld(0)
-    T = pose_from_xyzrpy(*(STREET_ORIGIN + [10.0, -1.75, -1.5]), 0, 0, 0)
+    x, y, z = STREET_ORIGIN + [10.0, -1.75, -1.5]
+    T = pose_from_xyzrpy(x, y, z, 0, 0, 0)
     image = world.render(T, camera_matrix((1280, 960)), (1280, 960))
     assert image.shape == (960, 1280, 3) and bonnet_rows(960) == 160
     assert image[:800].std() > 20 and image[801:].std() < image[:800].std()
@@ -340,8 +341,8 @@ def _inliers(sift, g1, g2) -> int:
     good = [m for m, n in pairs if m.distance < 0.8 * n.distance]
     if len(good) < 8:
         return len(good)
-    p1 = np.float32([k1[m.queryIdx].pt for m in good])
-    p2 = np.float32([k2[m.trainIdx].pt for m in good])
+    p1 = np.array([k1[m.queryIdx].pt for m in good], dtype=np.float32)
+    p2 = np.array([k2[m.trainIdx].pt for m in good], dtype=np.float32)
     _, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, 2.0, 0.999)
     return 0 if mask is None else int(mask.sum())
 

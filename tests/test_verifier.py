@@ -192,6 +192,7 @@ def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
     fused = first.models[("Night", "pp+crayon+verifier")]
     assert fused.summary["chosen_by"]["cv"]["feature_set"] == "log+counts"  # the published counts help in CV
     assert fused.inputs == [METHOD, "crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
+    assert fused.reject_threshold is not None and fused.threshold is not None
     assert fused.reject_threshold <= fused.threshold
     assert fused.decision_rule == first.rules[("Night", fused.name)].rule.label
     d = rows[-1].as_dict()  # the three-way decision's counts on the test list
@@ -378,6 +379,7 @@ def test_train_command_makes_a_three_way_model(tmp_path, capsys):
     assert main(["train", str(features), "-o", str(out), "--method", METHOD, "--pair-lists", "Night-easy,Night-diff",
                  "--kind", "logistic", "--features", ",".join(FUSED), "--decision-rule", "margin 2"]) == 0
     model = load_verifier(out)
+    assert model.reject_threshold is not None and model.threshold is not None
     assert model.decision_rule == "margin 2" and model.reject_threshold < model.threshold
     assert model.inputs[1:] == ["crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
     for bad in ("margin", "median 2", "probability 1.5"):

@@ -12,19 +12,20 @@ import subprocess
 import sys
 from collections import Counter, defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pytest
 
 pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from rerun.chunk import RrdReader
 
-from converters.synthetic import SynthConfig, read_poses, write_traversal  # noqa: E402
-from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
-from vpr_mcap.annotate.draw import FATE_COLORS  # noqa: E402
-from vpr_mcap.cli import main  # noqa: E402
-from vpr_mcap.contract import (  # noqa: E402
+from converters.synthetic import SynthConfig, read_poses, write_traversal
+from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+from vpr_mcap.annotate.draw import FATE_COLORS
+from vpr_mcap.cli import main
+from vpr_mcap.contract import (
     FATE_DYNAMIC,
     FATE_KEPT,
     FATE_NO_DEPTH,
@@ -38,15 +39,15 @@ from vpr_mcap.contract import (  # noqa: E402
     TOPIC_SUBMAP,
     TOPIC_TF,
 )
-from vpr_mcap.geometry.se3 import invert, rotation_from_quaternion  # noqa: E402
-from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration  # noqa: E402
-from vpr_mcap.io.plugins import convert  # noqa: E402
-from vpr_mcap.io.reader import iter_messages  # noqa: E402
-from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
-from vpr_mcap.matching.detectors.base import Detections  # noqa: E402
-from vpr_mcap.matching.detectors.yolo import COCO_IDS  # noqa: E402
-from vpr_mcap.messages import ImageAnnotations, Point2, PointsAnnotation  # noqa: E402
-from vpr_mcap.view import archetypes  # noqa: E402
+from vpr_mcap.geometry.se3 import invert, rotation_from_quaternion
+from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration
+from vpr_mcap.io.plugins import convert
+from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.detectors.base import Detections
+from vpr_mcap.matching.detectors.yolo import COCO_IDS
+from vpr_mcap.messages import ImageAnnotations, Point2, PointsAnnotation
+from vpr_mcap.view import archetypes
 
 IMAGE = TOPIC_IMAGE
 FATES = list(FATE_COLORS)
@@ -87,7 +88,7 @@ def _messages(path: Path, topic: str) -> list[tuple[int, object]]:
     return [(t, msg) for _topic, t, msg in iter_messages(path, [topic])]
 
 
-def _rows(rrd: Path, entity: str, component: str) -> list[tuple[int | None, object]]:
+def _rows(rrd: Path, entity: str, component: str) -> list[tuple[int | None, Any]]:
     """(log_time ns or None when static, value) of one component of one entity, in logging order."""
     out = []
     for chunk in RrdReader(rrd).stream().to_chunks():

@@ -374,6 +374,7 @@ class OptionGroup:
 
     def given(self) -> dict[str, Any]:
         """The values given for the group's settings, by dotted key (for :func:`vpr_mcap.config.override`)."""
+        # a group (cli_options.py) is a dataclass, this base is not:
         return {f.default.key: getattr(self, f.name) for f in dataclasses.fields(self)  # type: ignore[arg-type]
                 if isinstance(f.default, Setting) and getattr(self, f.name) is not None}
 

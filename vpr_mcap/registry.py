@@ -43,7 +43,7 @@ class Plugin:
         """Import the plugin's class (or factory); any failure is one :class:`PluginError` naming it."""
         try:
             return EntryPoint(self.name, self.target, group(self.kind)).load()
-        except Exception as exc:  # noqa: BLE001 - a broken third-party module may raise anything on import
+        except Exception as exc:  # a broken third-party module may raise anything on import
             raise PluginError(f"{self.kind} plugin {self.name!r} of {self.distribution} ({self.target}) cannot be "
                               f"loaded: {type(exc).__name__}: {exc}") from exc
 
@@ -113,8 +113,8 @@ def declared(kind: str, name: str, options: dict[str, Any]) -> dict[str, Any]:
 def _default(f: dataclasses.Field) -> Any:
     if f.default is not dataclasses.MISSING:
         return f.default
-    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-        return f.default_factory()  # type: ignore[misc]
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
     return None
 
 

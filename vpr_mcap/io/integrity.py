@@ -184,7 +184,7 @@ def damage_outside_summary(path: Path, f) -> str:
     try:
         f.seek(0)
         summary = make_reader(f).get_summary()
-    except Exception:  # noqa: BLE001 - its CRC passed, so this is a bug; the message below still holds
+    except Exception:  # its CRC passed, so this is a bug; the message below still holds
         summary = None
     indexes = summary.chunk_indexes if summary else []
     first = summary.statistics.message_start_time if summary and summary.statistics else None
@@ -196,7 +196,7 @@ def damage_outside_summary(path: Path, f) -> str:
             if opcode != OP_CHUNK or length + 9 != ci.chunk_length:
                 return f"{where} is damaged: its record header does not match the index"
             get_chunk_data_stream(Chunk.read(ReadDataStream(f)), validate_crc=True)
-        except Exception as exc:  # noqa: BLE001 - any failure to decode this chunk is its damage
+        except Exception as exc:  # any failure to decode this chunk is its damage
             return f"{where} is damaged: {describe_damage(exc)}"
     return ("damaged between the chunks (a message index or metadata record): the data-section CRC does not "
             f"match, all {len(indexes)} chunks are intact")

@@ -132,7 +132,7 @@ def _instance(plugin: registry.Plugin) -> Converter:
     cls = plugin.load()
     try:
         return cls()
-    except Exception as exc:  # noqa: BLE001 - a third party's constructor may raise anything
+    except Exception as exc:  # a third party's constructor may raise anything
         raise registry.PluginError(f"converter plugin {plugin.name!r} of {plugin.distribution} ({plugin.target}) "
                                    f"cannot be created: {type(exc).__name__}: {exc}") from exc
 

@@ -11,9 +11,9 @@ import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
+import matplotlib.pyplot as plt  # backend must be chosen first
 
-from vpr_mcap.io.atomic import atomic_path  # noqa: E402
+from vpr_mcap.io.atomic import atomic_path
 
 __all__ = ["pr_figure_path", "figure_paths", "save_pr_figure", "coinciding"]
 

@@ -66,7 +66,8 @@ class Features:
         from vpr_mcap.io.atomic import atomic_output
 
         with atomic_output(path) as (_, handle):
-            np.savez(handle, **self.to_arrays())  # pyright: ignore[reportArgumentType]  # numpy's stub matches **arrays to allow_pickle
+            # numpy's stub matches **arrays against allow_pickle:
+            np.savez(handle, **self.to_arrays())  # pyright: ignore[reportArgumentType]
 
     @classmethod
     def load(cls, path: str | Path) -> Features:

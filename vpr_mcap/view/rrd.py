@@ -249,7 +249,8 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
                     writer.write(topic, t, msg)
                     if progress and report.messages % 256 == 0:
                         progress(report.messages)
-                rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))  # pyright: ignore[reportArgumentType]  # rerun's stub matches **values to drop_untyped_nones
+                # rerun's stub matches **values against drop_untyped_nones:
+                rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))  # pyright: ignore[reportArgumentType]
         finally:
             rec.disconnect()  # the SDK closes the pipe: the copy ends
         report.entities, report.skipped = writer.report_entities, writer.skipped

@@ -49,7 +49,7 @@ def fused_cross_attention(block: Any, x0: torch.Tensor, x1: torch.Tensor) -> tup
     submodules are its own attributes, which torch's Module typing cannot name)."""
     qk0, qk1 = block.to_qk(x0), block.to_qk(x1)
     v0, v1 = block.to_v(x0), block.to_v(x1)
-    heads = lambda t: t.unflatten(-1, (block.heads, -1)).transpose(1, 2)  # noqa: E731  (B, heads, N, dim)
+    heads = lambda t: t.unflatten(-1, (block.heads, -1)).transpose(1, 2)  # (B, heads, N, dim)
     qk0, qk1, v0, v1 = heads(qk0), heads(qk1), heads(v0), heads(v1)
     m0 = F.scaled_dot_product_attention(qk0, qk1, v1)  # default scale 1/sqrt(dim), the block's own
     m1 = F.scaled_dot_product_attention(qk1, qk0, v0)
@@ -65,7 +65,7 @@ class FastTransformerLayer(nn.Module):
         self.layer: Any = layer  # the package's TransformerLayer (its submodules are its own attributes)
         self.device, self.dtype, self.fused = device, dtype, fused
 
-    def forward(self, desc0, desc1, encoding0, encoding1, mask0=None, mask1=None):  # noqa: ANN001, ANN201
+    def forward(self, desc0, desc1, encoding0, encoding1, mask0=None, mask1=None):
         if mask0 is not None or mask1 is not None:  # padded batches (torch.compile path): the package's own
             return self.layer(desc0, desc1, encoding0, encoding1, mask0, mask1)
         with autocast(self.device, self.dtype):
