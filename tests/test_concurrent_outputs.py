@@ -105,7 +105,7 @@ def test_two_annotate_runs_onto_one_new_output_one_wins_and_the_other_says_so(dr
 def test_two_evaluate_runs_onto_one_new_report_folder(drives, model, tmp_path):
     out = tmp_path / "report"
     runs = [start_cli("evaluate", str(drives.parquet), "-o", str(out), "-q", *extra) for extra in
-            (["--model", str(model)], [])]
+            (["--model", str(model), "--in-sample"], [])]
     results = [(p.wait(timeout=600), p.stderr.read().strip().splitlines()) for p in runs]
     assert sorted(code for code, _ in results) == [0, 2], results
     winner = next(i for i, (code, _) in enumerate(results) if code == 0)
@@ -113,7 +113,7 @@ def test_two_evaluate_runs_onto_one_new_report_folder(drives, model, tmp_path):
     assert len(loser_err) == 1 and loser_err[0].startswith("error: ") and str(out) in loser_err[0], loser_err
     alone = tmp_path / "alone"
     assert main(["evaluate", str(drives.parquet), "-o", str(alone), "-q",
-                 *(["--model", str(model)] if winner == 0 else [])]) == 0
+                 *(["--model", str(model), "--in-sample"] if winner == 0 else [])]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in alone.iterdir())
     assert json.loads((out / "results.json").read_text()) == json.loads((alone / "results.json").read_text())
 

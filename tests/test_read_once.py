@@ -117,9 +117,10 @@ def test_train_and_evaluate_read_features_and_models_from_fifos(drives, model, f
     assert proc.returncode == 0, proc.stderr.decode()
     assert json.loads(trained.read_text())["scorer"] == json.loads(model.read_text())["scorer"]
     proc = vpr_mcap("evaluate", str(fifos.make("g.parquet", drives.parquet)), "--model", str(fifos.make("m.json", model)),
-                    "-o", str(tmp_path / "report"), "--json", "-q")
+                    "-o", str(tmp_path / "report"), "--json", "-q", "--in-sample")  # the model's own pairs
     assert proc.returncode == 0, proc.stderr.decode()
-    assert main(["evaluate", str(drives.parquet), "--model", str(model), "-o", str(tmp_path / "files"), "-q"]) == 0
+    assert main(["evaluate", str(drives.parquet), "--model", str(model), "-o", str(tmp_path / "files"), "-q",
+                 "--in-sample"]) == 0
     assert (tmp_path / "report" / "results.json").read_bytes() != b""
     piped, files = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("report", "files"))
     assert piped == files and piped["pair_lists"]
