@@ -78,6 +78,7 @@ def test_the_top_k_mode_and_keypoints_at_the_border_agree():
     check(compare(real_frame("day1.jpg", (96, 64)), threshold=0.0, max_keypoints=1024))
 
 
+@pytest.mark.slow
 def test_an_image_without_maxima_over_the_threshold_falls_back_to_the_mean_as_the_package():
     flat = np.full((64, 96, 3), 128, np.uint8)
     flat[20:40, 30:60] = 200

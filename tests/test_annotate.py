@@ -51,6 +51,7 @@ def run(tmp_path_factory):
     return {"root": root, "drives": drives, "truth": truth, "out": out, "report": report}
 
 
+@pytest.mark.slow
 def test_verifier_separates_true_from_false_pairs(run):
     msgs = list(iter_pair_features(run["out"]))
     labels = np.array([m.label for m in msgs])
@@ -59,6 +60,7 @@ def test_verifier_separates_true_from_false_pairs(run):
     assert ap > labels.mean() + 0.3, (ap, labels.mean())
 
 
+@pytest.mark.slow
 def test_every_input_message_is_copied_unchanged(run):
     key = lambda r: (r.topic, r.log_time_ns, r.publish_time_ns, r.data)
     src = Counter(key(r) for r in iter_raw_messages(run["drives"]["a"]))
@@ -95,6 +97,7 @@ def test_per_frame_work_once_per_distinct_frame(run):
     assert report.cache_hits == 0
 
 
+@pytest.mark.slow
 def test_rerun_hits_the_cache_and_gives_the_same_features(run):
     again = run["root"] / "again.vpr.mcap"
     report = annotate(run["drives"]["a"], again, run["drives"]["b"], config=_config(run["root"] / "cache"))
@@ -154,6 +157,7 @@ def test_one_message_per_query_frame_on_every_image_and_annotation_topic(run):
                                                                    for i in range(pairs_per_query[t])]
 
 
+@pytest.mark.slow
 def test_pair_files_csv_and_ee5346(run, tmp_path):
     msgs = list(iter_pair_features(run["out"]))[:3]
     csv = tmp_path / "pairs.csv"
@@ -170,6 +174,7 @@ def test_pair_files_csv_and_ee5346(run, tmp_path):
         assert report.extractions == 0
 
 
+@pytest.mark.slow
 def test_pair_index_is_the_line_of_a_list_not_in_time_order(run, tmp_path):
     """Positives first, then negatives latest query first: export's pair_index must name the list's line."""
     msgs = list(iter_pair_features(run["out"]))
@@ -265,6 +270,7 @@ def test_automatic_pairs_positives_hard_and_random_negatives():
     assert len(automatic_pairs(q, r, PairSelectionConfig(max_pairs=7), False)) == 7
 
 
+@pytest.mark.slow
 def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     from vpr_mcap.learn.export import export_table
     from vpr_mcap.learn.schema import column_as_float
@@ -287,6 +293,7 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     assert provenance["model.name"] == "m.json" and provenance["model.content_hash"].startswith("sha256:")
 
 
+@pytest.mark.slow
 def test_verifier_probability_and_decision_are_written_and_exported(run, tmp_path):
     """A calibrated verifier on our own pipeline's features: probability and accept flag per pair, in MCAP and Parquet."""
     from vpr_mcap.learn.export import export_table
@@ -323,6 +330,7 @@ def test_verifier_probability_and_decision_are_written_and_exported(run, tmp_pat
     assert select_rows(table, "sift+icp+yolo+ransac").column("accepted").null_count == len(rows)
 
 
+@pytest.mark.slow
 def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_path):
     import dataclasses
     import gc
@@ -362,6 +370,7 @@ def test_pair_pass_holds_at_most_the_lru_and_reloads_frames_from_disk(run, tmp_p
     assert vpr(held) == first
 
 
+@pytest.mark.slow
 def test_smoothing_is_fixed_lag_by_default_selectable_and_recorded(run, tmp_path):
     """Issue 8: annotate used raw INS under the submap. The streaming fixed-lag smoother is the default;
     ``--smoothing none|fixed_lag|rts`` picks another, the output records it, and it moves the ICP features
@@ -432,6 +441,7 @@ def bench_module(name: str):
     return module
 
 
+@pytest.mark.slow
 def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_poses(run, tmp_path, monkeypatch):
     import vpr_mcap.annotate.candidates as candidates
     import vpr_mcap.io.index as index
@@ -525,6 +535,7 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
     assert {img.frame_id for _, _, img in iter_messages(run["out"], ["/vpr/pair_image"])} == {""}
 
 
+@pytest.mark.slow
 def test_three_way_decision_written_and_exported_and_evidence_of_another_matcher(run, tmp_path):
     """A verifier with a decision rule and a feature of another variant: annotate writes its decision per pair
     (the one the exported rows give); a second matcher's run of the same pairs, exported under the same list

@@ -33,6 +33,7 @@ def _features_as_before(now_pair: dict, before_pair: dict) -> dict:
 
 
 @pytest.mark.parametrize("run", ["cross", "same_drive"])
+@pytest.mark.slow
 def test_pairs_equal_the_previous_output(now, before, run):
     got, want = now[run]["pairs"], before[run]["pairs"]
     assert len(got) == len(want) > 5
@@ -47,6 +48,7 @@ def test_pairs_equal_the_previous_output(now, before, run):
 
 
 @pytest.mark.parametrize("run", ["cross", "same_drive"])
+@pytest.mark.slow
 def test_query_frames_and_parquet_rows_equal_the_previous_output(now, before, run):
     got, want = now[run]["frames"], before[run]["frames"]  # detections and submap per query frame
     assert sorted(got) == sorted(want) and len(want) > 5

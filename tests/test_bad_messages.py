@@ -126,6 +126,7 @@ BAD_IMAGES = {  # name -> (what the message holds, the reason said)
 
 
 @pytest.mark.parametrize("kind", list(BAD_IMAGES))
+@pytest.mark.slow
 def test_a_bad_query_image_is_skipped_with_its_pairs_and_with_strict_is_an_error(drives, tmp_path, capsys, kind):
     index, t, n_pairs = image_index_with_pairs(drives)
     make, reason = BAD_IMAGES[kind]
@@ -158,6 +159,7 @@ def test_a_bad_query_image_is_skipped_with_its_pairs_and_with_strict_is_an_error
     assert not strict.exists() and not list(tmp_path.glob(".strict*")) and digest(drive, drives.b) == before
 
 
+@pytest.mark.slow
 def test_a_bad_reference_image_drops_the_pairs_that_need_it(drives, tmp_path, capsys):
     clean = features(drives.annotated)
     t = max({f.reference_timestamp for f in clean}, key=lambda r: sum(f.reference_timestamp == r for f in clean))
@@ -223,6 +225,7 @@ BAD_CLOUDS = {
 
 
 @pytest.mark.parametrize("kind", list(BAD_CLOUDS))
+@pytest.mark.slow
 def test_a_bad_point_cloud_is_skipped_or_repaired_through_annotate_submap_and_view(drives, tmp_path, capsys, kind):
     change, reason, outcome = BAD_CLOUDS[kind]
     drive = tampered(drives.a, tmp_path / "a.mcap", {LIDAR: _cloud(change)})
@@ -271,6 +274,7 @@ def _pose(change: Callable[[object], None]) -> Change:
     ("zero-quaternion", lambda p: [setattr(p.orientation, k, 0.0) for k in "xyzw"],
      "orientation is no rotation (quaternion of length 0)"),
 ])
+@pytest.mark.slow
 def test_a_non_finite_pose_is_skipped(drives, tmp_path, capsys, kind, change, reason):
     drive = tampered(drives.a, tmp_path / "a.mcap", {POSE: _pose(change)})
     t = [r.log_time_ns for r in iter_raw_messages(drive, [POSE])][80]
@@ -284,6 +288,7 @@ def test_a_non_finite_pose_is_skipped(drives, tmp_path, capsys, kind, change, re
     assert problems_record(out)["skipped_by_topic"] == {str(drive): {POSE: 1}}
 
 
+@pytest.mark.slow
 def test_a_pose_in_another_frame_is_skipped_not_the_drive(drives, tmp_path, capsys):
     def other_frame(i, raw, m):
         if i != 80:
@@ -299,6 +304,7 @@ def test_a_pose_in_another_frame_is_skipped_not_the_drive(drives, tmp_path, caps
             in capsys.readouterr().err)
 
 
+@pytest.mark.slow
 def test_a_repeated_pose_stamp_is_dropped_and_changes_nothing(drives, tmp_path, capsys):
     """The same INS sample recorded twice: the second is dropped, so the output is the clean run's."""
     drive = tampered(drives.a, tmp_path / "a.mcap", {POSE: lambda i, raw, m: [raw, raw] if i == 80 else None})
@@ -314,6 +320,7 @@ def test_a_repeated_pose_stamp_is_dropped_and_changes_nothing(drives, tmp_path, 
                                                "before it")
 
 
+@pytest.mark.slow
 def test_a_backward_step_of_the_ins_clock_splits_the_track(drives, tmp_path, capsys):
     """Samples 80-89 recorded 0.3 s early (in file order, after sample 79): they are dropped, the track is split
     between sample 79 and sample 90, and the image and scans in between have no pose and are skipped."""
@@ -374,6 +381,7 @@ def _set_k(m, index: int, value: float) -> None:
     ("no-size", lambda m: (setattr(m, "width", 0), setattr(m, "height", 0)), None,
      f"{CALIBRATION} at {{t}} ns: calibration size is 0x0"),
 ])
+@pytest.mark.slow
 def test_a_calibration_that_cannot_be_right_is_refused(drives, tmp_path, capsys, kind, change, only, words):
     drive = tampered(drives.a, tmp_path / "a.mcap", {CALIBRATION: _calibration(change, only)})
     t = [r.log_time_ns for r in iter_raw_messages(drive, [CALIBRATION])][only or 0]
@@ -385,6 +393,7 @@ def test_a_calibration_that_cannot_be_right_is_refused(drives, tmp_path, capsys,
     assert not out.exists() and not list(tmp_path.glob(".a.vpr*")) and digest(drive) == before
 
 
+@pytest.mark.slow
 def test_a_drive_without_lidar_is_said_once_before_the_work_and_recorded(drives, tmp_path, capsys):
     drive = tampered(drives.a, tmp_path / "a.mcap", {LIDAR: lambda i, raw, m: []})
     out = tmp_path / "a.vpr.mcap"
@@ -422,6 +431,7 @@ class CountingExecutor(PassExecutor):
         return job
 
 
+@pytest.mark.slow
 def test_a_query_frame_with_many_pairs_is_matched_a_window_at_a_time_and_drawn_capped(drives, tmp_path_factory):
     from converters.synthetic import SynthConfig, write_traversal
     from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
@@ -461,6 +471,7 @@ def test_a_query_frame_with_many_pairs_is_matched_a_window_at_a_time_and_drawn_c
     assert times[0] == q[2] and times[-1] < q[3] and len(set(times)) == 40
 
 
+@pytest.mark.slow
 def test_export_skips_pair_features_that_do_not_parse_and_says_which_pairs_annotate_dropped(drives, tmp_path, capsys):
     import pyarrow.parquet as pq
 

@@ -27,6 +27,7 @@ def _batch(capsys, manifest, cache, *extra) -> tuple[int, dict | None, list[str]
     return code, json.loads(captured.out) if captured.out.strip() else None, captured.err.strip().splitlines()
 
 
+@pytest.mark.slow
 def test_batch_writes_each_row_as_annotate_would_skips_finished_and_refuses_stale(drives, tmp_path, capsys,
                                                                                   monkeypatch):
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
@@ -83,6 +84,7 @@ def test_a_bad_manifest_is_one_line_exit_2_before_any_work(drives, tmp_path, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["jobs.csv"]  # no cache, no output
 
 
+@pytest.mark.slow
 def test_a_failing_row_leaves_no_output_and_the_other_rows_are_written(drives, tmp_path, capsys):
     bad_pairs = tmp_path / "bad.csv"
     bad_pairs.write_text("query_timestamp,reference_timestamp\n1,2\n")  # no image near these times

@@ -104,6 +104,7 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"vpr-mcap {version('vpr-mcap')}"
 
 
+@pytest.mark.slow
 def test_shell_completion_is_on():
     script = subprocess.run([CLI, "--show-completion", "bash"], capture_output=True, text=True)
     assert script.returncode == 0 and "_VPR_MCAP_COMPLETE" in script.stdout
@@ -113,6 +114,7 @@ def test_shell_completion_is_on():
     assert done.stdout.split() == ["superpoint-superglue"]
 
 
+@pytest.mark.slow
 def test_json_on_every_writing_command(drives, models, tmp_path, capsys):
     for name, args in writing_commands(drives, models, tmp_path / "x").items():
         out = tmp_path / name
@@ -134,6 +136,7 @@ def _json(capsys, args):
     return capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_quiet_prints_nothing_and_verbose_prints_more(drives, tmp_path, capsys):
     lines = {}
     for flag in ("-q", None, "-v"):
@@ -148,6 +151,7 @@ def test_quiet_prints_nothing_and_verbose_prints_more(drives, tmp_path, capsys):
     assert len(lines["-v"]) > 1 and any("CRCs verified" in line for line in lines["-v"])
 
 
+@pytest.mark.slow
 def test_verbose_adds_details_on_every_writing_command(drives, models, tmp_path, capsys):
     for name, args in writing_commands(drives, models, tmp_path / "x").items():
         if name in ("demo", "reproduce-ee5346"):  # the slow ones; their -v lines come from the same Ui.detail
@@ -304,6 +308,7 @@ def test_signals_stop_with_their_status_one_line_and_no_files(drives, tmp_path, 
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_annotate(drives, tmp_path):
     target = tmp_path / "out.vpr.mcap"
     args = drives.annotate_args(drives.a, drives.b, target)

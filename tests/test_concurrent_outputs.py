@@ -87,6 +87,7 @@ def start_cli(*args: str) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_two_annotate_runs_onto_one_new_output_one_wins_and_the_other_says_so(drives, tmp_path):
     out = tmp_path / "shared.vpr.mcap"
     runs = {n: start_cli(*drives.annotate_args(drives.a, drives.b, out, "--max-pairs", str(n), "-q")) for n in (4, 1)}
@@ -102,6 +103,7 @@ def test_two_annotate_runs_onto_one_new_output_one_wins_and_the_other_says_so(dr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shared.vpr.mcap"]
 
 
+@pytest.mark.slow
 def test_two_evaluate_runs_onto_one_new_report_folder(drives, model, tmp_path):
     out = tmp_path / "report"
     runs = [start_cli("evaluate", str(drives.parquet), "-o", str(out), "-q", *extra) for extra in
@@ -118,6 +120,7 @@ def test_two_evaluate_runs_onto_one_new_report_folder(drives, model, tmp_path):
     assert json.loads((out / "results.json").read_text()) == json.loads((alone / "results.json").read_text())
 
 
+@pytest.mark.slow
 def test_two_annotate_runs_with_overwrite_both_succeed_and_the_file_is_whole(drives, tmp_path):
     out = tmp_path / "o.vpr.mcap"
     assert main(drives.annotate_args(drives.a, drives.b, out, "--max-pairs", "2", "-q")) == 0
@@ -139,6 +142,7 @@ with command_outputs(overwrite=False):
 """
 
 
+@pytest.mark.slow
 def test_a_run_writing_an_output_holds_it_the_next_is_refused_or_with_overwrite_waits(drives, tmp_path, capsys):
     out = tmp_path / "f.parquet"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -110,6 +110,7 @@ def test_a_bad_configuration_file_is_one_line_exit_2_and_no_output(drives, tmp_p
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_config_file_sets_the_run_and_options_override_it(drives, tmp_path):
     path = tmp_path / "run.toml"
     path.write_text(CONFIG)
@@ -127,6 +128,7 @@ def test_config_file_sets_the_run_and_options_override_it(drives, tmp_path):
         "/vpr/submap", "/vpr/detections", "/vpr/matches", "/vpr/pair_features"}
 
 
+@pytest.mark.slow
 def test_config_from_an_annotated_file_repeats_its_vpr_messages_byte_for_byte(drives, tmp_path, capsys):
     first = tmp_path / "first.vpr.mcap"
     toml = tmp_path / "run.toml"

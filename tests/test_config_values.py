@@ -152,6 +152,7 @@ def test_a_bad_recorded_configuration_is_one_line(drives, tmp_path, capsys, conf
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_recording_never_sets_this_machines_paths(drives, tmp_path, monkeypatch):
     """The sender's cache folder and weights folders are not used, not even created: this machine's are."""
     elsewhere = tmp_path / "sender"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyarrow.compute as pc
+import pytest
 import torch
 
 from vpr_mcap.annotate import PairSelectionConfig
@@ -14,6 +15,7 @@ from vpr_mcap.learn.schema import read_table
 torch.set_num_threads(1)
 
 
+@pytest.mark.slow
 def test_small_demo_separates_true_from_false_pairs(tmp_path):
     cfg = DemoConfig(frames=12, pairs=PairSelectionConfig(positive_radius_m=3.0, negative_radius_m=10.0))
     result = run_demo(tmp_path, cfg)

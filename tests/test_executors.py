@@ -90,6 +90,7 @@ def _run(capsys, args) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.slow
 def test_workers_2_write_the_bytes_of_workers_1(drives, tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
     cache = tmp_path / "cache"
@@ -126,6 +127,7 @@ def _interrupt_at_the_first_pair(drives, tmp_path, executor, before=lambda: None
     return out.parent
 
 
+@pytest.mark.slow
 def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
     workers: list[psutil.Process] = []
 
@@ -156,6 +158,7 @@ def _learned_inline_at_one_thread(drives, tmp_path):
     return config, one
 
 
+@pytest.mark.slow
 def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the_same_torch_threads(drives,
                                                                                                      tmp_path,
                                                                                                      monkeypatch):
@@ -168,6 +171,7 @@ def test_a_learned_matcher_on_2_processes_writes_the_bytes_of_one_process_at_the
     assert (tmp_path / "two.vpr.mcap").read_bytes() == (tmp_path / "one.vpr.mcap").read_bytes()
 
 
+@pytest.mark.slow
 def test_threads_write_the_bytes_of_the_inline_pass_at_one_torch_thread(drives, tmp_path, monkeypatch):
     """ALIKED+LightGlue on 2 threads of this process sharing one model: the inline pass's bytes at 1 torch thread
     (each job runs torch at 1 thread), and torch's thread count back as it was once the executor closes."""
@@ -231,6 +235,7 @@ def test_threads_call_a_plugin_not_declared_thread_safe_one_job_at_a_time(thread
     assert shared.method.extractor.name == "probe" and shared.detector.name == "none"
 
 
+@pytest.mark.slow
 def test_an_interrupted_threads_run_leaves_no_file_and_no_thread(drives, tmp_path):
     folder = _interrupt_at_the_first_pair(drives, tmp_path, ThreadPassExecutor(2))
     assert list(folder.iterdir()) == []

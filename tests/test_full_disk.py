@@ -93,6 +93,7 @@ def assert_named_refusal(code: int, stderr: str, output: Path, reason: str) -> N
 @SMALL_DISK
 @pytest.mark.parametrize("name", ["synth", "convert", "submap", "annotate", "export", "view", "train (a file)",
                                   "train (a folder)", "evaluate", "import-ee5346", "reproduce-ee5346", "demo"])
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_naming_the_file_and_leaves_nothing(drives, model, tmp_path, name):
     if "ee5346" in name and not EE5346.is_dir():
         pytest.skip("EE5346 data not present")
@@ -111,6 +112,7 @@ def test_a_full_disk_is_one_line_naming_the_file_and_leaves_nothing(drives, mode
 
 
 @SMALL_DISK
+@pytest.mark.slow
 def test_a_disk_that_fills_half_way_through_a_folder_output_takes_back_what_was_written(drives, model, tmp_path):
     """The report's first files fit, a later one does not: those written are removed again, and the folders."""
     disk = tmp_path / "disk"
@@ -126,6 +128,7 @@ def test_a_disk_that_fills_half_way_through_a_folder_output_takes_back_what_was_
 
 
 @pytest.mark.parametrize("name", ["convert", "export", "evaluate"])
+@pytest.mark.slow
 def test_a_file_size_limit_is_one_line_naming_the_file_and_leaves_nothing(drives, model, tmp_path, name):
     args, output = commands(drives, model, tmp_path / "out")[name]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -133,6 +133,7 @@ def vpr_messages(path) -> list:
     return [m for m in messages(path) if m[0].startswith("/vpr/")]
 
 
+@pytest.mark.slow
 def test_corrupted_drives_through_every_command_that_reads_them(drives, tmp_path, capsys):
     clean_info = _info_json(capsys, drives.a)
     assert main(["submap", str(drives.a), "-o", str(tmp_path / "clean.sub.mcap"), "-q"]) == 0
@@ -217,6 +218,7 @@ def _damage_entry(path, how: str, rng) -> None:
 DAMAGES = ("truncate", "flip", "zero", "empty", "foreign", "rekeyed")
 
 
+@pytest.mark.slow
 def test_corrupted_frame_cache_entries_are_recomputed_and_change_nothing(drives, tmp_path, capsys, caplog):
     clean = [m for m in messages(drives.annotated) if m[0].startswith("/vpr/")]
     entries = sorted(drives.cache.rglob("*.npz"))
@@ -302,6 +304,7 @@ def _pair_list_variants(text: str, seed: int):
     yield "negative", text.replace(lines[1].split(",")[0], "-" + lines[1].split(",")[0], 1).encode()
 
 
+@pytest.mark.slow
 def test_corrupted_pair_lists_are_refused_by_line_or_read_as_written(drives, tmp_path, capsys):
     from vpr_mcap.annotate.candidates import PairSelectionConfig, pairs_from_list, read_track
 
@@ -341,6 +344,7 @@ def test_corrupted_pair_lists_are_refused_by_line_or_read_as_written(drives, tmp
             assert len(err) == 1 and f"{name}.csv" in err[0] and not out.exists()
 
 
+@pytest.mark.slow
 def test_a_pair_list_out_of_time_order_keeps_its_order_through_annotate_and_export(drives, tmp_path):
     """Issue 9 item 3 through the commands: pair_index is the line of the list, whatever the times."""
     import pyarrow.parquet as pq

@@ -79,6 +79,7 @@ def get(matchers: dict, name: str):
 
 
 @pytest.mark.parametrize("name", OFFLINE)
+@pytest.mark.slow
 def test_reframed_frame_matches_at_ground_truth(matchers, name):
     m = get(matchers, name)
     pa, pb = verified(m, "day0", "reframed")
@@ -89,6 +90,7 @@ def test_reframed_frame_matches_at_ground_truth(matchers, name):
     assert len(qa) < len(pa) / 5
 
 
+@pytest.mark.slow
 def test_cross_season_pair_learned_matcher(matchers):
     m = get(matchers, "aliked-lightglue")
     same_place = len(verified(m, "day0", "day1")[0])

@@ -77,6 +77,7 @@ def match_set(method, features) -> set[tuple[int, int]]:
 
 
 @needs_lightglue
+@pytest.mark.slow
 def test_fused_cross_attention_equals_the_packages():
     """Same weights, same inputs: the fused block and the package's block agree to float rounding."""
     from vpr_mcap.matching.matchers.lightglue import FastTransformerLayer, fused_cross_attention
@@ -94,6 +95,7 @@ def test_fused_cross_attention_equals_the_packages():
 
 
 @needs_lightglue
+@pytest.mark.slow
 def test_fused_matcher_gives_the_previous_matches_on_real_frames():
     features = real_features()
     fused = get_method("aliked-lightglue", runtime={"device": "cpu"})
@@ -103,6 +105,7 @@ def test_fused_matcher_gives_the_previous_matches_on_real_frames():
 
 
 @needs_lightglue
+@pytest.mark.slow
 def test_bf16_lightglue_keeps_the_matches_of_fp32():
     """bfloat16 layers, float32 assignment: most matches identical, the count close, scores float32 in (0, 1]."""
     features = real_features()
@@ -129,6 +132,7 @@ def test_stage_hands_device_and_precision_to_the_plugins_that_take_them():
     assert sift.method.name == "sift"  # OpenCV plugins declare neither option and get neither
 
 
+@pytest.mark.slow
 def test_superglue_precision_runs_the_gnn_only_in_bf16():
     """SuperGlue in bf16: the transport and the scores stay float32; auto keeps float32 (not measured)."""
     method = get_method("superpoint-superglue", {"random_weights": True, "max_keypoints": 64},
@@ -200,6 +204,7 @@ def test_bad_device_or_precision_is_refused_before_any_work(drives, tmp_path, ca
 
 
 @needs_lightglue
+@pytest.mark.slow
 def test_device_and_precision_are_recorded_and_repeat_from_the_record(drives, tmp_path):
     """--precision bf16 --device cpu: the config record keeps the choices, the runtime record what ran;
     --config-from repeats the run with them; a TOML file sets them the same way."""

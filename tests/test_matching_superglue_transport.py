@@ -107,6 +107,7 @@ def fallback_lines(monkeypatch) -> list[int]:
 
 
 @pytest.mark.parametrize("name", CASES)
+@pytest.mark.slow
 def test_transport_equals_float64_log_domain(name, monkeypatch):
     scores, alpha = hostile(name)
     redone = fallback_lines(monkeypatch)
@@ -119,6 +120,7 @@ def test_transport_equals_float64_log_domain(name, monkeypatch):
 
 @pytest.mark.parametrize("name", ["random std 50", "uniform +-10000", "all-dustbin rows", "column ramp 0..3000",
                                   "N=1", "700x600 peaky"])
+@pytest.mark.slow
 def test_log_domain_fallback_equals_float64(name, monkeypatch):
     """The guard for sums too small to trust, which the drift rule and the dustbins leave almost idle: raising the
     exponent floor raises the bound, so that some (at the highest floor nearly all) row and column updates fall
@@ -136,6 +138,7 @@ def test_log_domain_fallback_equals_float64(name, monkeypatch):
     assert shares[0] > 0.9 and any(0.01 < s < 0.9 for s in shares), shares  # all, and a part of them
 
 
+@pytest.mark.slow
 def test_authors_float32_log_domain_misses_the_tolerance_on_wide_ranges():
     """Why the solver sums its potentials in float64: the authors' float32 iterations (Z + v rounded to float32
     before each logsumexp) are off by far more than float32's rounding where the scores span thousands."""

@@ -140,6 +140,7 @@ CASES = [(image, cut) for image in ("noise", "odd-size", "mostly-flat") for cut 
 
 
 @pytest.mark.parametrize("image_name, cut", [*CASES, ("mostly-flat", "inside-tie")])
+@pytest.mark.slow
 def test_superpoint_equals_reference(image_name, cut):
     state = he_state(official_shapes("superpoint_v1.pth"), seed=2)
     gray = gray_images()[image_name]
@@ -310,6 +311,7 @@ def reference_superglue(data0: dict, data1: dict, state: dict, iters: int = 100,
     return log_z, np.stack([rows[keep], best0[keep]], 1)
 
 
+@pytest.mark.slow
 def test_superglue_equals_reference():
     """Same log assignment (float32 against float64: 1e-4 on log values up to ~40) and the same matches."""
     state = he_state(official_shapes("superglue_outdoor.pth"), seed=4)

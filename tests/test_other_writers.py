@@ -69,6 +69,7 @@ def _combinations():
 COMBINATIONS = list(_combinations())
 
 
+@pytest.mark.slow
 def test_every_writer_option_combination_is_read_like_the_original(drives, tmp_path):
     """All 64 flag settings x chunking, compression and index choices (1024 files): the layout check passes,
     info says what it says of the original, messages, metadata, counts and image times are the same."""

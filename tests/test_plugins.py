@@ -117,6 +117,7 @@ def test_a_third_party_extractor_is_found_listed_and_combined_by_configuration(t
     assert np.median(shift[:, 0]) == 16 and np.median(shift[:, 1]) == 0  # the crop's known offset
 
 
+@pytest.mark.slow
 def test_a_third_party_processor_and_extractor_run_through_annotate(third_party, tmp_path):
     """No line of the project changes: the distribution on the path, its names in a configuration file."""
     from annotate_golden import drives

@@ -55,6 +55,7 @@ class LateEcho(Processor):
         return out
 
 
+@pytest.mark.slow
 def test_output_in_log_time_order_even_when_a_processor_emits_into_the_past(drive, tmp_path):
     out = tmp_path / "echo.mcap"
     report = run_processors(drive, out, [LateEcho(hold=3)])

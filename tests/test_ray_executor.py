@@ -46,6 +46,7 @@ def local_ray():
         shutil.rmtree(RAY_TEMP, ignore_errors=True)
 
 
+@pytest.mark.slow
 def test_the_test_ray_instance_keeps_its_session_in_a_folder_removed_afterwards(local_ray):
     temp = Path(ray._private.worker.global_worker.current_temp_dir)
     assert temp == RAY_TEMP and (temp / "session_latest").exists()  # not /tmp/ray, which nothing cleans
@@ -97,6 +98,7 @@ def _cold(inline) -> None:
     shutil.rmtree(inline["config"].cache_dir, ignore_errors=True)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_job_is_retried_and_the_output_is_the_inline_bytes(local_ray, drives, inline,
                                                                                  monkeypatch):
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
@@ -113,6 +115,7 @@ def test_a_worker_killed_mid_job_is_retried_and_the_output_is_the_inline_bytes(l
     assert not psutil.pid_exists(killer.killed[0][0])
 
 
+@pytest.mark.slow
 def test_when_retries_run_out_the_run_fails_and_nothing_half_written_appears(local_ray, drives, inline):
     _cold(inline)
     folder = inline["root"] / "failed"
@@ -126,6 +129,7 @@ def test_when_retries_run_out_the_run_fails_and_nothing_half_written_appears(loc
     assert killer.killed and list(folder.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_batch_on_ray_writes_each_row_as_its_own_run_and_a_rerun_skips_them(local_ray, drives, inline,
                                                                            monkeypatch):
     monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)

@@ -83,6 +83,7 @@ def sha256(path: Path) -> str:
     return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_annotate_reads_its_pair_list_model_and_config_from_fifos_once_and_records_their_hashes(
         drives, model, pair_list, fifos, tmp_path):
     config = tmp_path / "settings.toml"
@@ -103,6 +104,7 @@ def test_annotate_reads_its_pair_list_model_and_config_from_fifos_once_and_recor
     assert features and features == [m for m in messages(files) if m[0] == "/vpr/pair_features"]
 
 
+@pytest.mark.slow
 def test_pair_list_on_stdin(drives, pair_list, tmp_path):
     out = tmp_path / "stdin.vpr.mcap"
     proc = vpr_mcap(*drives.annotate_args(drives.a, drives.b, out, "--pairs", "/dev/stdin", "-q"),
@@ -111,6 +113,7 @@ def test_pair_list_on_stdin(drives, pair_list, tmp_path):
     assert read_metadata(out, METADATA_PROVENANCE)["pairs_file.content_hash"] == sha256(pair_list)
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_read_features_and_models_from_fifos(drives, model, fifos, tmp_path):
     trained = tmp_path / "t.json"
     proc = vpr_mcap("train", str(fifos.make("f.parquet", drives.parquet)), "-o", str(trained), "--method", "sift+icp", "-q")
@@ -126,6 +129,7 @@ def test_train_and_evaluate_read_features_and_models_from_fifos(drives, model, f
     assert piped == files and piped["pair_lists"]
 
 
+@pytest.mark.slow
 def test_batch_reads_its_manifest_and_a_pair_list_named_by_two_rows_from_fifos(drives, model, pair_list, fifos,
                                                                                 tmp_path):
     pairs = fifos.make("p.csv", pair_list)
@@ -142,6 +146,7 @@ def test_batch_reads_its_manifest_and_a_pair_list_named_by_two_rows_from_fifos(d
 
 
 @pytest.mark.parametrize("command", ["info", "annotate", "export", "submap", "view", "config-from"])
+@pytest.mark.slow
 def test_an_mcap_fifo_is_refused_at_once_without_being_opened(drives, tmp_path, command):
     pipe = tmp_path / "drive.mcap"
     os.mkfifo(pipe)  # no writer: opening it would block, so a pass shows it was never opened

@@ -44,6 +44,7 @@ def truth(folder: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
     return t_us * 1000, poses
 
 
+@pytest.mark.slow
 def test_frames_carry_pose_calibration_and_submap(drives):
     folder, mcap = drives["ref"]
     frames = list(iter_camera_frames(mcap))
@@ -135,6 +136,7 @@ def test_submap_is_the_window_at_release_even_when_read_later(drives):
         np.testing.assert_allclose(f.submap_camera, expected, rtol=0, atol=1e-5)  # float64 path vs float32 offsets
 
 
+@pytest.mark.slow
 def test_smoothing_modes_agree_with_the_truth(drives):
     folder, mcap = drives["ref"]
     _, cams = truth(folder, "camera")
@@ -186,6 +188,7 @@ def frame_pairs(drives, config: SyncConfig | None = None):
         yield q, Tq, refs[j], ref_true[j]
 
 
+@pytest.mark.slow
 def test_full_chain_relative_pose_between_traversals(drives):
     """Projected submap + box search at the true pixels of world points + matched ICP vs the true pose."""
     ref_world, query_world = SyntheticWorld(world_seed=0, seed=1), SyntheticWorld(world_seed=0, seed=2)
@@ -284,6 +287,7 @@ def posed_drives(request, drives, tmp_path_factory):
     return {name: (folder, posed_in_world(mcap, root / f"{name}.mcap")) for name, (folder, mcap) in drives.items()}
 
 
+@pytest.mark.slow
 def test_geometry_at_utm_magnitudes_equals_a_float64_chain(posed_drives):
     """Issue 8: float32 world points lost up to 0.25 m at UTM northings (nearest-neighbour error to the
     float64 cloud: median 5 cm, p95 9 cm). Submap points, depth per keypoint and ICP must agree with

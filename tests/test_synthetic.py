@@ -64,6 +64,7 @@ def _ins_rows(folder: Path) -> tuple[str, list[list[str]]]:
 
 
 # ---------------------------------------------------------------- layout and formats
+@pytest.mark.slow
 def test_layout_and_formats(traversals):
     folder = traversals["day"]
     assert folder.name == "2014-12-09-13-21-02"
@@ -279,6 +280,7 @@ def test_day_and_night_surfaces_render_as_expected(traversals):
     assert night[keep].max() > 240 and np.count_nonzero(night[keep] > 150) > 20  # but with bright light blobs
 
 
+@pytest.mark.slow
 def test_full_resolution_frame():
     world = SyntheticWorld(0)
     x, y, z = STREET_ORIGIN + [10.0, -1.75, -1.5]

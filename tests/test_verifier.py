@@ -161,6 +161,7 @@ FEW_RULES = (DecisionRule("precision", 1.0), DecisionRule("conformal", 0.005), D
 
 
 @needs_data
+@pytest.mark.slow
 def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
     """Scrambling every test list's labels and features (the published counts too) changes nothing the
     protocol chooses: features, model, decision rule, thresholds; only the test results move."""
@@ -268,6 +269,7 @@ def test_a_three_way_model_reloads_and_decides_the_same(tmp_path):
 
 
 @needs_data
+@pytest.mark.slow
 def test_reproduce_cross_writes_verifier_rows_its_cv_and_rules(monkeypatch, tmp_path):
     from vpr_mcap.cli import main
 

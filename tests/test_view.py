@@ -110,6 +110,7 @@ def _by_time(rows) -> dict[int, list]:
     return grouped
 
 
+@pytest.mark.slow
 def test_rerun_verifies_the_recording(run):
     done = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", str(run["rrd"])],
                           capture_output=True, text=True, timeout=120)

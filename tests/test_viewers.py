@@ -72,6 +72,7 @@ def drives(tmp_path_factory) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("name", ["a", "annotated"])
+@pytest.mark.slow
 def test_rerun_imports_and_verifies_the_drive_with_centimetre_vehicle_steps(drives, name):
     mcap = drives[name]
     rrd = to_rrd(mcap)

@@ -35,7 +35,6 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, ClassVar
 
-import click
 import typer
 from rich.console import Console
 from rich.text import Text
@@ -408,8 +407,9 @@ def _command_class(settings: dict[str, tuple[Setting, str]]) -> type[TyperComman
     class Command(TyperCommand):
         def format_help(self, ctx: Any, formatter: Any) -> None:
             made: dict[str, Any] = {}
-            for param in self.params:
-                if param.name not in settings or not isinstance(param, click.Option):  # settings are options
+            params: list[Any] = self.params  # options of typer's own click copy: help, show_default are theirs
+            for param in params:
+                if param.name not in settings:
                     continue
                 s, config = settings[param.name]
                 if s.choices is not None and not isinstance(s.choices, type):
