@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from tests.shared_data import EE5346
+from tests.test_bad_messages import the_error
 from tests.tiny_drives import drives, model  # noqa: F401 (fixtures)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,8 +66,8 @@ def commands(drives, model, out: Path) -> dict[str, tuple[list[str], Path]]:
                            deep / "m.json"),
         "train (a folder)": (["train", str(drives.parquet), "-o", str(deep / "models"), "--method", "sift+icp"],
                              deep / "models"),
-        "evaluate": (["evaluate", str(drives.parquet), "--model", str(model), "-o", str(deep / "report")],
-                     deep / "report"),
+        "evaluate": (["evaluate", str(drives.parquet), "--model", str(model), "--in-sample",  # its training pairs
+                      "-o", str(deep / "report")], deep / "report"),
         "import-ee5346": (["import-ee5346", str(EE5346), "-o", str(deep / "e.parquet")], deep / "e.parquet"),
         "reproduce-ee5346": (["reproduce-ee5346", str(EE5346), "-o", str(deep / "r")], deep / "r"),
         "demo": (["demo", "-o", str(deep / "demo"), "--frames", "8", "--image-size", "64x48", "--matcher", "sift"],
@@ -82,12 +83,11 @@ def inputs_digest(drives, model) -> str:
 
 
 def assert_named_refusal(code: int, stderr: str, output: Path, reason: str) -> None:
-    lines = stderr.strip().splitlines()
-    assert code == 2, lines
-    assert len(lines) == 1, lines
-    named = lines[0].split(": cannot be written: ")
-    assert len(named) == 2 and named[1] == reason, lines
-    assert named[0].startswith(f"error: {output}"), lines  # the output, or the file of it that failed
+    assert code == 2, stderr
+    line = the_error(stderr)  # the one error line (after only what the run chose: matcher, detector)
+    named = line.split(": cannot be written: ")
+    assert len(named) == 2 and named[1] == reason, line
+    assert named[0].startswith(f"error: {output}"), line  # the output, or the file of it that failed
 
 
 @SMALL_DISK

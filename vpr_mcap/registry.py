@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from vpr_mcap.errors import PluginError
+from vpr_mcap.errors import MissingExtra, PluginError, missing_system_library
 
 KINDS = ("converter", "importer", "processor", "extractor", "matcher", "detector")
 
@@ -40,12 +40,20 @@ class Plugin:
     distribution: str
 
     def load(self) -> Any:
-        """Import the plugin's class (or factory); any failure is one :class:`PluginError` naming it."""
+        """Import the plugin's class (or factory); any failure is one :class:`PluginError` naming it, except a
+        missing extra or system library (the machine's, not the plugin's: :mod:`vpr_mcap.errors` says which)."""
         try:
             return EntryPoint(self.name, self.target, group(self.kind)).load()
+        except ImportError as exc:
+            if isinstance(exc, MissingExtra) or missing_system_library(exc) is not None:
+                raise  # the machine lacks an extra or a system library (libGL): every plugin needing it fails alike
+            raise self._unloadable(exc) from exc
         except Exception as exc:  # noqa: BLE001 - a broken third-party module may raise anything on import
-            raise PluginError(f"{self.kind} plugin {self.name!r} of {self.distribution} ({self.target}) cannot be "
-                              f"loaded: {type(exc).__name__}: {exc}") from exc
+            raise self._unloadable(exc) from exc
+
+    def _unloadable(self, exc: Exception) -> PluginError:
+        return PluginError(f"{self.kind} plugin {self.name!r} of {self.distribution} ({self.target}) cannot be "
+                           f"loaded: {type(exc).__name__}: {exc}")
 
 
 def registrations(kind: str) -> dict[str, list[Plugin]]:
@@ -151,6 +159,8 @@ def installed() -> list[dict[str, str]]:
                     options = ", ".join(options_of(plugin.load()))
                 except PluginError as exc:
                     options = f"(not usable: {exc.__cause__ if len(entries) == 1 and exc.__cause__ else exc})"
+                except ImportError as exc:  # a missing extra or system library: listed too, in its one line
+                    options = f"(not usable: {missing_system_library(exc) or exc})"
                 rows.append({"kind": kind, "name": name, "target": plugin.target, "distribution": plugin.distribution,
                              "options": options})
     return rows
