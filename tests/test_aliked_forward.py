@@ -66,6 +66,7 @@ def check(d: dict[str, float]) -> None:
 
 
 @pytest.mark.parametrize("name, size", [("day0.jpg", (640, 400)), ("day1.jpg", (640, 400)), ("day0.jpg", (333, 211))])
+@pytest.mark.slow
 def test_the_fast_forward_gives_the_package_outputs_on_real_frames(name, size):
     """640x400 needs 8 rows of padding at each side; 333x211 pads both axes unevenly."""
     check(compare(real_frame(name, size)))

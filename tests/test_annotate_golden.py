@@ -11,6 +11,7 @@ import torch
 from annotate_golden import GOLDEN, scenario
 
 torch.set_num_threads(1)
+pytestmark = pytest.mark.slow  # every test reads one scenario that takes ~50 s to run (2 cores, loaded)
 
 
 @pytest.fixture(scope="module")

@@ -131,6 +131,7 @@ def test_http_404_is_an_offline_error(served, tmp_path, capsys):
     assert "HTTP 404" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_without_a_folder_uses_the_cache(served, tmp_path, monkeypatch):
     url, _, requests = served
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))

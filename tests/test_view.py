@@ -19,6 +19,7 @@ import pyarrow as pa
 import pytest
 
 pytest.importorskip("rerun")
+pytestmark = pytest.mark.slow  # the tests share one annotated drive and its recording (~15 s to make)
 from rerun.chunk import RrdReader
 
 from converters.synthetic import SynthConfig, read_poses, write_traversal
