@@ -8,8 +8,9 @@ Chained after the submap processor over one read of a drive::
                                                           └──▶ pair-image ─▶ /vpr/pair_image
 
 Each is usable alone with explicit arguments (a :class:`FramesProcessor` and a :class:`DetectionsProcessor`
-after a submap processor put boxes on any drive); :meth:`create` builds it from annotate's context, which is
-how a chain configured by name gets them. Every message goes out at the query image's log time.
+after a submap processor put boxes on any drive); :meth:`create` builds it from annotate's typed context
+(:class:`~vpr_mcap.annotate.context.AnnotateContext`), which is how a chain configured by name gets them.
+Every message goes out at the query image's log time.
 
 The frames and matches processors hand their work to an executor (:mod:`vpr_mcap.annotate.executors`:
 inline by default, or worker processes, or Ray) and emit the results in stream order as they finish,
@@ -26,10 +27,11 @@ from __future__ import annotations
 from collections import Counter, deque
 from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from vpr_mcap.annotate import draw
-from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.annotate.context import QueryPairList, annotate_context
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, PreparedFrame, UnusableFrame
 from vpr_mcap.annotate.jobs import InOrder, Job
@@ -39,7 +41,8 @@ from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import FrameMatchingStage
-from vpr_mcap.processors.base import FRAMES, PAIRS, PREPARED, Emitted, Processor
+from vpr_mcap.processors.base import FRAMES, PAIRS, PREPARED, Emitted, Processor, StreamContext
+from vpr_mcap.verifier import Verifier
 
 Tick = Callable[[int, int], None]  # (done, total)
 
@@ -52,6 +55,7 @@ class FramesProcessor(Processor):
     name = "frames"
     topics = (FRAMES,)
     produces = (PREPARED,)
+    report_step = "frames"
 
     def __init__(self, frames: FramePass, drive: Drive, needed: Collection[int], tick: Tick | None = None,
                  executor: PassExecutor | None = None, problems: MessageProblems | None = None) -> None:
@@ -69,9 +73,11 @@ class FramesProcessor(Processor):
         self.jobs: InOrder[PreparedFrame] = InOrder(executor.capacity)
 
     @classmethod
-    def create(cls, context: Any = None, **options: Any) -> FramesProcessor:
-        return cls(context.frames, context.drive, context.times, context.ticker(f"frames {context.drive.name}"),
-                   context.executor, context.problems, **options)
+    def create(cls, context: StreamContext | None = None, **options: Any) -> FramesProcessor:
+        """The query drive's frames in pairs, on annotate's frame pass and executor."""
+        c = annotate_context(context, cls.name)
+        return cls(c.frames, c.drive, c.times or (), c.ticker(f"frames {c.drive.name}"), c.executor, c.problems,
+                   **options)
 
     @property
     def missing(self) -> set[int]:
@@ -145,7 +151,7 @@ class _QueryWork:
     being filled."""
 
     query: PreparedFrame
-    pairs: list[tuple[int, LabelledPair]]
+    pairs: QueryPairList
     submitted: int = 0
     handed: int = 0
     batch: list[VerifiedPair] = field(default_factory=list)
@@ -166,9 +172,11 @@ class MatchesProcessor(Processor):
     name = "matches"
     topics = (PREPARED,)
     produces = (PAIRS, TOPIC_MATCHES)
+    report_step = "pairs"
 
     def __init__(self, stage: FrameMatchingStage, store: FrameStore, reference: Drive,
-                 pairs_by_query: dict[int, list[tuple[int, LabelledPair]]], model: Any = None, model_path: Any = None,
+                 pairs_by_query: dict[int, QueryPairList], model: Verifier | None = None,
+                 model_path: Path | None = None,
                  tick: Tick | None = None, executor: PassExecutor | None = None,
                  problems: MessageProblems | None = None, batch: int = draw.DRAWN_PAIRS,
                  window: int | None = None) -> None:
@@ -191,9 +199,11 @@ class MatchesProcessor(Processor):
         self.labels: Counter[int] = Counter()  # labels of the pairs verified (what the output holds)
 
     @classmethod
-    def create(cls, context: Any = None, **options: Any) -> MatchesProcessor:
-        return cls(context.stage, context.store, context.reference, context.pairs_by_query, context.model,
-                   context.model_path, context.ticker("pairs matched"), context.executor, context.problems, **options)
+    def create(cls, context: StreamContext | None = None, **options: Any) -> MatchesProcessor:
+        """Annotate's pairs against its reference store, on its stage, model and executor."""
+        c = annotate_context(context, cls.name)
+        return cls(c.stage, c.store, c.reference, c.pairs_by_query, c.model, c.model_path, c.ticker("pairs matched"),
+                   c.executor, c.problems, **options)
 
     def process(self, topic: str, log_time_ns: int, message: PreparedFrame) -> Iterable[Emitted]:
         self.seen.add(message.timestamp_ns)
@@ -285,8 +295,9 @@ class PairFeaturesProcessor(Processor):
         self.gaps = gaps or {}
 
     @classmethod
-    def create(cls, context: Any = None, **options: Any) -> PairFeaturesProcessor:
-        return cls(context.frame_gaps(), **options)
+    def create(cls, context: StreamContext | None = None, **options: Any) -> PairFeaturesProcessor:
+        """Spread over the query drive's gaps between images."""
+        return cls(annotate_context(context, cls.name).frame_gaps(), **options)
 
     def process(self, topic: str, log_time_ns: int, message: QueryPairs) -> Iterable[Emitted]:
         t, k = message.query.timestamp_ns, message.count
@@ -302,6 +313,7 @@ class PairImageProcessor(Processor):
     name = "pair-image"
     topics = (PAIRS,)
     produces = (TOPIC_PAIR_IMAGE,)
+    needs_image = True  # draws the reference frames too
 
     def process(self, topic: str, log_time_ns: int, message: QueryPairs) -> Iterable[Emitted]:
         if message.first != 0:

@@ -18,12 +18,9 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from vpr_mcap import __version__, registry
 from vpr_mcap.annotate.candidates import (
@@ -34,6 +31,7 @@ from vpr_mcap.annotate.candidates import (
     read_track,
     resolve_list,
 )
+from vpr_mcap.annotate.context import AnnotateContext, Progress
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive, preflight_drive
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
@@ -52,15 +50,13 @@ from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.matching.weights import received_options
 from vpr_mcap.pairs import read_pairs
-from vpr_mcap.processors.base import Processor, StreamContext
+from vpr_mcap.processors.base import PAIRS, Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.processors.submap import SubmapProcessor
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier import load_verifier
 
-# progress(step, done, total): step is "pairs", "frames <drive>" or "pairs matched"
-Progress = Callable[[str, int, int | None], None]
 # the processors annotate runs over the query drive, in order (names in the vpr_mcap.processors entry points)
 DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-features", "pair-image")
 
@@ -141,46 +137,6 @@ class AnnotateReport:
         """The report as JSON values (what ``--json`` prints), without the output's path."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("output", "problems")}
         return {**out, "pairs_per_s": self.pairs_per_s, "problems": self.problems.record()}
-
-
-@dataclass
-class AnnotateContext(StreamContext):
-    """What annotate's processors share when the chain is built by name (:meth:`Processor.create`): the
-    query drive being streamed (``path``, ``times``: its frames in pairs), the stage, the frame pass, the
-    reference frames' store, the pairs of each query frame, the model."""
-
-    config: AnnotateConfig = field(default_factory=AnnotateConfig)
-    drive: Drive | None = None
-    reference: Drive | None = None
-    stage: FrameMatchingStage | None = None
-    frames: FramePass | None = None
-    store: FrameStore | None = None
-    pairs_by_query: dict[int, list[tuple[int, LabelledPair]]] = field(default_factory=dict)  # (index, pair)
-    model: Any = None
-    model_path: Path | None = None
-    progress: Progress | None = None
-    image_times: Any = None  # (N,) sorted image log times of the query drive (within its INS span)
-    executor: PassExecutor | None = None  # where the frame and pair passes run (None: inline)
-
-    def ticker(self, step: str) -> Callable[[int, int], None]:
-        """``tick(done, total)`` reporting ``step`` to the run's progress callback."""
-        tick = self.progress or (lambda *_: None)
-        return lambda done, total: tick(step, done, total)
-
-    def frame_gaps(self) -> dict[int, int]:
-        """Time from each query frame to the drive's next image (the last frame: the median gap), ns."""
-        times = np.asarray(self.image_times if self.image_times is not None else sorted(self.times or ()))
-        if len(times) < 2:
-            return {}
-        gaps = np.diff(times)
-        after = dict(zip(times[:-1].tolist(), gaps.tolist()))
-        return {int(t): int(after.get(int(t), np.median(gaps))) for t in (self.times or ())}
-
-    def options_for(self, name: str) -> dict[str, Any]:
-        """Options of processor ``name``: annotate's defaults, then the configured ones."""
-        defaults = {"submap": {"max_points": self.config.submap_max_points,
-                               "every": 1 if self.config.submap_max_points else 0}}.get(name, {})
-        return {**defaults, **self.config.processor_options.get(name, {})}
 
 
 @dataclass
@@ -302,15 +258,39 @@ def processor_classes(names: list[str]) -> list[type[Processor]]:
     return classes
 
 
-def query_chain(context: AnnotateContext) -> list[Processor]:
-    """The configured processors, built by name from the registry with annotate's context."""
+def needs_images(classes: list[type[Processor]]) -> bool:
+    """Whether a processor of the chain declares it reads the reference frames' stored images (``needs_image``:
+    the frame store then keeps them beside their features)."""
+    return any(getattr(cls, "needs_image", False) for cls in classes)
+
+
+def query_chain(context: AnnotateContext, classes: list[type[Processor]]) -> list[Processor]:
+    """The configured processors (``classes``: theirs, in ``config.processors`` order), built with annotate's
+    context and each one's options."""
     chain = []
-    for name, cls in zip(context.config.processors, processor_classes(context.config.processors)):
+    for name, cls in zip(context.config.processors, classes):
         try:
             chain.append(cls.create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
             raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
+
+
+def work_seconds(chain: list[Processor], reference_frames: float) -> dict[str, float]:
+    """Seconds of work per step of the report: ``frames`` (the reference pass's, then each processor's declaring
+    ``report_step = "frames"``), ``pairs``, and any other step a processor declares."""
+    seconds = {"frames": reference_frames, "pairs": 0.0}
+    for p in chain:
+        if (step := getattr(p, "report_step", None)) is not None:
+            seconds[step] = seconds.get(step, 0.0) + getattr(p, "seconds", 0.0)
+    return seconds
+
+
+def verified_labels(chain: list[Processor]) -> Counter[int] | None:
+    """The labels of the pairs verified (what the output holds), counted by the processor that makes ``@pairs``;
+    None when none counts them."""
+    return next((p.labels for p in chain if PAIRS in p.produces and isinstance(getattr(p, "labels", None), Counter)),
+                None)
 
 
 @reading_once()  # the pair list and the model are read once, and hashed from what was read
@@ -334,7 +314,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     for p in (query_path, reference_path):
         require_regular_file(p, "MCAP file")
     refuse_overlap(output, [query_path, reference_path, pairs_file, model_path, *weights_of(cfg.matching)])
-    processor_classes(cfg.processors)  # each one installed and loadable, before any work
+    classes = processor_classes(cfg.processors)  # each one installed and loadable, before any work
     same_drive = query_path.resolve() == reference_path.resolve()
     model = load_verifier(model_path) if model_path is not None else None
     seconds: dict[str, float] = {}
@@ -368,12 +348,12 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
     executor.bind(frames, model, resolved(cfg, stage).matching)  # workers on other machines choose as this one did
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
-    store = FrameStore(frames, cfg.frame_lru_size, with_image="pair-image" in cfg.processors)
-    context = AnnotateContext(query_path, cfg.sync, plan.query.pose_track, plan.query_times, problems, config=cfg,
-                              drive=query_drive, reference=reference_drive, stage=stage, frames=frames, store=store,
-                              pairs_by_query=plan.by_query(), model=model,
-                              model_path=Path(model_path) if model_path else None, progress=progress,
-                              image_times=plan.query.times_ns, executor=executor)
+    store = FrameStore(frames, cfg.frame_lru_size, with_image=needs_images(classes))
+    context = AnnotateContext(path=query_path, sync=cfg.sync, pose_track=plan.query.pose_track,
+                              times=plan.query_times, problems=problems, config=cfg, drive=query_drive,
+                              reference=reference_drive, stage=stage, frames=frames, store=store, executor=executor,
+                              image_times=plan.query.times_ns, pairs_by_query=plan.by_query(), model=model,
+                              model_path=Path(model_path) if model_path else None, progress=progress)
 
     if announcing:
         announce(stage)  # what auto chose and what will not run: after the checks, before the work
@@ -381,7 +361,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
     seconds["reference"] = clock.lap()
 
-    chain = query_chain(context)
+    chain = query_chain(context, classes)
     record = run_record(cfg, stage, query_path, reference_path, Path(pairs_file) if pairs_file else None,
                         Path(model_path) if model_path else None, len(plan.pairs))
     provenance = provenance_record({
@@ -392,11 +372,10 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                    processor_records=False, problems=problems,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     seconds["stream"] = clock.lap()
-    seconds["frames"] = ref_frames.seconds + sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "frames")
-    seconds["pairs"] = sum(getattr(p, "seconds", 0.0) for p in chain if p.name == "matches")
-
-    matched = next((p for p in chain if p.name == "matches" and hasattr(p, "labels")), None)
-    labels = matched.labels if matched is not None else Counter(p.label for _, p in plan.usable())
+    seconds.update(work_seconds(chain, ref_frames.seconds))
+    labels = verified_labels(chain)
+    if labels is None:  # no processor verified pairs: the pair list's
+        labels = Counter(p.label for _, p in plan.usable())
     distinct = {(query_drive.drive_id, t) for t in plan.query_times} | \
                {(reference_drive.drive_id, t) for t in plan.reference_times}
     return AnnotateReport(

@@ -66,16 +66,30 @@ class Emitted:
 
 class Processor(ABC):
     """One streaming stage. Subclasses set ``name``, ``topics`` (and ``produces``) and implement
-    :meth:`process`."""
+    :meth:`process`.
+
+    What a processor reads and makes is declared, never inferred from its name: the chain is wired from
+    ``topics`` and ``produces`` (what a processor reads must be made before it), and annotate reads
+    ``needs_image`` and ``report_step``. Each has a default, so a processor written before they existed runs
+    as it did: it needs no image and counts toward no step.
+    """
 
     name: str = "processor"
     topics: tuple[str, ...] = ()  # topics this processor wants to see (decoded), internal ones included
     produces: tuple[str, ...] = ()  # topics it emits (the runner checks that what a processor reads is made)
+    # reads the stored image of the reference frames of ``@pairs`` (``PreparedFrame.compressed``): annotate then
+    # keeps each reference frame's image beside its features; when no processor of the chain says so, a
+    # reference frame loaded back from a disk cache comes without it (None)
+    needs_image: bool = False
+    # the step of annotate's report (``seconds``: "frames", "pairs") the processor's ``seconds`` attribute, its
+    # jobs' work, counts toward; None: none
+    report_step: str | None = None
 
     @classmethod
     def create(cls, context: StreamContext | None = None, **options: Any) -> Processor:
         """Build from options when a chain is configured by name; ``context`` is what the chain shares (a
-        :class:`StreamContext`; annotate's adds its frames, pairs and stages). Default: ``cls(**options)``."""
+        :class:`StreamContext`; annotate gives its :class:`~vpr_mcap.annotate.context.AnnotateContext`, with its
+        drives, frames, pairs and stage). Default: ``cls(**options)``."""
         return cls(**options)
 
     @abstractmethod
