@@ -75,7 +75,7 @@ class ExecutorConfig:
 def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
     """The executor ``config`` describes (workers start on first use)."""
     c = config or ExecutorConfig()
-    if c.executor == "ray":
+    if c.executor == Executor.RAY:
         from vpr_mcap.annotate.ray_executor import RayPassExecutor
 
         return RayPassExecutor(c)
@@ -91,6 +91,9 @@ class PassExecutor:
 
     name = "inline"
     capacity = 1  # items (frames) each pass keeps in flight
+    # the workers build their own stage from the run's matching configuration (other processes or machines),
+    # so a stage passed to annotate must have that configuration; False: they run on the writer's stage
+    builds_stage = False
 
     def __init__(self) -> None:
         self.frames: FramePass | None = None
@@ -136,6 +139,8 @@ def cached_entries(frames: FramePass, drive: Drive, frame: CameraFrame) -> tuple
 class RemotePassExecutor(PassExecutor):
     """Workers elsewhere: the writer sends cache misses and pairs, stores what comes back. Subclasses start
     the workers for a :class:`WorkSpec` and submit one call to them."""
+
+    builds_stage = True
 
     def __init__(self) -> None:
         super().__init__()
@@ -290,6 +295,7 @@ class ThreadPassExecutor(RemotePassExecutor):
     called one job at a time."""
 
     name = "threads"
+    builds_stage = False  # its threads run the writer's own stage (PassWorker.sharing)
 
     def __init__(self, workers: int | None = None, threads: int = 1) -> None:
         super().__init__()

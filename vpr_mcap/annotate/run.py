@@ -344,7 +344,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
     executor = executor or PassExecutor()
-    if executor.name != PassExecutor.name and stage.config != cfg.matching:
+    if executor.builds_stage and stage.config != cfg.matching:
         raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
     executor.bind(frames, model, resolved(cfg, stage).matching)  # workers on other machines choose as this one did
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
