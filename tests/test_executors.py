@@ -248,3 +248,24 @@ def test_the_default_executor_is_threads_on_several_cores_and_inline_for_one_wor
     assert make_executor(ExecutorConfig(executor="threads", workers=3)).workers == 3
     monkeypatch.setattr(executors, "available_cores", lambda: 1)
     assert type(make_executor(ExecutorConfig())) is PassExecutor
+
+
+def test_a_stage_given_is_refused_only_where_workers_build_their_own(drives, tmp_path):
+    """Processes build their stage from the configuration, so a stage of another one is refused before any worker
+    starts; threads run the stage given (as inline does): what each executor declares (``builds_stage``)."""
+    from vpr_mcap.matching import FrameCache, FrameMatchingStage
+
+    config = AnnotateConfig(matching=MatchingConfig(matcher="sift", detector="none"),
+                            pairs=PairSelectionConfig(positive_radius_m=3, negative_radius_m=10, max_pairs=4),
+                            cache_dir=tmp_path / "cache")
+    orb = FrameMatchingStage(MatchingConfig(matcher="orb", detector="none"), FrameCache(None))
+    refused = tmp_path / "pool.vpr.mcap"
+    with ProcessPoolPassExecutor(2) as pool:
+        with pytest.raises(ValueError, match="workers build their stage from config.matching"):
+            annotate(drives.a, refused, drives.b, config=config, stage=orb, executor=pool)
+        assert pool._pool is None  # no worker was started
+    assert not refused.exists()
+    with ThreadPassExecutor(2) as threads:
+        report = annotate(drives.a, tmp_path / "threads.vpr.mcap", drives.b, config=config, stage=orb,
+                          executor=threads)
+    assert report.method == "orb" and report.n_pairs == 4 and orb.extractions == report.n_frames

@@ -67,6 +67,54 @@ class KeypointCount(Processor):
         text = TextAnnotation(text=f"{self.prefix} {len(frame.result.features)}")
         text.timestamp.FromNanoseconds(frame.timestamp_ns)
         return [Emitted("/toy/keypoints", frame.timestamp_ns, ImageAnnotations(texts=[text]))]
+
+
+def reference_sizes(pairs):
+    """(reference time, bytes of its stored image or None) of each pair of a batch of @pairs."""
+    return [(p.pair.reference_timestamp, None if p.reference.compressed is None else len(p.reference.compressed.data))
+            for p in pairs.pairs]
+
+
+class ReferenceImages(Processor):
+    """After annotate's matches processor: the stored image of each pair's reference frame, which it declares it
+    needs; its work (one second a batch, so the test can count it) goes to the report's "drawing" step."""
+
+    name = "toy-reference-images"
+    topics = ("@pairs",)
+    produces = ("@toy-sizes",)
+    needs_image = True
+    report_step = "drawing"
+
+    def __init__(self):
+        self.seconds = 0.0
+
+    def process(self, topic, log_time_ns, pairs):
+        self.seconds += 1.0
+        return [Emitted("@toy-sizes", log_time_ns, reference_sizes(pairs))]
+
+
+class UndeclaredReferenceImages(Processor):
+    """The same, written before needs_image and report_step existed: their defaults apply."""
+
+    name = "toy-reference-images-undeclared"
+    topics = ("@pairs",)
+    produces = ("@toy-sizes",)
+
+    def process(self, topic, log_time_ns, pairs):
+        return [Emitted("@toy-sizes", log_time_ns, reference_sizes(pairs))]
+
+
+class SizesText(Processor):
+    """Reads what another plugin makes on an internal topic; writes it as a text on /toy/reference_sizes."""
+
+    name = "toy-sizes-text"
+    topics = ("@toy-sizes",)
+    produces = ("/toy/reference_sizes",)
+
+    def process(self, topic, log_time_ns, sizes):
+        text = TextAnnotation(text=" ".join(f"{t}:{n}" for t, n in sizes))
+        text.timestamp.FromNanoseconds(log_time_ns)
+        return [Emitted("/toy/reference_sizes", log_time_ns, ImageAnnotations(texts=[text]))]
 '''
 
 
@@ -80,7 +128,10 @@ def third_party(tmp_path, monkeypatch):
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-vpr-plugins\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text("[vpr_mcap.extractors]\ntoy-patches = toy_vpr_plugins:PatchExtractor\n\n"
-                                           "[vpr_mcap.processors]\ntoy-keypoints = toy_vpr_plugins:KeypointCount\n")
+                                           "[vpr_mcap.processors]\ntoy-keypoints = toy_vpr_plugins:KeypointCount\n"
+                                           "toy-reference-images = toy_vpr_plugins:ReferenceImages\n"
+                                           "toy-reference-images-undeclared = toy_vpr_plugins:UndeclaredReferenceImages\n"
+                                           "toy-sizes-text = toy_vpr_plugins:SizesText\n")
     monkeypatch.syspath_prepend(str(site))
     return site
 
@@ -142,3 +193,54 @@ def test_a_third_party_processor_and_extractor_run_through_annotate(third_party,
     assert counted == {t: f"corners {n}" for t, n in keypoints.items()}  # one per query frame, its own count
     assert all(0 < n <= 200 for n in keypoints.values())
     assert max(p.n_matches_ransac for p in pairs) > 10  # the patches really match
+
+
+def test_a_third_party_processor_is_wired_by_what_it_declares(third_party, tmp_path):
+    """``needs_image``: the pairs it reads carry their reference frame's stored image (a disk cache keeps it only
+    then, pair-image being out of the chain); ``produces``: another plugin reads its internal topic and what that
+    one produces is a channel of the output; ``report_step``: its seconds are a step of the report. The same
+    class without the declarations gets the defaults: no images, no step."""
+    import dataclasses
+
+    from annotate_golden import config, drives
+
+    from vpr_mcap.annotate import annotate
+    from vpr_mcap.io.reader import iter_messages, topic_message_counts
+    from vpr_mcap.io.sync import SyncConfig
+
+    d = drives(tmp_path)
+    stored = {t: len(image.data) for _, t, image in iter_messages(d["b"], [SyncConfig().image_topic])}
+
+    def run(stage):
+        out = tmp_path / f"{stage}.vpr.mcap"
+        cfg = dataclasses.replace(config(tmp_path / "cache", max_pairs=12),
+                                  processors=["submap", "frames", "matches", stage, "toy-sizes-text"])
+        report = annotate(d["a"], out, d["b"], config=cfg)
+        texts = [ann.texts[0].text for _, _, ann in iter_messages(out, ["/toy/reference_sizes"])]
+        return report, out, texts, [(int(t), n) for text in texts for t, n in (p.split(":") for p in text.split())]
+
+    report, out, texts, sizes = run("toy-reference-images")
+    assert len(sizes) == report.n_pairs == 12
+    assert sizes == [(t, str(stored[t])) for t, _ in sizes]  # each reference frame's own image, as stored
+    counts = topic_message_counts(out)
+    assert counts["/toy/reference_sizes"] == len(texts) and counts["/vpr/matches"] > 0 and "/vpr/pair_image" not in counts
+    assert report.seconds["drawing"] == len(texts) > 0  # one second per batch of pairs it was given
+
+    report, _, texts, sizes = run("toy-reference-images-undeclared")
+    assert len(sizes) == report.n_pairs == 12 and {n for _, n in sizes} == {"None"}  # no image kept for it
+    assert "drawing" not in report.seconds and report.seconds["pairs"] > 0
+
+
+def test_annotates_processors_refuse_a_context_that_is_not_annotates(tmp_path):
+    """A processor that needs annotate's context says so when built from a plain stream's, naming itself."""
+    from vpr_mcap.annotate.processors import FramesProcessor, MatchesProcessor, PairFeaturesProcessor
+    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.processors.base import StreamContext
+    from vpr_mcap.processors.submap import SubmapProcessor
+
+    plain = StreamContext(tmp_path / "drive.mcap", SyncConfig(smoothing="none"))
+    for cls in (FramesProcessor, MatchesProcessor, PairFeaturesProcessor):
+        with pytest.raises(TypeError, match=f"processor '{cls.name}' runs in annotate's chain: it needs an "
+                                            "AnnotateContext .*got StreamContext"):
+            cls.create(plain)
+    assert SubmapProcessor.create(None, every=0).every == 0  # a stream's processor needs none
