@@ -75,13 +75,23 @@ def reference_sizes(pairs):
             for p in pairs.pairs]
 
 
-class ReferenceImages(Processor):
-    """After annotate's matches processor: the stored image of each pair's reference frame, which it declares it
-    needs; its work (one second a batch, so the test can count it) goes to the report's "drawing" step."""
+class UndeclaredReferenceImages(Processor):
+    """After annotate's matches processor: the stored image of each pair's reference frame, written as before
+    needs_image and report_step existed (their defaults apply)."""
 
-    name = "toy-reference-images"
+    name = "toy-reference-images-undeclared"
     topics = ("@pairs",)
     produces = ("@toy-sizes",)
+
+    def process(self, topic, log_time_ns, pairs):
+        return [Emitted("@toy-sizes", log_time_ns, reference_sizes(pairs))]
+
+
+class ReferenceImages(UndeclaredReferenceImages):
+    """The same, declaring that it needs the images; its work (one second a batch, so the test can count it)
+    goes to the report's "drawing" step."""
+
+    name = "toy-reference-images"
     needs_image = True
     report_step = "drawing"
 
@@ -90,18 +100,7 @@ class ReferenceImages(Processor):
 
     def process(self, topic, log_time_ns, pairs):
         self.seconds += 1.0
-        return [Emitted("@toy-sizes", log_time_ns, reference_sizes(pairs))]
-
-
-class UndeclaredReferenceImages(Processor):
-    """The same, written before needs_image and report_step existed: their defaults apply."""
-
-    name = "toy-reference-images-undeclared"
-    topics = ("@pairs",)
-    produces = ("@toy-sizes",)
-
-    def process(self, topic, log_time_ns, pairs):
-        return [Emitted("@toy-sizes", log_time_ns, reference_sizes(pairs))]
+        return super().process(topic, log_time_ns, pairs)
 
 
 class SizesText(Processor):
