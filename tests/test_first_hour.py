@@ -446,7 +446,8 @@ def _pair(fates: list[str], pts_a: list[tuple[float, float]], pts_b: list[tuple[
 def test_the_pair_image_draws_kept_matches_bold_on_top_and_has_a_colour_legend():
     import numpy as np
 
-    from vpr_mcap.annotate.draw import FATE_COLORS, FATE_LEGEND, OTHER_LINES_OPACITY, pair_canvas
+    from vpr_mcap.annotate.draw import FATE_LEGEND, OTHER_LINES_OPACITY, pair_canvas
+    from vpr_mcap.contract import FATE_COLORS
 
     # a no-depth match (50,100)-(350,20) and a kept one (50,20)-(350,100) crossing at (200, 60) of the canvas (the
     # reference picture starts at x = 200)

@@ -20,9 +20,8 @@ import pytest
 pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from converters.synthetic import SynthConfig, read_poses, write_traversal  # noqa: E402
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
-from vpr_mcap.annotate.draw import FATE_COLORS  # noqa: E402
+from vpr_mcap.contract import FATE_COLORS  # noqa: E402
 from vpr_mcap.contract import (  # noqa: E402
     FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FRAME_MAP, FRAME_WORLD, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_PAIR_FEATURES,
     TOPIC_PAIR_IMAGE, TOPIC_SUBMAP, TOPIC_TF,
@@ -37,6 +36,7 @@ from vpr_mcap.matching.detectors.base import Detections  # noqa: E402
 from vpr_mcap.matching.detectors.yolo import COCO_IDS  # noqa: E402
 from vpr_mcap.messages import ImageAnnotations, Point2, PointsAnnotation  # noqa: E402
 from vpr_mcap.view import archetypes  # noqa: E402
+from vpr_mcap_converters.synthetic import SynthConfig, read_poses, write_traversal  # noqa: E402
 
 IMAGE = TOPIC_IMAGE
 FATES = list(FATE_COLORS)

@@ -73,6 +73,14 @@ STAGE_METHOD_SUFFIX = {STAGE_MATCHES: "+icp", STAGE_DYNAMIC: "+icp+yolo", STAGE_
 
 # fate of one match: removed by a filter, or kept (with or without a 3-D point at both ends)
 FATE_DYNAMIC, FATE_RANSAC, FATE_KEPT, FATE_NO_DEPTH = "dynamic", "ransac", "kept", "no_depth"
+# fate -> RGBA (0..1) of its match points and lines: kept green, no depth yellow, dropped by RANSAC red, dropped as
+# dynamic magenta. Part of the file: the viewer (view/archetypes.py) reads a point's fate back from its colour.
+FATE_COLORS = {
+    FATE_KEPT: (0.1, 0.9, 0.2, 1.0),
+    FATE_NO_DEPTH: (1.0, 0.85, 0.0, 1.0),  # survived every filter but one end has no 3-D point: not used by ICP
+    FATE_RANSAC: (0.95, 0.15, 0.1, 1.0),
+    FATE_DYNAMIC: (0.9, 0.1, 0.9, 1.0),
+}
 
 # Where matched ICP cannot run (fewer than 3 pairs with depth, or collinear points) the pose features are NaN
 # in vpr.StageFeatures / vpr.PairFeatures and null in the pair-features table, with icp_status saying why:

@@ -22,18 +22,12 @@ import numpy as np
 
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
-from vpr_mcap.contract import FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC, TOPIC_PAIR_FEATURES
+from vpr_mcap.contract import (FATE_COLORS, FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC,
+                               TOPIC_PAIR_FEATURES)
 from vpr_mcap.io.codecs import decode_image, encode_image
 from vpr_mcap.matching.detectors.yolo import COCO_IDS
 from vpr_mcap.messages import Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation, TextAnnotation
 
-# fate -> RGBA (0..1): kept green, no depth yellow, dropped by RANSAC red, dropped as dynamic magenta
-FATE_COLORS = {
-    FATE_KEPT: (0.1, 0.9, 0.2, 1.0),
-    FATE_NO_DEPTH: (1.0, 0.85, 0.0, 1.0),  # survived every filter but one end has no 3-D point: not used by ICP
-    FATE_RANSAC: (0.95, 0.15, 0.1, 1.0),
-    FATE_DYNAMIC: (0.9, 0.1, 0.9, 1.0),
-}
 BOX_COLOR = (0.1, 0.6, 1.0, 1.0)
 PAIR_IMAGE_FRAME = ""  # the composite is no camera's picture: no frame (and nothing a transform tree lacks)
 LEGEND_LINE_PX = 14

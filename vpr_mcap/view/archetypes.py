@@ -12,13 +12,13 @@ import math
 import numpy as np
 import rerun as rr
 
-from vpr_mcap.annotate.draw import FATE_COLORS
+from vpr_mcap.contract import FATE_COLORS
 from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.geometry.se3 import transform_points
 from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration, pose_from_msg, transform_from_msg
 from vpr_mcap.messages import PointsAnnotation
 
-# class id of each match fate (its index in draw.FATE_COLORS), for an AnnotationContext legend
+# class id of each match fate (its index in contract.FATE_COLORS), for an AnnotationContext legend
 FATE_CLASS_IDS = {fate: i for i, fate in enumerate(FATE_COLORS)}
 _FATE_OF_RGBA = {tuple(round(c, 3) for c in rgba): fate for fate, rgba in FATE_COLORS.items()}
 LINE_KINDS = (PointsAnnotation.LINE_LOOP, PointsAnnotation.LINE_STRIP, PointsAnnotation.LINE_LIST)
@@ -37,7 +37,7 @@ def _rgba8_tuple(rgba) -> list[int]:
 
 
 def fate_of(color) -> str | None:
-    """The match fate whose colour (draw.FATE_COLORS) a ``foxglove.Color`` is, else None."""
+    """The match fate whose colour (contract.FATE_COLORS) a ``foxglove.Color`` is, else None."""
     return _FATE_OF_RGBA.get(tuple(round(c, 3) for c in (color.r, color.g, color.b, color.a)))
 
 
