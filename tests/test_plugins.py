@@ -142,3 +142,11 @@ def test_a_third_party_processor_and_extractor_run_through_annotate(third_party,
     assert counted == {t: f"corners {n}" for t, n in keypoints.items()}  # one per query frame, its own count
     assert all(0 < n <= 200 for n in keypoints.values())
     assert max(p.n_matches_ransac for p in pairs) > 10  # the patches really match
+
+
+def test_a_plugin_without_options_refuses_one_by_name():
+    for kind, name in (("detector", "none"), ("matcher", "nn-mutual")):
+        assert registry.options_of(registry.load(kind, name)) == {}
+        assert registry.build(kind, name).config == registry.NoOptions()
+        with pytest.raises(ValueError, match=rf"^unknown option bogus for {kind} '{name}' \(it takes none\)$"):
+            registry.build(kind, name, {"bogus": 1})

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
-from typing import Any
+from typing import Any, ClassVar
 
 from vpr_mcap.errors import PluginError
 
@@ -96,6 +96,21 @@ def load(kind: str, name: str) -> Any:
     return found[name][0].load()
 
 
+@dataclass(frozen=True)
+class NoOptions:
+    """The ``Config`` of a plugin that takes no options (any option given is an error naming it)."""
+
+
+class Configured:
+    """Base of a plugin whose keyword options are the fields of its ``Config`` dataclass (``self.config``, checked
+    when made); a subclass with more to set up calls this ``__init__`` first."""
+
+    Config: ClassVar[type] = NoOptions
+
+    def __init__(self, **options: Any) -> None:
+        self.config = self.Config(**options)
+
+
 def options_of(cls: Any) -> dict[str, Any]:
     """The options a plugin class takes (its ``Config`` dataclass's fields with defaults); empty if none."""
     config = getattr(cls, "Config", None)
@@ -123,10 +138,12 @@ def build(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
     cls = load(kind, name)
     options = dict(options or {})
     known = options_of(cls)
-    unknown = sorted(set(options) - set(known)) if known else []
+    declared = dataclasses.is_dataclass(getattr(cls, "Config", None))
+    unknown = sorted(set(options) - set(known)) if declared else []
     if unknown:
+        takes = f"options: {', '.join(known)}" if known else "it takes none"
         raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} for {kind} {name!r} "
-                         f"(options: {', '.join(known)})")
+                         f"({takes})")
     try:
         return cls(**options)
     except TypeError as exc:  # a plugin without a Config: its constructor is the only check

@@ -63,6 +63,12 @@ def native_bf16(device: torch.device) -> bool:
     return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
+def placement(options: RuntimeOptions, safe_in_bf16: bool) -> tuple[torch.device, torch.dtype]:
+    """Where a torch plugin runs and the dtype it computes in, from its ``device`` and ``precision`` options."""
+    device = resolve_device(options.device)
+    return device, compute_dtype(options.precision, device, safe_in_bf16)
+
+
 def compute_dtype(precision: str, device: torch.device, safe_in_bf16: bool) -> torch.dtype:
     """The dtype a plugin computes in: ``auto`` gives bfloat16 only where ``safe_in_bf16`` and native."""
     choose(Precision, precision)

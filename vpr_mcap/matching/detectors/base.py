@@ -7,6 +7,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from vpr_mcap.registry import Configured
+
 
 @dataclass
 class Detections:
@@ -47,20 +49,11 @@ class Detector(Protocol):
     def detect(self, image_rgb: np.ndarray) -> Detections: ...
 
 
-@dataclass
-class NoDetectorConfig:
-    pass  # nothing to configure
-
-
-class NoDetector:
-    """Detects nothing: the filter keeps every match (used when YOLO is not installed/available)."""
+class NoDetector(Configured):
+    """Detects nothing: the filter keeps every match (used when YOLO is not installed/available); no options."""
 
     name = "none"
-    Config = NoDetectorConfig
     thread_safe = True
-
-    def __init__(self, **options: object) -> None:
-        self.config = NoDetectorConfig(**options)  # type: ignore[arg-type]
 
     def config_key(self) -> str:
         return "none"

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from vpr_mcap.matching.base import Features, options_key, to_gray_uint8
-from vpr_mcap.matching.extractors.opencv import keypoints_to_features
+from vpr_mcap.matching.extractors.opencv import OpenCvExtractor
 
 
 @dataclass
@@ -19,23 +18,14 @@ class OrbConfig:
     fast_threshold: int = 20
 
 
-class OrbExtractor:
+class OrbExtractor(OpenCvExtractor):
     """OpenCV ORB keypoints and binary descriptors of the gray image."""
 
     name = "orb"
-    version = "1"
     Config = OrbConfig
+    descriptor = (32, np.uint8)  # 256 bits
 
-    def __init__(self, **options: object) -> None:
-        self.config = c = OrbConfig(**options)  # type: ignore[arg-type]
-        self._orb = cv2.ORB_create(
-            nfeatures=c.max_keypoints, scaleFactor=c.scale_factor, nlevels=c.n_levels, fastThreshold=c.fast_threshold
-        )
-
-    def config_key(self) -> str:
-        return options_key(self.name, self.version, asdict(self.config))
-
-    def extract(self, image_rgb: np.ndarray) -> Features:
-        gray = to_gray_uint8(image_rgb)
-        kps, desc = self._orb.detectAndCompute(gray, None)
-        return keypoints_to_features(kps, desc, 32, np.uint8, gray.shape)
+    def detector(self) -> cv2.ORB:
+        c = self.config
+        return cv2.ORB_create(nfeatures=c.max_keypoints, scaleFactor=c.scale_factor, nlevels=c.n_levels,
+                              fastThreshold=c.fast_threshold)

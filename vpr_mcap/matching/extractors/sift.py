@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from vpr_mcap.matching.base import Features, options_key, to_gray_uint8
-from vpr_mcap.matching.extractors.opencv import keypoints_to_features
+from vpr_mcap.matching.extractors.opencv import OpenCvExtractor
 
 
 @dataclass
@@ -18,23 +17,14 @@ class SiftConfig:
     edge_threshold: float = 10.0
 
 
-class SiftExtractor:
+class SiftExtractor(OpenCvExtractor):
     """OpenCV SIFT keypoints and 128-d float descriptors of the gray image."""
 
     name = "sift"
-    version = "1"
     Config = SiftConfig
+    descriptor = (128, np.float32)
 
-    def __init__(self, **options: object) -> None:
-        self.config = c = SiftConfig(**options)  # type: ignore[arg-type]
-        self._sift = cv2.SIFT_create(
-            nfeatures=c.max_keypoints, contrastThreshold=c.contrast_threshold, edgeThreshold=c.edge_threshold
-        )
-
-    def config_key(self) -> str:
-        return options_key(self.name, self.version, asdict(self.config))
-
-    def extract(self, image_rgb: np.ndarray) -> Features:
-        gray = to_gray_uint8(image_rgb)
-        kps, desc = self._sift.detectAndCompute(gray, None)
-        return keypoints_to_features(kps, desc, 128, np.float32, gray.shape)
+    def detector(self) -> cv2.SIFT:
+        c = self.config
+        return cv2.SIFT_create(nfeatures=c.max_keypoints, contrastThreshold=c.contrast_threshold,
+                               edgeThreshold=c.edge_threshold)

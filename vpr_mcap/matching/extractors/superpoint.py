@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
-from vpr_mcap.matching.runtime import RuntimeOptions, autocast, compute_dtype, native_bf16, resolve_device
+from vpr_mcap.matching.runtime import RuntimeOptions, autocast, native_bf16, placement
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -224,8 +224,7 @@ class SuperPointExtractor:
         self.config = c = SuperPointExtractorConfig(**options)  # type: ignore[arg-type]
         network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
         self.network_config = SuperPointConfig(**network)
-        self.device = resolve_device(c.device)
-        self.dtype = compute_dtype(c.precision, self.device, safe_in_bf16=SAFE_IN_BF16)
+        self.device, self.dtype = placement(c, safe_in_bf16=SAFE_IN_BF16)
         self.net = SuperPoint(self.network_config, self.dtype)
         self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
 

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from vpr_mcap.matching.base import Features, Matches, no_matches
+from vpr_mcap.registry import Configured
 
 
 def _norm(f: Features) -> int:
@@ -49,20 +50,11 @@ class RatioMatcher:
         return cv_matches([(m.queryIdx, m.trainIdx, m.distance) for m, n in pairs if m.distance < ratio * n.distance])
 
 
-@dataclass
-class MutualConfig:
-    pass  # no options: mutual nearest neighbours only
-
-
-class MutualMatcher:
-    """Mutual nearest neighbours (OpenCV's cross-check)."""
+class MutualMatcher(Configured):
+    """Mutual nearest neighbours (OpenCV's cross-check); no options."""
 
     name = "nn-mutual"
-    Config = MutualConfig
     thread_safe = True
-
-    def __init__(self, **options: object) -> None:
-        self.config = MutualConfig(**options)  # type: ignore[arg-type]
 
     def match(self, a: Features, b: Features) -> Matches:
         if len(a) == 0 or len(b) == 0:

@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, Matches, no_matches
-from vpr_mcap.matching.runtime import RuntimeOptions, autocast, compute_dtype, resolve_device
+from vpr_mcap.matching.runtime import RuntimeOptions, autocast, placement
 from vpr_mcap.matching.weights import WeightsOptions, load_official
 
 
@@ -374,8 +374,7 @@ class SuperGlueMatcher:
     def __init__(self, **options: object) -> None:
         self.config = c = SuperGlueMatcherConfig(**options)  # type: ignore[arg-type]
         self.network_config = SuperGlueConfig(**{f: getattr(c, f) for f in SuperGlueConfig.__dataclass_fields__})
-        self.device = resolve_device(c.device)
-        self.dtype = compute_dtype(c.precision, self.device, safe_in_bf16=False)  # auto: fp32, unmeasured
+        self.device, self.dtype = placement(c, safe_in_bf16=False)  # auto: fp32, unmeasured
         self.net = SuperGlue(self.network_config, self.dtype)
         self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
 
