@@ -51,12 +51,12 @@ import numpy as np
 import torch
 from scipy.stats import spearmanr
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.runtime import native_bf16
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import best_seconds  # noqa: E402  (bench/timing.py)

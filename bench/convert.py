@@ -22,9 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 # VmHWM is the peak RSS of this process's own address space; ru_maxrss would also count the
 # parent's RSS at fork time (Linux carries it over exec), which is this benchmark's, not convert's.

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.geometry.depth import BOX_TOO_WIDE, DEPTH_SPREAD, FOUND, NO_DEPTH, DepthConfig, lookup_in_depth_image, lookup_points
 from vpr_mcap.geometry.projection import DepthImage, zbuffer_project
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.sync import iter_camera_frames
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 K_FULL = np.array([[964.828979, 0.0, 643.788025], [0.0, 964.828979, 484.407990], [0.0, 0.0, 1.0]])
 SIZE = (1280, 960)

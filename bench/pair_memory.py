@@ -28,9 +28,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 from vpr_mcap.io.index import topic_log_times  # noqa: E402
 from vpr_mcap.io.plugins import convert  # noqa: E402
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 
 
 def drives(root: Path, query_frames: int, reference_frames: int, size: tuple[int, int]) -> tuple[Path, Path]:

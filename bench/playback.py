@@ -25,13 +25,13 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, annotate
 from vpr_mcap.demo import DemoConfig
 from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import open_reader
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 
 

@@ -20,12 +20,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.io.codecs import array_from_pointcloud, pose_from_msg, pose_in_frame
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import FrameSynchroniser, StaticTransforms, SyncConfig, read_pose_track
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 
 class Reference:

@@ -48,7 +48,6 @@ import torch  # noqa: E402
 from matching import K, load, markdown  # noqa: E402  (bench/matching.py: the real frames, the table)
 from timing import best_seconds  # noqa: E402  (bench/timing.py)
 
-from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
 from vpr_mcap.annotate.executors import ExecutorConfig, available_cores, make_executor  # noqa: E402
 from vpr_mcap.annotate.worker import set_threads  # noqa: E402
@@ -56,6 +55,7 @@ from vpr_mcap.io.plugins import convert  # noqa: E402
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
 from vpr_mcap.matching.base import Features  # noqa: E402
 from vpr_mcap.timing import Timer  # noqa: E402
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal  # noqa: E402
 
 # options that make each method's keypoint count its budget (see the module docstring)
 FILL_BUDGET = {"aliked-lightglue": {"detection_threshold": 0.0}, "disk-lightglue": {},

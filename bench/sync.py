@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.synthetic import SynthConfig, T_vehicle, read_poses, write_traversal
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.geometry.smoothing import smooth_fixed_lag, smooth_rts
@@ -32,6 +31,7 @@ from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import read_pose_track
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, T_vehicle, read_poses, write_traversal
 
 _RSS_CHILD = """
 import json, sys

@@ -10,8 +10,8 @@ import tempfile
 
 import numpy as np
 
-from converters.synthetic import SynthConfig, SyntheticWorld, camera_matrix, trajectory, write_traversal
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, SyntheticWorld, camera_matrix, trajectory, write_traversal
 
 
 def _timed(fn) -> tuple[float, float]:

@@ -28,13 +28,13 @@ from pathlib import Path
 import numpy as np
 from google.protobuf.json_format import MessageToDict
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.io.codecs import array_from_pointcloud, decode_image
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.learn.export import export_table
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 GOLDEN = Path(__file__).parent / "data" / "annotate_golden.json"
 POS, NEG = 3.0, 10.0

@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from converters.robotcar.files import INS_HEADER
-from converters.synthetic import mosaic_gbrg
+from vpr_mcap_converters.robotcar.files import INS_HEADER
+from vpr_mcap_converters.synthetic import mosaic_gbrg
 
 T0_US = 1418132462000000  # 2014-12-09 13:41:02 UTC
 CAMERA_HZ, LMS_HZ, INS_HZ = 16, 50, 50

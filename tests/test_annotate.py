@@ -11,7 +11,6 @@ import pytest
 import torch
 from mcap.reader import make_reader
 
-from converters.synthetic import SynthConfig, read_poses, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.candidates import Track, automatic_pairs
 from vpr_mcap.cli import main
@@ -24,6 +23,7 @@ from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching import MatchingConfig
 from vpr_mcap.matching.preprocess import default_bonnet_rows
 from vpr_mcap.matching.extractors.sift import SiftExtractor
+from vpr_mcap_converters.synthetic import SynthConfig, read_poses, write_traversal
 
 torch.set_num_threads(1)
 POS, NEG = 3.0, 10.0
@@ -423,7 +423,8 @@ def test_output_is_written_in_log_time_order_in_chunks_that_do_not_overlap(run):
 
 
 def bench_module(name: str):
-    """A module of ``bench/`` (not a package), e.g. the read counter of ``bench/playback.py``."""
+    """A module of the ``bench`` package loaded from its file (whatever the current directory), e.g. the read
+    counter of ``bench/playback.py``."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "bench" / f"{name}.py")

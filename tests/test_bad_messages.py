@@ -423,13 +423,13 @@ class CountingExecutor(PassExecutor):
 
 
 def test_a_query_frame_with_many_pairs_is_matched_a_window_at_a_time_and_drawn_capped(drives, tmp_path_factory):
-    from converters.synthetic import SynthConfig, write_traversal
     from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
     from vpr_mcap.annotate import annotate as annotate_drive
     from vpr_mcap.annotate.draw import DRAWN_PAIRS
     from vpr_mcap.io.codecs import decode_image
     from vpr_mcap.io.plugins import convert
     from vpr_mcap.matching import MatchingConfig
+    from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
     root = tmp_path_factory.mktemp("many_pairs")
     folder = write_traversal(root / "src", SynthConfig(frames=40, seed=3, lateral_offset=0.5, margin_m=10.0,

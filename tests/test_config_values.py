@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from converters.synthetic.config import SynthConfig
+from vpr_mcap_converters.synthetic.config import SynthConfig
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
 from vpr_mcap.annotate.executors import ExecutorConfig

@@ -122,7 +122,7 @@ def test_round_trip_lossless(drive, tmp_path):
 
 
 def test_round_trip_on_synthetic_traversal(tmp_path):
-    from converters.synthetic import OPENCV_DEMOSAIC, SynthConfig, write_traversal
+    from vpr_mcap_converters.synthetic import OPENCV_DEMOSAIC, SynthConfig, write_traversal
 
     assert getattr(cv2, OPENCV_DEMOSAIC) == GBRG  # the world's renderer and the converter agree on GBRG
     src = write_traversal(tmp_path / "synth", SynthConfig(frames=4, image_size=(160, 120), margin_m=2.0))
@@ -322,8 +322,8 @@ def test_interrupted_conversion_leaves_nothing(drive, tmp_path):
 def test_raw_velodyne_scans_convert_onto_the_true_geometry(tmp_path):
     """Synthetic raw HDL-32E PNGs (ray cast from the published extrinsics, no range noise) -> convert ->
     every point, placed by the true pose, lies on the world's surface along its beam (2 mm range steps)."""
-    from converters.robotcar.files import hdl32e_origin
-    from converters.synthetic import SynthConfig, SyntheticWorld, T_vehicle, read_poses, write_traversal
+    from vpr_mcap_converters.robotcar.files import hdl32e_origin
+    from vpr_mcap_converters.synthetic import SynthConfig, SyntheticWorld, T_vehicle, read_poses, write_traversal
 
     cfg = SynthConfig(frames=2, image_size=(64, 48), margin_m=1.0, velodyne_hz=10.0, velodyne_azimuths=360,
                       lidar_range_noise_m=0.0)

@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from converters.synthetic import SynthConfig, Trajectory
-from converters.synthetic.ins import ins_solution
 from vpr_mcap.geometry.depth import BOX_TOO_WIDE, DEPTH_SPREAD, FOUND, NO_DEPTH, DepthConfig, lookup_points
 from vpr_mcap.geometry.icp import STATUS_DEGENERATE, STATUS_TOO_FEW, align_matched, pose_features, sum_euler_deg
 from vpr_mcap.geometry.interpolate import interpolate_poses
@@ -25,6 +23,8 @@ from vpr_mcap.geometry.se3 import (
 )
 from vpr_mcap.geometry.smoothing import SmootherConfig, smooth_fixed_lag, smooth_rts
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, path_length, place_scan, window_in_frame
+from vpr_mcap_converters.synthetic import SynthConfig, Trajectory
+from vpr_mcap_converters.synthetic.ins import ins_solution
 
 G = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 119.5], [0.0, 0.0, 1.0]])

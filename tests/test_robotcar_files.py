@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from converters.robotcar import files
-from converters.synthetic import mosaic_gbrg
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import pose_from_xyzrpy
+from vpr_mcap_converters.robotcar import files
+from vpr_mcap_converters.synthetic import mosaic_gbrg
 
 
 def test_gbrg_png_demosaics_to_the_right_colours(tmp_path):

@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from converters.synthetic import SynthConfig, SyntheticWorld, read_poses, write_traversal
-from converters.synthetic.camera import pixel_rays, project
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.depth import FOUND, lookup_points
@@ -22,6 +20,8 @@ from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, iter_camera_frames
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.contract import TOPIC_SUBMAP
 from vpr_mcap.processors.submap import SubmapProcessor
+from vpr_mcap_converters.synthetic import SynthConfig, SyntheticWorld, read_poses, write_traversal
+from vpr_mcap_converters.synthetic.camera import pixel_rays, project
 
 LATERAL_M = 1.5  # the second traversal drives this far right of the first
 

@@ -10,7 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from converters.synthetic import (
+from vpr_mcap.cli import main
+from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rpy_from_rotation, transform_points
+from vpr_mcap_converters.synthetic import (
     EXTRINSICS,
     MARKING,
     ROAD,
@@ -30,10 +32,8 @@ from converters.synthetic import (
     read_poses,
     write_traversal,
 )
-from converters.synthetic.ins import ins_solution, utm_to_latlon
-from converters.synthetic.writer import INS_HEADER, trajectory
-from vpr_mcap.cli import main
-from vpr_mcap.geometry.se3 import invert, pose_from_xyzrpy, rpy_from_rotation, transform_points
+from vpr_mcap_converters.synthetic.ins import ins_solution, utm_to_latlon
+from vpr_mcap_converters.synthetic.writer import INS_HEADER, trajectory
 
 SIZE = (320, 240)
 DAY = SynthConfig(frames=10, camera_hz=2.0, seed=0, margin_m=12.0)

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.io.codecs import transform_from_msg
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 rerun_chunk = pytest.importorskip("rerun.chunk", reason="rerun-sdk (the [rerun] extra) is not installed")
 pytest.importorskip("rerun_cli", reason="rerun-sdk (the [rerun] extra) ships no CLI here")

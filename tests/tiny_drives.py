@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.cli import main
 from vpr_mcap.io.reader import iter_raw_messages
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 IMAGE_SIZE = (160, 120)
 

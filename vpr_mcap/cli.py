@@ -63,13 +63,12 @@ def synth_cmd(
     options: SynthOptions = SynthOptions(),
 ) -> dict:
     """Write a synthetic RobotCar traversal (images, LMS, LD-MRS, INS, models, extrinsics, ground truth)."""
-    from converters.synthetic import write_traversal
-    from converters.synthetic.writer import folder_name, start_time_us
+    from vpr_mcap.io.synthesizers import synthesizer
 
-    cfg = options.config()
-    ui.output(out_dir / folder_name(start_time_us(cfg)), folder=True, inputs=())
+    cfg, street = options.config(), synthesizer()
+    ui.output(street.target(out_dir, cfg), folder=True, inputs=())
     with ui.bar("synth") as update, Timer() as timer:
-        folder = write_traversal(out_dir, cfg, update, ui.overwrite)
+        folder = street.write(out_dir, cfg, update, ui.overwrite)
     ui.say(f"wrote {folder} ({count(cfg.frames, 'frame')}, {cfg.condition})")
     ui.detail(f"  seed {cfg.seed}, world seed {cfg.world_seed}, {shown_size(cfg.image_size)}, {cfg.camera_hz} Hz, "
               f"{cfg.speed} m/s, {timer.seconds:.1f} s")
@@ -110,7 +109,7 @@ def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file")) -> dict
 
 @command(app, "plugins", writes=False)
 def plugins_cmd(ui: Ui) -> dict:
-    """Installed plugins: converters, importers, processors, extractors, matchers, detectors (and named methods)."""
+    """Installed plugins: converters, synthesizers, importers, processors, extractors, matchers, detectors, methods."""
     from vpr_mcap import registry
     from vpr_mcap.matching.methods import METHODS
 

@@ -40,7 +40,7 @@ SMOOTHING_HELP = "INS smoothing under the LiDAR submap: fixed_lag (streaming, 1-
 
 @dataclass
 class SynthOptions(OptionGroup):
-    CONFIG: ClassVar[str] = "converters.synthetic.config:SynthConfig"
+    CONFIG: ClassVar[str] = "vpr_mcap.io.synthesizers:synthetic_config"
     frames: int | None = setting("camera frames")
     condition: str | None = setting("lighting", choices=Condition)
     lateral_offset: float | None = setting("metres right of the usual driving line")

@@ -27,8 +27,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from converters.synthetic import SynthConfig, write_traversal
-from converters.synthetic.config import MAX_SEED, camera_size
 from vpr_mcap.choices import Smoothing
 from vpr_mcap.config import check, setting
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_IMAGE
@@ -40,6 +38,7 @@ from vpr_mcap.io.codecs import decode_image
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import SyncConfig
+from vpr_mcap.io.synthesizers import synthesizer, synthetic_check, synthetic_config
 from vpr_mcap.learn.evaluate import Evaluation, write_report
 from vpr_mcap.learn.export import export_table
 from vpr_mcap.learn.heldout import split_by_place
@@ -75,12 +74,12 @@ class DemoConfig:
     """Size of the demo world and the annotate settings it uses."""
 
     frames: int = setting(50, ge=8)  # camera frames per traversal (2 m apart)
-    image_size: tuple[int, int] = setting((320, 240), check=camera_size)  # of the synthetic camera (W, H)
+    image_size: tuple[int, int] = setting((320, 240), check=synthetic_check("image_size"))  # synthetic camera (W, H)
     matching: MatchingConfig = field(default_factory=MatchingConfig)  # annotate's method, RANSAC, device, precision
     sync: SyncConfig = field(default_factory=SyncConfig)  # annotate's INS smoothing under the submap
     workers: int = setting(1, ge=1)  # processes running annotate's frame and pair passes (annotate/executors.py)
-    day_seed: int = setting(1, ge=0, le=MAX_SEED)
-    night_seed: int = setting(2, ge=0, le=MAX_SEED)
+    day_seed: int = setting(1, check=synthetic_check("seed"))
+    night_seed: int = setting(2, check=synthetic_check("seed"))
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
     train_fraction: float = setting(0.5, gt=0, lt=1)  # pairs whose query lies in this first part train the SVMs
     compare_raw_ins: bool = True  # also evaluate the full variant with raw INS (a cheap second pass)
@@ -219,13 +218,13 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     announce(stage)
 
     clock = Timer()
-    drives = {}
+    drives, street = {}, synthesizer()
     for name, seed, condition, offset in (("day", cfg.day_seed, "day", 0.0),
                                           ("night", cfg.night_seed, "night", cfg.night_lateral_offset_m)):
-        synth = SynthConfig(frames=cfg.frames, condition=condition, seed=seed, lateral_offset=offset,
-                            image_size=cfg.image_size)
+        synth = synthetic_config(frames=cfg.frames, condition=condition, seed=seed, lateral_offset=offset,
+                                 image_size=cfg.image_size)
         tick(f"synth {name}", 0, cfg.frames)
-        folder = write_traversal(out / "traversals", synth, lambda d, n, s=f"synth {name}": tick(s, d, n), overwrite=True)
+        folder = street.write(out / "traversals", synth, lambda d, n, s=f"synth {name}": tick(s, d, n), overwrite=True)
         drives[name] = out / f"{name}.mcap"
         tick(f"convert {name}", 0, None)
         convert(folder, drives[name], ConvertConfig(), None, lambda d, n, s=f"convert {name}": tick(s, d, n))

@@ -86,7 +86,7 @@ def _importing_module(exc: BaseException) -> str:
     tb = exc.__traceback__
     while tb is not None:
         module = tb.tb_frame.f_globals.get("__name__", "")
-        if module and not module.startswith(("importlib", "vpr_mcap", "converters", "_frozen_importlib")):
+        if module and not module.startswith(("importlib", "vpr_mcap", "_frozen_importlib")):
             name = module
         tb = tb.tb_next
     return name

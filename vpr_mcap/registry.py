@@ -1,4 +1,4 @@
-"""One plugin registry: converters, importers, processors, feature extractors, matchers and detectors.
+"""One plugin registry: converters, synthesizers, importers, processors, feature extractors, matchers, detectors.
 
 Each kind is an entry-point group (``vpr_mcap.<kind>s``). The project registers its own plugins in its
 ``pyproject.toml`` like any third party would, so adding one, in this tree or in another distribution, is a
@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 
 from vpr_mcap.errors import PluginError
 
-KINDS = ("converter", "importer", "processor", "extractor", "matcher", "detector")
+KINDS = ("converter", "synthesizer", "importer", "processor", "extractor", "matcher", "detector")
 
 
 def group(kind: str) -> str:

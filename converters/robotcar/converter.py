@@ -20,8 +20,15 @@ from typing import Any
 import numpy as np
 
 import vpr_mcap
-from converters.robotcar import files
-from converters.robotcar.sensors import (
+from vpr_mcap.contract import METADATA_SOURCE
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.se3 import invert
+from vpr_mcap.io import codecs
+from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
+from vpr_mcap.io.writer import McapWriter
+
+from . import files
+from .sensors import (
     ALL_SENSORS,
     CAMERAS,
     INS,
@@ -39,12 +46,6 @@ from converters.robotcar.sensors import (
     frame_of_extrinsics,
     spec_of,
 )
-from vpr_mcap.contract import METADATA_SOURCE
-from vpr_mcap.errors import InputError
-from vpr_mcap.geometry.se3 import invert
-from vpr_mcap.io import codecs
-from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
-from vpr_mcap.io.writer import McapWriter
 
 MAX_PENDING = 64  # records converted but not yet written (bounds memory while an image is encoded)
 Output = list[tuple[str, Any, int]]  # (topic, message, log_time_ns) to write, in order

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.robotcar import files
 from vpr_mcap.contract import (
     FRAME_MAP,
     FRAME_WORLD,
@@ -23,6 +22,8 @@ from vpr_mcap.contract import (
     TOPIC_TF,
     TOPIC_TF_STATIC,
 )
+
+from . import files
 
 
 @dataclass(frozen=True)

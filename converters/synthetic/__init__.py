@@ -1,10 +1,10 @@
 """A synthetic Oxford RobotCar world: a procedural street, ray-cast sensors, RobotCar on-disk layout.
 
->>> from converters.synthetic import SynthConfig, write_traversal
+>>> from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 >>> folder = write_traversal("data", SynthConfig(frames=20, condition="night", seed=1))
 """
 
-from converters.synthetic.camera import (
+from .camera import (
     G_CAMERA_IMAGE,
     OPENCV_DEMOSAIC,
     bonnet_rows,
@@ -15,12 +15,12 @@ from converters.synthetic.camera import (
     pixel_rays,
     project,
 )
-from converters.synthetic.config import SynthConfig
-from converters.synthetic.frames import CAMERA_HEIGHT_M, EXTRINSICS, STREET_ORIGIN, T_vehicle
-from converters.synthetic.ins import InsNoise, Trajectory
-from converters.synthetic.texture import MARKING, POLE, ROAD, SIDEWALK, SKY, SURFACE_NAMES, VEHICLE, FACADE
-from converters.synthetic.world import SyntheticWorld
-from converters.synthetic.writer import read_poses, timeline, trajectory, write_traversal
+from .config import SynthConfig
+from .frames import CAMERA_HEIGHT_M, EXTRINSICS, STREET_ORIGIN, T_vehicle
+from .ins import InsNoise, Trajectory
+from .texture import MARKING, POLE, ROAD, SIDEWALK, SKY, SURFACE_NAMES, VEHICLE, FACADE
+from .world import SyntheticWorld
+from .writer import read_poses, timeline, trajectory, write_traversal
 
 __all__ = [
     "CAMERA_HEIGHT_M",

@@ -10,7 +10,7 @@ import functools
 
 import numpy as np
 
-from converters.synthetic.frames import STREET_ORIGIN
+from .frames import STREET_ORIGIN
 
 # Published Bumblebee XB3 narrow-baseline (centre) intrinsics for 1280x960.
 FULL_SIZE = (1280, 960)

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from converters.synthetic.config import SynthConfig
-from converters.synthetic.frames import CAMERA_HEIGHT_M, STREET_ORIGIN, T_vehicle
 from vpr_mcap.geometry.se3 import rotation_from_rpy, xyzrpy_from_pose
+
+from .config import SynthConfig
+from .frames import CAMERA_HEIGHT_M, STREET_ORIGIN, T_vehicle
 
 
 @dataclass(frozen=True)

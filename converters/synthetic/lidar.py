@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from converters.robotcar import files
+from ..robotcar import files
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ class Hdl32eModel:
 
 def velodyne_image(world, T_world_sensor: np.ndarray, model: Hdl32eModel, time_us: int,
                    rng: np.random.Generator | None, range_noise: float) -> np.ndarray:
-    """One raw HDL-32E scan as its (106, N) uint8 PNG rows (layout in ``converters.robotcar.files``), ray cast
+    """One raw HDL-32E scan as its (106, N) uint8 PNG rows (layout in ``vpr_mcap_converters.robotcar.files``), ray cast
     from the beams' origin at the stored (quantised) azimuths; misses and ranges <= 1 m are written as 0."""
     cdeg = model.azimuths_cdeg()
     dirs = files.hdl32e_directions(np.deg2rad(cdeg / 100.0)).reshape(-1, 3)

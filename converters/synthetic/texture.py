@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from converters.synthetic.noise import fbm, hash_u64, hash_uniform, value_noise
+from .noise import fbm, hash_u64, hash_uniform, value_noise
 
 SKY, ROAD, MARKING, SIDEWALK, FACADE, VEHICLE, POLE = range(7)
 SURFACE_NAMES = ("sky", "road", "marking", "sidewalk", "facade", "vehicle", "pole")

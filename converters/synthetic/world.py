@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.synthetic import camera, texture
-from converters.synthetic.frames import STREET_ORIGIN
-from converters.synthetic.noise import hash_u64, hash_uniform
-from converters.synthetic.texture import FACADE, POLE, SKY, SURFACE_NAMES, VEHICLE  # noqa: F401 (re-exported)
+from . import camera, texture
+from .frames import STREET_ORIGIN
+from .noise import hash_u64, hash_uniform
+from .texture import FACADE, POLE, SKY, SURFACE_NAMES, VEHICLE  # noqa: F401 (re-exported)
 
 
 

@@ -11,15 +11,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from converters.synthetic import camera, lidar
-from converters.synthetic.config import SynthConfig
-from converters.synthetic.frames import CAMERA_HEIGHT_M, EXTRINSICS, STREET_ORIGIN, UTM_ZONE, T_vehicle
-from converters.synthetic.ins import InsNoise, Trajectory, ins_solution, utm_to_latlon
-from converters.synthetic.noise import hash_u64
-from converters.synthetic.world import SyntheticWorld
 from vpr_mcap.errors import InputError
 from vpr_mcap.geometry.se3 import pose_from_xyzrpy, xyzrpy_from_pose
 from vpr_mcap.io.atomic import atomic_folder
+
+from . import camera, lidar
+from .config import SynthConfig
+from .frames import CAMERA_HEIGHT_M, EXTRINSICS, STREET_ORIGIN, UTM_ZONE, T_vehicle
+from .ins import InsNoise, Trajectory, ins_solution, utm_to_latlon
+from .noise import hash_u64
+from .world import SyntheticWorld
 
 INS_HEADER = (
     "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,"
