@@ -1,7 +1,7 @@
 """Benchmark what a user runs: ``vpr-mcap annotate`` as a whole process from cold caches, this tree beside the code
 of earlier commits (their own ``git worktree``, run with PYTHONPATH pointing there), then the pair pass alone.
 
-    python bench/annotate.py [--baselines be6b7a3,ea4ee8b] [--frames 12] [--size 640x480] [--max-pairs 16]
+    python -m bench.annotate [--baselines be6b7a3,ea4ee8b] [--frames 12] [--size 640x480] [--max-pairs 16]
                              [--repeat 2] [--variants default,workers1,bf16] [--skip-steps] [--steps-repeat 3]
                              [--demo-frames 40] [--skip-demo]
 
@@ -58,8 +58,7 @@ from vpr_mcap.matching.runtime import native_bf16
 from vpr_mcap.timing import Timer
 from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from timing import best_seconds  # noqa: E402  (bench/timing.py)
+from .timing import best_seconds
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("VPR_MCAP_SHARED", ROOT.parent / "shared"))  # as tests/shared_data.py finds it

@@ -1,6 +1,6 @@
 """Benchmark `vpr-mcap convert` against the floor of only reading and decoding the source PNGs.
 
-    python bench/convert.py [--frames 32] [--repeat 3] [--image-size 1280x960] [--workers 2]
+    python -m bench.convert [--frames 32] [--repeat 3] [--image-size 1280x960] [--workers 2]
 
 Renders a few frames of the synthetic street at RobotCar's rates (camera 16 Hz, LMS and INS 50 Hz),
 repeats them in time (hard links under new timestamps) into a short drive of N frames and a long

@@ -1,6 +1,6 @@
 """Benchmark the box-search depth lookup: 4096 keypoints on a 1280x960 image (target <= 20 ms).
 
-    python bench/depth.py [--keypoints 4096] [--repeat 30]
+    python -m bench.depth [--keypoints 4096] [--repeat 30]
 
 Takes the +-20 m LMS-front submap of a synthetic drive's frame (about 125k points, the density of
 RobotCar's 50 Hz scans at 8 m/s), projects it with the published 1280x960 centre-camera intrinsics and

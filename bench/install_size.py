@@ -1,9 +1,9 @@
 """What an install costs: a fresh venv per extras set, then distributions and disk use (one table).
 
-    python bench/install_size.py                                  # base, each extra, all, all+dev
-    python bench/install_size.py --pre "torch torchvision --index-url https://download.pytorch.org/whl/cpu"
+    python -m bench.install_size                                  # base, each extra, all, all+dev
+    python -m bench.install_size --pre "torch torchvision --index-url https://download.pytorch.org/whl/cpu"
                                                                   # the CPU path: PyTorch's CPU wheels first
-    python bench/install_size.py --source ../old-checkout all     # another tree (e.g. before a change)
+    python -m bench.install_size --source ../old-checkout all     # another tree (e.g. before a change)
 
 Each row is a new virtual environment (``python -m venv``, pip upgraded as ``.ci/run`` does) with
 ``--pre`` packages installed first (a CPU build of torch, say) and then ``pip install -e "SRC[EXTRAS]"``.

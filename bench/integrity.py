@@ -1,6 +1,6 @@
 """Benchmark what the CRCs cost: writing them in convert, checking them when reading, in info and annotate.
 
-    python bench/integrity.py [--frames 64] [--rendered 8] [--image-size 640x480] [--repeat 3]
+    python -m bench.integrity [--frames 64] [--rendered 8] [--image-size 640x480] [--repeat 3]
 
 Renders a few frames of the synthetic street and repeats them in time into one drive (as bench/convert.py),
 then in one run, each pair of variants interleaved so machine load hits both alike, best of --repeat:
@@ -18,23 +18,20 @@ time when other jobs share the machine).
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from convert import folder_bytes, tile_traversal, tileable_base  # noqa: E402  (bench/convert.py)
-
-from vpr_mcap.annotate import AnnotateConfig, annotate  # noqa: E402
-from vpr_mcap.annotate.candidates import read_track  # noqa: E402
-from vpr_mcap.io import integrity  # noqa: E402
-from vpr_mcap.io.info import describe  # noqa: E402
-from vpr_mcap.io.plugins import ConvertConfig, find_converter  # noqa: E402
-from vpr_mcap.io.reader import iter_raw_messages  # noqa: E402
-from vpr_mcap.io.writer import McapWriter  # noqa: E402
-from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
+from vpr_mcap.annotate import AnnotateConfig, annotate
+from vpr_mcap.annotate.candidates import read_track
+from vpr_mcap.io import integrity
+from vpr_mcap.io.info import describe
+from vpr_mcap.io.plugins import ConvertConfig, find_converter
+from vpr_mcap.io.reader import iter_raw_messages
+from vpr_mcap.io.writer import McapWriter
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.timing import Timer
+
+from .convert import folder_bytes, tile_traversal, tileable_base
 
 
 def timed(fn) -> tuple[float, float]:

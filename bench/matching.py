@@ -1,6 +1,6 @@
 """Benchmark the matching stage: extraction per frame and matching per pair, and the per-frame cache.
 
-    python bench/matching.py [--repeat 2] [--threads 2] [--matchers sift,orb,...] [--write docs/benchmarks.md]
+    python -m bench.matching [--repeat 2] [--threads 2] [--matchers sift,orb,...] [--write docs/benchmarks.md]
 
 Uses the two real RobotCar frames at 640 px and at full resolution (1280x800). SuperPoint+SuperGlue
 runs with RANDOM weights (the official ones cannot be downloaded here): the networks' cost does
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n\n".join(
         [
             SECTION,
-            f"`python bench/matching.py` on the two real RobotCar frames ({env}; shared, noisy machine: "
+            f"`python -m bench.matching` on the two real RobotCar frames ({env}; shared, noisy machine: "
             "compare rows of one run, not across runs). SuperPoint+SuperGlue uses random weights "
             "(official weights not downloadable here); random weights saturate the 4096-keypoint cap, "
             "so its numbers are an upper bound.",

@@ -1,6 +1,6 @@
 """Peak memory of ``vpr-mcap annotate`` against the length of its pair list: the previous commit and this tree.
 
-    python bench/pair_memory.py [--previous REV] [--query-frames 20] [--reference-frames 5000] [--lines 100000]
+    python -m bench.pair_memory [--previous REV] [--query-frames 20] [--reference-frames 5000] [--lines 100000]
                                 [--size 128x96] [--cap-gib 5] [--workdir DIR] [--trees previous,this]
 
 Two synthetic drives (``--size`` px, frames 0.5 m apart) and a CSV pair list of ``--lines`` lines, every
@@ -25,12 +25,11 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from vpr_mcap.io.index import topic_log_times
+from vpr_mcap.io.plugins import convert
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
-from vpr_mcap.io.index import topic_log_times  # noqa: E402
-from vpr_mcap.io.plugins import convert  # noqa: E402
-from vpr_mcap_converters.synthetic import SynthConfig, write_traversal  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def drives(root: Path, query_frames: int, reference_frames: int, size: tuple[int, int]) -> tuple[Path, Path]:

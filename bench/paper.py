@@ -1,7 +1,7 @@
 """The paper's setting on this CPU: SuperPoint + SuperGlue at 1280x960, step by step and end to end, against a
 previous commit's code, with the share of the machine's peak each step reaches.
 
-    python bench/paper.py [--base ea4ee8b] [--threads N] [--repeat 1] [--frames 3] [--max-pairs 4]
+    python -m bench.paper [--base ea4ee8b] [--threads N] [--repeat 1] [--frames 3] [--max-pairs 4]
                           [--skip-steps] [--skip-e2e] [--skip-demo] [--demo-frames 30] [--keep DIR]
                           [--official-weights DIR]
 
@@ -54,8 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from timing import best_seconds  # noqa: E402  (bench/timing.py)
+from .timing import best_seconds
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("VPR_MCAP_SHARED", ROOT.parent / "shared"))
@@ -269,13 +268,17 @@ def steps_child(args: argparse.Namespace) -> int:
 
 
 def run_child(code: Path, argv: list[str], env: dict[str, str]) -> tuple[dict, float, float]:
-    """This script as a child with ``code`` first on the path: its JSON line, wall and CPU seconds."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), *argv], capture_output=True,
-                          text=True, env={**os.environ, **env, "PYTHONPATH": str(code)}, check=False)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    """This script as a child (``-m bench.paper``) timing the ``vpr_mcap`` of ``code``: its JSON line, wall and CPU
+    seconds. The child's path holds this benchmark's own package (a link to it) and then ``code``, so the harness
+    and its step names are this tree's whichever commit's code it times."""
+    with tempfile.TemporaryDirectory(prefix="paper-child-") as links:
+        (Path(links) / "bench").symlink_to(Path(__file__).resolve().parent, target_is_directory=True)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-P", "-m", "bench.paper", *argv], capture_output=True, text=True,
+                              env={**os.environ, **env, "PYTHONPATH": f"{links}{os.pathsep}{code}"}, check=False)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"child {argv[:2]} with {code} failed:\n{done.stderr[-3000:]}")
     line = json.loads([ln for ln in done.stdout.splitlines() if ln.startswith("{")][-1])

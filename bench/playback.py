@@ -1,6 +1,6 @@
 """What annotate reads and how its output plays back: reads per input, chunk overlap, hidden messages.
 
-    python bench/playback.py [--frames 30] [--matcher sift] [--no-verify]
+    python -m bench.playback [--frames 30] [--matcher sift] [--no-verify]
 
 Annotates a synthetic day drive against a night drive (the demo's pair settings) and prints:
 1. per input: how often it was opened, bytes read from it (every ``open`` of the file counted), and bytes

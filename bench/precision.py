@@ -1,6 +1,6 @@
 """Measure the precision of the camera-frame LiDAR submap at UTM magnitudes against a float64 chain.
 
-    python bench/precision.py [--frames 8]
+    python -m bench.precision [--frames 8]
 
 A synthetic drive (UTM northing 5.7e6 m) is converted; every frame's camera-frame submap is compared
 with the same scans placed in UTM and moved into the camera frame in float64 (scipy slerp of the raw

@@ -1,6 +1,6 @@
 """Benchmark the essential-matrix estimators on correspondences whose inliers are known.
 
-    python bench/ransac.py [--pairs 50] [--matches 400] [--rates 0.1,0.3,0.5,0.7,0.9]
+    python -m bench.ransac [--pairs 50] [--matches 400] [--rates 0.1,0.3,0.5,0.7,0.9]
                            [--noise 0.5] [--threshold 1.0] [--methods paper,magsac] [--seed 0]
 
 A synthetic forward-driving camera with RobotCar's centre-camera K at 1280x800: each pair draws a

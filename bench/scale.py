@@ -1,6 +1,6 @@
 """The cost model of annotate (issue 11 §3-4): seconds per frame and per pair, and what more workers buy.
 
-    python bench/scale.py [--repeat 2] [--methods sift,orb,aliked-lightglue,...] [--budgets 1024,2048,4096]
+    python -m bench.scale [--repeat 2] [--methods sift,orb,aliked-lightglue,...] [--budgets 1024,2048,4096]
                           [--pool-frames 8] [--pool-pairs 12] [--pool-keypoints 1024] [--no-ray]
                           [--skip-costs] [--skip-pool]
 
@@ -41,21 +41,20 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from matching import K, load, markdown  # noqa: E402  (bench/matching.py: the real frames, the table)
-from timing import best_seconds  # noqa: E402  (bench/timing.py)
+from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
+from vpr_mcap.annotate.executors import ExecutorConfig, available_cores, make_executor
+from vpr_mcap.annotate.worker import set_threads
+from vpr_mcap.io.plugins import convert
+from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
+from vpr_mcap.matching.base import Features
+from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
-from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate  # noqa: E402
-from vpr_mcap.annotate.executors import ExecutorConfig, available_cores, make_executor  # noqa: E402
-from vpr_mcap.annotate.worker import set_threads  # noqa: E402
-from vpr_mcap.io.plugins import convert  # noqa: E402
-from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig  # noqa: E402
-from vpr_mcap.matching.base import Features  # noqa: E402
-from vpr_mcap.timing import Timer  # noqa: E402
-from vpr_mcap_converters.synthetic import SynthConfig, write_traversal  # noqa: E402
+from .matching import K, load, markdown  # the real frames, the table
+from .timing import best_seconds
 
 # options that make each method's keypoint count its budget (see the module docstring)
 FILL_BUDGET = {"aliked-lightglue": {"detection_threshold": 0.0}, "disk-lightglue": {},
@@ -248,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     env = (f"{platform.machine()}, {available_cores()} cores, torch {torch.__version__}, cost rows at "
            f"{args.threads} torch thread(s) in {args.clock} seconds, load average {os.getloadavg()[0]:.1f} at the "
            "start")
-    print(f"## Scale\n\n`python bench/scale.py` ({env}; the machine is shared with other jobs)\n")
+    print(f"## Scale\n\n`python -m bench.scale` ({env}; the machine is shared with other jobs)\n")
     costs: list[Cost] = []
     if not args.skip_costs:
         for m in args.methods.split(","):

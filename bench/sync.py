@@ -1,6 +1,6 @@
 """Benchmark the synchronised reader: INS smoothing against ground truth, and peak memory vs drive length.
 
-    python bench/sync.py [--frames 40] [--memory-frames 8]
+    python -m bench.sync [--frames 40] [--memory-frames 8]
 
 1. Smoothing: on a synthetic drive with the NovAtel-like INS noise model, position/yaw RMSE of the raw
    ``/ins/pose`` track, the RTS-smoothed and the fixed-lag-smoothed tracks against the true vehicle poses,

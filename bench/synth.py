@@ -1,10 +1,11 @@
 """Time ``write_traversal`` (20 and 200 frames at 320x240) and one 1280x960 render, wall and CPU.
 
-Run: ``python bench/synth.py``. CPU time is the number to compare on a shared machine.
+Run: ``python -m bench.synth``. CPU time is the number to compare on a shared machine.
 """
 
 from __future__ import annotations
 
+import argparse
 import resource
 import tempfile
 
@@ -21,6 +22,7 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()  # --help; no options
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for frames in (20, 200):

@@ -1,4 +1,4 @@
-"""Package boundaries: the import names an install holds and what the library imports.
+"""Package boundaries: the import names an install holds, what the library imports, how the benchmarks start.
 
 The converters' folder ``converters/`` installs as ``vpr_mcap_converters`` (``pyproject.toml``; why: the
 README, "Package names"); the library reaches it only through the plugin registry.
@@ -7,7 +7,10 @@ README, "Package names"); the library reaches it only through the plugin registr
 from __future__ import annotations
 
 import ast
+import os
 import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -87,3 +90,24 @@ def test_the_demo_refuses_what_the_synthetic_street_refuses_naming_its_own_key()
     with pytest.raises(ConfigError, match=r"^image_size: must be even and >= 8 pixels, not 321x240$"):
         DemoConfig(image_size=(321, 240))
 
+
+def test_every_benchmark_is_a_module_of_the_bench_package_that_leaves_sys_path_alone():
+    names = sorted(p.stem for p in (ROOT / "bench").glob("*.py") if p.stem != "__init__")
+    # -P: not the current directory; PYTHONPATH: this tree, as `python -m bench.x` from its root has it
+    probe = ("import importlib, sys\n"
+             "before = list(sys.path)\n"
+             f"modules = [importlib.import_module('bench.' + n) for n in {names!r}]\n"
+             "assert sys.path == before, [p for p in sys.path if p not in before]\n"
+             "print(sorted(m.__name__ for m in modules if hasattr(m, 'main')))\n")
+    done = subprocess.run([sys.executable, "-P", "-c", probe], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    scripts = ast.literal_eval(done.stdout.strip().splitlines()[-1])
+    assert scripts == [f"bench.{n}" for n in names if n != "timing"]  # every one but the shared helpers
+
+
+def test_a_benchmark_that_imports_a_sibling_starts_with_help_as_a_module():
+    done = subprocess.run([sys.executable, "-P", "-m", "bench.integrity", "--help"], cwd=ROOT, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("usage: ") and "--rendered" in done.stdout
