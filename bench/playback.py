@@ -1,6 +1,6 @@
 """What annotate reads and how its output plays back: reads per input, chunk overlap, hidden messages.
 
-    python bench/playback.py [--frames 30] [--matcher sift] [--no-verify]
+    python -m bench.playback [--frames 30] [--matcher sift] [--no-verify]
 
 Annotates a synthetic day drive against a night drive (the demo's pair settings) and prints:
 1. per input: how often it was opened, bytes read from it (every ``open`` of the file counted), and bytes
@@ -25,13 +25,13 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, annotate
 from vpr_mcap.demo import DemoConfig
 from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import open_reader
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 
 

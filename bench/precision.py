@@ -1,6 +1,6 @@
 """Measure the precision of the camera-frame LiDAR submap at UTM magnitudes against a float64 chain.
 
-    python bench/precision.py [--frames 8]
+    python -m bench.precision [--frames 8]
 
 A synthetic drive (UTM northing 5.7e6 m) is converted; every frame's camera-frame submap is compared
 with the same scans placed in UTM and moved into the camera frame in float64 (scipy slerp of the raw
@@ -20,12 +20,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.io.codecs import array_from_pointcloud, pose_from_msg, pose_in_frame
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import FrameSynchroniser, StaticTransforms, SyncConfig, read_pose_track
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 
 class Reference:

@@ -243,3 +243,11 @@ def test_annotates_processors_refuse_a_context_that_is_not_annotates(tmp_path):
                                             "AnnotateContext .*got StreamContext"):
             cls.create(plain)
     assert SubmapProcessor.create(None, every=0).every == 0  # a stream's processor needs none
+
+
+def test_a_plugin_without_options_refuses_one_by_name():
+    for kind, name in (("detector", "none"), ("matcher", "nn-mutual")):
+        assert registry.options_of(registry.load(kind, name)) == {}
+        assert registry.build(kind, name).config == registry.NoOptions()
+        with pytest.raises(ValueError, match=rf"^unknown option bogus for {kind} '{name}' \(it takes none\)$"):
+            registry.build(kind, name, {"bogus": 1})
