@@ -24,7 +24,6 @@ from vpr_mcap.cli_options import (
     ViewOptions,
 )
 from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
-from vpr_mcap.errors import MissingExtra
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
@@ -133,13 +132,12 @@ def submap_cmd(
     options: SubmapOptions = SubmapOptions(),
 ) -> dict:
     """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
-    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.processors.submap import add_submap
 
     cfg = options.config()
     ui.output(output, inputs=[drive])
     with ui.bar("submap") as update:  # progress in seconds of log time
-        report = add_submap(drive, output, cfg, every, update, MessageProblems(strict=ui.strict))
+        report = add_submap(drive, output, cfg, every, update, ui.problems())
     ui.say(report.summary())
     ui.detail(f"  radius {cfg.submap_radius_m} m, smoothing {cfg.smoothing}, every {every} frame(s); "
               f"{report.seconds:.2f} s")
@@ -159,14 +157,12 @@ def annotate_cmd(
 ) -> dict:
     """Match, filter, ICP and score pairs; write matches, boxes, pair images and pair features (docs/annotate.md)."""
     ui.output(output, inputs=[drive, reference, pairs, options.model, options.config_file, options.config_from])
-    from vpr_mcap.annotate import annotate
-    from vpr_mcap.annotate.executors import make_executor
-    from vpr_mcap.io.problems import MessageProblems
+    from vpr_mcap.annotate import annotate, make_executor
 
     config, executor = options.config(), execution.config()
     with ui.progress("annotate") as progress, make_executor(executor) as passes:
         report = annotate(drive, output, reference, pairs, options.model, config, progress, executor=passes,
-                          problems=MessageProblems(strict=ui.strict))
+                          problems=ui.problems())
     ui.say(report.summary())
     ui.detail(report.details())
     return {"written": [str(output)], **report.as_dict()}
@@ -194,11 +190,8 @@ def batch_cmd(
     rows = read_manifest(manifest, output, [options.model, options.config_file, options.config_from])
     with ui.progress("batch") as progress, make_executor(executor) as passes:
         results = run_batch(rows, config, options.model, passes, ui.overwrite, progress, ui.strict)
-    for r in results:
-        if r.status == "skipped":
-            ui.detail(f"skipped {r.row.output}: finished (same inputs and settings)")
-        else:
-            ui.say(r.report.summary() if r.report else f"failed: {manifest}:{r.row.line}: {r.error}")
+    for r in results:  # a finished row is said with --verbose only
+        (ui.detail if r.status == "skipped" else ui.say)(r.summary(manifest))
     line, failed = outcome(manifest, results)
     ui.say(line)
     if failed:
@@ -234,12 +227,11 @@ def export_cmd(
     options: ExportOptions = ExportOptions(),
 ) -> dict:
     """Write one Parquet row per pair and method variant from /vpr/pair_features (docs/learn.md)."""
-    from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.learn.export import export
 
     config = options.config()
     ui.output(output, inputs=inputs)
-    problems = MessageProblems(strict=ui.strict)
+    problems = ui.problems()
     with ui.bar("export") as update:
         table = export(inputs, output, config, lambda path, n: (update(inputs.index(path) + 1, len(inputs)),
                                                                 ui.detail(f"  {path}: {count(n, 'pair')}")), problems)
@@ -256,19 +248,14 @@ def view_cmd(
     options: ViewOptions = ViewOptions(),
 ) -> dict:
     """Write a Rerun recording: images, match fates, boxes, submap, poses, pair features (docs/view.md)."""
-    try:
-        from vpr_mcap.view.rrd import write_rrd
-    except ImportError as exc:
-        if not (exc.name or "").startswith("rerun"):  # something else failed to load (a system library)
-            raise
-        raise MissingExtra("vpr-mcap view (the Rerun SDK)", "rerun", str(exc)) from None
+    from vpr_mcap.view import rrd_writer
 
-    from vpr_mcap.io.problems import MessageProblems
+    write_rrd = rrd_writer()  # a MissingExtra without the Rerun SDK
 
     config = options.config()
     ui.output(output, inputs=[drive])
     with ui.bar("view (messages)") as update:
-        report = write_rrd(drive, output, config, lambda n: update(n, None), MessageProblems(strict=ui.strict))
+        report = write_rrd(drive, output, config, lambda n: update(n, None), ui.problems())
     ui.say(report.summary())
     return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
             "skipped_topics": report.skipped, "seconds": report.seconds, "problems": report.problems.record()}

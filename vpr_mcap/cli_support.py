@@ -44,6 +44,7 @@ from vpr_mcap.choices import what
 from vpr_mcap.config import ConfigError, choose, not_one_of, override
 from vpr_mcap.errors import InputError, MissingExtra, OfflineError, PluginError, WorkerLost, missing_system_library
 from vpr_mcap.io.outputs import check_output, command_outputs, declare
+from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.text import NOTICE
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -185,6 +186,10 @@ class Ui:
     strict: bool = False  # --strict: a message that cannot be used is an error, not skipped (io/problems.py)
     err: Console = field(default_factory=lambda: _console(stderr=True))
     out: Console = field(default_factory=lambda: _console(stderr=False))
+
+    def problems(self) -> MessageProblems:
+        """The run's recorder of messages it cannot use: each skipped with a warning, or with --strict an error."""
+        return MessageProblems(strict=self.strict)
 
     def say(self, text: str) -> None:
         """A line for people (stderr), unless --quiet."""

@@ -7,6 +7,7 @@ See ``docs/annotate.md``; the topic and metadata names are in :mod:`vpr_mcap.con
 """
 
 from vpr_mcap.annotate.candidates import LabelledPair, PairSelectionConfig, automatic_pairs, read_track
+from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
 from vpr_mcap.annotate.run import (
     AnnotateConfig,
     AnnotateReport,
@@ -17,10 +18,12 @@ from vpr_mcap.annotate.run import (
 __all__ = [
     "AnnotateConfig",
     "AnnotateReport",
+    "ExecutorConfig",
     "LabelledPair",
     "PairSelectionConfig",
     "annotate",
     "automatic_pairs",
     "default_cache_dir",
+    "make_executor",
     "read_track",
 ]

@@ -67,6 +67,12 @@ class RowResult:
     report: AnnotateReport | None = None
     error: str = ""
 
+    def summary(self, manifest: Path) -> str:
+        """The row's outcome in a line: its report's summary, why it failed, or that it was finished before."""
+        if self.status == "skipped":
+            return f"skipped {self.row.output}: finished (same inputs and settings)"
+        return self.report.summary() if self.report else f"failed: {manifest}:{self.row.line}: {self.error}"
+
     def as_dict(self) -> dict[str, Any]:
         """The row's outcome as JSON values (with its report's, when written)."""
         return {"line": self.row.line, "output": str(self.row.output), "status": self.status,
