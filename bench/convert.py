@@ -1,6 +1,6 @@
 """Benchmark `vpr-mcap convert` against the floor of only reading and decoding the source PNGs.
 
-    python bench/convert.py [--frames 32] [--repeat 3] [--image-size 1280x960] [--workers 2]
+    python -m bench.convert [--frames 32] [--repeat 3] [--image-size 1280x960] [--workers 2]
 
 Renders a few frames of the synthetic street at RobotCar's rates (camera 16 Hz, LMS and INS 50 Hz),
 repeats them in time (hard links under new timestamps) into a short drive of N frames and a long
@@ -22,9 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from converters.synthetic import SynthConfig, write_traversal
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 # VmHWM is the peak RSS of this process's own address space; ru_maxrss would also count the
 # parent's RSS at fork time (Linux carries it over exec), which is this benchmark's, not convert's.
@@ -110,14 +110,15 @@ def peak_rss_mb(src: Path, out: Path, lossless: bool, workers: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--frames", type=int, default=32, help="frames of the short drive (long = 10x)")
     parser.add_argument("--rendered", type=int, default=4, help="distinct frames rendered (then repeated)")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
     parser.add_argument("--image-size", default="1280x960", help="WxH of the synthetic camera (RobotCar: 1280x960)")
     parser.add_argument("--workers", type=int, default=2, help="convert worker threads (also timed with 1)")
     args = parser.parse_args()
-    size = tuple(int(v) for v in args.image_size.lower().split("x"))
+    w, h = (int(v) for v in args.image_size.lower().split("x"))
+    size = (w, h)
 
     with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
         root = Path(tmp)

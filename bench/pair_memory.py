@@ -1,6 +1,6 @@
 """Peak memory of ``vpr-mcap annotate`` against the length of its pair list: the previous commit and this tree.
 
-    python bench/pair_memory.py [--previous REV] [--query-frames 20] [--reference-frames 5000] [--lines 100000]
+    python -m bench.pair_memory [--previous REV] [--query-frames 20] [--reference-frames 5000] [--lines 100000]
                                 [--size 128x96] [--cap-gib 5] [--workdir DIR] [--trees previous,this]
 
 Two synthetic drives (``--size`` px, frames 0.5 m apart) and a CSV pair list of ``--lines`` lines, every
@@ -25,12 +25,11 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from vpr_mcap.io.index import topic_log_times
+from vpr_mcap.io.plugins import convert
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
-from converters.synthetic import SynthConfig, write_traversal  # noqa: E402
-from vpr_mcap.io.index import topic_log_times  # noqa: E402
-from vpr_mcap.io.plugins import convert  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def drives(root: Path, query_frames: int, reference_frames: int, size: tuple[int, int]) -> tuple[Path, Path]:
@@ -89,6 +88,7 @@ def run(tree: Path, args: list[str], cap: int) -> tuple[int, float, int, bool]:
             killed = True
         time.sleep(0.2)
     child.returncode = os.waitstatus_to_exitcode(status)
+    assert child.stderr is not None  # started with stderr=PIPE
     err = child.stderr.read().decode(errors="replace").strip().splitlines()
     if err and not killed:
         print(f"  ({tree.name}) {err[-1][:200]}", file=sys.stderr)
@@ -96,7 +96,7 @@ def run(tree: Path, args: list[str], cap: int) -> tuple[int, float, int, bool]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     p.add_argument("--previous", default="main")
     p.add_argument("--query-frames", type=int, default=20)
     p.add_argument("--reference-frames", type=int, default=5000)

@@ -1,7 +1,7 @@
 """The paper's setting on this CPU: SuperPoint + SuperGlue at 1280x960, step by step and end to end, against a
 previous commit's code, with the share of the machine's peak each step reaches.
 
-    python bench/paper.py [--base ea4ee8b] [--threads N] [--repeat 1] [--frames 3] [--max-pairs 4]
+    python -m bench.paper [--base ea4ee8b] [--threads N] [--repeat 1] [--frames 3] [--max-pairs 4]
                           [--skip-steps] [--skip-e2e] [--skip-demo] [--demo-frames 30] [--keep DIR]
                           [--official-weights DIR]
 
@@ -54,8 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from timing import best_seconds  # noqa: E402  (bench/timing.py)
+from .timing import best_seconds
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("VPR_MCAP_SHARED", ROOT.parent / "shared"))
@@ -151,7 +150,7 @@ def clock_ghz() -> float:
     return float(found[0]) / 1000 if found else float("nan")
 
 
-def measure_peaks(threads: int) -> dict[str, float]:
+def measure_peaks(threads: int) -> dict[str, float | int | str | bool]:
     """Measured: fp32 and bf16 4096^3 matrix products (GFLOP/s), a 256 MB copy and a matrix-vector product on
     4097^2 floats (GB/s), best of 3, at ``threads`` torch threads; theoretical from lscpu."""
     import torch
@@ -245,7 +244,8 @@ def steps_child(args: argparse.Namespace) -> int:
     times: dict[str, list[float]] = {}
     method = get_method("superpoint-superglue", {"weights_dir": args.weights, "download": False},
                         runtime={"precision": args.precision, "device": "cpu"})
-    images = [np.ascontiguousarray(cv2.imread(str(FRAMES / f))[:, :, ::-1]) for f in ("day0.jpg", "day1.jpg")]
+    # cv2.imread returns None only for a file that is not there: FRAMES are the shared copies
+    images = [np.ascontiguousarray(cv2.imread(str(FRAMES / f))[:, :, ::-1]) for f in ("day0.jpg", "day1.jpg")]  # pyright: ignore[reportOptionalSubscript]
     method.match(*(method.extract(im[:64, :96].copy()) for im in images))  # warm-up: allocator, lazy init
     instrument(times)
     best: dict[str, float] = {}
@@ -269,13 +269,17 @@ def steps_child(args: argparse.Namespace) -> int:
 
 
 def run_child(code: Path, argv: list[str], env: dict[str, str]) -> tuple[dict, float, float]:
-    """This script as a child with ``code`` first on the path: its JSON line, wall and CPU seconds."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), *argv], capture_output=True,
-                          text=True, env={**os.environ, **env, "PYTHONPATH": str(code)}, check=False)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    """This script as a child (``-m bench.paper``) timing the ``vpr_mcap`` of ``code``: its JSON line, wall and CPU
+    seconds. The child's path holds this benchmark's own package (a link to it) and then ``code``, so the harness
+    and its step names are this tree's whichever commit's code it times."""
+    with tempfile.TemporaryDirectory(prefix="paper-child-") as links:
+        (Path(links) / "bench").symlink_to(Path(__file__).resolve().parent, target_is_directory=True)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-P", "-m", "bench.paper", *argv], capture_output=True, text=True,
+                              env={**os.environ, **env, "PYTHONPATH": f"{links}{os.pathsep}{code}"}, check=False)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"child {argv[:2]} with {code} failed:\n{done.stderr[-3000:]}")
     line = json.loads([ln for ln in done.stdout.splitlines() if ln.startswith("{")][-1])
@@ -298,7 +302,7 @@ def step_costs(h: int, w: int, m: int, n: int) -> dict[str, tuple[float, float]]
     hc, wc = h // 8, w // 8
     det = [conv(128, 256, 3, hc, wc), conv(256, 65, 1, hc, wc)]
     desc = [conv(128, 256, 3, hc, wc), conv(256, 256, 1, hc, wc)]
-    total = lambda parts: (sum(p[0] for p in parts), sum(p[1] for p in parts))  # noqa: E731
+    total = lambda parts: (sum(p[0] for p in parts), sum(p[1] for p in parts))
     d, t = 256, m + n
     layer_flops = 2 * t * d * 3 * d + 2 * t * d * d + 2 * t * 2 * d * 2 * d + 2 * t * 2 * d * d  # qkv, merge, mlp
     layer_bytes = 4 * t * (d + 3 * d + d + d + 2 * d + 2 * d + d)
@@ -353,7 +357,6 @@ def steps_section(args: argparse.Namespace, base: Path, weights: Path, peaks: di
         base_s = first["seconds"].get(step, math.nan)
         if step.endswith("total"):
             what = "per frame (extract)" if kind == "frame" else "per pair (match)"
-            rest = [s for s, (k, _) in STEPS.items() if k == kind]
             cells = [f"**{base_s:.2f}**"]
             for name in list(variants)[1:]:
                 value = results[name]["seconds"][step]
@@ -480,8 +483,8 @@ def e2e_section(args: argparse.Namespace, base: Path, weights: Path, root: Path)
         wall, cpu, report, load = info[name]
         raw = [counts[name][k][0] for k in keys]
         ref = [counts[args.base][k][0] for k in keys]
-        equal = sum(a == b for a, b in zip(raw, ref))
-        change = np.mean([abs(a - b) / max(b, 1) for a, b in zip(raw, ref)])
+        equal = sum(a == b for a, b in zip(raw, ref, strict=True))
+        change = np.mean([abs(a - b) / max(b, 1) for a, b in zip(raw, ref, strict=True)])
         rows.append([name, f"{wall:.0f}", f"{cpu:.0f}", f"**{base_wall / wall:.2f}x**", f"{base_cpu / cpu:.2f}x",
                      f"{equal}/{len(keys)}", f"{100 * change:.1f} %", f"{sum(raw)}", load])
     frames, pairs = found(info[args.base][2], "n_frames"), found(info[args.base][2], "n_pairs")
@@ -499,14 +502,16 @@ def e2e_section(args: argparse.Namespace, base: Path, weights: Path, root: Path)
 def demo_section(args: argparse.Namespace, weights: Path, root: Path) -> str:
     from scipy.stats import spearmanr
 
+    from vpr_mcap.choices import Precision
     from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
+    from vpr_mcap.matching import MatchingConfig
 
     os.environ["VPR_MCAP_WEIGHTS"] = str(weights)
     scores, counts, speed = {}, {}, {}
     for precision in ("fp32", "bf16"):
-        result = run_demo(root / f"demo-{precision}", DemoConfig(frames=args.demo_frames,
+        result = run_demo(root / f"demo-{precision}", DemoConfig(frames=args.demo_frames, matching=MatchingConfig(
                                                                  matcher="superpoint-superglue",
-                                                                 precision=precision))
+                                                                 precision=Precision(precision))))
         for r in result.evaluation.results[TEST_LIST]:
             scores.setdefault(r.method, {})[precision] = r.scores
         speed[precision] = result.annotate_report.pairs_per_s
@@ -515,8 +520,8 @@ def demo_section(args: argparse.Namespace, weights: Path, root: Path) -> str:
             counts[precision].update({(path.name, *k): v for k, v in pair_counts(path).items()})
     keys = sorted(counts["fp32"])
     raw = [[counts[p][k][0] for k in keys] for p in ("fp32", "bf16")]
-    rho = spearmanr(raw[0], raw[1]).statistic
-    change = np.mean([abs(b - a) / max(a, 1) for a, b in zip(*raw)])
+    rho = spearmanr(raw[0], raw[1]).statistic  # pyright: ignore[reportAttributeAccessIssue]  # scipy stub: a tuple
+    change = np.mean([abs(b - a) / max(a, 1) for a, b in zip(*raw, strict=True)])
     table = [[m, f"{100 * s['fp32'].ap:.1f}", f"{100 * s['bf16'].ap:.1f}", f"{100 * s['fp32'].r_at_100p:.1f}",
               f"{100 * s['bf16'].r_at_100p:.1f}"] for m, s in scores.items()]
     return (f"`vpr-mcap demo --matcher superpoint-superglue`, {args.demo_frames} frames per drive at 320x240 "
@@ -539,7 +544,7 @@ def base_code(commit: str, root: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--base", default="ea4ee8b", help="the commit to compare against")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: the cores)")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each step table (best)")

@@ -1,6 +1,6 @@
 """Measure the precision of the camera-frame LiDAR submap at UTM magnitudes against a float64 chain.
 
-    python bench/precision.py [--frames 8]
+    python -m bench.precision [--frames 8]
 
 A synthetic drive (UTM northing 5.7e6 m) is converted; every frame's camera-frame submap is compared
 with the same scans placed in UTM and moved into the camera frame in float64 (scipy slerp of the raw
@@ -17,15 +17,16 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  # the stub names KDTree only
 from scipy.spatial.transform import Rotation, Slerp
 
-from converters.synthetic import SynthConfig, write_traversal
+from vpr_mcap.choices import Smoothing
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.io.codecs import array_from_pointcloud, pose_from_msg, pose_in_frame
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import FrameSynchroniser, StaticTransforms, SyncConfig, read_pose_track
+from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 
 class Reference:
@@ -58,7 +59,7 @@ class Reference:
 
 def frames(mcap: Path, in_world: bool):
     """The reader's frames (raw INS), the ``/ins/pose`` messages re-posed in UTM ``world`` if asked."""
-    cfg = SyncConfig(smoothing="none")
+    cfg = SyncConfig(smoothing=Smoothing.NONE)
     sync = FrameSynchroniser(cfg, mcap)
     for topic, t, msg in iter_messages(mcap, cfg.topics):
         if in_world and topic == cfg.pose_topic:
@@ -74,7 +75,7 @@ def errors(got: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--frames", type=int, default=8)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

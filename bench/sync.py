@@ -1,6 +1,6 @@
 """Benchmark the synchronised reader: INS smoothing against ground truth, and peak memory vs drive length.
 
-    python bench/sync.py [--frames 40] [--memory-frames 8]
+    python -m bench.sync [--frames 40] [--memory-frames 8]
 
 1. Smoothing: on a synthetic drive with the NovAtel-like INS noise model, position/yaw RMSE of the raw
    ``/ins/pose`` track, the RTS-smoothed and the fixed-lag-smoothed tracks against the true vehicle poses,
@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.synthetic import SynthConfig, T_vehicle, read_poses, write_traversal
 from vpr_mcap.geometry.interpolate import interpolate_poses
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.geometry.smoothing import smooth_fixed_lag, smooth_rts
@@ -32,6 +31,7 @@ from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import read_pose_track
 from vpr_mcap.timing import Timer
+from vpr_mcap_converters.synthetic import SynthConfig, T_vehicle, read_poses, write_traversal
 
 _RSS_CHILD = """
 import json, sys
@@ -82,7 +82,7 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
     scans = [(t, array_from_pointcloud(m)[0][:, :3].astype(float)) for _, t, m in iter_messages(mcap, ["/lms_front/points"])]
     scan_t = np.array([t for t, _ in scans])
     inside = (scan_t >= times[0]) & (scan_t <= times[-1])
-    scans = [s for s, ok in zip(scans, inside) if ok]
+    scans = [s for s, ok in zip(scans, inside, strict=True) if ok]
     scan_t = scan_t[inside]
     T_vl = T_vehicle("lms_front")
     cam_t_us, _ = read_poses(folder / "ground_truth" / "camera_poses.csv")
@@ -99,15 +99,15 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
         yaw = np.degrees(np.angle(np.exp(1j * dyaw)))
         est_scan = interpolate_poses(times, poses, scan_t) @ T_vl
         world = np.concatenate(
-            [np.linalg.norm((p @ (Te[:3, :3] - Tt[:3, :3]).T) + (Te[:3, 3] - Tt[:3, 3]), axis=1) for (_, p), Te, Tt in zip(scans, est_scan, true_scan)]
+            [np.linalg.norm((p @ (Te[:3, :3] - Tt[:3, :3]).T) + (Te[:3, 3] - Tt[:3, 3]), axis=1) for (_, p), Te, Tt in zip(scans, est_scan, true_scan, strict=True)]
         )
         est_cam = interpolate_poses(times, poses, cam_t)
         cam_err = []
-        for Tc_est, Tc_true in zip(est_cam, true_cam):
+        for Tc_est, Tc_true in zip(est_cam, true_cam, strict=True):
             near = np.abs(true_scan[:, 0, 3] - Tc_true[0, 3]) <= radius
             A = invert(Tc_est)[None] @ est_scan[near]  # scan -> estimated camera
             B = invert(Tc_true)[None] @ true_scan[near]
-            for (_, p), a, b in zip((s for s, k in zip(scans, near) if k), A, B):
+            for (_, p), a, b in zip((s for s, k in zip(scans, near, strict=True) if k), A, B, strict=True):
                 cam_err.append(np.linalg.norm(p @ (a[:3, :3] - b[:3, :3]).T + (a[:3, 3] - b[:3, 3]), axis=1))
         print(f"| {name} | {rms(pos):.4f} | {rms(yaw):.4f} | {rms(world):.4f} | {rms(np.concatenate(cam_err)):.4f} |")
     raw_err = rms(np.linalg.norm(raw[:, :3, 3] - truth[:, :3, 3], axis=1))

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from converters.synthetic.config import SynthConfig
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
 from vpr_mcap.annotate.executors import ExecutorConfig
@@ -30,6 +29,7 @@ from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.learn.train import TrainConfig
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap_converters.synthetic.config import SynthConfig
 
 
 @pytest.fixture(scope="module")

@@ -22,11 +22,10 @@ pytest.importorskip("rerun")
 pytestmark = pytest.mark.slow  # the tests share one annotated drive and its recording (~15 s to make)
 from rerun.chunk import RrdReader
 
-from converters.synthetic import SynthConfig, read_poses, write_traversal
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-from vpr_mcap.annotate.draw import FATE_COLORS
 from vpr_mcap.cli import main
 from vpr_mcap.contract import (
+    FATE_COLORS,
     FATE_DYNAMIC,
     FATE_KEPT,
     FATE_NO_DEPTH,
@@ -49,6 +48,7 @@ from vpr_mcap.matching.detectors.base import Detections
 from vpr_mcap.matching.detectors.yolo import COCO_IDS
 from vpr_mcap.messages import ImageAnnotations, Point2, PointsAnnotation
 from vpr_mcap.view import archetypes
+from vpr_mcap_converters.synthetic import SynthConfig, read_poses, write_traversal
 
 IMAGE = TOPIC_IMAGE
 FATES = list(FATE_COLORS)

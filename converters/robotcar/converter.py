@@ -20,8 +20,15 @@ from typing import Any
 import numpy as np
 
 import vpr_mcap
-from converters.robotcar import files
-from converters.robotcar.sensors import (
+from vpr_mcap.contract import METADATA_SOURCE
+from vpr_mcap.errors import InputError
+from vpr_mcap.geometry.se3 import invert
+from vpr_mcap.io import codecs
+from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
+from vpr_mcap.io.writer import McapWriter
+
+from . import files
+from .sensors import (
     ALL_SENSORS,
     CAMERAS,
     INS,
@@ -39,12 +46,6 @@ from converters.robotcar.sensors import (
     frame_of_extrinsics,
     spec_of,
 )
-from vpr_mcap.contract import METADATA_SOURCE
-from vpr_mcap.errors import InputError
-from vpr_mcap.geometry.se3 import invert
-from vpr_mcap.io import codecs
-from vpr_mcap.io.plugins import ConvertConfig, ConvertReport, Progress
-from vpr_mcap.io.writer import McapWriter
 
 MAX_PENDING = 64  # records converted but not yet written (bounds memory while an image is encoded)
 Output = list[tuple[str, Any, int]]  # (topic, message, log_time_ns) to write, in order
@@ -236,6 +237,7 @@ class _Conversion:
         height, width = bgr.shape[:2]
         if self.config.undistort:
             if cam.maps is None:  # first image; the size is fixed from here on
+                assert cam.model.lut_path is not None  # checked when the camera was set up
                 cam.maps = files.read_undistort_maps(cam.model.lut_path, width, height)
             bgr = files.undistort(bgr, cam.maps)
         if self.config.crop_bottom:
@@ -321,7 +323,7 @@ class _Conversion:
                     if self.report.start_ns is None and not pending:
                         self._write(self._static_transforms(t_us * 1000))
                     heavy = pool is not None and job.func == self._image
-                    pending.append(pool.submit(job) if heavy else self._inline(job))
+                    pending.append(pool.submit(job) if heavy and pool is not None else self._inline(job))
                     in_flight += heavy
                     # write what is ready; block on the oldest job only when too much is queued
                     while pending and (

@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TypeVar
+from typing import Protocol, TypeVar
 
 import cv2
 import numpy as np
@@ -27,7 +27,12 @@ INS_GOOD = "INS_SOLUTION_GOOD"
 BAYER_TO_RGB = {"gbrg": cv2.COLOR_BayerGR2RGB, "rggb": cv2.COLOR_BayerBG2RGB}
 BAYER_TO_BGR = {"gbrg": cv2.COLOR_BayerGR2BGR, "rggb": cv2.COLOR_BayerBG2BGR}
 
-Record = TypeVar("Record")  # a parsed line with ``timestamp_us``: a Stamp or an InsRow
+class _Timed(Protocol):
+    @property
+    def timestamp_us(self) -> int: ...
+
+
+Record = TypeVar("Record", bound=_Timed)  # a parsed line with ``timestamp_us``: a Stamp or an InsRow
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from converters.synthetic.config import SynthConfig
-from converters.synthetic.frames import CAMERA_HEIGHT_M, STREET_ORIGIN, T_vehicle
 from vpr_mcap.geometry.se3 import rotation_from_rpy, xyzrpy_from_pose
+
+from .config import SynthConfig
+from .frames import CAMERA_HEIGHT_M, STREET_ORIGIN, T_vehicle
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,7 @@ class Trajectory:
         """(N, 3) vehicle origin in the local street frame."""
         tau = self._tau(t_us)
         x = self.start_m + self.speed * tau
-        for a, w, p in zip(self.speed_amp, self.speed_w, self.speed_phase):
+        for a, w, p in zip(self.speed_amp, self.speed_w, self.speed_phase, strict=True):
             x += a / w * (np.cos(p) - np.cos(w * tau + p))
         a, w, p = self.weave
         y = self.y0 + a * np.sin(w * tau + p)
@@ -70,7 +71,7 @@ class Trajectory:
         """(N, 3) vehicle velocity in the local (= world) axes, m/s."""
         tau = self._tau(t_us)
         vx = np.full_like(tau, self.speed)
-        for a, w, p in zip(self.speed_amp, self.speed_w, self.speed_phase):
+        for a, w, p in zip(self.speed_amp, self.speed_w, self.speed_phase, strict=True):
             vx += a * np.sin(w * tau + p)
         a, w, p = self.weave
         vy = a * w * np.cos(w * tau + p)

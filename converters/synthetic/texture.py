@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from converters.synthetic.noise import fbm, hash_u64, hash_uniform, value_noise
+from .noise import fbm, hash_u64, hash_uniform, value_noise
 
 SKY, ROAD, MARKING, SIDEWALK, FACADE, VEHICLE, POLE = range(7)
 SURFACE_NAMES = ("sky", "road", "marking", "sidewalk", "facade", "vehicle", "pole")
@@ -196,7 +196,7 @@ def _box_albedo_and_glow(hits, footprint) -> tuple[np.ndarray, np.ndarray]:
     return out, glow
 
 
-def albedo_and_glow(hits, footprint: np.ndarray, layout, world_seed: int) -> tuple[np.ndarray, np.ndarray]:
+def albedo_and_glow(hits, footprint: np.ndarray | float, layout, world_seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) linear albedo and (N, 3) night self-emission (lit windows, shop fronts) of hits."""
     footprint = np.broadcast_to(np.asarray(footprint, dtype=float), hits.t.shape)
     out, glow = _box_albedo_and_glow(hits, footprint)
@@ -207,7 +207,7 @@ def albedo_and_glow(hits, footprint: np.ndarray, layout, world_seed: int) -> tup
     return out, glow
 
 
-def albedo(hits, footprint: np.ndarray, layout, world_seed: int) -> np.ndarray:
+def albedo(hits, footprint: np.ndarray | float, layout, world_seed: int) -> np.ndarray:
     """(N, 3) linear RGB albedo of hits (zeros for sky)."""
     return albedo_and_glow(hits, footprint, layout, world_seed)[0]
 

@@ -79,8 +79,13 @@ class OrderedOutput:
         heap = self._heap
         while heap and (before_ns is None or heap[0][0] < before_ns):
             t, _, _, raw, message, topic = heapq.heappop(heap)
-            if self.writer is not None:
-                self.writer.write_raw(message) if raw else self.writer.write_serialized(topic, *message, t)
+            if self.writer is None:
+                continue
+            if raw:
+                self.writer.write_raw(message)
+            else:
+                message_type, data = message
+                self.writer.write_serialized(topic, message_type, data, t)
         if before_ns is not None:
             self.released_to = max(self.released_to, before_ns)
 
