@@ -91,6 +91,7 @@ def test_the_demo_refuses_what_the_synthetic_street_refuses_naming_its_own_key()
         DemoConfig(image_size=(321, 240))
 
 
+@pytest.mark.slow
 def test_every_benchmark_is_a_module_of_the_bench_package_that_leaves_sys_path_alone():
     names = sorted(p.stem for p in (ROOT / "bench").glob("*.py") if p.stem != "__init__")
     # -P: not the current directory; PYTHONPATH: this tree, as `python -m bench.x` from its root has it

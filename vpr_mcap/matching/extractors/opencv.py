@@ -38,6 +38,7 @@ class OpenCvExtractor(Configured):
         raise NotImplementedError
 
     def config_key(self) -> str:
+        # self.config is the subclass's Config dataclass, which the base cannot name:
         return options_key(self.name, self.version, asdict(self.config))  # type: ignore[attr-defined]
 
     def extract(self, image_rgb: np.ndarray) -> Features:

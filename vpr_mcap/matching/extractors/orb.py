@@ -27,5 +27,7 @@ class OrbExtractor(OpenCvExtractor):
 
     def detector(self) -> cv2.ORB:
         c = self.config
-        return cv2.ORB_create(  # pyright: ignore[reportAttributeAccessIssue]  # cv2's stubs omit the factoriesnfeatures=c.max_keypoints, scaleFactor=c.scale_factor, nlevels=c.n_levels,
-                              fastThreshold=c.fast_threshold)
+        # cv2's stubs omit the feature factories:
+        return cv2.ORB_create(  # pyright: ignore[reportAttributeAccessIssue]
+            nfeatures=c.max_keypoints, scaleFactor=c.scale_factor, nlevels=c.n_levels,
+            fastThreshold=c.fast_threshold)

@@ -26,5 +26,7 @@ class SiftExtractor(OpenCvExtractor):
 
     def detector(self) -> cv2.SIFT:
         c = self.config
-        return cv2.SIFT_create(  # pyright: ignore[reportAttributeAccessIssue]  # cv2's stubs omit the factoriesnfeatures=c.max_keypoints, contrastThreshold=c.contrast_threshold,
-                               edgeThreshold=c.edge_threshold)
+        # cv2's stubs omit the feature factories:
+        return cv2.SIFT_create(  # pyright: ignore[reportAttributeAccessIssue]
+            nfeatures=c.max_keypoints, contrastThreshold=c.contrast_threshold,
+            edgeThreshold=c.edge_threshold)
