@@ -51,8 +51,10 @@ import numpy as np
 import torch
 from scipy.stats import spearmanr
 
+from vpr_mcap.choices import Condition, Precision
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.learn.export import iter_pair_features
+from vpr_mcap.matching import MatchingConfig
 from vpr_mcap.matching.preprocess import resize
 from vpr_mcap.matching.runtime import native_bf16
 from vpr_mcap.timing import Timer
@@ -145,7 +147,7 @@ def run_annotate(code: Code, query: Path, reference: Path, out: Path, cache: Pat
 def drives(root: Path, frames: int, size: tuple[int, int]) -> tuple[Path, Path]:
     """The demo's street: a day traversal and a night one 2 m to the side, converted."""
     out = []
-    for name, seed, condition, offset in (("day", 1, "day", 0.0), ("night", 2, "night", 2.0)):
+    for name, seed, condition, offset in (("day", 1, Condition.DAY, 0.0), ("night", 2, Condition.NIGHT, 2.0)):
         folder = write_traversal(root / name, SynthConfig(frames=frames, condition=condition, seed=seed,
                                                           lateral_offset=offset, image_size=size))
         out.append(root / f"{name}.mcap")
@@ -160,7 +162,8 @@ def per_pair(path: Path) -> dict[tuple[int, int], tuple[int, int]]:
 
 
 def end_to_end(args: argparse.Namespace, root: Path, codes: list[Code], baselines: list[Code]) -> str:
-    size = tuple(int(v) for v in args.size.split("x"))
+    w, h = (int(v) for v in args.size.split("x"))
+    size = (w, h)
     day, night = drives(root / "drives", args.frames, size)
     for c in codes:
         check_imports_from(c)
@@ -195,8 +198,8 @@ def end_to_end(args: argparse.Namespace, root: Path, codes: list[Code], baseline
             if sorted(counts[c.label]) != keys:
                 agreement.append([c.label, b.label, "other pairs", "", ""])
                 continue
-            raw = spearmanr([counts[b.label][k][0] for k in keys], [counts[c.label][k][0] for k in keys]).statistic
-            kept = spearmanr([counts[b.label][k][1] for k in keys], [counts[c.label][k][1] for k in keys]).statistic
+            raw = spearmanr([counts[b.label][k][0] for k in keys], [counts[c.label][k][0] for k in keys]).statistic  # pyright: ignore[reportAttributeAccessIssue]  # scipy stub: a tuple
+            kept = spearmanr([counts[b.label][k][1] for k in keys], [counts[c.label][k][1] for k in keys]).statistic  # pyright: ignore[reportAttributeAccessIssue]  # scipy stub: a tuple
             change = np.mean([abs(counts[c.label][k][0] - counts[b.label][k][0]) / max(counts[b.label][k][0], 1)
                               for k in keys])
             agreement.append([c.label, b.label, f"{raw:.3f}", f"{kept:.3f}", f"{100 * change:.1f} %"])
@@ -222,14 +225,15 @@ def register_flop_formulas() -> None:
     from torch.utils.flop_counter import register_flop_formula
 
     @register_flop_formula(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu)
-    def _attention(q_shape, k_shape, v_shape, *args, out_shape=None, **kwargs) -> int:  # noqa: ANN001
+    def _attention(q_shape, k_shape, v_shape, *args, out_shape=None, **kwargs) -> int:
         *batch, length, dim = q_shape
         return 2 * math.prod(batch) * length * k_shape[-2] * (dim + v_shape[-1])
 
     import torchvision  # noqa: F401  (registers its operators)
 
     @register_flop_formula(torch.ops.torchvision.deform_conv2d)
-    def _deform(input_shape, weight_shape, offset_shape, *args, out_shape=None, **kwargs) -> int:  # noqa: ANN001
+    def _deform(input_shape, weight_shape, offset_shape, *args, out_shape=None, **kwargs) -> int:
+        assert out_shape is not None  # torch.utils.flop_counter passes it
         return 2 * math.prod(out_shape) * math.prod(weight_shape[1:])
 
 
@@ -254,7 +258,8 @@ def peak_gflops(dtype: torch.dtype, repeat: int) -> float:
 
 def real_frames(side: int) -> list[np.ndarray]:
     """The two real RobotCar frames (RGB, 1280x800 as stored), longer side ``side``."""
-    return [resize(np.ascontiguousarray(cv2.imread(str(FRAMES / n))[:, :, ::-1]), K, side)[0]
+    # cv2.imread returns None only for a file that is not there: FRAMES are the shared copies
+    return [resize(np.ascontiguousarray(cv2.imread(str(FRAMES / n))[:, :, ::-1]), K, side)[0]  # pyright: ignore[reportOptionalSubscript]
             for n in ("day0.jpg", "day1.jpg")]
 
 
@@ -270,7 +275,8 @@ def steps(args: argparse.Namespace) -> str:
     for threads in sorted({1, cores}):
         torch.set_num_threads(threads)
 
-        def row(step: str, fn: Callable[[], object], dtype: torch.dtype = torch.float32, base: float | None = None):
+        def row(step: str, fn: Callable[[], object], dtype: torch.dtype = torch.float32, base: float | None = None,
+                threads: int = threads):
             seconds = best_seconds(fn, args.steps_repeat, time.process_time)
             work = gflop(fn)
             rate = work / seconds
@@ -280,8 +286,8 @@ def steps(args: argparse.Namespace) -> str:
 
         package = get_method(METHOD, {"fast": False}, runtime={"device": "cpu"})
         ours = get_method(METHOD, runtime={"device": "cpu"})
-        base = row("ALIKED, the package's forward, 640x400 frame", lambda: package.extract(images[0]))
-        row("ALIKED, ours (default)", lambda: ours.extract(images[0]), base=base)
+        base = row("ALIKED, the package's forward, 640x400 frame", lambda package=package: package.extract(images[0]))
+        row("ALIKED, ours (default)", lambda ours=ours: ours.extract(images[0]), base=base)
         for budget in (None, 1024):
             options = {} if budget is None else {"max_keypoints": budget}
             method = get_method(METHOD, options, runtime={"device": "cpu"})
@@ -290,10 +296,10 @@ def steps(args: argparse.Namespace) -> str:
             pkg = get_method(METHOD, {**options, "fast": False}, runtime={"device": "cpu"})
             torch.backends.cuda.enable_flash_sdp(True)  # the package switches it off when built with flash=False
             base = row(f"LightGlue, the package's module (fused cross-attention: ea4ee8b), {label}",
-                       lambda: pkg.match(*feats))
-            row("LightGlue, ours fp32 (default)", lambda: method.match(*feats), base=base)
+                       lambda pkg=pkg, feats=feats: pkg.match(*feats))
+            row("LightGlue, ours fp32 (default)", lambda method=method, feats=feats: method.match(*feats), base=base)
             bf16 = get_method(METHOD, options, runtime={"device": "cpu", "precision": "bf16"})
-            row("LightGlue, ours bf16 (--precision bf16)", lambda: bf16.match(*feats), torch.bfloat16, base=base)
+            row("LightGlue, ours bf16 (--precision bf16)", lambda bf16=bf16, feats=feats: bf16.match(*feats), torch.bfloat16, base=base)
     torch.set_num_threads(cores)
     head = ("**Steps** (the real RobotCar pair, bonnet cut, 640x400; LightGlue on ALIKED's features at the default "
             f"budget and at 1024 keypoints; CPU seconds of this process, best of {args.steps_repeat}; % of peak = "
@@ -308,7 +314,8 @@ def demo_section(args: argparse.Namespace, root: Path) -> str:
 
     rows = {}
     for precision in ("fp32", "bf16"):
-        result = run_demo(root / "demo", DemoConfig(frames=args.demo_frames, matcher=METHOD, precision=precision))
+        result = run_demo(root / "demo", DemoConfig(frames=args.demo_frames,
+                                                    matching=MatchingConfig(matcher=METHOD, precision=Precision(precision))))
         for r in result.evaluation.results[TEST_LIST]:
             rows.setdefault(r.method, {})[precision] = r.scores
     table = [[m, f"{100 * s['fp32'].ap:.1f}", f"{100 * s['bf16'].ap:.1f}", f"{100 * s['fp32'].r_at_100p:.1f}",
@@ -318,7 +325,7 @@ def demo_section(args: argparse.Namespace, root: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--baselines", default="be6b7a3,ea4ee8b", help="commits to run beside this tree ('' for none)")
     ap.add_argument("--variants", default="default,workers1,bf16", help=f"this tree's runs: {', '.join(VARIANTS)}")
     ap.add_argument("--frames", type=int, default=12)

@@ -110,14 +110,15 @@ def peak_rss_mb(src: Path, out: Path, lossless: bool, workers: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--frames", type=int, default=32, help="frames of the short drive (long = 10x)")
     parser.add_argument("--rendered", type=int, default=4, help="distinct frames rendered (then repeated)")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
     parser.add_argument("--image-size", default="1280x960", help="WxH of the synthetic camera (RobotCar: 1280x960)")
     parser.add_argument("--workers", type=int, default=2, help="convert worker threads (also timed with 1)")
     args = parser.parse_args()
-    size = tuple(int(v) for v in args.image_size.lower().split("x"))
+    w, h = (int(v) for v in args.image_size.lower().split("x"))
+    size = (w, h)
 
     with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
         root = Path(tmp)

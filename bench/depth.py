@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from vpr_mcap.geometry.depth import BOX_TOO_WIDE, DEPTH_SPREAD, FOUND, NO_DEPTH, DepthConfig, lookup_in_depth_image, lookup_points
+from vpr_mcap.geometry.depth import (
+    BOX_TOO_WIDE,
+    DEPTH_SPREAD,
+    FOUND,
+    NO_DEPTH,
+    DepthConfig,
+    lookup_in_depth_image,
+    lookup_points,
+)
 from vpr_mcap.geometry.projection import DepthImage, zbuffer_project
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.sync import iter_camera_frames

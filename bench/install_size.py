@@ -71,7 +71,7 @@ def measure(source: Path, extras: str, pre: list[str], workdir: Path) -> Install
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("sets", nargs="*", default=list(DEFAULT_SETS), help="extras sets: base, yolo, all,dev, ...")
     parser.add_argument("--source", type=Path, default=Path(__file__).resolve().parent.parent, help="project tree")
     parser.add_argument("--pre", default="", help="pip arguments installed first, e.g. 'torch==2.13.0'")

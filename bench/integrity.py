@@ -56,18 +56,19 @@ def pair_list(drive: Path, out: Path, step: int = 4) -> Path:
     """Frame i against frame i + step of the same drive (images with INS poses), each image a query once."""
     times = read_track(drive).times_ns.tolist()
     out.write_text("query_timestamp,reference_timestamp\n"
-                   + "".join(f"{a},{b}\n" for a, b in zip(times, times[step:])))
+                   + "".join(f"{a},{b}\n" for a, b in zip(times, times[step:], strict=False)))
     return out
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--frames", type=int, default=64, help="camera frames of the drive")
     parser.add_argument("--rendered", type=int, default=8, help="distinct frames rendered (then repeated)")
     parser.add_argument("--image-size", default="640x480", help="WxH of the synthetic camera")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
     args = parser.parse_args()
-    size = tuple(int(v) for v in args.image_size.lower().split("x"))
+    w, h = (int(v) for v in args.image_size.lower().split("x"))
+    size = (w, h)
 
     with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
         root = Path(tmp)

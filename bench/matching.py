@@ -33,7 +33,8 @@ SECTION = "## Matching"
 
 
 def load(name: str) -> np.ndarray:
-    return np.ascontiguousarray(cv2.imread(str(FRAMES / name))[:, :, ::-1])
+    # cv2.imread returns None only for a file that is not there: FRAMES are the shared copies
+    return np.ascontiguousarray(cv2.imread(str(FRAMES / name))[:, :, ::-1])  # pyright: ignore[reportOptionalSubscript]
 
 
 def build(name: str):
@@ -80,7 +81,7 @@ def markdown(rows: list[list[str]], header: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--matchers", default="sift,orb,aliked-lightglue,disk-lightglue,superpoint-superglue")

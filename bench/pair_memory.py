@@ -88,6 +88,7 @@ def run(tree: Path, args: list[str], cap: int) -> tuple[int, float, int, bool]:
             killed = True
         time.sleep(0.2)
     child.returncode = os.waitstatus_to_exitcode(status)
+    assert child.stderr is not None  # started with stderr=PIPE
     err = child.stderr.read().decode(errors="replace").strip().splitlines()
     if err and not killed:
         print(f"  ({tree.name}) {err[-1][:200]}", file=sys.stderr)
@@ -95,7 +96,7 @@ def run(tree: Path, args: list[str], cap: int) -> tuple[int, float, int, bool]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     p.add_argument("--previous", default="main")
     p.add_argument("--query-frames", type=int, default=20)
     p.add_argument("--reference-frames", type=int, default=5000)

@@ -19,20 +19,19 @@ import contextlib
 import importlib.util
 import shutil
 import subprocess
-import sys
 import tempfile
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
 from vpr_mcap.annotate import AnnotateConfig, annotate
+from vpr_mcap.choices import Condition
 from vpr_mcap.demo import DemoConfig
 from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import open_reader
 from vpr_mcap.matching import MatchingConfig
 from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
-
 
 
 def rerun_cli() -> Path | None:
@@ -99,7 +98,9 @@ def counting_reads(paths: dict[str, Path]) -> Iterator[tuple[Counter, Counter]]:
 def chunk_report(path: Path) -> dict[str, int]:
     """Chunks, chunks overlapping another in time, and messages stored after a later one (write order)."""
     with open_reader(path) as reader:
-        chunks = sorted((c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes)
+        summary = reader.get_summary()
+        assert summary is not None, path  # annotate's output is indexed
+        chunks = sorted((c.message_start_time, c.message_end_time) for c in summary.chunk_indexes)
         backwards, latest = 0, None
         for _schema, _channel, message in reader.iter_messages(log_time_order=False):
             if latest is not None and message.log_time < latest:
@@ -131,7 +132,7 @@ def rerun_overlap(path: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--matcher", default="sift")
     parser.add_argument("--no-verify", action="store_true", help="turn the CRC checks of the inputs off")
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
         drives = {}
         for name, seed, condition, offset in (("day", demo.day_seed, "day", 0.0),
                                               ("night", demo.night_seed, "night", demo.night_lateral_offset_m)):
-            folder = write_traversal(root / "src", SynthConfig(frames=args.frames, condition=condition, seed=seed,
+            folder = write_traversal(root / "src", SynthConfig(frames=args.frames, condition=Condition(condition), seed=seed,
                                                                lateral_offset=offset))
             drives[name] = root / f"{name}.mcap"
             convert(folder, drives[name])

@@ -17,9 +17,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  # the stub names KDTree only
 from scipy.spatial.transform import Rotation, Slerp
 
+from vpr_mcap.choices import Smoothing
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.io.codecs import array_from_pointcloud, pose_from_msg, pose_in_frame
 from vpr_mcap.io.plugins import ConvertConfig, convert
@@ -58,7 +59,7 @@ class Reference:
 
 def frames(mcap: Path, in_world: bool):
     """The reader's frames (raw INS), the ``/ins/pose`` messages re-posed in UTM ``world`` if asked."""
-    cfg = SyncConfig(smoothing="none")
+    cfg = SyncConfig(smoothing=Smoothing.NONE)
     sync = FrameSynchroniser(cfg, mcap)
     for topic, t, msg in iter_messages(mcap, cfg.topics):
         if in_world and topic == cfg.pose_topic:
@@ -74,7 +75,7 @@ def errors(got: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--frames", type=int, default=8)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

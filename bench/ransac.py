@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--pairs", type=int, default=50)
     ap.add_argument("--matches", type=int, default=400)
     ap.add_argument("--rates", default="0.1,0.3,0.5,0.7,0.9")

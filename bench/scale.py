@@ -47,6 +47,7 @@ import torch
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import ExecutorConfig, available_cores, make_executor
 from vpr_mcap.annotate.worker import set_threads
+from vpr_mcap.choices import Condition, Executor
 from vpr_mcap.io.plugins import convert
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.base import Features
@@ -83,7 +84,7 @@ def top_k(result, k: int):
     return dataclasses.replace(result, features=cut)
 
 
-def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_counter) -> list[Cost]:  # noqa: ANN001
+def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_counter) -> list[Cost]:
     """Per-frame and per-pair seconds of ``method`` at each resolution, on ``clock`` (wall, or CPU time)."""
     images = [load("day0.jpg"), load("day1.jpg")]
     out = []
@@ -94,7 +95,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_
         runs = iter(range(10**6))  # a new frame id per call: the in-memory cache never answers
         frames = [stage.process_frame("warm-up", 0, images[0], K)]
 
-        def extract() -> None:
+        def extract(frames=frames, stage=stage, runs=runs) -> None:
             frames[:] = [stage.process_frame(f"bench{next(runs)}", 0, im, K) for im in images]
 
         frame_s = best_seconds(extract, repeat, clock) / 2
@@ -105,7 +106,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_
             if k > min(len(a.features), len(b.features)) and k != min(budgets):
                 continue  # the method found fewer keypoints than this budget
             fa, fb = top_k(a, k), top_k(b, k)
-            pair_s[k] = best_seconds(lambda: stage.match_frames(fa, fb), repeat if k <= 2048 else 1, clock)
+            pair_s[k] = best_seconds(lambda fa=fa, fb=fb, stage=stage: stage.match_frames(fa, fb), repeat if k <= 2048 else 1, clock)
         out.append(Cost(method, label, min(len(a.features), len(b.features)), frame_s, pair_s, os.getloadavg()[0]))
         print(f"  {method} {label}: {out[-1]}", file=sys.stderr, flush=True)
     return out
@@ -114,7 +115,7 @@ def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_
 def synthetic_drives(root: Path, frames: int, size: tuple[int, int]) -> tuple[Path, Path]:
     """A day and a night traversal of one street (the demo's), converted."""
     drives = []
-    for name, seed, condition, offset in (("day", 1, "day", 0.0), ("night", 2, "night", 2.0)):
+    for name, seed, condition, offset in (("day", 1, Condition.DAY, 0.0), ("night", 2, Condition.NIGHT, 2.0)):
         folder = write_traversal(root / "src", SynthConfig(frames=frames, condition=condition, seed=seed,
                                                            lateral_offset=offset, image_size=size), overwrite=True)
         drives.append(root / f"{name}.mcap")
@@ -131,6 +132,7 @@ def writer_cpu_s() -> float:
 def run_variant(name: str, drives: tuple[Path, Path], root: Path, config: AnnotateConfig,
                 execution: ExecutorConfig, threads: int | None) -> dict:
     """One annotate run from a cold cache (this process at ``threads`` torch threads): wall, writer CPU, counts."""
+    assert config.cache_dir is not None  # a cold cache needs a folder of its own
     shutil.rmtree(config.cache_dir, ignore_errors=True)
     before = torch.get_num_threads()
     set_threads(threads)
@@ -172,7 +174,7 @@ def measure_pool(frames: int, pairs: int, keypoints: int, rounds: int, with_ray:
             import ray
 
             ray.init(num_cpus=cores, include_dashboard=False, log_to_driver=False)
-            variants["ray"] = ("ray, 2 actors x 1 CPU (local instance)", ExecutorConfig(executor="ray", workers=2),
+            variants["ray"] = ("ray, 2 actors x 1 CPU (local instance)", ExecutorConfig(executor=Executor.RAY, workers=2),
                                None)
         runs: dict[str, list[dict]] = {v: [] for v in variants}
         for _ in range(rounds):
@@ -221,7 +223,7 @@ def projections(costs: list[Cost], workers: list[int], writer_s_per_frame: float
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads of the cost rows")
     ap.add_argument("--clock", choices=list(CLOCKS), default="wall",

@@ -22,19 +22,19 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def main() -> None:
-    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()  # --help; no options
+    argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0]).parse_args()  # --help; no options
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for frames in (20, 200):
             cfg = SynthConfig(frames=frames)
-            wall, cpu = _timed(lambda: write_traversal(tmp, cfg, overwrite=True))
+            wall, cpu = _timed(lambda cfg=cfg: write_traversal(tmp, cfg, overwrite=True))
             rows.append((f"write_traversal {frames} frames 320x240", wall, cpu, frames / wall))
     world = SyntheticWorld(0, seed=0)
     traj = trajectory(SynthConfig())
     T = traj.vehicle_poses(np.array([traj.t_ref_us]))[0]
     for size in ((320, 240), (1280, 960)):
         for condition in ("day", "night"):
-            wall, cpu = _timed(lambda: world.render(T, camera_matrix(size), size, condition, 1))
+            wall, cpu = _timed(lambda size=size, condition=condition: world.render(T, camera_matrix(size), size, condition, 1))
             rows.append((f"render {size[0]}x{size[1]} {condition}", wall, cpu, 1 / wall))
     print("| work | wall s | CPU s | frames/s (wall) |\n|---|---|---|---|")
     for name, wall, cpu, rate in rows:

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from vpr_mcap_converters.synthetic.config import SynthConfig
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
 from vpr_mcap.annotate.executors import ExecutorConfig
@@ -30,6 +29,7 @@ from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.learn.train import TrainConfig
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap_converters.synthetic.config import SynthConfig
 
 
 @pytest.fixture(scope="module")
@@ -152,6 +152,7 @@ def test_a_bad_recorded_configuration_is_one_line(drives, tmp_path, capsys, conf
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_recording_never_sets_this_machines_paths(drives, tmp_path, monkeypatch):
     """The sender's cache folder and weights folders are not used, not even created: this machine's are."""
     elsewhere = tmp_path / "sender"

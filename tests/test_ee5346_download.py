@@ -12,13 +12,12 @@ import shutil
 import socket
 import threading
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 
 import pytest
 
 from shared_data import EE5346
-from vpr_mcap.importers.ee5346_sources import FILES, SOURCES, ensure_ee5346, source_url
 from vpr_mcap.cli import main
+from vpr_mcap.importers.ee5346_sources import FILES, SOURCES, ensure_ee5346, source_url
 from vpr_mcap.io.download import sha256_of
 
 pytestmark = pytest.mark.skipif(not EE5346.is_dir(), reason="EE5346 data not present")
@@ -27,7 +26,7 @@ pytestmark = pytest.mark.skipif(not EE5346.is_dir(), reason="EE5346 data not pre
 class _CountingHandler(SimpleHTTPRequestHandler):
     requests: list[str]
 
-    def do_GET(self) -> None:  # noqa: N802 - http.server's name
+    def do_GET(self) -> None:  # http.server's name
         self.requests.append(self.path)
         super().do_GET()
 
@@ -132,6 +131,7 @@ def test_http_404_is_an_offline_error(served, tmp_path, capsys):
     assert "HTTP 404" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_without_a_folder_uses_the_cache(served, tmp_path, monkeypatch):
     url, _, requests = served
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))

@@ -167,10 +167,10 @@ def test_a_third_party_extractor_is_found_listed_and_combined_by_configuration(t
     assert np.median(shift[:, 0]) == 16 and np.median(shift[:, 1]) == 0  # the crop's known offset
 
 
+@pytest.mark.slow
 def test_a_third_party_processor_and_extractor_run_through_annotate(third_party, tmp_path):
     """No line of the project changes: the distribution on the path, its names in a configuration file."""
     from annotate_golden import drives
-
     from vpr_mcap.io.reader import iter_messages
     from vpr_mcap.learn.export import iter_pair_features
 
@@ -202,7 +202,6 @@ def test_a_third_party_processor_is_wired_by_what_it_declares(third_party, tmp_p
     import dataclasses
 
     from annotate_golden import config, drives
-
     from vpr_mcap.annotate import annotate
     from vpr_mcap.io.reader import iter_messages, topic_message_counts
     from vpr_mcap.io.sync import SyncConfig

@@ -57,13 +57,14 @@ def _bin(path: Path) -> np.ndarray:
     return np.fromfile(path, dtype="<f8").reshape(-1, 3)
 
 
-def _ins_rows(folder: Path) -> tuple[list[str], np.ndarray]:
+def _ins_rows(folder: Path) -> tuple[str, list[list[str]]]:
     lines = (folder / "gps" / "ins.csv").read_text().splitlines()
     rows = [line.split(",") for line in lines[1:]]
     return lines[0], rows
 
 
 # ---------------------------------------------------------------- layout and formats
+@pytest.mark.slow
 def test_layout_and_formats(traversals):
     folder = traversals["day"]
     assert folder.name == "2014-12-09-13-21-02"
@@ -133,7 +134,7 @@ def test_lms_points_lie_on_world_surfaces(traversals):
     assert np.array_equal(stamps, _stamps(folder / "lms_front.timestamps"))
     T_vl = T_vehicle("lms_front")
     surfaces = []
-    for t, T in list(zip(stamps, poses))[::40]:
+    for t, T in list(zip(stamps, poses, strict=True))[::40]:
         scan = _bin(folder / "lms_front" / f"{t}.bin")
         assert len(scan) > 300  # a vertical sweep sees road, facades, cars
         local = np.column_stack([scan[:, :2], np.zeros(len(scan))])
@@ -179,7 +180,7 @@ def test_ldmrs_points_lie_on_world_surfaces(traversals):
     folder = traversals["day"]
     world = SyntheticWorld.for_traversal(folder)
     stamps, poses = read_poses(folder / "ground_truth" / "ldmrs_poses.csv")
-    for t, T in list(zip(stamps, poses))[::10]:
+    for t, T in list(zip(stamps, poses, strict=True))[::10]:
         scan = _bin(folder / "ldmrs" / f"{t}.bin")
         T_ws = T @ T_vehicle("ldmrs")
         pts = transform_points(T_ws, scan)
@@ -221,7 +222,7 @@ def test_parked_cars_are_dynamic_and_sensed(traversals):
     world = SyntheticWorld.for_traversal(folder)
     stamps, poses = read_poses(folder / "ground_truth" / "lms_front_poses.csv")
     hits = []
-    for t, T in zip(stamps[::5], poses[::5]):
+    for t, T in zip(stamps[::5], poses[::5], strict=True):
         scan = _bin(folder / "lms_front" / f"{t}.bin")
         T_ws = T @ T_vehicle("lms_front")
         pts = transform_points(T_ws, np.column_stack([scan[:, :2], np.zeros(len(scan))]))
@@ -279,9 +280,11 @@ def test_day_and_night_surfaces_render_as_expected(traversals):
     assert night[keep].max() > 240 and np.count_nonzero(night[keep] > 150) > 20  # but with bright light blobs
 
 
+@pytest.mark.slow
 def test_full_resolution_frame():
     world = SyntheticWorld(0)
-    T = pose_from_xyzrpy(*(STREET_ORIGIN + [10.0, -1.75, -1.5]), 0, 0, 0)
+    x, y, z = STREET_ORIGIN + [10.0, -1.75, -1.5]
+    T = pose_from_xyzrpy(x, y, z, 0, 0, 0)
     image = world.render(T, camera_matrix((1280, 960)), (1280, 960))
     assert image.shape == (960, 1280, 3) and bonnet_rows(960) == 160
     assert image[:800].std() > 20 and image[801:].std() < image[:800].std()
@@ -340,8 +343,8 @@ def _inliers(sift, g1, g2) -> int:
     good = [m for m, n in pairs if m.distance < 0.8 * n.distance]
     if len(good) < 8:
         return len(good)
-    p1 = np.float32([k1[m.queryIdx].pt for m in good])
-    p2 = np.float32([k2[m.trainIdx].pt for m in good])
+    p1 = np.array([k1[m.queryIdx].pt for m in good], dtype=np.float32)
+    p2 = np.array([k2[m.trainIdx].pt for m in good], dtype=np.float32)
     _, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, 2.0, 0.999)
     return 0 if mask is None else int(mask.sum())
 

@@ -14,14 +14,22 @@ import pyarrow as pa
 import pytest
 
 from shared_data import EE5346
-from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.errors import InputError
+from vpr_mcap.importers.ee5346 import import_ee5346
 from vpr_mcap.learn import protocol as protocol_module
 from vpr_mcap.learn.decision import DecisionRule, RuleCheck, check_rule, choose_rule, rule_thresholds
 from vpr_mcap.learn.protocol import EE5346_CROSS_SPLITS, VerifierSearch, run_protocol
 from vpr_mcap.learn.schema import column_as_float
 from vpr_mcap.learn.select import Candidate
-from vpr_mcap.learn.train import TrainConfig, fold_scores, grouped_folds, operating_threshold, select_rows, table_columns, train
+from vpr_mcap.learn.train import (
+    TrainConfig,
+    fold_scores,
+    grouped_folds,
+    operating_threshold,
+    select_rows,
+    table_columns,
+    train,
+)
 from vpr_mcap.verifier import Calibration, Linear, Verifier, design_matrix, load_verifier, parse_feature
 from vpr_mcap.verifier.features import feature_values
 
@@ -153,6 +161,7 @@ FEW_RULES = (DecisionRule("precision", 1.0), DecisionRule("conformal", 0.005), D
 
 
 @needs_data
+@pytest.mark.slow
 def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
     """Scrambling every test list's labels and features (the published counts too) changes nothing the
     protocol chooses: features, model, decision rule, thresholds; only the test results move."""
@@ -184,6 +193,7 @@ def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
     fused = first.models[("Night", "pp+crayon+verifier")]
     assert fused.summary["chosen_by"]["cv"]["feature_set"] == "log+counts"  # the published counts help in CV
     assert fused.inputs == [METHOD, "crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
+    assert fused.reject_threshold is not None and fused.threshold is not None
     assert fused.reject_threshold <= fused.threshold
     assert fused.decision_rule == first.rules[("Night", fused.name)].rule.label
     d = rows[-1].as_dict()  # the three-way decision's counts on the test list
@@ -259,6 +269,7 @@ def test_a_three_way_model_reloads_and_decides_the_same(tmp_path):
 
 
 @needs_data
+@pytest.mark.slow
 def test_reproduce_cross_writes_verifier_rows_its_cv_and_rules(monkeypatch, tmp_path):
     from vpr_mcap.cli import main
 
@@ -324,7 +335,7 @@ def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
     # query: rows 0, 4, ..., 36 missing (10); reference: those (it is built from them) plus 1, 6, ..., 36 (8, two shared)
     assert msg.depth_coverage_query == pytest.approx(30 / 40) and msg.depth_coverage_reference == pytest.approx(24 / 40)
     both = np.isfinite(query_points).all(1) & np.isfinite(reference_points).all(1)
-    for stage, keep in zip(msg.stages, (np.ones(n, bool), keep_dynamic, keep_ransac)):
+    for stage, keep in zip(msg.stages, (np.ones(n, bool), keep_dynamic, keep_ransac), strict=True):
         use = keep & both
         assert stage.n_with_depth == use.sum()
         # the residual of the best rigid fit of these points: the noise, less what the fit absorbs (6 dof)
@@ -370,6 +381,7 @@ def test_train_command_makes_a_three_way_model(tmp_path, capsys):
     assert main(["train", str(features), "-o", str(out), "--method", METHOD, "--pair-lists", "Night-easy,Night-diff",
                  "--kind", "logistic", "--features", ",".join(FUSED), "--decision-rule", "margin 2"]) == 0
     model = load_verifier(out)
+    assert model.reject_threshold is not None and model.threshold is not None
     assert model.decision_rule == "margin 2" and model.reject_threshold < model.threshold
     assert model.inputs[1:] == ["crayon:aspanformer-removeego", "crayon:aspanformer-removeego-bgmask"]
     for bad in ("margin", "median 2", "probability 1.5"):

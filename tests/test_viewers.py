@@ -51,7 +51,7 @@ def rrd_column(rrd: Path, entity: str, component: str) -> list:
         if component not in batch.schema.names:
             continue
         times = batch.column("message_log_time").cast("int64").to_pylist()
-        rows += [(t, v[0]) for t, v in zip(times, batch.column(component).to_pylist()) if v]
+        rows += [(t, v[0]) for t, v in zip(times, batch.column(component).to_pylist(), strict=True) if v]
     return sorted(rows, key=lambda row: row[0])
 
 
@@ -72,6 +72,7 @@ def drives(tmp_path_factory) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("name", ["a", "annotated"])
+@pytest.mark.slow
 def test_rerun_imports_and_verifies_the_drive_with_centimetre_vehicle_steps(drives, name):
     mcap = drives[name]
     rrd = to_rrd(mcap)

@@ -48,7 +48,7 @@ class Plugin:
             if isinstance(exc, MissingExtra) or missing_system_library(exc) is not None:
                 raise  # the machine lacks an extra or a system library (libGL): every plugin needing it fails alike
             raise self._unloadable(exc) from exc
-        except Exception as exc:  # noqa: BLE001 - a broken third-party module may raise anything on import
+        except Exception as exc:  # a broken third-party module may raise anything on import
             raise self._unloadable(exc) from exc
 
     def _unloadable(self, exc: Exception) -> PluginError:
@@ -136,8 +136,8 @@ def declared(kind: str, name: str, options: dict[str, Any]) -> dict[str, Any]:
 def _default(f: dataclasses.Field) -> Any:
     if f.default is not dataclasses.MISSING:
         return f.default
-    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-        return f.default_factory()  # type: ignore[misc]
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
     return None
 
 

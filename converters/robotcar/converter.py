@@ -237,6 +237,7 @@ class _Conversion:
         height, width = bgr.shape[:2]
         if self.config.undistort:
             if cam.maps is None:  # first image; the size is fixed from here on
+                assert cam.model.lut_path is not None  # checked when the camera was set up
                 cam.maps = files.read_undistort_maps(cam.model.lut_path, width, height)
             bgr = files.undistort(bgr, cam.maps)
         if self.config.crop_bottom:
@@ -322,7 +323,7 @@ class _Conversion:
                     if self.report.start_ns is None and not pending:
                         self._write(self._static_transforms(t_us * 1000))
                     heavy = pool is not None and job.func == self._image
-                    pending.append(pool.submit(job) if heavy else self._inline(job))
+                    pending.append(pool.submit(job) if heavy and pool is not None else self._inline(job))
                     in_flight += heavy
                     # write what is ready; block on the oldest job only when too much is queued
                     while pending and (

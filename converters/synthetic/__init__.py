@@ -18,7 +18,7 @@ from .camera import (
 from .config import SynthConfig
 from .frames import CAMERA_HEIGHT_M, EXTRINSICS, STREET_ORIGIN, T_vehicle
 from .ins import InsNoise, Trajectory
-from .texture import MARKING, POLE, ROAD, SIDEWALK, SKY, SURFACE_NAMES, VEHICLE, FACADE
+from .texture import FACADE, MARKING, POLE, ROAD, SIDEWALK, SKY, SURFACE_NAMES, VEHICLE
 from .world import SyntheticWorld
 from .writer import read_poses, timeline, trajectory, write_traversal
 

@@ -107,7 +107,7 @@ def _glows(image, T_world_camera, K, depth, sources, colour, size_m) -> None:
         return
     uv, z = project(T_world_camera, K, sources)
     dist = np.linalg.norm(sources - T_world_camera[:3, 3], axis=1)
-    for (u, v), zi, di in zip(uv, z, dist):
+    for (u, v), zi, di in zip(uv, z, dist, strict=True):
         if zi <= 0.5 or not (-20 <= u < w + 20 and -20 <= v < h + 20):
             continue
         ui, vi = int(round(min(max(u, 0), w - 1))), int(round(min(max(v, 0), h - 1)))

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from vpr_mcap.choices import Condition
 from vpr_mcap.config import check, setting
 
-
 MAX_SEED = 100_000  # a traversal starts 3 days later per seed (writer.start_time_us): it stays a calendar date
 
 

@@ -73,7 +73,7 @@ def scan(
     for i in range(s):
         k = keep[i]
         pts = local[i * b : (i + 1) * b][k]
-        if with_reflectance:
+        if refl is not None:  # with_reflectance
             pts = np.column_stack([pts[:, 0], pts[:, 1], refl[i * b : (i + 1) * b][k]])
         out.append(np.ascontiguousarray(pts, dtype="<f8"))
     return out

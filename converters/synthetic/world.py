@@ -22,8 +22,6 @@ from .noise import hash_u64, hash_uniform
 from .texture import FACADE, POLE, SKY, SURFACE_NAMES, VEHICLE  # noqa: F401 (re-exported)
 
 
-
-
 @dataclass(frozen=True)
 class StreetLayout:
     """Dimensions of the street (metres); defaults beside the code that reads them."""
@@ -207,7 +205,7 @@ class SyntheticWorld:
         t_ground[(t_ground < 0) | (o[:, 2] > 0)] = np.inf
         ends = o + d * max_range
         boxes = self.boxes(min(o[:, 0].min(), ends[:, 0].min()), max(o[:, 0].max(), ends[:, 0].max())) if n else None
-        if n and len(boxes.lo):
+        if boxes is not None and len(boxes.lo):
             t, box = _cast_boxes(o, d, boxes, max_range)
         ground = t_ground < t
         t = np.where(ground, t_ground, t)
@@ -234,6 +232,7 @@ class SyntheticWorld:
             normal[ground] = (0.0, 0.0, -1.0)
         on_box = box >= 0
         if on_box.any():
+            assert boxes is not None  # a hit on a box
             b = box[on_box]
             p = point[on_box]
             lo, hi = boxes.lo[b], boxes.hi[b]

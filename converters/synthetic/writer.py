@@ -45,7 +45,7 @@ class Timeline:
 
 def start_time_us(cfg: SynthConfig) -> int:
     """Traversal start (UNIX us) from the seed: seed 0 by day starts 2014-12-09 13:21:02 UTC."""
-    base = dt.datetime(2014, 12, 9, 13, 21, 2, tzinfo=dt.timezone.utc)
+    base = dt.datetime(2014, 12, 9, 13, 21, 2, tzinfo=dt.UTC)
     shift = dt.timedelta(days=3 * cfg.seed, seconds=int(hash_u64(cfg.seed, 5)[0] % np.uint64(3000)) if cfg.seed else 0)
     if cfg.condition == "night":
         shift += dt.timedelta(hours=8, minutes=7)
@@ -54,7 +54,7 @@ def start_time_us(cfg: SynthConfig) -> int:
 
 def folder_name(t_us: int) -> str:
     """RobotCar folder name of a start time, e.g. ``2014-12-09-13-21-02`` (UTC)."""
-    return dt.datetime.fromtimestamp(t_us / 1e6, tz=dt.timezone.utc).strftime("%Y-%m-%d-%H-%M-%S")
+    return dt.datetime.fromtimestamp(t_us / 1e6, tz=dt.UTC).strftime("%Y-%m-%d-%H-%M-%S")
 
 
 def _ticks(rng: np.random.Generator, start: int, end: int, period_us: float, jitter_us: int) -> np.ndarray:
@@ -89,7 +89,7 @@ def trajectory(cfg: SynthConfig) -> Trajectory:
 
 def _pose_rows(t_us: np.ndarray, poses: np.ndarray) -> str:
     lines = [POSE_HEADER]
-    for t, T in zip(t_us, poses):
+    for t, T in zip(t_us, poses, strict=True):
         x, y, z, r, p, w = xyzrpy_from_pose(T)
         lines.append(f"{int(t)},{x:.6f},{y:.6f},{z:.6f},{r:.9f},{p:.9f},{w:.9f}")
     return "\n".join(lines) + "\n"
@@ -136,7 +136,7 @@ def _write_images(root, cfg, world, traj, stamps, progress) -> None:
     out = root / "stereo" / "centre"
     out.mkdir(parents=True)
     poses = traj.vehicle_poses(stamps)
-    for i, (t, T) in enumerate(zip(stamps, poses)):
+    for i, (t, T) in enumerate(zip(stamps, poses, strict=True)):
         noise_seed = int(hash_u64(cfg.seed, cfg.world_seed, 13, i)[0] >> np.uint64(1))
         rgb = world.render(T, K, cfg.image_size, cfg.condition, noise_seed, bonnet=True, exposure=exposure)
         _write_png(out / f"{int(t)}.png", camera.mosaic_gbrg(rgb))
@@ -155,7 +155,7 @@ def _write_scans(root, name, stamps, poses_vehicle, world, cfg, model, reflect) 
     for s in range(0, len(stamps), 64):
         poses = poses_vehicle[s : s + 64] @ T_sensor
         scans = lidar.scan(world, poses, dirs, model.max_range, rng, cfg.lidar_range_noise_m, reflect)
-        for t, pts in zip(stamps[s : s + 64], scans):
+        for t, pts in zip(stamps[s : s + 64], scans, strict=True):
             pts.tofile(out / f"{int(t)}.bin")
     _write_text(root / f"{name}.timestamps", "".join(f"{int(t)} 1\n" for t in stamps))
     _write_text(root / "ground_truth" / f"{name}_poses.csv", _pose_rows(stamps, poses_vehicle))
@@ -169,7 +169,7 @@ def _write_velodyne(root: Path, name: str, stamps: np.ndarray, traj: Trajectory,
     rng = np.random.default_rng([cfg.seed, cfg.world_seed, 23, stream])
     model = lidar.Hdl32eModel(azimuths=cfg.velodyne_azimuths)
     poses = traj.vehicle_poses(stamps)
-    for t, T in zip(stamps, poses):
+    for t, T in zip(stamps, poses, strict=True):
         image = lidar.velodyne_image(world, T @ T_vehicle(name), model, int(t), rng, cfg.lidar_range_noise_m)
         _write_png(out / f"{int(t)}.png", image)
     _write_text(root / f"{name}.timestamps", "".join(f"{int(t)} 1\n" for t in stamps))

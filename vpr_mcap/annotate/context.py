@@ -62,7 +62,7 @@ class AnnotateContext(StreamContext):
         if len(times) < 2:
             return {}
         gaps = np.diff(times)
-        after = dict(zip(times[:-1].tolist(), gaps.tolist()))
+        after = dict(zip(times[:-1].tolist(), gaps.tolist(), strict=True))
         return {int(t): int(after.get(int(t), np.median(gaps))) for t in (self.times or ())}
 
     def options_for(self, name: str) -> dict[str, Any]:

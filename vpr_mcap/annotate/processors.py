@@ -70,7 +70,7 @@ class FramesProcessor(Processor):
             executor = PassExecutor()
             executor.bind(frames)
         self.executor = executor
-        self.jobs: InOrder[PreparedFrame] = InOrder(executor.capacity)
+        self.jobs: InOrder[PreparedFrame | UnusableFrame] = InOrder(executor.capacity)
 
     @classmethod
     def create(cls, context: StreamContext | None = None, **options: Any) -> FramesProcessor:
@@ -246,7 +246,7 @@ class MatchesProcessor(Processor):
             try:
                 verified = job.result()
             except ModelMismatch as exc:
-                raise InputError(self.model_path, f"cannot score with this model: {exc.message}") from None
+                raise InputError(self.model_path or "model", f"cannot score with this model: {exc.message}") from None
             self.seconds += job.seconds
             self._tick()
             self.labels[verified.pair.label] += 1

@@ -204,7 +204,8 @@ def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
     if m.detector == "auto":
         options = getattr(stage.detector, "config", None)  # a detector passed in may have none
         m = dataclasses.replace(m, detector=stage.detector.name,
-                                detector_options=dataclasses.asdict(options) if dataclasses.is_dataclass(options) else {})
+                                detector_options=dataclasses.asdict(options)
+                                if dataclasses.is_dataclass(options) and not isinstance(options, type) else {})
     return dataclasses.replace(cfg, matching=m)
 
 
@@ -268,7 +269,7 @@ def query_chain(context: AnnotateContext, classes: list[type[Processor]]) -> lis
     """The configured processors (``classes``: theirs, in ``config.processors`` order), built with annotate's
     context and each one's options."""
     chain = []
-    for name, cls in zip(context.config.processors, classes):
+    for name, cls in zip(context.config.processors, classes, strict=True):
         try:
             chain.append(cls.create(context, **context.options_for(name)))
         except (ValueError, TypeError) as exc:
@@ -289,8 +290,8 @@ def work_seconds(chain: list[Processor], reference_frames: float) -> dict[str, f
 def verified_labels(chain: list[Processor]) -> Counter[int] | None:
     """The labels of the pairs verified (what the output holds), counted by the processor that makes ``@pairs``;
     None when none counts them."""
-    return next((p.labels for p in chain if PAIRS in p.produces and isinstance(getattr(p, "labels", None), Counter)),
-                None)
+    return next((labels for p in chain
+                 if PAIRS in p.produces and isinstance(labels := getattr(p, "labels", None), Counter)), None)
 
 
 @reading_once()  # the pair list and the model are read once, and hashed from what was read
@@ -341,7 +342,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         announcing = False  # a stage given: its maker says what it chose
     method = stage.method.name
     if model is not None and not model.method.startswith(method):
-        raise InputError(model_path, f"model is for method {model.method!r}, this run's matcher is {method!r}")
+        raise InputError(model_path or "model", f"model is for method {model.method!r}, this run's matcher is {method!r}")
     frames = FramePass(stage, cfg.sync, cfg.depth)
     executor = executor or PassExecutor()
     if executor.builds_stage and stage.config != cfg.matching:

@@ -132,7 +132,7 @@ def _instance(plugin: registry.Plugin) -> Converter:
     cls = plugin.load()
     try:
         return cls()
-    except Exception as exc:  # noqa: BLE001 - a third party's constructor may raise anything
+    except Exception as exc:  # a third party's constructor may raise anything
         raise registry.PluginError(f"converter plugin {plugin.name!r} of {plugin.distribution} ({plugin.target}) "
                                    f"cannot be created: {type(exc).__name__}: {exc}") from exc
 
@@ -199,4 +199,5 @@ def convert(
         raise InputError(src, "no such file or folder")
     src, plugin = resolve_source(src, converter)
     with McapWriter(out) as writer:
-        return plugin.convert(src, writer, config or ConvertConfig(), progress)
+        report = plugin.convert(src, writer, config or ConvertConfig(), progress)
+    return report

@@ -7,6 +7,7 @@ The distance follows the descriptors: Hamming for binary (uint8) ones, L2 for fl
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -39,8 +40,8 @@ class RatioMatcher:
     Config = RatioConfig
     thread_safe = True  # a new OpenCV matcher per call
 
-    def __init__(self, **options: object) -> None:
-        self.config = RatioConfig(**options)  # type: ignore[arg-type]
+    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
+        self.config = RatioConfig(**options)
 
     def match(self, a: Features, b: Features) -> Matches:
         if len(a) < 2 or len(b) < 2:
