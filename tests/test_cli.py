@@ -37,8 +37,9 @@ def models(drives, tmp_path_factory):
 
 
 def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
-    """Each command that writes, with cheap real inputs and ``out`` as its output."""
-    return {
+    """Each command that writes, with cheap real inputs and ``out`` as its output (the EE5346 commands where the
+    shared data is present: a clone without ``../shared`` runs the rest)."""
+    commands = {
         "synth": ["synth", "-o", str(out), "--frames", "1", "--image-size", "32x24"],
         "convert": ["convert", str(drives.src_a), "-o", str(out), "--sensors", "ins"],
         "submap": ["submap", str(drives.a), "-o", str(out), "--every", "5"],
@@ -50,6 +51,7 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
         "reproduce-ee5346": ["reproduce-ee5346", str(EE5346), "-o", str(out)],
         "demo": ["demo", "-o", str(out), "--frames", "8", "--image-size", "64x48", "--matcher", "sift"],
     }
+    return {name: args for name, args in commands.items() if "ee5346" not in name or EE5346.is_dir()}
 
 
 FOLDER_OUTPUTS = {"synth", "evaluate", "reproduce-ee5346", "demo"}
@@ -285,11 +287,18 @@ def test_submap_refuses_drives_without_its_topics(drives, tmp_path, capsys):
 # ---------------------------------------------------------------- exit codes: 0, 2, 130 (and 143, 129), 1
 
 
+def _as_in_a_terminal() -> None:
+    """The child's SIGINT and SIGHUP as a terminal gives them: a suite started in the background (``cmd &`` in a
+    script) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler, rightly (nohup's way)."""
+    for sig in (signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 def _run_until_partial(args, target: Path, sig) -> subprocess.CompletedProcess:
     """Start the real CLI, wait for its partial output file, send ``sig``, collect the result."""
     env = {**os.environ, "VPR_MCAP_PROGRESS_SECONDS": "3600"}
     p = subprocess.Popen([CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                         preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL))  # as in a terminal
+                         preexec_fn=_as_in_a_terminal)
     deadline = time.monotonic() + 120
     while not list(target.parent.glob(f".{target.name}.*.partial*")):
         assert p.poll() is None and time.monotonic() < deadline, p.communicate()
