@@ -107,6 +107,7 @@ def test_every_benchmark_is_a_module_of_the_bench_package_that_leaves_sys_path_a
     assert scripts == [f"bench.{n}" for n in names if n != "timing"]  # every one but the shared helpers
 
 
+@pytest.mark.slow  # 3 s: a child process importing torch
 def test_a_benchmark_that_imports_a_sibling_starts_with_help_as_a_module():
     done = subprocess.run([sys.executable, "-P", "-m", "bench.integrity", "--help"], cwd=ROOT, capture_output=True,
                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)

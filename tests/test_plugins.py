@@ -194,6 +194,7 @@ def test_a_third_party_processor_and_extractor_run_through_annotate(third_party,
     assert max(p.n_matches_ransac for p in pairs) > 10  # the patches really match
 
 
+@pytest.mark.slow  # 8 s: two annotate runs of the golden scenario
 def test_a_third_party_processor_is_wired_by_what_it_declares(third_party, tmp_path):
     """``needs_image``: the pairs it reads carry their reference frame's stored image (a disk cache keeps it only
     then, pair-image being out of the chain); ``produces``: another plugin reads its internal topic and what that
