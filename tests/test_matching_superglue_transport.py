@@ -15,27 +15,13 @@ import zlib
 import numpy as np
 import pytest
 import torch
-from scipy.special import logsumexp
 
+from tests.test_matching_superpoint_reference import reference_transport as float64_transport
 from vpr_mcap.matching.matchers import superglue
 from vpr_mcap.matching.matchers.superglue import log_optimal_transport
 
 torch.set_num_threads(1)
 ATOL, RTOL = 2e-5, 2.5e-7
-
-
-def float64_transport(scores: np.ndarray, alpha: float, iters: int = 100) -> np.ndarray:
-    """The authors' log_optimal_transport in float64: dustbins, marginals, log-domain iterations from zero."""
-    m, n = scores.shape
-    z = np.full((m + 1, n + 1), alpha, dtype=np.float64)
-    z[:m, :n] = scores
-    log_mu = np.log(np.r_[np.ones(m), n] / (m + n))
-    log_nu = np.log(np.r_[np.ones(n), m] / (m + n))
-    u, v = np.zeros(m + 1), np.zeros(n + 1)
-    for _ in range(iters):
-        u = log_mu - logsumexp(z + v[None], axis=1)
-        v = log_nu - logsumexp(z + u[:, None], axis=0)
-    return z + u[:, None] + v[None] + math.log(m + n)
 
 
 def hostile(name: str) -> tuple[np.ndarray, float]:

@@ -276,6 +276,20 @@ def reference_attention(x: torch.Tensor, source: torch.Tensor, state: dict, pref
     return reference_conv1x1(out, state, f"{prefix}.merge")
 
 
+def reference_transport(scores: np.ndarray, alpha: float, iters: int = 100) -> np.ndarray:
+    """The authors' log_optimal_transport in float64: dustbins, marginals, log-domain iterations from zero."""
+    m, n = scores.shape
+    z = np.full((m + 1, n + 1), alpha, dtype=np.float64)
+    z[:m, :n] = scores
+    log_mu = np.log(np.r_[np.ones(m), n] / (m + n))
+    log_nu = np.log(np.r_[np.ones(n), m] / (m + n))
+    u, v = np.zeros(m + 1), np.zeros(n + 1)
+    for _ in range(iters):
+        u = log_mu - logsumexp(z + v[None], axis=1)
+        v = log_nu - logsumexp(z + u[:, None], axis=0)
+    return z + u[:, None] + v[None] + math.log(m + n)
+
+
 def reference_superglue(data0: dict, data1: dict, state: dict, iters: int = 100, threshold: float = 0.2):
     """Encoder, 18 alternating layers, projection, float64 log-space Sinkhorn, mutual matches."""
     state = {k: v.double() for k, v in state.items()}
@@ -294,16 +308,8 @@ def reference_superglue(data0: dict, data1: dict, state: dict, iters: int = 100,
         d0, d1 = d0 + m0, d1 + m1
     f0, f1 = (reference_conv1x1(d, state, "final_proj")[0].numpy() for d in (d0, d1))
     scores = f0.T @ f1 / math.sqrt(256)
-    m, n = scores.shape
-    z = np.full((m + 1, n + 1), float(state["bin_score"]))
-    z[:m, :n] = scores
-    log_mu = np.log(np.r_[np.ones(m), n] / (m + n))
-    log_nu = np.log(np.r_[np.ones(n), m] / (m + n))
-    u, v = np.zeros(m + 1), np.zeros(n + 1)
-    for _ in range(iters):
-        u = log_mu - logsumexp(z + v[None], axis=1)
-        v = log_nu - logsumexp(z + u[:, None], axis=0)
-    log_z = z + u[:, None] + v[None] + np.log(m + n)
+    m = scores.shape[0]
+    log_z = reference_transport(scores, float(state["bin_score"]), iters)
     inner = log_z[:-1, :-1]
     best0, best1 = inner.argmax(1), inner.argmax(0)
     rows = np.arange(m)
