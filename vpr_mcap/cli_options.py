@@ -95,6 +95,9 @@ class AnnotateOptions(MatchingOptions):
     options that override single fields of it; and the model that scores the pairs."""
 
     CONFIG: ClassVar[str] = "vpr_mcap.annotate.run:AnnotateConfig"
+    matcher: str | None = setting("the method, or several comma-separated run in one pass (sift,orb: each pair's "
+                                  "features per method; auto: the best one available offline; see `vpr-mcap plugins`)",
+                                  key="matching.matcher", choices=_matchers, many=True)
     model: Path | None = typer.Option(None, "--model", help="verifier JSON ('vpr-mcap train') to score each pair")
     positive_radius: float | None = setting("label 1 at most this INS distance, m", key="pairs.positive_radius_m")
     negative_radius: float | None = setting("label 0 at least this INS distance, m", key="pairs.negative_radius_m")

@@ -285,6 +285,7 @@ class Setting:
     shown: Callable[[Any], str] = str  # the field's default as ``--help`` shows it
     metavar: str | None = None  # what ``--help`` calls the value (default: its type, or the choices)
     check: Callable[[Any], None] | None = None  # more than the configuration checks (a ValueError refuses the value)
+    many: bool = False  # comma-separated choices (``sift,orb``), each checked, none twice
 
     def __set_name__(self, owner: type, name: str) -> None:  # the group field this is the default of
         self.key, self.flag = self.key or name, self.flag or "--" + name.replace("_", "-")
@@ -294,7 +295,7 @@ class Setting:
         choices = self.choices
         return typer.Option(
             None, self.flag, help=self.help, parser=self.parser,
-            callback=one_of(choices, self.flag.lstrip("-"), self.check) if choices else None,
+            callback=one_of(choices, self.flag.lstrip("-"), self.check, self.many) if choices else None,
             metavar="<" + "|".join(_names(choices)) + ">" if isinstance(choices, type) else self.metavar,
             autocompletion=(lambda incomplete: [n for n in _names(choices) if n.startswith(incomplete)])
             if choices else None)
@@ -302,9 +303,9 @@ class Setting:
 
 def setting(help: str, *, key: str = "", flag: str = "", choices: Choices | None = None,
             parser: Callable[[str], Any] | None = None, shown: Callable[[Any], str] = str, metavar: str | None = None,
-            check: Callable[[Any], None] | None = None) -> Any:
+            check: Callable[[Any], None] | None = None, many: bool = False) -> Any:
     """An option group field's default: the option that sets a configuration field (:class:`Setting`)."""
-    return Setting(help, key, flag, choices, parser, shown, metavar, check)
+    return Setting(help, key, flag, choices, parser, shown, metavar, check, many)
 
 
 def _names(choices: Choices) -> list[str]:
@@ -313,10 +314,11 @@ def _names(choices: Choices) -> list[str]:
     return list(choices())
 
 
-def one_of(choices: Choices, what: str,
-           then: Callable[[Any], None] | None = None) -> Callable[[Any], Any]:
+def one_of(choices: Choices, what: str, then: Callable[[Any], None] | None = None,
+           many: bool = False) -> Callable[[Any], Any]:
     """An option callback refusing a value that is not one of ``choices`` (an enum's member is passed on), with
-    the message a configuration file gets for it; ``then(value)`` may refuse more (a ValueError)."""
+    the message a configuration file gets for it; ``then(value)`` may refuse more (a ValueError). ``many``: a
+    comma-separated list of choices (of names), each checked and none given twice."""
 
     def check(value: Any) -> Any:
         if value is None:
@@ -324,6 +326,14 @@ def one_of(choices: Choices, what: str,
         try:
             if isinstance(choices, type):
                 value = choose(choices, value)
+            elif many:
+                given, names = split_names(value) or [""], _names(choices)
+                for name in given:
+                    if name not in names:
+                        raise not_one_of(what, name, names)
+                if twice := sorted({n for n in given if given.count(n) > 1}):
+                    raise ValueError(f"{', '.join(twice)} given more than once")
+                value = ",".join(given)
             elif value not in (names := _names(choices)):
                 raise not_one_of(what, value, names)
             if then is not None:

@@ -35,6 +35,13 @@ TOPIC_DETECTIONS = "/vpr/detections"  # dynamic-object boxes over the query imag
 TOPIC_PAIR_IMAGE = "/vpr/pair_image"  # query | reference pictures with match lines
 TOPIC_PAIR_FEATURES = "/vpr/pair_features"  # one vpr.PairFeatures per pair: what export reads
 TOPIC_SUBMAP = "/vpr/submap"  # the LiDAR submap of a frame, in its camera frame
+# an annotate run of several matchers (annotate/methods.py) writes each method's matches, pair images and pair
+# features on the topic with the method as a last level: /vpr/pair_features/sift, /vpr/matches/orb, ...
+
+
+def is_topic_of(topic: str, base: str) -> bool:
+    """Whether ``topic`` is ``base`` or a method's ``base/<method>`` (``/vpr/pair_features/orb``)."""
+    return topic == base or topic.startswith(base + "/")
 
 # schema (protobuf full name) of every topic the project writes
 SCHEMAS = {

@@ -23,6 +23,7 @@ cache misses travel, with whatever entries the writer has, and the writer stores
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import dataclasses
 import multiprocessing
 import os
@@ -104,6 +105,13 @@ class PassExecutor:
         configuration with its ``auto`` choices written in (what workers build theirs from)."""
         self.frames, self.model = frames, model
 
+    def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
+        """An executor for a further method's frame pass in the same run (``--matcher a,b``), on this one's
+        workers; closing this one closes it. Inline: another inline executor."""
+        lane = PassExecutor()
+        lane.bind(frames, model, matching)
+        return lane
+
     @property
     def bound(self) -> FramePass:
         """The frame pass :meth:`bind` gave (an error before it)."""
@@ -161,6 +169,10 @@ class RemotePassExecutor(PassExecutor):
             self.stop()
             self.start(spec)
             self._spec_key = key
+
+    def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
+        raise ValueError(f"several matchers run inline or in threads of this process, not on {self.name} workers "
+                         "(each builds one method): give --executor threads or --workers 1")
 
     def start(self, spec: WorkSpec) -> None:
         """Start the workers for ``spec``."""
@@ -319,6 +331,13 @@ class ThreadPassExecutor(RemotePassExecutor):
         if self._pool is None:
             self.start(WorkSpec(frames.stage.config, frames.sync, frames.depth, model))
         self._worker = PassWorker.sharing(frames, model)  # this run's stage: a batch row may bring another
+
+    def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
+        """This executor's threads on another method's frame pass (the threads run whichever stage a job names)."""
+        lane = copy.copy(self)
+        PassExecutor.bind(lane, frames, model, matching)
+        lane._worker = PassWorker.sharing(frames, model)
+        return lane
 
     def start(self, spec: WorkSpec) -> None:
         import cv2

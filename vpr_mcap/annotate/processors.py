@@ -140,6 +140,7 @@ class DetectionsProcessor(Processor):
     name = "detections"
     topics = (PREPARED,)
     produces = (TOPIC_DETECTIONS,)
+    method_independent = True  # the boxes of a frame: once in a run of several matchers
 
     def process(self, topic: str, log_time_ns: int, message: PreparedFrame) -> Iterable[Emitted]:
         return [Emitted(TOPIC_DETECTIONS, message.timestamp_ns, draw.detections_annotation(message))]

@@ -34,6 +34,7 @@ from vpr_mcap.annotate.candidates import (
 from vpr_mcap.annotate.context import AnnotateContext, Progress
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive, preflight_drive
+from vpr_mcap.annotate.methods import ForMethod, lane_chain, lane_contexts, lane_models, method_configs, method_stages
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
 from vpr_mcap.config import check, from_dict, parse_json, setting, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROBLEMS, METADATA_PROVENANCE
@@ -111,7 +112,7 @@ class AnnotateReport:
     cache_hits: int
     cache_misses: int
     seconds: dict[str, float] = field(default_factory=dict)  # select, reference, stream; frames, pairs (work)
-    method: str = ""
+    method: str = ""  # the matcher, or the matchers comma-separated (``sift,orb``)
     frame_loads: int = 0  # reference frames loaded back from the disk cache in the pair pass (LRU misses)
     problems: MessageProblems = field(default_factory=MessageProblems)  # messages skipped, pairs dropped
 
@@ -123,7 +124,7 @@ class AnnotateReport:
         """The run in one line: pairs, method, frames and cache use, work and wall time, what was skipped."""
         s = self.seconds
         return (f"wrote {self.output}: {count(self.n_pairs, 'pair')} ({self.n_positive}+ / {self.n_negative}-) with "
-                f"{self.method}, {count(self.n_frames, 'frame')} ({self.extractions} extracted, "
+                f"{' and '.join(self.method.split(','))}, {count(self.n_frames, 'frame')} ({self.extractions} extracted, "
                 f"{count(self.cache_hits, 'cache hit')}); "
                 f"frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({self.pairs_per_s:.1f} pairs/s per "
                 f"worker), {s['reference'] + s['stream']:.1f} s wall; {self.problems.summary()}")
@@ -192,10 +193,19 @@ def _config_record(cfg: AnnotateConfig, query: Path, reference: Path, pairs_file
             "matcher": method, "smoothing": cfg.sync.smoothing, "config": to_json(cfg)}
 
 
-def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
+def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage | list[FrameMatchingStage]) -> AnnotateConfig:
     """The configuration with what ``auto`` chose written in (the method, the detector and its options, the
     precision), so a run from the record repeats this one even where the machine's defaults differ. The device
-    stays as given: ``auto`` lets each worker use its own GPU."""
+    stays as given: ``auto`` lets each worker use its own GPU. Several stages (one per method): each one's
+    method, in order, and the precision where all chose the same."""
+    if isinstance(stage, list):
+        if len(stage) > 1:
+            each = [resolved(dataclasses.replace(cfg, matching=s.config), s).matching for s in stage]
+            precisions = {m.precision for m in each}
+            m = dataclasses.replace(each[0], matcher=",".join(m.matcher for m in each),
+                                    precision=precisions.pop() if len(precisions) == 1 else cfg.matching.precision)
+            return dataclasses.replace(cfg, matching=m)
+        stage = stage[0]
     m = cfg.matching
     if m.extractor is None and m.matcher == "auto":
         m = dataclasses.replace(m, matcher=stage.method.name)
@@ -209,12 +219,15 @@ def resolved(cfg: AnnotateConfig, stage: FrameMatchingStage) -> AnnotateConfig:
     return dataclasses.replace(cfg, matching=m)
 
 
-def run_record(cfg: AnnotateConfig, stage: FrameMatchingStage, query: Path, reference: Path, pairs_file: Path | None,
-               model: Path | None, n_pairs: int) -> dict[str, str]:
+def run_record(cfg: AnnotateConfig, stage: FrameMatchingStage | list[FrameMatchingStage], query: Path,
+               reference: Path, pairs_file: Path | None, model: Path | None, n_pairs: int) -> dict[str, str]:
     """The ``vpr_mcap.annotate`` record of a run of ``cfg`` with ``stage`` (its ``auto`` choices written in), and
-    under ``runtime`` where each network ran and in what dtype."""
-    record = _config_record(resolved(cfg, stage), query, reference, pairs_file, model, stage.method.name, n_pairs)
-    return {**record, "runtime": json.dumps(stage.method.runtime(), sort_keys=True)}
+    under ``runtime`` where each network ran and in what dtype (several methods: by method)."""
+    stages = stage if isinstance(stage, list) else [stage]
+    method = ",".join(s.method.name for s in stages)
+    runtime = stages[0].method.runtime() if len(stages) == 1 else {s.method.name: s.method.runtime() for s in stages}
+    record = _config_record(resolved(cfg, stages), query, reference, pairs_file, model, method, n_pairs)
+    return {**record, "runtime": json.dumps(runtime, sort_keys=True)}
 
 
 def recorded_config(path: str | Path) -> AnnotateConfig:
@@ -236,16 +249,22 @@ def weights_of(matching: MatchingConfig) -> list[Path]:
     return weights_locations(matching.matcher_options, matching.extractor_options, matching.detector_options)
 
 
-def reference_pass(context: AnnotateContext, drive: Drive, track: Track, needed: set[int]) -> FramesProcessor:
-    """Prepare the ``needed`` frames of ``drive`` into the store in one streaming read (stops when all are)."""
-    ref = StreamContext(drive.path, context.sync, track.pose_track, needed, context.problems)
-    frames = FramesProcessor(context.frames, drive, needed, context.ticker(f"frames {drive.name}"), context.executor,
-                             context.problems)
-    chain = [SubmapProcessor.create(ref, every=0), frames, StoreProcessor(context.store)]
-    context.ticker(f"frames {drive.name}")(0, len(needed))
-    run_processors(drive.path, None, chain, copy_input=False, until=lambda: not frames.missing,
-                   problems=context.problems)
-    return frames
+def reference_pass(contexts: list[AnnotateContext], drive: Drive, track: Track, needed: set[int]) -> float:
+    """Prepare the ``needed`` frames of ``drive`` into each method's store in one streaming read (stops when all
+    are); the seconds of work it took."""
+    first = contexts[0]
+    ref = StreamContext(drive.path, first.sync, track.pose_track, needed, first.problems)
+    chain: list[Processor] = [SubmapProcessor.create(ref, every=0)]
+    frames: list[FramesProcessor] = []
+    for c in contexts:
+        f = FramesProcessor(c.frames, drive, needed, c.ticker(f"frames {drive.name}"), c.executor, c.problems)
+        frames.append(f)
+        c.ticker(f"frames {drive.name}")(0, len(needed))
+        store, method = StoreProcessor(c.store), c.stage.method.name
+        chain += [f, store] if len(contexts) == 1 else [ForMethod(f, method), ForMethod(store, method)]
+    run_processors(drive.path, None, chain, copy_input=False, until=lambda: not any(f.missing for f in frames),
+                   problems=first.problems)
+    return sum(f.seconds for f in frames)
 
 
 def processor_classes(names: list[str]) -> list[type[Processor]]:
@@ -265,13 +284,14 @@ def needs_images(classes: list[type[Processor]]) -> bool:
     return any(getattr(cls, "needs_image", False) for cls in classes)
 
 
-def query_chain(context: AnnotateContext, classes: list[type[Processor]]) -> list[Processor]:
+def query_chain(contexts: list[AnnotateContext], classes: list[type[Processor]]) -> list[Processor]:
     """The configured processors (``classes``: theirs, in ``config.processors`` order), built with annotate's
-    context and each one's options."""
+    context (one per method: :func:`~vpr_mcap.annotate.methods.lane_chain`) and each one's options."""
     chain = []
-    for name, cls in zip(context.config.processors, classes, strict=True):
+    first = contexts[0]
+    for name, cls in zip(first.config.processors, classes, strict=True):
         try:
-            chain.append(cls.create(context, **context.options_for(name)))
+            chain += lane_chain(contexts, lambda c, cls=cls, name=name: cls.create(c, **c.options_for(name)))
         except (ValueError, TypeError) as exc:
             raise InputError("processors", f"{name!r}: {exc}") from None
     return chain
@@ -290,21 +310,21 @@ def work_seconds(chain: list[Processor], reference_frames: float) -> dict[str, f
 def verified_labels(chain: list[Processor]) -> Counter[int] | None:
     """The labels of the pairs verified (what the output holds), counted by the processor that makes ``@pairs``;
     None when none counts them."""
-    return next((labels for p in chain
-                 if PAIRS in p.produces and isinstance(labels := getattr(p, "labels", None), Counter)), None)
+    return next((labels for p in chain if any(t == PAIRS or t.startswith(PAIRS + "/") for t in p.produces)
+                 and isinstance(labels := getattr(p, "labels", None), Counter)), None)
 
 
 @reading_once()  # the pair list and the model are read once, and hashed from what was read
 def annotate(query_path: str | Path, output: str | Path, reference_path: str | Path | None = None,
              pairs_file: str | Path | None = None, model_path: str | Path | None = None,
              config: AnnotateConfig | None = None, progress: Progress | None = None,
-             stage: FrameMatchingStage | None = None, executor: PassExecutor | None = None,
+             stage: FrameMatchingStage | list[FrameMatchingStage] | None = None, executor: PassExecutor | None = None,
              problems: MessageProblems | None = None) -> AnnotateReport:
     """Annotate ``query_path`` against ``reference_path`` (default: itself, revisits) into ``output``.
 
     ``executor`` runs the frame and pair passes (:mod:`vpr_mcap.annotate.executors`; default inline); it is
     left open for the caller's next run. Workers build their own stage from ``config.matching``; a ``stage``
-    given is the writer's (its cache, and the frames found there). ``problems`` decides what happens to a
+    given is the writer's (its cache, and the frames found there; a list: one per method of ``config.matching``). ``problems`` decides what happens to a
     message that cannot be used (default: skipped, with a warning; ``MessageProblems(strict=True)``: an error).
     """
     cfg = config or AnnotateConfig()
@@ -334,36 +354,44 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     if stage is None:
         cache_dir = cfg.cache_dir if cfg.cache_dir is not None else default_cache_dir()
         try:
-            stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))
-        except ValueError as exc:  # unknown matcher or detector name, bad options
+            stages = method_stages(cfg.matching, FrameCache(cache_dir))
+        except ValueError as exc:  # unknown matcher or detector name, bad options, a method twice
             raise InputError("matching", str(exc)) from None
         announcing = True
     else:
+        stages = stage if isinstance(stage, list) else [stage]
         announcing = False  # a stage given: its maker says what it chose
-    method = stage.method.name
-    if model is not None and not model.method.startswith(method):
-        raise InputError(model_path or "model", f"model is for method {model.method!r}, this run's matcher is {method!r}")
-    frames = FramePass(stage, cfg.sync, cfg.depth)
+    methods = [s.method.name for s in stages]
+    try:
+        models = lane_models(model, methods)
+    except ValueError as exc:
+        raise InputError(model_path or "model", str(exc)) from None
+    frames = FramePass(stages[0], cfg.sync, cfg.depth)
     executor = executor or PassExecutor()
-    if executor.builds_stage and stage.config != cfg.matching:
+    if executor.builds_stage and [s.config for s in stages] != method_configs(cfg.matching):
         raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
-    executor.bind(frames, model, resolved(cfg, stage).matching)  # workers on other machines choose as this one did
+    executor.bind(frames, models[0], resolved(cfg, stages[0]).matching)  # workers elsewhere choose as this one did
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
     store = FrameStore(frames, cfg.frame_lru_size, with_image=needs_images(classes))
     context = AnnotateContext(path=query_path, sync=cfg.sync, pose_track=plan.query.pose_track,
                               times=plan.query_times, problems=problems, config=cfg, drive=query_drive,
-                              reference=reference_drive, stage=stage, frames=frames, store=store, executor=executor,
-                              image_times=plan.query.times_ns, pairs_by_query=plan.by_query(), model=model,
-                              model_path=Path(model_path) if model_path else None, progress=progress)
+                              reference=reference_drive, stage=stages[0], frames=frames, store=store,
+                              executor=executor, image_times=plan.query.times_ns, pairs_by_query=plan.by_query(),
+                              model=models[0], model_path=Path(model_path) if model_path else None, progress=progress)
+    try:
+        lanes = lane_contexts(context, stages, models)
+    except ValueError as exc:  # several methods on workers that build one
+        raise InputError("matching", str(exc)) from None
 
     if announcing:
-        announce(stage)  # what auto chose and what will not run: after the checks, before the work
+        for s in stages:
+            announce(s)  # what auto chose and what will not run: after the checks, before the work
     clock.restart()  # the stage, the model and the context are no step
-    ref_frames = reference_pass(context, reference_drive, plan.reference, plan.reference_times)
+    ref_seconds = reference_pass(lanes, reference_drive, plan.reference, plan.reference_times)
     seconds["reference"] = clock.lap()
 
-    chain = query_chain(context, classes)
-    record = run_record(cfg, stage, query_path, reference_path, Path(pairs_file) if pairs_file else None,
+    chain = query_chain(lanes, classes)
+    record = run_record(cfg, stages, query_path, reference_path, Path(pairs_file) if pairs_file else None,
                         Path(model_path) if model_path else None, len(plan.pairs))
     provenance = provenance_record({
         "query": (query_path, True), "reference": (reference_path, True),
@@ -373,14 +401,15 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                    processor_records=False, problems=problems,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     seconds["stream"] = clock.lap()
-    seconds.update(work_seconds(chain, ref_frames.seconds))
+    seconds.update(work_seconds(chain, ref_seconds))
     labels = verified_labels(chain)
     if labels is None:  # no processor verified pairs: the pair list's
         labels = Counter(p.label for _, p in plan.usable())
     distinct = {(query_drive.drive_id, t) for t in plan.query_times} | \
                {(reference_drive.drive_id, t) for t in plan.reference_times}
     return AnnotateReport(
-        output=output, n_pairs=sum(labels.values()), n_positive=labels[1], n_negative=labels[0], n_frames=len(distinct), extractions=stage.extractions,
-        depth_lookups=frames.depth_lookups, cache_hits=stage.cache.stats.hits, cache_misses=stage.cache.stats.misses,
-        seconds=seconds, method=method, frame_loads=store.loads, problems=problems,
+        output=output, n_pairs=sum(labels.values()), n_positive=labels[1], n_negative=labels[0], n_frames=len(distinct),
+        extractions=sum(s.extractions for s in stages), depth_lookups=sum(c.frames.depth_lookups for c in lanes),
+        cache_hits=stages[0].cache.stats.hits, cache_misses=stages[0].cache.stats.misses, seconds=seconds,
+        method=",".join(methods), frame_loads=sum(c.store.loads for c in lanes), problems=problems,
     )

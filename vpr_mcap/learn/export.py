@@ -1,5 +1,8 @@
 """Annotated MCAP (``/vpr/pair_features``) to Parquet: one row per pair per method variant.
 
+A file annotated with several matchers has a pair-features topic per method (``/vpr/pair_features/<method>``):
+every one is read, so each pair has the rows of each method, as the files of one run per matcher would give.
+
 The rows are :func:`vpr_mcap.verifier.pair_rows` of each message (the same rows ``annotate --model``
 scores), in pair-list order (``pair_index``), one file after another. Refused: an input given twice,
 a file without distinct pair indices, and any duplicate (pair_list, pair_index, method) key. A message that
@@ -20,11 +23,11 @@ from typing import TYPE_CHECKING
 import pyarrow as pa
 
 from vpr_mcap.config import check, setting
-from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_PAIR_FEATURES
+from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_PAIR_FEATURES, is_topic_of
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import iter_messages, list_metadata
+from vpr_mcap.io.reader import iter_messages, list_metadata, topic_message_counts
 from vpr_mcap.learn.schema import build_table, write_table
 from vpr_mcap.verifier.rows import pair_rows
 
@@ -55,9 +58,12 @@ def default_pair_list(path: Path) -> str:
 
 
 def iter_pair_features(path: str | Path, problems: MessageProblems | None = None) -> Iterator[Decoded]:
-    """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file, in log-time order (one that does not
-    decode skipped through ``problems``; an error without)."""
-    for _topic, _log_time, decoded in iter_messages(path, topics=[TOPIC_PAIR_FEATURES], problems=problems):
+    """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file (of every method's topic), in log-time
+    order (one that does not decode skipped through ``problems``; an error without)."""
+    topics = [t for t in topic_message_counts(path) if is_topic_of(t, TOPIC_PAIR_FEATURES)]
+    if not topics:
+        return
+    for _topic, _log_time, decoded in iter_messages(path, topics=topics, problems=problems):
         yield decoded
 
 
@@ -99,9 +105,9 @@ def export_table(paths: Iterable[str | Path], config: ExportConfig | None = None
                         + "): they have no row (vpr_mcap.problems lists their pair_index)")
         if not messages:
             raise InputError(path, f"no {TOPIC_PAIR_FEATURES} messages (was it made by 'vpr-mcap annotate'?)")
-        indices = [m.pair_index for m in messages]
+        indices = [(m.pair_index, m.method) for m in messages]
         if len(set(indices)) != len(indices):
-            repeated = next(i for i, j in zip(indices, indices[1:], strict=False) if i == j)
+            repeated = next(i for i in indices if indices.count(i) > 1)[0]
             raise InputError(path, f"pair_index {repeated} appears more than once (annotated by a vpr-mcap older "
                                    "than pair_index? annotate it again)")
         for msg in messages:

@@ -84,6 +84,9 @@ class Processor(ABC):
     # the step of annotate's report (``seconds``: "frames", "pairs") the processor's ``seconds`` attribute, its
     # jobs' work, counts toward; None: none
     report_step: str | None = None
+    # reads one method's ``@prepared`` but makes the same output whichever method's it reads (a frame's boxes): in
+    # an annotate run of several matchers it runs once, on the first method's (vpr_mcap.annotate.methods)
+    method_independent: bool = False
 
     @classmethod
     def create(cls, context: StreamContext | None = None, **options: Any) -> Processor:
