@@ -150,12 +150,14 @@ def test_matcher_list_of_a_config_file_checked_before_any_work(drives, tmp_path)
         assert not (tmp_path / "x.vpr.mcap").exists()
 
 
-def test_several_matchers_refused_on_process_workers(drives, tmp_path, capsys):
-    """Process workers build one method each: two methods there is a one-line error before any work."""
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [("--workers", "2", "--executor", "local"), ("--workers", "1")])
+def test_same_bytes_on_process_workers_and_inline(drives, runs, tmp_path, workers):
+    """Two process workers (each with a stage per method; every call names its method) and the inline pass write
+    the bytes of the default threads' run."""
     out = tmp_path / "x.vpr.mcap"
-    assert main(_annotate(drives, "sift,orb", out, tmp_path / "cache", "--workers", "2", "--executor", "local")) == 2
-    assert not out.exists()
-    assert "several matchers run inline or in threads of this process" in capsys.readouterr().err
+    assert main(_annotate(drives, "sift,orb", out, tmp_path / "cache", "-q", *workers)) == 0
+    assert messages(out) == messages(runs["out"]["cold"])
 
 
 def test_model_scores_the_pairs_of_its_own_method(drives, model, runs, tmp_path):

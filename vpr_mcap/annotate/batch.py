@@ -24,6 +24,7 @@ from typing import Any
 
 from vpr_mcap import __version__
 from vpr_mcap.annotate.executors import PassExecutor
+from vpr_mcap.annotate.methods import method_stages
 from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, default_cache_dir, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
@@ -141,7 +142,7 @@ def read_manifest(path: str | Path, output_dir: str | Path | None = None,
     return rows
 
 
-def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage,
+def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage | list[FrameMatchingStage],
                      model_path: Path | None) -> dict[str, dict[str, str]]:
     """The metadata a finished output of ``row`` carries, less what only the run knows (pair count, time)."""
     reference = row.reference or row.query
@@ -178,29 +179,31 @@ def run_batch(rows: list[Row], config: AnnotateConfig | None = None, model_path:
     model_path = Path(model_path) if model_path is not None else None
     cache_dir = cfg.cache_dir if cfg.cache_dir is not None else default_cache_dir()
     try:
-        stage = FrameMatchingStage(cfg.matching, FrameCache(cache_dir))  # one model load for the whole batch
+        stages = method_stages(cfg.matching, FrameCache(cache_dir))  # one model load (per method) for the whole batch
     except ValueError as exc:
         raise InputError("matching", str(exc)) from None
-    states = {row: output_state(row, expected_records(row, cfg, stage, model_path)) for row in rows}
+    states = {row: output_state(row, expected_records(row, cfg, stages, model_path)) for row in rows}
     stale = [row for row in rows if states[row] == "stale"]
     if stale and not overwrite:
         raise InputError(stale[0].output, f"exists, made from other inputs or settings ({len(stale)} such output(s)); "
                                           "--overwrite replaces them")
-    announce(stage)  # what it chose, once for every row: after the checks, before the work
+    for stage in stages:
+        announce(stage)  # what it chose, once for every row: after the checks, before the work
     results = []
     for i, row in enumerate(rows):
         tick("rows", i, len(rows))
         if states[row] == "finished":
             results.append(RowResult(row, "skipped"))
             continue
-        stage.extractions, stage.cache.stats = 0, CacheStats()  # counters per row
+        for stage in stages:  # counters per row (one cache)
+            stage.extractions, stage.cache.stats = 0, CacheStats()
 
         def row_progress(step: str, done: int, total: int | None, name: str = row.output.name) -> None:
             tick(f"{name}: {step}", done, total)
 
         try:
             report = annotate(row.query, row.output, row.reference, row.pairs, model_path, cfg, row_progress,
-                              stage=stage, executor=executor, problems=MessageProblems(strict=strict))
+                              stage=stages, executor=executor, problems=MessageProblems(strict=strict))
         except InputError as exc:
             results.append(RowResult(row, "failed", error=str(exc)))
             continue

@@ -171,8 +171,11 @@ class RemotePassExecutor(PassExecutor):
             self._spec_key = key
 
     def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
-        raise ValueError(f"several matchers run inline or in threads of this process, not on {self.name} workers "
-                         "(each builds one method): give --executor threads or --workers 1")
+        """These workers (bound to the run's methods, each with a stage per method) for another method's frame
+        pass: its calls name that method."""
+        lane = copy.copy(self)
+        PassExecutor.bind(lane, frames, model, matching)
+        return lane
 
     def start(self, spec: WorkSpec) -> None:
         """Start the workers for ``spec``."""
@@ -194,7 +197,7 @@ class RemotePassExecutor(PassExecutor):
         found, complete = cached_entries(self.bound, drive, frame)
         if complete:
             return super().prepare(drive, frame)
-        return Collected(self.submit("prepare", drive, self.portable(frame), found),
+        return Collected(self.submit("prepare", drive, self.portable(frame), found, self.bound.stage.method.name),
                          lambda outcome: self._store(outcome, frame.compressed))
 
     def portable(self, frame: CameraFrame) -> CameraFrame:
@@ -220,7 +223,8 @@ class RemotePassExecutor(PassExecutor):
             outcome.verified.reference = reference
             return outcome.verified
 
-        return Collected(self.submit("verify", without_image(query), without_image(reference), pair, index), attach)
+        return Collected(self.submit("verify", without_image(query), without_image(reference), pair, index,
+                                     self.bound.stage.method.name), attach)
 
 
 def portable_frame(frame: CameraFrame) -> CameraFrame:

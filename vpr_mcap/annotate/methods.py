@@ -16,13 +16,15 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from vpr_mcap.annotate.context import AnnotateContext, Progress
 from vpr_mcap.annotate.frames import FramePass, FrameStore
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.processors.base import PAIRS, PREPARED, Emitted, Processor, is_internal
-from vpr_mcap.verifier import Verifier
+
+if TYPE_CHECKING:  # the context holds the executor, whose workers build their stages here: no import cycle
+    from vpr_mcap.annotate.context import AnnotateContext, Progress
+    from vpr_mcap.verifier import Verifier
 
 # the internal topics that carry one method's results (a lane renames them)
 METHOD_TOPICS = (PREPARED, PAIRS)

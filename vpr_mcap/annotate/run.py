@@ -370,7 +370,8 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     executor = executor or PassExecutor()
     if executor.builds_stage and [s.config for s in stages] != method_configs(cfg.matching):
         raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
-    executor.bind(frames, models[0], resolved(cfg, stages[0]).matching)  # workers elsewhere choose as this one did
+    # workers elsewhere choose as this one did, and build every method (each scored by its own model)
+    executor.bind(frames, model if executor.builds_stage else models[0], resolved(cfg, stages).matching)
     query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
     store = FrameStore(frames, cfg.frame_lru_size, with_image=needs_images(classes))
     context = AnnotateContext(path=query_path, sync=cfg.sync, pose_track=plan.query.pose_track,
@@ -378,10 +379,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
                               reference=reference_drive, stage=stages[0], frames=frames, store=store,
                               executor=executor, image_times=plan.query.times_ns, pairs_by_query=plan.by_query(),
                               model=models[0], model_path=Path(model_path) if model_path else None, progress=progress)
-    try:
-        lanes = lane_contexts(context, stages, models)
-    except ValueError as exc:  # several methods on workers that build one
-        raise InputError("matching", str(exc)) from None
+    lanes = lane_contexts(context, stages, models)
 
     if announcing:
         for s in stages:

@@ -20,6 +20,7 @@ from typing import Any
 from vpr_mcap import messages
 from vpr_mcap.annotate.candidates import LabelledPair
 from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, UnusableFrame
+from vpr_mcap.annotate.methods import lane_models, method_stages
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.sync import CameraFrame, SyncConfig
@@ -141,24 +142,26 @@ def concurrent_stage(stage: FrameMatchingStage) -> FrameMatchingStage:
 class PassWorker:
     """The frame and pair passes with this worker's own stage (model loaded once, here), or with the writer's
     (:meth:`sharing`: threads of the writer's process). Calls may come from several threads at once: each
-    frame job works on its own view of the stage and its own :class:`JobCache`."""
+    frame job works on its own view of the stage and its own :class:`JobCache`. A run of several matchers
+    (``spec.matching.matcher`` ``sift,orb``) has a stage per method, and each call names its method."""
 
     def __init__(self, spec: WorkSpec, threads: int | None = None, stage: FrameMatchingStage | None = None) -> None:
         set_threads(threads)
-        self.stage = stage or FrameMatchingStage(spec.matching, JobCache())
+        stages = [stage] if stage is not None else method_stages(spec.matching, JobCache())
+        self.stages = {s.method.name: s for s in stages}
+        self.models = dict(zip(self.stages, lane_models(spec.model, list(self.stages)), strict=True))
         self.sync, self.depth = spec.sync, spec.depth
-        self.model = spec.model
 
     @classmethod
     def sharing(cls, frames: FramePass, model: Any = None) -> PassWorker:
         """A worker on the writer's frame pass (its stage, sync and depth settings, no copy of the model)."""
         return cls(WorkSpec(frames.stage.config, frames.sync, frames.depth, model), stage=concurrent_stage(frames.stage))
 
-    def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays]) -> FrameOutcome:
-        """:meth:`FramePass.prepare` of one frame, with the writer's cache entries ``found`` for it."""
+    def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays], method: str) -> FrameOutcome:
+        """:meth:`FramePass.prepare` of one frame by ``method``, with the writer's cache entries ``found`` for it."""
         with Timer() as timer:
-            cache = JobCache(found)
-            stage = FrameMatchingStage(self.stage.config, cache, self.stage.method, self.stage.detector)
+            cache, own = JobCache(found), self.stages[method]
+            stage = FrameMatchingStage(own.config, cache, own.method, own.detector)
             frames = FramePass(stage, self.sync, self.depth)
             prepared = frames.prepare(drive, frame)
             if isinstance(prepared, PreparedFrame):
@@ -166,8 +169,9 @@ class PassWorker:
         return FrameOutcome(prepared, cache.written, cache.stats, stage.extractions, frames.depth_lookups,
                             timer.seconds)
 
-    def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair, index: int) -> PairOutcome:
-        """:func:`verify_pair` of pair ``index`` (pair-list order)."""
+    def verify(self, query: PreparedFrame, reference: PreparedFrame, pair: LabelledPair, index: int,
+               method: str) -> PairOutcome:
+        """:func:`verify_pair` of pair ``index`` (pair-list order) by ``method``."""
         with Timer() as timer:
-            verified = verify_pair(self.stage, query, reference, pair, index, self.model)
+            verified = verify_pair(self.stages[method], query, reference, pair, index, self.models[method])
         return PairOutcome(dataclasses.replace(verified, reference=None), timer.seconds)
