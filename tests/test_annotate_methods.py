@@ -175,3 +175,21 @@ def test_model_scores_the_pairs_of_its_own_method(drives, model, runs, tmp_path)
     assert lane_models(verifier, ["sift-lightglue", "sift"]) == [None, verifier]  # its method, not a prefix
     with pytest.raises(ValueError, match="model is for method 'sift\\+icp', this run's matcher is 'orb,disk-lightglue'"):
         lane_models(verifier, ["orb", "disk-lightglue"])
+
+
+def test_batch_with_several_matchers_writes_what_annotate_writes_and_skips_it_after(drives, tmp_path, monkeypatch):
+    """A batch row of ``--matcher sift,orb`` is the bytes of annotate's run; run again, the row is finished (its
+    record, with both methods, is what this configuration expects); with one matcher it is stale."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
+    manifest = tmp_path / "jobs.csv"
+    manifest.write_text(f"query,reference,pairs,output\n{drives.a},{drives.b},,ab.vpr.mcap\n")
+    options = ["--positive-radius", "3", "--negative-radius", "10", "--cache-dir", str(tmp_path / "cache"), "-q"]
+    assert main(["batch", str(manifest), "--matcher", "sift,orb", *options]) == 0
+    alone = tmp_path / "alone.vpr.mcap"
+    assert main(["annotate", str(drives.a), "--reference", str(drives.b), "-o", str(alone), "--matcher", "sift,orb",
+                 *options]) == 0
+    assert (tmp_path / "ab.vpr.mcap").read_bytes() == alone.read_bytes()
+    stamp = (tmp_path / "ab.vpr.mcap").stat().st_mtime_ns
+    assert main(["batch", str(manifest), "--matcher", "sift,orb", *options]) == 0
+    assert (tmp_path / "ab.vpr.mcap").stat().st_mtime_ns == stamp
+    assert main(["batch", str(manifest), "--matcher", "sift", *options]) == 2  # another method: a stale output
