@@ -28,14 +28,18 @@ import typing
 from collections.abc import Callable, Iterable
 from enum import Enum
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from vpr_mcap.choices import what
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 T = TypeVar("T")
 E = TypeVar("E", bound=Enum)
+D = TypeVar("D", bound="DataclassInstance")
 log = logging.getLogger(__name__)
 
 INT64 = 2**63 - 1  # an integer field holds what numpy, protobuf and MCAP hold, unless it declares less
@@ -61,6 +65,12 @@ def setting(default: Any = dataclasses.MISSING, *, default_factory: Any = datacl
     limits = {"ge": ge, "gt": gt, "le": le, "lt": lt, "non_empty": non_empty, "check": check, "local": local}
     return dataclasses.field(default=default, default_factory=default_factory,
                              metadata={k: v for k, v in limits.items() if v is not None and v is not False})
+
+
+def part_of(config: Any, cls: type[D]) -> D:
+    """The ``cls`` dataclass of the fields ``config`` inherits from it (a plugin's network options out of its
+    ``Config``, which adds weights and device)."""
+    return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls)})
 
 
 def check(config: Any) -> None:

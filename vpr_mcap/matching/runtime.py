@@ -17,11 +17,13 @@ import contextlib
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 
 from vpr_mcap.choices import Device, Precision
 from vpr_mcap.config import choose
+from vpr_mcap.registry import Configured
 
 
 @dataclass
@@ -67,6 +69,18 @@ def placement(options: RuntimeOptions, safe_in_bf16: bool) -> tuple[torch.device
     """Where a torch plugin runs and the dtype it computes in, from its ``device`` and ``precision`` options."""
     device = resolve_device(options.device)
     return device, compute_dtype(options.precision, device, safe_in_bf16)
+
+
+class TorchPlugin(Configured):
+    """Base of a torch plugin whose ``Config`` holds :class:`RuntimeOptions`: ``self.config`` (checked), then
+    ``self.device`` and ``self.dtype`` (:func:`placement`); ``SAFE_IN_BF16``: precision ``auto`` may choose
+    bfloat16, set only where that was measured to keep the plugin's answers (``docs/benchmarks.md``)."""
+
+    SAFE_IN_BF16: ClassVar[bool] = False
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.device, self.dtype = placement(self.config, self.SAFE_IN_BF16)
 
 
 def compute_dtype(precision: str, device: torch.device, safe_in_bf16: bool) -> torch.dtype:

@@ -13,16 +13,17 @@ import os
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
-from vpr_mcap.config import setting
+from vpr_mcap.config import part_of, setting
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.io.atomic import atomic_output
-from vpr_mcap.matching.runtime import DeviceOption, resolve_device
+from vpr_mcap.matching.runtime import DeviceOption, RuntimeOptions, TorchPlugin, resolve_device
 
 WEIGHTS_ENV = "VPR_MCAP_WEIGHTS"
+MAGICLEAP_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/master/models/weights/{}"
 
 
 @dataclass
@@ -118,6 +119,29 @@ def load_official(net: torch.nn.Module, name: str, url: str, options: WeightsOpt
         fingerprint = file_fingerprint(path)
     net.to(resolve_device(options.device))
     return fingerprint
+
+
+@dataclass
+class OfficialOptions(WeightsOptions, RuntimeOptions):
+    """Where an official network's checkpoint comes from, where it runs and in what precision: with the network's
+    own options, the ``Config`` of an :class:`OfficialNetwork`."""
+
+
+class OfficialNetwork(TorchPlugin):
+    """Base of a plugin running one of the SuperPoint/SuperGlue authors' networks with their checkpoint: ``self.net``
+    is a ``Network`` of ``self.network_config`` (the ``NetworkConfig`` fields of ``Config``) computing in
+    ``self.dtype``, with ``WEIGHTS_FILE`` from their repository loaded strictly (``self.weights``: its fingerprint)."""
+
+    thread_safe = True  # a call changes no state (an eval-mode network): threads of one process may share one
+    Network: ClassVar[type[torch.nn.Module]]
+    NetworkConfig: ClassVar[type[Any]]
+    WEIGHTS_FILE: ClassVar[str]
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.network_config = part_of(self.config, self.NetworkConfig)
+        self.net = self.Network(self.network_config, self.dtype)
+        self.weights = load_official(self.net, self.WEIGHTS_FILE, MAGICLEAP_URL.format(self.WEIGHTS_FILE), self.config)
 
 
 def load_checkpoint(module: torch.nn.Module, path: Path) -> torch.nn.Module:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
 
 import numpy as np
 import torch
@@ -21,8 +20,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
-from vpr_mcap.matching.runtime import RuntimeOptions, autocast, native_bf16, placement
-from vpr_mcap.matching.weights import WeightsOptions, load_official
+from vpr_mcap.matching.runtime import autocast, native_bf16
+from vpr_mcap.matching.weights import OfficialNetwork, OfficialOptions
 
 
 @dataclass
@@ -201,34 +200,23 @@ class SuperPoint(nn.Module):
 
 # ------------------------------------------------------------------------------------- the extractor plugin
 
-WEIGHTS_FILE = "superpoint_v1.pth"
-WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/master/models/weights/{}"
-
 
 @dataclass
-class SuperPointExtractorConfig(SuperPointConfig, WeightsOptions, RuntimeOptions):
+class SuperPointExtractorConfig(SuperPointConfig, OfficialOptions):
     """The network's options plus where its official weights come from, where it runs and in what precision."""
 
 
-# Not measured safe, so precision "auto" keeps float32 (docs/benchmarks.md, "Paper setting"); bf16 is for who asks.
-SAFE_IN_BF16 = False
-
-
-class SuperPointExtractor:
+class SuperPointExtractor(OfficialNetwork):
     """SuperPoint keypoints and descriptors with the authors' ``superpoint_v1.pth`` (loaded strictly)."""
 
     name = "superpoint"
-    thread_safe = True  # a call changes no state: threads of one process may share one instance
     version = "2"  # 2: the authors' descriptor sampling and uint8 gray input (features changed)
     Config = SuperPointExtractorConfig
-
-    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
-        self.config = c = SuperPointExtractorConfig(**options)
-        network = {f: getattr(c, f) for f in SuperPointConfig.__dataclass_fields__}
-        self.network_config = SuperPointConfig(**network)
-        self.device, self.dtype = placement(c, safe_in_bf16=SAFE_IN_BF16)
-        self.net = SuperPoint(self.network_config, self.dtype)
-        self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
+    Network, NetworkConfig, WEIGHTS_FILE = SuperPoint, SuperPointConfig, "superpoint_v1.pth"
+    config: SuperPointExtractorConfig
+    network_config: SuperPointConfig
+    # Not measured safe, so precision "auto" keeps float32 (docs/benchmarks.md, "Paper setting"); bf16 is for who asks.
+    SAFE_IN_BF16 = False
 
     def config_key(self) -> str:
         """Cached features follow the options, the weights and a bfloat16 network (float32 keys as before)."""

@@ -25,8 +25,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, Matches, no_matches
-from vpr_mcap.matching.runtime import RuntimeOptions, autocast, placement
-from vpr_mcap.matching.weights import WeightsOptions, load_official
+from vpr_mcap.matching.runtime import autocast
+from vpr_mcap.matching.weights import OfficialNetwork, OfficialOptions
 
 
 @dataclass
@@ -359,28 +359,18 @@ class SuperGlue(nn.Module):
 
 # ---------------------------------------------------------------------------------------- the matcher plugin
 
-WEIGHTS_FILE = "superglue_outdoor.pth"
-WEIGHTS_URL = "https://github.com/magicleap/SuperGluePretrainedNetwork/raw/master/models/weights/{}"
-
 
 @dataclass
-class SuperGlueMatcherConfig(SuperGlueConfig, WeightsOptions, RuntimeOptions):
+class SuperGlueMatcherConfig(SuperGlueConfig, OfficialOptions):
     """The network's options plus where its official (outdoor) weights come from and where it runs."""
 
 
-class SuperGlueMatcher:
-    """SuperGlue (outdoor weights) on two SuperPoint feature sets."""
+class SuperGlueMatcher(OfficialNetwork):
+    """SuperGlue (outdoor weights) on two SuperPoint feature sets; precision ``auto`` keeps float32 (unmeasured)."""
 
     name = "superglue"
     Config = SuperGlueMatcherConfig
-    thread_safe = True  # a call changes no state: threads of one process may share one instance
-
-    def __init__(self, **options: Any) -> None:  # checked by the Config dataclass
-        self.config = c = SuperGlueMatcherConfig(**options)
-        self.network_config = SuperGlueConfig(**{f: getattr(c, f) for f in SuperGlueConfig.__dataclass_fields__})
-        self.device, self.dtype = placement(c, safe_in_bf16=False)  # auto: fp32, unmeasured
-        self.net = SuperGlue(self.network_config, self.dtype)
-        self.weights = load_official(self.net, WEIGHTS_FILE, WEIGHTS_URL.format(WEIGHTS_FILE), c)
+    Network, NetworkConfig, WEIGHTS_FILE = SuperGlue, SuperGlueConfig, "superglue_outdoor.pth"
 
     def match(self, a: Features, b: Features) -> Matches:
         if len(a) == 0 or len(b) == 0:
