@@ -3,6 +3,7 @@ issue 9 items 4, 6, 7, 9, 13 and the exit codes)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -99,6 +100,37 @@ def test_help_shows_flags_as_flags_and_lists_the_matchers(capsys):
     main(["annotate", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert all(m in text for m in available_methods())
+
+
+def shown_help(command: str) -> dict[str, str]:
+    """Each option of ``command`` and the help text ``--help`` shows for it (settings: filled in as help is shown)."""
+    import typer.main
+
+    cmd = typer.main.get_command(app).commands[command]
+    cmd.get_help(cmd.make_context(command, [], resilient_parsing=True))
+    return {p.opts[-1]: p.help for p in cmd.params if p.param_type_name == "option"}
+
+
+def test_every_option_has_help_and_a_setting_shows_the_help_declared_on_its_configuration_field():
+    """A setting's help is declared once, beside the configuration field it sets (``setting(help=...)``), and
+    shown with the field's limits: the same words wherever two commands set the same field."""
+    from vpr_mcap.annotate.run import AnnotateConfig
+    from vpr_mcap.io.plugins import ConvertConfig
+    from vpr_mcap.io.sync import SyncConfig
+    from vpr_mcap.io.synthesizers import synthetic_config
+
+    for name in registered():
+        assert all(shown_help(name).values()), name
+
+    def declared(config, name: str) -> str:
+        return next(f for f in dataclasses.fields(config) if f.name == name).metadata["help"]
+
+    assert shown_help("synth")["--frames"] == declared(synthetic_config(), "frames") + " (>= 1)" == "camera frames (>= 1)"
+    assert shown_help("convert")["--start"] == declared(ConvertConfig, "start_s") + " (>= 0)"
+    smoothing = declared(SyncConfig, "smoothing")
+    assert smoothing.startswith("INS smoothing") and "sync" in {f.name for f in dataclasses.fields(AnnotateConfig)}
+    assert shown_help("submap")["--smoothing"] == shown_help("annotate")["--smoothing"] == smoothing
+    assert shown_help("reproduce-ee5346")["--C"] == "the paper SVMs' regularisation C (> 0)"  # its own words
 
 
 def test_version(capsys):

@@ -3,9 +3,12 @@
 A command takes a group as one parameter (``options: TrainOptions = TrainOptions()``);
 :func:`~vpr_mcap.cli_support.command` turns its fields into options and hands the command the filled-in
 dataclass, whose ``config()`` is the configuration ``CONFIG`` names with the options given over its defaults.
-A field ``max_pairs = setting("...", key="pairs.max_pairs")`` is the option ``--max-pairs`` setting that key (by
-default the key is the field's name). ``--help`` shows the configuration's defaults and limits, so none is
-written twice; choices come from :mod:`vpr_mcap.choices`.
+A field ``max_pairs = setting(key="pairs.max_pairs")`` is the option ``--max-pairs`` setting that key (by
+default the key is the field's name). ``--help`` shows the configuration field's help text, default and limits
+(``vpr_mcap.config.setting(..., help=...)``), so none is written twice; a group says only which fields are
+options and how the command line parses them (types, choices from :mod:`vpr_mcap.choices`, parsers), since the
+command line is built before any configuration is imported. A ``setting("words")`` of a group is that command's
+own help for the field.
 """
 
 from __future__ import annotations
@@ -35,44 +38,39 @@ def _present(device: str) -> None:
     resolve_device(device)
 
 
-SMOOTHING_HELP = "INS smoothing under the LiDAR submap: fixed_lag (streaming, 1-2 s behind), rts (one more pass), none"
-
-
 @dataclass
 class SynthOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.io.synthesizers:synthetic_config"
-    frames: int | None = setting("camera frames")
-    condition: str | None = setting("lighting", choices=Condition)
-    lateral_offset: float | None = setting("metres right of the usual driving line")
-    seed: int | None = setting("traversal seed: INS noise, parked cars, start time, speed")
-    world_seed: int | None = setting("street seed (same for traversals of one place)")
-    image_size: str | None = setting("WxH; the published 1280x960 intrinsics are scaled", parser=image_size,
-                                     shown=shown_size, metavar="<WxH>")
-    camera_hz: float | None = setting("camera frame rate")
-    speed: float | None = setting("mean speed, m/s")
-    start_m: float | None = setting("along-street position of the first frame, metres")
-    velodyne_hz: float | None = setting("also write both HDL-32E as raw PNG scans at this rate (0: none)")
+    frames: int | None = setting()
+    condition: str | None = setting(choices=Condition)
+    lateral_offset: float | None = setting()
+    seed: int | None = setting()
+    world_seed: int | None = setting()
+    image_size: str | None = setting(parser=image_size, shown=shown_size, metavar="<WxH>")
+    camera_hz: float | None = setting()
+    speed: float | None = setting()
+    start_m: float | None = setting()
+    velodyne_hz: float | None = setting()
 
 
 @dataclass
 class ConvertOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.io.plugins:ConvertConfig"
-    sensors: str | None = setting("comma-separated sensors (default: all present), e.g. stereo_centre,lms_front,ins",
-                                  parser=lambda text: tuple(names(text) or ()))
-    start: float | None = setting("window start, seconds after the first record", key="start_s")
-    end: float | None = setting("window end (exclusive), seconds after the first record", key="end_s")
-    undistort: bool | None = setting("undistort images with the models' LUT")
-    crop_bottom: int | None = setting("image rows to remove at the bottom (bonnet; GV-Bench: 160)")
-    lossless: bool | None = setting("store png instead of jpeg images")
-    skip_bad: bool | None = setting("skip bad records, list them at the end")
-    workers: int | None = setting("threads decoding images ahead of the writer (0: one per CPU, 2 to 4; 1: none)")
+    sensors: str | None = setting(parser=lambda text: tuple(names(text) or ()))
+    start: float | None = setting(key="start_s")
+    end: float | None = setting(key="end_s")
+    undistort: bool | None = setting()
+    crop_bottom: int | None = setting()
+    lossless: bool | None = setting()
+    skip_bad: bool | None = setting()
+    workers: int | None = setting()
 
 
 @dataclass
 class SubmapOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.io.sync:SyncConfig"
-    radius: float | None = setting("LMS-front scans within this distance along the path, m", key="submap_radius_m")
-    smoothing: str | None = setting(SMOOTHING_HELP, choices=Smoothing)
+    radius: float | None = setting(key="submap_radius_m")
+    smoothing: str | None = setting(choices=Smoothing)
 
 
 @dataclass
@@ -102,7 +100,7 @@ class AnnotateOptions(MatchingOptions):
     max_pairs: int | None = setting("keep a seeded random subset of this many pairs", key="pairs.max_pairs")
     max_side: int | None = setting("resize frames so the longer side is at most this", key="matching.max_side")
     seed: int | None = setting("seed of the automatic pair draw", key="pairs.seed")
-    smoothing: str | None = setting(SMOOTHING_HELP, key="sync.smoothing", choices=Smoothing)
+    smoothing: str | None = setting(key="sync.smoothing", choices=Smoothing)
     config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
                                             "AnnotateConfig (docs/annotate.md); the options above override it")
     config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an annotated "
@@ -126,17 +124,11 @@ class ExecutorOptions(OptionGroup):
     """Where annotate's passes run; never changes what is written."""
 
     CONFIG: ClassVar[str] = "vpr_mcap.annotate.executors:ExecutorConfig"
-    workers: int | None = setting("1: this process, inline; N > 1: processes (--executor threads: threads; ray: "
-                                  "actors) running the frame and pair passes, each process with its own model and "
-                                  "cores/N torch threads (default: a thread per core in this process, sharing one "
-                                  "model; ray: as the cluster's CPUs allow)")
-    executor: str | None = setting("local (this process's threads, inline with --workers 1, or --workers "
-                                   "processes), threads (--workers threads of this process) or ray (Ray actors; pip "
-                                   "install 'vpr-mcap[ray]')", choices=Executor)
-    ray_address: str | None = setting("Ray cluster to join, e.g. ray://head:10001 or auto (default: start a local "
-                                      "Ray instance)")
-    cpus_per_worker: float | None = setting("CPUs each Ray worker requests, and its torch threads")
-    gpus_per_worker: float | None = setting("GPUs each Ray worker requests")
+    workers: int | None = setting()
+    executor: str | None = setting(choices=Executor)
+    ray_address: str | None = setting()
+    cpus_per_worker: float | None = setting()
+    gpus_per_worker: float | None = setting()
 
     def config(self) -> Any:
         """The ExecutorConfig of the options given; the Ray ones need ``--executor ray``."""
@@ -150,25 +142,21 @@ class ExecutorOptions(OptionGroup):
 @dataclass
 class DemoOptions(MatchingOptions):
     CONFIG: ClassVar[str] = "vpr_mcap.demo:DemoConfig"
-    frames: int | None = setting("camera frames per synthetic traversal (2 m apart)")
-    image_size: str | None = setting("WxH of the synthetic camera", parser=image_size, shown=shown_size,
-                                     metavar="<WxH>")
-    workers: int | None = setting("processes running annotate's frame and pair passes, each with its own model and "
-                                  "cores/N torch threads (same output)")
+    frames: int | None = setting()
+    image_size: str | None = setting(parser=image_size, shown=shown_size, metavar="<WxH>")
+    workers: int | None = setting()
 
 
 @dataclass
 class TrainOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.learn.train:TrainConfig"
-    kind: str | None = setting("svm (the paper's linear SVM), logistic, or gbm (monotone boosted trees)",
-                               choices=VerifierKind)
-    C: float | None = setting("regularisation C (svm, logistic)")
-    max_depth: int | None = setting("tree depth (gbm)")
-    max_iter: int | None = setting("boosting rounds (gbm)")
-    learning_rate: float | None = setting("learning rate (gbm)")
-    target_precision: float | None = setting("precision the accept threshold aims at, out of fold on the training rows")
-    holdout: float | None = setting("hold out this fraction of each pair list by place, the end of its query route, "
-                                    "for evaluate to score")
+    kind: str | None = setting(choices=VerifierKind)
+    C: float | None = setting()
+    max_depth: int | None = setting()
+    max_iter: int | None = setting()
+    learning_rate: float | None = setting()
+    target_precision: float | None = setting()
+    holdout: float | None = setting()
     decision_rule: str | None = typer.Option(None, "--decision-rule", help="accept/reject/undecided by a rule of "
                                              "docs/learn.md, e.g. 'margin 2' (default: the --target-precision "
                                              "threshold, accept or reject)")
@@ -185,13 +173,13 @@ class ReproduceOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.learn.train:TrainConfig"
     protocol: str = choice(Protocol, Protocol.PAPER, "--protocol", help="paper: SVMs trained on easy, tested on easy"
                            "+diff; cross: trained on one traversal's lists, tested on the other's, plus CV verifiers")
-    C: float | None = setting("the paper SVMs' regularisation C")
+    C: float | None = setting("the paper SVMs' regularisation C")  # its own words for TrainConfig.C
 
 
 @dataclass
 class ExportOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.learn.export:ExportConfig"
-    list_name: str | None = setting("pair-list name written on every row (default: each file's name)", key="pair_list")
+    list_name: str | None = setting(key="pair_list")
 
 
 @dataclass

@@ -271,13 +271,13 @@ class Setting:
     """An option of an option group that sets one field of its configuration: ``key``, the field's dotted path
     (default: the group field's own name), by the option ``flag`` (default: ``--`` and that name, ``_`` as ``-``).
 
-    The value is None unless given, so a configuration file keeps its own; ``--help`` shows the configuration's
-    default and limits (looked up then: importing a configuration can cost seconds); a value the configuration
-    refuses is reported against this option (``Invalid value for '--max-pairs': pairs.max_pairs: must be at least
-    1, not 0``). ``choices`` (an enum of :mod:`vpr_mcap.choices`, or a function listing names) are checked as the
-    option is read."""
+    The value is None unless given, so a configuration file keeps its own; ``--help`` shows the configuration
+    field's help, default and limits (looked up then: importing a configuration can cost seconds), or ``help``
+    where the command words it its own way; a value the configuration refuses is reported against this option
+    (``Invalid value for '--max-pairs': pairs.max_pairs: must be at least 1, not 0``). ``choices`` (an enum of
+    :mod:`vpr_mcap.choices`, or a function listing names) are checked as the option is read."""
 
-    help: str
+    help: str = ""  # the command's own words for the field (default: the field's ``help``, vpr_mcap.config.setting)
     key: str = ""
     flag: str = ""
     choices: Choices | None = None
@@ -293,14 +293,14 @@ class Setting:
         """The typer option."""
         choices = self.choices
         return typer.Option(
-            None, self.flag, help=self.help, parser=self.parser,
+            None, self.flag, help=self.help or None, parser=self.parser,
             callback=one_of(choices, self.flag.lstrip("-"), self.check) if choices else None,
             metavar="<" + "|".join(_names(choices)) + ">" if isinstance(choices, type) else self.metavar,
             autocompletion=(lambda incomplete: [n for n in _names(choices) if n.startswith(incomplete)])
             if choices else None)
 
 
-def setting(help: str, *, key: str = "", flag: str = "", choices: Choices | None = None,
+def setting(help: str = "", *, key: str = "", flag: str = "", choices: Choices | None = None,
             parser: Callable[[str], Any] | None = None, shown: Callable[[Any], str] = str, metavar: str | None = None,
             check: Callable[[Any], None] | None = None) -> Any:
     """An option group field's default: the option that sets a configuration field (:class:`Setting`)."""
@@ -423,8 +423,8 @@ def _command_class(settings: dict[str, tuple[Setting, str]]) -> type[TyperComman
                     value, field = _field_of(config, s.key, made)
                 except ImportError:  # an optional extra (view: the Rerun SDK): no defaults to show
                     continue
-                if _limits(field):
-                    param.help = f"{s.help} ({_limits(field)})"
+                text, limits = s.help or field.metadata.get("help", ""), _limits(field)
+                param.help = f"{text} ({limits})" if limits else text
                 if value is not None and not isinstance(value, bool):  # a flag's default is its absence
                     param.default, param.show_default = s.shown(value), True
             super().format_help(ctx, formatter)

@@ -57,12 +57,14 @@ class ConfigError(ValueError):
 def setting(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING,
             ge: float | None = None, gt: float | None = None, le: float | None = None, lt: float | None = None,
             non_empty: bool = False, check: Callable[[Any], None] | None = None,
-            local: bool | Callable[[Any], Any] = False) -> Any:
+            local: bool | Callable[[Any], Any] = False, help: str | None = None) -> Any:
     """A dataclass field with its limits: ``ge``/``gt``/``le``/``lt`` bound a number (each number of a tuple),
     ``non_empty`` refuses an empty string or list, ``check(value)`` raises a ValueError for anything else.
     ``local``: the value describes this machine (a path, a download policy), so a received file never sets it
-    (True), or only the part of it that ``local(value)`` returns."""
-    limits = {"ge": ge, "gt": gt, "le": le, "lt": lt, "non_empty": non_empty, "check": check, "local": local}
+    (True), or only the part of it that ``local(value)`` returns. ``help``: what the field is, in a line: the
+    ``--help`` text of the command-line option that sets it (:mod:`vpr_mcap.cli_options`)."""
+    limits = {"ge": ge, "gt": gt, "le": le, "lt": lt, "non_empty": non_empty, "check": check, "local": local,
+              "help": help}
     return dataclasses.field(default=default, default_factory=default_factory,
                              metadata={k: v for k, v in limits.items() if v is not None and v is not False})
 

@@ -75,11 +75,13 @@ SUMMARY_FEATURES = (("inlier ratio", "n_matches_ransac/n_matches_dynamic"), ("IC
 class DemoConfig:
     """Size of the demo world and the annotate settings it uses."""
 
-    frames: int = setting(50, ge=8)  # camera frames per traversal (2 m apart)
-    image_size: tuple[int, int] = setting((320, 240), check=synthetic_check("image_size"))  # synthetic camera (W, H)
+    frames: int = setting(50, ge=8, help="camera frames per synthetic traversal (2 m apart)")
+    image_size: tuple[int, int] = setting((320, 240), check=synthetic_check("image_size"),
+                                          help="WxH of the synthetic camera")
     matching: MatchingConfig = field(default_factory=MatchingConfig)  # annotate's method, RANSAC, device, precision
     sync: SyncConfig = field(default_factory=SyncConfig)  # annotate's INS smoothing under the submap
-    workers: int = setting(1, ge=1)  # processes running annotate's frame and pair passes (annotate/executors.py)
+    workers: int = setting(1, ge=1, help="processes running annotate's frame and pair passes, each with its own model "
+                                         "and cores/N torch threads (same output)")  # annotate/executors.py
     day_seed: int = setting(1, check=synthetic_check("seed"))
     night_seed: int = setting(2, check=synthetic_check("seed"))
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change

@@ -24,22 +24,25 @@ class SynthConfig:
     traversal: INS noise, parked cars, start time, speed variations, sensor noise.
     """
 
-    frames: int = setting(20, ge=1)
-    condition: Condition = Condition.DAY
-    lateral_offset: float = 0.0  # metres to the right of the usual driving line
-    seed: int = setting(0, ge=0, le=MAX_SEED)
-    world_seed: int = setting(0, ge=0)
-    image_size: tuple[int, int] = setting((320, 240), check=camera_size)  # (W, H); intrinsics scale from 1280x960
-    camera_hz: float = setting(4.0, gt=0)  # RobotCar's stereo runs at 16 Hz; 4 Hz spaces frames 2 m apart at 8 m/s
-    speed: float = setting(8.0, gt=0)  # mean speed, m/s
+    frames: int = setting(20, ge=1, help="camera frames")
+    condition: Condition = setting(Condition.DAY, help="lighting")
+    lateral_offset: float = setting(0.0, help="metres right of the usual driving line")
+    seed: int = setting(0, ge=0, le=MAX_SEED, help="traversal seed: INS noise, parked cars, start time, speed")
+    world_seed: int = setting(0, ge=0, help="street seed (same for traversals of one place)")
+    image_size: tuple[int, int] = setting((320, 240), check=camera_size,  # (W, H)
+                                          help="WxH; the published 1280x960 intrinsics are scaled")
+    # RobotCar's stereo runs at 16 Hz; 4 Hz spaces frames 2 m apart at 8 m/s
+    camera_hz: float = setting(4.0, gt=0, help="camera frame rate")
+    speed: float = setting(8.0, gt=0, help="mean speed, m/s")
     margin_m: float = setting(25.0, ge=0)  # INS and LiDAR start this far before the first frame and end after the last
-    start_m: float = 0.0  # along-street position (local x, north) of the first camera frame
+    start_m: float = setting(0.0, help="along-street position of the first frame, metres")  # local x, north
     lane_y: float = -1.75  # driving line across the street (UK: left lane), before lateral_offset
     lidar_range_noise_m: float = setting(0.01, ge=0)
     lms_hz: float = setting(50.0, gt=0)
     ldmrs_hz: float = setting(12.5, gt=0)
     ins_hz: float = setting(50.0, gt=0)
-    velodyne_hz: float = setting(0.0, ge=0)  # raw HDL-32E scans (velodyne_left/right/<t>.png) at this rate; 0: none
+    # raw HDL-32E scans as velodyne_left/right/<t>.png
+    velodyne_hz: float = setting(0.0, ge=0, help="also write both HDL-32E as raw PNG scans at this rate (0: none)")
     velodyne_azimuths: int = setting(720, ge=1, le=36000)  # columns per HDL-32E scan (0.5 deg; the real one ~2170)
 
     def __post_init__(self) -> None:

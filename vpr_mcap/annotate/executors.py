@@ -58,14 +58,18 @@ def available_cores() -> int:
 class ExecutorConfig:
     """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
 
-    executor: Executor = Executor.LOCAL  # local, threads or ray
-    # local: None = a thread per core (inline on one core), 1 = inline, N = processes; threads: N threads (None: a
-    # thread per core); ray: actors (None: as the cluster's CPUs allow)
-    workers: int | None = setting(None, ge=1)
+    executor: Executor = setting(Executor.LOCAL, help="local (this process's threads, inline with --workers 1, or "
+                                 "--workers processes), threads (--workers threads of this process) or ray (Ray "
+                                 "actors; pip install 'vpr-mcap[ray]')")
+    workers: int | None = setting(None, ge=1, help="1: this process, inline; N > 1: processes (--executor threads: "
+                                  "threads; ray: actors) running the frame and pair passes, each process with its own "
+                                  "model and cores/N torch threads (default: a thread per core in this process, "
+                                  "sharing one model; ray: as the cluster's CPUs allow)")
     threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
-    ray_address: str | None = setting(None, non_empty=True)  # None: a local Ray instance (or RAY_ADDRESS); "auto"
-    cpus_per_worker: float = setting(1.0, gt=0)  # ray: CPUs each actor requests
-    gpus_per_worker: float = setting(0.0, ge=0)  # ray: GPUs each actor requests
+    ray_address: str | None = setting(None, non_empty=True, help="Ray cluster to join, e.g. ray://head:10001 or auto "
+                                      "(default: start a local Ray instance)")  # (or RAY_ADDRESS)
+    cpus_per_worker: float = setting(1.0, gt=0, help="CPUs each Ray worker requests, and its torch threads")
+    gpus_per_worker: float = setting(0.0, ge=0, help="GPUs each Ray worker requests")
     retries: int = setting(3, ge=0)  # ray: restarts of a dead actor, and retries of each call it had
 
     def __post_init__(self) -> None:

@@ -37,14 +37,16 @@ def names(values: tuple[str, ...]) -> None:
 class ConvertConfig:
     """Options of ``vpr-mcap convert``; a converter ignores those its format has no use for."""
 
-    sensors: tuple[str, ...] | None = setting(None, non_empty=True, check=names)  # None: every sensor the source has
-    start_s: float | None = setting(None, ge=0)  # window start, seconds after the source's first timestamp
-    end_s: float | None = setting(None, ge=0)  # window end (exclusive), same clock
-    undistort: bool = False  # resample images with the camera's distortion LUT
-    crop_bottom: int = setting(0, ge=0)  # image rows removed at the bottom (RobotCar: the bonnet)
-    lossless: bool = False  # png instead of jpeg images
-    skip_bad: bool = False  # skip and report bad records instead of stopping at the first
-    workers: int = setting(0, ge=0, le=1024)  # threads decoding/encoding images ahead of the writer; 0: auto, 1: none
+    sensors: tuple[str, ...] | None = setting(None, non_empty=True, check=names, help="comma-separated sensors "
+                                              "(default: all present), e.g. stereo_centre,lms_front,ins")
+    start_s: float | None = setting(None, ge=0, help="window start, seconds after the first record")
+    end_s: float | None = setting(None, ge=0, help="window end (exclusive), seconds after the first record")
+    undistort: bool = setting(False, help="undistort images with the models' LUT")
+    crop_bottom: int = setting(0, ge=0, help="image rows to remove at the bottom (bonnet; GV-Bench: 160)")
+    lossless: bool = setting(False, help="store png instead of jpeg images")
+    skip_bad: bool = setting(False, help="skip bad records, list them at the end")  # else stop at the first
+    workers: int = setting(0, ge=0, le=1024, help="threads decoding images ahead of the writer (0: one per CPU, 2 to "
+                                                  "4; 1: none)")  # and encoding them: worker_count()
 
     def __post_init__(self) -> None:
         check(self)

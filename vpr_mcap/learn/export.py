@@ -39,7 +39,8 @@ __all__ = ["ExportConfig", "iter_pair_features", "pair_rows", "export_table", "e
 class ExportConfig:
     """What to call the pair list of each input (default: the file name without ``.vpr.mcap``)."""
 
-    pair_list: str | None = setting(None, non_empty=True)
+    pair_list: str | None = setting(None, non_empty=True, help="pair-list name written on every row (default: each "
+                                    "file's name)")
 
     def __post_init__(self) -> None:
         check(self)

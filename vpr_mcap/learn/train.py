@@ -55,19 +55,21 @@ DEFAULT_FEATURES = ("n_matches", "sum_euler_deg", "norm_t_m")
 class TrainConfig:
     """How to train one verifier; ``C`` (svm, logistic) is scikit-learn's default, the paper names none."""
 
-    kind: VerifierKind = VerifierKind.SVM
-    C: float = setting(1.0, gt=0)
+    kind: VerifierKind = setting(VerifierKind.SVM, help="svm (the paper's linear SVM), logistic, or gbm (monotone "
+                                 "boosted trees)")
+    C: float = setting(1.0, gt=0, help="regularisation C (svm, logistic)")
     class_weight: ClassWeight | None = None  # balanced, for unbalanced pair lists
-    max_depth: int = setting(3, ge=1)  # gbm
-    max_iter: int = setting(100, ge=1)  # gbm: boosting rounds
-    learning_rate: float = setting(0.1, gt=0)  # gbm
+    max_depth: int = setting(3, ge=1, help="tree depth (gbm)")
+    max_iter: int = setting(100, ge=1, help="boosting rounds (gbm)")
+    learning_rate: float = setting(0.1, gt=0, help="learning rate (gbm)")
     min_samples_leaf: int = setting(20, ge=1)  # gbm
     l2_regularization: float = setting(1.0, ge=0)  # gbm
-    target_precision: float = setting(1.0, gt=0, le=1)  # the operating threshold's precision on out-of-fold scores
+    target_precision: float = setting(1.0, gt=0, le=1, help="precision the accept threshold aims at, out of fold on "
+                                      "the training rows")
     folds: int = setting(5, ge=2)  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
     seed: int = setting(0, ge=0, le=2**32 - 1)  # scikit-learn's random_state holds 32 bits
-    # hold out this fraction of each pair list by place (learn/heldout.py); None: none
-    holdout: float | None = setting(None, gt=0, lt=1)
+    holdout: float | None = setting(None, gt=0, lt=1, help="hold out this fraction of each pair list by place, the "
+                                    "end of its query route, for evaluate to score")  # learn/heldout.py; None: none
 
     def __post_init__(self) -> None:
         check(self)
