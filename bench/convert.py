@@ -11,12 +11,14 @@ and the peak RSS of convert in a fresh subprocess for each drive. Prints markdow
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -82,6 +84,31 @@ def tile_traversal(base: Path, out: Path, frames: int) -> Path:
     return out
 
 
+def tiled_drive_options(parser: argparse.ArgumentParser, frames: int, frames_help: str, rendered: int,
+                        image_size: str) -> None:
+    """The options of a benchmark on a tiled drive: its frames, the distinct frames rendered for it (then repeated by
+    :func:`tile_traversal`), their size (``args.image_size``: a (W, H) tuple) and the timings taken of each variant."""
+    parser.add_argument("--frames", type=int, default=frames, help=frames_help)
+    parser.add_argument("--rendered", type=int, default=rendered, help="distinct frames rendered (then repeated)")
+    parser.add_argument("--image-size", type=wxh, default=image_size,
+                        help="WxH of the synthetic camera (RobotCar: 1280x960)")
+    parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
+
+
+@contextlib.contextmanager
+def tiling_base(args: argparse.Namespace) -> Iterator[tuple[Path, Path]]:
+    """A temporary folder and in it the :func:`tileable_base` of the options of :func:`tiled_drive_options`."""
+    with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
+        root = Path(tmp)
+        yield root, tileable_base(root / "base", args.rendered, args.image_size)
+
+
+def wxh(text: str) -> tuple[int, int]:
+    """``640x480`` -> (640, 480); argparse reports the ValueError of another text as an invalid ``wxh`` value."""
+    w, h = (int(v) for v in text.lower().split("x"))
+    return w, h
+
+
 def folder_bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
@@ -111,18 +138,12 @@ def peak_rss_mb(src: Path, out: Path, lossless: bool, workers: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--frames", type=int, default=32, help="frames of the short drive (long = 10x)")
-    parser.add_argument("--rendered", type=int, default=4, help="distinct frames rendered (then repeated)")
-    parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
-    parser.add_argument("--image-size", default="1280x960", help="WxH of the synthetic camera (RobotCar: 1280x960)")
+    tiled_drive_options(parser, 32, "frames of the short drive (long = 10x)", rendered=4, image_size="1280x960")
     parser.add_argument("--workers", type=int, default=2, help="convert worker threads (also timed with 1)")
     args = parser.parse_args()
-    w, h = (int(v) for v in args.image_size.lower().split("x"))
-    size = (w, h)
+    size = args.image_size
 
-    with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
-        root = Path(tmp)
-        base = tileable_base(root / "base", args.rendered, size)
+    with tiling_base(args) as (root, base):
         short = tile_traversal(base, root / "short", args.frames)
         long = tile_traversal(base, root / "long", 10 * args.frames)
         frames = args.frames

@@ -18,7 +18,6 @@ time when other jobs share the machine).
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 from vpr_mcap.annotate import AnnotateConfig, annotate
@@ -31,7 +30,7 @@ from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.timing import Timer
 
-from .convert import folder_bytes, tile_traversal, tileable_base
+from .convert import folder_bytes, tile_traversal, tiled_drive_options, tiling_base
 
 
 def timed(fn) -> tuple[float, float]:
@@ -62,17 +61,11 @@ def pair_list(drive: Path, out: Path, step: int = 4) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--frames", type=int, default=64, help="camera frames of the drive")
-    parser.add_argument("--rendered", type=int, default=8, help="distinct frames rendered (then repeated)")
-    parser.add_argument("--image-size", default="640x480", help="WxH of the synthetic camera")
-    parser.add_argument("--repeat", type=int, default=3, help="best of this many timings")
+    tiled_drive_options(parser, 64, "camera frames of the drive", rendered=8, image_size="640x480")
     args = parser.parse_args()
-    w, h = (int(v) for v in args.image_size.lower().split("x"))
-    size = (w, h)
+    size = args.image_size
 
-    with tempfile.TemporaryDirectory(prefix="vpr-bench-") as tmp:
-        root = Path(tmp)
-        base = tileable_base(root / "base", args.rendered, size)
+    with tiling_base(args) as (root, base):
         src = tile_traversal(base, root / "drive", args.frames)
         drive, plain = root / "drive.mcap", root / "plain.mcap"
         convert_with(src, drive, True)
