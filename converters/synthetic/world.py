@@ -261,18 +261,8 @@ class SyntheticWorld:
         """LiDAR reflectance in [0, 1] of the hit points: bright road markings, dark glass and asphalt."""
         return texture.reflectance(hits, self.layout, self.world_seed)
 
-    def render(
-        self,
-        T_world_camera: np.ndarray,
-        K: np.ndarray,
-        image_size: tuple[int, int],
-        condition: str = "day",
-        noise_seed: int | None = None,
-        bonnet: bool = True,
-        exposure: float = 1.0,
-    ) -> np.ndarray:
-        """(H, W, 3) uint8 RGB image the centre camera at ``T_world_camera`` sees (see ``camera.render``)."""
-        return camera.render(self, T_world_camera, K, image_size, condition, noise_seed, bonnet, exposure)
+    # the image the centre camera at T_world_camera sees: world.render(T, K, size, ...) is camera.render(world, T, ...)
+    render = camera.render
 
 
 def _slab(o: np.ndarray, inv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
