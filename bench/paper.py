@@ -51,6 +51,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -100,6 +101,24 @@ def official_shapes(file: str) -> dict[str, list[int]]:
     return {k: list(v.shape) for k, v in net.state_dict().items()}
 
 
+def he_state(shapes: dict[str, list[int]], g: Any) -> dict[str, Any]:
+    """Random tensors of these names and shapes (a ``torch.Generator`` draws them), scaled so that activations
+    neither vanish nor explode: He-scaled matrices, small vectors, BatchNorm running variances around 1."""
+    import torch
+
+    state = {}
+    for name, shape in shapes.items():
+        if name.endswith("num_batches_tracked"):
+            state[name] = torch.tensor(3)
+        elif name.endswith("running_var"):
+            state[name] = torch.rand(shape, generator=g) + 0.5
+        elif len(shape) >= 2:
+            state[name] = torch.randn(shape, generator=g) * math.sqrt(2.0 / math.prod(shape[1:]))
+        else:
+            state[name] = torch.randn(shape, generator=g) * 0.05
+    return state
+
+
 def write_random_checkpoints(folder: Path, seed: int = 0) -> Path:
     """Random weights under the official file names: He-scaled matrices (SuperPoint's filters zero-mean), small
     vectors; SuperGlue's residual updates damped and its final projection near 32 x the identity, so that it
@@ -110,18 +129,10 @@ def write_random_checkpoints(folder: Path, seed: int = 0) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     g = torch.Generator().manual_seed(seed)
     for file in CHECKPOINTS:
-        state = {}
-        for name, shape in official_shapes(file).items():
-            if name.endswith("num_batches_tracked"):
-                state[name] = torch.tensor(3)
-            elif name.endswith("running_var"):
-                state[name] = torch.rand(shape, generator=g) + 0.5
-            elif len(shape) >= 2:
-                state[name] = torch.randn(shape, generator=g) * math.sqrt(2.0 / math.prod(shape[1:]))
-                if len(shape) == 4 and math.prod(shape[1:]) > 1:  # SuperPoint: zero-mean filters respond to
-                    state[name] -= state[name].mean(dim=(1, 2, 3), keepdim=True)  # texture, so descriptors differ
-            else:
-                state[name] = torch.randn(shape, generator=g) * 0.05
+        state = he_state(official_shapes(file), g)
+        for weight in state.values():
+            if weight.dim() == 4 and math.prod(weight.shape[1:]) > 1:  # SuperPoint: zero-mean filters respond to
+                weight -= weight.mean(dim=(1, 2, 3), keepdim=True)  # texture, so descriptors differ
         if file.startswith("superglue"):
             for name in state:
                 if name.endswith("mlp.3.weight") or name == "kenc.encoder.12.weight":

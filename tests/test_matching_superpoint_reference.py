@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from scipy.ndimage import maximum_filter
 from scipy.special import logsumexp
 
+from bench.paper import he_state
 from shared_data import CHECKPOINT_MANIFEST
 from vpr_mcap.matching.extractors.superpoint import SuperPoint, SuperPointConfig, sample_descriptors, select_keypoints
 from vpr_mcap.matching.matchers.superglue import SuperGlue
@@ -34,20 +35,9 @@ def official_shapes(file: str) -> dict[str, list[int]]:
     return json.loads(CHECKPOINT_MANIFEST.read_text())[file]
 
 
-def he_state(shapes: dict[str, list[int]], seed: int) -> dict[str, torch.Tensor]:
-    """Random tensors with the official names/shapes, scaled so activations neither vanish nor explode."""
-    g = torch.Generator().manual_seed(seed)
-    state = {}
-    for name, shape in shapes.items():
-        if name.endswith("num_batches_tracked"):
-            state[name] = torch.tensor(3)
-        elif name.endswith("running_var"):
-            state[name] = torch.rand(shape, generator=g) + 0.5
-        elif len(shape) >= 2:
-            state[name] = torch.randn(shape, generator=g) * math.sqrt(2.0 / math.prod(shape[1:]))
-        else:
-            state[name] = torch.randn(shape, generator=g) * 0.05
-    return state
+def random_state(file: str, seed: int) -> dict[str, torch.Tensor]:
+    """Random tensors with the official names and shapes of ``file`` (:func:`bench.paper.he_state`)."""
+    return he_state(official_shapes(file), torch.Generator().manual_seed(seed))
 
 
 # ---------------------------------------------------------------- SuperPoint, the reference's steps
@@ -142,7 +132,7 @@ CASES = [(image, cut) for image in ("noise", "odd-size", "mostly-flat") for cut 
 @pytest.mark.parametrize("image_name, cut", [*CASES, ("mostly-flat", "inside-tie")])
 @pytest.mark.slow
 def test_superpoint_equals_reference(image_name, cut):
-    state = he_state(official_shapes("superpoint_v1.pth"), seed=2)
+    state = random_state("superpoint_v1.pth", seed=2)
     gray = gray_images()[image_name]
     max_keypoints = {"none": -1, "60": 60}.get(cut)
     if max_keypoints is None:
@@ -320,7 +310,7 @@ def reference_superglue(data0: dict, data1: dict, state: dict, iters: int = 100,
 @pytest.mark.slow
 def test_superglue_equals_reference():
     """Same log assignment (float32 against float64: 1e-4 on log values up to ~40) and the same matches."""
-    state = he_state(official_shapes("superglue_outdoor.pth"), seed=4)
+    state = random_state("superglue_outdoor.pth", seed=4)
     for name in state:  # damp the residual updates and keep the projection near identity, so that
         if name.endswith("mlp.3.weight") or name == "kenc.encoder.12.weight":  # random weights still
             state[name] = state[name] * 0.2  # leave mutual matches above the threshold
