@@ -28,14 +28,18 @@ import typing
 from collections.abc import Callable, Iterable
 from enum import Enum
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from vpr_mcap.choices import what
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 T = TypeVar("T")
 E = TypeVar("E", bound=Enum)
+D = TypeVar("D", bound="DataclassInstance")
 log = logging.getLogger(__name__)
 
 INT64 = 2**63 - 1  # an integer field holds what numpy, protobuf and MCAP hold, unless it declares less
@@ -53,14 +57,22 @@ class ConfigError(ValueError):
 def setting(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING,
             ge: float | None = None, gt: float | None = None, le: float | None = None, lt: float | None = None,
             non_empty: bool = False, check: Callable[[Any], None] | None = None,
-            local: bool | Callable[[Any], Any] = False) -> Any:
+            local: bool | Callable[[Any], Any] = False, help: str | None = None) -> Any:
     """A dataclass field with its limits: ``ge``/``gt``/``le``/``lt`` bound a number (each number of a tuple),
     ``non_empty`` refuses an empty string or list, ``check(value)`` raises a ValueError for anything else.
     ``local``: the value describes this machine (a path, a download policy), so a received file never sets it
-    (True), or only the part of it that ``local(value)`` returns."""
-    limits = {"ge": ge, "gt": gt, "le": le, "lt": lt, "non_empty": non_empty, "check": check, "local": local}
+    (True), or only the part of it that ``local(value)`` returns. ``help``: what the field is, in a line: the
+    ``--help`` text of the command-line option that sets it (:mod:`vpr_mcap.cli_options`)."""
+    limits = {"ge": ge, "gt": gt, "le": le, "lt": lt, "non_empty": non_empty, "check": check, "local": local,
+              "help": help}
     return dataclasses.field(default=default, default_factory=default_factory,
                              metadata={k: v for k, v in limits.items() if v is not None and v is not False})
+
+
+def part_of(config: Any, cls: type[D]) -> D:
+    """The ``cls`` dataclass of the fields ``config`` inherits from it (a plugin's network options out of its
+    ``Config``, which adds weights and device)."""
+    return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls)})
 
 
 def check(config: Any) -> None:
