@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,12 +51,36 @@ def config(cache: Path, **pairs) -> AnnotateConfig:
 
 def drives(root: Path) -> dict[str, Path]:
     """The two converted traversals."""
-    out = {}
+    return street_in(root).drives
+
+
+@dataclass(frozen=True)
+class Street:
+    """The scenario's two traversals: the synthetic RobotCar folders and the converted drives, by name."""
+
+    folders: dict[str, Path]
+    drives: dict[str, Path]
+
+
+def street_in(root: Path) -> Street:
+    """Write and convert the two traversals under ``root``."""
+    folders, out = {}, {}
     for name, seed, offset in (("a", 1, 0.0), ("b", 3, 0.5)):
-        folder = write_traversal(root / "src", SynthConfig(frames=14, seed=seed, lateral_offset=offset))
+        folders[name] = write_traversal(root / "src", SynthConfig(frames=14, seed=seed, lateral_offset=offset))
         out[name] = root / f"{name}.mcap"
-        convert(folder, out[name])
-    return out
+        convert(folders[name], out[name])
+    return Street(folders, out)
+
+
+_street: list[Street] = []
+
+
+def street(tmp_path_factory) -> Street:
+    """The two traversals, written once per test session (read them, never change them: other modules share
+    them)."""
+    if not _street:
+        _street.append(street_in(tmp_path_factory.mktemp("street")))
+    return _street[0]
 
 
 def sha(data: bytes) -> str:

@@ -11,19 +11,19 @@ import pytest
 import torch
 from mcap.reader import make_reader
 
+from annotate_golden import street
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.candidates import Track, automatic_pairs
 from vpr_mcap.cli import main
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.codecs import decode_image
-from vpr_mcap.io.plugins import convert
 from vpr_mcap.io.reader import iter_messages, iter_raw_messages, read_metadata
 from vpr_mcap.learn import metrics
 from vpr_mcap.learn.export import iter_pair_features
 from vpr_mcap.matching import MatchingConfig
 from vpr_mcap.matching.extractors.sift import SiftExtractor
 from vpr_mcap.matching.preprocess import default_bonnet_rows
-from vpr_mcap_converters.synthetic import SynthConfig, read_poses, write_traversal
+from vpr_mcap_converters.synthetic import read_poses
 
 torch.set_num_threads(1)
 POS, NEG = 3.0, 10.0
@@ -39,11 +39,8 @@ def _config(cache: Path, **pairs) -> AnnotateConfig:
 def run(tmp_path_factory):
     """Two day traversals of one street (different seeds, 0.5 m apart laterally), annotated once."""
     root = tmp_path_factory.mktemp("annotate")
-    drives, truth = {}, {}
-    for name, seed, offset in (("a", 1, 0.0), ("b", 3, 0.5)):
-        folder = write_traversal(root / "src", SynthConfig(frames=14, seed=seed, lateral_offset=offset))
-        drives[name] = root / f"{name}.mcap"
-        convert(folder, drives[name])
+    drives, truth = street(tmp_path_factory).drives, {}
+    for name, folder in street(tmp_path_factory).folders.items():
         t_us, poses = read_poses(folder / "ground_truth" / "camera_poses.csv")
         truth[name] = dict(zip((t_us * 1000).tolist(), poses[:, :3, 3], strict=True))
     out = root / "a.vpr.mcap"

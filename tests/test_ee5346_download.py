@@ -42,7 +42,7 @@ def served(tmp_path):
     requests: list[str] = []
     handler = functools.partial(type("H", (_CountingHandler,), {"requests": requests}), directory=str(root))
     server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
     thread.start()
     try:
         yield f"http://127.0.0.1:{server.server_address[1]}/", root, requests

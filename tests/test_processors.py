@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from annotate_golden import drives as golden_drives
+from annotate_golden import street
 from vpr_mcap.annotate.frames import FramePass, open_drive
 from vpr_mcap.annotate.processors import DetectionsProcessor, FramesProcessor
 from vpr_mcap.contract import TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_SUBMAP
@@ -23,7 +23,7 @@ from vpr_mcap.processors.submap import SubmapProcessor
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory) -> Path:
-    return golden_drives(tmp_path_factory.mktemp("processors"))["a"]
+    return street(tmp_path_factory).drives["a"]
 
 
 class LateEcho(Processor):
