@@ -167,10 +167,15 @@ def test_paper_protocol_numbers_equal_the_committed_results(tmp_path):
     assert fresh["pair_lists"] == committed["pair_lists"]  # floats compared exactly
 
 
-def _model_payload(parquet, tmp_path, kind="svm") -> dict:
-    config = TrainConfig(kind=kind, max_iter=5, max_depth=2)
-    model = train(read_table(parquet), FEATURES, "pp+icp", ["Night-easy"], config)
-    return json.loads(model.save(tmp_path / "good.json").read_text())
+@pytest.fixture(scope="module")
+def good_models(parquet, tmp_path_factory) -> dict[str, str]:
+    """The saved JSON of a small SVM and gradient-boosted model, trained once for the cases that break them."""
+    out = {}
+    for kind in ("svm", "gbm"):
+        model = train(read_table(parquet), FEATURES, "pp+icp", ["Night-easy"],
+                      TrainConfig(kind=kind, max_iter=5, max_depth=2))
+        out[kind] = model.save(tmp_path_factory.mktemp(kind) / "good.json").read_text()
+    return out
 
 
 def _break(payload: dict, case: str) -> str:
@@ -214,8 +219,8 @@ def _break(payload: dict, case: str) -> str:
     ("tree_loop", "children must come after their parent"),
     ("tree_feature", r"'scorer.trees\[0\].feature' must be a list of \d+ integers in \[-1, 3\)"),
 ])
-def test_model_json_is_validated_at_load(parquet, tmp_path, capsys, case, expect):
-    payload = _model_payload(parquet, tmp_path, "gbm" if case.startswith("tree") else "svm")
+def test_model_json_is_validated_at_load(parquet, good_models, tmp_path, capsys, case, expect):
+    payload = json.loads(good_models["gbm" if case.startswith("tree") else "svm"])
     bad = tmp_path / "bad.json"
     bad.write_text(_break(payload, case))
     with pytest.raises(InputError, match=expect):
