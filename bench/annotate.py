@@ -250,7 +250,7 @@ def peak_gflops(dtype: torch.dtype, repeat: int) -> float:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
-    a @ b
+    _ = a @ b  # warm-up
     seconds = best_seconds(lambda: a @ b, max(repeat, 3), time.process_time)
     torch.set_num_threads(threads)
     return 2 * 2048 ** 3 / seconds / 1e9

@@ -16,9 +16,10 @@ from vpr_mcap.timing import Timer
 
 T = TypeVar("T")
 U = TypeVar("U")
+T_co = TypeVar("T_co", covariant=True)  # a Job of a subclass is a Job of its base
 
 
-class Job(Protocol[T]):
+class Job(Protocol[T_co]):
     """One unit of work somewhere; ``seconds`` is its work time (valid once :meth:`result` returned)."""
 
     seconds: float
@@ -27,7 +28,7 @@ class Job(Protocol[T]):
         """True when :meth:`result` would not block."""
         ...
 
-    def result(self) -> T:
+    def result(self) -> T_co:
         """The result (blocks until there is one); raises what the work raised."""
         ...
 

@@ -90,7 +90,8 @@ class FeedForward:
         return x + self.second(hidden)
 
     def to(self, device: torch.device) -> FeedForward:
-        self.first_x.to(device), self.first_message.to(device), self.second.to(device)
+        for part in (self.first_x, self.first_message, self.second):
+            part.to(device)
         self.norm = tuple(t.to(device) for t in self.norm)
         return self
 
@@ -119,7 +120,8 @@ class SelfBlock:
         return self.ffn(x, self.out(context.transpose(0, 1).reshape(n, self.dim)))
 
     def to(self, device: torch.device) -> SelfBlock:
-        self.qkv.to(device), self.out.to(device), self.ffn.to(device)
+        for part in (self.qkv, self.out, self.ffn):
+            part.to(device)
         return self
 
 
@@ -152,7 +154,8 @@ class CrossBlock:
         return qk, v
 
     def to(self, device: torch.device) -> CrossBlock:
-        self.qkv.to(device), self.out.to(device), self.ffn.to(device)
+        for part in (self.qkv, self.out, self.ffn):
+            part.to(device)
         return self
 
 
