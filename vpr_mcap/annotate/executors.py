@@ -23,6 +23,7 @@ cache misses travel, with whatever entries the writer has, and the writer stores
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import dataclasses
 import multiprocessing
 import os
@@ -108,6 +109,13 @@ class PassExecutor:
         configuration with its ``auto`` choices written in (what workers build theirs from)."""
         self.frames, self.model = frames, model
 
+    def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
+        """An executor for a further method's frame pass in the same run (``--matcher a,b``), on this one's
+        workers; closing this one closes it. Inline: another inline executor."""
+        lane = PassExecutor()
+        lane.bind(frames, model, matching)
+        return lane
+
     @property
     def bound(self) -> FramePass:
         """The frame pass :meth:`bind` gave (an error before it)."""
@@ -166,6 +174,13 @@ class RemotePassExecutor(PassExecutor):
             self.start(spec)
             self._spec_key = key
 
+    def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
+        """These workers (bound to the run's methods, each with a stage per method) for another method's frame
+        pass: its calls name that method."""
+        lane = copy.copy(self)
+        PassExecutor.bind(lane, frames, model, matching)
+        return lane
+
     def start(self, spec: WorkSpec) -> None:
         """Start the workers for ``spec``."""
         raise NotImplementedError
@@ -186,7 +201,7 @@ class RemotePassExecutor(PassExecutor):
         found, complete = cached_entries(self.bound, drive, frame)
         if complete:
             return super().prepare(drive, frame)
-        return Collected(self.submit("prepare", drive, self.portable(frame), found),
+        return Collected(self.submit("prepare", drive, self.portable(frame), found, self.bound.stage.method.name),
                          lambda outcome: self._store(outcome, frame.compressed))
 
     def portable(self, frame: CameraFrame) -> CameraFrame:
@@ -212,7 +227,8 @@ class RemotePassExecutor(PassExecutor):
             outcome.verified.reference = reference
             return outcome.verified
 
-        return Collected(self.submit("verify", without_image(query), without_image(reference), pair, index), attach)
+        return Collected(self.submit("verify", without_image(query), without_image(reference), pair, index,
+                                     self.bound.stage.method.name), attach)
 
 
 def portable_frame(frame: CameraFrame) -> CameraFrame:
@@ -323,6 +339,13 @@ class ThreadPassExecutor(RemotePassExecutor):
         if self._pool is None:
             self.start(WorkSpec(frames.stage.config, frames.sync, frames.depth, model))
         self._worker = PassWorker.sharing(frames, model)  # this run's stage: a batch row may bring another
+
+    def lane(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> PassExecutor:
+        """This executor's threads on another method's frame pass (the threads run whichever stage a job names)."""
+        lane = copy.copy(self)
+        PassExecutor.bind(lane, frames, model, matching)
+        lane._worker = PassWorker.sharing(frames, model)
+        return lane
 
     def start(self, spec: WorkSpec) -> None:
         import cv2

@@ -36,7 +36,8 @@ class MatchingConfig:
     """The method (extractor + matcher), the detector, the frame preparation and the RANSAC filter."""
 
     # a named method (matching/methods.py; "auto": superpoint-superglue > aliked-lightglue > sift), or with
-    # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>")
+    # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>"); annotate takes several,
+    # comma-separated ("sift,orb": one pass, a lane per method, annotate/methods.py)
     matcher: str = setting("auto", non_empty=True)
     # a named method's: routed to both by name (a received file's: without this machine's paths)
     matcher_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
