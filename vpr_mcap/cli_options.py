@@ -77,14 +77,10 @@ class SubmapOptions(OptionGroup):
 class MatchingOptions(OptionGroup):
     """The method and where it runs: ``matching.*`` of AnnotateConfig and of DemoConfig."""
 
-    matcher: str | None = setting("the method (auto: the best one available offline; see `vpr-mcap plugins`)",
-                                  key="matching.matcher", choices=_matchers)
-    ransac: str | None = setting("essential-matrix estimator (paper: the paper's cv2.RANSAC)",
-                                 key="matching.ransac_method", choices=RansacMethod)
-    device: str | None = setting("where the networks run (auto: CUDA if present)", key="matching.device",
-                                 choices=Device, check=_present)
-    precision: str | None = setting("matcher (and SuperPoint) precision (fp32: the reference; auto: bf16 where "
-                                    "measured safe)", key="matching.precision", choices=Precision)
+    matcher: str | None = setting(key="matching.matcher", choices=_matchers)
+    ransac: str | None = setting(key="matching.ransac_method", choices=RansacMethod)
+    device: str | None = setting(key="matching.device", choices=Device, check=_present)
+    precision: str | None = setting(key="matching.precision", choices=Precision)
 
 
 @dataclass
@@ -93,16 +89,17 @@ class AnnotateOptions(MatchingOptions):
     options that override single fields of it; and the model that scores the pairs."""
 
     CONFIG: ClassVar[str] = "vpr_mcap.annotate.run:AnnotateConfig"
+    # annotate's own words: it takes several methods (annotate/methods.py), where the field names one
     matcher: str | None = setting("the method, or several comma-separated run in one pass (sift,orb: each pair's "
                                   "features per method; auto: the best one available offline; see `vpr-mcap plugins`)",
                                   key="matching.matcher", choices=_matchers, many=True)
     model: Path | None = typer.Option(None, "--model", help="verifier JSON ('vpr-mcap train') to score each pair")
-    positive_radius: float | None = setting("label 1 at most this INS distance, m", key="pairs.positive_radius_m")
-    negative_radius: float | None = setting("label 0 at least this INS distance, m", key="pairs.negative_radius_m")
-    cache_dir: Path | None = setting("per-frame cache (default ~/.cache/vpr-mcap/frames)")
-    max_pairs: int | None = setting("keep a seeded random subset of this many pairs", key="pairs.max_pairs")
-    max_side: int | None = setting("resize frames so the longer side is at most this", key="matching.max_side")
-    seed: int | None = setting("seed of the automatic pair draw", key="pairs.seed")
+    positive_radius: float | None = setting(key="pairs.positive_radius_m")
+    negative_radius: float | None = setting(key="pairs.negative_radius_m")
+    cache_dir: Path | None = setting()
+    max_pairs: int | None = setting(key="pairs.max_pairs")
+    max_side: int | None = setting(key="matching.max_side")
+    seed: int | None = setting(key="pairs.seed")
     smoothing: str | None = setting(key="sync.smoothing", choices=Smoothing)
     config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
                                             "AnnotateConfig (docs/annotate.md); the options above override it")

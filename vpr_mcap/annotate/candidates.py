@@ -33,15 +33,16 @@ log = logging.getLogger(__name__)
 class PairSelectionConfig:
     """Radii (metres, INS distance between the vehicle positions) and how many pairs per query frame."""
 
-    positive_radius_m: float = setting(5.0, ge=0)  # label 1 when the INS positions are at most this far apart
-    negative_radius_m: float = setting(20.0, ge=0)  # label 0 when at least this far; pairs in between are dropped
+    positive_radius_m: float = setting(5.0, ge=0, help="label 1 at most this INS distance, m")
+    negative_radius_m: float = setting(20.0, ge=0, help="label 0 at least this INS distance, m")  # pairs in
+    # between are dropped
     positives: int = setting(1, ge=0)  # nearest reference frames within the positive radius, per query frame
     hard_negatives: int = setting(1, ge=0)  # nearest reference frames beyond the negative radius
     random_negatives: int = setting(1, ge=0)  # random reference frames beyond the negative radius
     min_gap_s: float = setting(30.0, ge=0)  # within one drive: reference frames at least this long before/after
     query_stride: int = setting(1, ge=1)  # use every n-th image of the query drive as a query frame
-    max_pairs: int | None = setting(None, ge=1)  # keep a seeded random subset of at most this many pairs
-    seed: int = setting(0, ge=0)
+    max_pairs: int | None = setting(None, ge=1, help="keep a seeded random subset of this many pairs")
+    seed: int = setting(0, ge=0, help="seed of the automatic pair draw")  # and of the max_pairs subset
     timestamp_tolerance_ns: int = setting(1_000_000, ge=0)  # a pair-file timestamp maps to the nearest image within
 
     def __post_init__(self) -> None:

@@ -85,7 +85,7 @@ class AnnotateConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
-    cache_dir: Path | None = setting(None, local=True)
+    cache_dir: Path | None = setting(None, local=True, help="per-frame cache (default ~/.cache/vpr-mcap/frames)")
     submap_max_points: int = setting(20000, ge=0)  # /vpr/submap thinned to this many points per query frame (0: none)
     frame_lru_size: int = setting(64, ge=1)  # reference frames held at once in the pair pass (disk cache)
     processors: list[str] = setting(default_factory=lambda: list(DEFAULT_PROCESSORS), non_empty=True,

@@ -38,19 +38,23 @@ class MatchingConfig:
     # a named method (matching/methods.py; "auto": superpoint-superglue > aliked-lightglue > sift), or with
     # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>"); annotate takes several,
     # comma-separated ("sift,orb": one pass, a lane per method, annotate/methods.py)
-    matcher: str = setting("auto", non_empty=True)
+    matcher: str = setting("auto", non_empty=True, help="the method (auto: the best one available offline; see "
+                           "`vpr-mcap plugins`)")
     # a named method's: routed to both by name (a received file's: without this machine's paths)
     matcher_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
     extractor: str | None = setting(None, non_empty=True)  # an extractor plugin, with the matcher plugin ``matcher``
     extractor_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
     bonnet_rows: int | None = setting(None, ge=0)  # None: 160 rows per 960 (RobotCar centre camera), scaled
-    max_side: int | None = setting(None, ge=1)  # resize after cropping so the longer side is at most this (None: full)
+    max_side: int | None = setting(None, ge=1, help="resize frames so the longer side is at most this")  # after
+    # cropping; None: full size
     detector: str = setting("auto", non_empty=True)  # "auto": yolo when ultralytics and local weights exist, else none
     detector_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
-    # where the torch extractor, matcher and detector run (CUDA if present for auto; cuda:N for one GPU of several)
-    device: str = setting(Device.AUTO, check=check_device)
-    precision: Precision = Precision.FP32  # the reference; bf16; auto: bf16 where measured safe (matching/runtime.py)
-    ransac_method: RansacMethod = DEFAULT_RANSAC  # magsac (default) or paper (cv2.RANSAC); see docs/matching.md
+    # the torch extractor, matcher and detector; cuda:N for one GPU of several
+    device: str = setting(Device.AUTO, check=check_device, help="where the networks run (auto: CUDA if present)")
+    precision: Precision = setting(Precision.FP32, help="matcher (and SuperPoint) precision (fp32: the reference; "
+                                   "auto: bf16 where measured safe)")  # matching/runtime.py
+    ransac_method: RansacMethod = setting(DEFAULT_RANSAC, help="essential-matrix estimator (paper: the paper's "
+                                          "cv2.RANSAC)")  # docs/matching.md
     ransac_threshold_px: float = setting(1.0, gt=0)
     ransac_confidence: float = setting(0.999, gt=0, lt=1)
 
