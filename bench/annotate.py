@@ -299,7 +299,8 @@ def steps(args: argparse.Namespace) -> str:
                        lambda pkg=pkg, feats=feats: pkg.match(*feats))
             row("LightGlue, ours fp32 (default)", lambda method=method, feats=feats: method.match(*feats), base=base)
             bf16 = get_method(METHOD, options, runtime={"device": "cpu", "precision": "bf16"})
-            row("LightGlue, ours bf16 (--precision bf16)", lambda bf16=bf16, feats=feats: bf16.match(*feats), torch.bfloat16, base=base)
+            row("LightGlue, ours bf16 (--precision bf16)", lambda bf16=bf16, feats=feats: bf16.match(*feats),
+                torch.bfloat16, base=base)
     torch.set_num_threads(cores)
     head = ("**Steps** (the real RobotCar pair, bonnet cut, 640x400; LightGlue on ALIKED's features at the default "
             f"budget and at 1024 keypoints; CPU seconds of this process, best of {args.steps_repeat}; % of peak = "
@@ -314,8 +315,8 @@ def demo_section(args: argparse.Namespace, root: Path) -> str:
 
     rows = {}
     for precision in ("fp32", "bf16"):
-        result = run_demo(root / "demo", DemoConfig(frames=args.demo_frames,
-                                                    matching=MatchingConfig(matcher=METHOD, precision=Precision(precision))))
+        result = run_demo(root / "demo", DemoConfig(
+            frames=args.demo_frames, matching=MatchingConfig(matcher=METHOD, precision=Precision(precision))))
         for r in result.evaluation.results[TEST_LIST]:
             rows.setdefault(r.method, {})[precision] = r.scores
     table = [[m, f"{100 * s['fp32'].ap:.1f}", f"{100 * s['bf16'].ap:.1f}", f"{100 * s['fp32'].r_at_100p:.1f}",

@@ -150,7 +150,8 @@ def main() -> None:
         png_mb = folder_bytes(short / "stereo" / "centre") / 1e6
         all_mb = folder_bytes(short) / 1e6
         rows = []
-        jpeg, png, jpeg1 = (f"convert jpeg, {args.workers} workers", f"convert png (--lossless), {args.workers} workers",
+        jpeg, png, jpeg1 = (f"convert jpeg, {args.workers} workers",
+                            f"convert png (--lossless), {args.workers} workers",
                             "convert jpeg, 1 worker (inline)")
         best: dict[str, list[float]] = {"decode-only": [], jpeg: [], png: [], jpeg1: []}
         for _ in range(args.repeat):  # interleaved, so machine load hits every variant alike
@@ -161,7 +162,8 @@ def main() -> None:
         floor = min(best["decode-only"])
         for name, times in best.items():
             t = min(times)
-            rows.append((name, frames / t, png_mb / t, all_mb / t if name != "decode-only" else float("nan"), floor / t))
+            rows.append((name, frames / t, png_mb / t, all_mb / t if name != "decode-only" else float("nan"),
+                         floor / t))
         rss_short = peak_rss_mb(short, root / "s.mcap", False, args.workers)
         rss_long = peak_rss_mb(long, root / "l.mcap", False, args.workers)
         drive_s = frames / TILE_CAMERA_HZ

@@ -36,7 +36,8 @@ K_FULL = np.array([[964.828979, 0.0, 643.788025], [0.0, 964.828979, 484.407990],
 SIZE = (1280, 960)
 
 
-def reference_lookup(img: DepthImage, K: np.ndarray, keypoints: np.ndarray, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
+def reference_lookup(img: DepthImage, K: np.ndarray, keypoints: np.ndarray,
+                     cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     """The method as written: per keypoint, grow the box 3, 5, ... px until it holds a point, then test it."""
     height, width = img.index.shape
     out = np.full((len(keypoints), 3), np.nan)
@@ -88,7 +89,8 @@ def main() -> None:
     img = zbuffer_project(submap, K_FULL, G, SIZE)
     rows = [
         ("z-buffer projection", timed(lambda: zbuffer_project(submap, K_FULL, G, SIZE), args.repeat)),
-        ("box search (projected image given)", timed(lambda: lookup_in_depth_image(img, K_FULL, keypoints, cfg), args.repeat)),
+        ("box search (projected image given)",
+         timed(lambda: lookup_in_depth_image(img, K_FULL, keypoints, cfg), args.repeat)),
         ("lookup_points (both)", timed(lambda: lookup_points(submap, K_FULL, G, SIZE, keypoints, cfg), args.repeat)),
     ]
     fast, why = lookup_in_depth_image(img, K_FULL, keypoints, cfg)
@@ -100,7 +102,8 @@ def main() -> None:
     assert np.array_equal(ref_why, why[:n]), "vectorised reason codes differ from the reference loop"
     assert np.allclose(ref, fast[:n], equal_nan=True, atol=1e-9), "vectorised points differ from the reference loop"
     print(f"submap {len(submap)} points -> {int(img.valid.sum())} pixels with depth of {SIZE[0]}x{SIZE[1]}; "
-          f"{len(keypoints)} keypoints; reasons found/no-depth/too-wide/spread = {np.bincount(why, minlength=4).tolist()}\n")
+          f"{len(keypoints)} keypoints; reasons found/no-depth/too-wide/spread = "
+          f"{np.bincount(why, minlength=4).tolist()}\n")
     print("| step | min ms | median ms |\n|---|---|---|")
     for name, (lo, med) in rows:
         print(f"| {name} | {lo:.1f} | {med:.1f} |")

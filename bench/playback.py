@@ -143,8 +143,8 @@ def main(argv: list[str] | None = None) -> None:
         drives = {}
         for name, seed, condition, offset in (("day", demo.day_seed, "day", 0.0),
                                               ("night", demo.night_seed, "night", demo.night_lateral_offset_m)):
-            folder = write_traversal(root / "src", SynthConfig(frames=args.frames, condition=Condition(condition), seed=seed,
-                                                               lateral_offset=offset))
+            folder = write_traversal(root / "src", SynthConfig(frames=args.frames, condition=Condition(condition),
+                                                               seed=seed, lateral_offset=offset))
             drives[name] = root / f"{name}.mcap"
             convert(folder, drives[name])
         out = root / "day.vpr.mcap"

@@ -92,7 +92,8 @@ def main() -> None:
                 want = world @ T_cw[:3, :3].T + T_cw[:3, 3]
                 rows.setdefault(name, []).append(errors(frame.submap_camera, want))
                 if not in_world:  # the storage before issue 8: float32 UTM points, into the camera frame
-                    old = (world.astype(np.float32).astype(np.float64) @ T_cw[:3, :3].T + T_cw[:3, 3]).astype(np.float32)
+                    old = (world.astype(np.float32).astype(np.float64) @ T_cw[:3, :3].T
+                           + T_cw[:3, 3]).astype(np.float32)
                     rows.setdefault("float32 UTM world points (before)", []).append(errors(old, want))
     n_points = sum(len(nn) for nn, _ in rows["float32 UTM world points (before)"])
     print(f"{args.frames} frames, {n_points} submap points; error of the camera-frame submap vs the float64 chain\n")

@@ -106,7 +106,8 @@ def measure_costs(method: str, budgets: list[int], repeat: int, clock=time.perf_
             if k > min(len(a.features), len(b.features)) and k != min(budgets):
                 continue  # the method found fewer keypoints than this budget
             fa, fb = top_k(a, k), top_k(b, k)
-            pair_s[k] = best_seconds(lambda fa=fa, fb=fb, stage=stage: stage.match_frames(fa, fb), repeat if k <= 2048 else 1, clock)
+            pair_s[k] = best_seconds(lambda fa=fa, fb=fb, stage=stage: stage.match_frames(fa, fb),
+                                     repeat if k <= 2048 else 1, clock)
         out.append(Cost(method, label, min(len(a.features), len(b.features)), frame_s, pair_s, os.getloadavg()[0]))
         print(f"  {method} {label}: {out[-1]}", file=sys.stderr, flush=True)
     return out
@@ -174,8 +175,8 @@ def measure_pool(frames: int, pairs: int, keypoints: int, rounds: int, with_ray:
             import ray
 
             ray.init(num_cpus=cores, include_dashboard=False, log_to_driver=False)
-            variants["ray"] = ("ray, 2 actors x 1 CPU (local instance)", ExecutorConfig(executor=Executor.RAY, workers=2),
-                               None)
+            variants["ray"] = ("ray, 2 actors x 1 CPU (local instance)",
+                               ExecutorConfig(executor=Executor.RAY, workers=2), None)
         runs: dict[str, list[dict]] = {v: [] for v in variants}
         for _ in range(rounds):
             for name, (label, execution, threads) in variants.items():

@@ -79,7 +79,8 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
     lag = smooth_fixed_lag(times, raw)
     lag_s = clock.lap()
     tracks = {"raw INS": raw, "RTS (offline)": rts, "fixed lag, 50 samples": lag}
-    scans = [(t, array_from_pointcloud(m)[0][:, :3].astype(float)) for _, t, m in iter_messages(mcap, ["/lms_front/points"])]
+    scans = [(t, array_from_pointcloud(m)[0][:, :3].astype(float))
+             for _, t, m in iter_messages(mcap, ["/lms_front/points"])]
     scan_t = np.array([t for t, _ in scans])
     inside = (scan_t >= times[0]) & (scan_t <= times[-1])
     scans = [s for s, ok in zip(scans, inside, strict=True) if ok]
@@ -99,7 +100,8 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
         yaw = np.degrees(np.angle(np.exp(1j * dyaw)))
         est_scan = interpolate_poses(times, poses, scan_t) @ T_vl
         world = np.concatenate(
-            [np.linalg.norm((p @ (Te[:3, :3] - Tt[:3, :3]).T) + (Te[:3, 3] - Tt[:3, 3]), axis=1) for (_, p), Te, Tt in zip(scans, est_scan, true_scan, strict=True)]
+            [np.linalg.norm((p @ (Te[:3, :3] - Tt[:3, :3]).T) + (Te[:3, 3] - Tt[:3, 3]), axis=1)
+             for (_, p), Te, Tt in zip(scans, est_scan, true_scan, strict=True)]
         )
         est_cam = interpolate_poses(times, poses, cam_t)
         cam_err = []
@@ -111,11 +113,13 @@ def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
                 cam_err.append(np.linalg.norm(p @ (a[:3, :3] - b[:3, :3]).T + (a[:3, 3] - b[:3, 3]), axis=1))
         print(f"| {name} | {rms(pos):.4f} | {rms(yaw):.4f} | {rms(world):.4f} | {rms(np.concatenate(cam_err)):.4f} |")
     raw_err = rms(np.linalg.norm(raw[:, :3, 3] - truth[:, :3, 3], axis=1))
-    assert rms(np.linalg.norm(rts[:, :3, 3] - truth[:, :3, 3], axis=1)) < raw_err, "RTS moved the track away from the truth"
+    assert rms(np.linalg.norm(rts[:, :3, 3] - truth[:, :3, 3], axis=1)) < raw_err, \
+        "RTS moved the track away from the truth"
 
 
 def memory_table(root: Path, frames: int) -> None:
-    print("\n| drive | length (m) | frames | s | peak submap points held | peak RSS while reading (MB) | RSS after imports (MB) |")
+    print("\n| drive | length (m) | frames | s | peak submap points held | peak RSS while reading (MB) "
+          "| RSS after imports (MB) |")
     print("|---|---|---|---|---|---|---|")
     for scale in (1, 10):
         # camera at 1 Hz keeps the long drive cheap to render; length is what the reader's memory sees
@@ -123,7 +127,8 @@ def memory_table(root: Path, frames: int) -> None:
         cfg = SynthConfig(frames=n, seed=5, camera_hz=1.0)
         folder, mcap = make_drive(root / f"x{scale}", cfg)
         length = cfg.speed * (n - 1) / cfg.camera_hz + 2 * cfg.margin_m
-        out = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(mcap), "none"], capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(mcap), "none"], capture_output=True, text=True,
+                             check=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"| {scale}x | {length:.0f} | {r['frames']} | {r['s']:.1f} | {r['peak_points']} | "
               f"{r['maxrss_kb'] / 1024:.0f} | {r['base_kb'] / 1024:.0f} |")

@@ -34,7 +34,8 @@ def main() -> None:
     T = traj.vehicle_poses(np.array([traj.t_ref_us]))[0]
     for size in ((320, 240), (1280, 960)):
         for condition in ("day", "night"):
-            wall, cpu = _timed(lambda size=size, condition=condition: world.render(T, camera_matrix(size), size, condition, 1))
+            wall, cpu = _timed(lambda size=size, condition=condition:
+                               world.render(T, camera_matrix(size), size, condition, 1))
             rows.append((f"render {size[0]}x{size[1]} {condition}", wall, cpu, 1 / wall))
     print("| work | wall s | CPU s | frames/s (wall) |\n|---|---|---|---|")
     for name, wall, cpu, rate in rows:

@@ -247,7 +247,8 @@ def convert(tp: Any, value: Any, key: str, received: bool = False) -> Any:
         if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
             if len(value) != len(args):
                 raise ConfigError(key, f"expected {len(args)} values, got {len(value)}")
-            return tuple(convert(a, v, f"{key}[{i}]", received) for i, (a, v) in enumerate(zip(args, value, strict=True)))
+            return tuple(convert(a, v, f"{key}[{i}]", received)
+                         for i, (a, v) in enumerate(zip(args, value, strict=True)))
         items = [convert(args[0] if args else Any, v, f"{key}[{i}]", received) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
     if origin is dict:

@@ -63,7 +63,8 @@ SCHEMAS = {
 METADATA_SOURCE = "vpr_mcap.source"  # written by a converter: traversal, how it was converted
 METADATA_ANNOTATE = "vpr_mcap.annotate"  # written by annotate: inputs and the configuration it ran with
 METADATA_PROVENANCE = "vpr_mcap.provenance"  # written by annotate: tool version, time, each input's name/size/content
-METADATA_PROBLEMS = "vpr_mcap.problems"  # written by annotate and submap: messages skipped, pairs dropped (io/problems.py)
+# written by annotate and submap: messages skipped, pairs dropped (io/problems.py)
+METADATA_PROBLEMS = "vpr_mcap.problems"
 METADATA_PREFIX = "vpr_mcap."  # a processor's own record is METADATA_PREFIX + its name
 
 

@@ -178,7 +178,8 @@ def split_pair_lists(table: pa.Table, fraction: float) -> pa.Table:
     return table.set_column(table.schema.get_field_index("pair_list"), "pair_list", pa.array(names.tolist()))
 
 
-def write_pair_pictures(annotated: Path, folder: Path, query_times: Sequence[int], n: int = PAIR_PICTURES) -> list[Path]:
+def write_pair_pictures(annotated: Path, folder: Path, query_times: Sequence[int],
+                        n: int = PAIR_PICTURES) -> list[Path]:
     """The pair images (:data:`~vpr_mcap.contract.TOPIC_PAIR_IMAGE`) of ``n`` of the ``query_times`` frames, spread
     evenly along them, as ``pairs_<k>.png`` in ``folder``: what a person looks at first."""
     times = np.unique(np.asarray(query_times, dtype=np.int64))

@@ -69,7 +69,8 @@ def missing_system_library(exc: ImportError) -> str | None:
     library, reason = match.groups()
     module = exc.name or _importing_module(exc)
     top = module.split(".")[0] if module else ""
-    packages = list(dict.fromkeys([*filter(None, [SYSTEM_PACKAGES.get(library)]), *SYSTEM_PACKAGES_TOGETHER.get(top, ())]))
+    packages = list(dict.fromkeys([*filter(None, [SYSTEM_PACKAGES.get(library)]),
+                                   *SYSTEM_PACKAGES_TOGETHER.get(top, ())]))
     where = f"{top} ({_DISPLAY.get(top, top)})" if top else "a module"
     install = (f"on Debian/Ubuntu: apt-get install {' '.join(packages)}" if packages
                else f"install the package that holds {library} (Debian/Ubuntu: apt-file search {library})")

@@ -80,7 +80,8 @@ _PAIR_FIELDS = [
     ("norm_t_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),
     ("icp_ok", _F.TYPE_BOOL, _F.LABEL_OPTIONAL),
     ("label", _F.TYPE_INT32, _F.LABEL_OPTIONAL),  # 1 same place, 0 not, -1 unknown
-    ("score", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # the verifier's score (SVM decision value, log-odds); NaN when no model
+    # the verifier's score (SVM decision value, log-odds); NaN when no model
+    ("score", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),
     ("distance_m", _F.TYPE_DOUBLE, _F.LABEL_OPTIONAL),  # ground-truth/INS distance; NaN if unknown
     ("stages", _F.TYPE_MESSAGE, _F.LABEL_REPEATED),  # per-stage ICP features (ablations)
     ("icp_status", _F.TYPE_STRING, _F.LABEL_OPTIONAL),  # final stage: ok, too_few_pairs, degenerate

@@ -182,7 +182,8 @@ def _parse_image_name(path: Path, line: int, name: str) -> tuple[str, int]:
                                f"{_not_ascii_digits(stem)}, expected the ASCII digits 0-9 (microseconds)", line=line)
     us = int(stem)
     if us * _US_TO_NS > _INT64_MAX:
-        raise InputError(path, f"image name {name!r}: {us} is too large for microseconds ({us * _US_TO_NS} ns is beyond "
+        raise InputError(path, f"image name {name!r}: {us} is too large for microseconds "
+                               f"({us * _US_TO_NS} ns is beyond "
                                f"an int64 of nanoseconds); EE5346 names carry microseconds ({len(str(us))} digits "
                                "here, 16 in RobotCar's): are these nanoseconds? divide them by 1,000", line=line)
     return folder, us

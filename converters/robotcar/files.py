@@ -168,7 +168,8 @@ def read_velodyne_raw(path: Path) -> VelodyneScan:
     if image is None:
         raise InputError(path, "cannot decode PNG")
     if image.ndim != 2 or image.dtype != np.uint8 or image.shape[0] != HDL32E_ROWS:
-        raise InputError(path, f"expected an 8-bit grey {HDL32E_ROWS}-row raw Velodyne scan, got {image.shape} {image.dtype}")
+        raise InputError(path, f"expected an 8-bit grey {HDL32E_ROWS}-row raw Velodyne scan, "
+                               f"got {image.shape} {image.dtype}")
     n = HDL32E_LASERS
     return VelodyneScan(
         ranges_m=_little_endian(image[n : 3 * n], "<u2") * HDL32E_RANGE_STEP_M,
@@ -179,7 +180,8 @@ def read_velodyne_raw(path: Path) -> VelodyneScan:
 
 
 def hdl32e_directions(azimuths_rad: np.ndarray) -> np.ndarray:
-    """(32, N, 3) unit beam directions in the sensor frame: azimuth a, elevation e -> (sin a cos e, -cos a cos e, sin e)."""
+    """(32, N, 3) unit beam directions in the sensor frame: azimuth a, elevation e ->
+    (sin a cos e, -cos a cos e, sin e)."""
     a = np.asarray(azimuths_rad, dtype=float)[None, :]
     e = HDL32E_ELEVATIONS_RAD[:, None]
     return np.stack(np.broadcast_arrays(np.sin(a) * np.cos(e), -np.cos(a) * np.cos(e), np.sin(e)), axis=-1)
@@ -297,7 +299,8 @@ def read_undistort_maps(path: Path, width: int, height: int) -> tuple[np.ndarray
     """``cv2.remap`` maps of a distortion LUT (float64 (2, H*W): where to sample the distorted image)."""
     data = path.read_bytes()
     if len(data) != 2 * width * height * 8:
-        raise InputError(path, f"size {len(data)} bytes does not match a {width}x{height} LUT ({2 * width * height * 8})")
+        raise InputError(path, f"size {len(data)} bytes does not match a {width}x{height} LUT "
+                               f"({2 * width * height * 8})")
     lut = np.frombuffer(data, dtype="<f8").reshape(2, height, width)
     return lut[0].astype(np.float32), lut[1].astype(np.float32)
 

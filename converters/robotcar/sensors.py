@@ -91,8 +91,10 @@ _LMS_FIELDS = ("x", "y", "z", "reflectance")
 SCANS: dict[str, ScanSpec] = {
     spec.name: spec
     for spec in (
-        ScanSpec("lms_front", "lms_front", "lms_front.timestamps", files.read_lms, _LMS_FIELDS, TOPIC_LMS_FRONT, "lms_front"),
-        ScanSpec("lms_rear", "lms_rear", "lms_rear.timestamps", files.read_lms, _LMS_FIELDS, "/lms_rear/points", "lms_rear"),
+        ScanSpec("lms_front", "lms_front", "lms_front.timestamps", files.read_lms, _LMS_FIELDS, TOPIC_LMS_FRONT,
+                 "lms_front"),
+        ScanSpec("lms_rear", "lms_rear", "lms_rear.timestamps", files.read_lms, _LMS_FIELDS, "/lms_rear/points",
+                 "lms_rear"),
         ScanSpec("ldmrs", "ldmrs", "ldmrs.timestamps", files.read_ldmrs, ("x", "y", "z"), "/ldmrs/points", "ldmrs"),
         ScanSpec("velodyne_left", "velodyne_left", "velodyne_left.timestamps", files.read_velodyne_bin,
                  ("x", "y", "z", "intensity"), "/velodyne_left/points", "velodyne_left", files.read_velodyne_png),

@@ -152,5 +152,6 @@ def utm_to_latlon(northing: np.ndarray, easting: np.ndarray, zone: int = 30) -> 
         + (61 + 90 * t1 + 298 * c1 + 45 * t1**2 - 252 * ep2 - 3 * c1**2) * d**6 / 720
     )
     lon0 = math.radians(zone * 6 - 183)
-    lon = lon0 + (d - (1 + 2 * t1 + c1) * d**3 / 6 + (5 - 2 * c1 + 28 * t1 - 3 * c1**2 + 8 * ep2 + 24 * t1**2) * d**5 / 120) / c
+    lon = lon0 + (d - (1 + 2 * t1 + c1) * d**3 / 6
+                  + (5 - 2 * c1 + 28 * t1 - 3 * c1**2 + 8 * ep2 + 24 * t1**2) * d**5 / 120) / c
     return np.degrees(lat), np.degrees(lon)

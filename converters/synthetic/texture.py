@@ -39,7 +39,8 @@ _VIVID = np.array(
     ]
 )
 _CARS = np.array(
-    [[0.85, 0.85, 0.85], [0.05, 0.05, 0.06], [0.55, 0.56, 0.58], [0.55, 0.04, 0.04], [0.05, 0.12, 0.40], [0.25, 0.25, 0.27]]
+    [[0.85, 0.85, 0.85], [0.05, 0.05, 0.06], [0.55, 0.56, 0.58],
+     [0.55, 0.04, 0.04], [0.05, 0.12, 0.40], [0.25, 0.25, 0.27]]
 )
 _GLASS = np.array([0.07, 0.09, 0.11])
 _MARKING = np.array([0.85, 0.85, 0.82])
@@ -115,7 +116,8 @@ def _facade_albedo(u, v, height, ident, footprint) -> tuple[np.ndarray, np.ndarr
     shop = _rect(bu, v, 0.3, bay - 0.3, 0.5, ground_h - 1.0)
     clutter = value_noise(u, v, 0.35, hash_u64(ident, 5))
     out[shop] = _GLASS + (0.25 * clutter[shop])[:, None] * _pick(_VIVID, r(6)[shop])
-    glow[shop] = np.where((r(7) > 0.75)[shop, None], np.array([0.9, 0.85, 0.7]) * (0.25 + 0.2 * clutter[shop])[:, None], 0)
+    glow[shop] = np.where((r(7) > 0.75)[shop, None],
+                          np.array([0.9, 0.85, 0.7]) * (0.25 + 0.2 * clutter[shop])[:, None], 0)
     sign = _rect(u, v, -1e9, 1e9, ground_h - 0.85, ground_h - 0.15)
     sign_col = _pick(_VIVID, r(8))
     out[sign] = sign_col[sign]
@@ -146,7 +148,8 @@ def _facade_albedo(u, v, height, ident, footprint) -> tuple[np.ndarray, np.ndarr
     out[sill] = 0.6
     h_win = hash_uniform(ident, 17, col, row)
     curtain = glass & (fu < win_w * (0.2 + 0.6 * hash_uniform(ident, 18, col, row))) & (h_win > 0.45)
-    out[glass] = _GLASS * (0.6 + 1.2 * h_win[glass])[:, None] + 0.08 * value_noise(u[glass], v[glass], 0.4, ident[glass])[:, None]
+    out[glass] = (_GLASS * (0.6 + 1.2 * h_win[glass])[:, None]
+                  + 0.08 * value_noise(u[glass], v[glass], 0.4, ident[glass])[:, None])
     out[curtain] = _pick(_WALLS, hash_uniform(ident, 19, col, row)[curtain]) * 0.9
     lit = glass & (hash_uniform(ident, 20, col, row) > 0.88)
     glow[lit] = np.array([1.0, 0.78, 0.45]) * 0.35
@@ -191,7 +194,8 @@ def _box_albedo_and_glow(hits, footprint) -> tuple[np.ndarray, np.ndarray]:
         out[fac], glow[fac] = a, g
     car = hits.surface == VEHICLE
     if car.any():
-        out[car] = _vehicle_albedo(hits.point[car], hits.face_axis[car], hits.box_lo[car], hits.box_hi[car], hits.ident[car])
+        out[car] = _vehicle_albedo(hits.point[car], hits.face_axis[car], hits.box_lo[car], hits.box_hi[car],
+                                   hits.ident[car])
     out[hits.surface == POLE] = 0.18
     return out, glow
 

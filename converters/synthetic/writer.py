@@ -229,7 +229,8 @@ def write_traversal(
         _write_static(tmp, cfg)
         _write_text(tmp / "ground_truth" / "world.json", _world_json(cfg, world))
         _write_ins(tmp, cfg, traj, times.ins)
-        _write_scans(tmp, "lms_front", times.lms_front, traj.vehicle_poses(times.lms_front), world, cfg, lidar.LmsModel(), True)
+        _write_scans(tmp, "lms_front", times.lms_front, traj.vehicle_poses(times.lms_front), world, cfg,
+                     lidar.LmsModel(), True)
         _write_scans(tmp, "ldmrs", times.ldmrs, traj.vehicle_poses(times.ldmrs), world, cfg, lidar.LdmrsModel(), False)
         if len(times.velodyne):
             for stream, name in enumerate(("velodyne_left", "velodyne_right")):

@@ -1,7 +1,8 @@
 """Which frames to compare: pairs from a file, or automatic candidates from the INS poses, labelled by distance.
 
 A drive's *track* is its image timestamps (from the file's message indexes: no image is read) with the INS
-pose interpolated at each (one pass over the pose topic, kept for the smoothing of the frame pass). Automatic pairs are drawn per query frame: the nearest reference frame within the
+pose interpolated at each (one pass over the pose topic, kept for the smoothing of the frame pass).
+Automatic pairs are drawn per query frame: the nearest reference frame within the
 positive radius (a positive), the nearest frames just beyond the negative radius (hard negatives: the
 same street, a few metres too far) and random frames beyond it (easy negatives). Pairs between the radii
 are never drawn, so every automatic pair has a label. Everything is seeded, so a rerun draws the same.

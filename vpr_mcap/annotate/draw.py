@@ -39,7 +39,8 @@ def _color(rgba: tuple[float, float, float, float]) -> Color:
     return Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
-def _points_annotation(kind: PointsAnnotation.Type.ValueType, xy: np.ndarray, rgba, timestamp_ns: int, thickness: float) -> PointsAnnotation:
+def _points_annotation(kind: PointsAnnotation.Type.ValueType, xy: np.ndarray, rgba, timestamp_ns: int,
+                       thickness: float) -> PointsAnnotation:
     ann = PointsAnnotation(type=kind, outline_color=_color(rgba), thickness=thickness)
     ann.timestamp.FromNanoseconds(int(timestamp_ns))
     ann.points.extend(Point2(x=float(x), y=float(y)) for x, y in xy)
@@ -94,7 +95,8 @@ def detections_annotation(frame: PreparedFrame) -> ImageAnnotations:
         (x0, y0), (x1, y1) = frame.result.to_original(box.reshape(2, 2))
         corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
         msg.points.append(_points_annotation(PointsAnnotation.LINE_LOOP, corners, BOX_COLOR, t, 2.0))
-        msg.texts.append(_text((x0, max(y0 - 4, 10)), f"{_COCO_NAMES.get(int(cls), str(int(cls)))} {score:.2f}", BOX_COLOR, t))
+        msg.texts.append(_text((x0, max(y0 - 4, 10)), f"{_COCO_NAMES.get(int(cls), str(int(cls)))} {score:.2f}",
+                               BOX_COLOR, t))
     return msg
 
 
@@ -121,7 +123,8 @@ OTHER_LINES_OPACITY = 0.45  # the matches ICP did not use are drawn thin and fad
 def _legend_box(canvas: np.ndarray, counts: dict[str, int]) -> None:
     """A colour legend in the top-left corner: a swatch of each fate's colour, its name and its count."""
     scale, thick, line_h = 0.38, 1, 13
-    width = 14 + max(cv2.getTextSize(f"{FATE_LEGEND[f]} {counts.get(f, 0)}", cv2.FONT_HERSHEY_SIMPLEX, scale, thick)[0][0]
+    width = 14 + max(cv2.getTextSize(f"{FATE_LEGEND[f]} {counts.get(f, 0)}", cv2.FONT_HERSHEY_SIMPLEX, scale,
+                                     thick)[0][0]
                      for f in FATE_LEGEND) + 26
     height = 6 + line_h * len(FATE_LEGEND)
     region = canvas[2:2 + height, 2:2 + width]

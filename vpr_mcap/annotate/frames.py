@@ -170,7 +170,8 @@ class PreparedFrame:
 class FramePass:
     """Prepares the needed frames of drives; counts the per-frame work actually done (cache misses)."""
 
-    def __init__(self, stage: FrameMatchingStage, sync: SyncConfig | None = None, depth: DepthConfig | None = None) -> None:
+    def __init__(self, stage: FrameMatchingStage, sync: SyncConfig | None = None,
+                 depth: DepthConfig | None = None) -> None:
         self.stage = stage
         self.sync = sync or SyncConfig()
         self.depth = depth or DepthConfig()
@@ -271,7 +272,8 @@ class FrameStore:
             return
         r = frame.result
         cache = self.frames.stage.cache
-        if self.with_image and cache.get(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, check_image_arrays) is None:
+        if (self.with_image
+                and cache.get(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, check_image_arrays) is None):
             cache.put(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, image_arrays(frame.compressed))
         self._refs[key] = FrameRef(frame.drive, frame.timestamp_ns, self.frames.stage.frame_key(r.bonnet_rows),
                                    self.frames.depth_key(r.bonnet_rows), r.K, r.image_size, r.bonnet_rows,

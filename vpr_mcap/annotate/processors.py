@@ -100,7 +100,8 @@ class FramesProcessor(Processor):
             prepared = done.results[0]
             if isinstance(prepared, UnusableFrame):
                 self.skipped.add(prepared.timestamp_ns)
-                self.problems.skip(self.drive.path, self.frames.sync.image_topic, prepared.timestamp_ns, prepared.reason)
+                self.problems.skip(self.drive.path, self.frames.sync.image_topic, prepared.timestamp_ns,
+                                   prepared.reason)
                 continue
             out.append(Emitted(PREPARED, done.time_ns, prepared))
         return out

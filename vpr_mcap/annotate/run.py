@@ -124,7 +124,8 @@ class AnnotateReport:
         """The run in one line: pairs, method, frames and cache use, work and wall time, what was skipped."""
         s = self.seconds
         return (f"wrote {self.output}: {count(self.n_pairs, 'pair')} ({self.n_positive}+ / {self.n_negative}-) with "
-                f"{' and '.join(self.method.split(','))}, {count(self.n_frames, 'frame')} ({self.extractions} extracted, "
+                f"{' and '.join(self.method.split(','))}, {count(self.n_frames, 'frame')} "
+                f"({self.extractions} extracted, "
                 f"{count(self.cache_hits, 'cache hit')}); "
                 f"frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({self.pairs_per_s:.1f} pairs/s per "
                 f"worker), {s['reference'] + s['stream']:.1f} s wall; {self.problems.summary()}")
@@ -132,7 +133,8 @@ class AnnotateReport:
     def details(self) -> str:
         """Cache use, depth lookups, reloads and the seconds of each step, in a line."""
         return (f"  cache: {self.cache_hits} hits, {self.cache_misses} misses; {self.depth_lookups} depth lookups; "
-                f"{count(self.frame_loads, 'frame')} reloaded; " + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
+                f"{count(self.frame_loads, 'frame')} reloaded; "
+                + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
 
     def as_dict(self) -> dict[str, Any]:
         """The report as JSON values (what ``--json`` prints), without the output's path."""
@@ -243,7 +245,8 @@ def recorded_config(path: str | Path) -> AnnotateConfig:
 
 
 def weights_of(matching: MatchingConfig) -> list[Path]:
-    """The weights folders and files a run of ``matching`` reads (:func:`~vpr_mcap.matching.weights.weights_locations`)."""
+    """The weights folders and files a run of ``matching`` reads
+    (:func:`~vpr_mcap.matching.weights.weights_locations`)."""
     from vpr_mcap.matching.weights import weights_locations
 
     return weights_locations(matching.matcher_options, matching.extractor_options, matching.detector_options)
@@ -324,8 +327,9 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
 
     ``executor`` runs the frame and pair passes (:mod:`vpr_mcap.annotate.executors`; default inline); it is
     left open for the caller's next run. Workers build their own stage from ``config.matching``; a ``stage``
-    given is the writer's (its cache, and the frames found there; a list: one per method of ``config.matching``). ``problems`` decides what happens to a
-    message that cannot be used (default: skipped, with a warning; ``MessageProblems(strict=True)``: an error).
+    given is the writer's (its cache, and the frames found there; a list: one per method of
+    ``config.matching``). ``problems`` decides what happens to a message that cannot be used (default: skipped,
+    with a warning; ``MessageProblems(strict=True)``: an error).
     """
     cfg = config or AnnotateConfig()
     problems = problems if problems is not None else MessageProblems()

@@ -73,7 +73,8 @@ def verify_pair(stage: FrameMatchingStage, query: PreparedFrame, reference: Prep
         points = matched_points(query, reference, match)
     except np.linalg.LinAlgError as exc:
         raise InputError(f"pair {index}", f"query {pair.query_timestamp} ns, reference {pair.reference_timestamp} ns: "
-                                          f"{exc} in its geometry (a camera calibration with a zero focal length?)") from None
+                                          f"{exc} in its geometry (a camera calibration with a zero focal "
+                                          "length?)") from None
     msg = pair_features(query, reference, match, points, stage.method.name, pair.label, pair.distance_m, index)
     if model is not None:
         try:

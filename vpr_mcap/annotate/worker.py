@@ -155,7 +155,8 @@ class PassWorker:
     @classmethod
     def sharing(cls, frames: FramePass, model: Any = None) -> PassWorker:
         """A worker on the writer's frame pass (its stage, sync and depth settings, no copy of the model)."""
-        return cls(WorkSpec(frames.stage.config, frames.sync, frames.depth, model), stage=concurrent_stage(frames.stage))
+        return cls(WorkSpec(frames.stage.config, frames.sync, frames.depth, model),
+                   stage=concurrent_stage(frames.stage))
 
     def prepare(self, drive: Drive, frame: CameraFrame, found: dict[EntryKey, Arrays], method: str) -> FrameOutcome:
         """:meth:`FramePass.prepare` of one frame by ``method``, with the writer's cache entries ``found`` for it."""

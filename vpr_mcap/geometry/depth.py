@@ -97,7 +97,8 @@ def lookup_in_depth_image(
     searchable = inside & (half <= max_half)
     for h in np.unique(half[searchable]):
         sel = np.flatnonzero(searchable & (half == h))
-        mean, code = _box_statistics(depth_image.index, depth_image.points, K, u[sel], v[sel], int(h), h == min_half, cfg)
+        mean, code = _box_statistics(depth_image.index, depth_image.points, K, u[sel], v[sel], int(h),
+                                     h == min_half, cfg)
         reason[sel] = code
         out[sel[code == FOUND]] = mean[code == FOUND]
     return out, reason

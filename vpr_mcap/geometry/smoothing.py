@@ -149,7 +149,8 @@ class FixedLagSmoother:
         return out
 
 
-def smooth_fixed_lag(times_ns: Iterable[int], poses: Iterable[np.ndarray], cfg: SmootherConfig | None = None) -> np.ndarray:
+def smooth_fixed_lag(times_ns: Iterable[int], poses: Iterable[np.ndarray],
+                     cfg: SmootherConfig | None = None) -> np.ndarray:
     """Run :class:`FixedLagSmoother` over a whole track (for comparisons with :func:`smooth_rts`)."""
     smoother = FixedLagSmoother(cfg)
     out: list[tuple[int, np.ndarray]] = []

@@ -32,7 +32,8 @@ class PlacedScan:
         return self.offsets.astype(np.float64) + self.origin
 
 
-def place_scan(time_ns: int, points_sensor: np.ndarray, T_map_vehicle: np.ndarray, T_vehicle_sensor: np.ndarray) -> PlacedScan:
+def place_scan(time_ns: int, points_sensor: np.ndarray, T_map_vehicle: np.ndarray,
+               T_vehicle_sensor: np.ndarray) -> PlacedScan:
     """One scan in the map by its own pose: ``p_map = T_map_vehicle T_vehicle_sensor p_sensor`` (float64),
     stored as the sensor position plus float32 offsets from it."""
     T = np.asarray(T_map_vehicle, dtype=float) @ T_vehicle_sensor

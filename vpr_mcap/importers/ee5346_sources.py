@@ -38,9 +38,12 @@ FILES = {
     "pairs/robotcar_qAutumn_dbNight_easy_final.txt": "495cd3e3124ab5c35498f5e1afb29640c10bf16bd6e78d38217c32795c2d4ed1",
     "pairs/robotcar_qAutumn_dbNight_diff_final.txt": "9bb671a11958f3a61822a7fc28bfeb98f1346c76ffd9d0498e7f88d1a12f4567",
     "pairs/robotcar_qAutumn_dbNight_val_final.txt": "dc86cc622bc02e0ca360fd6954f16e44b5de1dc5b2a52ae5e39477c1d7327aad",
-    "pairs/robotcar_qAutumn_dbSunCloud_easy_final.txt": "a905d863ddd90771556f8ba81b5c3995fa780e2123835285600c81283b09a73c",
-    "pairs/robotcar_qAutumn_dbSunCloud_diff_final.txt": "b13bf25d9632400eb69e623e9874d7470ce2f6010637b644fd1f80503efa0d4f",
-    "pairs/robotcar_qAutumn_dbSunCloud_val_final.txt": "285bd3b0d453f9354b34b0153bbf20a14423fe6a929f45e2b4e650c050e3184b",
+    "pairs/robotcar_qAutumn_dbSunCloud_easy_final.txt":
+        "a905d863ddd90771556f8ba81b5c3995fa780e2123835285600c81283b09a73c",
+    "pairs/robotcar_qAutumn_dbSunCloud_diff_final.txt":
+        "b13bf25d9632400eb69e623e9874d7470ce2f6010637b644fd1f80503efa0d4f",
+    "pairs/robotcar_qAutumn_dbSunCloud_val_final.txt":
+        "285bd3b0d453f9354b34b0153bbf20a14423fe6a929f45e2b4e650c050e3184b",
     "published_features/dbNight_easy.npy": "bdc3b57e475e0792fd0e7f50f62688ee9655c21fc142876b66b93dd860c49b01",
     "published_features/dbNight_diff.npy": "c6d183b44ce625e660153f911fbcbec7ae183a56ce6a2c251ef8a83fbcdfa7a0",
     "published_features/dbNight_val_final.npy": "e5165e37d8ce9a40c7195800dae4d0a622553ebdb92c6fd3e8efb6153e521cdd",

@@ -33,7 +33,8 @@ def topic_log_times(path: str | Path, topic: str) -> np.ndarray:
             summary = make_reader(stream).get_summary()
         except (McapError, EOFError, ValueError) as exc:
             raise InputError(path, f"cannot read the summary ({type(exc).__name__}: {exc})") from None
-        if summary is None or not messages_indexed(summary):  # no summary, chunk or message indexes, or channels not repeated
+        # no summary, chunk or message indexes, or channels not repeated
+        if summary is None or not messages_indexed(summary):
             return _times_by_reading(path, topic)
         channels = [cid for cid, ch in summary.channels.items() if ch.topic == topic]
         offsets = [ci.message_index_offsets[cid] for ci in summary.chunk_indexes for cid in channels

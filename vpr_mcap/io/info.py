@@ -22,7 +22,8 @@ METADATA_VALUE_CHARS = 80  # a longer metadata value (a recorded configuration) 
 
 def iso_utc(ns: int) -> str:
     """A log time (ns since the Unix epoch) as an ISO 8601 UTC time to the millisecond."""
-    when = _dt.datetime.fromtimestamp(ns // 1_000_000_000, _dt.UTC) + _dt.timedelta(microseconds=(ns % 1_000_000_000) // 1000)
+    when = (_dt.datetime.fromtimestamp(ns // 1_000_000_000, _dt.UTC)
+            + _dt.timedelta(microseconds=(ns % 1_000_000_000) // 1000))
     return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
@@ -132,7 +133,8 @@ def _channel_time_ranges(path: Path, summary) -> dict[int, tuple[int, int]]:
     wrong = [getattr(summary.channels.get(c), "topic", f"channel {c}") for c in set(counts) | set(expected)
              if counts.get(c, 0) != expected.get(c, 0)]
     if wrong:
-        raise InputError(path, f"message indexes disagree with the statistics on the message count of {', '.join(wrong)}")
+        raise InputError(path, "message indexes disagree with the statistics on the message count of "
+                               f"{', '.join(wrong)}")
     return ranges
 
 

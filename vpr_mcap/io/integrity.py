@@ -108,7 +108,8 @@ def _check(path: Path, f, size: int, verify: bool) -> FileCheck:
         raise InputError(path, f"damaged at byte {tail}: no MCAP footer there ({truncation(f, size)})")
     if summary_start:
         if not len(MAGIC) + DATA_END_SIZE <= summary_start <= tail:
-            raise InputError(path, f"damaged footer at byte {tail}: summary offset {summary_start} lies outside the file")
+            raise InputError(path, f"damaged footer at byte {tail}: summary offset {summary_start} lies outside "
+                                   "the file")
         if verify and summary_crc:
             crc = _crc_range(f, summary_start, tail)
             crc = zlib.crc32(struct.pack("<BQQQ", opcode, length, summary_start, summary_offset_start), crc)

@@ -42,8 +42,9 @@ def indexed(summary: Summary | None) -> bool:
 
 def messages_indexed(summary: Summary | None) -> bool:
     """:func:`indexed`, and every chunk that holds messages has its message indexes (per-channel log times)."""
-    return summary is not None and indexed(summary) and all(ci.message_index_offsets or (ci.message_start_time == ci.message_end_time == 0)
-                                    for ci in summary.chunk_indexes)
+    return summary is not None and indexed(summary) and all(
+        ci.message_index_offsets or (ci.message_start_time == ci.message_end_time == 0)
+        for ci in summary.chunk_indexes)
 
 
 def metadata_indexed(summary: Summary | None) -> bool:
@@ -144,7 +145,8 @@ def iter_linear(path: str | Path, stream, topics: Iterable[str] | None, start_ns
                 channel = channels.get(record.channel_id) or found.channels[record.channel_id]
                 if wanted is not None and channel.topic not in wanted:
                     continue
-                if (start_ns is not None and record.log_time < start_ns) or (end_ns is not None and record.log_time >= end_ns):
+                if ((start_ns is not None and record.log_time < start_ns)
+                        or (end_ns is not None and record.log_time >= end_ns)):
                     continue
                 yield schemas.get(channel.schema_id) if channel.schema_id else None, channel, record
 

@@ -9,8 +9,9 @@
   silently replace each other's result.
 * :func:`command_outputs`: one command's run: the outputs it declared (each held by a lock beside it, so a
   second run onto the same output is refused at once, or with --overwrite waits for the first), the folders
-  it made, the files it put in place and the ones it replaced. When the command fails (an error or an interrupt) the files it
-  added under its declared outputs are removed, the ones it replaced are put back, and the folders it
+  it made, the files it put in place and the ones it replaced. When the command fails (an error or an
+  interrupt) the files it added under its declared outputs are removed, the ones it replaced are put back,
+  and the folders it
   made are removed when empty; nothing of a concurrent run's is touched.
 """
 

@@ -87,7 +87,8 @@ class _Reader(SeekingReader):
             return super().iter_messages(topics, start_time, end_time, log_time_order, reverse,
                                          starting_at=starting_at, ending_before=ending_before, **bounds)
         if reverse or bounds:
-            raise NotImplementedError("reading a file without a chunk index: only forward, [starting_at, ending_before)")
+            raise NotImplementedError("reading a file without a chunk index: only forward, "
+                                      "[starting_at, ending_before)")
         topics = [topics] if isinstance(topics, str) else topics
         start = starting_at if starting_at is not None else start_time
         end = ending_before if ending_before is not None else end_time

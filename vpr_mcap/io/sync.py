@@ -370,7 +370,8 @@ class FrameSynchroniser:
         for frame in self._frames:
             if frame.T_map_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
                 if isinstance(posed, str):  # GAP
-                    self.problems.skip(self.source, self.cfg.image_topic, frame.time_ns, self._gap_reason(frame.time_ns))
+                    self.problems.skip(self.source, self.cfg.image_topic, frame.time_ns,
+                                       self._gap_reason(frame.time_ns))
                     in_gap.append(frame)
                     continue
                 frame.T_map_vehicle, frame.arc_m = posed
@@ -504,7 +505,8 @@ def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
     return track, static.world_of(frame)
 
 
-def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE, in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
+                    in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (:func:`read_stored_pose_track`'s samples):
     ``T_world_vehicle`` by default, so tracks of different drives compare; as stored with ``in_world=False``."""
     track, T_world_frame = read_stored_pose_track(mcap_path, topic)

@@ -1,8 +1,8 @@
 """Score every method on every pair list: F1, AP, R@100P, PR curves; tables in percent, one decimal.
 
 A method with a trained model (``train``) is scored by the model (the SVM decision value, or another
-verifier's score); any other method by its ``n_matches`` (the paper's baselines). Unlabelled rows (label -1) are left out; a pair list with no
-labelled rows is skipped and named in ``skipped``.
+verifier's score); any other method by its ``n_matches`` (the paper's baselines). Unlabelled rows (label -1)
+are left out; a pair list with no labelled rows is skipped and named in ``skipped``.
 """
 
 from __future__ import annotations

@@ -41,7 +41,8 @@ PAIR_KEY_COLUMNS = ("query_drive", "reference_drive", "query_timestamp", "refere
 
 
 def _image_names(rows: pa.Table, side: str) -> list[str]:
-    drives = rows.column(f"{side}_drive").to_pylist() if f"{side}_drive" in rows.column_names else [None] * rows.num_rows
+    drives = (rows.column(f"{side}_drive").to_pylist() if f"{side}_drive" in rows.column_names
+              else [None] * rows.num_rows)
     times = rows.column(f"{side}_timestamp").to_pylist()
     return [f"{d or ''}@{int(t)}" for d, t in zip(drives, times, strict=True)]
 
@@ -91,7 +92,8 @@ def split_by_place(rows: pa.Table, fraction: float) -> Split:
             test |= here & (times >= start)
     same_place = rows.column("label").to_numpy(zero_copy_only=False) == 1
     held_images = {n for i in np.flatnonzero(test & same_place) for n in (query_names[i], reference_names[i])}
-    shares = np.array([q in held_images or r in held_images for q, r in zip(query_names, reference_names, strict=True)], dtype=bool)
+    shares = np.array([q in held_images or r in held_images
+                       for q, r in zip(query_names, reference_names, strict=True)], dtype=bool)
     return Split(train=~test & ~(shares & same_place), test=test, starts=starts)
 
 

@@ -124,7 +124,8 @@ def _joined(rows: pa.Table, full: pa.Table, method: str, names: set[str]) -> dic
     index = {key: i for i, key in enumerate(zip(other.column("pair_list").to_pylist(),
                                                 other.column("pair_index").to_pylist(), strict=True))}
     where = np.array([index.get(key, -1) for key in zip(rows.column("pair_list").to_pylist(),
-                                                         rows.column("pair_index").to_pylist(), strict=True)], dtype=int)
+                                                         rows.column("pair_index").to_pylist(), strict=True)],
+                     dtype=int)
     found = where >= 0
     out: dict[str, np.ndarray] = {}
     for name in names:
@@ -139,7 +140,8 @@ def _joined(rows: pa.Table, full: pa.Table, method: str, names: set[str]) -> dic
 
 
 def _feature_applies(rows: pa.Table, feature: Feature) -> bool:
-    """A feature applies to a method unless a column it reads is null on every row (ICP columns of a count-only variant)."""
+    """A feature applies to a method unless a column it reads is null on every row (ICP columns of a
+    count-only variant)."""
     return all("@" in c or (c in rows.column_names and rows.column(c).null_count < rows.num_rows)
                for c in feature.columns)
 
@@ -174,7 +176,8 @@ def _subset(columns: Columns, index: np.ndarray) -> dict[str, np.ndarray]:
     return {name: values[index] for name, values in columns.items()}
 
 
-def grouped_folds(y: np.ndarray, groups: np.ndarray, n_folds: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+def grouped_folds(y: np.ndarray, groups: np.ndarray, n_folds: int,
+                  seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
     """(train, test) index pairs: stratified by label, grouped (a group, e.g. a query image, never split)."""
     from sklearn.model_selection import StratifiedGroupKFold
 

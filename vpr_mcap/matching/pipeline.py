@@ -155,8 +155,8 @@ def choice_lines(config: MatchingConfig, method: Method, detector: Detector, det
         off = detector_why if config.detector == "auto" else "detector none configured"
         lines.append(f"detector: off — {off}; the +yolo variants equal the ones without")
     else:
-        lines.append(f"detector: {detector.name}" + (f" ({detector_why})" if detector_why not in ("", "given",
-                                                                                                   "as configured") else ""))
+        lines.append(f"detector: {detector.name}"
+                     + (f" ({detector_why})" if detector_why not in ("", "given", "as configured") else ""))
     return lines
 
 

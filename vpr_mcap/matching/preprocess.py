@@ -68,7 +68,8 @@ def prepare(
     :class:`~vpr_mcap.errors.UnusableMessage` when less than :data:`MIN_IMAGE_SIDE_PX` a side is left."""
     h, w = image.shape[:2]
     if h - bonnet_rows < MIN_IMAGE_SIDE_PX or w < MIN_IMAGE_SIDE_PX:
-        raise UnusableMessage(f"image is {w}x{h} px; without the {bonnet_rows} bonnet rows it is {w}x{h - bonnet_rows}, "
+        raise UnusableMessage(f"image is {w}x{h} px; without the {bonnet_rows} bonnet rows it is "
+                              f"{w}x{h - bonnet_rows}, "
                               f"smaller than the {MIN_IMAGE_SIDE_PX} px a side the extractors need")
     cropped, K1 = crop_bottom(image, K, bonnet_rows)
     out, K2 = resize(cropped, K1, max_side)

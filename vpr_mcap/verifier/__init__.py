@@ -11,5 +11,5 @@ from vpr_mcap.verifier.model import Assessment, Calibration, Linear, Trees, Veri
 from vpr_mcap.verifier.rows import assess_pair, pair_rows
 
 __all__ = ["Assessment", "Calibration", "Columns", "Feature", "Linear", "Trees", "Verifier",
-           "assess_pair", "columns_of_rows", "design_matrix", "failure_fill", "load_verifier", "pair_rows", "parse_feature",
-           "read_json"]
+           "assess_pair", "columns_of_rows", "design_matrix", "failure_fill", "load_verifier", "pair_rows",
+           "parse_feature", "read_json"]

@@ -55,7 +55,8 @@ class Feature:
 
     @property
     def direction(self) -> int:
-        """+1 / -1 / 0: whether a larger value means more likely the same place (log1p and ratio follow the first column)."""
+        """+1 / -1 / 0: whether a larger value means more likely the same place (log1p and ratio follow the
+        first column)."""
         base = ICP_FAILED_FEATURE if self.transform == "icp_failed" else split_method(self.columns[0])[0]
         return DIRECTION.get(base, 0)
 
@@ -156,14 +157,16 @@ def _culprit(columns: Columns, feature: Feature, bad: np.ndarray) -> str:
 
 def design_matrix(columns: Columns, features: Sequence[Feature], fill: Mapping[str, float] | None = None,
                   source: str | Path = "<table>") -> np.ndarray:
-    """(N, len(features)) float64; failed-ICP nulls imputed with ``fill``; any other NaN/inf refused, naming column and method."""
+    """(N, len(features)) float64; failed-ICP nulls imputed with ``fill``; any other NaN/inf refused, naming
+    column and method."""
     out = []
     for feature in features:
         values = feature_values(columns, feature, fill, source)
         bad = ~np.isfinite(values)
         if bad.any():
             name = _culprit(columns, feature, bad)
-            methods = sorted({str(m) for m in np.asarray(columns["method"], dtype=object)[bad]}) if "method" in columns else []
+            methods = (sorted({str(m) for m in np.asarray(columns["method"], dtype=object)[bad]})
+                       if "method" in columns else [])
             where = f" (method {', '.join(methods)})" if methods else ""
             raise InputError(source, f"column {name!r} has {int(bad.sum())} NaN/null/infinite value(s){where}; "
                                      "drop those rows or choose other features")

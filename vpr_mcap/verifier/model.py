@@ -66,7 +66,8 @@ class Trees:
         rows = np.arange(len(x))
         for tree in self.trees:
             feature, threshold = np.asarray(tree["feature"]), np.asarray(tree["threshold"], dtype=float)
-            left, right, value = np.asarray(tree["left"]), np.asarray(tree["right"]), np.asarray(tree["value"], dtype=float)
+            left, right, value = (np.asarray(tree["left"]), np.asarray(tree["right"]),
+                                  np.asarray(tree["value"], dtype=float))
             node = np.zeros(len(x), dtype=int)
             while True:
                 inner = feature[node] >= 0

@@ -115,4 +115,5 @@ def assess_pair(model: Verifier, msg: Decoded) -> tuple[float, float, int, str]:
     result = model.assess(columns, source=f"pair {msg.pair_index}")
     if result.accepted is None:
         return float(result.score[0]), float(result.probability[0]), -1, ""
-    return float(result.score[0]), float(result.probability[0]), int(result.accepted[0]), str(result.decision[0] if result.decision is not None else "")
+    return (float(result.score[0]), float(result.probability[0]), int(result.accepted[0]),
+            str(result.decision[0] if result.decision is not None else ""))

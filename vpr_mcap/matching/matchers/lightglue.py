@@ -88,7 +88,8 @@ class LightGlueMatcher(TorchPlugin):
         super().__init__(**options)
         c = self.config
         if c.features not in WEIGHTS:
-            raise ValueError(f"LightGlue has no weights for features {c.features!r}; choose one of {', '.join(WEIGHTS)}")
+            raise ValueError(f"LightGlue has no weights for features {c.features!r}; "
+                             f"choose one of {', '.join(WEIGHTS)}")
         self.own = None
         if c.fast and c.fused_attention:
             from vpr_mcap.matching.matchers.lightglue_forward import LightGlueNet, LightGlueOptions, load_state_dict

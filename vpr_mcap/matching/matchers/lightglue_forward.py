@@ -201,7 +201,8 @@ class LightGlueNet:
         o = self.options
         m, n = len(kpts0), len(kpts1)
         x0, x1 = self.input_proj(desc0), self.input_proj(desc1)
-        rot0, rot1 = self._rotation(normalize_keypoints(kpts0, size0)), self._rotation(normalize_keypoints(kpts1, size1))
+        rot0, rot1 = (self._rotation(normalize_keypoints(kpts0, size0)),
+                      self._rotation(normalize_keypoints(kpts1, size1)))
         prune = o.width_confidence > 0
         prune_above = PRUNING_MIN_KEYPOINTS.get(self.device.type, -1)
         ind0 = torch.arange(m, device=self.device)
