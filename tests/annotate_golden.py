@@ -158,7 +158,8 @@ def per_query_frame(path: Path) -> dict[str, dict[str, str]]:
     """Detections and submap message of every query frame, by log time."""
     out: dict[str, dict[str, str]] = {}
     for topic, t, msg in iter_messages(path, ["/vpr/detections", "/vpr/submap"]):
-        out.setdefault(str(t), {})[topic] = submap_summary(msg) if topic == "/vpr/submap" else sha(msg.SerializeToString())
+        out.setdefault(str(t), {})[topic] = (submap_summary(msg) if topic == "/vpr/submap"
+                                             else sha(msg.SerializeToString()))
     return out
 
 

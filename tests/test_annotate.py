@@ -164,9 +164,11 @@ def test_pair_files_csv_and_ee5346(run, tmp_path):
     ee.write_text("".join(f"q/{m.query_timestamp // 1000}.jpg, r/{m.reference_timestamp // 1000}.jpg\n" for m in msgs))
     for path, label in ((csv, [1, 1, 1]), (ee, [m.label for m in msgs])):
         out = tmp_path / f"{path.stem}.vpr.mcap"
-        report = annotate(run["drives"]["a"], out, run["drives"]["b"], pairs_file=path, config=_config(run["root"] / "cache"))
+        report = annotate(run["drives"]["a"], out, run["drives"]["b"], pairs_file=path,
+                          config=_config(run["root"] / "cache"))
         got = list(iter_pair_features(out))
-        assert [(g.query_timestamp, g.reference_timestamp) for g in got] == [(m.query_timestamp, m.reference_timestamp) for m in msgs]
+        assert ([(g.query_timestamp, g.reference_timestamp) for g in got]
+                == [(m.query_timestamp, m.reference_timestamp) for m in msgs])
         assert [g.label for g in got] == label  # the file's label wins; else the INS distance labels
         assert report.extractions == 0
 
@@ -201,11 +203,13 @@ def test_provenance_names_version_inputs_sizes_and_content(run, tmp_path):
     a, b = run["drives"]["a"], run["drives"]["b"]
     assert record["tool_version"] == __version__ and record["created_utc"].endswith("+00:00")
     assert (record["query.name"], record["reference.name"]) == (a.name, b.name)
-    assert int(record["query.size_bytes"]) == a.stat().st_size and int(record["reference.size_bytes"]) == b.stat().st_size
+    assert (int(record["query.size_bytes"]) == a.stat().st_size
+            and int(record["reference.size_bytes"]) == b.stat().st_size)
     query_id, reference_id = (f"mcap-content:{check_file(p).content_id}" for p in (a, b))
     assert record["query.content_hash"] == query_id != record["reference.content_hash"] == reference_id
     assert "pairs_file.name" not in record and "model.name" not in record  # automatic pairs, no model
-    assert json.loads(read_metadata(run["out"], "vpr_mcap.annotate")["config"])["matching"]  # the configuration beside it
+    # the configuration beside it
+    assert json.loads(read_metadata(run["out"], "vpr_mcap.annotate")["config"])["matching"]
 
 
 @pytest.mark.parametrize("case", ["bad_timestamp", "missing_input", "bad_ransac"])
@@ -277,7 +281,8 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
     model = train(table, ("n_matches", "sum_euler_deg", "norm_t_m"), "sift+icp")
     model.save(tmp_path / "m.json")
     out = tmp_path / "scored.vpr.mcap"
-    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "m.json", config=_config(run["root"] / "cache"))
+    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "m.json",
+             config=_config(run["root"] / "cache"))
     scores = np.array([m.score for m in iter_pair_features(out)])
     expected = model.score(table_columns(select_rows(table, "sift+icp"), model.parsed_features))
     np.testing.assert_allclose(scores, expected, rtol=1e-12)
@@ -292,7 +297,8 @@ def test_model_scores_each_pair_as_the_exported_row(run, tmp_path):
 
 @pytest.mark.slow
 def test_verifier_probability_and_decision_are_written_and_exported(run, tmp_path):
-    """A calibrated verifier on our own pipeline's features: probability and accept flag per pair, in MCAP and Parquet."""
+    """A calibrated verifier on our own pipeline's features: probability and accept flag per pair, in MCAP and
+    Parquet."""
     from vpr_mcap.learn.export import export_table
     from vpr_mcap.learn.schema import column_as_float
     from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns, train
@@ -305,7 +311,8 @@ def test_verifier_probability_and_decision_are_written_and_exported(run, tmp_pat
     assert model.calibration is not None and model.threshold is not None
     model.save(tmp_path / "v.json")
     out = tmp_path / "verified.vpr.mcap"
-    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "v.json", config=_config(run["root"] / "cache"))
+    annotate(run["drives"]["a"], out, run["drives"]["b"], model_path=tmp_path / "v.json",
+             config=_config(run["root"] / "cache"))
     exported = export_table([out])
     rows = select_rows(exported, "sift+icp+yolo+ransac")
     expected = model.assess(table_columns(select_rows(table, "sift+icp+yolo+ransac"), model.parsed_features))
@@ -518,7 +525,8 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
             drawn[config["topicPath"].split(".")[0]] = contract.SCHEMAS[contract.TOPIC_PAIR_FEATURES]
         elif kind == "Plot":
             for path in config["paths"]:
-                assert {"value", "timestampMethod"} <= set(path) and path["timestampMethod"] in {"receiveTime", "headerStamp"}
+                assert ({"value", "timestampMethod"} <= set(path)
+                        and path["timestampMethod"] in {"receiveTime", "headerStamp"})
                 topic, field = path["value"].split(".", 1)
                 assert field in {f.name for f in PairFeatures.DESCRIPTOR.fields}
                 drawn[topic] = "vpr.PairFeatures"
@@ -528,7 +536,8 @@ def test_foxglove_layout_names_topics_of_an_annotated_file_and_the_fields_its_pa
     for topic, schema in drawn.items():
         assert schemas.get(topic) == schema, topic  # the topic is in the annotated file, with what the panel draws
     # the 3D panel follows a frame of the transform tree; the pair image names no frame at all
-    frames = {f for _, _, tf in iter_messages(run["out"], ["/tf_static", "/tf"]) for f in (tf.parent_frame_id, tf.child_frame_id)}
+    frames = {f for _, _, tf in iter_messages(run["out"], ["/tf_static", "/tf"])
+              for f in (tf.parent_frame_id, tf.child_frame_id)}
     assert layout["configById"]["3D!vprsubmap"]["followTf"] in frames
     assert {img.frame_id for _, _, img in iter_messages(run["out"], ["/vpr/pair_image"])} == {""}
 

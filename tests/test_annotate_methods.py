@@ -173,7 +173,8 @@ def test_model_scores_the_pairs_of_its_own_method(drives, model, runs, tmp_path)
     verifier = load_verifier(model)
     assert lane_models(verifier, ["orb", "sift"]) == [None, verifier]
     assert lane_models(verifier, ["sift-lightglue", "sift"]) == [None, verifier]  # its method, not a prefix
-    with pytest.raises(ValueError, match="model is for method 'sift\\+icp', this run's matcher is 'orb,disk-lightglue'"):
+    with pytest.raises(ValueError, match="model is for method 'sift\\+icp', "
+                                         "this run's matcher is 'orb,disk-lightglue'"):
         lane_models(verifier, ["orb", "disk-lightglue"])
 
 

@@ -166,7 +166,8 @@ def test_a_bad_reference_image_drops_the_pairs_that_need_it(drives, tmp_path, ca
     n = sum(f.reference_timestamp == t for f in clean)
     index = [r.log_time_ns for r in iter_raw_messages(drives.b, [IMAGE])].index(t)
     reference = tampered(drives.b, tmp_path / "b.mcap",
-                         {IMAGE: lambda i, raw, m: [with_data(raw, data=b"\xff\xff\xff\xff\x0f")] if i == index else None})
+                         {IMAGE: lambda i, raw, m: ([with_data(raw, data=b"\xff\xff\xff\xff\x0f")]
+                                                    if i == index else None)})
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
     assert annotate(drives, drives.a, out, reference=reference) == 0
@@ -326,7 +327,8 @@ def test_a_backward_step_of_the_ins_clock_splits_the_track(drives, tmp_path, cap
     between sample 79 and sample 90, and the image and scans in between have no pose and are skipped."""
     poses = [r.log_time_ns for r in iter_raw_messages(drives.a, [POSE])]
     drive = tampered(drives.a, tmp_path / "a.mcap", {
-        POSE: lambda i, raw, m: [with_data(raw, m, log_time_ns=raw.log_time_ns - 300_000_000)] if 80 <= i < 90 else None})
+        POSE: lambda i, raw, m: ([with_data(raw, m, log_time_ns=raw.log_time_ns - 300_000_000)]
+                                 if 80 <= i < 90 else None)})
     gap = (poses[79], poses[90])
     images = [t for t in (r.log_time_ns for r in iter_raw_messages(drive, [IMAGE])) if gap[0] < t < gap[1]]
     scans = [t for t in (r.log_time_ns for r in iter_raw_messages(drive, [LIDAR])) if gap[0] < t < gap[1]]
@@ -375,7 +377,8 @@ def _set_k(m, index: int, value: float) -> None:
      f"{CALIBRATION} is for a 320x240 image, but the {IMAGE} image at {{t}} ns is 160x120"),
     ("negative-focal", lambda m: _set_k(m, 0, -120.0), 3, f"{CALIBRATION} at {{t}} ns: focal length fx=-120"),
     ("zero-focal", lambda m: _set_k(m, 4, 0.0), None, f"{CALIBRATION} at {{t}} ns: focal length fx="),
-    ("nan-principal-point", lambda m: _set_k(m, 2, float("nan")), None, f"{CALIBRATION} at {{t}} ns: K has a non-finite"),
+    ("nan-principal-point", lambda m: _set_k(m, 2, float("nan")), None,
+     f"{CALIBRATION} at {{t}} ns: K has a non-finite"),
     ("negative-principal-point", lambda m: _set_k(m, 5, -3.0), None,
      f"{CALIBRATION} at {{t}} ns: principal point (") ,
     ("no-size", lambda m: (setattr(m, "width", 0), setattr(m, "height", 0)), None,
@@ -490,14 +493,16 @@ def test_export_skips_pair_features_that_do_not_parse_and_says_which_pairs_annot
     capsys.readouterr()
     assert main(["export", str(garbled), "-o", str(out)]) == 0
     err = capsys.readouterr().err
-    assert f"warning: {garbled}: {TOPIC_PAIR_FEATURES} at {t_garbled} ns: its vpr.PairFeatures bytes do not parse" in err
+    assert (f"warning: {garbled}: {TOPIC_PAIR_FEATURES} at {t_garbled} ns: its vpr.PairFeatures bytes do not "
+            "parse") in err
     assert (f"warning: {garbled}: annotate dropped {n_pairs} pair{'s' * (n_pairs > 1)} ({n_pairs} query frame "
             "skipped): they have no row (vpr_mcap.problems lists their pair_index)") in err
     table = pq.read_table(out)
     assert first.pair_index not in set(table.column("pair_index").to_pylist())
     assert set(table.column("pair_index").to_pylist()) == {f.pair_index for f in features(annotated)[1:]}
     record = json.loads(table.schema.metadata[b"vpr_mcap.problems"])
-    assert record["messages_skipped"] == "1" and json.loads(record["pairs_dropped_by_annotate"]) == {str(garbled): n_pairs}
+    assert (record["messages_skipped"] == "1"
+            and json.loads(record["pairs_dropped_by_annotate"]) == {str(garbled): n_pairs})
     assert table.schema.metadata[b"vpr_mcap.schema"] == SCHEMA.metadata[b"vpr_mcap.schema"]
     assert main(["export", str(garbled), "-o", str(tmp_path / "strict.parquet"), "--strict"]) == 2
     assert not (tmp_path / "strict.parquet").exists()

@@ -47,7 +47,8 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
         "annotate": drives.annotate_args(drives.a, drives.b, out, "--max-pairs", "2"),
         "export": ["export", str(drives.annotated), "-o", str(out)],
         "train": ["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp"],
-        "evaluate": ["evaluate", str(drives.parquet), "--model", str(models), "-o", str(out), "--in-sample"],  # its training rows
+        # --in-sample: its training rows
+        "evaluate": ["evaluate", str(drives.parquet), "--model", str(models), "-o", str(out), "--in-sample"],
         "import-ee5346": ["import-ee5346", str(EE5346), "-o", str(out)],
         "reproduce-ee5346": ["reproduce-ee5346", str(EE5346), "-o", str(out)],
         "demo": ["demo", "-o", str(out), "--frames", "8", "--image-size", "64x48", "--matcher", "sift"],
@@ -125,7 +126,8 @@ def test_every_option_has_help_and_a_setting_shows_the_help_declared_on_its_conf
     def declared(config, name: str) -> str:
         return next(f for f in dataclasses.fields(config) if f.name == name).metadata["help"]
 
-    assert shown_help("synth")["--frames"] == declared(synthetic_config(), "frames") + " (>= 1)" == "camera frames (>= 1)"
+    assert (shown_help("synth")["--frames"] == declared(synthetic_config(), "frames") + " (>= 1)"
+            == "camera frames (>= 1)")
     assert shown_help("convert")["--start"] == declared(ConvertConfig, "start_s") + " (>= 0)"
     smoothing = declared(SyncConfig, "smoothing")
     assert smoothing.startswith("INS smoothing") and "sync" in {f.name for f in dataclasses.fields(AnnotateConfig)}
@@ -295,7 +297,8 @@ def test_pair_list_name_and_filter_have_two_names(drives, models, tmp_path, caps
     assert set(pq.read_table(out).column("pair_list").to_pylist()) == {"street"}
     assert main(["train", str(out), "-o", str(tmp_path / "m.json"), "--method", "sift+icp", "--pair-lists", "street",
                  "-q"]) == 0
-    assert main(["train", str(out), "-o", str(tmp_path / "n.json"), "--method", "sift+icp", "--pair-lists", "nope"]) == 2
+    assert main(["train", str(out), "-o", str(tmp_path / "n.json"), "--method", "sift+icp",
+                 "--pair-lists", "nope"]) == 2
     one_error_line(capsys, "nope")
     for cmd in (["export", str(drives.annotated), "-o", str(tmp_path / "x.parquet")],
                 ["train", str(out), "-o", str(tmp_path / "y.json")]):
@@ -345,7 +348,8 @@ def test_signals_stop_with_their_status_one_line_and_no_files(drives, tmp_path, 
     target = tmp_path / "out.mcap"
     done = _run_until_partial(["convert", str(drives.src_a), "-o", str(target), "--workers", "1"], target, sig)
     assert done.returncode == code, done.stderr
-    assert done.stderr.strip().splitlines() == [f"error: interrupted by {sig.name}; the output being written was removed"]
+    assert done.stderr.strip().splitlines() == [
+        f"error: interrupted by {sig.name}; the output being written was removed"]
     assert list(tmp_path.iterdir()) == []
 
 

@@ -143,5 +143,6 @@ def test_config_from_an_annotated_file_repeats_its_vpr_messages_byte_for_byte(dr
     assert [m for m in messages(again) if m[0].startswith("/vpr/")] == vpr  # topic, log time and bytes
     recorded = json.loads(read_metadata(first, "vpr_mcap.annotate")["config"])
     assert recorded["matching"]["matcher"] == "sift" and recorded["matching"]["detector"] in ("none", "yolo")
-    assert main([*base, "-o", str(tmp_path / "x.vpr.mcap"), "--config-from", str(drives.a)]) == 2  # a drive has no record
+    # a drive has no record
+    assert main([*base, "-o", str(tmp_path / "x.vpr.mcap"), "--config-from", str(drives.a)]) == 2
     assert "vpr_mcap.annotate" in _one_error_line(capsys)

@@ -80,7 +80,8 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
     # the local map frame: world axes, origin at the first fix rounded to the metre, placed by /tf_static
     parent, T_world_map, t_map = static.pop("map")
     first = None
-    for line, (t, fix), (_, pose), (_, tf) in zip(lines, by_topic["/ins/fix"], by_topic["/ins/pose"], by_topic["/tf"], strict=True):
+    for line, (t, fix), (_, pose), (_, tf) in zip(lines, by_topic["/ins/fix"], by_topic["/ins/pose"], by_topic["/tf"],
+                                                  strict=True):
         c = line.split(",")
         assert t == int(c[0]) * 1000
         assert (fix.latitude, fix.longitude, fix.altitude) == (float(c[2]), float(c[3]), float(c[4]))
@@ -99,7 +100,8 @@ def check_round_trip(src: Path, mcap: Path, lossless: bool = True) -> dict[str, 
     assert np.abs(codecs.pose_from_msg(by_topic["/ins/pose"][0][1].pose)[:3, 3]).max() <= 0.5
 
     assert static["lms_front"][0] == "vehicle"
-    assert np.allclose(static["lms_front"][1], pose_from_xyzrpy(*map(float, (src / "extrinsics" / "lms_front.txt").read_text().split())))
+    assert np.allclose(static["lms_front"][1],
+                       pose_from_xyzrpy(*map(float, (src / "extrinsics" / "lms_front.txt").read_text().split())))
     assert static["stereo_centre_image"][0] == "stereo_centre"
     assert all(t == times[0] for _, _, t in static.values())
     for topic in ("/lms_front/points", "/ldmrs/points"):  # identity pose, both parts present (Rerun reads null)
@@ -119,7 +121,8 @@ def test_round_trip_lossless(drive, tmp_path):
     assert counts["/tf_static"] == len(EXTRINSICS) + 2  # + the camera's optical frame and world -> map
     meta = read_metadata(out, "vpr_mcap.source")
     assert meta["traversal"] == "2014-12-09-13-21-02" and meta["converter"] == "robotcar"
-    assert (meta["image_width"], meta["image_height"], meta["lossless"], meta["bonnet_rows_cropped"]) == ("32", "24", "true", "0")
+    assert ((meta["image_width"], meta["image_height"], meta["lossless"], meta["bonnet_rows_cropped"])
+            == ("32", "24", "true", "0"))
 
 
 def test_round_trip_on_synthetic_traversal(tmp_path):
@@ -143,7 +146,8 @@ def test_round_trip_jpeg_single_worker(drive, tmp_path):
 
 def test_crop_bottom_keeps_intrinsics_and_records_height(drive, tmp_path):
     out = tmp_path / "drive.mcap"
-    assert main(["convert", str(drive), "-o", str(out), "--lossless", "--crop-bottom", "6", "--sensors", "stereo_centre"]) == 0
+    assert main(["convert", str(drive), "-o", str(out), "--lossless", "--crop-bottom", "6",
+                 "--sensors", "stereo_centre"]) == 0
     msgs = list(iter_messages(out))
     assert {t for t, _, _ in msgs} == {"/stereo/centre/image", "/stereo/centre/camera_info", "/tf_static"}
     ts = source_stamps(drive, "stereo")[0]
@@ -160,7 +164,8 @@ def test_crop_bottom_keeps_intrinsics_and_records_height(drive, tmp_path):
 def test_undistort_samples_the_lut_positions(drive, tmp_path):
     w, h = 32, 24
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-    np.stack([xs.ravel() + 1.0, ys.ravel()]).astype("<f8").tofile(drive / "models" / "stereo_narrow_left_distortion_lut.bin")
+    np.stack([xs.ravel() + 1.0, ys.ravel()]).astype("<f8").tofile(
+        drive / "models" / "stereo_narrow_left_distortion_lut.bin")
     out = tmp_path / "drive.mcap"
     convert(drive, out, ConvertConfig(sensors=("stereo_centre",), undistort=True, lossless=True))
     ts = source_stamps(drive, "stereo")[0]
@@ -176,7 +181,8 @@ def test_undistort_samples_the_lut_positions(drive, tmp_path):
 def test_time_window_and_sensor_choice(drive, tmp_path):
     out = tmp_path / "drive.mcap"
     convert(drive, out, ConvertConfig(sensors=("lms_front", "ins"), start_s=0.1, end_s=0.3))
-    first_us = min(source_stamps(drive, "lms_front")[0], int((drive / "gps/ins.csv").read_text().splitlines()[1].split(",")[0]))
+    first_us = min(source_stamps(drive, "lms_front")[0],
+                   int((drive / "gps/ins.csv").read_text().splitlines()[1].split(",")[0]))
     msgs = list(iter_messages(out))
     data = [(t, lt) for t, lt, _ in msgs if t != "/tf_static"]
     assert {t for t, _ in data} == {"/lms_front/points", "/ins/fix", "/ins/pose", "/tf"}
@@ -333,7 +339,8 @@ def test_raw_velodyne_scans_convert_onto_the_true_geometry(tmp_path):
     cfg = SynthConfig(frames=2, image_size=(64, 48), margin_m=1.0, velodyne_hz=10.0, velodyne_azimuths=360,
                       lidar_range_noise_m=0.0)
     src = write_traversal(tmp_path / "synth", cfg)
-    assert sorted(p.suffix for p in (src / "velodyne_left").iterdir()) == [".png"] * len(list((src / "velodyne_left").iterdir()))
+    assert (sorted(p.suffix for p in (src / "velodyne_left").iterdir())
+            == [".png"] * len(list((src / "velodyne_left").iterdir())))
     out = tmp_path / "velodyne.mcap"
     assert main(["convert", str(src), "-o", str(out), "--sensors", "velodyne_left,velodyne_right,ins"]) == 0
     world = SyntheticWorld.for_traversal(src)

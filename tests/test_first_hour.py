@@ -91,7 +91,8 @@ def test_info_on_a_terminal_is_a_table_in_seconds_with_rounded_rates_and_iso_tim
     lines = text.splitlines()
     assert re.fullmatch(r".*day\.mcap: \d+\.\d MB, \d+ messages on 8 topics in \d+ chunks? \(written by vpr-mcap\)",
                         lines[0]), lines[0]
-    assert re.fullmatch(r"\d+\.\d s of log, 2014-12-09T13:21:\d\d\.\d{3}Z to \d\d:\d\d:\d\d\.\d{3}Z", lines[1]), lines[1]
+    assert re.fullmatch(r"\d+\.\d s of log, 2014-12-09T13:21:\d\d\.\d{3}Z to \d\d:\d\d:\d\d\.\d{3}Z",
+                        lines[1]), lines[1]
     table = [line for line in lines if re.match(r"/\S+ +foxglove\.", line)]
     rows = {line.split()[0]: line.split() for line in table}
     assert rows["/ins/pose"][1:4] == ["foxglove.PoseInFrame", rows["/ins/pose"][2], "50.0"]  # 50.00014... rounded
@@ -128,7 +129,8 @@ def test_plugins_on_a_terminal_is_a_table_and_json_only_when_asked():
 
 @pytest.fixture(scope="module")
 def street(tmp_path_factory) -> dict[str, Path]:
-    """Two 20-frame traversals of one street (SIFT: fast, the same everywhere), annotated, exported as list ``street``."""
+    """Two 20-frame traversals of one street (SIFT: fast, the same everywhere), annotated, exported as list
+    ``street``."""
     root = tmp_path_factory.mktemp("street")
     drives = {}
     for name, seed, offset in (("a", 1, "0"), ("b", 3, "0.5")):
@@ -138,7 +140,8 @@ def street(tmp_path_factory) -> dict[str, Path]:
         drives[name] = root / f"{name}.mcap"
         assert main(["convert", str(folder), "-o", str(drives[name]), "-q"]) == 0
     annotated = root / "ab.vpr.mcap"
-    assert main(["annotate", str(drives["a"]), "--reference", str(drives["b"]), "-o", str(annotated), "--matcher", "sift",
+    assert main(["annotate", str(drives["a"]), "--reference", str(drives["b"]), "-o", str(annotated),
+                 "--matcher", "sift",
                  "--positive-radius", "3", "--negative-radius", "10", "--cache-dir", str(root / "cache"), "-q"]) == 0
     assert main(["export", str(annotated), "-o", str(root / "features.parquet"), "--list-name", "street", "-q"]) == 0
     return {"root": root, **drives, "annotated": annotated, "features": root / "features.parquet",
@@ -209,7 +212,8 @@ def test_train_holdout_keeps_the_end_of_the_route_for_evaluate_and_no_place_on_b
     times = rows.column("query_timestamp").to_numpy()
     assert len(set(times[times >= cut])) == len(set(times)) // 2
     trained = trained_mask(record, rows)
-    assert not (trained & (times >= cut)).any() and trained.sum() == model.summary["n_positive"] + model.summary["n_negative"]
+    assert (not (trained & (times >= cut)).any()
+            and trained.sum() == model.summary["n_positive"] + model.summary["n_negative"])
     # no place on both sides: no image of a held-out same-place pair is in a trained same-place pair
     labels = rows.column("label").to_numpy()
     images = lambda mask: {f"{side}@{t}" for side in ("q", "r") for t in
@@ -249,8 +253,9 @@ def test_the_demo_split_leaves_no_place_on_both_sides():
     rows = []
     for q in range(10):
         for r, label in ((q, 1), (q + 1, 1), ((q + 5) % 10, 0)):
-            rows.append({"pair_list": "street", "pair_index": len(rows), "query_drive": "day", "reference_drive": "night",
-                         "query_timestamp": 1000 + q, "reference_timestamp": 5000 + r, "label": label,
+            rows.append({"pair_list": "street", "pair_index": len(rows), "query_drive": "day",
+                         "reference_drive": "night", "query_timestamp": 1000 + q, "reference_timestamp": 5000 + r,
+                         "label": label,
                          "method": "m", "n_matches": 10})
     lists = np.array(split_pair_lists(build_table(rows), 0.5).column("pair_list").to_pylist())
     q = np.array([r["query_timestamp"] - 1000 for r in rows])
@@ -346,7 +351,8 @@ def test_yolo_off_for_want_of_its_weights_is_said_on_every_run(street, tmp_path)
     weights.mkdir()
     out = tmp_path / "x.vpr.mcap"
     done = cli(["annotate", str(street["a"]), "--reference", str(street["b"]), "-o", str(out), "--max-pairs", "2",
-                "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")], env=child_env(VPR_MCAP_WEIGHTS=str(weights)))
+                "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")],
+               env=child_env(VPR_MCAP_WEIGHTS=str(weights)))
     assert done.returncode == 0, done.stderr
     assert done.stderr.splitlines()[:2] == [
         "matcher: sift", f"detector: off — yolov8n.pt not found in {weights} (put it there to drop dynamic objects); "
@@ -385,8 +391,8 @@ def test_the_loader_s_own_words_for_an_absent_library_are_understood_too(drive, 
     done = cli(["convert", str(next((drive.parent / "src").iterdir())), "-o", str(tmp_path / "x.mcap")], env=env)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
-        "error: cv2 (OpenCV) cannot load the system library libGL.so.1 (cannot open shared object file: No such file or "
-        "directory); on Debian/Ubuntu: apt-get install libgl1 libglib2.0-0"]
+        "error: cv2 (OpenCV) cannot load the system library libGL.so.1 (cannot open shared object file: "
+        "No such file or directory); on Debian/Ubuntu: apt-get install libgl1 libglib2.0-0"]
 
 
 # ---------------------------------------------------------------- item 6: convert's folder and its summary line
@@ -438,8 +444,8 @@ def _pair(fates: list[str], pts_a: list[tuple[float, float]], pts_b: list[tuple[
 
     def frame(points):
         result = FrameResult("d", 1, np.eye(3), (200, 120), 0, (1.0, 1.0),
-                             Features(np.array(points, np.float32), np.zeros((n, 8), np.float32), np.ones(n, np.float32),
-                                      (200, 120)), Detections.empty())
+                             Features(np.array(points, np.float32), np.zeros((n, 8), np.float32),
+                                      np.ones(n, np.float32), (200, 120)), Detections.empty())
         return PreparedFrame(None, result, np.full((n, 3), np.nan), np.zeros(n, np.int8),
                              encode_image(grey, 1, "", lossless=True), (200, 120), "cam")
 
@@ -554,7 +560,8 @@ def test_pair_lists_whose_names_map_to_one_file_name_get_a_figure_each(street, t
     done = cli(["evaluate", str(two), "-o", str(report)])
     assert done.returncode == 0, done.stderr
     figures = sorted(p.name for p in report.glob("pr_*.png"))
-    assert len(figures) == 2 and all(f.startswith("pr_night_easy-") for f in figures), figures  # before: one, overwritten
+    # before: one, overwritten
+    assert len(figures) == 2 and all(f.startswith("pr_night_easy-") for f in figures), figures
     text = (report / "results.md").read_text()
     assert all(f"]({f})" in text for f in figures)
 
@@ -578,7 +585,8 @@ def test_a_label_column_of_another_type_is_one_line_naming_it(street, tmp_path):
             assert line.startswith(f"error: {bad}: column 'label' {said}"), line
             assert not (tmp_path / "r").exists() and not (tmp_path / "m").exists()
     floats = tmp_path / "floats.parquet"  # a float column of 1, 0, -1 (pandas) is read as labels, as before
-    pq.write_table(table.set_column(i, "label", pa.array([float(v) for v in table.column("label").to_pylist()])), floats)
+    pq.write_table(table.set_column(i, "label", pa.array([float(v) for v in table.column("label").to_pylist()])),
+                   floats)
     assert cli(["evaluate", str(floats), "-o", str(tmp_path / "r")]).returncode == 0
 
 

@@ -79,7 +79,8 @@ def regions(path) -> Regions:
     (header_len,) = struct.unpack("<Q", data[9:17])
     footer = len(data) - len(MAGIC) - FOOTER_SIZE
     (summary_start,) = struct.unpack("<Q", data[footer + 9:footer + 17])
-    return Regions(chunk_data, feature_chunks, feature_messages, chunk_headers, message_indexes, metadata, (8, 8 + 9 + header_len),
+    return Regions(chunk_data, feature_chunks, feature_messages, chunk_headers, message_indexes, metadata,
+                   (8, 8 + 9 + header_len),
                    (summary_start, footer), (footer, len(data)), (summary_start - DATA_END_SIZE, summary_start))
 
 
@@ -326,7 +327,8 @@ def test_corrupted_pair_lists_are_refused_by_line_or_read_as_written(drives, tmp
             outcomes[name] = "refused"
             continue
         listed = [line.split(",") for line in data.decode("utf-8-sig").splitlines()[1:] if line.strip()]
-        assert [(x.query_timestamp, x.reference_timestamp) for x in resolved] == [(int(a), int(b)) for a, b, *_ in listed]
+        assert ([(x.query_timestamp, x.reference_timestamp) for x in resolved]
+                == [(int(a), int(b)) for a, b, *_ in listed])
         assert [x.label for x in resolved] == [int(c) if c.strip() in ("0", "1") else x.label
                                               for (*_, c), x in zip(listed, resolved, strict=True)]
         outcomes[name] = "read"

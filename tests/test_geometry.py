@@ -222,7 +222,8 @@ def plane_points(depth: float, u_range: tuple[float, float], step_px: float = 0.
     """Camera-frame points of a fronto-parallel plane at ``depth``, dense in pixel columns ``u_range``."""
     # samples a quarter pixel off the pixel centres, so no sample sits on a rounding boundary
     u, v = np.meshgrid(np.arange(*u_range, step_px) + 0.25, np.arange(0, SIZE[1], step_px) + 0.25)
-    q = np.stack([(u.ravel() - K[0, 2]) / K[0, 0] * depth, (v.ravel() - K[1, 2]) / K[1, 1] * depth, np.full(u.size, depth)], 1)
+    q = np.stack([(u.ravel() - K[0, 2]) / K[0, 0] * depth, (v.ravel() - K[1, 2]) / K[1, 1] * depth,
+                  np.full(u.size, depth)], 1)
     return transform_points(G, q)
 
 
@@ -326,7 +327,8 @@ def test_placed_scans_keep_utm_points_exact_in_the_camera_frame():
     assert np.abs(got[:2000] - reference).max() < 1e-5 and np.array_equal(got[:2000], got[2000:])
     world = (T_world_vehicle @ T_vehicle_lms)[:3, :3] @ points.T
     np.testing.assert_allclose(scan.points(), world.T + (T_world_vehicle @ T_vehicle_lms)[:3, 3], rtol=0, atol=1e-5)
-    old = transform_points(invert(T_world_camera), transform_points(T_world_vehicle @ T_vehicle_lms, points).astype(np.float32))
+    old = transform_points(invert(T_world_camera),
+                           transform_points(T_world_vehicle @ T_vehicle_lms, points).astype(np.float32))
     assert np.abs(old - reference).max() > 0.1  # what float32 world storage did
     assert window_in_frame([], T_world_camera).shape == (0, 3)
 
@@ -360,9 +362,9 @@ def test_smoothing_moves_noisy_ins_towards_the_truth():
 
 
 def test_a_pose_track_drops_repeated_stamps_and_splits_at_a_backward_step():
-    """The recorded order: samples 0-9, sample 9 again, four samples stamped 30 ms early (30-60 ms: the clock stepped back),
-    then samples 10-19. Kept: each time once; the step splits the track between 90 and 100 ms, where no pose is
-    interpolated; elsewhere the poses are the truth's (a car at 8 m/s, turning at 0.5 rad/s)."""
+    """The recorded order: samples 0-9, sample 9 again, four samples stamped 30 ms early (30-60 ms: the clock
+    stepped back), then samples 10-19. Kept: each time once; the step splits the track between 90 and 100 ms,
+    where no pose is interpolated; elsewhere the poses are the truth's (a car at 8 m/s, turning at 0.5 rad/s)."""
     from vpr_mcap.geometry.se3 import pose_from_xyzrpy
     from vpr_mcap.geometry.track import REPEAT, STEP_BACK, PoseTrack
 

@@ -30,7 +30,8 @@ def write_clouds(path, seed: int = 0, traversal: str = "t1", chunk_size: int = 2
         w.add_metadata(METADATA_SOURCE, {"traversal": traversal})
         for i in range(N_CLOUDS):
             pts = rng.normal(size=(100, 3)) * 10
-            w.write("/lms_front/points", codecs.pointcloud_from_array(pts, ["x", "y", "z"], i, "lms"), 10**9 + i * 10**8)
+            w.write("/lms_front/points", codecs.pointcloud_from_array(pts, ["x", "y", "z"], i, "lms"),
+                    10**9 + i * 10**8)
     return path
 
 
@@ -99,7 +100,8 @@ def test_without_verification_the_same_flip_reads_as_wrong_data(clouds, tmp_path
     with verification(False):
         got = [r.data for r in iter_raw_messages(bad)]
     want = [r.data for r in iter_raw_messages(path)]
-    assert len(got) == len(want) and sum(a != b for a, b in zip(got, want, strict=True)) == 1  # silently wrong: why we verify
+    # silently wrong: why we verify
+    assert len(got) == len(want) and sum(a != b for a, b in zip(got, want, strict=True)) == 1
 
 
 def test_chunk_crc_catches_a_flip_in_a_file_without_data_crc(clouds, tmp_path):

@@ -279,7 +279,8 @@ def test_train_to_a_folder_refuses_nan_naming_method_and_column(parquet, tmp_pat
 ])
 def test_train_refuses_the_label_and_identifiers_as_features(parquet, tmp_path, capsys, feature, why):
     out = tmp_path / "m.json"
-    assert main(["train", str(parquet), "-o", str(out), "--method", "pp+icp", "--features", f"n_matches,{feature}"]) == 2
+    assert main(["train", str(parquet), "-o", str(out), "--method", "pp+icp",
+                 "--features", f"n_matches,{feature}"]) == 2
     err = capsys.readouterr().err
     assert f"'{feature}' cannot be a feature" in err and why in err and not out.exists()
     models = tmp_path / "models"

@@ -51,7 +51,8 @@ def test_a_configuration_with_an_unknown_device_or_precision_names_the_section(m
     with pytest.raises(ConfigError) as info:
         from_dict(AnnotateConfig, {"matching": matching})
     assert str(info.value).startswith(message), str(info.value)
-    assert from_dict(AnnotateConfig, {"matching": {"device": "cuda:1", "precision": "bf16"}}).matching.device == "cuda:1"
+    assert from_dict(AnnotateConfig,
+                     {"matching": {"device": "cuda:1", "precision": "bf16"}}).matching.device == "cuda:1"
 
 
 def test_precision_choices():

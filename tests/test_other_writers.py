@@ -39,7 +39,8 @@ def rewrite(src: Path, target: Path, keep=None, order=None, **options) -> Path:
                 key = (r.schema.name, r.schema.encoding, r.schema.data)
                 if key not in schemas:
                     schemas[key] = writer.register_schema(*key)
-                channels[r.topic] = writer.register_channel(r.topic, r.message_encoding, schemas[key], r.channel_metadata)
+                channels[r.topic] = writer.register_channel(r.topic, r.message_encoding, schemas[key],
+                                                            r.channel_metadata)
             writer.add_message(channels[r.topic], r.log_time_ns, r.data, r.publish_time_ns, r.sequence)
         for name, data in list_metadata(src).items():
             writer.add_metadata(name, data)
@@ -53,9 +54,11 @@ def summary_of(info) -> tuple:
 
 
 def _combinations():
-    flags = ("repeat_channels", "repeat_schemas", "use_statistics", "use_summary_offsets", "enable_crcs", "enable_data_crcs")
+    flags = ("repeat_channels", "repeat_schemas", "use_statistics", "use_summary_offsets", "enable_crcs",
+             "enable_data_crcs")
     indexes = {"none": IndexType.NONE, "chunk": IndexType.CHUNK, "message": IndexType.MESSAGE,
-               "chunk+message": IndexType.CHUNK | IndexType.MESSAGE, "metadata": IndexType.METADATA, "all": IndexType.ALL}
+               "chunk+message": IndexType.CHUNK | IndexType.MESSAGE, "metadata": IndexType.METADATA,
+               "all": IndexType.ALL}
     for chunked, compression, index in itertools.product((True, False), ("none", "zstd", "lz4"), indexes):
         if not chunked and (compression != "none" or "chunk" in index or "message" in index):
             continue  # no chunks: compression and chunk/message indexes do not apply
@@ -75,7 +78,8 @@ def test_every_writer_option_combination_is_read_like_the_original(drives, tmp_p
     info says what it says of the original, messages, metadata, counts and image times are the same."""
     start, images = first_ns(drives), topic_log_times(drives.a, IMAGE)[:2]  # 0.2 s of every topic and two images
     original = rewrite(drives.a, tmp_path / "original.mcap", chunk_size=4096,
-                       keep=lambda r: r.log_time_ns < start + 2 * 10**8 or (r.topic == IMAGE and r.log_time_ns in images))
+                       keep=lambda r: (r.log_time_ns < start + 2 * 10**8
+                                       or (r.topic == IMAGE and r.log_time_ns in images)))
     expected = (summary_of(describe(original)), messages(original), list_metadata(original),
                 topic_message_counts(original), topic_log_times(original, IMAGE).tolist())
     assert len(expected[1]) > 20 and len(expected[4]) == 2 and expected[2]

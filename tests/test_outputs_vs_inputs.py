@@ -64,12 +64,14 @@ CASES = {
     "view onto its input": lambda w: ["view", str(w / "a.vpr.mcap"), "-o", str(w / "a.vpr.mcap")],
     "convert into its source folder (a file there)": lambda w: ["convert", str(w / "src"), "-o",
                                                                  str(w / "src" / "stereo.timestamps")],
-    "convert into its source folder (a new file)": lambda w: ["convert", str(w / "src"), "-o", str(w / "src" / "x.mcap")],
+    "convert into its source folder (a new file)": lambda w: ["convert", str(w / "src"),
+                                                              "-o", str(w / "src" / "x.mcap")],
     "submap onto a symlink to its drive": lambda w: ["submap", str(w / "a.mcap"), "-o", str(w / "link.mcap")],
     "annotate onto a hard link of its reference": lambda w: annotate(w, str(w / "hard.mcap")),
     "annotate onto its pair list through ..": lambda w: annotate(w, str(w / "models" / ".." / "pairs.csv"),
                                                                 "--pairs", str(w / "pairs.csv")),
-    "annotate onto its model": lambda w: annotate(w, str(w / "models" / "m.json"), "--model", str(w / "models" / "m.json")),
+    "annotate onto its model": lambda w: annotate(w, str(w / "models" / "m.json"),
+                                                  "--model", str(w / "models" / "m.json")),
     "annotate onto its config": lambda w: annotate(w, str(w / "c.toml"), "--config", str(w / "c.toml")),
     "annotate into the folder of its --config-from": lambda w: annotate(w, str(w / "a.vpr.mcap"), "--config-from",
                                                                        str(w / "a.vpr.mcap")),
@@ -122,13 +124,14 @@ def test_an_output_that_is_an_input_is_refused_before_any_work(work, case, capsy
 
 
 def test_batch_refuses_a_row_output_that_is_the_manifest_the_model_or_another_rows_input(work, capsys):
-    rows = {"the manifest": "jobs.csv", "the model": "models/m.json", "the config": "c.toml", "a pair list": "pairs.csv",
-            "a drive through ..": "models/../b.mcap"}
+    rows = {"the manifest": "jobs.csv", "the model": "models/m.json", "the config": "c.toml",
+            "a pair list": "pairs.csv", "a drive through ..": "models/../b.mcap"}
     for what, output in rows.items():
         (work / "jobs.csv").write_text(f"query,reference,pairs,output\na.mcap,b.mcap,pairs.csv,{output}\n")
         before = snapshot(work)
         capsys.readouterr()
-        code = main(["batch", str(work / "jobs.csv"), "--model", str(work / "models" / "m.json"), "--config", str(work / "c.toml"),
+        code = main(["batch", str(work / "jobs.csv"), "--model", str(work / "models" / "m.json"),
+                     "--config", str(work / "c.toml"),
                      "--matcher", "sift", "--cache-dir", str(work / "cache"), "--overwrite"])
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and "jobs.csv:2" in err[0] and "input" in err[0], (what, err)
@@ -142,7 +145,8 @@ def test_the_check_sees_through_links_and_dot_dot_and_leaves_outputs_alone(tmp_p
     os.link(tmp_path / "in" / "a.bin", tmp_path / "other" / "hard.bin")
     (tmp_path / "ln").symlink_to(tmp_path / "in")
     src = tmp_path / "in" / "a.bin"
-    assert overlap(tmp_path / "other" / "hard.bin", [src]) == f"would overwrite the input {src} (the same file: a link to it)"
+    assert (overlap(tmp_path / "other" / "hard.bin", [src])
+            == f"would overwrite the input {src} (the same file: a link to it)")
     assert overlap(tmp_path / "ln" / "a.bin", [src]) == f"would overwrite the input {src}"
     assert overlap(tmp_path / "other" / ".." / "in" / "new.bin", [tmp_path / "in"]) == \
         f"lies inside the input folder {tmp_path / 'in'}"

@@ -84,7 +84,8 @@ def test_a_pair_listed_twice_is_annotated_once_and_counted(drives, tmp_path, cap
     assert [(f.pair_index, f.query_timestamp, f.reference_timestamp, f.label) for f in got] == [
         (0, q, r, 1), (1, q2, r2, 0)]  # the first line's open label is the later line's
     record = problems_record(out)
-    assert record["pairs_dropped_indexes"] == [2] and record["pairs_dropped_why"] == {"listed twice (annotated once)": 1}
+    assert (record["pairs_dropped_indexes"] == [2]
+            and record["pairs_dropped_why"] == {"listed twice (annotated once)": 1})
 
 
 def test_manifests_share_the_csv_reading_and_its_messages(drives, tmp_path, capsys):

@@ -63,7 +63,8 @@ def test_csv_with_a_utf8_byte_order_mark(tmp_path):
     ("Autumn/14181339²0097164.jpg, Night/1418756902148236.jpg, 1\n", 1,
      "image name 'Autumn/14181339²0097164.jpg' is not '<folder>/<timestamp>.jpg': its timestamp '14181339²0097164' "
      "holds '²', expected the ASCII digits 0-9 (microseconds)"),
-    ("Autumn/1418133900097164.jpg, Night/１４１８７５６９０２１４８２３６.jpg\n", 1, "holds '０', '１', '２' and 7 more, expected the ASCII digits"),
+    ("Autumn/1418133900097164.jpg, Night/１４１８７５６９０２１４８２３６.jpg\n", 1,
+     "holds '０', '１', '２' and 7 more, expected the ASCII digits"),
     ("query_timestamp,reference_timestamp\n1418133900097164000,1418756902148236⁰⁰⁰\n", 2,
      "reference_timestamp '1418756902148236⁰⁰⁰' is not an integer (nanoseconds): it holds '⁰', not only the ASCII "
      "digits 0-9"),
@@ -78,7 +79,8 @@ def test_csv_with_a_utf8_byte_order_mark(tmp_path):
      "('query_timestamp,reference_timestamp,label'), found '1418131265676471000,1418756902148236000,1'"),
     # neither format
     ("hello world\n", 1, "not a pair list: expected a CSV header ('query_timestamp,reference_timestamp,label') or an "
-                         "EE5346 line ('<folder>/<timestamp>.jpg, <folder>/<timestamp>.jpg[, label]'), found 'hello world'"),
+                         "EE5346 line ('<folder>/<timestamp>.jpg, <folder>/<timestamp>.jpg[, label]'), "
+                         "found 'hello world'"),
     # a missing comma, in either format
     ("Autumn/1418133900097164.jpg Night/1418756902148236.jpg, 1\n", 1,
      "expected '<folder>/<timestamp>.jpg, <folder>/<timestamp>.jpg[, label]' (comma-separated), found 2 fields: "

@@ -129,7 +129,8 @@ def third_party(tmp_path, monkeypatch):
     (info / "entry_points.txt").write_text("[vpr_mcap.extractors]\ntoy-patches = toy_vpr_plugins:PatchExtractor\n\n"
                                            "[vpr_mcap.processors]\ntoy-keypoints = toy_vpr_plugins:KeypointCount\n"
                                            "toy-reference-images = toy_vpr_plugins:ReferenceImages\n"
-                                           "toy-reference-images-undeclared = toy_vpr_plugins:UndeclaredReferenceImages\n"
+                                           "toy-reference-images-undeclared = "
+                                           "toy_vpr_plugins:UndeclaredReferenceImages\n"
                                            "toy-sizes-text = toy_vpr_plugins:SizesText\n")
     monkeypatch.syspath_prepend(str(site))
     return site
@@ -222,7 +223,8 @@ def test_a_third_party_processor_is_wired_by_what_it_declares(third_party, tmp_p
     assert len(sizes) == report.n_pairs == 12
     assert sizes == [(t, str(stored[t])) for t, _ in sizes]  # each reference frame's own image, as stored
     counts = topic_message_counts(out)
-    assert counts["/toy/reference_sizes"] == len(texts) and counts["/vpr/matches"] > 0 and "/vpr/pair_image" not in counts
+    assert (counts["/toy/reference_sizes"] == len(texts) and counts["/vpr/matches"] > 0
+            and "/vpr/pair_image" not in counts)
     assert report.seconds["drawing"] == len(texts) > 0  # one second per batch of pairs it was given
 
     report, _, texts, sizes = run("toy-reference-images-undeclared")

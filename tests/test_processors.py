@@ -126,7 +126,8 @@ def test_frames_that_never_come_are_skipped_naming_the_drive_or_with_strict_an_e
 
     stage = FrameMatchingStage(MatchingConfig(matcher="sift", detector="none"), FrameCache(None))
     problems = MessageProblems()
-    chain = [SubmapProcessor(SyncConfig()), FramesProcessor(FramePass(stage), open_drive(drive), [123], problems=problems)]
+    chain = [SubmapProcessor(SyncConfig()),
+             FramesProcessor(FramePass(stage), open_drive(drive), [123], problems=problems)]
     run_processors(drive, None, chain, copy_input=False)
     assert chain[1].skipped == {123} and problems.skipped == {(str(drive), "/stereo/centre/image"): 1}
     assert "never got a pose" in problems.first[(str(drive), "/stereo/centre/image")]

@@ -116,10 +116,12 @@ def test_pair_list_on_stdin(drives, pair_list, tmp_path):
 @pytest.mark.slow
 def test_train_and_evaluate_read_features_and_models_from_fifos(drives, model, fifos, tmp_path):
     trained = tmp_path / "t.json"
-    proc = vpr_mcap("train", str(fifos.make("f.parquet", drives.parquet)), "-o", str(trained), "--method", "sift+icp", "-q")
+    proc = vpr_mcap("train", str(fifos.make("f.parquet", drives.parquet)), "-o", str(trained),
+                    "--method", "sift+icp", "-q")
     assert proc.returncode == 0, proc.stderr.decode()
     assert json.loads(trained.read_text())["scorer"] == json.loads(model.read_text())["scorer"]
-    proc = vpr_mcap("evaluate", str(fifos.make("g.parquet", drives.parquet)), "--model", str(fifos.make("m.json", model)),
+    proc = vpr_mcap("evaluate", str(fifos.make("g.parquet", drives.parquet)),
+                    "--model", str(fifos.make("m.json", model)),
                     "-o", str(tmp_path / "report"), "--json", "-q", "--in-sample")  # the model's own pairs
     assert proc.returncode == 0, proc.stderr.decode()
     assert main(["evaluate", str(drives.parquet), "--model", str(model), "-o", str(tmp_path / "files"), "-q",
@@ -187,6 +189,7 @@ def test_a_folder_given_as_a_pair_list_is_one_line(drives, tmp_path, capsys):
     folder = tmp_path / "lists"
     folder.mkdir()
     shutil.copy(drives.a, tmp_path / "a.mcap")
-    assert main(drives.annotate_args(tmp_path / "a.mcap", drives.b, tmp_path / "o.vpr.mcap", "--pairs", str(folder))) == 2
+    assert main(drives.annotate_args(tmp_path / "a.mcap", drives.b, tmp_path / "o.vpr.mcap",
+                                     "--pairs", str(folder))) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"error: {folder}: is a folder, not a pair list"]

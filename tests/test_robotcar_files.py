@@ -87,7 +87,8 @@ def test_camera_model_and_lut(tmp_path):
         files.read_undistort_maps(files.read_camera_model(tmp_path, "cam").lut_path, 4, 4)
 
 
-def _raw_velodyne_png(path, ranges_raw: np.ndarray, intensities: np.ndarray, azimuth_cdeg: np.ndarray, times: np.ndarray):
+def _raw_velodyne_png(path, ranges_raw: np.ndarray, intensities: np.ndarray, azimuth_cdeg: np.ndarray,
+                      times: np.ndarray):
     """A raw HDL-32E scan built byte by byte from the published layout (written out here, not the writer's):
     rows 0-31 intensity; laser k's range as uint16, low byte in row 32 + 2k, high byte in row 33 + 2k (2 mm
     steps); the azimuth's low / high byte in rows 96 / 97 (0.01 deg); the int64 time's bytes, least

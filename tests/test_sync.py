@@ -74,7 +74,8 @@ def test_pose_tracks_are_in_world_so_drives_compare(drives):
         _, local = read_pose_track(mcap, in_world=False)
         true_t, true_ins = truth(folder, "ins")
         assert np.array_equal(t_ns, true_t)
-        T_vehicle_ins = transform_from_msg(next(m for _, _, m in iter_messages(mcap, ["/tf_static"]) if m.child_frame_id == "ins"))
+        T_vehicle_ins = transform_from_msg(next(m for _, _, m in iter_messages(mcap, ["/tf_static"])
+                                                if m.child_frame_id == "ins"))
         true_vehicle = true_ins @ invert(T_vehicle_ins)
         assert np.abs(world[:, :3, 3] - true_vehicle[:, :3, 3]).max() < 0.3  # INS noise only
         origins.append(world[0, :3, 3] - local[0, :3, 3])
@@ -144,7 +145,8 @@ def test_smoothing_modes_agree_with_the_truth(drives):
     for mode in ("none", "rts", "fixed_lag"):
         frames = list(iter_camera_frames(mcap, SyncConfig(smoothing=mode)))
         assert len(frames) == 3
-        errors[mode] = np.mean([np.linalg.norm(f.T_world_camera[:3, 3] - T[:3, 3]) for f, T in zip(frames, cams, strict=True)])
+        errors[mode] = np.mean([np.linalg.norm(f.T_world_camera[:3, 3] - T[:3, 3])
+                                for f, T in zip(frames, cams, strict=True)])
     assert errors["rts"] < 0.25 and errors["fixed_lag"] < 0.25
     with pytest.raises(ValueError, match="smoothing"):
         SyncConfig(smoothing="kalman")
@@ -359,7 +361,8 @@ def test_cli_submap_and_bad_input(drives, tmp_path):
     from vpr_mcap.io.writer import McapWriter
 
     with McapWriter(no_tf) as writer:
-        copy_messages(mcap, writer, topics=["/ins/pose", "/lms_front/points", "/stereo/centre/image", "/stereo/centre/camera_info"])
+        copy_messages(mcap, writer, topics=["/ins/pose", "/lms_front/points", "/stereo/centre/image",
+                                            "/stereo/centre/camera_info"])
     with pytest.raises(InputError, match="no_tf.mcap.*lms_front"):
         list(iter_camera_frames(no_tf))
     assert main(["submap", str(no_tf), "-o", str(tmp_path / "z.mcap")]) == 2

@@ -96,7 +96,8 @@ def test_layout_and_formats(traversals):
     # models and extrinsics hold the published values (intrinsics scaled to the image size)
     model = (folder / "models" / "stereo_narrow_left.txt").read_text().split("\n")
     fx, fy, cx, cy = map(float, model[0].split())
-    assert np.allclose([fx, fy, cx, cy], [964.828979 / 4, 964.828979 / 4, (643.788025 + 0.5) / 4 - 0.5, (484.407990 + 0.5) / 4 - 0.5], atol=1e-5)
+    assert np.allclose([fx, fy, cx, cy], [964.828979 / 4, 964.828979 / 4, (643.788025 + 0.5) / 4 - 0.5,
+                                          (484.407990 + 0.5) / 4 - 0.5], atol=1e-5)
     G = np.array([[float(v) for v in line.split()] for line in model[1:5]])
     assert np.array_equal(G, [[0, 0, 1, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
     for sensor in ("stereo", "ins", "lms_front", "ldmrs"):
@@ -217,7 +218,8 @@ def test_camera_projection_matches_ray_casting(traversals):
 def test_parked_cars_are_dynamic_and_sensed(traversals):
     a, b = SyntheticWorld(0, seed=0).vehicles(0, 200), SyntheticWorld(0, seed=1).vehicles(0, 200)
     assert len(a.lo) > 5 and len(b.lo) > 5 and not np.array_equal(a.lo, b.lo)
-    assert np.array_equal(SyntheticWorld(0, seed=0).buildings(0, 200).lo, SyntheticWorld(0, seed=1).buildings(0, 200).lo)
+    assert np.array_equal(SyntheticWorld(0, seed=0).buildings(0, 200).lo,
+                          SyntheticWorld(0, seed=1).buildings(0, 200).lo)
     folder = traversals["day"]
     world = SyntheticWorld.for_traversal(folder)
     stamps, poses = read_poses(folder / "ground_truth" / "lms_front_poses.csv")
@@ -378,7 +380,8 @@ def test_same_places_match_and_distant_places_do_not(traversals, query):
 
 # ---------------------------------------------------------------- CLI
 def test_cli_synth(tmp_path):
-    args = ["synth", "-o", str(tmp_path), "--frames", "2", "--image-size", "64x48", "--seed", "3", "--condition", "night"]
+    args = ["synth", "-o", str(tmp_path), "--frames", "2", "--image-size", "64x48", "--seed", "3",
+            "--condition", "night"]
     assert main(args) == 0
     (folder,) = tmp_path.iterdir()
     assert len(list((folder / "stereo" / "centre").glob("*.png"))) == 2
@@ -397,4 +400,5 @@ def test_cli_synth_writes_raw_velodyne_scans_when_asked(tmp_path):
         stamps = (folder / f"velodyne_{side}.timestamps").read_text().split()[::2]
         scans = sorted(p.stem for p in (folder / f"velodyne_{side}").glob("*.png"))
         assert len(scans) > 5 and scans == sorted(stamps)
-        assert cv2.imread(str(folder / f"velodyne_{side}" / f"{scans[0]}.png"), cv2.IMREAD_UNCHANGED).shape == (106, 720)
+        assert cv2.imread(str(folder / f"velodyne_{side}" / f"{scans[0]}.png"),
+                          cv2.IMREAD_UNCHANGED).shape == (106, 720)

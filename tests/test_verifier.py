@@ -34,7 +34,8 @@ from vpr_mcap.verifier import Calibration, Linear, Verifier, design_matrix, load
 from vpr_mcap.verifier.features import feature_values
 
 needs_data = pytest.mark.skipif(not EE5346.is_dir(), reason="EE5346 data not present")
-LOG = ["log1p(n_matches)", "log1p(sum_euler_deg)", "log1p(norm_t_m)", "icp_failed", "n_matches_ransac/n_matches_dynamic"]
+LOG = ["log1p(n_matches)", "log1p(sum_euler_deg)", "log1p(norm_t_m)", "icp_failed",
+       "n_matches_ransac/n_matches_dynamic"]
 METHOD = "pp+icp+yolo+ransac"
 
 
@@ -49,7 +50,8 @@ def _columns(rows, model):
 
 def test_feature_specs_compute_what_they_say():
     columns = {"n_matches": np.array([0.0, 9.0, 99.0]), "n_matches_raw": np.array([0.0, 10.0, 100.0]),
-               "sum_euler_deg": np.array([np.nan, 2.0, np.nan]), "icp_status": np.array(["ok", "ok", "degenerate"], object),
+               "sum_euler_deg": np.array([np.nan, 2.0, np.nan]),
+               "icp_status": np.array(["ok", "ok", "degenerate"], object),
                "method": np.array(["m", "m", "m"], object)}
     ratio = feature_values(columns, parse_feature("n_matches/n_matches_raw"))
     assert ratio.tolist() == [0.0, 0.9, 0.99]  # 0 where the denominator is 0: no matches, no inliers
@@ -113,7 +115,8 @@ def test_boosted_trees_are_monotone_in_the_declared_directions(table):
             moved = x.copy()
             moved[:, column] += step
             change = model.score_matrix(moved) - base
-            assert (direction * change >= 0).all()  # more matches never lowers the score; a larger rotation never raises it
+            # more matches never lowers the score; a larger rotation never raises it
+            assert (direction * change >= 0).all()
     assert model.summary["estimator"].startswith("gbm depth 3, 80 rounds")
 
 
@@ -141,7 +144,8 @@ def test_calibration_and_threshold_come_from_grouped_out_of_fold_scores(table):
         assert not set(groups[train_index]) & set(groups[test_index])
     oof = fold_scores(_columns(rows, model), y, model.parsed_features, config, folds)
     platt = LogisticRegression(C=1e6, max_iter=10_000).fit(oof.reshape(-1, 1), y)
-    assert model.calibration.a == pytest.approx(platt.coef_[0, 0]) and model.calibration.b == pytest.approx(platt.intercept_[0])
+    assert (model.calibration.a == pytest.approx(platt.coef_[0, 0])
+            and model.calibration.b == pytest.approx(platt.intercept_[0]))
     assert model.threshold == operating_threshold(oof, y, 1.0)
     accepted = oof >= model.threshold
     assert y[accepted].all() and model.summary["oof_precision_at_threshold"] == 1.0
@@ -179,7 +183,8 @@ def test_the_cross_protocol_never_looks_at_a_test_list(table, monkeypatch):
     for name in ("label", "n_matches"):  # the label flipped, every method's match counts shuffled
         values = table.column(name).to_numpy(zero_copy_only=False).copy()
         values[is_test] = rng.permutation(values[is_test]) if name != "label" else 1 - values[is_test]
-        scrambled = scrambled.set_column(table.schema.get_field_index(name), name, pa.array(values, table.schema.field(name).type))
+        scrambled = scrambled.set_column(table.schema.get_field_index(name), name,
+                                         pa.array(values, table.schema.field(name).type))
     second = run_protocol(scrambled, [split], svm_methods=[METHOD], source="t", verifiers=searches)
     for key in ("Night", "Night pp+crayon+verifier"):
         assert [r.as_dict() for r in first.selections[key]] == [r.as_dict() for r in second.selections[key]]
@@ -320,7 +325,8 @@ def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
     def frame(points, name):
         drive = Drive(Path(f"{name}.mcap"), name, name, {})
         features = Features(rng.uniform(0, 100, (n, 2)), np.zeros((n, 4), np.float32), np.ones(n), (100, 100))
-        result = FrameResult(name, 1, np.eye(3), (100, 100), 0, (1.0, 1.0), features, Detections(np.zeros((0, 4)), [], []))
+        result = FrameResult(name, 1, np.eye(3), (100, 100), 0, (1.0, 1.0), features,
+                             Detections(np.zeros((0, 4)), [], []))
         return PreparedFrame(drive, result, points, np.zeros(n, np.int8), None, (100, 100), "cam")
 
     matches = np.column_stack([np.arange(n), np.arange(n)])
@@ -332,7 +338,8 @@ def test_pair_features_carry_rmse_3d_points_and_depth_coverage():
                             np.zeros((n, 2)))
     q, r = frame(query_points, "q"), frame(reference_points, "r")
     msg = pair_features(q, r, match, matched_points(q, r, match), "m", 1, 2.0, pair_index=7)
-    # query: rows 0, 4, ..., 36 missing (10); reference: those (it is built from them) plus 1, 6, ..., 36 (8, two shared)
+    # query: rows 0, 4, ..., 36 missing (10); reference: those (it is built from them) plus 1, 6, ..., 36
+    # (8, two shared)
     assert msg.depth_coverage_query == pytest.approx(30 / 40) and msg.depth_coverage_reference == pytest.approx(24 / 40)
     both = np.isfinite(query_points).all(1) & np.isfinite(reference_points).all(1)
     for stage, keep in zip(msg.stages, (np.ones(n, bool), keep_dynamic, keep_ransac), strict=True):

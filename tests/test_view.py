@@ -1,4 +1,5 @@
-"""``vpr-mcap view``: a real annotated drive -> .rrd, read back with the Rerun SDK and checked with ``rerun rrd verify``.
+"""``vpr-mcap view``: a real annotated drive -> .rrd, read back with the Rerun SDK and checked with
+``rerun rrd verify``.
 
 The drive is a tiny synthetic pair of traversals annotated with SIFT and a detector that boxes one known
 rectangle, so the file holds real match fates, boxes, submaps and pair features; each is compared with the
@@ -179,7 +180,8 @@ def test_boxes_are_the_detections_and_hold_the_dynamic_matches(run):
     for t, loop in loops.items():
         xy = np.array([(p.x, p.y) for p in loop.points])
         lo, hi = xy.min(axis=0), xy.max(axis=0)
-        assert np.allclose(centers[t][0], (lo + hi) / 2, atol=1e-3) and np.allclose(half[t][0], (hi - lo) / 2, atol=1e-3)
+        assert (np.allclose(centers[t][0], (lo + hi) / 2, atol=1e-3)
+                and np.allclose(half[t][0], (hi - lo) / 2, atol=1e-3))
         assert labels[t] == ["car 0.90"]
         for positions, ids in zip(matches.get(t, []), classes.get(t, []), strict=True):
             inside = np.all((np.array(positions) > lo + 1) & (np.array(positions) < hi - 1), axis=1)
@@ -360,4 +362,5 @@ def test_the_foxglove_layout_has_the_same_arrangement():
     assert [panels[p]["foxglovePanelTitle"] for p in ("Image!vprquery", "Image!vprpair", "3D!vprsubmap",
                                                        "Plot!vprfeatures")] == list(TITLES.values())
     assert panels["3D!vprsubmap"]["followTf"] == "stereo_centre"
-    assert [p["value"] for p in panels["Plot!vprfeatures"]["paths"]] == [f"{TOPIC_PAIR_FEATURES}.{f}" for f in PLOT_FIELDS]
+    assert ([p["value"] for p in panels["Plot!vprfeatures"]["paths"]]
+            == [f"{TOPIC_PAIR_FEATURES}.{f}" for f in PLOT_FIELDS])

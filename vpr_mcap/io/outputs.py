@@ -11,8 +11,7 @@
   second run onto the same output is refused at once, or with --overwrite waits for the first), the folders
   it made, the files it put in place and the ones it replaced. When the command fails (an error or an
   interrupt) the files it added under its declared outputs are removed, the ones it replaced are put back,
-  and the folders it
-  made are removed when empty; nothing of a concurrent run's is touched.
+  and the folders it made are removed when empty; nothing of a concurrent run's is touched.
 """
 
 from __future__ import annotations
