@@ -222,16 +222,16 @@ DAMAGES = ("truncate", "flip", "zero", "empty", "foreign", "rekeyed")
 @pytest.mark.slow
 def test_corrupted_frame_cache_entries_are_recomputed_and_change_nothing(drives, tmp_path, capsys, caplog):
     clean = [m for m in messages(drives.annotated) if m[0].startswith("/vpr/")]
-    entries = sorted(drives.cache.rglob("*.npz"))
+    entries = sorted(drives.clean_cache.rglob("*.npz"))  # every one the clean run reads: a damage must be seen
     rng = np.random.default_rng(5)
     damaged_total = rejected_total = 0
     for run in range(3):
         cache = tmp_path / f"cache{run}"
-        shutil.copytree(drives.cache, cache)
+        shutil.copytree(drives.clean_cache, cache)
         chosen = rng.choice(len(entries), size=10, replace=False)
         damaged = []
         for i in chosen:
-            path = cache / entries[i].relative_to(drives.cache)
+            path = cache / entries[i].relative_to(drives.clean_cache)
             how = DAMAGES[int(rng.integers(0, len(DAMAGES)))]
             if how == "foreign" and len(list(path.parent.glob("*.npz"))) < 2:
                 how = "flip"
@@ -257,7 +257,7 @@ def test_seeded_byte_damage_of_one_cache_entry(drives, tmp_path):
     from vpr_mcap.matching import FrameCache
     from vpr_mcap.matching.pipeline import check_frame_arrays
 
-    entry = next(p for p in sorted(drives.cache.rglob("*.npz")) if "depth" not in p.parent.name)
+    entry = next(p for p in sorted(drives.clean_cache.rglob("*.npz")) if "depth" not in p.parent.name)
     with np.load(entry) as d:
         identity = json.loads(d["__entry__"].tobytes())
         reference = {k: d[k] for k in d.files if not k.startswith("__")}

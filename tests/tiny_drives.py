@@ -5,6 +5,7 @@ Shared by the CLI and fuzz tests so that the clean runs they compare against cos
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,8 @@ class TinyDrives:
     src_a: Path  # the synthetic RobotCar folder of drive a
     a: Path  # query drive
     b: Path  # reference drive (other seed, 0.5 m to the side)
-    cache: Path  # frame cache warmed by the clean annotate run
+    cache: Path  # frame cache warmed by the clean annotate run (later runs of other tests add to it)
+    clean_cache: Path  # a copy of ``cache`` as the clean run left it: read it, copy it, never write it
     annotated: Path  # a annotated against b
     parquet: Path  # export of ``annotated`` with --list-name tiny
 
@@ -46,8 +48,10 @@ def tiny_drives(tmp_path_factory) -> TinyDrives:
     a, b = root / "a.mcap", root / "b.mcap"
     for folder, drive in zip(folders, (a, b), strict=True):
         assert main(["convert", str(folder), "-o", str(drive), "-q"]) == 0
-    drives = TinyDrives(root, folders[0], a, b, root / "cache", root / "a.vpr.mcap", root / "a.parquet")
+    drives = TinyDrives(root, folders[0], a, b, root / "cache", root / "clean-cache", root / "a.vpr.mcap",
+                        root / "a.parquet")
     assert main(drives.annotate_args(a, b, drives.annotated, "-q")) == 0
+    shutil.copytree(drives.cache, drives.clean_cache)
     assert main(["export", str(drives.annotated), "-o", str(drives.parquet), "--list-name", "tiny", "-q"]) == 0
     _built["drives"] = drives
     return drives
