@@ -30,13 +30,18 @@ if TYPE_CHECKING:  # the context holds the executor, whose workers build their s
 METHOD_TOPICS = (PREPARED, PAIRS)
 
 
+def _repeated(names: list[str]) -> list[str]:
+    """The names that stand more than once in ``names``, sorted."""
+    return sorted({n for n in names if names.count(n) > 1})
+
+
 def matcher_names(matching: MatchingConfig) -> list[str]:
     """The methods ``matching.matcher`` names (comma-separated, in order); a ``ValueError`` naming the option
     for an empty name or one given twice."""
     names = [n.strip() for n in matching.matcher.split(",")]
     if any(not n for n in names):
         raise ValueError(f"matcher: an empty name in {matching.matcher!r}")
-    twice = sorted({n for n in names if names.count(n) > 1})
+    twice = _repeated(names)
     if twice:
         raise ValueError(f"matcher: {', '.join(twice)} given more than once")
     return names
@@ -53,7 +58,7 @@ def method_stages(matching: MatchingConfig, cache: FrameCache) -> list[FrameMatc
     for an unknown name, bad options, or two names that are one method (``auto`` and what it chose)."""
     stages = [FrameMatchingStage(m, cache) for m in method_configs(matching)]
     chosen = [s.method.name for s in stages]
-    twice = sorted({n for n in chosen if chosen.count(n) > 1})
+    twice = _repeated(chosen)
     if twice:
         raise ValueError(f"matcher: {', '.join(twice)} given more than once ({matching.matcher!r})")
     return stages
