@@ -308,6 +308,8 @@ class ProcessPoolPassExecutor(RemotePassExecutor):
             pool.shutdown(wait=False, cancel_futures=True)
             for process in processes:
                 process.terminate()
+            for process in processes:  # reaped here: the pool's own thread then sees them gone and ends
+                process.join(timeout=10)  # (else it polls them until interpreter exit, spinning if another reaped them)
         pool.shutdown(wait=True)
 
 
