@@ -25,6 +25,7 @@ from vpr_mcap.cli_options import (
     ViewOptions,
 )
 from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
+from vpr_mcap.memory import skip_exit_collections, tune_for_batch_job
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
@@ -392,5 +393,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point: the command in a process with a batch job's memory settings
+    (:mod:`vpr_mcap.memory`)."""
+    tune_for_batch_job()
+    status = main()
+    skip_exit_collections()
+    sys.exit(status)

@@ -44,6 +44,7 @@ from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.pipeline import check_frame_arrays
+from vpr_mcap.memory import tune_for_batch_job
 from vpr_mcap.messages import CompressedImage
 
 
@@ -253,6 +254,7 @@ def _start_worker(spec: WorkSpec, threads: int) -> None:
     """Pool-process initializer: build the worker; Ctrl-C is the writer's to handle (it stops the pool)."""
     global _worker
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tune_for_batch_job()  # as the CLI's process (vpr_mcap/memory.py)
     _worker = PassWorker(spec, threads)
 
 

@@ -9,9 +9,14 @@ Most of that is memory traffic, not arithmetic. The same network computed with l
 - channels-last tensors, so oneDNN's convolutions and the upsampling run on contiguous channel vectors;
 - the score head's first 1x1 convolution moved before the upsampling (a linear map commutes with bilinear
   upsampling): 8 channels upsampled instead of 96, and no 128-channel map for the scores;
-- the descriptor map is never built: its 128-vector is computed, normalised, at the pixels the descriptor
-  head reads (3x3 patches around the keypoints and the four corners of each of its 16 bilinear samples),
-  from the four scales as the package's upsampling would give them;
+- the descriptor map is never built: its 128-vector is computed at the pixels the descriptor head reads (3x3
+  patches around the keypoints and the four corners of each of its 16 bilinear samples), from the four
+  scales as the package's upsampling would give them; where it is sampled, its normalisation is a weight
+  of the sample (a bilinear sample of unit vectors is a weighted sum of the raw vectors, each weight
+  divided by its vector's norm), so no (pixels, 128) array is concatenated or divided;
+- the finest scale (a 1x1 convolution and the gate of block 1's output, both pixel-wise) is never built as a
+  full-resolution map either: it is computed where the descriptor head reads it, and for the score head in
+  bands of rows that stay in cache (its first 1x1 convolution applied band by band);
 - non-maximum suppression with separable max pooling (max is separable: the same maxima), and the
   soft-argmax window of each keypoint gathered instead of unfolding the whole map.
 
@@ -30,6 +35,7 @@ import torch
 import torch.nn.functional as F
 
 PAD_TO = 32  # the package pads the image to a multiple of 32 (its coarsest scale), replicating the border
+BAND_ROWS = 8192  # pixels of the finest scale computed at a time for the score head (8192 x 32 floats: 1 MiB)
 
 
 @dataclass
@@ -41,8 +47,21 @@ class AlikedOutput:
     scores: torch.Tensor
 
 
+@dataclass
+class Scales:
+    """The four aggregated scales of the package's descriptor map, each kept as it is cheapest to read: the finest
+    as its input (block 1's output as rows (hp wp, c1) of the padded image, size (hp, wp)), the three coarser ones
+    as gated maps (1, dim/4, h_s, w_s); ``pad`` the (top, left) padding."""
+
+    fine_rows: torch.Tensor
+    size: tuple[int, int]
+    coarse: list[torch.Tensor]
+    pad: tuple[int, int]
+
+
 StateDict = Mapping[str, torch.Tensor]
 BN_EPS = 1e-5  # torch's BatchNorm2d default, which ALIKED's batch norms use
+NORMALIZE_EPS = 1e-12  # F.normalize's default, which the package's dense map uses
 
 
 def fold_batch_norm(sd: StateDict, conv: str, bn: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -184,11 +203,15 @@ class FastAliked:
         sd = {k: v.detach().float() for k, v in sd.items()}
         self.block1 = (Conv(sd, "block1.conv1", "block1.bn1"), Conv(sd, "block1.conv2", "block1.bn2"))
         self.block2, self.block3, self.block4 = (ResBlock(sd, f"block{i}") for i in (2, 3, 4))
-        self.aggregate = [Conv(sd, f"conv{i}") for i in (1, 2, 3, 4)]
+        # the finest scale's 1x1 convolution as a matrix (c1, dim/4); the coarser scales' as convolutions
+        self.fine_w = sd["conv1.weight"][:, :, 0, 0].t().contiguous()
+        self.fine_b = sd.get("conv1.bias")
+        self.aggregate = [Conv(sd, f"conv{i}") for i in (2, 3, 4)]
         # the score head: conv1x1(dim, 8), gate, conv3x3(8, 4), gate, conv3x3(4, 4), gate, conv3x3(4, 1); its first
-        # weights split by the four scales' channels of the package's concatenation
-        self.score_in = [w.contiguous(memory_format=torch.channels_last)
-                         for w in sd["score_head.0.weight"].chunk(4, dim=1)]
+        # weights split by the four scales' channels of the package's concatenation (the finest's as a matrix)
+        score_in = sd["score_head.0.weight"].chunk(4, dim=1)
+        self.score_fine = score_in[0][:, :, 0, 0].t().contiguous()  # (dim/4, 8)
+        self.score_in = [w.contiguous(memory_format=torch.channels_last) for w in score_in[1:]]
         self.score_rest = [Conv(sd, f"score_head.{i}") for i in (2, 4, 6)]
         # the package's DKD: threshold mode (top-k when the threshold is not positive), at most n_limit
         self.radius, self.threshold, self.temperature = nms_radius, detection_threshold, 0.1
@@ -210,9 +233,8 @@ class FastAliked:
         self.device = w0.device
 
     # ------------------------------------------------------------------ dense part
-    def encode(self, image: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor, tuple[int, int]]:
-        """The four aggregated scales (each (1, dim/4, h_s, w_s), gated), the score map (1, 1, H, W) and the
-        (top, left) padding, from an image (1, 3, H, W) in [0, 1]."""
+    def encode(self, image: torch.Tensor) -> tuple[Scales, torch.Tensor]:
+        """The four aggregated scales and the score map (1, 1, H, W) of an image (1, 3, H, W) in [0, 1]."""
         _, _, h, w = image.shape
         (top, bottom), (left, right) = pad_amounts(h), pad_amounts(w)
         x = F.pad(image, [left, right, top, bottom], mode="replicate").contiguous(memory_format=torch.channels_last)
@@ -220,27 +242,42 @@ class FastAliked:
         x2 = self.block2(F.avg_pool2d(x1, 2))
         x3 = self.block3(F.avg_pool2d(x2, 4))
         x4 = self.block4(F.avg_pool2d(x3, 4))
-        scales = [torch.selu_(conv(xs).contiguous(memory_format=torch.channels_last))
-                  for conv, xs in zip(self.aggregate, (x1, x2, x3, x4), strict=True)]
-        size = scales[0].shape[2:]
-        s = F.conv2d(scales[0], self.score_in[0])
-        for xs, wi in zip(scales[1:], self.score_in[1:], strict=True):
-            low = F.conv2d(xs, wi)
-            s = s + F.interpolate(low, size=size, mode="bilinear", align_corners=True)
+        coarse = [torch.selu_(conv(xs).contiguous(memory_format=torch.channels_last))
+                  for conv, xs in zip(self.aggregate, (x2, x3, x4), strict=True)]
+        hp, wp = x1.shape[2:]
+        scales = Scales(x1.permute(0, 2, 3, 1).reshape(hp * wp, -1), (hp, wp), coarse, (top, left))
+        s = self.fine_score(scales.fine_rows).reshape(1, hp, wp, -1).permute(0, 3, 1, 2)  # channels-last
+        for xs, wi in zip(coarse, self.score_in, strict=True):
+            s = s + F.interpolate(F.conv2d(xs, wi), size=(hp, wp), mode="bilinear", align_corners=True)
         for conv in self.score_rest:
             s = conv(torch.selu_(s))
         score_map = torch.sigmoid(s)[:, :, top:top + h, left:left + w]
-        return scales, score_map.contiguous(), (top, left)
+        return scales, score_map.contiguous()
 
-    def descriptor_at(self, scales: list[torch.Tensor], pad: tuple[int, int], ys: torch.Tensor,
-                      xs: torch.Tensor) -> torch.Tensor:
+    def fine_at(self, rows: torch.Tensor) -> torch.Tensor:
+        """The finest scale (gated 1x1 convolution) at pixels given by their block-1 rows (M, c1): (M, dim/4)."""
+        out = rows @ self.fine_w if self.fine_b is None else torch.addmm(self.fine_b, rows, self.fine_w)
+        return torch.selu_(out)
+
+    def fine_score(self, rows: torch.Tensor) -> torch.Tensor:
+        """The score head's first 1x1 convolution of the finest scale at every pixel (hp wp, 8), band by band."""
+        out = rows.new_empty((len(rows), self.score_fine.shape[1]))
+        for start in range(0, len(rows), BAND_ROWS):
+            band = slice(start, start + BAND_ROWS)
+            torch.mm(self.fine_at(rows[band]), self.score_fine, out=out[band])
+        return out
+
+    def parts_at(self, scales: Scales, ys: torch.Tensor, xs: torch.Tensor) -> list[torch.Tensor]:
+        """The four scales of the package's dense descriptor map (before its normalisation) at unpadded pixels
+        (ys, xs): four (M, dim/4), in the order of its concatenation."""
+        yp, xp = ys + scales.pad[0], xs + scales.pad[1]
+        hp, wp = scales.size
+        parts = [self.fine_at(scales.fine_rows.index_select(0, yp * wp + xp))]
+        return parts + [upsampled_at(xs_, (hp, wp), yp, xp) for xs_ in scales.coarse]
+
+    def descriptor_at(self, scales: Scales, ys: torch.Tensor, xs: torch.Tensor) -> torch.Tensor:
         """The package's normalised dense descriptor map read at unpadded pixels (ys, xs): (M, 128)."""
-        yp, xp = ys + pad[0], xs + pad[1]
-        full = scales[0]
-        _, c, hp, wp = full.shape
-        parts = [full.permute(0, 2, 3, 1).reshape(hp * wp, c).index_select(0, yp * wp + xp)]
-        parts += [upsampled_at(xs_, (hp, wp), yp, xp) for xs_ in scales[1:]]
-        return F.normalize(torch.cat(parts, 1), p=2.0, dim=1)
+        return F.normalize(torch.cat(self.parts_at(scales, ys, xs), 1), p=2.0, dim=1)
 
     # ------------------------------------------------------------------ keypoints (the package's DKD)
     def detect(self, score_map: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -279,8 +316,7 @@ class FastAliked:
         return keypoints, scores
 
     # ------------------------------------------------------------------ descriptors (the package's SDDH)
-    def describe(self, scales: list[torch.Tensor], pad: tuple[int, int], size: tuple[int, int],
-                 keypoints: torch.Tensor) -> torch.Tensor:
+    def describe(self, scales: Scales, size: tuple[int, int], keypoints: torch.Tensor) -> torch.Tensor:
         """(N, 128) descriptors of keypoints (N, 2) in normalised coordinates, image (h, w) = ``size``."""
         h, w = size
         n = len(keypoints)
@@ -295,18 +331,22 @@ class FastAliked:
         d = torch.arange(3, device=keypoints.device)
         py = (cy[:, None, None] + d[None, :, None]).expand(n, 3, 3)
         px = (cx[:, None, None] + d[None, None, :]).expand(n, 3, 3)
-        patch = self.descriptor_at(scales, pad, py.reshape(-1), px.reshape(-1)).reshape(n, -1)  # (N, 9 C)
+        patch = self.descriptor_at(scales, py.reshape(-1), px.reshape(-1)).reshape(n, -1)  # (N, 9 C)
         hidden = torch.selu(torch.addmm(self.offset_b0, patch, self.offset_w0))
         offset = torch.addmm(self.offset_b1, hidden, self.offset_w1).clamp(-max_offset, max_offset)
         offset = offset.view(n, 2, self.n_pos).permute(0, 2, 1)  # (N, P, 2) xy
-        # bilinear samples (align_corners, zeros outside) of the normalised map at the offset positions, its
-        # 128-vectors computed once per distinct pixel that a sample reads
+        # bilinear samples (align_corners, zeros outside) of the normalised map at the offset positions: its raw
+        # 128-vectors computed once per distinct pixel that a sample reads, each tap's weight divided by the norm
+        # of the vector it reads (what normalising the vector first would give)
         grid = (2.0 * (kpts.unsqueeze(1) + offset) / wh[None] - 1).reshape(-1, 2)
         gx, gy = (grid[:, 0] + 1) / 2 * (w - 1), (grid[:, 1] + 1) / 2 * (h - 1)
         index, weights = bilinear_taps(gy, gx, h, w)
         unique, inverse = torch.unique(index, return_inverse=True)
-        values = self.descriptor_at(scales, pad, torch.div(unique, w, rounding_mode="trunc"), unique % w)
-        sampled = F.embedding_bag(inverse, values, per_sample_weights=weights, mode="sum")  # (N P, C)
+        parts = self.parts_at(scales, torch.div(unique, w, rounding_mode="trunc"), unique % w)
+        norm = torch.stack([torch.linalg.vector_norm(p, dim=1) for p in parts]).square().sum(0).sqrt()
+        weights = weights / norm.clamp_min(NORMALIZE_EPS)[inverse]
+        sampled = torch.cat([F.embedding_bag(inverse, p, per_sample_weights=weights, mode="sum") for p in parts],
+                            1)  # (N P, C)
         features = torch.selu_(sampled @ self.sample_w).reshape(n, -1)  # (N, P C)
         return F.normalize(features @ self.aggregate_w, p=2.0, dim=1)
 
@@ -314,9 +354,9 @@ class FastAliked:
     def __call__(self, image: torch.Tensor) -> AlikedOutput:
         """Keypoints, descriptors and scores of an image (1, 3, H, W) in [0, 1], as the package's ``extract``."""
         _, _, h, w = image.shape
-        scales, score_map, pad = self.encode(image.to(self.device))
+        scales, score_map = self.encode(image.to(self.device))
         keypoints, scores = self.detect(score_map)
-        descriptors = self.describe(scales, pad, (h, w), keypoints)
+        descriptors = self.describe(scales, (h, w), keypoints)
         wh = torch.tensor([w - 1, h - 1], device=keypoints.device)
         xy = wh * (keypoints + 1) / 2.0
         return AlikedOutput((xy + 0.5) - 0.5, descriptors, scores)
