@@ -4,9 +4,14 @@ Three costs that are no part of the work, measured in one ``annotate`` run (24 f
 about 18 s on this project's 2-core machine; docs/benchmarks.md):
 
 - glibc's malloc serves a block above its mmap threshold (dynamic, at most 32 MiB) with a fresh ``mmap`` and
-  unmaps it when freed, and hands the heap's free top back above its trim threshold. A frame allocates and
-  frees tens of tensors of 10-60 MB, so each frame's come back as new pages that the kernel faults in and zeroes
-  on first touch: about a million page faults, 1.6-1.8 s of system time. :func:`keep_freed_memory` keeps them.
+  unmaps it when freed, hands the heap's free top back above its trim threshold, and gives each thread an
+  arena of its own whose heaps hold no block above 64 MiB. A frame allocates and frees tens of tensors of
+  10-300 MB, so each frame's come back as new pages that the kernel faults in and zeroes on first touch: about
+  a million page faults, 1.6-1.8 s of system time, in that run; 216 000 faults a frame and a fifth of
+  SuperPoint's time at 1280x960 in a worker thread. :func:`keep_freed_memory` keeps them: one arena for every
+  thread (the workers' blocks then obey the same thresholds), blocks up to 1 GiB from the heap, and up to
+  1 GiB of freed memory kept at its top (the resident size stays near the run's peak instead of falling back
+  between frames).
 - Python's full collections walk every object alive; importing torch and scipy makes some 250 000 of them, and
   four full collections during those imports cost about 0.25 s, collecting nothing.
   :func:`fewer_full_collections` runs one after 100 younger collections instead of 10.
@@ -23,16 +28,18 @@ import ctypes.util
 import functools
 import gc
 
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
-MMAP_THRESHOLD = 256 << 20  # blocks up to 256 MiB from the heap (a 1280x960 map of 64 floats, 315 MB: mapped)
-TRIM_THRESHOLD = 512 << 20  # the heap keeps up to 512 MiB of freed memory at its top
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8  # glibc's mallopt parameters (malloc.h)
+MMAP_THRESHOLD = 1 << 30  # blocks up to 1 GiB from the heap (SuperPoint's 64-channel 1280x960 maps: 315 MB)
+TRIM_THRESHOLD = 1 << 30  # the heap keeps up to 1 GiB of freed memory at its top (a frame's worth at 1280x960)
+ARENAS = 1  # one arena for all threads: torch allocates few, large blocks (Python's small objects use pymalloc)
 FULL_COLLECTION_EVERY = 100  # younger (generation 1) collections between two full ones; Python's default is 10
 
 
 @functools.cache
 def keep_freed_memory() -> bool:
-    """Ask the C library's malloc to keep large freed blocks for reuse (once per process); False where it has no
-    ``mallopt`` (not glibc: macOS, musl, Windows) or refuses, and nothing changes."""
+    """Ask the C library's malloc to keep large freed blocks for reuse (once per process, before the worker
+    threads start: a thread's arena is chosen at its first allocation); False where it has no ``mallopt`` (not
+    glibc: macOS, musl, Windows) or refuses."""
     name = ctypes.util.find_library("c")
     try:
         mallopt = ctypes.CDLL(name).mallopt if name else None
@@ -41,7 +48,8 @@ def keep_freed_memory() -> bool:
     if mallopt is None:
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+    settings = ((M_ARENA_MAX, ARENAS), (M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+    return all([bool(mallopt(parameter, value)) for parameter, value in settings])
 
 
 def fewer_full_collections() -> None:
