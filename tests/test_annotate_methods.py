@@ -176,6 +176,9 @@ def test_model_scores_the_pairs_of_its_own_method(drives, model, runs, tmp_path)
     with pytest.raises(ValueError, match="model is for method 'sift\\+icp', "
                                          "this run's matcher is 'orb,disk-lightglue'"):
         lane_models(verifier, ["orb", "disk-lightglue"])
+    with pytest.raises(ValueError, match="this run's matcher is 'sif'"):  # one method: the same rule, no prefix
+        lane_models(verifier, ["sif"])
+    assert lane_models(verifier, ["sift"]) == [verifier]
 
 
 def test_batch_with_several_matchers_writes_what_annotate_writes_and_skips_it_after(drives, tmp_path, monkeypatch):

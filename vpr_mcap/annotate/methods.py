@@ -154,14 +154,12 @@ def lane_chain(contexts: list[AnnotateContext], build: Callable[[AnnotateContext
 
 
 def lane_models(model: Verifier | None, methods: list[str]) -> list[Verifier | None]:
-    """The model that scores each method's pairs: ``model`` for the method it was trained on, None for the
-    others; a ``ValueError`` when it is for none of them."""
+    """The model that scores each method's pairs: ``model`` for the method it was trained on (the method or one
+    of its ``+icp`` variants: ``sift+icp`` scores ``sift``, not ``sif`` or ``sift2``), None for the others; a
+    ``ValueError`` when it is for none of them, before any work (each pair would be refused otherwise)."""
     if model is None:
         return [None] * len(methods)
-    if len(methods) == 1:
-        own = [model if model.method.startswith(methods[0]) else None]
-    else:
-        own = [model if model.method == m or model.method.startswith(m + "+") else None for m in methods]
+    own = [model if model.method == m or model.method.startswith(m + "+") else None for m in methods]
     if not any(own):
         raise ValueError(f"model is for method {model.method!r}, this run's matcher is {','.join(methods)!r}")
     return own
