@@ -12,8 +12,9 @@ of earlier commits (their own ``git worktree``, run with PYTHONPATH pointing the
    folder and removed after; every run imports ``vpr_mcap`` from its own folder (``python -P``, checked
    before the runs). This tree runs as its ``--variants``: ``default`` (no option), ``workers1``
    (``--workers 1``: inline, torch on every core, the serial reference) and ``bf16`` (``--precision bf16``).
-   Reports the wall time of the whole process (imports, model loads, both passes, writing), its CPU seconds,
-   the ratio to each baseline and the 1-minute load average before each run.
+   Reports the wall time of the whole process (imports, model loads, both passes, writing), its CPU seconds
+   (and of them the system seconds, with the minor page faults: what freshly mapped memory costs), the ratio
+   to each baseline and the 1-minute load average before each run.
 2. The pair pass alone: the same runs again on their now warm caches (no frame is extracted).
 3. Agreement: Spearman rank correlation of the per-pair match counts (LightGlue's raw matches, and after
    RANSAC) of every run against each baseline's, and the mean relative change of the raw count.
@@ -94,6 +95,8 @@ class Code:
 class Run:
     wall_s: float
     cpu_s: float
+    system_s: float  # of cpu_s, in the kernel (page faults: vpr_mcap/memory.py)
+    faults: int  # minor page faults of the process
     load: float
     output: Path
     pairs_s: float  # annotate's own "pairs" seconds (work time of the pair pass), from its summary line
@@ -141,7 +144,8 @@ def run_annotate(code: Code, query: Path, reference: Path, out: Path, cache: Pat
         raise RuntimeError(f"{code.label}: annotate failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     found = re.search(r"pairs ([\d.]+) s", " ".join((proc.stdout + proc.stderr).split()))
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return Run(wall, cpu, load, out, float(found.group(1)) if found else math.nan)
+    return Run(wall, cpu, after.ru_stime - before.ru_stime, after.ru_minflt - before.ru_minflt, load, out,
+               float(found.group(1)) if found else math.nan)
 
 
 def drives(root: Path, frames: int, size: tuple[int, int]) -> tuple[Path, Path]:
@@ -186,10 +190,12 @@ def end_to_end(args: argparse.Namespace, root: Path, codes: list[Code], baseline
             best = min(r.wall_s for r in runs(c))
             ratios = [f"{min(r.wall_s for r in runs(b)) / best:.2f}x" for b in baselines]
             rows.append([c.label, " ".join(c.options) or "-", " / ".join(f"{r.wall_s:.1f}" for r in runs(c)),
-                         f"{best:.1f}", f"{min(r.cpu_s for r in runs(c)):.1f}", *ratios, *extra(c),
-                         " / ".join(f"{r.load:.1f}" for r in runs(c))])
-        return markdown(["code", "options", "wall s (each turn)", "best wall s", "CPU s", *[f"vs {b.label}"
-                         for b in baselines], *extra_header, "load before each"], rows)
+                         f"{best:.1f}", f"{min(r.cpu_s for r in runs(c)):.1f}",
+                         f"{min(r.system_s for r in runs(c)):.1f}", f"{min(r.faults for r in runs(c)) / 1e6:.2f} M",
+                         *ratios, *extra(c), " / ".join(f"{r.load:.1f}" for r in runs(c))])
+        return markdown(["code", "options", "wall s (each turn)", "best wall s", "CPU s", "of it system s",
+                         "page faults", *[f"vs {b.label}" for b in baselines], *extra_header, "load before each"],
+                        rows)
 
     agreement = []
     for c in codes:
