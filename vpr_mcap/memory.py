@@ -24,7 +24,6 @@ The CLI's entry point and its pool workers call these; the library itself change
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 import gc
 
@@ -40,16 +39,13 @@ def keep_freed_memory() -> bool:
     """Ask the C library's malloc to keep large freed blocks for reuse (once per process, before the worker
     threads start: a thread's arena is chosen at its first allocation); False where it has no ``mallopt`` (not
     glibc: macOS, musl, Windows) or refuses."""
-    name = ctypes.util.find_library("c")
-    try:
-        mallopt = ctypes.CDLL(name).mallopt if name else None
-    except (OSError, AttributeError):
-        return False
-    if mallopt is None:
+    try:  # the C library already loaded into this process (ctypes.util.find_library would run ldconfig)
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):  # no such symbol; TypeError: Windows takes no None
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     settings = ((M_ARENA_MAX, ARENAS), (M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TRIM_THRESHOLD, TRIM_THRESHOLD))
-    return all([bool(mallopt(parameter, value)) for parameter, value in settings])
+    return all([bool(mallopt(parameter, value)) for parameter, value in settings])  # every one set, then checked
 
 
 def fewer_full_collections() -> None:
