@@ -35,8 +35,8 @@ class PairSelectionConfig:
     """Radii (metres, INS distance between the vehicle positions) and how many pairs per query frame."""
 
     positive_radius_m: float = setting(5.0, ge=0, help="label 1 at most this INS distance, m")
-    negative_radius_m: float = setting(20.0, ge=0, help="label 0 at least this INS distance, m")  # pairs in
-    # between are dropped
+    # pairs between the two radii are dropped
+    negative_radius_m: float = setting(20.0, ge=0, help="label 0 at least this INS distance, m")
     positives: int = setting(1, ge=0)  # nearest reference frames within the positive radius, per query frame
     hard_negatives: int = setting(1, ge=0)  # nearest reference frames beyond the negative radius
     random_negatives: int = setting(1, ge=0)  # random reference frames beyond the negative radius

@@ -56,9 +56,10 @@ GAP = "gap"  # FrameSynchroniser._pose_at: the time falls between two segments o
 class SyncConfig:
     """What to read and how to build each frame's submap."""
 
-    submap_radius_m: float = setting(20.0, gt=0, help="LMS-front scans within this distance along the path, m")  # ahead
-    # and behind; fixed_lag halves the submap error in the camera frame (docs/geometry.md); rts: a pre-pass over
-    # /ins/pose; none: raw INS
+    # scans ahead of the frame and behind it
+    submap_radius_m: float = setting(20.0, gt=0, help="LMS-front scans within this distance along the path, m")
+    # fixed_lag halves the submap error in the camera frame (docs/geometry.md); rts: a pre-pass over /ins/pose;
+    # none: raw INS
     smoothing: Smoothing = setting(Smoothing.FIXED_LAG, help="INS smoothing under the LiDAR submap: fixed_lag "
                                    "(streaming, 1-2 s behind), rts (one more pass), none")
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
