@@ -99,15 +99,16 @@ class InOrder(Generic[T]):
         """The time of the oldest item still queued (what the processor's ``pending_since`` reports)."""
         return self._queue[0][0] if self._queue else None
 
-    def ready(self, wait_all: bool = False) -> list[Finished]:
+    def ready(self, wait_head: bool = False) -> list[Finished]:
         """Items whose jobs are all done, from the head: waits for the head while more than ``limit`` items are
-        queued (or while any is, with ``wait_all``); never returns an item before one queued earlier."""
+        queued (and once, with ``wait_head``); never returns an item before one queued earlier."""
         out = []
         while self._queue:
             time_ns, item, jobs = self._queue[0]
-            if not (wait_all or len(self._queue) > self.limit or all(j.done() for j in jobs)):
+            if not (wait_head or len(self._queue) > self.limit or all(j.done() for j in jobs)):
                 break
             self._queue.popleft()
+            wait_head = False
             results = [j.result() for j in jobs]
             out.append(Finished(time_ns, item, results, sum(j.seconds for j in jobs)))
         return out

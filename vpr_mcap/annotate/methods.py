@@ -15,7 +15,7 @@ method builds no lane: its chain and its output are exactly a single-method run'
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from vpr_mcap.annotate.frames import FramePass, FrameStore
@@ -93,8 +93,9 @@ class ForMethod(Processor):
             return method_topic(topic, self.method)
         return topic
 
-    def _renamed(self, emitted: Iterable[Emitted]) -> list[Emitted]:
-        return [dataclasses.replace(e, topic=self.outer(e.topic)) for e in emitted]
+    def _renamed(self, emitted: Iterable[Emitted]) -> Iterator[Emitted]:
+        """The inner processor's messages on this lane's topics, one by one (a flush hands each on as it is done)."""
+        return (dataclasses.replace(e, topic=self.outer(e.topic)) for e in emitted)
 
     def process(self, topic: str, log_time_ns: int, message: Any) -> Iterable[Emitted]:
         return self._renamed(self.inner.process(self._inner_topics[topic], log_time_ns, message))

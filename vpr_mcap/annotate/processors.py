@@ -25,7 +25,7 @@ window, whatever the pair list); its pictures show the first batch.
 from __future__ import annotations
 
 from collections import Counter, deque
-from collections.abc import Callable, Collection, Iterable
+from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -90,9 +90,9 @@ class FramesProcessor(Processor):
             self.jobs.add(t, None, [self.executor.prepare(self.drive, message)])
         return self._finished()
 
-    def _finished(self, wait_all: bool = False) -> list[Emitted]:
+    def _finished(self, wait_head: bool = False) -> list[Emitted]:
         out = []
-        for done in self.jobs.ready(wait_all):
+        for done in self.jobs.ready(wait_head):
             self.seconds += done.seconds
             self.emitted += 1
             if self.tick:
@@ -109,8 +109,11 @@ class FramesProcessor(Processor):
     def pending_since(self) -> int | None:
         return self.jobs.oldest()
 
-    def flush(self) -> Iterable[Emitted]:
-        out = self._finished(wait_all=True)
+    def flush(self) -> Iterator[Emitted]:
+        """The frames still in work, each handed on as soon as it (and every one before it) is done, so that the
+        next processor starts the first one's pairs while the last is prepared; then the frames that never came."""
+        while len(self.jobs):
+            yield from self._finished(wait_head=True)
         topic = self.frames.sync.image_topic
         for t in sorted(self.missing):
             self.skipped.add(t)
@@ -118,7 +121,6 @@ class FramesProcessor(Processor):
                 self.problems.skip(self.drive.path, topic, t, "never got a pose and its LiDAR window (no INS data "
                                                              "around it?)")
         self.done |= self.missing
-        return out
 
 
 class StoreProcessor(Processor):
@@ -237,14 +239,15 @@ class MatchesProcessor(Processor):
             if len(self.jobs) >= self.window:
                 return
 
-    def _finished(self, wait_all: bool = False) -> list[Emitted]:
+    def _finished(self, wait_head: bool = False) -> list[Emitted]:
         out: list[Emitted] = []
         while self.jobs:
             work, job = self.jobs[0]
-            must_wait = wait_all or len(self.jobs) >= self.window or len(self.queue) > self.frame_limit
+            must_wait = wait_head or len(self.jobs) >= self.window or len(self.queue) > self.frame_limit
             if not (must_wait or job.done()):
                 break
             self.jobs.popleft()
+            wait_head = False
             try:
                 verified = job.result()
             except ModelMismatch as exc:
@@ -274,14 +277,16 @@ class MatchesProcessor(Processor):
     def pending_since(self) -> int | None:
         return self.queue[0].query.timestamp_ns if self.queue else None
 
-    def flush(self) -> Iterable[Emitted]:
-        out = self._finished(wait_all=True)
+    def flush(self) -> Iterator[Emitted]:
+        """The pairs still in work, each batch handed on as soon as it is complete (its picture is drawn and
+        written while later pairs run); then the pairs of query frames that never came."""
+        while self.jobs:
+            yield from self._finished(wait_head=True)
         for t, pairs in self.pairs_by_query.items():
             if t not in self.seen:
                 for index, _ in pairs:
                     self.problems.skip_pair(index, "query frame skipped")
                     self._tick()
-        return out
 
 
 class PairFeaturesProcessor(Processor):
