@@ -13,6 +13,7 @@ import shutil
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import psutil
 import pytest
@@ -28,10 +29,12 @@ from vpr_mcap.annotate.executors import (
     make_executor,
 )
 from vpr_mcap.annotate.jobs import InOrder
+from vpr_mcap.annotate.processors import FramesProcessor
 from vpr_mcap.annotate.worker import set_threads
 from vpr_mcap.cli import main
 from vpr_mcap.io.reader import read_metadata
 from vpr_mcap.matching import MatchingConfig
+from vpr_mcap.processors.base import FRAMES
 
 EPOCH = "1700000000"  # SOURCE_DATE_EPOCH: the provenance time of every run below, so files compare byte for byte
 
@@ -59,7 +62,7 @@ class _Gate:
 
 def test_in_order_gives_back_finished_items_from_the_head_only_and_bounds_what_is_in_flight():
     queue = InOrder(limit=2)
-    jobs = {t: [_Gate(f"{t}a"), _Gate(f"{t}b")] for t in (10, 20, 30)}
+    jobs = {t: [_Gate(f"{t}a"), _Gate(f"{t}b")] for t in (10, 20, 30, 40)}
     for t in (10, 20):
         queue.add(t, f"item{t}", jobs[t])
     assert queue.oldest() == 10
@@ -74,8 +77,38 @@ def test_in_order_gives_back_finished_items_from_the_head_only_and_bounds_what_i
     assert [(d.time_ns, d.item, d.results, d.seconds) for d in done] == [
         (10, "item10", ["10a", "10b"], 1.0), (20, "item20", ["20a", "20b"], 1.0)]
     assert queue.oldest() == 30 and len(queue) == 1
+    queue.add(40, "item40", jobs[40])
     threading.Timer(0.1, lambda: [j.opened.set() for j in jobs[30]]).start()
-    assert [d.time_ns for d in queue.ready(wait_all=True)] == [30] and queue.oldest() is None
+    assert [d.time_ns for d in queue.ready(wait_head=True)] == [30]  # waits for the head only, not for 40
+    assert queue.oldest() == 40
+
+
+class _GatedFramePass:
+    """A frame pass's executor side whose job for each frame is a gate the test opens."""
+
+    capacity = 4
+
+    def __init__(self) -> None:
+        self.gates: dict[int, _Gate] = {}
+
+    def prepare(self, drive, frame) -> _Gate:
+        self.gates[frame.timestamp_ns] = _Gate(f"prepared {frame.timestamp_ns}")
+        return self.gates[frame.timestamp_ns]
+
+
+def test_a_flush_hands_on_each_frame_as_it_is_done_not_once_all_are():
+    """The pairs of a pass's first frames start while its last frame is still prepared (the frame pass's end
+    overlaps the pair pass): flush gives back frame 10 while frame 20's job runs, and frame 20 once it is done."""
+    gated = _GatedFramePass()
+    frames = FramesProcessor(SimpleNamespace(sync=SimpleNamespace(image_topic="/camera")), SimpleNamespace(path="d"),
+                             needed={10, 20}, executor=gated)
+    for t in (10, 20):
+        assert list(frames.process(FRAMES, t, SimpleNamespace(timestamp_ns=t))) == []
+    gated.gates[10].opened.set()
+    threading.Timer(1.0, gated.gates[20].opened.set).start()  # a flush waiting for all would wait for this
+    flushed = iter(frames.flush())
+    assert next(flushed).message == "prepared 10" and not gated.gates[20].done()
+    assert [e.message for e in flushed] == ["prepared 20"] and frames.skipped == set()
 
 
 def _annotate_args(drives, out, cache, *extra):

@@ -29,6 +29,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +44,7 @@ from vpr_mcap.errors import WorkerLost
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
+from vpr_mcap.matching.cores import CoreShare
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.memory import tune_for_batch_job
 from vpr_mcap.messages import CompressedImage
@@ -323,8 +325,9 @@ class ThreadPassExecutor(RemotePassExecutor):
     writer's own stage: the model is loaded once and shared, frames are not copied, and the writer's reading,
     decoding and writing go on beside the jobs. Torch runs ``threads`` intra-op threads (default 1) while the
     pool lives, so each core runs one job instead of every core waiting on every op; results equal those of the
-    inline pass at that thread count (OpenCV's threads follow torch's). A plugin not declared ``thread_safe`` is
-    called one job at a time."""
+    inline pass at that thread count (OpenCV's threads follow torch's). Cores left idle (the last jobs of a
+    pass) are lent to the jobs still running, in the layers whose answers do not depend on the thread count
+    (:mod:`vpr_mcap.matching.cores`). A plugin not declared ``thread_safe`` is called one job at a time."""
 
     name = "threads"
     builds_stage = False  # its threads run the writer's own stage (PassWorker.sharing)
@@ -337,6 +340,7 @@ class ThreadPassExecutor(RemotePassExecutor):
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._worker: PassWorker | None = None
         self._threads_before = (0, 0)  # torch's and OpenCV's threads before the pool started
+        self._cores = CoreShare(self.workers * self.threads, floor=self.threads)  # idle cores lent to running jobs
 
     def bind(self, frames: FramePass, model: Any = None, matching: MatchingConfig | None = None) -> None:
         PassExecutor.bind(self, frames, model, matching)
@@ -361,7 +365,12 @@ class ThreadPassExecutor(RemotePassExecutor):
 
     def submit(self, method: str, *args: Any) -> Job:
         assert self._pool is not None, "submit() before start()"
-        return _FutureJob(self._pool.submit(getattr(self._worker, method), *args))
+        return _FutureJob(self._pool.submit(self._run, getattr(self._worker, method), *args))
+
+    def _run(self, work: Callable[..., Any], *args: Any) -> Any:
+        """A job on a pool thread, counted in the pool's core share (the last jobs of a pass take the idle cores)."""
+        with self._cores.job():
+            return work(*args)
 
     def portable(self, frame: CameraFrame) -> CameraFrame:
         return frame  # the same process: nothing to pickle

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from vpr_mcap.matching.cores import lent_cores
+
 PAD_TO = 32  # the package pads the image to a multiple of 32 (its coarsest scale), replicating the border
 BAND_ROWS = 8192  # pixels of the finest scale computed at a time for the score head (8192 x 32 floats: 1 MiB)
 
@@ -238,9 +240,10 @@ class FastAliked:
         _, _, h, w = image.shape
         (top, bottom), (left, right) = pad_amounts(h), pad_amounts(w)
         x = F.pad(image, [left, right, top, bottom], mode="replicate").contiguous(memory_format=torch.channels_last)
-        x1 = torch.selu_(self.block1[1](torch.selu_(self.block1[0](x))))
-        x2 = self.block2(F.avg_pool2d(x1, 2))
-        x3 = self.block3(F.avg_pool2d(x2, 4))
+        with lent_cores():  # blocks 1 to 3: the same bits at any thread count (block 4's 1152-term sums are not)
+            x1 = torch.selu_(self.block1[1](torch.selu_(self.block1[0](x))))
+            x2 = self.block2(F.avg_pool2d(x1, 2))
+            x3 = self.block3(F.avg_pool2d(x2, 4))
         x4 = self.block4(F.avg_pool2d(x3, 4))
         coarse = [torch.selu_(conv(xs).contiguous(memory_format=torch.channels_last))
                   for conv, xs in zip(self.aggregate, (x2, x3, x4), strict=True)]

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
+from vpr_mcap.matching.cores import lent_cores
 from vpr_mcap.matching.runtime import autocast, native_bf16
 from vpr_mcap.matching.weights import OfficialNetwork, OfficialOptions
 
@@ -165,7 +166,8 @@ class SuperPoint(nn.Module):
         if onednn_layout(image, self.dtype):
             x = image.to_mkldnn(self.dtype) if self.dtype != torch.float32 else image.to_mkldnn()
         for i, name in enumerate(self._encoder_names):
-            x = conv_relu(getattr(self, name), x)  # in place: a full-resolution map is 315 MB at 1280x960
+            with lent_cores():  # oneDNN's convolutions: the same bits at any thread count
+                x = conv_relu(getattr(self, name), x)  # in place: a full-resolution map is 315 MB at 1280x960
             if i in (1, 3, 5):
                 x = max_pool_2x2(x)
         return x
@@ -174,7 +176,8 @@ class SuperPoint(nn.Module):
         """Detector head: softmax over 65 channels, drop the dustbin, depth-to-space -> (B,H,W), float32.
 
         The 1x1 convolution runs in float32 on the dense map (in float32 the path and bits of a NCHW call)."""
-        hidden = conv_relu(self.convPa, x)
+        with lent_cores():  # oneDNN's convolution: the same bits at any thread count (the 1x1 after it is not)
+            hidden = conv_relu(self.convPa, x)
         with torch.autocast(hidden.device.type, enabled=False):  # float32 on every path
             logits = self.convPb(dense_float(hidden))
         prob = F.softmax(logits, dim=1)[:, :64]
@@ -182,7 +185,8 @@ class SuperPoint(nn.Module):
 
     def dense_descriptors(self, x: torch.Tensor) -> torch.Tensor:
         """Descriptor head: (B,256,H/8,W/8), L2-normalised along channels, float32."""
-        hidden = conv_relu(self.convDa, x)
+        with lent_cores():  # as in the detector head
+            hidden = conv_relu(self.convDa, x)
         with torch.autocast(hidden.device.type, enabled=False):
             return F.normalize(self.convDb(dense_float(hidden)), p=2, dim=1)
 

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vpr_mcap.matching.cores import lent_cores
 from vpr_mcap.matching.runtime import autocast
 
 # keypoint counts above which the package prunes points, by device (its CPU and MPS prune always)
@@ -210,7 +211,8 @@ class LightGlueNet:
         for i in range(o.n_layers):
             if len(x0) == 0 or len(x1) == 0:
                 break
-            x0, x1 = self.layer(i, x0, x1, rot0, rot1)
+            with lent_cores():  # products and attention: the same bits at any thread count
+                x0, x1 = self.layer(i, x0, x1, rot0, rot1)
             if i == o.n_layers - 1:
                 continue  # no adaptive depth or width after the last layer
             token0 = token1 = None

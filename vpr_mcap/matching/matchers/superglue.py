@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vpr_mcap.matching.base import Features, Matches, no_matches
+from vpr_mcap.matching.cores import lent_cores
 from vpr_mcap.matching.runtime import autocast
 from vpr_mcap.matching.weights import OfficialNetwork, OfficialOptions
 
@@ -179,7 +180,8 @@ class AttentionalGNN(nn.Module):
         """(M,D), (N,D) token rows through every layer."""
         x = torch.cat([d0, d1])
         for layer, kind in zip(self.layers, self.kinds, strict=True):
-            x = layer(x, len(d0), cross=kind == "cross")
+            with lent_cores():  # products and attention: the same bits at any thread count
+                x = layer(x, len(d0), cross=kind == "cross")
         return x[: len(d0)], x[len(d0):]
 
 
