@@ -2,7 +2,7 @@
 previous commit's code, with the share of the machine's peak each step reaches.
 
     python -m bench.paper [--base ea4ee8b] [--threads N] [--repeat 1] [--frames 3] [--max-pairs 4]
-                          [--skip-steps] [--skip-e2e] [--skip-demo] [--demo-frames 30] [--keep DIR]
+                          [--e2e-repeat 1] [--skip-steps] [--skip-e2e] [--skip-demo] [--demo-frames 30] [--keep DIR]
                           [--official-weights DIR]
 
 The setting: SuperPoint with 4096 keypoints at most, SuperGlue outdoor (18 layers), 100 Sinkhorn iterations,
@@ -473,21 +473,24 @@ def e2e_section(args: argparse.Namespace, base: Path, weights: Path, root: Path)
     env = {"VPR_MCAP_WEIGHTS": str(weights), "OMP_NUM_THREADS": str(args.threads)}
     query, reference = synthetic_drives(root, args.frames, env)
     variants = {args.base: (base, "fp32"), "this tree, fp32": (ROOT, "fp32"), "this tree, bf16": (ROOT, "bf16")}
-    rows, counts, info = [], {}, {}
-    for name, (code, precision) in variants.items():
+    for name, (code, _) in variants.items():
         runs = subprocess.run([sys.executable, "-P", "-c", "import vpr_mcap; print(vpr_mcap.__file__)"], text=True,
                               capture_output=True, env={**os.environ, "PYTHONPATH": str(code)}, check=True).stdout
         if Path(runs.strip()).resolve().parents[1] != code.resolve():
             raise SystemExit(f"the {name} run would import {runs.strip()}, not the code in {code}")
-        cache = root / f"cache-{len(counts)}"
-        out = root / f"out-{len(counts)}.vpr.mcap"
-        wall, cpu, stdout = cli(code, ["annotate", str(query), "--reference", str(reference), "-o", str(out),
-                                       "--matcher", "superpoint-superglue", "--precision", precision,
-                                       "--max-pairs", str(args.max_pairs), "--cache-dir", str(cache),
-                                       "--device", "cpu", "--json"], env)
-        report = json.loads(stdout)
-        counts[name] = pair_counts(out)
-        info[name] = (wall, cpu, report, load_average())
+    rows: list[list[str]] = []
+    counts: dict[str, dict] = {}
+    turns: dict[str, list[tuple[float, float, dict, str]]] = {name: [] for name in variants}
+    for turn in range(args.e2e_repeat):  # the codes in turns, so that a slow spell of the machine hits each
+        for i, (name, (code, precision)) in enumerate(variants.items()):
+            cache, out = root / f"cache-{i}-{turn}", root / f"out-{i}-{turn}.vpr.mcap"
+            wall, cpu, stdout = cli(code, ["annotate", str(query), "--reference", str(reference), "-o", str(out),
+                                           "--matcher", "superpoint-superglue", "--precision", precision,
+                                           "--max-pairs", str(args.max_pairs), "--cache-dir", str(cache),
+                                           "--device", "cpu", "--json"], env)
+            counts[name] = pair_counts(out)
+            turns[name].append((wall, cpu, json.loads(stdout), load_average()))
+    info = {name: min(runs, key=lambda r: r[0]) for name, runs in turns.items()}  # each code's fastest turn
     base_wall, base_cpu = info[args.base][0], info[args.base][1]
     keys = sorted(counts[args.base])
     for name in variants:
@@ -496,13 +499,16 @@ def e2e_section(args: argparse.Namespace, base: Path, weights: Path, root: Path)
         ref = [counts[args.base][k][0] for k in keys]
         equal = sum(a == b for a, b in zip(raw, ref, strict=True))
         change = np.mean([abs(a - b) / max(b, 1) for a, b in zip(raw, ref, strict=True)])
-        rows.append([name, f"{wall:.0f}", f"{cpu:.0f}", f"**{base_wall / wall:.2f}x**", f"{base_cpu / cpu:.2f}x",
+        each = " / ".join(f"{r[0]:.0f}" for r in turns[name])
+        rows.append([name, each, f"{wall:.0f}", f"{cpu:.0f}", f"**{base_wall / wall:.2f}x**", f"{base_cpu / cpu:.2f}x",
                      f"{equal}/{len(keys)}", f"{100 * change:.1f} %", f"{sum(raw)}", load])
     frames, pairs = found(info[args.base][2], "n_frames"), found(info[args.base][2], "n_pairs")
     head = (f"`vpr-mcap annotate --matcher superpoint-superglue` on two synthetic {SIZE[0]}x{SIZE[1]} drives of "
             f"{args.frames} frames (day, and night 2 m to the side), {pairs} pairs over {frames} frames, each code "
-            f"from an empty cache in its own process, OMP_NUM_THREADS={args.threads}")
-    return head + "\n\n" + markdown(["code", "wall s", "CPU s", "wall vs base", "CPU vs base",
+            f"from an empty cache in its own process, OMP_NUM_THREADS={args.threads}; {args.e2e_repeat} turn(s), "
+            f"the best of each code compared")
+    return head + "\n\n" + markdown(["code", "wall s (each turn)", "best wall s", "CPU s", "wall vs base",
+                                     "CPU vs base",
                                      "pairs with the base's raw match count", "mean abs. change of raw matches",
                                      "raw matches, all pairs", "load average after"], rows)
 
@@ -559,6 +565,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--base", default="ea4ee8b", help="the commit to compare against")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: the cores)")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each step table (best)")
+    ap.add_argument("--e2e-repeat", type=int, default=1, help="turns of the end-to-end runs (best of each code)")
     ap.add_argument("--frames", type=int, default=3, help="frames per synthetic drive (end to end)")
     ap.add_argument("--max-pairs", type=int, default=4)
     ap.add_argument("--demo-frames", type=int, default=30)
