@@ -4,9 +4,10 @@ The pool runs one job per core at one torch thread each: no op waits on another 
 than the pool has cores (the last frames of a pass, the last pairs of a run, a run of three pairs), a job may
 take the idle cores, but only inside a stack of layers whose answers do not depend on torch's thread count,
 one layer at a time (:func:`lent_cores`). Matrix products with at most 512 terms a sum, fused
-attention and SuperPoint's convolutions are such layers here; a matrix-vector product or a long sum is not
-(oneMKL splits it by threads), so the transport, the heads and the descriptor sampling keep the job's own
-threads. The answers are thus the same bits however the cores were shared (tests/test_cores.py).
+attention and oneDNN's direct convolutions are such layers here; a matrix-vector product, a long sum or a
+1x1 convolution on a dense map is not (oneMKL and oneDNN split those sums by thread), so the transport,
+SuperPoint's 1x1 heads and ALIKED's block 4 and descriptor head keep the job's own threads. The answers are
+thus the same bits however the cores were shared (tests/test_cores.py, in float32 and bfloat16).
 """
 
 from __future__ import annotations
