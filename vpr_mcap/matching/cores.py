@@ -35,7 +35,8 @@ class CoreShare:
     def job(self) -> Iterator[None]:
         """One job on this thread: counted while it runs, started at ``floor`` threads, its layer stacks free to
         take their share (:func:`lent_cores`)."""
-        torch.get_num_threads()  # a thread's first call sets its count from the process's latest: do it before ours
+        # a thread's first call sets its count from the process's latest set_num_threads, whichever thread made
+        # it: get_num_threads makes that first call before we compare
         if torch.get_num_threads() != self.floor:
             torch.set_num_threads(self.floor)
         with self._lock:
