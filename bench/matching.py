@@ -24,6 +24,7 @@ import torch
 
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig, NoDetector, get_method
 from vpr_mcap.matching.preprocess import resize
+from vpr_mcap.memory import tune_for_batch_job
 from vpr_mcap.timing import Timer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache-matcher", default="aliked-lightglue")
     ap.add_argument("--write", type=Path, help="replace the '## Matching' section of this markdown file")
     args = ap.parse_args(argv)
+    tune_for_batch_job()  # the memory settings the commands run with: a full-resolution map is not faulted in anew
     torch.set_num_threads(args.threads)
     full = [load("day0.jpg"), load("day1.jpg")]
     small = [resize(im, K, 640)[0] for im in full]

@@ -21,7 +21,8 @@ counts carry no place information), so its AP and R@100P compare precisions, not
 2. **Steps**, on the two real RobotCar frames (1280x800, the bonnet already cut): every step of the frame
    pass (extract) and of the pair pass (match), timed inside the real ``extract``/``match`` of each code
    by wrapping its functions by name: ``--base`` (a ``git archive`` of that commit, in a child process
-   whose PYTHONPATH points there), this tree in fp32 and in bf16. Each step's FLOPs and memory traffic are
+   whose PYTHONPATH points there), this tree in fp32 and in bf16, each child with the memory settings its
+   code's commands run with (``vpr_mcap.memory``, where the code has it). Each step's FLOPs and memory traffic are
    estimated from the shapes; GFLOP/s or GB/s and the % of the measured peak follow.
 3. **End to end**: ``vpr-mcap annotate --matcher superpoint-superglue`` on two synthetic 1280x960 drives
    (``vpr-mcap synth --image-size 1280x960``, day and night), each code from an empty cache in its own
@@ -251,6 +252,12 @@ def steps_child(args: argparse.Namespace) -> int:
 
     from vpr_mcap.matching import get_method
 
+    try:  # the process settings the code's own commands run with (older code has none: it ran without them)
+        from vpr_mcap.memory import tune_for_batch_job
+    except ImportError:
+        pass
+    else:
+        tune_for_batch_job()
     torch.set_num_threads(args.threads)
     times: dict[str, list[float]] = {}
     method = get_method("superpoint-superglue", {"weights_dir": args.weights, "download": False},
