@@ -30,6 +30,7 @@ import os
 import pickle
 import signal
 from collections.abc import Callable
+from concurrent.futures.process import BrokenProcessPool  # the name: the submodule is not an attribute until imported
 from dataclasses import dataclass
 from typing import Any
 
@@ -278,7 +279,7 @@ class _FutureJob:
     def result(self) -> Any:
         try:
             return self.future.result()
-        except concurrent.futures.process.BrokenProcessPool as exc:
+        except BrokenProcessPool as exc:
             raise WorkerLost(f"a worker process died (killed, or out of memory?): {exc}") from None
 
 
