@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -109,6 +111,22 @@ def test_a_flush_hands_on_each_frame_as_it_is_done_not_once_all_are():
     flushed = iter(frames.flush())
     assert next(flushed).message == "prepared 10" and not gated.gates[20].done()
     assert [e.message for e in flushed] == ["prepared 20"] and frames.skipped == set()
+
+
+def test_a_jobs_own_error_comes_out_as_itself_in_a_process_that_never_imported_the_process_pool():
+    """A worker's error (a calibration that cannot be right) is the error the user sees, not an AttributeError of
+    the clause that tells a dead worker process apart (the threads executor never imports that module)."""
+    probe = ("import concurrent.futures, sys\n"
+             "from vpr_mcap.annotate.executors import _FutureJob\n"
+             "future = concurrent.futures.Future()\n"
+             "future.set_exception(ValueError('calib.yaml: focal length 0'))\n"
+             "try:\n"
+             "    _FutureJob(future).result()\n"
+             "except ValueError as exc:\n"
+             "    print(type(exc).__name__, exc)\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "ValueError calib.yaml: focal length 0"
 
 
 def _annotate_args(drives, out, cache, *extra):
