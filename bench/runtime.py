@@ -43,7 +43,7 @@ class PlainSuperPoint(torch.nn.Module):
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = image
-        for i, name in enumerate(["conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"]):
+        for i, name in enumerate(self.net._encoder_names):  # pooled after the 2nd, 4th and 6th, as encode()
             x = F.relu(getattr(self.net, name)(x))
             if i in (1, 3, 5):
                 x = F.max_pool2d(x, 2, 2)
