@@ -116,7 +116,7 @@ def test_a_flush_hands_on_each_frame_as_it_is_done_not_once_all_are():
 def test_a_jobs_own_error_comes_out_as_itself_in_a_process_that_never_imported_the_process_pool():
     """A worker's error (a calibration that cannot be right) is the error the user sees, not an AttributeError of
     the clause that tells a dead worker process apart (the threads executor never imports that module)."""
-    probe = ("import concurrent.futures, sys\n"
+    probe = ("import concurrent.futures\n"
              "from vpr_mcap.annotate.executors import _FutureJob\n"
              "future = concurrent.futures.Future()\n"
              "future.set_exception(ValueError('calib.yaml: focal length 0'))\n"
