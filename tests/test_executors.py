@@ -188,8 +188,10 @@ def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
     folder = _interrupt_at_the_first_pair(drives, tmp_path, ProcessPoolPassExecutor(2), note_workers)
     assert list(folder.iterdir()) == []
     assert len(workers) >= 2
-    gone, alive = psutil.wait_procs(workers, timeout=10)
-    assert alive == []
+    # at once, and without reaping them here (a second reaper left the pool's thread polling them for ever):
+    # every worker reaped by the pool, and the pool's own thread ended, when the executor closes
+    assert [w.pid for w in workers if w.is_running()] == []
+    assert not [t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread"]
 
 
 def _learned_inline_at_one_thread(drives, tmp_path):

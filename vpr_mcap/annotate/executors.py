@@ -29,6 +29,8 @@ import multiprocessing
 import os
 import pickle
 import signal
+import threading
+import warnings
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool  # the name: the submodule is not an attribute until imported
 from dataclasses import dataclass
@@ -309,13 +311,31 @@ class ProcessPoolPassExecutor(RemotePassExecutor):
         if pool is None:
             return
         if abort:  # queued work is dropped and running work killed: the output it was for is being removed
-            processes = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for process in processes:
-                process.terminate()
-            for process in processes:  # reaped here: the pool's own thread then sees them gone and ends
-                process.join(timeout=10)  # (else it polls them until interpreter exit, spinning if another reaped them)
+            _kill_pool(pool)
         pool.shutdown(wait=True)
+
+
+def _kill_pool(pool: concurrent.futures.ProcessPoolExecutor, grace_s: float = 5.0) -> None:
+    """Drop ``pool``'s queued work, kill its workers (SIGTERM, SIGKILL after ``grace_s``) and return once
+    multiprocessing has reaped every one and the pool's own thread has ended. Nothing of the pool outlives the
+    call: a thread left behind is joined by the interpreter at exit, which then waits for as long as the thread
+    polls a worker that someone else reaped (CI's pytest hung after its summary line, twice)."""
+    # the stdlib has no public way to wait for them after shutdown(wait=False) (typeshed mistypes the thread)
+    thread: threading.Thread | None = getattr(pool, "_executor_manager_thread", None)
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(grace_s)
+        if process.exitcode is None:  # a worker that handles or ignores SIGTERM
+            process.kill()
+            process.join()
+    if thread is not None:
+        thread.join(grace_s)  # every worker is gone, so the thread sees its pool broken and ends
+        if thread.is_alive():  # said, not raised: the run is already stopping on an error or Ctrl-C
+            warnings.warn(f"vpr-mcap: the process pool's thread still runs {grace_s:g} s after its workers were "
+                          "killed; this process may not exit", RuntimeWarning, stacklevel=2)
 
 
 # ---------------------------------------------------------------- threads of this process
