@@ -12,10 +12,11 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-import threading
 
 import psutil
 import pytest
+
+from tests.pools import pool_threads, pool_workers
 
 if "PYTEST_XDIST_WORKER" in os.environ:  # set before any test module imports torch
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -29,19 +30,8 @@ if "PYTEST_XDIST_WORKER" in os.environ:  # set before any test module imports to
 _leftover_exit: list[int] = []
 
 
-def _pool_leftovers() -> tuple[list[threading.Thread], list[psutil.Process]]:
-    """Process-pool threads still running in this process, and its pool workers (spawned children) still alive."""
-    threads = [t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread" and t.is_alive()]
-    workers = []
-    for child in psutil.Process().children():
-        with contextlib.suppress(psutil.Error):
-            if "spawn_main" in " ".join(child.cmdline()) and child.status() != psutil.STATUS_ZOMBIE:
-                workers.append(child)
-    return threads, workers
-
-
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    threads, workers = _pool_leftovers()
+    threads, workers = pool_threads(), pool_workers()
     if not (threads or workers):
         return
     for worker in workers:  # their pool's thread may end once they are gone

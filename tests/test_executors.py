@@ -21,6 +21,7 @@ import psutil
 import pytest
 import torch
 
+from tests.pools import pool_threads, pool_workers
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.executors import (
@@ -183,7 +184,7 @@ def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
     workers: list[psutil.Process] = []
 
     def note_workers():
-        workers.extend(p for p in psutil.Process().children() if "spawn_main" in " ".join(p.cmdline()))
+        workers.extend(pool_workers())
 
     folder = _interrupt_at_the_first_pair(drives, tmp_path, ProcessPoolPassExecutor(2), note_workers)
     assert list(folder.iterdir()) == []
@@ -191,7 +192,7 @@ def test_an_interrupted_pool_run_leaves_no_file_and_no_worker(drives, tmp_path):
     # at once, and without reaping them here (a second reaper left the pool's thread polling them for ever):
     # every worker reaped by the pool, and the pool's own thread ended, when the executor closes
     assert [w.pid for w in workers if w.is_running()] == []
-    assert not [t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread"]
+    assert pool_threads() == []
 
 
 def _learned_inline_at_one_thread(drives, tmp_path):
