@@ -45,7 +45,9 @@ import numpy as np
 import torch
 
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-from vpr_mcap.annotate.executors import ExecutorConfig, available_cores, make_executor
+from vpr_mcap.annotate.config import ExecutorConfig
+from vpr_mcap.annotate.executor_choice import make_executor
+from vpr_mcap.annotate.executors import available_cores
 from vpr_mcap.annotate.worker import set_threads
 from vpr_mcap.choices import Condition, Executor
 from vpr_mcap.io.plugins import convert

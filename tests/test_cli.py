@@ -115,7 +115,7 @@ def shown_help(command: str) -> dict[str, str]:
 def test_every_option_has_help_and_a_setting_shows_the_help_declared_on_its_configuration_field():
     """A setting's help is declared once, beside the configuration field it sets (``setting(help=...)``), and
     shown with the field's limits: the same words wherever two commands set the same field."""
-    from vpr_mcap.annotate.run import AnnotateConfig
+    from vpr_mcap.annotate.config import AnnotateConfig
     from vpr_mcap.io.plugins import ConvertConfig
     from vpr_mcap.io.sync import SyncConfig
     from vpr_mcap.io.synthesizers import synthetic_config

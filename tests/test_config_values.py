@@ -15,7 +15,7 @@ import pytest
 
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig
-from vpr_mcap.annotate.executors import ExecutorConfig
+from vpr_mcap.annotate.config import ExecutorConfig
 from vpr_mcap.annotate.run import recorded_config
 from vpr_mcap.choices import ClassWeight, Condition, Executor, Precision, RansacMethod, Smoothing, VerifierKind, what
 from vpr_mcap.cli import main

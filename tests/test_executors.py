@@ -24,13 +24,9 @@ import torch
 from tests.pools import pool_threads, pool_workers
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
-from vpr_mcap.annotate.executors import (
-    ExecutorConfig,
-    PassExecutor,
-    ProcessPoolPassExecutor,
-    ThreadPassExecutor,
-    make_executor,
-)
+from vpr_mcap.annotate.config import ExecutorConfig
+from vpr_mcap.annotate.executor_choice import make_executor
+from vpr_mcap.annotate.executors import PassExecutor, ProcessPoolPassExecutor, ThreadPassExecutor
 from vpr_mcap.annotate.jobs import InOrder
 from vpr_mcap.annotate.processors import FramesProcessor
 from vpr_mcap.annotate.worker import set_threads

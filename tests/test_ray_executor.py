@@ -17,7 +17,7 @@ import pytest
 from tests.tiny_drives import tiny_drives
 from vpr_mcap.annotate import AnnotateConfig, PairSelectionConfig, annotate
 from vpr_mcap.annotate.batch import read_manifest, run_batch
-from vpr_mcap.annotate.executors import ExecutorConfig
+from vpr_mcap.annotate.config import ExecutorConfig
 from vpr_mcap.errors import WorkerLost
 
 ray = pytest.importorskip("ray")

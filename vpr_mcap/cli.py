@@ -185,7 +185,7 @@ def batch_cmd(
     Idempotent: an output made from the same inputs and settings is kept; one made otherwise is refused
     unless --overwrite. A row that fails leaves no output; the others go on, and the exit status is 2."""
     from vpr_mcap.annotate.batch import as_dict, outcome, read_manifest, run_batch
-    from vpr_mcap.annotate.executors import make_executor
+    from vpr_mcap.annotate.executor_choice import make_executor
 
     config, executor = options.config(), execution.config()
     ui.output(output or manifest.parent, container=True, inputs=())  # a folder; its finished outputs stay

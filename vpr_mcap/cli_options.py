@@ -88,7 +88,7 @@ class AnnotateOptions(MatchingOptions):
     """The configuration of annotate and batch: a file (--config) or a recorded run (--config-from), and the
     options that override single fields of it; and the model that scores the pairs."""
 
-    CONFIG: ClassVar[str] = "vpr_mcap.annotate.run:AnnotateConfig"
+    CONFIG: ClassVar[str] = "vpr_mcap.annotate.config:AnnotateConfig"
     # annotate's own words: it takes several methods (annotate/methods.py), where the field names one
     matcher: str | None = setting("the method, or several comma-separated run in one pass (sift,orb: each pair's "
                                   "features per method; auto: the best one available offline; see `vpr-mcap plugins`)",
@@ -109,8 +109,10 @@ class AnnotateOptions(MatchingOptions):
 
     def config(self) -> Any:
         """The AnnotateConfig: the file's (or the recorded one, or the defaults) with the options given over it."""
-        from vpr_mcap.annotate.run import AnnotateConfig, recorded_config
-        from vpr_mcap.config import load_config, override
+        from vpr_mcap.annotate.config import AnnotateConfig
+        from vpr_mcap.annotate.run import recorded_config
+        from vpr_mcap.config import override
+        from vpr_mcap.io.config_file import load_config
 
         if self.config_file is not None and self.config_from is not None:
             raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
@@ -123,7 +125,7 @@ class AnnotateOptions(MatchingOptions):
 class ExecutorOptions(OptionGroup):
     """Where annotate's passes run; never changes what is written."""
 
-    CONFIG: ClassVar[str] = "vpr_mcap.annotate.executors:ExecutorConfig"
+    CONFIG: ClassVar[str] = "vpr_mcap.annotate.config:ExecutorConfig"
     workers: int | None = setting()
     executor: str | None = setting(choices=Executor)
     ray_address: str | None = setting()

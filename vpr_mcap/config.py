@@ -22,7 +22,6 @@ import functools
 import json
 import logging
 import math
-import tomllib
 import types
 import typing
 from collections.abc import Callable, Iterable
@@ -31,8 +30,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from vpr_mcap.choices import what
-from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import read_input
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -150,47 +147,12 @@ def _in_limits(value: float, limits: typing.Mapping[str, Any]) -> None:
             raise ValueError(f"must be {words} {limits[name]}, not {shown(value)}")
 
 
-def read_config_file(path: str | Path) -> dict[str, Any]:
-    """The table in a ``.toml`` or ``.json`` file; a file that does not parse is an :class:`InputError`."""
-    path = Path(path)
-    kind = path.suffix.lower()[1:]
-    if kind not in ("toml", "json"):
-        raise InputError(path, "a configuration file is .toml or .json")
-    raw = read_input(path, "configuration file").data  # read once: a pipe works
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})") from None
-    try:
-        data = tomllib.loads(text) if kind == "toml" else parse_json(text)
-    except ValueError as exc:  # TOMLDecodeError, JSONDecodeError, an integer too long to read, nesting
-        raise InputError(path, f"not valid {kind.upper()}: {_first_sentence(exc)}") from None
-    except RecursionError:
-        raise InputError(path, f"not valid {kind.upper()}: nested too deeply") from None
-    if not isinstance(data, dict):
-        raise InputError(path, "the configuration must be a table (an object) of keys")
-    return data
-
-
 def parse_json(text: str) -> Any:
     """``json.loads``; JSON nested too deeply for the parser is a ValueError like any other bad JSON."""
     try:
         return json.loads(text)
     except RecursionError:
         raise ValueError("nested too deeply") from None
-
-
-def _first_sentence(exc: Exception) -> str:
-    """The parser's message without its advice to programmers (``...; use sys.set_int_max_str_digits()``)."""
-    return str(exc).split("; use sys.", 1)[0].splitlines()[0]
-
-
-def load_config(cls: type[T], path: str | Path) -> T:
-    """``cls`` from the file at ``path``; any bad key or value is one :class:`InputError` naming it."""
-    try:
-        return from_dict(cls, read_config_file(path))
-    except ConfigError as exc:
-        raise InputError(path, str(exc)) from None
 
 
 def from_dict(cls: type[T], data: Any, key: str = "", received: bool = False) -> T:

@@ -35,7 +35,7 @@ TOPIC_DETECTIONS = "/vpr/detections"  # dynamic-object boxes over the query imag
 TOPIC_PAIR_IMAGE = "/vpr/pair_image"  # query | reference pictures with match lines
 TOPIC_PAIR_FEATURES = "/vpr/pair_features"  # one vpr.PairFeatures per pair: what export reads
 TOPIC_SUBMAP = "/vpr/submap"  # the LiDAR submap of a frame, in its camera frame
-# an annotate run of several matchers (annotate/methods.py) writes each method's matches, pair images and pair
+# an annotate run of several matchers (annotate/lanes.py) writes each method's matches, pair images and pair
 # features on the topic with the method as a last level: /vpr/pair_features/sift, /vpr/matches/orb, ...
 
 

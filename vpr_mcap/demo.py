@@ -28,7 +28,8 @@ import pyarrow as pa
 import pyarrow.compute
 
 from vpr_mcap.annotate import AnnotateConfig, AnnotateReport, PairSelectionConfig, annotate
-from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
+from vpr_mcap.annotate.config import ExecutorConfig
+from vpr_mcap.annotate.executor_choice import make_executor
 from vpr_mcap.choices import Smoothing, VerifierKind
 from vpr_mcap.config import check, setting
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX, TOPIC_PAIR_IMAGE

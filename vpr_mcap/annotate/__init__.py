@@ -7,13 +7,9 @@ See ``docs/annotate.md``; the topic and metadata names are in :mod:`vpr_mcap.con
 """
 
 from vpr_mcap.annotate.candidates import LabelledPair, PairSelectionConfig, automatic_pairs, read_track
-from vpr_mcap.annotate.executors import ExecutorConfig, make_executor
-from vpr_mcap.annotate.run import (
-    AnnotateConfig,
-    AnnotateReport,
-    annotate,
-    default_cache_dir,
-)
+from vpr_mcap.annotate.config import AnnotateConfig, ExecutorConfig, default_cache_dir
+from vpr_mcap.annotate.executor_choice import make_executor
+from vpr_mcap.annotate.run import AnnotateReport, annotate
 
 __all__ = [
     "AnnotateConfig",

@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from vpr_mcap import __version__
+from vpr_mcap.annotate.config import AnnotateConfig, default_cache_dir
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.methods import method_stages
-from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, default_cache_dir, run_record
+from vpr_mcap.annotate.run import AnnotateReport, annotate, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file

@@ -13,19 +13,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from vpr_mcap.annotate.candidates import LabelledPair
+from vpr_mcap.annotate.config import AnnotateConfig
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore
 from vpr_mcap.matching import FrameMatchingStage
 from vpr_mcap.processors.base import StreamContext
 from vpr_mcap.verifier import Verifier
-
-if TYPE_CHECKING:  # run.py builds the context from its configuration; no import cycle at run time
-    from vpr_mcap.annotate.run import AnnotateConfig
 
 # progress(step, done, total): step is "pairs", "frames <drive>" or "pairs matched"
 Progress = Callable[[str, int, int | None], None]

@@ -33,7 +33,6 @@ import threading
 import warnings
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool  # the name: the submodule is not an attribute until imported
-from dataclasses import dataclass
 from typing import Any
 
 from vpr_mcap.annotate.candidates import LabelledPair
@@ -41,8 +40,6 @@ from vpr_mcap.annotate.frames import Drive, FramePass, PreparedFrame, UnusableFr
 from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec, set_threads
-from vpr_mcap.choices import Executor
-from vpr_mcap.config import check, setting
 from vpr_mcap.errors import WorkerLost
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
@@ -59,42 +56,6 @@ def available_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
-
-
-@dataclass
-class ExecutorConfig:
-    """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
-
-    executor: Executor = setting(Executor.LOCAL, help="local (this process's threads, inline with --workers 1, or "
-                                 "--workers processes), threads (--workers threads of this process) or ray (Ray "
-                                 "actors; pip install 'vpr-mcap[ray]')")
-    workers: int | None = setting(None, ge=1, help="1: this process, inline; N > 1: processes (--executor threads: "
-                                  "threads; ray: actors) running the frame and pair passes, each process with its own "
-                                  "model and cores/N torch threads (default: a thread per core in this process, "
-                                  "sharing one model; ray: as the cluster's CPUs allow)")
-    threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
-    ray_address: str | None = setting(None, non_empty=True, help="Ray cluster to join, e.g. ray://head:10001 or auto "
-                                      "(default: start a local Ray instance)")  # (or RAY_ADDRESS)
-    cpus_per_worker: float = setting(1.0, gt=0, help="CPUs each Ray worker requests, and its torch threads")
-    gpus_per_worker: float = setting(0.0, ge=0, help="GPUs each Ray worker requests")
-    retries: int = setting(3, ge=0)  # ray: restarts of a dead actor, and retries of each call it had
-
-    def __post_init__(self) -> None:
-        check(self)
-
-
-def make_executor(config: ExecutorConfig | None = None) -> PassExecutor:
-    """The executor ``config`` describes (workers start on first use)."""
-    c = config or ExecutorConfig()
-    if c.executor == Executor.RAY:
-        from vpr_mcap.annotate.ray_executor import RayPassExecutor
-
-        return RayPassExecutor(c)
-    if c.executor == Executor.THREADS or (c.workers is None and available_cores() > 1):
-        return ThreadPassExecutor(c.workers, c.threads_per_worker or 1)
-    if (c.workers or 1) > 1:
-        return ProcessPoolPassExecutor(c.workers or 1, c.threads_per_worker)
-    return PassExecutor()
 
 
 class PassExecutor:

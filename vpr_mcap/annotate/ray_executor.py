@@ -13,7 +13,8 @@ from __future__ import annotations
 import signal
 from typing import Any
 
-from vpr_mcap.annotate.executors import ExecutorConfig, RemotePassExecutor
+from vpr_mcap.annotate.config import ExecutorConfig
+from vpr_mcap.annotate.executors import RemotePassExecutor
 from vpr_mcap.annotate.worker import PassWorker, WorkSpec
 from vpr_mcap.choices import Executor
 from vpr_mcap.errors import InputError, WorkerLost

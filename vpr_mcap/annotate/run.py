@@ -31,25 +31,23 @@ from vpr_mcap.annotate.candidates import (
     read_track,
     resolve_list,
 )
+from vpr_mcap.annotate.config import AnnotateConfig, default_cache_dir
 from vpr_mcap.annotate.context import AnnotateContext, Progress
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive, preflight_drive
-from vpr_mcap.annotate.methods import ForMethod, lane_chain, lane_contexts, lane_models, method_configs, method_stages
+from vpr_mcap.annotate.lanes import ForMethod, lane_chain, lane_contexts
+from vpr_mcap.annotate.methods import lane_models, method_configs, method_stages
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
-from vpr_mcap.config import check, from_dict, parse_json, setting, to_json
+from vpr_mcap.config import from_dict, parse_json, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROBLEMS, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
-from vpr_mcap.geometry.depth import DepthConfig
-from vpr_mcap.io.download import user_cache_dir
 from vpr_mcap.io.inputs import reading_once, require_regular_file
 from vpr_mcap.io.outputs import refuse_overlap
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
-from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.pipeline import announce
-from vpr_mcap.matching.weights import received_options
 from vpr_mcap.pairs import read_pairs
 from vpr_mcap.processors.base import PAIRS, Processor, StreamContext
 from vpr_mcap.processors.runner import run_processors
@@ -57,45 +55,6 @@ from vpr_mcap.processors.submap import SubmapProcessor
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier import load_verifier
-
-# the processors annotate runs over the query drive, in order (names in the vpr_mcap.processors entry points)
-DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-features", "pair-image")
-
-
-def names(values: list[str]) -> None:
-    """A chain of processor names: each named once, none empty."""
-    if any(not v for v in values):
-        raise ValueError("a processor name must not be empty")
-    twice = sorted({v for v in values if values.count(v) > 1})
-    if twice:
-        raise ValueError(f"{', '.join(twice)} given more than once")
-
-
-def default_cache_dir() -> Path:
-    """``$XDG_CACHE_HOME/vpr-mcap/frames`` (default ``~/.cache/vpr-mcap/frames``)."""
-    return user_cache_dir("frames")
-
-
-@dataclass
-class AnnotateConfig:
-    """Everything that shapes an annotate run (recorded in the output's metadata)."""
-
-    matching: MatchingConfig = field(default_factory=MatchingConfig)
-    pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
-    sync: SyncConfig = field(default_factory=SyncConfig)
-    depth: DepthConfig = field(default_factory=DepthConfig)
-    # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
-    cache_dir: Path | None = setting(None, local=True, help="per-frame cache (default ~/.cache/vpr-mcap/frames)")
-    submap_max_points: int = setting(20000, ge=0)  # /vpr/submap thinned to this many points per query frame (0: none)
-    frame_lru_size: int = setting(64, ge=1)  # reference frames held at once in the pair pass (disk cache)
-    processors: list[str] = setting(default_factory=lambda: list(DEFAULT_PROCESSORS), non_empty=True,
-                                    check=names)  # the query pass's chain
-    # name -> options of that one (a received file's: without this machine's paths)
-    processor_options: dict[str, dict[str, Any]] = setting(
-        default_factory=dict, local=lambda table: {name: received_options(o) for name, o in table.items()})
-
-    def __post_init__(self) -> None:
-        check(self)
 
 
 @dataclass
@@ -289,7 +248,7 @@ def needs_images(classes: list[type[Processor]]) -> bool:
 
 def query_chain(contexts: list[AnnotateContext], classes: list[type[Processor]]) -> list[Processor]:
     """The configured processors (``classes``: theirs, in ``config.processors`` order), built with annotate's
-    context (one per method: :func:`~vpr_mcap.annotate.methods.lane_chain`) and each one's options."""
+    context (one per method: :func:`~vpr_mcap.annotate.lanes.lane_chain`) and each one's options."""
     chain = []
     first = contexts[0]
     for name, cls in zip(first.config.processors, classes, strict=True):

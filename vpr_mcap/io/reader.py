@@ -11,38 +11,23 @@ from __future__ import annotations
 import contextlib
 import struct
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, SeekingReader
-from mcap.records import Metadata, Schema
+from mcap.records import Metadata
 from mcap_protobuf.decoder import DecoderFactory
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io import linear
 from vpr_mcap.io.integrity import check_file, chunk_label, describe_damage, verifying
+from vpr_mcap.io.raw import RawMessage
 
 if TYPE_CHECKING:
     from vpr_mcap.io.problems import MessageProblems
     from vpr_mcap.io.writer import McapWriter
-
-
-@dataclass
-class RawMessage:
-    """One message as stored: bytes plus what is needed to write it again unchanged."""
-
-    topic: str
-    log_time_ns: int
-    publish_time_ns: int
-    sequence: int
-    data: bytes
-    schema: Schema | None
-    message_encoding: str
-    channel_metadata: dict[str, str] = field(default_factory=dict)
-    decoded: Any = None  # the decoded protobuf when asked for (``decode=True``), else None
 
 
 # what a damaged file can make the mcap, zstd, lz4 and protobuf decoders raise

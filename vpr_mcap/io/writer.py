@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType
@@ -17,9 +17,7 @@ from mcap.writer import Writer as _Mcap
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from vpr_mcap.io.atomic import atomic_path
-
-if TYPE_CHECKING:
-    from vpr_mcap.io.reader import RawMessage
+from vpr_mcap.io.raw import RawMessage
 
 PROFILE = ""  # Foxglove's protobuf convention has no registered MCAP profile
 LIBRARY = "vpr-mcap"

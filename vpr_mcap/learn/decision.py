@@ -6,7 +6,7 @@ training scores into two thresholds: ``accept`` (score >= it) and ``reject`` (sc
 are ``undecided``. Families (every threshold from training scores only):
 
 - ``precision`` P: the lowest out-of-fold score whose pairs at or above it reach precision P (the
-  verifier's operating threshold, ``train.operating_threshold``); reject below the lowest positive.
+  verifier's operating threshold, :func:`operating_threshold`); reject below the lowest positive.
 - ``conformal`` a: split-conformal bounds: accept above the ceil((1-a)(n+1))-th smallest of the n
   negatives' scores (a new negative exceeds it with probability <= a, if it came from the same
   traversal), reject below the same bound of the positives from the other side.
@@ -97,11 +97,29 @@ def fold_spread(scores: np.ndarray, y: np.ndarray,
     return float(np.std(tops)) if len(tops) > 1 else 0.0, float(np.std(bottoms)) if len(bottoms) > 1 else 0.0
 
 
+def operating_threshold(scores: np.ndarray, y: np.ndarray, target_precision: float) -> float:
+    """The score threshold (accept ``score >= t``) with the most recall at precision >= target on ``scores``.
+
+    The threshold sits midway between the lowest accepted score and the next lower one, so it does not
+    sit on a training pair. When no threshold reaches the target, it lies just above the highest score
+    (nothing seen in training would be accepted).
+    """
+    order = np.unique(scores)[::-1]  # distinct scores, highest first
+    best = None
+    for i, value in enumerate(order):
+        accepted = scores >= value
+        if y[accepted].mean() >= target_precision:
+            best = i
+    if best is None:
+        return float(np.nextafter(order[0], np.inf))
+    if best + 1 < len(order):
+        return float((order[best] + order[best + 1]) / 2)
+    return float(order[best])
+
+
 def rule_thresholds(rule: DecisionRule, scores: np.ndarray, y: np.ndarray, calibration: Calibration | None,
                     spread: tuple[float, float]) -> tuple[float, float]:
     """(accept, reject) thresholds of ``rule`` from out-of-fold ``scores`` with labels ``y``; reject <= accept."""
-    from vpr_mcap.learn.train import operating_threshold
-
     negatives, positives = scores[y == 0], scores[y == 1]
     if rule.family == "precision":
         accept, reject = operating_threshold(scores, y, rule.level), float(positives.min())

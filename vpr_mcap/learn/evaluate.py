@@ -19,6 +19,7 @@ import pyarrow as pa
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.learn import heldout, metrics
+from vpr_mcap.learn.labels import column_label
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows, table_columns
 from vpr_mcap.verifier import Verifier, load_verifier
@@ -185,14 +186,6 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
         else:
             out.skipped.append(pair_list)
     return out
-
-
-IN_SAMPLE_MARK = " (in-sample)"  # after a column whose model was trained on pairs it scores
-
-
-def column_label(result: MethodResult) -> str:
-    """What a table or a legend calls a result: its method, marked when its model trained on the pairs it scores."""
-    return result.method + (IN_SAMPLE_MARK if result.in_sample else "")
 
 
 def list_heading(evaluation: Evaluation, pair_list: str) -> str:

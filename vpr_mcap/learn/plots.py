@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # backend must be chosen first
 
 from vpr_mcap.io.atomic import atomic_path
+from vpr_mcap.learn.labels import column_label
 
 __all__ = ["pr_figure_path", "figure_paths", "save_pr_figure", "coinciding"]
 
@@ -57,8 +58,6 @@ def coinciding(results: Sequence) -> dict[int, int]:
 def save_pr_figure(results: Sequence, target: str | Path, title: str = "") -> Path:
     """Draw the step-wise PR curve of each ``MethodResult`` (legend: AP, R@100P; a curve equal to an earlier one
     dashed and said so, an in-sample one said so) and save a PNG atomically."""
-    from vpr_mcap.learn.evaluate import column_label
-
     same = coinciding(results)
     fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
     try:

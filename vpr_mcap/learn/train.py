@@ -36,7 +36,7 @@ from vpr_mcap.choices import ClassWeight, VerifierKind
 from vpr_mcap.config import check, setting
 from vpr_mcap.errors import InputError
 from vpr_mcap.learn import metrics
-from vpr_mcap.learn.decision import DecisionRule, fold_spread, rule_thresholds
+from vpr_mcap.learn.decision import DecisionRule, fold_spread, operating_threshold, rule_thresholds
 from vpr_mcap.learn.heldout import split_by_place, training_record
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.verifier import Calibration, Columns, Feature, Linear, Trees, Verifier, design_matrix, failure_fill
@@ -257,26 +257,6 @@ def _platt(scores: np.ndarray, y: np.ndarray) -> Calibration | None:
     fitted = LogisticRegression(C=1e6, max_iter=10_000).fit(scores.reshape(-1, 1), y)
     a, b = float(fitted.coef_[0, 0]), float(fitted.intercept_[0])
     return Calibration(a=a, b=b) if a > 0 and math.isfinite(a) and math.isfinite(b) else None
-
-
-def operating_threshold(scores: np.ndarray, y: np.ndarray, target_precision: float) -> float:
-    """The score threshold (accept ``score >= t``) with the most recall at precision >= target on ``scores``.
-
-    The threshold sits midway between the lowest accepted score and the next lower one, so it does not
-    sit on a training pair. When no threshold reaches the target, it lies just above the highest score
-    (nothing seen in training would be accepted).
-    """
-    order = np.unique(scores)[::-1]  # distinct scores, highest first
-    best = None
-    for i, value in enumerate(order):
-        accepted = scores >= value
-        if y[accepted].mean() >= target_precision:
-            best = i
-    if best is None:
-        return float(np.nextafter(order[0], np.inf))
-    if best + 1 < len(order):
-        return float((order[best] + order[best + 1]) / 2)
-    return float(order[best])
 
 
 def fit_verifier(columns: Columns, y: np.ndarray, groups: np.ndarray, features: Sequence[str], method: str,

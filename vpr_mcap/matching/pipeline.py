@@ -37,7 +37,7 @@ class MatchingConfig:
 
     # a named method (matching/methods.py; "auto": superpoint-superglue > aliked-lightglue > sift), or with
     # ``extractor`` set, a matcher plugin (the method is then "<extractor>-<matcher>"); annotate takes several,
-    # comma-separated ("sift,orb": one pass, a lane per method, annotate/methods.py)
+    # comma-separated ("sift,orb": one pass, a lane per method, annotate/lanes.py)
     matcher: str = setting("auto", non_empty=True, help="the method (auto: the best one available offline; see "
                            "`vpr-mcap plugins`)")
     # a named method's: routed to both by name (a received file's: without this machine's paths)

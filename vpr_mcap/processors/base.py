@@ -85,7 +85,7 @@ class Processor(ABC):
     # jobs' work, counts toward; None: none
     report_step: str | None = None
     # reads one method's ``@prepared`` but makes the same output whichever method's it reads (a frame's boxes): in
-    # an annotate run of several matchers it runs once, on the first method's (vpr_mcap.annotate.methods)
+    # an annotate run of several matchers it runs once, on the first method's (vpr_mcap.annotate.lanes)
     method_independent: bool = False
 
     @classmethod

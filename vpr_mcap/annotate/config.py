@@ -1,0 +1,79 @@
+"""What shapes an ``annotate`` run: :class:`AnnotateConfig` (recorded in the output) and :class:`ExecutorConfig`
+(where the passes run: never recorded, it changes no byte written). Plain configuration, below everything of
+annotate that reads it, so that the context, the executors and the run all import it from here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vpr_mcap.annotate.candidates import PairSelectionConfig
+from vpr_mcap.choices import Executor
+from vpr_mcap.config import check, setting
+from vpr_mcap.geometry.depth import DepthConfig
+from vpr_mcap.io.download import user_cache_dir
+from vpr_mcap.io.sync import SyncConfig
+from vpr_mcap.matching import MatchingConfig
+from vpr_mcap.matching.weights import received_options
+
+# the processors annotate runs over the query drive, in order (names in the vpr_mcap.processors entry points)
+DEFAULT_PROCESSORS = ("submap", "frames", "detections", "matches", "pair-features", "pair-image")
+
+
+def names(values: list[str]) -> None:
+    """A chain of processor names: each named once, none empty."""
+    if any(not v for v in values):
+        raise ValueError("a processor name must not be empty")
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise ValueError(f"{', '.join(twice)} given more than once")
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/vpr-mcap/frames`` (default ``~/.cache/vpr-mcap/frames``)."""
+    return user_cache_dir("frames")
+
+
+@dataclass
+class AnnotateConfig:
+    """Everything that shapes an annotate run (recorded in the output's metadata)."""
+
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
+    sync: SyncConfig = field(default_factory=SyncConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
+    cache_dir: Path | None = setting(None, local=True, help="per-frame cache (default ~/.cache/vpr-mcap/frames)")
+    submap_max_points: int = setting(20000, ge=0)  # /vpr/submap thinned to this many points per query frame (0: none)
+    frame_lru_size: int = setting(64, ge=1)  # reference frames held at once in the pair pass (disk cache)
+    processors: list[str] = setting(default_factory=lambda: list(DEFAULT_PROCESSORS), non_empty=True,
+                                    check=names)  # the query pass's chain
+    # name -> options of that one (a received file's: without this machine's paths)
+    processor_options: dict[str, dict[str, Any]] = setting(
+        default_factory=dict, local=lambda table: {name: received_options(o) for name, o in table.items()})
+
+    def __post_init__(self) -> None:
+        check(self)
+
+
+@dataclass
+class ExecutorConfig:
+    """How to run the frame and pair passes; never changes what is written (so it is not recorded)."""
+
+    executor: Executor = setting(Executor.LOCAL, help="local (this process's threads, inline with --workers 1, or "
+                                 "--workers processes), threads (--workers threads of this process) or ray (Ray "
+                                 "actors; pip install 'vpr-mcap[ray]')")
+    workers: int | None = setting(None, ge=1, help="1: this process, inline; N > 1: processes (--executor threads: "
+                                  "threads; ray: actors) running the frame and pair passes, each process with its own "
+                                  "model and cores/N torch threads (default: a thread per core in this process, "
+                                  "sharing one model; ray: as the cluster's CPUs allow)")
+    threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
+    ray_address: str | None = setting(None, non_empty=True, help="Ray cluster to join, e.g. ray://head:10001 or auto "
+                                      "(default: start a local Ray instance)")  # (or RAY_ADDRESS)
+    cpus_per_worker: float = setting(1.0, gt=0, help="CPUs each Ray worker requests, and its torch threads")
+    gpus_per_worker: float = setting(0.0, ge=0, help="GPUs each Ray worker requests")
+    retries: int = setting(3, ge=0)  # ray: restarts of a dead actor, and retries of each call it had
+
+    def __post_init__(self) -> None:
+        check(self)
