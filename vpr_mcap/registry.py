@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 
 from vpr_mcap.errors import MissingExtra, PluginError, missing_system_library
 
-KINDS = ("converter", "synthesizer", "importer", "processor", "extractor", "matcher", "detector")
+KINDS = ("converter", "synthesizer", "importer", "processor", "extractor", "matcher", "detector", "dialect")
 
 
 def group(kind: str) -> str:
