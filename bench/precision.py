@@ -13,6 +13,7 @@ point to the float64 cloud (median, 95th percentile) and the largest pointwise e
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -22,10 +23,14 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from vpr_mcap.choices import Smoothing
 from vpr_mcap.geometry.se3 import invert
-from vpr_mcap.io.codecs import array_from_pointcloud, pose_from_msg, pose_in_frame
+from vpr_mcap.geometry.tree import TransformTree
+from vpr_mcap.io.codecs import array_from_pointcloud
 from vpr_mcap.io.plugins import ConvertConfig, convert
+from vpr_mcap.io.poses import add_transforms, world_of
 from vpr_mcap.io.reader import iter_messages
-from vpr_mcap.io.sync import FrameSynchroniser, StaticTransforms, SyncConfig, read_pose_track
+from vpr_mcap.io.sources.roles import Role
+from vpr_mcap.io.sources.source import open_source
+from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, read_pose_track
 from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 
 
@@ -33,15 +38,15 @@ class Reference:
     """Float64 placement of a drive's LMS scans in UTM ``world``."""
 
     def __init__(self, mcap: Path) -> None:
-        self.times, self.poses = read_pose_track(mcap)  # UTM world, float64
+        source = open_source(mcap)
+        poses = read_pose_track(source)
+        self.times, self.poses = poses.track.times_ns, poses.T_world_frame @ poses.track.poses  # UTM world, float64
         self.slerp = Slerp(self.times.astype(float), Rotation.from_matrix(self.poses[:, :3, :3]))
-        self.static = StaticTransforms()
-        self.scans = {}
-        for topic, t, msg in iter_messages(mcap, ["/tf_static", "/lms_front/points"]):
-            if topic == "/tf_static":
-                self.static.add(msg)
-            else:
-                self.scans[t] = array_from_pointcloud(msg)[0][:, :3].astype(np.float64)
+        self.static = TransformTree()
+        for _, _, record in source.records(["/tf_static"]):
+            add_transforms(self.static, record, static=True)
+        self.scans = {t: array_from_pointcloud(msg)[0][:, :3].astype(np.float64)
+                      for _, t, msg in iter_messages(mcap, ["/lms_front/points"])}
 
     def vehicle(self, t: int) -> np.ndarray:
         T = np.eye(4)
@@ -50,21 +55,27 @@ class Reference:
         return T
 
     def world_points(self, t: int) -> np.ndarray:
-        T = self.vehicle(t) @ self.static.chain("lms_front", "vehicle")
+        T = self.vehicle(t) @ self.extrinsic("lms_front")
         return self.scans[t] @ T[:3, :3].T + T[:3, 3]
 
     def camera_from_world(self, t: int) -> np.ndarray:
-        return invert(self.vehicle(t) @ self.static.chain("stereo_centre", "vehicle"))
+        return invert(self.vehicle(t) @ self.extrinsic("stereo_centre"))
+
+    def extrinsic(self, frame: str) -> np.ndarray:
+        T = self.static.lookup("vehicle", frame)
+        assert T is not None, frame
+        return T
 
 
 def frames(mcap: Path, in_world: bool):
     """The reader's frames (raw INS), the ``/ins/pose`` messages re-posed in UTM ``world`` if asked."""
     cfg = SyncConfig(smoothing=Smoothing.NONE)
-    sync = FrameSynchroniser(cfg, mcap)
-    for topic, t, msg in iter_messages(mcap, cfg.topics):
-        if in_world and topic == cfg.pose_topic:
-            msg = pose_in_frame(sync.static.world_of(msg.frame_id) @ pose_from_msg(msg.pose), t, "world")
-        yield from sync.push(topic, t, msg)
+    source = open_source(mcap)
+    sync = FrameSynchroniser(cfg, source.roles, mcap)
+    for topic, t, record in source.records(sync.topics):
+        if in_world and topic == source.roles.topic(Role.POSE):
+            record = dataclasses.replace(record, frame_id="world", T=world_of(sync.tree, record.frame_id)[1] @ record.T)
+        yield from sync.push(topic, t, record)
     yield from sync.finish()
 
 

@@ -29,6 +29,7 @@ from vpr_mcap.geometry.smoothing import smooth_fixed_lag, smooth_rts
 from vpr_mcap.io.codecs import array_from_pointcloud
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.io.sources.source import open_source
 from vpr_mcap.io.sync import read_pose_track
 from vpr_mcap.timing import Timer
 from vpr_mcap_converters.synthetic import SynthConfig, T_vehicle, read_poses, write_traversal
@@ -36,12 +37,13 @@ from vpr_mcap_converters.synthetic import SynthConfig, T_vehicle, read_poses, wr
 _RSS_CHILD = """
 import json, sys
 import psutil
+from vpr_mcap.io.sources.source import open_source
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig
-from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.timing import Timer
 proc = psutil.Process()
 base = peak = proc.memory_info().rss  # current RSS (not the high-water mark, which the imports set)
-sync = FrameSynchroniser(SyncConfig(smoothing=sys.argv[2]), sys.argv[1])
+source = open_source(sys.argv[1])
+sync = FrameSynchroniser(SyncConfig(smoothing=sys.argv[2]), source.roles, sys.argv[1])
 timer, n = Timer(), 0
 def use(frames):
     global n, peak
@@ -49,8 +51,8 @@ def use(frames):
         f.image, f.submap_camera  # decode and build the submap, as a stage would (both are lazy)
         n += 1
         peak = max(peak, proc.memory_info().rss)
-for topic, t, msg in iter_messages(sys.argv[1], sync.cfg.topics):
-    use(sync.push(topic, t, msg))
+for topic, t, record in source.records(sync.topics):
+    use(sync.push(topic, t, record))
 use(sync.finish())
 print(json.dumps({"frames": n, "s": timer.seconds, "base_kb": base / 1024, "peak_points": sync.peak_points,
                   "maxrss_kb": peak / 1024}))
@@ -69,7 +71,8 @@ def rms(x: np.ndarray) -> float:
 
 
 def smoothing_table(folder: Path, mcap: Path, radius: float = 20.0) -> None:
-    times, raw = read_pose_track(mcap)
+    poses = read_pose_track(open_source(mcap))
+    times, raw = poses.track.times_ns, poses.T_world_frame @ poses.track.poses
     t_ins_us, ins_true = read_poses(folder / "ground_truth" / "ins_poses.csv")
     assert np.array_equal(t_ins_us * 1000, times)
     truth = ins_true @ invert(T_vehicle("ins"))  # T_world_vehicle = T_world_ins inv(T_vehicle_ins)

@@ -130,7 +130,7 @@ def test_every_option_has_help_and_a_setting_shows_the_help_declared_on_its_conf
             == "camera frames (>= 1)")
     assert shown_help("convert")["--start"] == declared(ConvertConfig, "start_s") + " (>= 0)"
     smoothing = declared(SyncConfig, "smoothing")
-    assert smoothing.startswith("INS smoothing") and "sync" in {f.name for f in dataclasses.fields(AnnotateConfig)}
+    assert smoothing.startswith("pose smoothing") and "sync" in {f.name for f in dataclasses.fields(AnnotateConfig)}
     assert shown_help("submap")["--smoothing"] == shown_help("annotate")["--smoothing"] == smoothing
     assert shown_help("reproduce-ee5346")["--C"] == "the paper SVMs' regularisation C (> 0)"  # its own words
 
@@ -307,7 +307,8 @@ def test_pair_list_name_and_filter_have_two_names(drives, models, tmp_path, caps
 
 
 def test_submap_refuses_drives_without_its_topics(drives, tmp_path, capsys):
-    for missing in ("/ins/pose", "/stereo/centre/image"):
+    for missing, says in (("/ins/pose", "no pose: no pose topic"),
+                          ("/stereo/centre/image", "no topic for the image role")):
         drive = tmp_path / f"without{missing.replace('/', '_')}.mcap"
         topics = [t for t in ("/tf_static", "/ins/pose", "/lms_front/points", "/stereo/centre/camera_info",
                               "/stereo/centre/image") if t != missing]
@@ -315,7 +316,7 @@ def test_submap_refuses_drives_without_its_topics(drives, tmp_path, capsys):
             copy_messages(drives.a, writer, topics=topics)
         out = tmp_path / "out.mcap"
         assert main(["submap", str(drive), "-o", str(out)]) == 2
-        one_error_line(capsys, drive.name, f"no {missing} messages")
+        one_error_line(capsys, drive.name, says)
         assert not out.exists()
 
 
@@ -353,14 +354,21 @@ def test_signals_stop_with_their_status_one_line_and_no_files(drives, tmp_path, 
     assert list(tmp_path.iterdir()) == []
 
 
+# what a run says of a drive vpr-mcap converted
+ROLES = ("image /stereo/centre/image, camera_info /stereo/centre/camera_info, lidar /lms_front/points, "
+         "pose /ins/pose, fix /ins/fix")
+
+
 @pytest.mark.slow
 def test_ctrl_c_during_annotate(drives, tmp_path):
     target = tmp_path / "out.vpr.mcap"
     args = drives.annotate_args(drives.a, drives.b, target)
     args[args.index("--cache-dir") + 1] = str(tmp_path / "cache")  # cold: it has work to do
     done = _run_until_partial(args, target, signal.SIGINT)
-    lines = done.stderr.strip().splitlines()  # what the run chose (said before its work), then the one error line
-    assert done.returncode == 130 and lines[:-1] == ["matcher: sift", lines[1]] and lines[1].startswith("detector: ")
+    # what the run chose (said before its work: each drive's topics, the method), then the one error line
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 130 and lines[:2] == [f"{drives.a}: {ROLES}", f"{drives.b}: {ROLES}"]
+    assert lines[2:-1] == ["matcher: sift", lines[3]] and lines[3].startswith("detector: ")
     assert lines[-1] == "error: interrupted by SIGINT; the output being written was removed"
     assert not list(tmp_path.glob("*.vpr.mcap")) and not list(tmp_path.glob(".*.partial"))
 

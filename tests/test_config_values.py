@@ -72,7 +72,9 @@ BAD_VALUES = [  # (TOML, the key the message names)
     ("[sync]\nsubmap_radius_m = 0", "sync.submap_radius_m"),
     ("[sync]\narc_step_m = -0.5", "sync.arc_step_m"),
     ("[sync]\nsmoothing = 'kalman'", "sync.smoothing"),
-    ("[sync]\nimage_topic = ''", "sync.image_topic"),
+    ("[topics]\nimage = ''", "topics"),
+    ("[topics]\ncamera = '/camera/image_raw'", "topics"),
+    ("[sync]\nvehicle_frame = 3", "sync.vehicle_frame"),
     ("[sync.smoother]\nlag = 0", "sync.smoother.lag"),
     ("[sync.smoother]\nposition_std_m = -0.1", "sync.smoother.position_std_m"),
     ("[depth]\nmin_side_px = 4", "depth.min_side_px"),
@@ -197,7 +199,22 @@ RECORDED_BEFORE = (
 def test_a_configuration_recorded_before_the_choices_were_enums_loads_and_records_the_same_strings():
     config = from_dict(AnnotateConfig, json.loads(RECORDED_BEFORE), received=True)
     assert config.sync.smoothing == "fixed_lag" and config.matching.ransac_method == "magsac"
-    assert to_json(config) == RECORDED_BEFORE  # the same bytes in the next recording
+    # recorded before the roles: its topic keys were vpr-mcap's own topics, which the role finder takes anyway
+    assert config.topics == {} and config.sync.vehicle_frame == ""
+    now = json.loads(to_json(config))
+    before = json.loads(RECORDED_BEFORE)
+    for key in ("calibration_topic", "image_topic", "lidar_topic", "pose_topic", "tf_static_topic", "vehicle_frame"):
+        before["sync"].pop(key)
+    now["sync"].pop("vehicle_frame")
+    assert now.pop("topics") == {} and now == before  # every other value as recorded, the same strings
+    assert to_json(from_dict(AnnotateConfig, json.loads(to_json(config)), received=True)) == to_json(config)
+
+
+def test_a_configuration_recorded_before_the_roles_keeps_a_topic_it_named():
+    before = json.loads(RECORDED_BEFORE)
+    before["sync"]["lidar_topic"] = "/ldmrs/points"
+    config = from_dict(AnnotateConfig, before, received=True)
+    assert config.topics == {"lidar": "/ldmrs/points"}
 
 
 # ---------------------------------------------------------------- options: the message names the option and the key

@@ -99,7 +99,7 @@ def test_a_flush_hands_on_each_frame_as_it_is_done_not_once_all_are():
     """The pairs of a pass's first frames start while its last frame is still prepared (the frame pass's end
     overlaps the pair pass): flush gives back frame 10 while frame 20's job runs, and frame 20 once it is done."""
     gated = _GatedFramePass()
-    frames = FramesProcessor(SimpleNamespace(sync=SimpleNamespace(image_topic="/camera")), SimpleNamespace(path="d"),
+    frames = FramesProcessor(SimpleNamespace(sync=SimpleNamespace()), SimpleNamespace(path="d", image_topic="/camera"),
                              needed={10, 20}, executor=gated)
     for t in (10, 20):
         assert list(frames.process(FRAMES, t, SimpleNamespace(timestamp_ns=t))) == []

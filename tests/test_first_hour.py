@@ -434,6 +434,7 @@ def _pair(fates: list[str], pts_a: list[tuple[float, float]], pts_b: list[tuple[
     from vpr_mcap.annotate.frames import PreparedFrame
     from vpr_mcap.annotate.verify import VerifiedPair
     from vpr_mcap.io.codecs import encode_image
+    from vpr_mcap.io.sources.records import Image
     from vpr_mcap.matching import FrameResult, PairMatchResult
     from vpr_mcap.matching.base import Features
     from vpr_mcap.matching.detectors.base import Detections
@@ -446,8 +447,9 @@ def _pair(fates: list[str], pts_a: list[tuple[float, float]], pts_b: list[tuple[
         result = FrameResult("d", 1, np.eye(3), (200, 120), 0, (1.0, 1.0),
                              Features(np.array(points, np.float32), np.zeros((n, 8), np.float32),
                                       np.ones(n, np.float32), (200, 120)), Detections.empty())
+        png = encode_image(grey, 1, "", lossless=True)
         return PreparedFrame(None, result, np.full((n, 3), np.nan), np.zeros(n, np.int8),
-                             encode_image(grey, 1, "", lossless=True), (200, 120), "cam")
+                             Image(1, "", True, png.format, png.data), (200, 120), "cam")
 
     query, reference = frame(pts_a), frame(pts_b)
     index = np.stack([np.arange(n)] * 2, axis=1)

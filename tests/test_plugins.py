@@ -71,7 +71,7 @@ class KeypointCount(Processor):
 
 def reference_sizes(pairs):
     """(reference time, bytes of its stored image or None) of each pair of a batch of @pairs."""
-    return [(p.pair.reference_timestamp, None if p.reference.compressed is None else len(p.reference.compressed.data))
+    return [(p.pair.reference_timestamp, None if p.reference.stored is None else len(p.reference.stored.data))
             for p in pairs.pairs]
 
 

@@ -17,6 +17,7 @@ from vpr_mcap.geometry.se3 import invert, so3_log, transform_points
 from vpr_mcap.io.codecs import array_from_pointcloud, pose_from_msg, transform_from_msg
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.io.reader import iter_messages, list_metadata
+from vpr_mcap.io.sources.source import open_source
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, iter_camera_frames
 from vpr_mcap.processors.runner import run_processors
 from vpr_mcap.processors.submap import SubmapProcessor
@@ -63,15 +64,17 @@ def test_frames_carry_pose_calibration_and_submap(drives):
 
 
 def test_pose_tracks_are_in_world_so_drives_compare(drives):
-    """Two drives have different ``map`` origins; ``read_pose_track`` composes ``world -> map`` so their
-    positions compare (automatic pairs, distances), and gives the stored map poses on request."""
+    """Two drives have different ``map`` origins; ``read_pose_track`` finds ``world -> map`` so their positions
+    compare (automatic pairs, distances), beside the stored map poses."""
     from vpr_mcap.io.sync import read_pose_track
 
     origins = []
     for name in ("ref", "query"):
         folder, mcap = drives[name]
-        t_ns, world = read_pose_track(mcap)
-        _, local = read_pose_track(mcap, in_world=False)
+        poses = read_pose_track(open_source(mcap))
+        assert (poses.frame, poses.vehicle, poses.world) == ("map", "vehicle", "world")
+        t_ns, local = poses.track.times_ns, poses.track.poses
+        world = poses.T_world_frame @ local
         true_t, true_ins = truth(folder, "ins")
         assert np.array_equal(t_ns, true_t)
         T_vehicle_ins = transform_from_msg(next(m for _, _, m in iter_messages(mcap, ["/tf_static"])
@@ -107,8 +110,9 @@ def test_reader_memory_is_bounded_by_the_window(drives):
     peaks = {}
     for radius in (3.0, 10.0):
         # raw INS: the fixed-lag smoother (the default) also holds the scans of its 1-2 s look-ahead
-        sync = FrameSynchroniser(SyncConfig(submap_radius_m=radius, smoothing="none"), mcap)
-        frames = [f for topic, t, m in iter_messages(mcap, sync.cfg.topics) for f in sync.push(topic, t, m)]
+        source = open_source(mcap)
+        sync = FrameSynchroniser(SyncConfig(submap_radius_m=radius, smoothing="none"), source.roles, mcap)
+        frames = [f for topic, t, m in source.records(sync.topics) for f in sync.push(topic, t, m)]
         frames += sync.finish()
         assert len(frames) == 3
         peaks[radius] = sync.peak_points
@@ -127,8 +131,9 @@ def test_submap_is_the_window_at_release_even_when_read_later(drives):
             at_release.append(transform_points(invert(built.T_map_camera), self.submap.window(frame.arc_m)))
             return built
 
-    sync = Recording(SyncConfig(submap_radius_m=3.0), mcap)
-    frames = [f for topic, t, m in iter_messages(mcap, sync.cfg.topics) for f in sync.push(topic, t, m)]
+    source = open_source(mcap)
+    sync = Recording(SyncConfig(submap_radius_m=3.0), source.roles, mcap)
+    frames = [f for topic, t, m in source.records(sync.topics) for f in sync.push(topic, t, m)]
     frames += sync.finish()
     assert len(frames) == 3 and "submap_camera" not in vars(frames[0])  # not built until asked for
     assert len(sync.submap.window(frames[0].arc_m)) < len(at_release[0])  # its early scans are gone now
@@ -155,8 +160,11 @@ def test_smoothing_modes_agree_with_the_truth(drives):
     default = list(iter_camera_frames(mcap))
     lagged = list(iter_camera_frames(mcap, SyncConfig(smoothing="fixed_lag")))
     assert all(np.array_equal(a.T_map_vehicle, b.T_map_vehicle) for a, b in zip(default, lagged, strict=True))
-    with pytest.raises(ValueError, match="synchroniser_for"):
-        SubmapProcessor(SyncConfig(smoothing="rts"))
+    # a submap processor without a synchroniser reads the drive's poses when the runner binds it: rts too
+    rts = SubmapProcessor(SyncConfig(smoothing="rts"), every=0)
+    run_processors(mcap, None, [rts], copy_input=False)
+    smoothed = list(iter_camera_frames(mcap, SyncConfig(smoothing="rts")))
+    assert rts.topics and len(smoothed) == 3
 
 
 def true_correspondences(q, Tq: np.ndarray, r, Tr: np.ndarray, query_world: SyntheticWorld,

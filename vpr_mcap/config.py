@@ -163,6 +163,9 @@ def from_dict(cls: type[T], data: Any, key: str = "", received: bool = False) ->
         raise ConfigError(key, f"expected a table, got {_shown(data)}")
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
+    upgraded = getattr(cls, "upgraded", None)  # a table an earlier version wrote, in this version's keys
+    if callable(upgraded):
+        data = upgraded(dict(data))
     hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = [k for k in data if k not in fields]

@@ -1,7 +1,9 @@
 """Which frames to compare: pairs from a file, or automatic candidates from the INS poses, labelled by distance.
 
-A drive's *track* is its image timestamps (from the file's message indexes: no image is read) with the INS
-pose interpolated at each (one pass over the pose topic, kept for the smoothing of the frame pass).
+A drive's *track* is its image timestamps (from the file's message indexes: no image is read) with the vehicle
+pose interpolated at each (one pass over the topics the poses come from, kept for the frame pass's smoothing;
+:mod:`vpr_mcap.io.poses`). Positions are in the world frame the drives compare in (``world``, ``utm``, ``earth``);
+two drives in different world frames have no automatic pairs.
 Automatic pairs are drawn per query frame: the nearest reference frame within the
 positive radius (a positive), the nearest frames just beyond the negative radius (hard negatives: the
 same street, a few metres too far) and random frames beyond it (easy negatives). Pairs between the radii
@@ -19,12 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from vpr_mcap.config import ConfigError, check, setting
-from vpr_mcap.contract import TOPIC_IMAGE, TOPIC_INS_POSE
 from vpr_mcap.errors import InputError
-from vpr_mcap.geometry.track import PoseTrack
-from vpr_mcap.io.index import topic_log_times
+from vpr_mcap.io.poses import DrivePoses
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.sync import read_stored_pose_track
+from vpr_mcap.io.sources.roles import Role
+from vpr_mcap.io.sources.source import LogSource, open_source
+from vpr_mcap.io.sync import SyncConfig, read_pose_track
 from vpr_mcap.pairs import Pair
 
 log = logging.getLogger(__name__)
@@ -55,14 +57,19 @@ class PairSelectionConfig:
 
 @dataclass
 class Track:
-    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each (NaN for an
-    image where the pose track is split: it has no pose); the pose track they come from (as stored, for the
+    """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in its world frame at each (NaN for an
+    image where the pose track is split: it has no pose); the poses they come from (as stored, for the
     synchroniser and its smoothing), when read from a drive."""
 
     path: Path
     times_ns: np.ndarray
     positions: np.ndarray
-    pose_track: PoseTrack | None = None
+    poses: DrivePoses | None = None
+
+    @property
+    def world(self) -> str:
+        """The frame the positions are in (drives compare only in the same one)."""
+        return self.poses.world if self.poses is not None else "world"
 
     def has_pose(self, t_ns: int) -> bool:
         return bool(np.isfinite(self.positions[self.index_of(t_ns)]).all())
@@ -81,20 +88,24 @@ class LabelledPair:
     distance_m: float
 
 
-def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str = TOPIC_INS_POSE,
+def read_track(drive: str | Path | LogSource, sync: SyncConfig | None = None,
                problems: MessageProblems | None = None) -> Track:
-    """Image times of ``path`` and INS positions interpolated there (images outside the INS span are left out;
-    those where the track is split have NaN positions). Pose samples that cannot be used go to ``problems``."""
-    path = Path(path)
-    times = topic_log_times(path, image_topic)
+    """Image times of ``drive`` and vehicle positions interpolated there (images outside the track's span are left
+    out; those where the track is split have NaN positions). Pose samples that cannot be used go to ``problems``."""
+    source = drive if isinstance(drive, LogSource) else open_source(drive)
+    image_topic = source.roles.topic(Role.IMAGE)
+    if image_topic is None:
+        raise InputError(source.path, "no camera image topic (topics: " + (", ".join(source.topics) or "none") + ")")
+    times = source.log_times(image_topic)
     if len(times) == 0:
-        raise InputError(path, f"no {image_topic} messages")
-    track, T_world_frame = read_stored_pose_track(path, pose_topic, problems)
+        raise InputError(source.path, f"no {image_topic} messages")
+    poses = read_pose_track(source, sync, problems)
+    track = poses.track
     times = np.unique(times[(times >= track.times_ns[0]) & (times <= track.times_ns[-1])])
     if len(times) == 0:
-        raise InputError(path, f"no {image_topic} message lies within the {pose_topic} time span")
-    poses, _ = track.with_poses(T_world_frame @ track.poses).poses_at(times)
-    return Track(path, times, poses[:, :3, 3].copy(), track)
+        raise InputError(source.path, f"no {image_topic} message lies within the time span of {poses.how}")
+    at, _ = track.with_poses(poses.T_world_frame @ track.poses).poses_at(times)
+    return Track(source.path, times, at[:, :3, 3].copy(), poses)
 
 
 def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:
@@ -203,7 +214,9 @@ def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: Pai
                  pairs_file: Path) -> ResolvedList:
     """Map a pair list onto image timestamps (its label wins, else the INS distance gives one). A pair listed
     twice (the same two images) is annotated once; listed with labels 1 and 0 it is refused, naming both
-    lines. A pair whose image lies where the pose track is split has no distance and is skipped."""
+    lines. A pair whose image lies where the pose track is split has no distance and is skipped. Drives placed in
+    different world frames have no distance between them (NaN): the list's labels must say."""
+    comparable = query.world == reference.world
     out: list[LabelledPair] = []
     skipped: dict[int, str] = {}
     first: dict[tuple[int, int], tuple[int, int, int | None]] = {}  # images -> (index, line, label) first listed
@@ -215,6 +228,7 @@ def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: Pai
         tr = resolve_timestamp(reference, p.reference_timestamp, cfg.timestamp_tolerance_ns, pairs_file, p.line,
                                "reference", unit, query)
         d = float(np.linalg.norm(query.positions[query.index_of(tq)] - reference.positions[reference.index_of(tr)]))
+        d = d if comparable or not np.isfinite(d) else float("nan")
         index = len(out)
         out.append(LabelledPair(tq, tr, p.label if p.label is not None else label_for(d, cfg), d))
         if (tq, tr) in first:
@@ -230,7 +244,7 @@ def resolve_list(pairs: Sequence[Pair], query: Track, reference: Track, cfg: Pai
             repeats.append((p.line, line))
             continue
         first[(tq, tr)] = (index, p.line, p.label)
-        if not np.isfinite(d):
+        if not (query.has_pose(tq) and reference.has_pose(tr)):
             role = "query" if not query.has_pose(tq) else "reference"
             skipped[index] = f"{role} image without a pose (the pose track is split there)"
     if not out:

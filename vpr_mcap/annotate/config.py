@@ -13,6 +13,7 @@ from vpr_mcap.choices import Executor
 from vpr_mcap.config import check, setting
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
+from vpr_mcap.io.sources.roles import NATIVE_TOPICS, Role, check_roles
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import MatchingConfig
 from vpr_mcap.matching.weights import received_options
@@ -42,6 +43,10 @@ class AnnotateConfig:
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
     sync: SyncConfig = field(default_factory=SyncConfig)
+    # role -> topic of the drives (``[topics]``, --topic ROLE=TOPIC); a role not named is found by type
+    topics: dict[str, str] = setting(default_factory=dict, check=check_roles,
+                                     help="the topic of a role (image, camera_info, lidar, pose, fix, imu), where "
+                                          "several fit")
     depth: DepthConfig = field(default_factory=DepthConfig)
     # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
     cache_dir: Path | None = setting(None, local=True, help="per-frame cache (default ~/.cache/vpr-mcap/frames)")
@@ -55,6 +60,30 @@ class AnnotateConfig:
 
     def __post_init__(self) -> None:
         check(self)
+
+    @staticmethod
+    def upgraded(data: dict[str, Any]) -> dict[str, Any]:
+        """A configuration recorded before the roles (files annotated by 0.1 before ROS logs were read): its
+        ``sync.<role>_topic`` keys become ``topics`` where they named another topic than vpr-mcap's (the role
+        finder prefers those), ``sync.tf_static_topic`` goes (every transforms topic is read), and ``sync.
+        vehicle_frame`` "vehicle" (the old default) becomes the new default, found from the transforms."""
+        sync = data.get("sync")
+        if not isinstance(sync, dict) or not any(k in sync for k in OLD_SYNC_TOPICS):
+            return data
+        sync, topics = dict(sync), dict(data.get("topics") or {})
+        for key, role in OLD_SYNC_TOPICS.items():
+            topic = sync.pop(key, None)
+            if role and isinstance(topic, str) and topic != NATIVE_TOPICS.get(Role(role)):
+                topics.setdefault(role, topic)
+        sync.pop("tf_static_topic", None)
+        if sync.get("vehicle_frame") == "vehicle":
+            sync["vehicle_frame"] = ""
+        return {**data, "sync": sync, **({"topics": topics} if topics else {})}
+
+
+# SyncConfig keys of files annotated before the roles, and the role each named ("": none)
+OLD_SYNC_TOPICS = {"image_topic": "image", "calibration_topic": "camera_info", "lidar_topic": "lidar",
+                   "pose_topic": "pose", "tf_static_topic": ""}
 
 
 @dataclass

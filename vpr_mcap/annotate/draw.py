@@ -23,7 +23,8 @@ import numpy as np
 from vpr_mcap.annotate.frames import PreparedFrame
 from vpr_mcap.annotate.verify import QueryPairs, VerifiedPair
 from vpr_mcap.contract import FATE_COLORS, FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPTH, FATE_RANSAC, TOPIC_PAIR_FEATURES
-from vpr_mcap.io.codecs import decode_image, encode_image
+from vpr_mcap.io.codecs import encode_image
+from vpr_mcap.io.sources.images import rgb_pixels
 from vpr_mcap.matching.detectors.yolo import COCO_IDS
 from vpr_mcap.messages import Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation, TextAnnotation
 
@@ -33,6 +34,14 @@ LEGEND_LINE_PX = 14
 DRAWN_PAIRS = 8  # pairs of one query frame drawn in its /vpr/matches and /vpr/pair_image
 MAX_PICTURE_PX = 65_500  # OpenCV's JPEG encoder refuses a side longer than this
 _COCO_NAMES = {v: k for k, v in COCO_IDS.items()}
+
+
+def stored_pixels(frame: PreparedFrame) -> np.ndarray:
+    """The RGB pixels of a frame's image as read (a frame kept without it is a programming error, said so)."""
+    if frame.stored is None:
+        raise ValueError(f"frame {frame.timestamp_ns} ns was kept without its image: a processor that draws it "
+                         "declares needs_image")
+    return rgb_pixels(frame.stored)
 
 
 def _color(rgba: tuple[float, float, float, float]) -> Color:
@@ -140,7 +149,7 @@ def _legend_box(canvas: np.ndarray, counts: dict[str, int]) -> None:
 def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair) -> np.ndarray:
     """Query | reference side by side (stored images), a line per match coloured by fate (the kept ones, which
     ICP used, bold and on top of the others, which are thin and faded), a colour legend and the caption."""
-    a, b = query_rgb, decode_image(pair.reference.compressed)
+    a, b = query_rgb, stored_pixels(pair.reference)
     h = max(a.shape[0], b.shape[0])
     canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), dtype=np.uint8)
     canvas[: a.shape[0], : a.shape[1]] = a
@@ -169,7 +178,7 @@ def pair_image(frame: QueryPairs) -> CompressedImage:
     """The pairs of this batch, one row each (pair-list order): query | reference with its match lines; under
     them a line saying how many more the frame has (:func:`more_pairs`). Scaled down when a side would pass
     :data:`MAX_PICTURE_PX`."""
-    query_rgb = decode_image(frame.query.compressed)
+    query_rgb = stored_pixels(frame.query)
     rows = [pair_canvas(frame.query, query_rgb, pair) for pair in frame.pairs]
     width = max(r.shape[1] for r in rows)
     if more := more_pairs(frame):

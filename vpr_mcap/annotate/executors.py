@@ -41,13 +41,13 @@ from vpr_mcap.annotate.jobs import Collected, Deferred, Job
 from vpr_mcap.annotate.verify import VerifiedPair, verify_pair
 from vpr_mcap.annotate.worker import EntryKey, FrameOutcome, PairOutcome, PassWorker, WorkSpec, set_threads
 from vpr_mcap.errors import WorkerLost
+from vpr_mcap.io.sources.records import Image
 from vpr_mcap.io.sync import CameraFrame
 from vpr_mcap.matching import Features, MatchingConfig
 from vpr_mcap.matching.cache import Arrays
 from vpr_mcap.matching.cores import CoreShare
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.memory import tune_for_batch_job
-from vpr_mcap.messages import CompressedImage
 
 
 def available_cores() -> int:
@@ -168,17 +168,13 @@ class RemotePassExecutor(PassExecutor):
         found, complete = cached_entries(self.bound, drive, frame)
         if complete:
             return super().prepare(drive, frame)
-        return Collected(self.submit("prepare", drive, self.portable(frame), found, self.bound.stage.method.name),
-                         lambda outcome: self._store(outcome, frame.compressed))
+        return Collected(self.submit("prepare", drive, frame, found, self.bound.stage.method.name),
+                         lambda outcome: self._store(outcome, frame.stored))
 
-    def portable(self, frame: CameraFrame) -> CameraFrame:
-        """``frame`` as it travels to a worker (:func:`portable_frame`: workers in other processes unpickle it)."""
-        return portable_frame(frame)
-
-    def _store(self, outcome: FrameOutcome, compressed: Any) -> PreparedFrame | UnusableFrame:
+    def _store(self, outcome: FrameOutcome, stored: Image) -> PreparedFrame | UnusableFrame:
         """Put what a worker computed into the writer's cache and counters; the frame keeps the image as read."""
         if isinstance(outcome.prepared, PreparedFrame):
-            outcome.prepared.compressed = compressed
+            outcome.prepared.stored = stored
         stage = self.bound.stage
         for (drive_id, t, key), arrays in outcome.written.items():
             stage.cache.put(drive_id, t, key, arrays)
@@ -198,17 +194,9 @@ class RemotePassExecutor(PassExecutor):
                                      self.bound.stage.method.name), attach)
 
 
-def portable_frame(frame: CameraFrame) -> CameraFrame:
-    """``frame`` with its image as a :class:`vpr_mcap.messages.CompressedImage` (a decoded message's class is
-    made at run time from the file's schema and does not pickle); nothing decoded is sent."""
-    image = CompressedImage()
-    image.ParseFromString(frame.compressed.SerializeToString())
-    return dataclasses.replace(frame, compressed=image)
-
-
 def without_image(frame: PreparedFrame) -> PreparedFrame:
     """``frame`` without its stored image, which the pair pass does not read (only the writer draws it)."""
-    return dataclasses.replace(frame, compressed=None)
+    return dataclasses.replace(frame, stored=None)
 
 
 # ---------------------------------------------------------------- process pool
@@ -353,9 +341,6 @@ class ThreadPassExecutor(RemotePassExecutor):
         """A job on a pool thread, counted in the pool's core share (the last jobs of a pass take the idle cores)."""
         with self._cores.job():
             return work(*args)
-
-    def portable(self, frame: CameraFrame) -> CameraFrame:
-        return frame  # the same process: nothing to pickle
 
     def stop(self, abort: bool = False) -> None:
         pool, self._pool = self._pool, None

@@ -17,52 +17,71 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import logging
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from vpr_mcap.contract import METADATA_SOURCE, MIN_IMAGE_SIDE_PX
+from vpr_mcap.contract import METADATA_SOURCE, MIN_IMAGE_SIDE_PX, TOPIC_LMS_FRONT
 from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
-from vpr_mcap.io.codecs import decode_image, intrinsics_from_calibration
-from vpr_mcap.io.integrity import check_file
+from vpr_mcap.geometry.projection import Lens
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import iter_messages, list_metadata, topic_message_counts
-from vpr_mcap.io.sync import CameraFrame, SyncConfig
+from vpr_mcap.io.sources.images import is_depth_encoding, rgb_pixels
+from vpr_mcap.io.sources.records import Image
+from vpr_mcap.io.sources.roles import Role
+from vpr_mcap.io.sources.source import LogSource, open_source
+from vpr_mcap.io.sync import CameraFrame, SyncConfig, intrinsics
 from vpr_mcap.matching import Detections, Features, FrameCache, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for
-from vpr_mcap.messages import CompressedImage
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
 class Drive:
-    """One input drive: its file, a cache id (traversal name + hash of its content), its source info."""
+    """One input drive: where it is, a cache id (its name + a hash of its content), its ``vpr_mcap.source``
+    metadata (vpr-mcap's files) and the topic of each role (``"image"`` -> ``/camera/image_raw``), so that a
+    frame's problems name its topics (picklable: it travels to workers with the frames)."""
 
     path: Path
     drive_id: str
     name: str
     source: dict[str, str]
+    topics: dict[str, str] = field(default_factory=dict)
 
     @property
     def bonnet_rows_cropped(self) -> int:
         return int(self.source.get("bonnet_rows_cropped", "0") or 0)
 
+    @property
+    def image_topic(self) -> str:
+        return self.topics.get(Role.IMAGE, "") or "image"
 
-def open_drive(path: str | Path) -> Drive:
-    """Read a drive's ``vpr_mcap.source`` metadata (absent: the file name stands in for the traversal).
+    @property
+    def lidar_topic(self) -> str:
+        return self.topics.get(Role.LIDAR, "") or ""
 
-    The cache id is the traversal name (for people reading the cache folder) plus the file's content id
-    (:func:`~vpr_mcap.io.integrity.check_file`: its summary and data CRC), so two drives that share a
-    traversal name never share cache entries, and a copy or move of one drive keeps its entries.
+    @property
+    def calibration_topic(self) -> str:
+        return self.topics.get(Role.CAMERA_INFO, "") or "camera_info"
+
+
+def open_drive(drive: str | Path | LogSource) -> Drive:
+    """The drive's identity (``vpr_mcap.source`` metadata; absent: the file or bag name stands in for the
+    traversal) and its roles' topics.
+
+    The cache id is the traversal name (for people reading the cache folder) plus the drive's content id
+    (:attr:`LogSource.content_id`: its files' summaries and data CRCs), so two drives that share a traversal name
+    never share cache entries, and a copy or move of one drive keeps its entries.
     """
-    path = Path(path)
-    source = list_metadata(path).get(METADATA_SOURCE, {})
-    name = source.get("traversal") or path.name.removesuffix(".mcap")
-    return Drive(path, f"{name}-{check_file(path).content_id[:16]}", name, source)
+    source = drive if isinstance(drive, LogSource) else open_source(drive)
+    metadata = source.metadata().get(METADATA_SOURCE, {})
+    name = metadata.get("traversal") or source.name
+    return Drive(source.path, f"{name}-{source.content_id[:16]}", name, metadata, source.roles.as_dict())
 
 
 def depth_check(n_keypoints: int) -> Callable[[dict[str, np.ndarray]], None]:
@@ -85,7 +104,7 @@ class UnusableFrame:
     reason: str
 
 
-def check_image_fits(pixels: np.ndarray, frame: CameraFrame, sync: SyncConfig, source: str | Path) -> None:
+def check_image_fits(pixels: np.ndarray, frame: CameraFrame, drive: Drive) -> None:
     """An image too small to use is an :class:`UnusableMessage` (skipped); one whose size is not its
     calibration's is an :class:`InputError`: every 3-D point of the frame would land in the wrong pixels."""
     height, width = pixels.shape[:2]
@@ -93,61 +112,76 @@ def check_image_fits(pixels: np.ndarray, frame: CameraFrame, sync: SyncConfig, s
         raise UnusableMessage(f"image is {width}x{height} px, smaller than the {MIN_IMAGE_SIDE_PX} px a side the "
                               "extractors need")
     if (width, height) != tuple(frame.image_size):
-        raise calibration_mismatch(source, sync, (frame.image_size[0], frame.image_size[1]), frame.timestamp_ns,
-                                   (width, height))
+        raise calibration_mismatch(drive.path, drive.topics, (frame.image_size[0], frame.image_size[1]),
+                                   frame.timestamp_ns, (width, height))
 
 
 PREFLIGHT_IMAGES = 5  # images preflight_drive tries before it leaves the calibration check to the stream
+STAMP_OFFSET_SAID_NS = 1_000_000  # a camera's stamps this far from its log times are said (1 ms)
 
 
-def preflight_drive(path: str | Path, sync: SyncConfig, problems: MessageProblems) -> None:
-    """Before any work on a drive: refuse one the frame pass can never use (no calibration or static
-    transforms; a calibration that cannot describe a camera or does not fit its images, tried on the first
-    images that decode), and warn once, through ``problems``, when it has no LiDAR scans (no 3-D points, so no
-    ICP: every pair's pose features would be empty)."""
-    counts = topic_message_counts(path)  # {} when the file has no statistics: the stream finds out instead
-    if counts:
-        missing = [t for t in (sync.calibration_topic, sync.tf_static_topic) if not counts.get(t)]
-        if missing:
-            raise InputError(path, f"no {', '.join(missing)} messages: the frames cannot be placed (topics: "
-                                   f"{', '.join(sorted(counts))})")
-        if not counts.get(sync.lidar_topic):
-            problems.stage_off(path, f"no {sync.lidar_topic} messages: no frame gets 3-D points, so matched ICP "
-                                     "cannot run (norm_t_m and sum_euler_deg empty, icp_status too_few_pairs on every "
-                                     "pair)")
+def preflight_drive(source: LogSource, problems: MessageProblems) -> None:
+    """Before any work on a drive: refuse one the frame pass can never use (no camera or calibration; a
+    calibration that cannot describe a camera or does not fit its images, tried on the first images that decode),
+    warn once, through ``problems``, when it has no LiDAR scans (no 3-D points, so no ICP: every pair's pose
+    features would be empty), and say when the camera's stamps (where frames are placed) are not its log times
+    (how frames are named)."""
+    roles, path = source.roles, source.path
+    missing = [r.value for r in (Role.IMAGE, Role.CAMERA_INFO) if roles.topic(r) is None]
+    if missing:
+        raise InputError(path, f"no topic for the {' and '.join(missing)} role{'s' if len(missing) > 1 else ''}: "
+                               f"the frames cannot be placed (topics: {', '.join(source.topics) or 'none'})")
+    image_topic, calibration_topic = roles.topic(Role.IMAGE), roles.topic(Role.CAMERA_INFO)
+    assert image_topic is not None and calibration_topic is not None
+    if roles.topic(Role.LIDAR) is None:
+        problems.stage_off(path, "no LiDAR topic: no frame gets 3-D points, so matched ICP cannot run (norm_t_m and "
+                                 "sum_euler_deg empty, icp_status too_few_pairs on every pair)")
+    topics = roles.as_dict()
     latest: tuple[int, int] | None = None  # (width, height) of the newest calibration read
     first: tuple[int, tuple[int, int]] | None = None  # (time, size) of the first image that decodes
+    offsets: list[int] = []
     tried = 0
-    for topic, t, msg in iter_messages(path, [sync.image_topic, sync.calibration_topic], problems=problems):
+    for topic, t, record in source.records([image_topic, calibration_topic], problems):
         if first is not None and t > first[0]:  # every calibration at or before the image's time has come
             break
-        if topic == sync.calibration_topic:
+        if topic == calibration_topic:
             try:
-                _, width, height = intrinsics_from_calibration(msg)
+                _, width, height = intrinsics(record)
+                Lens.of(record.distortion_model, record.D)
             except ValueError as exc:
-                raise InputError(path, f"{sync.calibration_topic} at {t} ns: {exc}") from None
+                raise InputError(path, f"{calibration_topic} at {t} ns: {exc}") from None
             latest = (width, height)
         elif first is None:
             tried += 1
+            offsets.append(int(record.stamp_ns) - t)
+            if not record.compressed and is_depth_encoding(record.encoding):
+                raise InputError(path, f"{image_topic} holds {record.encoding} depth images, not a camera's: choose "
+                                       "the camera with --topic image=TOPIC")
             try:
-                pixels = decode_image(msg)
+                pixels = rgb_pixels(record)
             except UnusableMessage:
                 continue
             if min(pixels.shape[:2]) >= MIN_IMAGE_SIDE_PX:
                 first = (t, (pixels.shape[1], pixels.shape[0]))
             elif tried >= PREFLIGHT_IMAGES:
-                return
+                break
     if first is not None and latest is not None and latest != first[1]:
-        raise calibration_mismatch(path, sync, latest, first[0], first[1])
+        raise calibration_mismatch(path, topics, latest, first[0], first[1])
+    if offsets and abs(np.median(offsets)) >= STAMP_OFFSET_SAID_NS:
+        lag = float(np.median(offsets)) / 1e6
+        log.warning("%s: the %s messages' header.stamp is %.1f ms %s their log time: frames are placed at their "
+                    "stamps and named by their log times (pair lists, outputs)", path, image_topic, abs(lag),
+                    "after" if lag > 0 else "before")
 
 
-def calibration_mismatch(path: str | Path, sync: SyncConfig, calibrated: tuple[int, int], time_ns: int,
+def calibration_mismatch(path: str | Path, topics: dict[str, str], calibrated: tuple[int, int], time_ns: int,
                          size: tuple[int, int]) -> InputError:
     """The error for an image whose size is not its calibration's (both sizes, the topics, the image's time)."""
     (cw, ch), (w, h) = calibrated, size
-    return InputError(path, f"{sync.calibration_topic} is for a {cw}x{ch} image, but the {sync.image_topic} image at "
-                            f"{time_ns} ns is {w}x{h}: a calibration must describe the image as stored (a resized "
-                            "or cropped image needs its own K, width and height)")
+    return InputError(path, f"{topics.get(Role.CAMERA_INFO) or 'the calibration'} is for a {cw}x{ch} image, but the "
+                            f"{topics.get(Role.IMAGE) or 'camera'} image at {time_ns} ns is {w}x{h}: a calibration "
+                            "must describe the image as stored (a resized or cropped image needs its own K, width and "
+                            "height)")
 
 
 @dataclass
@@ -158,7 +192,7 @@ class PreparedFrame:
     result: FrameResult
     points: np.ndarray  # (N, 3) float64, camera frame of ``camera_frame_id``
     reasons: np.ndarray  # (N,) int8 DepthReason
-    compressed: Any  # the stored foxglove.CompressedImage (for the side-by-side pair image)
+    stored: Image | None  # the image as read (for the side-by-side pair image; None where not needed)
     image_size: tuple[int, int]  # (W, H) of the stored image
     camera_frame_id: str
 
@@ -177,11 +211,12 @@ class FramePass:
         self.depth = depth or DepthConfig()
         self.depth_lookups = 0  # frames whose 3-D points were computed (not read from the cache)
 
-    def depth_key(self, bonnet_rows: int) -> str:
+    def depth_key(self, bonnet_rows: int, lidar_topic: str = TOPIC_LMS_FRONT) -> str:
         """Cache key of the 3-D points: the features' key plus everything that changes the lookup."""
         blob = json.dumps({"depth": asdict(self.depth), "radius": self.sync.submap_radius_m,
                            "smoothing": self.sync.smoothing, "smoother": asdict(self.sync.smoother),
-                           "lidar": self.sync.lidar_topic}, sort_keys=True, default=str)
+                           "lidar": lidar_topic, **({"vehicle": self.sync.vehicle_frame} if self.sync.vehicle_frame
+                                                    else {})}, sort_keys=True, default=str)
         return f"{self.stage.frame_key(bonnet_rows)}+depth-{hashlib.sha1(blob.encode()).hexdigest()[:10]}"
 
     def bonnet_rows(self, drive: Drive, height: int) -> int:
@@ -197,7 +232,7 @@ class FramePass:
         rows = self.bonnet_rows(drive, frame.image_size[1])
         try:
             pixels = frame.image
-            check_image_fits(pixels, frame, self.sync, drive.path)
+            check_image_fits(pixels, frame, drive)
             result = self.stage.process_frame(drive.drive_id, frame.timestamp_ns, pixels, frame.K, rows)
         except UnusableMessage as exc:
             return UnusableFrame(drive, frame.timestamp_ns, str(exc))
@@ -205,12 +240,13 @@ class FramePass:
         def lookup() -> dict[str, np.ndarray]:
             self.depth_lookups += 1
             pts, why = lookup_points(frame.submap_camera, result.K, frame.G_camera_image, result.image_size,
-                                     result.features.keypoints, self.depth)
+                                     result.features.keypoints, self.depth, frame.lens)
             return {"points": pts.astype(np.float64), "reasons": why.astype(np.int8)}
 
-        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns, self.depth_key(rows), lookup,
+        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns,
+                                                 self.depth_key(rows, drive.lidar_topic), lookup,
                                                  depth_check(len(result.features)))
-        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.compressed,
+        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.stored,
                              frame.image_size, frame.camera_frame_id)
 
 @dataclass
@@ -274,9 +310,11 @@ class FrameStore:
         cache = self.frames.stage.cache
         if (self.with_image
                 and cache.get(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, check_image_arrays) is None):
-            cache.put(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, image_arrays(frame.compressed))
+            assert frame.stored is not None, "a frame the store keeps with its image has one"
+            cache.put(frame.drive.drive_id, frame.timestamp_ns, IMAGE_KEY, image_arrays(frame.stored))
         self._refs[key] = FrameRef(frame.drive, frame.timestamp_ns, self.frames.stage.frame_key(r.bonnet_rows),
-                                   self.frames.depth_key(r.bonnet_rows), r.K, r.image_size, r.bonnet_rows,
+                                   self.frames.depth_key(r.bonnet_rows, frame.drive.lidar_topic), r.K, r.image_size,
+                                   r.bonnet_rows,
                                    r.scale, frame.image_size, frame.camera_frame_id)
 
     def get(self, drive_id: str, timestamp_ns: int) -> PreparedFrame:
@@ -297,36 +335,42 @@ def load_frame(cache: FrameCache, ref: FrameRef, with_image: bool) -> PreparedFr
                                     else ref.depth_key), "cache entry vanished or broke during the run")
     result = FrameResult(ref.drive.drive_id, ref.timestamp_ns, ref.K, ref.prepared_size, ref.bonnet_rows,
                          ref.scale, Features.from_arrays(arrays), Detections.from_arrays(arrays))
-    compressed = None
+    stored = None
     if with_image:
         image = cache.get(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY, check_image_arrays)
         if image is None:
             raise InputError(cache.path(ref.drive.drive_id, ref.timestamp_ns, IMAGE_KEY),
                              "cache entry vanished or broke during the run")
-        compressed = image_from_arrays(image, ref.timestamp_ns)
-    return PreparedFrame(ref.drive, result, depth["points"], depth["reasons"], compressed, ref.image_size,
+        stored = image_from_arrays(image)
+    return PreparedFrame(ref.drive, result, depth["points"], depth["reasons"], stored, ref.image_size,
                          ref.camera_frame_id)
 
 
-IMAGE_KEY = "image"  # cache key of a frame's stored image (the drive id names the content: no config in it)
+IMAGE_KEY = "image2"  # cache key of a frame's stored image (the drive id names the content: no config in it)
+_IMAGE_TEXT = ("encoding", "frame_id")
+_IMAGE_NUMBERS = ("compressed", "width", "height", "step", "big_endian", "stamp_ns")
 
 
-def image_arrays(msg: Any) -> dict[str, np.ndarray]:
-    """A CompressedImage as cache arrays: its bytes, format and frame id."""
-    return {"data": np.frombuffer(msg.data, dtype=np.uint8), "format": np.frombuffer(msg.format.encode(), np.uint8),
-            "frame_id": np.frombuffer(msg.frame_id.encode(), np.uint8)}
+def image_arrays(image: Image) -> dict[str, np.ndarray]:
+    """An image record as cache arrays: its bytes, encoding, frame id and sizes."""
+    numbers = np.array([int(image.compressed), image.width, image.height, image.step, int(image.big_endian),
+                        image.stamp_ns if image.stamp_ns is not None else -1], dtype=np.int64)
+    return {"data": np.frombuffer(image.data, dtype=np.uint8), "numbers": numbers,
+            **{name: np.frombuffer(getattr(image, name).encode(), np.uint8) for name in _IMAGE_TEXT}}
 
 
 def check_image_arrays(arrays: dict[str, np.ndarray]) -> None:
     """The schema of an image cache entry."""
-    for name in ("data", "format", "frame_id"):
+    for name in ("data", *_IMAGE_TEXT):
         if arrays[name].dtype != np.uint8 or arrays[name].ndim != 1:
             raise ValueError(f"{name}: {arrays[name].dtype} {arrays[name].shape}")
+    if arrays["numbers"].shape != (len(_IMAGE_NUMBERS),):
+        raise ValueError(f"numbers: {arrays['numbers'].shape}")
 
 
-def image_from_arrays(arrays: dict[str, np.ndarray], timestamp_ns: int) -> Any:
-    """Inverse of :func:`image_arrays`: the CompressedImage as stored in the drive."""
-    msg = CompressedImage(data=arrays["data"].tobytes(), format=arrays["format"].tobytes().decode(),
-                          frame_id=arrays["frame_id"].tobytes().decode())
-    msg.timestamp.FromNanoseconds(int(timestamp_ns))
-    return msg
+def image_from_arrays(arrays: dict[str, np.ndarray]) -> Image:
+    """Inverse of :func:`image_arrays`: the image record as read from the drive."""
+    compressed, width, height, step, big_endian, stamp = (int(v) for v in arrays["numbers"])
+    return Image(stamp if stamp >= 0 else None, arrays["frame_id"].tobytes().decode(), bool(compressed),
+                 arrays["encoding"].tobytes().decode(), arrays["data"].tobytes(), width, height, step,
+                 bool(big_endian))

@@ -100,7 +100,7 @@ class FramesProcessor(Processor):
             prepared = done.results[0]
             if isinstance(prepared, UnusableFrame):
                 self.skipped.add(prepared.timestamp_ns)
-                self.problems.skip(self.drive.path, self.frames.sync.image_topic, prepared.timestamp_ns,
+                self.problems.skip(self.drive.path, self.drive.image_topic, prepared.timestamp_ns,
                                    prepared.reason)
                 continue
             out.append(Emitted(PREPARED, done.time_ns, prepared))
@@ -114,7 +114,7 @@ class FramesProcessor(Processor):
         next processor starts the first one's pairs while the last is prepared; then the frames that never came."""
         while len(self.jobs):
             yield from self._finished(wait_head=True)
-        topic = self.frames.sync.image_topic
+        topic = self.drive.image_topic
         for t in sorted(self.missing):
             self.skipped.add(t)
             if not self.problems.skipped_at(self.drive.path, topic, t):  # else already said why

@@ -41,11 +41,14 @@ from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
 from vpr_mcap.config import from_dict, parse_json, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROBLEMS, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import reading_once, require_regular_file
+from vpr_mcap.io.bag import log_files
+from vpr_mcap.io.inputs import reading_once
 from vpr_mcap.io.outputs import refuse_overlap
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
+from vpr_mcap.io.sources.source import LogSource, announce_roles, open_source
+from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
 from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.pairs import read_pairs
@@ -130,15 +133,20 @@ class Plan:
         return out
 
 
-def select_pairs(query_path: Path, reference_path: Path, same_drive: bool, pairs_file: Path | None,
-                 cfg: PairSelectionConfig, image_topic: str, pose_topic: str,
+def select_pairs(query_source: LogSource, reference_source: LogSource, same_drive: bool, pairs_file: Path | None,
+                 cfg: PairSelectionConfig, sync: SyncConfig | None = None,
                  problems: MessageProblems | None = None) -> Plan:
-    """The run's pairs, resolved to image timestamps and labelled (reads the indexes and the pose topics)."""
-    query = read_track(query_path, image_topic, pose_topic, problems)
-    reference = query if same_drive else read_track(reference_path, image_topic, pose_topic, problems)
+    """The run's pairs, resolved to image timestamps and labelled (reads the indexes and the poses' topics)."""
+    query = read_track(query_source, sync, problems)
+    reference = query if same_drive else read_track(reference_source, sync, problems)
     if pairs_file is not None:
         resolved = resolve_list(read_pairs(pairs_file), query, reference, cfg, Path(pairs_file))
         return Plan(resolved.pairs, query, reference, resolved.skipped)
+    if query.world != reference.world:
+        raise InputError(reference_source.path, f"placed in {reference.world!r}, the query drive in {query.world!r}: "
+                                                "their positions do not compare, so no automatic pairs (give "
+                                                "--pairs, or drives with a common world frame or satellite fixes)")
+    query_path = query_source.path
     pairs = automatic_pairs(query, reference, cfg, same_drive)
     if not pairs:
         raise InputError(query_path, f"no automatic pairs: no frames within {cfg.positive_radius_m} m or beyond "
@@ -211,11 +219,12 @@ def weights_of(matching: MatchingConfig) -> list[Path]:
     return weights_locations(matching.matcher_options, matching.extractor_options, matching.detector_options)
 
 
-def reference_pass(contexts: list[AnnotateContext], drive: Drive, track: Track, needed: set[int]) -> float:
+def reference_pass(contexts: list[AnnotateContext], source: LogSource, drive: Drive, track: Track,
+                   needed: set[int]) -> float:
     """Prepare the ``needed`` frames of ``drive`` into each method's store in one streaming read (stops when all
     are); the seconds of work it took."""
     first = contexts[0]
-    ref = StreamContext(drive.path, first.sync, track.pose_track, needed, first.problems)
+    ref = StreamContext(source, first.sync, track.poses, needed, first.problems)
     chain: list[Processor] = [SubmapProcessor.create(ref, every=0)]
     frames: list[FramesProcessor] = []
     for c in contexts:
@@ -224,7 +233,7 @@ def reference_pass(contexts: list[AnnotateContext], drive: Drive, track: Track, 
         c.ticker(f"frames {drive.name}")(0, len(needed))
         store, method = StoreProcessor(c.store), c.stage.method.name
         chain += [f, store] if len(contexts) == 1 else [ForMethod(f, method), ForMethod(store, method)]
-    run_processors(drive.path, None, chain, copy_input=False, until=lambda: not any(f.missing for f in frames),
+    run_processors(source, None, chain, copy_input=False, until=lambda: not any(f.missing for f in frames),
                    problems=first.problems)
     return sum(f.seconds for f in frames)
 
@@ -293,22 +302,25 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     cfg = config or AnnotateConfig()
     problems = problems if problems is not None else MessageProblems()
     tick = progress or (lambda *_: None)
-    query_path, output = Path(query_path), Path(output)
-    reference_path = Path(reference_path) if reference_path is not None else query_path
-    for p in (query_path, reference_path):
-        require_regular_file(p, "MCAP file")
-    refuse_overlap(output, [query_path, reference_path, pairs_file, model_path, *weights_of(cfg.matching)])
+    output = Path(output)
+    query_files = log_files(query_path)
+    reference_files = log_files(reference_path) if reference_path is not None else query_files
+    same_drive = [f.resolve() for f in reference_files.files] == [f.resolve() for f in query_files.files]
+    refuse_overlap(output, [*query_files.files, *reference_files.files, pairs_file, model_path,
+                            *weights_of(cfg.matching)])
     classes = processor_classes(cfg.processors)  # each one installed and loadable, before any work
-    same_drive = query_path.resolve() == reference_path.resolve()
     model = load_verifier(model_path) if model_path is not None else None
+    query_source = open_source(query_files, cfg.topics)
+    reference_source = query_source if same_drive else open_source(reference_files, cfg.topics)
+    query_path, reference_path = query_source.path, reference_source.path
     seconds: dict[str, float] = {}
 
     clock = Timer()
     tick("pairs", 0, None)
-    for path in dict.fromkeys((query_path, reference_path)):
-        preflight_drive(path, cfg.sync, problems)
-    plan = select_pairs(query_path, reference_path, same_drive, Path(pairs_file) if pairs_file else None,
-                        cfg.pairs, cfg.sync.image_topic, cfg.sync.pose_topic, problems)
+    for source in dict.fromkeys((query_source, reference_source)):
+        preflight_drive(source, problems)
+    plan = select_pairs(query_source, reference_source, same_drive, Path(pairs_file) if pairs_file else None,
+                        cfg.pairs, cfg.sync, problems)
     for index, why in plan.skipped.items():
         problems.skip_pair(index, why)
     seconds["select"] = clock.lap()
@@ -335,20 +347,22 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         raise ValueError("workers build their stage from config.matching; the stage given has another configuration")
     # workers elsewhere choose as this one did, and build every method (each scored by its own model)
     executor.bind(frames, model if executor.builds_stage else models[0], resolved(cfg, stages).matching)
-    query_drive, reference_drive = open_drive(query_path), open_drive(reference_path)
+    query_drive, reference_drive = open_drive(query_source), open_drive(reference_source)
     store = FrameStore(frames, cfg.frame_lru_size, with_image=needs_images(classes))
-    context = AnnotateContext(path=query_path, sync=cfg.sync, pose_track=plan.query.pose_track,
+    context = AnnotateContext(source=query_source, sync=cfg.sync, poses=plan.query.poses,
                               times=plan.query_times, problems=problems, config=cfg, drive=query_drive,
                               reference=reference_drive, stage=stages[0], frames=frames, store=store,
                               executor=executor, image_times=plan.query.times_ns, pairs_by_query=plan.by_query(),
                               model=models[0], model_path=Path(model_path) if model_path else None, progress=progress)
     lanes = lane_contexts(context, stages, models)
 
+    for source in dict.fromkeys((query_source, reference_source)):
+        announce_roles(source)  # the topic of each role: after the checks, before the work
     if announcing:
         for s in stages:
             announce(s)  # what auto chose and what will not run: after the checks, before the work
     clock.restart()  # the stage, the model and the context are no step
-    ref_seconds = reference_pass(lanes, reference_drive, plan.reference, plan.reference_times)
+    ref_seconds = reference_pass(lanes, reference_source, reference_drive, plan.reference, plan.reference_times)
     seconds["reference"] = clock.lap()
 
     chain = query_chain(lanes, classes)
@@ -358,7 +372,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         "query": (query_path, True), "reference": (reference_path, True),
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),
         "model": (Path(model_path) if model_path else None, False)}, __version__)
-    run_processors(query_path, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
+    run_processors(query_source, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
                    processor_records=False, problems=problems,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     seconds["stream"] = clock.lap()

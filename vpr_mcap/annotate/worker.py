@@ -166,7 +166,7 @@ class PassWorker:
             frames = FramePass(stage, self.sync, self.depth)
             prepared = frames.prepare(drive, frame)
             if isinstance(prepared, PreparedFrame):
-                prepared = dataclasses.replace(prepared, compressed=None)  # the writer has it
+                prepared = dataclasses.replace(prepared, stored=None)  # the writer has it
         return FrameOutcome(prepared, cache.written, cache.stats, stage.extractions, frames.depth_lookups,
                             timer.seconds)
 

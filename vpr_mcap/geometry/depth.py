@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from vpr_mcap.config import ConfigError, check, setting
-from vpr_mcap.geometry.projection import DepthImage, zbuffer_project
+from vpr_mcap.geometry.projection import DepthImage, Lens, zbuffer_project
 from vpr_mcap.geometry.se3 import transform_points
 
 
@@ -63,11 +63,13 @@ def lookup_points(
     image_size: tuple[int, int],
     keypoints: np.ndarray,
     cfg: DepthConfig | None = None,
+    lens: Lens | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """3-D points (M, 3) in the camera frame for keypoints (M, 2) ``(u, v)`` px, NaN where none, and a
-    :class:`DepthReason` code (M,) int8 per keypoint. ``submap_camera`` is (N, 3) in the camera frame."""
+    :class:`DepthReason` code (M,) int8 per keypoint. ``submap_camera`` is (N, 3) in the camera frame; ``lens``
+    the image's distortion (the keypoints are in the image as stored)."""
     cfg = cfg or DepthConfig()
-    depth_image = zbuffer_project(submap_camera, K, G_camera_image, image_size, cfg.min_depth_m)
+    depth_image = zbuffer_project(submap_camera, K, G_camera_image, image_size, cfg.min_depth_m, lens)
     points_image, reason = lookup_in_depth_image(depth_image, K, keypoints, cfg)
     return transform_points(G_camera_image, points_image), reason
 

@@ -73,14 +73,19 @@ def encode_image(
 def decode_image(msg: CompressedImage) -> np.ndarray:
     """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads); an
     :class:`~vpr_mcap.errors.UnusableMessage` when its data is empty or does not decode."""
-    if not msg.data:
-        raise UnusableMessage(f"empty {msg.format!r} image (0 bytes)")
+    return decode_compressed(msg.data, msg.format)
+
+
+def decode_compressed(data: bytes, fmt: str) -> np.ndarray:
+    """HxWx3 uint8 RGB pixels of compressed image bytes (any format OpenCV reads; ``fmt`` names it in errors)."""
+    if not data:
+        raise UnusableMessage(f"empty {fmt!r} image (0 bytes)")
     try:
-        bgr = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     except cv2.error:  # some truncations trip an assertion inside the decoder instead of returning None
         bgr = None
     if bgr is None or bgr.size == 0:
-        raise UnusableMessage(f"cannot decode {msg.format!r} image of {len(msg.data)} bytes")
+        raise UnusableMessage(f"cannot decode {fmt!r} image of {len(data)} bytes")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -237,11 +242,18 @@ def calibration_msg(K: np.ndarray, width: int, height: int, timestamp_ns: int, f
 
 def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int, int]:
     """``(K 3x3, width, height)`` of a ``CameraCalibration``; a ``ValueError`` saying what is wrong when it
-    cannot describe a pinhole camera: K not 9 values, a size of 0, a non-finite entry, a focal length or
-    principal point that is not positive, or a last row other than ``0 0 1``."""
+    cannot describe a pinhole camera (:func:`check_pinhole`)."""
     if len(msg.K) != 9:
         raise ValueError(f"CameraCalibration.K has {len(msg.K)} values, expected 9")
     K, width, height = np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)
+    check_pinhole(K, width, height)
+    return K, width, height
+
+
+def check_pinhole(K: np.ndarray, width: int, height: int) -> None:
+    """A ``ValueError`` saying what is wrong when ``K`` and the size cannot describe a pinhole camera: a size of
+    0, a non-finite entry, a focal length or principal point that is not positive, or a last row other than
+    ``0 0 1``."""
     if width <= 0 or height <= 0:
         raise ValueError(f"calibration size is {width}x{height}: width and height must be positive")
     if not np.isfinite(K).all():
@@ -254,4 +266,3 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     if not np.allclose(K[2], (0.0, 0.0, 1.0)) or K[1, 0] != 0:
         raise ValueError(f"K's last row is ({', '.join(f'{v:g}' for v in K[2])}) and K[1,0] {K[1, 0]:g}: a pinhole "
                          "K is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
-    return K, width, height

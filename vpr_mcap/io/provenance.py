@@ -1,7 +1,7 @@
 """Provenance of an output file: tool version, creation time, and what each input was (name, size, content).
 
-An MCAP input is named by its content id (:func:`vpr_mcap.io.integrity.check_file`: SHA-256 of its
-summary section and data-section CRC, the same id the frame cache keys drives by), so a renamed copy
+An MCAP input (a file or a rosbag2 folder of them) is named by its content id (:func:`vpr_mcap.io.integrity.check_file`:
+SHA-256 of its summary section and data-section CRC, the same id the frame cache keys drives by), so a renamed copy
 has the same id and a drive with any other byte has another; any other input by the SHA-256 of the bytes
 the run read (:mod:`vpr_mcap.io.inputs`: never by opening it a second time, so a pipe works).
 """
@@ -13,8 +13,8 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from vpr_mcap.io.bag import log_files
 from vpr_mcap.io.inputs import input_digest
-from vpr_mcap.io.integrity import check_file
 
 __all__ = ["file_record", "provenance_record"]
 
@@ -24,8 +24,8 @@ def file_record(path: str | Path, mcap: bool = True) -> dict[str, str]:
     of the bytes this run read)."""
     path = Path(path)
     if mcap:
-        check = check_file(path)
-        content, size = f"mcap-content:{check.content_id}", check.size
+        files = log_files(path)
+        content, size = f"mcap-content:{files.content_id}", files.size
     else:
         content, size = input_digest(path)
     return {"name": path.name, "size_bytes": str(size), "content_hash": content}

@@ -9,6 +9,8 @@ Time windows are half-open, ``start_ns <= log_time < end_ns``, in nanoseconds.
 from __future__ import annotations
 
 import contextlib
+import importlib
+import json
 import struct
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -153,6 +155,22 @@ class MessageDecoder:
             return None
 
     __call__ = decode
+
+
+def generic_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
+    """A decoder for ``raw``'s channel from the mcap library's decoders of any encoding installed (protobuf,
+    ROS 2 CDR, ROS 1, JSON): what a topic no role takes is decoded with (None when none reads it)."""
+    if raw.message_encoding == "json":
+        return lambda data: json.loads(data)
+    factories: list[Any] = [DecoderFactory()]
+    for module in ("mcap_ros2.decoder", "mcap_ros1.decoder"):
+        with contextlib.suppress(ImportError):
+            factories.append(importlib.import_module(module).DecoderFactory())
+    for factory in factories:
+        decoder = factory.decoder_for(raw.message_encoding, raw.schema)
+        if decoder is not None:
+            return decoder
+    return None
 
 
 def iter_messages(

@@ -1,10 +1,19 @@
-"""Synchronised streaming: every camera frame with its INS pose, calibration, extrinsics and LiDAR submap.
+"""Synchronised streaming: every camera frame with its pose, calibration, extrinsics and LiDAR submap.
 
-One pass over a drive in log-time order. INS poses (optionally smoothed) are interpolated at each LiDAR
-scan's and each image's time, in the frame ``/ins/pose`` is in (the drive's local ``map``, or ``world``
-in files converted before it existed); scans go into a :class:`~vpr_mcap.geometry.submap.RollingSubmap`; a frame
-is released once a scan more than ``submap_radius_m`` ahead of it along the path has arrived (its window
-is complete), so the reader holds only one window of scans and frames, not the drive.
+One pass over a drive in log-time order, whatever wrote it: the messages come in as the typed records of
+:mod:`vpr_mcap.io.sources.records`, routed by the drive's roles (:mod:`vpr_mcap.io.sources.roles`). Vehicle poses
+(the drive's track as :mod:`vpr_mcap.io.poses` read it, optionally smoothed) are interpolated at each LiDAR scan's
+and each image's own time (``header.stamp``; the log time where a message has none), in the track's frame (the
+drive's ``map``); extrinsics come from the transform tree (:mod:`vpr_mcap.geometry.tree`: ``/tf_static``, and
+``/tf`` for moving frames). Scans go into a :class:`~vpr_mcap.geometry.submap.RollingSubmap`; a frame is
+released once a scan more than ``submap_radius_m`` ahead of it along the path has arrived (its window is
+complete), so the reader holds only one window of scans and frames, not the drive. A frame keeps its log time
+as its name (pairs, outputs) and its stamp as its place in time.
+
+The camera frame is the calibration's optical frame (z forward, x right, y down, as ROS and OpenCV have it) with
+its axes turned to x forward, y right, z down (RobotCar's camera frame, in which the pose features are computed),
+so a drive gives the same features whatever convention its frames follow. In vpr-mcap's own files that frame is
+the image frame's parent (``stereo_centre``), and the submap is published there; elsewhere in the optical frame.
 
 Bad messages do not stop the pass (:mod:`vpr_mcap.io.problems`): a scan or pose that cannot be used is
 skipped, the non-finite points of a scan are dropped, and the pose track is made strictly increasing
@@ -14,6 +23,7 @@ time falls in a split has no pose and is skipped. A calibration that cannot desc
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections import deque
 from collections.abc import Iterator
@@ -25,58 +35,51 @@ import numpy as np
 
 from vpr_mcap.choices import Smoothing
 from vpr_mcap.config import check, setting
-from vpr_mcap.contract import (
-    FRAME_WORLD,
-    TOPIC_CAMERA_INFO,
-    TOPIC_IMAGE,
-    TOPIC_INS_POSE,
-    TOPIC_LMS_FRONT,
-    TOPIC_TF_STATIC,
-)
 from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.interpolate import interpolate_poses
-from vpr_mcap.geometry.se3 import transform_points
+from vpr_mcap.geometry.projection import Lens
+from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, place_scan, window_in_frame
-from vpr_mcap.geometry.track import KEEP, REPEAT, STEP_BACK, MonotoneTrack, PoseTrack
-from vpr_mcap.io.codecs import (
-    array_from_pointcloud,
-    decode_image,
-    intrinsics_from_calibration,
-    pose_from_msg,
-    transform_from_msg,
-)
+from vpr_mcap.geometry.track import KEEP, MonotoneTrack
+from vpr_mcap.geometry.tree import TransformTree
+from vpr_mcap.io.codecs import check_pinhole
+from vpr_mcap.io.poses import DrivePoses, add_transforms, mounting_frame, other_frame, read_drive_poses, track_problem
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.io.sources.images import rgb_pixels
+from vpr_mcap.io.sources.records import Calibration, Cloud, Image, Pose, Transforms
+from vpr_mcap.io.sources.roles import Role, Roles
+from vpr_mcap.io.sources.source import LogSource, open_source
 
+# moving transforms kept behind the oldest scan or frame still waiting: a message's stamp may trail its log time
+TREE_KEPT_NS = 10_000_000_000
 GAP = "gap"  # FrameSynchroniser._pose_at: the time falls between two segments of the pose track (never posed)
+# the optical frame (z forward, x right, y down) in the camera frame (x forward, y right, z down): x_cam = z_opt,
+# y_cam = x_opt, z_cam = y_opt (RobotCar's G_camera_image of its cameras)
+G_CAMERA_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+__all__ = ["SyncConfig", "CameraFrame", "FrameSynchroniser", "synchroniser_for", "iter_camera_frames",
+           "smoothed_track", "read_pose_track", "G_CAMERA_OPTICAL", "GAP", "other_frame", "track_problem"]
 
 
 @dataclass
 class SyncConfig:
-    """What to read and how to build each frame's submap."""
+    """How to build each frame's submap, and which frame the vehicle's poses place."""
 
     # scans ahead of the frame and behind it
-    submap_radius_m: float = setting(20.0, gt=0, help="LMS-front scans within this distance along the path, m")
-    # fixed_lag halves the submap error in the camera frame (docs/geometry.md); rts: a pre-pass over /ins/pose;
-    # none: raw INS
-    smoothing: Smoothing = setting(Smoothing.FIXED_LAG, help="INS smoothing under the LiDAR submap: fixed_lag "
+    submap_radius_m: float = setting(20.0, gt=0, help="LiDAR scans within this distance along the path, m")
+    # fixed_lag halves the submap error in the camera frame (docs/geometry.md); rts: a pre-pass over the poses;
+    # none: raw poses
+    smoothing: Smoothing = setting(Smoothing.FIXED_LAG, help="pose smoothing under the LiDAR submap: fixed_lag "
                                    "(streaming, 1-2 s behind), rts (one more pass), none")
     smoother: SmootherConfig = field(default_factory=SmootherConfig)  # noise model and lag (samples)
-    image_topic: str = setting(TOPIC_IMAGE, non_empty=True)
-    calibration_topic: str = setting(TOPIC_CAMERA_INFO, non_empty=True)
-    lidar_topic: str = setting(TOPIC_LMS_FRONT, non_empty=True)
-    pose_topic: str = setting(TOPIC_INS_POSE, non_empty=True)
-    tf_static_topic: str = setting(TOPIC_TF_STATIC, non_empty=True)
-    vehicle_frame: str = setting("vehicle", non_empty=True)
+    # the frame the poses place ("": the pose message's child frame, else the frame the camera is mounted on)
+    vehicle_frame: str = setting("", help="frame the vehicle's poses place (default: the pose's child frame, else "
+                                 "the top of the camera's static transforms: base_link, vehicle)")
     arc_step_m: float = setting(0.5, gt=0)  # path length is summed over chords of at least this length (ignores jitter)
 
     def __post_init__(self) -> None:
         check(self)
-
-    @property
-    def topics(self) -> list[str]:
-        return [self.tf_static_topic, self.pose_topic, self.lidar_topic, self.calibration_topic, self.image_topic]
 
 
 @dataclass
@@ -84,26 +87,29 @@ class CameraFrame:
     """One image with everything the geometry stage needs; ``image`` and ``submap_camera`` are computed
     on first use (callers often skip frames, e.g. annotate needs only the paired ones)."""
 
-    timestamp_ns: int
-    compressed: Any  # the foxglove.CompressedImage as read
+    timestamp_ns: int  # log time: the frame's name in pair lists and outputs
+    stored: Image  # the image as read
     K: np.ndarray  # 3x3 intrinsics of the image as stored
     image_size: tuple[int, int]  # (width, height)
     G_camera_image: np.ndarray  # image frame (z forward) -> camera frame (x forward)
-    T_map_vehicle: np.ndarray  # interpolated (and optionally smoothed) INS pose at the image time, pose frame
+    T_map_vehicle: np.ndarray  # interpolated (and optionally smoothed) pose at the image's stamp, pose frame
     T_vehicle_camera: np.ndarray
     window: list[PlacedScan] = field(repr=False)  # the window's scans (pose frame), fixed at release
-    arc_m: float  # distance along the path from the first INS sample
-    camera_frame_id: str = "stereo_centre"  # frame of ``submap_camera`` (parent of the image's frame)
+    arc_m: float  # distance along the path from the first pose sample
+    camera_frame_id: str = "stereo_centre"  # frame ``/vpr/submap`` is published in
     T_world_map: np.ndarray = field(default_factory=lambda: np.eye(4))  # pose frame in world (UTM offset)
+    stamp_ns: int | None = None  # sensor time (header.stamp) the frame is placed at; None: its log time
+    lens: Lens = field(default_factory=Lens)  # the calibration's distortion (none in vpr-mcap's files)
+    T_published_camera: np.ndarray = field(default_factory=lambda: np.eye(4))  # camera -> camera_frame_id
 
     @functools.cached_property
     def image(self) -> np.ndarray:
         """HxWx3 uint8 RGB pixels."""
-        return decode_image(self.compressed)
+        return rgb_pixels(self.stored)
 
     @functools.cached_property
     def submap_camera(self) -> np.ndarray:
-        """(N, 3) float32 LMS-front points of the +-radius window, in the camera frame."""
+        """(N, 3) float32 LiDAR points of the +-radius window, in the camera frame."""
         return window_in_frame(self.window, self.T_map_camera)
 
     @property
@@ -122,60 +128,71 @@ class CameraFrame:
 
 @dataclass
 class _PendingFrame:
-    time_ns: int
-    compressed: Any
-    calibration: tuple[np.ndarray, int, int] | None
+    time_ns: int  # log time
+    stamp_ns: int  # where it is placed
+    image: Image
+    calibration: Calibration | None
     T_map_vehicle: np.ndarray | None = None
     arc_m: float = float("nan")
 
 
-class StaticTransforms:
-    """The ``/tf_static`` tree: ``child -> (parent, T_parent_child)``, chained on demand."""
+@dataclass(frozen=True)
+class CameraMount:
+    """Where a camera's optical frame sits: the camera frame (x forward) as ``T_vehicle_camera``, ``G`` (optical
+    in camera), and the frame the camera's points are published in with ``T_published_camera``."""
 
-    def __init__(self) -> None:
-        self.parents: dict[str, tuple[str, np.ndarray]] = {}
+    T_vehicle_camera: np.ndarray
+    G_camera_image: np.ndarray
+    published: str
+    T_published_camera: np.ndarray
 
-    def add(self, msg: Any) -> None:
-        """Keep one ``FrameTransform`` (an :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite one)."""
-        self.parents[msg.child_frame_id] = (msg.parent_frame_id, transform_from_msg(msg))
 
-    def chain(self, frame: str, root: str) -> np.ndarray | None:
-        """``T_root_frame`` through intermediate frames; None when ``frame`` does not reach ``root``."""
-        T = np.eye(4)
-        for _ in range(32):
-            if frame == root:
-                return T
-            if frame not in self.parents:
-                return None
-            parent, T_parent = self.parents[frame]
-            frame, T = parent, T_parent @ T
+def camera_mount(tree: TransformTree, vehicle: str, optical: str, t_ns: int | None) -> CameraMount | None:
+    """The camera frame of ``optical`` (the module docstring); None where the tree does not place it."""
+    parent = tree.parent_of(optical)
+    if parent is not None and optical in tree.static:
+        _, G = tree.static[optical]
+        if np.allclose(G, G_CAMERA_OPTICAL, rtol=0, atol=1e-12):  # vpr-mcap's files: the camera frame is the parent
+            T = tree.lookup(vehicle, parent, t_ns)
+            return None if T is None else CameraMount(T, G, parent, np.eye(4))
+    T_vehicle_optical = tree.lookup(vehicle, optical, t_ns)
+    if T_vehicle_optical is None:
         return None
+    return CameraMount(T_vehicle_optical @ invert(G_CAMERA_OPTICAL), G_CAMERA_OPTICAL, optical,
+                       invert(G_CAMERA_OPTICAL))
 
-    def world_of(self, frame: str) -> np.ndarray:
-        """``T_world_frame``: identity for ``world`` itself and for a frame no static transform places."""
-        found = self.chain(frame, FRAME_WORLD)
-        return np.eye(4) if found is None else found
+
+def intrinsics(calibration: Calibration) -> tuple[np.ndarray, int, int]:
+    """``(K, width, height)`` of a calibration that can describe a pinhole camera (else a ``ValueError``)."""
+    K = np.asarray(calibration.K, dtype=float)
+    if K.shape != (3, 3):
+        raise ValueError(f"K has {K.size} values, expected 9")
+    check_pinhole(K, int(calibration.width), int(calibration.height))
+    return K, int(calibration.width), int(calibration.height)
 
 
 class FrameSynchroniser:
     """Push-based core of :func:`iter_camera_frames` (processors drive it message by message).
 
-    ``push(topic, log_time_ns, msg)`` returns the frames completed by this message; ``finish()``
-    releases the rest with whatever part of their window exists. ``track`` (the drive's pose track as
-    :func:`read_stored_pose_track` reads it, possibly smoothed) gives the pose of every ``/ins/pose`` message
-    and where the track is split; without it the messages' own poses are used, made strictly increasing as
-    they come. Skipped messages go to ``problems``.
+    ``push(topic, log_time_ns, record)`` returns the frames completed by this message; ``finish()`` releases the
+    rest with whatever part of their window exists. ``roles`` say which topic is which; ``poses`` (the drive's
+    track as :func:`read_pose_track` reads it, possibly smoothed) give the pose at every pose event (a pose
+    message, or a moving transform of the vehicle) and where the track is split; without them the messages' own
+    poses are used, made strictly increasing as they come. Skipped messages go to ``problems``.
     """
 
-    def __init__(self, cfg: SyncConfig, source: str | Path = "<stream>", track: PoseTrack | None = None,
-                 problems: MessageProblems | None = None) -> None:
-        self.cfg = cfg
+    def __init__(self, cfg: SyncConfig, roles: Roles, source: str | Path = "<stream>",
+                 poses: DrivePoses | None = None, problems: MessageProblems | None = None) -> None:
+        self.cfg, self.roles = cfg, roles
         self.source = source
         self.problems = problems if problems is not None else MessageProblems()
         self.submap = RollingSubmap(cfg.submap_radius_m)
-        self.static = StaticTransforms()
-        self.pose_frame: str | None = None  # frame_id of /ins/pose (``map`` for drives converted now)
-        self._track, self._cursor = track, 0  # next sample of ``track`` not yet seen in the stream
+        self.tree = TransformTree()
+        self.poses = poses
+        self.pose_frame: str | None = poses.frame if poses is not None else None
+        self.vehicle: str | None = poses.vehicle if poses is not None else (cfg.vehicle_frame or None)
+        self._track = poses.track if poses is not None else None
+        self._cursor = 0  # next sample of ``track`` not yet seen in the stream
         self._live = MonotoneTrack()  # without a track: the stream's own order decides
         self._smoother: FixedLagSmoother | None = None
         self._smoother_segment = 0  # the track segment the smoother is on (while there is a smoother)
@@ -184,13 +201,23 @@ class FrameSynchroniser:
         self._ins_arc: deque[float] = deque()
         self._ins_segment: deque[int] = deque()
         self._anchor: tuple[np.ndarray, float] | None = None  # odometer anchor: (position, path length)
-        self._scans: deque[tuple[int, np.ndarray, str]] = deque()  # waiting for the INS to pass them
+        self._scans: deque[tuple[int, np.ndarray, str]] = deque()  # (stamp, points, frame) waiting for a pose
         self._frames: deque[_PendingFrame] = deque()
-        self._calibration: tuple[np.ndarray, int, int] | None = None
+        self._calibration: Calibration | None = None
         self._calibration_t: int | None = None
-        self.dropped_frames = 0  # outside the INS time range
+        self._by_topic = {t: role for role, c in roles.choices.items() if (t := c.topic) is not None
+                          and not c.from_transforms}
+        self._placed = poses is None or poses.oriented  # positions only (fixes): scans cannot be placed
+        # no scans will come (no LiDAR topic, or none can be placed): a frame is released once it has its pose
+        self._scans_come = self._placed and roles.topic(Role.LIDAR) is not None
+        self.dropped_frames = 0  # outside the pose track's time range
         self.dropped_scans = 0
         self.peak_points = 0  # largest submap held, for memory accounting
+
+    @property
+    def topics(self) -> list[str]:
+        """The topics :meth:`push` takes (the transforms, then each role's)."""
+        return self.roles.topics
 
     @property
     def oldest_pending_ns(self) -> int | None:
@@ -199,34 +226,25 @@ class FrameSynchroniser:
 
     # ------------------------------------------------------------------ input
 
-    def push(self, topic: str, log_time_ns: int, msg: Any) -> list[CameraFrame]:
-        """Consume one message; returns the frames whose window it completed."""
-        cfg = self.cfg
-        if topic == cfg.tf_static_topic:
-            with self.problems.guard(self.source, topic, log_time_ns):
-                self.static.add(msg)
-            return []
-        if topic == cfg.calibration_topic:
-            self._add_calibration(log_time_ns, msg)
-            return []
-        if topic == cfg.image_topic:
-            self._frames.append(_PendingFrame(log_time_ns, msg, self._calibration))
+    def push(self, topic: str, log_time_ns: int, record: Any) -> list[CameraFrame]:
+        """Consume one record of a role topic; returns the frames whose window it completed."""
+        if topic in self.roles.transforms:
+            assert isinstance(record, Transforms)
+            return self._add_transforms(topic, log_time_ns, record)
+        role = self._by_topic.get(topic)
+        if role == Role.CAMERA_INFO:
+            self._add_calibration(log_time_ns, record)
+        elif role == Role.IMAGE:
+            assert isinstance(record, Image) and record.stamp_ns is not None
+            self._frames.append(_PendingFrame(log_time_ns, record.stamp_ns, record, self._calibration))
             return self._advance()
-        if topic == cfg.lidar_topic:
-            points = self._usable_points(log_time_ns, msg)
-            if points is None:
-                return []
-            self._scans.append((log_time_ns, points, msg.frame_id))
-            return self._advance()
-        if topic == cfg.pose_topic:
-            sample = self._track_sample(log_time_ns) if self._track is not None else self._live_sample(log_time_ns, msg)
-            if sample is None:
-                return []
-            self.pose_frame = self.pose_frame or msg.frame_id
-            released = self._smooth(log_time_ns, *sample)
-            for t, pose, segment in released:
-                self._add_ins(t, pose, segment)
-            return self._advance() if released else []
+        elif role == Role.LIDAR:
+            if self._placed and (points := self._usable_points(topic, log_time_ns, record)) is not None:
+                assert record.stamp_ns is not None
+                self._scans.append((record.stamp_ns, points, record.frame_id))
+                return self._advance()
+        elif role == Role.POSE or (self.poses is not None and topic == self.poses.topic):
+            return self._pose_event(topic, log_time_ns, record)
         return []
 
     def finish(self) -> list[CameraFrame]:
@@ -245,58 +263,114 @@ class FrameSynchroniser:
 
     # ------------------------------------------------------------------ internals
 
-    def _add_calibration(self, log_time_ns: int, msg: Any) -> None:
+    def _add_transforms(self, topic: str, log_time_ns: int, record: Transforms) -> list[CameraFrame]:
+        with self.problems.guard(self.source, topic, log_time_ns):
+            add_transforms(self.tree, record, topic in self.roles.static)
+        if not self.roles.pose_from_transforms or topic in self.roles.static:
+            return []
+        out: list[CameraFrame] = []
+        for tf in record.transforms:
+            if tf.child == self._vehicle_for_transforms():
+                assert tf.stamp_ns is not None
+                out += self._pose_sample(topic, tf.stamp_ns, None)
+        return out
+
+    def _vehicle_for_transforms(self) -> str | None:
+        """The vehicle frame (the track's; in a live stream the frame the camera, or before the first image the
+        LiDAR, is mounted on, once the transforms place it)."""
+        if self.vehicle is None and self._calibration is not None and self._calibration.frame_id:
+            self.vehicle = mounting_frame(self.tree, self._calibration.frame_id)
+        elif self.vehicle is None and self._scans and self.tree.parent_of(self._scans[0][2]) is not None:
+            self.vehicle = mounting_frame(self.tree, self._scans[0][2])
+        return self.vehicle
+
+    def _pose_event(self, topic: str, log_time_ns: int, record: Any) -> list[CameraFrame]:
+        if not isinstance(record, Pose):  # fixes or an IMU sample: their samples are the track's
+            stamp = getattr(record, "stamp_ns", None)
+            return self._pose_sample(topic, stamp, None) if self._track is not None and stamp is not None else []
+        assert record.stamp_ns is not None
+        return self._pose_sample(topic, record.stamp_ns, record)
+
+    def _pose_sample(self, topic: str, stamp_ns: int, record: Pose | None) -> list[CameraFrame]:
+        sample = self._track_sample(stamp_ns) if self._track is not None else self._live_sample(topic, stamp_ns,
+                                                                                                 record)
+        if sample is None:
+            return []
+        if self.pose_frame is None and record is not None:
+            self.pose_frame = record.frame_id
+        released = self._smooth(stamp_ns, *sample)
+        for t, pose, segment in released:
+            self._add_ins(t, pose, segment)
+        return self._advance() if released else []
+
+    def _add_calibration(self, log_time_ns: int, record: Calibration) -> None:
         """The calibration of the images from here on; one that cannot describe a camera is refused."""
+        topic = self.roles.topic(Role.CAMERA_INFO)
         try:
-            calib = intrinsics_from_calibration(msg)
+            intrinsics(record)
+            Lens.of(record.distortion_model, record.D)
         except ValueError as exc:
-            raise InputError(self.source, f"{self.cfg.calibration_topic} at {log_time_ns} ns: {exc}") from None
-        self._calibration, self._calibration_t = calib, log_time_ns
+            raise InputError(self.source, f"{topic} at {log_time_ns} ns: {exc}") from None
+        self._calibration, self._calibration_t = record, log_time_ns
         for frame in self._frames:
             if frame.time_ns == log_time_ns:
-                frame.calibration = calib
+                frame.calibration = record
 
-    def _usable_points(self, log_time_ns: int, msg: Any) -> np.ndarray | None:
-        """A scan's points without its non-finite ones (a repair); None for a scan that cannot be used."""
-        topic = self.cfg.lidar_topic
-        try:
-            points, dropped = _scan_points(msg)
-        except UnusableMessage as exc:
-            self.problems.skip(self.source, topic, log_time_ns, str(exc))
-            return None
-        if dropped:
+    def _usable_points(self, topic: str, log_time_ns: int, record: Cloud) -> np.ndarray | None:
+        """A scan's points (its non-finite ones already dropped: a repair, said); None for one without points."""
+        if record.dropped:
             self.problems.repair(self.source, topic, log_time_ns,
-                                 f"{dropped} of its {dropped + len(points)} points are not finite, dropped")
-        return points
+                                 f"{record.dropped} of its {record.dropped + len(record.points)} points are not "
+                                 "finite, dropped")
+        return record.points
 
-    def _track_sample(self, log_time_ns: int) -> tuple[np.ndarray, int] | None:
-        """The track's pose and segment at a pose message's time; None for a message the track left out
+    def _track_sample(self, stamp_ns: int) -> tuple[np.ndarray, int] | None:
+        """The track's pose and segment at a pose event's stamp; None for an event the track left out
         (a repeat, a step back or an unusable pose: reported when the track was read)."""
         assert self._track is not None  # the caller checks
         times = self._track.times_ns
-        if self._cursor < len(times) and times[self._cursor] < log_time_ns:  # the stream passed some samples
-            self._cursor = int(np.searchsorted(times, log_time_ns))
-        if self._cursor >= len(times) or times[self._cursor] != log_time_ns:
+        if self._cursor < len(times) and times[self._cursor] < stamp_ns:  # the stream passed some samples
+            self._cursor = int(np.searchsorted(times, stamp_ns))
+        if self._cursor >= len(times) or times[self._cursor] != stamp_ns:
             return None
         i, self._cursor = self._cursor, self._cursor + 1
         return self._track.poses[i], int(self._track.segments[i])
 
-    def _live_sample(self, log_time_ns: int, msg: Any) -> tuple[np.ndarray, int] | None:
-        """The message's own pose, when it is usable and later than the last one kept."""
-        topic = self.cfg.pose_topic
+    def _live_sample(self, topic: str, stamp_ns: int, record: Pose | None) -> tuple[np.ndarray, int] | None:
+        """The event's own pose, when it is usable and later than the last one kept."""
         try:
-            if self.pose_frame is not None and msg.frame_id != self.pose_frame:
-                raise UnusableMessage(other_frame(msg.frame_id, self.pose_frame))
-            T = pose_from_msg(msg.pose)
+            if record is not None:
+                if self.pose_frame is not None and record.frame_id != self.pose_frame:
+                    raise UnusableMessage(other_frame(record.frame_id, self.pose_frame))
+                if self.vehicle is None:
+                    self.vehicle = record.child_frame_id or None
+                T = record.T
+            else:
+                T = self._pose_from_tree(stamp_ns)
+                if T is None:
+                    return None
         except UnusableMessage as exc:
-            self.problems.skip(self.source, topic, log_time_ns, str(exc))
+            self.problems.skip(self.source, topic, stamp_ns, str(exc))
             return None
         previous = self._live.last_ns
-        verdict = self._live.push(log_time_ns)
+        verdict = self._live.push(stamp_ns)
         if verdict != KEEP:
-            self.problems.skip(self.source, topic, log_time_ns, track_problem(verdict, log_time_ns, previous))
+            self.problems.skip(self.source, topic, stamp_ns, track_problem(verdict, stamp_ns, previous))
             return None
         return T, self._live.segment
+
+    def _pose_from_tree(self, stamp_ns: int) -> np.ndarray | None:
+        """The vehicle in the parent of its highest moving ancestor, from the transforms so far (live mode)."""
+        vehicle = self._vehicle_for_transforms()
+        if vehicle is None:
+            return None
+        moving = [f for f in self.tree.ancestors(vehicle) if self.tree.is_moving(f)]
+        if not moving:
+            return None
+        frame = self.pose_frame or self.tree.parent_of(moving[-1])
+        assert frame is not None
+        self.pose_frame = frame
+        return self.tree.lookup(frame, vehicle, stamp_ns)
 
     def _smooth(self, t: int, T: np.ndarray, segment: int) -> list[tuple[int, np.ndarray, int]]:
         """INS samples released now (fixed lag: a smoother per track segment, flushed where the track splits)."""
@@ -312,7 +386,7 @@ class FrameSynchroniser:
 
     def _add_ins(self, t: int, T: np.ndarray, segment: int) -> None:
         if self._ins_t and t <= self._ins_t[-1]:
-            raise InputError(self.source, f"{self.cfg.pose_topic}: time {t} ns does not increase")
+            raise InputError(self.source, f"{self._pose_topic}: time {t} ns does not increase")
         # odometer with a dead band: distance counts from an anchor moved every arc_step_m, so INS jitter
         # (centimetres per sample) does not inflate the path length; kept non-decreasing
         if self._anchor is None:
@@ -344,7 +418,7 @@ class FrameSynchroniser:
     def _gap_reason(self, t: int) -> str:
         times = np.fromiter(self._ins_t, dtype=np.int64, count=len(self._ins_t))
         i = int(np.searchsorted(times, t))
-        return (f"no pose: it lies between {self.cfg.pose_topic} samples at {times[i - 1]} and {times[i]} ns, where "
+        return (f"no pose: it lies between {self._pose_topic} samples at {times[i - 1]} and {times[i]} ns, where "
                 "the track is split (its clock stepped back)")
 
     def _before_ins(self, t: int) -> bool:
@@ -352,7 +426,7 @@ class FrameSynchroniser:
 
     def _advance(self) -> list[CameraFrame]:
         """Place scans and pose frames the INS has passed, release complete frames, forget old data."""
-        while self._scans:
+        while self._scans and self._vehicle_for_transforms() is not None:  # a live stream: the camera names it
             t, points, frame_id = self._scans[0]
             if self._before_ins(t):  # no pose before the first INS sample: cannot be placed
                 self._scans.popleft()
@@ -362,17 +436,17 @@ class FrameSynchroniser:
                 break
             self._scans.popleft()
             if isinstance(placed, str):  # GAP
-                self.problems.skip(self.source, self.cfg.lidar_topic, t, self._gap_reason(t))
+                self.problems.skip(self.source, self.roles.topic(Role.LIDAR) or "lidar", t, self._gap_reason(t))
                 continue
             pose, arc = placed
-            self.submap.add(arc, place_scan(t, points, pose, self._extrinsic(frame_id)))
+            self.submap.add(arc, place_scan(t, points, pose, self._extrinsic(frame_id, t)))
         self.peak_points = max(self.peak_points, self.submap.n_points)
         in_gap = []
         for frame in self._frames:
-            if frame.T_map_vehicle is None and (posed := self._pose_at(frame.time_ns)) is not None:
+            if frame.T_map_vehicle is None and (posed := self._pose_at(frame.stamp_ns)) is not None:
                 if isinstance(posed, str):  # GAP
-                    self.problems.skip(self.source, self.cfg.image_topic, frame.time_ns,
-                                       self._gap_reason(frame.time_ns))
+                    self.problems.skip(self.source, self.roles.topic(Role.IMAGE) or "image", frame.time_ns,
+                                       self._gap_reason(frame.stamp_ns))
                     in_gap.append(frame)
                     continue
                 frame.T_map_vehicle, frame.arc_m = posed
@@ -381,10 +455,10 @@ class FrameSynchroniser:
         out = []
         while self._frames:
             head = self._frames[0]
-            if self._before_ins(head.time_ns) and head.T_map_vehicle is None:
+            if self._before_ins(head.stamp_ns) and head.T_map_vehicle is None:
                 self._frames.popleft()
                 self.dropped_frames += 1
-            elif head.T_map_vehicle is not None and self.submap.is_complete(head.arc_m):
+            elif head.T_map_vehicle is not None and (self.submap.is_complete(head.arc_m) or not self._scans_come):
                 out.append(self._build(self._frames.popleft()))
             else:
                 break
@@ -398,149 +472,119 @@ class FrameSynchroniser:
             arcs.append(self._ins_arc[-1])  # frames not posed yet lie at or beyond the newest INS sample
         if arcs:
             self.submap.forget_before(min(arcs))
-        waiting = [s[0] for s in self._scans] + [f.time_ns for f in self._frames if f.T_map_vehicle is None]
+        waiting = [s[0] for s in self._scans] + [f.stamp_ns for f in self._frames if f.T_map_vehicle is None]
         oldest = min(waiting) if waiting else (self._ins_t[-1] if self._ins_t else 0)
+        self.tree.forget_before(oldest - TREE_KEPT_NS)
         while len(self._ins_t) > 2 and self._ins_t[1] <= oldest:
             self._ins_t.popleft()
             self._ins_T.popleft()
             self._ins_arc.popleft()
             self._ins_segment.popleft()
 
-    def _extrinsic(self, frame_id: str) -> np.ndarray:
-        """``T_vehicle_frame`` from the static transforms (chains through intermediate frames)."""
-        T = self.static.chain(frame_id, self.cfg.vehicle_frame)
+    @property
+    def _pose_topic(self) -> str:
+        return self.poses.topic if self.poses is not None else (self.roles.topic(Role.POSE) or "pose")
+
+    def _vehicle(self) -> str:
+        """The frame the poses place (decided when the track was read, or as a live stream goes)."""
+        vehicle = self._vehicle_for_transforms()
+        if vehicle is None:
+            raise InputError(self.source, "cannot tell which frame the poses place: name it (--vehicle-frame)")
+        return vehicle
+
+    def _known_frames(self) -> str:
+        return ", ".join(sorted(self.tree.frames)) or "none"
+
+    def _extrinsic(self, frame_id: str, stamp_ns: int) -> np.ndarray:
+        """``T_vehicle_frame`` from the transform tree (static edges, moving ones at ``stamp_ns``)."""
+        vehicle = self._vehicle()
+        try:
+            T = self.tree.lookup(vehicle, frame_id, stamp_ns)
+        except ValueError as exc:  # a loop in the tree
+            raise InputError(self.source, str(exc)) from None
         if T is None:
-            known = ", ".join(sorted(self.static.parents)) or "none"
-            raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform places frame {frame_id!r} "
-                                          f"in {self.cfg.vehicle_frame!r} (known: {known})")
+            transforms = ", ".join(self.roles.transforms) or "no transforms topic"
+            raise InputError(self.source, f"no transform ({transforms}) places frame {frame_id!r} in {vehicle!r} "
+                                          f"at {stamp_ns} ns (frames: {self._known_frames()})")
         return T
 
     def _build(self, frame: _PendingFrame) -> CameraFrame:
+        calibration_topic = self.roles.topic(Role.CAMERA_INFO)
         if frame.calibration is None:
-            raise InputError(self.source, f"image at {frame.time_ns} ns has no {self.cfg.calibration_topic} before it")
-        K, width, height = frame.calibration
-        image_frame = frame.compressed.frame_id
-        if image_frame not in self.static.parents:
-            raise InputError(self.source, f"no {self.cfg.tf_static_topic} transform for image frame {image_frame!r}")
-        camera_frame, G_camera_image = self.static.parents[image_frame]
-        T_vehicle_camera = self._extrinsic(camera_frame)
+            raise InputError(self.source, f"image at {frame.time_ns} ns has no {calibration_topic or 'camera_info'} "
+                                          "before it")
+        K, width, height = intrinsics(frame.calibration)
+        optical = frame.calibration.frame_id or frame.image.frame_id
+        vehicle = self._vehicle()
+        try:
+            mount = camera_mount(self.tree, vehicle, optical, frame.stamp_ns)
+        except ValueError as exc:
+            raise InputError(self.source, str(exc)) from None
+        if mount is None:
+            transforms = ", ".join(self.roles.transforms) or "no transforms topic"
+            raise InputError(self.source, f"no transform ({transforms}) places the camera frame {optical!r} in "
+                                          f"{vehicle!r} (frames: {self._known_frames()})")
         assert frame.T_map_vehicle is not None and self.pose_frame is not None
+        T_world_map = self.poses.T_world_frame if self.poses is not None else self._world_of(self.pose_frame)
         return CameraFrame(
             timestamp_ns=frame.time_ns,
-            compressed=frame.compressed,
+            stored=frame.image,
             K=K,
             image_size=(width, height),
-            G_camera_image=G_camera_image,
+            G_camera_image=mount.G_camera_image,
             T_map_vehicle=frame.T_map_vehicle,
-            T_vehicle_camera=T_vehicle_camera,
+            T_vehicle_camera=mount.T_vehicle_camera,
             window=self.submap.window_scans(frame.arc_m),  # scans are forgotten later: fix the window now
             arc_m=frame.arc_m,
-            camera_frame_id=camera_frame,
-            T_world_map=self.static.world_of(self.pose_frame),
+            camera_frame_id=mount.published,
+            T_world_map=T_world_map,
+            stamp_ns=frame.stamp_ns,
+            lens=Lens.of(frame.calibration.distortion_model, frame.calibration.D),
+            T_published_camera=mount.T_published_camera,
         )
 
+    def _world_of(self, frame: str) -> np.ndarray:
+        from vpr_mcap.io.poses import world_of
 
-def _scan_points(msg: Any) -> tuple[np.ndarray, int]:
-    """(N, 3) finite x, y, z of a PointCloud in its frame (the message's own pose applied) and how many
-    non-finite points were dropped; an :class:`~vpr_mcap.errors.UnusableMessage` for a cloud that cannot be
-    read, has no x/y/z, no finite point or a non-finite pose."""
-    values, names = array_from_pointcloud(msg)
-    try:
-        xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(float)
-    except ValueError:
-        raise UnusableMessage(f"point cloud in frame {msg.frame_id!r} lacks x/y/z fields (has {names})") from None
-    finite = np.isfinite(xyz).all(axis=1)
-    if len(xyz) and not finite.any():
-        raise UnusableMessage(f"none of its {len(xyz)} points is finite")
-    xyz = xyz[finite]
-    if msg.HasField("pose"):
-        xyz = transform_points(pose_from_msg(msg.pose), xyz)
-    return xyz, int((~finite).sum())
+        return world_of(self.tree, frame)[1]
 
 
-def other_frame(frame: str, track_frame: str) -> str:
-    """Why a pose in another frame than the track's is not used."""
-    return f"pose in frame {frame!r}, the track's samples are in {track_frame!r}"
+def read_pose_track(source: LogSource, cfg: SyncConfig | None = None,
+                    problems: MessageProblems | None = None) -> DrivePoses:
+    """The drive's vehicle track as recorded (:func:`vpr_mcap.io.poses.read_drive_poses`), for ``cfg``'s vehicle
+    frame."""
+    return read_drive_poses(source, (cfg or SyncConfig()).vehicle_frame, problems)
 
 
-def track_problem(verdict: str, time_ns: int, previous_ns: int | None, dropped: int = 1,
-                  next_ns: int | None = None) -> str:
-    """What a warning says about a pose sample :class:`~vpr_mcap.geometry.track.MonotoneTrack` did not keep."""
-    if verdict == REPEAT:
-        return "repeats the time of the sample before it"
-    assert previous_ns is not None, "a step back has a sample before it"
-    back = (previous_ns - time_ns) / 1e9
-    text = (f"time steps back {back:.3f} s (the sample before is at {previous_ns} ns): the track is split there, "
-            f"the samples up to {previous_ns} ns are dropped")
-    return text + (f", no pose between {previous_ns} and {next_ns} ns" if next_ns is not None else "")
-
-
-def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
-                           problems: MessageProblems | None = None) -> tuple[PoseTrack, np.ndarray]:
-    """A pose topic as stored, read in the order recorded (a cheap pass: poses and static transforms) and made
-    strictly increasing (:class:`~vpr_mcap.geometry.track.PoseTrack`: repeated stamps dropped, split at a
-    backward step; unusable poses skipped; each reported to ``problems``), and ``T_world_frame`` (4, 4) of
-    the frame it is in (``T_world_frame @ track.poses`` compares across drives)."""
-    problems = problems if problems is not None else MessageProblems()
-    times, poses, frame = [], [], None
-    static = StaticTransforms()
-    for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC], problems=problems, log_time_order=False):
-        with problems.guard(mcap_path, _topic, t):
-            if _topic == TOPIC_TF_STATIC:
-                static.add(msg)
-                continue
-            if frame is not None and msg.frame_id != frame:
-                raise UnusableMessage(other_frame(msg.frame_id, frame))
-            poses.append(pose_from_msg(msg.pose))
-            times.append(t)
-            frame = msg.frame_id
-    if not times:
-        raise InputError(mcap_path, f"no usable {topic} messages" if problems.skipped else f"no {topic} messages")
-    track = PoseTrack.from_recorded(times, poses)
-    for event in track.events:
-        after = track.times_ns[np.searchsorted(track.times_ns, event.previous_ns, side="right"):][:1]
-        reason = track_problem(event.kind, event.time_ns, event.previous_ns, event.dropped,
-                               int(after[0]) if event.kind == STEP_BACK and len(after) else None)
-        problems.skip(mcap_path, topic, event.time_ns, reason, count=event.dropped)
-    assert frame is not None  # set with the first of ``times``
-    return track, static.world_of(frame)
-
-
-def read_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
-                    in_world: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """``(times_ns (N,), poses (N, 4, 4))`` of a pose topic (:func:`read_stored_pose_track`'s samples):
-    ``T_world_vehicle`` by default, so tracks of different drives compare; as stored with ``in_world=False``."""
-    track, T_world_frame = read_stored_pose_track(mcap_path, topic)
-    return track.times_ns, T_world_frame @ track.poses if in_world else track.poses
-
-
-def smoothed_track(track: PoseTrack, cfg: SyncConfig) -> PoseTrack:
+def smoothed_track(poses: DrivePoses, cfg: SyncConfig) -> DrivePoses:
     """The track the synchroniser uses: ``"rts"`` smooths each segment offline; the other modes keep the
     samples (``"fixed_lag"`` smooths them as they stream)."""
     if cfg.smoothing != "rts":
-        return track
-    poses = track.poses.copy()
+        return poses
+    track = poses.track
+    smoothed = track.poses.copy()
     for part in track.segment_slices():
-        poses[part] = smooth_rts(track.times_ns[part], track.poses[part], cfg.smoother)
-    return track.with_poses(poses)
+        smoothed[part] = smooth_rts(track.times_ns[part], track.poses[part], cfg.smoother)
+    return dataclasses.replace(poses, track=track.with_poses(smoothed))
 
 
-def synchroniser_for(mcap_path: str | Path, cfg: SyncConfig, track: PoseTrack | None = None,
+def synchroniser_for(source: LogSource, cfg: SyncConfig, poses: DrivePoses | None = None,
                      problems: MessageProblems | None = None) -> FrameSynchroniser:
-    """A synchroniser for one drive with its pose track (``track``, as stored, when the caller has read it
-    already, else one pass over the pose topic), smoothed first for ``"rts"``."""
+    """A synchroniser for one drive with its pose track (``poses``, as stored, when the caller has read them
+    already, else one pass over the topics they come from), smoothed first for ``"rts"``."""
     problems = problems if problems is not None else MessageProblems()
-    if track is None:
-        track, _ = read_stored_pose_track(mcap_path, cfg.pose_topic, problems)
-    return FrameSynchroniser(cfg, mcap_path, smoothed_track(track, cfg), problems)
+    if poses is None:
+        poses = read_pose_track(source, cfg, problems)
+    return FrameSynchroniser(cfg, source.roles, source.path, smoothed_track(poses, cfg), problems)
 
 
-def iter_camera_frames(mcap_path: str | Path, cfg: SyncConfig | None = None,
+def iter_camera_frames(drive: str | Path | LogSource, cfg: SyncConfig | None = None,
                        problems: MessageProblems | None = None) -> Iterator[CameraFrame]:
     """Yield every camera frame of a drive in log-time order with pose, calibration and submap."""
     cfg = cfg or SyncConfig()
     problems = problems if problems is not None else MessageProblems()
-    sync = synchroniser_for(mcap_path, cfg, problems=problems)
-    for topic, t, msg in iter_messages(mcap_path, cfg.topics, problems=problems):
-        yield from sync.push(topic, t, msg)
+    source = drive if isinstance(drive, LogSource) else open_source(drive)
+    sync = synchroniser_for(source, cfg, problems=problems)
+    for topic, t, record in source.records(sync.topics, problems):
+        yield from sync.push(topic, t, record)
     yield from sync.finish()

@@ -22,8 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vpr_mcap.geometry.track import PoseTrack
+from vpr_mcap.io.poses import DrivePoses
 from vpr_mcap.io.problems import MessageProblems
+from vpr_mcap.io.sources.source import LogSource
 from vpr_mcap.io.sync import FrameSynchroniser, SyncConfig, synchroniser_for
 
 INTERNAL = "@"  # topics starting with this carry Python objects between processors; never written
@@ -39,18 +40,22 @@ def is_internal(topic: str) -> bool:
 
 @dataclass
 class StreamContext:
-    """What the processors of a chain built by name share: the drive streamed, how its frames are
-    synchronised (with its pose track, as stored, when already read), which frames matter (None: all) and
+    """What the processors of a chain built by name share: the drive streamed (its roles found), how its frames
+    are synchronised (with its pose track, as stored, when already read), which frames matter (None: all) and
     where the messages that cannot be used are reported (:mod:`vpr_mcap.io.problems`)."""
 
-    path: Path
+    source: LogSource
     sync: SyncConfig
-    pose_track: PoseTrack | None = None
+    poses: DrivePoses | None = None
     times: Collection[int] | None = None
     problems: MessageProblems = field(default_factory=MessageProblems)
 
+    @property
+    def path(self) -> Path:
+        return self.source.path
+
     def synchroniser(self) -> FrameSynchroniser:
-        return synchroniser_for(self.path, self.sync, self.pose_track, self.problems)
+        return synchroniser_for(self.source, self.sync, self.poses, self.problems)
 
 
 @dataclass
@@ -77,7 +82,7 @@ class Processor(ABC):
     name: str = "processor"
     topics: tuple[str, ...] = ()  # topics this processor wants to see (decoded), internal ones included
     produces: tuple[str, ...] = ()  # topics it emits (the runner checks that what a processor reads is made)
-    # reads the stored image of the reference frames of ``@pairs`` (``PreparedFrame.compressed``): annotate then
+    # reads the stored image of the reference frames of ``@pairs`` (``PreparedFrame.stored``): annotate then
     # keeps each reference frame's image beside its features; when no processor of the chain says so, a
     # reference frame loaded back from a disk cache comes without it (None)
     needs_image: bool = False
@@ -94,6 +99,11 @@ class Processor(ABC):
         :class:`StreamContext`; annotate gives its :class:`~vpr_mcap.annotate.context.AnnotateContext`, with its
         drives, frames, pairs and stage). Default: ``cls(**options)``."""
         return cls(**options)
+
+    def bind(self, source: LogSource, problems: MessageProblems) -> None:
+        """Called by the runner before the stream, with the drive it reads (its roles found): a processor whose
+        ``topics`` depend on the drive sets them here. Default: nothing."""
+        return None
 
     @abstractmethod
     def process(self, topic: str, log_time_ns: int, message: Any) -> Iterable[Emitted]:

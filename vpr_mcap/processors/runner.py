@@ -23,7 +23,8 @@ from typing import Any
 from vpr_mcap.contract import processor_metadata
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import MessageDecoder, RawMessage, copy_metadata, iter_raw_messages
+from vpr_mcap.io.raw import RawMessage
+from vpr_mcap.io.sources.source import LogSource, open_source
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.processors.base import Emitted, Processor, is_internal
 
@@ -132,7 +133,7 @@ class Chain:
 
 
 def run_processors(
-    input_path: str | Path,
+    drive: str | Path | LogSource,
     output_path: str | Path | None,
     processors: Sequence[Processor],
     copy_input: bool = True,
@@ -143,7 +144,8 @@ def run_processors(
     problems: MessageProblems | None = None,
     closing_metadata: Callable[[], dict[str, dict[str, str]]] | None = None,
 ) -> RunReport:
-    """Stream ``input_path`` once through ``processors`` into ``output_path`` (written atomically).
+    """Stream ``drive`` (a file or a rosbag2 folder, or the drive already opened) once through ``processors`` into
+    ``output_path`` (written atomically). Each processor is bound to the drive first (:meth:`Processor.bind`).
 
     With ``copy_input`` every input message and metadata record is copied unchanged, so the output opens in
     a viewer with the processors' channels over the sensor data. ``output_path=None`` writes nothing (a pass
@@ -152,39 +154,41 @@ def run_processors(
     ``closing_metadata()`` returns are written after the stream (what it found: counts of skipped messages).
     A message the processors read that does not decode is skipped through ``problems`` (an error without).
     """
-    input_path = Path(input_path)
-    if output_path is not None and input_path.resolve() == Path(output_path).resolve():
+    source = drive if isinstance(drive, LogSource) else open_source(drive)
+    if output_path is not None and any(f.resolve() == Path(output_path).resolve() for f in source.files.files):
         raise InputError(output_path, "output must differ from the input file")
+    for p in processors:
+        p.bind(source, problems if problems is not None else MessageProblems())
     report = RunReport()
     if output_path is None:
-        _stream(input_path, processors, None, copy_input, progress, until, report, problems)
+        _stream(source, processors, None, copy_input, progress, until, report, problems)
         return report
     with McapWriter(output_path) as writer:
         if copy_input:
-            copy_metadata(input_path, writer)
+            for name, record in source.metadata().items():
+                writer.add_metadata(name, record)
         for name, record in (metadata or {}).items():
             writer.add_metadata(name, record)
         for p in processors if processor_records else ():
             if meta := p.metadata():
                 writer.add_metadata(processor_metadata(p.name), meta)
-        _stream(input_path, processors, writer, copy_input, progress, until, report, problems)
+        _stream(source, processors, writer, copy_input, progress, until, report, problems)
         for name, record in (closing_metadata() if closing_metadata else {}).items():
             writer.add_metadata(name, record)
     return report
 
 
-def _stream(input_path: Path, processors: Sequence[Processor], writer: McapWriter | None, copy_input: bool,
+def _stream(source: LogSource, processors: Sequence[Processor], writer: McapWriter | None, copy_input: bool,
             progress: Progress | None, until: Callable[[], bool] | None, report: RunReport,
             problems: MessageProblems | None) -> None:
     output = OrderedOutput(writer)
     chain = Chain(processors, output, report)
     wanted = chain.wanted
-    decode = MessageDecoder(input_path, problems)
-    for raw in iter_raw_messages(input_path, None if copy_input else sorted(wanted)):
+    for raw in source.raw_messages(None if copy_input else sorted(wanted)):
         report.read += 1
         if copy_input:
             output.add_raw(raw)
-        if raw.topic in wanted and (message := decode(raw)) is not None:
+        if raw.topic in wanted and (message := source.decode(raw, problems)) is not None:
             chain.dispatch(raw.topic, raw.log_time_ns, message)
         output.release(chain.watermark(raw.log_time_ns))
         if progress is not None:
