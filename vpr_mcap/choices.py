@@ -71,6 +71,14 @@ class Protocol(StrEnum):
     CROSS = "cross"  # train on one traversal's lists, test on the other's, plus a verifier chosen by CV
 
 
+class AnnotationEncoding(StrEnum):
+    """How annotate writes its ``/vpr/*`` messages (``vpr_mcap/io/writer.py``)."""
+
+    AUTO = "auto"  # the input's: ROS 2 messages beside a ROS 2 camera, else Foxglove protobuf
+    PROTOBUF = "protobuf"  # Foxglove schemas in protobuf, descriptors embedded (vpr-mcap's own files)
+    ROS2 = "ros2"  # ROS 2 CDR with ros2msg schemas (foxglove_msgs, sensor_msgs, vpr_mcap_msgs): ros2 bag play
+
+
 class Condition(StrEnum):
     """Lighting of a synthetic traversal (``converters/synthetic``)."""
 

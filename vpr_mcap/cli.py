@@ -13,6 +13,7 @@ import typer
 
 from vpr_mcap.choices import Protocol
 from vpr_mcap.cli_options import (
+    TOPIC_HELP,
     AnnotateOptions,
     ConvertOptions,
     DemoOptions,
@@ -23,6 +24,7 @@ from vpr_mcap.cli_options import (
     SynthOptions,
     TrainOptions,
     ViewOptions,
+    topics_given,
 )
 from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
 from vpr_mcap.memory import skip_exit_collections, tune_for_batch_job
@@ -97,14 +99,15 @@ def convert_cmd(
 
 
 @command(app, "info", writes=False, reads_mcap=True)
-def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file")) -> dict:
-    """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
-    from vpr_mcap.io.info import describe
+def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file or rosbag2 folder"),
+             topic: list[str] | None = typer.Option(None, "--topic", metavar="ROLE=TOPIC", help=TOPIC_HELP)) -> dict:
+    """Topics, schemas, message counts, rates, time range and metadata of a drive (its CRCs checked), and the topic
+    each role would take and why."""
+    from vpr_mcap.io.info import describe_drive
 
-    info = describe(path)
+    info = describe_drive(path, topics_given(topic))
     if not ui.json:
-        ui.result(info.headline(), topic_table(("topic", "schema", "count", "Hz", "span (s)"), info.channel_rows()),
-                  *info.metadata_lines())
+        ui.result(*info.lines(topic_table))
     return info.to_dict()
 
 
@@ -128,18 +131,18 @@ def plugins_cmd(ui: Ui) -> dict:
 @command(app, "submap", reads_mcap=True, reads_messages=True)
 def submap_cmd(
     ui: Ui,
-    drive: Path = typer.Argument(..., help="drive MCAP written by `vpr-mcap convert`"),
+    drive: Path = typer.Argument(..., help="drive: an MCAP file or a rosbag2 folder"),
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
     every: int = typer.Option(1, "--every", min=1, help="publish the submap of every N-th camera frame"),
     options: SubmapOptions = SubmapOptions(),
 ) -> dict:
-    """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
+    """Add the rolling LiDAR submap of selected frames (a point cloud in the camera frame) on /vpr/submap."""
     from vpr_mcap.processors.submap import add_submap
 
     cfg = options.config()
     ui.output(output, inputs=[drive])
     with ui.bar("submap") as update:  # progress in seconds of log time
-        report = add_submap(drive, output, cfg, every, update, ui.problems())
+        report = add_submap(drive, output, cfg, every, update, ui.problems(), options.topics())
     ui.say(report.summary())
     ui.detail(f"  radius {cfg.submap_radius_m} m, smoothing {cfg.smoothing}, every {every} frame(s); "
               f"{report.seconds:.2f} s")
@@ -150,7 +153,8 @@ def submap_cmd(
 @command(app, "annotate", reads_mcap=True, reads_messages=True)
 def annotate_cmd(
     ui: Ui,
-    drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
+    drive: Path = typer.Argument(..., help="query drive: an MCAP file (vpr-mcap convert, any ROS 2 / ROS 1 / Foxglove "
+                                           "log) or a rosbag2 folder"),
     output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text; default: automatic)"),

@@ -13,13 +13,24 @@ own help for the field.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 import typer
 
-from vpr_mcap.choices import Condition, Device, Executor, Precision, Protocol, RansacMethod, Smoothing, VerifierKind
+from vpr_mcap.choices import (
+    AnnotationEncoding,
+    Condition,
+    Device,
+    Executor,
+    Precision,
+    Protocol,
+    RansacMethod,
+    Smoothing,
+    VerifierKind,
+)
 from vpr_mcap.cli_support import OptionGroup, choice, image_size, setting, shown_size
 from vpr_mcap.cli_support import split_names as names
 
@@ -29,6 +40,20 @@ def _matchers() -> list[str]:
     from vpr_mcap.matching import available_methods
 
     return ["auto", *available_methods()]
+
+
+TOPIC_HELP = ("ROLE=TOPIC: the topic of a role where several fit (image, camera_info, lidar, pose, fix, imu; "
+              "repeatable; `vpr-mcap info` shows what each would be)")
+
+
+def topics_given(values: list[str] | None) -> dict[str, str]:
+    """``--topic ROLE=TOPIC`` values as a role -> topic table (a bad one names the option)."""
+    from vpr_mcap.io.sources.roles import parse_topic_option
+
+    try:
+        return parse_topic_option(values or [])
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--topic") from None
 
 
 def _present(device: str) -> None:
@@ -71,6 +96,11 @@ class SubmapOptions(OptionGroup):
     CONFIG: ClassVar[str] = "vpr_mcap.io.sync:SyncConfig"
     radius: float | None = setting(key="submap_radius_m")
     smoothing: str | None = setting(choices=Smoothing)
+    vehicle_frame: str | None = setting()
+    topic: list[str] | None = typer.Option(None, "--topic", metavar="ROLE=TOPIC", help=TOPIC_HELP)
+
+    def topics(self) -> dict[str, str]:
+        return topics_given(self.topic)
 
 
 @dataclass
@@ -101,6 +131,9 @@ class AnnotateOptions(MatchingOptions):
     max_side: int | None = setting(key="matching.max_side")
     seed: int | None = setting(key="pairs.seed")
     smoothing: str | None = setting(key="sync.smoothing", choices=Smoothing)
+    vehicle_frame: str | None = setting(key="sync.vehicle_frame")
+    annotation_encoding: str | None = setting(choices=AnnotationEncoding)
+    topic: list[str] | None = typer.Option(None, "--topic", metavar="ROLE=TOPIC", help=TOPIC_HELP)
     config_file: Path | None = typer.Option(None, "--config", help="TOML or JSON file setting any field of "
                                             "AnnotateConfig (docs/annotate.md); the options above override it")
     config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an annotated "
@@ -118,7 +151,9 @@ class AnnotateOptions(MatchingOptions):
             raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
         base = (load_config(AnnotateConfig, self.config_file) if self.config_file is not None
                 else recorded_config(self.config_from) if self.config_from is not None else AnnotateConfig())
-        return override(base, self.given())
+        config = override(base, self.given())
+        named = topics_given(self.topic)
+        return dataclasses.replace(config, topics={**config.topics, **named}) if named else config
 
 
 @dataclass

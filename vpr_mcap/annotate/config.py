@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from vpr_mcap.annotate.candidates import PairSelectionConfig
-from vpr_mcap.choices import Executor
+from vpr_mcap.choices import AnnotationEncoding, Executor
 from vpr_mcap.config import check, setting
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
@@ -43,6 +43,10 @@ class AnnotateConfig:
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     pairs: PairSelectionConfig = field(default_factory=PairSelectionConfig)
     sync: SyncConfig = field(default_factory=SyncConfig)
+    # how the /vpr/* messages are written: the input's dialect (auto), Foxglove protobuf or ROS 2 CDR
+    annotation_encoding: AnnotationEncoding = setting(
+        AnnotationEncoding.AUTO, help="the /vpr/* messages as ROS 2 messages (ros2: ros2 bag play, Foxglove) or "
+        "Foxglove protobuf (auto: ROS 2 beside a ROS 2 camera)")
     # role -> topic of the drives (``[topics]``, --topic ROLE=TOPIC); a role not named is found by type
     topics: dict[str, str] = setting(default_factory=dict, check=check_roles,
                                      help="the topic of a role (image, camera_info, lidar, pose, fix, imu), where "

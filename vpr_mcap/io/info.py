@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import datetime as _dt
 import struct
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -179,3 +181,41 @@ def describe(path: str | Path) -> FileInfo:
     return FileInfo(path=str(path), size_bytes=path.stat().st_size, library=header.library, profile=header.profile,
                     messages=totals[0], chunks=totals[1], start_ns=totals[2], end_ns=totals[3], channels=infos,
                     metadata=metadata)
+
+
+@dataclass
+class DriveInfo:
+    """A drive (one file, or a rosbag2 folder's files): each file's :class:`FileInfo`, and the topic each role
+    would take and why (``vpr-mcap info``)."""
+
+    path: str
+    files: list[FileInfo]
+    roles: dict[str, dict[str, str]]  # role -> {"topic", "why"}
+    transforms: list[str]
+
+    def lines(self, table: Callable[[Sequence[str], list[tuple[str, ...]]], Any]) -> list[Any]:
+        """What ``info`` prints: each file's headline, channel table and metadata, then the roles."""
+        out: list[Any] = []
+        for f in self.files:
+            out += [f.headline(), table(("topic", "schema", "count", "Hz", "span (s)"), f.channel_rows()),
+                    *f.metadata_lines()]
+        out.append("roles (what annotate, submap and view would read; --topic ROLE=TOPIC chooses):")
+        out += [f"  {role}: {choice['topic'] or '-'} ({choice['why']})" for role, choice in self.roles.items()]
+        if self.transforms:
+            out.append(f"  transforms: {', '.join(self.transforms)}")
+        return out
+
+    def to_dict(self) -> dict:
+        first = self.files[0].to_dict() if len(self.files) == 1 else {"files": [f.to_dict() for f in self.files]}
+        return {**first, "path": self.path, "roles": self.roles, "transforms": self.transforms}
+
+
+def describe_drive(path: str | Path, topics: dict[str, str] | None = None) -> DriveInfo:
+    """Every file of the drive at ``path`` (:func:`describe`), and its roles (an ambiguous one said, not refused)."""
+    from vpr_mcap.io.sources.source import open_source
+
+    source = open_source(path, topics, strict=False)
+    files = [describe(f) for f in source.files.files]
+    roles = {role.value: {"topic": c.topic or "", "why": c.why} for role, c in source.roles.choices.items()}
+    transforms = [f"{t} (static)" if t in source.roles.static else t for t in source.roles.transforms]
+    return DriveInfo(str(source.path), files, roles, transforms)

@@ -155,7 +155,7 @@ def _choose(role: Role, found: list[TopicInfo], chosen: Mapping[Role, RoleChoice
     names = [t.name for t in found]
     if NATIVE_TOPICS.get(role) in names:
         others = ", ".join(n for n in names if n != NATIVE_TOPICS[role])
-        return RoleChoice(role, NATIVE_TOPICS[role], f"vpr-mcap's camera and sensors (also: {others})")
+        return RoleChoice(role, NATIVE_TOPICS[role], f"the topic vpr-mcap writes it on (also: {others})")
     image = chosen.get(Role.IMAGE)
     if role == Role.CAMERA_INFO and image is not None and image.topic is not None:
         beside = [n for n in names if _namespace(n) == _namespace(image.topic)]
@@ -166,10 +166,11 @@ def _choose(role: Role, found: list[TopicInfo], chosen: Mapping[Role, RoleChoice
 
 
 def choose_roles(info: Mapping[str, TopicInfo], named: Mapping[str, str] | None = None,
-                 is_depth: Callable[[str], bool] = lambda _topic: False) -> Roles:
+                 is_depth: Callable[[str], bool] = lambda _topic: False, strict: bool = True) -> Roles:
     """The roles of a drive's topics (``named``: the user's choices by role name). ``is_depth(topic)`` says
     whether an image topic holds depth images (read from its first message by the caller). An
-    :class:`AmbiguousRole` or ``ValueError`` says what the user must decide or correct, in one line."""
+    :class:`AmbiguousRole` or ``ValueError`` says what the user must decide or correct, in one line; with
+    ``strict`` false an ambiguous role is left without a topic, its choice saying why (what ``info`` shows)."""
     named = dict(named or {})
     check_roles(named)
     mixed = [t for t in info.values() if t.mixed and t.kind is not None]
@@ -178,7 +179,12 @@ def choose_roles(info: Mapping[str, TopicInfo], named: Mapping[str, str] | None 
         if role.value in named:
             choices[role] = _named(role, named[role.value], info)
             continue
-        choices[role] = _choose(role, _candidates(role, info, is_depth), choices)
+        try:
+            choices[role] = _choose(role, _candidates(role, info, is_depth), choices)
+        except AmbiguousRole as exc:
+            if strict:
+                raise
+            choices[role] = RoleChoice(role, None, str(exc))
     transforms = tuple(t.name for t in info.values() if t.kind == Kind.TRANSFORMS and t.messages > 0
                        and not t.name.startswith(VPR_PREFIX))
     static = frozenset(t for t in transforms if info[t].static)

@@ -209,14 +209,16 @@ class LogSource:
         return False
 
 
-def open_source(path: str | Path | LogFiles, topics: Mapping[str, str] | None = None) -> LogSource:
+def open_source(path: str | Path | LogFiles, topics: Mapping[str, str] | None = None,
+                strict: bool = True) -> LogSource:
     """The drive at ``path`` with its roles found (``topics``: the user's by role name); an :class:`InputError`
-    naming the drive when a role is ambiguous, a named topic is wrong, or a file cannot be read."""
+    naming the drive when a role is ambiguous (``strict`` false: left without a topic), a named topic is wrong,
+    or a file cannot be read."""
     files = path if isinstance(path, LogFiles) else log_files(path)
     info = catalog(files.files)
     source = LogSource(files, info, Roles({}, (), frozenset()))
     try:
-        source.roles = choose_roles(info, topics, source.is_depth)
+        source.roles = choose_roles(info, topics, source.is_depth, strict)
     except (AmbiguousRole, ValueError) as exc:
         raise InputError(files.path, str(exc)) from None
     return source
@@ -226,17 +228,3 @@ def announce_roles(source: LogSource) -> None:
     """Say which topic each role took, one notice line per drive (every run shows it, not only with -v)."""
     chosen = ", ".join(f"{role} {c.topic}" for role, c in source.roles.choices.items() if c.topic is not None)
     log.log(NOTICE, "%s: %s", source.path, chosen or "no topic of any role")
-
-
-def role_lines(source: LogSource) -> list[str]:
-    """``image: /camera/image_raw (the one sensor_msgs/msg/Image topic)``, a line per role: what each run
-    prints and ``vpr-mcap info`` shows."""
-    lines = []
-    for role in Role:
-        choice = source.roles[role]
-        lines.append(f"{role}: {choice.topic or '-'} ({choice.why})")
-    if source.roles.transforms:
-        static = [t for t in source.roles.transforms if t in source.roles.static]
-        moving = [t for t in source.roles.transforms if t not in source.roles.static]
-        lines.append("transforms: " + ", ".join([*(f"{t} (static)" for t in static), *moving]))
-    return lines
