@@ -73,14 +73,21 @@ def encode_image(
 def decode_image(msg: CompressedImage) -> np.ndarray:
     """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads); an
     :class:`~vpr_mcap.errors.UnusableMessage` when its data is empty or does not decode."""
-    if not msg.data:
-        raise UnusableMessage(f"empty {msg.format!r} image (0 bytes)")
+    return decode_compressed(msg.data, msg.format)
+
+
+def decode_compressed(data: bytes, format: str) -> np.ndarray:
+    """HxWx3 uint8 RGB pixels of compressed image bytes (any format OpenCV reads; ``format`` only names it in the
+    error): the one decoder of every compressed image, whatever message it came in. An
+    :class:`~vpr_mcap.errors.UnusableMessage` when the data is empty or does not decode."""
+    if not data:
+        raise UnusableMessage(f"empty {format!r} image (0 bytes)")
     try:
-        bgr = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     except cv2.error:  # some truncations trip an assertion inside the decoder instead of returning None
         bgr = None
     if bgr is None or bgr.size == 0:
-        raise UnusableMessage(f"cannot decode {msg.format!r} image of {len(msg.data)} bytes")
+        raise UnusableMessage(f"cannot decode {format!r} image of {len(data)} bytes")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -158,8 +165,9 @@ def pose_to_msg(T: np.ndarray) -> Pose:
 QUATERNION_MIN_NORM = 1e-6  # a quaternion this short holds no rotation (all zero: an unset orientation)
 
 
-def _matrix(t, q) -> np.ndarray:
-    """4x4 transform of a Foxglove ``Vector3``/``Point`` translation and ``Quaternion``; an
+def rigid_transform(t, q) -> np.ndarray:
+    """4x4 transform of a translation and a quaternion given as objects with ``x, y, z`` and ``x, y, z, w`` (a
+    Foxglove ``Vector3``/``Point`` and ``Quaternion``, or a ROS ``geometry_msgs`` one); an
     :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite value or a quaternion of (near) zero length."""
     translation, quaternion = np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w])
     if not np.isfinite(translation).all():
@@ -174,9 +182,10 @@ def _matrix(t, q) -> np.ndarray:
     return T
 
 
+
 def pose_from_msg(msg: Pose) -> np.ndarray:
     """4x4 transform of a ``Pose`` (an :class:`~vpr_mcap.errors.UnusableMessage` when it holds none)."""
-    return _matrix(msg.position, msg.orientation)
+    return rigid_transform(msg.position, msg.orientation)
 
 
 def pose_in_frame(T: np.ndarray, timestamp_ns: int, frame_id: str) -> PoseInFrame:
@@ -202,7 +211,7 @@ def frame_transform_from_pose(pose: Pose, timestamp_ns: int, parent: str, child:
 
 def transform_from_msg(msg: FrameTransform) -> np.ndarray:
     """4x4 ``T_parent_child`` of a ``FrameTransform``."""
-    return _matrix(msg.translation, msg.rotation)
+    return rigid_transform(msg.translation, msg.rotation)
 
 
 def location_fix(
@@ -239,9 +248,18 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     """``(K 3x3, width, height)`` of a ``CameraCalibration``; a ``ValueError`` saying what is wrong when it
     cannot describe a pinhole camera: K not 9 values, a size of 0, a non-finite entry, a focal length or
     principal point that is not positive, or a last row other than ``0 0 1``."""
-    if len(msg.K) != 9:
-        raise ValueError(f"CameraCalibration.K has {len(msg.K)} values, expected 9")
-    K, width, height = np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)
+    return pinhole_intrinsics(msg.K, msg.width, msg.height, "CameraCalibration.K")
+
+
+def pinhole_intrinsics(K_values: Sequence[float] | np.ndarray, width: int, height: int,
+                       name: str = "K") -> tuple[np.ndarray, int, int]:
+    """``(K 3x3, width, height)`` of a calibration's K (9 values, row-major, or a 3x3 array) and image size, whatever
+    message it came in; a ``ValueError`` saying what is wrong when they cannot describe a pinhole camera (the rules
+    of :func:`intrinsics_from_calibration`; ``name`` is what the message calls K)."""
+    values = np.asarray(K_values, dtype=float).ravel()
+    if len(values) != 9:
+        raise ValueError(f"{name} has {len(values)} values, expected 9")
+    K, width, height = values.reshape(3, 3), int(width), int(height)
     if width <= 0 or height <= 0:
         raise ValueError(f"calibration size is {width}x{height}: width and height must be positive")
     if not np.isfinite(K).all():

@@ -35,12 +35,10 @@ from vpr_mcap.contract import (
 )
 from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.interpolate import interpolate_poses
-from vpr_mcap.geometry.se3 import transform_points
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, place_scan, window_in_frame
 from vpr_mcap.geometry.track import KEEP, REPEAT, STEP_BACK, MonotoneTrack, PoseTrack
 from vpr_mcap.io.codecs import (
-    array_from_pointcloud,
     decode_image,
     intrinsics_from_calibration,
     pose_from_msg,
@@ -48,6 +46,7 @@ from vpr_mcap.io.codecs import (
 )
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages
+from vpr_mcap.io.sources.clouds import foxglove_cloud_points
 
 GAP = "gap"  # FrameSynchroniser._pose_at: the time falls between two segments of the pose track (never posed)
 
@@ -260,7 +259,7 @@ class FrameSynchroniser:
         """A scan's points without its non-finite ones (a repair); None for a scan that cannot be used."""
         topic = self.cfg.lidar_topic
         try:
-            points, dropped = _scan_points(msg)
+            points, dropped = foxglove_cloud_points(msg)
         except UnusableMessage as exc:
             self.problems.skip(self.source, topic, log_time_ns, str(exc))
             return None
@@ -438,24 +437,6 @@ class FrameSynchroniser:
             camera_frame_id=camera_frame,
             T_world_map=self.static.world_of(self.pose_frame),
         )
-
-
-def _scan_points(msg: Any) -> tuple[np.ndarray, int]:
-    """(N, 3) finite x, y, z of a PointCloud in its frame (the message's own pose applied) and how many
-    non-finite points were dropped; an :class:`~vpr_mcap.errors.UnusableMessage` for a cloud that cannot be
-    read, has no x/y/z, no finite point or a non-finite pose."""
-    values, names = array_from_pointcloud(msg)
-    try:
-        xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(float)
-    except ValueError:
-        raise UnusableMessage(f"point cloud in frame {msg.frame_id!r} lacks x/y/z fields (has {names})") from None
-    finite = np.isfinite(xyz).all(axis=1)
-    if len(xyz) and not finite.any():
-        raise UnusableMessage(f"none of its {len(xyz)} points is finite")
-    xyz = xyz[finite]
-    if msg.HasField("pose"):
-        xyz = transform_points(pose_from_msg(msg.pose), xyz)
-    return xyz, int((~finite).sum())
 
 
 def other_frame(frame: str, track_frame: str) -> str:
