@@ -1,0 +1,4 @@
+# Annotations over an image: circles, points and lines, texts
+foxglove_msgs/CircleAnnotation[] circles
+foxglove_msgs/PointsAnnotation[] points
+foxglove_msgs/TextAnnotation[] texts

@@ -1,0 +1,3 @@
+# When the data was taken and the frame it is in
+builtin_interfaces/Time stamp
+string frame_id
