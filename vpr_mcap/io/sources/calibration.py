@@ -19,9 +19,9 @@ def calibration(stamp_ns: int | None, frame_id: str, width: int, height: int, K:
     """The record of a calibration message's values (row-major K, R, P as stored). K is kept as given: (3, 3) when
     it has 9 values, else flat, for :func:`intrinsics` to refuse; an empty R is the identity, an empty P zeros; an
     R or P of another length is an :class:`~vpr_mcap.errors.UnusableMessage`."""
-    k = np.asarray(K, dtype=float).ravel()
+    k = np.array(K, dtype=float).ravel()  # copies: the record owns its arrays (a decoder's may view the message)
     return Calibration(stamp_ns=stamp_ns, frame_id=frame_id, width=int(width), height=int(height),
-                       K=k.reshape(3, 3) if k.size == 9 else k, D=np.asarray(D, dtype=float).ravel(),
+                       K=k.reshape(3, 3) if k.size == 9 else k, D=np.array(D, dtype=float).ravel(),
                        distortion_model=str(distortion_model), R=_matrix("R", R, (3, 3), np.eye(3)),
                        P=_matrix("P", P, (3, 4), np.zeros((3, 4))))
 
@@ -34,7 +34,7 @@ def intrinsics(calib: Calibration) -> tuple[np.ndarray, int, int]:
 
 
 def _matrix(name: str, values: Sequence[float], shape: tuple[int, int], empty: np.ndarray) -> np.ndarray:
-    array = np.asarray(values, dtype=float).ravel()
+    array = np.array(values, dtype=float).ravel()
     if array.size == 0:
         return empty
     if array.size != shape[0] * shape[1]:

@@ -122,6 +122,13 @@ def foxglove_cloud_points(msg: Any) -> tuple[np.ndarray, int]:
 
 
 def _posed(msg: Any, xyz: np.ndarray) -> np.ndarray:
-    """``xyz`` moved by the message's ``pose`` (a protobuf message without one: as they are)."""
-    has_pose = msg.HasField("pose") if hasattr(msg, "HasField") else True
-    return transform_points(pose_from_msg(msg.pose), xyz) if has_pose else xyz
+    """``xyz`` moved by the message's ``pose`` (a protobuf message without one: as they are). The identity pose the
+    project writes adds +0.0: bit for bit what the product with the identity gives (-0.0 becomes 0.0), without a
+    matrix product of the whole cloud (slow where BLAS threads contend for the cores)."""
+    if hasattr(msg, "HasField") and not msg.HasField("pose"):
+        return xyz
+    T = pose_from_msg(msg.pose)
+    return xyz + 0.0 if np.array_equal(T, _IDENTITY) else transform_points(T, xyz)
+
+
+_IDENTITY = np.eye(4)

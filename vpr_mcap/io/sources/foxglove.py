@@ -101,7 +101,7 @@ def fix_record(stamp: int | None, frame_id: str, latitude: float, longitude: flo
     message that says it has a fix is an UnusableMessage."""
     if ok and not np.isfinite([latitude, longitude]).all():
         raise UnusableMessage(f"fix at latitude {latitude:g}, longitude {longitude:g} is not finite")
-    values = np.asarray(covariance, dtype=float).ravel()
+    values = np.array(covariance, dtype=float).ravel()
     known = int(covariance_type) != UNKNOWN_COVARIANCE and values.size == 9
     return Fix(stamp, frame_id, float(latitude), float(longitude), float(altitude), ok,
                values.reshape(3, 3) if known else None)

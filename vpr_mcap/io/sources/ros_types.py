@@ -108,10 +108,11 @@ def deserializer(schema_name: str, schema_data: bytes, encoding: str, ros_versio
 
 def decode_with(store: Typestore, name: str, schema_name: str, data: bytes, ros_version: int = 2) -> Any:
     """One message's bytes decoded as ``name`` of ``store``; an UnusableMessage, one line, when they do not."""
+    view = memoryview(data)  # rosbags slices its input: of a memoryview without copying, its arrays view the bytes
     try:
         if ros_version == 1:
-            return store.deserialize_ros1(data, name)
-        return store.deserialize_cdr(data, name)
+            return store.deserialize_ros1(view, name)
+        return store.deserialize_cdr(view, name)
     except _BAD_BYTES as exc:
         what = "ROS 1" if ros_version == 1 else "CDR"
         raise UnusableMessage(f"its {what} bytes do not decode as {schema_name} ({one_line(exc)[:200]})") from None
