@@ -104,7 +104,7 @@ def ros2_messages(rng: np.random.Generator) -> dict[str, tuple[str, bytes]]:
     picture, scan = _picture(rng), _scan(rng)
     image = T["sensor_msgs/msg/Image"](header=_header("camera_optical"), height=HEIGHT, width=WIDTH, encoding="rgb8",
                                        is_bigendian=0, step=WIDTH * 3, data=picture.reshape(-1))
-    fields = [T["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=d, count=1) for n, o, d in OUSTER]
+    fields: list[Any] = [T["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=d, count=1) for n, o, d in OUSTER]
     cloud = T["sensor_msgs/msg/PointCloud2"](
         header=_header("lidar"), height=BEAMS, width=COLUMNS, fields=fields, is_bigendian=False,
         point_step=OUSTER_STEP, row_step=OUSTER_STEP * COLUMNS,
@@ -159,6 +159,7 @@ def variants(rng: np.random.Generator) -> list[tuple[str, str, Callable[[], Any]
     for name, (channel, data) in native_messages(rng).items():
         parse = DecoderFactory().decoder_for("protobuf", Schema(id=1, name=channel.schema_name,
                                                                 encoding="protobuf", data=channel.schema_data))
+        assert parse is not None
         build = foxglove.BUILDERS[channel.schema_name.removeprefix(foxglove.PREFIX)][1]
         out.append((name, "protobuf (foxglove-protobuf)", lambda f=parse, d=data: f(d), lambda m, b=build: use(b(m)),
                     len(data)))
@@ -200,7 +201,7 @@ def run(runs: int, span_ms: float = 20.0) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=11)
     print(run(parser.parse_args().runs))
 
