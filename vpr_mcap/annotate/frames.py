@@ -29,11 +29,12 @@ from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.depth import DepthConfig, lookup_points
 from vpr_mcap.geometry.projection import Lens
 from vpr_mcap.io.problems import MessageProblems
+from vpr_mcap.io.sources.calibration import intrinsics
 from vpr_mcap.io.sources.images import is_depth_encoding, rgb_pixels
 from vpr_mcap.io.sources.records import Image
 from vpr_mcap.io.sources.roles import Role
 from vpr_mcap.io.sources.source import LogSource, open_source
-from vpr_mcap.io.sync import CameraFrame, SyncConfig, intrinsics
+from vpr_mcap.io.sync import CameraFrame, SyncConfig
 from vpr_mcap.matching import Detections, Features, FrameCache, FrameMatchingStage, FrameResult
 from vpr_mcap.matching.pipeline import check_frame_arrays
 from vpr_mcap.matching.preprocess import bonnet_rows_for

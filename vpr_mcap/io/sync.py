@@ -43,9 +43,9 @@ from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, place_scan, window_in_frame
 from vpr_mcap.geometry.track import KEEP, MonotoneTrack
 from vpr_mcap.geometry.tree import TransformTree
-from vpr_mcap.io.codecs import check_pinhole
 from vpr_mcap.io.poses import DrivePoses, add_transforms, mounting_frame, other_frame, read_drive_poses, track_problem
 from vpr_mcap.io.problems import MessageProblems
+from vpr_mcap.io.sources.calibration import intrinsics
 from vpr_mcap.io.sources.images import rgb_pixels
 from vpr_mcap.io.sources.records import Calibration, Cloud, Image, Pose, Transforms
 from vpr_mcap.io.sources.roles import Role, Roles
@@ -160,15 +160,6 @@ def camera_mount(tree: TransformTree, vehicle: str, optical: str, t_ns: int | No
         return None
     return CameraMount(T_vehicle_optical @ invert(G_CAMERA_OPTICAL), G_CAMERA_OPTICAL, optical,
                        invert(G_CAMERA_OPTICAL))
-
-
-def intrinsics(calibration: Calibration) -> tuple[np.ndarray, int, int]:
-    """``(K, width, height)`` of a calibration that can describe a pinhole camera (else a ``ValueError``)."""
-    K = np.asarray(calibration.K, dtype=float)
-    if K.shape != (3, 3):
-        raise ValueError(f"K has {K.size} values, expected 9")
-    check_pinhole(K, int(calibration.width), int(calibration.height))
-    return K, int(calibration.width), int(calibration.height)
 
 
 class FrameSynchroniser:

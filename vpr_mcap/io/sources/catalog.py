@@ -81,12 +81,12 @@ def _latched(channel: Channel) -> bool:
 
 def _file_channels(path: Path) -> tuple[dict[int, Channel], dict[int, Schema], dict[int, int]]:
     """Channels, schemas and message counts per channel of one file (summary, else one linear scan)."""
-    with open_reader(path) as reader:
+    with open_reader(path) as reader:  # a damaged file (found by the scan too) is one InputError naming where
         summary = reader.get_summary()
-    if summary is not None and summary.statistics is not None and linear.indexed(summary):
-        return summary.channels, summary.schemas, dict(summary.statistics.channel_message_counts)
-    found = linear.scan(path, verifying())
-    return found.channels, found.schemas, dict(found.counts)
+        if summary is not None and summary.statistics is not None and linear.indexed(summary):
+            return summary.channels, summary.schemas, dict(summary.statistics.channel_message_counts)
+        found = linear.scan(path, verifying())
+        return found.channels, found.schemas, dict(found.counts)
 
 
 def catalog(files: Iterable[Path]) -> dict[str, TopicInfo]:

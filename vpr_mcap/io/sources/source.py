@@ -31,7 +31,7 @@ from vpr_mcap.io.sources.base import ChannelType, Decoder, UnreadableSchema
 from vpr_mcap.io.sources.catalog import TopicInfo, catalog, dialect_of
 from vpr_mcap.io.sources.images import is_depth_encoding
 from vpr_mcap.io.sources.records import Image, Kind, Record, Transforms
-from vpr_mcap.io.sources.roles import AmbiguousRole, Role, Roles, choose_roles
+from vpr_mcap.io.sources.roles import AmbiguousRole, Roles, choose_roles
 from vpr_mcap.text import NOTICE
 
 log = logging.getLogger(__name__)
