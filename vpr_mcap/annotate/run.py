@@ -38,6 +38,7 @@ from vpr_mcap.annotate.frames import Drive, FramePass, FrameStore, open_drive, p
 from vpr_mcap.annotate.lanes import ForMethod, lane_chain, lane_contexts
 from vpr_mcap.annotate.methods import lane_models, method_configs, method_stages
 from vpr_mcap.annotate.processors import FramesProcessor, StoreProcessor
+from vpr_mcap.choices import AnnotationEncoding
 from vpr_mcap.config import from_dict, parse_json, to_json
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROBLEMS, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
@@ -47,6 +48,7 @@ from vpr_mcap.io.outputs import refuse_overlap
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import read_metadata
+from vpr_mcap.io.sources.roles import Role
 from vpr_mcap.io.sources.source import LogSource, announce_roles, open_source
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, MatchingConfig
@@ -211,6 +213,16 @@ def recorded_config(path: str | Path) -> AnnotateConfig:
         raise InputError(path, f"recorded configuration: {exc}") from None
 
 
+def annotation_encoding(source: LogSource, choice: AnnotationEncoding) -> AnnotationEncoding:
+    """What the ``/vpr/*`` messages are written as: ``auto`` is ROS 2 when the drive's camera is a ROS 2 topic (so
+    ``ros2 bag play`` republishes them beside it), else Foxglove protobuf."""
+    if choice != AnnotationEncoding.AUTO:
+        return choice
+    image = source.roles.topic(Role.IMAGE)
+    ros2 = image is not None and source.topics[image].dialect == "ros2"
+    return AnnotationEncoding.ROS2 if ros2 else AnnotationEncoding.PROTOBUF
+
+
 def weights_of(matching: MatchingConfig) -> list[Path]:
     """The weights folders and files a run of ``matching`` reads
     (:func:`~vpr_mcap.matching.weights.weights_locations`)."""
@@ -313,6 +325,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     query_source = open_source(query_files, cfg.topics)
     reference_source = query_source if same_drive else open_source(reference_files, cfg.topics)
     query_path, reference_path = query_source.path, reference_source.path
+    cfg = dataclasses.replace(cfg, annotation_encoding=annotation_encoding(query_source, cfg.annotation_encoding))
     seconds: dict[str, float] = {}
 
     clock = Timer()
@@ -373,7 +386,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),
         "model": (Path(model_path) if model_path else None, False)}, __version__)
     run_processors(query_source, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
-                   processor_records=False, problems=problems,
+                   processor_records=False, problems=problems, encoding=cfg.annotation_encoding.value,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     seconds["stream"] = clock.lap()
     seconds.update(work_seconds(chain, ref_seconds))

@@ -22,7 +22,7 @@ from mcap.reader import McapReader, SeekingReader
 from mcap.records import Metadata
 from mcap_protobuf.decoder import DecoderFactory
 
-from vpr_mcap.errors import InputError
+from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.io import linear
 from vpr_mcap.io.integrity import check_file, chunk_label, describe_damage, verifying
 from vpr_mcap.io.raw import RawMessage
@@ -127,10 +127,12 @@ def _where_damaged(reader: McapReader | None, last_seek: int, exc: BaseException
 
 
 class MessageDecoder:
-    """Decodes raw protobuf messages of one file, one decoder per schema. A message whose bytes do not parse
-    (in a file whose CRCs are sound: written that way) is a bad message, not a damaged file: with
-    ``problems`` it is skipped there (:meth:`decode` returns None), else an :class:`InputError` names its
-    topic and log time."""
+    """Decodes raw messages of one file, one decoder per schema: protobuf ones as their classes, and the ROS 2 form
+    of the project's own messages (``/vpr/*`` written into a ROS 2 log) as the same protobuf classes
+    (:func:`vpr_mcap.io.sources.vpr_ros2.from_ros2`), so every reader of annotate's outputs reads both. A message
+    whose bytes do not parse (in a file whose CRCs are sound: written that way) is a bad message, not a damaged
+    file: with ``problems`` it is skipped there (:meth:`decode` returns None), else an :class:`InputError` names
+    its topic and log time."""
 
     def __init__(self, path: str | Path, problems: MessageProblems | None = None) -> None:
         self.path, self.problems, self.factory = Path(path), problems, DecoderFactory()
@@ -141,13 +143,13 @@ class MessageDecoder:
             raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
         decoder = self.decoders.get(raw.schema.id)
         if decoder is None:
-            decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
+            decoder = _project_ros2_decoder(raw) or self.factory.decoder_for(raw.message_encoding, raw.schema)
             if decoder is None:
                 raise InputError(self.path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
             self.decoders[raw.schema.id] = decoder
         try:
             return decoder(raw.data)
-        except DecodeError as exc:
+        except (DecodeError, UnusableMessage) as exc:
             reason = f"its {raw.schema.name} bytes do not parse ({exc})"
             if self.problems is None:
                 raise InputError(self.path, f"{raw.topic} at {raw.log_time_ns} ns: {reason}") from None
@@ -155,6 +157,18 @@ class MessageDecoder:
             return None
 
     __call__ = decode
+
+
+def _project_ros2_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
+    """The decoder of a message the project wrote in its ROS 2 form (None for any other message)."""
+    if raw.message_encoding != "cdr" or raw.schema is None:
+        return None
+    from vpr_mcap.io.sources.vpr_ros2 import PROTOBUF_TYPES, from_ros2
+
+    if raw.schema.name not in PROTOBUF_TYPES:
+        return None
+    name, text = raw.schema.name, raw.schema.data.decode("utf-8", "replace")
+    return lambda data: from_ros2(name, data, text)
 
 
 def generic_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:

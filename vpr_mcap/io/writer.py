@@ -1,4 +1,5 @@
-"""Write vpr-mcap files: protobuf messages with embedded descriptors, zstd chunks, full summary.
+"""Write vpr-mcap files: the project's messages (Foxglove protobuf with embedded descriptors, or their ROS 2 form
+for a ROS 2 log), copies of other files' messages byte for byte, zstd chunks, full summary.
 
 The file appears at its target path only when the ``with`` block ends without an error (see
 :mod:`vpr_mcap.io.atomic`), so an interrupted conversion never leaves a half-written MCAP behind.
@@ -7,7 +8,9 @@ The file appears at its target path only when the ``with`` block ends without an
 from __future__ import annotations
 
 import contextlib
+import functools
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,15 +23,37 @@ from vpr_mcap.io.atomic import atomic_path
 from vpr_mcap.io.raw import RawMessage
 
 PROFILE = ""  # Foxglove's protobuf convention has no registered MCAP profile
+ENCODINGS = ("protobuf", "ros2")  # what the project's own messages are written as
+SCHEMA_ROS2, MESSAGE_CDR = "ros2msg", "cdr"
+
+
+@functools.cache
+def _schema_bytes(text: str) -> bytes:
+    """A schema text's bytes, one object per text (a schema registered once is found by its bytes)."""
+    return text.encode()
 LIBRARY = "vpr-mcap"
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """One of the project's messages ready to write: its schema (name, encoding, definition), its message encoding
+    and bytes (:meth:`McapWriter.encode`)."""
+
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    data: bytes
 
 
 class McapWriter:
     """Context manager writing one MCAP file atomically (chunk + data CRCs, statistics, indexes).
 
-    ``write`` takes protobuf messages (schema registered on first use, one per type); ``write_raw``
-    copies a message read from another file byte for byte, schema and channel metadata included.
+    ``write`` takes the project's protobuf messages (schema registered on first use, one per type), written as
+    protobuf or, with ``encoding="ros2"``, as their ROS 2 form (:mod:`vpr_mcap.io.sources.vpr_ros2`: CDR with
+    ``ros2msg`` schemas); ``write_raw`` copies a message read from another file byte for byte, schema and channel
+    metadata included.
     """
 
     def __init__(
@@ -38,7 +63,11 @@ class McapWriter:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
         crcs: bool = True,
+        encoding: str = "protobuf",
     ) -> None:
+        if encoding not in ENCODINGS:
+            raise ValueError(f"unknown message encoding {encoding!r} (encodings: {', '.join(ENCODINGS)})")
+        self.encoding = encoding
         self.path = Path(path)
         self._crcs = crcs  # chunk, data-section and summary CRCs (what readers verify; off only to measure them)
         self._profile = profile
@@ -49,6 +78,7 @@ class McapWriter:
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}  # (name, encoding, data) -> id
         self._descriptors: dict[str, bytes] = {}  # protobuf full name -> FileDescriptorSet bytes
         self._known: dict[tuple[str, type], int] = {}  # (topic, protobuf class) -> channel id: the hot path
+        self._encoded: dict[tuple[str, str], int] = {}  # (topic, schema name) -> channel id of encoded messages
         self._channels: dict[str, tuple[int, int]] = {}  # topic -> (channel id, schema id)
         self.message_count = 0
 
@@ -91,8 +121,36 @@ class McapWriter:
         return self._mcap
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
-        """Write a protobuf ``message`` on ``topic`` at ``log_time_ns`` (publish time defaults to it)."""
-        self.write_serialized(topic, type(message), message.SerializeToString(), log_time_ns, publish_time_ns)
+        """Write a protobuf ``message`` on ``topic`` at ``log_time_ns`` (publish time defaults to it), in the
+        writer's encoding."""
+        if self.encoding == "protobuf":
+            self.write_serialized(topic, type(message), message.SerializeToString(), log_time_ns, publish_time_ns)
+        else:
+            self.write_encoded(topic, self.encode(message), log_time_ns, publish_time_ns)
+
+    def encode(self, message: Any) -> Encoded | tuple[type, bytes]:
+        """``message`` as it will be written: ``(protobuf class, bytes)`` for protobuf (the schema is the class's),
+        else :class:`Encoded` (what a processor's message is held as until its time comes)."""
+        if self.encoding == "protobuf":
+            return type(message), message.SerializeToString()
+        from vpr_mcap.io.sources.vpr_ros2 import to_ros2
+
+        schema_name, schema_text, data = to_ros2(message)
+        return Encoded(schema_name, SCHEMA_ROS2, _schema_bytes(schema_text), MESSAGE_CDR, data)
+
+    def write_encoded(self, topic: str, encoded: Encoded | tuple[type, bytes], log_time_ns: int,
+                      publish_time_ns: int | None = None) -> None:
+        """Write what :meth:`encode` made."""
+        if isinstance(encoded, tuple):
+            self.write_serialized(topic, encoded[0], encoded[1], log_time_ns, publish_time_ns)
+            return
+        key = (topic, encoded.schema_name)
+        channel_id = self._encoded.get(key)
+        if channel_id is None:
+            schema_id = self._schema(encoded.schema_name, encoded.schema_encoding, encoded.schema_data)
+            channel_id = self._encoded[key] = self._channel(topic, schema_id, encoded.message_encoding, {},
+                                                            encoded.schema_name)
+        self._add(channel_id, log_time_ns, publish_time_ns, encoded.data, 0)
 
     def write_serialized(self, topic: str, message_type: type, data: bytes, log_time_ns: int,
                          publish_time_ns: int | None = None) -> None:

@@ -72,7 +72,9 @@ class OrderedOutput:
         if t < self.released_to:
             raise RuntimeError(f"processor {source!r} emitted {emitted.topic} at {t} ns, before {self.released_to} ns "
                                "which it had let pass (its pending_since was wrong)")
-        held = (type(emitted.message), emitted.message.SerializeToString())
+        if self.writer is None:
+            return  # nothing is written: nothing to hold
+        held = self.writer.encode(emitted.message)
         heapq.heappush(self._heap, (t, int(rank), next(self._arrival), False, held, emitted.topic))
 
     def release(self, before_ns: int | None = None) -> None:
@@ -85,8 +87,7 @@ class OrderedOutput:
             if raw:
                 self.writer.write_raw(message)
             else:
-                message_type, data = message
-                self.writer.write_serialized(topic, message_type, data, t)
+                self.writer.write_encoded(topic, message, t)
         if before_ns is not None:
             self.released_to = max(self.released_to, before_ns)
 
@@ -143,6 +144,7 @@ def run_processors(
     processor_records: bool = True,
     problems: MessageProblems | None = None,
     closing_metadata: Callable[[], dict[str, dict[str, str]]] | None = None,
+    encoding: str = "protobuf",
 ) -> RunReport:
     """Stream ``drive`` (a file or a rosbag2 folder, or the drive already opened) once through ``processors`` into
     ``output_path`` (written atomically). Each processor is bound to the drive first (:meth:`Processor.bind`).
@@ -152,6 +154,7 @@ def run_processors(
     for the processors' side effects); ``until()`` true stops the read early. ``metadata`` records are
     written as given; ``processor_records`` adds each processor's own (``vpr_mcap.<name>``); the records
     ``closing_metadata()`` returns are written after the stream (what it found: counts of skipped messages).
+    ``encoding`` is what the processors' messages are written as (``protobuf``, or ``ros2`` for a ROS 2 log).
     A message the processors read that does not decode is skipped through ``problems`` (an error without).
     """
     source = drive if isinstance(drive, LogSource) else open_source(drive)
@@ -163,7 +166,7 @@ def run_processors(
     if output_path is None:
         _stream(source, processors, None, copy_input, progress, until, report, problems)
         return report
-    with McapWriter(output_path) as writer:
+    with McapWriter(output_path, encoding=encoding) as writer:
         if copy_input:
             for name, record in source.metadata().items():
                 writer.add_metadata(name, record)

@@ -59,6 +59,9 @@ class LogSource:
     roles: Roles
     _decoders: dict[ChannelType, Decoder | str] = field(default_factory=dict, repr=False)
     _generic: dict[ChannelType, Any] = field(default_factory=dict, repr=False)
+    # the decoder of each schema object the reader yields (one per file and schema: the hot path keys by identity,
+    # the schema held so that its id is not reused)
+    _by_schema: dict[tuple[str, int], tuple[Any, Decoder | str]] = field(default_factory=dict, repr=False)
 
     @property
     def path(self) -> Path:
@@ -136,6 +139,17 @@ class LogSource:
             raise UnusableMessage(f"its zstd-compressed bytes do not decompress ({exc})") from None
 
     def _decoder(self, raw: RawMessage) -> Decoder:
+        key = (raw.message_encoding, id(raw.schema))
+        held = self._by_schema.get(key)
+        if held is None:
+            held = self._by_schema[key] = (raw.schema, self._decoder_of(raw))
+        found = held[1]
+        if isinstance(found, str):
+            raise UnusableMessage(found)
+        return found
+
+    def _decoder_of(self, raw: RawMessage) -> Decoder | str:
+        """The decoder of ``raw``'s channel type, or why there is none (built once per type)."""
         kind = ChannelType(raw.message_encoding, raw.schema.name if raw.schema else "",
                            raw.schema.encoding if raw.schema else "", bytes(raw.schema.data) if raw.schema else b"")
         found = self._decoders.get(kind)
@@ -149,8 +163,6 @@ class LogSource:
                 except UnreadableSchema as exc:
                     found = f"its {kind.schema_name} schema does not parse ({exc})"
             self._decoders[kind] = found
-        if isinstance(found, str):
-            raise UnusableMessage(found)
         return found
 
     def record(self, raw: RawMessage) -> Record:
