@@ -435,9 +435,11 @@ def odom_drift(t_ns: int, t0_ns: int) -> np.ndarray:
 
 
 def ros2_bag_from_native(native_mcap: Path, out_folder: Path, image: str = "raw", pose: str = "odom",
-                         odom: str = "static", raw_encoding: str = "rgb8", cloud: str = "packed") -> Path:
+                         odom: str = "static", raw_encoding: str = "rgb8", cloud: str = "packed",
+                         latency_ns: int = 0) -> Path:
     """A rosbag2 folder (rosbags' Writer, MCAP storage) of a drive the project wrote, with ROS conventions; returns
-    the folder. Every message keeps its native log time, which is also its ``header.stamp``.
+    the folder. Every message keeps its native log time as its ``header.stamp``; its log time is that plus
+    ``latency_ns`` (a recorder receives a message after it was stamped).
 
     - ``/camera/image_raw`` ``sensor_msgs/Image`` (``image="raw"``: the native JPEG/PNG decoded by OpenCV, in
       ``raw_encoding`` rgb8 or bgr8) or ``/camera/image_raw/compressed`` ``sensor_msgs/CompressedImage``
@@ -448,7 +450,7 @@ def ros2_bag_from_native(native_mcap: Path, out_folder: Path, image: str = "raw"
     - ``/gps/fix`` ``NavSatFix`` (status 0, the native covariance type: APPROXIMATED, UNKNOWN for a degraded fix);
     - the pose: ``pose="odom"``: ``/odom`` ``nav_msgs/Odometry`` map -> base_link; ``pose="tf"``: ``/tf`` with
       map -> odom -> base_link, odom static (``odom="static"``, identity on /tf_static) or moving (``"moving"``:
-      :func:`odom_drift`, both edges on /tf at each pose time);
+      :func:`odom_drift`, both edges on /tf at each pose time); ``pose="none"``: no pose at all (the fixes only);
     - ``/tf_static``: base_link -> stereo_centre_link -> stereo_centre_optical_frame, base_link -> each LiDAR, and
       ``utm -> map`` carrying the native world -> map offset in ENU, so two drives' bags compare in ``utm``.
 
@@ -486,11 +488,13 @@ def ros2_bag_from_native(native_mcap: Path, out_folder: Path, image: str = "raw"
             out.append(Msg(FIX_TOPIC, "sensor_msgs/msg/NavSatFix", t,
                            nav_sat_fix2(t, "gps", msg.latitude, msg.longitude, msg.altitude, 0,
                                         list(msg.position_covariance), int(msg.position_covariance_type))))
-    write_ros2_bag(out_folder, out)
+    write_ros2_bag(out_folder, [Msg(m.topic, m.msgtype, m.log_ns + latency_ns, m.msg) for m in out])
     return out_folder
 
 
 def _pose_messages(t: int, t0: int, T_map_base: np.ndarray, pose: str, odom: str) -> list[Msg]:
+    if pose == "none":
+        return []
     if pose == "odom":
         return [Msg(ODOM_TOPIC, "nav_msgs/msg/Odometry", t, odometry2(t, "map", "base_link", T_map_base))]
     if odom == "static":

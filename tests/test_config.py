@@ -65,7 +65,8 @@ def test_every_field_loads_nested_and_typed():
 
 
 @pytest.mark.parametrize("data, message", [
-    ({"matchng": {}}, "matchng: unknown key (known: matching, pairs, sync, annotation_encoding, topics, depth, cache_dir"),
+    ({"matchng": {}},
+     "matchng: unknown key (known: matching, pairs, sync, annotation_encoding, topics, depth, cache_dir"),
     ({"matching": {"bogus": 1}}, "matching.bogus: unknown key (known: matcher, matcher_options, extractor"),
     ({"sync": {"smoother": {"lagg": 3}}}, "sync.smoother.lagg: unknown key"),
     ({"pairs": {"max_pairs": "many"}}, "pairs.max_pairs: expected an integer or null, got str 'many'"),

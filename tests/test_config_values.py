@@ -206,7 +206,8 @@ def test_a_configuration_recorded_before_the_choices_were_enums_loads_and_record
     for key in ("calibration_topic", "image_topic", "lidar_topic", "pose_topic", "tf_static_topic", "vehicle_frame"):
         before["sync"].pop(key)
     now["sync"].pop("vehicle_frame")
-    assert now.pop("topics") == {} and now.pop("annotation_encoding") == "auto" and now == before  # every other value as recorded, the same strings
+    assert now.pop("topics") == {} and now.pop("annotation_encoding") == "auto"
+    assert now == before  # every other value as recorded, the same strings
     assert to_json(from_dict(AnnotateConfig, json.loads(to_json(config)), received=True)) == to_json(config)
 
 

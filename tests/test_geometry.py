@@ -384,3 +384,53 @@ def test_a_pose_track_drops_repeated_stamps_and_splits_at_a_backward_step():
     assert ok.tolist() == [True, True, False, True, True] and np.isnan(poses[2]).all()
     for T, t in zip(poses[ok], query[ok], strict=True):
         assert np.allclose(T, truth(int(t)), atol=1e-9)
+
+
+def _brown_conrady(p: np.ndarray, K: np.ndarray, D: tuple[float, ...]) -> np.ndarray:
+    """Pixels of image-frame points through the plumb_bob model, written out (k1, k2, p1, p2, k3)."""
+    k1, k2, p1, p2, k3 = D
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
+
+
+def _equidistant(p: np.ndarray, K: np.ndarray, D: tuple[float, ...]) -> np.ndarray:
+    """Pixels through the equidistant fisheye model: theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8)."""
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    r = np.hypot(x, y)
+    theta = np.arctan(r)
+    theta_d = theta * (1 + sum(k * theta ** (2 * (i + 1)) for i, k in enumerate(D)))
+    scale = np.where(r > 0, theta_d / np.maximum(r, 1e-12), 1.0)
+    return np.stack([K[0, 0] * x * scale + K[0, 2], K[1, 1] * y * scale + K[1, 2]], axis=1)
+
+
+@pytest.mark.parametrize("model, D, truth", [
+    ("plumb_bob", (-0.28, 0.07, 0.001, -0.0005, 0.0), _brown_conrady),
+    ("equidistant", (0.05, -0.01, 0.002, -0.0003), _equidistant),
+])
+def test_lidar_points_land_on_the_distorted_pixels_of_the_image_as_stored(model, D, truth):
+    """A camera with lens distortion: each point lands where the model puts it in the stored (distorted) image,
+    not where the pinhole would (up to tens of pixels at the edges); a model it cannot use is one line."""
+    from vpr_mcap.geometry.projection import Lens
+
+    K = np.array([[400.0, 0, 320], [0, 400.0, 240], [0, 0, 1]])
+    rng = np.random.default_rng(3)
+    p = np.column_stack([rng.uniform(-0.7, 0.7, 400), rng.uniform(-0.5, 0.5, 400), np.ones(400)]) \
+        * rng.uniform(5, 30, (400, 1))
+    G = np.eye(4)  # the points are already in the image frame
+    img = zbuffer_project(p, K, G, (640, 480), lens=Lens.of(model, D))
+    uv = truth(img.points, K, D)
+    rows, cols = np.nonzero(img.valid)
+    index = img.index[rows, cols]
+    assert len(index) > 300
+    np.testing.assert_allclose(np.rint(uv[index]), np.column_stack([cols, rows]), atol=1.0)
+    pinhole = zbuffer_project(p, K, G, (640, 480))
+    assert not np.array_equal(pinhole.valid, img.valid)  # distortion moved the points
+    assert Lens.of(model, (0.0,) * len(D)) == Lens()  # all-zero coefficients: no distortion
+    with pytest.raises(ValueError, match="distortion model 'double_sphere' cannot be used"):
+        Lens.of("double_sphere", (0.1, 0.2))
+    with pytest.raises(ValueError, match="takes 8 coefficients, the calibration has 5"):
+        Lens.of("rational_polynomial", D + (0.1,) * (5 - len(D)))

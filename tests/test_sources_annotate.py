@@ -228,3 +228,43 @@ def test_a_bag_in_sqlite_storage_is_refused_with_the_conversion(bags, tmp_path):
     with pytest.raises(InputError, match=r"SQLite \(\.db3\) storage: convert it first with `rosbags-convert --src "
                                          r".*db3bag --dst .*db3bag_mcap --dst-storage mcap`"):
         open_source(db3)
+
+
+@pytest.mark.slow  # converts two drives and annotates them twice
+def test_frames_are_placed_at_their_stamps_and_named_by_their_log_times(drives, native, tmp_path, caplog):
+    """A recorder logs each message 30 ms after its header.stamp: the geometry (poses at the stamps) is the native
+    run's, the pairs are named by the log times, and the run says so."""
+    lag = 30_000_000
+    a, b = (ros2_bag_from_native(d, tmp_path / n, latency_ns=lag) for d, n in ((drives.a, "a"), (drives.b, "b")))
+    with caplog.at_level("WARNING"):
+        got = _features(_annotate(a, b, tmp_path / "o.vpr.mcap", tmp_path / "cache", *LIDAR))
+    assert "header.stamp is 30.0 ms before their log time" in caplog.text
+    assert len(got) == len(native)
+    for mine, theirs in zip(got, native, strict=True):
+        assert (mine.query_timestamp - lag, mine.reference_timestamp - lag) == \
+            (theirs.query_timestamp, theirs.reference_timestamp)
+        assert [getattr(mine, c) for c in COUNTS] == [getattr(theirs, c) for c in COUNTS]
+        for name in ("sum_euler_deg", "norm_t_m"):
+            x, y = getattr(mine, name), getattr(theirs, name)
+            assert (math.isnan(x) and math.isnan(y)) or abs(x - y) <= ICP_TOLERANCE, (name, x, y)
+
+
+@pytest.mark.slow  # converts two drives and annotates them
+def test_fixes_alone_give_pairs_and_say_which_stages_are_off(drives, native, tmp_path, capsys):
+    """No pose topic and no moving transforms: the fixes place the frames (ECEF: two drives compare), the LiDAR
+    submap is off (no orientation), and the run says why; matching still runs on the same pairs."""
+    a, b = (ros2_bag_from_native(d, tmp_path / n, pose="none") for d, n in ((drives.a, "a"), (drives.b, "b")))
+    capsys.readouterr()
+    out = tmp_path / "o.vpr.mcap"
+    assert main(["annotate", str(a), "--reference", str(b), "-o", str(out), "--matcher", "sift", *LIDAR,
+                 "--cache-dir", str(tmp_path / "cache")]) == 0
+    err = capsys.readouterr().err
+    assert "no 6-DoF pose: only /gps/fix positions" in err and "the LiDAR submap cannot be placed" in err
+    got = _features(out)
+    pairs = {(m.query_timestamp, m.reference_timestamp) for m in native if m.label == 1}
+    mine = {(m.query_timestamp, m.reference_timestamp): m for m in got}
+    assert pairs and pairs <= set(mine)  # the native positives, found from the fixes
+    by_pair = {(m.query_timestamp, m.reference_timestamp): m for m in native}
+    for key in pairs:
+        assert mine[key].n_matches_raw == by_pair[key].n_matches_raw
+        assert not mine[key].icp_ok and mine[key].icp_status == "too_few_pairs"
