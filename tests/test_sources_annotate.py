@@ -56,9 +56,8 @@ def bags(drives, tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     root = tmp_path_factory.mktemp("bags")
     ways = {"raw image, odometry": {"image": "raw", "pose": "odom"},
             "compressed image, /tf with a moving odom": {"image": "compressed", "pose": "tf", "odom": "moving"}}
-    return {name: tuple(ros2_bag_from_native(drive, root / f"{i}{side}", **kw)
-                        for side, drive in (("a", drives.a), ("b", drives.b)))
-            for i, (name, kw) in enumerate(ways.items())}
+    return {name: (ros2_bag_from_native(drives.a, root / f"{i}a", **kw),
+                   ros2_bag_from_native(drives.b, root / f"{i}b", **kw)) for i, (name, kw) in enumerate(ways.items())}
 
 
 def _annotate(query: Path, reference: Path, out: Path, cache: Path, *extra: str) -> Path:
