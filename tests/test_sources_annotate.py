@@ -4,6 +4,7 @@ features within 1e-3; the outputs keep the log byte for byte and add /vpr/* as R
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 from dataclasses import dataclass
@@ -267,3 +268,39 @@ def test_fixes_alone_give_pairs_and_say_which_stages_are_off(drives, native, tmp
     for key in pairs:
         assert mine[key].n_matches_raw == by_pair[key].n_matches_raw
         assert not mine[key].icp_ok and mine[key].icp_status == "too_few_pairs"
+
+
+@pytest.mark.slow  # annotates a bag twice
+def test_a_bad_message_in_a_bag_is_skipped_naming_topic_and_time_or_with_strict_an_error(bags, tmp_path, capsys):
+    """A truncated CDR image and a truncated point cloud: each skipped with a warning naming the topic and the log
+    time (the run goes on, the image's pair dropped); under --strict the first is the error."""
+    from vpr_mcap.io.writer import McapWriter
+
+    a, b = bags["raw image, odometry"]
+    (bag_file,) = log_files(a).files
+    raws = list(iter_raw_messages(bag_file))
+    images = [i for i, r in enumerate(raws) if r.topic == "/camera/image_raw"]
+    clouds = [i for i, r in enumerate(raws) if r.topic == "/lms/points"]
+    bad_image, bad_cloud = raws[images[2]], raws[clouds[40]]
+    broken = tmp_path / "broken"
+    shutil.copytree(a, broken)
+    (copy,) = log_files(broken).files
+    with McapWriter(copy) as writer:  # the same bag but two messages
+        for i, raw in enumerate(raws):
+            if i == images[2]:
+                raw = dataclasses.replace(raw, data=raw.data[: len(raw.data) // 3])
+            elif i == clouds[40]:
+                raw = dataclasses.replace(raw, data=raw.data[:-8])  # the CDR ends 8 bytes into its point data
+            writer.write_raw(raw)
+    out = tmp_path / "o.vpr.mcap"
+    capsys.readouterr()
+    assert main(["annotate", str(broken), "--reference", str(b), "-o", str(out), "--matcher", "sift", *LIDAR,
+                 "--cache-dir", str(tmp_path / "cache")]) == 0
+    err = capsys.readouterr().err
+    assert f"/camera/image_raw at {bad_image.log_time_ns} ns" in err and f"/lms/points at {bad_cloud.log_time_ns} ns" \
+        in err
+    assert "2 messages skipped (broken /camera/image_raw 1, broken /lms/points 1), 1 pair dropped" in err
+    assert main(["annotate", str(broken), "--reference", str(b), "-o", str(tmp_path / "s.vpr.mcap"), "--matcher",
+                 "sift", *LIDAR, "--cache-dir", str(tmp_path / "cache"), "--strict"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()[-1:]
+    assert line.startswith("error: ") and "ns:" in line and not (tmp_path / "s.vpr.mcap").exists()
