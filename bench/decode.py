@@ -1,7 +1,7 @@
 """Benchmark decoding a log's messages into the project's records: rosbags against mcap-ros2-support, and the
 native foxglove-protobuf path beside them.
 
-    python -m bench.decode [--runs 11]
+    python -m bench.decode [--runs 21]
 
 Messages: a 1920x1080 rgb8 ``sensor_msgs/msg/Image``; an organised 128 x 2048 ``PointCloud2`` (262,144 points) in
 the Ouster OS-1 layout (x, y, z, pad, intensity, t, reflectivity, ring, ambient; 48-byte points); a ``TFMessage`` of
@@ -12,7 +12,7 @@ uses: RGB pixels, finite float64 x, y, z. The native rows: the same content as a
 Foxglove SDK writes it (``foxglove.RawImage`` rgb8 and the project's ``CompressedImage`` JPEG of the frame,
 a ``foxglove.PointCloud`` of x, y, z, intensity float32, ``FrameTransforms``), through the foxglove-protobuf dialect.
 Every variant runs once per round (a small message's calls repeated to span 20 ms), variants interleaved, so load
-hits them alike; the medians of ``--runs`` rounds.
+hits them alike; the median (and the least) of ``--runs`` rounds.
 Prints markdown.
 """
 
@@ -189,20 +189,22 @@ def run(runs: int, span_ms: float = 20.0) -> str:
             decode_ms[i].append(_ms_per_call(decode, repeats[i]))
             total_ms[i].append(_ms_per_call(lambda d=decode, r=to_record: r(d()), repeats[i]))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    lines = [f"{runs} rounds, medians (each round: a variant's calls repeated to span {span_ms:g} ms); "
+    lines = [f"{runs} rounds, median (min) per call (each round: a variant's calls repeated to span {span_ms:g} ms); "
              f"{platform.machine()}, Python {platform.python_version()}, {os.cpu_count()} cores, "
              f"load {load:.1f} at the end",
-             "", "| message | bytes | decoder | bytes -> object ms | bytes -> record -> pixels ms |",
+             "", "| message | bytes | decoder | bytes -> object ms, median (min) | "
+                 "bytes -> record -> pixels ms, median (min) |",
              "|---|---|---|---|---|"]
     for i, (name, library, _d, _r, size) in enumerate(cases):
-        d, total = statistics.median(decode_ms[i]), statistics.median(total_ms[i])
-        lines.append(f"| {name} | {size:,} | {library} | {d:.3f} | {total:.3f} |")
+        d, total = decode_ms[i], total_ms[i]
+        lines.append(f"| {name} | {size:,} | {library} | {statistics.median(d):.3f} ({min(d):.3f}) | "
+                     f"{statistics.median(total):.3f} ({min(total):.3f}) |")
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=11)
+    parser.add_argument("--runs", type=int, default=21)
     print(run(parser.parse_args().runs))
 
 
