@@ -448,7 +448,8 @@ def ros2_bag_from_native(native_mcap: Path, out_folder: Path, image: str = "raw"
     - ``/gps/fix`` ``NavSatFix`` (status 0, the native covariance type: APPROXIMATED, UNKNOWN for a degraded fix);
     - the pose: ``pose="odom"``: ``/odom`` ``nav_msgs/Odometry`` map -> base_link; ``pose="tf"``: ``/tf`` with
       map -> odom -> base_link, odom static (``odom="static"``, identity on /tf_static) or moving (``"moving"``:
-      :func:`odom_drift`, both edges on /tf at each pose time);
+      :func:`odom_drift`, both edges on /tf at each pose time); ``pose="both"``: ``/odom`` and ``/tf`` (two topics
+      that can place the camera, as many robots record);
     - ``/tf_static``: base_link -> stereo_centre_link -> stereo_centre_optical_frame, base_link -> each LiDAR, and
       ``utm -> map`` carrying the native world -> map offset in ENU, so two drives' bags compare in ``utm``.
 
@@ -466,7 +467,7 @@ def ros2_bag_from_native(native_mcap: Path, out_folder: Path, image: str = "raw"
                       sorted(lidars))]
     if ("world", "map") in drive.static:
         static_edges.append(("utm", "map", ENU_NED @ drive.static[("world", "map")] @ np.linalg.inv(ENU_NED)))
-    if pose == "tf" and odom == "static":
+    if pose in ("tf", "both") and odom == "static":
         static_edges.append(("map", "odom", np.eye(4)))
     out: list[Msg] = [Msg("/tf_static", "tf2_msgs/msg/TFMessage", t0, tf_message2(t0, static_edges))]
     for topic, t, msg in drive.messages:
@@ -491,14 +492,17 @@ def ros2_bag_from_native(native_mcap: Path, out_folder: Path, image: str = "raw"
 
 
 def _pose_messages(t: int, t0: int, T_map_base: np.ndarray, pose: str, odom: str) -> list[Msg]:
-    if pose == "odom":
-        return [Msg(ODOM_TOPIC, "nav_msgs/msg/Odometry", t, odometry2(t, "map", "base_link", T_map_base))]
-    if odom == "static":
-        return [Msg("/tf", "tf2_msgs/msg/TFMessage", t, tf_message2(t, [("odom", "base_link", T_map_base)]))]
-    T_map_odom = odom_drift(t, t0)
-    return [Msg("/tf", "tf2_msgs/msg/TFMessage", t, tf_message2(t, [("map", "odom", T_map_odom)])),
-            Msg("/tf", "tf2_msgs/msg/TFMessage", t,
-                tf_message2(t, [("odom", "base_link", np.linalg.inv(T_map_odom) @ T_map_base)]))]
+    out = []
+    if pose in ("odom", "both"):
+        out.append(Msg(ODOM_TOPIC, "nav_msgs/msg/Odometry", t, odometry2(t, "map", "base_link", T_map_base)))
+    if pose in ("tf", "both") and odom == "static":
+        out.append(Msg("/tf", "tf2_msgs/msg/TFMessage", t, tf_message2(t, [("odom", "base_link", T_map_base)])))
+    elif pose in ("tf", "both"):
+        T_map_odom = odom_drift(t, t0)
+        out += [Msg("/tf", "tf2_msgs/msg/TFMessage", t, tf_message2(t, [("map", "odom", T_map_odom)])),
+                Msg("/tf", "tf2_msgs/msg/TFMessage", t,
+                    tf_message2(t, [("odom", "base_link", np.linalg.inv(T_map_odom) @ T_map_base)]))]
+    return out
 
 
 def _image_message(t: int, msg: Any, image: str, raw_encoding: str) -> Msg:

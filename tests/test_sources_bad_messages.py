@@ -130,16 +130,47 @@ def test_a_newer_definition_with_more_fields_still_decodes():
     assert isinstance(record, Calibration) and record.width == 64 and record.K[0, 0] == 50.0
 
 
+# what rosbag2 writes for a type whose definition is IDL (rosidl's generated .idl, #include lines and all)
+POSE_STAMPED_IDL = """================================================================================
+IDL: geometry_msgs/msg/PoseStamped
+// generated from rosidl_adapter/resource/msg.idl.em
+// with input from geometry_msgs/msg/PoseStamped.msg
+
+#include "geometry_msgs/msg/Pose.idl"
+#include "std_msgs/msg/Header.idl"
+
+module geometry_msgs {
+  module msg {
+    @verbatim (language="comment", text=
+      "A Pose with reference coordinate frame and timestamp")
+    struct PoseStamped {
+      std_msgs::msg::Header header;
+
+      geometry_msgs::msg::Pose pose;
+    };
+  };
+};
+"""
+
+
+def _pose_stamped_bytes() -> bytes:
+    T = ROS2.types
+    return bag_bytes(T["geometry_msgs/msg/PoseStamped"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=3, nanosec=0), frame_id="map"),
+        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=1.0, y=0.0, z=0.0),
+                                         orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
+        "geometry_msgs/msg/PoseStamped")
+
+
+def test_an_idl_schema_decodes():
+    channel = ChannelType("cdr", "geometry_msgs/msg/PoseStamped", "ros2idl", POSE_STAMPED_IDL.encode())
+    record = Ros2().decoder(channel)(_pose_stamped_bytes())
+    assert (record.frame_id, record.stamp_ns, record.T[0, 3]) == ("map", 3_000_000_000, 1.0)
+
+
 def test_separator_lines_of_any_length_are_separators():
     text = ROS2.generate_msgdef("geometry_msgs/msg/PoseStamped", ros_version=2)[0].replace("=" * 80, "=" * 12)
-    data = bag_bytes(ROS2.types["geometry_msgs/msg/PoseStamped"](
-        header=ROS2.types["std_msgs/msg/Header"](stamp=ROS2.types["builtin_interfaces/msg/Time"](sec=3, nanosec=0),
-                                                 frame_id="map"),
-        pose=ROS2.types["geometry_msgs/msg/Pose"](
-            position=ROS2.types["geometry_msgs/msg/Point"](x=1.0, y=0.0, z=0.0),
-            orientation=ROS2.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
-        "geometry_msgs/msg/PoseStamped")
-    assert Ros2().decoder(_channel("geometry_msgs/msg/PoseStamped", text))(data).T[0, 3] == 1.0
+    assert Ros2().decoder(_channel("geometry_msgs/msg/PoseStamped", text))(_pose_stamped_bytes()).T[0, 3] == 1.0
 
 
 def test_a_zero_quaternion_pose_is_unusable():

@@ -169,6 +169,7 @@ CHECKS: dict[str, tuple[Kind, Callable[[Record], None]]] = {
     "/fix": (Kind.FIX, _fix()),
     "/fix_none": (Kind.FIX, _fix(ok=False, covariance=None)),
     "/fix_unknown": (Kind.FIX, _fix(covariance=None)),
+    "/fix_zero": (Kind.FIX, _fix(covariance=None)),  # "approximated" but all zero: no variance known
     "/imu": (Kind.IMU, _imu(True)),
     "/imu_no_orientation": (Kind.IMU, _imu(False)),
 }
@@ -216,6 +217,8 @@ def _ros2_messages() -> list[Msg]:
             nav_sat_fix2(STAMP, "gps", LAT, LON, ALT, 0, COVARIANCE.ravel(), DIAGONAL_KNOWN)),
         Msg("/fix_none", "sensor_msgs/msg/NavSatFix", STAMP, nav_sat_fix2(STAMP, "gps", LAT, LON, ALT, -1)),
         Msg("/fix_unknown", "sensor_msgs/msg/NavSatFix", STAMP, nav_sat_fix2(STAMP, "gps", LAT, LON, ALT, 0)),
+        Msg("/fix_zero", "sensor_msgs/msg/NavSatFix", STAMP,
+            nav_sat_fix2(STAMP, "gps", LAT, LON, ALT, 0, covariance_type=1)),
         Msg("/imu", "sensor_msgs/msg/Imu", STAMP, imu2(STAMP, "imu", Q, (0.1, 0.2, 0.3), (0.0, 0.5, 9.81))),
         Msg("/imu_no_orientation", "sensor_msgs/msg/Imu", STAMP,
             imu2(STAMP, "imu", (0, 0, 0, 0), (0.1, 0.2, 0.3), (0.0, 0.5, 9.81), has_orientation=False)),

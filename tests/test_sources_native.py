@@ -98,7 +98,7 @@ def test_the_projects_drive_reads_to_the_numbers_it_always_did(native):
             assert (record.latitude, record.longitude, record.altitude) == (msg.latitude, msg.longitude,
                                                                             msg.altitude)
             assert record.ok  # a degraded INS row (covariance UNKNOWN) is still a fix
-            if msg.position_covariance_type == 0:
+            if msg.position_covariance_type == 0 or not any(msg.position_covariance):  # the converter writes zeros
                 assert record.covariance is None
             else:
                 np.testing.assert_array_equal(record.covariance, np.reshape(msg.position_covariance, (3, 3)))
@@ -170,6 +170,18 @@ def test_the_frames_follow_ros_conventions(native, tmp_path):
     np.testing.assert_allclose(R, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-2)
     for _, edges in moving:
         assert edges[("map", "base_link")][2, 2] > 0.99  # z up
+
+
+def test_both_pose_topics_agree(native, tmp_path):
+    messages = read_ros2_bag(ros2_bag_from_native(native, tmp_path / "bag", pose="both"))
+    static, _ = _bag_tree([m for m in messages if m[0] != "/odom"])
+    _, from_tf = _bag_tree([m for m in messages if m[0] != "/odom"])
+    _, from_odom = _bag_tree([m for m in messages if m[0] != "/tf"])
+    assert len(from_tf) == len(from_odom) > 0
+    for (t, tf_edges), (t_odom, odom_edges) in zip(from_tf, from_odom, strict=True):
+        assert t == t_odom
+        np.testing.assert_allclose(_chain({**static, **tf_edges}, ["map", "odom", "base_link"]),
+                                   odom_edges[("map", "base_link")], rtol=0, atol=1e-12)
 
 
 def test_a_moving_odom_frame_moves(native, tmp_path):

@@ -97,12 +97,13 @@ UNKNOWN_COVARIANCE = 0  # foxglove.LocationFix.PositionCovarianceType.UNKNOWN (a
 
 def fix_record(stamp: int | None, frame_id: str, latitude: float, longitude: float, altitude: float, ok: bool,
                covariance: Any, covariance_type: int) -> Fix:
-    """A fix record; the ENU covariance (3, 3) only when its type is known; non-finite latitude or longitude in a
-    message that says it has a fix is an UnusableMessage."""
+    """A fix record; the ENU covariance (3, 3) only when its type is known and it holds a variance (all zero, as
+    many drivers and the project's converter write, says nothing); non-finite latitude or longitude in a message
+    that says it has a fix is an UnusableMessage."""
     if ok and not np.isfinite([latitude, longitude]).all():
         raise UnusableMessage(f"fix at latitude {latitude:g}, longitude {longitude:g} is not finite")
     values = np.array(covariance, dtype=float).ravel()
-    known = int(covariance_type) != UNKNOWN_COVARIANCE and values.size == 9
+    known = int(covariance_type) != UNKNOWN_COVARIANCE and values.size == 9 and bool(np.any(values != 0))
     return Fix(stamp, frame_id, float(latitude), float(longitude), float(altitude), ok,
                values.reshape(3, 3) if known else None)
 

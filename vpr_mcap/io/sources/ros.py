@@ -5,8 +5,9 @@ Types are named as rosbags keys them (``sensor_msgs/msg/Image``; a ROS 1 schema'
 same type). Frames lose the leading ``/`` ROS 1's tf allowed; ``header.stamp`` is the record's time (None when 0).
 Poses: ``nav_msgs/Odometry`` places ``child_frame_id`` in ``header.frame_id``; ``PoseStamped`` and
 ``PoseWithCovarianceStamped`` place an unnamed child (""). A ``NavSatFix`` of status -1 (``STATUS_NO_FIX``) is not
-ok; covariance type 0 (unknown) has no covariance. An ``Imu`` whose ``orientation_covariance[0]`` is -1 has no
-orientation. A ``CameraInfo`` of binned or region-of-interest images is an UnusableMessage (not supported).
+ok; covariance type 0 (unknown), or an all-zero covariance, is no covariance. An ``Imu`` whose
+``orientation_covariance[0]`` is -1 has no orientation. A ``CameraInfo`` of binned or region-of-interest images is
+an UnusableMessage (not supported).
 """
 
 from __future__ import annotations

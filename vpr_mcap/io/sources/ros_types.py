@@ -30,6 +30,9 @@ from vpr_mcap.text import one_line
 
 SEPARATOR = "=" * 80  # what rosbags' parser expects between definitions; writers differ in the count
 _SEPARATOR_LINE = re.compile(r"^={3,}[ \t]*$", re.MULTILINE)
+# rosidl's IDL starts with #include lines, which rosbags' IDL grammar has no rule for; the types they name are in
+# the schema's other sections (or rosbags' bundled ones)
+_PREPROCESSOR_LINE = re.compile(r"^[ \t]*#.*$", re.MULTILINE)
 # what a damaged or truncated message can make a generated deserializer raise besides SerdeError
 _BAD_BYTES = (SerdeError, struct.error, IndexError, KeyError, TypeError, ValueError, OverflowError, UnicodeDecodeError)
 
@@ -49,6 +52,7 @@ def _parse(schema_name: str, text: str, encoding: str) -> dict[str, Any]:
     if encoding != "ros2idl":
         return dict(get_types_from_msg(text, schema_name))
     types: dict[str, Any] = {}
+    text = _PREPROCESSOR_LINE.sub("", text)
     if text.lstrip().startswith(SEPARATOR):
         for section in text.split(SEPARATOR + "\n")[1:]:
             header, _, idl = section.partition("\n")
