@@ -199,12 +199,16 @@ _ROS_DATATYPE = {PackedElementField.INT8: 1, PackedElementField.UINT8: 2, Packed
 _FOXGLOVE_TYPE = {ros: foxglove for foxglove, ros in _ROS_DATATYPE.items()}
 
 
+def _moves_points(msg: Any) -> bool:
+    """Whether a PointCloud's pose moves its points (absent, or position 0 and orientation w = 1: it does not)."""
+    if not msg.HasField("pose"):
+        return False
+    p, q = msg.pose.position, msg.pose.orientation
+    return (p.x, p.y, p.z, q.x, q.y, q.z, q.w) != (0, 0, 0, 0, 0, 0, 1)
+
+
 def _point_cloud_to_ros(store: Typestore, msg: Any) -> Any:
-    pose = msg.pose
-    identity = (pose.position.x, pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y,
-                pose.orientation.z) == (0, 0, 0, 0, 0, 0) and pose.orientation.w in (0.0, 1.0) and \
-        (pose.orientation.w == 1.0 or not msg.HasField("pose"))
-    if not identity:
+    if _moves_points(msg):
         raise ValueError("a foxglove.PointCloud with a pose other than the identity has no PointCloud2 form "
                          "(PointCloud2 has no pose): write its points in its frame")
     pointcloud_dtype(msg)  # the layout fits together (an UnusableMessage otherwise)
