@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -261,6 +262,7 @@ _HUGE = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.skipif(shutil.which("prlimit") is None, reason="needs util-linux prlimit to cap the address space")
 def test_huge_declared_sizes_are_refused_before_anything_is_allocated():
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run(["prlimit", f"--as={1_500_000_000}", sys.executable, "-c", _HUGE], cwd=ROOT, env=env,
