@@ -177,11 +177,13 @@ class FramePass:
         self.depth = depth or DepthConfig()
         self.depth_lookups = 0  # frames whose 3-D points were computed (not read from the cache)
 
-    def depth_key(self, bonnet_rows: int) -> str:
-        """Cache key of the 3-D points: the features' key plus everything that changes the lookup."""
-        blob = json.dumps({"depth": asdict(self.depth), "radius": self.sync.submap_radius_m,
-                           "smoothing": self.sync.smoothing, "smoother": asdict(self.sync.smoother),
-                           "lidar": self.sync.lidar_topic}, sort_keys=True, default=str)
+    def depth_key(self, bonnet_rows: int, sync: SyncConfig | None = None) -> str:
+        """Cache key of the 3-D points: the features' key plus everything that changes the lookup (``sync``: the
+        settings the frame's submap was built with, default this pass's)."""
+        sync = sync or self.sync
+        blob = json.dumps({"depth": asdict(self.depth), "radius": sync.submap_radius_m,
+                           "smoothing": sync.smoothing, "smoother": asdict(sync.smoother),
+                           "lidar": sync.lidar_topic}, sort_keys=True, default=str)
         return f"{self.stage.frame_key(bonnet_rows)}+depth-{hashlib.sha1(blob.encode()).hexdigest()[:10]}"
 
     def bonnet_rows(self, drive: Drive, height: int) -> int:
@@ -198,20 +200,31 @@ class FramePass:
         try:
             pixels = frame.image
             check_image_fits(pixels, frame, self.sync, drive.path)
-            result = self.stage.process_frame(drive.drive_id, frame.timestamp_ns, pixels, frame.K, rows)
+            return self.prepare_pixels(drive, frame.timestamp_ns, pixels, frame.K, frame.G_camera_image,
+                                       lambda: frame.submap_camera, rows, frame.compressed, frame.camera_frame_id)
         except UnusableMessage as exc:
             return UnusableFrame(drive, frame.timestamp_ns, str(exc))
 
+    def prepare_pixels(self, drive: Drive, timestamp_ns: int, pixels: np.ndarray, K: np.ndarray,
+                       G_camera_image: np.ndarray, points_camera: Callable[[], np.ndarray], bonnet_rows: int,
+                       compressed: Any = None, camera_frame_id: str = "", sync: SyncConfig | None = None,
+                       ) -> PreparedFrame:
+        """The per-frame work on decoded RGB ``pixels`` with intrinsics ``K``: features and boxes (cached under the
+        frame key), then a 3-D point per keypoint from ``points_camera()`` (N, 3, camera frame; called only on a
+        cache miss), cached under :meth:`depth_key` (``sync``: the submap's settings). What ``annotate`` and the
+        public API (:mod:`vpr_mcap.api`) both prepare a frame with; an UnusableMessage for an image too small."""
+        result = self.stage.process_frame(drive.drive_id, timestamp_ns, pixels, K, bonnet_rows)
+
         def lookup() -> dict[str, np.ndarray]:
             self.depth_lookups += 1
-            pts, why = lookup_points(frame.submap_camera, result.K, frame.G_camera_image, result.image_size,
+            pts, why = lookup_points(points_camera(), result.K, G_camera_image, result.image_size,
                                      result.features.keypoints, self.depth)
             return {"points": pts.astype(np.float64), "reasons": why.astype(np.int8)}
 
-        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns, self.depth_key(rows), lookup,
-                                                 depth_check(len(result.features)))
-        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.compressed,
-                             frame.image_size, frame.camera_frame_id)
+        arrays = self.stage.cache.get_or_compute(drive.drive_id, timestamp_ns, self.depth_key(bonnet_rows, sync),
+                                                 lookup, depth_check(len(result.features)))
+        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], compressed,
+                             (pixels.shape[1], pixels.shape[0]), camera_frame_id)
 
 @dataclass
 class FrameRef:
