@@ -338,11 +338,7 @@ class ThreadPassExecutor(RemotePassExecutor):
         return lane
 
     def start(self, spec: WorkSpec) -> None:
-        import cv2
-        import torch
-
-        self._threads_before = (torch.get_num_threads(), cv2.getNumThreads())
-        set_threads(self.threads)
+        self._threads_before = threads_for_jobs(self.threads)
         self._pool = concurrent.futures.ThreadPoolExecutor(self.workers, thread_name_prefix="vpr-mcap-pass")
 
     def submit(self, method: str, *args: Any) -> Job:
@@ -362,8 +358,24 @@ class ThreadPassExecutor(RemotePassExecutor):
         if pool is None:
             return
         pool.shutdown(wait=True, cancel_futures=abort)  # running jobs finish (a thread cannot be killed)
-        import cv2
-        import torch
+        restore_threads(self._threads_before)
 
-        torch.set_num_threads(self._threads_before[0])
-        cv2.setNumThreads(self._threads_before[1])
+
+def threads_for_jobs(threads: int) -> tuple[int, int]:
+    """Torch's and OpenCV's threads set to ``threads`` (each job's, while a pool of job threads runs); the counts
+    before, for :func:`restore_threads`."""
+    import cv2
+    import torch
+
+    before = (torch.get_num_threads(), cv2.getNumThreads())
+    set_threads(threads)
+    return before
+
+
+def restore_threads(before: tuple[int, int]) -> None:
+    """Torch's and OpenCV's threads as :func:`threads_for_jobs` found them."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(before[0])
+    cv2.setNumThreads(before[1])
