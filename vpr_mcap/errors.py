@@ -20,6 +20,11 @@ class InputError(Exception):
         return f"{where}: {self.message}"
 
 
+class FrameError(InputError):
+    """A camera frame given to the verifier (:mod:`vpr_mcap.api`) that cannot be used: its image, intrinsics, point
+    cloud or depth image, named with what is wrong, before any work (so never a partial verdict)."""
+
+
 class OfflineError(RuntimeError):
     """Something (model weights, usually) is missing and cannot be downloaded; says where to put it."""
 

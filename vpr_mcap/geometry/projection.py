@@ -8,6 +8,12 @@ import numpy as np
 
 from vpr_mcap.geometry.se3 import invert, transform_points
 
+# The optical frame of OpenCV and ROS (``*_optical_frame``: x right, y down, z forward) in the RobotCar camera frame
+# (x forward, y right, z down): ``p_camera = G_CAMERA_OPTICAL @ p_optical``. Every drive converted here has it as
+# its ``G_camera_image`` (docs/channels.md).
+G_CAMERA_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+G_CAMERA_OPTICAL.flags.writeable = False
+
 
 @dataclass
 class DepthImage:
@@ -64,3 +70,14 @@ def zbuffer_project(
     index[pixel[winner]] = np.arange(len(winner), dtype=np.int32)
     # tied losers stay in ``points`` without a pixel; every pixel's index names its nearest point
     return DepthImage(index=index.reshape(height, width), points=q[keep[winner]])
+
+
+def backproject_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 3) optical-frame points of the pixels of an (H, W) depth image (metres along z; 0 or NaN: none), each at
+    its pixel centre ``(u, v)`` seen through K: the inverse of :func:`project_to_pixels`."""
+    depth = np.asarray(depth, dtype=float)
+    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+    z = depth[v, u]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    x = ((u - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
+    return np.stack([x, y, z], axis=1)

@@ -244,6 +244,13 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     K, width, height = np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)
     if width <= 0 or height <= 0:
         raise ValueError(f"calibration size is {width}x{height}: width and height must be positive")
+    check_pinhole(K)
+    return K, width, height
+
+
+def check_pinhole(K: np.ndarray) -> None:
+    """A ``ValueError`` saying what is wrong unless the 3x3 ``K`` describes a pinhole camera: finite, positive focal
+    lengths and principal point, last row ``0 0 1``."""
     if not np.isfinite(K).all():
         raise ValueError(f"K has a non-finite value ({', '.join(f'{v:g}' for v in K.ravel())})")
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -254,4 +261,3 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     if not np.allclose(K[2], (0.0, 0.0, 1.0)) or K[1, 0] != 0:
         raise ValueError(f"K's last row is ({', '.join(f'{v:g}' for v in K[2])}) and K[1,0] {K[1, 0]:g}: a pinhole "
                          "K is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
-    return K, width, height

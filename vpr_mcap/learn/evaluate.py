@@ -22,8 +22,9 @@ from vpr_mcap.learn import heldout, metrics
 from vpr_mcap.learn.labels import column_label
 from vpr_mcap.learn.schema import column_as_float, read_table
 from vpr_mcap.learn.train import select_rows, table_columns
-from vpr_mcap.verifier import Verifier, load_verifier
+from vpr_mcap.verifier import Verifier
 from vpr_mcap.verifier.columns import ACCEPT, UNDECIDED
+from vpr_mcap.verifier.model import load_models
 
 log = logging.getLogger(__name__)
 
@@ -255,22 +256,6 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Veri
 def as_percent_rows(rows: list[MethodResult]) -> list[tuple[str, list[str]]]:
     """(metric name, per-method values as '12.3') for a rich or text table."""
     return [(name, [f"{100 * getattr(r.scores, key):.1f}" for r in rows]) for key, name in METRIC_NAMES.items()]
-
-
-def load_models(paths: Sequence[str | Path]) -> dict[str, tuple[Verifier, Path]]:
-    """Every model JSON of ``paths`` (a folder: each ``*.json`` in it), by model name with the file it came from;
-    two models of one name are an error."""
-    empty = [p for p in map(Path, paths) if p.is_dir() and not any(p.glob("*.json"))]
-    if empty:  # else every method would be scored by its match count, as if no --model had been given
-        raise InputError(empty[0], "no model files (*.json) in this folder ('vpr-mcap train -o FOLDER' writes them)")
-    files = [f for p in map(Path, paths) for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
-    models: dict[str, tuple[Verifier, Path]] = {}
-    for f in files:
-        model = load_verifier(f)
-        if model.name in models:
-            raise InputError(f, f"a second model named {model.name!r} (the first: {models[model.name][1]})")
-        models[model.name] = (model, f)
-    return models
 
 
 @dataclass

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal, overload
@@ -34,7 +35,7 @@ from vpr_mcap.verifier.columns import ACCEPT, ICP_COLUMNS, REJECT, UNDECIDED
 from vpr_mcap.verifier.features import Columns, Feature, design_matrix, parse_feature, split_method
 
 __all__ = ["FORMAT", "LEGACY_FORMAT", "KINDS", "Linear", "Trees", "Calibration", "Assessment", "Verifier",
-           "load_verifier", "read_json"]
+           "load_verifier", "load_models", "read_json"]
 
 FORMAT = "vpr-mcap.verifier/1"
 LEGACY_FORMAT = "vpr-mcap.linear-svm/1"  # linear SVM without probability or threshold
@@ -344,3 +345,18 @@ def load_verifier(path: str | Path) -> Verifier:
                     threshold=threshold, target_precision=target, name=name, summary=summary,
                     reject_threshold=reject, decision_rule=rule)
 
+
+def load_models(paths: Sequence[str | Path]) -> dict[str, tuple[Verifier, Path]]:
+    """Every model JSON of ``paths`` (a folder: each ``*.json`` in it), by model name with the file it came from;
+    two models of one name are an error."""
+    empty = [p for p in map(Path, paths) if p.is_dir() and not any(p.glob("*.json"))]
+    if empty:  # else every method would be scored by its match count, as if no --model had been given
+        raise InputError(empty[0], "no model files (*.json) in this folder ('vpr-mcap train -o FOLDER' writes them)")
+    files = [f for p in map(Path, paths) for f in (sorted(p.glob("*.json")) if p.is_dir() else [p])]
+    models: dict[str, tuple[Verifier, Path]] = {}
+    for f in files:
+        model = load_verifier(f)
+        if model.name in models:
+            raise InputError(f, f"a second model named {model.name!r} (the first: {models[model.name][1]})")
+        models[model.name] = (model, f)
+    return models
