@@ -22,6 +22,7 @@ from vpr_mcap.cli_options import (
     SubmapOptions,
     SynthOptions,
     TrainOptions,
+    VerifyOptions,
     ViewOptions,
 )
 from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
@@ -168,6 +169,37 @@ def annotate_cmd(
     ui.say(report.summary())
     ui.detail(report.details())
     return {"written": [str(output)], **report.as_dict()}
+
+
+@command(app, "verify", writes=False, reads_mcap=True)
+def verify_cmd(
+    ui: Ui,
+    query: str = typer.Argument(..., help="query frame: an image file (with --K) or DRIVE.mcap@LOG_TIME_NS"),
+    reference: str = typer.Argument(..., help="reference frame, as the query"),
+    model: Path = typer.Option(..., "--model", help="verifier JSON, or a folder of them ('vpr-mcap train')"),
+    method: str | None = typer.Option(None, "--method", help="the model of this method variant in a --model folder "
+                                                             "(e.g. sift+icp+yolo+ransac)"),
+    intrinsics: str | None = typer.Option(None, "--K", help="fx,fy,cx,cy of both image files, or a file (.npy 3x3, "
+                                                            "or text of 4 or 9 numbers)"),
+    intrinsics_r: str | None = typer.Option(None, "--K-r", help="the reference image's, when it differs"),
+    points_q: Path | None = typer.Option(None, "--points-q", help="query LiDAR points: .npy (N, 3) metres, optical "
+                                                                  "frame (x right, y down, z forward)"),
+    points_r: Path | None = typer.Option(None, "--points-r", help="reference LiDAR points, as --points-q"),
+    depth_q: Path | None = typer.Option(None, "--depth-q", help="query depth image: 16-bit PNG of mm, or .npy metres"),
+    depth_r: Path | None = typer.Option(None, "--depth-r", help="reference depth image, as --depth-q"),
+    bonnet_rows: int = typer.Option(0, "--bonnet-rows", min=0, help="bottom rows of the image files to cut (a "
+                                                                    "vehicle's bonnet)"),
+    options: VerifyOptions = VerifyOptions(),
+) -> dict:
+    """Verify one pair of frames: decision, probability, match counts, ICP pose (docs/api.md; --json for all)."""
+    from vpr_mcap.api.files import FrameFiles, verify_files
+
+    verdict = verify_files(FrameFiles(query, intrinsics, points_q, depth_q, bonnet_rows),
+                           FrameFiles(reference, intrinsics_r or intrinsics, points_r, depth_r, bonnet_rows),
+                           model, method, options.config())
+    if not ui.json:
+        ui.result(verdict.line())
+    return verdict.as_dict()
 
 
 @command(app, "batch", reads_mcap=True, reads_messages=True)

@@ -122,6 +122,31 @@ class AnnotateOptions(MatchingOptions):
 
 
 @dataclass
+class VerifyOptions(OptionGroup):
+    """What ``verify`` matches with (the method is the model's), and a recorded run to verify as it did."""
+
+    CONFIG: ClassVar[str] = "vpr_mcap.api.verifier:VerifyConfig"
+    device: str | None = setting(key="matching.device", choices=Device, check=_present)
+    precision: str | None = setting(key="matching.precision", choices=Precision)
+    ransac: str | None = setting(key="matching.ransac_method", choices=RansacMethod)
+    max_side: int | None = setting(key="matching.max_side")
+    smoothing: str | None = setting(key="sync.smoothing", choices=Smoothing)
+    cache_dir: Path | None = setting()
+    config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an annotated "
+                                            "file (*.vpr.mcap): verify as that run did (its matching, depth and "
+                                            "submap settings); options override it")
+
+    def config(self) -> Any:
+        """The VerifyConfig: the recorded run's parts (or the defaults) with the options given over it."""
+        from vpr_mcap.annotate.run import recorded_config
+        from vpr_mcap.api.verifier import VerifyConfig
+        from vpr_mcap.config import override
+
+        base = VerifyConfig.of_annotate(recorded_config(self.config_from)) if self.config_from else VerifyConfig()
+        return override(base, self.given())
+
+
+@dataclass
 class ExecutorOptions(OptionGroup):
     """Where annotate's passes run; never changes what is written."""
 
