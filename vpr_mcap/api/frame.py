@@ -248,8 +248,8 @@ def camera_frames_at(path: str | Path, log_times_ns: Collection[int], sync: Sync
     times = Frame.log_times(path, sync)
     missing = min(wanted - found.keys())
     if missing not in set(times.tolist()):
-        near = times[np.argsort(np.abs(times - missing))[:2]] if len(times) else []
-        raise FrameError(f"{path}@{missing}", f"no {sync.image_topic} image at this log time (the nearest: "
-                                              f"{', '.join(str(int(t)) for t in sorted(near)) or 'none'} ns)")
+        i = int(np.searchsorted(times, missing))
+        near = ", ".join(str(int(t)) for t in times[max(i - 1, 0):i + 1]) or "none"
+        raise FrameError(f"{path}@{missing}", f"no {sync.image_topic} image at this log time (the nearest: {near} ns)")
     raise FrameError(f"{path}@{missing}", f"the {sync.image_topic} image at this log time has no pose (outside the "
                                           f"{sync.pose_topic} span, or where its track is split)")
