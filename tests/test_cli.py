@@ -57,10 +57,10 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
 
 
 FOLDER_OUTPUTS = {"synth", "evaluate", "reproduce-ee5346", "demo"}
-READ_ONLY = {"info", "plugins"}  # commands that write nothing (a new writing command must take -o, --overwrite)
+READ_ONLY = {"info", "plugins", "verify"}  # commands that write nothing (a new writing command takes -o, --overwrite)
 IDEMPOTENT = {"download-ee5346"}  # keeps what is already right (checksummed files): -o but no --overwrite
 ALL_COMMANDS = {"synth", "convert", "info", "plugins", "submap", "annotate", "demo", "export", "train", "evaluate",
-                "import-ee5346", "reproduce-ee5346", "download-ee5346"}
+                "import-ee5346", "reproduce-ee5346", "download-ee5346", "verify"}
 
 
 def one_error_line(capsys, *words: str) -> str:
