@@ -41,12 +41,13 @@ class Drives:
 
 @pytest.fixture(scope="module")
 def drives(tmp_path_factory) -> Drives:
-    """Two synthetic drives of one street at 320x240 (enough LiDAR under the keypoints for matched ICP)."""
+    """Two synthetic drives of one street at 320x240 (enough LiDAR under the keypoints for matched ICP), converted
+    with the bonnet cut off: a robot's log has no bonnet to cut by default, so both forms match the same pixels."""
     root = tmp_path_factory.mktemp("drives")
     paths = []
     for name, seed, offset in (("a", 1, 0.0), ("b", 2, 1.0)):
         folder = write_traversal(root / name, SynthConfig(frames=6, seed=seed, lateral_offset=offset))
-        assert main(["convert", str(folder), "-o", str(root / f"{name}.mcap"), "-q"]) == 0
+        assert main(["convert", str(folder), "-o", str(root / f"{name}.mcap"), "--crop-bottom", "40", "-q"]) == 0
         paths.append(root / f"{name}.mcap")
     return Drives(*paths)
 

@@ -157,6 +157,34 @@ class AnnotateOptions(MatchingOptions):
 
 
 @dataclass
+class VerifyOptions(OptionGroup):
+    """What ``verify`` matches with (the method is the model's), and a recorded run to verify as it did."""
+
+    CONFIG: ClassVar[str] = "vpr_mcap.api.verifier:VerifyConfig"
+    device: str | None = setting(key="matching.device", choices=Device, check=_present)
+    precision: str | None = setting(key="matching.precision", choices=Precision)
+    ransac: str | None = setting(key="matching.ransac_method", choices=RansacMethod)
+    max_side: int | None = setting(key="matching.max_side")
+    smoothing: str | None = setting(key="sync.smoothing", choices=Smoothing)
+    vehicle_frame: str | None = setting(key="sync.vehicle_frame")
+    cache_dir: Path | None = setting()
+    topic: list[str] | None = typer.Option(None, "--topic", metavar="ROLE=TOPIC", help=TOPIC_HELP)
+    config_from: Path | None = typer.Option(None, "--config-from", help="the configuration recorded in an annotated "
+                                            "file (*.vpr.mcap): verify as that run did (its matching, depth and "
+                                            "submap settings); options override it")
+
+    def config(self) -> Any:
+        """The VerifyConfig: the recorded run's parts (or the defaults) with the options given over it."""
+        from vpr_mcap.annotate.run import recorded_config
+        from vpr_mcap.api.verifier import VerifyConfig
+        from vpr_mcap.config import override
+
+        base = VerifyConfig.of_annotate(recorded_config(self.config_from)) if self.config_from else VerifyConfig()
+        config = override(base, self.given())
+        return dataclasses.replace(config, topics={**config.topics, **topics_given(self.topic)})
+
+
+@dataclass
 class ExecutorOptions(OptionGroup):
     """Where annotate's passes run; never changes what is written."""
 

@@ -58,6 +58,12 @@ class Drive:
     def bonnet_rows_cropped(self) -> int:
         return int(self.source.get("bonnet_rows_cropped", "0") or 0)
 
+    def default_bonnet_rows(self, height: int) -> int:
+        """Rows cut from the bottom of a ``height``-row frame when none are configured: RobotCar's bonnet in a drive
+        vpr-mcap converted (0 if the converter cut it already); none in a robot's own log, whose camera may see no
+        bonnet at all (``matching.bonnet_rows`` sets a count for it)."""
+        return bonnet_rows_for(height, self.bonnet_rows_cropped) if self.source else 0
+
     @property
     def image_topic(self) -> str:
         return self.topics.get(Role.IMAGE, "") or "image"
@@ -212,20 +218,23 @@ class FramePass:
         self.depth = depth or DepthConfig()
         self.depth_lookups = 0  # frames whose 3-D points were computed (not read from the cache)
 
-    def depth_key(self, bonnet_rows: int, lidar_topic: str = TOPIC_LMS_FRONT) -> str:
-        """Cache key of the 3-D points: the features' key plus everything that changes the lookup."""
-        blob = json.dumps({"depth": asdict(self.depth), "radius": self.sync.submap_radius_m,
-                           "smoothing": self.sync.smoothing, "smoother": asdict(self.sync.smoother),
-                           "lidar": lidar_topic, **({"vehicle": self.sync.vehicle_frame} if self.sync.vehicle_frame
+    def depth_key(self, bonnet_rows: int, lidar_topic: str = TOPIC_LMS_FRONT, sync: SyncConfig | None = None) -> str:
+        """Cache key of the 3-D points: the features' key plus everything that changes the lookup (``sync``: the
+        settings the frame's submap was built with, default this pass's)."""
+        sync = sync or self.sync
+        blob = json.dumps({"depth": asdict(self.depth), "radius": sync.submap_radius_m,
+                           "smoothing": sync.smoothing, "smoother": asdict(sync.smoother),
+                           "lidar": lidar_topic, **({"vehicle": sync.vehicle_frame} if sync.vehicle_frame
                                                     else {})}, sort_keys=True, default=str)
         return f"{self.stage.frame_key(bonnet_rows)}+depth-{hashlib.sha1(blob.encode()).hexdigest()[:10]}"
 
     def bonnet_rows(self, drive: Drive, height: int) -> int:
-        """Configured rows, else the default unless the converter already cropped the bonnet."""
+        """Configured rows, else the drive's default (:meth:`Drive.default_bonnet_rows`); none where the converter
+        already cut the bonnet."""
         configured = self.stage.config.bonnet_rows
         if configured is not None:
             return 0 if drive.bonnet_rows_cropped else configured
-        return bonnet_rows_for(height, drive.bonnet_rows_cropped)
+        return drive.default_bonnet_rows(height)
 
     def prepare(self, drive: Drive, frame: CameraFrame) -> PreparedFrame | UnusableFrame:
         """Per-frame work for one frame (each part read from the cache when present); an :class:`UnusableFrame`
@@ -234,21 +243,35 @@ class FramePass:
         try:
             pixels = frame.image
             check_image_fits(pixels, frame, drive)
-            result = self.stage.process_frame(drive.drive_id, frame.timestamp_ns, pixels, frame.K, rows)
+            return self.prepare_pixels(drive, frame.timestamp_ns, pixels, frame.K, frame.G_camera_image,
+                                       lambda: frame.submap_camera, rows, frame.stored, frame.camera_frame_id,
+                                       lens=frame.lens)
         except UnusableMessage as exc:
             return UnusableFrame(drive, frame.timestamp_ns, str(exc))
 
+    def prepare_pixels(self, drive: Drive, timestamp_ns: int, pixels: np.ndarray, K: np.ndarray,
+                       G_camera_image: np.ndarray, points_camera: Callable[[], np.ndarray], bonnet_rows: int,
+                       stored: Image | None = None, camera_frame_id: str = "", sync: SyncConfig | None = None,
+                       lens: Lens | None = None) -> PreparedFrame:
+        """The per-frame work on decoded RGB ``pixels`` with intrinsics ``K``: features and boxes (cached under the
+        frame key), then a 3-D point per keypoint from ``points_camera()`` (N, 3, camera frame; called only on a
+        cache miss; ``lens``: the camera's distortion, None for a pinhole), cached under :meth:`depth_key` (``sync``:
+        the submap's settings). What ``annotate`` and the public API (:mod:`vpr_mcap.api`) both prepare a frame
+        with; an UnusableMessage for an image too small."""
+        result = self.stage.process_frame(drive.drive_id, timestamp_ns, pixels, K, bonnet_rows)
+
         def lookup() -> dict[str, np.ndarray]:
             self.depth_lookups += 1
-            pts, why = lookup_points(frame.submap_camera, result.K, frame.G_camera_image, result.image_size,
-                                     result.features.keypoints, self.depth, frame.lens)
+            pts, why = lookup_points(points_camera(), result.K, G_camera_image, result.image_size,
+                                     result.features.keypoints, self.depth, lens)
             return {"points": pts.astype(np.float64), "reasons": why.astype(np.int8)}
 
-        arrays = self.stage.cache.get_or_compute(drive.drive_id, frame.timestamp_ns,
-                                                 self.depth_key(rows, drive.lidar_topic), lookup,
-                                                 depth_check(len(result.features)))
-        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], frame.stored,
-                             frame.image_size, frame.camera_frame_id)
+        arrays = self.stage.cache.get_or_compute(drive.drive_id, timestamp_ns,
+                                                 self.depth_key(bonnet_rows, drive.lidar_topic, sync),
+                                                 lookup, depth_check(len(result.features)))
+        return PreparedFrame(drive, result, arrays["points"], arrays["reasons"], stored,
+                             (pixels.shape[1], pixels.shape[0]), camera_frame_id)
+
 
 @dataclass
 class FrameRef:

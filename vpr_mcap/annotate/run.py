@@ -385,6 +385,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         "query": (query_path, True), "reference": (reference_path, True),
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),
         "model": (Path(model_path) if model_path else None, False)}, __version__)
+    record["roles"] = json.dumps(query_source.roles.as_dict(), sort_keys=True)  # what view and layouts show
     run_processors(query_source, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
                    processor_records=False, problems=problems, encoding=cfg.annotation_encoding.value,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})

@@ -37,7 +37,7 @@ from vpr_mcap.choices import Smoothing
 from vpr_mcap.config import check, setting
 from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.interpolate import interpolate_poses
-from vpr_mcap.geometry.projection import Lens
+from vpr_mcap.geometry.projection import G_CAMERA_OPTICAL, Lens
 from vpr_mcap.geometry.se3 import invert
 from vpr_mcap.geometry.smoothing import FixedLagSmoother, SmootherConfig, smooth_rts
 from vpr_mcap.geometry.submap import PlacedScan, RollingSubmap, place_scan, window_in_frame
@@ -54,12 +54,9 @@ from vpr_mcap.io.sources.source import LogSource, open_source
 # moving transforms kept behind the oldest scan or frame still waiting: a message's stamp may trail its log time
 TREE_KEPT_NS = 10_000_000_000
 GAP = "gap"  # FrameSynchroniser._pose_at: the time falls between two segments of the pose track (never posed)
-# the optical frame (z forward, x right, y down) in the camera frame (x forward, y right, z down): x_cam = z_opt,
-# y_cam = x_opt, z_cam = y_opt (RobotCar's G_camera_image of its cameras)
-G_CAMERA_OPTICAL = np.array([[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 __all__ = ["SyncConfig", "CameraFrame", "FrameSynchroniser", "synchroniser_for", "iter_camera_frames",
-           "smoothed_track", "read_pose_track", "G_CAMERA_OPTICAL", "GAP", "other_frame", "track_problem"]
+           "smoothed_track", "read_pose_track", "GAP", "other_frame", "track_problem"]
 
 
 @dataclass
