@@ -9,6 +9,10 @@ the first run's export; plus a small demo (SIFT) whose held-out table is kept. O
 not change is recorded: every pair's features, the Parquet rows, the detections and submap of every query
 frame, every pair's match points by fate, a coarse picture of every pair image, and the demo table.
 
+Values are recorded as values, not as digests of their bits, and compared by :func:`assert_same`: counts,
+labels, names and decisions exactly, floats to a relative :data:`RTOL` (what another CPU's kernels move them
+by is far less, what a changed result moves them by far more: see there), pixel coordinates to :data:`PIXEL_ATOL`.
+
 Regenerate only for a deliberate change of the results (say why in the commit), from the code whose output
 is the reference::
 
@@ -20,8 +24,6 @@ the same from that folder with ``PYTHONPATH=/tmp/main``).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +42,49 @@ from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
 GOLDEN = Path(__file__).parent / "data" / "annotate_golden.json"
 POS, NEG = 3.0, 10.0
 BLOCKS = (4, 8)  # rows x columns of the coarse picture of a pair image (mean RGB per block)
+
+# How far a float of the recorded outputs may move, and why. Every float here is float64 arithmetic on the same
+# inputs (SIFT keypoints, the submap's float32 points) in an order that another CPU's kernels may change: numpy's
+# AVX-512 loops sum in 16 lanes where AVX2 sums in 8, OpenBLAS and MKL block a product by the register width.
+# Each such reordering moves a result by a few units in the last place (2.2e-16 relative) times the conditioning
+# of what follows: the 3x3 SVD of matched ICP (a well-spread point set: singular values within a factor 10^3),
+# Euler angles of a near-identity rotation, the SVM's dot products. Measured under the AVX2 emulation
+# (tests/cpu_emulation.py) against this AVX-512 machine: at most 6.3e-15 relative (sum_euler_deg 1.215882189894028
+# against 1.2158821898940204). RTOL leaves five orders of magnitude above that; a changed result (one match more
+# or less, another ICP, another submap) moves these values by 1e-4 relative or more (tests/test_annotate_golden.py
+# checks that a value moved by 10 RTOL fails).
+RTOL = 1e-9
+ATOL = 1e-12  # for values that are 0 in one run (a translation component): 1e-12 m, rad or deg
+# SIFT keypoints are float32 pixel coordinates from OpenCV's own code (the same on every x86-64 CPU measured);
+# recorded to 1e-4 px, compared to 2e-3 px: a float32 ulp at 640 px is 6e-5 px, a different keypoint is >= 0.5 px.
+PIXEL_DIGITS, PIXEL_ATOL = 4, 2e-3
+
+
+def assert_same(got, want, where: str = "", rtol: float = RTOL, atol: float = ATOL) -> None:
+    """``got`` equals ``want`` (JSON values): strings, ints, bools and None exactly, floats to ``rtol``/``atol``,
+    lists of numbers as arrays (numpy.testing.assert_allclose), dicts key by key (the keys of ``want``: a field
+    added since is not compared). The AssertionError names the place (``where``)."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict), f"{where}: {got!r} is no dict"
+        for key, value in want.items():
+            assert key in got, f"{where}: no {key!r}"
+            assert_same(got[key], value, f"{where}.{key}", rtol, atol)
+    elif isinstance(want, list) and want and all(_is_float(v) for v in want):
+        assert isinstance(got, list) and len(got) == len(want), f"{where}: {len(got)} values, recorded {len(want)}"
+        np.testing.assert_allclose(np.asarray(got, dtype=float), np.asarray(want, dtype=float), rtol=rtol, atol=atol,
+                                   err_msg=where)
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), f"{where}: {got!r} != {want!r}"
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_same(g, w, f"{where}[{i}]", rtol, atol)
+    elif isinstance(want, float) and not isinstance(got, bool) and isinstance(got, (int, float)):
+        assert math.isclose(got, want, rel_tol=rtol, abs_tol=atol), f"{where}: {got!r} != {want!r} (rtol {rtol:g})"
+    else:  # str (NaN is 'NaN' or 'nan'), int, bool, None: exact
+        assert type(got) is type(want) and got == want, f"{where}: {got!r} != {want!r}"
+
+
+def _is_float(value) -> bool:
+    return isinstance(value, float) or (isinstance(value, int) and not isinstance(value, bool))
 
 
 def config(cache: Path, **pairs) -> AnnotateConfig:
@@ -83,14 +128,9 @@ def street(tmp_path_factory) -> Street:
     return _street[0]
 
 
-def sha(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()[:16]
-
-
-def fields(values: dict) -> dict:
-    """Scalars as they are, lists and messages as a digest of their JSON: short, and a diff names the field."""
-    return {k: v if isinstance(v, (int, str, float, bool)) else sha(json.dumps(v, sort_keys=True).encode())
-            for k, v in values.items()}
+def as_values(message) -> dict:
+    """A message as JSON values (int64 as strings, NaN as 'NaN': protobuf's JSON mapping)."""
+    return MessageToDict(message, preserving_proto_field_name=True)
 
 
 def _finite(value):
@@ -117,6 +157,11 @@ def legend_counts(text: str) -> dict[str, int]:
     return {fate: int(n) for fate, n in (part.rsplit(" ", 1) for part in text.split("  ")[1:])}
 
 
+def match_points(points) -> list[list[float]]:
+    """A points annotation's (x, y) pixels, to :data:`PIXEL_DIGITS` decimals."""
+    return [[round(p.x, PIXEL_DIGITS), round(p.y, PIXEL_DIGITS)] for p in points.points]
+
+
 def per_pair(path: Path) -> list[dict]:
     """For every pair (export order): its features, its match points by fate, a coarse pair image.
 
@@ -133,14 +178,14 @@ def per_pair(path: Path) -> list[dict]:
         height = picture.shape[0] // len(ann.texts)
         for row, text in enumerate(ann.texts):
             counts = legend_counts(text.text)
-            n = sum(1 for c in counts.values() if c)
+            fates = [fate for fate, c in counts.items() if c]  # the non-empty fates, in the legend's order
             out.append({
-                "features": fields(MessageToDict(feats[i], preserving_proto_field_name=True)),
-                "match_points": [sha(p.SerializeToString()) for p in ann.points[start:start + n]],
+                "features": as_values(feats[i]),
+                "match_points": {fate: match_points(p) for fate, p in zip(fates, ann.points[start:], strict=False)},
                 "legend": counts,
                 "pair_image": coarse_picture(picture[row * height:(row + 1) * height]),
             })
-            start += n
+            start += len(fates)
             i += 1
     assert i == len(feats)
     return out
@@ -154,19 +199,18 @@ def submap_summary(cloud) -> str:
     return f"{len(points)} {cloud.frame_id} " + " ".join(f"{v:.3f}" for v in mean)
 
 
-def per_query_frame(path: Path) -> dict[str, dict[str, str]]:
-    """Detections and submap message of every query frame, by log time."""
-    out: dict[str, dict[str, str]] = {}
+def per_query_frame(path: Path) -> dict[str, dict]:
+    """Detections (as values) and submap summary of every query frame, by log time."""
+    out: dict[str, dict] = {}
     for topic, t, msg in iter_messages(path, ["/vpr/detections", "/vpr/submap"]):
-        out.setdefault(str(t), {})[topic] = (submap_summary(msg) if topic == "/vpr/submap"
-                                             else sha(msg.SerializeToString()))
+        out.setdefault(str(t), {})[topic] = submap_summary(msg) if topic == "/vpr/submap" else as_values(msg)
     return out
 
 
-def parquet_columns(path: Path) -> dict[str, str]:
-    """A digest of every column of the export (rows in order), without the file path."""
+def parquet_columns(path: Path) -> dict:
+    """Every column of the export (rows in order; NaN as 'nan'), without the file path."""
     table = export_table([path])
-    return {name: sha(json.dumps([_finite(v) for v in table.column(name).to_pylist()]).encode())
+    return {name: [_finite(v) for v in table.column(name).to_pylist()]
             for name in table.column_names if name != "source"} | {"rows": str(table.num_rows)}
 
 

@@ -243,7 +243,14 @@ def test_superpoint_bf16_extractor_close_to_fp32_with_its_own_cache_key():
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_superpoint_onednn_layout_equals_the_plain_path(monkeypatch, dtype):
     """On a CPU the convolutions run on oneDNN tensors; elsewhere (CUDA, no oneDNN) as plain NCHW calls under
-    autocast. Both give the same keypoints and descriptors (float32: the same bits)."""
+    autocast. Both give the same keypoints, and in float32 the same scores and descriptors to float32 rounding.
+
+    The two paths are two oneDNN algorithms (or oneDNN and ATen's): on an AVX-512 CPU they happen to give the same
+    bits, on an AVX2 one (tests/cpu_emulation.py) they sum each 3x3xC window in another order, which moved the
+    scores by 2 float32 ulps (3.7e-9 of 0.0165) and the descriptors by 4 (3.0e-8 of 0.12). Bound: eight layers,
+    each a sum of up to 9 x 128 products reordered, sqrt(1152) x 6e-8 = 2e-6 relative a layer, so 1e-5 relative
+    (1e-6 absolute for the unit-norm descriptors' entries near 0); a wrong path (a weight transposed, another
+    padding) moves them by 1e-2 or more."""
     from vpr_mcap.matching.extractors import superpoint
 
     torch.manual_seed(2)
@@ -253,7 +260,9 @@ def test_superpoint_onednn_layout_equals_the_plain_path(monkeypatch, dtype):
     monkeypatch.setattr(superpoint, "onednn_layout", lambda image, dtype: False)
     plain = net(image)
     if dtype == torch.float32:
-        assert all(torch.equal(fast[k], plain[k]) for k in fast)
+        assert torch.equal(fast["keypoints"], plain["keypoints"]) and len(fast["keypoints"]) > 100  # pixels: exact
+        for k in ("scores", "descriptors"):
+            np.testing.assert_allclose(fast[k].numpy(), plain[k].numpy(), rtol=1e-5, atol=1e-6, err_msg=k)
     else:
         same = (fast["keypoints"][:, None] == plain["keypoints"][None]).all(-1).any(1).float().mean()
         assert same >= 0.95 and len(fast["keypoints"]) == len(plain["keypoints"])
