@@ -14,7 +14,7 @@ import torch
 from vpr_mcap.matching.cores import CoreShare, lent_cores
 from vpr_mcap.matching.lightglue_package import lightglue_available
 from vpr_mcap.matching.methods import get_method
-from vpr_mcap.matching.runtime import native_bf16
+from vpr_mcap.matching.runtime import bf16_emulated_because, native_bf16
 
 
 def _threads_inside(share: CoreShare | None = None) -> tuple[int, int]:
@@ -103,8 +103,8 @@ def _assert_same_bits(a, b) -> None:
 
 PRECISIONS = [
     "fp32",
-    pytest.param("bf16", marks=pytest.mark.skipif(not native_bf16(torch.device("cpu")),
-                                                  reason="this CPU computes no bfloat16 natively")),
+    pytest.param("bf16", marks=pytest.mark.skipif(  # needs AVX512-BF16 or AMX-BF16, named in the reason
+        not native_bf16(torch.device("cpu")), reason=f"bf16 is emulated here: {bf16_emulated_because('cpu')}")),
 ]
 
 

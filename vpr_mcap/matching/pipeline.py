@@ -23,7 +23,7 @@ from vpr_mcap.matching.dynamic import get_detector, matches_outside_boxes, resol
 from vpr_mcap.matching.methods import Method, get_method
 from vpr_mcap.matching.preprocess import default_bonnet_rows, prepare
 from vpr_mcap.matching.ransac import DEFAULT_RANSAC, essential_inliers
-from vpr_mcap.matching.runtime import check_device
+from vpr_mcap.matching.runtime import check_device, precision_line
 from vpr_mcap.matching.weights import received_options
 from vpr_mcap.text import NOTICE
 
@@ -157,7 +157,8 @@ def choice_lines(config: MatchingConfig, method: Method, detector: Detector, det
     else:
         lines.append(f"detector: {detector.name}"
                      + (f" ({detector_why})" if detector_why not in ("", "given", "as configured") else ""))
-    return lines
+    precision = {precision_line(plugin) for plugin in (method.extractor, method.matcher)}  # one line, said once
+    return lines + sorted(line for line in precision if line)
 
 
 def announce(stage: FrameMatchingStage) -> None:
