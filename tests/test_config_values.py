@@ -197,7 +197,10 @@ RECORDED_BEFORE = (
 def test_a_configuration_recorded_before_the_choices_were_enums_loads_and_records_the_same_strings():
     config = from_dict(AnnotateConfig, json.loads(RECORDED_BEFORE), received=True)
     assert config.sync.smoothing == "fixed_lag" and config.matching.ransac_method == "magsac"
-    assert to_json(config) == RECORDED_BEFORE  # the same bytes in the next recording
+    # the same strings in the next recording; the one field added since (issue 31) with its default
+    before = json.loads(RECORDED_BEFORE)
+    before["pairs"]["max_heading_change_deg"] = 90.0
+    assert to_json(config) == json.dumps(before, sort_keys=True)
 
 
 # ---------------------------------------------------------------- options: the message names the option and the key

@@ -50,6 +50,7 @@ class SynthOptions(OptionGroup):
     camera_hz: float | None = setting()
     speed: float | None = setting()
     start_m: float | None = setting()
+    loop_m: float | None = setting()
     velodyne_hz: float | None = setting()
 
 
@@ -96,6 +97,7 @@ class AnnotateOptions(MatchingOptions):
     model: Path | None = typer.Option(None, "--model", help="verifier JSON ('vpr-mcap train') to score each pair")
     positive_radius: float | None = setting(key="pairs.positive_radius_m")
     negative_radius: float | None = setting(key="pairs.negative_radius_m")
+    min_gap: float | None = setting(key="pairs.min_gap_s")
     cache_dir: Path | None = setting()
     max_pairs: int | None = setting(key="pairs.max_pairs")
     max_side: int | None = setting(key="matching.max_side")

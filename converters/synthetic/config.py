@@ -36,6 +36,9 @@ class SynthConfig:
     speed: float = setting(8.0, gt=0, help="mean speed, m/s")
     margin_m: float = setting(25.0, ge=0)  # INS and LiDAR start this far before the first frame and end after the last
     start_m: float = setting(0.0, help="along-street position of the first frame, metres")  # local x, north
+    # a closed circuit on the one street (ins.Trajectory): north, a U-turn, back south in the other lane, a U-turn
+    loop_m: float = setting(0.0, ge=0, help="drive a loop: this far north, a U-turn into the other lane, back to the "
+                                            "start, a U-turn, and round again (0: straight on), metres")
     lane_y: float = -1.75  # driving line across the street (UK: left lane), before lateral_offset
     lidar_range_noise_m: float = setting(0.01, ge=0)
     lms_hz: float = setting(50.0, gt=0)

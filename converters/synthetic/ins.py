@@ -33,18 +33,27 @@ class InsNoise:
     bias_tau_s: float = 30.0
 
 
+LOOP_TURN_RADIUS_M = 1.75  # a loop's U-turns: half the 3.5 m between the two lanes' driving lines
+
+
 class Trajectory:
     """True pose of the vehicle as a smooth function of time (microseconds), fixed by the config.
 
     The vehicle drives north along the street at ``speed`` with a few per-cent seeded speed variation,
     weaves a few centimetres around its driving line, and pitches / rolls by a fraction of a degree.
     Local x equals ``start_m`` exactly at ``t_ref_us`` (the first camera frame).
+
+    With ``loop_m`` > 0 the driving line is a closed circuit instead (:meth:`_loop_line`), driven round and round
+    at the same speed: ``loop_m`` north from ``start_m``, a right U-turn of :data:`LOOP_TURN_RADIUS_M` into the
+    other lane, ``loop_m`` south, a right U-turn back into this lane at ``start_m``, heading north again. Position
+    and velocity are closed forms of the distance driven, so the ground truth is exact there too.
     """
 
     def __init__(self, cfg: SynthConfig, t_ref_us: int) -> None:
         rng = np.random.default_rng([cfg.seed, cfg.world_seed, 7])
         self.t_ref_us = t_ref_us
         self.start_m = cfg.start_m
+        self.loop_m = cfg.loop_m
         self.speed = cfg.speed
         self.y0 = cfg.lane_y + cfg.lateral_offset
         self.speed_amp = rng.uniform(0.02, 0.05, 2) * cfg.speed
@@ -64,7 +73,12 @@ class Trajectory:
         for a, w, p in zip(self.speed_amp, self.speed_w, self.speed_phase, strict=True):
             x += a / w * (np.cos(p) - np.cos(w * tau + p))
         a, w, p = self.weave
-        y = self.y0 + a * np.sin(w * tau + p)
+        weave = a * np.sin(w * tau + p)
+        if self.loop_m > 0:  # the weave is across the driving line
+            line, tangent, _ = self._loop_line(self._driven(tau))
+            xy = line + weave[:, None] * _right_of(tangent)
+            return np.stack([xy[:, 0], xy[:, 1], np.full_like(tau, -CAMERA_HEIGHT_M)], axis=1)
+        y = self.y0 + weave
         return np.stack([x, y, np.full_like(tau, -CAMERA_HEIGHT_M)], axis=1)
 
     def local_velocity(self, t_us: np.ndarray) -> np.ndarray:
@@ -75,7 +89,45 @@ class Trajectory:
             vx += a * np.sin(w * tau + p)
         a, w, p = self.weave
         vy = a * w * np.cos(w * tau + p)
+        if self.loop_m > 0:  # d/dt of line(s) + weave n(s): s' (1 - weave k) t + weave' n (a turn: dn/ds = -k t)
+            _, tangent, curvature = self._loop_line(self._driven(tau))
+            weave = a * np.sin(w * tau + p)
+            v = (vx * (1 - weave * curvature))[:, None] * tangent + vy[:, None] * _right_of(tangent)
+            return np.stack([v[:, 0], v[:, 1], np.zeros_like(tau)], axis=1)
         return np.stack([vx, vy, np.zeros_like(tau)], axis=1)
+
+    def _driven(self, tau: np.ndarray) -> np.ndarray:
+        """(N,) distance driven since the first camera frame, m (negative before it)."""
+        s = self.speed * tau
+        for a, w, p in zip(self.speed_amp, self.speed_w, self.speed_phase, strict=True):
+            s += a / w * (np.cos(p) - np.cos(w * tau + p))
+        return s
+
+    def _loop_line(self, driven: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The loop's driving line at distance ``driven`` along it (any real: it repeats): (N, 2) local x, y, the
+        unit tangent (N, 2) and the curvature (N,), 1/m, positive turning right. Four pieces of one lap: north
+        along this lane, a half circle right, south along the other lane (``y0 + 2 r``), a half circle right."""
+        r, length = LOOP_TURN_RADIUS_M, self.loop_m
+        turn = np.pi * r
+        s = np.mod(driven, 2 * length + 2 * turn)
+        xy, tangent, curvature = np.zeros((len(s), 2)), np.zeros((len(s), 2)), np.zeros(len(s))
+        north, first, south = s < length, (s >= length) & (s < length + turn), (s >= length + turn)
+        second = s >= 2 * length + turn
+        south &= ~second
+        xy[north] = np.c_[self.start_m + s[north], np.full(north.sum(), self.y0)]
+        tangent[north] = (1.0, 0.0)
+        phi = (s[first] - length) / r  # round the centre (start + loop, y0 + r), from heading north to south
+        xy[first] = np.c_[self.start_m + length + r * np.sin(phi), self.y0 + r - r * np.cos(phi)]
+        tangent[first] = np.c_[np.cos(phi), np.sin(phi)]
+        curvature[first] = 1 / r
+        back = s[south] - length - turn
+        xy[south] = np.c_[self.start_m + length - back, np.full(south.sum(), self.y0 + 2 * r)]
+        tangent[south] = (-1.0, 0.0)
+        phi = (s[second] - 2 * length - turn) / r  # round (start, y0 + r), from heading south to north
+        xy[second] = np.c_[self.start_m - r * np.sin(phi), self.y0 + r + r * np.cos(phi)]
+        tangent[second] = np.c_[-np.cos(phi), -np.sin(phi)]
+        curvature[second] = 1 / r
+        return xy, tangent, curvature
 
     def vehicle_poses(self, t_us: np.ndarray) -> np.ndarray:
         """(N, 4, 4) true ``T_world_vehicle`` (world = UTM NED) at the given times."""
@@ -94,6 +146,11 @@ class Trajectory:
     def ins_poses(self, t_us: np.ndarray) -> np.ndarray:
         """(N, 4, 4) true pose of the INS sensor: ``T_world_ins = T_world_vehicle @ T_vehicle_ins``."""
         return self.vehicle_poses(t_us) @ T_vehicle("ins")
+
+
+def _right_of(tangent: np.ndarray) -> np.ndarray:
+    """(N, 2) the unit normal to the right of unit tangents in north-east axes (north -> east)."""
+    return np.c_[-tangent[:, 1], tangent[:, 0]]
 
 
 def _ou(rng: np.random.Generator, n: int, dt: np.ndarray, sigma: float, tau: float) -> np.ndarray:

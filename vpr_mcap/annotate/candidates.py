@@ -5,7 +5,10 @@ pose interpolated at each (one pass over the pose topic, kept for the smoothing 
 Automatic pairs are drawn per query frame: the nearest reference frame within the
 positive radius (a positive), the nearest frames just beyond the negative radius (hard negatives: the
 same street, a few metres too far) and random frames beyond it (easy negatives). Pairs between the radii
-are never drawn, so every automatic pair has a label. Everything is seeded, so a rerun draws the same.
+are never drawn, so every automatic pair has a label; nor are frames within the positive radius that face
+another way (a drive back along the same street in the other lane: the camera sees other things). Within
+one drive (loop closures) only frames at least ``min_gap_s`` apart are paired. Everything is seeded, so a
+rerun draws the same. When nothing can be drawn, :func:`why_no_pairs` says why and which option changes it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from vpr_mcap.io.index import topic_log_times
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sync import read_stored_pose_track
 from vpr_mcap.pairs import Pair
+from vpr_mcap.text import count
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +44,10 @@ class PairSelectionConfig:
     positives: int = setting(1, ge=0)  # nearest reference frames within the positive radius, per query frame
     hard_negatives: int = setting(1, ge=0)  # nearest reference frames beyond the negative radius
     random_negatives: int = setting(1, ge=0)  # random reference frames beyond the negative radius
-    min_gap_s: float = setting(30.0, ge=0)  # within one drive: reference frames at least this long before/after
+    min_gap_s: float = setting(30.0, ge=0, help="within one drive: pair only frames at least this many seconds apart "
+                                                 "(revisits, not the frames just before or after), s")
+    max_heading_change_deg: float = setting(90.0, ge=0, le=180, help="a positive faces at most this far from its "
+                                                                     "query (the angle between the two poses), deg")
     query_stride: int = setting(1, ge=1)  # use every n-th image of the query drive as a query frame
     max_pairs: int | None = setting(None, ge=1, help="keep a seeded random subset of this many pairs")
     seed: int = setting(0, ge=0, help="seed of the automatic pair draw")  # and of the max_pairs subset
@@ -57,12 +64,22 @@ class PairSelectionConfig:
 class Track:
     """Image timestamps (N,) ns of a drive and the vehicle position (N, 3) in ``world`` at each (NaN for an
     image where the pose track is split: it has no pose); the pose track they come from (as stored, for the
-    synchroniser and its smoothing), when read from a drive."""
+    synchroniser and its smoothing), when read from a drive; the orientation (N, 3, 3) at each image, when
+    known (then a positive faces its query within ``max_heading_change_deg``)."""
 
     path: Path
     times_ns: np.ndarray
     positions: np.ndarray
     pose_track: PoseTrack | None = None
+    rotations: np.ndarray | None = None
+
+    def angles_deg(self, rotation: np.ndarray) -> np.ndarray:
+        """(N,) the angle of the rotation between ``rotation`` and each image's orientation, deg (0 where the
+        orientation is unknown)."""
+        if self.rotations is None:
+            return np.zeros(len(self.times_ns))
+        cos = (np.einsum("ij,nij->n", rotation, self.rotations) - 1) / 2  # trace(R^T R_n) = 1 + 2 cos(angle)
+        return np.degrees(np.arccos(np.clip(np.nan_to_num(cos, nan=1.0), -1.0, 1.0)))
 
     def has_pose(self, t_ns: int) -> bool:
         return bool(np.isfinite(self.positions[self.index_of(t_ns)]).all())
@@ -94,7 +111,7 @@ def read_track(path: str | Path, image_topic: str = TOPIC_IMAGE, pose_topic: str
     if len(times) == 0:
         raise InputError(path, f"no {image_topic} message lies within the {pose_topic} time span")
     poses, _ = track.with_poses(T_world_frame @ track.poses).poses_at(times)
-    return Track(path, times, poses[:, :3, 3].copy(), track)
+    return Track(path, times, poses[:, :3, 3].copy(), track, poses[:, :3, :3].copy())
 
 
 def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:
@@ -108,16 +125,27 @@ def label_for(distance_m: float, cfg: PairSelectionConfig) -> int:
     return -1
 
 
+def _candidates(query: Track, reference: Track, qi: int, cfg: PairSelectionConfig,
+                same_drive: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For query frame ``qi``: the INS distance to every reference frame, which may be paired at all (within one
+    drive: at least ``min_gap_s`` apart) and which may be a positive (facing the query's way)."""
+    dist = np.linalg.norm(reference.positions - query.positions[qi], axis=1)
+    allowed = np.ones(len(dist), dtype=bool)
+    if same_drive:  # revisits only: not the frames just before or after the query
+        allowed = np.abs(reference.times_ns - query.times_ns[qi]) >= cfg.min_gap_s * 1e9
+    facing = np.ones(len(dist), dtype=bool)
+    if query.rotations is not None:
+        facing = reference.angles_deg(query.rotations[qi]) <= cfg.max_heading_change_deg
+    return dist, allowed, facing
+
+
 def automatic_pairs(query: Track, reference: Track, cfg: PairSelectionConfig, same_drive: bool) -> list[LabelledPair]:
     """Positives, hard and random negatives for every ``query_stride``-th query frame (seeded)."""
     rng = np.random.default_rng(cfg.seed)
     pairs: list[LabelledPair] = []
     for qi in range(0, len(query.times_ns), max(cfg.query_stride, 1)):
-        dist = np.linalg.norm(reference.positions - query.positions[qi], axis=1)
-        allowed = np.ones(len(dist), dtype=bool)
-        if same_drive:  # revisits only: not the frames just before or after the query
-            allowed = np.abs(reference.times_ns - query.times_ns[qi]) >= cfg.min_gap_s * 1e9
-        near = np.flatnonzero(allowed & (dist <= cfg.positive_radius_m))
+        dist, allowed, facing = _candidates(query, reference, qi, cfg, same_drive)
+        near = np.flatnonzero(allowed & facing & (dist <= cfg.positive_radius_m))
         far = np.flatnonzero(allowed & (dist >= cfg.negative_radius_m))
         chosen = list(near[np.argsort(dist[near], kind="stable")][: cfg.positives])
         hard = far[np.argsort(dist[far], kind="stable")][: cfg.hard_negatives]
@@ -129,6 +157,42 @@ def automatic_pairs(query: Track, reference: Track, cfg: PairSelectionConfig, sa
             d = float(dist[ri])
             pairs.append(LabelledPair(int(query.times_ns[qi]), int(reference.times_ns[ri]), label_for(d, cfg), d))
     return limit_pairs(pairs, cfg)
+
+
+def why_no_pairs(query: Track, reference: Track, cfg: PairSelectionConfig, same_drive: bool) -> str:
+    """Why :func:`automatic_pairs` draws no pair for these drives, naming the option that changes it."""
+    radii = (f"none within {cfg.positive_radius_m:g} m (--positive-radius) or beyond {cfg.negative_radius_m:g} m "
+             f"(--negative-radius)")
+    if cfg.positives == cfg.hard_negatives == cfg.random_negatives == 0:
+        return "positives, hard_negatives and random_negatives are all 0 (pairs section of --config)"
+    nearest, farthest, nearest_any, n_allowed, turned = np.inf, -np.inf, np.inf, 0, 0
+    for qi in range(0, len(query.times_ns), max(cfg.query_stride, 1)):
+        dist, allowed, facing = _candidates(query, reference, qi, cfg, same_drive)
+        usable = allowed & np.isfinite(dist)
+        n_allowed += int(usable.sum())
+        if usable.any():
+            nearest, farthest = min(nearest, dist[usable].min()), max(farthest, dist[usable].max())
+            turned += int((usable & ~facing & (dist <= cfg.positive_radius_m)).sum())
+        if same_drive and np.isfinite(dist).any():  # excluding the query itself
+            others = np.isfinite(dist) & (reference.times_ns != query.times_ns[qi])
+            nearest_any = min(nearest_any, dist[others].min()) if others.any() else nearest_any
+    if not np.isfinite(query.positions).all(axis=1).any() or not np.isfinite(reference.positions).all(axis=1).any():
+        return "no image has an INS pose (the pose track is split at every one of them)"
+    if same_drive:
+        span_s = (int(query.times_ns[-1]) - int(query.times_ns[0])) / 1e9
+        if n_allowed == 0:
+            return (f"the drive's images span only {span_s:.1f} s, and within one drive frames are paired only "
+                    f"{cfg.min_gap_s:g} s or more apart (--min-gap: revisits, not the frames just before or after); "
+                    f"every candidate is within that gap")
+        gap = f"the frames at least {cfg.min_gap_s:g} s apart (--min-gap) are {nearest:.1f} m to {farthest:.1f} m apart"
+        extra = (f"; frames closer in time come within {nearest_any:.1f} m, a smaller --min-gap pairs them"
+                 if nearest_any <= cfg.positive_radius_m < nearest else "")
+    else:
+        gap, extra = f"the query and reference frames are {nearest:.1f} m to {farthest:.1f} m apart", ""
+    if turned:
+        extra += (f"; {count(turned, 'frame pair')} within {cfg.positive_radius_m:g} m face more than "
+                  f"{cfg.max_heading_change_deg:g} deg apart (pairs.max_heading_change_deg)")
+    return f"{gap}: {radii}{extra}"
 
 
 def limit_pairs(pairs: list, cfg: PairSelectionConfig) -> list:

@@ -48,6 +48,13 @@ class Drive:
     source: dict[str, str]
 
     @property
+    def label(self) -> str:
+        """What progress lines call the drive: its file's name, which says what it is (``night``), and the
+        traversal it holds where that differs (``night (2014-12-16-18-44-24)``)."""
+        stem = self.path.name.removesuffix(".mcap")
+        return stem if stem == self.name else f"{stem} ({self.name})"
+
+    @property
     def bonnet_rows_cropped(self) -> int:
         return int(self.source.get("bonnet_rows_cropped", "0") or 0)
 

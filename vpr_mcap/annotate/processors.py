@@ -76,7 +76,7 @@ class FramesProcessor(Processor):
     def create(cls, context: StreamContext | None = None, **options: Any) -> FramesProcessor:
         """The query drive's frames in pairs, on annotate's frame pass and executor."""
         c = annotate_context(context, cls.name)
-        return cls(c.frames, c.drive, c.times or (), c.ticker(f"frames {c.drive.name}"), c.executor, c.problems,
+        return cls(c.frames, c.drive, c.times or (), c.ticker(f"frames {c.drive.label}"), c.executor, c.problems,
                    **options)
 
     @property

@@ -30,6 +30,7 @@ from vpr_mcap.annotate.candidates import (
     automatic_pairs,
     read_track,
     resolve_list,
+    why_no_pairs,
 )
 from vpr_mcap.annotate.context import AnnotateContext, Progress
 from vpr_mcap.annotate.executors import PassExecutor
@@ -182,8 +183,8 @@ def select_pairs(query_path: Path, reference_path: Path, same_drive: bool, pairs
         return Plan(resolved.pairs, query, reference, resolved.skipped)
     pairs = automatic_pairs(query, reference, cfg, same_drive)
     if not pairs:
-        raise InputError(query_path, f"no automatic pairs: no frames within {cfg.positive_radius_m} m or beyond "
-                                     f"{cfg.negative_radius_m} m of each other (change the radii or give --pairs)")
+        raise InputError(query_path, f"no automatic pairs: {why_no_pairs(query, reference, cfg, same_drive)} "
+                                     f"(or give --pairs)")
     return Plan(pairs, query, reference)
 
 
@@ -260,9 +261,9 @@ def reference_pass(contexts: list[AnnotateContext], drive: Drive, track: Track, 
     chain: list[Processor] = [SubmapProcessor.create(ref, every=0)]
     frames: list[FramesProcessor] = []
     for c in contexts:
-        f = FramesProcessor(c.frames, drive, needed, c.ticker(f"frames {drive.name}"), c.executor, c.problems)
+        f = FramesProcessor(c.frames, drive, needed, c.ticker(f"frames {drive.label}"), c.executor, c.problems)
         frames.append(f)
-        c.ticker(f"frames {drive.name}")(0, len(needed))
+        c.ticker(f"frames {drive.label}")(0, len(needed))
         store, method = StoreProcessor(c.store), c.stage.method.name
         chain += [f, store] if len(contexts) == 1 else [ForMethod(f, method), ForMethod(store, method)]
     run_processors(drive.path, None, chain, copy_input=False, until=lambda: not any(f.missing for f in frames),
