@@ -45,6 +45,7 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
         "convert": ["convert", str(drives.src_a), "-o", str(out), "--sensors", "ins"],
         "submap": ["submap", str(drives.a), "-o", str(out), "--every", "5"],
         "annotate": drives.annotate_args(drives.a, drives.b, out, "--max-pairs", "2"),
+        "score": ["score", str(drives.annotated), "--model", str(models), "-o", str(out)],
         "export": ["export", str(drives.annotated), "-o", str(out)],
         "train": ["train", str(drives.parquet), "-o", str(out), "--method", "sift+icp"],
         # --in-sample: its training rows
@@ -59,8 +60,8 @@ def writing_commands(drives, models, out: Path) -> dict[str, list[str]]:
 FOLDER_OUTPUTS = {"synth", "evaluate", "reproduce-ee5346", "demo"}
 READ_ONLY = {"info", "plugins"}  # commands that write nothing (a new writing command must take -o, --overwrite)
 IDEMPOTENT = {"download-ee5346"}  # keeps what is already right (checksummed files): -o but no --overwrite
-ALL_COMMANDS = {"synth", "convert", "info", "plugins", "submap", "annotate", "demo", "export", "train", "evaluate",
-                "import-ee5346", "reproduce-ee5346", "download-ee5346"}
+ALL_COMMANDS = {"synth", "convert", "info", "plugins", "submap", "annotate", "score", "demo", "export", "train",
+                "evaluate", "import-ee5346", "reproduce-ee5346", "download-ee5346"}
 
 
 def one_error_line(capsys, *words: str) -> str:

@@ -316,7 +316,8 @@ def test_without_the_lightglue_and_yolo_extras_the_demo_says_what_it_runs_and_wh
     assert said["in Foxglove"] == f"open it, then Layouts > Import from file: {layout}"
     assert layout.read_text() == layout_text()  # the arrangement the Rerun blueprint has
     rrd = annotated.with_name("day-night.rrd")
-    assert said["in Rerun"] == f"vpr-mcap view {annotated} -o {rrd} && rerun {rrd}"
+    assert said["in Rerun"] == (f"vpr-mcap view {annotated} -o {rrd} && rerun {rrd} (no display: rerun --serve-web "
+                                f"{rrd}, then open the http://127.0.0.1:9090 address it prints in a browser)")
     pictures = [Path(p) for p in said["pair images"].split(", ")]
     assert len(pictures) == 3 and all(p.parent == out.resolve() / "report" for p in pictures)
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pictures)

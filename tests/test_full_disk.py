@@ -51,6 +51,16 @@ def _can_mount() -> bool:
 SMALL_DISK = pytest.mark.skipif(not _can_mount(), reason="no private mount namespace (unshare -rm) for a small tmpfs")
 
 
+def _without_training_record(model: Path) -> Path:
+    """The model beside itself without the record of its training pairs (these): ``score`` then has no warning to
+    give before the error under test."""
+    payload = json.loads(model.read_text())
+    payload["summary"].pop("training", None)
+    target = model.with_name(model.stem + "-no-record.json")
+    target.write_text(json.dumps(payload))
+    return target
+
+
 def commands(drives, model, out: Path) -> dict[str, tuple[list[str], Path]]:
     """Each writing command with its output under ``out`` (in folders the run has to make): (args, output)."""
     deep = out / "new" / "deeper"
@@ -61,6 +71,8 @@ def commands(drives, model, out: Path) -> dict[str, tuple[list[str], Path]]:
         "annotate": (drives.annotate_args(drives.a, drives.b, deep / "a.vpr.mcap", "--max-pairs", "2"),
                      deep / "a.vpr.mcap"),
         "export": (["export", str(drives.annotated), "-o", str(deep / "f.parquet")], deep / "f.parquet"),
+        "score": (["score", str(drives.annotated), "--model", str(_without_training_record(model)), "-o",
+                   str(deep / "s.vpr.mcap")], deep / "s.vpr.mcap"),
         "view": (["view", str(drives.annotated), "-o", str(deep / "a.rrd")], deep / "a.rrd"),
         "train (a file)": (["train", str(drives.parquet), "-o", str(deep / "m.json"), "--method", "sift+icp"],
                            deep / "m.json"),
@@ -91,7 +103,7 @@ def assert_named_refusal(code: int, stderr: str, output: Path, reason: str) -> N
 
 
 @SMALL_DISK
-@pytest.mark.parametrize("name", ["synth", "convert", "submap", "annotate", "export", "view", "train (a file)",
+@pytest.mark.parametrize("name", ["synth", "convert", "submap", "annotate", "score", "export", "view", "train (a file)",
                                   "train (a folder)", "evaluate", "import-ee5346", "reproduce-ee5346", "demo"])
 @pytest.mark.slow
 def test_a_full_disk_is_one_line_naming_the_file_and_leaves_nothing(drives, model, tmp_path, name):

@@ -334,12 +334,16 @@ def test_the_recording_opens_on_the_four_panels_not_rerun_s_automatic_grid(run):
     assert (image["class"], image["origin"], image["name"]) == ("2D", IMAGE, TITLES["image"])  # large, with overlays
     assert image["contents"] == ["$origin/**"]  # the matches by fate and the boxes under the image entity
     assert (pair["class"], pair["origin"]) == ("2D", TOPIC_PAIR_IMAGE)  # beside it
-    space, plot = bottom["children"]
+    space, plots = bottom["children"]
     assert space["class"] == "3D" and space["target_frame"] == "stereo_centre"  # around the camera, as the submap
     assert {f"+ {TOPIC_SUBMAP}/**", f"+ {IMAGE}", "+ /transforms/**"} <= set(space["contents"])  # frustum: the Pinhole
     assert {f"- {IMAGE}/matches/**", f"- {IMAGE}/detections/**"} <= set(space["contents"])  # no legend text over 3-D
-    assert plot["class"] == "TimeSeries" and plot["origin"] == TOPIC_PAIR_FEATURES
+    assert plots["kind"] == "vertical"
+    plot, angles = plots["children"]
+    assert plot["class"] == angles["class"] == "TimeSeries" and plot["origin"] == TOPIC_PAIR_FEATURES
     assert plot["contents"] == [f"{TOPIC_PAIR_FEATURES}/{f}" for f in PLOT_FIELDS]  # one plot, not one per field
+    # Sum(Euler), up to hundreds of degrees, on an axis of its own: not flattening metres and scores
+    assert angles["contents"] == [f"{TOPIC_PAIR_FEATURES}/sum_euler_deg"] and "sum_euler_deg" not in PLOT_FIELDS
     # every entity the panels name is in the recording
     entities = {c.entity_path for c in RrdReader(run["rrd"]).stream().to_chunks()}
     for path in (IMAGE, f"{IMAGE}/matches", TOPIC_PAIR_IMAGE, TOPIC_SUBMAP, f"{TOPIC_PAIR_FEATURES}/sum_euler_deg",
@@ -356,11 +360,15 @@ def test_the_foxglove_layout_has_the_same_arrangement():
     layout = json.loads(layout_text())
     tree, panels = layout["layout"], layout["configById"]
     assert tree["direction"] == "column" and tree["splitPercentage"] == 60.0  # 3 : 2, as the blueprint's rows
-    assert [tree["first"]["first"], tree["first"]["second"], tree["second"]["first"], tree["second"]["second"]] == [
-        "Image!vprquery", "Image!vprpair", "3D!vprsubmap", "Plot!vprfeatures"]
+    plots = tree["second"]["second"]
+    assert [tree["first"]["first"], tree["first"]["second"], tree["second"]["first"], plots["first"],
+            plots["second"]] == ["Image!vprquery", "Image!vprpair", "3D!vprsubmap", "Plot!vprfeatures",
+                                 "Plot!vprangles"]
     assert tree["first"]["splitPercentage"] == tree["second"]["splitPercentage"] == 60.0
+    assert plots["direction"] == "column"  # the two plots one above the other, as the blueprint's
     assert [panels[p]["foxglovePanelTitle"] for p in ("Image!vprquery", "Image!vprpair", "3D!vprsubmap",
-                                                       "Plot!vprfeatures")] == list(TITLES.values())
+                                                       "Plot!vprfeatures", "Plot!vprangles")] == list(TITLES.values())
     assert panels["3D!vprsubmap"]["followTf"] == "stereo_centre"
     assert ([p["value"] for p in panels["Plot!vprfeatures"]["paths"]]
             == [f"{TOPIC_PAIR_FEATURES}.{f}" for f in PLOT_FIELDS])
+    assert [p["value"] for p in panels["Plot!vprangles"]["paths"]] == [f"{TOPIC_PAIR_FEATURES}.sum_euler_deg"]

@@ -170,6 +170,25 @@ def annotate_cmd(
     return {"written": [str(output)], **report.as_dict()}
 
 
+@command(app, "score", reads_mcap=True, reads_messages=True)
+def score_cmd(
+    ui: Ui,
+    annotated: Path = typer.Argument(..., help="annotated file (*.vpr.mcap from 'vpr-mcap annotate')"),
+    model: Path = typer.Option(..., "--model", help="verifier JSON ('vpr-mcap train') to score each pair with"),
+    output: Path = typer.Option(..., "-o", "--output", help="the scored copy to write (e.g. drive.scored.vpr.mcap)"),
+) -> dict:
+    """Score the pairs of an annotated file with a model, without matching them again: a copy whose pair features
+    and /vpr/matches legend carry the model's decision (docs/annotate.md)."""
+    from vpr_mcap.score import score_file
+
+    ui.output(output, inputs=[annotated, model])
+    with ui.bar("score") as update:  # progress in seconds of log time
+        report = score_file(annotated, model, output, update, ui.problems())
+    ui.say(report.summary())
+    ui.detail(report.details())
+    return {"written": [str(output)], **report.as_dict()}
+
+
 @command(app, "batch", reads_mcap=True, reads_messages=True)
 def batch_cmd(
     ui: Ui,

@@ -52,7 +52,7 @@ from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier.features import feature_values, parse_feature
-from vpr_mcap.view.layout import write_foxglove_layout
+from vpr_mcap.view.layout import how_to_open, write_foxglove_layout
 
 pc: Any = pyarrow.compute  # Arrow makes its compute functions at import: pyarrow's stubs name none of them
 
@@ -130,7 +130,7 @@ class DemoResult:
                   f"annotated MCAP: {annotated}"]
         if self.layout is not None:
             lines.append(f"  in Foxglove:  open it, then Layouts > Import from file: {self.layout.resolve()}")
-        lines += [f"  in Rerun:     vpr-mcap view {annotated} -o {rrd} && rerun {rrd}",
+        lines += [f"  in Rerun:     vpr-mcap view {annotated} -o {rrd} && {how_to_open(rrd)}",
                   f"PR figure:      {self.pr_figure.resolve()}"]
         if self.pair_pictures:
             lines.append(f"pair images:    {', '.join(str(p.resolve()) for p in self.pair_pictures)}")

@@ -16,6 +16,8 @@ larger than that limit either way (huge frames) is scaled down to fit.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -26,10 +28,12 @@ from vpr_mcap.contract import FATE_COLORS, FATE_DYNAMIC, FATE_KEPT, FATE_NO_DEPT
 from vpr_mcap.io.codecs import decode_image, encode_image
 from vpr_mcap.matching.detectors.yolo import COCO_IDS
 from vpr_mcap.messages import Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation, TextAnnotation
+from vpr_mcap.verifier import verdict
 
 BOX_COLOR = (0.1, 0.6, 1.0, 1.0)
 PAIR_IMAGE_FRAME = ""  # the composite is no camera's picture: no frame (and nothing a transform tree lacks)
 LEGEND_LINE_PX = 14
+LEGEND_SEPARATOR = "  "  # between a legend line's head and each fate's count (the head has no double space)
 DRAWN_PAIRS = 8  # pairs of one query frame drawn in its /vpr/matches and /vpr/pair_image
 MAX_PICTURE_PX = 65_500  # OpenCV's JPEG encoder refuses a side longer than this
 _COCO_NAMES = {v: k for k, v in COCO_IDS.items()}
@@ -61,10 +65,18 @@ def more_pairs(frame: QueryPairs) -> str:
     return f"pairs 1-{len(frame.pairs)} of {frame.count} drawn; every pair is on {TOPIC_PAIR_FEATURES}"
 
 
+def legend_head(index: int, count: int, features) -> str:
+    """``pair 1/3: 2.1 m, label 1`` and, when scored, the decision (``, accepted, p 0.93``): a legend line's
+    start, before the counts by fate (``features``: the pair's ``vpr.PairFeatures``)."""
+    said = verdict(features)
+    return (f"pair {index + 1}/{count}: {features.distance_m:.1f} m, label {features.label}"
+            + (f", {said}" if said else ""))
+
+
 def legend(index: int, count: int, pair: VerifiedPair) -> str:
-    """``pair 1/3: 2.1 m, label 1  kept 12  no_depth 3  ransac 20  dynamic 0``."""
-    head = f"pair {index + 1}/{count}: {pair.pair.distance_m:.1f} m, label {pair.pair.label}"
-    return "  ".join([head, *(f"{fate} {int((pair.fates == fate).sum())}" for fate in FATE_COLORS)])
+    """``pair 1/3: 2.1 m, label 1, accepted, p 0.93  kept 12  no_depth 3  ransac 20  dynamic 0``."""
+    head = legend_head(index, count, pair.features)
+    return LEGEND_SEPARATOR.join([head, *(f"{fate} {int((pair.fates == fate).sum())}" for fate in FATE_COLORS)])
 
 
 def matches_annotation(frame: QueryPairs) -> ImageAnnotations:
@@ -165,14 +177,31 @@ def pair_canvas(query: PreparedFrame, query_rgb: np.ndarray, pair: VerifiedPair)
     return canvas
 
 
-def pair_image(frame: QueryPairs) -> CompressedImage:
+@dataclass(frozen=True)
+class PictureRows:
+    """How many pair rows every pair image of a run has room for, and whether it has a line for "more pairs": a
+    frame with fewer pairs is padded with black rows, so the picture keeps one size through the drive (a viewer
+    showing it, Rerun's 2-D view, complained when it changed between frames)."""
+
+    pairs: int = 0  # 0: as many as the frame has (no padding)
+    banner: bool = False
+
+    @classmethod
+    def for_plan(cls, pairs_per_frame: Iterable[int]) -> PictureRows:
+        """Room for the most pairs any query frame has (at most :data:`DRAWN_PAIRS`)."""
+        most = max(pairs_per_frame, default=0)
+        return cls(min(most, DRAWN_PAIRS), most > DRAWN_PAIRS)
+
+
+def pair_image(frame: QueryPairs, room: PictureRows = PictureRows()) -> CompressedImage:
     """The pairs of this batch, one row each (pair-list order): query | reference with its match lines; under
-    them a line saying how many more the frame has (:func:`more_pairs`). Scaled down when a side would pass
-    :data:`MAX_PICTURE_PX`."""
+    them a line saying how many more the frame has (:func:`more_pairs`); black rows for the pairs ``room`` has and
+    the frame lacks. Scaled down when a side would pass :data:`MAX_PICTURE_PX`."""
     query_rgb = decode_image(frame.query.compressed)
     rows = [pair_canvas(frame.query, query_rgb, pair) for pair in frame.pairs]
     width = max(r.shape[1] for r in rows)
-    if more := more_pairs(frame):
+    rows += [np.zeros_like(rows[0])] * max(room.pairs - len(rows), 0)
+    if (more := more_pairs(frame)) or room.banner:
         banner = np.zeros((2 * LEGEND_LINE_PX, width, 3), dtype=np.uint8)
         cv2.putText(banner, more, (4, LEGEND_LINE_PX + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
                     cv2.LINE_AA)

@@ -322,7 +322,16 @@ class PairImageProcessor(Processor):
     produces = (TOPIC_PAIR_IMAGE,)
     needs_image = True  # draws the reference frames too
 
+    def __init__(self, room: draw.PictureRows | None = None) -> None:
+        self.room = room or draw.PictureRows()  # default: no padding
+
+    @classmethod
+    def create(cls, context: StreamContext | None = None, **options: Any) -> PairImageProcessor:
+        """Every picture of the run one size: room for the most pairs a query frame of the plan has."""
+        plan = annotate_context(context, cls.name).pairs_by_query
+        return cls(draw.PictureRows.for_plan(len(pairs) for pairs in plan.values()), **options)
+
     def process(self, topic: str, log_time_ns: int, message: QueryPairs) -> Iterable[Emitted]:
         if message.first != 0:
             return []
-        return [Emitted(TOPIC_PAIR_IMAGE, message.query.timestamp_ns, draw.pair_image(message))]
+        return [Emitted(TOPIC_PAIR_IMAGE, message.query.timestamp_ns, draw.pair_image(message, self.room))]

@@ -87,6 +87,9 @@ class Processor(ABC):
     # reads one method's ``@prepared`` but makes the same output whichever method's it reads (a frame's boxes): in
     # an annotate run of several matchers it runs once, on the first method's (vpr_mcap.annotate.methods)
     method_independent: bool = False
+    # file topics whose input messages it writes anew (``vpr-mcap score``: the pair features): the runner copies
+    # none of theirs, and what the processor emits on them takes the place of the message it was given
+    replaces: tuple[str, ...] = ()
 
     @classmethod
     def create(cls, context: StreamContext | None = None, **options: Any) -> Processor:

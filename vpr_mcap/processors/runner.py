@@ -8,7 +8,9 @@ copied or emitted message is written only when no processor can still emit anyth
 log-time order and never overlap, and a viewer streaming the file never sees time go backwards. Messages of
 one log time are written input first, then by processor in chain order, each processor's in the order it
 emitted them: so the file does not depend on when a processor's results came in (a processor whose work
-runs in other processes emits later, not differently).
+runs in other processes emits later, not differently). A processor that :attr:`~vpr_mcap.processors.base.
+Processor.replaces` a topic gets its messages instead of the output: what it emits on that topic while it is
+given one is written in that message's place.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from typing import Any
 from vpr_mcap.contract import processor_metadata
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import MessageDecoder, RawMessage, copy_metadata, iter_raw_messages
+from vpr_mcap.io.reader import MessageDecoder, RawMessage, copy_metadata, iter_raw_messages, open_reader
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.processors.base import Emitted, Processor, is_internal
 
@@ -109,13 +111,14 @@ class Chain:
                 self.route(p.process(topic, log_time_ns, message), i)
 
     def route(self, emitted: Iterable[Emitted], source: int) -> None:
-        name = self.processors[source].name
+        processor = self.processors[source]
         for e in emitted:
             if is_internal(e.topic):
                 self.dispatch(e.topic, e.log_time_ns, e.message, after=source)
             else:
                 self.report.emitted[e.topic] = self.report.emitted.get(e.topic, 0) + 1
-                self.output.add(e, name, source)
+                # a replacement ranks as input: written where the message it replaces was
+                self.output.add(e, processor.name, -1 if e.topic in processor.replaces else source)
 
     def flush(self) -> None:
         for i, p in enumerate(self.processors):
@@ -129,6 +132,21 @@ class Chain:
     @property
     def wanted(self) -> set[str]:
         return {t for p in self.processors for t in p.topics if not is_internal(t)}
+
+    @property
+    def replaced(self) -> set[str]:
+        return {t for p in self.processors for t in p.replaces}
+
+
+def log_time_progress(path: str | Path, progress: Callable[[int, int], None] | None) -> Progress:
+    """A :data:`Progress` that calls ``progress(done, total)`` in seconds of ``path``'s log time (its summary's
+    span; 0 of 0 without one)."""
+    with open_reader(path) as reader:
+        summary = reader.get_summary()
+        stats = summary.statistics if summary else None
+    start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+    tick = progress or (lambda *_: None)
+    return lambda t: tick(int((t - start) / 1e9), int((end - start) / 1e9))
 
 
 def run_processors(
@@ -178,11 +196,11 @@ def _stream(input_path: Path, processors: Sequence[Processor], writer: McapWrite
             problems: MessageProblems | None) -> None:
     output = OrderedOutput(writer)
     chain = Chain(processors, output, report)
-    wanted = chain.wanted
+    wanted, replaced = chain.wanted, chain.replaced
     decode = MessageDecoder(input_path, problems)
     for raw in iter_raw_messages(input_path, None if copy_input else sorted(wanted)):
         report.read += 1
-        if copy_input:
+        if copy_input and raw.topic not in replaced:
             output.add_raw(raw)
         if raw.topic in wanted and (message := decode(raw)) is not None:
             chain.dispatch(raw.topic, raw.log_time_ns, message)

@@ -18,7 +18,7 @@ import numpy as np
 from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_SUBMAP
 from vpr_mcap.io.codecs import pointcloud_from_array
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import open_reader, require_topics
+from vpr_mcap.io.reader import require_topics
 from vpr_mcap.io.sync import (
     CameraFrame,
     FrameSynchroniser,
@@ -26,7 +26,7 @@ from vpr_mcap.io.sync import (
     synchroniser_for,
 )
 from vpr_mcap.processors.base import FRAMES, Emitted, Processor, StreamContext
-from vpr_mcap.processors.runner import run_processors
+from vpr_mcap.processors.runner import log_time_progress, run_processors
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
@@ -131,13 +131,7 @@ def add_submap(drive: str | Path, output: str | Path, config: SyncConfig | None 
     problems = problems if problems is not None else MessageProblems()
     require_topics(drive, cfg.topics, "the submap")
     processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(drive, cfg, problems=problems))
-    with open_reader(drive) as reader:
-        summary = reader.get_summary()
-        stats = summary.statistics if summary else None
-    start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
-    tick = progress or (lambda *_: None)
     with Timer() as timer:
-        report = run_processors(drive, output, [processor],
-                                progress=lambda t: tick(int((t - start) / 1e9), int((end - start) / 1e9)),
+        report = run_processors(drive, output, [processor], progress=log_time_progress(drive, progress),
                                 problems=problems, closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     return SubmapReport(Path(output), report.emitted.get(processor.topic, 0), report.read, timer.seconds, problems)

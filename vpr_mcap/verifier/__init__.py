@@ -8,8 +8,8 @@ Example: ``score, probability, accepted = assess_pair(load_verifier("model.json"
 
 from vpr_mcap.verifier.features import Columns, Feature, columns_of_rows, design_matrix, failure_fill, parse_feature
 from vpr_mcap.verifier.model import Assessment, Calibration, Linear, Trees, Verifier, load_verifier, read_json
-from vpr_mcap.verifier.rows import assess_pair, pair_rows
+from vpr_mcap.verifier.rows import assess_pair, pair_rows, verdict
 
 __all__ = ["Assessment", "Calibration", "Columns", "Feature", "Linear", "Trees", "Verifier",
            "assess_pair", "columns_of_rows", "design_matrix", "failure_fill", "load_verifier", "pair_rows",
-           "parse_feature", "read_json"]
+           "parse_feature", "read_json", "verdict"]

@@ -23,14 +23,14 @@ import math
 from typing import TYPE_CHECKING
 
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
-from vpr_mcap.verifier.columns import ICP_FAILED, ICP_OK
+from vpr_mcap.verifier.columns import ACCEPT, ICP_FAILED, ICP_OK, REJECT, UNDECIDED
 from vpr_mcap.verifier.features import columns_of_rows, split_method
 
 if TYPE_CHECKING:
     from vpr_mcap.messages import Decoded
     from vpr_mcap.verifier.model import Verifier
 
-__all__ = ["LABEL_UNKNOWN", "pair_rows", "assess_pair"]
+__all__ = ["LABEL_UNKNOWN", "pair_rows", "assess_pair", "verdict"]
 
 LABEL_UNKNOWN = -1
 
@@ -117,3 +117,16 @@ def assess_pair(model: Verifier, msg: Decoded) -> tuple[float, float, int, str]:
         return float(result.score[0]), float(result.probability[0]), -1, ""
     return (float(result.score[0]), float(result.probability[0]), int(result.accepted[0]),
             str(result.decision[0] if result.decision is not None else ""))
+
+
+def verdict(features) -> str:
+    """A scored pair's decision in words, with its probability where the model is calibrated (else its score):
+    ``accepted, p 0.93``, ``rejected, score -1.20``, ``undecided, p 0.51``, ``scored 0.42`` (a model without a
+    threshold); ``""`` unscored. ``features``: a ``vpr.PairFeatures``."""
+    if not features.scored_method:
+        return ""
+    decision = features.decision or {1: ACCEPT, 0: REJECT}.get(features.accepted, "")
+    value = (f"p {features.probability:.2f}" if math.isfinite(features.probability)
+             else f"score {features.score:.2f}")
+    words = {ACCEPT: "accepted", REJECT: "rejected", UNDECIDED: "undecided"}.get(decision)
+    return f"{words}, {value}" if words else f"scored {features.score:.2f}"

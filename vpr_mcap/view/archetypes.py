@@ -17,6 +17,8 @@ from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.geometry.se3 import transform_points
 from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration, pose_from_msg, transform_from_msg
 from vpr_mcap.messages import PointsAnnotation
+from vpr_mcap.verifier import verdict
+from vpr_mcap.verifier.columns import ACCEPT, REJECT
 
 # class id of each match fate (its index in contract.FATE_COLORS), for an AnnotationContext legend
 FATE_CLASS_IDS = {fate: i for i, fate in enumerate(FATE_COLORS)}
@@ -121,9 +123,21 @@ def line_strips(msg) -> rr.LineStrips2D:
     return rr.LineStrips2D(strips, colors=np.array(colors, np.uint8).reshape(-1, 4))
 
 
+# Rerun draws a point's label centred on the point, where Foxglove (and the annotation's position) means its start:
+# the anchor goes half the label's width to the right, at this many pixels a character (Rerun's label font is
+# about 7 px wide a character at the image's own scale; a wider guess only moves the label right)
+LABEL_CHAR_PX = 7.0
+
+
+def text_anchor(text) -> tuple[float, float]:
+    """Where a ``TextAnnotation`` starting at its position is anchored for Rerun's centred label."""
+    return text.position.x + LABEL_CHAR_PX * len(text.text) / 2, text.position.y
+
+
 def texts(msg) -> rr.Points2D:
-    """An ``ImageAnnotations``' texts as labelled, invisible anchor points (Rerun draws the label)."""
-    xy = np.array([(t.position.x, t.position.y) for t in msg.texts], dtype=np.float32).reshape(-1, 2)
+    """An ``ImageAnnotations``' texts as labelled, invisible anchor points (Rerun draws the label), each label
+    starting where the annotation starts (not centred there: the legend at x = 4 lost its left half)."""
+    xy = np.array([text_anchor(t) for t in msg.texts], dtype=np.float32).reshape(-1, 2)
     return rr.Points2D(xy, labels=[t.text for t in msg.texts], colors=[_rgba8(t.text_color) for t in msg.texts],
                        radii=0.0, show_labels=True)
 
@@ -137,6 +151,17 @@ def boxes(msg) -> rr.Boxes2D:
     labels = [t.text for t in msg.texts] if len(msg.texts) == len(loops) else None
     return rr.Boxes2D(mins=mins, sizes=maxs - mins, labels=labels,
                       colors=np.array([_rgba8(a.outline_color) for a in loops], np.uint8).reshape(-1, 4))
+
+
+def decision_log(msg) -> rr.TextLog | None:
+    """A scored pair's decision as a line of the decisions log (level: the decision), None when unscored."""
+    said = verdict(msg)
+    if not said:
+        return None
+    level = (msg.decision or {1: ACCEPT, 0: REJECT}.get(msg.accepted, "score")).upper()
+    where = f"query {msg.query_timestamp} ns, reference {msg.reference_timestamp} ns"
+    return rr.TextLog(f"pair {msg.pair_index}: {said} by {msg.scored_method}; label {msg.label}, "
+                      f"{msg.distance_m:.1f} m ({where})", level=level)
 
 
 def pair_feature_values(msg) -> dict[str, float]:

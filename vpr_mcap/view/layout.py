@@ -1,4 +1,4 @@
-"""What a viewer opens on: one arrangement of four panels, as a Rerun blueprint (sent with every ``.rrd``) and as
+"""What a viewer opens on: one arrangement of five panels, as a Rerun blueprint (sent with every ``.rrd``) and as
 the Foxglove layout (``docs/foxglove-layout.json``, and the copy the demo writes beside its output).
 
 ::
@@ -7,8 +7,10 @@ the Foxglove layout (``docs/foxglove-layout.json``, and the copy the demo writes
     │ query image: matches by fate, │ pair image: query | │   3 parts high
     │ vehicle boxes (large)         │ reference per pair  │
     ├───────────────────────────────┼─────────────────────┤
-    │ 3-D: LiDAR submap, scans and  │ plot: pose features,│   2 parts high
+    │ 3-D: LiDAR submap, scans and  │ plot: Norm(t),      │   2 parts high
     │ the camera frustum            │ distance, score     │
+    │                               ├─────────────────────┤
+    │                               │ plot: Sum(Euler) deg│
     └───────────────────────────────┴─────────────────────┘
 
 Without it Rerun lays out every entity in its automatic grid (13 panels: one plot per pair feature, the pair
@@ -36,17 +38,19 @@ from vpr_mcap.contract import (
 )
 from vpr_mcap.io.atomic import atomic_output
 
-__all__ = ["Arrangement", "PLOT_FIELDS", "TITLES", "ROW_SHARES", "COLUMN_SHARES", "rerun_blueprint",
-           "foxglove_layout", "write_foxglove_layout", "FOXGLOVE_LAYOUT_DOC"]
+__all__ = ["Arrangement", "PLOT_FIELDS", "ANGLE_FIELDS", "TITLES", "ROW_SHARES", "COLUMN_SHARES", "rerun_blueprint",
+           "foxglove_layout", "write_foxglove_layout", "FOXGLOVE_LAYOUT_DOC", "how_to_open"]
 
-# the pair features in the one plot: the paper's pose features, the INS distance and the verifier's score (the
-# match counts, hundreds, would flatten them; they stay in the recording, one click away)
-PLOT_FIELDS = {"sum_euler_deg": "Sum(Euler) deg", "norm_t_m": "Norm(t) m", "distance_m": "INS distance m",
-               "score": "verifier score"}
+# the pair features in the first plot: the paper's translation feature, the INS distance and the verifier's score
+# (the match counts, hundreds, would flatten them; they stay in the recording, one click away)
+PLOT_FIELDS = {"norm_t_m": "Norm(t) m", "distance_m": "INS distance m", "score": "verifier score"}
+# Sum(Euler) on a plot of its own: a wrong ICP sums to hundreds of degrees, which flattened metres and scores
+ANGLE_FIELDS = {"sum_euler_deg": "Sum(Euler) deg"}
 TITLES = {"image": "query image: matches by fate (green kept), vehicle boxes",
           "pair": "the query frame's pairs: query | reference, match lines by fate",
           "3d": "LiDAR submap and scans around the camera",
-          "plot": "pair features: pose, INS distance, score"}
+          "plot": "pair features: Norm(t), INS distance, score",
+          "angles": "pair features: Sum(Euler) rotation, deg"}
 ROW_SHARES = (3, 2)  # the images' row, the 3-D view's and plot's row
 COLUMN_SHARES = (3, 2)  # left: the query image, the 3-D view; right: the pair image, the plot
 FOXGLOVE_LAYOUT_DOC = Path(__file__).parents[2] / "docs" / "foxglove-layout.json"
@@ -82,15 +86,33 @@ def rerun_blueprint(arrangement: Arrangement | None = None) -> Any:
                                   contents=[f"+ {TOPIC_SUBMAP}/**", f"+ {TOPIC_LMS_FRONT}/**", f"+ {a.image_topic}",
                                             "+ /transforms/**", *not_in_3d],
                                   spatial_information=rrb.SpatialInformation(target_frame=a.camera_frame)),
-                rrb.TimeSeriesView(origin=TOPIC_PAIR_FEATURES, name=TITLES["plot"],
-                                   contents=[f"{TOPIC_PAIR_FEATURES}/{field}" for field in PLOT_FIELDS]),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin=TOPIC_PAIR_FEATURES, name=TITLES["plot"],
+                                       contents=[f"{TOPIC_PAIR_FEATURES}/{field}" for field in PLOT_FIELDS]),
+                    rrb.TimeSeriesView(origin=TOPIC_PAIR_FEATURES, name=TITLES["angles"],
+                                       contents=[f"{TOPIC_PAIR_FEATURES}/{field}" for field in ANGLE_FIELDS])),
                 column_shares=list(COLUMN_SHARES)),
             row_shares=list(ROW_SHARES)),
         collapse_panels=True)  # the views only: no blueprint, selection or time panel over them at first
 
 
+def how_to_open(rrd: str | Path) -> str:
+    """How to open a recording, with a display and without one (``rerun`` alone fails there with a winit error):
+    ``--serve-web`` serves the viewer to a browser (from another machine: forward ports 9090 and 9876)."""
+    return (f"rerun {rrd} (no display: rerun --serve-web {rrd}, then open the http://127.0.0.1:9090 address it "
+            "prints in a browser)")
+
+
 def _split(shares: tuple[int, int]) -> float:
     return round(100 * shares[0] / sum(shares), 1)
+
+
+def _foxglove_plot(fields: dict[str, str], title: str) -> dict:
+    """A Foxglove Plot panel of pair-features fields (``field: label``) against time."""
+    return {"paths": [{"value": f"{TOPIC_PAIR_FEATURES}.{field}", "enabled": True, "timestampMethod": "receiveTime",
+                       "label": label} for field, label in fields.items()],
+            "showLegend": True, "legendDisplay": "floating", "showXAxisLabels": True, "showYAxisLabels": True,
+            "isSynced": True, "xAxisVal": "timestamp", "foxglovePanelTitle": title}
 
 
 def foxglove_layout(arrangement: Arrangement | None = None) -> dict:
@@ -108,18 +130,16 @@ def foxglove_layout(arrangement: Arrangement | None = None) -> dict:
                                     TOPIC_LMS_FRONT: {"visible": True, "pointSize": 3},
                                     a.calibration_topic: {"visible": True}},
                          "foxglovePanelTitle": TITLES["3d"]},
-        "Plot!vprfeatures": {"paths": [{"value": f"{TOPIC_PAIR_FEATURES}.{field}", "enabled": True,
-                                        "timestampMethod": "receiveTime", "label": label}
-                                       for field, label in PLOT_FIELDS.items()],
-                             "showLegend": True, "legendDisplay": "floating", "showXAxisLabels": True,
-                             "showYAxisLabels": True, "isSynced": True, "xAxisVal": "timestamp",
-                             "foxglovePanelTitle": TITLES["plot"]},
+        "Plot!vprfeatures": _foxglove_plot(PLOT_FIELDS, TITLES["plot"]),
+        "Plot!vprangles": _foxglove_plot(ANGLE_FIELDS, TITLES["angles"]),
     }
     columns = _split(COLUMN_SHARES)
     layout = {"direction": "column",
               "first": {"direction": "row", "first": "Image!vprquery", "second": "Image!vprpair",
                         "splitPercentage": columns},
-              "second": {"direction": "row", "first": "3D!vprsubmap", "second": "Plot!vprfeatures",
+              "second": {"direction": "row", "first": "3D!vprsubmap",
+                         "second": {"direction": "column", "first": "Plot!vprfeatures", "second": "Plot!vprangles",
+                                    "splitPercentage": 50.0},
                          "splitPercentage": columns},
               "splitPercentage": _split(ROW_SHARES)}
     return {"configById": config, "globalVariables": {}, "userNodes": {}, "playbackConfig": {"speed": 1},

@@ -10,7 +10,8 @@ here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.arche
   annotations (LineStrips2D), detection boxes (Boxes2D), texts (labels);
 - every ``PointCloud`` (the ``/vpr/submap`` in the camera frame, the raw scans) as Points3D in its
   ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
-- ``vpr.PairFeatures`` fields as time series; ``LocationFix`` on the map;
+- ``vpr.PairFeatures`` fields as time series, and a scored pair's decision as a line of a TextLog
+  (``/vpr/pair_features/decisions``, its level the decision); ``LocationFix`` on the map;
 - a blueprint (:mod:`vpr_mcap.view.layout`): the query image large, the pair image beside it, the 3-D view
   of the submap around the camera and one plot of the pair features, instead of Rerun's automatic grid.
 
@@ -45,9 +46,10 @@ from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.view import archetypes as arch
-from vpr_mcap.view.layout import Arrangement, rerun_blueprint
+from vpr_mcap.view.layout import Arrangement, how_to_open, rerun_blueprint
 
 TIMELINE = "log_time"
+DECISIONS_ENTITY = "decisions"  # under a pair-features topic: one TextLog line per scored pair
 PROBLEMS_PROPERTY = "vpr_mcap_problems"  # recording property: what io.problems counted
 # progress(messages read so far)
 Progress = Callable[[int], None]
@@ -80,7 +82,7 @@ class ViewReport:
     def summary(self) -> str:
         return (f"wrote {self.output}: {count(self.messages, 'message')} as {count(sum(self.entities.values()), 'row')}"
                 f" on {count(len(self.entities), 'entity', 'entities')} in {self.seconds:.1f} s; "
-                f"{self.problems.summary()}; open it with: rerun {self.output}")
+                f"{self.problems.summary()}; open it with: {how_to_open(self.output)}")
 
 
 def overlay_image_topic(path: Path, config: ViewConfig) -> str:
@@ -187,6 +189,8 @@ class _RecordingWriter:
     def _pair_features(self, topic: str, msg) -> None:
         for name, value in arch.pair_feature_values(msg).items():
             self._log(f"{topic}/{name}", rr.Scalars(value))
+        if (line := arch.decision_log(msg)) is not None:  # a scored pair: what the verifier decided, in words
+            self._log(f"{topic}/{DECISIONS_ENTITY}", line)
 
 
 def _calibration_key(msg) -> bytes:
