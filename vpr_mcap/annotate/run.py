@@ -30,6 +30,7 @@ from vpr_mcap.annotate.candidates import (
     automatic_pairs,
     read_track,
     resolve_list,
+    why_no_pairs,
 )
 from vpr_mcap.annotate.config import AnnotateConfig, default_cache_dir
 from vpr_mcap.annotate.context import AnnotateContext, Progress
@@ -151,8 +152,8 @@ def select_pairs(query_source: LogSource, reference_source: LogSource, same_driv
     query_path = query_source.path
     pairs = automatic_pairs(query, reference, cfg, same_drive)
     if not pairs:
-        raise InputError(query_path, f"no automatic pairs: no frames within {cfg.positive_radius_m} m or beyond "
-                                     f"{cfg.negative_radius_m} m of each other (change the radii or give --pairs)")
+        raise InputError(query_path, f"no automatic pairs: {why_no_pairs(query, reference, cfg, same_drive)} "
+                                     f"(or give --pairs)")
     return Plan(pairs, query, reference)
 
 
@@ -240,9 +241,9 @@ def reference_pass(contexts: list[AnnotateContext], source: LogSource, drive: Dr
     chain: list[Processor] = [SubmapProcessor.create(ref, every=0)]
     frames: list[FramesProcessor] = []
     for c in contexts:
-        f = FramesProcessor(c.frames, drive, needed, c.ticker(f"frames {drive.name}"), c.executor, c.problems)
+        f = FramesProcessor(c.frames, drive, needed, c.ticker(f"frames {drive.label}"), c.executor, c.problems)
         frames.append(f)
-        c.ticker(f"frames {drive.name}")(0, len(needed))
+        c.ticker(f"frames {drive.label}")(0, len(needed))
         store, method = StoreProcessor(c.store), c.stage.method.name
         chain += [f, store] if len(contexts) == 1 else [ForMethod(f, method), ForMethod(store, method)]
     run_processors(source, None, chain, copy_input=False, until=lambda: not any(f.missing for f in frames),

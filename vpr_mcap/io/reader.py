@@ -176,6 +176,9 @@ def generic_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
     ROS 2 CDR, ROS 1, JSON): what a topic no role takes is decoded with (None when none reads it)."""
     if raw.message_encoding == "json":
         return lambda data: json.loads(data)
+    project = _project_ros2_decoder(raw)  # the /vpr/* outputs in ROS 2 as the protobuf classes every reader takes
+    if project is not None:
+        return project
     factories: list[Any] = [DecoderFactory()]
     for module in ("mcap_ros2.decoder", "mcap_ros1.decoder"):
         with contextlib.suppress(ImportError):

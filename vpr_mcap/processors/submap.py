@@ -24,7 +24,7 @@ from vpr_mcap.io.sources.roles import Role
 from vpr_mcap.io.sources.source import LogSource, open_source
 from vpr_mcap.io.sync import CameraFrame, FrameSynchroniser, SyncConfig, synchroniser_for
 from vpr_mcap.processors.base import FRAMES, Emitted, Processor, StreamContext
-from vpr_mcap.processors.runner import run_processors
+from vpr_mcap.processors.runner import log_time_progress, run_processors
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 
@@ -148,10 +148,7 @@ def add_submap(drive: str | Path | LogSource, output: str | Path, config: SyncCo
                                       "the submap needs a camera, its calibration and LiDAR scans "
                                       f"(topics: {', '.join(source.topics) or 'none'})")
     processor = SubmapProcessor(cfg, every=every, synchroniser=synchroniser_for(source, cfg, problems=problems))
-    start, end = source.time_range()
-    tick = progress or (lambda *_: None)
     with Timer() as timer:
-        report = run_processors(source, output, [processor],
-                                progress=lambda t: tick(int((t - start) / 1e9), int((end - start) / 1e9)),
+        report = run_processors(source, output, [processor], progress=log_time_progress(source, progress),
                                 problems=problems, closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     return SubmapReport(Path(output), report.emitted.get(processor.topic, 0), report.read, timer.seconds, problems)

@@ -17,8 +17,8 @@ from vpr_mcap.verifier.model import (
     load_verifier,
     read_json,
 )
-from vpr_mcap.verifier.rows import assess_pair, pair_rows
+from vpr_mcap.verifier.rows import assess_pair, pair_rows, verdict
 
 __all__ = ["Assessment", "Calibration", "Columns", "Feature", "Linear", "Trees", "Verifier",
            "assess_pair", "columns_of_rows", "design_matrix", "failure_fill", "load_models", "load_verifier",
-           "pair_rows", "parse_feature", "read_json"]
+           "pair_rows", "parse_feature", "read_json", "verdict"]
