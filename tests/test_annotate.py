@@ -450,14 +450,14 @@ def bench_module(name: str):
 def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_poses(run, tmp_path, monkeypatch):
     import vpr_mcap.annotate.candidates as candidates
     import vpr_mcap.io.index as index
-    import vpr_mcap.io.sync as sync
     from vpr_mcap.io.integrity import verification
+    from vpr_mcap.io.sources.source import LogSource
 
     drives = {name: path.resolve() for name, path in run["drives"].items()}
     topics_read = []
-    real_iter = sync.iter_messages
-    monkeypatch.setattr(sync, "iter_messages", lambda path, topics=None, *a, **k: (
-        topics_read.append(tuple(topics or ())), real_iter(path, topics, *a, **k))[1])
+    real_records = LogSource.records
+    monkeypatch.setattr(LogSource, "records", lambda self, topics=None, *a, **k: (
+        topics_read.append(tuple(sorted(topics or ()))), real_records(self, topics, *a, **k))[1])
     monkeypatch.setattr(index, "_times_by_reading", lambda *a: pytest.fail("image times read from the messages"))
     # the CRC check reads every file once more (io/integrity.py): off here, counted in bench/playback.py
     with verification(False), bench_module("playback").counting_reads(drives) as (_, read):
@@ -467,7 +467,11 @@ def test_each_input_is_streamed_once_and_pair_selection_reads_only_indexes_and_p
     size = {name: p.stat().st_size for name, p in drives.items()}
     # pair selection: the message indexes (no image) and the pose topic (with the static transforms that place
     # its frame in world), whose messages share every chunk with the images
-    assert topics_read == [("/ins/pose", "/tf_static")] * 3  # read_track(b) above, then one per drive in annotate
+    # read_track(b) above, then annotate: each drive's preflight (its first images and their calibration, in the
+    # first chunk), then the pose track of each (the calibration names the camera's frame in the tree)
+    pose, preflight = ("/ins/pose", "/stereo/centre/camera_info", "/tf_static"), ("/stereo/centre/camera_info",
+                                                                               "/stereo/centre/image")
+    assert topics_read == [pose, preflight, preflight, pose, pose]
     assert 0.8 * size["b"] < selection["b"] < 1.05 * size["b"]
     # annotate: the pose topic once and the drive once, and the first chunk again (the calibration checked
     # against the first image before any work, annotate/frames.py preflight_drive); before, 16-17 reads of each

@@ -305,3 +305,37 @@ def test_a_bad_message_in_a_bag_is_skipped_naming_topic_and_time_or_with_strict_
                  "sift", *LIDAR, "--cache-dir", str(tmp_path / "cache"), "--strict"]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()[-1:]
     assert line.startswith("error: ") and "ns:" in line and not (tmp_path / "s.vpr.mcap").exists()
+
+
+def _camera_bag(folder: Path, encodings: dict[str, str]) -> Path:
+    """A rosbag2 folder of 3 frames per image topic (``topic -> encoding``: rgb8 or 16UC1 depth), a CameraInfo
+    and an Odometry: what role choice reads."""
+    from tests.ros_bags import Msg, camera_info2, image2, odometry2, write_ros2_bag
+
+    messages = []
+    K = np.array([[200.0, 0, 160], [0, 200.0, 120], [0, 0, 1]])
+    for i in range(3):
+        t = 1_700_000_000_000_000_000 + i * 100_000_000
+        for topic, encoding in encodings.items():
+            depth = encoding == "16UC1"
+            data = (np.full((240, 320), 1500, np.uint16) if depth else np.full((240, 320, 3), 90, np.uint8)).tobytes()
+            messages.append(Msg(topic, "sensor_msgs/msg/Image", t, image2(t, "cam_optical", encoding, 320, 240, data,
+                                                                          320 * (2 if depth else 3))))
+        messages.append(Msg("/camera/camera_info", "sensor_msgs/msg/CameraInfo", t,
+                            camera_info2(t, "cam_optical", 320, 240, K)))
+        T = np.eye(4)
+        T[0, 3] = i
+        messages.append(Msg("/odom", "nav_msgs/msg/Odometry", t, odometry2(t, "map", "base_link", T)))
+    write_ros2_bag(folder, messages)
+    return folder
+
+
+def test_a_depth_camera_beside_the_colour_one_is_not_the_camera_and_alone_is_refused(tmp_path, capsys):
+    both = open_source(_camera_bag(tmp_path / "both", {"/camera/depth/image_raw": "16UC1",
+                                                       "/camera/color/image_raw": "rgb8"}))
+    assert both.roles.topic("image") == "/camera/color/image_raw"
+    alone = _camera_bag(tmp_path / "alone", {"/camera/depth/image_raw": "16UC1"})
+    assert main(["annotate", str(alone), "-o", str(tmp_path / "o.vpr.mcap"), "-q"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "16UC1 depth images, not a camera's" in errors[0] and str(alone) in errors[0]
+    assert not (tmp_path / "o.vpr.mcap").exists()

@@ -1,6 +1,8 @@
-"""One decoded vpr-mcap message -> the Rerun archetypes that show it (docs/view.md).
+"""One decoded message -> the Rerun archetypes that show it (docs/view.md).
 
-Pure functions of a message: which entity they go to and when is :mod:`vpr_mcap.view.rrd`'s business.
+A drive's sensor messages come as the source layer's records (:mod:`vpr_mcap.io.sources.records`), whatever
+the log's dialect; the ``/vpr/*`` overlays and pair features as their protobuf classes. Pure functions of a
+message: which entity they go to and when is :mod:`vpr_mcap.view.rrd`'s business.
 Frames are Rerun *named* frames with the MCAP ``frame_id`` names, so the ``/tf`` tree carries over as it
 is (``world``, ``vehicle``, ``stereo_centre``, ...).
 """
@@ -14,8 +16,10 @@ import rerun as rr
 
 from vpr_mcap.contract import FATE_COLORS
 from vpr_mcap.errors import UnusableMessage
-from vpr_mcap.geometry.se3 import transform_points
-from vpr_mcap.io.codecs import array_from_pointcloud, intrinsics_from_calibration, pose_from_msg, transform_from_msg
+from vpr_mcap.geometry.se3 import quaternion_from_rotation
+from vpr_mcap.io.codecs import pinhole_intrinsics
+from vpr_mcap.io.sources.images import rgb_pixels
+from vpr_mcap.io.sources.records import Calibration, Cloud, Fix, Image, Transform
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.verifier import verdict
 from vpr_mcap.verifier.columns import ACCEPT, REJECT
@@ -48,48 +52,47 @@ def fate_annotation_context() -> rr.AnnotationContext:
     return rr.AnnotationContext([(i, fate, _rgba8_tuple(FATE_COLORS[fate])) for fate, i in FATE_CLASS_IDS.items()])
 
 
-def transform(msg) -> rr.Transform3D:
-    """A ``foxglove.FrameTransform`` as a Transform3D from ``child_frame_id`` into ``parent_frame_id`` (an
+def transform(edge: Transform) -> rr.Transform3D:
+    """One edge of the transform tree as a Transform3D from ``child`` into ``parent`` (an
     :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite one)."""
-    transform_from_msg(msg)  # checks it holds a transform
-    t, q = msg.translation, msg.rotation
-    return rr.Transform3D(translation=[t.x, t.y, t.z], quaternion=rr.Quaternion(xyzw=[q.x, q.y, q.z, q.w]),
-                          parent_frame=msg.parent_frame_id, child_frame=msg.child_frame_id)
+    if not np.isfinite(edge.T).all():
+        raise UnusableMessage(f"transform {edge.parent} -> {edge.child} is not finite")
+    xyzw = quaternion_from_rotation(edge.T[:3, :3])
+    return rr.Transform3D(translation=edge.T[:3, 3], quaternion=rr.Quaternion(xyzw=xyzw), parent_frame=edge.parent,
+                          child_frame=edge.child)
 
 
-def pinhole(msg) -> rr.Pinhole:
-    """A ``foxglove.CameraCalibration`` as a Pinhole hanging off the image's optical frame (x right, y down,
-    z forward, which is Rerun's RDF); an :class:`~vpr_mcap.errors.UnusableMessage` for one that describes no
-    camera."""
+def pinhole(calibration: Calibration) -> rr.Pinhole:
+    """A camera calibration as a Pinhole hanging off the image's optical frame (x right, y down, z forward, which is
+    Rerun's RDF); an :class:`~vpr_mcap.errors.UnusableMessage` for one that describes no camera."""
     try:
-        K, width, height = intrinsics_from_calibration(msg)
+        K, width, height = pinhole_intrinsics(calibration.K, calibration.width, calibration.height)
     except ValueError as exc:
         raise UnusableMessage(str(exc)) from None
     return rr.Pinhole(image_from_camera=K, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF,
-                      parent_frame=msg.frame_id)
+                      parent_frame=calibration.frame_id)
 
 
-def encoded_image(msg) -> rr.EncodedImage:
-    """A ``foxglove.CompressedImage`` as it is stored (JPEG or PNG bytes, not decoded)."""
-    media = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}.get(msg.format.lower())
-    return rr.EncodedImage(contents=msg.data, media_type=media)
+def image(record: Image) -> rr.EncodedImage | rr.Image:
+    """A camera image: JPEG or PNG bytes as stored (not decoded), raw pixels of any ROS encoding as RGB."""
+    if record.compressed:
+        fmt = record.encoding.lower()  # "jpeg", "png", or image_transport's "rgb8; jpeg compressed bgr8"
+        codec = fmt.split(";", 1)[1].split()[0] if ";" in fmt else fmt
+        media = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}.get(codec)
+        return rr.EncodedImage(contents=record.data, media_type=media)
+    return rr.Image(rgb_pixels(record), color_model="RGB")
 
 
-def points3d(msg) -> rr.Points3D:
-    """A ``foxglove.PointCloud``'s x, y, z in its ``frame_id`` (the message's own pose applied); an
-    :class:`~vpr_mcap.errors.UnusableMessage` for a cloud that cannot be read or has no x, y, z."""
-    values, names = array_from_pointcloud(msg)
-    if not {"x", "y", "z"} <= set(names):
-        raise UnusableMessage(f"point cloud lacks x/y/z fields (has {names})")
-    xyz = values[:, [names.index("x"), names.index("y"), names.index("z")]].astype(np.float64)
-    if msg.HasField("pose"):
-        xyz = transform_points(pose_from_msg(msg.pose), xyz)
-    return rr.Points3D(xyz.astype(np.float32))
+def points3d(cloud: Cloud) -> rr.Points3D:
+    """A point cloud's finite x, y, z in its ``frame_id`` (the message's own pose applied)."""
+    return rr.Points3D(cloud.points.astype(np.float32))
 
 
-def geo_point(msg) -> rr.GeoPoints:
-    """A ``foxglove.LocationFix`` as a point on Rerun's map view."""
-    return rr.GeoPoints(lat_lon=[[msg.latitude, msg.longitude]])
+def geo_point(fix: Fix) -> rr.GeoPoints:
+    """A satellite fix as a point on Rerun's map view (one that says it has no fix is unusable)."""
+    if not fix.ok:
+        raise UnusableMessage("the receiver says it has no fix")
+    return rr.GeoPoints(lat_lon=[[fix.latitude, fix.longitude]])
 
 
 def match_points(msg) -> rr.Points2D:

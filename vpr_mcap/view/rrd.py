@@ -29,9 +29,10 @@ import os
 import shutil
 import tempfile
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -41,7 +42,9 @@ from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, 
 from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import iter_messages, list_metadata
+from vpr_mcap.io.sources.records import Calibration, Cloud, Fix, Image, Transforms
+from vpr_mcap.io.sources.roles import Role
+from vpr_mcap.io.sources.source import LogSource, open_source
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
@@ -85,48 +88,58 @@ class ViewReport:
                 f"{self.problems.summary()}; open it with: {how_to_open(self.output)}")
 
 
-def overlay_image_topic(path: Path, config: ViewConfig) -> str:
-    """The image topic the annotations belong to: the option, the annotate run's, or the default camera."""
+def overlay_image_topic(source: LogSource, config: ViewConfig) -> str:
+    """The image topic the annotations belong to: the option, the annotate run's (the roles it recorded; before
+    them, its ``sync.image_topic``), else the drive's camera as the roles find it, else vpr-mcap's camera."""
     if config.image_topic:
         return config.image_topic
-    record = list_metadata(path).get(METADATA_ANNOTATE, {})
+    record = source.metadata().get(METADATA_ANNOTATE, {})
     try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
+        roles = parse_json(record.get("roles", "{}"))
         sync = (parse_json(record["config"]).get("sync", {}) if "config" in record
                 else parse_json(record.get("sync", "{}")))
-        return sync.get("image_topic") or TOPIC_IMAGE
+        found = roles.get(Role.IMAGE.value) or sync.get("image_topic")
     except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
-        return TOPIC_IMAGE
+        found = None
+    return found or source.roles.topic(Role.IMAGE) or TOPIC_IMAGE
 
 
 class _RecordingWriter:
-    """Turns decoded messages into archetypes on entities; remembers what each entity last got."""
+    """Turns decoded messages into archetypes on entities; remembers what each entity last got. A drive's sensor
+    messages arrive as records (any dialect), the ``/vpr/*`` overlays and pair features as protobuf messages."""
 
     def __init__(self, rec: rr.RecordingStream, image_entity: str, config: ViewConfig,
-                 problems: MessageProblems | None = None, source: str | Path = "<stream>") -> None:
+                 problems: MessageProblems | None = None, source: str | Path = "<stream>",
+                 static_topics: Collection[str] = ()) -> None:
         self.rec, self.image_entity, self.config = rec, image_entity, config
         self.problems, self.source = problems if problems is not None else MessageProblems(), source
+        self.static_topics = {*config.static_topics, *static_topics}
         self.report_entities: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
-        self._calibrations: dict[str, object] = {}  # frame_id -> latest CameraCalibration
+        self._calibrations: dict[str, Calibration] = {}  # frame_id -> latest calibration
         self._image_entities: dict[str, str] = {}  # frame_id -> image entity
         self._logged_pinholes: dict[str, bytes] = {}  # entity -> _calibration_key of the Pinhole logged there
         self._frames: dict[str, str] = {}  # entity -> CoordinateFrame logged there
-        self._handlers = {
-            "foxglove.FrameTransform": self._transform,
-            "foxglove.CameraCalibration": self._calibration,
-            "foxglove.CompressedImage": self._image,
-            "foxglove.ImageAnnotations": self._annotations,
-            "foxglove.PointCloud": self._cloud,
-            "foxglove.LocationFix": self._fix,
-            "vpr.PairFeatures": self._pair_features,
-        }
+        self._records: dict[type, Callable[[str, Any], None]] = {
+            Transforms: self._transforms, Calibration: self._calibration, Image: self._image, Cloud: self._cloud,
+            Fix: self._fix}
+        self._messages: dict[str, Callable[[str, Any], None]] = {
+            "foxglove.ImageAnnotations": self._annotations, "vpr.PairFeatures": self._pair_features}
         rec.log(f"{image_entity}/matches", arch.fate_annotation_context(), static=True)
 
-    def write(self, topic: str, log_time_ns: int, msg) -> None:
-        schema = type(msg).DESCRIPTOR.full_name
-        handler = self._handlers.get(schema)
-        if handler is None or topic in self.config.skip_topics:
-            self.skipped[topic] = schema
+    def handler(self, topic: str, msg: Any) -> Callable[[str, Any], None] | None:
+        """What draws ``msg`` (None: nothing does, or ``topic`` is left out)."""
+        if topic in self.config.skip_topics:
+            return None
+        found = self._records.get(type(msg))
+        if found is None and hasattr(type(msg), "DESCRIPTOR"):
+            found = self._messages.get(type(msg).DESCRIPTOR.full_name)
+        return found
+
+    def write(self, topic: str, log_time_ns: int, msg: Any, schema: str = "") -> None:
+        handler = self.handler(topic, msg)
+        if handler is None:
+            self.skipped[topic] = schema or type(msg).__name__
             return
         self.rec.set_time(TIMELINE, timestamp=np.datetime64(int(log_time_ns), "ns"))
         try:
@@ -143,14 +156,16 @@ class _RecordingWriter:
             self._log(entity, rr.CoordinateFrame(frame_id))
             self._frames[entity] = frame_id
 
-    def _transform(self, topic: str, msg) -> None:
-        self._log(f"/transforms/{msg.child_frame_id}", arch.transform(msg), static=topic in self.config.static_topics)
+    def _transforms(self, topic: str, record: Transforms) -> None:
+        drawn = [(edge, arch.transform(edge)) for edge in record.transforms]  # all checked before any is logged
+        for edge, archetype in drawn:
+            self._log(f"/transforms/{edge.child}", archetype, static=topic in self.static_topics)
 
-    def _calibration(self, topic: str, msg) -> None:
-        arch.pinhole(msg)  # one that describes no camera is skipped here, not with the images it would go with
-        self._calibrations[msg.frame_id] = msg
-        if msg.frame_id in self._image_entities:
-            self._pinhole(self._image_entities[msg.frame_id], msg.frame_id)
+    def _calibration(self, topic: str, record: Calibration) -> None:
+        arch.pinhole(record)  # one that describes no camera is skipped here, not with the images it would go with
+        self._calibrations[record.frame_id] = record
+        if record.frame_id in self._image_entities:
+            self._pinhole(self._image_entities[record.frame_id], record.frame_id)
 
     def _pinhole(self, entity: str, frame_id: str) -> None:
         calibration = self._calibrations.get(frame_id)
@@ -161,11 +176,12 @@ class _RecordingWriter:
             self._log(entity, arch.pinhole(calibration))
             self._logged_pinholes[entity] = blob
 
-    def _image(self, topic: str, msg) -> None:
-        if msg.frame_id:
-            self._image_entities[msg.frame_id] = topic
-            self._pinhole(topic, msg.frame_id)
-        self._log(topic, arch.encoded_image(msg))
+    def _image(self, topic: str, record: Image) -> None:
+        archetype = arch.image(record)
+        if record.frame_id:
+            self._image_entities[record.frame_id] = topic
+            self._pinhole(topic, record.frame_id)
+        self._log(topic, archetype)
 
     def _annotations(self, topic: str, msg) -> None:
         base = f"{self.image_entity}/{topic.rstrip('/').rsplit('/', 1)[-1]}"
@@ -179,12 +195,12 @@ class _RecordingWriter:
         if msg.texts:
             self._log(f"{base}/text", arch.texts(msg))
 
-    def _cloud(self, topic: str, msg) -> None:
-        self._in_frame(topic, msg.frame_id)
-        self._log(topic, arch.points3d(msg))
+    def _cloud(self, topic: str, record: Cloud) -> None:
+        self._in_frame(topic, record.frame_id)
+        self._log(topic, arch.points3d(record))
 
-    def _fix(self, topic: str, msg) -> None:
-        self._log(topic, arch.geo_point(msg))
+    def _fix(self, topic: str, record: Fix) -> None:
+        self._log(topic, arch.geo_point(record))
 
     def _pair_features(self, topic: str, msg) -> None:
         for name, value in arch.pair_feature_values(msg).items():
@@ -193,9 +209,10 @@ class _RecordingWriter:
             self._log(f"{topic}/{DECISIONS_ENTITY}", line)
 
 
-def _calibration_key(msg) -> bytes:
+def _calibration_key(calibration: Calibration) -> bytes:
     """What a Pinhole shows of a calibration: K, width, height, frame."""
-    return np.array([*msg.K, msg.width, msg.height], dtype=np.float64).tobytes() + msg.frame_id.encode()
+    return (np.array([*np.ravel(calibration.K), calibration.width, calibration.height], dtype=np.float64).tobytes()
+            + calibration.frame_id.encode())
 
 
 @contextlib.contextmanager
@@ -233,26 +250,37 @@ def _pipe_into(handle) -> Iterator[Path]:
 
 def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None = None,
               progress: Progress | None = None, problems: MessageProblems | None = None) -> ViewReport:
-    """Write ``drive`` (an MCAP, annotated or not) as the Rerun recording ``output``; a message that cannot be
-    shown is skipped through ``problems`` (default: with a warning)."""
+    """Write ``drive`` (any log the source layer reads, annotated or not) as the Rerun recording ``output``; a
+    message that cannot be shown is skipped through ``problems`` (default: with a warning)."""
     cfg = config or ViewConfig()
-    drive, output = Path(drive), Path(output)
-    image_entity = overlay_image_topic(drive, cfg)  # also checks that the file is a readable MCAP
+    source = open_source(drive, strict=False)  # what each topic is; no role has to be unique to draw it
+    output = Path(output)
+    image_entity = overlay_image_topic(source, cfg)
     report = ViewReport(output=output, problems=problems if problems is not None else MessageProblems())
+    static = [t.name for t in source.topics.values() if t.static]
     with Timer() as timer, atomic_output(output) as (_tmp, handle), _pipe_into(handle) as pipe:
         rec = rr.RecordingStream(cfg.application_id)
         rec.set_log_time_enabled(False)  # the wall clock of this run is no time of the drive
         rec.save(pipe)
         try:
             with rec:
-                rec.send_recording_name(drive.name)
+                rec.send_recording_name(source.name)
                 rec.send_blueprint(rerun_blueprint(Arrangement(image_topic=image_entity)))  # what the viewer opens on
-                writer = _RecordingWriter(rec, image_entity, cfg, report.problems, drive)
-                messages = iter_messages(drive, problems=report.problems)
-                for report.messages, (topic, t, msg) in enumerate(messages, start=1):
-                    writer.write(topic, t, msg)
+                writer = _RecordingWriter(rec, image_entity, cfg, report.problems, source.path, static)
+                undrawn: set[str] = set()  # topics whose first message nothing draws: not decoded again
+                for raw in source.raw_messages():
+                    report.messages += 1
                     if progress and report.messages % 256 == 0:
                         progress(report.messages)
+                    if raw.topic in undrawn or raw.topic in cfg.skip_topics:
+                        writer.skipped.setdefault(raw.topic, raw.schema.name if raw.schema else "")
+                        continue
+                    msg = source.decode(raw, report.problems)
+                    if msg is None:
+                        continue
+                    if writer.handler(raw.topic, msg) is None:
+                        undrawn.add(raw.topic)
+                    writer.write(raw.topic, raw.log_time_ns, msg, raw.schema.name if raw.schema else "")
                 # rerun's stub matches **values against drop_untyped_nones:
                 rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))  # pyright: ignore[reportArgumentType]
         finally:

@@ -142,8 +142,8 @@ def _named(role: Role, topic: str, info: Mapping[str, TopicInfo]) -> RoleChoice:
 def _candidates(role: Role, info: Mapping[str, TopicInfo], is_depth: Callable[[str], bool]) -> list[TopicInfo]:
     found = [t for t in info.values() if t.kind == ROLE_KINDS[role] and t.messages > 0
              and not t.name.startswith(VPR_PREFIX)]
-    if role == Role.IMAGE:
-        found = [t for t in found if not is_depth(t.name)]
+    if role == Role.IMAGE and len(found) > 1:  # a depth camera beside the colour one is no candidate; a lone depth
+        found = [t for t in found if not is_depth(t.name)]  # topic is refused by annotate's preflight (one read less)
     return found
 
 
