@@ -35,6 +35,7 @@ from vpr_mcap.contract import (
     TOPIC_CAMERA_INFO,
     TOPIC_DETECTIONS,
     TOPIC_IMAGE,
+    TOPIC_MATCHES,
     TOPIC_PAIR_FEATURES,
     TOPIC_PAIR_IMAGE,
     TOPIC_SUBMAP,
@@ -372,3 +373,32 @@ def test_the_foxglove_layout_has_the_same_arrangement():
     assert ([p["value"] for p in panels["Plot!vprfeatures"]["paths"]]
             == [f"{TOPIC_PAIR_FEATURES}.{f}" for f in PLOT_FIELDS])
     assert [p["value"] for p in panels["Plot!vprangles"]["paths"]] == [f"{TOPIC_PAIR_FEATURES}.sum_euler_deg"]
+
+
+@pytest.mark.slow  # converts, writes two ROS 2 bags and annotates them
+def test_an_annotated_ros2_bag_is_drawn_from_its_own_topics(run, tmp_path):
+    """The view of a robot's log: its raw rgb8 camera as an Image with its CameraInfo's Pinhole, the overlays under
+    that camera (the topic annotate recorded), its PointCloud2 scans, its /odom-less /tf tree and the /vpr/*
+    messages annotate wrote in ROS 2."""
+    from tests.ros_bags import ros2_bag_from_native
+
+    bags = [ros2_bag_from_native(run["root"] / f"{n}.mcap", tmp_path / n, pose="tf") for n in ("a", "b")]
+    out, rrd = tmp_path / "a.vpr.mcap", tmp_path / "a.rrd"
+    assert main(["annotate", str(bags[0]), "--reference", str(bags[1]), "-o", str(out), "--matcher", "sift",
+                 "--topic", "lidar=/lms/points", "--positive-radius", "3", "--negative-radius", "10", "-q"]) == 0
+    assert main(["view", str(out), "-o", str(rrd), "-q"]) == 0
+    found = defaultdict(set)
+    for column in RrdReader(rrd).store().schema().component_columns():
+        found[column.entity_path].add(column.archetype)
+    camera = "/camera/image_raw"
+    assert {"rerun.archetypes.Image", "rerun.archetypes.Pinhole"} <= found[camera]
+    assert "rerun.archetypes.Points2D" in found[f"{camera}/matches"]
+    assert "rerun.archetypes.Points3D" in found["/lms/points"] and "rerun.archetypes.Points3D" in found[TOPIC_SUBMAP]
+    assert "rerun.archetypes.Transform3D" in found["/transforms/base_link"]
+    assert "rerun.archetypes.Scalars" in found[f"{TOPIC_PAIR_FEATURES}/n_matches"]
+    assert IMAGE not in found  # nothing drawn where vpr-mcap's own camera would be
+    # the match points drawn are those annotate counted (every fate), frame by frame
+    drawn = Counter(t for t, points in _rows(rrd, f"{camera}/matches", "Points2D:positions") for _ in points)
+    written = {t: sum(len(a.points) for a in m.points if a.type == PointsAnnotation.POINTS)
+               for t, m in _messages(out, TOPIC_MATCHES)}
+    assert written and sum(written.values()) > 0 and dict(drawn) == {t: n for t, n in written.items() if n}
