@@ -192,3 +192,29 @@ def test_every_pair_image_of_a_run_has_one_size(scored, tmp_path):
     (shape,) = shapes
     frame_height = decode_image(next(m for _, _, m in iter_messages(drives.a, ["/stereo/centre/image"]))).shape[0]
     assert shape[0] == max(per_frame.values()) * frame_height  # room for the most pairs a frame has, no more
+
+
+@pytest.mark.slow  # writes the tiny drives as ROS 2 bags and annotates them
+def test_an_annotated_ros2_bag_is_scored_in_its_own_encoding(scored, tmp_path, capsys):
+    """Scoring a ROS 2 bag's annotation: the rescored pair features stay ROS 2 (CDR) messages, every other message
+    byte for byte, and each pair's score is the model's on the features annotate wrote."""
+    from tests.ros_bags import ros2_bag_from_native
+    from vpr_mcap.verifier import assess_pair
+
+    drives = scored["drives"]
+    bags = [ros2_bag_from_native(d, tmp_path / n) for d, n in ((drives.a, "a"), (drives.b, "b"))]
+    annotated, out = tmp_path / "a.vpr.mcap", tmp_path / "a.scored.vpr.mcap"
+    assert main(drives.annotate_args(bags[0], bags[1], annotated, "--topic", "lidar=/lms/points")) == 0
+    capsys.readouterr()
+    assert main(["score", str(annotated), "--model", str(scored["model"]), "-o", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["scored"] > 5
+    encodings = {r.topic: r.message_encoding for r in iter_raw_messages(out)}
+    assert encodings[TOPIC_PAIR_FEATURES] == encodings[TOPIC_MATCHES] == "cdr"
+    model = load_verifier(scored["model"])
+    before = [m for _, _, m in iter_messages(annotated, [TOPIC_PAIR_FEATURES])]
+    after = [m for _, _, m in iter_messages(out, [TOPIC_PAIR_FEATURES])]
+    assert len(before) == len(after) > 5
+    for a, b in zip(before, after, strict=True):
+        score, probability, _accepted, decision = assess_pair(model, a)
+        assert b.scored_method == METHOD and b.decision == decision and b.score == pytest.approx(score, abs=1e-12)
+        assert b.probability == pytest.approx(probability, abs=1e-12)
