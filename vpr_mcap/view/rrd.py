@@ -2,16 +2,17 @@
 
 Rerun's own MCAP importer turns ``foxglove.ImageAnnotations`` and ``vpr.PairFeatures`` into raw structs;
 here each message becomes the archetype that draws it (:mod:`vpr_mcap.view.archetypes`), on the
-``log_time`` timeline (the MCAP log time, as Rerun's importer names it):
+``log_time`` timeline (the MCAP log time, as Rerun's importer names it). The drive is any log the source layer
+reads (a vpr-mcap file, a ROS 2 or ROS 1 bag, a Foxglove log); its sensor messages are drawn from their records:
 
-- every ``CompressedImage`` topic at its topic path (EncodedImage), with a Pinhole from the
-  ``CameraCalibration`` of the same ``frame_id``;
+- every camera topic at its topic path (EncodedImage as stored; a raw ROS image as RGB pixels), with a Pinhole
+  from the calibration of the same ``frame_id``;
 - the annotate image's overlays below it: match points by fate (Points2D, class ids = fates), line
   annotations (LineStrips2D), detection boxes (Boxes2D), texts (labels);
-- every ``PointCloud`` (the ``/vpr/submap`` in the camera frame, the raw scans) as Points3D in its
-  ``frame_id``; ``/tf`` and ``/tf_static`` as named-frame Transform3Ds, hence the camera's pose;
+- every point cloud (the ``/vpr/submap`` in the camera frame, the raw scans) as Points3D in its
+  ``frame_id``; ``/tf`` and the latched transform topics as named-frame Transform3Ds, hence the camera's pose;
 - ``vpr.PairFeatures`` fields as time series, and a scored pair's decision as a line of a TextLog
-  (``/vpr/pair_features/decisions``, its level the decision); ``LocationFix`` on the map;
+  (``/vpr/pair_features/decisions``, its level the decision); satellite fixes on the map;
 - a blueprint (:mod:`vpr_mcap.view.layout`): the query image large, the pair image beside it, the 3-D view
   of the submap around the camera and one plot of the pair features, instead of Rerun's automatic grid.
 
