@@ -2,7 +2,7 @@
 as ROS 2 bags, whole processes from cold caches; then the peak memory of a streaming pass against the bag's size.
 
     python -m bench.sources [--frames 20] [--size 640x480] [--matcher sift] [--repeat 3]
-                            [--memory-tiles 1,4,16] [--skip-memory]
+                            [--memory-frames 50,200,800] [--skip-memory]
 
 1. Two synthetic drives (``--frames`` each at ``--size``, the second 1 m to the side), converted by vpr-mcap (the
    bonnet rows cut there, as a robot's log has none cut by annotate), and
@@ -11,9 +11,9 @@ as ROS 2 bags, whole processes from cold caches; then the peak memory of a strea
    (the native JPEG bytes as ``CompressedImage`` + the pose on ``/tf`` through a moving odom frame). Each variant
    is annotated (automatic pairs, ``--matcher``) with a new, empty frame cache per run, in turns (ABCABC, so the
    machine's load falls on all alike): the wall time of the whole process and its ratio to the native run.
-2. Memory: one bag made ``--memory-tiles`` times longer (the drive repeated along its street, each copy later
-   and further on), and ``vpr-mcap submap`` streamed over it (every message read, decoded where a role needs it,
-   copied into the output, a submap every 10 frames): the peak RSS of the process against the bag's size.
+2. Memory: ROS 2 bags of drives of ``--memory-frames`` frames each, and ``vpr-mcap submap`` streamed over each
+   (every message read, decoded where a role needs it, copied into the output, a submap every 10 frames): the
+   peak RSS of the process against the bag's size.
 
 Prints markdown. The machine may be shared: read the ratios, and the load column beside them.
 """
@@ -30,12 +30,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import psutil
-from scipy.spatial.transform import Rotation
 
 from bench.annotate import CLI, markdown
-from tests.ros_bags import Msg, header2, odometry2, read_ros2_bag, ros2_bag_from_native, write_ros2_bag
+from tests.ros_bags import ros2_bag_from_native
 from vpr_mcap.io.plugins import ConvertConfig, convert
 from vpr_mcap.matching.preprocess import default_bonnet_rows
 from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
@@ -103,58 +101,22 @@ def annotate_table(root: Path, drives: dict[str, tuple[Path, Path]], matcher: st
             + f"\n\n{repeat} runs each in turns; 1-min load average {min(loads):.1f}-{max(loads):.1f}")
 
 
-def tiled_bag(bag: Path, out: Path, tiles: int) -> Path:
-    """``bag`` repeated ``tiles`` times along its street: each copy's messages later by the bag's span and its
-    poses further on by the distance the drive covers (stamps in the CDR rewritten with rosbags)."""
-    messages = read_ros2_bag(bag)
-    types = _types(bag)
-    t0, t1 = messages[0][1], messages[-1][1]
-    span = t1 - t0 + 100_000_000
-    odom = [m for topic, _, m in messages if topic == "/odom"]
-    start, end = (np.array([p.pose.pose.position.x, p.pose.pose.position.y, p.pose.pose.position.z])
-                  for p in (odom[0], odom[-1]))
-    step = end - start
-    out_messages = []
-    for k in range(tiles):
-        shift = k * span
-        for topic, t, msg in messages:
-            if topic == "/tf_static":
-                if k == 0:
-                    out_messages.append(Msg(topic, types[topic], t, msg))
-                continue
-            stamp = t + shift
-            if topic == "/odom":
-                p = msg.pose.pose.position
-                T = np.eye(4)
-                T[:3, 3] = np.array([p.x, p.y, p.z]) + k * step
-                q = msg.pose.pose.orientation
-                T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-                msg = odometry2(stamp, msg.header.frame_id, msg.child_frame_id, T)
-            elif hasattr(msg, "header"):
-                msg.header = header2(stamp, msg.header.frame_id)
-            out_messages.append(Msg(topic, types[topic], stamp, msg))
-    write_ros2_bag(out, out_messages)
-    return out
-
-
-def _types(bag: Path) -> dict[str, str]:
-    from rosbags.highlevel import AnyReader
-
-    with AnyReader([bag]) as reader:
-        return {c.topic: c.msgtype for c in reader.connections}
-
-
-def memory_table(root: Path, bag: Path, tiles: list[int]) -> str:
+def memory_table(root: Path, frames: list[int], size: tuple[int, int]) -> str:
+    """Peak RSS of ``vpr-mcap submap`` over ROS 2 bags (raw rgb8 + odometry) of synthetic drives of each length."""
     rows = []
-    for n in tiles:
-        long = tiled_bag(bag, root / f"tiled{n}", n)
-        seconds, rss = _run(["submap", str(long), "-o", str(root / f"tiled{n}.mcap"), "--every", "10",
+    for n in frames:
+        folder = write_traversal(root / f"long{n}", SynthConfig(frames=n, seed=5, image_size=size))
+        native = root / f"long{n}.mcap"
+        convert(folder, native, ConvertConfig(workers=1))
+        shutil.rmtree(folder)
+        bag = ros2_bag_from_native(native, root / f"long{n}_bag")
+        native.unlink()
+        seconds, rss = _run(["submap", str(bag), "-o", str(root / f"long{n}.sub.mcap"), "--every", "10",
                              "--overwrite", "-q", *LIDAR])
-        size = _size(long)
-        rows.append([str(n), f"{size / 1e6:.0f}", f"{rss / 2**20:.0f}", f"{seconds:.1f}"])
-        shutil.rmtree(long, ignore_errors=True)
-        (root / f"tiled{n}.mcap").unlink(missing_ok=True)
-    return markdown(["tiles", "bag MB", "peak RSS MB (submap)", "s"], rows)
+        rows.append([str(n), f"{_size(bag) / 1e6:.0f}", f"{rss / 2**20:.0f}", f"{seconds:.1f}"])
+        shutil.rmtree(bag, ignore_errors=True)
+        (root / f"long{n}.sub.mcap").unlink(missing_ok=True)
+    return markdown(["frames", "bag MB", "peak RSS MB (submap)", "s"], rows)
 
 
 def main() -> None:
@@ -163,7 +125,7 @@ def main() -> None:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--matcher", default="sift")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--memory-tiles", default="1,4,16")
+    ap.add_argument("--memory-frames", default="50,200,800", help="lengths of the drives of the memory table")
     ap.add_argument("--skip-memory", action="store_true")
     args = ap.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
@@ -174,7 +136,7 @@ def main() -> None:
         print(annotate_table(root, drives, args.matcher, args.repeat))
         if not args.skip_memory:
             print("\n## memory of a streaming pass against the bag's size (raw rgb8 images)\n")
-            print(memory_table(root, drives["raw"][0], [int(v) for v in args.memory_tiles.split(",")]))
+            print(memory_table(root, [int(v) for v in args.memory_frames.split(",")], (width, height)))
 
 
 if __name__ == "__main__":

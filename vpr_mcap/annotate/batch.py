@@ -155,9 +155,9 @@ def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage
 
 
 def _comparable(record: dict[str, str]) -> dict[str, str]:
-    """What a finished output must match: not what the run found (its pair count, time, the roles' topics, which
-    follow from the inputs its provenance names)."""
-    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc", "roles")}
+    """What a finished output must match: not what the run found (its pair count, time, the roles' topics and the
+    encoding ``auto`` chose, which follow from the inputs its provenance names)."""
+    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc", "roles", "encoding")}
 
 
 def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:

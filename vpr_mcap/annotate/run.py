@@ -326,7 +326,7 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
     query_source = open_source(query_files, cfg.topics)
     reference_source = query_source if same_drive else open_source(reference_files, cfg.topics)
     query_path, reference_path = query_source.path, reference_source.path
-    cfg = dataclasses.replace(cfg, annotation_encoding=annotation_encoding(query_source, cfg.annotation_encoding))
+    encoding = annotation_encoding(query_source, cfg.annotation_encoding)  # recorded as chosen, beside the config
     seconds: dict[str, float] = {}
 
     clock = Timer()
@@ -386,9 +386,11 @@ def annotate(query_path: str | Path, output: str | Path, reference_path: str | P
         "query": (query_path, True), "reference": (reference_path, True),
         "pairs_file": (Path(pairs_file) if pairs_file else None, False),
         "model": (Path(model_path) if model_path else None, False)}, __version__)
-    record["roles"] = json.dumps(query_source.roles.as_dict(), sort_keys=True)  # what view and layouts show
+    # what the inputs decided (view and layouts show the roles' topics): beside the configuration, which keeps "auto"
+    record["roles"] = json.dumps(query_source.roles.as_dict(), sort_keys=True)
+    record["encoding"] = encoding.value
     run_processors(query_source, output, chain, metadata={METADATA_ANNOTATE: record, METADATA_PROVENANCE: provenance},
-                   processor_records=False, problems=problems, encoding=cfg.annotation_encoding.value,
+                   processor_records=False, problems=problems, encoding=encoding.value,
                    closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
     seconds["stream"] = clock.lap()
     seconds.update(work_seconds(chain, ref_seconds))
