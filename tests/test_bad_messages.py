@@ -323,12 +323,19 @@ def test_a_repeated_pose_stamp_is_dropped_and_changes_nothing(drives, tmp_path, 
 
 @pytest.mark.slow
 def test_a_backward_step_of_the_ins_clock_splits_the_track(drives, tmp_path, capsys):
-    """Samples 80-89 recorded 0.3 s early (in file order, after sample 79): they are dropped, the track is split
-    between sample 79 and sample 90, and the image and scans in between have no pose and are skipped."""
+    """Samples 80-89 stamped and recorded 0.3 s early (in file order, after sample 79): they are dropped, the track
+    is split between sample 79 and sample 90, and the image and scans in between have no pose and are skipped. (The
+    track is ordered by the samples' own stamps, as a robot's clock gives them; a log time alone that steps back
+    is the recorder's, and changes nothing.)"""
     poses = [r.log_time_ns for r in iter_raw_messages(drives.a, [POSE])]
-    drive = tampered(drives.a, tmp_path / "a.mcap", {
-        POSE: lambda i, raw, m: ([with_data(raw, m, log_time_ns=raw.log_time_ns - 300_000_000)]
-                                 if 80 <= i < 90 else None)})
+
+    def early(i, raw, m):
+        if not 80 <= i < 90:
+            return None
+        m.timestamp.FromNanoseconds(m.timestamp.ToNanoseconds() - 300_000_000)
+        return [with_data(raw, m, log_time_ns=raw.log_time_ns - 300_000_000)]
+
+    drive = tampered(drives.a, tmp_path / "a.mcap", {POSE: early})
     gap = (poses[79], poses[90])
     images = [t for t in (r.log_time_ns for r in iter_raw_messages(drive, [IMAGE])) if gap[0] < t < gap[1]]
     scans = [t for t in (r.log_time_ns for r in iter_raw_messages(drive, [LIDAR])) if gap[0] < t < gap[1]]
@@ -398,12 +405,13 @@ def test_a_calibration_that_cannot_be_right_is_refused(drives, tmp_path, capsys,
 
 @pytest.mark.slow
 def test_a_drive_without_lidar_is_said_once_before_the_work_and_recorded(drives, tmp_path, capsys):
-    drive = tampered(drives.a, tmp_path / "a.mcap", {LIDAR: lambda i, raw, m: []})
+    # both LiDARs gone (without the LMS the LD-MRS is the drive's LiDAR: the role takes any point-cloud topic)
+    drive = tampered(drives.a, tmp_path / "a.mcap", {LIDAR: lambda i, raw, m: [], "/ldmrs/points": lambda i, r, m: []})
     out = tmp_path / "a.vpr.mcap"
     capsys.readouterr()
     assert main(annotate_args(drives, drive, drives.b, out, "--verbose")) == 0
     lines = capsys.readouterr().err.splitlines()
-    said = (f"warning: {drive}: no {LIDAR} messages: no frame gets 3-D points, so matched ICP cannot run (norm_t_m "
+    said = (f"warning: {drive}: no LiDAR topic: no frame gets 3-D points, so matched ICP cannot run (norm_t_m "
             "and sum_euler_deg empty, icp_status too_few_pairs on every pair)")
     assert lines.count(said) == 1 and lines.index(said) < next(i for i, x in enumerate(lines) if x.startswith("wrote "))
     assert problems_record(out)["stages_off"] == [said.removeprefix("warning: ")]
@@ -464,7 +472,9 @@ def test_a_query_frame_with_many_pairs_is_matched_a_window_at_a_time_and_drawn_c
     assert 0 < executor.most <= 16  # MatchesProcessor's window: never all 40 pairs of the frame at once
     images = {t: decode_image(m) for _, t, m in iter_messages(out, ["/vpr/pair_image"])}
     texts = {t: [x.text for x in m.texts] for _, t, m in iter_messages(out, ["/vpr/matches"])}
-    assert images[q[2]].shape[0] == DRAWN_PAIRS * 120 + 28 and images[q[4]].shape[0] == 3 * 120
+    # one size a run (a viewer keeps one image): the frame of 3 pairs has black rows for the other drawn ones
+    assert images[q[2]].shape[0] == images[q[4]].shape[0] == DRAWN_PAIRS * 120 + 28
+    assert images[q[4]][3 * 120:DRAWN_PAIRS * 120].max() < 40  # black, to JPEG rounding
     assert len(texts[q[2]]) == DRAWN_PAIRS + 1 and texts[q[2]][0].startswith("pair 1/40:")
     assert texts[q[2]][-1] == f"pairs 1-{DRAWN_PAIRS} of 40 drawn; every pair is on /vpr/pair_features"
     assert len(texts[q[4]]) == 3 and texts[q[4]][2].startswith("pair 3/3:")
