@@ -362,3 +362,18 @@ def test_raw_velodyne_scans_convert_onto_the_true_geometry(tmp_path):
             assert np.abs(depth - distance).max() < 1.5e-3  # the 2 mm range step, rounded
     static = {m.child_frame_id for _, _, m in iter_messages(out, ["/tf_static"])}
     assert {"velodyne_left", "velodyne_right"} <= static
+
+
+def test_a_crop_of_more_than_a_third_of_the_rows_warns_naming_robotcar_s_size(tmp_path, capsys):
+    """--crop-bottom 160 is RobotCar's 1280x960 bonnet: on a 320x240 drive it kept 80 rows without a word."""
+    from vpr_mcap_converters.synthetic import SynthConfig, write_traversal
+
+    folder = write_traversal(tmp_path / "src", SynthConfig(frames=2, image_size=(320, 240), margin_m=4.0))
+    capsys.readouterr()
+    assert main(["convert", str(folder), "-o", str(tmp_path / "a.mcap"), "--crop-bottom", "160"]) == 0
+    warned = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning: ")]
+    assert warned == [f"warning: {folder}: --crop-bottom 160 removes 160 of the 240 rows of stereo_centre's 320x240 "
+                      "images (67 %, more than a third): 160 is RobotCar's bonnet at 1280x960; at this size the same "
+                      "crop is 40 rows"], warned
+    assert main(["convert", str(folder), "-o", str(tmp_path / "b.mcap"), "--crop-bottom", "40"]) == 0
+    assert "warning" not in capsys.readouterr().err  # a sixth of the rows: the bonnet, no word

@@ -10,6 +10,8 @@ import contextlib
 import functools
 import heapq
 import itertools
+import logging
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -46,6 +48,9 @@ from .sensors import (
     frame_of_extrinsics,
     spec_of,
 )
+
+# under the library's logger, so the command line shows it as a warning line (cli_support routes "vpr_mcap.*")
+log = logging.getLogger("vpr_mcap.converters.robotcar")
 
 MAX_PENDING = 64  # records converted but not yet written (bounds memory while an image is encoded)
 Output = list[tuple[str, Any, int]]  # (topic, message, log_time_ns) to write, in order
@@ -120,6 +125,8 @@ class _Conversion:
         self.cameras = {name: self._camera(CAMERAS[name]) for name in self.sensors if name in CAMERAS}
         self.T_ins_vehicle = invert(self.extrinsics[INS]) if INS in self.sensors else None
         self.map_origin: np.ndarray | None = None  # UTM (north, east, down) of ``map``, set at the first INS row
+        self._warned_crop: set[str] = set()  # cameras warned of a crop of more than a third of their rows
+        self._warned_lock = threading.Lock()  # images are read by a pool of threads
 
     # ------------------------------------------------------------------ set-up
 
@@ -243,6 +250,7 @@ class _Conversion:
         if self.config.crop_bottom:
             if self.config.crop_bottom >= height:
                 raise InputError(path, f"--crop-bottom {self.config.crop_bottom} removes the whole {height}-row image")
+            self._warn_of_a_deep_crop(spec.name, width, height)
             bgr = bgr[: height - self.config.crop_bottom]
         size = (bgr.shape[1], bgr.shape[0])
         if cam.size is not None and cam.size != size:
@@ -251,6 +259,20 @@ class _Conversion:
         image = codecs.encode_image(bgr, t_ns, spec.image_frame, self.config.lossless, bgr=True)
         info = codecs.calibration_msg(cam.model.K, size[0], size[1], t_ns, spec.image_frame)
         return [(spec.topic, image, t_ns), (spec.info_topic, info, t_ns)]
+
+    def _warn_of_a_deep_crop(self, camera: str, width: int, height: int) -> None:
+        """Once per camera: a crop of more than a third of the rows is a bonnet crop meant for another image size
+        (160 rows is RobotCar's 1280x960 bonnet; the images kept 80 of 240 rows without a word)."""
+        crop = self.config.crop_bottom
+        if crop * 3 <= height:
+            return
+        with self._warned_lock:
+            if camera in self._warned_crop:
+                return
+            self._warned_crop.add(camera)
+        log.warning(f"{self.src}: --crop-bottom {crop} removes {crop} of the {height} rows of {camera}'s {width}x"
+                    f"{height} images ({100 * crop / height:.0f} %, more than a third): 160 is RobotCar's bonnet at "
+                    f"1280x960; at this size the same crop is {round(160 * height / 960)} rows")
 
     def _scan(self, spec: ScanSpec, stamp: files.Stamp) -> Output:
         t_ns = stamp.timestamp_us * 1000

@@ -42,7 +42,8 @@ class ConvertConfig:
     start_s: float | None = setting(None, ge=0, help="window start, seconds after the first record")
     end_s: float | None = setting(None, ge=0, help="window end (exclusive), seconds after the first record")
     undistort: bool = setting(False, help="undistort images with the models' LUT")
-    crop_bottom: int = setting(0, ge=0, help="image rows to remove at the bottom (bonnet; GV-Bench: 160)")
+    crop_bottom: int = setting(0, ge=0, help="image rows to remove at the bottom (the bonnet: 160 for RobotCar's "
+                                                       "1280x960 stereo images, GV-Bench's value)")
     lossless: bool = setting(False, help="store png instead of jpeg images")
     skip_bad: bool = setting(False, help="skip bad records, list them at the end")  # else stop at the first
     workers: int = setting(0, ge=0, le=1024, help="threads decoding images ahead of the writer (0: one per CPU, 2 to "
