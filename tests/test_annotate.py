@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import Counter
 from pathlib import Path
@@ -591,3 +592,17 @@ def test_three_way_decision_written_and_exported_and_evidence_of_another_matcher
         annotate(run["drives"]["a"], tmp_path / "x.vpr.mcap", run["drives"]["b"], model_path=tmp_path / "f.json",
                  config=_config(run["root"] / "cache"))
     assert not (tmp_path / "x.vpr.mcap").exists()
+
+
+def test_the_summary_counts_frames_not_cache_entries():
+    """A rerun over a warm cache said '40 frames (0 extracted, 80 cache hits)': the cache counts entries (a
+    frame's features and its 3-D points); the summary counts frames, -v the entries."""
+    from vpr_mcap.annotate.run import AnnotateReport
+
+    report = AnnotateReport(Path("x.vpr.mcap"), n_pairs=120, n_positive=60, n_negative=60, n_frames=40,
+                            extractions=0, depth_lookups=0, cache_hits=80, cache_misses=0, method="sift",
+                            seconds={"frames": 1.0, "pairs": 2.0, "reference": 1.0, "stream": 2.0})
+    assert report.frames_said() == "40 frames (0 extracted, 40 from the frame cache)"
+    assert "80 entries read" in report.details()
+    two = dataclasses.replace(report, method="sift,orb", extractions=30)
+    assert two.frames_said() == "40 frames (30 extracted, 50 from the frame cache, for each of 2 methods)"

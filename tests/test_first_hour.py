@@ -504,7 +504,8 @@ def test_one_pair_is_a_pair(street, tmp_path):
                 "--matcher", "sift", "--cache-dir", str(tmp_path / "cache")])
     assert done.returncode == 0, done.stderr
     line = done.stderr.strip().splitlines()[-1]
-    assert line.startswith(f"wrote {out}: 1 pair (1+ / 0-) with sift, 2 frames (2 extracted, 0 cache hits)"), line
+    assert line.startswith(f"wrote {out}: 1 pair (1+ / 0-) with sift, 2 frames (2 extracted, 0 from the frame "
+                           "cache)"), line
     done = cli(["export", str(out), "-o", str(tmp_path / "one.parquet"), "-v"])
     assert done.returncode == 0 and f"  {out}: 1 pair\n" in done.stderr and "wrote 4 rows" in done.stderr
 

@@ -125,15 +125,23 @@ class AnnotateReport:
         """The run in one line: pairs, method, frames and cache use, work and wall time, what was skipped."""
         s = self.seconds
         return (f"wrote {self.output}: {count(self.n_pairs, 'pair')} ({self.n_positive}+ / {self.n_negative}-) with "
-                f"{' and '.join(self.method.split(','))}, {count(self.n_frames, 'frame')} "
-                f"({self.extractions} extracted, "
-                f"{count(self.cache_hits, 'cache hit')}); "
+                f"{' and '.join(self.method.split(','))}, {self.frames_said()}; "
                 f"frames {s['frames']:.1f} s, pairs {s['pairs']:.1f} s of work ({self.pairs_per_s:.1f} pairs/s per "
                 f"worker), {s['reference'] + s['stream']:.1f} s wall; {self.problems.summary()}")
 
+    def frames_said(self) -> str:
+        """``40 frames (0 extracted, 40 from the frame cache)``: each frame's features computed or read back (the
+        cache's own hits count its entries, features and 3-D points of each frame: -v says them)."""
+        methods = len(self.method.split(","))
+        cached = max(self.n_frames * methods - self.extractions, 0)
+        each = f", for each of {methods} methods" if methods > 1 else ""
+        return f"{count(self.n_frames, 'frame')} ({self.extractions} extracted, {cached} from the frame cache{each})"
+
     def details(self) -> str:
-        """Cache use, depth lookups, reloads and the seconds of each step, in a line."""
-        return (f"  cache: {self.cache_hits} hits, {self.cache_misses} misses; {self.depth_lookups} depth lookups; "
+        """Cache use (in entries: a frame's features and its 3-D points are two), depth lookups, reloads and the
+        seconds of each step, in a line."""
+        return (f"  frame cache: {self.cache_hits} entries read, {self.cache_misses} missing (a frame's features and "
+                f"its 3-D points are an entry each); {self.depth_lookups} depth lookups; "
                 f"{count(self.frame_loads, 'frame')} reloaded; "
                 + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds.items()))
 
