@@ -54,3 +54,32 @@ def test_bad_input_is_refused():
         metrics.score([0, 0], [1.0, 2.0])
     with pytest.raises(ValueError, match="NaN"):
         metrics.score([0, 1], [1.0, float("nan")])
+
+
+def test_wilson_interval_of_a_handful_of_pairs():
+    """6 of 6 found is not 100 +- 0: its 95 % interval is 61-100 % (Wilson: (p + z^2/2n) / (1 + z^2/n) +- ...)."""
+    from vpr_mcap.learn.report import wilson_interval
+
+    low, high = wilson_interval(6, 6)
+    assert low == pytest.approx(0.6097, abs=1e-4) and high == pytest.approx(1.0)
+    low, high = wilson_interval(37, 74)  # half of 74: symmetric about 0.5, +-11 points
+    assert low == pytest.approx(1 - high) and high - low == pytest.approx(0.2222, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-4)
+
+
+@pytest.mark.slow  # builds the tiny drives (about 15 s) where no other test of this worker has
+def test_evaluate_on_a_handful_of_pairs_warns_with_the_interval(tmp_path_factory, tmp_path, capsys):
+    from tests.tiny_drives import tiny_drives
+    from vpr_mcap.cli import main
+
+    drives = tiny_drives(tmp_path_factory)  # 8 pairs
+    model = tmp_path / "m.json"
+    assert main(["train", str(drives.parquet), "-o", str(model), "--method", "sift+icp", "-q"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(drives.parquet), "--model", str(model), "-o", str(tmp_path / "r"), "--in-sample"]) == 0
+    captured = capsys.readouterr()
+    warned = [line for line in captured.err.splitlines() if line.startswith("warning: tiny: only ")]
+    assert len(warned) == 1 and "(under 30 of either): one same-place pair is " in warned[0], captured.err
+    assert "with 95 % confidence (Wilson)" in warned[0]
+    assert "FEW PAIRS: under 30 of a class" in captured.out  # the table says so too
+

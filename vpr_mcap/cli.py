@@ -326,13 +326,15 @@ def evaluate_cmd(
     trained on without --in-sample; a list split by train --holdout on its held-out part), else by n_matches."""
     ui.output(output, folder=True, inputs=[features_file, *model])
     from vpr_mcap.learn.evaluate import evaluate_files
-    from vpr_mcap.learn.report import evaluation_tables
+    from vpr_mcap.learn.report import evaluation_tables, sample_size_notes
 
     report = evaluate_files(features_file, model, output, split_names(pair_lists),
                             "label" if in_sample else "refuse")
     for loaded, source in report.models.values():
         ui.detail(f"  {loaded.name}: {loaded.kind} from {source}")
     ui.show(*evaluation_tables(report.evaluation))
+    for note in sample_size_notes(report.evaluation):
+        ui.say(f"warning: {note}")
     ui.say(f"report: {', '.join(str(p) for p in report.written)}")
     return {"written": [str(p) for p in report.written], **report.evaluation.as_dict()}
 

@@ -5,6 +5,7 @@ and summary lines, built here and printed by the command line (the files a repor
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from rich.table import Table
@@ -27,6 +28,40 @@ def column_names(methods: list[str]) -> tuple[str, list[str]]:
     return "", methods
 
 
+# Below this many same-place or other pairs a list's percentages move by more than 3 points a pair: say so
+FEW_PAIRS = 30
+WILSON_Z = 1.96  # 95 % interval
+
+
+def wilson_interval(k: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
+    """The Wilson score interval of a rate of ``k`` in ``n`` (a recall: pairs found of the same-place pairs), which
+    stays within [0, 1] and is not empty at 0 or n: 6 of 6 is 61-100 %, not 100 +- 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def sample_size_notes(evaluation: Evaluation) -> list[str]:
+    """One line per pair list with fewer than :data:`FEW_PAIRS` same-place or other pairs: how much one pair
+    moves its percentages, and the 95 % interval of the best R@100P there (a handful of pairs printed 100.0
+    without a word)."""
+    notes = []
+    for pair_list, rows in evaluation.results.items():
+        positive, negative = rows[0].scores.n_positive, rows[0].scores.n_negative
+        if min(positive, negative) >= FEW_PAIRS:
+            continue
+        best = max(rows, key=lambda r: r.scores.r_at_100p)
+        low, high = wilson_interval(round(best.scores.r_at_100p * positive), positive)
+        notes.append(f"{pair_list}: only {positive} same-place and {negative} other pairs (under {FEW_PAIRS} of "
+                     f"either): one same-place pair is {100 / max(positive, 1):.1f} points of recall; {best.method}'s "
+                     f"R@100P {100 * best.scores.r_at_100p:.1f} lies between {100 * low:.1f} and {100 * high:.1f} "
+                     "with 95 % confidence (Wilson)")
+    return notes
+
+
 def evaluation_tables(evaluation: Evaluation) -> list[Table]:
     """One table per pair list: rows F1/AP/R@100P in percent, one column per method, what scored each below."""
     tables = []
@@ -43,6 +78,9 @@ def evaluation_tables(evaluation: Evaluation) -> list[Table]:
                             for kind, cols in by_kind.items())
         if any(r.in_sample for r in rows):
             caption += "; *: IN-SAMPLE, scored on pairs its model was trained on (not a held-out result)"
+        if min(rows[0].scores.n_positive, rows[0].scores.n_negative) < FEW_PAIRS:
+            caption += f"; FEW PAIRS: under {FEW_PAIRS} of a class, one pair moves a percentage by " + \
+                f"{100 / max(min(rows[0].scores.n_positive, rows[0].scores.n_negative), 1):.0f} points"
         table = Table(title=title + (f", matcher {matcher}" if matcher else ""), caption=caption)
         table.add_column("")
         for name in names:
