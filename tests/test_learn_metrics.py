@@ -83,3 +83,19 @@ def test_evaluate_on_a_handful_of_pairs_warns_with_the_interval(tmp_path_factory
     assert "with 95 % confidence (Wilson)" in warned[0]
     assert "FEW PAIRS: under 30 of a class" in captured.out  # the table says so too
 
+
+def test_a_curve_that_draws_the_line_of_another_is_marked_whatever_its_thresholds():
+    """Two scores ranking the pairs alike, one with a tie inside a run of same-place pairs: the tie drops a
+    threshold, not a corner of the line, so the PR figure draws one over the other; it says so (= M)."""
+    from types import SimpleNamespace
+
+    from vpr_mcap.learn.plots import coinciding, drawn_corners
+
+    labels = np.array([1, 1, 1, 0, 1, 0])
+    tied = metrics.pr_curve(labels, np.array([6.0, 5.0, 5.0, 4.0, 3.0, 2.0]))
+    distinct = metrics.pr_curve(labels, np.array([6.0, 5.5, 5.0, 4.0, 3.0, 2.0]))
+    other = metrics.pr_curve(labels, np.array([6.0, 5.5, 3.5, 4.0, 3.0, 2.0]))  # a negative above a positive
+    assert len(tied.recall) != len(distinct.recall)  # the old test (same arrays) missed this one
+    assert np.array_equal(drawn_corners(tied), drawn_corners(distinct))
+    results = [SimpleNamespace(curve=c, method=m) for c, m in ((distinct, "a"), (other, "b"), (tied, "c"))]
+    assert coinciding(results) == {2: 0}

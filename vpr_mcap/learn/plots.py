@@ -40,15 +40,38 @@ def figure_paths(out_dir: str | Path, pair_lists: Sequence[str]) -> dict[str, Pa
     return out
 
 
+def drawn_corners(curve) -> np.ndarray:
+    """(K, 2) the corners of the line ``ax.step(recall, precision, where="post")`` draws: a point that lies on a
+    straight piece of it (a threshold more that moves neither recall nor precision, or only along the line) is no
+    corner, so two curves that draw the same line have the same corners whatever their thresholds."""
+    r, p = np.asarray(curve.recall, dtype=float), np.asarray(curve.precision, dtype=float)
+    if len(r) == 0:
+        return np.zeros((0, 2))
+    path = np.column_stack([np.repeat(r, 2)[1:], np.repeat(p, 2)[:-1]])  # (r0, p0), (r1, p0), (r1, p1), ...
+    corners = [path[0]]
+    for point in path[1:]:
+        if np.array_equal(point, corners[-1]):
+            continue
+        if len(corners) >= 2:
+            a, b = corners[-2], corners[-1]
+            on_line = (a[0] == b[0] == point[0] and min(a[1], point[1]) <= b[1] <= max(a[1], point[1])) or \
+                      (a[1] == b[1] == point[1] and min(a[0], point[0]) <= b[0] <= max(a[0], point[0]))
+            if on_line:
+                corners[-1] = point
+                continue
+        corners.append(point)
+    return np.array(corners)
+
+
 def coinciding(results: Sequence) -> dict[int, int]:
-    """{i: j} for each result i whose PR curve is exactly that of an earlier result j (same precision and recall
-    at every threshold), e.g. ``+icp+yolo`` and ``+icp`` when no detector ran."""
+    """{i: j} for each result i whose PR curve draws exactly the line of an earlier result j (the same corners,
+    :func:`drawn_corners`), e.g. ``+icp+yolo`` and ``+icp`` when no detector ran, or two scores that rank the
+    pairs alike but tie differently (a curve hidden under another without a word, before)."""
+    corners = [drawn_corners(r.curve) for r in results]
     out = {}
-    for i, r in enumerate(results):
+    for i in range(len(results)):
         for j in range(i):
-            a, b = results[j].curve, r.curve
-            if (len(a.recall) == len(b.recall) and np.array_equal(a.recall, b.recall)
-                    and np.array_equal(a.precision, b.precision)):
+            if corners[i].shape == corners[j].shape and np.array_equal(corners[i], corners[j]):
                 out[i] = out.get(j, j)
                 break
     return out
