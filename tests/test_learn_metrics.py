@@ -99,3 +99,26 @@ def test_a_curve_that_draws_the_line_of_another_is_marked_whatever_its_threshold
     assert np.array_equal(drawn_corners(tied), drawn_corners(distinct))
     results = [SimpleNamespace(curve=c, method=m) for c, m in ((distinct, "a"), (other, "b"), (tied, "c"))]
     assert coinciding(results) == {2: 0}
+
+
+def test_a_cross_drive_list_is_titled_by_its_drives_not_its_query_file(tmp_path):
+    """A day-vs-night run's list is named after its query file (``day``): the report titled it 'PR curves, day'.
+    The drives come from the rows (query vs reference), a list within one drive says so."""
+    import pyarrow as pa
+
+    from vpr_mcap.learn.evaluate import evaluate, write_report
+    from vpr_mcap.learn.report import evaluation_tables
+
+    labels = [1, 0, 1, 0, 1, 0]
+    rows = {"pair_list": ["day"] * 6 + ["loop"] * 6, "method": ["sift"] * 12, "label": labels * 2,
+            "n_matches": [90, 10, 80, 30, 70, 20] * 2, "query_drive": ["day"] * 6 + ["loop"] * 6,
+            "reference_drive": ["night"] * 6 + ["loop"] * 6}
+    evaluation = evaluate(pa.table(rows))
+    assert evaluation.drives == {"day": "day vs night", "loop": "loop, within one drive"}
+    assert evaluation.title("day") == "day vs night (pair list day)"
+    assert [t.title for t in evaluation_tables(evaluation)] == [
+        "day vs night (pair list day): 3+ / 3-, percent", "loop, within one drive (pair list loop): 3+ / 3-, percent"]
+    write_report(evaluation, tmp_path)
+    md = (tmp_path / "results.md").read_text()
+    assert "**day** (day vs night; 3 positive, 3 negative pairs)" in md
+    assert evaluation.as_dict()["drives"]["day"] == "day vs night"

@@ -77,11 +77,33 @@ class Evaluation:
     results: dict[str, list[MethodResult]] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)
     held_out: dict[str, tuple[int, int]] = field(default_factory=dict)
+    drives: dict[str, str] = field(default_factory=dict)  # list -> its drives, ``day vs night`` (drives_said)
 
     def as_dict(self) -> dict:
         return {"pair_lists": {name: [r.as_dict() for r in rows] for name, rows in self.results.items()},
                 "skipped_pair_lists": self.skipped,
-                "held_out": {name: {"pairs": n, "of": total} for name, (n, total) in self.held_out.items()}}
+                "held_out": {name: {"pairs": n, "of": total} for name, (n, total) in self.held_out.items()},
+                "drives": self.drives}
+
+    def title(self, pair_list: str) -> str:
+        """A pair list as a figure's title names it: ``day vs night (pair list day)``; the list's name alone where
+        the table names no drives (a list is named after its query file, which says half of a cross-drive run)."""
+        drives = self.drives.get(pair_list)
+        return f"{drives} (pair list {pair_list})" if drives else pair_list
+
+
+def drives_said(rows: pa.Table) -> str | None:
+    """``day vs night`` (query drives vs reference drives of the rows), ``loop, within one drive``, or None where
+    the rows name no drives."""
+    if "query_drive" not in rows.column_names or "reference_drive" not in rows.column_names:
+        return None
+    query = _ordered_unique(rows.column("query_drive").to_pylist())
+    reference = _ordered_unique(rows.column("reference_drive").to_pylist())
+    if not query or not reference:
+        return None
+    if query == reference and len(query) == 1:
+        return f"{query[0]}, within one drive"
+    return f"{', '.join(query)} vs {', '.join(reference)}"
 
     @property
     def in_sample(self) -> bool:
@@ -182,6 +204,9 @@ def evaluate(table: pa.Table, models: Mapping[str, Verifier] | None = None,
             ))
         if rows_of_list:
             out.results[pair_list] = rows_of_list
+            drives = drives_said(list_rows)
+            if drives is not None:
+                out.drives[pair_list] = drives
         else:
             out.skipped.append(pair_list)
     return out
@@ -199,7 +224,8 @@ def list_heading(evaluation: Evaluation, pair_list: str) -> str:
     """``night (30+ / 30- pairs)``, with the held-out part and the in-sample columns said."""
     rows = evaluation.results[pair_list]
     n_pos, n_neg = rows[0].scores.n_positive, rows[0].scores.n_negative
-    notes = [f"{n_pos} positive, {n_neg} negative pairs"]
+    notes = ([evaluation.drives[pair_list]] if pair_list in evaluation.drives else []) + \
+        [f"{n_pos} positive, {n_neg} negative pairs"]
     if pair_list in evaluation.held_out:
         n, total = evaluation.held_out[pair_list]
         notes.append(f"the {n} of {total} pairs held out from training by train --holdout")
@@ -246,7 +272,7 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, title: str = "Veri
     paths = figure_paths(out_dir, list(evaluation.results))
     for pair_list, rows in evaluation.results.items():
         path = paths[pair_list]
-        save_pr_figure(rows, path, title=f"PR curves, {pair_list}")
+        save_pr_figure(rows, path, title=f"PR curves, {evaluation.title(pair_list)}")
         figures.append(path)
     with atomic_output(out_dir / "results.md", "w") as (_tmp, handle):
         handle.write(f"# {title}\n\nPercent, one decimal. Scored by: "

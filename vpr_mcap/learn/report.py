@@ -71,7 +71,7 @@ def evaluation_tables(evaluation: Evaluation) -> list[Table]:
         by_kind: dict[str, list[str]] = {}
         for name, r in zip(names, rows, strict=True):
             by_kind.setdefault(r.scored_by, []).append(name)
-        title = f"{pair_list} ({rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-), percent"
+        title = f"{evaluation.title(pair_list)}: {rows[0].scores.n_positive}+ / {rows[0].scores.n_negative}-, percent"
         if pair_list in evaluation.held_out:
             title += ", the part held out by train --holdout"
         caption = "; ".join(f"{', '.join(cols)}: {SCORED_BY.get(kind, kind + ' score')}"
