@@ -215,6 +215,25 @@ def test_off_a_terminal_progress_is_plain_lines_and_nothing_wraps(drives, tmp_pa
     assert err[-1] == f"wrote {out}: " + err[-1].split(": ", 1)[1] and len(err[-1]) > 160  # one line
 
 
+def test_plain_progress_says_the_time_a_step_has_left_at_its_rate_so_far(monkeypatch):
+    """The demo's progress lines gave no idea of how long a step would take; now each says its time left."""
+    from vpr_mcap import cli_support
+
+    now = [100.0]
+    monkeypatch.setattr(cli_support.time, "monotonic", lambda: now[0])
+    said: list[str] = []
+    progress = cli_support._PlainProgress(said.append, "demo", 0.0)
+    for t, done in ((105.0, 0), (115.0, 10), (125.0, 20), (130.0, 50)):
+        now[0] = t
+        progress("annotate day", done, 50)
+    assert said == ["demo annotate day: 0/50 (0 %), 5 s",  # nothing done yet: no rate, no guess
+                    "demo annotate day: 10/50 (20 %), 15 s, about 40 s left",  # 10 in 10 s since the step began
+                    "demo annotate day: 20/50 (40 %), 25 s, about 30 s left",
+                    "demo annotate day: 50/50 (100 %), 30 s"]
+    assert cli_support.time_left(600.0, 1, 4) == ", about 30 min left"
+    assert cli_support.time_left(1.0, 3, None) == ""
+
+
 # ---------------------------------------------------------------- outputs: one policy, checked before any work
 
 

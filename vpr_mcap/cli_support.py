@@ -100,17 +100,29 @@ def _console(stderr: bool) -> Console:
     return Console(stderr=stderr, width=100_000, soft_wrap=True, no_color=True)
 
 
+def time_left(elapsed: float, done: int, total: int | None) -> str:
+    """``, about 40 s left`` of a step ``done`` of ``total`` into it after ``elapsed`` seconds, at its rate so far
+    (nothing before its first item is done, or where the total is unknown)."""
+    if not total or done <= 0 or done >= total:
+        return ""
+    left = elapsed / done * (total - done)
+    return f", about {left:.0f} s left" if left < 90 else f", about {left / 60:.0f} min left"
+
+
 class _PlainProgress:
-    """Progress for logs and pipes: a plain line at most every ``interval`` seconds, and when a step ends."""
+    """Progress for logs and pipes: a plain line at most every ``interval`` seconds, and when a step ends; the
+    time the step has left at its rate so far."""
 
     def __init__(self, say: Callable[[str], None], label: str, interval: float) -> None:
         self.say, self.label, self.interval = say, label, interval
         self.start = time.monotonic()
         self.last: dict[str, float] = {}
+        self.began: dict[str, float] = {}  # when each step was first called
         self.finished: set[str] = set()
 
     def __call__(self, step: str, done: int, total: int | None) -> None:
         now = time.monotonic()
+        self.began.setdefault(step, now)
         ended = total is not None and done >= total
         if step in self.finished or (not ended and now - self.last.get(step, self.start) < self.interval):
             return
@@ -122,7 +134,7 @@ class _PlainProgress:
             self.finished.add(step)
         amount = f"{done}/{total} ({100 * done / max(total, 1):.0f} %)" if total else f"{done}"
         name = f"{self.label} {step}".strip() if step != self.label else self.label
-        self.say(f"{name}: {amount}, {now - self.start:.0f} s")
+        self.say(f"{name}: {amount}, {now - self.start:.0f} s{time_left(now - self.began[step], done, total)}")
 
 
 class _StepBars:
@@ -228,9 +240,17 @@ class Ui:
         if self.quiet:
             yield lambda *_: None
         elif self.err.is_terminal:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
-            columns = (TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+            columns = (TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                       TextColumn("left"), TimeRemainingColumn())
             with Progress(*columns, console=self.err, transient=True) as bar:
                 yield _StepBars(bar)
         else:
