@@ -223,7 +223,8 @@ def demo_table(root: Path) -> list[dict]:
     from vpr_mcap.demo import TEST_LIST, DemoConfig, run_demo
 
     result = run_demo(root, DemoConfig(frames=12, matching=MatchingConfig(matcher="sift", ransac_method="paper"),
-                                       pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG)))
+                                       pairs=PairSelectionConfig(positive_radius_m=POS, negative_radius_m=NEG),
+                                       loop_frames=0))  # the loop trains no model: the held-out table is the same
     return [{"method": r.method, **{k: _finite(float(v)) for k, v in r.scores.as_dict().items()}}
             for r in result.evaluation.results[TEST_LIST]]
 

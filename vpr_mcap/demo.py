@@ -1,11 +1,20 @@
 """``vpr-mcap demo``: the whole pipeline on a synthetic street, offline, in a few minutes.
 
 Synthesise a day and a night traversal of one street (different seeds, the night one driven 2 m to the
-right), convert both, annotate day (query) against night (reference) with automatic pairs and the default
-matcher, export, train the linear SVMs and a verifier on our own pipeline's features (``M+verifier``:
+right), convert both, annotate day (query) against night (reference) with automatic pairs and the demo's
+matcher (SIFT: the quick setting; ``--matcher auto`` for the best one available offline, the full setting),
+export, train the linear SVMs and a verifier on our own pipeline's features (``M+verifier``:
 calibrated logistic regression on log counts, ICP pose and RMSE, inlier ratio, matched 3-D points and
 depth coverage) on the pairs of the first part of the street, and evaluate every method on the pairs of
 the rest (held out). The features the paper did not have are also summarised per class.
+
+Loop closures within one drive: a third traversal drives a loop (``synth --loop-m``) and comes back past where
+it started; it is annotated against itself (frames at least :data:`LOOP_MIN_GAP_S` apart), its pairs are a
+further held-out list (``loop``) of the table, and the verifier trained on day against night scores them
+without matching again (:func:`vpr_mcap.score.score_file`): how many revisits it accepted, and whether rightly.
+
+Before any work it says what it will run and about how long that takes on 2 cores of an AVX2 CPU
+(:func:`expected_seconds`, from measured costs); the progress lines give the time left of each step.
 
 What the INS smoothing changes: a second annotate run with raw INS (``smoothing="none"``) reuses the
 first run's matches (they depend on the images only), so only the 3-D points and ICP differ; its full
@@ -15,6 +24,7 @@ variant is evaluated beside the others as ``<matcher>+icp+yolo+ransac@raw-ins``.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import shutil
 from collections.abc import Callable, Sequence
@@ -40,7 +50,7 @@ from vpr_mcap.io.reader import iter_messages
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.io.synthesizers import synthesizer, synthetic_check, synthetic_config
 from vpr_mcap.learn.evaluate import Evaluation, write_report
-from vpr_mcap.learn.export import export_table
+from vpr_mcap.learn.export import ExportConfig, export_table
 from vpr_mcap.learn.heldout import split_by_place
 from vpr_mcap.learn.plots import pr_figure_path
 from vpr_mcap.learn.protocol import Split, VerifierSearch, run_protocol
@@ -49,15 +59,21 @@ from vpr_mcap.learn.select import Candidate
 from vpr_mcap.learn.train import TrainConfig, select_rows, table_columns
 from vpr_mcap.matching import FrameCache, FrameMatchingStage, FrameResult, MatchingConfig, PairMatchResult
 from vpr_mcap.matching.pipeline import announce
-from vpr_mcap.text import count
-from vpr_mcap.timing import Timer
+from vpr_mcap.score import ScoreReport, score_file
+from vpr_mcap.text import NOTICE, count
+from vpr_mcap.timing import Timer, process_seconds
+from vpr_mcap.verifier.columns import ACCEPT
 from vpr_mcap.verifier.features import feature_values, parse_feature
 from vpr_mcap.view.layout import how_to_open, write_foxglove_layout
 
 pc: Any = pyarrow.compute  # Arrow makes its compute functions at import: pyarrow's stubs name none of them
+log = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int | None], None]
-TRAIN_LIST, TEST_LIST, GAP_LIST = "street-start", "street-end", "street-gap"
+TRAIN_LIST, TEST_LIST, GAP_LIST, LOOP_LIST = "street-start", "street-end", "street-gap", "loop"
+QUICK_MATCHER = "sift"  # the quick setting's matcher: OpenCV on any CPU, no network, seconds a drive
+LOOP_M = 40.0  # the loop drive's circuit: 40 m out, 40 m back (a lap 91 m, 11.4 s at 8 m/s)
+LOOP_MIN_GAP_S = 5.0  # its pairs: frames at least this far apart in time (a revisit, not the frame before)
 PAIR_PICTURES = 3  # held-out query frames whose pair images the demo writes as PNG
 RAW_INS_SUFFIX = "@raw-ins"  # method suffix of the raw-INS comparison variant
 
@@ -78,7 +94,8 @@ class DemoConfig:
     frames: int = setting(50, ge=8, help="camera frames per synthetic traversal (2 m apart)")
     image_size: tuple[int, int] = setting((320, 240), check=synthetic_check("image_size"),
                                           help="WxH of the synthetic camera")
-    matching: MatchingConfig = field(default_factory=MatchingConfig)  # annotate's method, RANSAC, device, precision
+    # annotate's method, RANSAC, device, precision; the quick setting's matcher (matcher "auto": the full setting)
+    matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(matcher=QUICK_MATCHER))
     sync: SyncConfig = field(default_factory=SyncConfig)  # annotate's INS smoothing under the submap
     workers: int = setting(1, ge=1, help="processes running annotate's frame and pair passes, each with its own model "
                                          "and cores/N torch threads (same output)")  # annotate/executors.py
@@ -87,6 +104,9 @@ class DemoConfig:
     night_lateral_offset_m: float = 2.0  # a viewpoint change on top of the illumination change
     train_fraction: float = setting(0.5, gt=0, lt=1)  # pairs whose query lies in this first part train the SVMs
     compare_raw_ins: bool = True  # also evaluate the full variant with raw INS (a cheap second pass)
+    loop_frames: int = setting(56, ge=0, help="camera frames of the loop drive (0: none), 2 m apart: 56 drive its "
+                                              "91 m circuit once and 21 m of it again")
+    loop_seed: int = setting(3, check=synthetic_check("seed"))
     # Positives up to 4 m apart, hard negatives from 8 m on the same street: close enough that the views
     # overlap and match counts alone confuse them, which is what the geometric features are for. (With
     # negatives >= 10 m every method scores 100 % on this street and the table says nothing.)
@@ -114,9 +134,11 @@ class DemoResult:
     choices: list[str] = field(default_factory=list)  # the method and detector it ran, and why (matching.choice_lines)
     pair_pictures: list[Path] = field(default_factory=list)  # a few held-out frames' pair images, PNG, in report/
     layout: Path | None = None  # the Foxglove layout (view/layout.py), beside the annotated MCAP
+    loop: LoopClosures | None = None  # the loop drive's pairs and what the verifier decided on them
 
     def summary(self, seconds: float) -> str:
-        """What the demo did and where to look (``seconds``: the whole run, wall)."""
+        """What the demo did and where to look (``seconds``: the whole run, wall; and since the process started,
+        which adds the imports and start-up)."""
         a = self.annotate_report
         lines = ["3-D points from the fixed-lag-smoothed INS (annotate's default); @raw-ins: the same pairs and "
                  "matches with raw INS (--smoothing none)"] if self.raw_ins_annotated is not None else []
@@ -126,8 +148,11 @@ class DemoResult:
         rrd = annotated.with_name("day-night.rrd")
         lines += [f"{count(a.n_pairs, 'pair')} ({a.n_positive}+ / {a.n_negative}-) with {a.method}; SVMs and verifier "
                   f"trained on the first half of the street, evaluated on the rest; {seconds:.0f} s in all ({steps}; "
-                  f"annotate {a.pairs_per_s:.2f} pairs/s)",
-                  f"annotated MCAP: {annotated}"]
+                  f"annotate {a.pairs_per_s:.2f} pairs/s), {process_seconds():.0f} s since the process started "
+                  "(imports and start-up included)"]
+        if self.loop is not None:
+            lines += self.loop.lines()
+        lines.append(f"annotated MCAP: {annotated}")
         if self.layout is not None:
             lines.append(f"  in Foxglove:  open it, then Layouts > Import from file: {self.layout.resolve()}")
         lines += [f"  in Rerun:     vpr-mcap view {annotated} -o {rrd} && {how_to_open(rrd)}",
@@ -140,9 +165,94 @@ class DemoResult:
     def as_dict(self) -> dict[str, Any]:
         """What was written and measured, as JSON values."""
         a = self.annotate_report
-        return {"written": [str(self.annotated), str(self.features), *map(str, self.report_files)],
+        loop = [] if self.loop is None else [str(self.loop.annotated), str(self.loop.scored)]
+        return {"written": [str(self.annotated), str(self.features), *map(str, self.report_files), *loop],
                 "output": str(self.out_dir), "n_pairs": a.n_pairs, "method": a.method, "seconds": self.seconds,
-                "pairs_per_s": a.pairs_per_s, "feature_summary": self.feature_summary, **self.evaluation.as_dict()}
+                "pairs_per_s": a.pairs_per_s, "feature_summary": self.feature_summary,
+                "loop": None if self.loop is None else self.loop.as_dict(), **self.evaluation.as_dict()}
+
+
+@dataclass
+class LoopClosures:
+    """The loop drive annotated against itself, and the verifier's decisions on its pairs (scored without matching
+    again): the revisits found (labelled the same place by the INS) and how many of them it accepted."""
+
+    annotated: Path
+    scored: Path
+    report: AnnotateReport
+    decisions: ScoreReport
+    radius_m: float  # positives within this INS distance
+
+    def lines(self) -> list[str]:
+        d, a = self.decisions, self.report
+        accepted, right = d.decisions.get(ACCEPT, 0), d.accepted_labels.get(1, 0)
+        return [f"loop closures within one drive: {count(a.n_pairs, 'pair')} of the loop drive at least "
+                f"{LOOP_MIN_GAP_S:g} s apart, {a.n_positive} of them revisits (within "
+                f"{self.radius_m:g} m by the INS); the verifier accepted {accepted}, {right} of them revisits "
+                f"({'all right' if accepted == right else f'{accepted - right} wrong'}), found {right} of the "
+                f"{a.n_positive}; scored without matching again: {self.scored.resolve()}"]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"annotated": str(self.annotated), "scored": str(self.scored), "pairs": self.report.n_pairs,
+                "revisits": self.report.n_positive, **self.decisions.as_dict()}
+
+
+@dataclass(frozen=True)
+class StepCosts:
+    """What a matcher's annotate costs, wall seconds on 2 cores of an AVX2 CPU: per frame (features, submap,
+    depth) and per pair (match, RANSAC, ICP), at the demo's 320x240."""
+
+    frame_s: float
+    pair_s: float
+
+
+# Measured on 2 cores capped at AVX2 (tests/cpu_emulation.py), 320x240, with two other jobs running (load 2.5 to
+# 3.7): the demo's own step times with SIFT (41 s in all), and annotate --matcher aliked-lightglue --max-pairs 40
+# on the demo's day and night drives (63 frames in 17 s, 40 pairs in 23 s of work). ORB is not measured: as SIFT.
+SYNTH_S_PER_FRAME = 0.14  # synthesise and convert one 320x240 frame with its scans (scales with the pixels)
+STEP_COSTS = {"sift": StepCosts(0.12, 0.01), "orb": StepCosts(0.12, 0.01),
+              "aliked-lightglue": StepCosts(0.27, 0.60)}
+UNMEASURED = StepCosts(0.27, 0.60)  # a matcher not measured (superpoint-superglue, disk-lightglue): as ALIKED
+RAW_INS_SHARE = 0.15  # the raw-INS pass reuses the matches: depth and ICP only (2 s of the 13 s annotate)
+LEARN_S = 5.0  # export, train, evaluate, report, pictures, scoring the loop; and the process's start-up
+
+
+def expected_pairs(frames: int, pairs: PairSelectionConfig, revisits: float = 1.0) -> int:
+    """About how many automatic pairs ``frames`` query frames give: each its positives (the fraction ``revisits``
+    of the frames has a same place to pair with) and negatives."""
+    return int(frames * (revisits * pairs.positives + pairs.hard_negatives + pairs.random_negatives))
+
+
+def expected_seconds(cfg: DemoConfig, method: str) -> float:
+    """About how long the demo takes on 2 cores of an AVX2 CPU with nothing else running, from measured costs."""
+    costs = STEP_COSTS.get(method, UNMEASURED)
+    pixels = cfg.image_size[0] * cfg.image_size[1] / (320 * 240)
+    frames = 2 * cfg.frames + cfg.loop_frames
+    annotate = cfg.frames * 2 * costs.frame_s + expected_pairs(cfg.frames, cfg.pairs) * costs.pair_s
+    raw_ins = RAW_INS_SHARE * annotate if cfg.compare_raw_ins else 0.0
+    lap_frames = (2 * LOOP_M + 11.0) / 2.0  # frames 2 m apart; the second lap's frames revisit the first's
+    revisits = max(cfg.loop_frames - lap_frames, 0) * 2 / max(cfg.loop_frames, 1)
+    loop = (cfg.loop_frames * costs.frame_s + expected_pairs(cfg.loop_frames, cfg.pairs, revisits) * costs.pair_s
+            if cfg.loop_frames else 0.0)
+    return pixels * (SYNTH_S_PER_FRAME * frames + annotate + raw_ins + loop) + LEARN_S
+
+
+def minutes(seconds: float) -> str:
+    """``about 2 min`` (``under a minute`` below 60 s)."""
+    return "under a minute" if seconds < 60 else f"about {max(1, round(seconds / 60))} min"
+
+
+def setting_line(cfg: DemoConfig, method: str) -> str:
+    """What the demo will run and about how long it takes, said before any work; and the other setting."""
+    size = f"{cfg.image_size[0]}x{cfg.image_size[1]}"
+    loop = f" and a {cfg.loop_frames}-frame loop" if cfg.loop_frames else ""
+    line = (f"demo: {method} on two {cfg.frames}-frame drives (day, night){loop} at {size}: "
+            f"{minutes(expected_seconds(cfg, method))} on 2 cores of an AVX2 CPU with nothing else running "
+            "(the progress lines say the time left)")
+    if method == QUICK_MATCHER and cfg.matching.matcher == QUICK_MATCHER:
+        line += ("; the quick setting. The full setting, the best matcher available offline: vpr-mcap demo "
+                 f"--matcher auto ({minutes(expected_seconds(cfg, 'aliked-lightglue'))} with aliked-lightglue)")
+    return line
 
 
 class ReusedMatches(FrameMatchingStage):
@@ -222,13 +332,18 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
         raise InputError("--matcher", str(exc)) from None
     announce(stage)
 
+    log.log(NOTICE, setting_line(cfg, stage.method.name))
+
     clock = Timer()
     drives, street = {}, synthesizer()
-    for name, seed, condition, offset in (("day", cfg.day_seed, "day", 0.0),
-                                          ("night", cfg.night_seed, "night", cfg.night_lateral_offset_m)):
-        synth = synthetic_config(frames=cfg.frames, condition=condition, seed=seed, lateral_offset=offset,
-                                 image_size=cfg.image_size)
-        tick(f"synth {name}", 0, cfg.frames)
+    traversals = [("day", cfg.frames, dict(condition="day", seed=cfg.day_seed)),
+                  ("night", cfg.frames, dict(condition="night", seed=cfg.night_seed,
+                                             lateral_offset=cfg.night_lateral_offset_m))]
+    if cfg.loop_frames:
+        traversals.append(("loop", cfg.loop_frames, dict(condition="day", seed=cfg.loop_seed, loop_m=LOOP_M)))
+    for name, frames, options in traversals:
+        synth = synthetic_config(frames=frames, image_size=cfg.image_size, **options)
+        tick(f"synth {name}", 0, frames)
         folder = street.write(out / "traversals", synth, lambda d, n, s=f"synth {name}": tick(s, d, n), overwrite=True)
         drives[name] = out / f"{name}.mcap"
         tick(f"convert {name}", 0, None)
@@ -250,18 +365,31 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
                      executor=passes)
         seconds["annotate raw INS"] = clock.lap()
 
+    loop_annotated = None
+    if cfg.loop_frames:  # loop closures: the loop drive against itself, revisits only
+        loop_annotated = out / "loop.vpr.mcap"
+        loop_cfg = dataclasses.replace(acfg, pairs=dataclasses.replace(cfg.pairs, min_gap_s=LOOP_MIN_GAP_S))
+        with make_executor(ExecutorConfig(workers=cfg.workers)) as passes:
+            loop_report = annotate(drives["loop"], loop_annotated, None, config=loop_cfg, progress=tick, stage=stage,
+                                   executor=passes)
+        seconds["annotate loop"] = clock.lap()
+
     tick("export, train, evaluate", 0, 1)
     table = export_table([annotated])
     full = report.method + STAGE_METHOD_SUFFIX["ransac"]
     if raw_annotated is not None:
         table = pa.concat_tables([table, raw_ins_rows(export_table([raw_annotated]), full)])
     table = split_pair_lists(table, cfg.train_fraction)
+    if loop_annotated is not None:  # a further held-out list: no model sees it in training
+        loop_rows = export_table([loop_annotated], ExportConfig(pair_list=LOOP_LIST))
+        table = pa.concat_tables([table, loop_rows.select(table.column_names).cast(table.schema)])
     features = write_table(table, out / "features.parquet")
     geometric = [report.method + suffix for suffix in STAGE_METHOD_SUFFIX.values()]
     geometric += [full + RAW_INS_SUFFIX] if raw_annotated is not None else []
     verifier = VerifierSearch(full, report.method + "+verifier",
                               (Candidate("demo", VERIFIER_FEATURES, TrainConfig(kind=VerifierKind.LOGISTIC)),))
-    result = run_protocol(table, [Split("demo", (TRAIN_LIST,), (TEST_LIST,))], geometric, source=features,
+    tests = (TEST_LIST, LOOP_LIST) if loop_annotated is not None else (TEST_LIST,)
+    result = run_protocol(table, [Split("demo", (TRAIN_LIST,), tests)], geometric, source=features,
                           verifiers=(verifier,))
     models_dir = out / "models"
     shutil.rmtree(models_dir, ignore_errors=True)
@@ -273,6 +401,12 @@ def run_demo(out_dir: str | Path, config: DemoConfig | None = None, progress: Pr
     layout = write_foxglove_layout(out / "foxglove-layout.json")
     tick("export, train, evaluate", 1, 1)
     seconds["learn"] = clock.lap()
+    loop = None
+    if loop_annotated is not None:  # the verifier's decisions on the loop's pairs, without matching them again
+        scored = out / "loop.scored.vpr.mcap"
+        decisions = score_file(loop_annotated, models_dir / f"{verifier.name}.json", scored)
+        loop = LoopClosures(loop_annotated, scored, loop_report, decisions, cfg.pairs.positive_radius_m)
+        seconds["score loop"] = clock.lap()
     return DemoResult(out, annotated, features, files + pictures + [layout], pr_figure_path(out / "report", TEST_LIST),
                       result.evaluation, report, seconds, summarise_features(table, full, TEST_LIST), raw_annotated,
-                      stage.choices, pictures, layout)
+                      stage.choices, pictures, layout, loop)

@@ -40,3 +40,10 @@ class Timer:
         seconds = self.seconds
         self.restart()
         return seconds
+
+
+def process_seconds() -> float:
+    """Wall seconds since this process started (its imports and start-up too: what ``time`` measures of it)."""
+    import psutil
+
+    return time.time() - psutil.Process().create_time()
