@@ -13,6 +13,7 @@ import typer
 
 from vpr_mcap.choices import Protocol
 from vpr_mcap.cli_options import (
+    TOPIC_HELP,
     AnnotateOptions,
     ConvertOptions,
     DemoOptions,
@@ -22,7 +23,9 @@ from vpr_mcap.cli_options import (
     SubmapOptions,
     SynthOptions,
     TrainOptions,
+    VerifyOptions,
     ViewOptions,
+    topics_given,
 )
 from vpr_mcap.cli_support import Ui, command, names_option, run_app, shown_size, split_names, table, topic_table
 from vpr_mcap.memory import skip_exit_collections, tune_for_batch_job
@@ -97,14 +100,15 @@ def convert_cmd(
 
 
 @command(app, "info", writes=False, reads_mcap=True)
-def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file")) -> dict:
-    """Topics, schemas, message counts, rates, time range and metadata of an MCAP file (its CRCs checked)."""
-    from vpr_mcap.io.info import describe
+def info_cmd(ui: Ui, path: Path = typer.Argument(..., help="MCAP file or rosbag2 folder"),
+             topic: list[str] | None = typer.Option(None, "--topic", metavar="ROLE=TOPIC", help=TOPIC_HELP)) -> dict:
+    """Topics, schemas, message counts, rates, time range and metadata of a drive (its CRCs checked), and the topic
+    each role would take and why."""
+    from vpr_mcap.io.info import describe_drive
 
-    info = describe(path)
+    info = describe_drive(path, topics_given(topic))
     if not ui.json:
-        ui.result(info.headline(), topic_table(("topic", "schema", "count", "Hz", "span (s)"), info.channel_rows()),
-                  *info.metadata_lines())
+        ui.result(*info.lines(topic_table))
     return info.to_dict()
 
 
@@ -128,18 +132,18 @@ def plugins_cmd(ui: Ui) -> dict:
 @command(app, "submap", reads_mcap=True, reads_messages=True)
 def submap_cmd(
     ui: Ui,
-    drive: Path = typer.Argument(..., help="drive MCAP written by `vpr-mcap convert`"),
+    drive: Path = typer.Argument(..., help="drive: an MCAP file or a rosbag2 folder"),
     output: Path = typer.Option(..., "-o", "--output", help="output MCAP: the input plus /vpr/submap"),
     every: int = typer.Option(1, "--every", min=1, help="publish the submap of every N-th camera frame"),
     options: SubmapOptions = SubmapOptions(),
 ) -> dict:
-    """Add the rolling LMS-front submap of selected frames (foxglove.PointCloud, camera frame) on /vpr/submap."""
+    """Add the rolling LiDAR submap of selected frames (a point cloud in the camera frame) on /vpr/submap."""
     from vpr_mcap.processors.submap import add_submap
 
     cfg = options.config()
     ui.output(output, inputs=[drive])
     with ui.bar("submap") as update:  # progress in seconds of log time
-        report = add_submap(drive, output, cfg, every, update, ui.problems())
+        report = add_submap(drive, output, cfg, every, update, ui.problems(), options.topics())
     ui.say(report.summary())
     ui.detail(f"  radius {cfg.submap_radius_m} m, smoothing {cfg.smoothing}, every {every} frame(s); "
               f"{report.seconds:.2f} s")
@@ -150,7 +154,8 @@ def submap_cmd(
 @command(app, "annotate", reads_mcap=True, reads_messages=True)
 def annotate_cmd(
     ui: Ui,
-    drive: Path = typer.Argument(..., help="query drive (MCAP from 'vpr-mcap convert')"),
+    drive: Path = typer.Argument(..., help="query drive: an MCAP file (vpr-mcap convert, any ROS 2 / ROS 1 / Foxglove "
+                                           "log) or a rosbag2 folder"),
     output: Path = typer.Option(..., "-o", "--output", help="annotated MCAP to write (e.g. drive.vpr.mcap)"),
     reference: Path | None = typer.Option(None, "--reference", help="reference drive (default: DRIVE, revisits)"),
     pairs: Path | None = typer.Option(None, "--pairs", help="pair list (CSV or EE5346 text; default: automatic)"),
@@ -189,6 +194,37 @@ def score_cmd(
     return {"written": [str(output)], **report.as_dict()}
 
 
+@command(app, "verify", writes=False, reads_mcap=True)
+def verify_cmd(
+    ui: Ui,
+    query: str = typer.Argument(..., help="query frame: an image file (with --K) or DRIVE.mcap@LOG_TIME_NS"),
+    reference: str = typer.Argument(..., help="reference frame, as the query"),
+    model: Path = typer.Option(..., "--model", help="verifier JSON, or a folder of them ('vpr-mcap train')"),
+    method: str | None = typer.Option(None, "--method", help="the model of this method variant in a --model folder "
+                                                             "(e.g. sift+icp+yolo+ransac)"),
+    intrinsics: str | None = typer.Option(None, "--K", help="fx,fy,cx,cy of both image files, or a file (.npy 3x3, "
+                                                            "or text of 4 or 9 numbers)"),
+    intrinsics_r: str | None = typer.Option(None, "--K-r", help="the reference image's, when it differs"),
+    points_q: Path | None = typer.Option(None, "--points-q", help="query LiDAR points: .npy (N, 3) metres, optical "
+                                                                  "frame (x right, y down, z forward)"),
+    points_r: Path | None = typer.Option(None, "--points-r", help="reference LiDAR points, as --points-q"),
+    depth_q: Path | None = typer.Option(None, "--depth-q", help="query depth image: 16-bit PNG of mm, or .npy metres"),
+    depth_r: Path | None = typer.Option(None, "--depth-r", help="reference depth image, as --depth-q"),
+    bonnet_rows: int = typer.Option(0, "--bonnet-rows", min=0, help="bottom rows of the image files to cut (a "
+                                                                    "vehicle's bonnet)"),
+    options: VerifyOptions = VerifyOptions(),
+) -> dict:
+    """Verify one pair of frames: decision, probability, match counts, ICP pose (docs/api.md; --json for all)."""
+    from vpr_mcap.api.files import FrameFiles, verify_files
+
+    verdict = verify_files(FrameFiles(query, intrinsics, points_q, depth_q, bonnet_rows),
+                           FrameFiles(reference, intrinsics_r or intrinsics, points_r, depth_r, bonnet_rows),
+                           model, method, options.config())
+    if not ui.json:
+        ui.result(verdict.line())
+    return verdict.as_dict()
+
+
 @command(app, "batch", reads_mcap=True, reads_messages=True)
 def batch_cmd(
     ui: Ui,
@@ -204,7 +240,7 @@ def batch_cmd(
     Idempotent: an output made from the same inputs and settings is kept; one made otherwise is refused
     unless --overwrite. A row that fails leaves no output; the others go on, and the exit status is 2."""
     from vpr_mcap.annotate.batch import as_dict, outcome, read_manifest, run_batch
-    from vpr_mcap.annotate.executors import make_executor
+    from vpr_mcap.annotate.executor_choice import make_executor
 
     config, executor = options.config(), execution.config()
     ui.output(output or manifest.parent, container=True, inputs=())  # a folder; its finished outputs stay

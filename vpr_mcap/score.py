@@ -32,6 +32,7 @@ from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_MATCHES, TOPIC_PAIR_FEATU
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, topic_message_counts
+from vpr_mcap.io.sources.source import open_source
 from vpr_mcap.learn.heldout import PAIR_KEY_COLUMNS, trained_mask
 from vpr_mcap.processors.base import Emitted, Processor
 from vpr_mcap.processors.runner import log_time_progress, run_processors
@@ -194,8 +195,9 @@ def score_file(annotated: str | Path, model_path: str | Path, output: str | Path
             log.warning(f"{model_path}: the model was trained on {report.trained_on} of these "
                         f"{count(report.scored, 'pair')}: on them its decisions are its fit, not a test of it "
                         "('vpr-mcap evaluate' scores the pairs it was not trained on)")
-        run = run_processors(annotated, output, [RescoreProcessor(scored)],
-                             progress=log_time_progress(annotated, progress), processor_records=False,
+        source = open_source(annotated, strict=False)  # no role is read: two LiDAR topics are no question here
+        run = run_processors(source, output, [RescoreProcessor(scored)],
+                             progress=log_time_progress(source, progress), processor_records=False,
                              metadata={METADATA_SCORE: {"model_file": str(model_path), **report.record()}},
                              problems=problems, closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})
         report.messages, report.rewritten = run.read, dict(run.emitted)

@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from vpr_mcap import __version__
+from vpr_mcap.annotate.config import AnnotateConfig, default_cache_dir
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.methods import method_stages
-from vpr_mcap.annotate.run import AnnotateConfig, AnnotateReport, annotate, default_cache_dir, run_record
+from vpr_mcap.annotate.run import AnnotateReport, annotate, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file
@@ -154,7 +155,9 @@ def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage
 
 
 def _comparable(record: dict[str, str]) -> dict[str, str]:
-    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc")}
+    """What a finished output must match: not what the run found (its pair count, time, the roles' topics, which
+    follow from the inputs its provenance names)."""
+    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc", "roles")}
 
 
 def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:

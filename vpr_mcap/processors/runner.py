@@ -25,7 +25,8 @@ from typing import Any
 from vpr_mcap.contract import processor_metadata
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
-from vpr_mcap.io.reader import MessageDecoder, RawMessage, copy_metadata, iter_raw_messages, open_reader
+from vpr_mcap.io.raw import RawMessage
+from vpr_mcap.io.sources.source import LogSource, open_source
 from vpr_mcap.io.writer import McapWriter
 from vpr_mcap.processors.base import Emitted, Processor, is_internal
 
@@ -73,7 +74,9 @@ class OrderedOutput:
         if t < self.released_to:
             raise RuntimeError(f"processor {source!r} emitted {emitted.topic} at {t} ns, before {self.released_to} ns "
                                "which it had let pass (its pending_since was wrong)")
-        held = (type(emitted.message), emitted.message.SerializeToString())
+        if self.writer is None:
+            return  # nothing is written: nothing to hold
+        held = self.writer.encode(emitted.message)
         heapq.heappush(self._heap, (t, int(rank), next(self._arrival), False, held, emitted.topic))
 
     def release(self, before_ns: int | None = None) -> None:
@@ -86,8 +89,7 @@ class OrderedOutput:
             if raw:
                 self.writer.write_raw(message)
             else:
-                message_type, data = message
-                self.writer.write_serialized(topic, message_type, data, t)
+                self.writer.write_encoded(topic, message, t)
         if before_ns is not None:
             self.released_to = max(self.released_to, before_ns)
 
@@ -138,19 +140,16 @@ class Chain:
         return {t for p in self.processors for t in p.replaces}
 
 
-def log_time_progress(path: str | Path, progress: Callable[[int, int], None] | None) -> Progress:
-    """A :data:`Progress` that calls ``progress(done, total)`` in seconds of ``path``'s log time (its summary's
-    span; 0 of 0 without one)."""
-    with open_reader(path) as reader:
-        summary = reader.get_summary()
-        stats = summary.statistics if summary else None
-    start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+def log_time_progress(source: LogSource, progress: Callable[[int, int], None] | None) -> Progress:
+    """A :data:`Progress` that calls ``progress(done, total)`` in seconds of ``source``'s log time (its files'
+    statistics; 0 of 0 without them)."""
+    start, end = source.time_range()
     tick = progress or (lambda *_: None)
     return lambda t: tick(int((t - start) / 1e9), int((end - start) / 1e9))
 
 
 def run_processors(
-    input_path: str | Path,
+    drive: str | Path | LogSource,
     output_path: str | Path | None,
     processors: Sequence[Processor],
     copy_input: bool = True,
@@ -160,49 +159,54 @@ def run_processors(
     processor_records: bool = True,
     problems: MessageProblems | None = None,
     closing_metadata: Callable[[], dict[str, dict[str, str]]] | None = None,
+    encoding: str = "protobuf",
 ) -> RunReport:
-    """Stream ``input_path`` once through ``processors`` into ``output_path`` (written atomically).
+    """Stream ``drive`` (a file or a rosbag2 folder, or the drive already opened) once through ``processors`` into
+    ``output_path`` (written atomically). Each processor is bound to the drive first (:meth:`Processor.bind`).
 
     With ``copy_input`` every input message and metadata record is copied unchanged, so the output opens in
     a viewer with the processors' channels over the sensor data. ``output_path=None`` writes nothing (a pass
     for the processors' side effects); ``until()`` true stops the read early. ``metadata`` records are
     written as given; ``processor_records`` adds each processor's own (``vpr_mcap.<name>``); the records
     ``closing_metadata()`` returns are written after the stream (what it found: counts of skipped messages).
+    ``encoding`` is what the processors' messages are written as (``protobuf``, or ``ros2`` for a ROS 2 log).
     A message the processors read that does not decode is skipped through ``problems`` (an error without).
     """
-    input_path = Path(input_path)
-    if output_path is not None and input_path.resolve() == Path(output_path).resolve():
+    source = drive if isinstance(drive, LogSource) else open_source(drive)
+    if output_path is not None and any(f.resolve() == Path(output_path).resolve() for f in source.files.files):
         raise InputError(output_path, "output must differ from the input file")
+    for p in processors:
+        p.bind(source, problems if problems is not None else MessageProblems())
     report = RunReport()
     if output_path is None:
-        _stream(input_path, processors, None, copy_input, progress, until, report, problems)
+        _stream(source, processors, None, copy_input, progress, until, report, problems)
         return report
-    with McapWriter(output_path) as writer:
+    with McapWriter(output_path, encoding=encoding) as writer:
         if copy_input:
-            copy_metadata(input_path, writer)
+            for name, record in source.metadata().items():
+                writer.add_metadata(name, record)
         for name, record in (metadata or {}).items():
             writer.add_metadata(name, record)
         for p in processors if processor_records else ():
             if meta := p.metadata():
                 writer.add_metadata(processor_metadata(p.name), meta)
-        _stream(input_path, processors, writer, copy_input, progress, until, report, problems)
+        _stream(source, processors, writer, copy_input, progress, until, report, problems)
         for name, record in (closing_metadata() if closing_metadata else {}).items():
             writer.add_metadata(name, record)
     return report
 
 
-def _stream(input_path: Path, processors: Sequence[Processor], writer: McapWriter | None, copy_input: bool,
+def _stream(source: LogSource, processors: Sequence[Processor], writer: McapWriter | None, copy_input: bool,
             progress: Progress | None, until: Callable[[], bool] | None, report: RunReport,
             problems: MessageProblems | None) -> None:
     output = OrderedOutput(writer)
     chain = Chain(processors, output, report)
     wanted, replaced = chain.wanted, chain.replaced
-    decode = MessageDecoder(input_path, problems)
-    for raw in iter_raw_messages(input_path, None if copy_input else sorted(wanted)):
+    for raw in source.raw_messages(None if copy_input else sorted(wanted)):
         report.read += 1
         if copy_input and raw.topic not in replaced:
             output.add_raw(raw)
-        if raw.topic in wanted and (message := decode(raw)) is not None:
+        if raw.topic in wanted and (message := source.decode(raw, problems)) is not None:
             chain.dispatch(raw.topic, raw.log_time_ns, message)
         output.release(chain.watermark(raw.log_time_ns))
         if progress is not None:
