@@ -305,3 +305,46 @@ def test_a_bad_message_in_a_bag_is_skipped_naming_topic_and_time_or_with_strict_
                  "sift", *LIDAR, "--cache-dir", str(tmp_path / "cache"), "--strict"]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()[-1:]
     assert line.startswith("error: ") and "ns:" in line and not (tmp_path / "s.vpr.mcap").exists()
+
+
+@pytest.mark.slow  # the bags' fixture converts and annotates two drives
+def test_score_rewrites_the_ros2_pair_features_in_their_ros2_form(bags, tmp_path):
+    """``vpr-mcap score`` on an annotated ROS 2 bag: it reads the /vpr/* messages written in ROS 2 CDR and writes
+    the rescored ones in the same form, on the same channels (one schema a topic), the rest byte for byte; the
+    decisions are those of scoring the same run in protobuf."""
+    a, b = bags["raw image, odometry"]
+    radii = ("--positive-radius", "2", "--negative-radius", "5")  # both classes on a 10 m drive, for train
+    out = _annotate(a, b, tmp_path / "bag.vpr.mcap", tmp_path / "cache", *LIDAR, *radii)
+    proto = _annotate(a, b, tmp_path / "proto.vpr.mcap", tmp_path / "cache", *LIDAR, *radii, "--annotation-encoding",
+                      "protobuf")
+    assert main(["export", str(proto), "-o", str(tmp_path / "f.parquet"), "-q"]) == 0
+    assert main(["train", str(tmp_path / "f.parquet"), "-o", str(tmp_path / "m.json"), "--method", "sift+icp",
+                 "-q"]) == 0
+    scored = {}
+    for name, annotated in (("ros2", out), ("protobuf", proto)):
+        scored[name] = tmp_path / f"{name}.scored.vpr.mcap"
+        assert main(["score", str(annotated), "--model", str(tmp_path / "m.json"), "-o", str(scored[name]),
+                     "-q"]) == 0
+    decisions = {name: [(m.pair_index, m.decision, m.score) for m in _features(path)] for name, path in scored.items()}
+    assert decisions["ros2"] == decisions["protobuf"] and {d for _, d, _ in decisions["ros2"]} - {""}
+
+    def channels(path: Path) -> dict[str, set]:
+        found: dict[str, set] = {}
+        for r in iter_raw_messages(path):
+            found.setdefault(r.topic, set()).add((r.message_encoding, r.schema.name if r.schema else ""))
+        return found
+
+    assert channels(scored["ros2"]) == channels(out)  # the same topics, each in its one encoding and schema
+    assert channels(out)["/vpr/pair_features"] == {("cdr", "vpr_mcap_msgs/msg/PairFeatures")}
+    kept = [(r.topic, r.log_time_ns, r.data) for r in iter_raw_messages(scored["ros2"])
+            if r.topic not in ("/vpr/pair_features", "/vpr/matches")]
+    assert kept == [(r.topic, r.log_time_ns, r.data) for r in iter_raw_messages(out)
+                    if r.topic not in ("/vpr/pair_features", "/vpr/matches")]
+    with open(scored["ros2"], "rb") as f:  # an independent ROS 2 decoder reads the decisions and the legend
+        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory()])
+        features = [d for _, _, _, d in reader.iter_decoded_messages(topics=["/vpr/pair_features"])]
+        f.seek(0)
+        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory()])
+        legends = [t.text for _, _, _, d in reader.iter_decoded_messages(topics=["/vpr/matches"]) for t in d.texts]
+    assert [(m.pair_index, m.decision) for m in features] == [(i, d) for i, d, _ in decisions["ros2"]]
+    assert any(", accepted" in t or ", rejected" in t for t in legends if t.startswith("pair ")), legends[:4]

@@ -32,7 +32,8 @@ from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_MATCHES, TOPIC_PAIR_FEATU
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, topic_message_counts
-from vpr_mcap.io.sources.source import open_source
+from vpr_mcap.io.sources.source import LogSource, open_source
+from vpr_mcap.io.writer import MESSAGE_CDR
 from vpr_mcap.learn.heldout import PAIR_KEY_COLUMNS, trained_mask
 from vpr_mcap.processors.base import Emitted, Processor
 from vpr_mcap.processors.runner import log_time_progress, run_processors
@@ -153,6 +154,15 @@ class RescoreProcessor(Processor):
         return [Emitted(topic, log_time_ns, out)]
 
 
+def encoding_of(source: LogSource, topics: Iterable[str]) -> str:
+    """What the rescored messages are written as: as the input wrote them (``ros2``: CDR, the ROS 2 form annotate
+    writes into a ROS 2 log; else ``protobuf``), so each topic keeps its one channel and schema."""
+    found = {source.topics[t].type.message_encoding == MESSAGE_CDR for t in topics if t in source.topics}
+    if len(found) > 1:
+        raise InputError(source.path, "its pair features are written in both ROS 2 CDR and protobuf: annotate it again")
+    return "ros2" if found == {True} else "protobuf"
+
+
 def _trained_on(model: Verifier, messages: list[Any]) -> int:
     """How many of ``messages`` (pair features) are pairs the model was fitted on (its training record)."""
     columns = {"query_drive": [m.query_drive or None for m in messages],
@@ -196,7 +206,7 @@ def score_file(annotated: str | Path, model_path: str | Path, output: str | Path
                         f"{count(report.scored, 'pair')}: on them its decisions are its fit, not a test of it "
                         "('vpr-mcap evaluate' scores the pairs it was not trained on)")
         source = open_source(annotated, strict=False)  # no role is read: two LiDAR topics are no question here
-        run = run_processors(source, output, [RescoreProcessor(scored)],
+        run = run_processors(source, output, [RescoreProcessor(scored)], encoding=encoding_of(source, scored),
                              progress=log_time_progress(source, progress), processor_records=False,
                              metadata={METADATA_SCORE: {"model_file": str(model_path), **report.record()}},
                              problems=problems, closing_metadata=lambda: {METADATA_PROBLEMS: problems.record()})

@@ -171,14 +171,16 @@ def _project_ros2_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
     return lambda data: from_ros2(name, data, text)
 
 
-def generic_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
+def generic_decoder(raw: RawMessage, project_output: bool = False) -> Callable[[bytes], Any] | None:
     """A decoder for ``raw``'s channel from the mcap library's decoders of any encoding installed (protobuf,
-    ROS 2 CDR, ROS 1, JSON): what a topic no role takes is decoded with (None when none reads it)."""
+    ROS 2 CDR, ROS 1, JSON): what a topic no role takes is decoded with (None when none reads it). With
+    ``project_output`` (a ``/vpr/*`` topic) the project's ROS 2 form decodes as its protobuf class, as
+    :class:`MessageDecoder` reads it, so a processor over an annotated ROS 2 log (``score``) gets what it gets
+    from a protobuf one."""
+    if project_output and (own := _project_ros2_decoder(raw)) is not None:
+        return own
     if raw.message_encoding == "json":
         return lambda data: json.loads(data)
-    project = _project_ros2_decoder(raw)  # the /vpr/* outputs in ROS 2 as the protobuf classes every reader takes
-    if project is not None:
-        return project
     factories: list[Any] = [DecoderFactory()]
     for module in ("mcap_ros2.decoder", "mcap_ros1.decoder"):
         with contextlib.suppress(ImportError):

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from vpr_mcap.contract import VPR_PREFIX
 from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.io import index
 from vpr_mcap.io.bag import LogFiles, log_files
@@ -58,7 +59,7 @@ class LogSource:
     topics: dict[str, TopicInfo]
     roles: Roles
     _decoders: dict[ChannelType, Decoder | str] = field(default_factory=dict, repr=False)
-    _generic: dict[ChannelType, Any] = field(default_factory=dict, repr=False)
+    _generic: dict[tuple[bool, ChannelType], Any] = field(default_factory=dict, repr=False)  # (/vpr/*?, type)
     # the decoder of each schema object the reader yields (one per file and schema: the hot path keys by identity,
     # the schema held so that its id is not reused)
     _by_schema: dict[tuple[str, int], tuple[Any, Decoder | str]] = field(default_factory=dict, repr=False)
@@ -186,11 +187,13 @@ class LogSource:
     def _generic_decode(self, raw: RawMessage) -> Any:
         from vpr_mcap.io.reader import generic_decoder
 
-        key = ChannelType(raw.message_encoding, raw.schema.name if raw.schema else "",
-                          raw.schema.encoding if raw.schema else "", bytes(raw.schema.data) if raw.schema else b"")
+        ours = raw.topic.startswith(VPR_PREFIX)  # the project's own outputs: in their ROS 2 form too as protobuf
+        key = (ours, ChannelType(raw.message_encoding, raw.schema.name if raw.schema else "",
+                                 raw.schema.encoding if raw.schema else "",
+                                 bytes(raw.schema.data) if raw.schema else b""))
         decoder = self._generic.get(key)
         if decoder is None:
-            decoder = self._generic[key] = generic_decoder(raw)
+            decoder = self._generic[key] = generic_decoder(raw, ours)
         if decoder is None:
             raise UnusableMessage(f"cannot decode {raw.message_encoding!r} messages")
         try:
