@@ -208,6 +208,7 @@ def test_a_configuration_recorded_before_the_choices_were_enums_loads_and_record
     before["pairs"]["max_heading_change_deg"] = 90.0  # added since (issue 31), with its default
     now["sync"].pop("vehicle_frame")
     assert now.pop("topics") == {} and now.pop("annotation_encoding") == "auto"
+    before["pairs"]["max_heading_change_deg"] = 90.0  # added since (issue 31), with its default
     assert now == before  # every other value as recorded, the same strings
     assert to_json(from_dict(AnnotateConfig, json.loads(to_json(config)), received=True)) == to_json(config)
 

@@ -122,7 +122,7 @@ def read_track(drive: str | Path | LogSource, sync: SyncConfig | None = None,
     if len(times) == 0:
         raise InputError(source.path, f"no {image_topic} message lies within the time span of {poses.how}")
     at, _ = track.with_poses(poses.T_world_frame @ track.poses).poses_at(times)
-    rotations = at[:, :3, :3].copy() if poses.oriented else None  # fixes without an IMU: positions only
+    rotations = at[:, :3, :3].copy() if poses.oriented else None  # fixes alone: positions, no heading
     return Track(source.path, times, at[:, :3, 3].copy(), poses, rotations)
 
 

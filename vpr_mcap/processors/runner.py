@@ -140,10 +140,10 @@ class Chain:
         return {t for p in self.processors for t in p.replaces}
 
 
-def log_time_progress(source: LogSource, progress: Callable[[int, int], None] | None) -> Progress:
-    """A :data:`Progress` that calls ``progress(done, total)`` in seconds of ``source``'s log time (its files'
-    statistics; 0 of 0 without them)."""
-    start, end = source.time_range()
+def log_time_progress(drive: str | Path | LogSource, progress: Callable[[int, int], None] | None) -> Progress:
+    """A :data:`Progress` that calls ``progress(done, total)`` in seconds of the drive's log time (its summaries'
+    span; 0 of 0 without one)."""
+    start, end = (drive if isinstance(drive, LogSource) else open_source(drive, strict=False)).time_range()
     tick = progress or (lambda *_: None)
     return lambda t: tick(int((t - start) / 1e9), int((end - start) / 1e9))
 
