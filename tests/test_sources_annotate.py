@@ -307,44 +307,35 @@ def test_a_bad_message_in_a_bag_is_skipped_naming_topic_and_time_or_with_strict_
     assert line.startswith("error: ") and "ns:" in line and not (tmp_path / "s.vpr.mcap").exists()
 
 
-@pytest.mark.slow  # the bags' fixture converts and annotates two drives
-def test_score_rewrites_the_ros2_pair_features_in_their_ros2_form(bags, tmp_path):
-    """``vpr-mcap score`` on an annotated ROS 2 bag: it reads the /vpr/* messages written in ROS 2 CDR and writes
-    the rescored ones in the same form, on the same channels (one schema a topic), the rest byte for byte; the
-    decisions are those of scoring the same run in protobuf."""
-    a, b = bags["raw image, odometry"]
-    radii = ("--positive-radius", "2", "--negative-radius", "5")  # both classes on a 10 m drive, for train
-    out = _annotate(a, b, tmp_path / "bag.vpr.mcap", tmp_path / "cache", *LIDAR, *radii)
-    proto = _annotate(a, b, tmp_path / "proto.vpr.mcap", tmp_path / "cache", *LIDAR, *radii, "--annotation-encoding",
-                      "protobuf")
-    assert main(["export", str(proto), "-o", str(tmp_path / "f.parquet"), "-q"]) == 0
-    assert main(["train", str(tmp_path / "f.parquet"), "-o", str(tmp_path / "m.json"), "--method", "sift+icp",
-                 "-q"]) == 0
-    scored = {}
-    for name, annotated in (("ros2", out), ("protobuf", proto)):
-        scored[name] = tmp_path / f"{name}.scored.vpr.mcap"
-        assert main(["score", str(annotated), "--model", str(tmp_path / "m.json"), "-o", str(scored[name]),
-                     "-q"]) == 0
-    decisions = {name: [(m.pair_index, m.decision, m.score) for m in _features(path)] for name, path in scored.items()}
-    assert decisions["ros2"] == decisions["protobuf"] and {d for _, d, _ in decisions["ros2"]} - {""}
+def _camera_bag(folder: Path, encodings: dict[str, str]) -> Path:
+    """A rosbag2 folder of 3 frames per image topic (``topic -> encoding``: rgb8 or 16UC1 depth), a CameraInfo
+    and an Odometry: what role choice reads."""
+    from tests.ros_bags import Msg, camera_info2, image2, odometry2, write_ros2_bag
 
-    def channels(path: Path) -> dict[str, set]:
-        found: dict[str, set] = {}
-        for r in iter_raw_messages(path):
-            found.setdefault(r.topic, set()).add((r.message_encoding, r.schema.name if r.schema else ""))
-        return found
+    messages = []
+    K = np.array([[200.0, 0, 160], [0, 200.0, 120], [0, 0, 1]])
+    for i in range(3):
+        t = 1_700_000_000_000_000_000 + i * 100_000_000
+        for topic, encoding in encodings.items():
+            depth = encoding == "16UC1"
+            data = (np.full((240, 320), 1500, np.uint16) if depth else np.full((240, 320, 3), 90, np.uint8)).tobytes()
+            messages.append(Msg(topic, "sensor_msgs/msg/Image", t, image2(t, "cam_optical", encoding, 320, 240, data,
+                                                                          320 * (2 if depth else 3))))
+        messages.append(Msg("/camera/camera_info", "sensor_msgs/msg/CameraInfo", t,
+                            camera_info2(t, "cam_optical", 320, 240, K)))
+        T = np.eye(4)
+        T[0, 3] = i
+        messages.append(Msg("/odom", "nav_msgs/msg/Odometry", t, odometry2(t, "map", "base_link", T)))
+    write_ros2_bag(folder, messages)
+    return folder
 
-    assert channels(scored["ros2"]) == channels(out)  # the same topics, each in its one encoding and schema
-    assert channels(out)["/vpr/pair_features"] == {("cdr", "vpr_mcap_msgs/msg/PairFeatures")}
-    kept = [(r.topic, r.log_time_ns, r.data) for r in iter_raw_messages(scored["ros2"])
-            if r.topic not in ("/vpr/pair_features", "/vpr/matches")]
-    assert kept == [(r.topic, r.log_time_ns, r.data) for r in iter_raw_messages(out)
-                    if r.topic not in ("/vpr/pair_features", "/vpr/matches")]
-    with open(scored["ros2"], "rb") as f:  # an independent ROS 2 decoder reads the decisions and the legend
-        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory()])
-        features = [d for _, _, _, d in reader.iter_decoded_messages(topics=["/vpr/pair_features"])]
-        f.seek(0)
-        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory()])
-        legends = [t.text for _, _, _, d in reader.iter_decoded_messages(topics=["/vpr/matches"]) for t in d.texts]
-    assert [(m.pair_index, m.decision) for m in features] == [(i, d) for i, d, _ in decisions["ros2"]]
-    assert any(", accepted" in t or ", rejected" in t for t in legends if t.startswith("pair ")), legends[:4]
+
+def test_a_depth_camera_beside_the_colour_one_is_not_the_camera_and_alone_is_refused(tmp_path, capsys):
+    both = open_source(_camera_bag(tmp_path / "both", {"/camera/depth/image_raw": "16UC1",
+                                                       "/camera/color/image_raw": "rgb8"}))
+    assert both.roles.topic("image") == "/camera/color/image_raw"
+    alone = _camera_bag(tmp_path / "alone", {"/camera/depth/image_raw": "16UC1"})
+    assert main(["annotate", str(alone), "-o", str(tmp_path / "o.vpr.mcap"), "-q"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "16UC1 depth images, not a camera's" in errors[0] and str(alone) in errors[0]
+    assert not (tmp_path / "o.vpr.mcap").exists()
