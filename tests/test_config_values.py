@@ -205,6 +205,7 @@ def test_a_configuration_recorded_before_the_choices_were_enums_loads_and_record
     before = json.loads(RECORDED_BEFORE)
     for key in ("calibration_topic", "image_topic", "lidar_topic", "pose_topic", "tf_static_topic", "vehicle_frame"):
         before["sync"].pop(key)
+    before["pairs"]["max_heading_change_deg"] = 90.0  # added since (issue 31), with its default
     now["sync"].pop("vehicle_frame")
     assert now.pop("topics") == {} and now.pop("annotation_encoding") == "auto"
     before["pairs"]["max_heading_change_deg"] = 90.0  # added since (issue 31), with its default
