@@ -17,7 +17,6 @@ before any work unless ``overwrite``. A row that fails on bad input leaves no ou
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +26,7 @@ from vpr_mcap import __version__
 from vpr_mcap.annotate.config import AnnotateConfig, default_cache_dir
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.methods import method_stages
-from vpr_mcap.annotate.run import AnnotateReport, annotate, annotation_encoding, run_record
+from vpr_mcap.annotate.run import AnnotateReport, annotate, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file
@@ -36,7 +35,6 @@ from vpr_mcap.io.outputs import overlap
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.provenance import provenance_record
 from vpr_mcap.io.reader import list_metadata
-from vpr_mcap.io.sources.source import open_source
 from vpr_mcap.matching import FrameCache, FrameMatchingStage
 from vpr_mcap.matching.cache import CacheStats
 from vpr_mcap.matching.pipeline import announce
@@ -149,10 +147,7 @@ def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage
                      model_path: Path | None) -> dict[str, dict[str, str]]:
     """The metadata a finished output of ``row`` carries, less what only the run knows (pair count, time)."""
     reference = row.reference or row.query
-    # the encoding as annotate records it, resolved for this drive (auto: ROS 2 beside a ROS 2 camera)
-    encoding = annotation_encoding(open_source(row.query, config.topics, strict=False), config.annotation_encoding)
-    record = run_record(dataclasses.replace(config, annotation_encoding=encoding), stage, row.query, reference,
-                        row.pairs, model_path, 0)
+    record = run_record(config, stage, row.query, reference, row.pairs, model_path, 0)
     with verification(False):  # the content ids as stored: no full read of every drive to skip a row
         provenance = provenance_record({"query": (row.query, True), "reference": (reference, True),
                                         "pairs_file": (row.pairs, False), "model": (model_path, False)}, __version__)
