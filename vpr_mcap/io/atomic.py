@@ -30,7 +30,7 @@ from vpr_mcap.io.outputs import (
     commit,
     host,
     make_folders,
-    overwriting,
+    may_replace,
     partial_prefix,
     remove_empty_folders,
 )
@@ -136,7 +136,9 @@ def _writing(target: str | Path, replace: bool | None, make: Callable[[Path], Pa
     target = Path(target)
     check_output(target, folder=folder)
     existed = target.exists() or target.is_symlink()
-    replace = replace if replace is not None else existed or overwriting()
+    if replace is None:  # a command: only with --overwrite (never a file that appeared after its checks); else as found
+        allowed = may_replace(target)
+        replace = existed if allowed is None else allowed
     made: list[Path] = []
     try:
         made = make_folders(target.parent)
@@ -171,8 +173,9 @@ def atomic_output(target: str | Path, mode: str = "wb", replace: bool | None = N
 
     On normal exit the file is flushed, fsynced and renamed to ``target`` (then the folder fsynced); on
     any exception (including KeyboardInterrupt) it is deleted, so no half-written file is left at ``target``.
-    ``replace`` (default: when ``target`` existed at the start, or the command runs with --overwrite) lets
-    the rename replace a file at ``target``; otherwise a file that appeared meanwhile is an error
+    ``replace`` (default: in a command, when it runs with --overwrite or wrote ``target`` itself; in library use,
+    when ``target`` existed at the start) lets the rename replace a file at ``target``; otherwise a file that is
+    there by then, whenever it appeared, is an error
     (:class:`~vpr_mcap.io.outputs.OutputAppeared`). Caches, whose entries are equal whoever writes them, pass True.
     """
     with _writing(target, replace, _partial_file("")) as tmp, open(tmp, mode) as handle:

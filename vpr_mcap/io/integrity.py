@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import require_regular_file
+from vpr_mcap.io.inputs import register_input, require_regular_file
 from vpr_mcap.timing import Timer
 
 log = logging.getLogger(__name__)
@@ -83,6 +83,7 @@ def check_file(path: str | Path) -> FileCheck:
     path = Path(path)
     require_regular_file(path, "MCAP file")  # a pipe cannot be sought: refused with a clear message
     st = path.stat()
+    register_input(path, st)  # every MCAP open comes here first: no output of the run may replace it
     verify = verifying()
     key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, verify)
     found = _checked.get(key) or (_checked.get(key[:-1] + (True,)) if not verify else None)

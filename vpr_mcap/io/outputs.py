@@ -1,12 +1,17 @@
 """What a command may write, checked before any work, and what it wrote, undone when it fails.
 
-* :func:`check_output`: the output can be written (its folder exists or can be made, no file in the way),
-  it is not an existing output unless ``overwrite``, and it is never an input (:func:`overlap`): not the
-  same file (after symlinks and ``..``, or by device and inode: a hard link), not inside an input folder,
-  and, for a folder output, holding no input.
-* :func:`rename_new`: the final rename of a new output, which never replaces a file that appeared
-  meanwhile (``renameat2(RENAME_NOREPLACE)``, else a hard link), so two runs onto one new path cannot
-  silently replace each other's result.
+* :func:`check_output`: the output can be written (its folder exists or can be made, no file in the way, a
+  name the file system and the partial file beside it can hold, UTF-8 text), it is not an existing output
+  unless ``overwrite``, it is never an input (:func:`overlap`): not the same file (after symlinks and ``..``,
+  or by device and inode: a hard link), not inside an input folder, and, for a folder output, holding no
+  input; and what is there is a regular file (:func:`not_replaceable`): ``--overwrite`` never replaces a
+  FIFO, a device, a socket or a symbolic link (``/dev/stdout``, ``/dev/null``), nor takes ``-`` for stdout.
+* :func:`commit`: the final step of every output. It refuses to put a file in place of any input the run
+  opened (:func:`vpr_mcap.io.inputs.register_input`: whatever folder links led there), or of what is not a
+  regular file, checked right before the step; a new output goes in with ``renameat2(RENAME_NOREPLACE)``
+  (else a hard link and an unlink), which never replaces a file that appeared meanwhile, so two runs onto
+  one new path cannot silently replace each other's result. A command replaces only with ``--overwrite``
+  (or a file it wrote itself), never because something appeared at the output after its start.
 * :func:`command_outputs`: one command's run: the outputs it declared (each held by a lock beside it, so a
   second run onto the same output is refused at once, or with --overwrite waits for the first), the folders
   it made, the files it put in place and the ones it replaced. When the command fails (an error or an
@@ -25,12 +30,14 @@ import os
 import re
 import secrets
 import socket
+import stat
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import opened_input
 
 log = logging.getLogger(__name__)
 
@@ -104,13 +111,75 @@ def refuse_overlap(target: str | Path, inputs: Iterable[str | Path | None], fold
         raise InputError(target, f"output {reason}")
 
 
+_SPECIAL = ((stat.S_ISFIFO, "a pipe (FIFO)"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+            (stat.S_ISSOCK, "a socket"))
+# what a partial file's name adds to its output's: ``.<name>.<host>-<pid>.<8 random>.partial<.suffix>`` (the
+# suffix at most ``.parquet``), and what a lock's adds (``.<name>.lock``)
+_PARTIAL_EXTRA = len(".." "-" "1234567" ".12345678" ".partial" ".parquet")
+
+
+def not_replaceable(target: Path, folder: bool = False) -> str | None:
+    """Why what is at ``target`` must never be replaced by an output (a file, or a ``folder``), or None: a FIFO, a
+    device, a socket (``/dev/null``, a terminal), a symbolic link (``/dev/stdout``: replacing it would put a file
+    where the link was, and the link may be the system's)."""
+    try:
+        st = os.lstat(target)
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISREG(st.st_mode) or (folder and stat.S_ISDIR(st.st_mode)):
+        return None
+    if stat.S_ISLNK(st.st_mode):
+        return (f"is a symbolic link (to {os.readlink(target)}), not a regular file: an output never replaces a "
+                "link; give the path of the file itself")
+    kind = next((name for test, name in _SPECIAL if test(st.st_mode)), None)
+    if kind is not None:
+        return (f"is {kind}, not a regular file: an output is a new file put in place of the old, which would "
+                "destroy it; --overwrite replaces regular files only")
+    return None
+
+
+def _name_problem(target: Path, partial: bool = True) -> str | None:
+    """Why ``target``'s name cannot be an output's: not UTF-8 text (MCAP metadata and Parquet hold names as UTF-8),
+    or too long for the ``partial`` file written beside it first, or None."""
+    try:
+        str(target).encode("utf-8")
+    except UnicodeEncodeError:
+        raw = os.fsencode(target)
+        bad = next((b for b in raw if b >= 0x80), 0)
+        return f"the name holds bytes that are not UTF-8 text (0x{bad:02x}): give it a name in UTF-8"
+    try:
+        name_max = os.pathconf(_existing_parent(target), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    room = name_max - (_PARTIAL_EXTRA + len(host()) if partial else 0)
+    length = len(os.fsencode(target.name))
+    if length > room:
+        return (f"the file name is {length} bytes long; here it may have at most {room} (the folder's file names "
+                f"hold {name_max} bytes, and the partial file written beside it first adds to it)")
+    return None
+
+
+def _existing_parent(target: Path) -> Path:
+    return next((p for p in Path(os.path.abspath(target)).parents if _is_dir(p)), Path("/"))
+
+
 def check_output(target: str | Path, overwrite: bool = True, folder: bool = False,
                  inputs: Iterable[str | Path | None] = (), container: bool = False) -> Path:
-    """Refuse an output path that cannot be written before any work: an input (:func:`overlap`), an existing
+    """Refuse an output path that cannot be written before any work: ``-`` (stdout), a name that is not UTF-8 or
+    too long, an input (:func:`overlap`), what is not a regular file (:func:`not_replaceable`), an existing
     folder where a file is wanted (or a file where a folder is), a path under a file, an existing output
     without ``overwrite``. A ``container`` is a folder the command writes its outputs into (what is there stays)."""
     target = Path(target)
+    if str(target) == "-":
+        raise InputError(target, "standard output is no output here: a result is a file put in place whole when it "
+                                 "is complete; give a file name (./- for a file called '-')")
+    problem = _name_problem(target, partial=not container)
+    if problem is not None:
+        raise InputError(target, problem)
     refuse_overlap(target, inputs, folder or container)
+    special = not_replaceable(target, folder or container)
+    if special is not None and not ((folder or container) and _is_dir(target)):  # a link to a folder holds outputs
+        raise InputError(target, special)
     for parent in target.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -335,6 +404,19 @@ def overwriting() -> bool:
     return run is not None and run.overwrite
 
 
+def may_replace(target: Path) -> bool | None:
+    """Whether the running command may replace what is at ``target``: with --overwrite, or a file it put there
+    itself; never a file that appeared after the command checked its outputs (None: no command runs)."""
+    run = _run.get()
+    if run is None:
+        return None
+    if run.overwrite:
+        return True
+    ident = _identity(target)
+    absolute = Path(os.path.abspath(target))
+    return ident is not None and any(path == absolute and added == ident for path, added in run.added)
+
+
 def make_folders(folder: Path) -> list[Path]:
     """Create ``folder`` and its missing parents; return the ones this call made (outermost first), which the
     running command also records, so that a failure removes them again."""
@@ -375,12 +457,27 @@ def _backup_name(target: Path) -> Path:
     return target.with_name(f"{partial_prefix(target)}{secrets.token_hex(4)}.partial.old")
 
 
+def refuse_replacing(target: Path, folder: bool = False) -> None:
+    """An :class:`InputError` when putting an output at ``target`` would destroy an input the run opened (the file
+    itself by name or inode, or for a ``folder``, a file inside it) or something that is not a regular file."""
+    given = opened_input(target, folder)
+    if given is not None:
+        same = "" if os.path.abspath(given) == os.path.abspath(target) else f" ({given}, reached another way)"
+        where = f"holds the input {given}, which" if folder else f"is the input{same}, which"
+        raise InputError(target, f"output {where} this run read: it was not replaced; write the output elsewhere")
+    special = not_replaceable(target, folder)
+    if special is not None:
+        raise InputError(target, special)
+
+
 def commit(tmp: Path, target: Path, replace: bool) -> None:
     """Put the finished ``tmp`` (a file or a folder) at ``target``: replacing what is there only if ``replace``,
-    and recording it in the running command (what it replaced is kept aside until the command succeeds)."""
+    and recording it in the running command (what it replaced is kept aside until the command succeeds). Never
+    in place of an input of the run, or of what is not a regular file (:func:`refuse_replacing`)."""
     run = _run.get()
     if run is not None and not (run.declared or run.containers):
         raise RuntimeError(f"bug: the command writes {target} without declaring its outputs first (Ui.output)")
+    refuse_replacing(target, _is_dir(tmp))
     if not replace:
         rename_new(tmp, target)
         if run is not None:
