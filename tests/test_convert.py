@@ -232,7 +232,7 @@ def _break_missing_folder(src: Path) -> tuple[Path, str]:
 def _break_png(src: Path) -> tuple[Path, str]:
     path = src / "stereo" / "centre" / f"{source_stamps(src, 'stereo')[3]}.png"
     path.write_bytes(b"\x89PNG\r\n\x1a\n garbage")
-    return path, "cannot decode PNG"
+    return path, "damaged PNG image: it ends after 16 bytes without its IEND chunk"
 
 
 def _break_missing_png(src: Path) -> tuple[Path, str]:

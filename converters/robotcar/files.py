@@ -1,6 +1,9 @@
 """Readers for the files of one Oxford RobotCar traversal; each raises ``InputError(path, what, line)``.
 
-Formats: ``docs/robotcar-format.md`` of the project spec. Timestamps are UNIX microseconds.
+Formats: ``docs/robotcar-format.md`` of the project spec. Timestamps are UNIX microseconds. Every file is read
+through :mod:`vpr_mcap.io.inputs` (recorded as an input of the run, so no output replaces it; bounded: a text
+line, a scan, an image file has a size limit) and every image through :func:`vpr_mcap.io.codecs.decode_pixels`
+(its declared size checked before it is decoded).
 """
 
 from __future__ import annotations
@@ -13,8 +16,10 @@ from typing import Protocol, TypeVar
 import cv2
 import numpy as np
 
-from vpr_mcap.errors import InputError
+from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.geometry.se3 import pose_from_xyzrpy
+from vpr_mcap.io.codecs import decode_pixels
+from vpr_mcap.io.inputs import MiB, input_lines, read_file
 
 INS_HEADER = (
     "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,"
@@ -26,6 +31,9 @@ INS_GOOD = "INS_SOLUTION_GOOD"
 # (checked on a synthetic mosaic in tests/test_robotcar_files.py).
 BAYER_TO_RGB = {"gbrg": cv2.COLOR_BayerGR2RGB, "rggb": cv2.COLOR_BayerBG2RGB}
 BAYER_TO_BGR = {"gbrg": cv2.COLOR_BayerGR2BGR, "rggb": cv2.COLOR_BayerBG2BGR}
+IMAGE_FILE_LIMIT = 64 * MiB  # a 1280x960 Bayer PNG is about 1 MB
+SCAN_FILE_LIMIT = 64 * MiB  # an HDL-32E .bin of a full turn is about 2 MB
+TEXT_FILE_LIMIT = 1 * MiB  # an extrinsics or camera-model file: a few lines
 
 class _Timed(Protocol):
     @property
@@ -65,12 +73,18 @@ def _parsed_in_order(
         yield record
 
 
+def _shown(text: str, limit: int = 80) -> str:
+    """``text`` quoted for a message, cut to ``limit`` characters."""
+    text = text.strip()
+    return repr(text if len(text) <= limit else text[:limit] + "...")
+
+
 def _parse_stamp(path: Path, text: str, number: int) -> Stamp:
     parts = text.split()
     try:
         return Stamp(int(parts[0]), int(parts[1]) if len(parts) > 1 else None, number)
     except ValueError:
-        raise InputError(path, f"expected '<timestamp> <chunk>', got {text.strip()!r}", number) from None
+        raise InputError(path, f"expected '<timestamp> <chunk>', got {_shown(text)}", number) from None
 
 
 def read_timestamps(path: Path) -> Iterator[Stamp | InputError]:
@@ -81,27 +95,32 @@ def read_timestamps(path: Path) -> Iterator[Stamp | InputError]:
     """
     if not path.is_file():
         raise InputError(path, "missing timestamps file")
-    with open(path) as handle:
-        yield from _parsed_in_order(path, enumerate(handle, start=1), _parse_stamp)
+    yield from _parsed_in_order(path, input_lines(path, "timestamps file"), _parse_stamp)
 
 
 def read_bayer_png(path: Path, pattern: str, bgr: bool = False) -> np.ndarray:
     """HxWx3 uint8 RGB (or OpenCV BGR) of a single-channel Bayer PNG (``pattern`` ``gbrg`` or ``rggb``)."""
     if not path.is_file():
         raise InputError(path, "missing image file")
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise InputError(path, "cannot decode PNG")
+    raw = read_image(path)
     if raw.ndim != 2 or raw.dtype != np.uint8:
         raise InputError(path, f"expected a single-channel 8-bit Bayer image, got shape {raw.shape} {raw.dtype}")
     return cv2.cvtColor(raw, (BAYER_TO_BGR if bgr else BAYER_TO_RGB)[pattern])
+
+
+def read_image(path: Path) -> np.ndarray:
+    """The pixels of an image file as stored (OpenCV's IMREAD_UNCHANGED), its declared size checked first."""
+    try:
+        return decode_pixels(read_file(path, "image file", IMAGE_FILE_LIMIT), "PNG image")
+    except UnusableMessage as exc:
+        raise InputError(path, str(exc)) from None
 
 
 def read_float_records(path: Path, dtype: str, fields: int, layout: str = "rows") -> np.ndarray:
     """(N, fields) float64 of a binary scan: ``rows`` = N records of ``fields`` values, ``planes`` = (fields, N)."""
     if not path.is_file():
         raise InputError(path, "missing scan file")
-    data = path.read_bytes()
+    data = read_file(path, "scan file", SCAN_FILE_LIMIT)
     record = np.dtype(dtype).itemsize * fields
     if len(data) % record:
         raise InputError(path, f"size {len(data)} bytes is not a multiple of the {record}-byte record")
@@ -164,9 +183,7 @@ def read_velodyne_raw(path: Path) -> VelodyneScan:
     """The rows of a raw HDL-32E PNG, decoded (layout above)."""
     if not path.is_file():
         raise InputError(path, "missing scan file")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise InputError(path, "cannot decode PNG")
+    image = read_image(path)
     if image.ndim != 2 or image.dtype != np.uint8 or image.shape[0] != HDL32E_ROWS:
         raise InputError(path, f"expected an 8-bit grey {HDL32E_ROWS}-row raw Velodyne scan, "
                                f"got {image.shape} {image.dtype}")
@@ -237,11 +254,11 @@ def read_ins(path: Path) -> Iterator[InsRow | InputError]:
     """Rows of ``gps/ins.csv`` in order, streaming; a malformed or out-of-order row is yielded as an error."""
     if not path.is_file():
         raise InputError(path, "missing INS file")
-    with open(path) as handle:
-        header = handle.readline().strip()
-        if header != INS_HEADER:
-            raise InputError(path, f"unexpected header {header[:60]!r}; expected {INS_HEADER[:40]}...", 1)
-        yield from _parsed_in_order(path, enumerate(handle, start=2), _parse_ins_row)
+    lines = input_lines(path, "INS file")
+    _, header = next(lines, (1, ""))
+    if header.strip() != INS_HEADER:
+        raise InputError(path, f"unexpected header {header.strip()[:60]!r}; expected {INS_HEADER[:40]}...", 1)
+    yield from _parsed_in_order(path, lines, _parse_ins_row)
 
 
 def count_lines(path: Path) -> int:
@@ -255,12 +272,13 @@ def _read_numbers(path: Path, count: int) -> list[list[float]]:
     if not path.is_file():
         raise InputError(path, "missing file")
     rows = []
-    for number, text in enumerate(path.read_text().splitlines(), start=1):
+    text_of_file = read_file(path, "text file", TEXT_FILE_LIMIT).decode("utf-8", "replace")
+    for number, text in enumerate(text_of_file.splitlines(), start=1):
         if text.strip():
             try:
                 rows.append([float(v) for v in text.replace(",", " ").split()])
             except ValueError:
-                raise InputError(path, f"expected numbers, got {text.strip()!r}", number) from None
+                raise InputError(path, f"expected numbers, got {_shown(text)}", number) from None
     if len(rows) < count:
         raise InputError(path, f"expected {count} lines of numbers, got {len(rows)}")
     return rows
@@ -297,10 +315,13 @@ def read_camera_model(models_dir: Path, name: str) -> CameraModel:
 
 def read_undistort_maps(path: Path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """``cv2.remap`` maps of a distortion LUT (float64 (2, H*W): where to sample the distorted image)."""
-    data = path.read_bytes()
-    if len(data) != 2 * width * height * 8:
-        raise InputError(path, f"size {len(data)} bytes does not match a {width}x{height} LUT "
-                               f"({2 * width * height * 8})")
+    expected = 2 * width * height * 8
+    size = path.stat().st_size if path.is_file() else 0
+    if size != expected:
+        raise InputError(path, f"size {size} bytes does not match a {width}x{height} LUT ({expected})")
+    data = read_file(path, "distortion LUT", expected)
+    if len(data) != expected:  # it changed since
+        raise InputError(path, f"size {len(data)} bytes does not match a {width}x{height} LUT ({expected})")
     lut = np.frombuffer(data, dtype="<f8").reshape(2, height, width)
     return lut[0].astype(np.float32), lut[1].astype(np.float32)
 

@@ -6,10 +6,21 @@ means the same thing in the converter, the annotator and the viewer.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import io
+import logging
+import os
+import re
+import sys
+import tempfile
+import threading
+import warnings
+import zlib
+from collections.abc import Iterator, Sequence
 
 import cv2
 import numpy as np
+from PIL import Image
 
 from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.geometry.se3 import quaternion_from_rotation, rotation_from_quaternion
@@ -28,6 +39,12 @@ JPEG_QUALITY = 90
 FIX_GOOD_RGBA = (0.2, 0.8, 0.2, 1.0)  # LocationFix colours by fix quality
 FIX_DEGRADED_RGBA = (1.0, 0.55, 0.0, 1.0)
 PNG_COMPRESSION = 1  # zlib level: fast; the files are lossless either way, and chunks are zstd'd on top
+# pixels an image may declare (8192 x 8192, 200 MB as RGB): its header is read first, so a small file claiming a huge
+# image (a 934 KB PNG of 31000 x 31000) is refused before anything is decoded, whatever memory is free
+MAX_IMAGE_PIXELS = 1 << 26
+# Pillow's own warning for an image above its limit (89 megapixels, more than ours): such an image is refused here
+warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
+log = logging.getLogger(__name__)
 
 _NUMPY_OF_FIELD_TYPE = {
     PackedElementField.UINT8: "u1",
@@ -72,16 +89,152 @@ def encode_image(
 
 def decode_image(msg: CompressedImage) -> np.ndarray:
     """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads); an
-    :class:`~vpr_mcap.errors.UnusableMessage` when its data is empty or does not decode."""
+    :class:`~vpr_mcap.errors.UnusableMessage` when it is another type of message, its data is empty, declares more
+    than :data:`MAX_IMAGE_PIXELS` or does not decode (:func:`decode_pixels`)."""
+    expect_type(msg, "foxglove.CompressedImage")
     if not msg.data:
         raise UnusableMessage(f"empty {msg.format!r} image (0 bytes)")
+    return decode_pixels(bytes(msg.data), f"{msg.format!r} image", color=True)
+
+
+def message_type(msg: object) -> str:
+    """The protobuf full name of a decoded message (``foxglove.CompressedImage``), or its Python type's name."""
+    descriptor = getattr(msg, "DESCRIPTOR", None)
+    return str(getattr(descriptor, "full_name", type(msg).__name__))
+
+
+def expect_type(msg: object, schema: str | None) -> None:
+    """An :class:`~vpr_mcap.errors.UnusableMessage` unless ``msg`` is a ``schema`` message (None: any): a message of
+    another type on a topic (a second channel with another schema, point clouds on the image topic) is never read
+    as the type the topic should carry."""
+    if schema is not None and (name := message_type(msg)) != schema:
+        raise UnusableMessage(f"a {name} message, not a {schema}")
+
+
+def declared_size(data: bytes, what: str = "image") -> tuple[int, int, Image.Image]:
+    """``(width, height, header)`` an encoded image declares, read from its header without decoding it (Pillow
+    opens lazily); an :class:`~vpr_mcap.errors.UnusableMessage` when it has no header Pillow reads, or declares
+    more than :data:`MAX_IMAGE_PIXELS`."""
     try:
-        bgr = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
-    except cv2.error:  # some truncations trip an assertion inside the decoder instead of returning None
-        bgr = None
-    if bgr is None or bgr.size == 0:
-        raise UnusableMessage(f"cannot decode {msg.format!r} image of {len(msg.data)} bytes")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        header = Image.open(io.BytesIO(data))
+    except Image.DecompressionBombError as exc:  # beyond Pillow's own limit (twice its 89 megapixels), above ours
+        count = re.search(r"\((\d+) pixels\)", str(exc))  # Pillow names the count, not the sides
+        pixels = f"{int(count.group(1)):,} pixels" if count else "more pixels than Pillow opens"
+        raise UnusableMessage(f"{what} declares {pixels}, more than the {MAX_IMAGE_PIXELS:,} an image may have: not "
+                              "decoded") from None
+    except Exception as exc:  # UnidentifiedImageError, and whatever a damaged header makes a plugin raise
+        raise UnusableMessage(f"cannot decode {what} of {len(data)} bytes (no image header can be read: "
+                              f"{type(exc).__name__})") from None
+    width, height = header.size
+    if width * height > MAX_IMAGE_PIXELS:
+        raise UnusableMessage(f"{what} declares {width}x{height} px ({width * height:,} pixels), more than the "
+                              f"{MAX_IMAGE_PIXELS:,} an image may have: not decoded")
+    return width, height, header
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# PNG modes Pillow decodes to exactly the pixels OpenCV gives (checked per mode in tests/test_hostile_round3.py)
+_EXACT_PNG_MODES = {"1", "L", "LA", "P", "RGB", "RGBA"}
+
+
+def decode_pixels(data: bytes, what: str = "image", color: bool = False) -> np.ndarray:
+    """The pixels of an encoded image: RGB (``color``: HxWx3, as OpenCV's ``IMREAD_COLOR`` reads any image), else
+    as stored (OpenCV's ``IMREAD_UNCHANGED``, as BGR). Its declared size is checked first (:func:`declared_size`);
+    a PNG is checked chunk by chunk (every CRC) and decoded by Pillow, which prints nothing; any other format by
+    OpenCV, whose image libraries may print to the process's stderr: what they say goes into the error of an image
+    that does not decode, and with -v into a line for one that does (:func:`_library_messages`), never raw."""
+    if data.startswith(PNG_SIGNATURE):  # its chunks checked first: Pillow would refuse a bad CRC less precisely
+        _check_png_chunks(data, what)
+    _, _, header = declared_size(data, what)
+    if header.format == "PNG" and header.mode in _EXACT_PNG_MODES:
+        try:
+            image = header.convert("RGB") if color else header
+            pixels = np.asarray(image)
+        except Exception as exc:  # a damaged stream behind sound CRCs (zlib, truncation)
+            raise UnusableMessage(f"cannot decode {what} of {len(data)} bytes ({type(exc).__name__}: {exc})") from None
+        return pixels if color else (cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR) if pixels.ndim == 3 and
+                                     pixels.shape[2] == 3 else pixels)
+    flags = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
+    with _library_messages(header.format) as said:
+        try:
+            decoded = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+        except cv2.error:  # some truncations trip an assertion inside the decoder instead of returning None
+            decoded = None
+    if decoded is None or decoded.size == 0:
+        told = f" ({'; '.join(said)})" if said else ""
+        raise UnusableMessage(f"cannot decode {what} of {len(data)} bytes{told}")
+    if said:
+        log.info("%s of %d bytes decoded; its decoder said: %s", what, len(data), "; ".join(said))
+    return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB) if color else decoded
+
+
+def _check_png_chunks(data: bytes, what: str) -> None:
+    """Every chunk of a PNG up to IEND within the data and its CRC right (libpng would warn of a bad ancillary one
+    on stderr, or fail): else an :class:`~vpr_mcap.errors.UnusableMessage` naming the chunk."""
+    at = len(PNG_SIGNATURE)
+    while at + 12 <= len(data):
+        length = int.from_bytes(data[at:at + 4], "big")
+        kind = data[at + 4:at + 8]
+        end = at + 12 + length
+        if end > len(data):
+            raise UnusableMessage(f"damaged {what}: its {kind.decode('latin-1')!r} chunk at byte {at} runs past the "
+                                  f"end of the {len(data)} bytes")
+        if zlib.crc32(data[at + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
+            raise UnusableMessage(f"damaged {what}: CRC error in its {kind.decode('latin-1')!r} chunk at byte {at}")
+        if kind == b"IEND":
+            return
+        at = end
+    raise UnusableMessage(f"damaged {what}: it ends after {len(data)} bytes without its IEND chunk")
+
+
+# what libpng and libjpeg print on stderr (their default handlers): everything else captured is put back
+_LIBRARY_LINE = re.compile(r"libpng|libjpeg|JPEG|JFIF|Huffman|marker|Premature end|Bogus|Invalid SOS|Corrupt")
+_capture_lock = threading.Lock()
+_prints: dict[str, bool] = {}  # image format -> whether this build's decoder prints on a damaged image
+
+
+@contextlib.contextmanager
+def _library_messages(image_format: str | None) -> Iterator[list[str]]:
+    """Yield a list that, after the block, holds what the image libraries printed on the process's stderr
+    (file descriptor 2) during it. Only one thread at a time can redirect it, so decodes through here take turns:
+    a format whose decoder in this OpenCV build prints nothing (JPEG in OpenCV 5, found out once by decoding a
+    damaged one) runs without the redirect, in parallel."""
+    said: list[str] = []
+    if not _decoder_prints(image_format or ""):
+        yield said
+        return
+    with _capture_lock, tempfile.TemporaryFile() as capture:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            os.dup2(capture.fileno(), 2)
+            try:
+                yield said
+            finally:
+                os.dup2(saved, 2)
+            capture.seek(0)
+            printed = capture.read().decode("utf-8", "replace").splitlines()
+            said += [line.strip() for line in printed if _LIBRARY_LINE.search(line)]
+            others = "".join(f"{line}\n" for line in printed if line.strip() and not _LIBRARY_LINE.search(line))
+            if others:  # another thread's lines, written while the redirect was on
+                os.write(saved, others.encode())
+        finally:
+            os.close(saved)
+
+
+def _decoder_prints(image_format: str) -> bool:
+    """Whether OpenCV's decoder of ``image_format`` prints on stderr when an image is damaged (found out for
+    JPEG once per process; any other format is assumed to)."""
+    if image_format != "JPEG":
+        return True
+    if image_format not in _prints:
+        probe = cv2.imencode(".jpg", np.zeros((16, 16, 3), np.uint8))[1].tobytes()
+        damaged = probe[:-2] + b"\x00\x00\x00" + probe[-2:]  # extraneous bytes before the end marker
+        _prints[image_format] = True  # while finding out: through the redirect
+        with _library_messages(image_format) as said:
+            cv2.imdecode(np.frombuffer(damaged, dtype=np.uint8), cv2.IMREAD_COLOR)
+        _prints[image_format] = bool(said)
+    return _prints[image_format]
 
 
 # ------------------------------------------------------------------------------------ point clouds
@@ -108,6 +261,7 @@ def pointcloud_from_array(
 def pointcloud_dtype(msg: PointCloud) -> np.dtype:
     """The numpy record type of one point of ``msg``; an :class:`~vpr_mcap.errors.UnusableMessage` when its
     fields, their types or offsets, the point stride and the data length do not fit together."""
+    expect_type(msg, "foxglove.PointCloud")
     names = [f.name for f in msg.fields]
     if not names:
         raise UnusableMessage("point cloud has no fields")
@@ -176,6 +330,7 @@ def _matrix(t, q) -> np.ndarray:
 
 def pose_from_msg(msg: Pose) -> np.ndarray:
     """4x4 transform of a ``Pose`` (an :class:`~vpr_mcap.errors.UnusableMessage` when it holds none)."""
+    expect_type(msg, "foxglove.Pose")
     return _matrix(msg.position, msg.orientation)
 
 
@@ -202,6 +357,7 @@ def frame_transform_from_pose(pose: Pose, timestamp_ns: int, parent: str, child:
 
 def transform_from_msg(msg: FrameTransform) -> np.ndarray:
     """4x4 ``T_parent_child`` of a ``FrameTransform``."""
+    expect_type(msg, "foxglove.FrameTransform")
     return _matrix(msg.translation, msg.rotation)
 
 
@@ -239,6 +395,8 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     """``(K 3x3, width, height)`` of a ``CameraCalibration``; a ``ValueError`` saying what is wrong when it
     cannot describe a pinhole camera: K not 9 values, a size of 0, a non-finite entry, a focal length or
     principal point that is not positive, or a last row other than ``0 0 1``."""
+    if (name := message_type(msg)) != "foxglove.CameraCalibration":
+        raise ValueError(f"a {name} message, not a foxglove.CameraCalibration")
     if len(msg.K) != 9:
         raise ValueError(f"CameraCalibration.K has {len(msg.K)} values, expected 9")
     K, width, height = np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)

@@ -19,7 +19,7 @@ from mcap.records import MessageIndex
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.linear import messages_indexed
-from vpr_mcap.io.reader import iter_raw_messages
+from vpr_mcap.io.reader import INT64_MAX, iter_raw_messages
 
 OP_MESSAGE_INDEX = 0x07
 
@@ -42,7 +42,8 @@ def topic_log_times(path: str | Path, topic: str) -> np.ndarray:
         times: list[int] = []
         for offset in offsets:
             times.extend(t for t, _ in _message_index(stream, offset, path).records)
-    return np.sort(np.array(times, dtype=np.int64))
+    # a time beyond int64 (MCAP's are unsigned) is no time here: its message is skipped when it is decoded
+    return np.sort(np.array([t for t in times if t <= INT64_MAX], dtype=np.int64))
 
 
 def _message_index(stream, offset: int, path: Path) -> MessageIndex:
@@ -59,4 +60,5 @@ def _message_index(stream, offset: int, path: Path) -> MessageIndex:
 
 
 def _times_by_reading(path: Path, topic: str) -> np.ndarray:
-    return np.sort(np.array([raw.log_time_ns for raw in iter_raw_messages(path, [topic])], dtype=np.int64))
+    times = [raw.log_time_ns for raw in iter_raw_messages(path, [topic])]
+    return np.sort(np.array([t for t in times if t <= INT64_MAX], dtype=np.int64))

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from vpr_mcap.io.writer import McapWriter
 
 
+INT64_MAX = (1 << 63) - 1  # the latest log time (ns) the tools hold: numpy's, protobuf's and the Parquet int64
 # what a damaged file can make the mcap, zstd, lz4 and protobuf decoders raise
 _DAMAGE = (McapError, ValueError, KeyError, IndexError, EOFError, struct.error, OverflowError, MemoryError, DecodeError)
 try:  # zstandard and lz4 are optional for the mcap library
@@ -132,25 +133,35 @@ class MessageDecoder:
 
     def __init__(self, path: str | Path, problems: MessageProblems | None = None) -> None:
         self.path, self.problems, self.factory = Path(path), problems, DecoderFactory()
-        self.decoders: dict[int, Callable[[bytes], Any]] = {}
+        self.decoders: dict[int, Callable[[bytes], Any] | str] = {}  # schema id -> decoder, or why there is none
 
     def decode(self, raw: RawMessage) -> Any:
         if raw.schema is None:
             raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
+        if raw.log_time_ns > INT64_MAX:  # MCAP's times are unsigned; the tools' are int64 nanoseconds
+            return self._unusable(raw, f"log time {raw.log_time_ns} ns is beyond the int64 nanoseconds (year 2262) "
+                                       "a time can be here")
         decoder = self.decoders.get(raw.schema.id)
         if decoder is None:
-            decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
+            try:
+                decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
+            except (McapError, DecodeError, TypeError, KeyError, ValueError) as exc:  # a schema that describes
+                decoder = f"its schema {raw.schema.name!r} cannot decode it ({exc})"  # another type, or none
             if decoder is None:
                 raise InputError(self.path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
             self.decoders[raw.schema.id] = decoder
+        if isinstance(decoder, str):
+            return self._unusable(raw, decoder)
         try:
             return decoder(raw.data)
         except DecodeError as exc:
-            reason = f"its {raw.schema.name} bytes do not parse ({exc})"
-            if self.problems is None:
-                raise InputError(self.path, f"{raw.topic} at {raw.log_time_ns} ns: {reason}") from None
-            self.problems.skip(self.path, raw.topic, raw.log_time_ns, reason)
-            return None
+            return self._unusable(raw, f"its {raw.schema.name} bytes do not parse ({exc})")
+
+    def _unusable(self, raw: RawMessage, reason: str) -> None:
+        """Skip the message through ``problems`` (None returned), or without them an :class:`InputError`."""
+        if self.problems is None:
+            raise InputError(self.path, f"{raw.topic} at {raw.log_time_ns} ns: {reason}")
+        self.problems.skip(self.path, raw.topic, raw.log_time_ns, reason)
 
     __call__ = decode
 

@@ -27,6 +27,7 @@ from vpr_mcap.choices import Smoothing
 from vpr_mcap.config import check, setting
 from vpr_mcap.contract import (
     FRAME_WORLD,
+    SCHEMAS,
     TOPIC_CAMERA_INFO,
     TOPIC_IMAGE,
     TOPIC_INS_POSE,
@@ -42,6 +43,7 @@ from vpr_mcap.geometry.track import KEEP, REPEAT, STEP_BACK, MonotoneTrack, Pose
 from vpr_mcap.io.codecs import (
     array_from_pointcloud,
     decode_image,
+    expect_type,
     intrinsics_from_calibration,
     pose_from_msg,
     transform_from_msg,
@@ -57,7 +59,7 @@ class SyncConfig:
     """What to read and how to build each frame's submap."""
 
     # scans ahead of the frame and behind it
-    submap_radius_m: float = setting(20.0, gt=0, help="LMS-front scans within this distance along the path, m")
+    submap_radius_m: float = setting(20.0, gt=0, le=1000, help="LMS-front scans within this distance along the path, m")
     # fixed_lag halves the submap error in the camera frame (docs/geometry.md); rts: a pre-pass over /ins/pose;
     # none: raw INS
     smoothing: Smoothing = setting(Smoothing.FIXED_LAG, help="INS smoothing under the LiDAR submap: fixed_lag "
@@ -77,6 +79,13 @@ class SyncConfig:
     @property
     def topics(self) -> list[str]:
         return [self.tf_static_topic, self.pose_topic, self.lidar_topic, self.calibration_topic, self.image_topic]
+
+    @property
+    def schemas(self) -> dict[str, str]:
+        """The message type each topic read must carry (a message of another type on it is skipped)."""
+        return {self.tf_static_topic: SCHEMAS[TOPIC_TF_STATIC], self.pose_topic: SCHEMAS[TOPIC_INS_POSE],
+                self.lidar_topic: SCHEMAS[TOPIC_LMS_FRONT], self.calibration_topic: SCHEMAS[TOPIC_CAMERA_INFO],
+                self.image_topic: SCHEMAS[TOPIC_IMAGE]}
 
 
 @dataclass
@@ -172,6 +181,7 @@ class FrameSynchroniser:
         self.cfg = cfg
         self.source = source
         self.problems = problems if problems is not None else MessageProblems()
+        self._schemas = cfg.schemas
         self.submap = RollingSubmap(cfg.submap_radius_m)
         self.static = StaticTransforms()
         self.pose_frame: str | None = None  # frame_id of /ins/pose (``map`` for drives converted now)
@@ -202,6 +212,11 @@ class FrameSynchroniser:
     def push(self, topic: str, log_time_ns: int, msg: Any) -> list[CameraFrame]:
         """Consume one message; returns the frames whose window it completed."""
         cfg = self.cfg
+        try:
+            expect_type(msg, self._schemas.get(topic))
+        except UnusableMessage as exc:  # another type on a topic read (a second channel, another schema)
+            self.problems.skip(self.source, topic, log_time_ns, str(exc))
+            return []
         if topic == cfg.tf_static_topic:
             with self.problems.guard(self.source, topic, log_time_ns):
                 self.static.add(msg)
@@ -237,7 +252,8 @@ class FrameSynchroniser:
         out = self._advance()
         while self._frames and self._frames[0].T_map_vehicle is not None:
             out.append(self._build(self._frames.popleft()))
-        self.dropped_frames += len(self._frames)
+        for frame in self._frames:  # never posed: the pose track ended before them
+            self._drop_frame(frame.time_ns)
         self.dropped_scans += len(self._scans)
         self._frames.clear()
         self._scans.clear()
@@ -341,6 +357,15 @@ class FrameSynchroniser:
         arcs = [self._ins_arc[k] for k in range(lo, i + 1)]
         return pose, float(np.interp(t, times[lo : i + 1], arcs))
 
+    def _drop_frame(self, t: int) -> None:
+        """An image outside the pose track's time span: counted and said (it gets no frame)."""
+        self.dropped_frames += 1
+        pose = self.cfg.pose_topic
+        where = (f"it lies before the first {pose} sample at {self._ins_t[0]} ns" if self._before_ins(t) else
+                 f"it lies after the last {pose} sample at {self._ins_t[-1]} ns" if self._ins_t else
+                 f"no usable {pose} sample came")
+        self.problems.skip(self.source, self.cfg.image_topic, t, f"no pose: {where}")
+
     def _gap_reason(self, t: int) -> str:
         times = np.fromiter(self._ins_t, dtype=np.int64, count=len(self._ins_t))
         i = int(np.searchsorted(times, t))
@@ -383,7 +408,7 @@ class FrameSynchroniser:
             head = self._frames[0]
             if self._before_ins(head.time_ns) and head.T_map_vehicle is None:
                 self._frames.popleft()
-                self.dropped_frames += 1
+                self._drop_frame(head.time_ns)
             elif head.T_map_vehicle is not None and self.submap.is_complete(head.arc_m):
                 out.append(self._build(self._frames.popleft()))
             else:
@@ -486,6 +511,7 @@ def read_stored_pose_track(mcap_path: str | Path, topic: str = TOPIC_INS_POSE,
     static = StaticTransforms()
     for _topic, t, msg in iter_messages(mcap_path, [topic, TOPIC_TF_STATIC], problems=problems, log_time_order=False):
         with problems.guard(mcap_path, _topic, t):
+            expect_type(msg, SCHEMAS[TOPIC_TF_STATIC if _topic == TOPIC_TF_STATIC else TOPIC_INS_POSE])
             if _topic == TOPIC_TF_STATIC:
                 static.add(msg)
                 continue

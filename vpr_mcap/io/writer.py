@@ -50,6 +50,7 @@ class McapWriter:
         self._descriptors: dict[str, bytes] = {}  # protobuf full name -> FileDescriptorSet bytes
         self._known: dict[tuple[str, type], int] = {}  # (topic, protobuf class) -> channel id: the hot path
         self._channels: dict[str, tuple[int, int]] = {}  # topic -> (channel id, schema id)
+        self._copied: dict[tuple[str, int], int] = {}  # (topic, schema id) -> channel id: a copy's further channels
         self.message_count = 0
 
     def __enter__(self) -> McapWriter:
@@ -117,7 +118,14 @@ class McapWriter:
         if raw.schema is not None:
             schema_id = self._schema(raw.schema.name, raw.schema.encoding, raw.schema.data)
         name = raw.schema.name if raw.schema is not None else ""
-        channel_id = self._channel(raw.topic, schema_id, raw.message_encoding, raw.channel_metadata, name)
+        known = self._channels.get(raw.topic)
+        if known is not None and known[1] != schema_id:  # the input has a second channel on the topic: copied too
+            channel_id = self._copied.get((raw.topic, schema_id))
+            if channel_id is None:
+                channel_id = self._copied[(raw.topic, schema_id)] = self._writer.register_channel(
+                    raw.topic, raw.message_encoding, schema_id, dict(raw.channel_metadata))
+        else:
+            channel_id = self._channel(raw.topic, schema_id, raw.message_encoding, raw.channel_metadata, name)
         self._add(channel_id, raw.log_time_ns, raw.publish_time_ns, raw.data, raw.sequence)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
