@@ -147,12 +147,23 @@ def _in_limits(value: float, limits: typing.Mapping[str, Any]) -> None:
             raise ValueError(f"must be {words} {limits[name]}, not {shown(value)}")
 
 
-def parse_json(text: str) -> Any:
-    """``json.loads``; JSON nested too deeply for the parser is a ValueError like any other bad JSON."""
+def parse_json(text: str, **options: Any) -> Any:
+    """``json.loads`` (``options`` passed on); JSON nested too deeply for the parser, or an object naming a key twice
+    (which JSON parsers settle differently, so the value meant is unknown), is a ValueError like any other bad JSON."""
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=unique_keys, **options)
     except RecursionError:
         raise ValueError("nested too deeply") from None
+
+
+def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's pairs as a dict; a key given twice is a ValueError naming it."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"the key {key!r} is given twice in one object (which one is meant?)")
+        out[key] = value
+    return out
 
 
 def from_dict(cls: type[T], data: Any, key: str = "", received: bool = False) -> T:

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import read_input_text
+from vpr_mcap.io.inputs import MiB, read_input_text
 
 __all__ = ["Pair", "read_pairs", "read_pairs_csv", "read_pairs_ee5346", "CSV_COLUMNS"]
 
@@ -44,6 +44,8 @@ EE5346_EXAMPLE = "<folder>/<timestamp>.jpg, <folder>/<timestamp>.jpg[, label]"
 _DIGITS = re.compile(r"[0-9]+")  # ASCII only: str.isdigit() and int() also take '²', '١' and '1_000'
 _IMAGE_NAME = re.compile(r"\S+\.(jpe?g|png)", re.IGNORECASE)
 _INT64_MAX = (1 << 63) - 1
+PAIR_LIST_LIMIT = 64 * MiB  # about a million pairs; a list that never ends (/dev/zero, `yes`) stops here
+LONGEST_LINE = 4096  # characters: a pair list line names two images and a label
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ def csv_table(path: Path, text: str, what: str) -> tuple[int, list[str], list[tu
                 if line.strip() and not line.lstrip().startswith("#")]
     if not numbered:
         raise InputError(path, f"{what} is empty")
-    cells = [(n, [c.strip() for c in next(csv.reader(io.StringIO(line)))]) for n, line in numbered]
+    cells = [(n, _csv_cells(path, n, line)) for n, line in numbered]
     (header_line, columns), rows = cells[0], cells[1:]
     if len(columns) == 1:
         other = next((d for d in (";", "\t", "|") if d in columns[0]), None)
@@ -112,6 +114,15 @@ def csv_table(path: Path, text: str, what: str) -> tuple[int, list[str], list[tu
             raise InputError(path, f"expected {len(columns)} fields ({','.join(columns)}), found {len(row)}: "
                                    f"{_shown(','.join(row))}{_missing_comma(row)}", line=n)
     return header_line, columns, rows
+
+
+def _csv_cells(path: Path, n: int, line: str) -> list[str]:
+    """The cells of one CSV line, stripped; a line the csv module refuses (a quote left open, a field beyond its
+    limit) is one error naming the line."""
+    try:
+        return [c.strip() for c in next(csv.reader(io.StringIO(line)), [])]
+    except csv.Error as exc:
+        raise InputError(path, f"not a CSV line ({exc})", line=n) from None
 
 
 def read_pairs_csv(path: str | Path, text: str | None = None) -> list[Pair]:
@@ -167,7 +178,14 @@ def read_pairs_ee5346(path: str | Path, text: str | None = None) -> list[Pair]:
 
 
 def _read_text(path: Path) -> str:
-    return read_input_text(path, "pair list")  # read once (a pipe works), one-line errors, BOM dropped
+    """The pair list's text: read once (a pipe works), at most :data:`PAIR_LIST_LIMIT` bytes, BOM dropped, no line
+    longer than :data:`LONGEST_LINE` (the line that is named), one-line errors."""
+    text = read_input_text(path, "pair list", PAIR_LIST_LIMIT)
+    for n, line in enumerate(text.splitlines(), start=1):
+        if len(line) > LONGEST_LINE:
+            raise InputError(path, f"line of {len(line):,} characters: a pair list line is at most {LONGEST_LINE:,} "
+                                   f"(it begins {_shown(line[:40])})", line=n)
+    return text
 
 
 def _parse_image_name(path: Path, line: int, name: str) -> tuple[str, int]:

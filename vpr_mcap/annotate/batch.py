@@ -17,6 +17,7 @@ before any work unless ``overwrite``. A row that fails on bad input leaves no ou
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +30,7 @@ from vpr_mcap.annotate.methods import method_stages
 from vpr_mcap.annotate.run import AnnotateReport, annotate, run_record
 from vpr_mcap.contract import METADATA_ANNOTATE, METADATA_PROVENANCE
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import read_input_text, reading_once, require_regular_file
+from vpr_mcap.io.inputs import MiB, not_inputs, read_input_text, reading_once, require_regular_file
 from vpr_mcap.io.integrity import verification
 from vpr_mcap.io.outputs import overlap
 from vpr_mcap.io.problems import MessageProblems
@@ -41,6 +42,7 @@ from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.pairs import csv_table
 
 COLUMNS = ("query", "reference", "pairs", "output")
+MANIFEST_LIMIT = 16 * MiB  # a row per job: a hundred thousand jobs
 REQUIRED = ("query", "output")
 Progress = Callable[[str, int, int | None], None]
 
@@ -103,7 +105,7 @@ def read_manifest(path: str | Path, output_dir: str | Path | None = None,
     """The rows of a manifest, checked: columns, files present, outputs distinct and none an input (of any row,
     the manifest itself, or the other ``inputs`` of the batch: model, configuration)."""
     path = Path(path)
-    header_line, columns, table = csv_table(path, read_input_text(path, "manifest"), "manifest")
+    header_line, columns, table = csv_table(path, read_input_text(path, "manifest", MANIFEST_LIMIT), "manifest")
     unknown = [c for c in columns if c not in COLUMNS]
     if unknown or any(c not in columns for c in REQUIRED):
         raise InputError(path, f"header {columns}: expected the columns {list(COLUMNS)} (query and output "
@@ -140,6 +142,11 @@ def read_manifest(path: str | Path, output_dir: str | Path | None = None,
         reason = overlap(r.output, every_input)
         if reason is not None:
             raise InputError(path, f"output {r.output} {reason}", line=r.line)
+    for n, cells in table:
+        named = dict(zip(columns, cells, strict=True))["output"]
+        if not Path(os.path.normpath(out_base / named)).is_relative_to(out_base):  # ``..``, or a path elsewhere
+            raise InputError(path, f"output {named!r} lies outside the output folder {out_base}: a row's output goes "
+                                   "into it (give -o a folder that holds them all)", line=n)
     return rows
 
 
@@ -163,7 +170,8 @@ def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:
     if not row.output.exists():
         return "absent"
     try:
-        found = list_metadata(row.output)
+        with not_inputs():  # the batch's own output, looked at: --overwrite may still replace it
+            found = list_metadata(row.output)
     except InputError:  # not an MCAP file, or a damaged one
         return "stale"
     return "finished" if all(_comparable(found.get(name, {})) == want for name, want in expected.items()) else "stale"

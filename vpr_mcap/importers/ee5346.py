@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import pickle
 import re
 from collections.abc import Callable, Mapping
@@ -36,6 +37,7 @@ import pyarrow as pa
 from vpr_mcap.errors import InputError
 from vpr_mcap.importers.ee5346_sources import SCORE_SOURCES
 from vpr_mcap.importers.pair_scores import ScoreFile, read_scores, score_fields, score_files
+from vpr_mcap.io.inputs import register_input
 from vpr_mcap.learn.schema import ICP_FAILED, ICP_OK, LABEL_UNKNOWN, build_table
 from vpr_mcap.pairs import Pair, read_pairs_ee5346
 
@@ -92,9 +94,15 @@ def load_npy_restricted(path: str | Path) -> object:
     path = Path(path)
     try:
         with path.open("rb") as stream:
+            size = os.fstat(stream.fileno()).st_size
+            register_input(path)
             version = np.lib.format.read_magic(stream)
             reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
             shape, fortran, dtype = reader(stream)
+            claimed = math.prod(shape) * dtype.itemsize
+            if not dtype.hasobject and claimed > size - stream.tell():  # read whole before it is checked
+                raise InputError(path, f"declares a {'x'.join(map(str, shape))} {dtype} array ({claimed:,} bytes) "
+                                       f"but holds {size - stream.tell():,} bytes after its header")
             if not dtype.hasobject:
                 stream.seek(0)
                 return np.lib.format.read_array(stream, allow_pickle=False)

@@ -23,9 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from vpr_mcap.errors import InputError
+from vpr_mcap.io.inputs import MiB, read_file
 
 __all__ = ["ScoreFile", "method_name", "score_files", "read_scores", "score_fields"]
 
+SCORE_FILE_LIMIT = 64 * MiB  # one number per pair: a million pairs is about 20 MB
 _SOURCE_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
 
@@ -71,7 +73,7 @@ def read_scores(path: str | Path, n_pairs: int) -> np.ndarray:
     """The ``n_pairs`` scores of one file, one finite number per line, as float64."""
     path = Path(path)
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        lines = read_file(path, "score file", SCORE_FILE_LIMIT).decode("utf-8").splitlines()
     except UnicodeDecodeError:
         raise InputError(path, "not a text file of per-pair scores (not UTF-8)") from None
     values = []

@@ -10,9 +10,10 @@ from typing import Any, TypeVar
 
 from vpr_mcap.config import ConfigError, from_dict, parse_json
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import read_input
+from vpr_mcap.io.inputs import MiB, read_input
 
 T = TypeVar("T")
+CONFIG_FILE_LIMIT = 4 * MiB  # a configuration is a few hundred lines
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
@@ -21,7 +22,7 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     kind = path.suffix.lower()[1:]
     if kind not in ("toml", "json"):
         raise InputError(path, "a configuration file is .toml or .json")
-    raw = read_input(path, "configuration file").data  # read once: a pipe works
+    raw = read_input(path, "configuration file", CONFIG_FILE_LIMIT).data  # read once: a pipe works
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

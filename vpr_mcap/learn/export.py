@@ -24,12 +24,12 @@ import pyarrow as pa
 
 from vpr_mcap.config import check, setting
 from vpr_mcap.contract import METADATA_PROBLEMS, TOPIC_PAIR_FEATURES, is_topic_of
-from vpr_mcap.errors import InputError
+from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.reader import iter_messages, list_metadata, topic_message_counts
 from vpr_mcap.learn.schema import build_table, write_table
-from vpr_mcap.verifier.rows import pair_rows
+from vpr_mcap.verifier.rows import check_pair_features, pair_rows
 
 if TYPE_CHECKING:
     from vpr_mcap.messages import Decoded
@@ -60,11 +60,19 @@ def default_pair_list(path: Path) -> str:
 
 def iter_pair_features(path: str | Path, problems: MessageProblems | None = None) -> Iterator[Decoded]:
     """Yield the decoded ``vpr.PairFeatures`` messages of one MCAP file (of every method's topic), in log-time
-    order (one that does not decode skipped through ``problems``; an error without)."""
+    order; one that does not decode, or names no pair (:func:`~vpr_mcap.verifier.rows.check_pair_features`: an
+    empty message), is skipped through ``problems`` (an error without), never made into a row."""
     topics = [t for t in topic_message_counts(path) if is_topic_of(t, TOPIC_PAIR_FEATURES)]
     if not topics:
         return
-    for _topic, _log_time, decoded in iter_messages(path, topics=topics, problems=problems):
+    for topic, log_time, decoded in iter_messages(path, topics=topics, problems=problems):
+        try:
+            check_pair_features(decoded)
+        except UnusableMessage as exc:
+            if problems is None:
+                raise InputError(path, f"{topic} at {log_time} ns: {exc}") from None
+            problems.skip(path, topic, log_time, str(exc))
+            continue
         yield decoded
 
 

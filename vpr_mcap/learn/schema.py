@@ -8,20 +8,24 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute
 import pyarrow.parquet as pq
 
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_path
-from vpr_mcap.io.inputs import is_regular_file, read_input
+from vpr_mcap.io.inputs import MiB, is_regular_file, read_input, register_input
 from vpr_mcap.verifier.columns import FEATURE_COLUMNS, ICP_COLUMNS, ICP_FAILED, ICP_OK, ICP_STATUSES
 from vpr_mcap.verifier.rows import LABEL_UNKNOWN
 
 __all__ = ["SCHEMA", "LABEL_UNKNOWN", "FEATURE_COLUMNS", "ICP_COLUMNS", "ICP_FAILED", "ICP_OK", "ICP_STATUSES",
            "build_table", "write_table", "read_table", "column_as_float"]
 
+pc: Any = pyarrow.compute  # Arrow makes its compute functions at import: pyarrow's stubs name none of them
+PIPED_TABLE_LIMIT = 256 * MiB  # a table read from a pipe is held in memory whole (a file is memory-mapped)
 SCHEMA = pa.schema([
     pa.field("pair_list", pa.string(), nullable=False),
     pa.field("pair_index", pa.int32(), nullable=False),
@@ -79,7 +83,11 @@ def read_table(path: str | Path) -> pa.Table:
     """Read a pair-features Parquet file, checking that it has this schema's required columns."""
     path = Path(path)
     # a file is read by Arrow itself (memory-mapped pages, no copy); a pipe is read once into memory first
-    source = path if is_regular_file(path) else pa.BufferReader(read_input(path, "Parquet file").data)
+    if is_regular_file(path):
+        register_input(path)
+        source = path
+    else:
+        source = pa.BufferReader(read_input(path, "Parquet file", PIPED_TABLE_LIMIT).data)
     try:
         table = pq.read_table(source)
     except (pa.ArrowInvalid, OSError) as exc:
@@ -88,7 +96,24 @@ def read_table(path: str | Path) -> pa.Table:
     if missing:
         raise InputError(path, f"not a pair-features table: missing column(s) {missing}")
     check_types(table, path)
+    refuse_repeated_pairs(table, path)
     return table
+
+
+PAIR_KEY = ("pair_list", "pair_index", "method")  # one row per pair of a pair list and method variant
+
+
+def refuse_repeated_pairs(table: pa.Table, path: str | Path) -> None:
+    """One InputError when a (pair_list, pair_index, method) key has more than one row: every pair would count as
+    often as it repeats in training and in every score (``export`` refuses such inputs too)."""
+    counts = table.group_by(list(PAIR_KEY)).aggregate([("pair_index", "count")])
+    repeated = counts.filter(pc.greater(counts.column("pair_index_count"), 1))
+    if repeated.num_rows:
+        first = repeated.slice(0, 1).to_pylist()[0]
+        raise InputError(path, f"pair {first['pair_index']} of pair list {first['pair_list']!r} ({first['method']}) "
+                               f"has {first['pair_index_count']} rows, and {repeated.num_rows - 1} more pair(s) "
+                               "repeat: a pair-features table has one row per pair and method (two exports joined? "
+                               "export each annotated file once)")
 
 
 def _family(t: pa.DataType) -> str:

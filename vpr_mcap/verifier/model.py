@@ -27,9 +27,10 @@ from typing import Literal, overload
 import numpy as np
 
 from vpr_mcap.choices import VerifierKind
+from vpr_mcap.config import parse_json
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
-from vpr_mcap.io.inputs import read_input
+from vpr_mcap.io.inputs import MiB, read_input
 from vpr_mcap.verifier.columns import ACCEPT, ICP_COLUMNS, REJECT, UNDECIDED
 from vpr_mcap.verifier.features import Columns, Feature, design_matrix, parse_feature, split_method
 
@@ -37,6 +38,7 @@ __all__ = ["FORMAT", "LEGACY_FORMAT", "KINDS", "Linear", "Trees", "Calibration",
            "load_verifier", "read_json"]
 
 FORMAT = "vpr-mcap.verifier/1"
+MODEL_FILE_LIMIT = 256 * MiB  # a model records its training pairs: about 10 bytes a pair, 25 million pairs
 LEGACY_FORMAT = "vpr-mcap.linear-svm/1"  # linear SVM without probability or threshold
 KINDS = tuple(k.value for k in VerifierKind)  # the estimator that was trained; the scorer type follows from it
 
@@ -183,15 +185,16 @@ class Verifier:
 
 
 def read_json(path: str | Path, what: str) -> object:
-    """Parse a JSON file; NaN/Infinity literals, bad encoding and deep nesting are one-line InputErrors."""
+    """Parse a JSON file; NaN/Infinity literals, a key given twice, bad encoding and deep nesting are one-line
+    InputErrors."""
     path = Path(path)
 
     def refuse_constant(name: str) -> None:
         raise ValueError(f"non-finite number {name}")
 
-    data = read_input(path, f"{what} file").data  # read once: a pipe works, and provenance hashes these bytes
+    data = read_input(path, f"{what} file", MODEL_FILE_LIMIT).data  # read once (a pipe works): provenance hashes it
     try:
-        return json.loads(data.decode("utf-8"), parse_constant=refuse_constant)
+        return parse_json(data.decode("utf-8"), parse_constant=refuse_constant)
     except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
         raise InputError(path, f"not a {what} (invalid JSON: {exc})") from None
     except RecursionError:

@@ -23,6 +23,7 @@ import math
 from typing import TYPE_CHECKING
 
 from vpr_mcap.contract import STAGE_METHOD_SUFFIX
+from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.verifier.columns import ICP_FAILED, ICP_OK
 from vpr_mcap.verifier.features import columns_of_rows, split_method
 
@@ -30,13 +31,26 @@ if TYPE_CHECKING:
     from vpr_mcap.messages import Decoded
     from vpr_mcap.verifier.model import Verifier
 
-__all__ = ["LABEL_UNKNOWN", "pair_rows", "assess_pair"]
+__all__ = ["LABEL_UNKNOWN", "check_pair_features", "pair_rows", "assess_pair"]
 
 LABEL_UNKNOWN = -1
 
 
 def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
+
+
+def check_pair_features(msg: Decoded) -> None:
+    """An :class:`~vpr_mcap.errors.UnusableMessage` unless ``msg`` is a ``vpr.PairFeatures`` that names its pair: a
+    method and both image times (an empty message decodes to all zeros: no pair, never a made-up row)."""
+    name = getattr(getattr(msg, "DESCRIPTOR", None), "full_name", type(msg).__name__)
+    if name != "vpr.PairFeatures":
+        raise UnusableMessage(f"a {name} message, not a vpr.PairFeatures")
+    missing = [what for what, given in (("method", msg.method), ("query_timestamp", msg.query_timestamp > 0),
+                                        ("reference_timestamp", msg.reference_timestamp > 0)) if not given]
+    if missing:
+        raise UnusableMessage(f"pair features without {' and '.join(missing)}"
+                              + (" (an empty message)" if not msg.ByteSize() else "") + ": no pair to make a row of")
 
 
 def pair_rows(msg: Decoded, pair_list: str = "", source: str = "") -> list[dict]:
