@@ -203,7 +203,7 @@ def test_official_checkpoints_match_real_frames():
 
 
 def test_no_keypoints_gives_empty_features_and_matches():
-    m = SuperPointSuperGlue(random_weights=True, keypoint_threshold=2.0)  # no score can pass
+    m = SuperPointSuperGlue(random_weights=True, keypoint_threshold=1.0)  # no score can pass (probabilities < 1)
     f = m.extract(np.zeros((64, 96, 3), np.uint8))
     assert f.keypoints.shape == (0, 2) and f.descriptors.shape == (0, 256)
     assert len(m.match(f, f)) == 0

@@ -76,7 +76,7 @@ SUMMARY_FEATURES = (("inlier ratio", "n_matches_ransac/n_matches_dynamic"), ("IC
 class DemoConfig:
     """Size of the demo world and the annotate settings it uses."""
 
-    frames: int = setting(50, ge=8, help="camera frames per synthetic traversal (2 m apart)")
+    frames: int = setting(50, ge=8, le=10_000, help="camera frames per synthetic traversal (2 m apart)")
     image_size: tuple[int, int] = setting((320, 240), check=synthetic_check("image_size"),
                                           help="WxH of the synthetic camera")
     matching: MatchingConfig = field(default_factory=MatchingConfig)  # annotate's method, RANSAC, device, precision

@@ -16,8 +16,10 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
+from pathlib import PurePath
 from typing import Any, ClassVar
 
+from vpr_mcap.config import ConfigError, check, from_dict
 from vpr_mcap.errors import MissingExtra, PluginError, missing_system_library
 
 KINDS = ("converter", "synthesizer", "importer", "processor", "extractor", "matcher", "detector")
@@ -142,20 +144,37 @@ def _default(f: dataclasses.Field) -> Any:
 
 
 def build(kind: str, name: str, options: dict[str, Any] | None = None) -> Any:
-    """An instance of plugin ``name`` made with ``options``; an unknown option is a ``ValueError`` naming it."""
+    """An instance of plugin ``name`` made with ``options``; an unknown option, or a value its ``Config`` refuses,
+    is a ``ValueError`` naming it (:func:`checked_options`)."""
     cls = load(kind, name)
-    options = dict(options or {})
-    known = options_of(cls)
-    declared = dataclasses.is_dataclass(getattr(cls, "Config", None))
-    unknown = sorted(set(options) - set(known)) if declared else []
-    if unknown:
-        takes = f"options: {', '.join(known)}" if known else "it takes none"
-        raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} for {kind} {name!r} "
-                         f"({takes})")
+    options = checked_options(kind, name, cls, dict(options or {}))
     try:
         return cls(**options)
     except TypeError as exc:  # a plugin without a Config: its constructor is the only check
         raise ValueError(f"{kind} {name!r}: {exc}") from None
+
+
+def checked_options(kind: str, name: str, cls: Any, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` of plugin ``cls`` as its ``Config`` dataclass takes them: every name known, every value converted
+    to its field's type and checked as any configuration value is (a finite number, a 64-bit integer, the field's
+    declared limits: :func:`vpr_mcap.config.check`), whether or not the plugin checks its own; so ``ratio = nan``
+    is one line naming the option, not a run that matches nothing. A plugin without a ``Config``: as given."""
+    config_cls = getattr(cls, "Config", None)
+    if not dataclasses.is_dataclass(config_cls) or not isinstance(config_cls, type):
+        return options
+    known = options_of(cls)
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        takes = f"options: {', '.join(known)}" if known else "it takes none"
+        raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} for {kind} {name!r} "
+                         f"({takes})")
+    given = {k: str(v) if isinstance(v, PurePath) else v for k, v in options.items()}
+    try:
+        config = from_dict(config_cls, given)
+        check(config)  # a Config that does not check itself in __post_init__
+    except ConfigError as exc:
+        raise ValueError(f"{kind} {name!r}: option {exc}") from None
+    return {k: getattr(config, k) for k in given}
 
 
 def installed() -> list[dict[str, str]]:

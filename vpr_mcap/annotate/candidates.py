@@ -37,9 +37,9 @@ class PairSelectionConfig:
     positive_radius_m: float = setting(5.0, ge=0, help="label 1 at most this INS distance, m")
     # pairs between the two radii are dropped
     negative_radius_m: float = setting(20.0, ge=0, help="label 0 at least this INS distance, m")
-    positives: int = setting(1, ge=0)  # nearest reference frames within the positive radius, per query frame
-    hard_negatives: int = setting(1, ge=0)  # nearest reference frames beyond the negative radius
-    random_negatives: int = setting(1, ge=0)  # random reference frames beyond the negative radius
+    positives: int = setting(1, ge=0, le=1000)  # nearest reference frames within the positive radius, per query frame
+    hard_negatives: int = setting(1, ge=0, le=1000)  # nearest reference frames beyond the negative radius
+    random_negatives: int = setting(1, ge=0, le=1000)  # random reference frames beyond the negative radius
     min_gap_s: float = setting(30.0, ge=0)  # within one drive: reference frames at least this long before/after
     query_stride: int = setting(1, ge=1)  # use every n-th image of the query drive as a query frame
     max_pairs: int | None = setting(None, ge=1, help="keep a seeded random subset of this many pairs")

@@ -45,8 +45,10 @@ class AnnotateConfig:
     depth: DepthConfig = field(default_factory=DepthConfig)
     # None: default_cache_dir(); the in-memory cache is FrameCache(None). This machine's: never from a received file
     cache_dir: Path | None = setting(None, local=True, help="per-frame cache (default ~/.cache/vpr-mcap/frames)")
-    submap_max_points: int = setting(20000, ge=0)  # /vpr/submap thinned to this many points per query frame (0: none)
-    frame_lru_size: int = setting(64, ge=1)  # reference frames held at once in the pair pass (disk cache)
+    # /vpr/submap thinned to this many points per query frame (0: none)
+    submap_max_points: int = setting(20000, ge=0, le=10_000_000)
+    # reference frames held at once in the pair pass (disk cache); each holds its features and 3-D points
+    frame_lru_size: int = setting(64, ge=1, le=4096)
     processors: list[str] = setting(default_factory=lambda: list(DEFAULT_PROCESSORS), non_empty=True,
                                     check=names)  # the query pass's chain
     # name -> options of that one (a received file's: without this machine's paths)
@@ -64,16 +66,17 @@ class ExecutorConfig:
     executor: Executor = setting(Executor.LOCAL, help="local (this process's threads, inline with --workers 1, or "
                                  "--workers processes), threads (--workers threads of this process) or ray (Ray "
                                  "actors; pip install 'vpr-mcap[ray]')")
-    workers: int | None = setting(None, ge=1, help="1: this process, inline; N > 1: processes (--executor threads: "
-                                  "threads; ray: actors) running the frame and pair passes, each process with its own "
-                                  "model and cores/N torch threads (default: a thread per core in this process, "
-                                  "sharing one model; ray: as the cluster's CPUs allow)")
-    threads_per_worker: int | None = setting(None, ge=1)  # torch/OpenCV threads per worker (None: cores / workers)
+    workers: int | None = setting(None, ge=1, le=1024, help="1: this process, inline; N > 1: processes (--executor "
+                                  "threads: threads; ray: actors) running the frame and pair passes, each process with "
+                                  "its own model and cores/N torch threads (default: a thread per core in this "
+                                  "process, sharing one model; ray: as the cluster's CPUs allow)")
+    # torch/OpenCV threads per worker (None: cores / workers)
+    threads_per_worker: int | None = setting(None, ge=1, le=1024)
     ray_address: str | None = setting(None, non_empty=True, help="Ray cluster to join, e.g. ray://head:10001 or auto "
                                       "(default: start a local Ray instance)")  # (or RAY_ADDRESS)
     cpus_per_worker: float = setting(1.0, gt=0, help="CPUs each Ray worker requests, and its torch threads")
     gpus_per_worker: float = setting(0.0, ge=0, help="GPUs each Ray worker requests")
-    retries: int = setting(3, ge=0)  # ray: restarts of a dead actor, and retries of each call it had
+    retries: int = setting(3, ge=0, le=100)  # ray: restarts of a dead actor, and retries of each call it had
 
     def __post_init__(self) -> None:
         check(self)

@@ -43,7 +43,7 @@ class DepthConfig:
     """Box search parameters (method.md, section 3)."""
 
     min_side_px: int = setting(3, ge=1, check=odd)  # smallest box side
-    max_side_px: int = setting(51, ge=1, check=odd)  # largest box side; sides grow in steps of 2
+    max_side_px: int = setting(51, ge=1, le=1001, check=odd)  # largest box side; sides grow in steps of 2
     x_max_m: float = setting(0.2, gt=0)  # largest metric width of the box at its depth: d * side / f_x
     y_max_m: float = setting(0.2, gt=0)  # largest metric height: d * side / f_y
     max_depth_std_m: float = setting(0.15, ge=0)  # largest standard deviation (ddof 0) of the depths in the box

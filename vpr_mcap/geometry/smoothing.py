@@ -31,7 +31,8 @@ class SmootherConfig:
     angle_std_rad: float = setting(0.0007, gt=0)  # white noise of an INS attitude sample (0.04 deg)
     accel_density: float = setting(1.0, gt=0)  # (m/s^2)^2 s: how fast the velocity may change
     angular_accel_density: float = setting(0.05, gt=0)  # (rad/s^2)^2 s
-    lag: int = setting(50, ge=1)  # fixed-lag smoother: samples of look-ahead before a pose is released (1 s at 50 Hz)
+    # fixed-lag smoother: samples of look-ahead before a pose is released (1 s at 50 Hz)
+    lag: int = setting(50, ge=1, le=100_000)
 
     def __post_init__(self) -> None:
         check(self)

@@ -59,14 +59,15 @@ class TrainConfig:
                                  "boosted trees)")
     C: float = setting(1.0, gt=0, help="regularisation C (svm, logistic)")
     class_weight: ClassWeight | None = None  # balanced, for unbalanced pair lists
-    max_depth: int = setting(3, ge=1, help="tree depth (gbm)")
-    max_iter: int = setting(100, ge=1, help="boosting rounds (gbm)")
+    max_depth: int = setting(3, ge=1, le=64, help="tree depth (gbm)")
+    max_iter: int = setting(100, ge=1, le=100_000, help="boosting rounds (gbm)")
     learning_rate: float = setting(0.1, gt=0, help="learning rate (gbm)")
     min_samples_leaf: int = setting(20, ge=1)  # gbm
     l2_regularization: float = setting(1.0, ge=0)  # gbm
     target_precision: float = setting(1.0, gt=0, le=1, help="precision the accept threshold aims at, out of fold on "
                                       "the training rows")
-    folds: int = setting(5, ge=2)  # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
+    # out-of-fold scores for calibration and threshold (fewer when the data are smaller)
+    folds: int = setting(5, ge=2, le=100)
     seed: int = setting(0, ge=0, le=2**32 - 1)  # scikit-learn's random_state holds 32 bits
     holdout: float | None = setting(None, gt=0, lt=1, help="hold out this fraction of each pair list by place, the "
                                     "end of its query route, for evaluate to score")  # learn/heldout.py; None: none

@@ -46,7 +46,7 @@ class MatchingConfig:
     extractor_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
     bonnet_rows: int | None = setting(None, ge=0)  # None: 160 rows per 960 (RobotCar centre camera), scaled
     # resized after the bonnet is cropped; None: full size
-    max_side: int | None = setting(None, ge=1, help="resize frames so the longer side is at most this")
+    max_side: int | None = setting(None, ge=1, le=16384, help="resize frames so the longer side is at most this")
     detector: str = setting("auto", non_empty=True)  # "auto": yolo when ultralytics and local weights exist, else none
     detector_options: dict[str, Any] = setting(default_factory=dict, local=received_options)
     # the torch extractor, matcher and detector; cuda:N for one GPU of several

@@ -22,22 +22,8 @@ from typing import Any, ClassVar
 import torch
 
 from vpr_mcap.choices import Device, Precision
-from vpr_mcap.config import choose
+from vpr_mcap.config import check, choose, setting
 from vpr_mcap.registry import Configured
-
-
-@dataclass
-class DeviceOption:
-    """Where a torch plugin runs."""
-
-    device: str = "auto"  # auto | cpu | cuda (or cuda:N)
-
-
-@dataclass
-class RuntimeOptions(DeviceOption):
-    """Where a torch matcher runs and the precision it computes in."""
-
-    precision: str = "fp32"  # fp32 | bf16 | auto
 
 
 def check_device(device: object) -> None:
@@ -45,6 +31,28 @@ def check_device(device: object) -> None:
     (``cuda:1``); the machine is not asked."""
     if not (isinstance(device, str) and re.fullmatch(r"auto|(cpu|cuda)(:\d+)?", device)):
         choose(Device, device)  # the message every choice has
+
+
+@dataclass
+class DeviceOption:
+    """Where a torch plugin runs."""
+
+    device: str = setting("auto", check=check_device)  # auto | cpu | cuda (or cuda:N)
+
+    def __post_init__(self) -> None:
+        check(self)  # every option of a torch plugin's Config (which inherits this) checked where it is made
+
+
+@dataclass
+class RuntimeOptions(DeviceOption):
+    """Where a torch matcher runs and the precision it computes in."""
+
+    precision: str = setting("fp32", check=lambda v: check_precision(v))  # fp32 | bf16 | auto
+
+
+def check_precision(precision: object) -> None:
+    """A ValueError naming the choices unless ``precision`` is a :class:`Precision`."""
+    choose(Precision, precision)
 
 
 def resolve_device(name: str) -> torch.device:

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import importlib.util
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.errors import MissingExtra, OfflineError
 from vpr_mcap.matching.base import options_key, to_rgb_uint8
 from vpr_mcap.matching.detectors.base import Detections
-from vpr_mcap.matching.runtime import resolve_device
+from vpr_mcap.matching.runtime import check_device, resolve_device
 from vpr_mcap.matching.weights import file_fingerprint
 
 # COCO class ids (YOLOv8's training classes) of the names users are likely to ask for.
@@ -22,13 +23,17 @@ DEFAULT_YOLO_WEIGHTS = "yolov8n.pt"
 
 @dataclass
 class YoloConfig:
-    weights: str = DEFAULT_YOLO_WEIGHTS  # a path, a model name ultralytics downloads, or a .yaml
-    classes: list[str] = field(default_factory=lambda: ["car", "bus", "truck"])  # empty = all classes
-    confidence: float = 0.25
-    iou: float = 0.7
-    image_size: int = 640
-    max_detections: int = 300
-    device: str = "auto"  # auto | cpu | cuda; YOLO always runs in float32
+    weights: str = setting(DEFAULT_YOLO_WEIGHTS, non_empty=True)  # a path, a model name ultralytics downloads, a .yaml
+    # empty = all classes
+    classes: list[str] = setting(default_factory=lambda: ["car", "bus", "truck"], check=lambda v: _known_classes(v))
+    confidence: float = setting(0.25, ge=0, le=1)
+    iou: float = setting(0.7, gt=0, le=1)
+    image_size: int = setting(640, ge=32, le=8192)  # the side YOLO resizes to: its input tensor
+    max_detections: int = setting(300, ge=1, le=100_000)
+    device: str = setting("auto", check=check_device)  # auto | cpu | cuda; YOLO always runs in float32
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (detector_options) is checked here, one line naming it
 
 
 def class_ids(names: list[str]) -> list[int]:
@@ -37,6 +42,10 @@ def class_ids(names: list[str]) -> list[int]:
     if unknown:
         raise ValueError(f"unknown detector classes {unknown}; known: {', '.join(COCO_IDS)}")
     return [COCO_IDS[n] for n in names]
+
+
+def _known_classes(names: list[str]) -> None:
+    class_ids(names)
 
 
 def ultralytics_available() -> bool:

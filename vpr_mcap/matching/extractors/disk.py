@@ -7,14 +7,18 @@ from types import ModuleType
 
 import torch
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.matching.lightglue_package import PackagedExtractor
 from vpr_mcap.matching.runtime import DeviceOption
 
 
 @dataclass
 class DiskConfig(DeviceOption):
-    max_keypoints: int = 2048  # DISK keeps the top-k at any image size: denser and slower than ALIKED
-    detection_threshold: float = 0.0
+    max_keypoints: int = setting(2048, ge=1, le=1_000_000)  # DISK keeps the top-k at any image size: denser, slower
+    detection_threshold: float = setting(0.0, ge=0)
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (matcher_options, ...) is checked here, one line naming it
 
 
 class DiskExtractor(PackagedExtractor):

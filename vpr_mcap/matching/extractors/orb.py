@@ -7,15 +7,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.matching.extractors.opencv import OpenCvExtractor
 
 
 @dataclass
 class OrbConfig:
-    max_keypoints: int = 4096  # OpenCV's default is 500; 4096 matches the SuperPoint budget
-    scale_factor: float = 1.2
-    n_levels: int = 8
-    fast_threshold: int = 20
+    max_keypoints: int = setting(4096, ge=1, le=1_000_000)  # OpenCV's default is 500; 4096: the SuperPoint budget
+    scale_factor: float = setting(1.2, gt=1, le=4)  # the pyramid's scale step (OpenCV needs > 1)
+    n_levels: int = setting(8, ge=1, le=32)
+    fast_threshold: int = setting(20, ge=1, le=255)  # on 8-bit intensity differences
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (matcher_options, ...) is checked here, one line naming it
 
 
 class OrbExtractor(OpenCvExtractor):

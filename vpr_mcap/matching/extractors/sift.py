@@ -7,14 +7,18 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.matching.extractors.opencv import OpenCvExtractor
 
 
 @dataclass
 class SiftConfig:
-    max_keypoints: int = 0  # 0 = OpenCV's default: keep all
-    contrast_threshold: float = 0.04
-    edge_threshold: float = 10.0
+    max_keypoints: int = setting(0, ge=0, le=1_000_000)  # 0 = OpenCV's default: keep all
+    contrast_threshold: float = setting(0.04, ge=0, le=1)
+    edge_threshold: float = setting(10.0, gt=0)
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (matcher_options, ...) is checked here, one line naming it
 
 
 class SiftExtractor(OpenCvExtractor):

@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.matching.base import Features, options_key, to_gray_float
 from vpr_mcap.matching.cores import lent_cores
 from vpr_mcap.matching.runtime import autocast, native_bf16
@@ -27,10 +28,13 @@ from vpr_mcap.matching.weights import OfficialNetwork, OfficialOptions
 
 @dataclass
 class SuperPointConfig:
-    nms_radius: int = 4
-    keypoint_threshold: float = 0.005
-    max_keypoints: int = 4096  # the paper: four times the outdoor default of 1024
-    remove_borders: int = 4
+    nms_radius: int = setting(4, ge=0, le=64)  # px: the NMS window is 2r + 1
+    keypoint_threshold: float = setting(0.005, ge=0, le=1)  # on the detector's probabilities (1: none passes)
+    max_keypoints: int = setting(4096, ge=-1, le=1_000_000)  # the paper: four times the outdoor 1024; <= 0: all
+    remove_borders: int = setting(4, ge=0, le=1024)  # px
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (extractor_options, ...) is checked here, one line naming it
 
 
 def sliding_max(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:

@@ -12,6 +12,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.matching.base import Features, Matches, no_matches
 from vpr_mcap.registry import Configured
 
@@ -30,7 +31,11 @@ def cv_matches(good: list[tuple[int, int, float]]) -> Matches:
 
 @dataclass
 class RatioConfig:
-    ratio: float = 0.75  # keep a match if nearest / second-nearest distance < ratio (Lowe)
+    # keep a match if nearest / second-nearest distance < ratio (Lowe): 0 or less keeps none, above 1 all (no test)
+    ratio: float = setting(0.75, gt=0, le=1)
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (matcher_options) is checked here, one line naming it
 
 
 class RatioMatcher:

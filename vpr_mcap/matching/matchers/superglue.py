@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from vpr_mcap.config import check, setting
 from vpr_mcap.matching.base import Features, Matches, no_matches
 from vpr_mcap.matching.cores import lent_cores
 from vpr_mcap.matching.runtime import autocast
@@ -32,12 +33,15 @@ from vpr_mcap.matching.weights import OfficialNetwork, OfficialOptions
 
 @dataclass
 class SuperGlueConfig:
-    descriptor_dim: int = 256
-    keypoint_encoder: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
-    num_layer_pairs: int = 9  # outdoor weights: 18 layers, self/cross alternating
-    num_heads: int = 4
-    sinkhorn_iterations: int = 100
-    match_threshold: float = 0.2
+    descriptor_dim: int = setting(256, ge=1, le=4096)  # the checkpoint's; another size loads no weights
+    keypoint_encoder: list[int] = setting(default_factory=lambda: [32, 64, 128, 256], ge=1, le=4096)
+    num_layer_pairs: int = setting(9, ge=1, le=64)  # outdoor weights: 18 layers, self/cross alternating
+    num_heads: int = setting(4, ge=1, le=64)
+    sinkhorn_iterations: int = setting(100, ge=0, le=10_000)
+    match_threshold: float = setting(0.2, ge=0, le=1)  # on the assignment's probabilities
+
+    def __post_init__(self) -> None:
+        check(self)  # a value given as an option (extractor_options, ...) is checked here, one line naming it
 
 
 def mlp(channels: list[int], zero_last_bias: bool = False) -> nn.Sequential:
