@@ -126,8 +126,8 @@ def test_every_option_has_help_and_a_setting_shows_the_help_declared_on_its_conf
     def declared(config, name: str) -> str:
         return next(f for f in dataclasses.fields(config) if f.name == name).metadata["help"]
 
-    assert (shown_help("synth")["--frames"] == declared(synthetic_config(), "frames") + " (>= 1)"
-            == "camera frames (>= 1)")
+    assert (shown_help("synth")["--frames"] == declared(synthetic_config(), "frames") + " (>= 1, <= 100000)"
+            == "camera frames (>= 1, <= 100000)")
     assert shown_help("convert")["--start"] == declared(ConvertConfig, "start_s") + " (>= 0)"
     smoothing = declared(SyncConfig, "smoothing")
     assert smoothing.startswith("INS smoothing") and "sync" in {f.name for f in dataclasses.fields(AnnotateConfig)}
@@ -202,7 +202,7 @@ def test_verbose_adds_details_on_every_writing_command(drives, models, tmp_path,
 
 
 def test_off_a_terminal_progress_is_plain_lines_and_nothing_wraps(drives, tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("VPR_MCAP_PROGRESS_SECONDS", "0")
+    monkeypatch.setenv("VPR_MCAP_PROGRESS_SECONDS", "1e-9")  # a line per step (0 is refused: issue 29)
     out = tmp_path / ("a-long-output-name-so-that-the-summary-line-is-well-beyond-eighty-columns" * 2 + ".mcap")
     capsys.readouterr()
     assert main(["convert", str(drives.src_a), "-o", str(out)]) == 0

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import dataclasses
 import errno
@@ -26,6 +27,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 import typing
@@ -42,14 +44,13 @@ from typer.core import TyperCommand
 
 from vpr_mcap.choices import what
 from vpr_mcap.config import ConfigError, choose, not_one_of, override
+from vpr_mcap.environment import environment
 from vpr_mcap.errors import InputError, MissingExtra, OfflineError, PluginError, WorkerLost, missing_system_library
 from vpr_mcap.io.outputs import check_output, command_outputs, declare
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.text import NOTICE
 
 EXIT_OK, EXIT_BUG, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-# environment failures (not bugs, not bad input files) that still deserve one line and exit status 2
-_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 PROGRESS_SECONDS_ENV = "VPR_MCAP_PROGRESS_SECONDS"
 _HANDLED_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
 
@@ -73,7 +74,13 @@ class Interrupted(BaseException):
 @contextlib.contextmanager
 def signals_interrupt() -> Iterator[None]:
     """Within the block SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (each signal that is not
-    ignored: a run under ``nohup`` keeps ignoring SIGHUP). The main thread only; handlers restored after."""
+    ignored: a run under ``nohup`` keeps ignoring SIGHUP). The main thread only; handlers restored after.
+
+    Python runs the handler between two bytecodes of whatever code the main thread runs, and some places swallow
+    what it raises: a destructor (``__del__``), a callback from C (ctypes, a library's hook), each reported
+    through ``sys.unraisablehook`` with a traceback and the run going on. There the interrupt is taken back
+    quietly and raised again a moment later, from another thread (:func:`_thread.interrupt_main`), at the next
+    bytecode outside the hook, so it always ends the run."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -85,11 +92,37 @@ def signals_interrupt() -> Iterator[None]:
     for sig in _HANDLED_SIGNALS:
         if signal.getsignal(sig) is not signal.SIG_IGN:
             previous[sig] = signal.signal(sig, interrupt)
+    hook = sys.unraisablehook
+
+    def swallowed(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, Interrupted):  # raised again from another thread once the hook has
+            again = threading.Timer(0.01, _thread.interrupt_main, (unraisable.exc_value.signum,))  # returned (in
+            again.daemon = True  # the hook it would be swallowed again), where it can end the run
+            again.start()
+            return
+        hook(unraisable)
+
+    sys.unraisablehook = swallowed
     try:
         yield
     finally:
+        sys.unraisablehook = hook
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def interruption(exc: BaseException) -> Interrupted | None:
+    """The :class:`Interrupted` that ``exc`` is, or that it was raised while handling (a library that turns
+    whatever stops it into its own error, a cleanup failing because the interrupt came in the middle): a signal
+    ends the run with its own status and line whatever the interrupted code made of it."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        if isinstance(current, Interrupted):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None
 
 
 def _console(stderr: bool) -> Console:
@@ -234,7 +267,7 @@ class Ui:
             with Progress(*columns, console=self.err, transient=True) as bar:
                 yield _StepBars(bar)
         else:
-            yield _PlainProgress(self.say, label, float(os.environ.get(PROGRESS_SECONDS_ENV, "10")))
+            yield _PlainProgress(self.say, label, environment().VPR_MCAP_PROGRESS_SECONDS)
 
     @contextlib.contextmanager
     def bar(self, label: str) -> Iterator[Callable[[int, int | None], None]]:
@@ -449,6 +482,23 @@ def _option_error(exc: ConfigError, given: dict[str, Setting]) -> Exception:
     return exc
 
 
+def refuse_undecodable_names(value: Any) -> None:
+    """An :class:`InputError` for a path among ``value`` (a path, a list of them, an option group) whose name holds
+    bytes that are not UTF-8: the name goes into MCAP metadata, Parquet columns and messages, which are UTF-8."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            refuse_undecodable_names(getattr(value, f.name))
+        return
+    for path in value if isinstance(value, (list, tuple)) else [value]:
+        if isinstance(path, Path):
+            try:
+                str(path).encode("utf-8")
+            except UnicodeEncodeError:
+                bad = next((b for b in os.fsencode(path) if b >= 0x80), 0)
+                raise InputError(path, f"the name holds bytes that are not UTF-8 text (0x{bad:02x}); file names are "
+                                       "recorded as UTF-8 text: rename it") from None
+
+
 def _param(name: str, default: Any, *decls: str, help: str) -> inspect.Parameter:
     return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=type(default),
                              default=typer.Option(default, *decls, help=help))
@@ -515,6 +565,9 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             given = {s.key: s for member, (s, _) in settings.items() if kwargs.get(member) is not None}
             for group_name, group in groups.items():
                 kwargs[group_name] = group(**{f.name: kwargs.pop(f.name) for f in dataclasses.fields(group)})
+            environment()  # every variable the tool reads checked like an option, before any work
+            for value in kwargs.values():
+                refuse_undecodable_names(value)
             # every input read once; what the command wrote undone if it fails (vpr_mcap.io.outputs)
             with ui.logging(), verification(verify), reading_once(), command_outputs(ui.overwrite):
                 try:
@@ -535,8 +588,18 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
 
 
 def _error(text: str) -> None:
-    """The one stderr line of a failed command."""
+    """The one stderr line of a failed command (a name's bytes that are not UTF-8 shown as ``\\xff``)."""
+    text = text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
     _console(stderr=True).print(Text.assemble(("error:", "bold red"), " ", text), soft_wrap=True, highlight=False)
+
+
+def os_error_line(exc: OSError) -> str:
+    """What the system refused, in a line: the path (and the second one of a rename or link) and the reason."""
+    names = " -> ".join(str(n) for n in (exc.filename, exc.filename2) if n is not None)
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.errno is not None and exc.errno in errno.errorcode and exc.strerror:
+        reason += f" ({errno.errorcode[exc.errno]})"
+    return f"{names}: {reason}" if names else reason
 
 
 def run_app(app: typer.Typer, argv: list[str] | None) -> int:
@@ -545,7 +608,13 @@ def run_app(app: typer.Typer, argv: list[str] | None) -> int:
     128 + its number; anything else is a bug and shows its traceback (status 1)."""
     with signals_interrupt():
         try:
-            status = app(args=argv, prog_name="vpr-mcap", standalone_mode=False)
+            try:
+                status = app(args=argv, prog_name="vpr-mcap", standalone_mode=False)
+            except BaseException as exc:
+                interrupted = interruption(exc)
+                if interrupted is None or interrupted is exc:
+                    raise
+                raise interrupted from None
         except Interrupted as exc:
             _error(f"interrupted by {exc.name}; the output being written was removed")
             return exc.exit_code
@@ -574,9 +643,7 @@ def run_app(app: typer.Typer, argv: list[str] | None) -> int:
                 raise
             _error(line)
             return EXIT_BAD_INPUT
-        except OSError as exc:
-            if exc.errno not in _ENVIRONMENT_ERRNOS:
-                raise  # a bug: let the traceback show (exit status 1)
-            _error(f"{exc.filename or ''}: {exc.strerror}".lstrip(": "))
+        except OSError as exc:  # what the system refused (a name too long, a folder that cannot be made, a full disk)
+            _error(os_error_line(exc))
             return EXIT_BAD_INPUT
     return status if isinstance(status, int) else 0

@@ -8,11 +8,11 @@ download never leaves a file where the next run would trust it.
 from __future__ import annotations
 
 import hashlib
-import os
 import urllib.error
 import urllib.request
 from pathlib import Path
 
+from vpr_mcap.environment import environment
 from vpr_mcap.errors import InputError, OfflineError
 from vpr_mcap.io.atomic import atomic_output
 
@@ -22,7 +22,7 @@ _BLOCK = 1 << 16
 
 def user_cache_dir(*parts: str) -> Path:
     """``$XDG_CACHE_HOME/vpr-mcap/<parts>`` (default ``~/.cache/vpr-mcap/<parts>``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    base = environment().XDG_CACHE_HOME or Path.home() / ".cache"
     return Path(base, "vpr-mcap", *parts)
 
 

@@ -9,10 +9,10 @@ the run read (:mod:`vpr_mcap.io.inputs`: never by opening it a second time, so a
 from __future__ import annotations
 
 import datetime as _dt
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from vpr_mcap.environment import environment
 from vpr_mcap.io.inputs import input_digest
 from vpr_mcap.io.integrity import check_file
 
@@ -34,8 +34,8 @@ def file_record(path: str | Path, mcap: bool = True) -> dict[str, str]:
 def created_utc() -> str:
     """Now in UTC (ISO 8601, seconds), or ``$SOURCE_DATE_EPOCH`` when set (reproducible-builds.org's variable),
     so that two runs with equal inputs can be compared byte for byte."""
-    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
-    when = _dt.datetime.fromtimestamp(int(epoch), _dt.UTC) if epoch.isdigit() else _dt.datetime.now(_dt.UTC)
+    epoch = environment().SOURCE_DATE_EPOCH
+    when = _dt.datetime.fromtimestamp(epoch, _dt.UTC) if epoch is not None else _dt.datetime.now(_dt.UTC)
     return when.isoformat(timespec="seconds")
 
 

@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vpr_mcap.errors import InputError
 from vpr_mcap.io.atomic import atomic_output
+from vpr_mcap.io.outputs import make_folders
 
 Arrays = dict[str, np.ndarray]
 Check = Callable[[Arrays], object]  # raises KeyError/ValueError/TypeError/IndexError when the arrays are wrong
@@ -65,6 +67,12 @@ class FrameCache:
         self.root = Path(root) if root is not None else None
         self._memory: dict[tuple[str, int, str], Arrays] = {}
         self.stats = CacheStats()
+        if self.root is not None:  # made now, so that a folder that cannot be made is said before any work
+            try:
+                make_folders(self.root)
+            except OSError as exc:
+                raise InputError(self.root, f"the frame cache folder cannot be made ({exc.strerror or exc}: "
+                                            f"{exc.filename or self.root}); give another --cache-dir") from None
 
     def path(self, drive_id: str, timestamp_ns: int, key: str) -> Path:
         assert self.root is not None

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any, ClassVar
 import torch
 
 from vpr_mcap.config import part_of, setting
+from vpr_mcap.environment import environment
 from vpr_mcap.errors import OfflineError
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.matching.runtime import DeviceOption, RuntimeOptions, TorchPlugin, resolve_device
@@ -51,8 +51,8 @@ def weights_directory(weights_dir: str | Path | None = None) -> Path:
     """The option, else ``$VPR_MCAP_WEIGHTS``, else ``~/.cache/vpr-mcap/weights``."""
     if weights_dir is not None:
         return Path(weights_dir).expanduser()
-    if os.environ.get(WEIGHTS_ENV):
-        return Path(os.environ[WEIGHTS_ENV]).expanduser()
+    if (from_environment := environment().VPR_MCAP_WEIGHTS) is not None:
+        return Path(from_environment).expanduser()
     return Path.home() / ".cache" / "vpr-mcap" / "weights"
 
 
