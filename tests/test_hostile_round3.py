@@ -616,11 +616,15 @@ def hostile_drive(src: Path, dst: Path, case: str) -> Path:
 
 
 CHANNEL_CASES = {  # case -> what the warning says of the message
-    "schema-name": "its schema 'foxglove.RawImage' cannot decode it",
-    "second-channel": "a foxglove.PointCloud message, not a foxglove.CompressedImage",
-    "point-clouds": "a foxglove.PointCloud message, not a foxglove.CompressedImage",
+    "schema-name": "its foxglove.RawImage schema does not parse (its foxglove.RawImage descriptors do not load",
     "time-max": "log time 18446744073709551615 ns is beyond the int64 nanoseconds",
-    "time-int64-max": "no pose: it lies after the last /ins/pose sample",
+    "time-int64-max": "no pose: its stamp ",
+}
+# an image topic no message of which can be read as one: the whole drive is refused, one line, before any work
+TOPIC_CASES = {
+    "second-channel": f"{IMAGE} carries messages of 2 types (foxglove.CompressedImage (protobuf), foxglove.PointCloud "
+                      "(protobuf)): it cannot be read as one topic",
+    "point-clouds": "no topic for the image role",
 }
 
 
@@ -639,16 +643,28 @@ def test_a_hostile_image_channel_is_skipped_with_a_warning_or_with_strict_one_li
     assert not (tmp_path / "s.vpr.mcap").exists() and digest(drive, drives.b) == before
 
 
+@pytest.mark.parametrize("case", list(TOPIC_CASES))
+@pytest.mark.parametrize("command", ["annotate", "submap"])
+def test_an_image_topic_of_other_messages_is_one_line(drives, tmp_path, capsys, case, command):
+    drive = hostile_drive(drives.a, tmp_path / "h.mcap", case)
+    out = tmp_path / "o.vpr.mcap"
+    capsys.readouterr()
+    args = annotate_args(drives, drive, out) if command == "annotate" else ["submap", str(drive), "-o", str(out)]
+    assert main(args) == 2
+    line = the_error(capsys.readouterr().err)
+    assert line.startswith(f"error: {drive}: ") and TOPIC_CASES[case] in line
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("case", ["schema-name", "second-channel", "point-clouds", "time-max"])
-def test_view_and_submap_skip_a_hostile_image_channel_with_a_warning(drives, tmp_path, capsys, case):
+def test_view_skips_a_hostile_image_channel_with_a_warning(drives, tmp_path, capsys, case):
+    pytest.importorskip("rerun")
     drive = hostile_drive(drives.a, tmp_path / "h.mcap", case)
     capsys.readouterr()
-    assert main(["submap", str(drive), "-o", str(tmp_path / "s.mcap")]) == 0
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and (case == "time-max" or CHANNEL_CASES[case] in err)
-    pytest.importorskip("rerun")
     assert main(["view", str(drive), "-o", str(tmp_path / "v.rrd")]) == 0
-    assert "Traceback" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"warning: {drive}: {IMAGE} at " in err and "Traceback" not in err
+    assert "1 message skipped" in err or "6 messages skipped" in err
 
 
 @pytest.mark.parametrize("name, words", [
@@ -896,7 +912,7 @@ def test_an_image_at_int64_max_is_warned_not_silently_dropped(drives, tmp_path, 
     drive = hostile_drive(drives.a, tmp_path / "h.mcap", "time-int64-max")
     assert main(["submap", str(drive), "-o", str(tmp_path / "s.mcap")]) == 0
     err = capsys.readouterr().err
-    assert (f"warning: {drive}: {IMAGE} at {2**63 - 1} ns: no pose: it lies after the last /ins/pose sample at "
+    assert (f"warning: {drive}: {IMAGE} at {2**63 - 1} ns: no pose: its stamp "
             in err)
     assert "1 message skipped" in err.strip().splitlines()[-1]
 

@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 from vpr_mcap.config import ConfigError, check, from_dict
 from vpr_mcap.errors import MissingExtra, PluginError, missing_system_library
 
-KINDS = ("converter", "synthesizer", "importer", "processor", "extractor", "matcher", "detector")
+KINDS = ("converter", "synthesizer", "importer", "processor", "extractor", "matcher", "detector", "dialect")
 
 
 def group(kind: str) -> str:

@@ -162,7 +162,9 @@ def expected_records(row: Row, config: AnnotateConfig, stage: FrameMatchingStage
 
 
 def _comparable(record: dict[str, str]) -> dict[str, str]:
-    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc")}
+    """What a finished output must match: not what the run found (its pair count, time, the roles' topics, which
+    follow from the inputs its provenance names)."""
+    return {k: v for k, v in record.items() if k not in ("n_pairs", "created_utc", "roles")}
 
 
 def output_state(row: Row, expected: dict[str, dict[str, str]]) -> str:

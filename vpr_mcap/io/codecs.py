@@ -89,26 +89,19 @@ def encode_image(
 
 def decode_image(msg: CompressedImage) -> np.ndarray:
     """HxWx3 uint8 RGB pixels of a ``CompressedImage`` (any format OpenCV reads); an
-    :class:`~vpr_mcap.errors.UnusableMessage` when it is another type of message, its data is empty, declares more
-    than :data:`MAX_IMAGE_PIXELS` or does not decode (:func:`decode_pixels`)."""
-    expect_type(msg, "foxglove.CompressedImage")
-    if not msg.data:
-        raise UnusableMessage(f"empty {msg.format!r} image (0 bytes)")
-    return decode_pixels(bytes(msg.data), f"{msg.format!r} image", color=True)
+    :class:`~vpr_mcap.errors.UnusableMessage` when its data is empty, declares more than :data:`MAX_IMAGE_PIXELS`
+    or does not decode (:func:`decode_compressed`)."""
+    return decode_compressed(msg.data, msg.format)
 
 
-def message_type(msg: object) -> str:
-    """The protobuf full name of a decoded message (``foxglove.CompressedImage``), or its Python type's name."""
-    descriptor = getattr(msg, "DESCRIPTOR", None)
-    return str(getattr(descriptor, "full_name", type(msg).__name__))
-
-
-def expect_type(msg: object, schema: str | None) -> None:
-    """An :class:`~vpr_mcap.errors.UnusableMessage` unless ``msg`` is a ``schema`` message (None: any): a message of
-    another type on a topic (a second channel with another schema, point clouds on the image topic) is never read
-    as the type the topic should carry."""
-    if schema is not None and (name := message_type(msg)) != schema:
-        raise UnusableMessage(f"a {name} message, not a {schema}")
+def decode_compressed(data: bytes, format: str) -> np.ndarray:
+    """HxWx3 uint8 RGB pixels of compressed image bytes (any format OpenCV reads; ``format`` only names it in the
+    error): the one decoder of every compressed image, whatever message it came in. An
+    :class:`~vpr_mcap.errors.UnusableMessage` when the data is empty, declares more than :data:`MAX_IMAGE_PIXELS`
+    or does not decode (:func:`decode_pixels`)."""
+    if not data:
+        raise UnusableMessage(f"empty {format!r} image (0 bytes)")
+    return decode_pixels(bytes(data), f"{format!r} image", color=True)
 
 
 def declared_size(data: bytes, what: str = "image") -> tuple[int, int, Image.Image]:
@@ -261,7 +254,6 @@ def pointcloud_from_array(
 def pointcloud_dtype(msg: PointCloud) -> np.dtype:
     """The numpy record type of one point of ``msg``; an :class:`~vpr_mcap.errors.UnusableMessage` when its
     fields, their types or offsets, the point stride and the data length do not fit together."""
-    expect_type(msg, "foxglove.PointCloud")
     names = [f.name for f in msg.fields]
     if not names:
         raise UnusableMessage("point cloud has no fields")
@@ -312,8 +304,9 @@ def pose_to_msg(T: np.ndarray) -> Pose:
 QUATERNION_MIN_NORM = 1e-6  # a quaternion this short holds no rotation (all zero: an unset orientation)
 
 
-def _matrix(t, q) -> np.ndarray:
-    """4x4 transform of a Foxglove ``Vector3``/``Point`` translation and ``Quaternion``; an
+def rigid_transform(t, q) -> np.ndarray:
+    """4x4 transform of a translation and a quaternion given as objects with ``x, y, z`` and ``x, y, z, w`` (a
+    Foxglove ``Vector3``/``Point`` and ``Quaternion``, or a ROS ``geometry_msgs`` one); an
     :class:`~vpr_mcap.errors.UnusableMessage` for a non-finite value or a quaternion of (near) zero length."""
     translation, quaternion = np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w])
     if not np.isfinite(translation).all():
@@ -328,10 +321,10 @@ def _matrix(t, q) -> np.ndarray:
     return T
 
 
+
 def pose_from_msg(msg: Pose) -> np.ndarray:
     """4x4 transform of a ``Pose`` (an :class:`~vpr_mcap.errors.UnusableMessage` when it holds none)."""
-    expect_type(msg, "foxglove.Pose")
-    return _matrix(msg.position, msg.orientation)
+    return rigid_transform(msg.position, msg.orientation)
 
 
 def pose_in_frame(T: np.ndarray, timestamp_ns: int, frame_id: str) -> PoseInFrame:
@@ -357,8 +350,7 @@ def frame_transform_from_pose(pose: Pose, timestamp_ns: int, parent: str, child:
 
 def transform_from_msg(msg: FrameTransform) -> np.ndarray:
     """4x4 ``T_parent_child`` of a ``FrameTransform``."""
-    expect_type(msg, "foxglove.FrameTransform")
-    return _matrix(msg.translation, msg.rotation)
+    return rigid_transform(msg.translation, msg.rotation)
 
 
 def location_fix(
@@ -395,13 +387,27 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     """``(K 3x3, width, height)`` of a ``CameraCalibration``; a ``ValueError`` saying what is wrong when it
     cannot describe a pinhole camera: K not 9 values, a size of 0, a non-finite entry, a focal length or
     principal point that is not positive, or a last row other than ``0 0 1``."""
-    if (name := message_type(msg)) != "foxglove.CameraCalibration":
-        raise ValueError(f"a {name} message, not a foxglove.CameraCalibration")
-    if len(msg.K) != 9:
-        raise ValueError(f"CameraCalibration.K has {len(msg.K)} values, expected 9")
-    K, width, height = np.array(msg.K, dtype=float).reshape(3, 3), int(msg.width), int(msg.height)
+    return pinhole_intrinsics(msg.K, msg.width, msg.height, "CameraCalibration.K")
+
+
+def pinhole_intrinsics(K_values: Sequence[float] | np.ndarray, width: int, height: int,
+                       name: str = "K") -> tuple[np.ndarray, int, int]:
+    """``(K 3x3, width, height)`` of a calibration's K (9 values, row-major, or a 3x3 array) and image size, whatever
+    message it came in; a ``ValueError`` saying what is wrong when they cannot describe a pinhole camera (the rules
+    of :func:`intrinsics_from_calibration`; ``name`` is what the message calls K)."""
+    values = np.asarray(K_values, dtype=float).ravel()
+    if len(values) != 9:
+        raise ValueError(f"{name} has {len(values)} values, expected 9")
+    K, width, height = values.reshape(3, 3), int(width), int(height)
     if width <= 0 or height <= 0:
         raise ValueError(f"calibration size is {width}x{height}: width and height must be positive")
+    check_pinhole(K)
+    return K, width, height
+
+
+def check_pinhole(K: np.ndarray) -> None:
+    """A ``ValueError`` saying what is wrong unless the 3x3 ``K`` describes a pinhole camera: finite, positive focal
+    lengths and principal point, last row ``0 0 1``."""
     if not np.isfinite(K).all():
         raise ValueError(f"K has a non-finite value ({', '.join(f'{v:g}' for v in K.ravel())})")
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -412,4 +418,3 @@ def intrinsics_from_calibration(msg: CameraCalibration) -> tuple[np.ndarray, int
     if not np.allclose(K[2], (0.0, 0.0, 1.0)) or K[1, 0] != 0:
         raise ValueError(f"K's last row is ({', '.join(f'{v:g}' for v in K[2])}) and K[1,0] {K[1, 0]:g}: a pinhole "
                          "K is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
-    return K, width, height

@@ -19,7 +19,8 @@ from mcap.records import MessageIndex
 from vpr_mcap.errors import InputError
 from vpr_mcap.io.integrity import check_file
 from vpr_mcap.io.linear import messages_indexed
-from vpr_mcap.io.reader import INT64_MAX, iter_raw_messages
+from vpr_mcap.io.raw import INT64_MAX
+from vpr_mcap.io.reader import iter_raw_messages
 
 OP_MESSAGE_INDEX = 0x07
 

@@ -9,6 +9,8 @@ Time windows are half-open, ``start_ns <= log_time < end_ns``, in nanoseconds.
 from __future__ import annotations
 
 import contextlib
+import importlib
+import json
 import struct
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -20,7 +22,7 @@ from mcap.reader import McapReader, SeekingReader
 from mcap.records import Metadata
 from mcap_protobuf.decoder import DecoderFactory
 
-from vpr_mcap.errors import InputError
+from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.io import linear
 from vpr_mcap.io.integrity import check_file, chunk_label, describe_damage, verifying
 from vpr_mcap.io.raw import RawMessage
@@ -30,7 +32,6 @@ if TYPE_CHECKING:
     from vpr_mcap.io.writer import McapWriter
 
 
-INT64_MAX = (1 << 63) - 1  # the latest log time (ns) the tools hold: numpy's, protobuf's and the Parquet int64
 # what a damaged file can make the mcap, zstd, lz4 and protobuf decoders raise
 _DAMAGE = (McapError, ValueError, KeyError, IndexError, EOFError, struct.error, OverflowError, MemoryError, DecodeError)
 try:  # zstandard and lz4 are optional for the mcap library
@@ -126,10 +127,12 @@ def _where_damaged(reader: McapReader | None, last_seek: int, exc: BaseException
 
 
 class MessageDecoder:
-    """Decodes raw protobuf messages of one file, one decoder per schema. A message whose bytes do not parse
-    (in a file whose CRCs are sound: written that way) is a bad message, not a damaged file: with
-    ``problems`` it is skipped there (:meth:`decode` returns None), else an :class:`InputError` names its
-    topic and log time."""
+    """Decodes raw messages of one file, one decoder per schema: protobuf ones as their classes, and the ROS 2 form
+    of the project's own messages (``/vpr/*`` written into a ROS 2 log) as the same protobuf classes
+    (:func:`vpr_mcap.io.sources.vpr_ros2.from_ros2`), so every reader of annotate's outputs reads both. A message
+    whose bytes do not parse (in a file whose CRCs are sound: written that way) is a bad message, not a damaged
+    file: with ``problems`` it is skipped there (:meth:`decode` returns None), else an :class:`InputError` names
+    its topic and log time."""
 
     def __init__(self, path: str | Path, problems: MessageProblems | None = None) -> None:
         self.path, self.problems, self.factory = Path(path), problems, DecoderFactory()
@@ -138,13 +141,12 @@ class MessageDecoder:
     def decode(self, raw: RawMessage) -> Any:
         if raw.schema is None:
             raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
-        if raw.log_time_ns > INT64_MAX:  # MCAP's times are unsigned; the tools' are int64 nanoseconds
-            return self._unusable(raw, f"log time {raw.log_time_ns} ns is beyond the int64 nanoseconds (year 2262) "
-                                       "a time can be here")
+        if (late := raw.time_problem) is not None:
+            return self._unusable(raw, late)
         decoder = self.decoders.get(raw.schema.id)
         if decoder is None:
             try:
-                decoder = self.factory.decoder_for(raw.message_encoding, raw.schema)
+                decoder = _project_ros2_decoder(raw) or self.factory.decoder_for(raw.message_encoding, raw.schema)
             except (McapError, DecodeError, TypeError, KeyError, ValueError) as exc:  # a schema that describes
                 decoder = f"its schema {raw.schema.name!r} cannot decode it ({exc})"  # another type, or none
             if decoder is None:
@@ -154,7 +156,7 @@ class MessageDecoder:
             return self._unusable(raw, decoder)
         try:
             return decoder(raw.data)
-        except DecodeError as exc:
+        except (DecodeError, UnusableMessage) as exc:
             return self._unusable(raw, f"its {raw.schema.name} bytes do not parse ({exc})")
 
     def _unusable(self, raw: RawMessage, reason: str) -> None:
@@ -164,6 +166,34 @@ class MessageDecoder:
         self.problems.skip(self.path, raw.topic, raw.log_time_ns, reason)
 
     __call__ = decode
+
+
+def _project_ros2_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
+    """The decoder of a message the project wrote in its ROS 2 form (None for any other message)."""
+    if raw.message_encoding != "cdr" or raw.schema is None:
+        return None
+    from vpr_mcap.io.sources.vpr_ros2 import PROTOBUF_TYPES, from_ros2
+
+    if raw.schema.name not in PROTOBUF_TYPES:
+        return None
+    name, text = raw.schema.name, raw.schema.data.decode("utf-8", "replace")
+    return lambda data: from_ros2(name, data, text)
+
+
+def generic_decoder(raw: RawMessage) -> Callable[[bytes], Any] | None:
+    """A decoder for ``raw``'s channel from the mcap library's decoders of any encoding installed (protobuf,
+    ROS 2 CDR, ROS 1, JSON): what a topic no role takes is decoded with (None when none reads it)."""
+    if raw.message_encoding == "json":
+        return lambda data: json.loads(data)
+    factories: list[Any] = [DecoderFactory()]
+    for module in ("mcap_ros2.decoder", "mcap_ros1.decoder"):
+        with contextlib.suppress(ImportError):
+            factories.append(importlib.import_module(module).DecoderFactory())
+    for factory in factories:
+        decoder = factory.decoder_for(raw.message_encoding, raw.schema)
+        if decoder is not None:
+            return decoder
+    return None
 
 
 def iter_messages(
