@@ -14,7 +14,7 @@ from pathlib import Path
 import yaml
 
 from vpr_mcap.errors import InputError
-from vpr_mcap.io.inputs import require_regular_file
+from vpr_mcap.io.inputs import read_file, require_regular_file
 from vpr_mcap.io.integrity import check_file
 
 METADATA = "metadata.yaml"
@@ -60,14 +60,13 @@ def _converted(path: Path, why: str) -> InputError:
 
 def _read_metadata(folder: Path) -> dict:
     path = folder / METADATA
-    require_regular_file(path, "rosbag2 metadata file")
-    if path.stat().st_size > METADATA_MAX_BYTES:
-        raise InputError(path, f"{path.stat().st_size} bytes: larger than a rosbag2 metadata file "
-                               f"({METADATA_MAX_BYTES // 2**20} MiB at most)")
+    text = read_file(path, "rosbag2 metadata file", METADATA_MAX_BYTES)  # bounded, and an input no output replaces
     try:
-        data = yaml.safe_load(path.read_bytes())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise InputError(path, f"not valid YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:  # PyYAML composes nested collections recursively
+        raise InputError(path, "not valid YAML here: nested too deeply") from None
     info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise InputError(path, "not a rosbag2 metadata file (no rosbag2_bagfile_information table)")
