@@ -724,7 +724,7 @@ def test_a_cache_folder_that_cannot_be_made_is_one_line(drives, tmp_path, capsys
 def test_any_os_error_a_command_meets_is_one_line_naming_the_path(drives, capsys):
     assert main(["export", str(drives.annotated), "-o", "/proc/vpr-mcap-nowhere/f.parquet"]) == 2
     line = the_error(capsys.readouterr().err)
-    assert line.startswith("error: /proc/vpr-mcap-nowhere") and "(E" in line  # the reason and its errno name
+    assert line == "error: /proc/vpr-mcap-nowhere: No such file or directory"  # the path, and the system's reason
 
 
 @pytest.fixture(scope="module")

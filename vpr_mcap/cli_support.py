@@ -19,7 +19,6 @@ from __future__ import annotations
 import _thread
 import contextlib
 import dataclasses
-import errno
 import functools
 import importlib
 import inspect
@@ -597,8 +596,6 @@ def os_error_line(exc: OSError) -> str:
     """What the system refused, in a line: the path (and the second one of a rename or link) and the reason."""
     names = " -> ".join(str(n) for n in (exc.filename, exc.filename2) if n is not None)
     reason = exc.strerror or str(exc) or type(exc).__name__
-    if exc.errno is not None and exc.errno in errno.errorcode and exc.strerror:
-        reason += f" ({errno.errorcode[exc.errno]})"
     return f"{names}: {reason}" if names else reason
 
 
