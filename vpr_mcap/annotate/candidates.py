@@ -43,9 +43,9 @@ class PairSelectionConfig:
     positive_radius_m: float = setting(5.0, ge=0, help="label 1 at most this INS distance, m")
     # pairs between the two radii are dropped
     negative_radius_m: float = setting(20.0, ge=0, help="label 0 at least this INS distance, m")
-    positives: int = setting(1, ge=0)  # nearest reference frames within the positive radius, per query frame
-    hard_negatives: int = setting(1, ge=0)  # nearest reference frames beyond the negative radius
-    random_negatives: int = setting(1, ge=0)  # random reference frames beyond the negative radius
+    positives: int = setting(1, ge=0, le=1000)  # nearest reference frames within the positive radius, per query frame
+    hard_negatives: int = setting(1, ge=0, le=1000)  # nearest reference frames beyond the negative radius
+    random_negatives: int = setting(1, ge=0, le=1000)  # random reference frames beyond the negative radius
     min_gap_s: float = setting(30.0, ge=0, help="within one drive: pair only frames at least this many seconds apart "
                                                  "(revisits, not the frames just before or after), s")
     max_heading_change_deg: float = setting(90.0, ge=0, le=180, help="a positive faces at most this far from its "

@@ -136,25 +136,34 @@ class MessageDecoder:
 
     def __init__(self, path: str | Path, problems: MessageProblems | None = None) -> None:
         self.path, self.problems, self.factory = Path(path), problems, DecoderFactory()
-        self.decoders: dict[int, Callable[[bytes], Any]] = {}
+        self.decoders: dict[int, Callable[[bytes], Any] | str] = {}  # schema id -> decoder, or why there is none
 
     def decode(self, raw: RawMessage) -> Any:
         if raw.schema is None:
             raise InputError(self.path, f"{raw.topic}: message has no schema to decode it with")
+        if (late := raw.time_problem) is not None:
+            return self._unusable(raw, late)
         decoder = self.decoders.get(raw.schema.id)
         if decoder is None:
-            decoder = _project_ros2_decoder(raw) or self.factory.decoder_for(raw.message_encoding, raw.schema)
+            try:
+                decoder = _project_ros2_decoder(raw) or self.factory.decoder_for(raw.message_encoding, raw.schema)
+            except (McapError, DecodeError, TypeError, KeyError, ValueError) as exc:  # a schema that describes
+                decoder = f"its schema {raw.schema.name!r} cannot decode it ({exc})"  # another type, or none
             if decoder is None:
                 raise InputError(self.path, f"{raw.topic}: cannot decode {raw.message_encoding!r} messages")
             self.decoders[raw.schema.id] = decoder
+        if isinstance(decoder, str):
+            return self._unusable(raw, decoder)
         try:
             return decoder(raw.data)
         except (DecodeError, UnusableMessage) as exc:
-            reason = f"its {raw.schema.name} bytes do not parse ({exc})"
-            if self.problems is None:
-                raise InputError(self.path, f"{raw.topic} at {raw.log_time_ns} ns: {reason}") from None
-            self.problems.skip(self.path, raw.topic, raw.log_time_ns, reason)
-            return None
+            return self._unusable(raw, f"its {raw.schema.name} bytes do not parse ({exc})")
+
+    def _unusable(self, raw: RawMessage, reason: str) -> None:
+        """Skip the message through ``problems`` (None returned), or without them an :class:`InputError`."""
+        if self.problems is None:
+            raise InputError(self.path, f"{raw.topic} at {raw.log_time_ns} ns: {reason}")
+        self.problems.skip(self.path, raw.topic, raw.log_time_ns, reason)
 
     __call__ = decode
 

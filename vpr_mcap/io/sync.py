@@ -64,7 +64,7 @@ class SyncConfig:
     """How to build each frame's submap, and which frame the vehicle's poses place."""
 
     # scans ahead of the frame and behind it
-    submap_radius_m: float = setting(20.0, gt=0, help="LiDAR scans within this distance along the path, m")
+    submap_radius_m: float = setting(20.0, gt=0, le=1000, help="LiDAR scans within this distance along the path, m")
     # fixed_lag halves the submap error in the camera frame (docs/geometry.md); rts: a pre-pass over the poses;
     # none: raw poses
     smoothing: Smoothing = setting(Smoothing.FIXED_LAG, help="pose smoothing under the LiDAR submap: fixed_lag "
@@ -243,7 +243,8 @@ class FrameSynchroniser:
         out = self._advance()
         while self._frames and self._frames[0].T_map_vehicle is not None:
             out.append(self._build(self._frames.popleft()))
-        self.dropped_frames += len(self._frames)
+        for frame in self._frames:  # never posed: the pose track ended before them
+            self._drop_frame(frame)
         self.dropped_scans += len(self._scans)
         self._frames.clear()
         self._scans.clear()
@@ -403,6 +404,16 @@ class FrameSynchroniser:
         arcs = [self._ins_arc[k] for k in range(lo, i + 1)]
         return pose, float(np.interp(t, times[lo : i + 1], arcs))
 
+    def _drop_frame(self, frame: _PendingFrame) -> None:
+        """An image outside the pose track's time span: counted and said (it gets no frame)."""
+        self.dropped_frames += 1
+        t, pose = frame.stamp_ns, self._pose_topic
+        where = (f"its stamp {t} ns lies before the oldest {pose} sample held, at {self._ins_t[0]} ns"
+                 if self._before_ins(t) else
+                 f"its stamp {t} ns lies after the last {pose} sample, at {self._ins_t[-1]} ns" if self._ins_t else
+                 f"no usable {pose} sample came")
+        self.problems.skip(self.source, self.roles.topic(Role.IMAGE) or "image", frame.time_ns, f"no pose: {where}")
+
     def _gap_reason(self, t: int) -> str:
         times = np.fromiter(self._ins_t, dtype=np.int64, count=len(self._ins_t))
         i = int(np.searchsorted(times, t))
@@ -444,8 +455,7 @@ class FrameSynchroniser:
         while self._frames:
             head = self._frames[0]
             if self._before_ins(head.stamp_ns) and head.T_map_vehicle is None:
-                self._frames.popleft()
-                self.dropped_frames += 1
+                self._drop_frame(self._frames.popleft())
             elif head.T_map_vehicle is not None and (self.submap.is_complete(head.arc_m) or not self._scans_come):
                 out.append(self._build(self._frames.popleft()))
             else:

@@ -174,6 +174,8 @@ class LogSource:
         decoders give it (a protobuf message, a ROS message object); None when it cannot be used (reported
         through ``problems``: without them an :class:`InputError`)."""
         try:
+            if (late := raw.time_problem) is not None:
+                raise UnusableMessage(late)
             if self.kind(raw.topic) is not None:
                 return self.record(raw)
             return self._generic_decode(raw)
