@@ -374,21 +374,16 @@ def test_signals_stop_with_their_status_one_line_and_no_files(drives, tmp_path, 
     assert list(tmp_path.iterdir()) == []
 
 
-# what a run says of a drive vpr-mcap converted
-ROLES = ("image /stereo/centre/image, camera_info /stereo/centre/camera_info, lidar /lms_front/points, "
-         "pose /ins/pose, fix /ins/fix")
-
-
 @pytest.mark.slow
 def test_ctrl_c_during_annotate(drives, tmp_path):
     target = tmp_path / "out.vpr.mcap"
     args = drives.annotate_args(drives.a, drives.b, target)
     args[args.index("--cache-dir") + 1] = str(tmp_path / "cache")  # cold: it has work to do
     done = _run_until_partial(args, target, signal.SIGINT)
-    # what the run chose (said before its work: each drive's topics, the method), then the one error line
+    # what the run chose (said before its work: the method; a converted drive's topics are its own, not said),
+    # then the one error line
     lines = done.stderr.strip().splitlines()
-    assert done.returncode == 130 and lines[:2] == [f"{drives.a}: {ROLES}", f"{drives.b}: {ROLES}"]
-    assert lines[2:-1] == ["matcher: sift", lines[3]] and lines[3].startswith("detector: ")
+    assert done.returncode == 130 and lines[:-1] == ["matcher: sift", lines[1]] and lines[1].startswith("detector: ")
     assert lines[-1] == "error: interrupted by SIGINT; the output being written was removed"
     assert not list(tmp_path.glob("*.vpr.mcap")) and not list(tmp_path.glob(".*.partial"))
 

@@ -205,11 +205,11 @@ def test_a_third_party_processor_is_wired_by_what_it_declares(third_party, tmp_p
 
     from annotate_golden import config, drives
     from vpr_mcap.annotate import annotate
+    from vpr_mcap.contract import TOPIC_IMAGE
     from vpr_mcap.io.reader import iter_messages, topic_message_counts
-    from vpr_mcap.io.sync import SyncConfig
 
     d = drives(tmp_path)
-    stored = {t: len(image.data) for _, t, image in iter_messages(d["b"], [SyncConfig().image_topic])}
+    stored = {t: len(image.data) for _, t, image in iter_messages(d["b"], [TOPIC_IMAGE])}
 
     def run(stage):
         out = tmp_path / f"{stage}.vpr.mcap"

@@ -170,7 +170,8 @@ def choose_roles(info: Mapping[str, TopicInfo], named: Mapping[str, str] | None 
     """The roles of a drive's topics (``named``: the user's choices by role name). ``is_depth(topic)`` says
     whether an image topic holds depth images (read from its first message by the caller). An
     :class:`AmbiguousRole` or ``ValueError`` says what the user must decide or correct, in one line; with
-    ``strict`` false an ambiguous role is left without a topic, its choice saying why (what ``info`` shows)."""
+    ``strict`` false an ambiguous role, or one on a topic of several types, is left without a topic, its choice
+    saying why (what ``info`` shows)."""
     named = dict(named or {})
     check_roles(named)
     mixed = [t for t in info.values() if t.mixed and t.kind is not None]
@@ -193,10 +194,12 @@ def choose_roles(info: Mapping[str, TopicInfo], named: Mapping[str, str] | None 
         moving = ", ".join(t for t in transforms if t not in static)
         choices[Role.POSE] = RoleChoice(Role.POSE, moving.split(", ")[0], f"no pose topic: the vehicle's pose from "
                                         f"the moving transforms ({moving})", True)
-    used = {c.topic for c in choices.values() if c.topic is not None}
     for t in mixed:
-        if t.name in used:
-            types = ", ".join(f"{ct.schema_name or '(no schema)'} ({ct.message_encoding})" for ct in t.types)
-            raise ValueError(f"{t.name} carries messages of {len(t.types)} types ({types}): it cannot be read as one "
-                             "topic")
+        for role, choice in list(choices.items()):
+            if choice.topic == t.name:
+                types = ", ".join(f"{ct.schema_name or '(no schema)'} ({ct.message_encoding})" for ct in t.types)
+                why = f"{t.name} carries messages of {len(t.types)} types ({types}): it cannot be read as one topic"
+                if strict:
+                    raise ValueError(why)
+                choices[role] = RoleChoice(role, None, why)  # left without a topic, as an ambiguous role is
     return Roles(choices, transforms, static)

@@ -31,7 +31,7 @@ from vpr_mcap.io.sources.base import ChannelType, Decoder, UnreadableSchema
 from vpr_mcap.io.sources.catalog import TopicInfo, catalog, dialect_of
 from vpr_mcap.io.sources.images import is_depth_encoding
 from vpr_mcap.io.sources.records import Image, Kind, Record, Transforms
-from vpr_mcap.io.sources.roles import AmbiguousRole, Roles, choose_roles
+from vpr_mcap.io.sources.roles import NATIVE_TOPICS, AmbiguousRole, Roles, choose_roles
 from vpr_mcap.text import NOTICE
 
 log = logging.getLogger(__name__)
@@ -239,6 +239,8 @@ def open_source(path: str | Path | LogFiles, topics: Mapping[str, str] | None = 
 
 
 def announce_roles(source: LogSource) -> None:
-    """Say which topic each role took, one notice line per drive (every run shows it, not only with -v)."""
+    """Say which topic each role took, one notice line per drive (every run shows it, not only with -v), where
+    that is news: a drive whose roles are all on vpr-mcap's own topics (a converted drive) is logged at -v."""
     chosen = ", ".join(f"{role} {c.topic}" for role, c in source.roles.choices.items() if c.topic is not None)
-    log.log(NOTICE, "%s: %s", source.path, chosen or "no topic of any role")
+    native = all(c.topic in (None, NATIVE_TOPICS.get(role)) for role, c in source.roles.choices.items())
+    log.log(logging.INFO if native else NOTICE, "%s: %s", source.path, chosen or "no topic of any role")
