@@ -8,6 +8,7 @@ MCAP message it came from, and the camera pose with the synthetic ground truth.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -35,6 +36,7 @@ from vpr_mcap.contract import (
     TOPIC_CAMERA_INFO,
     TOPIC_DETECTIONS,
     TOPIC_IMAGE,
+    TOPIC_LMS_FRONT,
     TOPIC_MATCHES,
     TOPIC_PAIR_FEATURES,
     TOPIC_PAIR_IMAGE,
@@ -386,7 +388,14 @@ def test_an_annotated_ros2_bag_is_drawn_from_its_own_topics(run, tmp_path):
     out, rrd = tmp_path / "a.vpr.mcap", tmp_path / "a.rrd"
     assert main(["annotate", str(bags[0]), "--reference", str(bags[1]), "-o", str(out), "--matcher", "sift",
                  "--topic", "lidar=/lms/points", "--positive-radius", "3", "--negative-radius", "10", "-q"]) == 0
-    assert main(["view", str(out), "-o", str(rrd), "-q"]) == 0
+    layout = tmp_path / "layout.json"
+    assert main(["view", str(out), "-o", str(rrd), "--foxglove-layout", str(layout), "-q"]) == 0
+    panels = json.loads(layout.read_text())["configById"]  # the panels on the bag's own topics and frames
+    assert panels["Image!vprquery"]["imageMode"]["imageTopic"] == "/camera/image_raw"
+    assert panels["Image!vprquery"]["imageMode"]["calibrationTopic"] == "/camera/camera_info"
+    submap_frame = next(m for _, m in _messages(out, TOPIC_SUBMAP)).frame_id
+    assert panels["3D!vprsubmap"]["followTf"] == submap_frame == "stereo_centre_optical_frame"
+    assert "/lms/points" in panels["3D!vprsubmap"]["topics"] and TOPIC_LMS_FRONT not in panels["3D!vprsubmap"]["topics"]
     found = defaultdict(set)
     for column in RrdReader(rrd).store().schema().component_columns():
         found[column.entity_path].add(column.archetype)

@@ -302,19 +302,28 @@ def view_cmd(
     ui: Ui,
     drive: Path = typer.Argument(..., help="MCAP file, annotated (*.vpr.mcap) or not"),
     output: Path = typer.Option(..., "-o", "--output", help="Rerun recording to write (.rrd)"),
+    foxglove_layout: Path | None = typer.Option(None, "--foxglove-layout", help="also write the Foxglove layout of "
+                                                "the same panels for this log's topics (.json)"),
     options: ViewOptions = ViewOptions(),
 ) -> dict:
     """Write a Rerun recording: images, match fates, boxes, submap, poses, pair features (docs/view.md)."""
     from vpr_mcap.view import rrd_writer
+    from vpr_mcap.view.layout import write_foxglove_layout
 
     write_rrd = rrd_writer()  # a MissingExtra without the Rerun SDK
 
     config = options.config()
     ui.output(output, inputs=[drive])
+    if foxglove_layout is not None:
+        ui.output(foxglove_layout, inputs=[drive, output])
     with ui.bar("view (messages)") as update:
         report = write_rrd(drive, output, config, lambda n: update(n, None), ui.problems())
     ui.say(report.summary())
-    return {"written": [str(output)], "messages": report.messages, "entities": report.entities,
+    if foxglove_layout is not None:
+        write_foxglove_layout(foxglove_layout, report.arrangement)
+        ui.say(f"wrote {foxglove_layout}: in Foxglove, Layouts > Import from file")
+    written = [str(output), *([str(foxglove_layout)] if foxglove_layout else [])]
+    return {"written": written, "messages": report.messages, "entities": report.entities,
             "skipped_topics": report.skipped, "seconds": report.seconds, "problems": report.problems.record()}
 
 

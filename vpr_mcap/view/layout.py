@@ -1,5 +1,6 @@
 """What a viewer opens on: one arrangement of five panels, as a Rerun blueprint (sent with every ``.rrd``) and as
-the Foxglove layout (``docs/foxglove-layout.json``, and the copy the demo writes beside its output).
+the Foxglove layout (``docs/foxglove-layout.json``, the copy the demo writes beside its output, and
+``vpr-mcap view --foxglove-layout`` for the topics of any annotated log).
 
 ::
 
@@ -63,6 +64,7 @@ class Arrangement:
     image_topic: str = TOPIC_IMAGE  # the camera the /vpr overlays belong to (annotate's image topic)
     calibration_topic: str = TOPIC_CAMERA_INFO
     camera_frame: str = "stereo_centre"  # the frame of /vpr/submap; the 3-D view follows it
+    lidar_topic: str = TOPIC_LMS_FRONT  # the scans the submap is made of, shown beside it
 
     def overlay_entities(self) -> tuple[str, ...]:
         """Where ``vpr-mcap view`` puts the overlays of the query image (under its entity)."""
@@ -83,7 +85,7 @@ def rerun_blueprint(arrangement: Arrangement | None = None) -> Any:
                 column_shares=list(COLUMN_SHARES)),
             rrb.Horizontal(
                 rrb.Spatial3DView(origin="/", name=TITLES["3d"],
-                                  contents=[f"+ {TOPIC_SUBMAP}/**", f"+ {TOPIC_LMS_FRONT}/**", f"+ {a.image_topic}",
+                                  contents=[f"+ {TOPIC_SUBMAP}/**", f"+ {a.lidar_topic}/**", f"+ {a.image_topic}",
                                             "+ /transforms/**", *not_in_3d],
                                   spatial_information=rrb.SpatialInformation(target_frame=a.camera_frame)),
                 rrb.Vertical(
@@ -127,7 +129,7 @@ def foxglove_layout(arrangement: Arrangement | None = None) -> dict:
         "3D!vprsubmap": {"followTf": a.camera_frame,
                          "topics": {TOPIC_SUBMAP: {"visible": True, "colorField": "x", "colorMode": "colormap",
                                                    "colorMap": "turbo", "pointSize": 2},
-                                    TOPIC_LMS_FRONT: {"visible": True, "pointSize": 3},
+                                    a.lidar_topic: {"visible": True, "pointSize": 3},
                                     a.calibration_topic: {"visible": True}},
                          "foxglovePanelTitle": TITLES["3d"]},
         "Plot!vprfeatures": _foxglove_plot(PLOT_FIELDS, TITLES["plot"]),

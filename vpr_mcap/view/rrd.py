@@ -39,7 +39,7 @@ import numpy as np
 import rerun as rr
 
 from vpr_mcap.config import check, parse_json, setting
-from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_IMAGE, TOPIC_MATCHES, TOPIC_TF_STATIC
+from vpr_mcap.contract import METADATA_ANNOTATE, TOPIC_DETECTIONS, TOPIC_MATCHES, TOPIC_SUBMAP, TOPIC_TF_STATIC
 from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.io.problems import MessageProblems
@@ -82,6 +82,7 @@ class ViewReport:
     messages: int = 0
     seconds: float = 0.0
     problems: MessageProblems = field(default_factory=MessageProblems)
+    arrangement: Arrangement = field(default_factory=Arrangement)  # the panels' topics (the Foxglove layout's too)
 
     def summary(self) -> str:
         return (f"wrote {self.output}: {count(self.messages, 'message')} as {count(sum(self.entities.values()), 'row')}"
@@ -89,20 +90,39 @@ class ViewReport:
                 f"{self.problems.summary()}; open it with: {how_to_open(self.output)}")
 
 
-def overlay_image_topic(source: LogSource, config: ViewConfig) -> str:
-    """The image topic the annotations belong to: the option, the annotate run's (the roles it recorded; before
-    them, its ``sync.image_topic``), else the drive's camera as the roles find it, else vpr-mcap's camera."""
-    if config.image_topic:
-        return config.image_topic
+def recorded_roles(source: LogSource) -> dict[str, str]:
+    """The topic of each role the annotate run recorded (files annotated before the roles: their ``sync.*_topic``
+    keys; none: {})."""
     record = source.metadata().get(METADATA_ANNOTATE, {})
     try:  # the whole configuration under "config"; files annotated before it kept "sync" apart
         roles = parse_json(record.get("roles", "{}"))
         sync = (parse_json(record["config"]).get("sync", {}) if "config" in record
                 else parse_json(record.get("sync", "{}")))
-        found = roles.get(Role.IMAGE.value) or sync.get("image_topic")
+        before = {Role.IMAGE.value: sync.get("image_topic"), Role.CAMERA_INFO.value: sync.get("calibration_topic"),
+                  Role.LIDAR.value: sync.get("lidar_topic")}
+        return {k: str(v) for k, v in {**before, **roles}.items() if v}
     except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
-        found = None
-    return found or source.roles.topic(Role.IMAGE) or TOPIC_IMAGE
+        return {}
+
+
+def arrangement_of(source: LogSource, config: ViewConfig) -> Arrangement:
+    """The panels' topics for this log: the camera the overlays belong to (the option, the annotate run's
+    camera, else the one the roles find, else vpr-mcap's), its calibration and LiDAR likewise, and the frame of
+    ``/vpr/submap`` (its first message's) for the 3-D view to follow."""
+    recorded, default = recorded_roles(source), Arrangement()
+
+    def topic(role: Role, fallback: str) -> str:
+        return recorded.get(role.value) or source.roles.topic(role) or fallback
+
+    camera_frame = default.camera_frame
+    for raw in source.raw_messages([TOPIC_SUBMAP]):
+        cloud = source.decode(raw, MessageProblems())  # a bad one is the stream's to report
+        if isinstance(cloud, Cloud) and cloud.frame_id:
+            camera_frame = cloud.frame_id
+        break
+    return Arrangement(image_topic=config.image_topic or topic(Role.IMAGE, default.image_topic),
+                       calibration_topic=topic(Role.CAMERA_INFO, default.calibration_topic),
+                       camera_frame=camera_frame, lidar_topic=topic(Role.LIDAR, default.lidar_topic))
 
 
 class _RecordingWriter:
@@ -256,8 +276,10 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
     cfg = config or ViewConfig()
     source = open_source(drive, strict=False)  # what each topic is; no role has to be unique to draw it
     output = Path(output)
-    image_entity = overlay_image_topic(source, cfg)
-    report = ViewReport(output=output, problems=problems if problems is not None else MessageProblems())
+    arrangement = arrangement_of(source, cfg)
+    image_entity = arrangement.image_topic
+    report = ViewReport(output=output, problems=problems if problems is not None else MessageProblems(),
+                        arrangement=arrangement)
     static = [t.name for t in source.topics.values() if t.static]
     with Timer() as timer, atomic_output(output) as (_tmp, handle), _pipe_into(handle) as pipe:
         rec = rr.RecordingStream(cfg.application_id)
@@ -266,7 +288,7 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
         try:
             with rec:
                 rec.send_recording_name(source.name)
-                rec.send_blueprint(rerun_blueprint(Arrangement(image_topic=image_entity)))  # what the viewer opens on
+                rec.send_blueprint(rerun_blueprint(arrangement))  # what the viewer opens on
                 writer = _RecordingWriter(rec, image_entity, cfg, report.problems, source.path, static)
                 undrawn: set[str] = set()  # topics whose first message nothing draws: not decoded again
                 for raw in source.raw_messages():
