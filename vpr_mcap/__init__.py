@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from vpr_mcap.version import __version__
 
 if TYPE_CHECKING:
     from vpr_mcap.api import Frame, Verdict, Verifier, VerifyConfig

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from vpr_mcap import __version__
 from vpr_mcap.annotate.config import AnnotateConfig, default_cache_dir
 from vpr_mcap.annotate.executors import PassExecutor
 from vpr_mcap.annotate.methods import method_stages
@@ -40,6 +39,7 @@ from vpr_mcap.matching import FrameCache, FrameMatchingStage
 from vpr_mcap.matching.cache import CacheStats
 from vpr_mcap.matching.pipeline import announce
 from vpr_mcap.pairs import csv_table
+from vpr_mcap.version import __version__
 
 COLUMNS = ("query", "reference", "pairs", "output")
 MANIFEST_LIMIT = 16 * MiB  # a row per job: a hundred thousand jobs

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vpr_mcap import __version__, registry
+from vpr_mcap import registry
 from vpr_mcap.annotate.candidates import (
     LabelledPair,
     PairSelectionConfig,
@@ -61,6 +61,7 @@ from vpr_mcap.processors.submap import SubmapProcessor
 from vpr_mcap.text import count
 from vpr_mcap.timing import Timer
 from vpr_mcap.verifier import load_verifier
+from vpr_mcap.version import __version__
 
 
 @dataclass
