@@ -56,6 +56,12 @@ def topics_given(values: list[str] | None) -> dict[str, str]:
         raise typer.BadParameter(str(exc), param_hint="--topic") from None
 
 
+def with_named_topics(config: Any, values: list[str] | None) -> Any:
+    """``config`` (one with a ``topics`` field) with the roles' topics named by ``--topic`` over its own."""
+    named = topics_given(values)
+    return dataclasses.replace(config, topics={**config.topics, **named}) if named else config
+
+
 def _present(device: str) -> None:
     """Refuse a device this machine lacks before any work (``--device cuda`` without a GPU)."""
     from vpr_mcap.matching.runtime import resolve_device
@@ -153,9 +159,7 @@ class AnnotateOptions(MatchingOptions):
             raise typer.BadParameter("give one of --config and --config-from", param_hint="--config")
         base = (load_config(AnnotateConfig, self.config_file) if self.config_file is not None
                 else recorded_config(self.config_from) if self.config_from is not None else AnnotateConfig())
-        config = override(base, self.given())
-        named = topics_given(self.topic)
-        return dataclasses.replace(config, topics={**config.topics, **named}) if named else config
+        return with_named_topics(override(base, self.given()), self.topic)
 
 
 @dataclass
@@ -182,8 +186,7 @@ class VerifyOptions(OptionGroup):
         from vpr_mcap.config import override
 
         base = VerifyConfig.of_annotate(recorded_config(self.config_from)) if self.config_from else VerifyConfig()
-        config = override(base, self.given())
-        return dataclasses.replace(config, topics={**config.topics, **topics_given(self.topic)})
+        return with_named_topics(override(base, self.given()), self.topic)
 
 
 @dataclass
