@@ -13,7 +13,7 @@ from vpr_mcap.choices import AnnotationEncoding, Executor
 from vpr_mcap.config import check, setting
 from vpr_mcap.geometry.depth import DepthConfig
 from vpr_mcap.io.download import user_cache_dir
-from vpr_mcap.io.sources.roles import NATIVE_TOPICS, Role, check_roles
+from vpr_mcap.io.sources.roles import NATIVE_TOPICS, OLD_SYNC_TOPICS, Role, check_roles
 from vpr_mcap.io.sync import SyncConfig
 from vpr_mcap.matching import MatchingConfig
 from vpr_mcap.matching.weights import received_options
@@ -86,10 +86,6 @@ class AnnotateConfig:
             sync["vehicle_frame"] = ""
         return {**data, "sync": sync, **({"topics": topics} if topics else {})}
 
-
-# SyncConfig keys of files annotated before the roles, and the role each named ("": none)
-OLD_SYNC_TOPICS = {"image_topic": "image", "calibration_topic": "camera_info", "lidar_topic": "lidar",
-                   "pose_topic": "pose", "tf_static_topic": ""}
 
 
 @dataclass

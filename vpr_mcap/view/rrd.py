@@ -44,7 +44,7 @@ from vpr_mcap.errors import UnusableMessage
 from vpr_mcap.io.atomic import atomic_output
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.io.sources.records import Calibration, Cloud, Fix, Image, Transforms
-from vpr_mcap.io.sources.roles import Role
+from vpr_mcap.io.sources.roles import OLD_SYNC_TOPICS, Role
 from vpr_mcap.io.sources.source import LogSource, open_source
 from vpr_mcap.messages import PointsAnnotation
 from vpr_mcap.text import count
@@ -98,8 +98,7 @@ def recorded_roles(source: LogSource) -> dict[str, str]:
         roles = parse_json(record.get("roles", "{}"))
         sync = (parse_json(record["config"]).get("sync", {}) if "config" in record
                 else parse_json(record.get("sync", "{}")))
-        before = {Role.IMAGE.value: sync.get("image_topic"), Role.CAMERA_INFO.value: sync.get("calibration_topic"),
-                  Role.LIDAR.value: sync.get("lidar_topic")}
+        before = {role: sync.get(key) for key, role in OLD_SYNC_TOPICS.items() if role}
         return {k: str(v) for k, v in {**before, **roles}.items() if v}
     except (ValueError, AttributeError):  # bad JSON (or nested too deeply), not a table
         return {}
@@ -148,7 +147,7 @@ class _RecordingWriter:
             "foxglove.ImageAnnotations": self._annotations, "vpr.PairFeatures": self._pair_features}
         rec.log(f"{image_entity}/matches", arch.fate_annotation_context(), static=True)
 
-    def handler(self, topic: str, msg: Any) -> Callable[[str, Any], None] | None:
+    def _handler(self, topic: str, msg: Any) -> Callable[[str, Any], None] | None:
         """What draws ``msg`` (None: nothing does, or ``topic`` is left out)."""
         if topic in self.config.skip_topics:
             return None
@@ -158,7 +157,7 @@ class _RecordingWriter:
         return found
 
     def write(self, topic: str, log_time_ns: int, msg: Any, schema: str = "") -> None:
-        handler = self.handler(topic, msg)
+        handler = self._handler(topic, msg)
         if handler is None:
             self.skipped[topic] = schema or type(msg).__name__
             return
@@ -290,20 +289,18 @@ def write_rrd(drive: str | Path, output: str | Path, config: ViewConfig | None =
                 rec.send_recording_name(source.name)
                 rec.send_blueprint(rerun_blueprint(arrangement))  # what the viewer opens on
                 writer = _RecordingWriter(rec, image_entity, cfg, report.problems, source.path, static)
-                undrawn: set[str] = set()  # topics whose first message nothing draws: not decoded again
                 for raw in source.raw_messages():
                     report.messages += 1
                     if progress and report.messages % 256 == 0:
                         progress(report.messages)
-                    if raw.topic in undrawn or raw.topic in cfg.skip_topics:
-                        writer.skipped.setdefault(raw.topic, raw.schema.name if raw.schema else "")
+                    schema = raw.schema.name if raw.schema else ""
+                    # a topic left out, or whose first message nothing draws, is not decoded again
+                    if raw.topic in writer.skipped or raw.topic in cfg.skip_topics:
+                        writer.skipped.setdefault(raw.topic, schema)
                         continue
                     msg = source.decode(raw, report.problems)
-                    if msg is None:
-                        continue
-                    if writer.handler(raw.topic, msg) is None:
-                        undrawn.add(raw.topic)
-                    writer.write(raw.topic, raw.log_time_ns, msg, raw.schema.name if raw.schema else "")
+                    if msg is not None:
+                        writer.write(raw.topic, raw.log_time_ns, msg, schema)
                 # rerun's stub matches **values against drop_untyped_nones:
                 rec.send_property(PROBLEMS_PROPERTY, rr.AnyValues(**report.problems.record()))  # pyright: ignore[reportArgumentType]
         finally:

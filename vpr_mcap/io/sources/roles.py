@@ -45,6 +45,10 @@ ROLE_KINDS = {Role.IMAGE: Kind.IMAGE, Role.CAMERA_INFO: Kind.CALIBRATION, Role.L
 NATIVE_TOPICS = {Role.IMAGE: TOPIC_IMAGE, Role.CAMERA_INFO: TOPIC_CAMERA_INFO, Role.LIDAR: TOPIC_LMS_FRONT,
                  Role.POSE: TOPIC_INS_POSE, Role.FIX: TOPIC_INS_FIX}
 ROLE_NAMES = ", ".join(r.value for r in Role)
+# SyncConfig keys of configurations recorded before the roles (annotate's and view's readers of old files), and the
+# role each named ("": none)
+OLD_SYNC_TOPICS = {"image_topic": "image", "calibration_topic": "camera_info", "lidar_topic": "lidar",
+                   "pose_topic": "pose", "tf_static_topic": ""}
 
 
 class AmbiguousRole(ValueError):
