@@ -763,6 +763,20 @@ def test_a_signal_during_train_gbm_is_its_exit_status_and_one_line(big_table, tm
         no_partials(tmp_path)
 
 
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_while_the_command_still_loads_is_its_exit_status_and_one_line(signum):
+    """0.15 s in, the command is still importing its modules (torch, OpenCV): before, a SIGINT there was a
+    KeyboardInterrupt traceback from inside an import (seen in CI on a fresh clone)."""
+    process = subprocess.Popen([sys.executable, "-c", "from vpr_mcap.cli import run; run()", "info", "/nonexistent"],
+                               cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    time.sleep(0.15)
+    process.send_signal(signum)
+    _, err = process.communicate(timeout=TIMEOUT_S)
+    assert "Traceback" not in err, err[-3000:]
+    assert process.returncode == 128 + signum, (process.returncode, err)
+    assert err.strip().splitlines()[-1] == f"error: interrupted by {signum.name}; the output being written was removed"
+
+
 def test_an_interrupt_a_destructor_swallowed_still_ends_the_run():
     code = """
 import os, signal, gc

@@ -6,8 +6,33 @@ What all commands share (exit status, -q/-v/--json/--overwrite, progress, signal
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from pathlib import Path
+
+
+def _interrupted_while_loading(signum: int, _frame: object) -> None:
+    """A signal before the command has started, its modules still loading: the line and status a signal gets once
+    it runs (:func:`vpr_mcap.cli_support.run_app`), not a traceback from inside an import."""
+    sys.stderr.write(f"error: interrupted by {signal.Signals(signum).name}; the output being written was removed\n")
+    sys.stderr.flush()
+    os._exit(128 + signum)
+
+
+def _guard_loading() -> None:
+    """In the ``vpr-mcap`` process itself (its console script, or ``python -c`` importing this module to run it),
+    SIGINT, SIGTERM and SIGHUP end it with one line while the rest of the command loads (seconds: torch, OpenCV);
+    a program that imports this module keeps its own handlers."""
+    if Path(sys.argv[0]).name not in ("vpr-mcap", "-c"):
+        return
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None and signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler):
+            signal.signal(sig, _interrupted_while_loading)
+
+
+_guard_loading()  # before the imports below, which take the time
 
 import typer
 
