@@ -50,7 +50,7 @@ from vpr_mcap.errors import InputError, UnusableMessage
 from vpr_mcap.io.atomic import atomic_folder, atomic_output
 from vpr_mcap.io.codecs import MAX_IMAGE_PIXELS, decode_image, encode_image
 from vpr_mcap.io.inputs import read_input, reading_once
-from vpr_mcap.io.outputs import OutputAppeared, command_outputs, declare
+from vpr_mcap.io.outputs import OutputAppeared, OutputRun, command_outputs, declare
 from vpr_mcap.io.reader import iter_raw_messages, list_metadata
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -747,6 +747,7 @@ def big_table(drives, tmp_path_factory) -> Path:
 def test_a_signal_during_train_gbm_is_its_exit_status_and_one_line(big_table, tmp_path, signum):
     out = tmp_path / "m.json"
     for delay in (0.3, 1.0, 2.0, 3.5, 5.0):  # imports, reading, folds, the final fit
+        out.unlink(missing_ok=True)  # an earlier run that finished first left its model (put back by --overwrite)
         process = subprocess.Popen([sys.executable, "-c", "from vpr_mcap.cli import run; run()", "train",
                                     str(big_table), "-o", str(out), "--method", "sift+icp", "--kind", "gbm",
                                     "--overwrite"], cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
@@ -757,10 +758,34 @@ def test_a_signal_during_train_gbm_is_its_exit_status_and_one_line(big_table, tm
         assert "Traceback" not in err and "Exception ignored" not in err, (delay, err[-3000:])
         if process.returncode != 0:  # finished before the signal came: nothing to say
             assert process.returncode == 128 + signum, (delay, process.returncode, err[-2000:])
-            assert err.strip().splitlines()[-1] == f"error: interrupted by {signum.name}; the output being written " \
-                                                   "was removed"
-            assert not out.exists()
+            kept = f"error: interrupted by {signum.name} once the command had finished; its output is complete and " \
+                   "was kept"  # the signal came after the model was in place (CI, a loaded machine)
+            removed = f"error: interrupted by {signum.name}; the output being written was removed"
+            assert err.strip().splitlines()[-1] == (kept if out.exists() else removed), (delay, err[-2000:])
         no_partials(tmp_path)
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("before", ["new", "replaced"])
+def test_a_signal_once_the_output_is_in_place_keeps_it_and_says_so(drives, tmp_path, capsys, monkeypatch, before):
+    """A signal that comes as the command finishes (the output renamed into place, the backup of the one it replaces
+    being dropped) leaves the new output, no backup beside it, and a line that says so: it once said the output was
+    removed while it stayed (CI: SIGTERM 3.5 s into train)."""
+    out = tmp_path / "f.parquet"
+    if before == "replaced":
+        out.write_bytes(b"an earlier table")
+    finish = OutputRun.finish
+
+    def signalled_finish(self):
+        os.kill(os.getpid(), signal.SIGTERM)  # held until the backups are gone, then ends the run
+        finish(self)
+
+    monkeypatch.setattr(OutputRun, "finish", signalled_finish)
+    assert main(["export", str(drives.annotated), "-o", str(out), "--overwrite", "-q"]) == 128 + signal.SIGTERM
+    assert the_error(capsys.readouterr().err) == ("error: interrupted by SIGTERM once the command had finished; its "
+                                                  "output is complete and was kept")
+    assert pq.read_table(out).num_rows == pq.read_table(drives.parquet).num_rows
+    assert [p.name for p in tmp_path.iterdir()] == ["f.parquet"]  # no backup of the earlier table, no lock
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

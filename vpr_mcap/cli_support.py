@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import _thread
 import contextlib
+import contextvars
 import dataclasses
 import functools
 import importlib
@@ -45,7 +46,7 @@ from vpr_mcap.choices import what
 from vpr_mcap.config import ConfigError, choose, not_one_of, override
 from vpr_mcap.environment import environment
 from vpr_mcap.errors import InputError, MissingExtra, OfflineError, PluginError, WorkerLost, missing_system_library
-from vpr_mcap.io.outputs import check_output, command_outputs, declare
+from vpr_mcap.io.outputs import OutputRun, check_output, command_outputs, declare
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.text import NOTICE
 
@@ -588,7 +589,8 @@ def command(app: typer.Typer, name: str, *, writes: bool = True, reads_mcap: boo
             for value in kwargs.values():
                 refuse_undecodable_names(value)
             # every input read once; what the command wrote undone if it fails (vpr_mcap.io.outputs)
-            with ui.logging(), verification(verify), reading_once(), command_outputs(ui.overwrite):
+            with ui.logging(), verification(verify), reading_once(), command_outputs(ui.overwrite) as outputs:
+                _note_outputs(outputs)
                 try:
                     result = fn(ui, **kwargs)
                 except ConfigError as exc:
@@ -619,11 +621,39 @@ def os_error_line(exc: OSError) -> str:
     return f"{names}: {reason}" if names else reason
 
 
+# the outputs of the command run_app is running: a signal that comes once they are kept is not said to remove them
+_runs: contextvars.ContextVar[list[OutputRun] | None] = contextvars.ContextVar("vpr_mcap_command_runs", default=None)
+
+
+def _note_outputs(outputs: OutputRun) -> None:
+    runs = _runs.get()
+    if runs is not None:
+        runs.append(outputs)
+
+
+@contextlib.contextmanager
+def _watching_outputs() -> Iterator[list[OutputRun]]:
+    runs: list[OutputRun] = []
+    token = _runs.set(runs)
+    try:
+        yield runs
+    finally:
+        _runs.reset(token)
+
+
+def _interrupted_line(exc: Interrupted, runs: Sequence[OutputRun]) -> str:
+    """What a signal did: removed the output being written, or came once the command had finished (the output
+    complete and kept, though the status still says the run was stopped)."""
+    if runs and all(r.kept for r in runs):
+        return f"interrupted by {exc.name} once the command had finished; its output is complete and was kept"
+    return f"interrupted by {exc.name}; the output being written was removed"
+
+
 def run_app(app: typer.Typer, argv: list[str] | None) -> int:
     """Run ``app`` on ``argv`` and return the exit status: each error a user can fix (bad input, options or
     configuration; an environment that refuses the output) is one line on stderr and status 2; a signal is
     128 + its number; anything else is a bug and shows its traceback (status 1)."""
-    with signals_interrupt():
+    with signals_interrupt(), _watching_outputs() as runs:
         try:
             try:
                 status = app(args=argv, prog_name="vpr-mcap", standalone_mode=False)
@@ -633,7 +663,7 @@ def run_app(app: typer.Typer, argv: list[str] | None) -> int:
                     raise
                 raise interrupted from None
         except Interrupted as exc:
-            _error(f"interrupted by {exc.name}; the output being written was removed")
+            _error(_interrupted_line(exc, runs))
             return exc.exit_code
         except KeyboardInterrupt:  # raised by something other than our handler
             _error("interrupted; the output being written was removed")

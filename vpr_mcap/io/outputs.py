@@ -29,8 +29,10 @@ import logging
 import os
 import re
 import secrets
+import signal
 import socket
 import stat
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -288,6 +290,7 @@ class OutputRun:
     added: list[tuple[Path, tuple[int, int] | None]] = field(default_factory=list)  # new files put in place
     replaced: list[tuple[Path, Path]] = field(default_factory=list)  # (target, backup of what was there)
     locks: list[tuple[Path, int]] = field(default_factory=list)  # (lock file, its descriptor) held till the end
+    kept: bool = False  # the command succeeded: what it wrote stays, whatever comes after
 
     def under_declared(self, path: Path) -> bool:
         path = Path(os.path.abspath(path))
@@ -340,7 +343,9 @@ def command_outputs(overwrite: bool) -> Iterator[OutputRun]:
         run.undo()
         raise
     else:
-        run.finish()
+        run.kept = True
+        with _signals_held():  # a signal now ends the run after the backups are gone, none left beside the output
+            run.finish()
     finally:
         _run.reset(token)
         for lock, fd in run.locks:  # removed while held, so a waiting run sees it gone and takes a new one
@@ -349,6 +354,20 @@ def command_outputs(overwrite: bool) -> Iterator[OutputRun]:
             os.close(fd)
         if failed:
             remove_empty_folders(run.created)  # after the locks: a folder holding only its lock was made for it
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT, SIGTERM and SIGHUP held back within the block (the main thread's mask) and delivered after it."""
+    held = {s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s is not None}
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 def current_run() -> OutputRun | None:
