@@ -46,7 +46,7 @@ from vpr_mcap.choices import what
 from vpr_mcap.config import ConfigError, choose, not_one_of, override
 from vpr_mcap.environment import environment
 from vpr_mcap.errors import InputError, MissingExtra, OfflineError, PluginError, WorkerLost, missing_system_library
-from vpr_mcap.io.outputs import OutputRun, check_output, command_outputs, declare
+from vpr_mcap.io.outputs import OutputRun, check_output, command_outputs, current_run, declare
 from vpr_mcap.io.problems import MessageProblems
 from vpr_mcap.text import NOTICE
 
@@ -80,13 +80,18 @@ def signals_interrupt() -> Iterator[None]:
     what it raises: a destructor (``__del__``), a callback from C (ctypes, a library's hook), each reported
     through ``sys.unraisablehook`` with a traceback and the run going on. There the interrupt is taken back
     quietly and raised again a moment later, from another thread (:func:`_thread.interrupt_main`), at the next
-    bytecode outside the hook, so it always ends the run."""
+    bytecode outside the hook, so it always ends the run. While a command's outputs are being settled (kept or
+    undone, :func:`vpr_mcap.io.outputs.command_outputs`) a signal waits until that is done."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = {}
 
     def interrupt(signum, _frame):
+        run = current_run()
+        if run is not None and run.holding is not None:  # outputs being settled: the signal ends the run after
+            run.holding.append(signum)
+            return
         raise Interrupted(signum)
 
     for sig in _HANDLED_SIGNALS:

@@ -32,7 +32,6 @@ import secrets
 import signal
 import socket
 import stat
-import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -291,6 +290,7 @@ class OutputRun:
     replaced: list[tuple[Path, Path]] = field(default_factory=list)  # (target, backup of what was there)
     locks: list[tuple[Path, int]] = field(default_factory=list)  # (lock file, its descriptor) held till the end
     kept: bool = False  # the command succeeded: what it wrote stays, whatever comes after
+    holding: list[int] | None = None  # the signals that came while the outputs were settled (None: not settling)
 
     def under_declared(self, path: Path) -> bool:
         path = Path(os.path.abspath(path))
@@ -332,42 +332,35 @@ _run: contextvars.ContextVar[OutputRun | None] = contextvars.ContextVar("vpr_mca
 @contextlib.contextmanager
 def command_outputs(overwrite: bool) -> Iterator[OutputRun]:
     """Within the block a command runs: ``overwrite`` is its --overwrite, its outputs are declared with
-    :func:`declare`, and if the block fails what it wrote is undone (module docstring)."""
+    :func:`declare`, and if the block fails what it wrote is undone (module docstring).
+
+    Once the block is done, the outputs are settled (kept or undone) and their locks released with signals held
+    (:attr:`OutputRun.holding`): a signal then ends the run only after that, nothing half put back or left behind."""
     run = OutputRun(overwrite)
     token = _run.set(run)
-    failed = True
     try:
         yield run
-        failed = False
+        run.holding = []  # no call between the resumed yield and here, so no signal handler runs in between
+        run.kept = True
+        run.finish()
     except BaseException:
+        if run.holding is None:
+            run.holding = []
         run.undo()
         raise
-    else:
-        run.kept = True
-        with _signals_held():  # a signal now ends the run after the backups are gone, none left beside the output
-            run.finish()
     finally:
-        _run.reset(token)
+        if run.holding is None:
+            run.holding = []
         for lock, fd in run.locks:  # removed while held, so a waiting run sees it gone and takes a new one
             with contextlib.suppress(OSError):
                 os.unlink(lock)
             os.close(fd)
-        if failed:
+        if not run.kept:
             remove_empty_folders(run.created)  # after the locks: a folder holding only its lock was made for it
-
-
-@contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """SIGINT, SIGTERM and SIGHUP held back within the block (the main thread's mask) and delivered after it."""
-    held = {s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s is not None}
-    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+        _run.reset(token)
+        held, run.holding = run.holding, None
+        if held and run.kept:  # the command finished: the signal that came meanwhile ends it now (a failed run is
+            signal.raise_signal(held[0])  # ending anyway, with the error or the interrupt that failed it)
 
 
 def current_run() -> OutputRun | None:
