@@ -342,15 +342,13 @@ def command_outputs(overwrite: bool) -> Iterator[OutputRun]:
         yield run
         run.holding = []  # no call between the resumed yield and here, so no signal handler runs in between
         run.kept = True
-        run.finish()
     except BaseException:
-        if run.holding is None:
-            run.holding = []
+        run.holding = []
         run.undo()
         raise
     finally:
-        if run.holding is None:
-            run.holding = []
+        if run.kept:
+            run.finish()
         for lock, fd in run.locks:  # removed while held, so a waiting run sees it gone and takes a new one
             with contextlib.suppress(OSError):
                 os.unlink(lock)
